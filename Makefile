@@ -1,0 +1,127 @@
+# meshik - top-level build.
+#
+#   make            build everything into build/
+#   make deps       install the Debian packages meshik needs (only what is missing)
+#   make test       deps + build + the whole test suite (ends "N passed, N failed")
+#   make demo       deps + build + start meshikd with a built-in example model
+#   make bench      benchmark tables (paper figures beside ours); needs ../shared/data
+#   make san        the same build with ASan + UBSan into build-san/
+#
+# Sources are found by wildcard so that adding a file to a module needs no
+# edit here: server/meshik/*.c is the solver library, proto/*.c (+ *.cc, the
+# Draco shim) the wire protocol, server/meshikd/*.c the daemon,
+# client/lib/*.c the client library, tests/unit/test_*.c one test program each.
+
+B        ?= build
+CC       ?= gcc
+CXX      ?= g++
+OPT      ?= -O2
+SANFLAGS ?=
+WARN     = -Wall -Wextra -Werror
+CPPFLAGS = -D_GNU_SOURCE -I/usr/include/suitesparse -Iserver/meshik -Iproto -Iclient/lib
+CFLAGS   = $(OPT) -g -std=c11 $(WARN) -fPIC -pthread $(SANFLAGS)
+CXXFLAGS = $(OPT) -g -std=c++17 $(WARN) -fPIC -pthread $(SANFLAGS) -I/usr/include/draco
+LDFLAGS  = -pthread $(SANFLAGS)
+
+LIBMESHIK_LIBS = -lcholmod -lopenblas -lm
+PROTO_LIBS     = $(shell pkg-config --libs libcjson nettle 2>/dev/null || echo -lcjson -lnettle) -ldraco -lstdc++
+HTTPD_LIBS     = $(shell pkg-config --libs libmicrohttpd 2>/dev/null || echo -lmicrohttpd)
+
+MESHIK_SRC  = $(wildcard server/meshik/*.c)
+PROTO_SRC   = $(wildcard proto/*.c)
+PROTO_CXX   = $(wildcard proto/*.cc)
+DAEMON_SRC  = $(wildcard server/meshikd/*.c)
+CLIENT_SRC  = $(wildcard client/lib/*.c)
+UNIT_SRC    = $(wildcard tests/unit/test_*.c)
+UNIT_BIN    = $(patsubst tests/unit/%.c,$(B)/tests/%,$(UNIT_SRC))
+HDRS        = $(wildcard server/meshik/*.h proto/*.h client/lib/*.h server/meshikd/*.h tests/unit/*.h)
+
+PROGRAMS = $(B)/meshik-solve $(B)/meshik-genmesh
+ifneq ($(DAEMON_SRC),)
+PROGRAMS += $(B)/meshikd
+endif
+ifneq ($(CLIENT_SRC),)
+PROGRAMS += $(B)/libmeshikclient.a $(B)/libmeshikclient.so
+endif
+ifneq ($(wildcard client/cli/*.c),)
+PROGRAMS += $(B)/meshik
+endif
+ifneq ($(wildcard client/examples/engine_loop.c),)
+PROGRAMS += $(B)/meshik-engine-loop
+endif
+
+.PHONY: all deps test demo bench san clean web check-deps
+all: $(PROGRAMS) $(UNIT_BIN) web
+
+$(B)/obj/%.o: %.c $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+$(B)/obj/%.o: %.cc $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CXX) $(CPPFLAGS) $(CXXFLAGS) -c $< -o $@
+
+$(B)/libmeshik.a: $(patsubst %.c,$(B)/obj/%.o,$(MESHIK_SRC))
+	@rm -f $@; ar rcs $@ $^
+$(B)/libmeshikproto.a: $(patsubst %.c,$(B)/obj/%.o,$(PROTO_SRC)) $(patsubst %.cc,$(B)/obj/%.o,$(PROTO_CXX))
+	@rm -f $@; ar rcs $@ $^ $(if $^,,$(error proto/ has no sources))
+
+$(B)/meshik-solve: $(B)/obj/server/cli/meshik_solve.o $(B)/libmeshik.a
+	$(CC) $(LDFLAGS) $^ -o $@ -lcjson $(LIBMESHIK_LIBS)
+$(B)/meshik-genmesh: $(B)/obj/server/cli/meshik_genmesh.o $(B)/libmeshik.a
+	$(CC) $(LDFLAGS) $^ -o $@ $(LIBMESHIK_LIBS)
+$(B)/meshikd: $(patsubst %.c,$(B)/obj/%.o,$(DAEMON_SRC)) $(B)/libmeshik.a $(B)/libmeshikproto.a
+	$(CC) $(LDFLAGS) $^ -o $@ $(HTTPD_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS)
+$(B)/libmeshikclient.a: $(patsubst %.c,$(B)/obj/%.o,$(CLIENT_SRC)) $(patsubst %.c,$(B)/obj/%.o,$(PROTO_SRC)) $(patsubst %.cc,$(B)/obj/%.o,$(PROTO_CXX))
+	@rm -f $@; ar rcs $@ $^
+$(B)/libmeshikclient.so: $(patsubst %.c,$(B)/obj/%.o,$(CLIENT_SRC)) $(patsubst %.c,$(B)/obj/%.o,$(PROTO_SRC)) $(patsubst %.cc,$(B)/obj/%.o,$(PROTO_CXX))
+	$(CXX) -shared $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+$(B)/meshik: $(patsubst %.c,$(B)/obj/%.o,$(wildcard client/cli/*.c)) $(B)/libmeshikclient.a
+	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+$(B)/meshik-engine-loop: $(B)/obj/client/examples/engine_loop.o $(B)/libmeshikclient.a
+	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+
+# Unit tests link everything that exists (static archives: only what is used is pulled in).
+UNIT_LIBS = $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(if $(CLIENT_SRC),$(B)/libmeshikclient.a)
+$(B)/tests/%: tests/unit/%.c $(UNIT_LIBS) $(HDRS)
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(filter-out $(B)/libmeshikproto.a,$(UNIT_LIBS)) $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(HTTPD_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
+
+# Browser front-end: three.js from npm, copied into build/web at build time.
+web:
+	@if [ -f client/web/package.json ]; then $(MAKE) --no-print-directory -C client/web B=$(abspath $(B)); fi
+
+# --- dependencies ------------------------------------------------------------
+DEB_PKGS = build-essential pkg-config libsuitesparse-dev libopenblas-dev libmicrohttpd-dev \
+           libcjson-dev nettle-dev libdraco-dev draco curl python3 python3-websockets \
+           nodejs npm chromium clang libclang-rt-14-dev valgrind
+deps:
+	@missing=""; for p in $(DEB_PKGS); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "make deps: installing$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q --no-install-recommends $$missing; \
+	else echo "make deps: all Debian packages present"; fi
+
+# Run deps only when something is missing (cheap check), then build.
+check-deps:
+	@for p in $(DEB_PKGS); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || { $(MAKE) --no-print-directory deps; break; }; done
+
+test: check-deps
+	@$(MAKE) --no-print-directory all
+	@bash tests/run.sh $(B)
+
+san:
+	@$(MAKE) --no-print-directory B=build-san OPT=-O1 SANFLAGS="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" all
+
+demo: check-deps
+	@$(MAKE) --no-print-directory all
+	@bash tests/demo.sh $(B)
+
+bench: check-deps
+	@$(MAKE) --no-print-directory all
+	@bash tests/bench/run.sh $(B)
+
+clean:
+	rm -rf build build-san

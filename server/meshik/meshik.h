@@ -1,0 +1,393 @@
+/*
+ * meshik.h - Mesh-Based Inverse Kinematics (Sumner, Zwicker, Gotsman,
+ * Popovic, SIGGRAPH 2005) as a C library.
+ *
+ * One public header. The library knows nothing of HTTP or files other than
+ * the mesh readers below. Objects:
+ *
+ *   meshik_mesh    a triangle mesh read from OBJ or OFF (plain arrays).
+ *   meshik_model   a reference mesh and its example poses, preprocessed once
+ *                  (deformation gradients, the sparse operator G, the polar
+ *                  decompositions and rotation logs). Immutable after
+ *                  creation and safe to share read-only between threads.
+ *                  Reference counted.
+ *   meshik_factor  a sparse Cholesky factorization of the free-vertex system
+ *                  for one handle set of one model. Immutable after creation
+ *                  and safe to share read-only between threads (a cache can
+ *                  hand one factor to many solvers). Reference counted.
+ *   meshik_solver  one posing session: mode, handle set and positions, the
+ *                  factor in use and the warm-start state. Not thread-safe;
+ *                  distinct solvers are safe on distinct threads.
+ *
+ * Conventions:
+ *   - Positions are double, xyz interleaved: 3 * vertex_count values.
+ *   - Triangles are uint32_t, 3 * triangle_count 0-based vertex indices.
+ *   - Output buffers are owned by the caller; sizes are stated per function.
+ *   - Functions that can fail take a meshik_error * (may be NULL) and return
+ *     MESHIK_OK (0) or a negative meshik_status; object constructors return
+ *     NULL on failure and fill *err.
+ *   - There is no global state. Every function is reentrant.
+ */
+#ifndef MESHIK_H
+#define MESHIK_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define MESHIK_VERSION_STRING "0.1.0"
+
+/* ------------------------------------------------------------------------ */
+/* Errors                                                                   */
+/* ------------------------------------------------------------------------ */
+
+typedef enum meshik_status {
+	MESHIK_OK = 0,
+	MESHIK_EINVAL = -1,    /* a bad argument (NULL pointer, zero size, bad option) */
+	MESHIK_ENOMEM = -2,    /* an allocation failed */
+	MESHIK_EPARSE = -3,    /* a mesh file is malformed or truncated */
+	MESHIK_EMESH = -4,     /* a mesh is invalid: index out of range, NaN/Inf,
+	                          degenerate triangle, no triangles */
+	MESHIK_EMISMATCH = -5, /* an example's vertex count or triangles differ
+	                          from the reference's */
+	MESHIK_EHANDLES = -6,  /* a bad handle set: vertex out of range,
+	                          duplicate, NaN/Inf position, empty, or a
+	                          connected component with no handle */
+	MESHIK_ENUMERIC = -7,  /* factorization or solve failed numerically */
+	MESHIK_ELIMIT = -8,    /* a size limit was exceeded */
+	MESHIK_EIO = -9        /* a file could not be read or written */
+} meshik_status;
+
+/* A status and a one-line human-readable message (no trailing newline). */
+typedef struct meshik_error {
+	int code;
+	char message[256];
+} meshik_error;
+
+/* Short stable name of a status: "ok", "invalid_argument", "out_of_memory",
+ * "parse_error", "invalid_mesh", "mismatch", "invalid_handles", "numeric",
+ * "limit", "io". Never NULL; unknown codes give "unknown". */
+const char *meshik_status_name(int code);
+
+/* ------------------------------------------------------------------------ */
+/* Mesh input (meshio.c)                                                    */
+/* ------------------------------------------------------------------------ */
+
+typedef struct meshik_mesh {
+	size_t vertex_count;
+	size_t triangle_count;
+	double *positions;   /* 3 * vertex_count, owned by the mesh */
+	uint32_t *triangles; /* 3 * triangle_count, owned by the mesh */
+	size_t polygons_triangulated; /* faces with more than 3 corners that
+	                                 were fan-triangulated (0 if none) */
+} meshik_mesh;
+
+typedef struct meshik_parse_options {
+	size_t max_vertices;       /* 0: no limit; else MESHIK_ELIMIT beyond */
+	size_t max_triangles;      /* 0: no limit */
+	int triangulate_polygons;  /* 1: fan-triangulate n-gons (counted in
+	                              polygons_triangulated); 0: reject them
+	                              with MESHIK_EPARSE */
+} meshik_parse_options;
+
+/* Fills *opt with: no limits, triangulate_polygons = 1. */
+void meshik_parse_options_default(meshik_parse_options *opt);
+
+/*
+ * Parses an OBJ text of `size` bytes (need not be NUL-terminated).
+ * Reads `v x y z [w]` and `f` with corners `a`, `a/b`, `a/b/c`, `a//c`,
+ * 1-based or negative (relative) indices; CRLF, comments, blank lines and
+ * all other statements (vn, vt, o, g, s, usemtl, mtllib, ...) are accepted
+ * and ignored. Safe on untrusted input.
+ * Errors: MESHIK_EPARSE (bad syntax, with the line number in the message),
+ * MESHIK_EMESH (index out of range, NaN/Inf, no vertices or no faces),
+ * MESHIK_ELIMIT, MESHIK_ENOMEM. Degenerate triangles are NOT rejected here
+ * (see meshik_mesh_validate). On error *out is left zeroed.
+ * opt may be NULL (defaults). Free the result with meshik_mesh_free.
+ */
+int meshik_mesh_parse_obj(const char *data, size_t size,
+                          const meshik_parse_options *opt,
+                          meshik_mesh *out, meshik_error *err);
+
+/* Parses an OFF text (optional "OFF" header line, counts line, vertices,
+ * faces `n i0 i1 ...` with 0-based indices; comments with '#').
+ * Same contract as meshik_mesh_parse_obj. */
+int meshik_mesh_parse_off(const char *data, size_t size,
+                          const meshik_parse_options *opt,
+                          meshik_mesh *out, meshik_error *err);
+
+/* Reads a file and parses it by extension (.obj or .off, case-insensitive;
+ * anything else is tried as OBJ). MESHIK_EIO if it cannot be read. */
+int meshik_mesh_load(const char *path, const meshik_parse_options *opt,
+                     meshik_mesh *out, meshik_error *err);
+
+/* Frees the arrays of *m and zeroes it. NULL and zeroed meshes are fine. */
+void meshik_mesh_free(meshik_mesh *m);
+
+/*
+ * Checks a mesh given as arrays: every index < vertex_count, every
+ * coordinate finite, every triangle of non-zero area (its three corners
+ * distinct and not collinear: |cross| > 1e-12 * (longest edge)^2),
+ * at least one triangle. Returns MESHIK_OK or MESHIK_EMESH naming the
+ * first offending triangle or vertex.
+ */
+int meshik_mesh_validate(const double *positions, size_t vertex_count,
+                         const uint32_t *triangles, size_t triangle_count,
+                         meshik_error *err);
+
+/* Writes `v` and `f` lines (1-based) to f. MESHIK_EIO on a write error. */
+int meshik_mesh_write_obj(FILE *f, const double *positions, size_t vertex_count,
+                          const uint32_t *triangles, size_t triangle_count,
+                          meshik_error *err);
+
+/* ------------------------------------------------------------------------ */
+/* 3x3 rotation math (rotation.c). Matrices are row-major double[9].        */
+/* ------------------------------------------------------------------------ */
+
+/* Polar decomposition A = R S with R a proper rotation (det +1) and S
+ * symmetric. Robust to reflections (det A < 0: S then has one negative
+ * eigenvalue) and to singular or near-singular A (R stays orthonormal).
+ * Uses a Jacobi SVD. R and S must not alias A. */
+void meshik_polar(const double A[9], double R[9], double S[9]);
+
+/* Principal logarithm of a rotation: the rotation vector v (axis * angle,
+ * angle in [0, pi]) with exp(v) = R. Stable near 0 and near pi (via the
+ * quaternion of R). R must be orthonormal with det +1. */
+void meshik_rotation_log(const double R[9], double v[3]);
+
+/* Rodrigues' formula: the rotation exp([v]x). Stable near 0. */
+void meshik_rotation_exp(const double v[3], double R[9]);
+
+/* ------------------------------------------------------------------------ */
+/* Model (model.c, features.c, featspace.c)                                 */
+/* ------------------------------------------------------------------------ */
+
+typedef struct meshik_model meshik_model;
+
+typedef struct meshik_model_desc {
+	size_t vertex_count;
+	size_t triangle_count;
+	size_t example_count;           /* >= 1 */
+	const double *reference;        /* 3 * vertex_count */
+	const uint32_t *triangles;      /* 3 * triangle_count */
+	const double *const *examples;  /* example_count arrays of 3 * vertex_count */
+} meshik_model_desc;
+
+/*
+ * Validates and preprocesses a model: checks the reference with
+ * meshik_mesh_validate, checks every example (finite, non-degenerate in the
+ * same triangles), builds G, the example features, and the polar
+ * decompositions and rotation logs for the nonlinear space. Copies what it
+ * needs; desc's arrays may be freed afterwards. The caller holds one
+ * reference. Errors: MESHIK_EINVAL, MESHIK_EMESH (reference),
+ * MESHIK_EMISMATCH (an example: the message names it), MESHIK_ENOMEM.
+ */
+meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *err);
+
+/* Reference counting (atomic; safe from any thread). release frees the
+ * model when the last reference goes. NULL is ignored. */
+meshik_model *meshik_model_retain(meshik_model *model);
+void meshik_model_release(meshik_model *model);
+
+size_t meshik_model_vertex_count(const meshik_model *model);
+size_t meshik_model_triangle_count(const meshik_model *model);
+size_t meshik_model_example_count(const meshik_model *model);
+/* Number of connected components of the mesh (each needs a handle). */
+size_t meshik_model_component_count(const meshik_model *model);
+/* The reference positions (3 * vertex_count) and triangles, owned by the model. */
+const double *meshik_model_reference(const meshik_model *model);
+const uint32_t *meshik_model_triangles(const meshik_model *model);
+/* Axis-aligned bounding box of the reference and all examples: min[3], max[3]. */
+void meshik_model_bounds(const meshik_model *model, double min[3], double max[3]);
+/* Bytes held by the model (features, G, decompositions). */
+size_t meshik_model_memory_bytes(const meshik_model *model);
+/* Wall time meshik_model_create spent, in milliseconds. */
+double meshik_model_preprocess_ms(const meshik_model *model);
+
+/*
+ * Deformation gradients of a pose of the model's mesh: for every triangle
+ * j, T_j (row-major 3x3, out[9*j .. 9*j+8]) mapping the reference
+ * tetrahedron (triangle plus fourth vertex along the normal, at distance
+ * sqrt of twice the area) to the posed one. positions: 3 * vertex_count.
+ * out: 9 * triangle_count. MESHIK_EMESH if a posed triangle is degenerate.
+ */
+int meshik_model_gradients(const meshik_model *model, const double *positions,
+                           double *out, meshik_error *err);
+
+typedef enum meshik_mode {
+	MESHIK_NONLINEAR = 0, /* T(w) = exp(sum w_i log R_i) * sum w_i S_i */
+	MESHIK_LINEAR = 1     /* f(w) = mean + sum w_i (f_i - mean) */
+} meshik_mode;
+
+/* "nonlinear" / "linear"; parse returns -1 for anything else. */
+const char *meshik_mode_name(meshik_mode mode);
+int meshik_mode_parse(const char *name);
+
+/*
+ * The feature space: f(w) and its Jacobian. w: example_count weights.
+ * f_out (may be NULL): 9 * triangle_count, laid out T_j row-major per
+ * triangle (same layout as meshik_model_gradients).
+ * jac_out (may be NULL): 9 * triangle_count * example_count, column-major
+ * (column i = df/dw_i, contiguous).
+ */
+int meshik_model_features(const meshik_model *model, meshik_mode mode,
+                          const double *w, double *f_out, double *jac_out,
+                          meshik_error *err);
+
+/* ------------------------------------------------------------------------ */
+/* Factorization (factor.c)                                                 */
+/* ------------------------------------------------------------------------ */
+
+typedef struct meshik_factor meshik_factor;
+
+/* How a factor was obtained. */
+typedef enum meshik_factor_origin {
+	MESHIK_FACTOR_FULL = 0,   /* analysis (METIS/AMD) + supernodal factorization */
+	MESHIK_FACTOR_MODIFIED = 1 /* derived from another factor through CHOLMOD's
+	                              Modify module (rowadd/rowdel, updown) */
+} meshik_factor_origin;
+
+typedef struct meshik_factor_info {
+	meshik_factor_origin origin;
+	size_t handle_count;
+	double soft_weight;      /* 0 for hard handles */
+	size_t unknowns;         /* vertices + one fourth vertex per triangle */
+	size_t factor_nonzeros;  /* entries of L */
+	size_t memory_bytes;
+	double build_ms;         /* wall time of create or modify */
+	size_t rows_added;       /* modify: handles removed (rows re-added) */
+	size_t rows_deleted;     /* modify: handles added (rows deleted) */
+	int supernodal;          /* 1 while L is supernodal, 0 once simplicial */
+} meshik_factor_info;
+
+/*
+ * Factorizes the free-vertex system of `model` for a handle set.
+ * vertices: `count` distinct vertex indices (any order; the factor keeps a
+ * sorted copy). soft_weight == 0: hard constraints (handle rows/columns
+ * removed from G^T G). soft_weight > 0: soft constraints, the system is
+ * G^T G + soft_weight * sum e_h e_h^T.
+ * Errors: MESHIK_EHANDLES (empty, out of range, duplicate, or a connected
+ * component with no handle), MESHIK_EINVAL (soft_weight < 0 or not finite),
+ * MESHIK_ENUMERIC, MESHIK_ENOMEM. The caller holds one reference.
+ */
+meshik_factor *meshik_factor_create(meshik_model *model, const uint32_t *vertices,
+                                    size_t count, double soft_weight,
+                                    meshik_error *err);
+
+/*
+ * A factor for a new handle set derived from `base` without a new
+ * factorization: a copy of base's factor, then one CHOLMOD rowdel per added
+ * hard handle and one rowadd per removed one (soft handles: one rank-1
+ * update or downdate each). base is not changed. The soft weight is base's.
+ * Same errors as meshik_factor_create.
+ */
+meshik_factor *meshik_factor_modify(const meshik_factor *base, const uint32_t *vertices,
+                                    size_t count, meshik_error *err);
+
+meshik_factor *meshik_factor_retain(meshik_factor *factor);
+void meshik_factor_release(meshik_factor *factor);
+
+void meshik_factor_get_info(const meshik_factor *factor, meshik_factor_info *info);
+/* The factor's sorted handle vertices (handle_count of them). */
+const uint32_t *meshik_factor_handles(const meshik_factor *factor);
+const meshik_model *meshik_factor_model(const meshik_factor *factor);
+/* 1 if the factor is for exactly this (unsorted) vertex set, else 0. */
+int meshik_factor_matches(const meshik_factor *factor, const uint32_t *vertices,
+                          size_t count);
+
+/* ------------------------------------------------------------------------ */
+/* Solver (solver.c)                                                        */
+/* ------------------------------------------------------------------------ */
+
+typedef struct meshik_solver meshik_solver;
+
+typedef struct meshik_solver_options {
+	meshik_mode mode;          /* default MESHIK_NONLINEAR */
+	double soft_weight;        /* 0 (default): hard handles */
+	double weight_penalty;     /* penalty on |w|^2 in the linear space,
+	                              relative to |G|^2 scale; default 1e-3.
+	                              The nonlinear space uses none. */
+	int max_iterations;        /* Gauss-Newton cap, default 30 */
+	double step_tolerance;     /* stop when max |dw_i| < this; default 1e-7 */
+	double energy_tolerance;   /* or when the relative energy decrease
+	                              < this; default 1e-12 */
+} meshik_solver_options;
+
+void meshik_solver_options_default(meshik_solver_options *opt);
+
+typedef struct meshik_solve_stats {
+	int iterations;            /* Gauss-Newton iterations (sparse solves) */
+	int converged;             /* 1: a tolerance was met; 0: max_iterations */
+	double residual;           /* sqrt(|G x - f(w)|^2 + penalty) at the result */
+	double energy;             /* the objective at the result */
+	double solve_ms;           /* the whole call */
+	double iteration_ms;       /* median over this call's iterations */
+	double factor_ms;          /* time spent in this call obtaining a factor */
+	int factor_action;         /* 0 reused, 1 modified, 2 full factorization */
+} meshik_solve_stats;
+
+/* A solver for one posing session. Holds a reference to model. */
+meshik_solver *meshik_solver_create(meshik_model *model, const meshik_solver_options *opt,
+                                    meshik_error *err);
+void meshik_solver_destroy(meshik_solver *solver);
+
+const meshik_solver_options *meshik_solver_get_options(const meshik_solver *solver);
+const meshik_model *meshik_solver_model(const meshik_solver *solver);
+
+/*
+ * Sets the handles: `count` distinct vertices and their target positions
+ * (3 * count doubles). Validates them (MESHIK_EHANDLES on out of range,
+ * duplicate, non-finite, empty, or an unhandled component) and leaves the
+ * solver unchanged on error. Does not solve and does not factor: the next
+ * meshik_solver_solve obtains a factor for the new set if the vertex set
+ * changed (see meshik_solver_use_factor).
+ */
+int meshik_solver_set_handles(meshik_solver *solver, const uint32_t *vertices,
+                              const double *positions, size_t count, meshik_error *err);
+
+/* 1 if the next solve needs a factor for a different vertex set than the
+ * one it holds (or holds none). */
+int meshik_solver_needs_factor(const meshik_solver *solver);
+
+/*
+ * Gives the solver a factor (e.g. from a cache) for its current handle
+ * set; the solver retains it. MESHIK_EINVAL if the factor is of another
+ * model, another soft weight, or another vertex set.
+ */
+int meshik_solver_use_factor(meshik_solver *solver, meshik_factor *factor, meshik_error *err);
+
+/* The factor in use (borrowed; retain it to keep it), or NULL. */
+meshik_factor *meshik_solver_factor(const meshik_solver *solver);
+
+/*
+ * Solves for the pose. If the handle vertex set changed since the factor
+ * was made, first obtains a factor: by meshik_factor_modify from the
+ * current one when the change is small (at most 64 vertices changed and
+ * fewer than a quarter of the handles), else meshik_factor_create.
+ * Gauss-Newton on (x, w) from the previous solution (warm start), stopping
+ * on the options' tolerances.
+ * positions_out (may be NULL): 3 * vertex_count. weights_out (may be
+ * NULL): example_count. stats (may be NULL).
+ * Errors: MESHIK_EHANDLES (no handles set), MESHIK_ENUMERIC, MESHIK_ENOMEM.
+ * On error the previous pose and warm start are kept.
+ */
+int meshik_solver_solve(meshik_solver *solver, double *positions_out, double *weights_out,
+                        meshik_solve_stats *stats, meshik_error *err);
+
+/* The last solved pose (3 * vertex_count, the reference before any solve)
+ * and weights (example_count). Borrowed, valid until the next solve. */
+const double *meshik_solver_positions(const meshik_solver *solver);
+const double *meshik_solver_weights(const meshik_solver *solver);
+
+/* Forgets the warm start: the next solve starts from uniform weights. */
+void meshik_solver_reset(meshik_solver *solver);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* MESHIK_H */
