@@ -1,0 +1,27 @@
+/*
+ * internal.h - private helpers shared by the files of libmeshik.
+ * Not installed, not part of the public API (meshik.h).
+ */
+#ifndef MESHIK_INTERNAL_H
+#define MESHIK_INTERNAL_H
+
+#include "meshik.h"
+
+#if defined(__GNUC__)
+#define MESHIK_PRINTF(f, a) __attribute__((format(printf, f, a)))
+#else
+#define MESHIK_PRINTF(f, a)
+#endif
+
+/*
+ * Fills *err (if not NULL) with `code` and a printf-formatted one-line
+ * message (truncated to fit, no trailing newline; newlines in the
+ * formatted text are replaced by spaces) and returns `code`, so that an
+ * error path reads `return meshik_fail(err, MESHIK_EPARSE, "line %zu: ...", n);`.
+ */
+int meshik_fail(meshik_error *err, int code, const char *fmt, ...) MESHIK_PRINTF(3, 4);
+
+/* Sets *err (if not NULL) to MESHIK_OK with an empty message; returns MESHIK_OK. */
+int meshik_ok(meshik_error *err);
+
+#endif /* MESHIK_INTERNAL_H */
