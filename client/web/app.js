@@ -1,0 +1,810 @@
+// app.js - the meshik posing page.
+//
+// The page carries no solver: it shows the pose the server sends and turns
+// the person's clicks and drags into handle edits over the session's
+// WebSocket (proto.js). Its design, in short:
+//   - The server's handle set is the truth. Our own edits are applied at once
+//     on screen ("optimistic") and kept in a list by seq until a "solved"
+//     message says the pose includes them (its seq), so a drag never snaps
+//     back while a solve is in flight; everyone else's handles and drags come
+//     from the server, drawn in their owner's colour.
+//   - A drag sends at most one "update" per animation frame (the latest
+//     gizmo position); the server coalesces the rest.
+//   - Undo/redo keep edits as per-vertex before/after pairs and replay them
+//     as "update" messages, so undoing my edit never clobbers another
+//     person's handles in a shared session.
+//   - window.meshik is a small hook for tests and the console: it drives the
+//     same code paths as the mouse (addHandle, dragHandle, ...).
+import * as THREE from 'three';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { TransformControls } from 'three/addons/controls/TransformControls.js';
+import { OBJExporter } from 'three/addons/exporters/OBJExporter.js';
+import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
+import { api, Session, MeshikError, closeText } from './proto.js';
+
+const $ = id => document.getElementById(id);
+
+const state = {
+  models: [],
+  model: null,          // summary of the model being posed
+  sessionId: null, token: null, mode: null,
+  clientId: null,
+  clients: new Map(),   // id -> {id, name}
+  handles: new Map(),   // vertex -> {position: [x,y,z], owner}
+  pose: 0, weights: [], solveMs: null, rttMs: null, iterations: null,
+  fps: 0, posesPerSec: 0,
+  selected: null,       // vertex whose handle carries the gizmo
+  dragging: null,       // vertex being dragged by us
+  connected: false,
+  lastError: null,      // {code, message} last shown to the person
+};
+
+let session = null;
+let serverHandles = [];        // handle list of the latest solved/welcome
+let optimistic = [];           // [{seq, set: [{vertex, position}], remove: [v]}], ours, not yet solved
+let undoStack = [], redoStack = [];
+let pendingDrag = null;        // {vertex, position} to send on the next frame
+let waiters = [];              // [{seq, resolve, reject}] for window.meshik
+let positions = null;          // Float32Array, current pose
+let triangles = null;          // Uint32Array
+let restPositions = null;      // reference positions, Float32Array
+
+// ---------------------------------------------------------------- colours
+
+function clientColour(id) {
+  if (!id) return '#9aa4b2';
+  const m = /(\d+)$/.exec(id);
+  let h = 0;
+  if (m) h = (Number(m[1]) * 137.508 + 25) % 360;
+  else for (const ch of id) h = (h * 31 + ch.charCodeAt(0)) % 360;
+  return `hsl(${h.toFixed(0)}, 80%, 58%)`;
+}
+
+// ------------------------------------------------------------------ scene
+
+const viewport = $('viewport');
+let renderer = null;
+try {
+  renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+  renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+  renderer.domElement.id = 'view';
+  viewport.appendChild(renderer.domElement);
+} catch (e) {
+  renderer = null;
+  const div = document.createElement('div');
+  div.id = 'view';
+  div.className = 'no-webgl';
+  div.textContent = 'This browser cannot draw WebGL, so the mesh is not shown; sessions still work.';
+  viewport.appendChild(div);
+}
+const canvas = $('view');
+const scene = new THREE.Scene();
+scene.background = new THREE.Color(0x1b1f27);
+const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
+camera.position.set(3, 2, 4);
+scene.add(new THREE.HemisphereLight(0xdfe8ff, 0x30343c, 1.6));
+const sun = new THREE.DirectionalLight(0xffffff, 2.2);
+sun.position.set(3, 5, 4);
+scene.add(sun);
+const fill = new THREE.DirectionalLight(0x88aaff, 0.6);
+fill.position.set(-4, 1, -3);
+scene.add(fill);
+let grid = null;
+
+const orbit = new OrbitControls(camera, canvas);
+orbit.enableDamping = false;
+const transform = new TransformControls(camera, canvas);
+transform.setSize(0.8);
+scene.add(transform.getHelper());
+const dragProxy = new THREE.Object3D();
+scene.add(dragProxy);
+
+const geometry = new THREE.BufferGeometry();
+const surface = new THREE.Mesh(geometry, new THREE.MeshStandardMaterial({
+  color: 0xc9d3e0, roughness: 0.65, metalness: 0.05, side: THREE.DoubleSide,
+  polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
+}));
+surface.name = 'meshik-pose';
+const wire = new THREE.Mesh(geometry, new THREE.MeshBasicMaterial({
+  color: 0x0b0e13, wireframe: true, transparent: true, opacity: 0.18,
+}));
+surface.visible = wire.visible = false;
+scene.add(surface, wire);
+const markers = new THREE.Group();
+scene.add(markers);
+let markerRadius = 0.03;
+const markerGeometry = new THREE.SphereGeometry(1, 16, 12);
+
+function resize() {
+  const w = viewport.clientWidth, h = viewport.clientHeight;
+  camera.aspect = w / Math.max(h, 1);
+  camera.updateProjectionMatrix();
+  if (renderer) renderer.setSize(w, h, true);
+}
+new ResizeObserver(resize).observe(viewport);
+resize();
+
+function frameCamera() {
+  if (!positions) return;
+  geometry.computeBoundingBox();
+  const box = geometry.boundingBox, c = new THREE.Vector3(), size = new THREE.Vector3();
+  box.getCenter(c);
+  box.getSize(size);
+  const r = Math.max(size.length() / 2, 1e-6);
+  const dist = r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05;
+  camera.position.copy(c).add(new THREE.Vector3(0.55, 0.45, 1).normalize().multiplyScalar(dist));
+  camera.near = dist / 100;
+  camera.far = dist * 100;
+  camera.updateProjectionMatrix();
+  orbit.target.copy(c);
+  orbit.update();
+  markerRadius = r * 0.025;
+  if (grid) scene.remove(grid);
+  grid = new THREE.GridHelper(r * 4, 20, 0x3a4252, 0x2a303b);
+  grid.position.set(c.x, box.min.y - r * 0.02, c.z);
+  scene.add(grid);
+  sun.position.copy(c).add(new THREE.Vector3(r * 3, r * 5, r * 4));
+}
+
+function setMesh(pos, tris) {
+  restPositions = Float32Array.from(pos);
+  positions = Float32Array.from(pos);
+  triangles = Uint32Array.from(tris);
+  geometry.setIndex(new THREE.BufferAttribute(triangles, 1));
+  const attr = new THREE.BufferAttribute(positions, 3);
+  attr.setUsage(THREE.DynamicDrawUsage);
+  geometry.setAttribute('position', attr);
+  geometry.computeVertexNormals();
+  geometry.computeBoundingSphere();
+  surface.visible = wire.visible = true;
+  frameCamera();
+}
+
+function setPositions(p) {
+  if (!positions || p.length !== positions.length) {
+    showError(new MeshikError('mismatch', 'the server sent ' + p.length / 3 + ' vertices, the mesh has ' + (positions ? positions.length / 3 : 0)));
+    return;
+  }
+  positions.set(p);
+  const attr = geometry.getAttribute('position');
+  attr.needsUpdate = true;
+  geometry.computeVertexNormals();
+  geometry.computeBoundingSphere();
+  geometry.computeBoundingBox();
+}
+
+function vertexPosition(v) {
+  return [positions[3 * v], positions[3 * v + 1], positions[3 * v + 2]];
+}
+
+// --------------------------------------------------------------- handles
+
+// Our view of the handle set: the server's latest, then our own edits that
+// it has not answered yet.
+function rebuildHandles() {
+  const h = new Map();
+  for (const s of serverHandles) h.set(s.vertex, { position: s.position.slice(), owner: s.owner });
+  for (const e of optimistic) {
+    for (const s of e.set) h.set(s.vertex, { position: s.position.slice(), owner: state.clientId });
+    for (const v of e.remove) h.delete(v);
+  }
+  if (pendingDrag && h.has(pendingDrag.vertex)) h.get(pendingDrag.vertex).position = pendingDrag.position.slice();
+  if (state.dragging !== null && h.has(state.dragging)) {
+    h.get(state.dragging).position = dragProxy.position.toArray();
+  }
+  state.handles = h;
+  if (state.selected !== null && !h.has(state.selected)) select(null);
+  drawHandles();
+}
+
+function drawHandles() {
+  while (markers.children.length) {
+    const m = markers.children.pop();
+    m.material.dispose();
+  }
+  for (const [v, h] of state.handles) {
+    const mine = h.owner === state.clientId;
+    const mat = new THREE.MeshStandardMaterial({
+      color: new THREE.Color(clientColour(h.owner)), emissive: new THREE.Color(clientColour(h.owner)),
+      emissiveIntensity: v === state.selected ? 0.9 : 0.35, roughness: 0.4,
+    });
+    const m = new THREE.Mesh(markerGeometry, mat);
+    m.position.fromArray(h.position);
+    m.scale.setScalar(markerRadius * (v === state.selected ? 1.35 : 1) * (mine ? 1 : 0.9));
+    m.userData.vertex = v;
+    markers.add(m);
+  }
+  renderHandleList();
+}
+
+function select(v) {
+  state.selected = v;
+  if (v === null || !state.handles.has(v)) {
+    state.selected = null;
+    transform.detach();
+  } else {
+    dragProxy.position.fromArray(state.handles.get(v).position);
+    transform.attach(dragProxy);
+  }
+  drawHandles();
+}
+
+// Sends one edit ([{vertex, before, after}], positions or null) in the
+// direction `which`, applying it on screen at once. Returns its seq.
+function applyEdit(edit, which) {
+  if (!session || !state.connected) throw new MeshikError('closed', 'not connected to a session');
+  const set = [], remove = [];
+  for (const c of edit) {
+    if (c[which]) set.push({ vertex: c.vertex, position: c[which].slice() });
+    else remove.push(c.vertex);
+  }
+  const seq = session.update(set, remove);
+  optimistic.push({ seq, set, remove });
+  rebuildHandles();
+  return seq;
+}
+
+function commit(edit) {
+  const seq = applyEdit(edit, 'after');
+  undoStack.push(edit);
+  redoStack = [];
+  renderButtons();
+  return seq;
+}
+
+function addHandle(v) {
+  if (!positions) throw new MeshikError('no_model', 'open a model first');
+  if (!Number.isInteger(v) || v < 0 || v >= positions.length / 3)
+    throw new MeshikError('bad_vertex', 'vertex ' + v + ' is not in the mesh');
+  if (state.handles.has(v)) { select(v); return null; }
+  const seq = commit([{ vertex: v, before: null, after: vertexPosition(v) }]);
+  select(v);
+  return seq;
+}
+
+function removeHandle(v) {
+  const h = state.handles.get(v);
+  if (!h) return null;
+  return commit([{ vertex: v, before: h.position.slice(), after: null }]);
+}
+
+function moveHandle(v, before, after) {
+  return commit([{ vertex: v, before: before.slice(), after: after.slice() }]);
+}
+
+function undo() {
+  const e = undoStack.pop();
+  if (!e) return null;
+  redoStack.push(e);
+  renderButtons();
+  return applyEdit(e, 'before');
+}
+
+function redo() {
+  const e = redoStack.pop();
+  if (!e) return null;
+  undoStack.push(e);
+  renderButtons();
+  return applyEdit(e, 'after');
+}
+
+// Reset: remove every handle (everyone's), undoable as one edit.
+function reset() {
+  if (!state.handles.size) return null;
+  const edit = [...state.handles].map(([v, h]) => ({ vertex: v, before: h.position.slice(), after: null }));
+  return commit(edit);
+}
+
+// ------------------------------------------------------------------ drags
+
+let dragBefore = null;
+transform.addEventListener('dragging-changed', e => {
+  orbit.enabled = !e.value;
+  if (e.value) {
+    if (state.selected === null) return;
+    state.dragging = state.selected;
+    dragBefore = state.handles.get(state.selected).position.slice();
+    pressDragged = true;
+  } else if (state.dragging !== null) {
+    const v = state.dragging, after = dragProxy.position.toArray();
+    pendingDrag = null;
+    state.dragging = null;
+    // The last position goes out as the undoable edit (it also carries the
+    // final position the streamed updates may have skipped).
+    moveHandle(v, dragBefore, after);
+  }
+});
+transform.addEventListener('objectChange', () => {
+  if (state.dragging === null) return;
+  pendingDrag = { vertex: state.dragging, position: dragProxy.position.toArray() };
+  const h = state.handles.get(state.dragging);
+  if (h) h.position = pendingDrag.position.slice();
+  const m = markers.children.find(c => c.userData.vertex === state.dragging);
+  if (m) m.position.copy(dragProxy.position);
+});
+
+// Streams the latest drag position, at most once per animation frame.
+function flushDrag() {
+  if (!pendingDrag || !session || !state.connected) return;
+  const d = pendingDrag;
+  pendingDrag = null;
+  const seq = session.update([{ vertex: d.vertex, position: d.position }], []);
+  optimistic.push({ seq, set: [{ vertex: d.vertex, position: d.position }], remove: [] });
+}
+
+// ------------------------------------------------------------------ picking
+
+const raycaster = new THREE.Raycaster();
+function ndcOf(clientX, clientY) {
+  const r = canvas.getBoundingClientRect();
+  return new THREE.Vector2(((clientX - r.left) / r.width) * 2 - 1, -((clientY - r.top) / r.height) * 2 + 1);
+}
+
+// The vertex a click at (clientX, clientY) picks: of the first triangle the
+// ray hits, the corner nearest the hit point. -1 if the ray misses.
+function pickAt(clientX, clientY) {
+  if (!positions) return -1;
+  raycaster.setFromCamera(ndcOf(clientX, clientY), camera);
+  const hits = raycaster.intersectObject(surface, false);
+  if (!hits.length || !hits[0].face) return -1;
+  const { a, b, c } = hits[0].face, p = hits[0].point;
+  let best = -1, bestD = Infinity;
+  for (const v of [a, b, c]) {
+    const d = p.distanceToSquared(new THREE.Vector3(positions[3 * v], positions[3 * v + 1], positions[3 * v + 2]));
+    if (d < bestD) { bestD = d; best = v; }
+  }
+  return best;
+}
+
+function markerAt(clientX, clientY) {
+  raycaster.setFromCamera(ndcOf(clientX, clientY), camera);
+  const hits = raycaster.intersectObjects(markers.children, false);
+  return hits.length ? hits[0].object.userData.vertex : null;
+}
+
+// Screen (client) coordinates of vertex v.
+function project(v) {
+  const r = canvas.getBoundingClientRect();
+  const p = new THREE.Vector3(...vertexPosition(v)).project(camera);
+  return { x: r.left + (p.x + 1) / 2 * r.width, y: r.top + (1 - p.y) / 2 * r.height };
+}
+
+let pressAt = null, pressDragged = false;
+canvas.addEventListener('pointerdown', e => {
+  if (e.button !== 0) return;
+  pressAt = { x: e.clientX, y: e.clientY };
+  pressDragged = transform.dragging;
+});
+canvas.addEventListener('pointerup', e => {
+  if (e.button !== 0 || !pressAt) return;
+  const moved = Math.hypot(e.clientX - pressAt.x, e.clientY - pressAt.y);
+  pressAt = null;
+  if (moved > 4 || pressDragged || transform.dragging) return;
+  try {
+    const hv = markerAt(e.clientX, e.clientY);
+    if (hv !== null) { select(hv); return; }
+    const v = pickAt(e.clientX, e.clientY);
+    if (v < 0) { select(null); return; }
+    addHandle(v);
+  } catch (err) { showError(err); }
+});
+
+window.addEventListener('keydown', e => {
+  if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;
+  try {
+    if ((e.key === 'Delete' || e.key === 'Backspace') && state.selected !== null) removeHandle(state.selected);
+    else if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z' && !e.shiftKey) undo();
+    else if ((e.ctrlKey || e.metaKey) && (e.key.toLowerCase() === 'y' || (e.key.toLowerCase() === 'z' && e.shiftKey))) redo();
+    else if (e.key === 'Escape') select(null);
+    else if (e.key === 'f') frameCamera();
+    else return;
+    e.preventDefault();
+  } catch (err) { showError(err); }
+});
+
+// ------------------------------------------------------------- messages
+
+function settle(seq, err) {
+  waiters = waiters.filter(w => {
+    if (err ? w.seq === seq : w.seq <= seq) { err ? w.reject(err) : w.resolve(state.pose); return false; }
+    return true;
+  });
+}
+
+function onWelcome(msg, pos) {
+  state.clientId = msg.client;
+  state.connected = true;
+  state.pose = msg.pose;
+  state.weights = msg.weights || [];
+  state.clients = new Map((msg.clients || []).map(c => [c.id, c]));
+  serverHandles = msg.handles || [];
+  optimistic = [];
+  setPositions(pos);
+  rebuildHandles();
+  renderAll();
+}
+
+let posesThisSecond = 0;
+function onSolved(msg, pos, rtt) {
+  state.pose = msg.pose;
+  if (msg.weights) state.weights = msg.weights;
+  if (typeof msg.solve_ms === 'number') state.solveMs = msg.solve_ms;
+  if (typeof msg.iterations === 'number') state.iterations = msg.iterations;
+  if (rtt !== null) state.rttMs = rtt;
+  if (msg.handles) serverHandles = msg.handles;
+  optimistic = optimistic.filter(o => o.seq > (msg.seq || 0));
+  posesThisSecond++;
+  setPositions(pos);
+  rebuildHandles();
+  renderStats();
+  renderWeights();
+  settle(msg.seq || 0, null);
+}
+
+function onSessionError(err, seq) {
+  // The server refused our update `seq`: drop its on-screen effect.
+  if (seq) optimistic = optimistic.filter(o => o.seq !== seq);
+  rebuildHandles();
+  showError(err);
+  if (seq) settle(seq, err);
+}
+
+function onJoin(c) {
+  state.clients.set(c.id, c);
+  renderPresence();
+}
+function onLeave(id) {
+  state.clients.delete(id);
+  renderPresence();
+}
+function onClose(code, reason) {
+  const was = state.connected;
+  state.connected = false;
+  renderPresence();
+  if (code !== 1000 && session && session.ws.readyState === WebSocket.CLOSED) {
+    showError(new MeshikError('closed', 'session connection closed: ' + closeText(code, reason)));
+  }
+  for (const w of waiters) w.reject(new MeshikError('closed', 'connection closed'));
+  waiters = [];
+  void was;
+}
+
+// -------------------------------------------------------------- sessions
+
+function myName() {
+  const n = $('name').value.trim() || 'guest';
+  try { localStorage.setItem('meshik.name', n); } catch (e) { /* private mode */ }
+  return n;
+}
+
+async function openSession(id, token) {
+  if (session) { session.close(); session = null; }
+  state.connected = false;
+  undoStack = []; redoStack = []; optimistic = []; serverHandles = [];
+  select(null);
+  const info = await api(`/v1/sessions/${encodeURIComponent(id)}`, { token });
+  const [summary, mesh] = await Promise.all([
+    api(`/v1/models/${encodeURIComponent(info.model)}`),
+    api(`/v1/models/${encodeURIComponent(info.model)}/mesh`),
+  ]);
+  state.model = summary;
+  state.sessionId = id; state.token = token; state.mode = info.mode;
+  setMesh(mesh.positions, mesh.triangles);
+  history.replaceState(null, '', '#' + new URLSearchParams({ session: id, token }));
+  session = new Session({ id, token, name: myName() }, { onWelcome, onSolved, onJoin, onLeave, onError: onSessionError, onClose });
+  renderAll();
+  await session.opened;
+  await new Promise((resolve, reject) => {
+    const t = setInterval(() => {
+      if (state.connected) { clearInterval(t); resolve(); }
+      else if (!session || session.ws.readyState >= WebSocket.CLOSING) { clearInterval(t); reject(new MeshikError('closed', 'the session closed before it welcomed us')); }
+    }, 10);
+  });
+}
+
+async function createSession(modelId, mode) {
+  const s = await api('/v1/sessions', { json: { model: modelId, mode } });
+  await openSession(s.id, s.token);
+  return s;
+}
+
+function shareLink() {
+  if (!state.sessionId) return '';
+  return `${location.origin}/#${new URLSearchParams({ session: state.sessionId, token: state.token })}`;
+}
+
+async function refreshModels(selectId) {
+  const r = await api('/v1/models');
+  state.models = r.models || [];
+  const sel = $('model-select');
+  sel.textContent = '';
+  for (const m of state.models) {
+    const o = document.createElement('option');
+    o.value = m.id;
+    o.textContent = `${m.name || m.id} — ${m.vertices} v, ${m.examples} ex`;
+    sel.appendChild(o);
+  }
+  if (!state.models.length) {
+    const o = document.createElement('option');
+    o.textContent = 'no models yet: upload one';
+    o.disabled = true;
+    sel.appendChild(o);
+  }
+  if (selectId) sel.value = selectId;
+  renderButtons();
+}
+
+async function uploadModel(form) {
+  const ref = form.reference.files[0];
+  if (!ref) throw new MeshikError('bad_request', 'choose a reference mesh file (OBJ or Draco)');
+  const fd = new FormData();
+  fd.append('name', form.modelname.value.trim() || ref.name.replace(/\.[^.]*$/, ''));
+  const part = f => /\.drc$/i.test(f.name) ? new Blob([f], { type: 'application/x-draco' }) : f;
+  fd.append('reference', part(ref), ref.name);
+  for (const f of form.examples.files) fd.append('example', part(f), f.name);
+  const m = await api('/v1/models', { body: fd, method: 'POST' });
+  await refreshModels(m.id);
+  return m;
+}
+
+// -------------------------------------------------------------- exports
+
+function poseObject() {
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(Float32Array.from(positions), 3));
+  g.setIndex(new THREE.BufferAttribute(Uint32Array.from(triangles), 1));
+  g.computeVertexNormals();
+  const m = new THREE.Mesh(g, new THREE.MeshStandardMaterial({ color: 0xc9d3e0 }));
+  m.name = (state.model && state.model.name || 'meshik') + '-pose-' + state.pose;
+  return m;
+}
+
+function exportOBJ() {
+  if (!positions) throw new MeshikError('no_model', 'open a model first');
+  return '# meshik pose ' + state.pose + ' of model ' + (state.model && state.model.id) + '\n' + new OBJExporter().parse(poseObject());
+}
+
+function exportGLB() {
+  if (!positions) return Promise.reject(new MeshikError('no_model', 'open a model first'));
+  return new GLTFExporter().parseAsync(poseObject(), { binary: true });
+}
+
+function download(data, name, type) {
+  const url = URL.createObjectURL(new Blob([data], { type }));
+  const a = document.createElement('a');
+  a.href = url; a.download = name;
+  document.body.appendChild(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+// ----------------------------------------------------------------- UI
+
+function showError(err) {
+  const message = err && err.message ? err.message : String(err);
+  const code = err && err.code ? err.code : 'error';
+  state.lastError = { code, message };
+  $('error-text').textContent = message;
+  $('error-code').textContent = code;
+  $('error').hidden = false;
+  console.warn('meshik:', code, message);
+}
+function clearError() {
+  $('error').hidden = true;
+}
+
+function renderStats() {
+  const f = (x, d) => (x === null || x === undefined) ? '–' : x.toFixed(d);
+  $('stat-solve').textContent = f(state.solveMs, 1);
+  $('stat-rtt').textContent = f(state.rttMs, 1);
+  $('stat-fps').textContent = f(state.fps, 0);
+  $('stat-poses').textContent = f(state.posesPerSec, 0);
+  $('stat-pose').textContent = String(state.pose);
+  $('stat-iter').textContent = state.iterations === null ? '–' : String(state.iterations);
+}
+
+function renderWeights() {
+  const box = $('weights');
+  const w = state.weights || [];
+  if (box.children.length !== w.length) {
+    box.textContent = '';
+    w.forEach((_, i) => {
+      const row = document.createElement('div');
+      row.className = 'weight';
+      row.innerHTML = `<span class="wl">ex ${i}</span><span class="wbar"><span class="wzero"></span><span class="wfill"></span></span><span class="wv"></span>`;
+      box.appendChild(row);
+    });
+  }
+  const scale = Math.max(1, ...w.map(Math.abs));
+  w.forEach((x, i) => {
+    const row = box.children[i], fillEl = row.querySelector('.wfill');
+    const frac = Math.abs(x) / scale * 50;
+    fillEl.style.left = (x >= 0 ? 50 : 50 - frac) + '%';
+    fillEl.style.width = frac + '%';
+    fillEl.classList.toggle('neg', x < 0);
+    row.querySelector('.wv').textContent = x.toFixed(3);
+  });
+  $('weights-empty').hidden = w.length > 0;
+}
+
+function renderPresence() {
+  const ul = $('presence');
+  ul.textContent = '';
+  for (const c of state.clients.values()) {
+    const li = document.createElement('li');
+    li.dataset.client = c.id;
+    const sw = document.createElement('span');
+    sw.className = 'swatch';
+    sw.style.background = clientColour(c.id);
+    li.appendChild(sw);
+    li.appendChild(document.createTextNode(`${c.name || c.id}${c.id === state.clientId ? ' (you)' : ''}`));
+    ul.appendChild(li);
+  }
+  const st = $('conn');
+  st.textContent = state.connected ? 'connected' : (state.sessionId ? 'disconnected' : 'no session');
+  st.className = state.connected ? 'ok' : 'off';
+}
+
+function renderHandleList() {
+  const ul = $('handles');
+  ul.textContent = '';
+  for (const [v, h] of [...state.handles].sort((a, b) => a[0] - b[0])) {
+    const li = document.createElement('li');
+    li.className = v === state.selected ? 'sel' : '';
+    const owner = state.clients.get(h.owner);
+    li.innerHTML = `<span class="swatch" style="background:${clientColour(h.owner)}"></span>`
+      + `<span class="hv">v${v}</span><span class="hp">${h.position.map(x => x.toFixed(2)).join(', ')}</span>`
+      + `<span class="ho"></span><button class="rm" title="remove handle">×</button>`;
+    li.querySelector('.ho').textContent = h.owner === state.clientId ? 'you' : (owner ? owner.name : (h.owner || ''));
+    li.addEventListener('click', ev => {
+      if (ev.target.classList.contains('rm')) { try { removeHandle(v); } catch (e) { showError(e); } }
+      else select(v);
+    });
+    ul.appendChild(li);
+  }
+  $('handles-empty').hidden = state.handles.size > 0;
+  renderButtons();
+}
+
+function renderButtons() {
+  const live = !!(session && state.connected);
+  $('btn-undo').disabled = !live || !undoStack.length;
+  $('btn-redo').disabled = !live || !redoStack.length;
+  $('btn-remove').disabled = !live || state.selected === null;
+  $('btn-reset').disabled = !live || !state.handles.size;
+  $('btn-obj').disabled = $('btn-glb').disabled = !positions;
+  $('btn-open').disabled = !state.models.length;
+  $('share').value = shareLink();
+  $('btn-copy').disabled = !state.sessionId;
+}
+
+function renderAll() {
+  $('model-name').textContent = state.model ? `${state.model.name || state.model.id} (${state.model.id})` : 'no model';
+  $('model-info').textContent = state.model
+    ? `${state.model.vertices} vertices · ${state.model.triangles} triangles · ${state.model.examples} examples · ${state.mode || ''}`
+    : '';
+  $('session-id').textContent = state.sessionId || '–';
+  renderStats(); renderWeights(); renderPresence(); renderHandleList(); renderButtons();
+}
+
+// Buttons run actions; whatever fails is shown in words.
+function on(id, ev, fn) {
+  $(id).addEventListener(ev, async e => {
+    try { await fn(e); } catch (err) { showError(err); }
+  });
+}
+on('btn-open', 'click', () => createSession($('model-select').value, $('mode-select').value));
+on('btn-refresh', 'click', () => refreshModels($('model-select').value));
+on('upload', 'submit', async e => { e.preventDefault(); const m = await uploadModel(e.target); await createSession(m.id, $('mode-select').value); });
+on('btn-undo', 'click', () => undo());
+on('btn-redo', 'click', () => redo());
+on('btn-remove', 'click', () => removeHandle(state.selected));
+on('btn-reset', 'click', () => reset());
+on('btn-obj', 'click', () => download(exportOBJ(), poseObject().name + '.obj', 'text/plain'));
+on('btn-glb', 'click', async () => download(await exportGLB(), poseObject().name + '.glb', 'model/gltf-binary'));
+on('btn-copy', 'click', async () => {
+  $('share').select();
+  try { await navigator.clipboard.writeText(shareLink()); } catch (e) { document.execCommand('copy'); }
+});
+on('btn-frame', 'click', () => frameCamera());
+$('error-close').addEventListener('click', clearError);
+$('name').value = (() => { try { return localStorage.getItem('meshik.name'); } catch (e) { return null; } })()
+  || 'guest-' + Math.random().toString(36).slice(2, 6);
+
+// ------------------------------------------------------------------ loop
+
+let frames = 0, lastTick = performance.now();
+function loop(now) {
+  requestAnimationFrame(loop);
+  flushDrag();
+  if (renderer) renderer.render(scene, camera);
+  frames++;
+  if (now - lastTick >= 1000) {
+    state.fps = frames * 1000 / (now - lastTick);
+    state.posesPerSec = posesThisSecond * 1000 / (now - lastTick);
+    frames = 0; posesThisSecond = 0; lastTick = now;
+    renderStats();
+  }
+}
+requestAnimationFrame(loop);
+
+// --------------------------------------------------------- test hook
+
+// Resolves when a solved pose includes our update `seq` (rejects if the
+// server refused it).
+function whenSolved(seq) {
+  if (seq === null || seq === undefined) return Promise.resolve(state.pose);
+  return new Promise((resolve, reject) => {
+    waiters.push({ seq, resolve, reject });
+    setTimeout(() => reject(new MeshikError('timeout', 'no pose for update ' + seq + ' within 15 s')), 15000);
+  });
+}
+
+window.meshik = {
+  state,
+  positions: () => positions ? Array.from(positions) : [],
+  restPositions: () => restPositions ? Array.from(restPositions) : [],
+  handles: () => [...state.handles].map(([vertex, h]) => ({ vertex, position: h.position.slice(), owner: h.owner })),
+  clients: () => [...state.clients.values()],
+  addHandle: v => whenSolved(addHandle(v)),
+  removeHandle: v => whenSolved(removeHandle(v)),
+  // Drags handle v to `target` in `steps` animation frames through the same
+  // path as the gizmo (streamed updates, then one undoable edit).
+  dragHandle: async (v, target, steps = 8) => {
+    if (!state.handles.has(v)) throw new MeshikError('bad_vertex', 'vertex ' + v + ' has no handle');
+    select(v);
+    const from = state.handles.get(v).position.slice();
+    state.dragging = v;
+    dragBefore = from.slice();
+    for (let i = 1; i <= steps; i++) {
+      const t = i / steps;
+      dragProxy.position.set(...from.map((x, k) => x + (target[k] - x) * t));
+      transform.dispatchEvent({ type: 'objectChange' });
+      await new Promise(r => requestAnimationFrame(r));
+    }
+    state.dragging = null;
+    pendingDrag = null;
+    return whenSolved(moveHandle(v, dragBefore, target));
+  },
+  undo: () => whenSolved(undo()),
+  redo: () => whenSolved(redo()),
+  reset: () => whenSolved(reset()),
+  select,
+  openSession, createSession, shareLink, refreshModels,
+  pickAt, project,
+  // A vertex a real click on the canvas would pick, with its client
+  // coordinates, searched on a grid of points near the middle of the view.
+  clickTarget: () => {
+    const r = canvas.getBoundingClientRect();
+    for (let ring = 0; ring < 8; ring++) {
+      for (let i = -ring; i <= ring; i++) for (let j = -ring; j <= ring; j++) {
+        if (Math.max(Math.abs(i), Math.abs(j)) !== ring) continue;
+        const v = pickAt(r.left + r.width * (0.5 + i * 0.04), r.top + r.height * (0.5 + j * 0.04));
+        if (v < 0 || state.handles.has(v)) continue;
+        const p = project(v);
+        if (pickAt(p.x, p.y) === v && markerAt(p.x, p.y) === null) return { vertex: v, x: p.x, y: p.y };
+      }
+    }
+    return null;
+  },
+  exportOBJ,
+  exportGLB: async () => new Uint8Array(await exportGLB()).length,
+  ready: false,
+};
+
+// ---------------------------------------------------------------- start
+
+async function start() {
+  renderAll();
+  try {
+    await refreshModels();
+  } catch (err) { showError(err); }
+  const q = new URLSearchParams(location.hash.slice(1) || location.search.slice(1));
+  if (q.get('name')) $('name').value = q.get('name');
+  if (q.get('session') && q.get('token')) {
+    try { await openSession(q.get('session'), q.get('token')); } catch (err) { showError(err); }
+  }
+  window.meshik.ready = true;
+}
+start();
