@@ -283,7 +283,8 @@ void mws_mask(uint8_t *data, size_t n, const uint8_t mask[4], size_t offset);
  * mws_frame_header (NULL: unmasked, server role). payload may be NULL if
  * len is 0. Control frames (PING/PONG/CLOSE) need len <= 125.
  * Returns the frame length, or 0 if it does not fit or an argument is bad
- * (op not one of the six opcodes, control payload too long).
+ * (op not TEXT/BINARY/CLOSE/PING/PONG, control payload too long).
+ * out and payload may overlap (payload is moved, not copied).
  */
 size_t mws_frame_write(uint8_t *out, size_t out_size, mws_opcode op,
                        const void *payload, size_t len, const uint8_t mask[4]);
