@@ -46,6 +46,8 @@ let undoStack = [], redoStack = [];
 let pendingDrag = null;        // {vertex, position} to send on the next frame
 let waiters = [];              // [{seq, resolve, reject}] for window.meshik
 let positions = null;          // Float32Array, current pose
+let dirty = true;              // the view needs drawing (drawn on demand, not every frame)
+const redraw = () => { dirty = true; };
 let triangles = null;          // Uint32Array
 let restPositions = null;      // reference positions, Float32Array
 
@@ -93,8 +95,10 @@ let grid = null;
 
 const orbit = new OrbitControls(camera, canvas);
 orbit.enableDamping = false;
+orbit.addEventListener('change', redraw);
 const transform = new TransformControls(camera, canvas);
 transform.setSize(0.8);
+transform.addEventListener('change', redraw);
 scene.add(transform.getHelper());
 const dragProxy = new THREE.Object3D();
 scene.add(dragProxy);
@@ -120,6 +124,7 @@ function resize() {
   camera.aspect = w / Math.max(h, 1);
   camera.updateProjectionMatrix();
   if (renderer) renderer.setSize(w, h, true);
+  redraw();
 }
 new ResizeObserver(resize).observe(viewport);
 resize();
@@ -144,6 +149,7 @@ function frameCamera() {
   grid.position.set(c.x, box.min.y - r * 0.02, c.z);
   scene.add(grid);
   sun.position.copy(c).add(new THREE.Vector3(r * 3, r * 5, r * 4));
+  redraw();
 }
 
 function setMesh(pos, tris) {
@@ -171,6 +177,7 @@ function setPositions(p) {
   geometry.computeVertexNormals();
   geometry.computeBoundingSphere();
   geometry.computeBoundingBox();
+  redraw();
 }
 
 function vertexPosition(v) {
@@ -214,6 +221,7 @@ function drawHandles() {
     m.userData.vertex = v;
     markers.add(m);
   }
+  redraw();
   renderHandleList();
 }
 
@@ -321,6 +329,7 @@ transform.addEventListener('objectChange', () => {
   if (h) h.position = pendingDrag.position.slice();
   const m = markers.children.find(c => c.userData.vertex === state.dragging);
   if (m) m.position.copy(dragProxy.position);
+  redraw();
 });
 
 // Streams the latest drag position, at most once per animation frame.
@@ -714,11 +723,14 @@ $('name').value = (() => { try { return localStorage.getItem('meshik.name'); } c
 
 // ------------------------------------------------------------------ loop
 
+// The frame rate shown is that of this loop: it draws only when something
+// changed, so while a pose streams in it is the rate the person sees poses
+// drawn at, and when idle the display's own rate.
 let frames = 0, lastTick = performance.now();
 function loop(now) {
   requestAnimationFrame(loop);
   flushDrag();
-  if (renderer) renderer.render(scene, camera);
+  if (renderer && dirty) { dirty = false; renderer.render(scene, camera); }
   frames++;
   if (now - lastTick >= 1000) {
     state.fps = frames * 1000 / (now - lastTick);
@@ -789,7 +801,11 @@ window.meshik = {
     return null;
   },
   exportOBJ,
-  exportGLB: async () => new Uint8Array(await exportGLB()).length,
+  // {bytes, magic} of the .glb the Export button would save.
+  exportGLB: async () => {
+    const b = new Uint8Array(await exportGLB());
+    return { bytes: b.length, magic: String.fromCharCode(...b.slice(0, 4)) };
+  },
   ready: false,
 };
 

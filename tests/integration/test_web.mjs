@@ -1,0 +1,262 @@
+// test_web.mjs - the browser posing page in real headless Chromium against
+// a real meshikd (--demo), driven with playwright-core.
+//
+// What it asserts, each from the page's own state compared with what the
+// test fetches from the daemon itself:
+//   - a real mouse click on the canvas pins the vertex under the cursor;
+//   - after a second handle and a drag, the page's positions equal the
+//     session's pose (GET /v1/sessions/{id}/mesh) to float32 precision, the
+//     dragged vertex is at its target and the mesh around it followed;
+//   - undo and redo move the handle back and forth, and the pose with it;
+//   - a second browser context opened from the share link sees the same pose,
+//     sees the first person in its presence list (and vice versa), and sees
+//     a later drag of the first person live, with that person's handle owner;
+//   - the OBJ export holds the current pose and the .glb export is glTF;
+//   - a malformed OBJ upload shows the server's own error message in words.
+// Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing.
+// Bounded: the whole run is killed (daemon and browser too) after 90 s.
+import { spawn } from 'node:child_process';
+import { createRequire } from 'node:module';
+import fs from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const ROOT = process.env.MESHIK_ROOT || path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
+const B = process.env.MESHIK_BUILD || path.join(ROOT, 'build');
+const CHROMIUM = '/usr/bin/chromium';
+const ART = path.join(ROOT, 'tests', 'artifacts');
+const T = 'web';
+
+let failures = 0;
+const pass = n => console.log(`PASS ${T}_${n}`);
+const fail = (n, why) => { failures++; console.log(`FAIL ${T}_${n}: ${why}`); };
+const check = (n, ok, why) => (ok ? pass(n) : fail(n, why));
+
+if (!fs.existsSync(CHROMIUM)) { console.log(`SKIP ${T}: ${CHROMIUM} is missing (apt-get install chromium)`); process.exit(0); }
+if (!fs.existsSync(path.join(B, 'meshikd'))) { console.log(`SKIP ${T}: ${B}/meshikd is not built`); process.exit(0); }
+let chromium;
+try {
+  chromium = createRequire(path.join(ROOT, 'client/web/package.json'))('playwright-core').chromium;
+} catch (e) {
+  console.log(`SKIP ${T}: playwright-core is not installed in client/web/node_modules (make web runs npm ci)`);
+  process.exit(0);
+}
+if (!fs.existsSync(path.join(B, 'web', 'index.html'))) {
+  console.log(`FAIL ${T}: ${B}/web/index.html is missing (make web)`);
+  process.exit(1);
+}
+
+fs.mkdirSync(ART, { recursive: true });
+const tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'meshik-web-'));
+let daemon = null, browser = null;
+
+async function cleanup() {
+  if (browser) { const b = browser; browser = null; await Promise.race([b.close().catch(() => {}), sleep(5000)]); }
+  if (daemon && daemon.exitCode === null) {
+    daemon.kill('SIGTERM');
+    await Promise.race([new Promise(r => daemon.once('exit', r)), sleep(3000)]);
+    if (daemon.exitCode === null) daemon.kill('SIGKILL');
+  }
+  fs.rmSync(tmp, { recursive: true, force: true });
+}
+const watchdog = setTimeout(async () => {
+  console.log(`FAIL ${T}: timed out after 90 s`);
+  await cleanup();
+  process.exit(1);
+}, 90000);
+
+function sleep(ms) { return new Promise(r => setTimeout(r, ms)); }
+async function until(what, fn, ms = 10000) {
+  const t0 = Date.now();
+  for (;;) {
+    const v = await fn();
+    if (v) return v;
+    if (Date.now() - t0 > ms) throw new Error(`timed out waiting for ${what}`);
+    await sleep(50);
+  }
+}
+function maxDiff(a, b) {
+  if (a.length !== b.length) return Infinity;
+  let m = 0;
+  for (let i = 0; i < a.length; i++) m = Math.max(m, Math.abs(a[i] - b[i]));
+  return m;
+}
+const vec = (p, v) => [p[3 * v], p[3 * v + 1], p[3 * v + 2]];
+const dist = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+
+async function main() {
+  // --- daemon
+  const portFile = path.join(tmp, 'port');
+  const log = fs.openSync(path.join(ART, 'web-meshikd.log'), 'w');
+  daemon = spawn(path.join(B, 'meshikd'), ['--demo', '--port', '0', '--port-file', portFile, '--web-root', path.join(B, 'web')],
+    { stdio: ['ignore', log, log] });
+  const port = await until('meshikd to write its port file', () => {
+    if (daemon.exitCode !== null) throw new Error(`meshikd exited with status ${daemon.exitCode} (tests/artifacts/web-meshikd.log)`);
+    const s = fs.existsSync(portFile) && fs.readFileSync(portFile, 'utf8').trim();
+    return s && Number(s) > 0 ? Number(s) : null;
+  });
+  const base = `http://127.0.0.1:${port}`;
+  const get = async (p, token) => {
+    const r = await fetch(base + p, { headers: token ? { Authorization: 'Bearer ' + token } : {} });
+    if (!r.ok) throw new Error(`GET ${p}: ${r.status} ${await r.text()}`);
+    return r.json();
+  };
+  const models = (await get('/v1/models')).models;
+  const demo = models.find(m => m.name === 'demo-bar');
+  if (!demo) throw new Error('meshikd --demo has no model named demo-bar: ' + JSON.stringify(models));
+  const rest = (await get(`/v1/models/${demo.id}/mesh`)).positions;
+  const lo = [0, 1, 2].map(k => Math.min(...rest.filter((_, i) => i % 3 === k)));
+  const hi = [0, 1, 2].map(k => Math.max(...rest.filter((_, i) => i % 3 === k)));
+  const diag = dist(lo, hi);
+  const coordMax = Math.max(...rest.map(Math.abs)) + diag;
+  // The page holds the float32 frame; the JSON pose is the same pose, so they
+  // agree to float32 rounding (2^-24 relative, a few ulps of slack).
+  const f32tol = coordMax * 8 * 2 ** -24;
+  // Handles are hard constraints; the solver meets them to its tolerance.
+  const handleTol = 1e-3 * diag;
+
+  // --- browser
+  browser = await chromium.launch({
+    executablePath: CHROMIUM, headless: true, timeout: 20000,
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--no-first-run', '--disable-background-networking',
+      '--disable-component-update', '--disable-sync', '--disable-quic'],
+  });
+  const pageErrors = [];
+  const open = async (url) => {
+    const ctx = await browser.newContext({ viewport: { width: 1280, height: 800 } });
+    const page = await ctx.newPage();
+    page.setDefaultTimeout(15000);
+    page.on('pageerror', e => pageErrors.push(String(e)));
+    page.on('requestfailed', r => pageErrors.push('request failed: ' + r.url()));
+    await page.goto(url);
+    await page.waitForFunction(() => window.meshik && window.meshik.ready);
+    return page;
+  };
+  const t0 = Date.now();
+  const a = await open(base + '/#name=alice');
+  check('loads', pageErrors.length === 0, pageErrors.join('; '));
+
+  // Pick the demo model in the list and open a session with the button.
+  const value = await a.$eval('#model-select', (sel, id) => [...sel.options].find(o => o.value === id)?.value, demo.id);
+  check('lists_models', value === demo.id, `demo model ${demo.id} not in the page's model list`);
+  await a.selectOption('#model-select', demo.id);
+  await a.click('#btn-open');
+  await a.waitForFunction(() => meshik.state.connected);
+  const firstMeshMs = Date.now() - t0;
+  const sessionId = await a.evaluate(() => meshik.state.sessionId);
+  const token = await a.evaluate(() => meshik.state.token);
+  const p0 = await a.evaluate(() => meshik.positions());
+  check('first_pose', p0.length === rest.length && p0.length === demo.vertices * 3,
+    `page has ${p0.length / 3} vertices, model ${demo.vertices}`);
+
+  // A real mouse click on the canvas pins the vertex under the cursor.
+  const target = await a.evaluate(() => meshik.clickTarget());
+  if (!target) throw new Error('no vertex of the demo model is visible to click');
+  await a.mouse.click(target.x, target.y);
+  await until('the clicked vertex to become a handle on the server', async () =>
+    (await get(`/v1/sessions/${sessionId}`, token)).handles.some(h => h.vertex === target.vertex));
+  const h1 = target.vertex;
+  pass('click_adds_handle');
+
+  // Second handle: the vertex farthest from the first, through the hook.
+  let h2 = 0;
+  for (let v = 0; v < rest.length / 3; v++) if (dist(vec(rest, v), vec(rest, h1)) > dist(vec(rest, h2), vec(rest, h1))) h2 = v;
+  await a.evaluate(v => meshik.addHandle(v), h2);
+  const hs = await a.evaluate(() => meshik.handles());
+  check('two_handles', hs.length === 2 && hs.some(h => h.vertex === h1) && hs.some(h => h.vertex === h2),
+    JSON.stringify(hs));
+
+  // Drag the clicked handle up by a quarter of the diagonal.
+  const goal = vec(rest, h1).map((x, k) => x + (k === 1 ? 0.25 * diag : 0));
+  await a.evaluate(([v, g]) => meshik.dragHandle(v, g), [h1, goal]);
+  const compare = async (page, name, where) => {
+    const srv = await get(`/v1/sessions/${sessionId}/mesh`, token);
+    const mine = await page.evaluate(() => ({ pose: meshik.state.pose, p: meshik.positions() }));
+    const d = maxDiff(mine.p, srv.positions);
+    check(name, mine.pose === srv.pose && d <= f32tol,
+      `${where}: page pose ${mine.pose} vs server ${srv.pose}, max |diff| ${d} > ${f32tol}`);
+    return mine.p;
+  };
+  const p1 = await compare(a, 'pose_matches_server', 'after drag');
+  const e1 = dist(vec(p1, h1), goal), e2 = dist(vec(p1, h2), vec(rest, h2));
+  check('handle_at_target', e1 <= handleTol && e2 <= handleTol,
+    `dragged vertex ${e1} from its target, fixed vertex ${e2} from rest (tolerance ${handleTol})`);
+  let followed = 0;
+  for (let v = 0; v < rest.length / 3; v++) if (v !== h1 && dist(vec(p1, v), vec(rest, v)) > 0.01 * diag) followed++;
+  check('mesh_follows', followed >= Math.min(10, rest.length / 3 - 2),
+    `only ${followed} other vertices moved by more than 1% of the diagonal`);
+
+  // Undo puts the handle back at rest (and the pose with it); redo re-applies.
+  await a.evaluate(() => meshik.undo());
+  const pu = await compare(a, 'undo_pose_matches_server', 'after undo');
+  const eu = dist(vec(pu, h1), vec(rest, h1));
+  await a.evaluate(() => meshik.redo());
+  const pr = await compare(a, 'redo_pose_matches_server', 'after redo');
+  const er = dist(vec(pr, h1), goal);
+  check('undo_redo', eu <= handleTol && er <= handleTol, `after undo ${eu} from rest, after redo ${er} from target`);
+
+  await a.waitForTimeout(300);  // a couple of frames so the HUD shows the rates
+  await a.screenshot({ path: path.join(ART, 'web.png') });
+  const hud = await a.evaluate(() => ({ solve: meshik.state.solveMs, rtt: meshik.state.rttMs, fps: meshik.state.fps }));
+  check('stats', hud.solve !== null && hud.rtt > 0 && hud.fps > 0, JSON.stringify(hud));
+
+  // Second person through the share link.
+  const link = await a.evaluate(() => meshik.shareLink());
+  check('share_link', link.includes(sessionId) && link.includes(token), link);
+  const b = await open(link + '&name=bob');
+  await b.waitForFunction(() => meshik.state.connected);
+  const pb = await b.evaluate(() => meshik.positions());
+  const dab = maxDiff(pb, pr);
+  check('share_sees_pose', dab <= f32tol, `second page's pose differs from the first's by ${dab}`);
+  const aId = await a.evaluate(() => meshik.state.clientId);
+  const bSees = await b.evaluate(() => meshik.clients());
+  check('share_presence', bSees.some(c => c.id === aId && c.name === 'alice') && (await b.textContent('#presence')).includes('alice'),
+    'second page presence: ' + JSON.stringify(bSees));
+  await a.waitForFunction(() => document.querySelector('#presence').textContent.includes('bob'));
+  pass('presence_join');
+
+  // The first person drags again; the second sees it live.
+  const goal2 = vec(rest, h1).map((x, k) => x + (k === 0 ? 0.15 * diag : 0));
+  const poseA = await a.evaluate(([v, g]) => meshik.dragHandle(v, g), [h1, goal2]);
+  await b.waitForFunction(p => meshik.state.pose >= p, poseA);
+  const pb2 = await compare(b, 'share_sees_drag', 'second page after the first dragged');
+  const hb = (await b.evaluate(() => meshik.handles())).find(h => h.vertex === h1);
+  check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= handleTol && dist(vec(pb2, h1), goal2) <= handleTol,
+    'second page sees handle ' + JSON.stringify(hb) + ', first client ' + aId);
+
+  // Exports.
+  const obj = await a.evaluate(() => meshik.exportOBJ());
+  const objV = obj.split('\n').filter(l => l.startsWith('v ')).flatMap(l => l.split(/\s+/).slice(1, 4).map(Number));
+  const pa = await a.evaluate(() => meshik.positions());
+  check('export_obj', maxDiff(objV, pa) <= f32tol, `OBJ has ${objV.length / 3} vertices, max |diff| ${maxDiff(objV, pa)}`);
+  const glb = await a.evaluate(() => meshik.exportGLB());
+  check('export_glb', glb.magic === 'glTF' && glb.bytes > demo.vertices * 12, JSON.stringify(glb));
+
+  // A malformed OBJ upload: the page shows the server's own words.
+  const bad = 'v 0 0 0\nv 1 0 0\nf 1 2 7\n';
+  const fd = new FormData();
+  fd.append('name', 'broken');
+  fd.append('reference', new Blob([bad], { type: 'text/plain' }), 'broken.obj');
+  const direct = await fetch(base + '/v1/models', { method: 'POST', body: fd });
+  const expected = (await direct.json()).error;
+  await a.click('#upload-box summary');
+  await a.setInputFiles('input[name=reference]', { name: 'broken.obj', mimeType: 'text/plain', buffer: Buffer.from(bad) });
+  await a.click('#btn-upload');
+  await a.waitForSelector('#error:not([hidden])');
+  const shown = await a.textContent('#error-text');
+  check('error_shown', direct.status >= 400 && expected && expected.message && shown === expected.message,
+    `server said ${direct.status} ${JSON.stringify(expected)}, page shows "${shown}"`);
+
+  check('no_page_errors', pageErrors.length === 0, pageErrors.join('; '));
+  console.log(`# page load to first mesh ${firstMeshMs} ms`);
+}
+
+try {
+  await main();
+} catch (e) {
+  fail('run', e && e.message ? e.message.split('\n')[0] : String(e));
+}
+clearTimeout(watchdog);
+await cleanup();
+process.exit(failures ? 1 : 0);
