@@ -259,8 +259,8 @@ typedef struct meshik_factor_info {
 	size_t factor_nonzeros;  /* entries of L */
 	size_t memory_bytes;
 	double build_ms;         /* wall time of create or modify */
-	size_t rows_added;       /* modify: handles removed (rows re-added) */
-	size_t rows_deleted;     /* modify: handles added (rows deleted) */
+	size_t rows_added;       /* modify: handles removed (hard: rowadd; soft: downdate) */
+	size_t rows_deleted;     /* modify: handles added (hard: rowdel; soft: update) */
 	int supernodal;          /* 1 while L is supernodal, 0 once simplicial */
 } meshik_factor_info;
 
@@ -366,8 +366,8 @@ meshik_factor *meshik_solver_factor(const meshik_solver *solver);
 /*
  * Solves for the pose. If the handle vertex set changed since the factor
  * was made, first obtains a factor: by meshik_factor_modify from the
- * current one when the change is small (at most 64 vertices changed and
- * fewer than a quarter of the handles), else meshik_factor_create.
+ * current one when at most 64 vertices entered or left the set, else
+ * meshik_factor_create (also when the modification fails).
  * Gauss-Newton on (x, w) from the previous solution (warm start), stopping
  * on the options' tolerances.
  * positions_out (may be NULL): 3 * vertex_count. weights_out (may be
@@ -385,6 +385,28 @@ const double *meshik_solver_weights(const meshik_solver *solver);
 
 /* Forgets the warm start: the next solve starts from uniform weights. */
 void meshik_solver_reset(meshik_solver *solver);
+
+/* ------------------------------------------------------------------------ */
+/* Generated example meshes (generate.c): for tests and the built-in demo   */
+/* ------------------------------------------------------------------------ */
+
+/*
+ * A closed tube ("bar") along +x: `segments` + 1 rings of `ring` vertices
+ * (radius `radius`, in planes perpendicular to the centre line) plus one
+ * centre vertex per end cap. The centre line has length `length`; with
+ * bend_angle != 0 it is bent into a circular arc of that total angle in the
+ * xy plane (towards +y), keeping its length and the rings perpendicular to
+ * it, so a bent bar has (nearly) the edge lengths of the straight one.
+ * Vertex order: ring k (k = 0..segments) has vertices k*ring .. k*ring+ring-1;
+ * then the cap centres at x = 0 (index (segments+1)*ring) and at the far end.
+ * Preconditions: segments >= 1, ring >= 3. positions: 3 * vertex count;
+ * triangles (may be NULL): 3 * triangle count. Same connectivity for every
+ * bend_angle, so bars of several angles form a model.
+ */
+size_t meshik_bar_vertex_count(size_t segments, size_t ring);
+size_t meshik_bar_triangle_count(size_t segments, size_t ring);
+void meshik_bar_generate(size_t segments, size_t ring, double length, double radius,
+                         double bend_angle, double *positions, uint32_t *triangles);
 
 #ifdef __cplusplus
 }

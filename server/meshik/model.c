@@ -1,0 +1,238 @@
+/*
+ * model.c - a reference mesh and its examples, preprocessed once.
+ *
+ * Everything that depends on the reference and the examples only is
+ * computed here and never changes: V_j^{-1} per triangle (which is G), the
+ * matrix M = G^T G, the connected components (each needs a handle, or the
+ * system has a free translation), the linear space (mean and centred
+ * examples) and the nonlinear space (rotation logs and stretch matrices).
+ * A model is immutable afterwards, so any number of factors and solvers on
+ * any threads can read it; the atomic reference count is its only mutable
+ * field.
+ */
+#include "core.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+double mk_now_ms(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
+}
+
+void mk_cholmod_start(cholmod_common *c)
+{
+	cholmod_start(c);
+	c->print = 0;
+	c->error_handler = NULL;
+	c->supernodal = CHOLMOD_SUPERNODAL;
+	c->final_asis = 1;
+}
+
+static uint32_t uf_find(uint32_t *parent, uint32_t x)
+{
+	while (parent[x] != x) {
+		parent[x] = parent[parent[x]];
+		x = parent[x];
+	}
+	return x;
+}
+
+static void model_free(meshik_model *m)
+{
+	if (!m)
+		return;
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	cholmod_free_sparse(&m->M, &c);
+	cholmod_free_sparse(&m->Mfull, &c);
+	cholmod_finish(&c);
+	free(m->ref);
+	free(m->tri);
+	free(m->comp);
+	free(m->vinv);
+	free(m->mean);
+	free(m->dfeat);
+	free(m->logr);
+	free(m->sym);
+	free(m);
+}
+
+meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *err)
+{
+	double t0 = mk_now_ms();
+	if (!desc || !desc->reference || !desc->triangles || (desc->example_count && !desc->examples)) {
+		meshik_fail(err, MESHIK_EINVAL, "meshik_model_create: NULL argument");
+		return NULL;
+	}
+	if (desc->example_count == 0) {
+		meshik_fail(err, MESHIK_EINVAL, "a model needs at least one example pose");
+		return NULL;
+	}
+	const size_t nv = desc->vertex_count, nt = desc->triangle_count, ne = desc->example_count;
+	/* CHOLMOD's int interface: keep n and the entries of M well inside int. */
+	if (nv == 0 || nt == 0 || nv > 50000000 || nt > 50000000 || nv + nt > 60000000 || ne > 10000) {
+		meshik_fail(err, MESHIK_ELIMIT, "model too large or empty (%zu vertices, %zu triangles, %zu examples)",
+		            nv, nt, ne);
+		return NULL;
+	}
+	if (meshik_mesh_validate(desc->reference, nv, desc->triangles, nt, err) != MESHIK_OK)
+		return NULL;
+	for (size_t i = 0; i < ne; i++) {
+		const double *p = desc->examples[i];
+		if (!p) {
+			meshik_fail(err, MESHIK_EINVAL, "example %zu: NULL positions", i);
+			return NULL;
+		}
+		for (size_t k = 0; k < 3 * nv; k++)
+			if (!isfinite(p[k])) {
+				meshik_fail(err, MESHIK_EMESH, "example %zu: vertex %zu has a non-finite coordinate", i, k / 3);
+				return NULL;
+			}
+	}
+	meshik_model *m = calloc(1, sizeof *m);
+	if (!m) {
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		return NULL;
+	}
+	atomic_init(&m->refcount, 1);
+	m->nv = nv; m->nt = nt; m->ne = ne; m->n = nv + nt;
+	m->ref = malloc(3 * nv * sizeof(double));
+	m->tri = malloc(3 * nt * sizeof(uint32_t));
+	m->comp = malloc(nv * sizeof(uint32_t));
+	m->vinv = malloc(9 * nt * sizeof(double));
+	double *feat = malloc(9 * nt * ne * sizeof(double));
+	if (!m->ref || !m->tri || !m->comp || !m->vinv || !feat) {
+		free(feat);
+		model_free(m);
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory for a model of %zu vertices", nv);
+		return NULL;
+	}
+	memcpy(m->ref, desc->reference, 3 * nv * sizeof(double));
+	memcpy(m->tri, desc->triangles, 3 * nt * sizeof(uint32_t));
+	m->memory = sizeof *m + (3 * nv + 9 * nt) * sizeof(double) + (3 * nt + nv) * sizeof(uint32_t);
+
+	/* connected components of the referenced vertices */
+	for (size_t v = 0; v < nv; v++) m->comp[v] = (uint32_t)v;
+	unsigned char *used = calloc(nv, 1);
+	if (!used) {
+		free(feat);
+		model_free(m);
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		return NULL;
+	}
+	for (size_t j = 0; j < nt; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		uint32_t a = uf_find(m->comp, t[0]);
+		for (int k = 0; k < 3; k++) {
+			used[t[k]] = 1;
+			uint32_t b = uf_find(m->comp, t[k]);
+			if (a != b) m->comp[b] = a;
+		}
+	}
+	uint32_t *label = malloc(nv * sizeof(uint32_t));
+	if (!label) {
+		free(used); free(feat); model_free(m);
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		return NULL;
+	}
+	for (size_t v = 0; v < nv; v++) label[v] = UINT32_MAX;
+	size_t ncomp = 0;
+	for (size_t v = 0; v < nv; v++) {
+		if (!used[v]) continue;
+		uint32_t r = uf_find(m->comp, (uint32_t)v);
+		if (label[r] == UINT32_MAX) label[r] = (uint32_t)ncomp++;
+	}
+	for (size_t v = 0; v < nv; v++)
+		m->comp[v] = used[v] ? label[uf_find(m->comp, (uint32_t)v)] : UINT32_MAX;
+	m->ncomp = ncomp;
+	free(label);
+	free(used);
+
+	/* reference tetrahedra and example gradients */
+	for (size_t j = 0; j < nt; j++) {
+		double E[9];
+		if (mk_tet_edges(m->ref, m->tri + 3 * j, E) != 0 || mk_mat3_inverse(E, m->vinv + 9 * j) != 0) {
+			free(feat); model_free(m);
+			meshik_fail(err, MESHIK_EMESH, "reference triangle %zu is degenerate", j);
+			return NULL;
+		}
+	}
+	for (size_t i = 0; i < ne; i++)
+		for (size_t j = 0; j < nt; j++) {
+			double E[9];
+			if (mk_tet_edges(desc->examples[i], m->tri + 3 * j, E) != 0) {
+				free(feat); model_free(m);
+				meshik_fail(err, MESHIK_EMESH, "example %zu: triangle %zu (%u %u %u) is degenerate", i, j,
+				            m->tri[3 * j], m->tri[3 * j + 1], m->tri[3 * j + 2]);
+				return NULL;
+			}
+			mk_mat3_mul(E, m->vinv + 9 * j, feat + (i * nt + j) * 9);
+		}
+	if (mk_featspace_init(m, feat, err) != 0) {
+		free(feat); model_free(m);
+		return NULL;
+	}
+	free(feat);
+
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	m->M = mk_build_M(m, &c);
+	m->Mfull = m->M ? cholmod_copy(m->M, 0, 1, &c) : NULL;
+	cholmod_finish(&c);
+	if (!m->M || !m->Mfull) {
+		model_free(m);
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory building G^T G");
+		return NULL;
+	}
+	m->memory += (((int *)m->M->p)[m->n] + ((int *)m->Mfull->p)[m->n]) * (sizeof(double) + sizeof(int));
+
+	for (int d = 0; d < 3; d++) {
+		m->bounds[d] = INFINITY;
+		m->bounds[3 + d] = -INFINITY;
+	}
+	for (size_t i = 0; i <= ne; i++) {
+		const double *p = i == 0 ? m->ref : desc->examples[i - 1];
+		for (size_t v = 0; v < nv; v++)
+			for (int d = 0; d < 3; d++) {
+				m->bounds[d] = fmin(m->bounds[d], p[3 * v + d]);
+				m->bounds[3 + d] = fmax(m->bounds[3 + d], p[3 * v + d]);
+			}
+	}
+	m->preprocess_ms = mk_now_ms() - t0;
+	meshik_ok(err);
+	return m;
+}
+
+meshik_model *meshik_model_retain(meshik_model *m)
+{
+	if (m) atomic_fetch_add(&m->refcount, 1);
+	return m;
+}
+
+void meshik_model_release(meshik_model *m)
+{
+	if (m && atomic_fetch_sub(&m->refcount, 1) == 1)
+		model_free(m);
+}
+
+size_t meshik_model_vertex_count(const meshik_model *m) { return m ? m->nv : 0; }
+size_t meshik_model_triangle_count(const meshik_model *m) { return m ? m->nt : 0; }
+size_t meshik_model_example_count(const meshik_model *m) { return m ? m->ne : 0; }
+size_t meshik_model_component_count(const meshik_model *m) { return m ? m->ncomp : 0; }
+const double *meshik_model_reference(const meshik_model *m) { return m ? m->ref : NULL; }
+const uint32_t *meshik_model_triangles(const meshik_model *m) { return m ? m->tri : NULL; }
+size_t meshik_model_memory_bytes(const meshik_model *m) { return m ? m->memory : 0; }
+double meshik_model_preprocess_ms(const meshik_model *m) { return m ? m->preprocess_ms : 0; }
+
+void meshik_model_bounds(const meshik_model *m, double mn[3], double mx[3])
+{
+	for (int d = 0; d < 3; d++) {
+		mn[d] = m ? m->bounds[d] : 0;
+		mx[d] = m ? m->bounds[3 + d] : 0;
+	}
+}
