@@ -1,0 +1,691 @@
+/*
+ * client.c - the client object and the synchronous calls: health, models,
+ * sessions, posing over HTTP.
+ *
+ * Request bodies are written with proto/mmsg.h's buffer (floats as "%.9g",
+ * which round-trips float32); answers are parsed with cJSON and every
+ * field is type-checked, so a malformed answer is MKC_EPROTOCOL. Binary
+ * answers (positions as little-endian float32) are size-checked against
+ * the caller's vertex count before anything is written.
+ */
+#include "mkc_internal.h"
+#include "mmsg.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <cjson/cJSON.h>
+
+int mkc_token_valid(const char *s)
+{
+	size_t n = 0;
+	for (; s[n]; n++)
+		if ((unsigned char)s[n] <= ' ' || (unsigned char)s[n] >= 0x7f)
+			return 0;
+	return n < MKC_TOKEN_MAX;
+}
+
+mkc_client *mkc_client_new(const char *url, const char *token, mkc_error *err)
+{
+	mkc_client *c = calloc(1, sizeof *c);
+	if (!c) {
+		mkc_fail(err, MKC_ENOMEM, "out of memory");
+		return NULL;
+	}
+	if (mkc_url_parse(url, &c->url, err)) {
+		free(c);
+		return NULL;
+	}
+	if (token && token[0]) {
+		if (!mkc_token_valid(token)) {
+			mkc_fail(err, MKC_EINVAL, "token has spaces, control characters or is too long");
+			free(c);
+			return NULL;
+		}
+		strcpy(c->token, token);
+	}
+	c->timeout_ms = 10000;
+	mkc_conn_init(&c->conn);
+	if (err)
+		mkc_fail(err, MKC_OK, "ok");
+	return c;
+}
+
+void mkc_client_free(mkc_client *c)
+{
+	if (!c)
+		return;
+	mkc_conn_close(&c->conn);
+	free(c);
+}
+
+void mkc_client_set_timeout(mkc_client *c, int ms)
+{
+	if (c)
+		c->timeout_ms = ms > 0 ? ms : 10000;
+}
+
+/* Parses resp's body as JSON (freeing resp). NULL with MKC_EPROTOCOL. */
+static cJSON *parse_body(mkc_http_response *resp, const char *what, mkc_error *err)
+{
+	cJSON *j = cJSON_ParseWithLength(resp->body, resp->body_len);
+	mkc_http_response_free(resp);
+	if (!j)
+		mkc_fail(err, MKC_EPROTOCOL, "%s: the answer is not JSON", what);
+	return j;
+}
+
+static int get_string(const cJSON *o, const char *name, char *out, size_t size, int required)
+{
+	const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, name);
+	if (!cJSON_IsString(v)) {
+		out[0] = '\0';
+		return required ? -1 : 0;
+	}
+	size_t n = strlen(v->valuestring);
+	if (n >= size)
+		return -1;
+	memcpy(out, v->valuestring, n + 1);
+	return 0;
+}
+
+static int get_u32(const cJSON *o, const char *name, uint32_t *out)
+{
+	const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, name);
+	if (!cJSON_IsNumber(v) || !(v->valuedouble >= 0) || v->valuedouble > 4294967295.0)
+		return -1;
+	*out = (uint32_t)v->valuedouble;
+	return 0;
+}
+
+static double get_num(const cJSON *o, const char *name, double dflt)
+{
+	const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, name);
+	return cJSON_IsNumber(v) ? v->valuedouble : dflt;
+}
+
+static void get_vec3(const cJSON *o, const char *name, float out[3])
+{
+	const cJSON *a = cJSON_GetObjectItemCaseSensitive(o, name);
+	for (int k = 0; k < 3; k++) {
+		const cJSON *v = cJSON_GetArrayItem(a, k);
+		out[k] = cJSON_IsNumber(v) ? (float)v->valuedouble : 0.0f;
+	}
+}
+
+static int parse_model(const cJSON *j, mkc_model_info *out, mkc_error *err)
+{
+	mkc_model_info m;
+	memset(&m, 0, sizeof m);
+	if (!cJSON_IsObject(j) || get_string(j, "id", m.id, sizeof m.id, 1) ||
+	    get_string(j, "name", m.name, sizeof m.name, 0) ||
+	    get_u32(j, "vertices", &m.vertex_count) || get_u32(j, "triangles", &m.triangle_count))
+		return mkc_fail(err, MKC_EPROTOCOL, "malformed model summary");
+	get_u32(j, "examples", &m.example_count);
+	get_u32(j, "components", &m.component_count);
+	m.preprocess_ms = get_num(j, "preprocess_ms", 0);
+	const cJSON *b = cJSON_GetObjectItemCaseSensitive(j, "bounds");
+	get_vec3(b, "min", m.bounds_min);
+	get_vec3(b, "max", m.bounds_max);
+	if (out)
+		*out = m;
+	return MKC_OK;
+}
+
+/* "/v1/PART/ID[SUFFIX]" with ID percent-encoded. */
+static int make_path(char *out, size_t size, const char *part, const char *id, const char *suffix, mkc_error *err)
+{
+	char esc[3 * MKC_ID_MAX + 1];
+	if (!id || !id[0] || strlen(id) >= MKC_ID_MAX || mkc_url_escape(id, esc, sizeof esc))
+		return mkc_fail(err, MKC_EINVAL, "missing or over-long %s id", part);
+	snprintf(out, size, "/v1/%s/%s%s", part, esc, suffix ? suffix : "");
+	return MKC_OK;
+}
+
+int mkc_health(mkc_client *c, mkc_error *err)
+{
+	mkc_http_response r;
+	if (!c)
+		return mkc_fail(err, MKC_EINVAL, "NULL client");
+	int rc = mkc_http_expect(c, "GET", "/healthz", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
+	if (rc)
+		return rc;
+	cJSON *j = parse_body(&r, "GET /healthz", err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	const cJSON *s = cJSON_GetObjectItemCaseSensitive(j, "status");
+	rc = cJSON_IsString(s) && !strcmp(s->valuestring, "ok") ? MKC_OK
+	     : mkc_fail(err, MKC_EPROTOCOL, "GET /healthz: status is not \"ok\"");
+	cJSON_Delete(j);
+	if (!rc)
+		mkc_fail(err, MKC_OK, "ok");
+	return rc;
+}
+
+/* ---- models ---- */
+
+static void append_floats(mmsg_buf *b, const float *v, size_t n)
+{
+	char num[40];
+	mmsg_buf_append(b, "[", 1);
+	for (size_t i = 0; i < n; i++) {
+		int k = snprintf(num, sizeof num, i ? ",%.9g" : "%.9g", (double)v[i]);
+		mmsg_buf_append(b, num, (size_t)k);
+	}
+	mmsg_buf_append(b, "]", 1);
+}
+
+static int finite_all(const float *v, size_t n)
+{
+	for (size_t i = 0; i < n; i++)
+		if (!isfinite(v[i]))
+			return 0;
+	return 1;
+}
+
+/* Sends a model body and parses the 201 summary. */
+static int post_model(mkc_client *c, const char *ctype, const void *body, size_t len,
+                      mkc_model_info *out, mkc_error *err)
+{
+	mkc_http_response r;
+	int rc = mkc_http_expect(c, "POST", "/v1/models", ctype, body, len, "application/json", NULL, 201, &r, err);
+	if (rc)
+		return rc;
+	cJSON *j = parse_body(&r, "POST /v1/models", err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	rc = parse_model(j, out, err);
+	cJSON_Delete(j);
+	return rc;
+}
+
+int mkc_model_upload_arrays(mkc_client *c, const char *name,
+                            const float *positions, uint32_t vertex_count,
+                            const uint32_t *triangles, uint32_t triangle_count,
+                            const float *const *examples, uint32_t example_count,
+                            mkc_model_info *out, mkc_error *err)
+{
+	if (!c || !positions || !triangles || !vertex_count || !triangle_count ||
+	    (example_count && !examples))
+		return mkc_fail(err, MKC_EINVAL, "upload: NULL array or zero count");
+	if (example_count == 0)
+		return mkc_fail(err, MKC_EINVAL, "upload: at least one example is needed");
+	size_t n3 = 3 * (size_t)vertex_count;
+	if (!finite_all(positions, n3))
+		return mkc_fail(err, MKC_EINVAL, "upload: the reference has a non-finite coordinate");
+	for (uint32_t k = 0; k < example_count; k++)
+		if (!examples[k] || !finite_all(examples[k], n3))
+			return mkc_fail(err, MKC_EINVAL, "upload: example %u is NULL or has a non-finite coordinate", k);
+	mmsg_buf b = {0};
+	char num[24];
+	mmsg_buf_append(&b, "{\"name\":", 8);
+	mmsg_json_string(&b, name ? name : "");
+	mmsg_buf_append(&b, ",\"reference\":{\"positions\":", 26);
+	append_floats(&b, positions, n3);
+	mmsg_buf_append(&b, ",\"triangles\":[", 14);
+	for (size_t i = 0; i < 3 * (size_t)triangle_count; i++) {
+		int k = snprintf(num, sizeof num, i ? ",%u" : "%u", triangles[i]);
+		mmsg_buf_append(&b, num, (size_t)k);
+	}
+	mmsg_buf_append(&b, "]},\"examples\":[", 15);
+	for (uint32_t k = 0; k < example_count; k++) {
+		mmsg_buf_append(&b, k ? ",{\"positions\":" : "{\"positions\":", k ? 14 : 13);
+		append_floats(&b, examples[k], n3);
+		mmsg_buf_append(&b, "}", 1);
+	}
+	mmsg_buf_append(&b, "]}", 2);
+	if (b.failed) {
+		mmsg_buf_free(&b);
+		return mkc_fail(err, MKC_ENOMEM, "out of memory building the upload");
+	}
+	int rc = post_model(c, "application/json", b.data, b.len, out, err);
+	mmsg_buf_free(&b);
+	return rc;
+}
+
+/* Reads a whole file (at most 1 GiB). */
+static int read_file(const char *path, char **data, size_t *len, mkc_error *err)
+{
+	FILE *f = fopen(path, "rb");
+	if (!f)
+		return mkc_fail(err, MKC_EIO, "cannot open %s: %s", path, strerror(errno));
+	size_t cap = 65536, n = 0;
+	char *buf = malloc(cap);
+	while (buf) {
+		size_t r = fread(buf + n, 1, cap - n, f);
+		n += r;
+		if (n < cap)
+			break;
+		if (cap >= MKC_HTTP_MAX_BODY) {
+			free(buf);
+			fclose(f);
+			return mkc_fail(err, MKC_EIO, "%s is over 1 GiB", path);
+		}
+		char *nb = realloc(buf, cap * 2);
+		if (!nb) {
+			free(buf);
+			buf = NULL;
+			break;
+		}
+		buf = nb;
+		cap *= 2;
+	}
+	if (!buf) {
+		fclose(f);
+		return mkc_fail(err, MKC_ENOMEM, "out of memory reading %s", path);
+	}
+	int bad = ferror(f);
+	fclose(f);
+	if (bad) {
+		free(buf);
+		return mkc_fail(err, MKC_EIO, "error reading %s", path);
+	}
+	*data = buf;
+	*len = n;
+	return MKC_OK;
+}
+
+static const char *file_type(const char *path)
+{
+	size_t n = strlen(path);
+	if (n >= 4 && !strcasecmp(path + n - 4, ".drc"))
+		return "application/x-draco";
+	if (n >= 4 && !strcasecmp(path + n - 4, ".off"))
+		return "model/off";
+	return "model/obj";
+}
+
+/* Appends one multipart file part named `field` with the file's contents. */
+static int add_file_part(mmsg_buf *b, const char *boundary, const char *field, const char *path, mkc_error *err)
+{
+	char *data = NULL;
+	size_t len = 0;
+	int rc = read_file(path, &data, &len, err);
+	if (rc)
+		return rc;
+	const char *base = strrchr(path, '/');
+	base = base ? base + 1 : path;
+	char fname[200];
+	size_t k = 0;
+	for (; *base && k + 1 < sizeof fname; base++)
+		fname[k++] = (*base == '"' || *base == '\\' || (unsigned char)*base < ' ') ? '_' : *base;
+	fname[k] = '\0';
+	char head[512];
+	int hl = snprintf(head, sizeof head,
+	                  "--%s\r\nContent-Disposition: form-data; name=\"%s\"; filename=\"%s\"\r\n"
+	                  "Content-Type: %s\r\n\r\n", boundary, field, fname, file_type(path));
+	mmsg_buf_append(b, head, (size_t)hl);
+	mmsg_buf_append(b, data, len);
+	mmsg_buf_append(b, "\r\n", 2);
+	free(data);
+	return MKC_OK;
+}
+
+int mkc_model_upload_files(mkc_client *c, const char *name,
+                           const char *reference_path,
+                           const char *const *example_paths, uint32_t example_count,
+                           mkc_model_info *out, mkc_error *err)
+{
+	if (!c || !reference_path || (example_count && !example_paths))
+		return mkc_fail(err, MKC_EINVAL, "upload: NULL client or path");
+	uint8_t rnd[12];
+	char boundary[48];
+	mkc_random(rnd, sizeof rnd);
+	int bl = snprintf(boundary, sizeof boundary, "meshik-");
+	for (size_t i = 0; i < sizeof rnd; i++)
+		bl += snprintf(boundary + bl, sizeof boundary - (size_t)bl, "%02x", rnd[i]);
+	mmsg_buf b = {0};
+	int rc = MKC_OK;
+	if (name) {
+		char head[160];
+		int hl = snprintf(head, sizeof head, "--%s\r\nContent-Disposition: form-data; name=\"name\"\r\n\r\n", boundary);
+		mmsg_buf_append(&b, head, (size_t)hl);
+		mmsg_buf_append(&b, name, strlen(name));
+		mmsg_buf_append(&b, "\r\n", 2);
+	}
+	rc = add_file_part(&b, boundary, "reference", reference_path, err);
+	for (uint32_t k = 0; !rc && k < example_count; k++)
+		rc = example_paths[k] ? add_file_part(&b, boundary, "example", example_paths[k], err)
+		                      : mkc_fail(err, MKC_EINVAL, "upload: example path %u is NULL", k);
+	if (!rc) {
+		char tail[64];
+		int tl = snprintf(tail, sizeof tail, "--%s--\r\n", boundary);
+		mmsg_buf_append(&b, tail, (size_t)tl);
+		if (b.failed)
+			rc = mkc_fail(err, MKC_ENOMEM, "out of memory building the upload");
+	}
+	if (!rc) {
+		char ctype[96];
+		snprintf(ctype, sizeof ctype, "multipart/form-data; boundary=%s", boundary);
+		rc = post_model(c, ctype, b.data, b.len, out, err);
+	}
+	mmsg_buf_free(&b);
+	return rc;
+}
+
+int mkc_model_list(mkc_client *c, mkc_model_info *out, size_t capacity, size_t *count, mkc_error *err)
+{
+	mkc_http_response r;
+	if (!c || !count || (capacity && !out))
+		return mkc_fail(err, MKC_EINVAL, "model list: NULL argument");
+	int rc = mkc_http_expect(c, "GET", "/v1/models", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
+	if (rc)
+		return rc;
+	cJSON *j = parse_body(&r, "GET /v1/models", err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	const cJSON *a = cJSON_GetObjectItemCaseSensitive(j, "models");
+	if (!cJSON_IsArray(a)) {
+		cJSON_Delete(j);
+		return mkc_fail(err, MKC_EPROTOCOL, "GET /v1/models: no \"models\" array");
+	}
+	size_t n = 0;
+	const cJSON *m;
+	cJSON_ArrayForEach(m, a) {
+		if ((rc = parse_model(m, n < capacity ? &out[n] : NULL, err)))
+			break;
+		n++;
+	}
+	cJSON_Delete(j);
+	*count = n;
+	return rc;
+}
+
+int mkc_model_get(mkc_client *c, const char *id, mkc_model_info *out, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c)
+		return mkc_fail(err, MKC_EINVAL, "NULL client");
+	int rc = make_path(path, sizeof path, "models", id, NULL, err);
+	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
+		return rc;
+	cJSON *j = parse_body(&r, path, err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	rc = parse_model(j, out, err);
+	cJSON_Delete(j);
+	return rc;
+}
+
+/* Reads a JSON number array of exactly n entries into floats or uint32. */
+static int read_floats(const cJSON *a, float *out, size_t n)
+{
+	if (!cJSON_IsArray(a) || (size_t)cJSON_GetArraySize(a) != n)
+		return -1;
+	size_t i = 0;
+	const cJSON *v;
+	cJSON_ArrayForEach(v, a) {
+		if (!cJSON_IsNumber(v))
+			return -1;
+		out[i++] = (float)v->valuedouble;
+	}
+	return 0;
+}
+
+static int read_indices(const cJSON *a, uint32_t *out, size_t n)
+{
+	if (!cJSON_IsArray(a) || (size_t)cJSON_GetArraySize(a) != n)
+		return -1;
+	size_t i = 0;
+	const cJSON *v;
+	cJSON_ArrayForEach(v, a) {
+		if (!cJSON_IsNumber(v) || !(v->valuedouble >= 0) || v->valuedouble > 4294967295.0)
+			return -1;
+		out[i++] = (uint32_t)v->valuedouble;
+	}
+	return 0;
+}
+
+int mkc_model_mesh(mkc_client *c, const char *id, float *positions, uint32_t vertex_count,
+                   uint32_t *triangles, uint32_t triangle_count, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c)
+		return mkc_fail(err, MKC_EINVAL, "NULL client");
+	int rc = make_path(path, sizeof path, "models", id, "/mesh", err);
+	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
+		return rc;
+	cJSON *j = parse_body(&r, path, err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	const cJSON *p = cJSON_GetObjectItemCaseSensitive(j, "positions");
+	const cJSON *t = cJSON_GetObjectItemCaseSensitive(j, "triangles");
+	if (!cJSON_IsArray(p) || !cJSON_IsArray(t))
+		rc = mkc_fail(err, MKC_EPROTOCOL, "%s: no positions or triangles", path);
+	else if ((positions && (size_t)cJSON_GetArraySize(p) != 3 * (size_t)vertex_count) ||
+	         (triangles && (size_t)cJSON_GetArraySize(t) != 3 * (size_t)triangle_count))
+		rc = mkc_fail(err, MKC_ESIZE, "%s: the model has %d vertices and %d triangles, buffers are for %u and %u",
+		              path, cJSON_GetArraySize(p) / 3, cJSON_GetArraySize(t) / 3, vertex_count, triangle_count);
+	else if ((positions && read_floats(p, positions, 3 * (size_t)vertex_count)) ||
+	         (triangles && read_indices(t, triangles, 3 * (size_t)triangle_count)))
+		rc = mkc_fail(err, MKC_EPROTOCOL, "%s: a non-number in positions or triangles", path);
+	cJSON_Delete(j);
+	return rc;
+}
+
+int mkc_model_delete(mkc_client *c, const char *id, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c)
+		return mkc_fail(err, MKC_EINVAL, "NULL client");
+	int rc = make_path(path, sizeof path, "models", id, NULL, err);
+	if (rc || (rc = mkc_http_expect(c, "DELETE", path, NULL, NULL, 0, "application/json", NULL, 204, &r, err)))
+		return rc;
+	mkc_http_response_free(&r);
+	return MKC_OK;
+}
+
+/* ---- sessions ---- */
+
+static const char *mode_name(mkc_mode m)
+{
+	return m == MKC_MODE_LINEAR ? "linear" : "nonlinear";
+}
+
+/* Fills s's model fields from the session JSON and the model summary. */
+static int fill_session(mkc_client *c, const cJSON *j, mkc_session *s, mkc_error *err)
+{
+	char mode[16];
+	if (get_string(j, "model", s->model, sizeof s->model, 1))
+		return mkc_fail(err, MKC_EPROTOCOL, "session: no model id in the answer");
+	if (!get_string(j, "mode", mode, sizeof mode, 0))
+		s->mode = !strcmp(mode, "linear") ? MKC_MODE_LINEAR : MKC_MODE_NONLINEAR;
+	mkc_model_info m;
+	int rc = mkc_model_get(c, s->model, &m, err);
+	if (rc)
+		return rc;
+	s->vertex_count = m.vertex_count;
+	s->triangle_count = m.triangle_count;
+	s->example_count = m.example_count;
+	return MKC_OK;
+}
+
+int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode, mkc_session *out, mkc_error *err)
+{
+	mkc_http_response r;
+	if (!c || !out || !model_id || !model_id[0])
+		return mkc_fail(err, MKC_EINVAL, "session create: NULL argument");
+	memset(out, 0, sizeof *out);
+	mmsg_buf b = {0};
+	mmsg_buf_append(&b, "{\"model\":", 9);
+	mmsg_json_string(&b, model_id);
+	mmsg_buf_append(&b, ",\"mode\":\"", 9);
+	mmsg_buf_append(&b, mode_name(mode), strlen(mode_name(mode)));
+	mmsg_buf_append(&b, "\"}", 2);
+	if (b.failed) {
+		mmsg_buf_free(&b);
+		return mkc_fail(err, MKC_ENOMEM, "out of memory");
+	}
+	int rc = mkc_http_expect(c, "POST", "/v1/sessions", "application/json", b.data, b.len,
+	                         "application/json", NULL, 201, &r, err);
+	mmsg_buf_free(&b);
+	if (rc)
+		return rc;
+	cJSON *j = parse_body(&r, "POST /v1/sessions", err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	if (get_string(j, "id", out->id, sizeof out->id, 1) ||
+	    get_string(j, "token", out->token, sizeof out->token, 1) || !mkc_token_valid(out->token))
+		rc = mkc_fail(err, MKC_EPROTOCOL, "POST /v1/sessions: missing or bad id or token");
+	else
+		rc = fill_session(c, j, out, err);
+	cJSON_Delete(j);
+	return rc;
+}
+
+int mkc_session_join(mkc_client *c, const char *session_id, const char *token, mkc_session *out, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c || !out || !session_id)
+		return mkc_fail(err, MKC_EINVAL, "session join: NULL argument");
+	memset(out, 0, sizeof *out);
+	if (!token)
+		token = c->token;
+	if (!token[0] || !mkc_token_valid(token))
+		return mkc_fail(err, MKC_EINVAL, "session join: missing or malformed token");
+	int rc = make_path(path, sizeof path, "sessions", session_id, NULL, err);
+	if (rc)
+		return rc;
+	strcpy(out->id, session_id);
+	strcpy(out->token, token);
+	if ((rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", out->token, 200, &r, err)))
+		return rc;
+	cJSON *j = parse_body(&r, path, err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	rc = fill_session(c, j, out, err);
+	cJSON_Delete(j);
+	return rc;
+}
+
+int mkc_session_delete(mkc_client *c, const mkc_session *s, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c || !s)
+		return mkc_fail(err, MKC_EINVAL, "NULL argument");
+	int rc = make_path(path, sizeof path, "sessions", s->id, NULL, err);
+	if (rc || (rc = mkc_http_expect(c, "DELETE", path, NULL, NULL, 0, "application/json", s->token, 204, &r, err)))
+		return rc;
+	mkc_http_response_free(&r);
+	return MKC_OK;
+}
+
+static float le_float(const unsigned char *p)
+{
+	uint32_t u = (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+	float f;
+	memcpy(&f, &u, 4);
+	return f;
+}
+
+/* Fills info from the X-Meshik-* headers of a binary pose answer. */
+static void pose_headers(const mkc_http_response *r, mkc_pose_info *info)
+{
+	char v[4096];
+	memset(info, 0, sizeof *info);
+	if (mkc_http_header(r, "X-Meshik-Seq", v, sizeof v))
+		info->seq = strtoull(v, NULL, 10);
+	if (mkc_http_header(r, "X-Meshik-Pose", v, sizeof v))
+		info->pose = strtoull(v, NULL, 10);
+	if (mkc_http_header(r, "X-Meshik-Iterations", v, sizeof v))
+		info->iterations = atoi(v);
+	if (mkc_http_header(r, "X-Meshik-Solve-Ms", v, sizeof v))
+		info->solve_ms = strtod(v, NULL);
+	if (mkc_http_header(r, "X-Meshik-Weights", v, sizeof v) && v[0]) {
+		char *p = v, *end;
+		for (;;) {
+			double w = strtod(p, &end);
+			if (end == p)
+				break;
+			if (info->weight_count < MKC_MAX_WEIGHTS)
+				info->weights[info->weight_count] = w;
+			info->weight_count++;
+			p = end;
+			while (*p == ',' || *p == ' ')
+				p++;
+		}
+	}
+}
+
+/* Copies a binary positions body into the caller's buffer. */
+static int take_positions(mkc_http_response *r, float *positions, uint32_t vertex_count, const char *what, mkc_error *err)
+{
+	size_t want = 12 * (size_t)vertex_count;
+	if (r->body_len != want)
+		return mkc_fail(err, MKC_EPROTOCOL, "%s: binary body of %zu bytes, expected %zu (%u vertices)",
+		                what, r->body_len, want, vertex_count);
+	const unsigned char *p = (const unsigned char *)r->body;
+	for (size_t i = 0; i < 3 * (size_t)vertex_count; i++)
+		positions[i] = le_float(p + 4 * i);
+	return MKC_OK;
+}
+
+int mkc_session_pose(mkc_client *c, const mkc_session *s, const mkc_handle *handles, size_t handle_count,
+                     float *positions, uint32_t vertex_count, mkc_pose_info *info, mkc_error *err)
+{
+	char path[256], num[96];
+	mkc_http_response r;
+	if (!c || !s || !positions || (handle_count && !handles))
+		return mkc_fail(err, MKC_EINVAL, "pose: NULL argument");
+	if (vertex_count != s->vertex_count)
+		return mkc_fail(err, MKC_ESIZE, "pose: buffer for %u vertices, the model has %u", vertex_count, s->vertex_count);
+	int rc = make_path(path, sizeof path, "sessions", s->id, "/handles", err);
+	if (rc)
+		return rc;
+	uint64_t seq = ++c->seq;
+	mmsg_buf b = {0};
+	int k = snprintf(num, sizeof num, "{\"seq\":%llu,\"handles\":[", (unsigned long long)seq);
+	mmsg_buf_append(&b, num, (size_t)k);
+	for (size_t i = 0; i < handle_count; i++) {
+		const float *p = handles[i].position;
+		k = snprintf(num, sizeof num, "%s{\"vertex\":%u,\"position\":[%.9g,%.9g,%.9g]}", i ? "," : "",
+		             handles[i].vertex, (double)p[0], (double)p[1], (double)p[2]);
+		mmsg_buf_append(&b, num, (size_t)k);
+	}
+	mmsg_buf_append(&b, "]}", 2);
+	if (b.failed) {
+		mmsg_buf_free(&b);
+		return mkc_fail(err, MKC_ENOMEM, "out of memory");
+	}
+	rc = mkc_http_expect(c, "PUT", path, "application/json", b.data, b.len, "application/octet-stream",
+	                     s->token, 200, &r, err);
+	mmsg_buf_free(&b);
+	if (rc)
+		return rc;
+	rc = take_positions(&r, positions, vertex_count, path, err);
+	if (!rc && info) {
+		pose_headers(&r, info);
+		if (!info->seq)
+			info->seq = seq;
+	}
+	mkc_http_response_free(&r);
+	return rc;
+}
+
+int mkc_session_mesh(mkc_client *c, const mkc_session *s, float *positions, uint32_t vertex_count,
+                     mkc_pose_info *info, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c || !s || !positions)
+		return mkc_fail(err, MKC_EINVAL, "mesh: NULL argument");
+	if (vertex_count != s->vertex_count)
+		return mkc_fail(err, MKC_ESIZE, "mesh: buffer for %u vertices, the model has %u", vertex_count, s->vertex_count);
+	int rc = make_path(path, sizeof path, "sessions", s->id, "/mesh", err);
+	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/octet-stream", s->token, 200, &r, err)))
+		return rc;
+	rc = take_positions(&r, positions, vertex_count, path, err);
+	if (!rc && info) {
+		pose_headers(&r, info);
+		info->seq = 0;
+	}
+	mkc_http_response_free(&r);
+	return rc;
+}

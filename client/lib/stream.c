@@ -1,0 +1,714 @@
+/*
+ * stream.c - a WebSocket stream to one session, owned by a background
+ * thread.
+ *
+ * Design. The caller's thread never touches the socket after
+ * mkc_stream_open: mkc_stream_update merges an edit into a per-vertex
+ * handle table under the stream's mutex (latest wins per vertex, so there
+ * is never a queue) and wakes the thread through an eventfd; the thread
+ * sends one "update" message carrying every pending edit, reads frames
+ * (proto/mws.h parser, client role: our frames masked with getrandom
+ * masks), decodes positions frames (proto/mframe.h) into the latest-pose
+ * buffer, and calls the callbacks. Keeping the socket on one thread makes
+ * the send path lock-free with respect to the network and the reconnection
+ * logic sequential.
+ *
+ * Handle table: for each vertex, OWNED (this client's handle, position in
+ * hpos) and PENDING (changed since last sent; listed in `pending`). At send
+ * time a pending vertex goes in "set" if OWNED, else in "remove".
+ *
+ * Reconnection: any transport failure, protocol error, close frame, or a
+ * ping unanswered for pong_timeout_ms drops the connection and enters
+ * RECONNECTING; the thread retries with exponential backoff (backoff_min_ms
+ * doubling up to backoff_max_ms). After a successful reconnection (a new
+ * welcome) every OWNED vertex is marked PENDING again, so the server gets
+ * this client's whole latest handle state (plus removals made while
+ * disconnected). 401 and 404 answers (wrong token, session deleted) are
+ * permanent: the stream goes FAILED, as it does after max_attempts.
+ */
+#include "mkc_internal.h"
+#include "mws.h"
+#include "mframe.h"
+#include "mmsg.h"
+
+#include <errno.h>
+#include <math.h>
+#include <poll.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/eventfd.h>
+#include <time.h>
+#include <unistd.h>
+#include <cjson/cJSON.h>
+
+enum { H_OWNED = 1, H_PENDING = 2 };
+
+struct mkc_stream {
+	/* fixed after open */
+	mkc_url url;
+	char path[1024];           /* request target with the query */
+	int timeout_ms;
+	uint32_t vertex_count;
+	mkc_stream_options opt;
+	char name[MKC_NAME_MAX];
+	pthread_t thread;
+	int thread_started;
+	int wake_fd;
+
+	/* shared, under mu */
+	pthread_mutex_t mu;
+	pthread_cond_t cond;
+	uint8_t *hflags;           /* vertex_count */
+	float *hpos;               /* 3 * vertex_count */
+	uint32_t *pending;         /* vertices with H_PENDING */
+	size_t pending_count;
+	uint32_t seq_last;         /* last seq handed out by update */
+	float *latest;             /* 3 * vertex_count: the latest positions */
+	mkc_frame_info latest_info;
+	uint64_t frames, frames_polled;
+	mkc_stream_state state;
+	mkc_error why;
+	unsigned reconnects;
+	int stop;
+
+	/* stream thread only (and open, before the thread starts) */
+	mkc_conn conn;
+	mws_parser *parser;
+	int got_welcome, got_first_frame;
+	mkc_frame_info next_info;  /* from the text message before a binary frame */
+	double *dbuf;              /* 3 * vertex_count decode buffer */
+	float *fbuf;
+	int64_t last_rx_ms, ping_sent_ms;
+	int close_received;
+	uint16_t close_code;
+};
+
+void mkc_stream_options_default(mkc_stream_options *o)
+{
+	memset(o, 0, sizeof *o);
+	o->format = MKC_FORMAT_FLOAT32;
+	o->reconnect = 1;
+	o->backoff_min_ms = 50;
+	o->backoff_max_ms = 2000;
+	o->ping_interval_ms = 15000;
+	o->pong_timeout_ms = 10000;
+}
+
+static void set_state(mkc_stream *st, mkc_stream_state s, const mkc_error *why)
+{
+	mkc_error ok = { .code = MKC_OK };
+	pthread_mutex_lock(&st->mu);
+	st->state = s;
+	st->why = why ? *why : ok;
+	pthread_cond_broadcast(&st->cond);
+	pthread_mutex_unlock(&st->mu);
+	if (st->opt.on_state)
+		st->opt.on_state(st->opt.user, s, why ? why : &ok);
+}
+
+/* ---- sending ---- */
+
+static int send_frame(mkc_stream *st, mws_opcode op, const void *data, size_t len, mkc_error *err)
+{
+	uint8_t mask[4];
+	mws_buf b = {0};
+	mkc_random(mask, sizeof mask);
+	if (mws_buf_frame(&b, op, data, len, mask))
+		return mkc_fail(err, MKC_ENOMEM, "out of memory building a frame");
+	int rc = mkc_net_write_all(st->conn.fd, b.data, b.size, mkc_now_ms() + st->timeout_ms, err);
+	mws_buf_free(&b);
+	return rc;
+}
+
+/* Sends the pending edits as one update message (nothing if none). */
+static int flush_pending(mkc_stream *st, mkc_error *err)
+{
+	mmsg_buf set = {0}, rem = {0}, msg = {0};
+	char num[128];
+	size_t nset = 0, nrem = 0;
+	uint32_t seq;
+	pthread_mutex_lock(&st->mu);
+	if (!st->pending_count) {
+		pthread_mutex_unlock(&st->mu);
+		return MKC_OK;
+	}
+	for (size_t i = 0; i < st->pending_count; i++) {
+		uint32_t v = st->pending[i];
+		if (st->hflags[v] & H_OWNED) {
+			const float *p = st->hpos + 3 * (size_t)v;
+			int k = snprintf(num, sizeof num, "%s{\"vertex\":%u,\"position\":[%.9g,%.9g,%.9g]}",
+			                 nset ? "," : "", v, (double)p[0], (double)p[1], (double)p[2]);
+			mmsg_buf_append(&set, num, (size_t)k);
+			nset++;
+		} else {
+			int k = snprintf(num, sizeof num, "%s%u", nrem ? "," : "", v);
+			mmsg_buf_append(&rem, num, (size_t)k);
+			nrem++;
+		}
+		st->hflags[v] &= (uint8_t)~H_PENDING;
+	}
+	st->pending_count = 0;
+	seq = st->seq_last;
+	pthread_mutex_unlock(&st->mu);
+	int k = snprintf(num, sizeof num, "{\"type\":\"update\",\"seq\":%u,\"set\":[", seq);
+	mmsg_buf_append(&msg, num, (size_t)k);
+	if (nset)
+		mmsg_buf_append(&msg, set.data, set.len);
+	mmsg_buf_append(&msg, "],\"remove\":[", 12);
+	if (nrem)
+		mmsg_buf_append(&msg, rem.data, rem.len);
+	mmsg_buf_append(&msg, "]}", 2);
+	int rc = (set.failed || rem.failed || msg.failed) ? mkc_fail(err, MKC_ENOMEM, "out of memory")
+	                                                  : send_frame(st, MWS_OP_TEXT, msg.data, msg.len, err);
+	mmsg_buf_free(&set);
+	mmsg_buf_free(&rem);
+	mmsg_buf_free(&msg);
+	return rc;
+}
+
+/* After a reconnection: everything this client owns is sent again. */
+static void mark_all_owned_pending(mkc_stream *st)
+{
+	pthread_mutex_lock(&st->mu);
+	for (uint32_t v = 0; v < st->vertex_count; v++)
+		if ((st->hflags[v] & H_OWNED) && !(st->hflags[v] & H_PENDING)) {
+			st->hflags[v] |= H_PENDING;
+			st->pending[st->pending_count++] = v;
+		}
+	pthread_mutex_unlock(&st->mu);
+}
+
+/* ---- receiving ---- */
+
+static void read_weights(const cJSON *j, mkc_frame_info *fi)
+{
+	const cJSON *w = cJSON_GetObjectItemCaseSensitive(j, "weights"), *v;
+	fi->weight_count = 0;
+	cJSON_ArrayForEach(v, w) {
+		if (fi->weight_count < MKC_MAX_WEIGHTS)
+			fi->weights[fi->weight_count] = cJSON_IsNumber(v) ? v->valuedouble : NAN;
+		fi->weight_count++;
+	}
+}
+
+static double num_or(const cJSON *j, const char *name, double d)
+{
+	const cJSON *v = cJSON_GetObjectItemCaseSensitive(j, name);
+	return cJSON_IsNumber(v) ? v->valuedouble : d;
+}
+
+static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
+{
+	/* The parser's buffer is not NUL-terminated: copy for the callback. */
+	char *text = malloc(len + 1);
+	if (!text)
+		return mkc_fail(err, MKC_ENOMEM, "out of memory");
+	memcpy(text, data, len);
+	text[len] = '\0';
+	cJSON *j = cJSON_ParseWithLength(text, len);
+	const cJSON *type = cJSON_GetObjectItemCaseSensitive(j, "type");
+	if (!cJSON_IsString(type)) {
+		cJSON_Delete(j);
+		free(text);
+		return mkc_fail(err, MKC_EPROTOCOL, "a text message from the server is not a typed JSON object");
+	}
+	if (!strcmp(type->valuestring, "welcome") || !strcmp(type->valuestring, "solved")) {
+		mkc_frame_info *fi = &st->next_info;
+		memset(fi, 0, sizeof *fi);
+		fi->welcome = type->valuestring[0] == 'w';
+		fi->pose = (uint64_t)num_or(j, "pose", 0);
+		fi->seq = (uint32_t)num_or(j, "seq", 0);
+		fi->iterations = (int)num_or(j, "iterations", 0);
+		fi->solve_ms = num_or(j, "solve_ms", 0);
+		read_weights(j, fi);
+		if (fi->welcome)
+			st->got_welcome = 1;
+	}
+	cJSON_Delete(j);
+	if (st->opt.on_message)
+		st->opt.on_message(st->opt.user, text, len);
+	free(text);
+	return MKC_OK;
+}
+
+static int on_binary(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
+{
+	mframe_header h;
+	int r = mframe_decode(data, len, &h, st->dbuf, st->vertex_count);
+	if (r == MFRAME_ESPACE || (r == MFRAME_OK && h.vertex_count != st->vertex_count))
+		return mkc_fail(err, MKC_EPROTOCOL, "positions frame for %u vertices, the model has %u",
+		                h.vertex_count, st->vertex_count);
+	if (r)
+		return mkc_fail(err, MKC_EPROTOCOL, "bad positions frame: %s", mframe_strerror(r));
+	for (size_t i = 0; i < 3 * (size_t)st->vertex_count; i++)
+		st->fbuf[i] = (float)st->dbuf[i];
+	mkc_frame_info fi = st->next_info;
+	fi.seq = h.seq;
+	fi.vertex_count = h.vertex_count;
+	st->next_info.welcome = 0;
+	pthread_mutex_lock(&st->mu);
+	memcpy(st->latest, st->fbuf, 12 * (size_t)st->vertex_count);
+	st->latest_info = fi;
+	st->frames++;
+	pthread_cond_broadcast(&st->cond);
+	pthread_mutex_unlock(&st->mu);
+	if (st->got_welcome)
+		st->got_first_frame = 1;
+	if (st->opt.on_positions)
+		st->opt.on_positions(st->opt.user, st->fbuf, st->vertex_count, &fi);
+	return MKC_OK;
+}
+
+/* Feeds received bytes to the parser and handles every event. */
+static int feed(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
+{
+	while (len > 0 && !st->close_received) {
+		size_t used = 0;
+		mws_event ev;
+		int r = mws_parser_feed(st->parser, data, len, &used, &ev);
+		data += used;
+		len -= used;
+		if (r == MWS_ERROR)
+			return mkc_fail(err, MKC_EPROTOCOL, "WebSocket protocol error: %s", mws_parser_error(st->parser));
+		if (r != MWS_EVENT)
+			break;
+		st->last_rx_ms = mkc_now_ms();
+		int rc = MKC_OK;
+		switch (ev.opcode) {
+		case MWS_OP_TEXT: rc = on_text(st, ev.data, ev.size, err); break;
+		case MWS_OP_BINARY: rc = on_binary(st, ev.data, ev.size, err); break;
+		case MWS_OP_PING: rc = send_frame(st, MWS_OP_PONG, ev.data, ev.size, err); break;
+		case MWS_OP_PONG: st->ping_sent_ms = 0; break;
+		case MWS_OP_CLOSE:
+			st->close_received = 1;
+			st->close_code = ev.close_code;
+			return mkc_fail(err, ev.close_code == MWS_CLOSE_POLICY ? MKC_EUNAUTHORIZED : MKC_ECLOSED,
+			                "the server closed the stream (code %u%s%.*s)", ev.close_code,
+			                ev.close_reason_len ? ": " : "", (int)ev.close_reason_len,
+			                ev.close_reason ? ev.close_reason : "");
+		default: break;
+		}
+		if (rc)
+			return rc;
+	}
+	return MKC_OK;
+}
+
+/* Reads what the socket has (waiting up to deadline) and feeds it. */
+static int receive_some(mkc_stream *st, int64_t deadline, mkc_error *err)
+{
+	uint8_t buf[65536];
+	long n = mkc_net_read(st->conn.fd, buf, sizeof buf, deadline, err);
+	if (n < 0)
+		return (int)n;
+	if (n == 0)
+		return mkc_fail(err, MKC_ECLOSED, "the server dropped the stream connection");
+	return feed(st, buf, (size_t)n, err);
+}
+
+static void disconnect(mkc_stream *st, int send_close)
+{
+	if (st->conn.fd >= 0 && send_close && !st->close_received) {
+		uint8_t mask[4], fr[MWS_MAX_HEADER + 125];
+		mkc_random(mask, sizeof mask);
+		size_t n = mws_close_frame_write(fr, sizeof fr, MWS_CLOSE_NORMAL, "bye", mask);
+		mkc_net_write_all(st->conn.fd, fr, n, mkc_now_ms() + 200, NULL);
+	}
+	mkc_conn_close(&st->conn);
+	mws_parser_free(st->parser);
+	st->parser = NULL;
+}
+
+/* Connects, upgrades, and waits for the welcome and its positions frame. */
+static int ws_connect(mkc_stream *st, mkc_error *err)
+{
+	int64_t deadline = mkc_now_ms() + st->timeout_ms;
+	uint8_t rnd[16];
+	char key[MWS_KEY_LEN + 1], req[2048], msg[256];
+	st->got_welcome = st->got_first_frame = 0;
+	st->close_received = 0;
+	st->ping_sent_ms = 0;
+	memset(&st->next_info, 0, sizeof st->next_info);
+	int fd = mkc_net_connect(st->url.host, st->url.port, deadline, err);
+	if (fd < 0)
+		return fd;
+	mkc_conn_init(&st->conn);
+	st->conn.fd = fd;
+	mkc_random(rnd, sizeof rnd);
+	mws_client_key(rnd, key);
+	int n = mws_client_request(req, sizeof req, st->url.hostport, st->path, key,
+	                           "User-Agent: meshik-client/" MKC_VERSION_STRING "\r\n");
+	if (n < 0) {
+		disconnect(st, 0);
+		return mkc_fail(err, MKC_EINVAL, "WebSocket request does not fit");
+	}
+	mkc_http_response resp;
+	int rc = mkc_net_write_all(fd, req, (size_t)n, deadline, err);
+	if (!rc)
+		rc = mkc_http_read_head(&st->conn, deadline, &resp, err);
+	if (rc) {
+		disconnect(st, 0);
+		return rc;
+	}
+	int chk = mws_client_check_response(resp.head, resp.head_len, key, msg, sizeof msg);
+	if (chk > 0) {
+		/* An HTTP error instead of the upgrade: its body has the server's
+		 * error code and message. */
+		rc = mkc_http_read_body(&st->conn, deadline, &resp, err);
+		rc = mkc_fail_http(err, chk, rc ? NULL : resp.body, rc ? 0 : resp.body_len);
+		mkc_http_response_free(&resp);
+		disconnect(st, 0);
+		return rc;
+	}
+	mkc_http_response_free(&resp);
+	if (chk < 0) {
+		disconnect(st, 0);
+		return mkc_fail(err, MKC_EPROTOCOL, "bad WebSocket handshake: %s", msg);
+	}
+	size_t cap = 12 * (size_t)st->vertex_count + 4096;
+	st->parser = mws_parser_new(MWS_CLIENT, cap > MWS_DEFAULT_MAX_MESSAGE ? cap : 0);
+	if (!st->parser) {
+		disconnect(st, 0);
+		return mkc_fail(err, MKC_ENOMEM, "out of memory");
+	}
+	st->last_rx_ms = mkc_now_ms();
+	/* Bytes that came with the handshake answer belong to the stream. */
+	if (st->conn.rlen) {
+		size_t k = st->conn.rlen;
+		st->conn.rlen = 0;
+		rc = feed(st, (const uint8_t *)st->conn.rbuf, k, err);
+	}
+	while (!rc && !st->got_first_frame)
+		rc = receive_some(st, deadline, err);
+	if (rc) {
+		disconnect(st, 0);
+		return rc;
+	}
+	return MKC_OK;
+}
+
+/* ---- the stream thread ---- */
+
+static int should_stop(mkc_stream *st)
+{
+	pthread_mutex_lock(&st->mu);
+	int s = st->stop;
+	pthread_mutex_unlock(&st->mu);
+	return s;
+}
+
+static void drain_wake(mkc_stream *st)
+{
+	uint64_t v;
+	while (read(st->wake_fd, &v, sizeof v) > 0) {
+	}
+}
+
+/* Serves one open connection until it drops (returns the error) or stop. */
+static int serve(mkc_stream *st, mkc_error *err)
+{
+	for (;;) {
+		if (should_stop(st))
+			return MKC_OK;
+		int rc = flush_pending(st, err);
+		if (rc)
+			return rc;
+		int64_t now = mkc_now_ms(), wait;
+		if (st->ping_sent_ms) {
+			if (now - st->ping_sent_ms >= st->opt.pong_timeout_ms)
+				return mkc_fail(err, MKC_ETIMEOUT, "no answer to a ping for %d ms", st->opt.pong_timeout_ms);
+			wait = st->ping_sent_ms + st->opt.pong_timeout_ms - now;
+		} else {
+			if (now - st->last_rx_ms >= st->opt.ping_interval_ms) {
+				if ((rc = send_frame(st, MWS_OP_PING, "mkc", 3, err)))
+					return rc;
+				st->ping_sent_ms = now;
+				continue;
+			}
+			wait = st->last_rx_ms + st->opt.ping_interval_ms - now;
+		}
+		struct pollfd p[2] = { { .fd = st->conn.fd, .events = POLLIN }, { .fd = st->wake_fd, .events = POLLIN } };
+		int r = poll(p, 2, (int)(wait > 60000 ? 60000 : wait < 1 ? 1 : wait));
+		if (r < 0 && errno != EINTR)
+			return mkc_fail(err, MKC_ECLOSED, "poll: %s", strerror(errno));
+		if (r > 0 && (p[1].revents & POLLIN))
+			drain_wake(st);
+		if (r > 0 && (p[0].revents & (POLLIN | POLLHUP | POLLERR)))
+			if ((rc = receive_some(st, mkc_now_ms() + st->timeout_ms, err)))
+				return rc;
+	}
+}
+
+/* Sleeps ms or until woken for stop. */
+static void backoff_sleep(mkc_stream *st, int ms)
+{
+	int64_t until = mkc_now_ms() + ms;
+	while (!should_stop(st)) {
+		int64_t left = until - mkc_now_ms();
+		if (left <= 0)
+			return;
+		struct pollfd p = { .fd = st->wake_fd, .events = POLLIN };
+		if (poll(&p, 1, (int)left) > 0)
+			drain_wake(st);
+	}
+}
+
+static int permanent(int code)
+{
+	return code == MKC_EUNAUTHORIZED || code == MKC_ENOTFOUND || code == MKC_EINVAL || code == MKC_ENOMEM;
+}
+
+static void *stream_main(void *arg)
+{
+	mkc_stream *st = arg;
+	for (;;) {
+		mkc_error err = { .code = MKC_OK };
+		int rc = serve(st, &err);
+		if (should_stop(st))
+			break;
+		int policy = st->close_received && st->close_code == MWS_CLOSE_POLICY;
+		disconnect(st, 0);
+		if (!st->opt.reconnect || policy) {
+			set_state(st, MKC_STREAM_FAILED, &err);
+			return NULL;
+		}
+		(void)rc;
+		set_state(st, MKC_STREAM_RECONNECTING, &err);
+		int delay = st->opt.backoff_min_ms, attempts = 0;
+		for (;;) {
+			backoff_sleep(st, delay);
+			if (should_stop(st))
+				return NULL;
+			rc = ws_connect(st, &err);
+			if (!rc)
+				break;
+			attempts++;
+			if (permanent(rc) || (st->opt.max_attempts > 0 && attempts >= st->opt.max_attempts)) {
+				set_state(st, MKC_STREAM_FAILED, &err);
+				return NULL;
+			}
+			pthread_mutex_lock(&st->mu);
+			st->why = err; /* the latest reason, for mkc_stream_state_get */
+			pthread_mutex_unlock(&st->mu);
+			delay = delay * 2 > st->opt.backoff_max_ms ? st->opt.backoff_max_ms : delay * 2;
+		}
+		pthread_mutex_lock(&st->mu);
+		st->reconnects++;
+		pthread_mutex_unlock(&st->mu);
+		mark_all_owned_pending(st);
+		set_state(st, MKC_STREAM_OPEN, NULL);
+	}
+	disconnect(st, 1);
+	return NULL;
+}
+
+/* ---- public API ---- */
+
+static void stream_free(mkc_stream *st)
+{
+	disconnect(st, 0);
+	if (st->wake_fd >= 0)
+		close(st->wake_fd);
+	pthread_mutex_destroy(&st->mu);
+	pthread_cond_destroy(&st->cond);
+	free(st->hflags);
+	free(st->hpos);
+	free(st->pending);
+	free(st->latest);
+	free(st->dbuf);
+	free(st->fbuf);
+	free(st);
+}
+
+mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s, const mkc_stream_options *opt, mkc_error *err)
+{
+	if (!c || !s || !s->vertex_count || !s->id[0] || !s->token[0]) {
+		mkc_fail(err, MKC_EINVAL, "stream: NULL client, or a session without id, token or vertex count");
+		return NULL;
+	}
+	if (!mkc_token_valid(s->token)) {
+		mkc_fail(err, MKC_EINVAL, "stream: malformed token");
+		return NULL;
+	}
+	mkc_stream *st = calloc(1, sizeof *st);
+	if (!st) {
+		mkc_fail(err, MKC_ENOMEM, "out of memory");
+		return NULL;
+	}
+	pthread_mutex_init(&st->mu, NULL);
+	pthread_condattr_t ca;
+	pthread_condattr_init(&ca);
+	pthread_condattr_setclock(&ca, CLOCK_MONOTONIC);
+	pthread_cond_init(&st->cond, &ca);
+	pthread_condattr_destroy(&ca);
+	mkc_conn_init(&st->conn);
+	st->wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+	if (opt)
+		st->opt = *opt;
+	else
+		mkc_stream_options_default(&st->opt);
+	if (st->opt.backoff_min_ms <= 0)
+		st->opt.backoff_min_ms = 50;
+	if (st->opt.backoff_max_ms < st->opt.backoff_min_ms)
+		st->opt.backoff_max_ms = st->opt.backoff_min_ms;
+	if (st->opt.ping_interval_ms <= 0)
+		st->opt.ping_interval_ms = 15000;
+	if (st->opt.pong_timeout_ms <= 0)
+		st->opt.pong_timeout_ms = 10000;
+	st->url = c->url;
+	st->timeout_ms = c->timeout_ms;
+	st->vertex_count = s->vertex_count;
+	size_t v = s->vertex_count;
+	st->hflags = calloc(v, 1);
+	st->hpos = calloc(3 * v, sizeof(float));
+	st->pending = calloc(v, sizeof(uint32_t));
+	st->latest = calloc(3 * v, sizeof(float));
+	st->dbuf = calloc(3 * v, sizeof(double));
+	st->fbuf = calloc(3 * v, sizeof(float));
+	if (st->wake_fd < 0 || !st->hflags || !st->hpos || !st->pending || !st->latest || !st->dbuf || !st->fbuf) {
+		mkc_fail(err, MKC_ENOMEM, "out of memory for a %u-vertex stream", s->vertex_count);
+		stream_free(st);
+		return NULL;
+	}
+	char id[3 * MKC_ID_MAX + 1], tok[3 * MKC_TOKEN_MAX + 1], name[3 * MKC_NAME_MAX + 1] = "";
+	if (mkc_url_escape(s->id, id, sizeof id) || mkc_url_escape(s->token, tok, sizeof tok) ||
+	    (st->opt.name && mkc_url_escape(st->opt.name, name, sizeof name))) {
+		mkc_fail(err, MKC_EINVAL, "stream: id, token or name too long");
+		stream_free(st);
+		return NULL;
+	}
+	snprintf(st->path, sizeof st->path, "%s/v1/sessions/%s/ws?token=%s%s%s&format=%s", st->url.prefix, id, tok,
+	         name[0] ? "&name=" : "", name, st->opt.format == MKC_FORMAT_QUANT16 ? "quant16" : "float32");
+	st->state = MKC_STREAM_CONNECTING;
+	int rc = ws_connect(st, err);
+	if (rc) {
+		stream_free(st);
+		return NULL;
+	}
+	st->state = MKC_STREAM_OPEN;
+	if (pthread_create(&st->thread, NULL, stream_main, st)) {
+		mkc_fail(err, MKC_ENOMEM, "cannot start the stream thread");
+		stream_free(st);
+		return NULL;
+	}
+	st->thread_started = 1;
+	if (err)
+		mkc_fail(err, MKC_OK, "ok");
+	return st;
+}
+
+static void wake(mkc_stream *st)
+{
+	uint64_t one = 1;
+	ssize_t w = write(st->wake_fd, &one, sizeof one);
+	(void)w;
+}
+
+int mkc_stream_update(mkc_stream *st, const mkc_handle *set, size_t set_count,
+                      const uint32_t *remove, size_t remove_count, uint32_t *seq, mkc_error *err)
+{
+	if (!st || (set_count && !set) || (remove_count && !remove))
+		return mkc_fail(err, MKC_EINVAL, "update: NULL argument");
+	for (size_t i = 0; i < set_count; i++) {
+		if (set[i].vertex >= st->vertex_count)
+			return mkc_fail(err, MKC_EINVAL, "update: set[%zu]: vertex %u out of range (model has %u vertices)",
+			                i, set[i].vertex, st->vertex_count);
+		for (int k = 0; k < 3; k++)
+			if (!isfinite(set[i].position[k]))
+				return mkc_fail(err, MKC_EINVAL, "update: set[%zu]: non-finite position", i);
+	}
+	for (size_t i = 0; i < remove_count; i++)
+		if (remove[i] >= st->vertex_count)
+			return mkc_fail(err, MKC_EINVAL, "update: remove[%zu]: vertex %u out of range", i, remove[i]);
+	pthread_mutex_lock(&st->mu);
+	if (st->state == MKC_STREAM_FAILED || st->state == MKC_STREAM_CLOSED || st->stop) {
+		mkc_error why = st->why;
+		pthread_mutex_unlock(&st->mu);
+		return mkc_fail(err, MKC_ESTATE, "update: the stream has failed (%s)", why.message);
+	}
+	for (size_t i = 0; i < set_count; i++) {
+		uint32_t v = set[i].vertex;
+		memcpy(st->hpos + 3 * (size_t)v, set[i].position, 3 * sizeof(float));
+		st->hflags[v] |= H_OWNED;
+		if (!(st->hflags[v] & H_PENDING)) {
+			st->hflags[v] |= H_PENDING;
+			st->pending[st->pending_count++] = v;
+		}
+	}
+	for (size_t i = 0; i < remove_count; i++) {
+		uint32_t v = remove[i];
+		st->hflags[v] &= (uint8_t)~H_OWNED;
+		if (!(st->hflags[v] & H_PENDING)) {
+			st->hflags[v] |= H_PENDING;
+			st->pending[st->pending_count++] = v;
+		}
+	}
+	uint32_t s = ++st->seq_last;
+	pthread_mutex_unlock(&st->mu);
+	wake(st);
+	if (seq)
+		*seq = s;
+	return MKC_OK;
+}
+
+int mkc_stream_poll(mkc_stream *st, float *positions, uint32_t vertex_count, mkc_frame_info *info, int timeout_ms)
+{
+	if (!st || !positions)
+		return MKC_EINVAL;
+	if (vertex_count != st->vertex_count)
+		return MKC_ESIZE;
+	struct timespec until;
+	clock_gettime(CLOCK_MONOTONIC, &until);
+	if (timeout_ms > 0) {
+		until.tv_sec += timeout_ms / 1000;
+		until.tv_nsec += (long)(timeout_ms % 1000) * 1000000L;
+		if (until.tv_nsec >= 1000000000L) {
+			until.tv_sec++;
+			until.tv_nsec -= 1000000000L;
+		}
+	}
+	pthread_mutex_lock(&st->mu);
+	while (st->frames == st->frames_polled && timeout_ms != 0 &&
+	       st->state != MKC_STREAM_FAILED && st->state != MKC_STREAM_CLOSED) {
+		if (timeout_ms < 0)
+			pthread_cond_wait(&st->cond, &st->mu);
+		else if (pthread_cond_timedwait(&st->cond, &st->mu, &until) == ETIMEDOUT)
+			break;
+	}
+	int got = st->frames != st->frames_polled;
+	if (got) {
+		memcpy(positions, st->latest, 12 * (size_t)vertex_count);
+		if (info)
+			*info = st->latest_info;
+		st->frames_polled = st->frames;
+	}
+	pthread_mutex_unlock(&st->mu);
+	return got;
+}
+
+mkc_stream_state mkc_stream_state_get(mkc_stream *st, mkc_error *why, unsigned *reconnects)
+{
+	pthread_mutex_lock(&st->mu);
+	mkc_stream_state s = st->state;
+	if (why)
+		*why = st->why;
+	if (reconnects)
+		*reconnects = st->reconnects;
+	pthread_mutex_unlock(&st->mu);
+	return s;
+}
+
+void mkc_stream_close(mkc_stream *st)
+{
+	if (!st)
+		return;
+	pthread_mutex_lock(&st->mu);
+	st->stop = 1;
+	pthread_mutex_unlock(&st->mu);
+	wake(st);
+	if (st->thread_started)
+		pthread_join(st->thread, NULL);
+	stream_free(st);
+}
