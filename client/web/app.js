@@ -466,16 +466,34 @@ function onLeave(id) {
   state.clients.delete(id);
   renderPresence();
 }
+// A dropped connection (not one we closed, not a refused token, not a
+// deleted session) is retried a few times with growing delays; the welcome
+// of the new connection carries the whole state, so nothing is lost.
+let retries = 0, retryTimer = null;
 function onClose(code, reason) {
-  const was = state.connected;
   state.connected = false;
-  renderPresence();
-  if (code !== 1000 && session && session.ws.readyState === WebSocket.CLOSED) {
-    showError(new MeshikError('closed', 'session connection closed: ' + closeText(code, reason)));
-  }
   for (const w of waiters) w.reject(new MeshikError('closed', 'connection closed'));
   waiters = [];
-  void was;
+  pendingDrag = null;
+  const s = session;
+  if (!s || s.closing) { renderPresence(); renderButtons(); return; }
+  const final = code === 1008 || code === 1001 || code === 1002 || code === 1003 || retries >= 5;
+  if (final) {
+    showError(new MeshikError('closed', 'session connection closed: ' + closeText(code, reason)));
+  } else {
+    const delay = 500 * 2 ** retries++;
+    retryTimer = setTimeout(() => { retryTimer = null; if (session === s) connect(); }, delay);
+  }
+  renderPresence();
+  renderButtons();
+}
+
+function connect() {
+  optimistic = [];
+  session = new Session({ id: state.sessionId, token: state.token, name: myName() },
+    { onWelcome, onSolved, onJoin, onLeave, onError: onSessionError, onClose });
+  session.opened.then(() => { retries = 0; }, () => {});
+  return session;
 }
 
 // -------------------------------------------------------------- sessions
@@ -488,6 +506,8 @@ function myName() {
 
 async function openSession(id, token) {
   if (session) { session.close(); session = null; }
+  if (retryTimer) { clearTimeout(retryTimer); retryTimer = null; }
+  retries = 0;
   state.connected = false;
   undoStack = []; redoStack = []; optimistic = []; serverHandles = [];
   select(null);
@@ -500,7 +520,7 @@ async function openSession(id, token) {
   state.sessionId = id; state.token = token; state.mode = info.mode;
   setMesh(mesh.positions, mesh.triangles);
   history.replaceState(null, '', '#' + new URLSearchParams({ session: id, token }));
-  session = new Session({ id, token, name: myName() }, { onWelcome, onSolved, onJoin, onLeave, onError: onSessionError, onClose });
+  connect();
   renderAll();
   await session.opened;
   await new Promise((resolve, reject) => {
@@ -651,7 +671,7 @@ function renderPresence() {
     ul.appendChild(li);
   }
   const st = $('conn');
-  st.textContent = state.connected ? 'connected' : (state.sessionId ? 'disconnected' : 'no session');
+  st.textContent = state.connected ? 'connected' : retryTimer ? 'reconnecting…' : (state.sessionId ? 'disconnected' : 'no session');
   st.className = state.connected ? 'ok' : 'off';
 }
 
@@ -800,6 +820,8 @@ window.meshik = {
     }
     return null;
   },
+  // Drops the WebSocket as a network failure would (the page reconnects).
+  dropConnection: () => { if (session) session.ws.close(4000, 'test drop'); },
   exportOBJ,
   // {bytes, magic} of the .glb the Export button would save.
   exportGLB: async () => {

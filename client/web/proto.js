@@ -110,10 +110,6 @@ export class Session {
     });
     this.ws.addEventListener('message', e => this.receive(e.data));
     this.ws.addEventListener('close', e => this.cb.onClose && this.cb.onClose(e.code, e.reason));
-    // The server closes idle connections; a ping message keeps us present.
-    this.keepalive = setInterval(() => {
-      if (this.ws.readyState === WebSocket.OPEN) this.ws.send(JSON.stringify({ type: 'ping' }));
-    }, 30000);
   }
 
   receive(data) {
@@ -175,7 +171,7 @@ export class Session {
   }
 
   close() {
-    clearInterval(this.keepalive);
+    this.closing = true;
     this.ws.close(1000);
   }
 }

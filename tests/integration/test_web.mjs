@@ -225,6 +225,16 @@ async function main() {
   check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= handleTol && dist(vec(pb2, h1), goal2) <= handleTol,
     'second page sees handle ' + JSON.stringify(hb) + ', first client ' + aId);
 
+  // A dropped connection comes back by itself with the whole state.
+  const aOld = aId;
+  await a.evaluate(() => meshik.dropConnection());
+  await a.waitForFunction(old => meshik.state.connected && meshik.state.clientId !== old, aOld);
+  await compare(a, 'reconnect_pose', 'after reconnecting');
+  const poseR = await a.evaluate(([v, g]) => meshik.dragHandle(v, g), [h1, goal]);
+  const pR = await a.evaluate(() => meshik.positions());
+  check('reconnect_drag', poseR > poseA && dist(vec(pR, h1), goal) <= handleTol,
+    `after reconnecting, drag gave pose ${poseR} (before ${poseA}), vertex ${dist(vec(pR, h1), goal)} from target`);
+
   // Exports.
   const obj = await a.evaluate(() => meshik.exportOBJ());
   const objV = obj.split('\n').filter(l => l.startsWith('v ')).flatMap(l => l.split(/\s+/).slice(1, 4).map(Number));
