@@ -130,6 +130,19 @@ int mdraco_encode_mesh(const float *positions, uint32_t num_points,
                        void **out, size_t *out_len, char *err, size_t errlen);
 
 /*
+ * mdraco_encode_mesh_edgebreaker: as mdraco_encode_mesh but with Draco's
+ * EDGEBREAKER encoding (smaller, but it renumbers points, may split
+ * non-manifold vertices and drops unreferenced ones: the decoded order is
+ * NOT the input's). Pass point_ids (e.g. 0..n-1) so that a decoder can
+ * restore the order (mdraco_apply_point_ids / mdraco_match_reference).
+ * Same arguments and result as mdraco_encode_mesh.
+ */
+int mdraco_encode_mesh_edgebreaker(const float *positions, uint32_t num_points,
+                                   const uint32_t *triangles, uint32_t num_faces,
+                                   const int32_t *point_ids, int bits,
+                                   void **out, size_t *out_len, char *err, size_t errlen);
+
+/*
  * mdraco_encode_point_cloud: encodes points (positions + optional point ids)
  * as a Draco point cloud with SEQUENTIAL point-cloud encoding (point order
  * kept). This is the format of a Draco handle update: positions of the
