@@ -685,7 +685,8 @@ function renderHandleList() {
     li.innerHTML = `<span class="swatch" style="background:${clientColour(h.owner)}"></span>`
       + `<span class="hv">v${v}</span><span class="hp">${h.position.map(x => x.toFixed(2)).join(', ')}</span>`
       + `<span class="ho"></span><button class="rm" title="remove handle">×</button>`;
-    li.querySelector('.ho').textContent = h.owner === state.clientId ? 'you' : (owner ? owner.name : (h.owner || ''));
+    li.querySelector('.ho').textContent = h.owner === state.clientId ? 'you'
+      : owner ? (owner.name || owner.id) : h.owner ? h.owner + ' (left)' : '';
     li.addEventListener('click', ev => {
       if (ev.target.classList.contains('rm')) { try { removeHandle(v); } catch (e) { showError(e); } }
       else select(v);

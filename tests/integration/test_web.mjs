@@ -225,6 +225,8 @@ async function main() {
   check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= handleTol && dist(vec(pb2, h1), goal2) <= handleTol,
     'second page sees handle ' + JSON.stringify(hb) + ', first client ' + aId);
 
+  await b.screenshot({ path: path.join(ART, 'web-share.png') });
+
   // A dropped connection comes back by itself with the whole state.
   const aOld = aId;
   await a.evaluate(() => meshik.dropConnection());
@@ -258,6 +260,7 @@ async function main() {
   check('error_shown', direct.status >= 400 && expected && expected.message && shown === expected.message,
     `server said ${direct.status} ${JSON.stringify(expected)}, page shows "${shown}"`);
 
+  await a.screenshot({ path: path.join(ART, 'web-error.png') });
   check('no_page_errors', pageErrors.length === 0, pageErrors.join('; '));
   console.log(`# page load to first mesh ${firstMeshMs} ms`);
 }
