@@ -308,11 +308,17 @@ typedef struct meshik_solver meshik_solver;
 typedef struct meshik_solver_options {
 	meshik_mode mode;          /* default MESHIK_NONLINEAR */
 	double soft_weight;        /* 0 (default): hard handles */
-	double weight_penalty;     /* penalty on |w|^2 in the linear space,
-	                              relative to |G|^2 scale; default 1e-3.
-	                              The nonlinear space uses none. */
+	double weight_penalty;     /* penalty lambda |w|^2 in the linear space,
+	                              lambda = weight_penalty * the mean squared
+	                              norm of the centred example features (so
+	                              it is scale-free); default 1e-3. The
+	                              nonlinear space uses none. */
 	int max_iterations;        /* Gauss-Newton cap, default 30 */
-	double step_tolerance;     /* stop when max |dw_i| < this; default 1e-7 */
+	double step_tolerance;     /* stop when max |dw_i| < this * max(1, max |w_i|);
+	                              default 1e-7 */
+	double position_tolerance; /* or when the step moves no vertex by more
+	                              than this * the model's bounding-box
+	                              diagonal; default 1e-5 (0: off) */
 	double energy_tolerance;   /* or when the relative energy decrease
 	                              < this; default 1e-12 */
 } meshik_solver_options;

@@ -13,8 +13,10 @@
  * the Schur complement of the (x, w) normal equations, formed from the
  * residuals rather than from K^{-1} explicitly, which keeps it accurate.
  *
- * Stopping: max |d_i| below the step tolerance, or a relative energy
- * decrease below the energy tolerance, or the iteration cap. An iteration
+ * Stopping: the step d moves no vertex by more than the position
+ * tolerance (relative to the model's size: what a viewer could see), or
+ * max |d_i| is below the step tolerance, or the relative energy decrease
+ * is below the energy tolerance, or the iteration cap. An iteration
  * that increases the true energy halves the previous step instead (the
  * exact energy at w is |a|^2 + lambda |w|^2, available every iteration for
  * free). The linear space is exactly linear, so it converges in one
@@ -52,6 +54,7 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->weight_penalty = 1e-3;
 	o->max_iterations = 30;
 	o->step_tolerance = 1e-7;
+	o->position_tolerance = 1e-5;
 	o->energy_tolerance = 1e-12;
 }
 
@@ -69,7 +72,7 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	if (opt) o = *opt; else meshik_solver_options_default(&o);
 	if ((o.mode != MESHIK_LINEAR && o.mode != MESHIK_NONLINEAR) || !(o.soft_weight >= 0) || !isfinite(o.soft_weight) ||
 	    !(o.weight_penalty >= 0) || !isfinite(o.weight_penalty) || o.max_iterations < 1 || o.max_iterations > 1000 ||
-	    !(o.step_tolerance >= 0) || !(o.energy_tolerance >= 0)) {
+	    !(o.step_tolerance >= 0) || !(o.energy_tolerance >= 0) || !(o.position_tolerance >= 0)) {
 		meshik_fail(err, MESHIK_EINVAL, "invalid solver options");
 		return NULL;
 	}
@@ -295,6 +298,9 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 	if (!newpos) { free(w); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
 
 	double E_prev = INFINITY, E = 0, E_pred = 0, dw_prev_scale = 0;
+	const double diag = sqrt((m->bounds[3] - m->bounds[0]) * (m->bounds[3] - m->bounds[0]) +
+	                         (m->bounds[4] - m->bounds[1]) * (m->bounds[4] - m->bounds[1]) +
+	                         (m->bounds[5] - m->bounds[2]) * (m->bounds[5] - m->bounds[2]));
 	int it = 0, halvings = 0, converged = 0, have_pos = 0, rc = MESHIK_OK;
 	double *Bx = s->B->x;
 	while (it < s->opt.max_iterations) {
@@ -401,16 +407,23 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 			for (size_t e2 = 0; e2 < ne; e2++) t += N[e * ne + e2] * dw[e2];
 			E_pred += 2 * g[e] * dw[e] + dw[e] * t;
 		}
-		for (int r = 0; r < 3; r++)
-			for (size_t v = 0; v < nv; v++) {
+		double moved = 0; /* how far the step dw moves the pose */
+		for (size_t v = 0; v < nv; v++) {
+			double d2 = 0;
+			for (int r = 0; r < 3; r++) {
 				double x;
 				if (s->fixed[v]) x = s->cfix[r * n + v];
 				else {
-					x = Xx[(size_t)r * n + v];
-					for (size_t e = 0; e < ne; e++) x += Xx[(3 + (size_t)r * ne + e) * n + v] * dw[e];
+					double dx = 0;
+					for (size_t e = 0; e < ne; e++) dx += Xx[(3 + (size_t)r * ne + e) * n + v] * dw[e];
+					x = Xx[(size_t)r * n + v] + dx;
+					d2 += dx * dx;
 				}
 				newpos[3 * v + r] = x;
 			}
+			moved = fmax(moved, d2);
+		}
+		moved = sqrt(moved);
 		have_pos = 1;
 		cholmod_free_dense(&X, &s->c);
 		double step = 0, wmax = 1;
@@ -424,7 +437,8 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 		E_prev = E;
 		dw_prev_scale = step;
 		iter_ms[it - 1] = mk_now_ms() - t_it;
-		if (linear || step <= s->opt.step_tolerance * wmax || small_decrease) {
+		if (linear || step <= s->opt.step_tolerance * wmax || small_decrease ||
+		    moved <= s->opt.position_tolerance * diag) {
 			converged = 1;
 			break;
 		}

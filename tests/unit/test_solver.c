@@ -239,6 +239,7 @@ static void test_reproduce(const bar *b)
 			meshik_solver_options_default(&o);
 			o.mode = (meshik_mode)mode;
 			o.weight_penalty = 0;
+			o.position_tolerance = 0; /* converge fully: the error bound is 1e-9 */
 			meshik_solver *s = meshik_solver_create(m, &o, NULL);
 			ring_handles(b, rings, 3, ex[target], hv, hp, &nh);
 			meshik_error err;
@@ -317,7 +318,7 @@ static void test_bend(const bar *b)
 			ring_handles(b, rings1, 1, tip, hv + nh - nh2, hp + 3 * (nh - nh2), &nh2);
 			meshik_solver_set_handles(s, hv, hp, nh, NULL);
 			meshik_solver_solve(s, NULL, NULL, &st, NULL);
-			CHECK("warm start: a small drag converges in at most 3 iterations", st.converged && st.iterations <= 3,
+			CHECK("warm start: a small drag converges in at most 2 iterations", st.converged && st.iterations <= 2,
 			      "%d iterations (converged %d)", st.iterations, st.converged);
 			CHECK("warm start: the drag reuses the factorization", st.factor_action == 0, "action %d", st.factor_action);
 			ring_handles(b, rings1, 1, half, hv + nh - nh2, hp + 3 * (nh - nh2), &nh2);
