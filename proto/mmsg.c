@@ -496,12 +496,28 @@ void mmsg_json_string(mmsg_buf *b, const char *s)
 	buf_puts(b, "\"");
 }
 
+/* Writes v with the fewest significant digits, from a few below
+ * `precision` up to it, that read back as the same value: the same double
+ * for MMSG_PREC_DOUBLE (15..17 digits: 0.1 stays "0.1", not
+ * "0.10000000000000001"), the same float32 for MMSG_PREC_FLOAT (6..9).
+ * Other precisions are used as they are. */
 static void json_number(mmsg_buf *b, double v, int precision)
 {
-	if (!isfinite(v))
+	char tmp[40];
+	int p = precision == MMSG_PREC_DOUBLE ? 15 : precision == MMSG_PREC_FLOAT ? 6 : precision;
+	if (!isfinite(v)) {
 		buf_puts(b, "null");
-	else
-		buf_printf(b, "%.*g", precision, v);
+		return;
+	}
+	for (;; p++) {
+		snprintf(tmp, sizeof tmp, "%.*g", p, v);
+		if (p >= precision)
+			break;
+		double back = strtod(tmp, NULL);
+		if (precision == MMSG_PREC_FLOAT ? (float)back == (float)v : back == v)
+			break;
+	}
+	buf_puts(b, tmp);
 }
 
 void mmsg_json_doubles(mmsg_buf *b, const double *v, size_t n, int precision)

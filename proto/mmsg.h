@@ -7,10 +7,13 @@
  * Parsing uses cJSON (pkg-config libcjson). Building writes JSON text
  * directly into a growable buffer (mmsg_buf) so that number formatting is
  * under our control:
- *   - handle positions and weights: "%.17g" (doubles round-trip exactly, so
- *     a client reads back bit-for-bit what it set);
+ *   - handle positions, weights, residuals (MMSG_PREC_DOUBLE): the
+ *     shortest of "%.15g", "%.16g", "%.17g" that reads back as the same
+ *     double, so a client reads back bit-for-bit what it set and 0.1 is
+ *     written "0.1";
  *   - pose positions meant for display (mmsg_json_doubles with
- *     MMSG_PREC_FLOAT): "%.9g", enough to round-trip any float32;
+ *     MMSG_PREC_FLOAT): the shortest of "%.6g" .. "%.9g" that reads back as
+ *     the same float32 (9 digits round-trip any float32);
  *   - timings (solve_ms): "%.3f".
  * Non-finite numbers are written as null (JSON has no NaN/Inf).
  * Strings are escaped by one helper (mmsg_json_string): quote, backslash and
@@ -155,11 +158,13 @@ void mmsg_buf_append(mmsg_buf *b, const char *s, size_t n);
 void mmsg_json_string(mmsg_buf *b, const char *s);
 
 /* Precision arguments of mmsg_json_doubles. */
-#define MMSG_PREC_FLOAT 9   /* "%.9g": round-trips float32 data */
-#define MMSG_PREC_DOUBLE 17 /* "%.17g": round-trips doubles */
+#define MMSG_PREC_FLOAT 9   /* shortest of %.6g..%.9g giving the same float32 */
+#define MMSG_PREC_DOUBLE 17 /* shortest of %.15g..%.17g giving the same double */
 
-/* Appends a JSON array of n numbers formatted "%.<precision>g" ("[]" if
- * n == 0); non-finite values become null. */
+/* Appends a JSON array of n numbers ("[]" if n == 0); non-finite values
+ * become null. precision MMSG_PREC_DOUBLE or MMSG_PREC_FLOAT as above; any
+ * other value 1..16 is used as "%.<precision>g" (e.g. 6 for compact
+ * display values); out-of-range values mean MMSG_PREC_DOUBLE. */
 void mmsg_json_doubles(mmsg_buf *b, const double *v, size_t n, int precision);
 
 /* ------------------------------------------------------------------------ */
@@ -169,7 +174,8 @@ void mmsg_json_doubles(mmsg_buf *b, const double *v, size_t n, int precision);
 /* A handle set to report: positions and vertices as in mmsg_handles, plus
  * optional owners (the client id that last set each handle). owners may be
  * NULL, and entries may be NULL: "owner" is then omitted. Written as
- * [{"vertex":i,"position":[x,y,z],"owner":"c3"},...] with %.17g. */
+ * [{"vertex":i,"position":[x,y,z],"owner":"c3"},...], positions with
+ * MMSG_PREC_DOUBLE. */
 typedef struct mmsg_handle_list {
 	size_t count;
 	const uint32_t *vertices;
@@ -190,7 +196,7 @@ typedef struct mmsg_welcome {
 	const char *mode;    /* "nonlinear" or "linear" */
 	uint64_t pose;
 	mmsg_handle_list handles;
-	const double *weights; /* weight_count entries (%.17g) */
+	const double *weights; /* weight_count entries (MMSG_PREC_DOUBLE) */
 	size_t weight_count;
 	const mmsg_client_info *clients; /* everyone connected, this one included */
 	size_t client_count;
@@ -209,7 +215,7 @@ typedef struct mmsg_solved {
 	size_t answer_count;
 	int iterations;
 	int converged;       /* 1 / 0 written as true / false; -1: omitted */
-	double residual;     /* written unless converged == -1 (%.17g) */
+	double residual;     /* written unless converged == -1 (MMSG_PREC_DOUBLE) */
 	const double *weights;
 	size_t weight_count;
 	double solve_ms;     /* %.3f */
