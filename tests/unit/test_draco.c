@@ -859,8 +859,14 @@ static void test_figures(void)
 	double dec = (now_ms() - t0) / reps;
 	printf("# %u vertices, %u faces, 14 bits sequential: %zu bytes (float32 %zu), encode %.2f ms, decode %.2f ms\n", m.n,
 	       m.nf, len, (size_t)m.n * 12, enc, dec);
-	/* 30 frames/s leaves 33 ms; encoding must take a small part of it */
-	CHECK("draco_encode_fast_enough", rc == 0 && enc < 33.0, "encode %.2f ms per frame (%s)", enc, err);
+	/* 30 frames/s leaves 33 ms; encoding must take a small part of it
+	 * (sanitizer builds run ~6x slower: judged against 6 x 33 ms) */
+#if defined(__SANITIZE_ADDRESS__)
+	const double budget_ms = 200.0;
+#else
+	const double budget_ms = 33.0;
+#endif
+	CHECK("draco_encode_fast_enough", rc == 0 && enc < budget_ms, "encode %.2f ms per frame (%s)", enc, err);
 	mdraco_free(buf);
 	mesh_free(&m);
 

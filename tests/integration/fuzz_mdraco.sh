@@ -1,0 +1,90 @@
+#!/bin/bash
+# fuzz_mdraco.sh - builds tests/fuzz/fuzz_mdraco.c (libFuzzer + ASan + UBSan,
+# clang 14) against the Draco shim and runs it for a bounded time.
+#
+# The shim (proto/mdraco.cc, proto/mdraco_map.c) is compiled with coverage
+# and sanitizers; libdraco itself is Debian's uninstrumented build (its
+# memory errors would still be caught by ASan's malloc checks only in part;
+# what we fuzz is our pre-parse, budget and copy-out). Seeds: meshik's own
+# encoder (tests/fuzz/fuzz_mdraco_seeds.c) and the real draco_encoder.
+# Prints PASS/FAIL lines; SKIP only when clang or its fuzzer runtime is missing.
+# FUZZ_SECONDS (default 30) bounds the run.
+ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
+B=${MESHIK_BUILD:-$ROOT/build}
+SECS=${FUZZ_SECONDS:-30}
+NAME="fuzz_mdraco"
+T=$(mktemp -d /tmp/meshik_fuzz.XXXXXX)
+trap 'rm -rf "$T"' EXIT
+ART=$ROOT/tests/artifacts/fuzz
+mkdir -p "$ART"
+
+if ! command -v clang >/dev/null 2>&1 || ! command -v clang++ >/dev/null 2>&1; then
+	echo "SKIP $NAME: clang/clang++ not installed (Debian clang, libclang-rt-14-dev)"
+	exit 0
+fi
+printf 'int LLVMFuzzerTestOneInput(const unsigned char *d, unsigned long n) { (void)d; (void)n; return 0; }\n' >"$T/probe.c"
+if ! clang -fsanitize=fuzzer "$T/probe.c" -o "$T/probe" 2>"$T/probe.err"; then
+	echo "SKIP $NAME: clang has no libFuzzer runtime (install libclang-rt-14-dev): $(head -c 200 "$T/probe.err")"
+	exit 0
+fi
+
+SAN="-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer"
+INC="-I$ROOT/proto -I/usr/include/draco -D_GNU_SOURCE"
+build() {
+	clang++ -O1 -g -std=c++17 $SAN -fsanitize=fuzzer-no-link $INC -c "$ROOT/proto/mdraco.cc" -o "$T/mdraco.o" &&
+		clang -O1 -g -std=c11 $SAN -fsanitize=fuzzer-no-link $INC -c "$ROOT/proto/mdraco_map.c" -o "$T/mdraco_map.o" &&
+		clang -O1 -g -std=c11 $SAN -fsanitize=fuzzer-no-link $INC -c "$ROOT/tests/fuzz/fuzz_mdraco.c" -o "$T/fuzz.o" &&
+		clang++ $SAN -fsanitize=fuzzer "$T/fuzz.o" "$T/mdraco.o" "$T/mdraco_map.o" -ldraco -lm -o "$T/fuzz_mdraco" &&
+		clang++ -O1 -g -std=c++17 $INC -c "$ROOT/proto/mdraco.cc" -o "$T/mdraco_plain.o" &&
+		clang -O1 -g -std=c11 $INC -c "$ROOT/proto/mdraco_map.c" -o "$T/mdraco_map_plain.o" &&
+		clang -O1 -g -std=c11 $INC "$ROOT/tests/fuzz/fuzz_mdraco_seeds.c" "$T/mdraco_plain.o" "$T/mdraco_map_plain.o" \
+			-ldraco -lstdc++ -lm -o "$T/seeds"
+}
+if ! build 2>"$T/build.err"; then
+	echo "FAIL $NAME build: $(tail -c 600 "$T/build.err" | tr '\n' ' ')"
+	exit 1
+fi
+echo "PASS $NAME builds (clang, -fsanitize=fuzzer,address,undefined)"
+
+mkdir -p "$T/seeds_dir" "$T/corpus"
+if ! "$T/seeds" "$T/seeds_dir" 2>"$T/seeds.err"; then
+	echo "FAIL $NAME seeds: $(cat "$T/seeds.err")"
+	exit 1
+fi
+if command -v draco_encoder >/dev/null 2>&1; then
+	{
+		for j in 0 1 2 3; do for i in 0 1 2 3; do echo "v $i $j $(( (i * j) % 3 ))"; done; done
+		for j in 0 1 2; do for i in 0 1 2; do
+			a=$((j * 4 + i + 1)); b=$((a + 1)); c=$((a + 4)); d=$((c + 1))
+			echo "f $a $b $d"; echo "f $a $d $c"
+		done; done
+	} >"$T/grid.obj"
+	for cl in 0 7 10; do
+		draco_encoder -i "$T/grid.obj" -o "$T/seeds_dir/cli_cl$cl.drc" -cl $cl >/dev/null 2>&1
+	done
+	draco_encoder -point_cloud -i "$T/grid.obj" -o "$T/seeds_dir/cli_pc.drc" >/dev/null 2>&1
+fi
+nseeds=$(ls "$T/seeds_dir" | wc -l)
+
+# First: the seeds alone (valid buffers; test_draco checks that such buffers decode).
+"$T/fuzz_mdraco" -runs=0 "$T/seeds_dir" >"$T/seedrun.log" 2>&1
+if [ $? = 0 ] && [ "$nseeds" -ge 6 ]; then
+	echo "PASS $NAME runs its $nseeds seeds"
+else
+	echo "FAIL $NAME seeds run: $(tail -c 400 "$T/seedrun.log" | tr '\n' ' ')"
+	exit 1
+fi
+
+timeout $((SECS + 60)) "$T/fuzz_mdraco" -max_total_time="$SECS" -rss_limit_mb=2048 -max_len=8192 -timeout=10 \
+	-print_final_stats=1 -artifact_prefix="$ART/" "$T/corpus" "$T/seeds_dir" >"$T/fuzz.log" 2>&1
+rc=$?
+execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$T/fuzz.log" | grep -o '[0-9]*$')
+cov=$(grep -o 'cov: [0-9]*' "$T/fuzz.log" | tail -1)
+cp "$T/fuzz.log" "$ART/fuzz_mdraco.log"
+if [ $rc = 0 ]; then
+	echo "PASS $NAME ${SECS}s, ${execs:-?} inputs, ${cov:-cov ?}, no crash / leak / OOM / timeout"
+else
+	crash=$(ls -t "$ART" 2>/dev/null | grep -E '^(crash|leak|oom|timeout|slow-unit)-' | head -1)
+	echo "FAIL $NAME: fuzzer exited $rc; artifact ${crash:-none}; $(grep -m1 -E 'ERROR|SUMMARY' "$T/fuzz.log")"
+	exit 1
+fi
