@@ -217,6 +217,7 @@ int main(int argc, char **argv)
 		const char *a = argv[i];
 		if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
 			fputs(USAGE, stdout);
+			free(examples);
 			return 0;
 		}
 		if (!strcmp(a, "--stats")) {
