@@ -99,12 +99,16 @@ void meshik_parse_options_default(meshik_parse_options *opt);
 
 /*
  * Parses an OBJ text of `size` bytes (need not be NUL-terminated).
- * Reads `v x y z [w]` and `f` with corners `a`, `a/b`, `a/b/c`, `a//c`,
- * 1-based or negative (relative) indices; CRLF, comments, blank lines and
- * all other statements (vn, vt, o, g, s, usemtl, mtllib, ...) are accepted
- * and ignored. Safe on untrusted input.
+ * Reads `v x y z [w]` (further numbers, e.g. vertex colours, are ignored)
+ * and `f` with corners `a`, `a/b`, `a/b/c`, `a//c`, 1-based indices (which
+ * may refer to vertices defined later in the file) or negative ones
+ * (relative to the vertices read so far); faces of fewer than 3 corners
+ * are MESHIK_EPARSE. CRLF, comments, blank lines and all other statements
+ * (vn, vt, o, g, s, usemtl, mtllib, ...) are accepted and ignored. Safe on
+ * untrusted input.
  * Errors: MESHIK_EPARSE (bad syntax, with the line number in the message),
- * MESHIK_EMESH (index out of range, NaN/Inf, no vertices or no faces),
+ * MESHIK_EMESH (index out of range or 0, NaN/Inf, no vertices or no faces,
+ * an empty file), MESHIK_EINVAL (out NULL, or data NULL with size > 0),
  * MESHIK_ELIMIT, MESHIK_ENOMEM. Degenerate triangles are NOT rejected here
  * (see meshik_mesh_validate). On error *out is left zeroed.
  * opt may be NULL (defaults). Free the result with meshik_mesh_free.
@@ -114,8 +118,11 @@ int meshik_mesh_parse_obj(const char *data, size_t size,
                           meshik_mesh *out, meshik_error *err);
 
 /* Parses an OFF text (optional "OFF" header line, counts line, vertices,
- * faces `n i0 i1 ...` with 0-based indices; comments with '#').
- * Same contract as meshik_mesh_parse_obj. */
+ * faces `n i0 i1 ...` with 0-based indices; comments with '#'), one vertex
+ * or face per line; extra values on a line (the COFF/NOFF variants'
+ * colours and normals) are ignored. Fewer vertex or face lines than the
+ * counts declare is MESHIK_EPARSE ("truncated"); declared counts are not
+ * trusted for allocation. Same contract as meshik_mesh_parse_obj. */
 int meshik_mesh_parse_off(const char *data, size_t size,
                           const meshik_parse_options *opt,
                           meshik_mesh *out, meshik_error *err);
@@ -133,7 +140,7 @@ void meshik_mesh_free(meshik_mesh *m);
  * coordinate finite, every triangle of non-zero area (its three corners
  * distinct and not collinear: |cross| > 1e-12 * (longest edge)^2),
  * at least one triangle. Returns MESHIK_OK or MESHIK_EMESH naming the
- * first offending triangle or vertex.
+ * first offending triangle or vertex (MESHIK_EINVAL if an array is NULL).
  */
 int meshik_mesh_validate(const double *positions, size_t vertex_count,
                          const uint32_t *triangles, size_t triangle_count,
