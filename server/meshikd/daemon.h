@@ -1,0 +1,479 @@
+/*
+ * daemon.h - the private interface between the files of meshikd.
+ *
+ * meshikd glues three libraries together: libmeshik (the solver), proto/
+ * (WebSocket framing, positions frames, Draco) and libmicrohttpd. Every
+ * subsystem lives in its own file with a prefix:
+ *
+ *   main.c       mkd_config_*   flags, config file, signals, start/stop
+ *   http.c       mkd_http_*     libmicrohttpd glue, routing, bodies, logs
+ *   reply.c      mkd_reply_*    the one helper for answers and JSON errors
+ *   metrics.c    mkd_metrics_*  counters, histogram, Prometheus text
+ *   cache.c      mkd_cache_*    LRU cache of shared factorizations
+ *   registry.c   mkd_registry_* models and sessions by id
+ *   session.c    mkd_session_*  session state, edits, worker pool
+ *   ws.c         mkd_ws_*       WebSocket connections after the upgrade
+ *   multipart.c  mkd_multipart_* multipart/form-data parser
+ *   meshin.c     mkd_meshin_*   meshes from JSON/OBJ/OFF/Draco, answer encoders
+ *   ep_*.c       one file per endpoint family, mkd_ep_*
+ *
+ * There is no global state but the signal self-pipe in main.c: every
+ * function takes the daemon context (mkd_daemon) or an object of it.
+ */
+#ifndef MESHIKD_DAEMON_H
+#define MESHIKD_DAEMON_H
+
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include <microhttpd.h>
+
+#include "meshik.h"
+
+#if defined(__GNUC__)
+#define MKD_PRINTF(f, a) __attribute__((format(printf, f, a)))
+#else
+#define MKD_PRINTF(f, a)
+#endif
+
+/* ------------------------------------------------------------------------ */
+/* Configuration (main.c)                                                   */
+/* ------------------------------------------------------------------------ */
+
+typedef struct mkd_config {
+	char bind[64];          /* --bind, default 127.0.0.1 */
+	int port;               /* --port, default 8080; 0 = ephemeral */
+	char port_file[1024];   /* --port-file: the bound port is written here */
+	int threads;            /* --threads: solver workers, default #cores */
+	size_t cache_mb;        /* --cache-mb: factor cache cap, default 512 */
+	size_t max_body_mb;     /* --max-body-mb, default 64 */
+	size_t max_vertices;    /* --max-vertices, default 2,000,000 */
+	size_t max_triangles;   /* --max-triangles, default 4,000,000 */
+	size_t max_examples;    /* --max-examples, default 64 */
+	size_t max_sessions;    /* --max-sessions, default 4096 */
+	size_t max_connections; /* --max-connections, default 512 */
+	size_t max_models;      /* --max-models, default 64 */
+	size_t max_handles;     /* --max-handles per update, default 100,000 */
+	size_t ws_max_message_mb; /* --ws-max-message-mb, default 16 */
+	int ws_idle_s;          /* --ws-idle-s: WebSocket idle timeout, default 120 */
+	int http_timeout_s;     /* --http-timeout-s: idle HTTP connection, default 60 */
+	char web_root[1024];    /* --web-root, default <dir of binary>/web */
+	int demo;               /* --demo: load the generated "demo-bar" model */
+	int quiet;              /* --quiet: no request log lines */
+} mkd_config;
+
+/* ------------------------------------------------------------------------ */
+/* Metrics (metrics.c)                                                      */
+/* ------------------------------------------------------------------------ */
+
+/* Endpoint families for the request counters. */
+typedef enum mkd_endpoint {
+	MKD_EP_MODELS = 0, MKD_EP_MODEL, MKD_EP_MODEL_MESH, MKD_EP_SESSIONS,
+	MKD_EP_SESSION, MKD_EP_HANDLES, MKD_EP_SESSION_MESH, MKD_EP_WS,
+	MKD_EP_HEALTHZ, MKD_EP_METRICS, MKD_EP_STATIC, MKD_EP_OTHER,
+	MKD_EP_COUNT
+} mkd_endpoint;
+
+#define MKD_STATUS_SLOTS 17
+#define MKD_HIST_BUCKETS 16
+
+typedef struct mkd_metrics {
+	atomic_ullong requests[MKD_EP_COUNT][MKD_STATUS_SLOTS];
+	atomic_ullong solves, solve_errors;
+	atomic_ullong solve_hist[MKD_HIST_BUCKETS + 1]; /* + Inf */
+	atomic_ullong solve_sum_us;
+	atomic_ullong cache_hits, cache_misses, cache_evictions, cache_inserts;
+	atomic_ullong factor_full, factor_modified;
+	atomic_ullong ws_messages_in, ws_frames_out, ws_coalesced, ws_dropped_frames;
+	atomic_ullong ws_connections_total;
+	atomic_llong ws_clients;       /* gauge */
+	atomic_llong http_in_flight;   /* gauge */
+	atomic_ullong sessions_created;
+	atomic_ullong models_created;
+} mkd_metrics;
+
+void mkd_metrics_init(mkd_metrics *m);
+void mkd_metrics_request(mkd_metrics *m, mkd_endpoint ep, unsigned status);
+void mkd_metrics_solve(mkd_metrics *m, double ms, int ok);
+const char *mkd_endpoint_name(mkd_endpoint ep);
+/* The HTTP status counted in slot i (0: unknown / none). */
+unsigned mkd_metrics_status_at(int slot);
+/* Upper bounds (ms) of the solve latency buckets. */
+extern const double mkd_hist_bounds_ms[MKD_HIST_BUCKETS];
+
+/* ------------------------------------------------------------------------ */
+/* Factor cache (cache.c)                                                   */
+/* ------------------------------------------------------------------------ */
+
+typedef struct mkd_cache mkd_cache;
+
+mkd_cache *mkd_cache_new(size_t cap_bytes, mkd_metrics *metrics);
+void mkd_cache_free(mkd_cache *c);
+/* Looks up the factor for (model_serial, vertex set, soft weight); the
+ * vertices need not be sorted. Returns a retained factor or NULL. Counts a
+ * hit or a miss. */
+meshik_factor *mkd_cache_get(mkd_cache *c, uint64_t model_serial, const uint32_t *vertices,
+                             size_t count, double soft_weight);
+/* Inserts (retains) a factor under its own handle set; a present key keeps
+ * the existing entry. Evicts least recently used entries beyond the cap. */
+void mkd_cache_put(mkd_cache *c, uint64_t model_serial, meshik_factor *factor);
+/* Drops every entry of a model (on model deletion). */
+void mkd_cache_drop_model(mkd_cache *c, uint64_t model_serial);
+void mkd_cache_stats(mkd_cache *c, size_t *entries, size_t *bytes, size_t *cap);
+
+/* ------------------------------------------------------------------------ */
+/* Models and sessions                                                      */
+/* ------------------------------------------------------------------------ */
+
+typedef struct mkd_daemon mkd_daemon;
+typedef struct mkd_session mkd_session;
+typedef struct mkd_ws mkd_ws;
+
+typedef struct mkd_model {
+	atomic_int refcount;
+	char id[24];
+	char *name;
+	uint64_t serial;         /* unique for the daemon's life (cache key) */
+	meshik_model *model;
+	size_t vertex_count, triangle_count, example_count, component_count;
+	double bmin[3], bmax[3];
+	atomic_int deleted;
+} mkd_model;
+
+mkd_model *mkd_model_retain(mkd_model *m);
+void mkd_model_release(mkd_model *m);
+
+/* One handle: a vertex, its target, and who set it. */
+typedef struct mkd_handle {
+	uint32_t vertex;
+	int remove;              /* in an edit: 1 = remove this vertex */
+	double pos[3];
+	char owner[16];          /* "c3", "http" */
+} mkd_handle;
+
+/* Answer of one solve, for HTTP waiters. */
+typedef struct mkd_result {
+	int done;
+	int status;              /* HTTP status, 200 on success */
+	char code[32];
+	char message[256];
+	uint64_t pose;
+	uint64_t seq;
+	meshik_solve_stats stats;
+	const char *factor;      /* "reused" | "cached" | "modified" | "full" */
+	double *positions;       /* 3 V, malloc'd (success) */
+	double *weights;         /* E */
+} mkd_result;
+
+struct mkd_session {
+	atomic_int refcount;
+	char id[24];
+	char token[40];
+	mkd_model *model;
+	meshik_mode mode;
+	double soft_weight;
+	mkd_daemon *d;
+
+	pthread_mutex_t lock;
+	pthread_cond_t cond;     /* signalled when a solve finishes */
+
+	/* Touched only by the worker that holds `running`. */
+	meshik_solver *solver;
+
+	/* Committed state (the last successful solve), under lock. */
+	uint64_t pose;
+	mkd_handle *handles;     /* sorted by vertex */
+	size_t handle_count;
+	double *positions;       /* 3 V */
+	double *weights;         /* E */
+	meshik_solve_stats last_stats;
+	const char *last_factor;
+
+	/* Pending operations (session.c), under lock. */
+	struct mkd_op *ops_head, *ops_tail;
+	size_t ops_count;
+	int queued, running, closed;
+
+	/* WebSocket clients, under lock. */
+	mkd_ws **clients;
+	size_t client_count, client_cap;
+	unsigned next_client;
+
+	struct mkd_session *pool_next; /* worker queue link (pool lock) */
+};
+
+/* ------------------------------------------------------------------------ */
+/* The daemon context                                                       */
+/* ------------------------------------------------------------------------ */
+
+struct mkd_daemon {
+	mkd_config cfg;
+	mkd_metrics metrics;
+	mkd_cache *cache;
+	struct MHD_Daemon *mhd;
+	atomic_int shutting_down;
+	double start_time;
+
+	/* Registry (registry.c), under reg_lock. */
+	pthread_mutex_t reg_lock;
+	mkd_model **models;
+	size_t model_count, model_cap;
+	mkd_session **sessions;
+	size_t session_count, session_cap;
+	uint64_t next_model, next_session, next_serial;
+
+	/* Worker pool (session.c). */
+	pthread_mutex_t pool_lock;
+	pthread_cond_t pool_cond;
+	pthread_cond_t pool_idle;
+	mkd_session *pool_head, *pool_tail;
+	int pool_busy;
+	int pool_stop;
+	pthread_t *workers;
+	int worker_count;
+
+	/* WebSocket connections (ws.c), under ws_lock. */
+	pthread_mutex_t ws_lock;
+	pthread_cond_t ws_cond;
+	mkd_ws **ws_all;
+	size_t ws_count, ws_cap;
+};
+
+/* registry.c */
+int mkd_registry_init(mkd_daemon *d);
+void mkd_registry_destroy(mkd_daemon *d);
+/* Adds a model (takes over the meshik_model reference). On a cap error
+ * returns NULL with *status 503. Returns a retained mkd_model. */
+mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char *name,
+                                  int *status);
+mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id); /* retained */
+/* Removes the model and closes its sessions. Returns 0 or -1 if unknown. */
+int mkd_registry_delete_model(mkd_daemon *d, const char *id);
+/* Snapshot of the models (each retained); free with mkd_registry_models_free. */
+mkd_model **mkd_registry_models(mkd_daemon *d, size_t *count);
+void mkd_registry_models_free(mkd_model **list, size_t count);
+/* Sessions. */
+int mkd_registry_add_session(mkd_daemon *d, mkd_session *s); /* 0, or -1 at the cap */
+mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id); /* retained */
+int mkd_registry_delete_session(mkd_daemon *d, const char *id);
+size_t mkd_registry_session_count(mkd_daemon *d);
+size_t mkd_registry_model_count(mkd_daemon *d);
+/* Every session, retained (for shutdown). */
+mkd_session **mkd_registry_sessions(mkd_daemon *d, size_t *count);
+
+/* session.c */
+int mkd_pool_start(mkd_daemon *d, int threads);
+/* Waits until no session is queued or running, then stops the workers. */
+void mkd_pool_stop(mkd_daemon *d);
+mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
+                             double soft_weight, meshik_error *err);
+mkd_session *mkd_session_retain(mkd_session *s);
+void mkd_session_release(mkd_session *s);
+/* Marks the session closed and closes its WebSocket clients with `code`. */
+void mkd_session_close(mkd_session *s, unsigned code, const char *reason);
+/* Constant-time token check: 1 if it matches. */
+int mkd_session_token_ok(const mkd_session *s, const char *token);
+/*
+ * HTTP: replaces the handle set, solves it alone (never coalesced with
+ * other requests) and waits for the answer. handles are validated by the
+ * caller (range, finite, no duplicates). Fills *res (free with
+ * mkd_result_free).
+ */
+void mkd_session_replace_and_wait(mkd_session *s, const mkd_handle *handles, size_t count,
+                                  uint64_t seq, mkd_result *res);
+/* Copies the committed pose into *res (success result). */
+void mkd_session_snapshot(mkd_session *s, mkd_result *res);
+void mkd_result_free(mkd_result *res);
+/*
+ * WebSocket: queues an edit from client `ws` (set/remove entries; replace
+ * = start from an empty set). Coalesced with the pending edits, latest wins
+ * per vertex. Returns 0, or -1 if the session is closed.
+ */
+int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size_t count,
+                     int replace, uint64_t seq);
+/* Adds/removes a WebSocket client; add sends welcome + state. */
+int mkd_session_join(mkd_session *s, mkd_ws *ws);
+void mkd_session_leave(mkd_session *s, mkd_ws *ws);
+
+/* ws.c */
+void mkd_ws_init(mkd_daemon *d);
+/* The upgrade handler's work (runs in the connection thread until the
+ * connection ends). */
+void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int bits,
+                const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                struct MHD_UpgradeResponseHandle *urh);
+/* Queues a text message (JSON) / a solved pose for a client. Thread-safe. */
+void mkd_ws_send_text(mkd_ws *ws, const char *json, size_t len);
+/* Queues a pose: the "solved"/"welcome" JSON text then the positions
+ * frame; an unsent older pose of the same client is replaced (latest wins). */
+void mkd_ws_send_pose(mkd_ws *ws, const char *json, size_t len, const double *positions,
+                      uint64_t seq, int coalescable);
+void mkd_ws_close(mkd_ws *ws, unsigned code, const char *reason);
+/* Closes every WebSocket with 1001 and waits (bounded) for them to end. */
+void mkd_ws_shutdown(mkd_daemon *d, int wait_ms);
+/* Per-client accessors for session.c (under the session lock). */
+const char *mkd_ws_client_id(const mkd_ws *ws);
+const char *mkd_ws_client_name(const mkd_ws *ws);
+void mkd_ws_set_client_id(mkd_ws *ws, const char *id);
+uint64_t *mkd_ws_seq_latest(mkd_ws *ws);   /* latest seq received */
+uint64_t *mkd_ws_seq_included(mkd_ws *ws); /* latest seq in a solved pose */
+uint64_t *mkd_ws_seq_answered(mkd_ws *ws); /* latest seq answered (pose or error) */
+
+/* ------------------------------------------------------------------------ */
+/* Replies (reply.c)                                                        */
+/* ------------------------------------------------------------------------ */
+
+typedef struct mkd_request mkd_request;
+
+/* Queues a JSON answer (takes the string, malloc'd). */
+enum MHD_Result mkd_reply_json(mkd_request *r, unsigned status, char *json);
+/* Queues a JSON answer from a cJSON tree (deletes it). */
+struct cJSON;
+enum MHD_Result mkd_reply_cjson(mkd_request *r, unsigned status, struct cJSON *obj);
+/* Queues the error body {"error":{"code":code,"message":...}}. */
+enum MHD_Result mkd_reply_error(mkd_request *r, unsigned status, const char *code,
+                                const char *fmt, ...) MKD_PRINTF(4, 5);
+/* Queues a binary answer (takes the malloc'd buffer). */
+enum MHD_Result mkd_reply_bytes(mkd_request *r, unsigned status, const char *content_type,
+                                void *data, size_t len);
+/* Queues 204. */
+enum MHD_Result mkd_reply_empty(mkd_request *r, unsigned status);
+/* Adds a header to the next answer of r (up to 8; copied). */
+void mkd_reply_header(mkd_request *r, const char *name, const char *value);
+/* The PROTOCOL.md error code and HTTP status of a libmeshik status. */
+void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code);
+/* JSON text of the standard error body (malloc'd). */
+char *mkd_error_body(const char *code, const char *message);
+
+/* ------------------------------------------------------------------------ */
+/* HTTP requests (http.c)                                                   */
+/* ------------------------------------------------------------------------ */
+
+struct mkd_request {
+	mkd_daemon *d;
+	struct MHD_Connection *conn;
+	const char *method;
+	const char *url;          /* path without the query */
+	mkd_endpoint ep;
+	char *body;               /* accumulated upload, NUL-terminated */
+	size_t body_len, body_cap;
+	int too_large;
+	int answered;
+	unsigned status;
+	size_t bytes_out;
+	double t0;
+	char extra_names[8][64];
+	char extra_values[8][2048];
+	int extra_count;
+	/* Route parameters. */
+	char id[64];              /* {id} of /v1/models/{id} or /v1/sessions/{id} */
+};
+
+int mkd_http_start(mkd_daemon *d, int *bound_port);
+void mkd_http_quiesce(mkd_daemon *d);
+void mkd_http_stop(mkd_daemon *d);
+/* Request helpers. */
+const char *mkd_req_header(mkd_request *r, const char *name);
+const char *mkd_req_arg(mkd_request *r, const char *name);
+/* Bearer token from Authorization or ?token=. */
+const char *mkd_req_token(mkd_request *r);
+/* 1 if the Accept header accepts `type` more specifically than JSON. */
+int mkd_req_accepts(mkd_request *r, const char *type);
+/* Content-Type without parameters, lowercased into buf; "" if absent. */
+const char *mkd_req_content_type(mkd_request *r, char *buf, size_t size);
+double mkd_now_ms(void);
+
+/* ------------------------------------------------------------------------ */
+/* Endpoints (ep_*.c)                                                       */
+/* ------------------------------------------------------------------------ */
+
+enum MHD_Result mkd_ep_models(mkd_request *r);        /* /v1/models[/{id}[/mesh]] */
+enum MHD_Result mkd_ep_sessions(mkd_request *r);      /* /v1/sessions[/{id}] */
+enum MHD_Result mkd_ep_handles(mkd_request *r);       /* /v1/sessions/{id}/handles */
+enum MHD_Result mkd_ep_mesh(mkd_request *r);          /* /v1/sessions/{id}/mesh */
+enum MHD_Result mkd_ep_ws(mkd_request *r);            /* /v1/sessions/{id}/ws */
+enum MHD_Result mkd_ep_healthz(mkd_request *r);
+enum MHD_Result mkd_ep_metrics(mkd_request *r);
+enum MHD_Result mkd_ep_static(mkd_request *r);
+
+/* Answers a pose (PUT handles, GET mesh) as JSON, float32 or Draco per
+ * Accept; with_solve adds the solve fields (seq, iterations, ...). */
+enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_result *res,
+                               int with_solve);
+
+/* Common session lookup for session endpoints: finds r->id, checks the
+ * token. On failure queues the error and returns NULL (*rv holds the
+ * MHD result). Returns a retained session. */
+mkd_session *mkd_ep_session_auth(mkd_request *r, enum MHD_Result *rv);
+
+/* ------------------------------------------------------------------------ */
+/* Meshes in and positions out (meshin.c)                                   */
+/* ------------------------------------------------------------------------ */
+
+typedef struct mkd_meshbuf {
+	size_t vertex_count, triangle_count;
+	double *positions;       /* 3 V */
+	uint32_t *triangles;     /* 3 T, NULL for an example that gives none */
+	int32_t *point_ids;      /* Draco point-id attribute, or NULL */
+	int from_draco;
+	int draco_is_mesh;
+} mkd_meshbuf;
+
+void mkd_meshbuf_free(mkd_meshbuf *m);
+/* Parses OBJ / OFF / Draco bytes by kind ("obj", "off", "draco"). On error
+ * fills status/code/message and returns -1. */
+int mkd_meshin_parse(mkd_daemon *d, const char *kind, const char *data, size_t len,
+                     mkd_meshbuf *out, unsigned *status, const char **code, char *msg,
+                     size_t msg_size);
+/* Guesses the kind of a part from its content type, filename and bytes. */
+const char *mkd_meshin_kind(const char *content_type, const char *filename, const char *data,
+                            size_t len);
+/*
+ * Puts a Draco example into the reference's vertex order (point ids, or
+ * identical connectivity); otherwise fails with vertex_order.
+ */
+int mkd_meshin_align(const mkd_meshbuf *ref, mkd_meshbuf *ex, size_t index, unsigned *status,
+                     const char **code, char *msg, size_t msg_size);
+/* A Draco reference with point ids is put into point-id order. */
+int mkd_meshin_reference_order(mkd_meshbuf *ref, unsigned *status, const char **code, char *msg,
+                               size_t msg_size);
+/* float32 LE positions (malloc'd, 12 V bytes). */
+void *mkd_positions_f32(const double *positions, size_t vertex_count, size_t *len);
+/* Draco mesh of the pose with the model's triangles (malloc'd via
+ * malloc, copy of the shim's buffer). NULL on error with msg. */
+void *mkd_positions_draco(const mkd_model *m, const double *positions, int bits, size_t *len,
+                          char *msg, size_t msg_size);
+/* Decodes a Draco point-cloud handle update. */
+int mkd_handles_from_draco(const mkd_model *m, const void *data, size_t len,
+                           mkd_handle **out, size_t *count, char *msg, size_t msg_size);
+
+/* Positions-frame formats for WebSocket (PROTOCOL.md). */
+enum { MKD_FMT_FLOAT32 = 0, MKD_FMT_QUANT16 = 1, MKD_FMT_DRACO = 2 };
+/* Builds the binary positions frame payload (malloc'd). */
+void *mkd_positions_frame(const mkd_model *m, const double *positions, int format, int bits,
+                          uint32_t seq, size_t *len);
+
+/* multipart.c */
+typedef struct mkd_part {
+	char name[64];
+	char filename[256];
+	char content_type[128];
+	const char *data;
+	size_t len;
+} mkd_part;
+
+/*
+ * Parses a multipart/form-data body with the boundary taken from the
+ * Content-Type value. At most max_parts parts. Parts point into body.
+ * Returns the number of parts, or -1 with a message.
+ */
+int mkd_multipart_parse(const char *content_type, const char *body, size_t len,
+                        mkd_part *parts, int max_parts, char *msg, size_t msg_size);
+
+/* main.c helpers */
+void mkd_log(const char *fmt, ...) MKD_PRINTF(1, 2);
+int mkd_random_bytes(void *buf, size_t n);
+
+#endif /* MESHIKD_DAEMON_H */

@@ -1,0 +1,171 @@
+/*
+ * ep_metrics.c - GET /metrics (Prometheus text format 0.0.4) and
+ * GET /healthz.
+ *
+ * The numbers are read from the atomics of metrics.c and a few gauges
+ * asked on the spot (sessions, models, cache size, WebSocket clients);
+ * process memory, open file descriptors and threads come from /proc/self,
+ * so a leak of memory, sockets or threads shows up in a scrape.
+ */
+#include <dirent.h>
+#include <stdarg.h>
+#include <time.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "daemon.h"
+#include "mmsg.h"
+
+static void line(mmsg_buf *b, const char *fmt, ...) MKD_PRINTF(2, 3);
+static void line(mmsg_buf *b, const char *fmt, ...)
+{
+	char tmp[512];
+	va_list ap;
+	va_start(ap, fmt);
+	int n = vsnprintf(tmp, sizeof tmp, fmt, ap);
+	va_end(ap);
+	if (n > 0)
+		mmsg_buf_append(b, tmp, (size_t)n < sizeof tmp ? (size_t)n : sizeof tmp - 1);
+}
+
+static void help(mmsg_buf *b, const char *name, const char *type, const char *text)
+{
+	line(b, "# HELP %s %s\n# TYPE %s %s\n", name, text, name, type);
+}
+
+static long count_fds(void)
+{
+	DIR *dir = opendir("/proc/self/fd");
+	if (!dir)
+		return -1;
+	long n = 0;
+	struct dirent *e;
+	while ((e = readdir(dir)))
+		if (e->d_name[0] != '.')
+			n++;
+	closedir(dir);
+	return n - 1; /* the directory's own descriptor */
+}
+
+static void proc_status(long *rss_kb, long *threads)
+{
+	*rss_kb = -1;
+	*threads = -1;
+	FILE *f = fopen("/proc/self/status", "r");
+	if (!f)
+		return;
+	char buf[256];
+	while (fgets(buf, sizeof buf, f)) {
+		if (!strncmp(buf, "VmRSS:", 6))
+			*rss_kb = strtol(buf + 6, NULL, 10);
+		else if (!strncmp(buf, "Threads:", 8))
+			*threads = strtol(buf + 8, NULL, 10);
+	}
+	fclose(f);
+}
+
+enum MHD_Result mkd_ep_metrics(mkd_request *r)
+{
+	if (strcmp(r->method, "GET"))
+		return mkd_reply_error(r, 405, "method_not_allowed", "%s /metrics: use GET", r->method);
+	mkd_daemon *d = r->d;
+	mkd_metrics *m = &d->metrics;
+	mmsg_buf b = {0};
+	help(&b, "meshikd_requests_total", "counter", "HTTP requests by endpoint and status.");
+	for (int e = 0; e < MKD_EP_COUNT; e++)
+		for (int s = 0; s < MKD_STATUS_SLOTS; s++) {
+			unsigned long long v = atomic_load(&m->requests[e][s]);
+			if (v)
+				line(&b, "meshikd_requests_total{endpoint=\"%s\",status=\"%u\"} %llu\n",
+				     mkd_endpoint_name((mkd_endpoint)e), mkd_metrics_status_at(s), v);
+		}
+	help(&b, "meshikd_solve_duration_seconds", "histogram",
+	     "Wall time of one solve (handles to pose) on a worker.");
+	unsigned long long cum = 0;
+	for (int i = 0; i < MKD_HIST_BUCKETS; i++) {
+		cum += atomic_load(&m->solve_hist[i]);
+		line(&b, "meshikd_solve_duration_seconds_bucket{le=\"%g\"} %llu\n",
+		     mkd_hist_bounds_ms[i] / 1000.0, cum);
+	}
+	cum += atomic_load(&m->solve_hist[MKD_HIST_BUCKETS]);
+	line(&b, "meshikd_solve_duration_seconds_bucket{le=\"+Inf\"} %llu\n", cum);
+	line(&b, "meshikd_solve_duration_seconds_sum %.6f\n", atomic_load(&m->solve_sum_us) / 1e6);
+	line(&b, "meshikd_solve_duration_seconds_count %llu\n", cum);
+	help(&b, "meshikd_solve_errors_total", "counter", "Solves that failed (bad handles, numeric).");
+	line(&b, "meshikd_solve_errors_total %llu\n", atomic_load(&m->solve_errors));
+
+	size_t entries, bytes, cap;
+	mkd_cache_stats(d->cache, &entries, &bytes, &cap);
+	help(&b, "meshikd_cache_hits_total", "counter", "Factor cache lookups that found a factor.");
+	line(&b, "meshikd_cache_hits_total %llu\n", atomic_load(&m->cache_hits));
+	help(&b, "meshikd_cache_misses_total", "counter", "Factor cache lookups that found none.");
+	line(&b, "meshikd_cache_misses_total %llu\n", atomic_load(&m->cache_misses));
+	help(&b, "meshikd_cache_evictions_total", "counter", "Factors evicted under --cache-mb.");
+	line(&b, "meshikd_cache_evictions_total %llu\n", atomic_load(&m->cache_evictions));
+	help(&b, "meshikd_cache_inserts_total", "counter", "Factors inserted into the cache.");
+	line(&b, "meshikd_cache_inserts_total %llu\n", atomic_load(&m->cache_inserts));
+	help(&b, "meshikd_cache_entries", "gauge", "Factors held by the cache.");
+	line(&b, "meshikd_cache_entries %zu\n", entries);
+	help(&b, "meshikd_cache_bytes", "gauge", "Bytes of the factors held by the cache.");
+	line(&b, "meshikd_cache_bytes %zu\n", bytes);
+	help(&b, "meshikd_cache_capacity_bytes", "gauge", "The cache cap (--cache-mb).");
+	line(&b, "meshikd_cache_capacity_bytes %zu\n", cap);
+	help(&b, "meshikd_factorizations_total", "counter",
+	     "Factors built by solvers: full factorizations and CHOLMOD modifications.");
+	line(&b, "meshikd_factorizations_total{kind=\"full\"} %llu\n", atomic_load(&m->factor_full));
+	line(&b, "meshikd_factorizations_total{kind=\"modified\"} %llu\n",
+	     atomic_load(&m->factor_modified));
+
+	help(&b, "meshikd_models", "gauge", "Models loaded.");
+	line(&b, "meshikd_models %zu\n", mkd_registry_model_count(d));
+	help(&b, "meshikd_sessions", "gauge", "Sessions open.");
+	line(&b, "meshikd_sessions %zu\n", mkd_registry_session_count(d));
+	help(&b, "meshikd_sessions_created_total", "counter", "Sessions created.");
+	line(&b, "meshikd_sessions_created_total %llu\n", atomic_load(&m->sessions_created));
+	help(&b, "meshikd_websocket_clients", "gauge", "WebSocket clients connected.");
+	line(&b, "meshikd_websocket_clients %lld\n", (long long)atomic_load(&m->ws_clients));
+	help(&b, "meshikd_websocket_connections_total", "counter", "WebSocket connections accepted.");
+	line(&b, "meshikd_websocket_connections_total %llu\n", atomic_load(&m->ws_connections_total));
+	help(&b, "meshikd_websocket_messages_received_total", "counter", "WebSocket messages received.");
+	line(&b, "meshikd_websocket_messages_received_total %llu\n", atomic_load(&m->ws_messages_in));
+	help(&b, "meshikd_websocket_frames_sent_total", "counter", "WebSocket messages sent.");
+	line(&b, "meshikd_websocket_frames_sent_total %llu\n", atomic_load(&m->ws_frames_out));
+	help(&b, "meshikd_websocket_updates_coalesced_total", "counter",
+	     "Updates merged into a pending one instead of queued.");
+	line(&b, "meshikd_websocket_updates_coalesced_total %llu\n", atomic_load(&m->ws_coalesced));
+	help(&b, "meshikd_websocket_poses_dropped_total", "counter",
+	     "Unsent poses replaced by a newer one for a slow reader.");
+	line(&b, "meshikd_websocket_poses_dropped_total %llu\n", atomic_load(&m->ws_dropped_frames));
+	help(&b, "meshikd_http_requests_in_flight", "gauge", "HTTP requests being served.");
+	line(&b, "meshikd_http_requests_in_flight %lld\n", (long long)atomic_load(&m->http_in_flight));
+
+	long rss_kb, threads;
+	proc_status(&rss_kb, &threads);
+	help(&b, "meshikd_resident_memory_bytes", "gauge", "Resident set size (/proc/self/status).");
+	line(&b, "meshikd_resident_memory_bytes %lld\n", (long long)rss_kb * 1024);
+	help(&b, "meshikd_open_fds", "gauge", "Open file descriptors.");
+	line(&b, "meshikd_open_fds %ld\n", count_fds());
+	help(&b, "meshikd_threads", "gauge", "Threads of the process.");
+	line(&b, "meshikd_threads %ld\n", threads);
+	help(&b, "meshikd_uptime_seconds", "gauge", "Seconds since start.");
+	struct timespec ts;
+	clock_gettime(CLOCK_REALTIME, &ts);
+	line(&b, "meshikd_uptime_seconds %.3f\n",
+	     (ts.tv_sec * 1e3 + ts.tv_nsec / 1e6 - d->start_time) / 1000.0);
+	if (b.failed) {
+		mmsg_buf_free(&b);
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	}
+	return mkd_reply_bytes(r, 200, "text/plain; version=0.0.4; charset=utf-8", b.data, b.len);
+}
+
+enum MHD_Result mkd_ep_healthz(mkd_request *r)
+{
+	if (strcmp(r->method, "GET") && strcmp(r->method, "HEAD"))
+		return mkd_reply_error(r, 405, "method_not_allowed", "%s /healthz: use GET", r->method);
+	char *s = strdup(atomic_load(&r->d->shutting_down) ? "{\"status\":\"stopping\"}"
+	                                                   : "{\"status\":\"ok\"}");
+	return mkd_reply_json(r, 200, s);
+}

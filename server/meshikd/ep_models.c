@@ -1,0 +1,437 @@
+/*
+ * ep_models.c - /v1/models: upload (JSON, multipart with OBJ/OFF/Draco
+ * parts, a raw Draco body), list, describe, delete, and the reference mesh.
+ *
+ * An upload is turned into plain arrays first (a reference and its
+ * examples, all in the reference's vertex order), every cap is checked
+ * (--max-vertices, --max-triangles, --max-examples), and only then does
+ * meshik_model_create run the once-per-model preprocessing; the model is
+ * registered only if that succeeds, so a bad upload leaves no trace.
+ * When no example is given, the reference is the sole example (a model
+ * that can only hold its rest shape, still useful for testing handles).
+ */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include <cjson/cJSON.h>
+
+#include "daemon.h"
+#include "mmsg.h"
+
+#define MAX_PARTS 80
+
+static cJSON *model_summary(const mkd_model *m)
+{
+	cJSON *o = cJSON_CreateObject();
+	cJSON_AddStringToObject(o, "id", m->id);
+	cJSON_AddStringToObject(o, "name", m->name);
+	cJSON_AddNumberToObject(o, "vertices", (double)m->vertex_count);
+	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
+	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
+	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
+	cJSON_AddNumberToObject(o, "preprocess_ms", meshik_model_preprocess_ms(m->model));
+	cJSON_AddNumberToObject(o, "memory_bytes", (double)meshik_model_memory_bytes(m->model));
+	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
+	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
+	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));
+	return o;
+}
+
+/* A JSON array of numbers -> doubles, checking the count is a multiple of
+ * `stride` and every value finite. */
+static int json_doubles(const cJSON *arr, size_t stride, size_t max_items, double **out,
+                        size_t *n, const char *what, char *msg, size_t msz, const char **code)
+{
+	*out = NULL;
+	*code = "bad_request";
+	if (!cJSON_IsArray(arr)) {
+		snprintf(msg, msz, "%s must be an array of numbers", what);
+		return -1;
+	}
+	size_t count = (size_t)cJSON_GetArraySize(arr);
+	if (count == 0 || count % stride) {
+		snprintf(msg, msz, "%s must hold a positive multiple of %zu numbers (has %zu)", what,
+		         stride, count);
+		return -1;
+	}
+	if (count / stride > max_items) {
+		*code = "limit_exceeded";
+		snprintf(msg, msz, "%s: %zu vertices is over the cap of %zu", what, count / stride,
+		         max_items);
+		return -1;
+	}
+	double *v = malloc(count * sizeof *v);
+	if (!v) {
+		*code = "too_many";
+		snprintf(msg, msz, "out of memory");
+		return -1;
+	}
+	size_t i = 0;
+	for (const cJSON *e = arr->child; e; e = e->next, i++) {
+		if (!cJSON_IsNumber(e)) {
+			snprintf(msg, msz, "%s[%zu] is not a number", what, i);
+			free(v);
+			return -1;
+		}
+		if (!isfinite(e->valuedouble)) {
+			*code = "invalid_mesh";
+			snprintf(msg, msz, "%s[%zu] is not finite", what, i);
+			free(v);
+			return -1;
+		}
+		v[i] = e->valuedouble;
+	}
+	*out = v;
+	*n = count / stride;
+	return 0;
+}
+
+static unsigned status_of(const char *code)
+{
+	if (!strcmp(code, "bad_request") || !strcmp(code, "invalid_json"))
+		return 400;
+	if (!strcmp(code, "too_many") || !strcmp(code, "unavailable"))
+		return 503;
+	if (!strcmp(code, "payload_too_large"))
+		return 413;
+	if (!strcmp(code, "internal") || !strcmp(code, "numeric"))
+		return 500;
+	return 422;
+}
+
+/* Creates and registers the model from a reference and aligned examples. */
+static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_meshbuf *ref,
+                                    mkd_meshbuf *ex, size_t nex)
+{
+	mkd_daemon *d = r->d;
+	if (ref->vertex_count > d->cfg.max_vertices)
+		return mkd_reply_error(r, 422, "limit_exceeded", "%zu vertices is over the cap of %zu",
+		                       ref->vertex_count, d->cfg.max_vertices);
+	if (ref->triangle_count > d->cfg.max_triangles)
+		return mkd_reply_error(r, 422, "limit_exceeded", "%zu triangles is over the cap of %zu",
+		                       ref->triangle_count, d->cfg.max_triangles);
+	if (nex > d->cfg.max_examples)
+		return mkd_reply_error(r, 422, "limit_exceeded", "%zu examples is over the cap of %zu",
+		                       nex, d->cfg.max_examples);
+	if (mkd_registry_model_count(d) >= d->cfg.max_models)
+		return mkd_reply_error(r, 503, "too_many", "over the model cap (%zu, --max-models)",
+		                       d->cfg.max_models);
+	const double **exs = malloc((nex + 1) * sizeof *exs);
+	if (!exs)
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	for (size_t i = 0; i < nex; i++)
+		exs[i] = ex[i].positions;
+	if (nex == 0)
+		exs[0] = ref->positions;
+	meshik_model_desc desc = {ref->vertex_count, ref->triangle_count, nex ? nex : 1,
+	                          ref->positions, ref->triangles, exs};
+	meshik_error err = {0, ""};
+	meshik_model *mm = meshik_model_create(&desc, &err);
+	free(exs);
+	if (!mm) {
+		unsigned st;
+		const char *code;
+		mkd_status_of_meshik(err.code, &st, &code);
+		return mkd_reply_error(r, st, code, "%s", err.message);
+	}
+	int st;
+	mkd_model *m = mkd_registry_add_model(d, mm, name, &st);
+	if (!m)
+		return mkd_reply_error(r, 503, "too_many", "over the model cap (%zu, --max-models)",
+		                       d->cfg.max_models);
+	mkd_log("model %s \"%s\": %zu vertices, %zu triangles, %zu examples, preprocessed in %.1f ms",
+	        m->id, m->name, m->vertex_count, m->triangle_count, m->example_count,
+	        meshik_model_preprocess_ms(m->model));
+	cJSON *o = model_summary(m);
+	mkd_model_release(m);
+	return mkd_reply_cjson(r, 201, o);
+}
+
+static enum MHD_Result upload_json(mkd_request *r)
+{
+	mkd_daemon *d = r->d;
+	cJSON *root = cJSON_ParseWithLength(r->body, r->body_len);
+	if (!root)
+		return mkd_reply_error(r, 400, "invalid_json", "the body is not valid JSON");
+	char msg[300];
+	const char *code = "bad_request";
+	enum MHD_Result rv;
+	mkd_meshbuf ref = {0};
+	mkd_meshbuf *ex = NULL;
+	size_t nex = 0;
+	const cJSON *name = cJSON_GetObjectItemCaseSensitive(root, "name");
+	const cJSON *jref = cJSON_GetObjectItemCaseSensitive(root, "reference");
+	const cJSON *jex = cJSON_GetObjectItemCaseSensitive(root, "examples");
+	if (!cJSON_IsObject(root)) {
+		rv = mkd_reply_error(r, 400, "bad_request", "the body must be a JSON object");
+		goto done;
+	}
+	if (name && !cJSON_IsString(name)) {
+		rv = mkd_reply_error(r, 400, "bad_request", "\"name\" must be a string");
+		goto done;
+	}
+	if (!cJSON_IsObject(jref)) {
+		rv = mkd_reply_error(r, 400, "bad_request", "\"reference\" must be an object with "
+		                                             "\"positions\" and \"triangles\"");
+		goto done;
+	}
+	if (jex && !cJSON_IsArray(jex)) {
+		rv = mkd_reply_error(r, 400, "bad_request", "\"examples\" must be an array");
+		goto done;
+	}
+	if (json_doubles(cJSON_GetObjectItemCaseSensitive(jref, "positions"), 3, d->cfg.max_vertices,
+	                 &ref.positions, &ref.vertex_count, "reference.positions", msg, sizeof msg,
+	                 &code)) {
+		rv = mkd_reply_error(r, status_of(code), code, "%s", msg);
+		goto done;
+	}
+	{
+		const cJSON *jt = cJSON_GetObjectItemCaseSensitive(jref, "triangles");
+		if (!cJSON_IsArray(jt) || cJSON_GetArraySize(jt) == 0 || cJSON_GetArraySize(jt) % 3) {
+			rv = mkd_reply_error(r, 400, "bad_request",
+			                     "reference.triangles must hold a positive multiple of 3 integers");
+			goto done;
+		}
+		size_t nt = (size_t)cJSON_GetArraySize(jt) / 3;
+		if (nt > d->cfg.max_triangles) {
+			rv = mkd_reply_error(r, 422, "limit_exceeded",
+			                     "%zu triangles is over the cap of %zu", nt, d->cfg.max_triangles);
+			goto done;
+		}
+		ref.triangles = malloc(3 * nt * sizeof(uint32_t));
+		if (!ref.triangles) {
+			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
+			goto done;
+		}
+		ref.triangle_count = nt;
+		size_t i = 0;
+		for (const cJSON *e = jt->child; e; e = e->next, i++) {
+			double v = cJSON_IsNumber(e) ? e->valuedouble : -1;
+			if (!cJSON_IsNumber(e) || v != floor(v) || v < 0) {
+				rv = mkd_reply_error(r, 400, "bad_request",
+				                     "reference.triangles[%zu] is not a non-negative integer", i);
+				goto done;
+			}
+			if (v >= (double)ref.vertex_count) {
+				rv = mkd_reply_error(r, 422, "invalid_mesh",
+				                     "triangle %zu: vertex %.0f is out of range (%zu vertices)",
+				                     i / 3, v, ref.vertex_count);
+				goto done;
+			}
+			ref.triangles[i] = (uint32_t)v;
+		}
+	}
+	if (jex) {
+		size_t n = (size_t)cJSON_GetArraySize(jex);
+		if (n > d->cfg.max_examples) {
+			rv = mkd_reply_error(r, 422, "limit_exceeded", "%zu examples is over the cap of %zu",
+			                     n, d->cfg.max_examples);
+			goto done;
+		}
+		ex = calloc(n + 1, sizeof *ex);
+		if (!ex) {
+			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
+			goto done;
+		}
+		for (const cJSON *e = jex->child; e; e = e->next) {
+			char what[48];
+			snprintf(what, sizeof what, "examples[%zu].positions", nex);
+			if (!cJSON_IsObject(e)) {
+				rv = mkd_reply_error(r, 400, "bad_request", "examples[%zu] must be an object", nex);
+				goto done;
+			}
+			if (json_doubles(cJSON_GetObjectItemCaseSensitive(e, "positions"), 3,
+			                 d->cfg.max_vertices, &ex[nex].positions, &ex[nex].vertex_count, what,
+			                 msg, sizeof msg, &code)) {
+				rv = mkd_reply_error(r, status_of(code), code, "%s", msg);
+				goto done;
+			}
+			nex++;
+			if (ex[nex - 1].vertex_count != ref.vertex_count) {
+				rv = mkd_reply_error(r, 422, "mismatch",
+				                     "example %zu has %zu vertices, the reference %zu", nex - 1,
+				                     ex[nex - 1].vertex_count, ref.vertex_count);
+				goto done;
+			}
+		}
+	}
+	rv = create_model(r, cJSON_IsString(name) ? name->valuestring : "model", &ref, ex, nex);
+done:
+	for (size_t i = 0; i < nex; i++)
+		mkd_meshbuf_free(&ex[i]);
+	free(ex);
+	mkd_meshbuf_free(&ref);
+	cJSON_Delete(root);
+	return rv;
+}
+
+static enum MHD_Result upload_parts(mkd_request *r, int raw_draco)
+{
+	mkd_daemon *d = r->d;
+	mkd_part *parts = calloc(MAX_PARTS, sizeof *parts);
+	mkd_meshbuf ref = {0};
+	mkd_meshbuf *ex = calloc(MAX_PARTS, sizeof *ex);
+	size_t nex = 0;
+	char name[256] = "model";
+	char msg[300];
+	unsigned st;
+	const char *code;
+	enum MHD_Result rv;
+	int have_ref = 0;
+	if (!parts || !ex) {
+		rv = mkd_reply_error(r, 503, "too_many", "out of memory");
+		goto done;
+	}
+	int np;
+	if (raw_draco) {
+		snprintf(parts[0].name, sizeof parts[0].name, "reference");
+		snprintf(parts[0].content_type, sizeof parts[0].content_type, "application/x-draco");
+		parts[0].data = r->body;
+		parts[0].len = r->body_len;
+		np = 1;
+		const char *qn = mkd_req_arg(r, "name");
+		if (qn)
+			snprintf(name, sizeof name, "%s", qn);
+	} else {
+		np = mkd_multipart_parse(mkd_req_header(r, "Content-Type"), r->body, r->body_len, parts,
+		                         MAX_PARTS, msg, sizeof msg);
+		if (np < 0) {
+			rv = mkd_reply_error(r, 400, "bad_request", "%s", msg);
+			goto done;
+		}
+	}
+	/* Reference and name first, whatever the order of the parts. */
+	for (int i = 0; i < np; i++) {
+		mkd_part *p = &parts[i];
+		if (!strcmp(p->name, "name")) {
+			size_t n = p->len < sizeof name - 1 ? p->len : sizeof name - 1;
+			memcpy(name, p->data, n);
+			name[n] = 0;
+		} else if (!strcmp(p->name, "reference")) {
+			if (have_ref) {
+				rv = mkd_reply_error(r, 400, "bad_request", "more than one \"reference\" part");
+				goto done;
+			}
+			const char *kind = mkd_meshin_kind(p->content_type, p->filename, p->data, p->len);
+			if (mkd_meshin_parse(d, kind, p->data, p->len, &ref, &st, &code, msg, sizeof msg) ||
+			    mkd_meshin_reference_order(&ref, &st, &code, msg, sizeof msg)) {
+				rv = mkd_reply_error(r, st, code, "reference: %s", msg);
+				goto done;
+			}
+			have_ref = 1;
+		} else if (strcmp(p->name, "example") && strcmp(p->name, "examples") &&
+		           strcmp(p->name, "example[]")) {
+			rv = mkd_reply_error(r, 400, "bad_request",
+			                     "unknown part \"%s\" (expected name, reference, example)", p->name);
+			goto done;
+		}
+	}
+	if (!have_ref) {
+		rv = mkd_reply_error(r, 400, "bad_request", "no \"reference\" part");
+		goto done;
+	}
+	for (int i = 0; i < np; i++) {
+		mkd_part *p = &parts[i];
+		if (strcmp(p->name, "example") && strcmp(p->name, "examples") && strcmp(p->name, "example[]"))
+			continue;
+		if (nex >= d->cfg.max_examples) {
+			rv = mkd_reply_error(r, 422, "limit_exceeded", "more than %zu examples",
+			                     d->cfg.max_examples);
+			goto done;
+		}
+		const char *kind = mkd_meshin_kind(p->content_type, p->filename, p->data, p->len);
+		if (mkd_meshin_parse(d, kind, p->data, p->len, &ex[nex], &st, &code, msg, sizeof msg)) {
+			rv = mkd_reply_error(r, st, code, "example %zu: %s", nex, msg);
+			goto done;
+		}
+		nex++;
+		if (mkd_meshin_align(&ref, &ex[nex - 1], nex - 1, &st, &code, msg, sizeof msg)) {
+			rv = mkd_reply_error(r, st, code, "%s", msg);
+			goto done;
+		}
+	}
+	rv = create_model(r, name, &ref, ex, nex);
+done:
+	for (size_t i = 0; ex && i < nex; i++)
+		mkd_meshbuf_free(&ex[i]);
+	free(ex);
+	free(parts);
+	mkd_meshbuf_free(&ref);
+	return rv;
+}
+
+static enum MHD_Result model_mesh(mkd_request *r, mkd_model *m)
+{
+	mmsg_buf b = {0};
+	mmsg_buf_append(&b, "{\"id\":", 6);
+	mmsg_json_string(&b, m->id);
+	mmsg_buf_append(&b, ",\"positions\":", 13);
+	mmsg_json_doubles(&b, meshik_model_reference(m->model), 3 * m->vertex_count, MMSG_PREC_DOUBLE);
+	mmsg_buf_append(&b, ",\"triangles\":[", 14);
+	const uint32_t *t = meshik_model_triangles(m->model);
+	char num[16];
+	for (size_t i = 0; i < 3 * m->triangle_count; i++) {
+		int n = snprintf(num, sizeof num, i ? ",%u" : "%u", t[i]);
+		mmsg_buf_append(&b, num, (size_t)n);
+	}
+	mmsg_buf_append(&b, "]}", 2);
+	if (b.failed) {
+		mmsg_buf_free(&b);
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	}
+	return mkd_reply_bytes(r, 200, "application/json", b.data, b.len);
+}
+
+enum MHD_Result mkd_ep_models(mkd_request *r)
+{
+	mkd_daemon *d = r->d;
+	const char *method = r->method;
+	if (r->ep == MKD_EP_MODELS) {
+		if (!strcmp(method, "GET")) {
+			size_t n;
+			mkd_model **list = mkd_registry_models(d, &n);
+			cJSON *o = cJSON_CreateObject();
+			cJSON *arr = cJSON_AddArrayToObject(o, "models");
+			for (size_t i = 0; i < n; i++)
+				cJSON_AddItemToArray(arr, model_summary(list[i]));
+			mkd_registry_models_free(list, n);
+			return mkd_reply_cjson(r, 200, o);
+		}
+		if (strcmp(method, "POST"))
+			return mkd_reply_error(r, 405, "method_not_allowed",
+			                       "%s /v1/models: use GET or POST", method);
+		char ct[128];
+		mkd_req_content_type(r, ct, sizeof ct);
+		if (!strcmp(ct, "application/json"))
+			return upload_json(r);
+		if (!strcmp(ct, "multipart/form-data"))
+			return upload_parts(r, 0);
+		if (!strcmp(ct, "application/x-draco"))
+			return upload_parts(r, 1);
+		return mkd_reply_error(r, 415, "unsupported_media_type",
+		                       "Content-Type '%s': use application/json, multipart/form-data "
+		                       "or application/x-draco", ct);
+	}
+	mkd_model *m = mkd_registry_find_model(d, r->id);
+	if (!m)
+		return mkd_reply_error(r, 404, "not_found", "no model '%s'", r->id);
+	enum MHD_Result rv;
+	if (r->ep == MKD_EP_MODEL_MESH) {
+		rv = strcmp(method, "GET") ? mkd_reply_error(r, 405, "method_not_allowed",
+		                                             "%s %s: use GET", method, r->url)
+		                           : model_mesh(r, m);
+	} else if (!strcmp(method, "GET")) {
+		rv = mkd_reply_cjson(r, 200, model_summary(m));
+	} else if (!strcmp(method, "DELETE")) {
+		rv = mkd_registry_delete_model(d, r->id) == 0
+		         ? mkd_reply_empty(r, 204)
+		         : mkd_reply_error(r, 404, "not_found", "no model '%s'", r->id);
+	} else {
+		rv = mkd_reply_error(r, 405, "method_not_allowed", "%s %s: use GET or DELETE", method,
+		                     r->url);
+	}
+	mkd_model_release(m);
+	return rv;
+}

@@ -1,0 +1,194 @@
+/*
+ * ep_sessions.c - /v1/sessions: create a posing session on a model, read
+ * its state, delete it.
+ *
+ * A session's token (128 bits from getrandom) is returned once, at
+ * creation; every other session endpoint checks it (mkd_ep_session_auth)
+ * in constant time. The session list is not exposed: ids are sequential,
+ * and listing them would only help guessing.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include <cjson/cJSON.h>
+
+#include "daemon.h"
+#include "mmsg.h"
+
+mkd_session *mkd_ep_session_auth(mkd_request *r, enum MHD_Result *rv)
+{
+	mkd_session *s = mkd_registry_find_session(r->d, r->id);
+	if (!s) {
+		*rv = mkd_reply_error(r, 404, "not_found", "no session '%s'", r->id);
+		return NULL;
+	}
+	const char *tok = mkd_req_token(r);
+	if (!mkd_session_token_ok(s, tok)) {
+		mkd_session_release(s);
+		*rv = mkd_reply_error(r, 401, "unauthorized",
+		                      tok ? "wrong token for session '%s'"
+		                          : "session '%s' needs its token (Authorization: Bearer TOKEN "
+		                            "or ?token=)",
+		                      r->id);
+		return NULL;
+	}
+	return s;
+}
+
+static enum MHD_Result create_session(mkd_request *r)
+{
+	mkd_daemon *d = r->d;
+	char ct[128];
+	mkd_req_content_type(r, ct, sizeof ct);
+	if (ct[0] && strcmp(ct, "application/json") && strcmp(ct, "application/x-www-form-urlencoded"))
+		return mkd_reply_error(r, 415, "unsupported_media_type",
+		                       "Content-Type '%s': use application/json", ct);
+	cJSON *root = cJSON_ParseWithLength(r->body, r->body_len);
+	if (!root)
+		return mkd_reply_error(r, 400, "invalid_json", "the body is not valid JSON");
+	enum MHD_Result rv;
+	const cJSON *jm = cJSON_GetObjectItemCaseSensitive(root, "model");
+	const cJSON *jmode = cJSON_GetObjectItemCaseSensitive(root, "mode");
+	const cJSON *jw = cJSON_GetObjectItemCaseSensitive(root, "soft_weight");
+	int mode = MESHIK_NONLINEAR;
+	double w = 0;
+	if (!cJSON_IsObject(root) || !cJSON_IsString(jm)) {
+		rv = mkd_reply_error(r, 400, "bad_request", "\"model\" (a model id string) is required");
+		goto done;
+	}
+	if (jmode) {
+		mode = cJSON_IsString(jmode) ? meshik_mode_parse(jmode->valuestring) : -1;
+		if (mode < 0) {
+			rv = mkd_reply_error(r, 400, "bad_request",
+			                     "\"mode\" must be \"nonlinear\" or \"linear\"");
+			goto done;
+		}
+	}
+	if (jw) {
+		if (!cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) || jw->valuedouble < 0) {
+			rv = mkd_reply_error(r, 400, "bad_request",
+			                     "\"soft_weight\" must be a finite number >= 0");
+			goto done;
+		}
+		w = jw->valuedouble;
+	}
+	mkd_model *m = mkd_registry_find_model(d, jm->valuestring);
+	if (!m) {
+		rv = mkd_reply_error(r, 404, "not_found", "no model '%s'", jm->valuestring);
+		goto done;
+	}
+	if (mkd_registry_session_count(d) >= d->cfg.max_sessions) {
+		mkd_model_release(m);
+		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
+		                     d->cfg.max_sessions);
+		goto done;
+	}
+	meshik_error err = {0, ""};
+	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, &err);
+	mkd_model_release(m);
+	if (!s) {
+		unsigned st;
+		const char *code;
+		mkd_status_of_meshik(err.code, &st, &code);
+		rv = mkd_reply_error(r, st, code, "%s", err.message);
+		goto done;
+	}
+	if (mkd_registry_add_session(d, s)) {
+		mkd_session_release(s);
+		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
+		                     d->cfg.max_sessions);
+		goto done;
+	}
+	cJSON *o = cJSON_CreateObject();
+	cJSON_AddStringToObject(o, "id", s->id);
+	cJSON_AddStringToObject(o, "token", s->token);
+	cJSON_AddStringToObject(o, "model", s->model->id);
+	cJSON_AddStringToObject(o, "mode", meshik_mode_name(s->mode));
+	cJSON_AddNumberToObject(o, "soft_weight", s->soft_weight);
+	cJSON_AddNumberToObject(o, "vertices", (double)s->model->vertex_count);
+	mkd_session_release(s);
+	rv = mkd_reply_cjson(r, 201, o);
+done:
+	cJSON_Delete(root);
+	return rv;
+}
+
+static enum MHD_Result session_state(mkd_request *r, mkd_session *s)
+{
+	mmsg_buf b = {0};
+	pthread_mutex_lock(&s->lock);
+	size_t n = s->handle_count;
+	uint32_t *verts = malloc((n + 1) * sizeof *verts);
+	double *pos = malloc((3 * n + 1) * sizeof *pos);
+	const char **owners = malloc((n + 1) * sizeof *owners);
+	if (verts && pos && owners) {
+		for (size_t i = 0; i < n; i++) {
+			verts[i] = s->handles[i].vertex;
+			memcpy(pos + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
+			owners[i] = s->handles[i].owner;
+		}
+		mmsg_handle_list hl = {n, verts, pos, (const char *const *)owners};
+		char num[64];
+		mmsg_buf_append(&b, "{\"id\":", 6);
+		mmsg_json_string(&b, s->id);
+		mmsg_buf_append(&b, ",\"model\":", 9);
+		mmsg_json_string(&b, s->model->id);
+		mmsg_buf_append(&b, ",\"mode\":", 8);
+		mmsg_json_string(&b, meshik_mode_name(s->mode));
+		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,
+		                 (unsigned long long)s->pose);
+		mmsg_buf_append(&b, num, (size_t)k);
+		mmsg_buf_append(&b, ",\"handles\":", 11);
+		mmsg_json_handles(&b, &hl);
+		mmsg_buf_append(&b, ",\"weights\":", 11);
+		mmsg_json_doubles(&b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
+		mmsg_buf_append(&b, ",\"clients\":[", 12);
+		for (size_t i = 0; i < s->client_count; i++) {
+			mmsg_buf_append(&b, i ? ",{\"id\":" : "{\"id\":", i ? 7 : 6);
+			mmsg_json_string(&b, mkd_ws_client_id(s->clients[i]));
+			mmsg_buf_append(&b, ",\"name\":", 8);
+			mmsg_json_string(&b, mkd_ws_client_name(s->clients[i]));
+			mmsg_buf_append(&b, "}", 1);
+		}
+		mmsg_buf_append(&b, "]}", 2);
+	} else {
+		b.failed = 1;
+	}
+	pthread_mutex_unlock(&s->lock);
+	free(verts);
+	free(pos);
+	free(owners);
+	if (b.failed) {
+		mmsg_buf_free(&b);
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	}
+	return mkd_reply_bytes(r, 200, "application/json", b.data, b.len);
+}
+
+enum MHD_Result mkd_ep_sessions(mkd_request *r)
+{
+	if (r->ep == MKD_EP_SESSIONS) {
+		if (!strcmp(r->method, "POST"))
+			return create_session(r);
+		return mkd_reply_error(r, 405, "method_not_allowed", "%s /v1/sessions: use POST",
+		                       r->method);
+	}
+	if (strcmp(r->method, "GET") && strcmp(r->method, "DELETE"))
+		return mkd_reply_error(r, 405, "method_not_allowed", "%s %s: use GET or DELETE",
+		                       r->method, r->url);
+	enum MHD_Result rv;
+	mkd_session *s = mkd_ep_session_auth(r, &rv);
+	if (!s)
+		return rv;
+	if (!strcmp(r->method, "GET")) {
+		rv = session_state(r, s);
+	} else {
+		rv = mkd_registry_delete_session(r->d, s->id) == 0
+		         ? mkd_reply_empty(r, 204)
+		         : mkd_reply_error(r, 404, "not_found", "no session '%s'", r->id);
+	}
+	mkd_session_release(s);
+	return rv;
+}

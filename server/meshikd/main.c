@@ -1,0 +1,483 @@
+/*
+ * main.c - meshikd's entry point: flags, the config file, signals, start
+ * and graceful stop.
+ *
+ * Configuration comes from defaults, then the config file (--config FILE,
+ * `key = value` lines, '#' comments, keys named like the long flags without
+ * the dashes), then the command line, so a flag always wins over the file.
+ * Both go through the same table (mkd_options), so every flag is also a
+ * config key.
+ *
+ * Signals: SIGTERM/SIGINT write one byte to a self-pipe (the only global
+ * of the daemon, since a signal handler has no context argument); the main
+ * thread sleeps on that pipe. Shutdown order: stop accepting connections,
+ * close WebSockets with 1001, let the worker pool finish every queued and
+ * in-flight solve (waiting HTTP requests get their answers), then stop
+ * libmicrohttpd and free everything.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <limits.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/random.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "daemon.h"
+
+static int mkd_signal_pipe[2] = {-1, -1};
+
+static void on_signal(int sig)
+{
+	unsigned char b = (unsigned char)sig;
+	int saved = errno;
+	if (write(mkd_signal_pipe[1], &b, 1) < 0) {
+		/* nothing to do in a signal handler */
+	}
+	errno = saved;
+}
+
+void mkd_log(const char *fmt, ...)
+{
+	char line[2048];
+	struct timespec ts;
+	struct tm tm;
+	clock_gettime(CLOCK_REALTIME, &ts);
+	gmtime_r(&ts.tv_sec, &tm);
+	int n = snprintf(line, sizeof line, "%04d-%02d-%02dT%02d:%02d:%02d.%03ldZ ",
+	                 tm.tm_year + 1900, tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min,
+	                 tm.tm_sec, ts.tv_nsec / 1000000);
+	va_list ap;
+	va_start(ap, fmt);
+	if (n > 0 && (size_t)n < sizeof line)
+		vsnprintf(line + n, sizeof line - (size_t)n, fmt, ap);
+	va_end(ap);
+	size_t len = strlen(line);
+	if (len + 1 < sizeof line) {
+		line[len++] = '\n';
+		line[len] = 0;
+	}
+	/* One write per line so that lines of concurrent threads never mix. */
+	if (fwrite(line, 1, len, stderr) != len) {
+		/* stderr gone: nothing sensible to do */
+	}
+}
+
+int mkd_random_bytes(void *buf, size_t n)
+{
+	unsigned char *p = buf;
+	while (n > 0) {
+		ssize_t got = getrandom(p, n, 0);
+		if (got < 0) {
+			if (errno == EINTR)
+				continue;
+			return -1;
+		}
+		p += got;
+		n -= (size_t)got;
+	}
+	return 0;
+}
+
+/* ------------------------------------------------------------------------ */
+/* Options                                                                  */
+/* ------------------------------------------------------------------------ */
+
+typedef enum { OPT_STR, OPT_INT, OPT_SIZE, OPT_FLAG } opt_kind;
+
+typedef struct mkd_option {
+	const char *name;
+	opt_kind kind;
+	size_t offset;
+	size_t size;      /* for strings */
+	const char *help;
+} mkd_option;
+
+#define O(field) offsetof(mkd_config, field)
+static const mkd_option mkd_options[] = {
+	{"bind", OPT_STR, O(bind), sizeof(((mkd_config *)0)->bind), "address to listen on (127.0.0.1)"},
+	{"port", OPT_INT, O(port), 0, "TCP port (8080); 0 picks a free one"},
+	{"port-file", OPT_STR, O(port_file), sizeof(((mkd_config *)0)->port_file), "write the bound port here once listening"},
+	{"threads", OPT_INT, O(threads), 0, "solver worker threads (number of cores)"},
+	{"cache-mb", OPT_SIZE, O(cache_mb), 0, "factor cache cap in MiB (512)"},
+	{"max-body-mb", OPT_SIZE, O(max_body_mb), 0, "request body cap in MiB (64)"},
+	{"max-vertices", OPT_SIZE, O(max_vertices), 0, "vertices per model (2000000)"},
+	{"max-triangles", OPT_SIZE, O(max_triangles), 0, "triangles per model (4000000)"},
+	{"max-examples", OPT_SIZE, O(max_examples), 0, "examples per model (64)"},
+	{"max-sessions", OPT_SIZE, O(max_sessions), 0, "sessions held at once (4096)"},
+	{"max-connections", OPT_SIZE, O(max_connections), 0, "HTTP + WebSocket connections (512)"},
+	{"max-models", OPT_SIZE, O(max_models), 0, "models held at once (64)"},
+	{"max-handles", OPT_SIZE, O(max_handles), 0, "handles per update (100000)"},
+	{"ws-max-message-mb", OPT_SIZE, O(ws_max_message_mb), 0, "WebSocket message cap in MiB (16)"},
+	{"ws-idle-s", OPT_INT, O(ws_idle_s), 0, "WebSocket idle timeout in seconds (120)"},
+	{"http-timeout-s", OPT_INT, O(http_timeout_s), 0, "idle HTTP connection timeout (60)"},
+	{"web-root", OPT_STR, O(web_root), sizeof(((mkd_config *)0)->web_root), "browser front-end directory (<dir of binary>/web)"},
+	{"demo", OPT_FLAG, O(demo), 0, "load the generated model \"demo-bar\" at start"},
+	{"quiet", OPT_FLAG, O(quiet), 0, "no request log lines"},
+};
+#undef O
+
+static void config_defaults(mkd_config *c, const char *argv0)
+{
+	memset(c, 0, sizeof *c);
+	snprintf(c->bind, sizeof c->bind, "127.0.0.1");
+	c->port = 8080;
+	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
+	c->threads = ncpu > 0 ? (int)ncpu : 2;
+	c->cache_mb = 512;
+	c->max_body_mb = 64;
+	c->max_vertices = 2000000;
+	c->max_triangles = 4000000;
+	c->max_examples = 64;
+	c->max_sessions = 4096;
+	c->max_connections = 512;
+	c->max_models = 64;
+	c->max_handles = 100000;
+	c->ws_max_message_mb = 16;
+	c->ws_idle_s = 120;
+	c->http_timeout_s = 60;
+	/* <dir of the binary>/web */
+	char exe[PATH_MAX];
+	ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
+	if (n > 0) {
+		exe[n] = 0;
+	} else {
+		snprintf(exe, sizeof exe, "%s", argv0);
+	}
+	char *slash = strrchr(exe, '/');
+	if (slash)
+		*slash = 0;
+	else
+		snprintf(exe, sizeof exe, ".");
+	if (strlen(exe) + 5 < sizeof c->web_root) {
+		memcpy(c->web_root, exe, strlen(exe));
+		memcpy(c->web_root + strlen(exe), "/web", 5);
+	} else {
+		memcpy(c->web_root, "web", 4);
+	}
+}
+
+static int set_option(mkd_config *c, const char *name, const char *value, char *msg, size_t msz)
+{
+	for (size_t i = 0; i < sizeof mkd_options / sizeof mkd_options[0]; i++) {
+		const mkd_option *o = &mkd_options[i];
+		if (strcmp(o->name, name) != 0)
+			continue;
+		char *field = (char *)c + o->offset;
+		if (o->kind == OPT_FLAG) {
+			int v = 1;
+			if (value) {
+				if (!strcmp(value, "1") || !strcmp(value, "true") || !strcmp(value, "yes"))
+					v = 1;
+				else if (!strcmp(value, "0") || !strcmp(value, "false") || !strcmp(value, "no"))
+					v = 0;
+				else {
+					snprintf(msg, msz, "%s: expected true/false, got '%s'", name, value);
+					return -1;
+				}
+			}
+			*(int *)field = v;
+			return 0;
+		}
+		if (!value) {
+			snprintf(msg, msz, "%s needs a value", name);
+			return -1;
+		}
+		if (o->kind == OPT_STR) {
+			if (strlen(value) >= o->size) {
+				snprintf(msg, msz, "%s: value too long", name);
+				return -1;
+			}
+			snprintf(field, o->size, "%s", value);
+			return 0;
+		}
+		char *end;
+		errno = 0;
+		long long v = strtoll(value, &end, 10);
+		if (errno || end == value || *end || v < 0 || v > (long long)INT32_MAX * 1024) {
+			snprintf(msg, msz, "%s: expected a non-negative integer, got '%s'", name, value);
+			return -1;
+		}
+		if (o->kind == OPT_INT) {
+			if (v > INT32_MAX) {
+				snprintf(msg, msz, "%s: too large", name);
+				return -1;
+			}
+			*(int *)field = (int)v;
+		} else {
+			*(size_t *)field = (size_t)v;
+		}
+		return 0;
+	}
+	snprintf(msg, msz, "unknown option '%s'", name);
+	return -1;
+}
+
+static char *trim(char *s)
+{
+	while (*s == ' ' || *s == '\t')
+		s++;
+	size_t n = strlen(s);
+	while (n > 0 && (s[n - 1] == ' ' || s[n - 1] == '\t' || s[n - 1] == '\r' || s[n - 1] == '\n'))
+		s[--n] = 0;
+	return s;
+}
+
+static int load_config_file(mkd_config *c, const char *path)
+{
+	FILE *f = fopen(path, "r");
+	if (!f) {
+		fprintf(stderr, "meshikd: cannot read config file %s: %s\n", path, strerror(errno));
+		return -1;
+	}
+	char line[2048];
+	int lineno = 0, rc = 0;
+	while (fgets(line, sizeof line, f)) {
+		lineno++;
+		char *hash = strchr(line, '#');
+		if (hash)
+			*hash = 0;
+		char *s = trim(line);
+		if (!*s)
+			continue;
+		char *eq = strchr(s, '=');
+		char msg[256];
+		if (!eq) {
+			fprintf(stderr, "meshikd: %s:%d: expected 'key = value'\n", path, lineno);
+			rc = -1;
+			break;
+		}
+		*eq = 0;
+		char *key = trim(s), *val = trim(eq + 1);
+		if (set_option(c, key, val, msg, sizeof msg) != 0) {
+			fprintf(stderr, "meshikd: %s:%d: %s\n", path, lineno, msg);
+			rc = -1;
+			break;
+		}
+	}
+	fclose(f);
+	return rc;
+}
+
+static void usage(FILE *f)
+{
+	fprintf(f, "usage: meshikd [--config FILE] [options]\n\noptions (also config file keys):\n");
+	for (size_t i = 0; i < sizeof mkd_options / sizeof mkd_options[0]; i++)
+		fprintf(f, "  --%-20s %s\n", mkd_options[i].name, mkd_options[i].help);
+	fprintf(f, "  --%-20s %s\n", "config FILE", "read `key = value` lines first");
+}
+
+static int parse_args(mkd_config *c, int argc, char **argv)
+{
+	/* First pass: the config file, so that flags override it. */
+	for (int i = 1; i < argc; i++) {
+		const char *a = argv[i];
+		if (!strncmp(a, "--config=", 9)) {
+			if (load_config_file(c, a + 9))
+				return -1;
+		} else if (!strcmp(a, "--config")) {
+			if (i + 1 >= argc) {
+				fprintf(stderr, "meshikd: --config needs a file\n");
+				return -1;
+			}
+			if (load_config_file(c, argv[++i]))
+				return -1;
+		}
+	}
+	for (int i = 1; i < argc; i++) {
+		const char *a = argv[i];
+		if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
+			usage(stdout);
+			exit(0);
+		}
+		if (!strcmp(a, "--version")) {
+			printf("meshikd %s\n", MESHIK_VERSION_STRING);
+			exit(0);
+		}
+		if (!strncmp(a, "--config", 8)) {
+			if (!strcmp(a, "--config"))
+				i++;
+			continue;
+		}
+		if (strncmp(a, "--", 2) != 0) {
+			fprintf(stderr, "meshikd: unexpected argument '%s'\n", a);
+			usage(stderr);
+			return -1;
+		}
+		char name[64];
+		const char *value = NULL;
+		const char *eq = strchr(a + 2, '=');
+		size_t nlen = eq ? (size_t)(eq - (a + 2)) : strlen(a + 2);
+		if (nlen >= sizeof name) {
+			fprintf(stderr, "meshikd: unknown option '%s'\n", a);
+			return -1;
+		}
+		memcpy(name, a + 2, nlen);
+		name[nlen] = 0;
+		int is_flag = 0;
+		for (size_t k = 0; k < sizeof mkd_options / sizeof mkd_options[0]; k++)
+			if (!strcmp(mkd_options[k].name, name) && mkd_options[k].kind == OPT_FLAG)
+				is_flag = 1;
+		if (eq)
+			value = eq + 1;
+		else if (!is_flag && i + 1 < argc)
+			value = argv[++i];
+		char msg[256];
+		if (set_option(c, name, value, msg, sizeof msg)) {
+			fprintf(stderr, "meshikd: %s\n", msg);
+			return -1;
+		}
+	}
+	if (c->threads < 1)
+		c->threads = 1;
+	if (c->threads > 256)
+		c->threads = 256;
+	if (c->max_body_mb < 1)
+		c->max_body_mb = 1;
+	if (c->max_connections < 4)
+		c->max_connections = 4;
+	if (c->ws_idle_s < 1)
+		c->ws_idle_s = 1;
+	if (c->http_timeout_s < 1)
+		c->http_timeout_s = 1;
+	if (c->ws_max_message_mb < 1)
+		c->ws_max_message_mb = 1;
+	if (c->max_handles < 1)
+		c->max_handles = 1;
+	if (c->port > 65535) {
+		fprintf(stderr, "meshikd: --port out of range\n");
+		return -1;
+	}
+	return 0;
+}
+
+/* ------------------------------------------------------------------------ */
+/* The demo model                                                           */
+/* ------------------------------------------------------------------------ */
+
+static int load_demo(mkd_daemon *d)
+{
+	const size_t segs = 40, ring = 12;
+	size_t nv = meshik_bar_vertex_count(segs, ring), nt = meshik_bar_triangle_count(segs, ring);
+	double *straight = malloc(3 * nv * sizeof(double));
+	double *bent = malloc(3 * nv * sizeof(double));
+	uint32_t *tri = malloc(3 * nt * sizeof(uint32_t));
+	int rc = -1;
+	if (straight && bent && tri) {
+		const double pi = 3.14159265358979323846;
+		meshik_bar_generate(segs, ring, 4.0, 0.25, 0.0, straight, tri);
+		meshik_bar_generate(segs, ring, 4.0, 0.25, pi / 2, bent, NULL);
+		const double *ex[2] = {straight, bent};
+		meshik_model_desc desc = {nv, nt, 2, straight, tri, ex};
+		meshik_error err;
+		meshik_model *m = meshik_model_create(&desc, &err);
+		if (!m) {
+			mkd_log("demo: model creation failed: %s", err.message);
+		} else {
+			int st;
+			mkd_model *mm = mkd_registry_add_model(d, m, "demo-bar", &st);
+			if (mm) {
+				mkd_log("demo: model %s \"demo-bar\": %zu vertices, %zu triangles, 2 examples "
+				        "(straight, bent 90 degrees); handles e.g. vertices 0 (one end) and "
+				        "%zu (the other end)",
+				        mm->id, nv, nt, segs * ring);
+				mkd_model_release(mm);
+				rc = 0;
+			}
+		}
+	}
+	free(straight);
+	free(bent);
+	free(tri);
+	return rc;
+}
+
+/* ------------------------------------------------------------------------ */
+
+static double wall_ms(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_REALTIME, &ts);
+	return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
+}
+
+int main(int argc, char **argv)
+{
+	static mkd_daemon daemon_ctx; /* large; lives for the whole run */
+	mkd_daemon *d = &daemon_ctx;
+	config_defaults(&d->cfg, argv[0]);
+	if (parse_args(&d->cfg, argc, argv))
+		return 2;
+
+	signal(SIGPIPE, SIG_IGN);
+	if (pipe2(mkd_signal_pipe, O_CLOEXEC) != 0) {
+		perror("meshikd: pipe");
+		return 1;
+	}
+	struct sigaction sa;
+	memset(&sa, 0, sizeof sa);
+	sa.sa_handler = on_signal;
+	sigemptyset(&sa.sa_mask);
+	sigaction(SIGTERM, &sa, NULL);
+	sigaction(SIGINT, &sa, NULL);
+
+	d->start_time = wall_ms();
+	mkd_metrics_init(&d->metrics);
+	d->cache = mkd_cache_new(d->cfg.cache_mb * 1024 * 1024, &d->metrics);
+	if (!d->cache || mkd_registry_init(d)) {
+		fprintf(stderr, "meshikd: out of memory\n");
+		return 1;
+	}
+	mkd_ws_init(d);
+	if (mkd_pool_start(d, d->cfg.threads)) {
+		fprintf(stderr, "meshikd: cannot start worker threads\n");
+		return 1;
+	}
+	if (d->cfg.demo && load_demo(d)) {
+		fprintf(stderr, "meshikd: cannot build the demo model\n");
+		return 1;
+	}
+	int port = 0;
+	if (mkd_http_start(d, &port)) {
+		fprintf(stderr, "meshikd: cannot listen on %s:%d\n", d->cfg.bind, d->cfg.port);
+		return 1;
+	}
+	mkd_log("meshikd %s listening on http://%s:%d/ (threads=%d cache-mb=%zu web-root=%s)",
+	        MESHIK_VERSION_STRING, d->cfg.bind, port, d->cfg.threads, d->cfg.cache_mb,
+	        d->cfg.web_root);
+	if (d->cfg.port_file[0]) {
+		char tmp[sizeof d->cfg.port_file + 8];
+		memcpy(tmp, d->cfg.port_file, strlen(d->cfg.port_file));
+		memcpy(tmp + strlen(d->cfg.port_file), ".tmp", 5);
+		FILE *f = fopen(tmp, "w");
+		if (!f || fprintf(f, "%d\n", port) < 0 || fclose(f) != 0 ||
+		    rename(tmp, d->cfg.port_file) != 0) {
+			fprintf(stderr, "meshikd: cannot write %s\n", d->cfg.port_file);
+			return 1;
+		}
+	}
+
+	unsigned char sig = 0;
+	for (;;) {
+		ssize_t n = read(mkd_signal_pipe[0], &sig, 1);
+		if (n == 1)
+			break;
+		if (n < 0 && errno == EINTR)
+			continue;
+		break;
+	}
+	mkd_log("signal %d: shutting down", sig);
+	atomic_store(&d->shutting_down, 1);
+	mkd_http_quiesce(d);
+	mkd_ws_shutdown(d, 3000);
+	mkd_pool_stop(d);
+	mkd_http_stop(d);
+	mkd_registry_destroy(d);
+	mkd_cache_free(d->cache);
+	mkd_log("stopped");
+	return 0;
+}

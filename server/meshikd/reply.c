@@ -1,0 +1,131 @@
+/*
+ * reply.c - the one place where answers are queued: JSON, bytes, empty,
+ * and the error body of PROTOCOL.md, {"error":{"code":...,"message":...}}.
+ *
+ * Every endpoint answers through these functions, so every answer gets the
+ * same headers, is counted (status, bytes) for the log line and /metrics,
+ * and an error can never be anything but an HTTP status plus the JSON
+ * error body. The mapping from libmeshik status codes to PROTOCOL.md codes
+ * is here too (mkd_status_of_meshik).
+ */
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include <cjson/cJSON.h>
+
+#include "daemon.h"
+
+void mkd_reply_header(mkd_request *r, const char *name, const char *value)
+{
+	if (r->extra_count >= 8)
+		return;
+	snprintf(r->extra_names[r->extra_count], sizeof r->extra_names[0], "%s", name);
+	snprintf(r->extra_values[r->extra_count], sizeof r->extra_values[0], "%s", value);
+	r->extra_count++;
+}
+
+static enum MHD_Result queue(mkd_request *r, unsigned status, struct MHD_Response *resp,
+                             const char *content_type, size_t len)
+{
+	if (!resp)
+		return MHD_NO;
+	if (content_type)
+		MHD_add_response_header(resp, "Content-Type", content_type);
+	MHD_add_response_header(resp, "Cache-Control", "no-store");
+	for (int i = 0; i < r->extra_count; i++)
+		MHD_add_response_header(resp, r->extra_names[i], r->extra_values[i]);
+	r->extra_count = 0;
+	enum MHD_Result rv = MHD_queue_response(r->conn, status, resp);
+	MHD_destroy_response(resp);
+	if (rv == MHD_YES) {
+		r->answered = 1;
+		r->status = status;
+		r->bytes_out = len;
+	}
+	return rv;
+}
+
+enum MHD_Result mkd_reply_bytes(mkd_request *r, unsigned status, const char *content_type,
+                                void *data, size_t len)
+{
+	struct MHD_Response *resp =
+	    MHD_create_response_from_buffer(len, data ? data : (void *)"", data ? MHD_RESPMEM_MUST_FREE
+	                                                                        : MHD_RESPMEM_PERSISTENT);
+	if (!resp) {
+		free(data);
+		return MHD_NO;
+	}
+	return queue(r, status, resp, content_type, len);
+}
+
+enum MHD_Result mkd_reply_json(mkd_request *r, unsigned status, char *json)
+{
+	if (!json)
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	return mkd_reply_bytes(r, status, "application/json", json, strlen(json));
+}
+
+enum MHD_Result mkd_reply_cjson(mkd_request *r, unsigned status, cJSON *obj)
+{
+	if (!obj)
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	char *s = cJSON_PrintUnformatted(obj);
+	cJSON_Delete(obj);
+	if (!s)
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	/* cJSON allocates with malloc by default, so MHD may free() it. */
+	return mkd_reply_json(r, status, s);
+}
+
+enum MHD_Result mkd_reply_empty(mkd_request *r, unsigned status)
+{
+	struct MHD_Response *resp =
+	    MHD_create_response_from_buffer(0, (void *)"", MHD_RESPMEM_PERSISTENT);
+	return queue(r, status, resp, NULL, 0);
+}
+
+char *mkd_error_body(const char *code, const char *message)
+{
+	cJSON *root = cJSON_CreateObject();
+	cJSON *e = cJSON_AddObjectToObject(root, "error");
+	cJSON_AddStringToObject(e, "code", code);
+	cJSON_AddStringToObject(e, "message", message);
+	char *s = cJSON_PrintUnformatted(root);
+	cJSON_Delete(root);
+	return s;
+}
+
+enum MHD_Result mkd_reply_error(mkd_request *r, unsigned status, const char *code,
+                                const char *fmt, ...)
+{
+	char msg[512];
+	va_list ap;
+	va_start(ap, fmt);
+	vsnprintf(msg, sizeof msg, fmt, ap);
+	va_end(ap);
+	char *body = mkd_error_body(code, msg);
+	if (!body)
+		return MHD_NO;
+	if (status == 405) {
+		/* RFC 9110: a 405 names the allowed methods; ours vary per path,
+		 * the message says which. */
+	}
+	return mkd_reply_bytes(r, status, "application/json", body, strlen(body));
+}
+
+void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code)
+{
+	switch (meshik_code) {
+	case MESHIK_EINVAL: *status = 400; *code = "bad_request"; break;
+	case MESHIK_ENOMEM: *status = 503; *code = "too_many"; break;
+	case MESHIK_EPARSE: *status = 422; *code = "invalid_mesh"; break;
+	case MESHIK_EMESH: *status = 422; *code = "invalid_mesh"; break;
+	case MESHIK_EMISMATCH: *status = 422; *code = "mismatch"; break;
+	case MESHIK_EHANDLES: *status = 422; *code = "invalid_handles"; break;
+	case MESHIK_ENUMERIC: *status = 500; *code = "numeric"; break;
+	case MESHIK_ELIMIT: *status = 422; *code = "limit_exceeded"; break;
+	default: *status = 500; *code = "internal"; break;
+	}
+}

@@ -1,0 +1,728 @@
+/*
+ * ws.c - WebSocket connections on libmicrohttpd's upgrade API.
+ *
+ * GET /v1/sessions/{id}/ws is checked like any session request (token,
+ * session) and as an RFC 6455 upgrade (proto's mws_check_upgrade); the 101
+ * answer carries Sec-WebSocket-Accept. libmicrohttpd then hands us the
+ * socket in the connection's own thread (thread-per-connection mode), and
+ * mkd_ws_run serves the connection there until it ends.
+ *
+ * One connection = one thread = one poll loop over the socket and an
+ * eventfd. Reading: bytes go through proto's incremental frame parser
+ * (masking, fragmentation, control frames, UTF-8, the message size cap);
+ * a violation is answered with the parser's close code (1002, 1007, 1009)
+ * and the connection ends. Text messages are "update"/"replace" (proto's
+ * mmsg_parse_client) and become session edits (session.c coalesces them);
+ * binary messages are Draco point clouds of handles (point ids = vertices).
+ *
+ * Writing never blocks anyone: workers and other connections append
+ * complete frames to this connection's output queue under its own lock and
+ * poke the eventfd; only this thread writes to the socket (non-blocking).
+ * A solved pose (its JSON text plus its binary positions frame) that is
+ * still waiting unsent when a newer pose arrives is REPLACED by it, so a
+ * client that reads slowly (or not at all) receives the latest pose when it
+ * catches up and never makes the daemon buffer a backlog. Other messages
+ * are capped in total (8 MiB); a client over the cap is closed with 1008.
+ *
+ * Closing: a close request (session deleted, model deleted, shutdown: 1001;
+ * idle timeout: 1001) queues a close frame after what is pending, then the
+ * loop waits up to 2 s for the peer's close before ending. The socket goes
+ * back to libmicrohttpd with MHD_UPGRADE_ACTION_CLOSE, never close().
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/eventfd.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include "daemon.h"
+#include "mmsg.h"
+#include "mws.h"
+
+#define OUT_CAP (8u * 1024 * 1024)
+#define CLOSE_WAIT_MS 2000
+
+typedef struct out_item {
+	struct out_item *next;
+	int pose;          /* 1: a coalescable pose */
+	int started;       /* being written: never replaced */
+	uint8_t *data;
+	size_t len, off;
+} out_item;
+
+struct mkd_ws {
+	mkd_daemon *d;
+	mkd_session *s;
+	int fd;
+	int efd;
+	pthread_mutex_t out_lock;
+	out_item *head, *tail;
+	size_t queued_bytes;
+	int close_requested;
+	unsigned close_code;
+	char close_reason[MWS_MAX_CLOSE_REASON + 1];
+	int format, bits;
+	char id[16];
+	char name[64];
+	uint64_t seq_latest, seq_included, seq_answered;
+};
+
+const char *mkd_ws_client_id(const mkd_ws *ws) { return ws->id; }
+const char *mkd_ws_client_name(const mkd_ws *ws) { return ws->name; }
+void mkd_ws_set_client_id(mkd_ws *ws, const char *id)
+{
+	snprintf(ws->id, sizeof ws->id, "%s", id);
+}
+uint64_t *mkd_ws_seq_latest(mkd_ws *ws) { return &ws->seq_latest; }
+uint64_t *mkd_ws_seq_included(mkd_ws *ws) { return &ws->seq_included; }
+uint64_t *mkd_ws_seq_answered(mkd_ws *ws) { return &ws->seq_answered; }
+
+static void poke(mkd_ws *ws)
+{
+	uint64_t one = 1;
+	if (write(ws->efd, &one, sizeof one) < 0) {
+		/* the counter saturating is fine: the loop is awake anyway */
+	}
+}
+
+/* Appends an item (takes data). Call without out_lock. */
+static void enqueue(mkd_ws *ws, uint8_t *data, size_t len, int pose)
+{
+	pthread_mutex_lock(&ws->out_lock);
+	if (ws->close_requested) {
+		pthread_mutex_unlock(&ws->out_lock);
+		free(data);
+		return;
+	}
+	if (pose) {
+		for (out_item *it = ws->head; it; it = it->next)
+			if (it->pose && !it->started) {
+				/* Latest wins: replace the unsent pose in place. */
+				ws->queued_bytes -= it->len;
+				free(it->data);
+				it->data = data;
+				it->len = len;
+				ws->queued_bytes += len;
+				atomic_fetch_add(&ws->d->metrics.ws_dropped_frames, 1);
+				pthread_mutex_unlock(&ws->out_lock);
+				poke(ws);
+				return;
+			}
+	} else if (ws->queued_bytes + len > OUT_CAP) {
+		ws->close_requested = 1;
+		ws->close_code = MWS_CLOSE_POLICY;
+		snprintf(ws->close_reason, sizeof ws->close_reason, "client is not reading");
+		pthread_mutex_unlock(&ws->out_lock);
+		free(data);
+		poke(ws);
+		return;
+	}
+	out_item *it = calloc(1, sizeof *it);
+	if (!it) {
+		pthread_mutex_unlock(&ws->out_lock);
+		free(data);
+		return;
+	}
+	it->data = data;
+	it->len = len;
+	it->pose = pose;
+	if (ws->tail)
+		ws->tail->next = it;
+	else
+		ws->head = it;
+	ws->tail = it;
+	ws->queued_bytes += len;
+	pthread_mutex_unlock(&ws->out_lock);
+	poke(ws);
+}
+
+static uint8_t *frame(mws_opcode op, const void *payload, size_t len, size_t *out_len)
+{
+	size_t n = mws_frame_size(len, 0);
+	uint8_t *buf = malloc(n);
+	if (!buf)
+		return NULL;
+	*out_len = mws_frame_write(buf, n, op, payload, len, NULL);
+	if (!*out_len) {
+		free(buf);
+		return NULL;
+	}
+	return buf;
+}
+
+void mkd_ws_send_text(mkd_ws *ws, const char *json, size_t len)
+{
+	size_t n;
+	uint8_t *buf = frame(MWS_OP_TEXT, json, len, &n);
+	if (buf) {
+		enqueue(ws, buf, n, 0);
+		atomic_fetch_add(&ws->d->metrics.ws_frames_out, 1);
+	}
+}
+
+void mkd_ws_send_pose(mkd_ws *ws, const char *json, size_t len, const double *positions,
+                      uint64_t seq, int coalescable)
+{
+	size_t plen;
+	uint8_t *payload = mkd_positions_frame(ws->s->model, positions, ws->format, ws->bits,
+	                                       (uint32_t)seq, &plen);
+	if (!payload)
+		return;
+	size_t n1 = mws_frame_size(len, 0), n2 = mws_frame_size(plen, 0);
+	uint8_t *buf = malloc(n1 + n2);
+	if (!buf) {
+		free(payload);
+		return;
+	}
+	size_t a = mws_frame_write(buf, n1, MWS_OP_TEXT, json, len, NULL);
+	size_t b = mws_frame_write(buf + a, n2, MWS_OP_BINARY, payload, plen, NULL);
+	free(payload);
+	if (!a || !b) {
+		free(buf);
+		return;
+	}
+	enqueue(ws, buf, a + b, coalescable);
+	atomic_fetch_add(&ws->d->metrics.ws_frames_out, 2);
+}
+
+void mkd_ws_close(mkd_ws *ws, unsigned code, const char *reason)
+{
+	pthread_mutex_lock(&ws->out_lock);
+	if (!ws->close_requested) {
+		ws->close_requested = 1;
+		ws->close_code = code;
+		snprintf(ws->close_reason, sizeof ws->close_reason, "%s", reason ? reason : "");
+	}
+	pthread_mutex_unlock(&ws->out_lock);
+	poke(ws);
+}
+
+void mkd_ws_init(mkd_daemon *d)
+{
+	pthread_mutex_init(&d->ws_lock, NULL);
+	pthread_cond_init(&d->ws_cond, NULL);
+}
+
+void mkd_ws_shutdown(mkd_daemon *d, int wait_ms)
+{
+	pthread_mutex_lock(&d->ws_lock);
+	for (size_t i = 0; i < d->ws_count; i++)
+		mkd_ws_close(d->ws_all[i], MWS_CLOSE_GOING_AWAY, "server shutting down");
+	struct timespec ts;
+	clock_gettime(CLOCK_REALTIME, &ts);
+	ts.tv_sec += wait_ms / 1000;
+	ts.tv_nsec += (long)(wait_ms % 1000) * 1000000L;
+	if (ts.tv_nsec >= 1000000000L) {
+		ts.tv_sec++;
+		ts.tv_nsec -= 1000000000L;
+	}
+	while (d->ws_count > 0)
+		if (pthread_cond_timedwait(&d->ws_cond, &d->ws_lock, &ts) != 0)
+			break;
+	pthread_mutex_unlock(&d->ws_lock);
+}
+
+/* ------------------------------------------------------------------------ */
+/* Incoming messages                                                        */
+/* ------------------------------------------------------------------------ */
+
+static void send_error(mkd_ws *ws, uint32_t seq, const char *code, const char *msg)
+{
+	mmsg_buf b = {0};
+	if (mmsg_build_ws_error(&b, seq, code, msg) == 0)
+		mkd_ws_send_text(ws, b.data, b.len);
+	mmsg_buf_free(&b);
+}
+
+static void on_text(mkd_ws *ws, const uint8_t *data, size_t len)
+{
+	mkd_daemon *d = ws->d;
+	mmsg_limits lim = {d->cfg.max_handles, (uint32_t)ws->s->model->vertex_count};
+	mmsg_client_msg m;
+	mmsg_error e;
+	if (mmsg_parse_client((const char *)data, len, &lim, &m, &e)) {
+		send_error(ws, m.seq, e.code, e.message);
+		return;
+	}
+	size_t n = m.set.count + m.remove_count;
+	mkd_handle *h = calloc(n + 1, sizeof *h);
+	if (!h) {
+		send_error(ws, m.seq, "internal", "out of memory");
+		mmsg_client_msg_free(&m);
+		return;
+	}
+	for (size_t i = 0; i < m.set.count; i++) {
+		h[i].vertex = m.set.vertices[i];
+		memcpy(h[i].pos, m.set.positions + 3 * i, sizeof h[i].pos);
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->id);
+	}
+	for (size_t i = 0; i < m.remove_count; i++) {
+		h[m.set.count + i].vertex = m.remove[i];
+		h[m.set.count + i].remove = 1;
+	}
+	if (mkd_session_edit(ws->s, ws, h, n, m.type == MMSG_REPLACE, m.seq))
+		send_error(ws, m.seq, "not_found", "the session is closed");
+	free(h);
+	mmsg_client_msg_free(&m);
+}
+
+static void on_binary(mkd_ws *ws, const uint8_t *data, size_t len)
+{
+	mkd_handle *h = NULL;
+	size_t n = 0;
+	char msg[256];
+	uint64_t seq = ws->seq_latest + 1;
+	int rc = mkd_handles_from_draco(ws->s->model, data, len, &h, &n, msg, sizeof msg);
+	if (rc) {
+		send_error(ws, (uint32_t)seq, rc == -3 ? "invalid_handles" : "invalid_mesh", msg);
+		return;
+	}
+	for (size_t i = 0; i < n; i++)
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->id);
+	if (mkd_session_edit(ws->s, ws, h, n, 0, seq))
+		send_error(ws, (uint32_t)seq, "not_found", "the session is closed");
+	free(h);
+}
+
+/* ------------------------------------------------------------------------ */
+/* The connection loop                                                      */
+/* ------------------------------------------------------------------------ */
+
+/* Writes what the socket takes. Returns -1 on a dead socket. Only this
+ * thread removes items or advances `off`; an item being written is marked
+ * `started` first (under the lock), so a newer pose never replaces it
+ * while send() reads its bytes. */
+static int flush_out(mkd_ws *ws)
+{
+	for (;;) {
+		pthread_mutex_lock(&ws->out_lock);
+		out_item *it = ws->head;
+		if (!it) {
+			pthread_mutex_unlock(&ws->out_lock);
+			return 0;
+		}
+		it->started = 1;
+		const uint8_t *p = it->data + it->off;
+		size_t left = it->len - it->off;
+		pthread_mutex_unlock(&ws->out_lock);
+		ssize_t k = send(ws->fd, p, left, MSG_NOSIGNAL | MSG_DONTWAIT);
+		if (k < 0) {
+			if (errno == EINTR)
+				continue;
+			return errno == EAGAIN || errno == EWOULDBLOCK ? 0 : -1;
+		}
+		pthread_mutex_lock(&ws->out_lock);
+		it->off += (size_t)k;
+		if (it->off == it->len) {
+			ws->head = it->next;
+			if (!ws->head)
+				ws->tail = NULL;
+			ws->queued_bytes -= it->len;
+			free(it->data);
+			free(it);
+		}
+		pthread_mutex_unlock(&ws->out_lock);
+		if ((size_t)k < left)
+			return 0;
+	}
+}
+
+static int has_out(mkd_ws *ws)
+{
+	pthread_mutex_lock(&ws->out_lock);
+	int r = ws->head != NULL;
+	pthread_mutex_unlock(&ws->out_lock);
+	return r;
+}
+
+/* Queues a control frame at the FRONT of what is unsent (pong) or at the
+ * end (close). Bypasses the close_requested check. */
+static void queue_control(mkd_ws *ws, uint8_t *data, size_t len, int front)
+{
+	out_item *it = calloc(1, sizeof *it);
+	if (!it) {
+		free(data);
+		return;
+	}
+	it->data = data;
+	it->len = len;
+	pthread_mutex_lock(&ws->out_lock);
+	if (front && ws->head && !ws->head->started) {
+		it->next = ws->head;
+		ws->head = it;
+	} else if (front && ws->head) {
+		/* after the frame being written */
+		it->next = ws->head->next;
+		ws->head->next = it;
+		if (ws->tail == ws->head)
+			ws->tail = it;
+	} else {
+		if (ws->tail)
+			ws->tail->next = it;
+		else
+			ws->head = it;
+		ws->tail = it;
+	}
+	ws->queued_bytes += len;
+	pthread_mutex_unlock(&ws->out_lock);
+}
+
+static void queue_close(mkd_ws *ws, unsigned code, const char *reason)
+{
+	uint8_t *buf = malloc(MWS_MAX_HEADER + 125);
+	if (!buf)
+		return;
+	size_t n = mws_close_frame_write(buf, MWS_MAX_HEADER + 125, code, reason, NULL);
+	if (!n) {
+		free(buf);
+		return;
+	}
+	queue_control(ws, buf, n, 0);
+}
+
+static void free_queue(mkd_ws *ws)
+{
+	out_item *it = ws->head;
+	while (it) {
+		out_item *next = it->next;
+		free(it->data);
+		free(it);
+		it = next;
+	}
+	ws->head = ws->tail = NULL;
+}
+
+void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int bits,
+                const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                struct MHD_UpgradeResponseHandle *urh)
+{
+	mkd_ws *ws = calloc(1, sizeof *ws);
+	mws_parser *p = mws_parser_new(MWS_SERVER, d->cfg.ws_max_message_mb * 1024 * 1024);
+	int efd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+	if (!ws || !p || efd < 0) {
+		free(ws);
+		mws_parser_free(p);
+		if (efd >= 0)
+			close(efd);
+		MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
+		return;
+	}
+	ws->d = d;
+	ws->s = s;
+	ws->fd = sock;
+	ws->efd = efd;
+	ws->format = format;
+	ws->bits = bits;
+	snprintf(ws->name, sizeof ws->name, "%s", name ? name : "");
+	pthread_mutex_init(&ws->out_lock, NULL);
+	int fl = fcntl(sock, F_GETFL);
+	if (fl >= 0)
+		fcntl(sock, F_SETFL, fl | O_NONBLOCK);
+
+	pthread_mutex_lock(&d->ws_lock);
+	int registered = 0;
+	if (d->ws_count == d->ws_cap) {
+		size_t nc = d->ws_cap ? d->ws_cap * 2 : 16;
+		mkd_ws **na = realloc(d->ws_all, nc * sizeof *na);
+		if (na) {
+			d->ws_all = na;
+			d->ws_cap = nc;
+		}
+	}
+	if (d->ws_count < d->ws_cap) {
+		d->ws_all[d->ws_count++] = ws;
+		registered = 1;
+	}
+	pthread_mutex_unlock(&d->ws_lock);
+	atomic_fetch_add(&d->metrics.ws_clients, 1);
+	atomic_fetch_add(&d->metrics.ws_connections_total, 1);
+
+	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, ws) == 0;
+	if (!joined)
+		mkd_ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL,
+		             "session closed");
+	if (!d->cfg.quiet)
+		mkd_log("ws %s/%s connected (name \"%s\", format %d)", s->id, ws->id, ws->name, format);
+
+	double idle_ms = d->cfg.ws_idle_s * 1000.0;
+	double last_rx = mkd_now_ms();
+	double close_deadline = 0;
+	int close_sent = 0, close_received = 0, dead = 0, read_done = 0;
+	unsigned close_code_sent = 0;
+	uint8_t buf[65536];
+	const uint8_t *pending_in = (const uint8_t *)extra_in;
+	size_t pending_len = extra_in_size;
+
+	while (!dead) {
+		/* Bytes read by libmicrohttpd before the upgrade come first. */
+		if (pending_len == 0 && !read_done) {
+			/* nothing: poll below */
+		}
+		while (pending_len > 0 && !read_done) {
+			size_t used = 0;
+			mws_event ev;
+			int r = mws_parser_feed(p, pending_in, pending_len, &used, &ev);
+			pending_in += used;
+			pending_len -= used;
+			if (r == MWS_ERROR) {
+				if (!close_sent) {
+					close_code_sent = mws_parser_close_code(p);
+					queue_close(ws, close_code_sent, mws_parser_error(p));
+					close_sent = 1;
+					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
+					if (!d->cfg.quiet)
+						mkd_log("ws %s/%s protocol error %u: %s", s->id, ws->id, close_code_sent,
+						        mws_parser_error(p));
+				}
+				read_done = 1;
+				pending_len = 0;
+				break;
+			}
+			if (r != MWS_EVENT)
+				break;
+			atomic_fetch_add(&d->metrics.ws_messages_in, 1);
+			switch (ev.opcode) {
+			case MWS_OP_TEXT:
+				if (!close_sent)
+					on_text(ws, ev.data, ev.size);
+				break;
+			case MWS_OP_BINARY:
+				if (!close_sent)
+					on_binary(ws, ev.data, ev.size);
+				break;
+			case MWS_OP_PING: {
+				size_t n;
+				uint8_t *f = frame(MWS_OP_PONG, ev.data, ev.size, &n);
+				if (f)
+					queue_control(ws, f, n, 1);
+				break;
+			}
+			case MWS_OP_PONG:
+				break;
+			case MWS_OP_CLOSE:
+				close_received = 1;
+				if (!close_sent) {
+					unsigned code = ev.close_code == MWS_CLOSE_NO_STATUS ? 0 : ev.close_code;
+					queue_close(ws, code ? code : 0, "");
+					close_sent = 1;
+					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
+				}
+				read_done = 1;
+				pending_len = 0;
+				break;
+			default:
+				break;
+			}
+		}
+		/* A close requested by another thread (delete, shutdown, cap). */
+		pthread_mutex_lock(&ws->out_lock);
+		int req = ws->close_requested;
+		unsigned rcode = ws->close_code;
+		char rreason[sizeof ws->close_reason];
+		memcpy(rreason, ws->close_reason, sizeof rreason);
+		pthread_mutex_unlock(&ws->out_lock);
+		double now = mkd_now_ms();
+		if (!close_sent && !req && now - last_rx > idle_ms) {
+			req = 1;
+			rcode = MWS_CLOSE_GOING_AWAY;
+			snprintf(rreason, sizeof rreason, "idle timeout");
+		}
+		if (req && !close_sent) {
+			queue_close(ws, rcode, rreason);
+			close_sent = 1;
+			close_code_sent = rcode;
+			close_deadline = now + CLOSE_WAIT_MS;
+		}
+		if (flush_out(ws) < 0)
+			break;
+		int out_left = has_out(ws);
+		if (close_sent && !out_left && (close_received || read_done)) {
+			break; /* handshake complete (or the peer broke the protocol) */
+		}
+		if (close_sent && now > close_deadline)
+			break;
+
+		struct pollfd pf[2] = {{ws->fd, (short)((read_done ? 0 : POLLIN) | (out_left ? POLLOUT : 0)), 0},
+		                       {ws->efd, POLLIN, 0}};
+		int timeout;
+		if (close_sent)
+			timeout = (int)(close_deadline - now) + 1;
+		else
+			timeout = (int)(last_rx + idle_ms - now) + 1;
+		if (timeout < 1)
+			timeout = 1;
+		if (timeout > 1000)
+			timeout = 1000;
+		int pr = poll(pf, 2, timeout);
+		if (pr < 0) {
+			if (errno == EINTR)
+				continue;
+			break;
+		}
+		if (pf[1].revents & POLLIN) {
+			uint64_t v;
+			if (read(ws->efd, &v, sizeof v) < 0) {
+				/* EAGAIN: already drained */
+			}
+		}
+		if (pf[0].revents & (POLLERR | POLLNVAL)) {
+			dead = 1;
+			break;
+		}
+		if (!read_done && (pf[0].revents & (POLLIN | POLLHUP))) {
+			ssize_t k = recv(ws->fd, buf, sizeof buf, MSG_DONTWAIT);
+			if (k == 0) {
+				dead = 1; /* the peer went away without a close frame */
+				break;
+			}
+			if (k < 0) {
+				if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR)
+					continue;
+				dead = 1;
+				break;
+			}
+			last_rx = mkd_now_ms();
+			pending_in = buf;
+			pending_len = (size_t)k;
+		}
+	}
+
+	mkd_session_leave(s, ws);
+	if (!d->cfg.quiet)
+		mkd_log("ws %s/%s closed (sent %u%s)", s->id, ws->id, close_code_sent,
+		        close_received ? ", peer closed" : "");
+	pthread_mutex_lock(&d->ws_lock);
+	for (size_t i = 0; i < d->ws_count; i++)
+		if (d->ws_all[i] == ws) {
+			d->ws_all[i] = d->ws_all[--d->ws_count];
+			break;
+		}
+	pthread_cond_broadcast(&d->ws_cond);
+	pthread_mutex_unlock(&d->ws_lock);
+	atomic_fetch_sub(&d->metrics.ws_clients, 1);
+	shutdown(ws->fd, SHUT_RDWR);
+	MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
+	free_queue(ws);
+	close(ws->efd);
+	pthread_mutex_destroy(&ws->out_lock);
+	mws_parser_free(p);
+	free(ws);
+}
+
+/* ------------------------------------------------------------------------ */
+/* The endpoint: GET /v1/sessions/{id}/ws                                   */
+/* ------------------------------------------------------------------------ */
+
+typedef struct upgrade_ctx {
+	mkd_daemon *d;
+	mkd_session *s;
+	char name[64];
+	int format, bits;
+} upgrade_ctx;
+
+static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_cls,
+                       const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                       struct MHD_UpgradeResponseHandle *urh)
+{
+	(void)connection;
+	(void)con_cls;
+	upgrade_ctx *u = cls;
+	mkd_ws_run(u->d, u->s, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
+	mkd_session_release(u->s);
+	free(u);
+}
+
+enum MHD_Result mkd_ep_ws(mkd_request *r)
+{
+	char msg[256];
+	const char *key = mkd_req_header(r, "Sec-WebSocket-Key");
+	int st = mws_check_upgrade(r->method, mkd_req_header(r, "Upgrade"),
+	                           mkd_req_header(r, "Connection"),
+	                           mkd_req_header(r, "Sec-WebSocket-Version"), key, msg, sizeof msg);
+	if (st == 405)
+		return mkd_reply_error(r, 405, "method_not_allowed", "%s", msg);
+	if (st == 426) {
+		mkd_reply_header(r, "Sec-WebSocket-Version", "13");
+		return mkd_reply_error(r, 426, "upgrade_required", "%s", msg);
+	}
+	if (st)
+		return mkd_reply_error(r, 400, "bad_request", "%s", msg);
+	enum MHD_Result rv;
+	mkd_session *s = mkd_ep_session_auth(r, &rv);
+	if (!s)
+		return rv;
+	int format = MKD_FMT_FLOAT32, bits = 14;
+	const char *f = mkd_req_arg(r, "format");
+	if (f) {
+		if (!strcmp(f, "float32"))
+			format = MKD_FMT_FLOAT32;
+		else if (!strcmp(f, "quant16"))
+			format = MKD_FMT_QUANT16;
+		else if (!strcmp(f, "draco"))
+			format = MKD_FMT_DRACO;
+		else {
+			mkd_session_release(s);
+			return mkd_reply_error(r, 400, "bad_request",
+			                       "format must be float32, quant16 or draco");
+		}
+	}
+	const char *b = mkd_req_arg(r, "bits");
+	if (b) {
+		char *end;
+		long v = strtol(b, &end, 10);
+		if (end == b || *end || v < 1 || v > 30) {
+			mkd_session_release(s);
+			return mkd_reply_error(r, 400, "bad_request", "bits must be an integer 1..30");
+		}
+		bits = (int)v;
+	}
+	const char *name = mkd_req_arg(r, "name");
+	if (name && strlen(name) > 63) {
+		mkd_session_release(s);
+		return mkd_reply_error(r, 400, "bad_request", "name is longer than 63 bytes");
+	}
+	upgrade_ctx *u = calloc(1, sizeof *u);
+	if (!u) {
+		mkd_session_release(s);
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	}
+	u->d = r->d;
+	u->s = s; /* the reference passes to the upgrade handler */
+	u->format = format;
+	u->bits = bits;
+	snprintf(u->name, sizeof u->name, "%s", name ? name : "");
+	char accept[MWS_ACCEPT_LEN + 1];
+	char keybuf[257];
+	size_t kl = 0;
+	while (*key == ' ' || *key == '\t')
+		key++;
+	while (key[kl] && key[kl] != ' ' && key[kl] != '\t' && kl < 256) {
+		keybuf[kl] = key[kl];
+		kl++;
+	}
+	keybuf[kl] = 0;
+	mws_accept_key(keybuf, accept);
+	struct MHD_Response *resp = MHD_create_response_for_upgrade(on_upgrade, u);
+	if (!resp) {
+		mkd_session_release(s);
+		free(u);
+		return MHD_NO;
+	}
+	MHD_add_response_header(resp, "Upgrade", "websocket");
+	MHD_add_response_header(resp, "Connection", "Upgrade");
+	MHD_add_response_header(resp, "Sec-WebSocket-Accept", accept);
+	rv = MHD_queue_response(r->conn, MHD_HTTP_SWITCHING_PROTOCOLS, resp);
+	MHD_destroy_response(resp);
+	if (rv == MHD_YES) {
+		r->answered = 1;
+		r->status = 101;
+	} else {
+		mkd_session_release(s);
+		free(u);
+	}
+	return rv;
+}
