@@ -671,6 +671,9 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 		enc.SetAttributeQuantization(pos_id, bits);
 		enc.SetSpeedOptions(MDRACO_ENCODE_SPEED, MDRACO_ENCODE_SPEED);
 		enc.SetEncodingMethod(method);
+		/* Not "compress_connectivity": Draco 1.5.5's own decoder then rejects
+		 * any sequential mesh smaller than 3 bytes per face (its check
+		 * faces <= remaining / 3 assumes raw indices); measured in test_draco. */
 		return finish_encode(enc, out, out_len, err, errlen);
 	} catch (const std::bad_alloc &) {
 		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory encoding a Draco mesh");

@@ -842,21 +842,39 @@ static void test_figures(void)
 	char err[256];
 	void *buf = NULL;
 	size_t len = 0;
-	double t0 = now_ms();
+	/* the minimum over repetitions: robust to other processes on the machine */
 	int reps = 10, rc = 0;
+	double enc = 1e9, dec = 1e9, enc_pc = 1e9;
+	size_t pc_len = 0;
 	for (int i = 0; i < reps && rc == 0; i++) {
 		mdraco_free(buf);
+		double t0 = now_ms();
 		rc = mdraco_encode_mesh(m.P, m.n, m.T, m.nf, NULL, 14, &buf, &len, err, sizeof err);
+		double t1 = now_ms();
+		if (t1 - t0 < enc)
+			enc = t1 - t0;
 	}
-	double enc = (now_ms() - t0) / reps;
-	mdraco_geometry g;
-	t0 = now_ms();
 	for (int i = 0; i < reps && rc == 0; i++) {
+		void *pb;
+		double t0 = now_ms();
+		rc = mdraco_encode_point_cloud(m.P, m.n, NULL, 14, &pb, &pc_len, err, sizeof err);
+		double t1 = now_ms();
+		if (t1 - t0 < enc_pc)
+			enc_pc = t1 - t0;
+		if (rc == 0)
+			mdraco_free(pb);
+	}
+	mdraco_geometry g;
+	for (int i = 0; i < reps && rc == 0; i++) {
+		double t0 = now_ms();
 		rc = mdraco_decode(buf, len, NULL, &g, err, sizeof err);
+		double t1 = now_ms();
+		if (t1 - t0 < dec)
+			dec = t1 - t0;
 		if (rc == 0)
 			mdraco_geometry_free(&g);
 	}
-	double dec = (now_ms() - t0) / reps;
+	printf("# %u vertices, 14 bits: point cloud %zu bytes, encode %.2f ms (min of %d)\n", m.n, pc_len, enc_pc, reps);
 	printf("# %u vertices, %u faces, 14 bits sequential: %zu bytes (float32 %zu), encode %.2f ms, decode %.2f ms\n", m.n,
 	       m.nf, len, (size_t)m.n * 12, enc, dec);
 	/* 30 frames/s leaves 33 ms; encoding must take a small part of it
@@ -866,7 +884,8 @@ static void test_figures(void)
 #else
 	const double budget_ms = 33.0;
 #endif
-	CHECK("draco_encode_fast_enough", rc == 0 && enc < budget_ms, "encode %.2f ms per frame (%s)", enc, err);
+	CHECK("draco_encode_fast_enough", rc == 0 && enc < budget_ms && enc_pc < budget_ms,
+	      "encode %.2f ms (mesh), %.2f ms (point cloud) per frame (%s)", enc, enc_pc, err);
 	mdraco_free(buf);
 	mesh_free(&m);
 
