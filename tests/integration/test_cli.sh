@@ -37,6 +37,22 @@ else
 	exit 1
 fi
 
+gen_bad() {
+	local name=$1; shift
+	timeout 30 "$GEN" "$@" >/dev/null 2>"$T/gen.err"
+	local rc=$?
+	if [ $rc != 0 ] && [ $rc -lt 124 ] && [ "$(wc -l <"$T/gen.err")" = 1 ] && grep -q '^meshik-genmesh: ' "$T/gen.err"; then
+		pass "$name"
+	else
+		fail "$name" "rc $rc: $(head -c 300 "$T/gen.err")"
+	fi
+}
+gen_bad "genmesh bad: unknown shape" cube --out-dir "$T/g"
+gen_bad "genmesh bad: no --out-dir" bar
+gen_bad "genmesh bad: bends not numbers" bar --out-dir "$T/g" --bends 0,abc
+gen_bad "genmesh bad: ring below 3" bar --out-dir "$T/g" --ring 2
+gen_bad "genmesh bad: unwritable directory" bar --out-dir "$T/no/such/dir"
+
 BAR=(--reference "$T/bar/reference.obj" --example "$T/bar/poses/00.obj" --example "$T/bar/poses/01.obj")
 
 # check_solution NAME OUT.obj STATS.json MODE EXAMPLES HANDLES.json TOL
