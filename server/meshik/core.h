@@ -80,4 +80,8 @@ void mk_cholmod_start(cholmod_common *c);
 int mk_check_handles(const meshik_model *m, const uint32_t *v, size_t count, uint32_t **sorted,
                      meshik_error *err);
 
+/* Modifies f itself when the caller holds its only reference (no copy of
+ * L). On failure f is unusable and must be released. */
+int mk_factor_modify_in_place(meshik_factor *f, const uint32_t *vertices, size_t count, meshik_error *err);
+
 #endif

@@ -226,66 +226,52 @@ static cholmod_sparse *column_for_rowadd(const meshik_factor *f, const unsigned 
 	return R;
 }
 
-meshik_factor *meshik_factor_modify(const meshik_factor *base, const uint32_t *vertices, size_t count,
-                                    meshik_error *err)
+/*
+ * Turns f (its L, handles, counts) into the factor for the sorted handle
+ * set `sorted` (count entries, ownership taken): rowdel/rowadd for hard
+ * handles, update/downdate for soft ones. On failure f->L is unusable.
+ */
+static int factor_apply(meshik_factor *f, uint32_t *sorted, size_t count, cholmod_common *c, meshik_error *err)
 {
-	double t0 = mk_now_ms();
-	if (!base) { meshik_fail(err, MESHIK_EINVAL, "meshik_factor_modify: NULL base"); return NULL; }
-	meshik_model *m = base->model;
-	uint32_t *sorted;
-	if (mk_check_handles(m, vertices, count, &sorted, err) != MESHIK_OK)
-		return NULL;
-	int hard = base->soft_weight == 0;
-	meshik_factor *f = calloc(1, sizeof *f);
-	cholmod_common c;
-	mk_cholmod_start(&c);
-	if (f) f->L = cholmod_copy_factor(base->L, &c);
-	if (f) f->pinv = malloc(m->n * sizeof(int));
-	if (!f || !f->L || !f->pinv) {
-		if (f) { cholmod_free_factor(&f->L, &c); free(f->pinv); }
-		free(f); free(sorted);
-		cholmod_finish(&c);
-		meshik_fail(err, MESHIK_ENOMEM, "out of memory copying the factor");
-		return NULL;
-	}
-	memcpy(f->pinv, base->pinv, m->n * sizeof(int));
-	atomic_init(&f->refcount, 1);
-	f->model = meshik_model_retain(m);
-	f->handles = sorted;
-	f->nh = count;
-	f->soft_weight = base->soft_weight;
-
+	meshik_model *m = f->model;
+	int hard = f->soft_weight == 0;
 	/* the symmetric difference of the two sorted sets */
 	size_t na = 0, nr = 0;
-	uint32_t *added = malloc((count + base->nh + 1) * sizeof(uint32_t));
+	uint32_t *added = malloc((count + f->nh + 1) * sizeof(uint32_t));
 	uint32_t *removed = added ? added + count : NULL;
 	int fail = !added;
-	for (size_t i = 0, k = 0; !fail && (i < count || k < base->nh);) {
-		if (k >= base->nh || (i < count && sorted[i] < base->handles[k])) added[na++] = sorted[i++];
-		else if (i >= count || base->handles[k] < sorted[i]) removed[nr++] = base->handles[k++];
+	for (size_t i = 0, k = 0; !fail && (i < count || k < f->nh);) {
+		if (k >= f->nh || (i < count && sorted[i] < f->handles[k])) added[na++] = sorted[i++];
+		else if (i >= count || f->handles[k] < sorted[i]) removed[nr++] = f->handles[k++];
 		else { i++; k++; }
 	}
-	if (!fail && f->L->is_super && (na || nr))
-		fail = !cholmod_change_factor(CHOLMOD_REAL, 0, 0, 0, 1, f->L, &c);
+	if (!fail && f->L->is_super && (na || nr)) {
+		/* Modify works on simplicial LDL' only. Leave room to grow: a
+		 * rowadd extends the columns on its elimination-tree path, and
+		 * growing L itself means copying all of it. */
+		fail = !cholmod_change_factor(CHOLMOD_REAL, 0, 0, 0, 1, f->L, c);
+		if (!fail)
+			fail = !cholmod_reallocate_factor(f->L->nzmax + f->L->nzmax / 8 + 4 * f->L->n, f->L, c);
+	}
 	if (!fail && hard) {
 		for (size_t i = 0; i < na && !fail; i++)
-			fail = !cholmod_rowdel((size_t)f->pinv[added[i]], NULL, f->L, &c);
+			fail = !cholmod_rowdel((size_t)f->pinv[added[i]], NULL, f->L, c);
 		unsigned char *fixed = fail ? NULL : fixed_flags(m, sorted, count, 1);
 		fail = fail || !fixed;
 		for (size_t i = 0; i < nr && !fail; i++) {
-			cholmod_sparse *R = column_for_rowadd(f, fixed, removed[i], &c);
-			fail = !R || !cholmod_rowadd((size_t)f->pinv[removed[i]], R, f->L, &c);
-			cholmod_free_sparse(&R, &c);
+			cholmod_sparse *R = column_for_rowadd(f, fixed, removed[i], c);
+			fail = !R || !cholmod_rowadd((size_t)f->pinv[removed[i]], R, f->L, c);
+			cholmod_free_sparse(&R, c);
 		}
 		free(fixed);
 	} else if (!fail) {
-		double s = sqrt(base->soft_weight);
+		double s = sqrt(f->soft_weight);
 		for (int pass = 0; pass < 2 && !fail; pass++) {
 			uint32_t *set = pass == 0 ? added : removed;
 			size_t cnt = pass == 0 ? na : nr;
 			if (!cnt) continue;
 			/* one column per handle: s e_h, in permuted order */
-			cholmod_sparse *C = cholmod_allocate_sparse(m->n, cnt, cnt, 1, 1, 0, CHOLMOD_REAL, &c);
+			cholmod_sparse *C = cholmod_allocate_sparse(m->n, cnt, cnt, 1, 1, 0, CHOLMOD_REAL, c);
 			fail = !C;
 			if (C) {
 				int *Cp = C->p, *Ci = C->i;
@@ -296,27 +282,79 @@ meshik_factor *meshik_factor_modify(const meshik_factor *base, const uint32_t *v
 					Cx[k] = s;
 				}
 				Cp[cnt] = (int)cnt;
-				fail = !cholmod_updown(pass == 0, C, f->L, &c);
-				cholmod_free_sparse(&C, &c);
+				fail = !cholmod_updown(pass == 0, C, f->L, c);
+				cholmod_free_sparse(&C, c);
 			}
 		}
 	}
 	free(added);
-	int status = c.status;
-	cholmod_finish(&c);
-	if (fail || status < 0 || f->L->minor < f->L->n) {
-		factor_free(f);
-		meshik_fail(err, status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
-		            "CHOLMOD could not modify the factorization (status %d)", status);
-		return NULL;
-	}
+	free(f->handles);
+	f->handles = sorted;
+	f->nh = count;
+	if (fail || c->status < 0 || f->L->minor < f->L->n)
+		return meshik_fail(err, c->status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
+		                   "CHOLMOD could not modify the factorization (status %d)", c->status);
 	f->info.origin = MESHIK_FACTOR_MODIFIED;
 	f->info.rows_added = nr;
 	f->info.rows_deleted = na;
 	factor_fill_info(f);
+	return MESHIK_OK;
+}
+
+meshik_factor *meshik_factor_modify(const meshik_factor *base, const uint32_t *vertices, size_t count,
+                                    meshik_error *err)
+{
+	double t0 = mk_now_ms();
+	if (!base) { meshik_fail(err, MESHIK_EINVAL, "meshik_factor_modify: NULL base"); return NULL; }
+	meshik_model *m = base->model;
+	uint32_t *sorted;
+	if (mk_check_handles(m, vertices, count, &sorted, err) != MESHIK_OK)
+		return NULL;
+	meshik_factor *f = calloc(1, sizeof *f);
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	if (f) f->L = cholmod_copy_factor(base->L, &c);
+	if (f) f->pinv = malloc(m->n * sizeof(int));
+	if (f) f->handles = malloc((base->nh ? base->nh : 1) * sizeof(uint32_t));
+	if (!f || !f->L || !f->pinv || !f->handles) {
+		if (f) { cholmod_free_factor(&f->L, &c); free(f->pinv); free(f->handles); }
+		free(f); free(sorted);
+		cholmod_finish(&c);
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory copying the factor");
+		return NULL;
+	}
+	memcpy(f->pinv, base->pinv, m->n * sizeof(int));
+	memcpy(f->handles, base->handles, base->nh * sizeof(uint32_t));
+	atomic_init(&f->refcount, 1);
+	f->model = meshik_model_retain(m);
+	f->nh = base->nh;
+	f->soft_weight = base->soft_weight;
+	f->info = base->info;
+	int rc = factor_apply(f, sorted, count, &c, err);
+	cholmod_finish(&c);
+	if (rc != MESHIK_OK) {
+		factor_free(f);
+		return NULL;
+	}
 	f->info.build_ms = mk_now_ms() - t0;
 	meshik_ok(err);
 	return f;
+}
+
+int mk_factor_modify_in_place(meshik_factor *f, const uint32_t *vertices, size_t count, meshik_error *err)
+{
+	double t0 = mk_now_ms();
+	if (atomic_load(&f->refcount) != 1)
+		return meshik_fail(err, MESHIK_EINVAL, "a shared factor cannot be modified in place");
+	uint32_t *sorted;
+	int rc = mk_check_handles(f->model, vertices, count, &sorted, err);
+	if (rc != MESHIK_OK) return rc;
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	rc = factor_apply(f, sorted, count, &c, err);
+	cholmod_finish(&c);
+	f->info.build_ms = mk_now_ms() - t0;
+	return rc;
 }
 
 meshik_factor *meshik_factor_retain(meshik_factor *f)

@@ -45,6 +45,10 @@ struct meshik_solver {
 	double *f, *J, *cfix, *y, *gy, *a, *D, *tmp;
 	unsigned char *fixed;
 	cholmod_dense *B;
+	/* cholmod_solve2's solution and workspace, kept between solves: a new
+	 * allocation per iteration would cost page faults (tens of MB on a
+	 * large mesh), which on a virtual machine are not cheap */
+	cholmod_dense *X, *Y, *E;
 };
 
 void meshik_solver_options_default(meshik_solver_options *o)
@@ -99,6 +103,9 @@ void meshik_solver_destroy(meshik_solver *s)
 {
 	if (!s) return;
 	if (s->B) cholmod_free_dense(&s->B, &s->c);
+	if (s->X) cholmod_free_dense(&s->X, &s->c);
+	if (s->Y) cholmod_free_dense(&s->Y, &s->c);
+	if (s->E) cholmod_free_dense(&s->E, &s->c);
 	if (s->model) cholmod_finish(&s->c);
 	meshik_factor_release(s->factor);
 	meshik_model_release(s->model);
@@ -180,7 +187,16 @@ static int obtain_factor(meshik_solver *s, meshik_solve_stats *st, meshik_error 
 	meshik_factor *nf = NULL;
 	if (s->factor) {
 		size_t diff = handle_set_difference(s->factor, s->hsorted, s->nh);
-		if (diff <= 64) {
+		if (diff <= 64 && atomic_load(&s->factor->refcount) == 1) {
+			/* nobody else holds it (no cache, no other session): no copy */
+			if (mk_factor_modify_in_place(s->factor, s->hsorted, s->nh, err) == MESHIK_OK) {
+				st->factor_action = 1;
+				st->factor_ms = mk_now_ms() - t0;
+				return MESHIK_OK;
+			}
+			meshik_factor_release(s->factor);
+			s->factor = NULL;
+		} else if (diff <= 64) {
 			nf = meshik_factor_modify(s->factor, s->hsorted, s->nh, err);
 			if (nf) st->factor_action = 1;
 		}
@@ -329,7 +345,9 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 				for (size_t i = 0; i < n; i++) if (s->fixed[i]) colz[i] = 0;
 			}
 		}
-		cholmod_dense *X = cholmod_solve(CHOLMOD_A, s->factor->L, s->B, &s->c);
+		cholmod_dense *X = NULL;
+		if (cholmod_solve2(CHOLMOD_A, s->factor->L, s->B, NULL, &s->X, NULL, &s->Y, &s->E, &s->c))
+			X = s->X;
 		if (!X) { rc = meshik_fail(err, MESHIK_ENUMERIC, "CHOLMOD solve failed (status %d)", s->c.status); break; }
 		const double *Xx = X->x;
 		/* energy at w, and the reduced system in dw */
@@ -385,13 +403,13 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 			for (size_t e2 = 0; e2 < e; e2++) N[e2 * ne + e] = N[e * ne + e2];
 		}
 		if (!isfinite(E)) {
-			cholmod_free_dense(&X, &s->c);
+			X = NULL;
 			rc = meshik_fail(err, MESHIK_ENUMERIC, "the energy is not finite");
 			break;
 		}
 		/* a step that made things worse: go back half way */
 		if (it > 1 && E > E_prev * (1 + 1e-10) + 1e-300 && halvings < 12) {
-			cholmod_free_dense(&X, &s->c);
+			X = NULL;
 			halvings++;
 			for (size_t e = 0; e < ne; e++) w[e] = w_prev[e] + 0.5 * (w[e] - w_prev[e]);
 			iter_ms[it - 1] = mk_now_ms() - t_it;
@@ -425,7 +443,7 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 		}
 		moved = sqrt(moved);
 		have_pos = 1;
-		cholmod_free_dense(&X, &s->c);
+		X = NULL;
 		double step = 0, wmax = 1;
 		for (size_t e = 0; e < ne; e++) {
 			step = fmax(step, fabs(dw[e]));
