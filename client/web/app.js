@@ -36,6 +36,7 @@ const state = {
   selected: null,       // vertex whose handle carries the gizmo
   dragging: null,       // vertex being dragged by us
   connected: false,
+  firstMeshMs: null,    // ms from navigation start to the first pose drawn
   lastError: null,      // {code, message} last shown to the person
 };
 
@@ -44,6 +45,7 @@ let serverHandles = [];        // handle list of the latest solved/welcome
 let optimistic = [];           // [{seq, set: [{vertex, position}], remove: [v]}], ours, not yet solved
 let undoStack = [], redoStack = [];
 let pendingDrag = null;        // {vertex, position} to send on the next frame
+let ackSeq = 0;                // our latest seq a solved pose included
 let waiters = [];              // [{seq, resolve, reject}] for window.meshik
 let positions = null;          // Float32Array, current pose
 let dirty = true;              // the view needs drawing (drawn on demand, not every frame)
@@ -67,7 +69,7 @@ function clientColour(id) {
 const viewport = $('viewport');
 let renderer = null;
 try {
-  renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+  renderer = new THREE.WebGLRenderer({ antialias: true });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
   renderer.domElement.id = 'view';
   viewport.appendChild(renderer.domElement);
@@ -204,18 +206,26 @@ function rebuildHandles() {
   drawHandles();
 }
 
-function drawHandles() {
-  while (markers.children.length) {
-    const m = markers.children.pop();
-    m.material.dispose();
+// Markers are rebuilt on every pose, so their materials are cached (one per
+// owner colour and selection state): a fresh material each time would make
+// three.js compile and drop shader programs all the time.
+const markerMaterials = new Map();
+function markerMaterial(owner, selected) {
+  const key = (owner || '') + (selected ? '*' : '');
+  let m = markerMaterials.get(key);
+  if (!m) {
+    const c = new THREE.Color(clientColour(owner));
+    m = new THREE.MeshStandardMaterial({ color: c, emissive: c, emissiveIntensity: selected ? 0.9 : 0.35, roughness: 0.4 });
+    markerMaterials.set(key, m);
   }
+  return m;
+}
+
+function drawHandles() {
+  markers.clear();
   for (const [v, h] of state.handles) {
     const mine = h.owner === state.clientId;
-    const mat = new THREE.MeshStandardMaterial({
-      color: new THREE.Color(clientColour(h.owner)), emissive: new THREE.Color(clientColour(h.owner)),
-      emissiveIntensity: v === state.selected ? 0.9 : 0.35, roughness: 0.4,
-    });
-    const m = new THREE.Mesh(markerGeometry, mat);
+    const m = new THREE.Mesh(markerGeometry, markerMaterial(h.owner, v === state.selected));
     m.position.fromArray(h.position);
     m.scale.setScalar(markerRadius * (v === state.selected ? 1.35 : 1) * (mine ? 1 : 0.9));
     m.userData.vertex = v;
@@ -442,6 +452,7 @@ function onSolved(msg, pos, rtt) {
   if (rtt !== null) state.rttMs = rtt;
   if (msg.handles) serverHandles = msg.handles;
   optimistic = optimistic.filter(o => o.seq > (msg.seq || 0));
+  ackSeq = Math.max(ackSeq, msg.seq || 0);
   posesThisSecond++;
   setPositions(pos);
   rebuildHandles();
@@ -490,6 +501,7 @@ function onClose(code, reason) {
 
 function connect() {
   optimistic = [];
+  ackSeq = 0;
   session = new Session({ id: state.sessionId, token: state.token, name: myName() },
     { onWelcome, onSolved, onJoin, onLeave, onError: onSessionError, onClose });
   session.opened.then(() => { retries = 0; }, () => {});
@@ -751,7 +763,12 @@ let frames = 0, lastTick = performance.now();
 function loop(now) {
   requestAnimationFrame(loop);
   flushDrag();
-  if (renderer && dirty) { dirty = false; renderer.render(scene, camera); }
+  if (renderer && dirty) {
+    dirty = false;
+    renderer.render(scene, camera);
+    // Page load (navigation start) to the first pose drawn, for benchmarks.
+    if (state.firstMeshMs === null && state.connected) state.firstMeshMs = performance.now();
+  }
   frames++;
   if (now - lastTick >= 1000) {
     state.fps = frames * 1000 / (now - lastTick);
@@ -767,7 +784,7 @@ requestAnimationFrame(loop);
 // Resolves when a solved pose includes our update `seq` (rejects if the
 // server refused it).
 function whenSolved(seq) {
-  if (seq === null || seq === undefined) return Promise.resolve(state.pose);
+  if (seq === null || seq === undefined || seq <= ackSeq) return Promise.resolve(state.pose);
   return new Promise((resolve, reject) => {
     waiters.push({ seq, resolve, reject });
     setTimeout(() => reject(new MeshikError('timeout', 'no pose for update ' + seq + ' within 15 s')), 15000);
@@ -805,7 +822,20 @@ window.meshik = {
   reset: () => whenSolved(reset()),
   select,
   openSession, createSession, shareLink, refreshModels,
-  pickAt, project,
+  pickAt, project, whenSolved,
+  lastSeq: () => session ? session.seq : 0,
+  // Client coordinates of the point `worldOffset` away from vertex v's
+  // handle along axis k (0 x, 1 y, 2 z): where the gizmo's arrow is.
+  projectHandleAxis: (v, k, worldOffset) => {
+    const h = state.handles.get(v);
+    if (!h) return null;
+    const r = canvas.getBoundingClientRect(), p = new THREE.Vector3(...h.position);
+    const q = p.clone();
+    q.setComponent(k, q.getComponent(k) + worldOffset);
+    const a = p.project(camera), b = q.project(camera);
+    const toClient = u => ({ x: r.left + (u.x + 1) / 2 * r.width, y: r.top + (1 - u.y) / 2 * r.height });
+    return { from: toClient(a), to: toClient(b) };
+  },
   // A vertex a real click on the canvas would pick, with its client
   // coordinates, searched on a grid of points near the middle of the view.
   clickTarget: () => {

@@ -133,7 +133,6 @@ async function main() {
     await page.waitForFunction(() => window.meshik && window.meshik.ready);
     return page;
   };
-  const t0 = Date.now();
   const a = await open(base + '/#name=alice');
   check('loads', pageErrors.length === 0, pageErrors.join('; '));
 
@@ -143,7 +142,6 @@ async function main() {
   await a.selectOption('#model-select', demo.id);
   await a.click('#btn-open');
   await a.waitForFunction(() => meshik.state.connected);
-  const firstMeshMs = Date.now() - t0;
   const sessionId = await a.evaluate(() => meshik.state.sessionId);
   const token = await a.evaluate(() => meshik.state.token);
   const p0 = await a.evaluate(() => meshik.positions());
@@ -206,6 +204,8 @@ async function main() {
   check('share_link', link.includes(sessionId) && link.includes(token), link);
   const b = await open(link + '&name=bob');
   await b.waitForFunction(() => meshik.state.connected);
+  await b.waitForFunction(() => meshik.state.firstMeshMs !== null);
+  const firstMeshMs = await b.evaluate(() => meshik.state.firstMeshMs);
   const pb = await b.evaluate(() => meshik.positions());
   const dab = maxDiff(pb, pr);
   check('share_sees_pose', dab <= f32tol, `second page's pose differs from the first's by ${dab}`);
@@ -237,6 +237,25 @@ async function main() {
   check('reconnect_drag', poseR > poseA && dist(vec(pR, h1), goal) <= handleTol,
     `after reconnecting, drag gave pose ${poseR} (before ${poseA}), vertex ${dist(vec(pR, h1), goal)} from target`);
 
+  // A real mouse drag on the gizmo's y arrow moves the handle along y only.
+  await a.click(`#handles li:has(.hv:text-is("v${h1}"))`);
+  const before = (await a.evaluate(() => meshik.handles())).find(h => h.vertex === h1).position;
+  const ax = await a.evaluate(([v, d]) => meshik.projectHandleAxis(v, 1, d), [h1, 0.01 * diag]);
+  const len = Math.hypot(ax.to.x - ax.from.x, ax.to.y - ax.from.y);
+  const dir = { x: (ax.to.x - ax.from.x) / len, y: (ax.to.y - ax.from.y) / len };
+  const grab = { x: ax.from.x + dir.x * 45, y: ax.from.y + dir.y * 45 };
+  await a.mouse.move(grab.x, grab.y);
+  await a.mouse.down();
+  for (let i = 1; i <= 10; i++) await a.mouse.move(grab.x + dir.x * 6 * i, grab.y + dir.y * 6 * i);
+  await a.mouse.up();
+  const seqAfter = await a.evaluate(() => meshik.lastSeq());
+  await a.evaluate(s => meshik.whenSolved(s), seqAfter);
+  const after = (await a.evaluate(() => meshik.handles())).find(h => h.vertex === h1).position;
+  const pm = await compare(a, 'mouse_drag_pose', 'after a mouse drag of the gizmo');
+  check('mouse_drag_gizmo', after[1] - before[1] > 0.01 * diag && Math.abs(after[0] - before[0]) < 1e-6 * diag
+    && Math.abs(after[2] - before[2]) < 1e-6 * diag && dist(vec(pm, h1), after) <= handleTol,
+    `handle went from ${before} to ${after}, vertex at ${vec(pm, h1)}`);
+
   // Exports.
   const obj = await a.evaluate(() => meshik.exportOBJ());
   const objV = obj.split('\n').filter(l => l.startsWith('v ')).flatMap(l => l.split(/\s+/).slice(1, 4).map(Number));
@@ -262,7 +281,7 @@ async function main() {
 
   await a.screenshot({ path: path.join(ART, 'web-error.png') });
   check('no_page_errors', pageErrors.length === 0, pageErrors.join('; '));
-  console.log(`# page load to first mesh ${firstMeshMs} ms`);
+  console.log(`# share link: page load to first drawn pose ${firstMeshMs.toFixed(0)} ms (headless Chromium, software WebGL)`);
 }
 
 try {
