@@ -131,7 +131,10 @@ function resize() {
 new ResizeObserver(resize).observe(viewport);
 resize();
 
-function frameCamera() {
+// Fits the camera to the current pose. `initial` (a new mesh): from the
+// default direction, and sizes the markers and the floor grid to the rest
+// pose; otherwise keeps the direction the person is looking from.
+function frameCamera(initial) {
   if (!positions) return;
   geometry.computeBoundingBox();
   const box = geometry.boundingBox, c = new THREE.Vector3(), size = new THREE.Vector3();
@@ -139,18 +142,22 @@ function frameCamera() {
   box.getSize(size);
   const r = Math.max(size.length() / 2, 1e-6);
   const dist = r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05;
-  camera.position.copy(c).add(new THREE.Vector3(0.55, 0.45, 1).normalize().multiplyScalar(dist));
+  const dir = initial ? new THREE.Vector3(0.55, 0.45, 1).normalize()
+    : camera.position.clone().sub(orbit.target).normalize();
+  camera.position.copy(c).add(dir.multiplyScalar(dist));
   camera.near = dist / 100;
   camera.far = dist * 100;
   camera.updateProjectionMatrix();
   orbit.target.copy(c);
   orbit.update();
-  markerRadius = r * 0.025;
-  if (grid) scene.remove(grid);
-  grid = new THREE.GridHelper(r * 4, 20, 0x3a4252, 0x2a303b);
-  grid.position.set(c.x, box.min.y - r * 0.02, c.z);
-  scene.add(grid);
-  sun.position.copy(c).add(new THREE.Vector3(r * 3, r * 5, r * 4));
+  if (initial) {
+    markerRadius = r * 0.025;
+    if (grid) scene.remove(grid);
+    grid = new THREE.GridHelper(r * 4, 20, 0x3a4252, 0x2a303b);
+    grid.position.set(c.x, box.min.y - r * 0.02, c.z);
+    scene.add(grid);
+    sun.position.copy(c).add(new THREE.Vector3(r * 3, r * 5, r * 4));
+  }
   redraw();
 }
 
@@ -165,7 +172,7 @@ function setMesh(pos, tris) {
   geometry.computeVertexNormals();
   geometry.computeBoundingSphere();
   surface.visible = wire.visible = true;
-  frameCamera();
+  frameCamera(true);
 }
 
 function setPositions(p) {
@@ -415,7 +422,7 @@ window.addEventListener('keydown', e => {
     else if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z' && !e.shiftKey) undo();
     else if ((e.ctrlKey || e.metaKey) && (e.key.toLowerCase() === 'y' || (e.key.toLowerCase() === 'z' && e.shiftKey))) redo();
     else if (e.key === 'Escape') select(null);
-    else if (e.key === 'f') frameCamera();
+    else if (e.key === 'f') frameCamera(false);
     else return;
     e.preventDefault();
   } catch (err) { showError(err); }
@@ -749,7 +756,7 @@ on('btn-copy', 'click', async () => {
   $('share').select();
   try { await navigator.clipboard.writeText(shareLink()); } catch (e) { document.execCommand('copy'); }
 });
-on('btn-frame', 'click', () => frameCamera());
+on('btn-frame', 'click', () => frameCamera(false));
 $('error-close').addEventListener('click', clearError);
 $('name').value = (() => { try { return localStorage.getItem('meshik.name'); } catch (e) { return null; } })()
   || 'guest-' + Math.random().toString(36).slice(2, 6);

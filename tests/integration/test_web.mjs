@@ -194,6 +194,7 @@ async function main() {
   const er = dist(vec(pr, h1), goal);
   check('undo_redo', eu <= handleTol && er <= handleTol, `after undo ${eu} from rest, after redo ${er} from target`);
 
+  await a.click('#btn-frame');   // fit the bent bar into the view
   await a.waitForTimeout(300);  // a couple of frames so the HUD shows the rates
   await a.screenshot({ path: path.join(ART, 'web.png') });
   const hud = await a.evaluate(() => ({ solve: meshik.state.solveMs, rtt: meshik.state.rttMs, fps: meshik.state.fps }));
