@@ -10,7 +10,8 @@
  *            [--frames N] [--hz H]
  *     watch --session ID --token T [--count N]                  prints solved events
  *
- * Errors: one line on stderr "meshik: ...", exit status 1 (2 for usage).
+ * Errors: one line on stderr "meshik: ...", exit status 1 (2 for usage
+ * errors); --help prints the usage on stdout.
  * Each command is a thin wrapper over one or two library calls, so the
  * tests of the CLI also exercise the library.
  */
@@ -30,7 +31,7 @@ static int timeout_ms = 10000;
 
 static void usage(void)
 {
-	fprintf(stderr,
+	fprintf(stdout,
 	        "usage: meshik [--url URL] [--timeout MS] COMMAND [options]\n"
 	        "  upload --name N --reference R.obj [--example E.obj ...]\n"
 	        "  models\n"
@@ -38,14 +39,14 @@ static void usage(void)
 	        "  pose --session ID --token T --handles H.json [--out OUT.obj]\n"
 	        "  stream --session ID --token T --vertex V --from x,y,z --to x,y,z [--frames N] [--hz H]\n"
 	        "  watch --session ID --token T [--count N]\n");
-	exit(2);
+	exit(0);
 }
 
+/* A usage error: one line on stderr, exit status 2. */
 static int die_usage(const char *what)
 {
-	fprintf(stderr, "meshik: %s\n", what);
-	usage();
-	return 2;
+	fprintf(stderr, "meshik: %s (meshik --help shows the usage)\n", what);
+	exit(2);
 }
 
 static int fail(const mkc_error *e)
@@ -465,19 +466,20 @@ int main(int argc, char **argv)
 	int i = 1;
 	signal(SIGPIPE, SIG_IGN);
 	for (; i < argc && !strncmp(argv[i], "--", 2); i += 2) {
-		if (!strcmp(argv[i], "--help"))
+		if (!strcmp(argv[i], "--help")) {
 			usage();
+		}
 		if (i + 1 >= argc)
-			usage();
+			die_usage("an option needs a value");
 		if (!strcmp(argv[i], "--url"))
 			url = argv[i + 1];
 		else if (!strcmp(argv[i], "--timeout"))
 			timeout_ms = (int)parse_long(argv[i + 1], 1, 3600000, "--timeout");
 		else
-			usage();
+			die_usage("unknown global option (--url URL, --timeout MS)");
 	}
 	if (i >= argc)
-		usage();
+		die_usage("no command");
 	const char *cmd = argv[i];
 	int n = argc - i - 1;
 	char **rest = argv + i + 1;
@@ -493,7 +495,7 @@ int main(int argc, char **argv)
 		return cmd_stream(n, rest);
 	if (!strcmp(cmd, "watch"))
 		return cmd_watch(n, rest);
-	fprintf(stderr, "meshik: unknown command %s\n", cmd);
-	usage();
-	return 2;
+	char m[160];
+	snprintf(m, sizeof m, "unknown command %.100s", cmd);
+	return die_usage(m);
 }

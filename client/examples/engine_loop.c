@@ -15,7 +15,8 @@
  *   meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H]
  *                      [--mode linear|nonlinear] [--format float32|quant16]
  *
- * Without --model it uses "demo-bar" (meshikd --demo). The moved handle is
+ * Without --model it uses "demo-bar" (meshikd --demo); --model takes an id
+ * or a name. The moved handle is
  * the last vertex, circling its rest position with a radius of a fifth of
  * the model's bounding-box diagonal; the pinned one is vertex 0.
  * The last line is machine-readable:
@@ -116,8 +117,23 @@ int main(int argc, char **argv)
 		return fail("client", &e);
 	mkc_model_info m;
 	mkc_session s;
-	if (mkc_model_get(c, model, &m, &e))
-		return fail("model", &e);
+	if (mkc_model_get(c, model, &m, &e)) {
+		/* not an id: look it up by name */
+		mkc_model_info all[64];
+		size_t n = 0, k;
+		if (e.code != MKC_ENOTFOUND || mkc_model_list(c, all, 64, &n, &e))
+			return fail("model", &e);
+		for (k = 0; k < n && k < 64 && strcmp(all[k].name, model); k++) {
+		}
+		if (k >= n || k >= 64) {
+			fprintf(stderr, "meshik-engine-loop: no model with id or name '%s'\n", model);
+			return 1;
+		}
+		m = all[k];
+	}
+	static char model_id[MKC_ID_MAX];
+	memcpy(model_id, m.id, sizeof model_id);
+	model = model_id;
 	float *rest = malloc(12 * (size_t)m.vertex_count), *pos = malloc(12 * (size_t)m.vertex_count);
 	if (!rest || !pos)
 		return 1;
@@ -192,7 +208,7 @@ int main(int argc, char **argv)
 			lat[n++] = (st.answered[q] - st.sent[q]) * 1e3;
 	qsort(lat, n, sizeof *lat, cmp_double);
 	double dur = t1 - t0;
-	printf("model %s: %u vertices, %s, %.1f s at %.0f Hz target\n", model, m.vertex_count,
+	printf("model %s \"%s\": %u vertices, %s, %.1f s at %.0f Hz target\n", model, m.name, m.vertex_count,
 	       mode == MKC_MODE_LINEAR ? "linear" : "nonlinear", dur, hz);
 	printf("updates sent %ld (%.1f Hz), solved frames received %ld (%.1f Hz)\n", sent, (double)sent / dur, st.frames,
 	       (double)st.frames / dur);
