@@ -36,7 +36,7 @@ UNIT_SRC    = $(wildcard tests/unit/test_*.c)
 UNIT_BIN    = $(patsubst tests/unit/%.c,$(B)/tests/%,$(UNIT_SRC))
 HDRS        = $(wildcard server/meshik/*.h proto/*.h client/lib/*.h server/meshikd/*.h tests/unit/*.h)
 
-PROGRAMS = $(B)/meshik-solve $(B)/meshik-genmesh
+PROGRAMS = $(B)/meshik-solve $(B)/meshik-genmesh $(B)/bench_solver
 ifneq ($(DAEMON_SRC),)
 PROGRAMS += $(B)/meshikd
 endif
@@ -79,6 +79,9 @@ $(B)/meshik: $(patsubst %.c,$(B)/obj/%.o,$(wildcard client/cli/*.c)) $(B)/libmes
 	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
 $(B)/meshik-engine-loop: $(B)/obj/client/examples/engine_loop.o $(B)/libmeshikclient.a
 	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+
+$(B)/bench_solver: tests/bench/bench_solver.c $(B)/libmeshik.a
+	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(LIBMESHIK_LIBS) $(LDFLAGS)
 
 # Unit tests link everything that exists (static archives: only what is used is pulled in).
 UNIT_LIBS = $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(if $(CLIENT_SRC),$(B)/libmeshikclient.a)

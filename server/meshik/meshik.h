@@ -325,9 +325,10 @@ typedef struct meshik_solver_options {
 	                              default 1e-7 */
 	double position_tolerance; /* or when the step moves no vertex by more
 	                              than this * the model's bounding-box
-	                              diagonal; default 1e-5 (0: off) */
-	double energy_tolerance;   /* or when the relative energy decrease
-	                              < this; default 1e-12 */
+	                              diagonal; default 1e-4 (0: off) */
+	double energy_tolerance;   /* or when the energy decrease the step is
+	                              predicted to bring is below this * the
+	                              energy; default 1e-5 (0: off) */
 } meshik_solver_options;
 
 void meshik_solver_options_default(meshik_solver_options *opt);

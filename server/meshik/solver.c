@@ -15,8 +15,11 @@
  *
  * Stopping: the step d moves no vertex by more than the position
  * tolerance (relative to the model's size: what a viewer could see), or
- * max |d_i| is below the step tolerance, or the relative energy decrease
- * is below the energy tolerance, or the iteration cap. An iteration
+ * max |d_i| is below the step tolerance, or the decrease the linearized
+ * model predicts for the step is below the energy tolerance (relative to
+ * the energy), or the iteration cap. The last two matter when the handles
+ * ask for a pose far outside the examples' space: there the residual is
+ * large, Gauss-Newton converges only linearly, and the energy is flat. An iteration
  * that increases the true energy halves the previous step instead (the
  * exact energy at w is |a|^2 + lambda |w|^2, available every iteration for
  * free). The linear space is exactly linear, so it converges in one
@@ -58,8 +61,8 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->weight_penalty = 1e-3;
 	o->max_iterations = 30;
 	o->step_tolerance = 1e-7;
-	o->position_tolerance = 1e-5;
-	o->energy_tolerance = 1e-12;
+	o->position_tolerance = 1e-4;
+	o->energy_tolerance = 1e-5;
 }
 
 static void initial_weights(meshik_solver *s)
@@ -451,7 +454,8 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 		}
 		memcpy(w_prev, w, ne * sizeof(double));
 		for (size_t e = 0; e < ne; e++) w[e] += dw[e];
-		int small_decrease = isfinite(E_prev) && E_prev - E <= s->opt.energy_tolerance * E_prev && step < 1e-3 * wmax;
+		/* what the next Gauss-Newton step can still gain, relative */
+		int small_decrease = E - E_pred <= s->opt.energy_tolerance * E;
 		E_prev = E;
 		dw_prev_scale = step;
 		iter_ms[it - 1] = mk_now_ms() - t_it;

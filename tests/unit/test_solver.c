@@ -401,7 +401,11 @@ static void test_bad_input(const bar *b)
 {
 	double *ex[1] = {bar_pose(b, 0.5)};
 	meshik_model *m = model_of(b, ex, 1);
-	meshik_solver *s = meshik_solver_create(m, NULL, NULL);
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.position_tolerance = 0; /* converge fully, so re-solving gives the same pose */
+	o.energy_tolerance = 0;
+	meshik_solver *s = meshik_solver_create(m, &o, NULL);
 	meshik_error err;
 	uint32_t hv[3] = {0, 1, 2};
 	double hp[9] = {0, 0.3, 0, 0, 0, 0.3, 0, -0.3, 0};
