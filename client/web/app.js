@@ -740,6 +740,7 @@ function renderAll() {
 // Buttons run actions; whatever fails is shown in words.
 function on(id, ev, fn) {
   $(id).addEventListener(ev, async e => {
+    clearError();  // a new action: the last error no longer applies
     try { await fn(e); } catch (err) { showError(err); }
   });
 }

@@ -15,7 +15,7 @@
 //   - a malformed OBJ upload shows the server's own error message in words.
 // Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing.
 // Bounded: the whole run is killed (daemon and browser too) after 90 s.
-import { spawn } from 'node:child_process';
+import { spawn, spawnSync } from 'node:child_process';
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
 import os from 'node:os';
@@ -281,6 +281,49 @@ async function main() {
     `server said ${direct.status} ${JSON.stringify(expected)}, page shows "${shown}"`);
 
   await a.screenshot({ path: path.join(ART, 'web-error.png') });
+
+  // Uploads that work: an OBJ reference with one example (the bar stretched
+  // by 10% along x), then the same two as Draco files, each through the form.
+  const restMesh = await get(`/v1/models/${demo.id}/mesh`);
+  const objOf = (sx) => {
+    let o = '';
+    for (let i = 0; i < rest.length; i += 3) o += `v ${rest[i] * sx} ${rest[i + 1]} ${rest[i + 2]}\n`;
+    for (let i = 0; i < restMesh.triangles.length; i += 3)
+      o += `f ${restMesh.triangles[i] + 1} ${restMesh.triangles[i + 1] + 1} ${restMesh.triangles[i + 2] + 1}\n`;
+    return o;
+  };
+  const files = { ref: path.join(tmp, 'ref.obj'), ex: path.join(tmp, 'ex.obj') };
+  fs.writeFileSync(files.ref, objOf(1));
+  fs.writeFileSync(files.ex, objOf(1.1));
+  const uploadVia = async (name, ref, examples) => {
+    await a.fill('input[name=modelname]', name);
+    await a.setInputFiles('input[name=reference]', ref);
+    await a.setInputFiles('input[name=examples]', examples);
+    await a.click('#btn-upload');
+    await a.waitForFunction(n => (meshik.state.model && meshik.state.model.name === n && meshik.state.connected)
+      || !document.querySelector('#error').hidden, name);
+    const st = await a.evaluate(() => ({ model: meshik.state.model, session: meshik.state.sessionId, token: meshik.state.token,
+      error: meshik.state.lastError && !document.querySelector('#error').hidden ? meshik.state.lastError.message : null }));
+    if (st.error) return { error: st.error };
+    const srv = (await get(`/v1/sessions/${st.session}/mesh`, st.token)).positions;
+    const mine = await a.evaluate(() => meshik.positions());
+    return { model: st.model, d: maxDiff(mine, srv) };
+  };
+  const up = await uploadVia('uploaded-obj', files.ref, [files.ex]);
+  check('upload_obj', !up.error && up.model.vertices === demo.vertices && up.model.examples === 1 && up.d <= f32tol,
+    JSON.stringify(up));
+  const enc = '/usr/bin/draco_encoder';
+  if (!fs.existsSync(enc)) {
+    console.log(`SKIP ${T}_upload_draco: ${enc} is missing (Debian package draco)`);
+  } else {
+    for (const k of ['ref', 'ex']) {
+      const r = spawnSync(enc, ['-i', files[k], '-o', files[k] + '.drc', '-qp', '16'], { timeout: 10000 });
+      if (r.status !== 0) throw new Error('draco_encoder failed: ' + r.stderr);
+    }
+    const ud = await uploadVia('uploaded-drc', files.ref + '.drc', [files.ex + '.drc']);
+    check('upload_draco', !ud.error && ud.model.vertices === demo.vertices && ud.model.examples === 1 && ud.d <= f32tol,
+      JSON.stringify(ud));
+  }
   check('no_page_errors', pageErrors.length === 0, pageErrors.join('; '));
   console.log(`# share link: page load to first drawn pose ${firstMeshMs.toFixed(0)} ms (headless Chromium, software WebGL)`);
 }
