@@ -402,6 +402,9 @@ enum MHD_Result mkd_ep_static(mkd_request *r);
  * Accept; with_solve adds the solve fields (seq, iterations, ...). */
 enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_result *res,
                                int with_solve);
+/* 1 if the Accept header admits one of the pose formats (checked before
+ * a solve, so that a 406 never changes the session). */
+int mkd_req_pose_acceptable(mkd_request *r);
 
 /* Common session lookup for session endpoints: finds r->id, checks the
  * token. On failure queues the error and returns NULL (*rv holds the

@@ -28,6 +28,12 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 	mkd_session *s = mkd_ep_session_auth(r, &rv);
 	if (!s)
 		return rv;
+	if (!mkd_req_pose_acceptable(r)) {
+		mkd_session_release(s);
+		return mkd_reply_error(r, 406, "not_acceptable",
+		                       "Accept '%s': use application/json, application/octet-stream or "
+		                       "application/x-draco", mkd_req_header(r, "Accept"));
+	}
 	char ct[128];
 	mkd_req_content_type(r, ct, sizeof ct);
 	mkd_handle *h = NULL;

@@ -41,6 +41,14 @@ static void pose_headers(mkd_request *r, const mkd_model *m, const mkd_result *r
 	mkd_reply_header(r, "X-Meshik-Vertices", v);
 }
 
+int mkd_req_pose_acceptable(mkd_request *r)
+{
+	const char *acc = mkd_req_header(r, "Accept");
+	return !acc || !*acc || mkd_req_accepts(r, "application/x-draco") ||
+	       mkd_req_accepts(r, "application/octet-stream") || mkd_req_accepts(r, "application/json") ||
+	       mkd_req_accepts(r, "*/*") || mkd_req_accepts(r, "application/*");
+}
+
 enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_result *res,
                                int with_solve)
 {

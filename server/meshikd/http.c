@@ -12,8 +12,9 @@
  * Bodies are accumulated into one buffer per request with a hard cap
  * (--max-body-mb): a Content-Length over the cap is refused at once with
  * 413 before any body is read; a chunked body that grows past it is
- * refused as soon as it does (libmicrohttpd then closes the connection
- * instead of reading the rest).
+ * dropped as soon as it does, the rest is read and thrown away (up to a
+ * bound, then the connection is closed) and the 413 follows its end, since
+ * libmicrohttpd 0.9.75 cannot answer in the middle of an upload.
  *
  * The connection cap (--max-connections) is ours, not libmicrohttpd's:
  * libmicrohttpd's own limit is set a little higher so that a connection
@@ -281,13 +282,16 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 	if (*upload_data_size > 0) {
 		size_t n = *upload_data_size;
 		*upload_data_size = 0;
-		if (r->body_len + n > cap) {
+		if (r->too_large || r->body_len + n > cap) {
+			/* libmicrohttpd cannot answer in the middle of an upload:
+			 * drop the body, swallow the rest (up to as much again, then
+			 * close), and answer 413 once it has ended. */
 			free(r->body);
 			r->body = NULL;
-			r->body_len = r->body_cap = 0;
-			return mkd_reply_error(r, 413, "payload_too_large",
-			                       "request body over the %zu MiB cap (--max-body-mb)",
-			                       d->cfg.max_body_mb);
+			r->body_cap = 0;
+			r->too_large = 1;
+			r->body_len += n;
+			return r->body_len > 2 * cap + (64u << 20) ? MHD_NO : MHD_YES;
 		}
 		if (r->body_len + n + 1 > r->body_cap) {
 			size_t nc = r->body_cap ? r->body_cap : 16384;
@@ -306,6 +310,10 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 		r->body[r->body_len] = 0;
 		return MHD_YES;
 	}
+	if (r->too_large)
+		return mkd_reply_error(r, 413, "payload_too_large",
+		                       "request body over the %zu MiB cap (--max-body-mb)",
+		                       d->cfg.max_body_mb);
 	if (!r->body) {
 		r->body = calloc(1, 1);
 		if (!r->body)

@@ -1,0 +1,240 @@
+"""Helpers for the meshikd integration tests (not a test itself: run.sh
+only runs files directly in tests/integration/).
+
+start(): runs build/meshikd on an ephemeral loopback port (--port 0
+--port-file), waits for the port file, and returns a Daemon whose stop()
+sends SIGTERM, waits (bounded), and kills if needed. Daemons are also
+stopped at interpreter exit, so a failing test never leaves one behind.
+"""
+import atexit
+import http.client
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+
+BUILD = os.environ.get("MESHIK_BUILD") or os.path.abspath(
+    os.path.join(os.path.dirname(__file__), "..", "..", "..", "build"))
+ROOT = os.environ.get("MESHIK_ROOT") or os.path.abspath(
+    os.path.join(os.path.dirname(__file__), "..", "..", ".."))
+DATA = os.environ.get("MESHIK_DATA") or os.path.join(ROOT, "..", "shared", "data")
+MESHIKD = os.environ.get("MESHIKD") or os.path.join(BUILD, "meshikd")
+
+_live = []
+failures = 0
+
+
+def report(ok, name, why=""):
+    global failures
+    if ok:
+        print("PASS " + name, flush=True)
+    else:
+        failures += 1
+        print("FAIL %s: %s" % (name, why), flush=True)
+    return ok
+
+
+def skip(name, why):
+    print("SKIP %s: %s" % (name, why), flush=True)
+
+
+class Daemon:
+    def __init__(self, proc, port, log_path, tmp):
+        self.proc, self.port, self.log_path, self.tmp = proc, port, log_path, tmp
+
+    def conn(self, timeout=30):
+        return http.client.HTTPConnection("127.0.0.1", self.port, timeout=timeout)
+
+    def request(self, method, path, body=None, headers=None, conn=None, timeout=30):
+        """Returns (status, headers dict lowercased, body bytes)."""
+        own = conn is None
+        c = conn or self.conn(timeout)
+        h = dict(headers or {})
+        if isinstance(body, (dict, list)):
+            body = json.dumps(body).encode()
+            h.setdefault("Content-Type", "application/json")
+        elif isinstance(body, str):
+            body = body.encode()
+        try:
+            c.request(method, path, body=body, headers=h)
+            r = c.getresponse()
+            data = r.read()
+            return r.status, {k.lower(): v for k, v in r.getheaders()}, data
+        finally:
+            if own:
+                c.close()
+
+    def json(self, method, path, body=None, headers=None, conn=None):
+        st, h, data = self.request(method, path, body, headers, conn)
+        try:
+            obj = json.loads(data) if data else None
+        except ValueError:
+            obj = None
+        return st, obj
+
+    def raw(self, head, body=b"", timeout=10):
+        """Sends raw bytes (a request head and part of a body) and reads the
+        answer until the server closes or sends a complete response.
+        Returns (status, json or None)."""
+        import socket
+        sk = socket.create_connection(("127.0.0.1", self.port), timeout=timeout)
+        try:
+            sk.sendall(head + body)
+            data = b""
+            while True:
+                try:
+                    chunk = sk.recv(65536)
+                except (ConnectionResetError, socket.timeout):
+                    break
+                if not chunk:
+                    break
+                data += chunk
+                if b"\r\n\r\n" in data:
+                    hd, _, rest = data.partition(b"\r\n\r\n")
+                    cl = [l for l in hd.split(b"\r\n") if l.lower().startswith(b"content-length:")]
+                    if cl and len(rest) >= int(cl[0].split(b":")[1]):
+                        break
+        finally:
+            sk.close()
+        if not data:
+            return None, None
+        hd, _, rest = data.partition(b"\r\n\r\n")
+        status = int(hd.split(b" ")[1])
+        try:
+            return status, json.loads(rest)
+        except ValueError:
+            return status, None
+
+    def metrics(self):
+        st, h, data = self.request("GET", "/metrics")
+        out = {}
+        for line in data.decode().splitlines():
+            if not line or line.startswith("#"):
+                continue
+            k, v = line.rsplit(" ", 1)
+            out[k] = float(v)
+        return out
+
+    def alive(self):
+        return self.proc.poll() is None
+
+    def healthy(self):
+        try:
+            st, obj = self.json("GET", "/healthz")
+            return st == 200 and obj == {"status": "ok"}
+        except OSError:
+            return False
+
+    def log(self):
+        try:
+            with open(self.log_path) as f:
+                return f.read()
+        except OSError:
+            return ""
+
+    def stop(self, timeout=10):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self in _live:
+            _live.remove(self)
+        return self.proc.returncode
+
+
+def start(*args, timeout=20):
+    tmp = tempfile.mkdtemp(prefix="meshikd-test-")
+    port_file = os.path.join(tmp, "port")
+    log_path = os.path.join(tmp, "log")
+    log = open(log_path, "w")
+    proc = subprocess.Popen([MESHIKD, "--port", "0", "--port-file", port_file] + list(args),
+                            stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if os.path.exists(port_file):
+            with open(port_file) as f:
+                txt = f.read().strip()
+            if txt:
+                d = Daemon(proc, int(txt), log_path, tmp)
+                _live.append(d)
+                return d
+        if proc.poll() is not None:
+            raise RuntimeError("meshikd exited with %s: %s" % (proc.returncode, open(log_path).read()))
+        time.sleep(0.05)
+    proc.kill()
+    raise RuntimeError("meshikd did not write its port file in %ss" % timeout)
+
+
+@atexit.register
+def _cleanup():
+    for d in list(_live):
+        try:
+            d.stop(5)
+        except Exception:
+            d.proc.kill()
+
+
+def multipart(fields):
+    """fields: list of (name, filename or None, content_type or None, bytes).
+    Returns (body, content_type)."""
+    boundary = "----meshik" + uuid.uuid4().hex
+    out = []
+    for name, filename, ctype, data in fields:
+        out.append(("--" + boundary + "\r\n").encode())
+        disp = 'Content-Disposition: form-data; name="%s"' % name
+        if filename:
+            disp += '; filename="%s"' % filename
+        out.append((disp + "\r\n").encode())
+        if ctype:
+            out.append(("Content-Type: %s\r\n" % ctype).encode())
+        out.append(b"\r\n")
+        out.append(data if isinstance(data, bytes) else data.encode())
+        out.append(b"\r\n")
+    out.append(("--" + boundary + "--\r\n").encode())
+    return b"".join(out), "multipart/form-data; boundary=" + boundary
+
+
+def read_obj_positions(path):
+    pos = []
+    with open(path) as f:
+        for line in f:
+            if line.startswith("v "):
+                pos.extend(float(x) for x in line.split()[1:4])
+    return pos
+
+
+def genbar(out_dir, *args):
+    subprocess.run([os.path.join(BUILD, "meshik-genmesh"), "bar", "--out-dir", out_dir] + list(args),
+                   check=True, stdout=subprocess.DEVNULL)
+
+
+def library_solve(ref, examples, handles_json, mode="nonlinear", soft_weight=None):
+    """The library's own solve through build/meshik-solve: returns positions."""
+    tmp = tempfile.mkdtemp(prefix="meshik-solve-")
+    hp = os.path.join(tmp, "h.json")
+    with open(hp, "w") as f:
+        json.dump(handles_json, f)
+    out = os.path.join(tmp, "out.obj")
+    cmd = [os.path.join(BUILD, "meshik-solve"), "--reference", ref, "--handles", hp, "--out", out,
+           "--mode", mode]
+    for e in examples:
+        cmd += ["--example", e]
+    if soft_weight:
+        cmd += ["--soft-weight", str(soft_weight)]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return read_obj_positions(out)
+
+
+def max_rel_diff(a, b):
+    """max |a-b| / max(1, scale of b) over all coordinates."""
+    if len(a) != len(b):
+        return float("inf")
+    scale = max(1e-300, max(abs(x) for x in b))
+    return max(abs(x - y) for x, y in zip(a, b)) / max(1.0, scale)
