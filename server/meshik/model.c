@@ -140,15 +140,19 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		return NULL;
 	}
+	/* resolve every root before writing labels: m->comp is the union-find
+	 * parent array until then, and a label written into it would break
+	 * later finds */
+	for (size_t v = 0; v < nv; v++) m->comp[v] = uf_find(m->comp, (uint32_t)v);
 	for (size_t v = 0; v < nv; v++) label[v] = UINT32_MAX;
 	size_t ncomp = 0;
 	for (size_t v = 0; v < nv; v++) {
 		if (!used[v]) continue;
-		uint32_t r = uf_find(m->comp, (uint32_t)v);
+		uint32_t r = m->comp[v];
 		if (label[r] == UINT32_MAX) label[r] = (uint32_t)ncomp++;
 	}
 	for (size_t v = 0; v < nv; v++)
-		m->comp[v] = used[v] ? label[uf_find(m->comp, (uint32_t)v)] : UINT32_MAX;
+		m->comp[v] = used[v] ? label[m->comp[v]] : UINT32_MAX;
 	m->ncomp = ncomp;
 	free(label);
 	free(used);

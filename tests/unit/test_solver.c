@@ -471,6 +471,56 @@ static void test_bad_input(const bar *b)
 	free(ref2); free(t2); free(tri2); free(ref); free(x0); free(x1); free(ex[0]);
 }
 
+/* The same reproduction with the vertices in a random order: nothing may
+ * depend on the generator's tidy numbering (component labelling did). */
+static void test_permuted(const bar *b)
+{
+	uint32_t *perm = malloc(b->nv * sizeof *perm), *tri = malloc(3 * b->nt * sizeof *tri);
+	for (size_t v = 0; v < b->nv; v++) perm[v] = (uint32_t)v;
+	for (size_t v = b->nv - 1; v > 0; v--) {
+		size_t k = (size_t)(urand() * (double)(v + 1));
+		if (k > v) k = v;
+		uint32_t t = perm[v]; perm[v] = perm[k]; perm[k] = t;
+	}
+	/* new index of old vertex v is perm[v] */
+	for (size_t k = 0; k < 3 * b->nt; k++) tri[k] = perm[b->tri[k]];
+	double *src[3] = {bar_pose(b, 0), bar_pose(b, PI / 2), bar_twist(b, 2.0)}, *ex[3], *ref = malloc(3 * b->nv * sizeof(double));
+	for (int i = 0; i < 3; i++) {
+		ex[i] = malloc(3 * b->nv * sizeof(double));
+		for (size_t v = 0; v < b->nv; v++) memcpy(ex[i] + 3 * perm[v], src[i] + 3 * v, 3 * sizeof(double));
+	}
+	memcpy(ref, ex[0], 3 * b->nv * sizeof(double));
+	meshik_model_desc d = {b->nv, b->nt, 3, ref, tri, (const double *const *)ex};
+	meshik_model *m = meshik_model_create(&d, NULL);
+	CHECK("permuted bar: one connected component", m && meshik_model_component_count(m) == 1, "%zu",
+	      m ? meshik_model_component_count(m) : 0);
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.position_tolerance = 0;
+	meshik_solver *s = meshik_solver_create(m, &o, NULL);
+	uint32_t hv[64];
+	double hp[192];
+	size_t nh = 0;
+	for (size_t k = 0; k < b->ring; k++) {
+		uint32_t olds[3] = {(uint32_t)k, (uint32_t)(b->seg / 2 * b->ring + k), (uint32_t)(b->seg * b->ring + k)};
+		for (int q = 0; q < 3; q++) {
+			hv[nh] = perm[olds[q]];
+			memcpy(hp + 3 * nh, ex[1] + 3 * hv[nh], 3 * sizeof(double));
+			nh++;
+		}
+	}
+	double *x = malloc(3 * b->nv * sizeof(double));
+	meshik_error err;
+	int rc = meshik_solver_set_handles(s, hv, hp, nh, &err);
+	if (!rc) rc = meshik_solver_solve(s, x, NULL, NULL, &err);
+	double rel = rc ? 1 : max_dist(x, ex[1], b->nv) / bbox_diag(ex[1], b->nv);
+	CHECK("permuted bar: example reproduced (rel err <= 1e-9)", rc == 0 && rel <= 1e-9, "rc %d rel %.3g", rc, rel);
+	meshik_solver_destroy(s);
+	meshik_model_release(m);
+	for (int i = 0; i < 3; i++) { free(src[i]); free(ex[i]); }
+	free(ref); free(x); free(perm); free(tri);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -483,6 +533,7 @@ int main(void)
 	test_features(&b);
 	test_jacobian(&b);
 	test_reproduce(&b);
+	test_permuted(&b);
 	test_bend(&thin);
 	free(thin.tri);
 	test_modify(&b);
