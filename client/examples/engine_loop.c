@@ -13,7 +13,7 @@
  * reported by seq and are counted separately, not guessed at.
  *
  *   meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H]
- *                      [--mode linear|nonlinear] [--format float32|quant16]
+ *                      [--mode linear|nonlinear] [--format float32|quant16|draco]
  *
  * Without --model it uses "demo-bar" (meshikd --demo); --model takes an id
  * or a name. The moved handle is
@@ -99,10 +99,11 @@ int main(int argc, char **argv)
 		else if (!strcmp(a, "--seconds")) seconds = atof(v);
 		else if (!strcmp(a, "--hz")) hz = atof(v);
 		else if (!strcmp(a, "--mode")) mode = !strcmp(v, "linear") ? MKC_MODE_LINEAR : MKC_MODE_NONLINEAR;
-		else if (!strcmp(a, "--format")) format = !strcmp(v, "quant16") ? MKC_FORMAT_QUANT16 : MKC_FORMAT_FLOAT32;
+		else if (!strcmp(a, "--format"))
+			format = !strcmp(v, "quant16") ? MKC_FORMAT_QUANT16 : !strcmp(v, "draco") ? MKC_FORMAT_DRACO : MKC_FORMAT_FLOAT32;
 		else {
 			fprintf(stderr, "usage: meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H] "
-			                "[--mode linear|nonlinear] [--format float32|quant16]\n");
+			                "[--mode linear|nonlinear] [--format float32|quant16|draco]\n");
 			return 2;
 		}
 	}

@@ -10,6 +10,7 @@
  */
 #include "mkc_internal.h"
 #include "mmsg.h"
+#include "mdraco.h"
 
 #include <errno.h>
 #include <math.h>
@@ -360,6 +361,82 @@ int mkc_model_upload_files(mkc_client *c, const char *name,
 		char ctype[96];
 		snprintf(ctype, sizeof ctype, "multipart/form-data; boundary=%s", boundary);
 		rc = post_model(c, ctype, b.data, b.len, out, err);
+	}
+	mmsg_buf_free(&b);
+	return rc;
+}
+
+/* Appends one multipart part holding a Draco encoding of one mesh. */
+static int add_draco_part(mmsg_buf *b, const char *boundary, const char *field, const char *fname,
+                          const float *positions, uint32_t nv, const uint32_t *tri, uint32_t nt, int bits,
+                          mkc_error *err)
+{
+	void *buf = NULL;
+	size_t len = 0;
+	char msg[200];
+	int r = mdraco_encode_mesh(positions, nv, tri, nt, NULL, bits, &buf, &len, msg, sizeof msg);
+	if (r == MDRACO_E_NOMEM)
+		return mkc_fail(err, MKC_ENOMEM, "out of memory encoding %s as Draco", fname);
+	if (r)
+		return mkc_fail(err, MKC_EBADMODEL, "Draco cannot encode %s: %s", fname, msg);
+	char head[320];
+	int hl = snprintf(head, sizeof head,
+	                  "--%s\r\nContent-Disposition: form-data; name=\"%s\"; filename=\"%s\"\r\n"
+	                  "Content-Type: application/x-draco\r\n\r\n", boundary, field, fname);
+	mmsg_buf_append(b, head, (size_t)hl);
+	mmsg_buf_append(b, buf, len);
+	mmsg_buf_append(b, "\r\n", 2);
+	mdraco_free(buf);
+	return MKC_OK;
+}
+
+int mkc_model_upload_draco(mkc_client *c, const char *name,
+                           const float *positions, uint32_t vertex_count,
+                           const uint32_t *triangles, uint32_t triangle_count,
+                           const float *const *examples, uint32_t example_count,
+                           int bits, mkc_model_info *out, mkc_error *err)
+{
+	if (!c || !positions || !triangles || !vertex_count || !triangle_count || !example_count || !examples)
+		return mkc_fail(err, MKC_EINVAL, "upload: NULL array or zero count");
+	if (bits < 0 || bits > 30)
+		return mkc_fail(err, MKC_EINVAL, "upload: Draco bits %d out of 0..30", bits);
+	size_t n3 = 3 * (size_t)vertex_count;
+	if (!finite_all(positions, n3))
+		return mkc_fail(err, MKC_EINVAL, "upload: the reference has a non-finite coordinate");
+	for (uint32_t k = 0; k < example_count; k++)
+		if (!examples[k] || !finite_all(examples[k], n3))
+			return mkc_fail(err, MKC_EINVAL, "upload: example %u is NULL or has a non-finite coordinate", k);
+	for (size_t i = 0; i < 3 * (size_t)triangle_count; i++)
+		if (triangles[i] >= vertex_count)
+			return mkc_fail(err, MKC_EINVAL, "upload: triangle %zu has vertex %u >= %u", i / 3, triangles[i], vertex_count);
+	uint8_t rnd[12];
+	char boundary[48], fname[32];
+	mkc_random(rnd, sizeof rnd);
+	int bl = snprintf(boundary, sizeof boundary, "meshik-");
+	for (size_t i = 0; i < sizeof rnd; i++)
+		bl += snprintf(boundary + bl, sizeof boundary - (size_t)bl, "%02x", rnd[i]);
+	mmsg_buf b = {0};
+	if (name) {
+		char head[160];
+		int hl = snprintf(head, sizeof head, "--%s\r\nContent-Disposition: form-data; name=\"name\"\r\n\r\n", boundary);
+		mmsg_buf_append(&b, head, (size_t)hl);
+		mmsg_buf_append(&b, name, strlen(name));
+		mmsg_buf_append(&b, "\r\n", 2);
+	}
+	int rc = add_draco_part(&b, boundary, "reference", "reference.drc", positions, vertex_count, triangles,
+	                        triangle_count, bits, err);
+	for (uint32_t k = 0; !rc && k < example_count; k++) {
+		snprintf(fname, sizeof fname, "example%u.drc", k);
+		rc = add_draco_part(&b, boundary, "example", fname, examples[k], vertex_count, triangles, triangle_count,
+		                    bits, err);
+	}
+	if (!rc) {
+		char tail[64], ctype[96];
+		int tl = snprintf(tail, sizeof tail, "--%s--\r\n", boundary);
+		mmsg_buf_append(&b, tail, (size_t)tl);
+		snprintf(ctype, sizeof ctype, "multipart/form-data; boundary=%s", boundary);
+		rc = b.failed ? mkc_fail(err, MKC_ENOMEM, "out of memory building the upload")
+		              : post_model(c, ctype, b.data, b.len, out, err);
 	}
 	mmsg_buf_free(&b);
 	return rc;

@@ -185,6 +185,24 @@ int mkc_model_upload_files(mkc_client *c, const char *name,
                            mkc_model_info *out, mkc_error *err);
 
 /*
+ * Uploads a model from arrays as Draco (POST /v1/models, multipart/form-
+ * data, every part application/x-draco): the reference and each example
+ * are encoded with Draco's sequential mesh encoding (which keeps vertex i
+ * as point i, so the server needs no matching; see PROTOCOL.md "Draco")
+ * with positions quantized to `bits` (1..30; 0: 14). The server then holds
+ * the quantized positions: per axis within R / (2^bits - 1) / 2 (plus float
+ * rounding) of the given ones, R the largest extent of each mesh's box.
+ * Arguments, result and errors as mkc_model_upload_arrays, plus
+ * MKC_EINVAL for bits out of range and MKC_EBADMODEL if Draco refuses the
+ * geometry locally.
+ */
+int mkc_model_upload_draco(mkc_client *c, const char *name,
+                           const float *positions, uint32_t vertex_count,
+                           const uint32_t *triangles, uint32_t triangle_count,
+                           const float *const *examples, uint32_t example_count,
+                           int bits, mkc_model_info *out, mkc_error *err);
+
+/*
  * Lists the server's models (GET /v1/models) into out[0 .. capacity-1] and
  * sets *count (required) to the number the server has, which may exceed
  * capacity (then only the first `capacity` are written). out may be NULL
@@ -301,8 +319,16 @@ typedef enum mkc_stream_state {
 	MKC_STREAM_CLOSED = 4        /* closed by the caller */
 } mkc_stream_state;
 
-/* Wire format for positions frames (the server's `format=` parameter). */
-typedef enum mkc_format { MKC_FORMAT_FLOAT32 = 0, MKC_FORMAT_QUANT16 = 1 } mkc_format;
+/* Wire format for positions frames (the server's `format=` parameter).
+ * float32 is exact; quant16 is within (max - min) / 131070 per axis of the
+ * pose's box; draco within R / (2^bits - 1) / 2 plus float rounding (R the
+ * box's largest extent, bits from mkc_stream_options.draco_bits). The
+ * library decodes all three into the same float positions. */
+typedef enum mkc_format {
+	MKC_FORMAT_FLOAT32 = 0,
+	MKC_FORMAT_QUANT16 = 1,
+	MKC_FORMAT_DRACO = 2
+} mkc_format;
 
 /* What came with one positions frame. */
 typedef struct mkc_frame_info {
@@ -336,6 +362,7 @@ typedef void (*mkc_message_fn)(void *user, const char *json, size_t length);
 typedef struct mkc_stream_options {
 	const char *name;        /* shown to other clients; NULL: none */
 	mkc_format format;       /* default MKC_FORMAT_FLOAT32 */
+	int draco_bits;          /* MKC_FORMAT_DRACO quantization, 1..30; 0: the server's (14) */
 	mkc_positions_fn on_positions; /* each may be NULL */
 	mkc_state_fn on_state;
 	mkc_message_fn on_message;

@@ -8,7 +8,8 @@
  * is never a queue) and wakes the thread through an eventfd; the thread
  * sends one "update" message carrying every pending edit, reads frames
  * (proto/mws.h parser, client role: our frames masked with getrandom
- * masks), decodes positions frames (proto/mframe.h) into the latest-pose
+ * masks), decodes positions frames (proto/mframe.h; Draco payloads with
+ * proto/mdraco.h) into the latest-pose
  * buffer, and calls the callbacks. Keeping the socket on one thread makes
  * the send path lock-free with respect to the network and the reconnection
  * logic sequential.
@@ -30,6 +31,7 @@
 #include "mws.h"
 #include "mframe.h"
 #include "mmsg.h"
+#include "mdraco.h"
 
 #include <errno.h>
 #include <math.h>
@@ -48,7 +50,7 @@ enum { H_OWNED = 1, H_PENDING = 2 };
 struct mkc_stream {
 	/* fixed after open */
 	mkc_url url;
-	char path[1024];           /* request target with the query */
+	char path[2048];           /* request target with the query */
 	int timeout_ms;
 	uint32_t vertex_count;
 	mkc_stream_options opt;
@@ -233,10 +235,40 @@ static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *e
 	return MKC_OK;
 }
 
+static int deliver(mkc_stream *st, const mframe_header *hp);
+
+/* A draco frame: the payload is a Draco buffer, point i = vertex i. */
+static int on_draco(mkc_stream *st, const mframe_header *h, const uint8_t *payload, size_t len, mkc_error *err)
+{
+	mdraco_limits lim;
+	mdraco_geometry g;
+	char msg[200];
+	memset(&lim, 0, sizeof lim);
+	lim.max_points = st->vertex_count;
+	lim.max_bytes = len + 1;
+	if (h->vertex_count != st->vertex_count)
+		return mkc_fail(err, MKC_EPROTOCOL, "positions frame for %u vertices, the model has %u",
+		                h->vertex_count, st->vertex_count);
+	int r = mdraco_decode(payload, len, &lim, &g, msg, sizeof msg);
+	if (r)
+		return mkc_fail(err, MKC_EPROTOCOL, "bad Draco positions frame: %s", msg);
+	if (g.num_points != st->vertex_count) {
+		uint32_t n = g.num_points;
+		mdraco_geometry_free(&g);
+		return mkc_fail(err, MKC_EPROTOCOL, "Draco positions frame has %u points, the model has %u vertices",
+		                n, st->vertex_count);
+	}
+	memcpy(st->fbuf, g.positions, 12 * (size_t)st->vertex_count);
+	mdraco_geometry_free(&g);
+	return deliver(st, h);
+}
+
 static int on_binary(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
 {
 	mframe_header h;
 	int r = mframe_decode(data, len, &h, st->dbuf, st->vertex_count);
+	if (r == MFRAME_EFORMAT && h.format == MFRAME_DRACO)
+		return on_draco(st, &h, data + MFRAME_HEADER_SIZE, len - MFRAME_HEADER_SIZE, err);
 	if (r == MFRAME_ESPACE || (r == MFRAME_OK && h.vertex_count != st->vertex_count))
 		return mkc_fail(err, MKC_EPROTOCOL, "positions frame for %u vertices, the model has %u",
 		                h.vertex_count, st->vertex_count);
@@ -244,6 +276,13 @@ static int on_binary(mkc_stream *st, const uint8_t *data, size_t len, mkc_error 
 		return mkc_fail(err, MKC_EPROTOCOL, "bad positions frame: %s", mframe_strerror(r));
 	for (size_t i = 0; i < 3 * (size_t)st->vertex_count; i++)
 		st->fbuf[i] = (float)st->dbuf[i];
+	return deliver(st, &h);
+}
+
+/* Hands the decoded positions in fbuf to the poll buffer and the callback. */
+static int deliver(mkc_stream *st, const mframe_header *hp)
+{
+	mframe_header h = *hp;
 	mkc_frame_info fi = st->next_info;
 	fi.seq = h.seq;
 	fi.vertex_count = h.vertex_count;
@@ -326,7 +365,7 @@ static int ws_connect(mkc_stream *st, mkc_error *err)
 {
 	int64_t deadline = mkc_now_ms() + st->timeout_ms;
 	uint8_t rnd[16];
-	char key[MWS_KEY_LEN + 1], req[2048], msg[256];
+	char key[MWS_KEY_LEN + 1], req[3072], msg[256];
 	st->got_welcome = st->got_first_frame = 0;
 	st->close_received = 0;
 	st->ping_sent_ms = 0;
@@ -579,8 +618,18 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s, const mkc
 		stream_free(st);
 		return NULL;
 	}
-	snprintf(st->path, sizeof st->path, "%s/v1/sessions/%s/ws?token=%s%s%s&format=%s", st->url.prefix, id, tok,
-	         name[0] ? "&name=" : "", name, st->opt.format == MKC_FORMAT_QUANT16 ? "quant16" : "float32");
+	if (st->opt.format < MKC_FORMAT_FLOAT32 || st->opt.format > MKC_FORMAT_DRACO ||
+	    st->opt.draco_bits < 0 || st->opt.draco_bits > 30) {
+		mkc_fail(err, MKC_EINVAL, "stream: unknown format or draco_bits out of 0..30");
+		stream_free(st);
+		return NULL;
+	}
+	static const char *const formats[] = { "float32", "quant16", "draco" };
+	char bits[16] = "";
+	if (st->opt.format == MKC_FORMAT_DRACO && st->opt.draco_bits)
+		snprintf(bits, sizeof bits, "&bits=%d", st->opt.draco_bits);
+	snprintf(st->path, sizeof st->path, "%s/v1/sessions/%s/ws?token=%s%s%s&format=%s%s", st->url.prefix, id, tok,
+	         name[0] ? "&name=" : "", name, formats[st->opt.format], bits);
 	st->state = MKC_STREAM_CONNECTING;
 	int rc = ws_connect(st, err);
 	if (rc) {

@@ -217,6 +217,22 @@ static int write_obj(const char *path, const float *p, uint32_t nv, const uint32
 	return fclose(f);
 }
 
+/* PROTOCOL.md's Draco bound for points p at `bits`: R / (2^bits - 1) / 2 +
+ * 4 FLT_EPSILON (max|x| + R), R the largest extent of p's box. */
+static float draco_bound(const float *p, uint32_t n, int bits)
+{
+	float lo[3] = { INFINITY, INFINITY, INFINITY }, hi[3] = { -INFINITY, -INFINITY, -INFINITY }, amax = 0, r = 0;
+	for (uint32_t i = 0; i < n; i++)
+		for (int k = 0; k < 3; k++) {
+			lo[k] = fminf(lo[k], p[3 * i + k]);
+			hi[k] = fmaxf(hi[k], p[3 * i + k]);
+			amax = fmaxf(amax, fabsf(p[3 * i + k]));
+		}
+	for (int k = 0; k < 3; k++)
+		r = fmaxf(r, hi[k] - lo[k]);
+	return r / (float)((1u << bits) - 1) / 2 + 4 * 1.1920929e-7f * (amax + r);
+}
+
 /* Stream observer: state changes and frames, written by the stream thread. */
 struct observer {
 	pthread_mutex_t mu;
@@ -434,6 +450,22 @@ int main(int argc, char **argv)
 		SKIP("lib_upload_draco_files", "draco_encoder not available");
 	}
 
+	/* Draco from arrays: sequential encoding keeps the vertex order */
+	rc = mkc_model_upload_draco(c, "draco-arrays", rest, nv, tri, nt, ex, 2, 12, &up, &e);
+	CHECK("lib_upload_draco_arrays", rc == MKC_OK && up.vertex_count == nv && up.triangle_count == nt &&
+	      up.example_count == 2, "rc %d http %d %s: %s", rc, e.http_status, e.server_code, e.message);
+	if (!rc) {
+		uint32_t *tri2 = malloc(12 * (size_t)nt);
+		rc = mkc_model_mesh(c, up.id, pos, nv, tri2, nt, &e);
+		float bound = draco_bound(rest, nv, 12), d = max_abs_diff(pos, rest, 3 * (size_t)nv);
+		CHECK("lib_upload_draco_arrays_bound", rc == MKC_OK && !memcmp(tri, tri2, 12 * (size_t)nt) && d <= bound &&
+		      d > 0, "rc %d, max error %g, bound %g (12 bits)", rc, (double)d, (double)bound);
+		free(tri2);
+		mkc_model_delete(c, up.id, NULL);
+	}
+	rc = mkc_model_upload_draco(c, "x", rest, nv, tri, nt, ex, 2, 31, NULL, &e);
+	CHECK("lib_upload_draco_bits", rc == MKC_EINVAL, "rc %d", rc);
+
 	/* ---- sessions ---- */
 	mkc_session s, j;
 	rc = mkc_session_create(c, demo_id, MKC_MODE_NONLINEAR, &s, &e);
@@ -559,6 +591,29 @@ int main(int argc, char **argv)
 		      (unsigned long long)fi.pose);
 	} else {
 		CHECK("lib_stream_quant16_bound", 0, "open %s poll %d", st ? "ok" : e.message, r);
+	}
+	mkc_stream_close(st);
+
+	/* draco frames stay within the Draco bound of the float32 pose */
+	mkc_stream_options_default(&o);
+	o.format = MKC_FORMAT_DRACO;
+	o.draco_bits = 16;
+	st = mkc_stream_open(c, &s, &o, &e);
+	r = st ? mkc_stream_poll(st, pos2, nv, &fi, 0) : -1;
+	if (st && r == 1) {
+		rc = mkc_session_mesh(c, &s, pos, nv, &mi, &e);
+		float bound = draco_bound(pos, nv, 16), d = max_abs_diff(pos, pos2, 3 * (size_t)nv);
+		CHECK("lib_stream_draco_bound", rc == MKC_OK && mi.pose == fi.pose && d <= 1.01f * bound,
+		      "max error %g, bound %g (16 bits), pose %llu vs %llu", (double)d, (double)bound,
+		      (unsigned long long)mi.pose, (unsigned long long)fi.pose);
+		mkc_handle mv = { moved, { h[1].position[0], h[1].position[1], h[1].position[2] - 0.1f * len } };
+		uint32_t seq = 0;
+		mkc_stream_update(st, &mv, 1, NULL, 0, &seq, &e);
+		int ok = wait_seq(st, pos2, nv, seq, &fi, 10);
+		CHECK("lib_stream_draco_update", ok && max_abs_diff(pos2 + 3 * moved, mv.position, 3) <= 1e-5f * scale + bound,
+		      "answered %d, off %g", ok, (double)max_abs_diff(pos2 + 3 * moved, mv.position, 3));
+	} else {
+		CHECK("lib_stream_draco_bound", 0, "open %s poll %d", st ? "ok" : e.message, r);
 	}
 	mkc_stream_close(st);
 
