@@ -1,17 +1,20 @@
 #!/bin/bash
-# fuzz_mws.sh - builds tests/fuzz/fuzz_mws.c (the WebSocket frame parser)
-# with libFuzzer + ASan + UBSan and runs it for a bounded time.
-# Prints "PASS fuzz.mws: ...", "FAIL fuzz.mws: ..." or "SKIP fuzz.mws: ..."
-# (SKIP when clang or its libFuzzer runtime is missing).
+# fuzz_mws.sh - builds the libFuzzer targets of proto/ with libFuzzer +
+# ASan + UBSan and runs each for a bounded time:
+#   tests/fuzz/fuzz_mws.c   the WebSocket frame parser     (FUZZ_SECONDS, 20 s)
+#   tests/fuzz/fuzz_mmsg.c  client JSON messages and the positions frame
+#                           decoder                        (FUZZ_SECONDS / 2)
+# Prints "PASS fuzz.mws: ...", "FAIL fuzz.mws: ..." (same for fuzz.mmsg),
+# or "SKIP fuzz.mws: ..." when clang or its libFuzzer runtime is missing.
 #
 # Environment: MESHIK_ROOT (repo), MESHIK_BUILD (build dir; artifacts go in
-# $MESHIK_BUILD/fuzz), FUZZ_SECONDS (default 20).
+# $MESHIK_BUILD/fuzz/<target>), FUZZ_SECONDS (default 20).
 ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
 B=${MESHIK_BUILD:-$ROOT/build}
 SECS=${FUZZ_SECONDS:-20}
 OUT=$B/fuzz
 NAME=fuzz.mws
-mkdir -p "$OUT/corpus" "$OUT/crashes"
+mkdir -p "$OUT"
 
 CLANG=$(command -v clang || command -v clang-14)
 if [ -z "$CLANG" ]; then
@@ -26,34 +29,60 @@ if ! "$CLANG" -fsanitize=fuzzer "$probe" -o "$OUT/probe" 2>"$OUT/probe.log"; the
 	exit 0
 fi
 
-if ! "$CLANG" -std=c11 -D_GNU_SOURCE -g -O1 -fsanitize=fuzzer,address,undefined \
-	-fno-sanitize-recover=undefined -I"$ROOT/proto" \
-	"$ROOT/tests/fuzz/fuzz_mws.c" "$ROOT/proto/mws.c" -o "$OUT/fuzz_mws" -lnettle 2>"$OUT/build.log"; then
-	echo "FAIL $NAME: build failed: $(head -c 400 "$OUT/build.log" | tr '\n' ' ')"
-	exit 1
-fi
 
-# Seeds: RFC 6455 section 5.7 frames, for both roles (byte 0: role/cap, byte 1: chunk).
-seed() { printf "$2" > "$OUT/corpus/seed_$1"; }
-seed masked_hello  '\x00\x02\x81\x85\x37\xfa\x21\x3d\x7f\x9f\x4d\x51\x58'
-seed hello         '\x01\x00\x81\x05\x48\x65\x6c\x6c\x6f'
-seed fragmented    '\x01\x03\x01\x03\x48\x65\x6c\x89\x00\x80\x02\x6c\x6f'
-seed len16         '\x07\x10\x82\x7e\x00\x7e'"$(printf '%0126d' 0)"
-seed close         '\x00\x01\x88\x84\x01\x02\x03\x04\x02\xea\x60\x6b'
-seed utf8          '\x03\x05\x81\x84\x00\x00\x00\x00\xf0\x9f\x98\x80'
-seed utf8_3byte    '\x01\x02\x81\x06\xe2\x82\xac\xed\x9f\xbf'
-seed ping16        '\x00\x11\x89\xfe\x00\x7e\x00\x00\x00\x00'"$(printf '%0126d' 0)"
+# fuzz TARGET SECONDS SOURCES... : builds and runs one target, prints its line.
+fuzz() {
+	local t=$1 secs=$2; shift 2
+	local dir=$OUT/$t name=fuzz.${t#fuzz_}
+	mkdir -p "$dir/corpus" "$dir/crashes"
+	if ! "$CLANG" -std=c11 -D_GNU_SOURCE -g -O1 -fsanitize=fuzzer,address,undefined \
+		-fno-sanitize-recover=undefined -I"$ROOT/proto" \
+		"$ROOT/tests/fuzz/$t.c" "$@" -o "$dir/$t" -lcjson -lnettle -lm 2>"$dir/build.log"; then
+		echo "FAIL $name: build failed: $(head -c 400 "$dir/build.log" | tr '\n' ' ')"
+		return 1
+	fi
+	seeds_$t "$dir/corpus"
+	# -max_total_time bounds the run; timeout is a safety net for a hang.
+	timeout $((secs + 60)) "$dir/$t" -max_total_time="$secs" -max_len=4096 -rss_limit_mb=2048 \
+		-timeout=10 -print_final_stats=1 -artifact_prefix="$dir/crashes/" "$dir/corpus" >"$dir/run.log" 2>&1
+	local rc=$? runs cov crash
+	runs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$dir/run.log" | grep -o '[0-9]*$')
+	cov=$(grep -o 'cov: [0-9]*' "$dir/run.log" | tail -1)
+	if [ "$rc" = 0 ]; then
+		echo "PASS $name: ${runs:-?} inputs in ${secs}s, no crash or invariant failure (${cov:-cov ?})"
+		return 0
+	fi
+	crash=$(ls -t "$dir/crashes" 2>/dev/null | head -1)
+	echo "FAIL $name: fuzzer exited $rc after ${runs:-?} inputs; artifact $dir/crashes/$crash; $(grep -m1 -E 'ERROR|SUMMARY|deadly' "$dir/run.log")"
+	return 1
+}
 
-# -max_total_time bounds the run; timeout is a safety net for a hang.
-timeout $((SECS + 60)) "$OUT/fuzz_mws" -max_total_time="$SECS" -max_len=4096 -rss_limit_mb=2048 \
-	-timeout=10 -print_final_stats=1 -artifact_prefix="$OUT/crashes/" "$OUT/corpus" >"$OUT/run.log" 2>&1
-rc=$?
-runs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$OUT/run.log" | grep -o '[0-9]*$')
-cov=$(grep -o 'cov: [0-9]*' "$OUT/run.log" | tail -1)
-if [ "$rc" = 0 ]; then
-	echo "PASS $NAME: ${runs:-?} inputs in ${SECS}s, no crash or invariant failure (${cov:-cov ?})"
-	exit 0
-fi
-crash=$(ls -t "$OUT/crashes" 2>/dev/null | head -1)
-echo "FAIL $NAME: fuzzer exited $rc after ${runs:-?} inputs; artifact $OUT/crashes/$crash; $(grep -m1 -E 'ERROR|SUMMARY|deadly' "$OUT/run.log")"
-exit 1
+# Seeds for fuzz_mws: RFC 6455 section 5.7 frames and a few edge cases, for
+# both roles (byte 0: role/cap, byte 1: chunk size; see fuzz_mws.c).
+seeds_fuzz_mws() {
+	local c=$1
+	seed() { printf "$2" > "$c/seed_$1"; }
+	seed masked_hello  '\x00\x02\x81\x85\x37\xfa\x21\x3d\x7f\x9f\x4d\x51\x58'
+	seed hello         '\x01\x00\x81\x05\x48\x65\x6c\x6c\x6f'
+	seed fragmented    '\x01\x03\x01\x03\x48\x65\x6c\x89\x00\x80\x02\x6c\x6f'
+	seed len16         '\x07\x10\x82\x7e\x00\x7e'"$(printf '%0126d' 0)"
+	seed close         '\x00\x01\x88\x84\x01\x02\x03\x04\x02\xea\x60\x6b'
+	seed utf8          '\x03\x05\x81\x84\x00\x00\x00\x00\xf0\x9f\x98\x80'
+	seed utf8_3byte    '\x01\x02\x81\x06\xe2\x82\xac\xed\x9f\xbf'
+	seed ping16        '\x00\x11\x89\xfe\x00\x7e\x00\x00\x00\x00'"$(printf '%0126d' 0)"
+}
+
+# Seeds for fuzz_mmsg: the messages of PROTOCOL.md and two positions frames.
+seeds_fuzz_mmsg() {
+	local c=$1
+	printf '%s' '{"type":"update","seq":3,"set":[{"vertex":5,"position":[0.1,-2,3e-5]}],"remove":[7,9]}' > "$c/update"
+	printf '%s' '{"type":"replace","seq":1,"handles":[{"vertex":0,"position":[1,2,3]},{"vertex":999,"position":[-0,1e300,-1e-300]},{"vertex":3,"position":[0.30000001192092896,0.1234567890123456789,5e-324]}]}' > "$c/replace"
+	printf '%s' '{"type":"update","set":[{"vertex":1,"position":[0,0,0]},{"vertex":1,"position":[1,1,1]}]}' > "$c/dup"
+	printf 'MIKP\x01\x00\x00\x00\x07\x00\x00\x00\x01\x00\x00\x00\x00\x00\x80\x3e\xcd\xcc\xcc\x3d\x00\x00\x00\x40' > "$c/float32"
+	printf 'MIKP\x01\x01\x00\x00\x07\x00\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x80\x3e\xcd\xcc\xcc\x3d\x00\x00\x00\x40\xff\xff\x00\x80\x01\x00' > "$c/quant16"
+}
+
+status=0
+fuzz fuzz_mws "$SECS" "$ROOT/proto/mws.c" || status=1
+fuzz fuzz_mmsg $(( (SECS + 1) / 2 )) "$ROOT/proto/mmsg.c" "$ROOT/proto/mframe.c" "$ROOT/proto/mws.c" || status=1
+exit $status
