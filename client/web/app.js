@@ -45,6 +45,7 @@ let serverHandles = [];        // handle list of the latest solved/welcome
 let optimistic = [];           // [{seq, set: [{vertex, position}], remove: [v]}], ours, not yet solved
 let undoStack = [], redoStack = [];
 let pendingDrag = null;        // {vertex, position} to send on the next frame
+const myIds = new Set();       // our client ids in this session, over reconnects
 let ackSeq = 0;                // our latest seq a solved pose included
 let waiters = [];              // [{seq, resolve, reject}] for window.meshik
 let positions = null;          // Float32Array, current pose
@@ -199,7 +200,9 @@ function vertexPosition(v) {
 // it has not answered yet.
 function rebuildHandles() {
   const h = new Map();
-  for (const s of serverHandles) h.set(s.vertex, { position: s.position.slice(), owner: s.owner });
+  // Handles we made on an earlier connection (before a reconnect) are ours.
+  for (const s of serverHandles)
+    h.set(s.vertex, { position: s.position.slice(), owner: myIds.has(s.owner) ? state.clientId : s.owner });
   for (const e of optimistic) {
     for (const s of e.set) h.set(s.vertex, { position: s.position.slice(), owner: state.clientId });
     for (const v of e.remove) h.delete(v);
@@ -439,6 +442,7 @@ function settle(seq, err) {
 
 function onWelcome(msg, pos) {
   state.clientId = msg.client;
+  myIds.add(msg.client);
   state.connected = true;
   state.pose = msg.pose;
   state.weights = msg.weights || [];
@@ -495,7 +499,12 @@ function onClose(code, reason) {
   pendingDrag = null;
   const s = session;
   if (!s || s.closing) { renderPresence(); renderButtons(); return; }
-  const final = code === 1008 || code === 1001 || code === 1002 || code === 1003 || retries >= 5;
+  // The daemon closes a connection it has heard nothing from for a while
+  // (1001 "idle timeout"; a browser cannot send WebSocket pings), even one
+  // that is only watching: that one comes straight back.
+  const idle = code === 1001 && /idle/i.test(reason || '');
+  if (idle) retries = 0;
+  const final = !idle && (code === 1008 || code === 1001 || code === 1002 || code === 1003 || retries >= 5);
   if (final) {
     showError(new MeshikError('closed', 'session connection closed: ' + closeText(code, reason)));
   } else {
@@ -529,6 +538,7 @@ async function openSession(id, token) {
   retries = 0;
   state.connected = false;
   undoStack = []; redoStack = []; optimistic = []; serverHandles = [];
+  myIds.clear();
   select(null);
   const info = await api(`/v1/sessions/${encodeURIComponent(id)}`, { token });
   const [summary, mesh] = await Promise.all([

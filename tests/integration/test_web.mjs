@@ -233,6 +233,9 @@ async function main() {
   await a.evaluate(() => meshik.dropConnection());
   await a.waitForFunction(old => meshik.state.connected && meshik.state.clientId !== old, aOld);
   await compare(a, 'reconnect_pose', 'after reconnecting');
+  const owners = await a.evaluate(() => meshik.handles().map(h => h.owner + (h.owner === meshik.state.clientId ? '=me' : '')));
+  check('reconnect_keeps_ownership', owners.length === 2 && owners.every(o => o.endsWith('=me')),
+    'after reconnecting the handles this page made are owned by ' + owners.join(', '));
   const poseR = await a.evaluate(([v, g]) => meshik.dragHandle(v, g), [h1, goal]);
   const pR = await a.evaluate(() => meshik.positions());
   check('reconnect_drag', poseR > poseA && dist(vec(pR, h1), goal) <= handleTol,
