@@ -251,7 +251,7 @@ static int on_draco(mkc_stream *st, const mframe_header *h, const uint8_t *paylo
 		                h->vertex_count, st->vertex_count);
 	int r = mdraco_decode(payload, len, &lim, &g, msg, sizeof msg);
 	if (r)
-		return mkc_fail(err, MKC_EPROTOCOL, "bad Draco positions frame: %s", msg);
+		return mkc_fail(err, MKC_EPROTOCOL, "bad Draco positions frame (%zu-byte payload): %s", len, msg);
 	if (g.num_points != st->vertex_count) {
 		uint32_t n = g.num_points;
 		mdraco_geometry_free(&g);
