@@ -36,6 +36,8 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/eventfd.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -419,6 +421,10 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int
 	ws->bits = bits;
 	snprintf(ws->name, sizeof ws->name, "%s", name ? name : "");
 	pthread_mutex_init(&ws->out_lock, NULL);
+	/* Small frames must not wait for Nagle (a 40 ms stall behind the
+	 * peer's delayed ACK shows up as the p99 of a drag). */
+	int one = 1;
+	setsockopt(sock, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
 	int fl = fcntl(sock, F_GETFL);
 	if (fl >= 0)
 		fcntl(sock, F_SETFL, fl | O_NONBLOCK);
