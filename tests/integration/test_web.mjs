@@ -14,7 +14,7 @@
 //   - the OBJ export holds the current pose and the .glb export is glTF;
 //   - a malformed OBJ upload shows the server's own error message in words.
 // Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing.
-// Bounded: the whole run is killed (daemon and browser too) after 90 s.
+// Bounded: the whole run is killed (daemon and browser too) after 60 s.
 import { spawn, spawnSync } from 'node:child_process';
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
@@ -61,10 +61,10 @@ async function cleanup() {
   fs.rmSync(tmp, { recursive: true, force: true });
 }
 const watchdog = setTimeout(async () => {
-  console.log(`FAIL ${T}: timed out after 90 s`);
+  console.log(`FAIL ${T}: timed out after 60 s`);
   await cleanup();
   process.exit(1);
-}, 90000);
+}, 60000);
 
 function sleep(ms) { return new Promise(r => setTimeout(r, ms)); }
 async function until(what, fn, ms = 10000) {
