@@ -198,9 +198,11 @@ rd = lambda p: [[float(x) for x in l.split()[1:4]] for l in open(p) if l.startsw
 a, b = rd(sys.argv[1]), rd(sys.argv[2])
 w = json.load(open(sys.argv[3]))['weights']
 err = max(math.dist(p, q) for p, q in zip(a, b))
-ok = err <= 1e-8 and abs(w[0]) <= 1e-6 and abs(w[1] - 1) <= 1e-6   # bar length 10
+# The solver stops once max |dw| < 1e-7 (default step tolerance): allow
+# 10x that in w, and that times the bar's length (10) in the positions.
+ok = err <= 1e-5 and abs(w[0]) <= 1e-6 and abs(w[1] - 1) <= 1e-6
 print('%s permuted bar reproduces the bent pose: max vertex error %.3g, weights %s%s'
-      % ('PASS' if ok else 'FAIL', err, w, '' if ok else ' (want <= 1e-8, w = (0, 1))'))
+      % ('PASS' if ok else 'FAIL', err, w, '' if ok else ' (want <= 1e-5, w = (0, 1) +- 1e-6)'))
 sys.exit(0 if ok else 1)
 EOF2
 	[ $? = 0 ] || failures=$((failures + 1))
