@@ -423,6 +423,17 @@ int mkc_stream_poll(mkc_stream *st, float *positions, uint32_t vertex_count,
                     mkc_frame_info *info, int timeout_ms);
 
 /*
+ * The latest {"type":"error"} message the server sent on this stream (an
+ * update it rejected, e.g. invalid_handles for a connected component left
+ * without a handle; the session keeps its previous pose). Returns 1 and
+ * fills *out (code mapped as for HTTP errors, http_status 0, server_code
+ * and message the server's) and *seq (may be NULL: the rejected update's
+ * seq) if one arrived since the last call, else 0. Errors are also passed
+ * to on_message as they arrive.
+ */
+int mkc_stream_server_error(mkc_stream *st, mkc_error *out, uint32_t *seq);
+
+/*
  * The stream's current state; *why (may be NULL) gets the error behind
  * RECONNECTING or FAILED; *reconnects (may be NULL) the number of
  * successful reconnections so far.

@@ -74,6 +74,9 @@ struct mkc_stream {
 	mkc_error why;
 	unsigned reconnects;
 	int stop;
+	mkc_error server_error;     /* the latest {"type":"error"} message */
+	uint32_t server_error_seq;
+	int server_error_new;
 
 	/* stream thread only (and open, before the thread starts) */
 	mkc_conn conn;
@@ -227,6 +230,20 @@ static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *e
 		read_weights(j, fi);
 		if (fi->welcome)
 			st->got_welcome = 1;
+	} else if (!strcmp(type->valuestring, "error")) {
+		const cJSON *eo = cJSON_GetObjectItemCaseSensitive(j, "error");
+		const cJSON *code = cJSON_GetObjectItemCaseSensitive(eo, "code");
+		const cJSON *msg = cJSON_GetObjectItemCaseSensitive(eo, "message");
+		mkc_error se;
+		memset(&se, 0, sizeof se);
+		snprintf(se.server_code, sizeof se.server_code, "%s", cJSON_IsString(code) ? code->valuestring : "");
+		snprintf(se.message, sizeof se.message, "%s", cJSON_IsString(msg) ? msg->valuestring : "error without a message");
+		se.code = mkc_status_from_http(0, se.server_code);
+		pthread_mutex_lock(&st->mu);
+		st->server_error = se;
+		st->server_error_seq = (uint32_t)num_or(j, "seq", 0);
+		st->server_error_new = 1;
+		pthread_mutex_unlock(&st->mu);
 	}
 	cJSON_Delete(j);
 	if (st->opt.on_message)
@@ -732,6 +749,23 @@ int mkc_stream_poll(mkc_stream *st, float *positions, uint32_t vertex_count, mkc
 		if (info)
 			*info = st->latest_info;
 		st->frames_polled = st->frames;
+	}
+	pthread_mutex_unlock(&st->mu);
+	return got;
+}
+
+int mkc_stream_server_error(mkc_stream *st, mkc_error *out, uint32_t *seq)
+{
+	if (!st)
+		return 0;
+	pthread_mutex_lock(&st->mu);
+	int got = st->server_error_new;
+	if (got) {
+		if (out)
+			*out = st->server_error;
+		if (seq)
+			*seq = st->server_error_seq;
+		st->server_error_new = 0;
 	}
 	pthread_mutex_unlock(&st->mu);
 	return got;

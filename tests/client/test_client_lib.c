@@ -617,6 +617,47 @@ int main(int argc, char **argv)
 	}
 	mkc_stream_close(st);
 
+	/* a rejected stream update: two disjoint bars, a handle on one only */
+	{
+		float *two = malloc(24 * (size_t)nv), *two_bent = malloc(24 * (size_t)nv);
+		uint32_t *tri2 = malloc(24 * (size_t)nt);
+		for (uint32_t i = 0; i < 3 * nv; i++) {
+			two[i] = rest[i];
+			two[3 * nv + i] = rest[i] + (i % 3 == 2 ? 2 * len : 0);
+			two_bent[i] = bent[i];
+			two_bent[3 * nv + i] = bent[i] + (i % 3 == 2 ? 2 * len : 0);
+		}
+		for (uint32_t i = 0; i < 3 * nt; i++) {
+			tri2[i] = tri[i];
+			tri2[3 * nt + i] = tri[i] + nv;
+		}
+		const float *ex2[2] = { two, two_bent };
+		mkc_session s2;
+		rc = mkc_model_upload_arrays(c, "two-bars", two, 2 * nv, tri2, 2 * nt, ex2, 2, &up, &e);
+		CHECK("lib_upload_two_components", rc == MKC_OK && up.component_count == 2, "rc %d %s, %u components", rc,
+		      e.message, up.component_count);
+		if (!rc && !(rc = mkc_session_create(c, up.id, MKC_MODE_NONLINEAR, &s2, &e))) {
+			mkc_stream *st2 = mkc_stream_open(c, &s2, NULL, &e);
+			mkc_handle one = { 0, { rest[0], rest[1] + 0.1f, rest[2] } };
+			uint32_t seq = 0, eseq = 0;
+			int got = 0;
+			if (st2 && !mkc_stream_update(st2, &one, 1, NULL, 0, &seq, &e)) {
+				double t0 = now_s();
+				while (!(got = mkc_stream_server_error(st2, &e, &eseq)) && now_s() - t0 < 10)
+					usleep(10000);
+			}
+			CHECK("lib_stream_server_error", got && eseq == seq && e.code == MKC_EBADHANDLES &&
+			      !strcmp(e.server_code, "invalid_handles") && e.message[0], "got %d seq %u/%u code %d %s: %s", got,
+			      eseq, seq, e.code, e.server_code, e.message);
+			CHECK("lib_stream_server_error_once", st2 && !mkc_stream_server_error(st2, &e, NULL), "reported twice");
+			mkc_stream_close(st2);
+		}
+		mkc_model_delete(c, up.id, NULL);
+		free(two);
+		free(two_bent);
+		free(tri2);
+	}
+
 	/* ---- streaming through a proxy that drops and refuses ---- */
 	int dport = 0;
 	sscanf(strrchr(url, ':') + 1, "%d", &dport);
