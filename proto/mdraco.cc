@@ -48,6 +48,7 @@
 #include "draco/compression/decode.h"
 #include "draco/compression/expert_encode.h"
 #include "draco/core/decoder_buffer.h"
+#include "draco/core/quantization_utils.h"
 #include "draco/core/encoder_buffer.h"
 #include "draco/mesh/mesh.h"
 #include "draco/metadata/geometry_metadata.h"
@@ -347,6 +348,24 @@ bool read_int_value(const draco::PointAttribute *a, draco::AttributeValueIndex a
 	}
 }
 
+/* One position: dequantized exactly as Draco's AttributeQuantizationTransform
+ * does (float(q) * (range / max_q) + min, in float), or converted when the
+ * attribute was not quantized. */
+bool read_position(const draco::PointAttribute *a, const draco::AttributeQuantizationTransform *q,
+		   const draco::Dequantizer &deq, draco::AttributeValueIndex avi, float v[3])
+{
+	if (!q)
+		return a->ConvertValue<float, 3>(avi, v);
+	const int64_t pos = a->GetBytePos(avi);
+	int32_t raw[3];
+	if (pos < 0 || (uint64_t)pos + sizeof raw > a->buffer()->data_size())
+		return false;
+	memcpy(raw, a->buffer()->data() + pos, sizeof raw);
+	for (int c = 0; c < 3; c++)
+		v[c] = deq.DequantizeFloat(raw[c]) + q->min_value(c);
+	return true;
+}
+
 bool is_int_type(draco::DataType t)
 {
 	return t >= draco::DT_INT8 && t <= draco::DT_UINT64;
@@ -422,6 +441,9 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 		draco::DecoderBuffer db;
 		db.Init(reinterpret_cast<const char *>(buf), len);
 		draco::Decoder dec;
+		/* Keep positions quantized: we dequantize them ourselves (same
+		 * arithmetic as Draco's) and so learn the bits and the range. */
+		dec.SetSkipAttributeTransform(draco::GeometryAttribute::POSITION);
 		if (h.is_mesh) {
 			auto so = dec.DecodeMeshFromBuffer(&db);
 			if (!so.ok())
@@ -471,6 +493,27 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 	if (ids && !covers_points(ids, (uint32_t)np))
 		return fail(err, errlen, MDRACO_E_INVALID, "Draco point ids do not cover every point");
 
+	std::unique_ptr<draco::AttributeQuantizationTransform> quant;
+	draco::Dequantizer deq;
+	{
+		const draco::AttributeTransformData *td = pos->GetAttributeTransformData();
+		if (td && td->transform_type() == draco::ATTRIBUTE_QUANTIZATION_TRANSFORM) {
+			quant.reset(new draco::AttributeQuantizationTransform());
+			if (!quant->InitFromAttribute(*pos) || quant->quantization_bits() < 1 ||
+			    quant->quantization_bits() > 30 || quant->min_values().size() != 3 ||
+			    (pos->data_type() != draco::DT_UINT32 && pos->data_type() != draco::DT_INT32) ||
+			    !deq.Init(quant->range(), (int32_t)((1u << quant->quantization_bits()) - 1)))
+				return fail(err, errlen, MDRACO_E_INVALID, "Draco position quantization parameters are invalid");
+		} else if (pos->GetAttributeTransformData()) {
+			return fail(err, errlen, MDRACO_E_INVALID, "Draco positions use an unsupported transform");
+		} else if (pos->data_type() != draco::DT_FLOAT32 && pos->data_type() != draco::DT_FLOAT64 &&
+			   !(pos->data_type() >= draco::DT_INT8 && pos->data_type() <= draco::DT_UINT32)) {
+			/* e.g. DT_BOOL: Draco's ConvertValue would load arbitrary bytes as bool (UB) */
+			return fail(err, errlen, MDRACO_E_INVALID, "Draco positions have an unsupported data type (%d)",
+				    (int)pos->data_type());
+		}
+	}
+
 	/* Copy out (the budget stays active: these are malloc, not new). */
 	float *P = (float *)malloc((size_t)np * 3 * sizeof(float));
 	uint32_t *T = nf ? (uint32_t *)malloc((size_t)nf * 3 * sizeof(uint32_t)) : nullptr;
@@ -484,7 +527,7 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 	for (uint32_t i = 0; i < np; i++) {
 		const draco::AttributeValueIndex avi = pos->mapped_index(draco::PointIndex(i));
 		float v[3];
-		if (avi.value() >= pos->size() || !pos->ConvertValue<float, 3>(avi, v)) {
+		if (avi.value() >= pos->size() || !read_position(pos, quant.get(), deq, avi, v)) {
 			rc = fail(err, errlen, MDRACO_E_INVALID, "Draco position of point %u cannot be read", i);
 			goto bad;
 		}
@@ -522,15 +565,8 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 	out->positions = P;
 	out->triangles = T;
 	out->point_ids = I;
-	out->position_bits = 0;
-	{
-		const draco::AttributeTransformData *td = pos->GetAttributeTransformData();
-		if (td && td->transform_type() == draco::ATTRIBUTE_QUANTIZATION_TRANSFORM) {
-			draco::AttributeQuantizationTransform q;
-			if (q.InitFromAttribute(*pos))
-				out->position_bits = q.quantization_bits();
-		}
-	}
+	out->position_bits = quant ? quant->quantization_bits() : 0;
+	out->position_range = quant ? quant->range() : 0.0f;
 	return MDRACO_OK;
 bad:
 	free(P);

@@ -79,7 +79,9 @@ typedef struct mdraco_geometry {
 	float    *positions;     /* num_points x 3, all finite */
 	uint32_t *triangles;     /* num_faces x 3, each < num_points; NULL if num_faces == 0 */
 	int32_t  *point_ids;     /* num_points, each >= 0, or NULL: the point-id attribute, see below */
-	int       position_bits; /* quantization bits of the position attribute, 0 if not quantized/unknown */
+	int       position_bits; /* quantization bits of the positions (1..30), 0 if not quantized */
+	float     position_range;/* the quantization range R (see the top), 0 if not quantized:
+	                          * the buffer's bound is R / (2^bits - 1) / 2 + float rounding */
 } mdraco_geometry;
 
 /*

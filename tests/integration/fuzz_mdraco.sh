@@ -6,7 +6,8 @@
 # and sanitizers; libdraco itself is Debian's uninstrumented build (its
 # memory errors would still be caught by ASan's malloc checks only in part;
 # what we fuzz is our pre-parse, budget and copy-out). Seeds: meshik's own
-# encoder (tests/fuzz/fuzz_mdraco_seeds.c) and the real draco_encoder.
+# encoder (tests/fuzz/fuzz_mdraco_seeds.c), the real draco_encoder, and
+# tests/fuzz/regress/ (inputs that once failed: keep every crash found there).
 # Prints PASS/FAIL lines; SKIP only when clang or its fuzzer runtime is missing.
 # FUZZ_SECONDS (default 30) bounds the run.
 ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
@@ -67,16 +68,16 @@ fi
 nseeds=$(ls "$T/seeds_dir" | wc -l)
 
 # First: the seeds alone (valid buffers; test_draco checks that such buffers decode).
-"$T/fuzz_mdraco" -runs=0 "$T/seeds_dir" >"$T/seedrun.log" 2>&1
+"$T/fuzz_mdraco" -runs=0 "$T/seeds_dir" "$ROOT/tests/fuzz/regress" >"$T/seedrun.log" 2>&1
 if [ $? = 0 ] && [ "$nseeds" -ge 6 ]; then
-	echo "PASS $NAME runs its $nseeds seeds"
+	echo "PASS $NAME runs its $nseeds seeds and the regression inputs (tests/fuzz/regress)"
 else
 	echo "FAIL $NAME seeds run: $(tail -c 400 "$T/seedrun.log" | tr '\n' ' ')"
 	exit 1
 fi
 
 timeout $((SECS + 60)) "$T/fuzz_mdraco" -max_total_time="$SECS" -rss_limit_mb=2048 -max_len=8192 -timeout=10 \
-	-print_final_stats=1 -artifact_prefix="$ART/" "$T/corpus" "$T/seeds_dir" >"$T/fuzz.log" 2>&1
+	-print_final_stats=1 -artifact_prefix="$ART/" "$T/corpus" "$T/seeds_dir" "$ROOT/tests/fuzz/regress" >"$T/fuzz.log" 2>&1
 rc=$?
 execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$T/fuzz.log" | grep -o '[0-9]*$')
 cov=$(grep -o 'cov: [0-9]*' "$T/fuzz.log" | tail -1)

@@ -241,6 +241,9 @@ static void test_roundtrip(void)
 			snprintf(name, sizeof name, "draco_bound_tight_%dbits", bits[b]);
 			CHECK(name, e >= half / 3, "max error %.3g, half step %.3g", e, half);
 		}
+		snprintf(name, sizeof name, "draco_reports_quantization_%dbits", bits[b]);
+		CHECK(name, g.position_bits == bits[b] && fabs(g.position_range - 2.0) <= 1e-6,
+		      "position_bits %d, position_range %.9g (want 2)", g.position_bits, (double)g.position_range);
 		printf("# %2d bits: %zu bytes, max error %.3g, half step %.3g, bound %.3g\n", bits[b], len, e, half,
 		       bound);
 		mdraco_geometry_free(&g);
@@ -558,6 +561,31 @@ static void test_cli(void)
 		free(b1), free(b2);
 	}
 
+	/* (b2) draco_encoder -point_cloud (kd-tree: reorders points): every decoded
+	 * point is an input vertex within the bound, and the count is kept. */
+	snprintf(cmd, sizeof cmd, "draco_encoder -point_cloud -i %s/grid.obj -o %s/grid_pc.drc -qp 14", tmpdir, tmpdir);
+	if (run(cmd) == 0) {
+		snprintf(path, sizeof path, "%s/grid_pc.drc", tmpdir);
+		size_t pl;
+		unsigned char *pb = read_file(path, &pl);
+		mdraco_limits lpc = {0, 0, 0, 0, MDRACO_EXPECT_POINT_CLOUD};
+		rc = pb ? mdraco_decode(pb, pl, &lpc, &g, err, sizeof err) : -100;
+		int allnear = rc == 0 && g.num_points == m.n && pb[8] == 1 && g.position_bits == 14;
+		for (uint32_t i = 0; allnear && i < g.num_points; i++) {
+			int near = 0;
+			for (uint32_t v = 0; v < m.n && !near; v++)
+				near = max_err(g.positions + 3 * i, m.P + 3 * v, 1) <= bound;
+			allnear = near;
+		}
+		CHECK("draco_cli_point_cloud_kdtree", allnear, "rc %d (%s), %u points, method %d, bits %d", rc, err,
+		      rc ? 0 : g.num_points, pb ? pb[8] : -1, rc ? 0 : g.position_bits);
+		if (rc == 0)
+			mdraco_geometry_free(&g);
+		free(pb);
+	} else {
+		CHECK("draco_cli_point_cloud_kdtree", 0, "draco_encoder -point_cloud failed");
+	}
+
 	/* (c) meshik's buffers through draco_decoder: same count, order, faces, bound. */
 	static const int bitsv[] = {11, 14, 16};
 	for (int bi = 0; bi < 3; bi++) {
@@ -830,6 +858,40 @@ static void test_bad_input(void)
 	      mdraco_encode_mesh(m.P, 3, badtri, 1, NULL, 14, &o, &ol, err, sizeof err) == MDRACO_E_ARG, "accepted");
 	CHECK("draco_encode_rejects_bits_31", mdraco_encode_mesh(m.P, 3, tri, 1, NULL, 31, &o, &ol, err, sizeof err) == MDRACO_E_ARG,
 	      "accepted");
+
+	/* Inputs the fuzzer once broke (tests/fuzz/regress): contract holds. */
+	{
+		const char *root = getenv("MESHIK_ROOT");
+		char cmd[600];
+		snprintf(cmd, sizeof cmd, "ls %s/tests/fuzz/regress/*.drc 2>/dev/null", root ? root : ".");
+		FILE *ls = popen(cmd, "r");
+		char path[512];
+		int nfiles = 0, viol = 0;
+		while (ls && fgets(path, sizeof path, ls)) {
+			path[strcspn(path, "\n")] = 0;
+			size_t rl;
+			unsigned char *rb = read_file(path, &rl);
+			if (!rb)
+				continue;
+			nfiles++;
+			mdraco_geometry g;
+			int rc = mdraco_decode(rb, rl, NULL, &g, err, sizeof err);
+			if (rc == 0) {
+				for (size_t i = 0; i < (size_t)g.num_points * 3; i++)
+					viol += !isfinite(g.positions[i]);
+				mdraco_geometry_free(&g);
+			} else if (rc >= 0 || !err[0]) {
+				viol++;
+			}
+			free(rb);
+		}
+		if (ls)
+			pclose(ls);
+		if (nfiles)
+			CHECK("draco_fuzz_regressions", viol == 0, "%d violations in %d files", viol, nfiles);
+		else
+			SKIP("draco_fuzz_regressions", "tests/fuzz/regress not found (set MESHIK_ROOT)");
+	}
 
 	free(b), free(ids), mdraco_free(seq), mdraco_free(eb), mdraco_free(pc);
 	mesh_free(&m);
