@@ -41,6 +41,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/eventfd.h>
+#include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
 #include <cjson/cJSON.h>
@@ -372,7 +373,10 @@ static void disconnect(mkc_stream *st, int send_close)
 		size_t n = mws_close_frame_write(fr, sizeof fr, MWS_CLOSE_NORMAL, "bye", mask);
 		mkc_net_write_all(st->conn.fd, fr, n, mkc_now_ms() + 200, NULL);
 	}
+	/* under the lock: mkc_stream_close may shut this fd down */
+	pthread_mutex_lock(&st->mu);
 	mkc_conn_close(&st->conn);
+	pthread_mutex_unlock(&st->mu);
 	mws_parser_free(st->parser);
 	st->parser = NULL;
 }
@@ -390,8 +394,10 @@ static int ws_connect(mkc_stream *st, mkc_error *err)
 	int fd = mkc_net_connect(st->url.host, st->url.port, deadline, err);
 	if (fd < 0)
 		return fd;
+	pthread_mutex_lock(&st->mu);
 	mkc_conn_init(&st->conn);
 	st->conn.fd = fd;
+	pthread_mutex_unlock(&st->mu);
 	mkc_random(rnd, sizeof rnd);
 	mws_client_key(rnd, key);
 	int n = mws_client_request(req, sizeof req, st->url.hostport, st->path, key,
@@ -789,6 +795,11 @@ void mkc_stream_close(mkc_stream *st)
 		return;
 	pthread_mutex_lock(&st->mu);
 	st->stop = 1;
+	/* A reconnection attempt may be waiting for a silent server for up to
+	 * the timeout: cut it short (an open stream instead wakes through the
+	 * eventfd and closes cleanly with a close frame). */
+	if (st->thread_started && st->state != MKC_STREAM_OPEN && st->conn.fd >= 0)
+		shutdown(st->conn.fd, SHUT_RDWR);
 	pthread_mutex_unlock(&st->mu);
 	wake(st);
 	if (st->thread_started)

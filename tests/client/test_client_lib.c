@@ -52,7 +52,7 @@ struct proxy {
 	int lfd, port, target_port, wake[2];
 	pthread_t th;
 	pthread_mutex_t mu;
-	int refuse, drop, stop;
+	int refuse, drop, stop, hole; /* hole: accept and read, forward nothing */
 	int a[PROXY_MAX], b[PROXY_MAX]; /* client side, server side; -1 unused */
 	int accepted;
 };
@@ -98,7 +98,7 @@ static void *proxy_main(void *arg)
 			}
 		poll(fds, (nfds_t)n, 1000);
 		pthread_mutex_lock(&p->mu);
-		int stop = p->stop, drop = p->drop, refuse = p->refuse;
+		int stop = p->stop, drop = p->drop, refuse = p->refuse, hole = p->hole;
 		p->drop = 0;
 		pthread_mutex_unlock(&p->mu);
 		if (fds[1].revents) {
@@ -145,6 +145,8 @@ static void *proxy_main(void *arg)
 				proxy_close_pair(p, i);
 				continue;
 			}
+			if (hole)
+				continue;
 			for (ssize_t off = 0; off < r;) {
 				ssize_t w = write(to, buf + off, (size_t)(r - off));
 				if (w <= 0) {
@@ -728,6 +730,34 @@ int main(int argc, char **argv)
 		rc = mkc_session_mesh(c, &s, pos, nv, &mi, &e);
 		CHECK("lib_proxy_resumed_equals_mesh", rc == MKC_OK && !memcmp(pos, pos2, 12 * (size_t)nv),
 		      "diff %g", (double)max_abs_diff(pos, pos2, 3 * (size_t)nv));
+
+		/* a dead link (nothing comes back, nothing is closed): the ping goes
+		 * unanswered and the stream reconnects; closing during a
+		 * reconnection attempt to a silent server is prompt */
+		mkc_stream_options_default(&o);
+		o.ping_interval_ms = 200;
+		o.pong_timeout_ms = 300;
+		o.backoff_min_ms = 20;
+		mkc_stream *dl = mkc_stream_open(pc, &s, &o, &e);
+		if (dl) {
+			proxy_ctl(&px, &px.hole, 1);
+			t0 = now_s();
+			while (now_s() - t0 < 5 && mkc_stream_state_get(dl, NULL, NULL) == MKC_STREAM_OPEN)
+				usleep(10000);
+			double dt = now_s() - t0;
+			mkc_stream_state ds = mkc_stream_state_get(dl, &e, NULL);
+			CHECK("lib_stream_dead_link_detected", ds == MKC_STREAM_RECONNECTING && e.code == MKC_ETIMEOUT &&
+			      dt < 2.0, "state %d after %.2f s, why %d %s", (int)ds, dt, e.code, e.message);
+			usleep(100000); /* now inside an attempt that waits for the silent proxy */
+			t0 = now_s();
+			mkc_stream_close(dl);
+			dt = now_s() - t0;
+			CHECK("lib_stream_close_prompt", dt < 0.5, "close took %.2f s", dt);
+			proxy_ctl(&px, &px.hole, 0);
+			proxy_ctl(&px, &px.drop, 1);
+		} else {
+			CHECK("lib_stream_dead_link_detected", 0, "open: %s", e.message);
+		}
 
 		/* the session is deleted: the server closes, reconnecting finds 404: FAILED */
 		rc = mkc_session_delete(c, &s, &e);
