@@ -267,6 +267,7 @@ function applyEdit(edit, which) {
     else remove.push(c.vertex);
   }
   const seq = session.update(set, remove);
+  edit.seq = seq;
   optimistic.push({ seq, set, remove });
   rebuildHandles();
   return seq;
@@ -316,11 +317,23 @@ function redo() {
   return applyEdit(e, 'after');
 }
 
-// Reset: remove every handle (everyone's), undoable as one edit.
+// Reset: every handle (everyone's) back to where its vertex is on the rest
+// mesh, so the pose returns to rest; undoable as one edit. (Handles stay:
+// the server needs at least one per connected component.)
 function reset() {
   if (!state.handles.size) return null;
-  const edit = [...state.handles].map(([v, h]) => ({ vertex: v, before: h.position.slice(), after: null }));
+  const edit = [...state.handles].map(([v, h]) => ({
+    vertex: v, before: h.position.slice(), after: [restPositions[3 * v], restPositions[3 * v + 1], restPositions[3 * v + 2]],
+  }));
   return commit(edit);
+}
+
+// The server refused update `seq`: the edit it carried never happened, so it
+// leaves the undo and redo stacks.
+function forgetEdit(seq) {
+  undoStack = undoStack.filter(e => e.seq !== seq);
+  redoStack = redoStack.filter(e => e.seq !== seq);
+  renderButtons();
 }
 
 // ------------------------------------------------------------------ drags
@@ -338,8 +351,10 @@ transform.addEventListener('dragging-changed', e => {
     pendingDrag = null;
     state.dragging = null;
     // The last position goes out as the undoable edit (it also carries the
-    // final position the streamed updates may have skipped).
-    moveHandle(v, dragBefore, after);
+    // final position the streamed updates may have skipped); a press on the
+    // gizmo that moved nothing is no edit.
+    if (after.some((x, k) => x !== dragBefore[k])) moveHandle(v, dragBefore, after);
+    else rebuildHandles();
   }
 });
 transform.addEventListener('objectChange', () => {
@@ -474,7 +489,10 @@ function onSolved(msg, pos, rtt) {
 
 function onSessionError(err, seq) {
   // The server refused our update `seq`: drop its on-screen effect.
-  if (seq) optimistic = optimistic.filter(o => o.seq !== seq);
+  if (seq) {
+    optimistic = optimistic.filter(o => o.seq !== seq);
+    forgetEdit(seq);
+  }
   rebuildHandles();
   showError(err);
   if (seq) settle(seq, err);

@@ -268,6 +268,22 @@ async function main() {
   const glb = await a.evaluate(() => meshik.exportGLB());
   check('export_glb', glb.magic === 'glTF' && glb.bytes > demo.vertices * 12, JSON.stringify(glb));
 
+  // Reset puts every handle back on the rest mesh: the demo's first example
+  // is its reference, so the pose is the rest pose again.
+  await a.click('#btn-reset');
+  await a.waitForFunction(() => meshik.whenSolved(meshik.lastSeq()).then(() => true));
+  const pz = await compare(a, 'reset_pose_matches_server', 'after reset');
+  check('reset_to_rest', maxDiff(pz, rest) <= handleTol, `after reset the pose is ${maxDiff(pz, rest)} from rest`);
+
+  // Removing the last handle is refused by the server (a component needs
+  // one); the page says why in the server's words and keeps the handle.
+  await a.evaluate(v => meshik.removeHandle(v), h2);
+  const refused = await a.evaluate(v => meshik.removeHandle(v).then(() => null, e => e.message), h1);
+  const wsErr = await a.evaluate(() => ({ shown: !document.querySelector('#error').hidden, text: document.querySelector('#error-text').textContent,
+    handles: meshik.handles().map(h => h.vertex) }));
+  check('ws_error_shown', refused && wsErr.shown && wsErr.text === refused && wsErr.handles.length === 1 && wsErr.handles[0] === h1,
+    `refusal ${JSON.stringify(refused)}, page ${JSON.stringify(wsErr)}`);
+
   // A malformed OBJ upload: the page shows the server's own words.
   const bad = 'v 0 0 0\nv 1 0 0\nf 1 2 7\n';
   const fd = new FormData();
