@@ -53,12 +53,15 @@ endif
 .PHONY: all deps test demo bench san clean web check-deps
 all: $(PROGRAMS) $(UNIT_BIN) web
 
-$(B)/obj/%.o: %.c $(HDRS)
+# Header dependencies come from the compiler (-MMD): an object is rebuilt
+# when a header it includes changes, and only then.
+$(B)/obj/%.o: %.c
 	@mkdir -p $(dir $@)
-	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
-$(B)/obj/%.o: %.cc $(HDRS)
+	$(CC) $(CPPFLAGS) $(CFLAGS) -MMD -MP -c $< -o $@
+$(B)/obj/%.o: %.cc
 	@mkdir -p $(dir $@)
-	$(CXX) $(CPPFLAGS) $(CXXFLAGS) -c $< -o $@
+	$(CXX) $(CPPFLAGS) $(CXXFLAGS) -MMD -MP -c $< -o $@
+-include $(shell find $(B)/obj -name '*.d' 2>/dev/null)
 
 $(B)/libmeshik.a: $(patsubst %.c,$(B)/obj/%.o,$(MESHIK_SRC))
 	@rm -f $@; ar rcs $@ $^
