@@ -511,12 +511,12 @@ function onLeave(id) {
 // of the new connection carries the whole state, so nothing is lost.
 let retries = 0, retryTimer = null;
 function onClose(code, reason) {
+  const s = session;
   state.connected = false;
   for (const w of waiters) w.reject(new MeshikError('closed', 'connection closed'));
   waiters = [];
   pendingDrag = null;
-  const s = session;
-  if (!s || s.closing) { renderPresence(); renderButtons(); return; }
+  if (s.closing) { renderPresence(); renderButtons(); return; }
   // The daemon closes a connection it has heard nothing from for a while
   // (1001 "idle timeout"; a browser cannot send WebSocket pings), even one
   // that is only watching: that one comes straight back.
@@ -536,8 +536,12 @@ function onClose(code, reason) {
 function connect() {
   optimistic = [];
   ackSeq = 0;
-  session = new Session({ id: state.sessionId, token: state.token, name: myName() },
-    { onWelcome, onSolved, onJoin, onLeave, onError: onSessionError, onClose });
+  // Messages still arriving on a connection we have replaced are dropped.
+  let s = null;
+  const only = fn => (...args) => { if (session === s) fn(...args); };
+  s = session = new Session({ id: state.sessionId, token: state.token, name: myName() },
+    { onWelcome: only(onWelcome), onSolved: only(onSolved), onJoin: only(onJoin), onLeave: only(onLeave),
+      onError: only(onSessionError), onClose: only(onClose) });
   session.opened.then(() => { retries = 0; }, () => {});
   return session;
 }
