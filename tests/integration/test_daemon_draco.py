@@ -44,12 +44,15 @@ def main():
     tmp = tempfile.mkdtemp(prefix="meshikd-draco-")
     tool = os.path.join(tmp, "draco_tool")
     lib = os.path.join(mkd.BUILD, "libmeshikproto.a")
-    r = subprocess.run(["cc", "-O1", "-I" + os.path.join(mkd.ROOT, "proto"),
+    san = ["-fsanitize=address,undefined"] if "san" in os.path.basename(mkd.BUILD.rstrip("/")) else []
+    r = subprocess.run(["cc", "-O1"] + san + ["-I" + os.path.join(mkd.ROOT, "proto"),
                         os.path.join(mkd.ROOT, "tests", "integration", "daemon_util", "draco_tool.c"), lib,
                         "-ldraco", "-lstdc++", "-lm", "-o", tool], stderr=subprocess.PIPE)
     if r.returncode:
         report(False, "draco_tool_build", r.stderr.decode()[-300:])
         return
+    # the helper's own allocations are not the daemon's business
+    tool_env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0")
     bar = os.path.join(tmp, "bar")
     mkd.genbar(bar)
     ref_obj = os.path.join(bar, "reference.obj")
@@ -72,10 +75,10 @@ def main():
     perm = []
     for i, e in enumerate(ex_objs + [ref_obj]):
         p = os.path.join(tmp, "perm%d.drc" % i)
-        subprocess.run([tool, "permuted", e, p, str(bits)], check=True)
+        subprocess.run([tool, "permuted", e, p, str(bits)], check=True, env=tool_env)
         perm.append(open(p, "rb").read())
     cloud = os.path.join(tmp, "cloud.drc")
-    subprocess.run([tool, "cloud", ref_obj, cloud], check=True)
+    subprocess.run([tool, "cloud", ref_obj, cloud], check=True, env=tool_env)
 
     d = mkd.start("--quiet")
 
@@ -168,7 +171,7 @@ def main():
     args = []
     for hd in handles["handles"]:
         args += [str(hd["vertex"])] + ["%.9g" % x for x in hd["position"]]
-    subprocess.run([tool, "handles", hp, "16"] + args, check=True)
+    subprocess.run([tool, "handles", hp, "16"] + args, check=True, env=tool_env)
     hbytes = open(hp, "rb").read()
     hb = q_bound([x for hd in handles["handles"] for x in hd["position"]], 16)
     s2, (st, h, body) = solve(mm["id"], hbytes, {"Content-Type": "application/x-draco"})
@@ -189,7 +192,7 @@ def main():
         st, obj = d.json("PUT", "/v1/sessions/%s/handles" % sx["id"], data,
                          {"Authorization": "Bearer " + sx["token"], "Content-Type": "application/x-draco"})
         report(st == 422 and "error" in obj, name, "%s %s" % (st, obj))
-    subprocess.run([tool, "handles", hp, "14", str(nv + 10), "0", "0", "0"], check=True)
+    subprocess.run([tool, "handles", hp, "14", str(nv + 10), "0", "0", "0"], check=True, env=tool_env)
     st, obj = d.json("PUT", "/v1/sessions/%s/handles" % sx["id"], open(hp, "rb").read(),
                      {"Authorization": "Bearer " + sx["token"], "Content-Type": "application/x-draco"})
     report(st == 422 and obj["error"]["code"] == "invalid_handles", "draco_bad_handle_vertex_range", "%s %s" % (st, obj))

@@ -414,7 +414,10 @@ def main():
     rss_growth = end["meshikd_resident_memory_bytes"] - w["meshikd_resident_memory_bytes"]
     time.sleep(0.3)  # let the connection threads of the closed clients end
     end = d.metrics()
-    report(abs(end["meshikd_open_fds"] - base["meshikd_open_fds"]) <= 1 and rss_growth < 16 * 1024 * 1024
+    # (an ASan build keeps freed memory in quarantine: no RSS bound there)
+    sanitized = "san" in os.path.basename(mkd.BUILD.rstrip("/"))
+    report(abs(end["meshikd_open_fds"] - base["meshikd_open_fds"]) <= 1
+           and (sanitized or rss_growth < 16 * 1024 * 1024)
            and end["meshikd_threads"] <= base["meshikd_threads"] + 1,
            "http_16_clients_no_leak", "fds %s -> %s, threads %s -> %s, rss %+d bytes after warm-up over %d answers" %
            (base["meshikd_open_fds"], end["meshikd_open_fds"], base["meshikd_threads"], end["meshikd_threads"],
