@@ -15,8 +15,8 @@
  * varint must be present, nesting at most MDRACO_MAX_METADATA_DEPTH), and the
  * declared point / face counts of the four encoding methods. Those counts
  * must be under the caller's limits and under MDRACO_MAX_ITEMS_PER_BYTE per
- * input byte (Draco's entropy coders can squeeze many items into one byte,
- * but not without bound for real geometry: see the comment at that macro).
+ * input byte (Draco's entropy coders squeeze a regular grid into very few
+ * bytes, but real geometry stays far below that cap: see the macro).
  * Then, while Draco runs, every operator new on the calling thread is charged
  * to a thread-local memory budget derived from those counts; an allocation
  * over budget throws std::bad_alloc inside Draco, which unwinds (Draco holds
@@ -133,15 +133,18 @@ void operator delete[](void *p, const std::nothrow_t &) noexcept { budget_free(p
 #define MDRACO_DEFAULT_MAX_POINTS (16u << 20)
 #define MDRACO_DEFAULT_MAX_FACES (32u << 20)
 #define MDRACO_MAX_METADATA_DEPTH 16
-/* Declared points + faces per input byte. Draco's best real case is a
- * regular grid with edgebreaker: measured ~0.3 bytes per (point + face) on
- * a 1000 x 1000 grid at 1 quantization bit (tests/unit/test_draco.c prints
- * it), i.e. ~3 items/byte; 64 leaves a wide margin. */
-#define MDRACO_MAX_ITEMS_PER_BYTE 64u
-/* Working memory: a base plus this much per declared point / face (Draco's
- * corner table, attribute buffers, sequencers: ~100-150 bytes measured). */
-#define MDRACO_BUDGET_BASE ((size_t)64 << 20)
-#define MDRACO_BUDGET_PER_ITEM ((size_t)512)
+/* Declared points + faces per input byte. Regular synthetic meshes compress
+ * far better than scanned ones: a flat 400 x 400 grid through
+ * draco_encoder -cl 10 is ~46 items/byte at 14 bits and ~850 at 1 bit
+ * (tests/unit/test_draco.c measures both); scanned meshes stay under 2.
+ * 1024 accepts all of these and bounds a hostile header's claims. */
+#define MDRACO_MAX_ITEMS_PER_BYTE 1024u
+/* Working memory: a base plus this much per declared point / face. Measured
+ * peak of Draco's live allocations: 23 (sequential) to 53 (edgebreaker)
+ * bytes per item; 256 is a 5x margin. With the cap above, a hostile len-byte
+ * buffer can make Draco hold at most 16 MiB + 256 x 1024 x len + 64 x len. */
+#define MDRACO_BUDGET_BASE ((size_t)16 << 20)
+#define MDRACO_BUDGET_PER_ITEM ((size_t)256)
 
 static int fail(char *err, size_t errlen, int status, const char *fmt, ...)
 	__attribute__((format(printf, 4, 5)));
@@ -427,7 +430,7 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 			    (unsigned long long)h.faces, (unsigned long long)max_faces);
 	if (h.points + h.faces > (uint64_t)MDRACO_MAX_ITEMS_PER_BYTE * len)
 		return fail(err, errlen, MDRACO_E_INVALID,
-			    "Draco buffer declares %llu points and %llu faces, impossible in %zu bytes",
+			    "Draco buffer declares %llu points and %llu faces, implausibly many for its %zu bytes",
 			    (unsigned long long)h.points, (unsigned long long)h.faces, len);
 	if (h.points == 0 && !h.is_mesh)
 		return fail(err, errlen, MDRACO_E_INVALID, "Draco point cloud has no points");

@@ -59,9 +59,14 @@ enum {
  * Counts are checked against the counts DECLARED in the bitstream header,
  * before Draco allocates anything for them, and again after decoding.
  * While Draco runs, every C++ allocation on the calling thread is charged to a
- * memory budget (max_memory, or by default 64 MiB + 256 bytes per declared
- * point and face + 64 x input bytes); going over it fails the decode with
- * MDRACO_E_LIMIT instead of allocating.
+ * memory budget (max_memory, or by default 16 MiB + 256 bytes per declared
+ * point and face + 64 x input bytes; Draco needs ~25-55 bytes per item);
+ * going over it fails the decode with MDRACO_E_LIMIT instead of allocating.
+ * Declared points + faces above 1024 per input byte are MDRACO_E_INVALID
+ * (real meshes stay under 2; a flat regular grid at 14 bits under 50).
+ * The budget works by replacing the global C++ operator new/delete (plain
+ * malloc/free whenever no decode is running on the thread): a C++ program
+ * linking this library gets these replacements.
  */
 typedef struct mdraco_limits {
 	size_t   max_bytes;   /* input size                        [256 MiB] */

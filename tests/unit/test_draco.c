@@ -951,20 +951,35 @@ static void test_figures(void)
 	mdraco_free(buf);
 	mesh_free(&m);
 
-	/* The decoder's items-per-byte cap (64) must sit far above real data:
-	 * the most compressible input we know, a flat grid at 1 bit, edgebreaker. */
-	m = grid(300, 300, 1.0f, 1.0f, 0.0f);
-	rc = mdraco_encode_mesh_edgebreaker(m.P, m.n, m.T, m.nf, NULL, 1, &buf, &len, err, sizeof err);
-	double ipb = rc ? 0 : (double)(m.n + m.nf) / (double)len;
-	printf("# flat %u-vertex grid, edgebreaker, 1 bit: %zu bytes, %.2f points+faces per byte\n", m.n, len, ipb);
-	CHECK("draco_items_per_byte_margin", rc == 0 && ipb * 4 < 64, "%.2f items per byte", ipb);
-	if (rc == 0) {
-		rc = mdraco_decode(buf, len, NULL, &g, err, sizeof err);
-		CHECK("draco_most_compressible_decodes", rc == 0, "%s", err);
+	/* The decoder's cap of 1024 declared points + faces per input byte must
+	 * admit the most compressible meshes we know: a flat regular grid through
+	 * draco_encoder -cl 10 (valence edgebreaker), at 14 bits with a 10x margin,
+	 * at 1 bit (degenerate, but real Draco output) at all. */
+	if (run("command -v draco_encoder")) {
+		SKIP("draco_items_per_byte_margin", "draco_encoder not installed");
+		return;
+	}
+	m = grid(400, 400, 1.0f, 1.0f, 0.0f);
+	char path[256], cmd[768];
+	snprintf(path, sizeof path, "%s/flat.obj", tmpdir);
+	write_obj(path, m.P, m.n, m.T, m.nf);
+	static const int qp[2] = {14, 1};
+	for (int q = 0; q < 2; q++) {
+		char name[64];
+		snprintf(cmd, sizeof cmd, "draco_encoder -i %s/flat.obj -o %s/flat%d.drc -cl 10 -qp %d", tmpdir, tmpdir, qp[q],
+			 qp[q]);
+		snprintf(path, sizeof path, "%s/flat%d.drc", tmpdir, qp[q]);
+		unsigned char *fb = run(cmd) == 0 ? read_file(path, &len) : NULL;
+		rc = fb ? mdraco_decode(fb, len, NULL, &g, err, sizeof err) : -100;
+		double ipb = fb ? (double)(m.n + m.nf) / (double)len : 0;
+		printf("# flat %u-vertex grid, draco_encoder -cl 10 -qp %d: %zu bytes, %.1f points+faces per byte\n", m.n,
+		       qp[q], fb ? len : 0, ipb);
+		snprintf(name, sizeof name, "draco_items_per_byte_margin_%dbits", qp[q]);
+		CHECK(name, rc == 0 && (qp[q] == 1 || ipb * 10 < 1024), "rc %d (%s), %.1f items per byte", rc, err, ipb);
 		if (rc == 0)
 			mdraco_geometry_free(&g);
+		free(fb);
 	}
-	mdraco_free(buf);
 	mesh_free(&m);
 }
 
