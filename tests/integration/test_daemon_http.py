@@ -314,6 +314,36 @@ def main():
     report(st in (200, 404) and (st == 404 or b"<" in page), "http_static_index", "%s" % st)
     d.stop()
 
+    # ------------------------------------------------------------------ config file, connection cap
+    cfg = os.path.join(tmp, "meshikd.conf")
+    with open(cfg, "w") as f:
+        f.write("# meshikd test config\nthreads = 1\ncache-mb = 3   # MiB\nmax-sessions = 5\n\nmax-connections = 4\n")
+    d = mkd.start("--config", cfg, "--max-sessions", "2", "--demo", "--quiet")
+    made = [d.json("POST", "/v1/sessions", {"model": "m1"}) for _ in range(3)]
+    mt = d.metrics()
+    report([st for st, _ in made] == [201, 201, 503] and mt["meshikd_cache_capacity_bytes"] == 3 * 2 ** 20,
+           "http_config_file_and_flag_override", "statuses %s, cache cap %s" % ([st for st, _ in made],
+                                                                             mt.get("meshikd_cache_capacity_bytes")))
+    import socket
+    idle = [socket.create_connection(("127.0.0.1", d.port)) for _ in range(4)]
+    time.sleep(0.3)
+    st, obj = d.json("GET", "/v1/models")
+    for sk in idle:
+        sk.close()
+    check_err("http_err_connection_cap", st, obj, 503, "too_many")
+    time.sleep(0.3)
+    report(d.healthy(), "http_connection_cap_recovers", "")
+    d.stop()
+    bad = os.path.join(tmp, "bad.conf")
+    with open(bad, "w") as f:
+        f.write("threads = lots\n")
+    import subprocess
+    r = subprocess.run([mkd.MESHIKD, "--config", bad], stderr=subprocess.PIPE, timeout=10)
+    report(r.returncode == 2 and b"bad.conf:1" in r.stderr, "http_bad_config_file_refused",
+           "exit %s: %s" % (r.returncode, r.stderr[:200]))
+    r = subprocess.run([mkd.MESHIKD, "--no-such-flag"], stderr=subprocess.PIPE, timeout=10)
+    report(r.returncode == 2 and b"unknown option" in r.stderr, "http_unknown_flag_refused", str(r.returncode))
+
     # ------------------------------------------------------------------ eviction
     d = mkd.start("--cache-mb", "1", "--quiet")
     bigbar = os.path.join(tmp, "bigbar")
