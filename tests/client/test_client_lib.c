@@ -266,6 +266,14 @@ static void obs_positions(void *user, const float *p, uint32_t n, const mkc_fram
 	pthread_mutex_unlock(&o->mu);
 }
 
+static long obs_get(struct observer *o, const long *field)
+{
+	pthread_mutex_lock(&o->mu);
+	long v = *field;
+	pthread_mutex_unlock(&o->mu);
+	return v;
+}
+
 static int saw_state(struct observer *o, int s)
 {
 	pthread_mutex_lock(&o->mu);
@@ -691,10 +699,8 @@ int main(int argc, char **argv)
 		CHECK("lib_proxy_stream_answered", ok && fi.seq == seq1, "answered %d seq %u/%u", ok, fi.seq, seq1);
 
 		/* cut the connection: RECONNECTING, then OPEN; the handle state is resent */
-		long frames_before = ob.frames;
+		long frames_before = obs_get(&ob, &ob.frames);
 		proxy_ctl(&px, &px.drop, 1);
-		int back = wait_state(st, MKC_STREAM_OPEN, 0.0) ; /* may still look open for a moment */
-		(void)back;
 		double t0 = now_s();
 		unsigned rec = 0;
 		while (now_s() - t0 < 10 && (mkc_stream_state_get(st, NULL, &rec), rec < 1))
@@ -703,9 +709,10 @@ int main(int argc, char **argv)
 		      rec == 1, "states seen: reconnecting %d open %d, reconnects %u", saw_state(&ob, MKC_STREAM_RECONNECTING),
 		      saw_state(&ob, MKC_STREAM_OPEN), rec);
 		ok = wait_seq(st, pos2, nv, seq1, &fi, 10);
-		CHECK("lib_proxy_state_resent", ok && fi.seq == seq1 && ob.welcomes >= 2 && ob.frames > frames_before &&
+		long welcomes = obs_get(&ob, &ob.welcomes), frames_after = obs_get(&ob, &ob.frames);
+		CHECK("lib_proxy_state_resent", ok && fi.seq == seq1 && welcomes >= 2 && frames_after > frames_before &&
 		      max_abs_diff(pos2 + 3 * moved, mv.position, 3) <= 1e-5f * scale,
-		      "resend answered %d (seq %u/%u), welcomes %ld", ok, fi.seq, seq1, ob.welcomes);
+		      "resend answered %d (seq %u/%u), welcomes %ld", ok, fi.seq, seq1, welcomes);
 
 		/* an outage: drop and refuse; edits made meanwhile arrive afterwards */
 		proxy_ctl(&px, &px.refuse, 1);
