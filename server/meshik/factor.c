@@ -55,8 +55,9 @@ int mk_check_handles(const meshik_model *m, const uint32_t *v, size_t count, uin
 	qsort(s, count, sizeof *s, cmp_u32);
 	for (size_t i = 1; i < count; i++)
 		if (s[i] == s[i - 1]) {
+			uint32_t dup = s[i];
 			free(s); free(seen);
-			return meshik_fail(err, MESHIK_EHANDLES, "vertex %u is given twice as a handle", s[i]);
+			return meshik_fail(err, MESHIK_EHANDLES, "vertex %u is given twice as a handle", dup);
 		}
 	size_t covered = 0;
 	for (size_t i = 0; i < count; i++) {

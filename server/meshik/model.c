@@ -170,9 +170,9 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 		for (size_t j = 0; j < nt; j++) {
 			double E[9];
 			if (mk_tet_edges(desc->examples[i], m->tri + 3 * j, E) != 0) {
-				free(feat); model_free(m);
 				meshik_fail(err, MESHIK_EMESH, "example %zu: triangle %zu (%u %u %u) is degenerate", i, j,
 				            m->tri[3 * j], m->tri[3 * j + 1], m->tri[3 * j + 2]);
+				free(feat); model_free(m);
 				return NULL;
 			}
 			mk_mat3_mul(E, m->vinv + 9 * j, feat + (i * nt + j) * 9);
