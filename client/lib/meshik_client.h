@@ -48,6 +48,20 @@
  *     MKC_ETIMEOUT.
  *   - The library ignores SIGPIPE on its own sockets (MSG_NOSIGNAL); it
  *     installs no signal handlers.
+ *
+ * Building against it: #include "meshik_client.h" and link
+ *   build/libmeshikclient.a -lcjson -lnettle -ldraco -lstdc++ -lm -pthread
+ * (or -lmeshikclient for the shared library). It includes proto/'s
+ * WebSocket, message, frame and Draco code; no solver.
+ *
+ * Minimal use:
+ *   mkc_client *c = mkc_client_new("http://127.0.0.1:8080", NULL, &err);
+ *   mkc_session s;  mkc_session_create(c, "m1", MKC_MODE_NONLINEAR, &s, &err);
+ *   mkc_stream *st = mkc_stream_open(c, &s, NULL, &err);
+ *   each frame:  mkc_stream_update(st, &handle, 1, NULL, 0, &seq, &err);
+ *                if (mkc_stream_poll(st, positions, s.vertex_count, &info, 0) == 1) draw(positions);
+ *   mkc_stream_close(st); mkc_client_free(c);
+ * (client/examples/engine_loop.c is a complete program.)
  */
 #ifndef MESHIK_CLIENT_H
 #define MESHIK_CLIENT_H
