@@ -521,6 +521,96 @@ static void test_permuted(const bar *b)
 	free(ref); free(x); free(perm); free(tri);
 }
 
+/* Open meshes (with a boundary) and genus 1: a grid and a torus, each with
+ * one smoothly deformed example, reproduced from every seventh vertex. */
+static void reproduce_generic(const char *what, const double *ref, size_t nv, const uint32_t *tri, size_t nt,
+                              const double *ex)
+{
+	const double *exs[1] = {ex};
+	meshik_model_desc d = {nv, nt, 1, ref, tri, exs};
+	meshik_error err;
+	meshik_model *m = meshik_model_create(&d, &err);
+	char name[160];
+	snprintf(name, sizeof name, "%s: model created", what);
+	CHECK(name, m != NULL, "%s", err.message);
+	if (!m) return;
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.position_tolerance = 0;
+	meshik_solver *s = meshik_solver_create(m, &o, NULL);
+	size_t nh = 0;
+	uint32_t *hv = malloc(nv * sizeof *hv);
+	double *hp = malloc(3 * nv * sizeof *hp), *x = malloc(3 * nv * sizeof *x);
+	for (size_t v = 0; v < nv; v += 7) {
+		hv[nh] = (uint32_t)v;
+		memcpy(hp + 3 * nh, ex + 3 * v, 3 * sizeof(double));
+		nh++;
+	}
+	int rc = meshik_solver_set_handles(s, hv, hp, nh, &err);
+	if (!rc) rc = meshik_solver_solve(s, x, NULL, NULL, &err);
+	double rel = rc ? 1 : max_dist(x, ex, nv) / bbox_diag(ex, nv);
+	snprintf(name, sizeof name, "%s: example reproduced from every 7th vertex (rel err <= 1e-9)", what);
+	CHECK(name, rc == 0 && rel <= 1e-9, "rc %d (%s) rel %.3g", rc, rc ? err.message : "", rel);
+	free(hv); free(hp); free(x);
+	meshik_solver_destroy(s);
+	meshik_model_release(m);
+}
+
+static void test_topologies(void)
+{
+	/* an open grid, bent into a quarter cylinder */
+	enum { G = 16 };
+	size_t nv = (G + 1) * (G + 1), nt = 2 * G * G;
+	double *ref = malloc(3 * nv * sizeof(double)), *ex = malloc(3 * nv * sizeof(double));
+	uint32_t *tri = malloc(3 * nt * sizeof(uint32_t));
+	for (size_t i = 0; i <= G; i++)
+		for (size_t j = 0; j <= G; j++) {
+			size_t v = i * (G + 1) + j;
+			double u = (double)i / G, t = (double)j / G;
+			ref[3 * v] = u; ref[3 * v + 1] = t; ref[3 * v + 2] = 0;
+			double a = u * PI / 2, r = 2 / PI;
+			ex[3 * v] = r * sin(a); ex[3 * v + 1] = t; ex[3 * v + 2] = r * (1 - cos(a));
+		}
+	size_t k = 0;
+	for (size_t i = 0; i < G; i++)
+		for (size_t j = 0; j < G; j++) {
+			uint32_t a = (uint32_t)(i * (G + 1) + j), b = a + 1, c = a + G + 1, d = c + 1;
+			tri[k++] = a; tri[k++] = c; tri[k++] = b;
+			tri[k++] = b; tri[k++] = c; tri[k++] = d;
+		}
+	reproduce_generic("open grid (boundary)", ref, nv, tri, nt, ex);
+	free(ref); free(ex); free(tri);
+
+	/* a torus, twisted about its axis and squashed */
+	enum { U = 24, V = 12 };
+	nv = U * V; nt = 2 * U * V;
+	ref = malloc(3 * nv * sizeof(double)); ex = malloc(3 * nv * sizeof(double));
+	tri = malloc(3 * nt * sizeof(uint32_t));
+	for (size_t i = 0; i < U; i++)
+		for (size_t j = 0; j < V; j++) {
+			size_t v = i * V + j;
+			double a = 2 * PI * (double)i / U, b = 2 * PI * (double)j / V;
+			double R = 1, r = 0.3;
+			ref[3 * v] = (R + r * cos(b)) * cos(a);
+			ref[3 * v + 1] = (R + r * cos(b)) * sin(a);
+			ref[3 * v + 2] = r * sin(b);
+			double b2 = b + 0.8 * sin(a);
+			ex[3 * v] = (R + r * cos(b2)) * cos(a) * 1.2;
+			ex[3 * v + 1] = (R + r * cos(b2)) * sin(a) * 0.8;
+			ex[3 * v + 2] = r * sin(b2) + 0.3 * cos(a);
+		}
+	k = 0;
+	for (size_t i = 0; i < U; i++)
+		for (size_t j = 0; j < V; j++) {
+			uint32_t a = (uint32_t)(i * V + j), b = (uint32_t)(i * V + (j + 1) % V);
+			uint32_t c = (uint32_t)(((i + 1) % U) * V + j), d = (uint32_t)(((i + 1) % U) * V + (j + 1) % V);
+			tri[k++] = a; tri[k++] = c; tri[k++] = b;
+			tri[k++] = b; tri[k++] = c; tri[k++] = d;
+		}
+	reproduce_generic("torus (genus 1)", ref, nv, tri, nt, ex);
+	free(ref); free(ex); free(tri);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -534,6 +624,7 @@ int main(void)
 	test_jacobian(&b);
 	test_reproduce(&b);
 	test_permuted(&b);
+	test_topologies();
 	test_bend(&thin);
 	free(thin.tri);
 	test_modify(&b);
