@@ -143,7 +143,7 @@ function frameCamera(initial) {
   box.getSize(size);
   const r = Math.max(size.length() / 2, 1e-6);
   const dist = r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05;
-  const dir = initial ? new THREE.Vector3(0.55, 0.45, 1).normalize()
+  const dir = initial ? new THREE.Vector3(0.3, 0.4, 1).normalize()
     : camera.position.clone().sub(orbit.target).normalize();
   camera.position.copy(c).add(dir.multiplyScalar(dist));
   camera.near = dist / 100;
@@ -465,6 +465,7 @@ function onWelcome(msg, pos) {
   serverHandles = msg.handles || [];
   optimistic = [];
   setPositions(pos);
+  if (myIds.size === 1) frameCamera(true);  // the first pose of a session we join (not a reconnect)
   rebuildHandles();
   renderAll();
 }

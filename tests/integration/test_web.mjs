@@ -226,6 +226,8 @@ async function main() {
   check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= handleTol && dist(vec(pb2, h1), goal2) <= handleTol,
     'second page sees handle ' + JSON.stringify(hb) + ', first client ' + aId);
 
+  await b.click('#btn-frame');
+  await b.waitForTimeout(200);
   await b.screenshot({ path: path.join(ART, 'web-share.png') });
 
   // A dropped connection comes back by itself with the whole state.
