@@ -3,6 +3,7 @@
 # example against a real meshikd.
 #
 # Builds tests/client/test_client_lib.c against build/libmeshikclient.a
+# (with the same sanitizers when the library was built with them)
 # (every library call, errors included, streaming through a proxy that
 # drops and refuses connections; see that file), starts meshikd --demo on an
 # ephemeral loopback port, runs it, then drives build/meshik (upload,
@@ -39,7 +40,12 @@ done
 
 # ---- build the library test program ----
 LIBS=$(pkg-config --libs libcjson nettle 2>/dev/null || echo -lcjson -lnettle)
-if ${CC:-cc} -D_GNU_SOURCE -I"$ROOT/client/lib" -I"$ROOT/tests/unit" -O1 -g -std=c11 -Wall -Wextra -Werror -pthread \
+SAN=
+syms=$(nm "$B/libmeshikclient.a" 2>/dev/null)
+grep -q __asan_ <<<"$syms" && SAN="$SAN -fsanitize=address"
+grep -q __ubsan_ <<<"$syms" && SAN="$SAN -fsanitize=undefined"
+grep -q __tsan_ <<<"$syms" && SAN="$SAN -fsanitize=thread"
+if ${CC:-cc} $SAN -D_GNU_SOURCE -I"$ROOT/client/lib" -I"$ROOT/tests/unit" -O1 -g -std=c11 -Wall -Wextra -Werror -pthread \
 	"$ROOT/tests/client/test_client_lib.c" -o "$T/test_client_lib" "$B/libmeshikclient.a" \
 	$LIBS -ldraco -lstdc++ -lm 2>"$T/cc.err"; then
 	pass "client lib test builds"
