@@ -496,28 +496,215 @@ void mmsg_json_string(mmsg_buf *b, const char *s)
 	buf_puts(b, "\"");
 }
 
-/* Writes v with the fewest significant digits, from a few below
- * `precision` up to it, that read back as the same value: the same double
- * for MMSG_PREC_DOUBLE (15..17 digits: 0.1 stays "0.1", not
- * "0.10000000000000001"), the same float32 for MMSG_PREC_FLOAT (6..9).
- * Other precisions are used as they are. */
+/*
+ * Number output. printf's "%.17g" always round-trips a double but writes
+ * 0.1 as 0.10000000000000001, and the obvious fix (try %.15g, %.16g, read
+ * each back with strtod) costs three printf and two strtod calls a number,
+ * about 3 us: 1 s for a 100k-vertex mesh. Instead: format once at full
+ * precision (%.17g, or %.9g for float32 data), take its decimal digits as
+ * an integer D and exponent E (value = D * 10^E), round D to fewer digits
+ * and check whether that reads back as the same value. The check is exact
+ * and cheap when D < 2^53 and |E| <= 22 (D and 10^|E| are then exact
+ * doubles and one IEEE multiplication or division rounds correctly, the
+ * same result strtod gives: Clinger's fast path); otherwise strtod decides.
+ * Rounding the 17-digit string instead of v would round twice when the
+ * string ends in a 5 exactly (a tie in the string, not in v); only then is
+ * printf asked to round v itself. The result is what the %.15g/%.16g/%.17g
+ * search gives, in a third of the time, and it always reads back exactly.
+ */
+typedef struct decimal {
+	int neg;
+	uint64_t digits; /* no trailing zeros unless 0 */
+	int count;       /* number of digits of `digits` */
+	int exp;         /* value = digits * 10^exp */
+} decimal;
+
+static const double pow10_exact[23] = {
+	1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11,
+	1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+
+static int count_digits(uint64_t d)
+{
+	int n = 1;
+	while (d >= 10) {
+		d /= 10;
+		n++;
+	}
+	return n;
+}
+
+static void strip_zeros(decimal *d)
+{
+	if (d->digits == 0) {
+		d->count = 1;
+		d->exp = 0;
+		return;
+	}
+	while (d->digits % 10 == 0) {
+		d->digits /= 10;
+		d->exp++;
+	}
+	d->count = count_digits(d->digits);
+}
+
+/* Parses printf %g output ("-1.25e-07", "123.5", "0.00042", "1e+20"). */
+static int parse_g(const char *s, decimal *d)
+{
+	int n = 0, frac = 0, seen_point = 0, e = 0, eneg = 0;
+	d->neg = 0;
+	d->digits = 0;
+	if (*s == '-') {
+		d->neg = 1;
+		s++;
+	}
+	for (; *s && *s != 'e'; s++) {
+		if (*s == '.') {
+			seen_point = 1;
+			continue;
+		}
+		if (*s < '0' || *s > '9' || n >= 19)
+			return -1;
+		if (d->digits || *s != '0')
+			n++;
+		d->digits = d->digits * 10 + (uint64_t)(*s - '0');
+		frac += seen_point;
+	}
+	if (*s == 'e') {
+		s++;
+		if (*s == '-' || *s == '+')
+			eneg = *s++ == '-';
+		for (; *s; s++) {
+			if (*s < '0' || *s > '9' || e > 10000)
+				return -1;
+			e = e * 10 + (*s - '0');
+		}
+	}
+	d->exp = (eneg ? -e : e) - frac;
+	strip_zeros(d);
+	return 0;
+}
+
+/* Rounds d to at most `keep` significant digits, half up (which depends
+ * only on the first dropped digit). */
+static decimal round_to(decimal d, int keep)
+{
+	uint64_t first_dropped;
+	if (d.count <= keep)
+		return d;
+	for (int i = d.count - keep; i > 1; i--) {
+		d.digits /= 10;
+		d.exp++;
+	}
+	first_dropped = d.digits % 10;
+	d.digits = d.digits / 10 + (first_dropped >= 5);
+	d.exp++;
+	strip_zeros(&d);
+	return d;
+}
+
+/* Writes d as "%.<precision>g" would: exponent form for scientific
+ * exponents < -4 or >= precision, else plain ("123.45", "0.001", "1200").
+ * out needs 48 bytes. */
+static void format_decimal(char *out, const decimal *d, int precision)
+{
+	char dig[24];
+	int n = snprintf(dig, sizeof dig, "%" PRIu64, d->digits);
+	int x = d->exp + n - 1; /* scientific exponent */
+	char *o = out;
+	if (d->neg)
+		*o++ = '-';
+	if (d->digits == 0) {
+		*o++ = '0';
+	} else if (x < -4 || x >= precision) {
+		*o++ = dig[0];
+		if (n > 1) {
+			*o++ = '.';
+			memcpy(o, dig + 1, (size_t)n - 1);
+			o += n - 1;
+		}
+		o += sprintf(o, "e%c%02d", x < 0 ? '-' : '+', x < 0 ? -x : x);
+	} else if (d->exp >= 0) {
+		memcpy(o, dig, (size_t)n);
+		o += n;
+		for (int i = 0; i < d->exp; i++)
+			*o++ = '0';
+	} else if (x >= 0) {
+		memcpy(o, dig, (size_t)x + 1);
+		o += x + 1;
+		*o++ = '.';
+		memcpy(o, dig + x + 1, (size_t)(n - x - 1));
+		o += n - x - 1;
+	} else {
+		*o++ = '0';
+		*o++ = '.';
+		for (int i = 0; i < -x - 1; i++)
+			*o++ = '0';
+		memcpy(o, dig, (size_t)n);
+		o += n;
+	}
+	*o = '\0';
+}
+
+/* Reads d back as a double exactly as strtod would, when that is cheap
+ * (D < 2^53, |E| <= 22); returns 0 otherwise. */
+static int fast_value(const decimal *d, double *out)
+{
+	double v;
+	if (d->digits >= (1ull << 53) || d->exp < -22 || d->exp > 22)
+		return 0;
+	v = (double)d->digits;
+	v = d->exp >= 0 ? v * pow10_exact[d->exp] : v / pow10_exact[-d->exp];
+	*out = d->neg ? -v : v;
+	return 1;
+}
+
 static void json_number(mmsg_buf *b, double v, int precision)
 {
-	char tmp[40];
-	int p = precision == MMSG_PREC_DOUBLE ? 15 : precision == MMSG_PREC_FLOAT ? 6 : precision;
+	char full[40], cand[48];
+	decimal d;
+	int is_float = precision == MMSG_PREC_FLOAT;
 	if (!isfinite(v)) {
 		buf_puts(b, "null");
 		return;
 	}
-	for (;; p++) {
-		snprintf(tmp, sizeof tmp, "%.*g", p, v);
-		if (p >= precision)
-			break;
-		double back = strtod(tmp, NULL);
-		if (precision == MMSG_PREC_FLOAT ? (float)back == (float)v : back == v)
-			break;
+	snprintf(full, sizeof full, "%.*g", precision, v);
+	if ((precision == MMSG_PREC_DOUBLE || is_float) && parse_g(full, &d) == 0) {
+		for (int keep = is_float ? 6 : 15; keep < d.count; keep++) {
+			decimal r;
+			double back;
+			int formatted = 0;
+			if (d.count == keep + 1 && d.digits % 10 == 5) {
+				/* a tie in the string, not necessarily in v: let
+				 * printf round v itself to `keep` digits */
+				int n = snprintf(cand, sizeof cand, "%.*g", keep, v);
+				if (n < 0 || (size_t)n >= sizeof cand || parse_g(cand, &r) != 0)
+					break;
+			} else {
+				r = round_to(d, keep);
+			}
+			if (!fast_value(&r, &back)) {
+				format_decimal(cand, &r, keep);
+				back = strtod(cand, NULL);
+				formatted = 1;
+			}
+			if (is_float ? (float)back == (float)v : back == v) {
+				if (!formatted)
+					format_decimal(cand, &r, keep);
+				buf_puts(b, cand);
+				return;
+			}
+		}
+		if (d.count < precision) {
+			/* full precision had trailing zeros: write it as %.<n>g
+			 * with n its real digit count would ("1.5e+16", not
+			 * "15000000000000000") */
+			int base = is_float ? 6 : 15;
+			format_decimal(cand, &d, d.count > base ? d.count : base);
+			buf_puts(b, cand);
+			return;
+		}
 	}
-	buf_puts(b, tmp);
+	buf_puts(b, full);
 }
 
 void mmsg_json_doubles(mmsg_buf *b, const double *v, size_t n, int precision)

@@ -111,7 +111,8 @@ typedef struct mmsg_client_msg {
  *   - the text must be JSON (invalid_json 400) holding an object with a
  *     string "type" of "update" or "replace" (bad_request 400 otherwise);
  *   - "seq", if present, is an integer 0..4294967295 (bad_request);
- *   - update: "set" and "remove" are both optional (absent = empty); "set"
+ *   - update: "set" and "remove" are both optional (absent or null =
+ *     empty); "set"
  *     is a handle list (mmsg_parse_handles rules, limits apply to it);
  *     "remove" an array of vertices (same integer/range rules as handle
  *     vertices, no duplicates, at most lim->max_handles); a vertex in both
@@ -214,7 +215,8 @@ typedef struct mmsg_solved {
 	const mmsg_answer *answers;
 	size_t answer_count;
 	int iterations;
-	int converged;       /* 1 / 0 written as true / false; -1: omitted */
+	int converged;       /* 1 / 0 written as true / false; -1: omitted
+	                        (with residual). Note a zeroed struct says false */
 	double residual;     /* written unless converged == -1 (MMSG_PREC_DOUBLE) */
 	const double *weights;
 	size_t weight_count;

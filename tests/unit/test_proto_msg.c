@@ -287,6 +287,57 @@ static void test_numbers(void)
 	mmsg_buf_free(&b);
 }
 
+/* The obvious, slow definition of the number output: the first of
+ * %.15g, %.16g (%.6g .. %.8g for floats) that reads back, else full
+ * precision. mmsg's fast path must write exactly the same text. */
+static void ref_number(char *o, double v, int prec)
+{
+	for (int p = prec == MMSG_PREC_DOUBLE ? 15 : 6;; p++) {
+		sprintf(o, "%.*g", p, v);
+		if (p >= prec)
+			break;
+		double back = strtod(o, NULL);
+		if (prec == MMSG_PREC_FLOAT ? (float)back == (float)v : back == v)
+			break;
+	}
+}
+
+static void test_numbers_vs_reference(void)
+{
+	mmsg_buf b = {0};
+	int differ = 0;
+	char first[160] = "";
+	for (int k = 0; k < 2; k++) {
+		int prec = k ? MMSG_PREC_FLOAT : MMSG_PREC_DOUBLE;
+		for (int i = 0; i < 60000; i++) {
+			double v;
+			uint64_t u = rng();
+			switch (i % 5) {
+			case 0: v = (double)(u >> 11) / 9007199254740992.0; break;             /* [0, 1) */
+			case 1: v = ((double)(int64_t)u / 9.2e18) * pow(10, (int)(u % 41) - 20); break;
+			case 2: memcpy(&v, &u, 8); break;                                      /* any bits */
+			case 3: v = (double)(int)(u % 200001 - 100000) / 1000.0; break;        /* decimals */
+			default: v = (double)(u % 100000) * 1e15; break;                       /* trailing zeros */
+			}
+			if (prec == MMSG_PREC_FLOAT)
+				v = (float)v;
+			if (!isfinite(v))
+				continue;
+			char want[64];
+			ref_number(want, v, prec);
+			mmsg_buf_reset(&b);
+			mmsg_json_doubles(&b, &v, 1, prec);
+			b.data[b.len - 1] = '\0'; /* drop the brackets */
+			if (strcmp(b.data + 1, want) != 0) {
+				if (!differ++)
+					snprintf(first, sizeof first, "%.17g (precision %d): %s, want %s", v, prec, b.data + 1, want);
+			}
+		}
+	}
+	CHECK("msg.numbers.fast_path_equals_reference", differ == 0, "%d differ, first %s", differ, first);
+	mmsg_buf_free(&b);
+}
+
 static void test_builders(void)
 {
 	mmsg_buf b = {0};
@@ -365,6 +416,7 @@ int main(void)
 	test_client_messages();
 	test_escaping();
 	test_numbers();
+	test_numbers_vs_reference();
 	test_builders();
 	return CHECK_DONE();
 }
