@@ -574,6 +574,35 @@ int main(int argc, char **argv)
 		mkc_stream_close(st);
 	}
 
+	/* a shared session: a second client (joined by id and token) sees the
+	 * first one's drag, with seq 0 (none of its own updates included) */
+	{
+		mkc_client *c2 = mkc_client_new(url, s.token, &e);
+		mkc_session s2;
+		rc = c2 ? mkc_session_join(c2, s.id, NULL, &s2, &e) : e.code;
+		mkc_stream *a = rc ? NULL : mkc_stream_open(c, &s, NULL, &e);
+		mkc_stream *b = a ? mkc_stream_open(c2, &s2, NULL, &e) : NULL;
+		if (a && b) {
+			mkc_stream_poll(b, pos2, nv, &fi, 0); /* b's welcome */
+			mkc_handle mv = { moved, { h[1].position[0] + 0.05f * len, h[1].position[1], h[1].position[2] } };
+			uint32_t seq = 0;
+			mkc_stream_update(a, &mv, 1, NULL, 0, &seq, &e);
+			double t0 = now_s();
+			int seen = 0;
+			while (!seen && now_s() - t0 < 10)
+				seen = mkc_stream_poll(b, pos2, nv, &fi, 100) == 1 && !fi.welcome &&
+				       max_abs_diff(pos2 + 3 * moved, mv.position, 3) <= 1e-5f * scale;
+			CHECK("lib_stream_shared_session", seen && fi.seq == 0, "second client saw the drag: %d, seq %u", seen,
+			      fi.seq);
+		} else {
+			CHECK("lib_stream_shared_session", 0, "join/open: %s", e.message);
+		}
+		mkc_stream_close(b);
+		mkc_stream_close(a);
+		mkc_client_free(c2);
+		rc = mkc_session_mesh(c, &s, pos, nv, &mi, &e); /* the pose for the checks below */
+	}
+
 	/* quant16 stays within its error bound of the float32 pose */
 	mkc_stream_options_default(&o);
 	o.format = MKC_FORMAT_QUANT16;
