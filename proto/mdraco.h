@@ -12,7 +12,9 @@
  *
  * Errors: functions return MDRACO_OK (0) or a negative mdraco_status, and,
  * when err != NULL && errlen > 0, write a NUL-terminated one-line message
- * meant for the client (e.g. "Draco buffer truncated or corrupt: ...").
+ * meant for the client (e.g. "Draco buffer truncated or corrupt: ...");
+ * messages fit in 240 bytes (Draco's own text aside), so a 256-byte buffer
+ * with a short prefix keeps them whole.
  * On error, outputs are left zeroed / NULL (nothing to free).
  *
  * Quantization error bound. Draco quantizes positions over the axis-aligned
@@ -196,8 +198,10 @@ int mdraco_apply_point_ids(mdraco_geometry *g, uint32_t expect_points, float tol
  *   2. no point ids, and g's point count and triangles equal the
  *      reference's exactly (same order): used as is;
  *   3. otherwise MDRACO_E_ORDER, with a message telling the client to encode
- *      with sequential encoding (draco_encoder -cl 0, or
- *      SetEncodingMethod(MESH_SEQUENTIAL_ENCODING)) or to add a point-id attribute.
+ *      with sequential encoding from its own arrays
+ *      (SetEncodingMethod(MESH_SEQUENTIAL_ENCODING)) or to add a point-id
+ *      attribute. (draco_encoder -cl 0 is sequential, but its OBJ/PLY loader
+ *      renumbers vertices by first use in the faces: see PROTOCOL.md.)
  * Never pairs vertices by buffer position when they may not correspond.
  *   g: a decoded mesh (a point cloud is MDRACO_E_KIND); not modified.
  *   ref_triangles: ref_faces x 3 indices < ref_points.

@@ -36,11 +36,6 @@ static int map_fail(char *err, size_t errlen, int status, const char *fmt, ...)
 	return status;
 }
 
-#define MDRACO_HOWTO \
-	"encode it with Draco's sequential mesh encoding (draco_encoder -cl 0, " \
-	"or SetEncodingMethod(MESH_SEQUENTIAL_ENCODING)), or add a point-id attribute " \
-	"(GENERIC, 1 integer component, metadata name=point_id: the reference vertex of each point)"
-
 double mdraco_error_bound(const float *positions, uint32_t n, int bits)
 {
 	if (!positions || n == 0 || bits < 1 || bits > 30)
@@ -123,9 +118,8 @@ static int remap_by_ids(const mdraco_geometry *g, uint32_t count, float tol, flo
 		if (!seen[v]) {
 			free(seen);
 			return map_fail(err, errlen, MDRACO_E_ORDER,
-					"no Draco point has point id %u: every reference vertex needs one "
-					"(the edgebreaker encoder drops unreferenced vertices; encode with sequential "
-					"encoding, draco_encoder -cl 0)",
+					"no Draco point has point id %u, but every reference vertex needs one "
+					"(Draco drops vertices that no triangle uses)",
 					v);
 		}
 	free(seen);
@@ -257,8 +251,8 @@ int mdraco_match_reference(const mdraco_geometry *g, const uint32_t *ref_triangl
 		return MDRACO_OK;
 	}
 	return map_fail(err, errlen, MDRACO_E_ORDER,
-			"the Draco mesh's vertices cannot be matched to the reference's (%u points and %u triangles in "
-			"a different order vs %u vertices and %u triangles; Draco's default edgebreaker encoding "
-			"reorders vertices): " MDRACO_HOWTO,
+			"no point ids, and the triangles (%u points, %u faces) are not the reference's (%u, %u) "
+			"in order: edgebreaker and draco_encoder renumber vertices; encode with "
+			"MESH_SEQUENTIAL_ENCODING from your arrays or add a point_id attribute",
 			g->num_points, g->num_faces, ref_points, ref_faces);
 }

@@ -336,7 +336,8 @@ static void test_matching(void)
 	if (rc == 0)
 		rc = mdraco_match_reference(&g, m.T, m.nf, m.n, 0, out, err, sizeof err);
 	CHECK("draco_match_permuted_without_ids_refused",
-	      rc == MDRACO_E_ORDER && strstr(err, "sequential") && strstr(err, "point-id"), "rc %d: %s", rc, err);
+	      rc == MDRACO_E_ORDER && strstr(err, "SEQUENTIAL") && strstr(err, "point_id") && strlen(err) <= 240,
+	      "rc %d: %s (%zu chars)", rc, err, strlen(err));
 	mdraco_geometry_free(&g);
 	mdraco_free(buf);
 
@@ -540,7 +541,7 @@ static void test_cli(void)
 		}
 		snprintf(name, sizeof name, "draco_cli_cl%d_vs_obj_reference_refused", cl);
 		rc = mdraco_match_reference(&gr, m.T, m.nf, m.n, 0, out, err, sizeof err);
-		CHECK(name, rc == MDRACO_E_ORDER && strstr(err, "point-id"), "rc %d: %s", rc, err);
+		CHECK(name, rc == MDRACO_E_ORDER && strstr(err, "point_id"), "rc %d: %s", rc, err);
 		/* reference and example both from draco_encoder: same renumbering, accepted;
 		 * and vertex i of both is the same original vertex. */
 		snprintf(name, sizeof name, "draco_cli_cl%d_example_vs_draco_reference", cl);
