@@ -159,7 +159,7 @@ int mkc_http_header(const mkc_http_response *resp, const char *name, char *out, 
 	return 0;
 }
 
-/* Takes exactly n body bytes from the connection into body + *len. */
+/* Takes exactly n bytes from the connection (buffered ones first) into dst. */
 static int read_exact(mkc_conn *c, char *dst, size_t n, int64_t deadline, mkc_error *err)
 {
 	while (n > 0) {

@@ -527,7 +527,7 @@ static void *stream_main(void *arg)
 	mkc_stream *st = arg;
 	for (;;) {
 		mkc_error err = { .code = MKC_OK };
-		int rc = serve(st, &err);
+		serve(st, &err); /* returns when the connection drops (err says why) or on stop */
 		if (should_stop(st))
 			break;
 		int policy = st->close_received && st->close_code == MWS_CLOSE_POLICY;
@@ -536,14 +536,13 @@ static void *stream_main(void *arg)
 			set_state(st, MKC_STREAM_FAILED, &err);
 			return NULL;
 		}
-		(void)rc;
 		set_state(st, MKC_STREAM_RECONNECTING, &err);
 		int delay = st->opt.backoff_min_ms, attempts = 0;
 		for (;;) {
 			backoff_sleep(st, delay);
 			if (should_stop(st))
 				return NULL;
-			rc = ws_connect(st, &err);
+			int rc = ws_connect(st, &err);
 			if (!rc)
 				break;
 			attempts++;
