@@ -784,6 +784,14 @@ int main(int argc, char **argv)
 			mkc_stream_state ds = mkc_stream_state_get(dl, &e, NULL);
 			CHECK("lib_stream_dead_link_detected", ds == MKC_STREAM_RECONNECTING && e.code == MKC_ETIMEOUT &&
 			      dt < 2.0, "state %d after %.2f s, why %d %s", (int)ds, dt, e.code, e.message);
+			/* a synchronous call to a server that accepts and never answers */
+			mkc_client_set_timeout(pc, 300);
+			t0 = now_s();
+			rc = mkc_health(pc, &e);
+			dt = now_s() - t0;
+			CHECK("lib_sync_timeout", rc == MKC_ETIMEOUT && dt >= 0.25 && dt < 1.5, "rc %d (%s) after %.2f s", rc,
+			      e.message, dt);
+			mkc_client_set_timeout(pc, 2000);
 			usleep(100000); /* now inside an attempt that waits for the silent proxy */
 			t0 = now_s();
 			mkc_stream_close(dl);
