@@ -337,7 +337,18 @@ typedef struct utf8_state {
 static int utf8_step(utf8_state *st, const uint8_t *s, size_t n)
 {
 	for (size_t i = 0; i < n; i++) {
-		uint8_t c = s[i];
+		uint8_t c;
+		/* ASCII fast path: 8 bytes without a high bit at once */
+		while (!st->need && i + 8 <= n) {
+			uint64_t x;
+			memcpy(&x, s + i, 8);
+			if (x & 0x8080808080808080ull)
+				break;
+			i += 8;
+		}
+		if (i >= n)
+			break;
+		c = s[i];
 		if (st->need) {
 			if (c < st->lo || c > st->hi)
 				return 0;
@@ -744,7 +755,21 @@ size_t mws_frame_header(uint8_t out[MWS_MAX_HEADER], mws_opcode op, int fin,
 
 void mws_mask(uint8_t *data, size_t n, const uint8_t mask[4], size_t offset)
 {
-	for (size_t i = 0; i < n; i++)
+	/* 8 bytes at a time: the mask pattern has period 4, so one 8-byte
+	 * word of it (built byte by byte: endian-neutral) fits every step */
+	uint8_t pattern[8];
+	uint64_t w;
+	size_t i = 0;
+	for (int k = 0; k < 8; k++)
+		pattern[k] = mask[(offset + (size_t)k) & 3];
+	memcpy(&w, pattern, 8);
+	for (; i + 8 <= n; i += 8) {
+		uint64_t x;
+		memcpy(&x, data + i, 8);
+		x ^= w;
+		memcpy(data + i, &x, 8);
+	}
+	for (; i < n; i++)
 		data[i] ^= mask[(offset + i) & 3];
 }
 

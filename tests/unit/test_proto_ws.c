@@ -273,6 +273,31 @@ static void test_utf8(void)
 		if (mws_utf8_valid(t, 4) != ref_utf8_valid(t, 4)) bad++;
 	}
 	CHECK("ws.utf8.exhaustive_vs_reference", bad == 0, "%ld disagreements", bad);
+
+	/* longer strings (the 8-byte ASCII fast path): ASCII runs of random
+	 * length mixed with random bytes and valid multi-byte characters */
+	static const char *pieces[] = {"\xc3\xa9", "\xe2\x82\xac", "\xf0\x9f\x98\x80", "\xed\xa0\x80", "\xc0\xaf", "\x80"};
+	uint64_t st = 88172645463325252ull;
+	bad = 0;
+	for (int t = 0; t < 200000; t++) {
+		uint8_t buf[64];
+		size_t n = 0;
+		while (n < 48) {
+			st ^= st << 13; st ^= st >> 7; st ^= st << 17;
+			unsigned k = (unsigned)(st % 10);
+			if (k < 6) {
+				size_t run = (size_t)(st >> 8) % 12;
+				for (size_t i = 0; i < run && n < 64; i++) buf[n++] = (uint8_t)('a' + i);
+			} else if (k < 9) {
+				const char *pc = pieces[(st >> 16) % (t % 7 == 0 ? 6 : 3)];
+				for (size_t i = 0; pc[i] && n < 64; i++) buf[n++] = (uint8_t)pc[i];
+			} else if (t % 5 == 0) {
+				buf[n++] = (uint8_t)(st >> 24);
+			}
+		}
+		if (mws_utf8_valid(buf, n) != ref_utf8_valid(buf, n)) bad++;
+	}
+	CHECK("ws.utf8.long_strings_vs_reference", bad == 0, "%ld disagreements", bad);
 }
 
 static void test_rfc_examples(void)
@@ -560,6 +585,18 @@ static void test_close_and_builders(void)
 	CHECK("ws.mask.offset", d[0] == (1 ^ MASK[2]) && d[1] == (2 ^ MASK[3]) && d[2] == (3 ^ MASK[0]), "wrong");
 	mws_mask(d, 6, MASK, 2);
 	CHECK("ws.mask.involution", d[0] == 1 && d[5] == 6, "wrong");
+	/* long buffers (the word-at-a-time path) at every offset and start,
+	 * against the RFC's byte formula */
+	int mask_ok = 1;
+	for (size_t off = 0; off < 4; off++)
+		for (size_t start = 0; start < 9; start++) {
+			uint8_t x[120], y[120];
+			for (int i = 0; i < 120; i++) x[i] = y[i] = (uint8_t)(i * 13 + 7);
+			mws_mask(x + start, 100, MASK, off);
+			for (size_t i = 0; i < 100; i++) y[start + i] ^= MASK[(off + i) % 4];
+			if (memcmp(x, y, 120) != 0) mask_ok = 0;
+		}
+	CHECK("ws.mask.long_vs_rfc_formula", mask_ok, "word path differs");
 
 	/* growable buffer: several frames, consumed in pieces, parsed back */
 	mws_buf b = {0};
