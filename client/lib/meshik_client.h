@@ -330,7 +330,7 @@ typedef enum mkc_stream_state {
 	MKC_STREAM_FAILED = 3,       /* gave up (permanent error such as a deleted
 	                                session or a wrong token, or max_attempts
 	                                reached); see mkc_stream_state's err */
-	MKC_STREAM_CLOSED = 4        /* closed by the caller */
+	MKC_STREAM_CLOSED = 4        /* reserved: a closed stream is freed */
 } mkc_stream_state;
 
 /* Wire format for positions frames (the server's `format=` parameter).
@@ -408,9 +408,10 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s,
                             const mkc_stream_options *opt, mkc_error *err);
 
 /*
- * Edits this client's handles: set[0 .. set_count-1] adds or moves
- * handles, remove[0 .. remove_count-1] deletes them (either may be NULL
- * with count 0). Never blocks on the network: the edit is merged into the
+ * Edits the session's shared handle set: set[0 .. set_count-1] adds or
+ * moves handles (they become this client's), remove[0 .. remove_count-1]
+ * deletes handles, whoever set them (either may be NULL with count 0;
+ * within one call removals apply after sets). Never blocks on the network: the edit is merged into the
  * pending update (latest wins per vertex) that the stream thread sends as
  * soon as it can, so a caller that updates faster than the link or solver
  * builds no queue. While disconnected, edits accumulate and are sent after
@@ -456,7 +457,10 @@ mkc_stream_state mkc_stream_state_get(mkc_stream *st, mkc_error *why,
                                       unsigned *reconnects);
 
 /* Sends a close frame (1000), stops and joins the stream thread, frees the
- * stream. Callbacks are not called after it returns. NULL is fine. */
+ * stream. Callbacks are not called after it returns. No other thread may
+ * be inside a call on this stream (e.g. a waiting mkc_stream_poll) when it
+ * is called. Returns promptly even during a reconnection attempt. NULL is
+ * fine. */
 void mkc_stream_close(mkc_stream *st);
 
 #ifdef __cplusplus
