@@ -378,7 +378,8 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 			atomic_fetch_add(st.factor_action == 1 ? &d->metrics.factor_modified
 			                                       : &d->metrics.factor_full, 1);
 			meshik_factor *f = meshik_solver_factor(s->solver);
-			if (f)
+			/* (not for a model deleted meanwhile: its entries were dropped) */
+			if (f && !atomic_load(&s->model->deleted))
 				mkd_cache_put(d->cache, s->model->serial, f);
 		}
 	}

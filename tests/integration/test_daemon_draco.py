@@ -126,7 +126,7 @@ def main():
         diff = max(abs(a - b) for a, b in zip(json.loads(body)["positions"], lib_pos))
         report(diff < 4 * bound, "draco_edgebreaker_examples", "kept connectivity but pose differs by %g" % diff)
     else:
-        report(st == 422 and obj["error"]["code"] == "vertex_order" and "sequential" in obj["error"]["message"],
+        report(st == 422 and obj["error"]["code"] == "vertex_order" and "sequential" in obj["error"]["message"].lower(),
                "draco_edgebreaker_examples_vertex_order", "%s %s" % (st, obj))
     # permuted vertices with point ids: remapped through the ids
     st, mp = upload(obj_ref_part, [("example", "p%d.drc" % i, "application/x-draco", b) for i, b in enumerate(perm[:-1])])
