@@ -130,6 +130,10 @@ static size_t load_handles(const char *path, size_t nv, uint32_t **vertices_out,
 			line += text[i] == '\n';
 		die(1, "%s: malformed JSON near line %zu (byte %zu)", path, line, at);
 	}
+	/* cJSON stops after the first value: anything but blanks after it is an error. */
+	for (const char *q = errp; q && q < text + size; q++)
+		if (*q != ' ' && *q != '\t' && *q != '\n' && *q != '\r')
+			die(1, "%s: unexpected text after the JSON object (byte %zu)", path, (size_t)(q - text));
 	free(text);
 	if (!cJSON_IsObject(root))
 		die(1, "%s: expected a JSON object {\"handles\": [...]}", path);

@@ -270,6 +270,7 @@ bad_handles() {
 }
 bad_handles "bad handles: malformed JSON" '{"handles":[{"vertex":0,"position":[0,0,0]}'
 bad_handles "bad handles: not an object" '[1,2,3]'
+bad_handles "bad handles: trailing garbage" '{"handles":[{"vertex":0,"position":[0,1,0]}]} x'
 bad_handles "bad handles: no handles key" '{"handle":[]}'
 bad_handles "bad handles: empty" '{"handles":[]}'
 bad_handles "bad handles: vertex out of range" "{\"handles\":[{\"vertex\":$nv,\"position\":[0,0,0]}]}"
