@@ -51,25 +51,26 @@ static int set_err(mmsg_error *e, const char *code, int status, const char *fmt,
 /* parsing                                                                  */
 /* ------------------------------------------------------------------------ */
 
-/* Reads a vertex index; `where` names it in messages ("handles[3]"). */
-static int parse_vertex(const cJSON *v, const mmsg_limits *lim, const char *where,
+/* Reads a vertex index; name[index] names it in messages ("handles[3]";
+ * formatted only on error, this runs once per handle). */
+static int parse_vertex(const cJSON *v, const mmsg_limits *lim, const char *name, size_t index,
                         uint32_t *out, mmsg_error *err)
 {
 	double d;
 	if (!v)
-		return BAD_REQUEST(err, "%s: \"vertex\" is missing", where);
+		return BAD_REQUEST(err, "%s[%zu]: \"vertex\" is missing", name, index);
 	if (!cJSON_IsNumber(v))
-		return BAD_REQUEST(err, "%s: vertex must be a number", where);
+		return BAD_REQUEST(err, "%s[%zu]: vertex must be a number", name, index);
 	d = v->valuedouble;
 	if (!isfinite(d) || d != floor(d))
-		return INVALID_HANDLES(err, "%s: vertex %.17g is not an integer", where, d);
+		return INVALID_HANDLES(err, "%s[%zu]: vertex %.17g is not an integer", name, index, d);
 	if (d < 0)
-		return INVALID_HANDLES(err, "%s: vertex %.17g is negative", where, d);
+		return INVALID_HANDLES(err, "%s[%zu]: vertex %.17g is negative", name, index, d);
 	if (d > 4294967295.0)
-		return INVALID_HANDLES(err, "%s: vertex %.17g is too large", where, d);
+		return INVALID_HANDLES(err, "%s[%zu]: vertex %.17g is too large", name, index, d);
 	if (lim && lim->vertex_count && d >= (double)lim->vertex_count)
-		return INVALID_HANDLES(err, "%s: vertex %.0f is out of range (model has %" PRIu32 " vertices)",
-		                       where, d, lim->vertex_count);
+		return INVALID_HANDLES(err, "%s[%zu]: vertex %.0f is out of range (model has %" PRIu32 " vertices)",
+		                       name, index, d, lim->vertex_count);
 	*out = (uint32_t)d;
 	return 0;
 }
@@ -125,7 +126,6 @@ static int parse_handles_named(const cJSON *array, const mmsg_limits *lim,
 {
 	size_t n, i = 0, a, b;
 	const cJSON *item;
-	char where[64];
 	int dup;
 
 	memset(out, 0, sizeof *out);
@@ -145,12 +145,11 @@ static int parse_handles_named(const cJSON *array, const mmsg_limits *lim,
 	cJSON_ArrayForEach(item, array) {
 		const cJSON *pos, *c;
 		int k = 0;
-		snprintf(where, sizeof where, "%s[%zu]", name, i);
 		if (!cJSON_IsObject(item)) {
 			mmsg_handles_free(out);
-			return BAD_REQUEST(err, "%s: must be an object {\"vertex\": i, \"position\": [x, y, z]}", where);
+			return BAD_REQUEST(err, "%s[%zu]: must be an object {\"vertex\": i, \"position\": [x, y, z]}", name, i);
 		}
-		if (parse_vertex(cJSON_GetObjectItemCaseSensitive(item, "vertex"), lim, where,
+		if (parse_vertex(cJSON_GetObjectItemCaseSensitive(item, "vertex"), lim, name, i,
 		                 &out->vertices[i], err) != 0) {
 			mmsg_handles_free(out);
 			return -1;
@@ -158,16 +157,16 @@ static int parse_handles_named(const cJSON *array, const mmsg_limits *lim,
 		pos = cJSON_GetObjectItemCaseSensitive(item, "position");
 		if (!cJSON_IsArray(pos) || cJSON_GetArraySize(pos) != 3) {
 			mmsg_handles_free(out);
-			return BAD_REQUEST(err, "%s: \"position\" must be an array of 3 numbers", where);
+			return BAD_REQUEST(err, "%s[%zu]: \"position\" must be an array of 3 numbers", name, i);
 		}
 		cJSON_ArrayForEach(c, pos) {
 			if (!cJSON_IsNumber(c)) {
 				mmsg_handles_free(out);
-				return BAD_REQUEST(err, "%s: \"position\" must be an array of 3 numbers", where);
+				return BAD_REQUEST(err, "%s[%zu]: \"position\" must be an array of 3 numbers", name, i);
 			}
 			if (!isfinite(c->valuedouble)) {
 				mmsg_handles_free(out);
-				return INVALID_HANDLES(err, "%s: position component %d is not finite", where, k);
+				return INVALID_HANDLES(err, "%s[%zu]: position component %d is not finite", name, i, k);
 			}
 			out->positions[3 * i + (size_t)k] = c->valuedouble;
 			k++;
@@ -209,7 +208,6 @@ static int parse_remove(const cJSON *array, const mmsg_limits *lim, mmsg_client_
 {
 	size_t n, i = 0, a, b;
 	const cJSON *item;
-	char where[64];
 	int dup;
 
 	if (!cJSON_IsArray(array))
@@ -223,8 +221,7 @@ static int parse_remove(const cJSON *array, const mmsg_limits *lim, mmsg_client_
 	if (!m->remove)
 		return NO_MEMORY(err);
 	cJSON_ArrayForEach(item, array) {
-		snprintf(where, sizeof where, "remove[%zu]", i);
-		if (parse_vertex(item, lim, where, &m->remove[i], err) != 0)
+		if (parse_vertex(item, lim, "remove", i, &m->remove[i], err) != 0)
 			return -1;
 		i++;
 	}
