@@ -36,7 +36,7 @@ UNIT_SRC    = $(wildcard tests/unit/test_*.c)
 UNIT_BIN    = $(patsubst tests/unit/%.c,$(B)/tests/%,$(UNIT_SRC))
 HDRS        = $(wildcard server/meshik/*.h proto/*.h client/lib/*.h server/meshikd/*.h tests/unit/*.h)
 
-PROGRAMS = $(B)/meshik-solve $(B)/meshik-genmesh $(B)/bench_solver
+PROGRAMS = $(B)/meshik-solve $(B)/meshik-genmesh $(B)/bench_solver $(B)/bench_formats
 ifneq ($(DAEMON_SRC),)
 PROGRAMS += $(B)/meshikd
 endif
@@ -85,6 +85,8 @@ $(B)/meshik-engine-loop: $(B)/obj/client/examples/engine_loop.o $(B)/libmeshikcl
 
 $(B)/bench_solver: tests/bench/bench_solver.c $(B)/libmeshik.a
 	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(LIBMESHIK_LIBS) $(LDFLAGS)
+$(B)/bench_formats: tests/bench/bench_formats.c $(B)/libmeshik.a $(B)/libmeshikproto.a
+	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(B)/libmeshikproto.a $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
 
 # Unit tests link everything that exists (static archives: only what is used is pulled in).
 UNIT_LIBS = $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(if $(CLIENT_SRC),$(B)/libmeshikclient.a)

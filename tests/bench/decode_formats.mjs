@@ -1,0 +1,210 @@
+// decode_formats.mjs OUT_DIR MESH... - the Node half of tests/bench/bench_formats.sh.
+//
+// For each MESH, reads OUT_DIR/MESH.meta.json and the frames written by
+// build/bench_formats (one per format), decodes each the way a JavaScript
+// client would, and times the median over the meta's repetition count
+// (after 3 warm-up decodes):
+//   json     JSON.parse of the answer text (already a string, as a
+//            WebSocket text message or fetch().text() gives it), .positions;
+//   float32  MIKP header check + a Float32Array view over the payload;
+//   quant16  MIKP header check + dequantization into a new Float32Array,
+//            x = min + q * (max - min) / 65535 per axis (PROTOCOL.md);
+//   dracoB   MIKP header check + the npm draco3d WASM decoder
+//            (DecodeBufferToMesh, POSITION as float32 via
+//            GetAttributeDataArrayForAllPoints, as three.js's DRACOLoader).
+// Each decoded frame is compared with OUT_DIR/MESH.positions.f64 (the
+// solver's doubles): the max error per format, and whether every
+// coordinate is within the format's bound (meta "bound", per axis; float32
+// also per value: |d - x| <= 2^-24 |x|).
+// Prints one table per mesh and the issue's two summary lines, writes
+// OUT_DIR/formats.json. Exit status 1 if a bound is exceeded or a decode
+// fails.
+import { readFileSync, writeFileSync } from 'node:fs';
+import { createRequire } from 'node:module';
+import { dirname, join } from 'node:path';
+import { fileURLToPath } from 'node:url';
+import { performance } from 'node:perf_hooks';
+
+const here = dirname(fileURLToPath(import.meta.url));
+const jsDir = join(here, '..', 'js');
+const require = createRequire(join(jsDir, 'package.json'));
+const draco3d = require('draco3d');
+const dracoVersion = JSON.parse(readFileSync(join(jsDir, 'node_modules', 'draco3d', 'package.json'), 'utf8')).version;
+
+const [outDir, ...meshes] = process.argv.slice(2);
+if (!outDir || meshes.length === 0) {
+  console.error('usage: node decode_formats.mjs OUT_DIR MESH...');
+  process.exit(2);
+}
+const dm = await draco3d.createDecoderModule({});
+
+// A fresh ArrayBuffer holding exactly the file, as a WebSocket binary message.
+function readArrayBuffer(path) {
+  const b = readFileSync(path);
+  const ab = new ArrayBuffer(b.byteLength);
+  new Uint8Array(ab).set(b);
+  return ab;
+}
+
+// The MIKP header: returns { format, n } or throws.
+function header(ab, wantFormat) {
+  const dv = new DataView(ab);
+  if (ab.byteLength < 16) throw new Error('frame shorter than its header');
+  if (dv.getUint32(0, false) !== 0x4d494b50) throw new Error('bad magic');
+  if (dv.getUint8(4) !== 1) throw new Error('bad version');
+  const format = dv.getUint8(5);
+  if (format !== wantFormat) throw new Error(`format ${format}, expected ${wantFormat}`);
+  if (dv.getUint16(6, true) !== 0) throw new Error('bad flags');
+  return { format, n: dv.getUint32(12, true) };
+}
+
+function decodeFloat32(ab) {
+  const { n } = header(ab, 0);
+  if (ab.byteLength !== 16 + 12 * n) throw new Error('float32 frame length');
+  return new Float32Array(ab, 16, 3 * n);
+}
+
+function decodeQuant16(ab) {
+  const { n } = header(ab, 1);
+  if (ab.byteLength !== 16 + 24 + 6 * n) throw new Error('quant16 frame length');
+  const box = new Float32Array(ab, 16, 6);
+  const min0 = box[0], min1 = box[1], min2 = box[2];
+  const s0 = (box[3] - min0) / 65535, s1 = (box[4] - min1) / 65535, s2 = (box[5] - min2) / 65535;
+  const q = new Uint16Array(ab, 40, 3 * n);
+  const out = new Float32Array(3 * n);
+  for (let i = 0; i < 3 * n; i += 3) {
+    out[i] = min0 + q[i] * s0;
+    out[i + 1] = min1 + q[i + 1] * s1;
+    out[i + 2] = min2 + q[i + 2] * s2;
+  }
+  return out;
+}
+
+function decodeDraco(ab) {
+  const { n } = header(ab, 2);
+  const bytes = new Int8Array(ab, 16);
+  const decoder = new dm.Decoder();
+  const buffer = new dm.DecoderBuffer();
+  const mesh = new dm.Mesh();
+  try {
+    buffer.Init(bytes, bytes.byteLength);
+    if (decoder.GetEncodedGeometryType(buffer) !== dm.TRIANGULAR_MESH) throw new Error('not a Draco mesh');
+    const status = decoder.DecodeBufferToMesh(buffer, mesh);
+    if (!status.ok()) throw new Error(status.error_msg());
+    if (mesh.num_points() !== n) throw new Error(`${mesh.num_points()} points, header says ${n}`);
+    const att = decoder.GetAttribute(mesh, decoder.GetAttributeId(mesh, dm.POSITION));
+    const size = 3 * n * 4;
+    const ptr = dm._malloc(size);
+    try {
+      if (!decoder.GetAttributeDataArrayForAllPoints(mesh, att, dm.DT_FLOAT32, size, ptr))
+        throw new Error('GetAttributeDataArrayForAllPoints failed');
+      return new Float32Array(dm.HEAPF32.buffer, ptr, 3 * n).slice();
+    } finally {
+      dm._free(ptr);
+    }
+  } finally {
+    dm.destroy(mesh); dm.destroy(buffer); dm.destroy(decoder);
+  }
+}
+
+function median(v) {
+  const s = [...v].sort((a, b) => a - b), k = s.length >> 1;
+  return s.length % 2 ? s[k] : 0.5 * (s[k - 1] + s[k]);
+}
+
+const pad = (s, w) => String(s).padStart(w);
+const padEnd = (s, w) => String(s).padEnd(w);
+const sci = (x) => (x === 0 ? '0' : x.toExponential(2));
+
+let failures = 0;
+const results = [];
+for (const mesh of meshes) {
+  const meta = JSON.parse(readFileSync(join(outDir, `${mesh}.meta.json`), 'utf8'));
+  const f64 = readFileSync(join(outDir, `${mesh}.positions.f64`));
+  const ref = new Float64Array(f64.buffer.slice(f64.byteOffset, f64.byteOffset + f64.byteLength));
+  if (ref.length !== 3 * meta.vertices) throw new Error(`${mesh}: positions.f64 has ${ref.length / 3} vertices`);
+  const float32Bytes = meta.formats.find((f) => f.name === 'float32').bytes;
+  const rows = [];
+  for (const f of meta.formats) {
+    const path = join(outDir, f.file);
+    let input, decode;
+    if (f.name === 'json') {
+      input = readFileSync(path, 'utf8');
+      decode = (s) => JSON.parse(s).positions;
+    } else {
+      input = readArrayBuffer(path);
+      decode = f.name === 'float32' ? decodeFloat32 : f.name === 'quant16' ? decodeQuant16 : decodeDraco;
+    }
+    const row = { ...f, decode_ms: null, max_error: null, within_bound: false, error: null };
+    try {
+      let out = decode(input);
+      for (let r = 0; r < 2; r++) decode(input);
+      const times = [];
+      for (let r = 0; r < meta.reps; r++) {
+        const t0 = performance.now();
+        out = decode(input);
+        times.push(performance.now() - t0);
+      }
+      row.decode_ms = median(times);
+      if (out.length !== ref.length) throw new Error(`decoded ${out.length / 3} vertices, expected ${meta.vertices}`);
+      let maxErr = 0, bad = 0, firstBad = -1;
+      for (let i = 0; i < ref.length; i++) {
+        const e = Math.abs(out[i] - ref[i]);
+        if (!(e <= f.bound[i % 3]) || (f.name === 'float32' && !(e <= 2 ** -24 * Math.abs(ref[i])))) {
+          bad++;
+          if (firstBad < 0) firstBad = i;
+        }
+        if (!(e <= maxErr)) maxErr = e; // NaN propagates
+      }
+      row.max_error = maxErr;
+      row.within_bound = bad === 0;
+      if (bad) {
+        row.error = `${bad} coordinates beyond the bound (first: vertex ${Math.floor(firstBad / 3)} axis ${firstBad % 3})`;
+        failures++;
+      }
+    } catch (e) {
+      row.error = String(e.message || e);
+      failures++;
+    }
+    rows.push(row);
+  }
+  results.push({ ...meta, formats: rows });
+
+  console.log();
+  console.log(`${mesh}: ${meta.vertices} vertices, ${meta.triangles} triangles; the frame is a solved pose ` +
+    `(${meta.examples} examples, ${meta.handles} handles at poses/02.obj, ${meta.frame_solve.iterations} iterations); ` +
+    `medians of ${meta.reps} (encode: C, decode: Node ${process.version}, draco3d ${dracoVersion} WASM)`);
+  console.log(`${padEnd('format', 8)} | ${pad('bytes/frame', 11)} | ${pad('vs float32', 10)} | ${pad('encode ms', 9)} ${pad('(cpu)', 8)} | ` +
+    `${pad('Node decode ms', 14)} | max error (bound)`);
+  for (const r of rows) {
+    const err = r.max_error === null ? 'n/a' : `${sci(r.max_error)} (${sci(Math.max(...r.bound))})`;
+    console.log(`${padEnd(r.name, 8)} | ${pad(r.bytes, 11)} | ${pad((r.bytes / float32Bytes).toFixed(4), 10)} | ` +
+      `${pad(r.encode_ms.toFixed(3), 9)} ${pad(`(${r.encode_cpu_ms.toFixed(3)})`, 8)} | ${pad(r.decode_ms === null ? 'n/a' : r.decode_ms.toFixed(3), 14)} | ${err}` +
+      (r.error ? `  FAILED: ${r.error}` : ''));
+  }
+  console.log(`solver drag frame on ${mesh}: ${meta.drag_frame_ms.toFixed(1)} ms (cpu ${meta.drag_frame_cpu_ms.toFixed(1)} ms; median of ${meta.drag_frames} warm-started solves, ` +
+    `${meta.drag_iterations} iterations)` + (meta.vertices_outside_box ? `; ${meta.vertices_outside_box} vertices outside the quant16 box` : ''));
+}
+
+console.log();
+const horse = results.find((r) => r.mesh === 'horse');
+if (horse) {
+  const q = horse.formats.find((f) => f.name === 'quant16'), f = horse.formats.find((f) => f.name === 'float32');
+  const ratio = q.bytes / f.bytes;
+  console.log(`quant16 / float32 on horse: ${ratio.toFixed(4)} (target <= 0.5)` +
+    (ratio <= 0.5 ? ': met' : `: NOT met, over by ${q.bytes - f.bytes / 2} bytes (the 24-byte box, and the 16-byte ` +
+      `header that does not halve; the quantized positions alone are ${((q.bytes - 16 - 24) / (f.bytes - 16)).toFixed(4)} of float32's)`));
+}
+for (const r of results) {
+  const d = r.formats.find((f) => f.name === 'draco14');
+  const limits = d.encode_ms >= r.drag_frame_ms || d.encode_cpu_ms >= r.drag_frame_cpu_ms;
+  console.log(`Draco 14-bit encode / solve frame: ${d.encode_ms.toFixed(2)} ms / ${r.drag_frame_ms.toFixed(1)} ms (${r.mesh}; ` +
+    `cpu ${d.encode_cpu_ms.toFixed(2)} / ${r.drag_frame_cpu_ms.toFixed(1)} ms): ` +
+    (limits ? 'encoding LIMITS the frame rate' :
+      `encoding is ${(100 * d.encode_cpu_ms / r.drag_frame_cpu_ms).toFixed(1)}% of the solve's cpu time, not the limit`));
+}
+writeFileSync(join(outDir, 'formats.json'), JSON.stringify({
+  node: process.version, draco3d: dracoVersion, date: new Date().toISOString(), meshes: results,
+}, null, 1) + '\n');
+if (failures) console.log(`decode_formats: ${failures} format(s) failed the decode or the error bound`);
+process.exit(failures ? 1 : 0);
