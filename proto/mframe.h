@@ -89,8 +89,9 @@ int mframe_header_decode(const uint8_t *data, size_t size, mframe_header *h);
 /*
  * The exact payload size (after the header) for format float32 (12 bytes a
  * vertex) or quant16 (24 + 6 bytes a vertex). Returns 0 for draco or an
- * unknown format (variable / undefined) and SIZE_MAX if it would overflow
- * size_t. Add MFRAME_HEADER_SIZE for the whole frame.
+ * unknown format (variable / undefined), and SIZE_MAX if vertex_count >
+ * UINT32_MAX or the frame would not fit in a size_t. Add
+ * MFRAME_HEADER_SIZE for the whole frame.
  */
 size_t mframe_payload_size(int format, uint64_t vertex_count);
 

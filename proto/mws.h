@@ -113,7 +113,7 @@ void mws_client_key(const uint8_t random16[16], char out[MWS_KEY_LEN + 1]);
  * including any query ("/v1/sessions/s1/ws?token=T"), already
  * percent-encoded; host is "host:port". extra_headers may be NULL, else it
  * is copied verbatim and must be complete "Name: value\r\n" lines.
- * None of host, path, key may contain CR or LF.
+ * None of host, path, key may contain CR or LF; path must not be empty.
  * Returns the request length (excluding the NUL), or -1 if an argument is
  * NULL/invalid or the request does not fit.
  */
