@@ -19,6 +19,7 @@
 
 #include "daemon.h"
 #include "mmsg.h"
+#include "mws.h"
 
 #define MAX_PARTS 80
 
@@ -106,6 +107,8 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
                                     mkd_meshbuf *ex, size_t nex)
 {
 	mkd_daemon *d = r->d;
+	if (!mws_utf8_valid((const uint8_t *)name, strlen(name)) || strlen(name) > 200)
+		return mkd_reply_error(r, 400, "bad_request", "the model name must be UTF-8 of at most 200 bytes");
 	if (ref->vertex_count > d->cfg.max_vertices)
 		return mkd_reply_error(r, 422, "limit_exceeded", "%zu vertices is over the cap of %zu",
 		                       ref->vertex_count, d->cfg.max_vertices);

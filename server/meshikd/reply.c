@@ -16,6 +16,7 @@
 #include <cjson/cJSON.h>
 
 #include "daemon.h"
+#include "mmsg.h"
 
 void mkd_reply_header(mkd_request *r, const char *name, const char *value)
 {
@@ -88,13 +89,14 @@ enum MHD_Result mkd_reply_empty(mkd_request *r, unsigned status)
 
 char *mkd_error_body(const char *code, const char *message)
 {
-	cJSON *root = cJSON_CreateObject();
-	cJSON *e = cJSON_AddObjectToObject(root, "error");
-	cJSON_AddStringToObject(e, "code", code);
-	cJSON_AddStringToObject(e, "message", message);
-	char *s = cJSON_PrintUnformatted(root);
-	cJSON_Delete(root);
-	return s;
+	/* proto's builder: escapes control characters and replaces invalid
+	 * UTF-8 (a parser's message may quote the client's bytes). */
+	mmsg_buf b = {0};
+	if (mmsg_build_http_error(&b, code, message) != 0) {
+		mmsg_buf_free(&b);
+		return NULL;
+	}
+	return b.data;
 }
 
 enum MHD_Result mkd_reply_error(mkd_request *r, unsigned status, const char *code,

@@ -256,6 +256,31 @@ def main():
     report(st == 200 and cur2["pose"] == 2 and cur2["positions"] == cur["positions"],
            "http_bad_requests_leave_session_pose", "pose %s" % cur2.get("pose"))
 
+    # Hostile bodies: random truncations and byte flips of a valid multipart
+    # upload and of a handle update; every answer is a status with the JSON
+    # error body (or a success), and the daemon stays up.
+    rnd = random.Random(1234)
+    body, ctype = mkd.multipart([("name", None, None, b"fz"), ("reference", "r.obj", None, open(ref_obj, "rb").read()),
+                                 ("example", "e.obj", None, open(examples[0], "rb").read())])
+    hbody = json.dumps(dict(handles, seq=3)).encode()
+    bad = []
+    for i in range(150):
+        src, path, hd = (body, "/v1/models", {"Content-Type": ctype}) if i % 2 == 0 else \
+            (hbody, hp, dict(auth(s), **{"Content-Type": "application/json"}))
+        b = bytearray(src)
+        kind = rnd.randrange(3)
+        if kind == 0:
+            b = b[:rnd.randrange(len(b))]
+        else:
+            for _ in range(rnd.randrange(1, 8)):
+                b[rnd.randrange(len(b))] = rnd.randrange(256)
+        st, obj = d.json("PUT" if path == hp else "POST", path, bytes(b), hd)
+        if st not in (200, 201) and not (isinstance(obj, dict) and "error" in obj and st in (400, 404, 413, 415, 422, 503)):
+            bad.append((i, st, obj))
+        if st == 201:
+            d.request("DELETE", "/v1/models/" + obj["id"])
+    report(not bad and d.healthy(), "http_hostile_bodies", "%d bad answers: %s" % (len(bad), bad[:3]))
+
     # A solve that fails inside the solver (a component without a handle)
     # leaves the previous pose: a model of two separate triangles.
     two = {"name": "two", "reference": {"positions": [0, 0, 0, 1, 0, 0, 0, 1, 0, 5, 0, 0, 6, 0, 0, 5, 1, 0],
