@@ -15,7 +15,8 @@
 // Each decoded frame is compared with OUT_DIR/MESH.positions.f64 (the
 // solver's doubles): the max error per format, and whether every
 // coordinate is within the format's bound (meta "bound", per axis; float32
-// also per value: |d - x| <= 2^-24 |x|).
+// also per value: |d - x| <= 2^-24 |x|; quant16 adds, for a coordinate
+// outside its box, the distance by which it is out, since it is clamped).
 // Prints one table per mesh and the issue's two summary lines, writes
 // OUT_DIR/formats.json. Exit status 1 if a bound is exceeded or a decode
 // fails.
@@ -147,10 +148,19 @@ for (const mesh of meshes) {
       }
       row.decode_ms = median(times);
       if (out.length !== ref.length) throw new Error(`decoded ${out.length / 3} vertices, expected ${meta.vertices}`);
-      let maxErr = 0, bad = 0, firstBad = -1;
+      // quant16 clamps coordinates outside its box (the model's box here,
+      // which a solved pose may leave): their bound grows by the distance out.
+      const box = f.name === 'quant16' ? new Float32Array(input, 16, 6) : null;
+      let maxErr = 0, bad = 0, firstBad = -1, outside = 0;
       for (let i = 0; i < ref.length; i++) {
         const e = Math.abs(out[i] - ref[i]);
-        if (!(e <= f.bound[i % 3]) || (f.name === 'float32' && !(e <= 2 ** -24 * Math.abs(ref[i])))) {
+        let bound = f.bound[i % 3];
+        if (box) {
+          const out = Math.max(box[i % 3] - ref[i], ref[i] - box[3 + i % 3], 0);
+          if (out > 0) outside++;
+          bound += out;
+        }
+        if (!(e <= bound) || (f.name === 'float32' && !(e <= 2 ** -24 * Math.abs(ref[i])))) {
           bad++;
           if (firstBad < 0) firstBad = i;
         }
@@ -158,6 +168,7 @@ for (const mesh of meshes) {
       }
       row.max_error = maxErr;
       row.within_bound = bad === 0;
+      if (box) row.coordinates_outside_box = outside;
       if (bad) {
         row.error = `${bad} coordinates beyond the bound (first: vertex ${Math.floor(firstBad / 3)} axis ${firstBad % 3})`;
         failures++;
@@ -183,7 +194,8 @@ for (const mesh of meshes) {
       (r.error ? `  FAILED: ${r.error}` : ''));
   }
   console.log(`solver drag frame on ${mesh}: ${meta.drag_frame_ms.toFixed(1)} ms (cpu ${meta.drag_frame_cpu_ms.toFixed(1)} ms; median of ${meta.drag_frames} warm-started solves, ` +
-    `${meta.drag_iterations} iterations)` + (meta.vertices_outside_box ? `; ${meta.vertices_outside_box} vertices outside the quant16 box` : ''));
+    `${meta.drag_iterations} iterations)` + (meta.vertices_outside_box ? `; ${meta.vertices_outside_box} vertices beyond the model's box, ` +
+      `${rows.find((r) => r.name === 'quant16').coordinates_outside_box ?? '?'} coordinates outside quant16's stored (float32, outward-rounded) box` : ''));
 }
 
 console.log();
