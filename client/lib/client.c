@@ -641,6 +641,41 @@ int mkc_session_join(mkc_client *c, const char *session_id, const char *token, m
 	return rc;
 }
 
+int mkc_session_handles(mkc_client *c, const mkc_session *s, mkc_handle *out, size_t capacity,
+                        size_t *count, mkc_error *err)
+{
+	char path[256];
+	mkc_http_response r;
+	if (!c || !s || !count || (capacity && !out))
+		return mkc_fail(err, MKC_EINVAL, "session handles: NULL argument");
+	int rc = make_path(path, sizeof path, "sessions", s->id, NULL, err);
+	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", s->token, 200, &r, err)))
+		return rc;
+	cJSON *j = parse_body(&r, path, err);
+	if (!j)
+		return MKC_EPROTOCOL;
+	const cJSON *hs = cJSON_GetObjectItemCaseSensitive(j, "handles"), *h;
+	size_t n = 0;
+	if (!cJSON_IsArray(hs))
+		rc = mkc_fail(err, MKC_EPROTOCOL, "%s: no handles array", path);
+	cJSON_ArrayForEach(h, hs) {
+		const cJSON *v = cJSON_GetObjectItemCaseSensitive(h, "vertex");
+		mkc_handle one;
+		if (!cJSON_IsNumber(v) || v->valuedouble < 0 || v->valuedouble > 4294967295.0 ||
+		    read_floats(cJSON_GetObjectItemCaseSensitive(h, "position"), one.position, 3)) {
+			rc = mkc_fail(err, MKC_EPROTOCOL, "%s: malformed handle %zu", path, n);
+			break;
+		}
+		one.vertex = (uint32_t)v->valuedouble;
+		if (n < capacity)
+			out[n] = one;
+		n++;
+	}
+	cJSON_Delete(j);
+	*count = n;
+	return rc;
+}
+
 int mkc_session_delete(mkc_client *c, const mkc_session *s, mkc_error *err)
 {
 	char path[256];

@@ -279,6 +279,15 @@ int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode,
 int mkc_session_join(mkc_client *c, const char *session_id, const char *token,
                      mkc_session *out, mkc_error *err);
 
+/*
+ * The session's current handle set (GET /v1/sessions/{id}): writes up to
+ * `capacity` handles to out (may be NULL when capacity is 0) and sets
+ * *count (required) to the number the session has. Errors as
+ * mkc_session_join.
+ */
+int mkc_session_handles(mkc_client *c, const mkc_session *s, mkc_handle *out, size_t capacity,
+                        size_t *count, mkc_error *err);
+
 /* DELETE /v1/sessions/{id}. */
 int mkc_session_delete(mkc_client *c, const mkc_session *s, mkc_error *err);
 
@@ -415,7 +424,8 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s,
  * pending update (latest wins per vertex) that the stream thread sends as
  * soon as it can, so a caller that updates faster than the link or solver
  * builds no queue. While disconnected, edits accumulate and are sent after
- * the reconnection together with this client's whole handle state.
+ * the reconnection together with this client's whole handle state (its
+ * handles that no other client has since removed or taken over).
  * *seq (may be NULL) gets the update's sequence number (1, 2, ...), which
  * frames report back in mkc_frame_info.seq once their pose includes it.
  * Errors: MKC_EINVAL (vertex >= vertex_count, non-finite position),

@@ -16,7 +16,9 @@
  *
  * Handle table: for each vertex, OWNED (this client's handle, position in
  * hpos) and PENDING (changed since last sent; listed in `pending`). At send
- * time a pending vertex goes in "set" if OWNED, else in "remove".
+ * time a pending vertex goes in "set" if OWNED, else in "remove". Solved
+ * messages keep OWNED true to the shared set (sync_owned): a handle another
+ * client removed or took over stops being ours.
  *
  * Reconnection: any transport failure, protocol error, close frame, or a
  * ping unanswered for pong_timeout_ms drops the connection and enters
@@ -87,6 +89,9 @@ struct mkc_stream {
 	double *dbuf;              /* 3 * vertex_count decode buffer */
 	float *fbuf;
 	int64_t last_rx_ms, ping_sent_ms;
+	char client_id[MKC_ID_MAX]; /* ours on this connection (from the welcome) */
+	uint32_t last_sent_seq;    /* of the last update sent on this connection */
+	uint8_t *seen;             /* vertex_count scratch for sync_owned */
 	int close_received;
 	uint16_t close_code;
 };
@@ -168,6 +173,8 @@ static int flush_pending(mkc_stream *st, mkc_error *err)
 	mmsg_buf_append(&msg, "]}", 2);
 	int rc = (set.failed || rem.failed || msg.failed) ? mkc_fail(err, MKC_ENOMEM, "out of memory")
 	                                                  : send_frame(st, MWS_OP_TEXT, msg.data, msg.len, err);
+	if (!rc)
+		st->last_sent_seq = seq;
 	mmsg_buf_free(&set);
 	mmsg_buf_free(&rem);
 	mmsg_buf_free(&msg);
@@ -205,6 +212,37 @@ static double num_or(const cJSON *j, const char *name, double d)
 	return cJSON_IsNumber(v) ? v->valuedouble : d;
 }
 
+/*
+ * Keeps H_OWNED true to the server: a handle of ours that another client
+ * removed or took over (it now has their owner) is no longer ours, so a
+ * reconnection does not resurrect or overwrite it. Only a "solved" that
+ * includes everything this connection sent is authoritative (an older one
+ * may predate our latest edits; and handles from before a reconnection
+ * carry our previous client id until the resend is answered).
+ */
+static void sync_owned(mkc_stream *st, const cJSON *j, uint32_t seq)
+{
+	if (!st->last_sent_seq || seq < st->last_sent_seq || !st->client_id[0])
+		return;
+	const cJSON *hs = cJSON_GetObjectItemCaseSensitive(j, "handles"), *h;
+	if (!cJSON_IsArray(hs))
+		return;
+	cJSON_ArrayForEach(h, hs) {
+		const cJSON *v = cJSON_GetObjectItemCaseSensitive(h, "vertex");
+		const cJSON *o = cJSON_GetObjectItemCaseSensitive(h, "owner");
+		if (cJSON_IsNumber(v) && v->valuedouble >= 0 && v->valuedouble < st->vertex_count && cJSON_IsString(o) &&
+		    !strcmp(o->valuestring, st->client_id))
+			st->seen[(uint32_t)v->valuedouble] = 1;
+	}
+	pthread_mutex_lock(&st->mu);
+	for (uint32_t v = 0; v < st->vertex_count; v++) {
+		if ((st->hflags[v] & (H_OWNED | H_PENDING)) == H_OWNED && !st->seen[v])
+			st->hflags[v] &= (uint8_t)~H_OWNED;
+		st->seen[v] = 0;
+	}
+	pthread_mutex_unlock(&st->mu);
+}
+
 static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
 {
 	/* The parser's buffer is not NUL-terminated: copy for the callback. */
@@ -229,8 +267,13 @@ static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *e
 		fi->iterations = (int)num_or(j, "iterations", 0);
 		fi->solve_ms = num_or(j, "solve_ms", 0);
 		read_weights(j, fi);
-		if (fi->welcome)
+		if (fi->welcome) {
+			const cJSON *id = cJSON_GetObjectItemCaseSensitive(j, "client");
+			snprintf(st->client_id, sizeof st->client_id, "%s", cJSON_IsString(id) ? id->valuestring : "");
 			st->got_welcome = 1;
+		} else {
+			sync_owned(st, j, fi->seq);
+		}
 	} else if (!strcmp(type->valuestring, "error")) {
 		const cJSON *eo = cJSON_GetObjectItemCaseSensitive(j, "error");
 		const cJSON *code = cJSON_GetObjectItemCaseSensitive(eo, "code");
@@ -388,6 +431,8 @@ static int ws_connect(mkc_stream *st, mkc_error *err)
 	uint8_t rnd[16];
 	char key[MWS_KEY_LEN + 1], req[3072], msg[256];
 	st->got_welcome = st->got_first_frame = 0;
+	st->last_sent_seq = 0;
+	st->client_id[0] = '\0';
 	st->close_received = 0;
 	st->ping_sent_ms = 0;
 	memset(&st->next_info, 0, sizeof st->next_info);
@@ -580,6 +625,7 @@ static void stream_free(mkc_stream *st)
 	free(st->latest);
 	free(st->dbuf);
 	free(st->fbuf);
+	free(st->seen);
 	free(st);
 }
 
@@ -628,7 +674,8 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s, const mkc
 	st->latest = calloc(3 * v, sizeof(float));
 	st->dbuf = calloc(3 * v, sizeof(double));
 	st->fbuf = calloc(3 * v, sizeof(float));
-	if (st->wake_fd < 0 || !st->hflags || !st->hpos || !st->pending || !st->latest || !st->dbuf || !st->fbuf) {
+	st->seen = calloc(v, 1);
+	if (st->wake_fd < 0 || !st->seen || !st->hflags || !st->hpos || !st->pending || !st->latest || !st->dbuf || !st->fbuf) {
 		mkc_fail(err, MKC_ENOMEM, "out of memory for a %u-vertex stream", s->vertex_count);
 		stream_free(st);
 		return NULL;

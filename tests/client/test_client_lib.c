@@ -767,6 +767,40 @@ int main(int argc, char **argv)
 		CHECK("lib_proxy_resumed_equals_mesh", rc == MKC_OK && !memcmp(pos, pos2, 12 * (size_t)nv),
 		      "diff %g", (double)max_abs_diff(pos, pos2, 3 * (size_t)nv));
 
+		/* a handle of ours that another client removes is not resurrected by
+		 * the resend after a reconnection */
+		{
+			mkc_stream *b = mkc_stream_open(c, &s, NULL, &e);
+			uint32_t xv = nv / 2, sa = 0, sb = 0;
+			mkc_handle x = { xv, { rest[3 * xv], rest[3 * xv + 1] + 0.05f * len, rest[3 * xv + 2] } };
+			int ok = b && !mkc_stream_update(st, &x, 1, NULL, 0, &sa, &e) && wait_seq(st, pos2, nv, sa, &fi, 10);
+			ok = ok && !mkc_stream_update(b, NULL, 0, &xv, 1, &sb, &e) && wait_seq(b, pos, nv, sb, &fi, 10);
+			uint64_t removed_pose = fi.pose;
+			double tw = now_s();
+			while (ok && now_s() - tw < 10 && !(mkc_stream_poll(st, pos2, nv, &fi, 100) == 1 && fi.pose >= removed_pose)) {
+			}
+			unsigned r0 = 0, r1 = 0;
+			mkc_stream_state_get(st, NULL, &r0);
+			proxy_ctl(&px, &px.drop, 1);
+			tw = now_s();
+			while (now_s() - tw < 10 && (mkc_stream_state_get(st, NULL, &r1), r1 <= r0))
+				usleep(10000);
+			int resent = r1 > r0 && wait_seq(st, pos2, nv, sa, &fi, 10);
+			mkc_handle hs[16];
+			size_t nh = 0;
+			int has_x = 0, has_moved = 0;
+			rc = mkc_session_handles(c, &s, hs, 16, &nh, &e);
+			for (size_t k = 0; !rc && k < nh && k < 16; k++) {
+				has_x |= hs[k].vertex == xv;
+				has_moved |= hs[k].vertex == moved &&
+				             max_abs_diff(hs[k].position, mv.position, 3) <= 1e-6f * scale;
+			}
+			CHECK("lib_stream_no_resurrection", ok && resent && !rc && !has_x && has_moved,
+			      "steps %d, resent %d, handles rc %d (%zu): removed one present %d, ours present %d", ok, resent,
+			      rc, nh, has_x, has_moved);
+			mkc_stream_close(b);
+		}
+
 		/* a dead link (nothing comes back, nothing is closed): the ping goes
 		 * unanswered and the stream reconnects; closing during a
 		 * reconnection attempt to a silent server is prompt */
