@@ -335,6 +335,20 @@ async def run(d, bar, lib, handles, nv, scale):
         code = close_code(frames)
         sk.close()
         report(code == want, name, "close code %s, want %s" % (code, want))
+    # random bytes after the handshake: some close code (or a dropped
+    # connection), never a crash; valid frames with random payloads: error
+    # events or a close
+    rnd = __import__("random").Random(7)
+    for i in range(40):
+        sk, rest = raw_connect(port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
+        if i % 2:
+            sk.sendall(bytes(rnd.randrange(256) for _ in range(rnd.randrange(1, 300))))
+        else:
+            sk.sendall(raw_frame(rnd.choice([1, 2]), bytes(rnd.randrange(256) for _ in range(rnd.randrange(0, 300)))))
+            sk.sendall(raw_frame(8, struct.pack("!H", 1000)))
+        raw_read_frames(sk, rest, timeout=3)
+        sk.close()
+    report(d.healthy(), "ws_random_bytes_daemon_stays_up", "")
     # a peer close is echoed
     sk, rest = raw_connect(port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
     sk.sendall(raw_frame(8, struct.pack("!H", 1000) + b"bye"))
