@@ -12,8 +12,12 @@ mws.c) and checks, in both directions and both roles:
     frames to the same code and reason;
   - frames websockets can produce but RFC 6455 forbids here (RSV bits
     without an extension, invalid UTF-8 text, wrong masking) are rejected
-    by mws with the close code websockets itself would use.
-Prints PASS/FAIL/SKIP lines.
+    by mws with the close code websockets itself would use;
+  - over loopback sockets: the C client handshake (mws_client_request,
+    mws_client_check_response) against a websockets server, and the C
+    server handshake (mws_check_upgrade, mws_accept_key) against a
+    websockets client, each followed by frames both ways and a close.
+Prints PASS/FAIL/SKIP lines; takes a few seconds.
 """
 import base64
 import os
@@ -93,7 +97,7 @@ def ws_parse_all(data, mask):
 
 
 # 1. accept keys
-bad = [k for k in (base64.b64encode(bytes(rng.getrandbits(8) for _ in range(16))).decode() for _ in range(50))
+bad = [k for k in (base64.b64encode(rng.randbytes(16)).decode() for _ in range(50))
        if run(["accept", k], b"").decode().strip() != accept_key(k)]
 bad += [k for k in ["dGhlIHNhbXBsZSBub25jZQ=="] if run(["accept", k], b"").decode().strip() != accept_key(k)]
 report(not bad, "interop.ws.accept_key", "differs for %s" % bad[:3])
@@ -103,13 +107,13 @@ SIZES = [0, 1, 2, 125, 126, 127, 1000, 65535, 65536, 70000]
 
 
 def random_text(n):
-    # random code points from every UTF-8 length class, about n bytes
+    """Valid UTF-8 of about n bytes: code points from every length class."""
+    classes = [(0x20, 0x7f), (0x80, 0x800), (0x800, 0xd800), (0xe000, 0x10000), (0x10000, 0x110000)]
     out = []
     size = 0
     while size < n:
-        c = rng.choice([rng.randrange(0x20, 0x7f), rng.randrange(0x80, 0x800), rng.randrange(0x800, 0xd800),
-                        rng.randrange(0xe000, 0x10000), rng.randrange(0x10000, 0x110000)])
-        ch = chr(c)
+        lo, hi = classes[rng.randrange(5)]
+        ch = chr(rng.randrange(lo, hi))
         out.append(ch)
         size += len(ch.encode())
     return "".join(out).encode()
@@ -122,7 +126,7 @@ def message_stream(mask):
     for _ in range(40):
         text = rng.random() < 0.5
         n = rng.choice(SIZES)
-        data = random_text(n) if text else bytes(rng.getrandbits(8) for _ in range(n))
+        data = random_text(n) if text else rng.randbytes(n)
         op = Opcode.TEXT if text else Opcode.BINARY
         if rng.random() < 0.4 and len(data) > 1:
             cuts = sorted(rng.sample(range(1, len(data)), min(3, len(data) - 1)))  # may split UTF-8 sequences
@@ -170,12 +174,12 @@ for mask in (True, False):
     for _ in range(60):
         op = rng.choice([1, 2, 2, 9, 10])
         n = rng.choice([0, 1, 125] if op >= 9 else SIZES)
-        data = random_text(n) if op == 1 else bytes(rng.getrandbits(8) for _ in range(n))
-        m = bytes(rng.getrandbits(8) for _ in range(4)).hex() if mask else "-"
+        data = random_text(n) if op == 1 else rng.randbytes(n)
+        m = rng.randbytes(4).hex() if mask else "-"
         spec.append("%d %s %s" % (op, data.hex() or "-", m))
         expect.append((op, data))
     for code, reason in ((1000, ""), (1001, "going away"), (3001, "\u00e9" * 70), (0, "")):
-        m = bytes(rng.getrandbits(8) for _ in range(4)).hex() if mask else "-"
+        m = rng.randbytes(4).hex() if mask else "-"
         spec.append("close %d %s %s" % (code, reason.encode().hex() or "-", m))
         body = Close(code, reason[:61] if code == 3001 else reason).serialize() if code else b""
         expect.append((8, body))
@@ -213,5 +217,142 @@ for name, frame, mask, role, code in cases:
 # the size cap against a websockets-built 70000-byte message
 events, status = mws_parse(Frame(Opcode.BINARY, bytes(70000)).serialize(mask=True), "server", max_size=65536)
 report(status == "ERROR 1009" and not events, "interop.ws.rejects.over_cap", "got %s" % status)
+
+# 5. handshakes over loopback sockets: the C client side (mws_client_request,
+#    mws_client_check_response) against a websockets server, and the C
+#    server side (mws_check_upgrade, mws_accept_key) against a websockets
+#    client (which offers permessage-deflate, as browsers do; it is declined
+#    by not answering it).
+import asyncio
+import websockets
+
+
+async def read_frames(reader, role, want):
+    """Reads until `want` events parse from the bytes received (10 s max)."""
+    data = b""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + 10
+    while True:
+        events, status = mws_parse(data, role)
+        if len(events) >= want or status != "END" or loop.time() > deadline:
+            return events, status
+        try:
+            chunk = await asyncio.wait_for(reader.read(65536), max(0.1, deadline - loop.time()))
+        except asyncio.TimeoutError:
+            continue
+        if not chunk:
+            return events, status
+        data += chunk
+
+
+async def c_client_vs_websockets_server():
+    async def echo(ws, path=None):
+        async for msg in ws:
+            await ws.send(msg)
+
+    async with websockets.serve(echo, "127.0.0.1", 0, compression=None) as server:
+        port = server.sockets[0].getsockname()[1]
+        key = base64.b64encode(rng.randbytes(16)).decode()
+        req = run(["request", "127.0.0.1:%d" % port, "/v1/sessions/s1/ws?token=T&name=al%20ice", key], b"")
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        writer.write(req)
+        await writer.drain()
+        head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), 10)
+        res = run(["check", key], head).decode().strip()
+        other_key = base64.b64encode(bytes(16)).decode()
+        res_wrong = run(["check", other_key], head).decode().strip()
+        text = "h\u00e9llo \U0001F600".encode()
+        writer.write(run(["build"], ("1 %s 0a0b0c0d\n2 %s 01020304\n9 %s 05060708\n" % (
+            text.hex(), bytes(range(256)).hex() * 300, b"ping".hex())).encode()))
+        await writer.drain()
+        events, status = await read_frames(reader, "client", 3)
+        writer.write(run(["build"], b"close 1000 - 0a0b0c0d\n"))
+        await writer.drain()
+        close_events, close_status = await read_frames(reader, "client", 1)
+        writer.close()
+        return res, res_wrong, events, status, close_events
+
+
+async def websockets_client_vs_c_server():
+    got = {}
+
+    async def handle(reader, writer):
+        try:
+            head = await reader.readuntil(b"\r\n\r\n")
+            lines = head.decode().split("\r\n")
+            hdr = {}
+            for ln in lines[1:]:
+                if ":" in ln:
+                    k, v = ln.split(":", 1)
+                    hdr[k.strip().lower()] = v.strip()
+            fields = [lines[0].split(" ")[0]] + [hdr.get(h, "-") for h in (
+                "upgrade", "connection", "sec-websocket-version", "sec-websocket-key")]
+            got["offered"] = hdr.get("sec-websocket-extensions", "")
+            out = run(["upgrade"], ("\n".join(fields) + "\n").encode()).decode().strip().split(" ", 1)
+            got["status"] = out
+            if out[0] != "0":
+                writer.write(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
+                return
+            writer.write(("HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                          "Sec-WebSocket-Accept: %s\r\n\r\n" % out[1]).encode())
+            writer.write(run(["build"], ("1 %s -\n" % b'{"type":"welcome"}'.hex()).encode()))
+            await writer.drain()
+            got["events"] = await read_frames(reader, "server", 1)
+            writer.write(run(["build"], ("close 1001 %s -\n" % b"bye".hex()).encode()))
+            await writer.drain()
+            got["close"] = await read_frames(reader, "server", 1)
+        finally:
+            writer.close()
+
+    server = await asyncio.start_server(handle, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    received, code = None, None
+    try:
+        async with websockets.connect("ws://127.0.0.1:%d/v1/sessions/s1/ws?token=T" % port, open_timeout=10) as ws:
+            received = await asyncio.wait_for(ws.recv(), 10)
+            await ws.send("from python \u00e9")
+            try:
+                extra = await asyncio.wait_for(ws.recv(), 10)
+                got["client_error"] = "unexpected message %r" % extra
+            except websockets.ConnectionClosed as e:
+                code = e.rcvd.code if e.rcvd else None
+                got["client_error"] = "closed: %r" % e
+    except Exception as e:
+        got["client_error"] = repr(e)
+    server.close()
+    await server.wait_closed()
+    return got, received, code
+
+
+try:
+    res, res_wrong, events, status, close_events = asyncio.run(
+        asyncio.wait_for(c_client_vs_websockets_server(), 60))
+    report(res.startswith("0 ") or res == "0", "interop.handshake.c_client_accepted_by_websockets", res)
+    report(res_wrong.startswith("-1"), "interop.handshake.c_client_rejects_wrong_accept", res_wrong)
+    want = [(1, "h\u00e9llo \U0001F600".encode(), 0), (2, bytes(range(256)) * 300, 0)]
+    # websockets answers the ping with a pong: the echo and the pong can come in either order
+    data_events = [e for e in events if e[0] in (1, 2)]
+    pongs = [e for e in events if e[0] == 10]
+    report(status == "END" and data_events == want and pongs == [(10, b"ping", 0)],
+           "interop.frames.c_client_echo_via_websockets_server",
+           "status %s, events %s" % (status, [(e[0], len(e[1])) for e in events]))
+    report(close_events[:1] and close_events[0][0] == 8 and close_events[0][2] == 1000,
+           "interop.close.websockets_server_answers_c_close", "got %s" % close_events)
+except Exception as e:
+    report(False, "interop.handshake.c_client_accepted_by_websockets", repr(e))
+
+try:
+    got, received, code = asyncio.run(asyncio.wait_for(websockets_client_vs_c_server(), 60))
+    report(got.get("status", [""])[0] == "0" and received == '{"type":"welcome"}',
+           "interop.handshake.websockets_client_accepted_by_c_server",
+           "status %s, received %r, client error %s" % (got.get("status"), received, got.get("client_error")))
+    ev, st = got.get("events", ([], "none"))
+    report(st == "END" and ev[:1] == [(1, "from python \u00e9".encode(), 0)],
+           "interop.frames.websockets_client_to_c_server", "status %s events %s" % (st, ev))
+    cev, cst = got.get("close", ([], "none"))
+    report(code == 1001 and any(e[0] == 8 for e in cev), "interop.close.c_server_close_seen_by_websockets",
+           "client saw code %s (%s); server got %s" % (code, got.get("client_error"), cev))
+except Exception as e:
+    report(False, "interop.handshake.websockets_client_accepted_by_c_server", repr(e))
 
 sys.exit(1 if failures else 0)

@@ -14,6 +14,13 @@
  *       or "-" for unmasked) for data/ping/pong frames, written with
  *       mws_frame_write; "close CODE HEX MASK" with mws_close_frame_write
  *       (HEX is the reason, CODE 0 for an empty close).
+ *   mws_driver request HOST PATH KEY
+ *       prints the client's upgrade request (mws_client_request).
+ *   mws_driver check KEY < response_head
+ *       prints mws_client_check_response's result and message.
+ *   mws_driver upgrade < 5 lines (method, Upgrade, Connection,
+ *       Sec-WebSocket-Version, Sec-WebSocket-Key; "-" when absent)
+ *       prints mws_check_upgrade's status and, if 0, the accept value.
  */
 #include "mws.h"
 
@@ -146,6 +153,41 @@ int main(int argc, char **argv)
 		             (size_t)strtoull(argv[3], NULL, 10), (unsigned)atoi(argv[4]));
 	if (argc == 2 && strcmp(argv[1], "build") == 0)
 		return build();
+	if (argc == 5 && strcmp(argv[1], "request") == 0) {
+		char req[2048];
+		if (mws_client_request(req, sizeof req, argv[2], argv[3], argv[4], NULL) < 0)
+			return 2;
+		fputs(req, stdout);
+		return 0;
+	}
+	if (argc == 3 && strcmp(argv[1], "check") == 0) {
+		size_t len;
+		char msg[200];
+		uint8_t *head = read_all(stdin, &len);
+		if (!head)
+			return 2;
+		int r = mws_client_check_response((const char *)head, mws_http_head_length((const char *)head, len),
+		                                  argv[2], msg, sizeof msg);
+		printf("%d %s\n", r, msg);
+		free(head);
+		return 0;
+	}
+	if (argc == 2 && strcmp(argv[1], "upgrade") == 0) {
+		static char h[5][512];
+		const char *v[5];
+		char msg[200], acc[MWS_ACCEPT_LEN + 1] = "";
+		for (int i = 0; i < 5; i++) {
+			if (!fgets(h[i], sizeof h[i], stdin))
+				return 2;
+			h[i][strcspn(h[i], "\r\n")] = '\0';
+			v[i] = strcmp(h[i], "-") == 0 ? NULL : h[i];
+		}
+		int st = mws_check_upgrade(v[0], v[1], v[2], v[3], v[4], msg, sizeof msg);
+		if (st == 0)
+			mws_accept_key(v[4], acc);
+		printf("%d %s\n", st, st ? msg : acc);
+		return 0;
+	}
 	fprintf(stderr, "usage: see the comment at the top of mws_driver.c\n");
 	return 2;
 }
