@@ -1,5 +1,5 @@
 #!/bin/bash
-# tests/bench/engine_loop.sh BUILD_DIR [MODEL [SECONDS]] - the engine-loop
+# tests/bench/bench_engine_loop.sh BUILD_DIR [MODEL [SECONDS]] - the engine-loop
 # benchmark of issue 5: starts meshikd on an ephemeral loopback port,
 # uploads MESHIK_DATA/MODEL (reference + its first 4 poses, as in the
 # paper's horse row) with the meshik CLI, then runs meshik-engine-loop at
