@@ -146,6 +146,13 @@ def main():
     libl = mkd.library_solve(ref_obj, examples, handles, mode="linear")
     report(st == 200 and mkd.max_rel_diff(rl["positions"], libl) < 1e-9, "http_linear_solve_equals_library", str(st))
 
+    # soft handles: a session with soft_weight equals the library's --soft-weight solve
+    st, ss = d.json("POST", "/v1/sessions", {"model": mid, "soft_weight": 50})
+    st, rs = d.json("PUT", "/v1/sessions/%s/handles" % ss["id"], handles, auth(ss))
+    libs = mkd.library_solve(ref_obj, examples, handles, soft_weight=50)
+    report(st == 200 and ss["soft_weight"] == 50 and mkd.max_rel_diff(rs["positions"], libs) < 1e-9
+           and mkd.max_rel_diff(rs["positions"], lib) > 1e-9, "http_soft_weight_solve_equals_library", str(st))
+
     # ------------------------------------------------------------------ errors
     sid = s["id"]
     hp = "/v1/sessions/%s/handles" % sid
