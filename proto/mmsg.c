@@ -270,9 +270,20 @@ int mmsg_parse_client(const char *text, size_t len, const mmsg_limits *lim,
 	memset(out, 0, sizeof *out);
 	if (!text)
 		return set_err(err, "invalid_json", 400, "empty message");
-	root = cJSON_ParseWithLength(text, len);
-	if (!root)
-		return set_err(err, "invalid_json", 400, "the message is not valid JSON");
+	{
+		/* cJSON stops after the first value: anything but whitespace
+		 * after it makes the message invalid JSON too */
+		const char *end = NULL;
+		root = cJSON_ParseWithLengthOpts(text, len, &end, 0);
+		if (!root)
+			return set_err(err, "invalid_json", 400, "the message is not valid JSON");
+		while (end && end < text + len && (*end == ' ' || *end == '\t' || *end == '\n' || *end == '\r'))
+			end++;
+		if (!end || end != text + len) {
+			cJSON_Delete(root);
+			return set_err(err, "invalid_json", 400, "the message is not valid JSON (text after the value)");
+		}
+	}
 	if (!cJSON_IsObject(root)) {
 		BAD_REQUEST(err, "a message must be a JSON object");
 		goto done;

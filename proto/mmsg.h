@@ -108,7 +108,8 @@ typedef struct mmsg_client_msg {
 /*
  * Parses one text message of len bytes (need not be NUL-terminated).
  * Rules:
- *   - the text must be JSON (invalid_json 400) holding an object with a
+ *   - the text must be one JSON value, whitespace around it allowed,
+ *     nothing else after it (invalid_json 400), and an object with a
  *     string "type" of "update" or "replace" (bad_request 400 otherwise);
  *   - "seq", if present, is an integer 0..4294967295 (bad_request);
  *   - update: "set" and "remove" are both optional (absent or null =

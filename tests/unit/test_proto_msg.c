@@ -136,6 +136,10 @@ static void test_client_messages(void)
 	      m.set.count == 0, "r=%d %s", r, e.message);
 	mmsg_client_msg_free(&m);
 
+	const char *ws = " {\"type\":\"update\",\"seq\":1} \r\n\t ";
+	r = mmsg_parse_client(ws, strlen(ws), NULL, &m, &e);
+	CHECK("msg.client.surrounding_whitespace", r == 0 && m.seq == 1, "r=%d %s", r, e.message);
+	mmsg_client_msg_free(&m);
 	r = mmsg_parse_client("{\"type\":\"update\",\"seq\":1}", 25, NULL, &m, &e);
 	CHECK("msg.client.update_noop", r == 0 && m.set.count == 0 && m.remove_count == 0 && m.seq == 1, "r=%d %s", r,
 	      e.message);
@@ -143,6 +147,8 @@ static void test_client_messages(void)
 
 	struct { const char *name, *json, *code; uint32_t seq; const char *needle; } bad[] = {
 		{"msg.client.invalid_json", "{\"type\":", "invalid_json", 0, NULL},
+		{"msg.client.trailing_garbage", "{\"type\":\"replace\",\"handles\":[]} x", "invalid_json", 0, "after"},
+		{"msg.client.two_values", "{\"type\":\"replace\",\"handles\":[]}{}", "invalid_json", 0, NULL},
 		{"msg.client.not_object", "[1,2]", "bad_request", 0, "object"},
 		{"msg.client.missing_type", "{\"seq\":3}", "bad_request", 3, "type"},
 		{"msg.client.unknown_type", "{\"type\":\"dance\",\"seq\":4}", "bad_request", 4, "unknown"},
