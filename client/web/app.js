@@ -37,6 +37,7 @@ const state = {
   dragging: null,       // vertex being dragged by us
   connected: false,
   firstMeshMs: null,    // ms from navigation start to the first pose drawn
+  poseWorkMs: null,     // main-thread ms the last pose took to take in (not drawing)
   lastError: null,      // {code, message} last shown to the person
 };
 
@@ -46,6 +47,7 @@ let optimistic = [];           // [{seq, set: [{vertex, position}], remove: [v]}
 let undoStack = [], redoStack = [];
 let pendingDrag = null;        // {vertex, position} to send on the next frame
 const myIds = new Set();       // our client ids in this session, over reconnects
+const rttSamples = [];         // the last 1000 round trips, ms (for benchmarks)
 let ackSeq = 0;                // our latest seq a solved pose included
 let waiters = [];              // [{seq, resolve, reject}] for window.meshik
 let positions = null;          // Float32Array, current pose
@@ -172,7 +174,10 @@ function setMesh(pos, tris) {
   geometry.setAttribute('position', attr);
   geometry.computeVertexNormals();
   geometry.computeBoundingSphere();
-  surface.visible = wire.visible = true;
+  surface.visible = true;
+  // Edges cost as much again to draw; big meshes start without them.
+  $('wireframe').checked = triangles.length / 3 <= 10000;
+  wire.visible = $('wireframe').checked;
   frameCamera(true);
 }
 
@@ -185,8 +190,7 @@ function setPositions(p) {
   const attr = geometry.getAttribute('position');
   attr.needsUpdate = true;
   geometry.computeVertexNormals();
-  geometry.computeBoundingSphere();
-  geometry.computeBoundingBox();
+  geometry.computeBoundingSphere();  // raycasting tests against it
   redraw();
 }
 
@@ -441,6 +445,7 @@ window.addEventListener('keydown', e => {
     else if ((e.ctrlKey || e.metaKey) && (e.key.toLowerCase() === 'y' || (e.key.toLowerCase() === 'z' && e.shiftKey))) redo();
     else if (e.key === 'Escape') select(null);
     else if (e.key === 'f') frameCamera(false);
+    else if (e.key === 'w') { $('wireframe').checked = !$('wireframe').checked; wire.visible = positions !== null && $('wireframe').checked; redraw(); }
     else return;
     e.preventDefault();
   } catch (err) { showError(err); }
@@ -476,15 +481,21 @@ function onSolved(msg, pos, rtt) {
   if (msg.weights) state.weights = msg.weights;
   if (typeof msg.solve_ms === 'number') state.solveMs = msg.solve_ms;
   if (typeof msg.iterations === 'number') state.iterations = msg.iterations;
-  if (rtt !== null) state.rttMs = rtt;
+  if (rtt !== null) {
+    state.rttMs = rtt;
+    rttSamples.push(rtt);
+    if (rttSamples.length > 1000) rttSamples.shift();
+  }
   if (msg.handles) serverHandles = msg.handles;
   optimistic = optimistic.filter(o => o.seq > (msg.seq || 0));
   ackSeq = Math.max(ackSeq, msg.seq || 0);
   posesThisSecond++;
+  const t0 = performance.now();
   setPositions(pos);
   rebuildHandles();
   renderStats();
   renderWeights();
+  state.poseWorkMs = performance.now() - t0;
   settle(msg.seq || 0, null);
 }
 
@@ -792,6 +803,7 @@ on('btn-copy', 'click', async () => {
 });
 on('btn-frame', 'click', () => frameCamera(false));
 $('error-close').addEventListener('click', clearError);
+$('wireframe').addEventListener('change', () => { wire.visible = positions !== null && $('wireframe').checked; redraw(); });
 $('name').value = (() => { try { return localStorage.getItem('meshik.name'); } catch (e) { return null; } })()
   || 'guest-' + Math.random().toString(36).slice(2, 6);
 
@@ -822,6 +834,24 @@ requestAnimationFrame(loop);
 
 // --------------------------------------------------------- test hook
 
+// Moves handle v through the points of `path`, one per animation frame, as
+// a gizmo drag does (the frame loop streams the latest point), then commits
+// the last point as one undoable edit. Resolves when its pose arrives.
+async function dragPath(v, path) {
+  if (!state.handles.has(v)) throw new MeshikError('bad_vertex', 'vertex ' + v + ' has no handle');
+  select(v);
+  state.dragging = v;
+  dragBefore = state.handles.get(v).position.slice();
+  for (const p of path) {
+    dragProxy.position.set(p[0], p[1], p[2]);
+    transform.dispatchEvent({ type: 'objectChange' });
+    await new Promise(r => requestAnimationFrame(r));
+  }
+  state.dragging = null;
+  pendingDrag = null;
+  return whenSolved(moveHandle(v, dragBefore, path[path.length - 1]));
+}
+
 // Resolves when a solved pose includes our update `seq` (rejects if the
 // server refused it).
 function whenSolved(seq) {
@@ -842,22 +872,14 @@ window.meshik = {
   removeHandle: v => whenSolved(removeHandle(v)),
   // Drags handle v to `target` in `steps` animation frames through the same
   // path as the gizmo (streamed updates, then one undoable edit).
-  dragHandle: async (v, target, steps = 8) => {
-    if (!state.handles.has(v)) throw new MeshikError('bad_vertex', 'vertex ' + v + ' has no handle');
-    select(v);
+  dragHandle: (v, target, steps = 8) => {
+    if (!state.handles.has(v)) return Promise.reject(new MeshikError('bad_vertex', 'vertex ' + v + ' has no handle'));
     const from = state.handles.get(v).position.slice();
-    state.dragging = v;
-    dragBefore = from.slice();
-    for (let i = 1; i <= steps; i++) {
-      const t = i / steps;
-      dragProxy.position.set(...from.map((x, k) => x + (target[k] - x) * t));
-      transform.dispatchEvent({ type: 'objectChange' });
-      await new Promise(r => requestAnimationFrame(r));
-    }
-    state.dragging = null;
-    pendingDrag = null;
-    return whenSolved(moveHandle(v, dragBefore, target));
+    const path = [];
+    for (let i = 1; i <= steps; i++) path.push(from.map((x, k) => x + (target[k] - x) * i / steps));
+    return dragPath(v, path);
   },
+  dragPath: (v, path) => dragPath(v, path),
   undo: () => whenSolved(undo()),
   redo: () => whenSolved(redo()),
   reset: () => whenSolved(reset()),
@@ -865,6 +887,7 @@ window.meshik = {
   openSession, createSession, shareLink, refreshModels,
   pickAt, project, whenSolved,
   lastSeq: () => session ? session.seq : 0,
+  rttSamples: () => rttSamples.slice(),
   // Client coordinates of the point `worldOffset` away from vertex v's
   // handle along axis k (0 x, 1 y, 2 z): where the gizmo's arrow is.
   projectHandleAxis: (v, k, worldOffset) => {

@@ -56,6 +56,7 @@ export async function api(path, opts = {}) {
 
 export const FRAME_HEADER = 16;
 export const FORMAT_FLOAT32 = 0, FORMAT_QUANT16 = 1, FORMAT_DRACO = 2;
+const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
 
 // Decodes a binary positions frame. Returns {seq, vertices, positions:
 // Float32Array(vertices*3)} or throws an Error saying what is wrong; never
@@ -72,7 +73,8 @@ export function decodePositions(buf) {
   const out = new Float32Array(n * 3);
   if (format === FORMAT_FLOAT32) {
     if (buf.byteLength !== FRAME_HEADER + n * 12) throw new Error('float32 positions frame has the wrong size');
-    for (let i = 0; i < n * 3; i++) out[i] = dv.getFloat32(FRAME_HEADER + 4 * i, true);
+    if (LITTLE_ENDIAN) out.set(new Float32Array(buf, FRAME_HEADER, n * 3));  // offset 16: aligned
+    else for (let i = 0; i < n * 3; i++) out[i] = dv.getFloat32(FRAME_HEADER + 4 * i, true);
   } else if (format === FORMAT_QUANT16) {
     if (buf.byteLength !== FRAME_HEADER + 24 + n * 6) throw new Error('quant16 positions frame has the wrong size');
     const lo = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 4 * k, true));
