@@ -24,6 +24,10 @@
  * catches up and never makes the daemon buffer a backlog. Other messages
  * are capped in total (8 MiB); a client over the cap is closed with 1008.
  *
+ * Liveness: after half the idle time (--ws-idle-s) without a byte from the
+ * client the server sends a ping (browsers cannot send pings themselves,
+ * but answer them); a client silent for the whole idle time is closed.
+ *
  * Closing: a close request (session deleted, model deleted, shutdown: 1001;
  * idle timeout: 1001) queues a close frame after what is pending, then the
  * loop waits up to 2 s for the peer's close before ending. The socket goes
@@ -457,7 +461,7 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int
 	double idle_ms = d->cfg.ws_idle_s * 1000.0;
 	double last_rx = mkd_now_ms();
 	double close_deadline = 0;
-	int close_sent = 0, close_received = 0, dead = 0, read_done = 0;
+	int close_sent = 0, close_received = 0, dead = 0, read_done = 0, ping_sent = 0;
 	unsigned close_code_sent = 0;
 	uint8_t buf[65536];
 	const uint8_t *pending_in = (const uint8_t *)extra_in;
@@ -532,6 +536,15 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int
 		memcpy(rreason, ws->close_reason, sizeof rreason);
 		pthread_mutex_unlock(&ws->out_lock);
 		double now = mkd_now_ms();
+		/* Half-way through the idle time, ask for a sign of life: browsers
+		 * cannot send pings from JavaScript, but every client answers one. */
+		if (!close_sent && !req && !ping_sent && now - last_rx > idle_ms / 2) {
+			size_t n;
+			uint8_t *f = frame(MWS_OP_PING, "meshikd", 7, &n);
+			if (f)
+				queue_control(ws, f, n, 1);
+			ping_sent = 1;
+		}
 		if (!close_sent && !req && now - last_rx > idle_ms) {
 			req = 1;
 			rcode = MWS_CLOSE_GOING_AWAY;
@@ -558,7 +571,7 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int
 		if (close_sent)
 			timeout = (int)(close_deadline - now) + 1;
 		else
-			timeout = (int)(last_rx + idle_ms - now) + 1;
+			timeout = (int)(last_rx + (ping_sent ? idle_ms : idle_ms / 2) - now) + 1;
 		if (timeout < 1)
 			timeout = 1;
 		if (timeout > 1000)
@@ -592,6 +605,7 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int
 				break;
 			}
 			last_rx = mkd_now_ms();
+			ping_sent = 0;
 			pending_in = buf;
 			pending_len = (size_t)k;
 		}

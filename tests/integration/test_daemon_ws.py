@@ -367,14 +367,22 @@ async def run(d, bar, lib, handles, nv, scale):
     sk.close()
     report(any(op == 10 and p == b"abc123" for op, p in frames), "ws_raw_ping_pong", str([op for op, _ in frames]))
 
-    # 8. idle timeout (--ws-idle-s 2): a silent client is closed with 1001
+    # 8. idle timeout (--ws-idle-s 2): the server pings after 1 s of silence;
+    # a client that answers (websockets does) stays, one that does not
+    # (a raw socket) is closed with 1001
     async with websockets.connect(url(s), ping_interval=None) as ws:
-        t0 = time.time()
-        try:
-            while True:
-                await asyncio.wait_for(ws.recv(), 10)
-        except websockets.exceptions.ConnectionClosed as e:
-            report(e.code == 1001 and 1.5 < time.time() - t0 < 8, "ws_idle_timeout", "code %s after %.1fs" % (e.code, time.time() - t0))
+        await recv_json(ws)
+        await ws.recv()
+        await asyncio.sleep(4.5)
+        st, state = d.json("GET", "/v1/sessions/%s?token=%s" % (s["id"], s["token"]))
+        report(len(state["clients"]) == 1 and not ws.closed, "ws_idle_pinged_client_stays",
+               "clients %s closed %s" % (state["clients"], ws.closed))
+    sk, rest = raw_connect(port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
+    t0 = time.time()
+    frames = raw_read_frames(sk, rest, timeout=10)
+    sk.close()
+    report(close_code(frames) == 1001 and any(op == 9 for op, _ in frames) and 1.5 < time.time() - t0 < 8,
+           "ws_idle_timeout", "ops %s code %s after %.1fs" % ([op for op, _ in frames], close_code(frames), time.time() - t0))
 
     # 9. a client that stops reading does not hold anyone up
     s = session()
