@@ -37,7 +37,8 @@ const state = {
   dragging: null,       // vertex being dragged by us
   connected: false,
   firstMeshMs: null,    // ms from navigation start to the first pose drawn
-  poseWorkMs: null,     // main-thread ms the last pose took to take in (not drawing)
+  poseWorkMs: null,
+  timings: { script: performance.now() },  // ms since navigation start, for benchmarks     // main-thread ms the last pose took to take in (not drawing)
   lastError: null,      // {code, message} last shown to the person
 };
 
@@ -460,7 +461,13 @@ function settle(seq, err) {
   });
 }
 
+// Until the reference mesh is in, the welcome (and any pose after it) is
+// held: the latest pose, handles and weights ride on the held welcome.
+let meshReady = false, heldWelcome = null;
+
 function onWelcome(msg, pos) {
+  state.timings.welcome = performance.now();
+  if (!meshReady) { heldWelcome = [msg, pos]; return; }
   state.clientId = msg.client;
   myIds.add(msg.client);
   state.connected = true;
@@ -477,6 +484,16 @@ function onWelcome(msg, pos) {
 
 let posesThisSecond = 0;
 function onSolved(msg, pos, rtt) {
+  if (!meshReady) {
+    if (heldWelcome) {
+      const w = heldWelcome[0];
+      w.pose = msg.pose;
+      if (msg.handles) w.handles = msg.handles;
+      if (msg.weights) w.weights = msg.weights;
+      heldWelcome[1] = pos;
+    }
+    return;
+  }
   state.pose = msg.pose;
   if (msg.weights) state.weights = msg.weights;
   if (typeof msg.solve_ms === 'number') state.solveMs = msg.solve_ms;
@@ -574,16 +591,24 @@ async function openSession(id, token) {
   undoStack = []; redoStack = []; optimistic = []; serverHandles = [];
   myIds.clear();
   select(null);
+  state.timings.open = performance.now();
+  // The session's own answer first: a wrong token or a gone session gets
+  // the server's words here (a refused WebSocket only says "closed").
   const info = await api(`/v1/sessions/${encodeURIComponent(id)}`, { token });
+  state.sessionId = id; state.token = token; state.mode = info.mode;
+  meshReady = false;
+  heldWelcome = null;
+  connect();  // while the mesh downloads; its welcome waits for the mesh
   const [summary, mesh] = await Promise.all([
     api(`/v1/models/${encodeURIComponent(info.model)}`),
     api(`/v1/models/${encodeURIComponent(info.model)}/mesh`),
   ]);
   state.model = summary;
-  state.sessionId = id; state.token = token; state.mode = info.mode;
+  state.timings.mesh = performance.now();
   setMesh(mesh.positions, mesh.triangles);
+  meshReady = true;
+  if (heldWelcome) { const [m, p] = heldWelcome; heldWelcome = null; onWelcome(m, p); }
   history.replaceState(null, '', '#' + new URLSearchParams({ session: id, token }));
-  connect();
   renderAll();
   await session.opened;
   await new Promise((resolve, reject) => {
@@ -930,14 +955,13 @@ window.meshik = {
 
 async function start() {
   renderAll();
-  try {
-    await refreshModels();
-  } catch (err) { showError(err); }
+  const models = refreshModels().catch(showError);
   const q = new URLSearchParams(location.hash.slice(1) || location.search.slice(1));
   if (q.get('name')) $('name').value = q.get('name');
   if (q.get('session') && q.get('token')) {
     try { await openSession(q.get('session'), q.get('token')); } catch (err) { showError(err); }
   }
+  await models;
   window.meshik.ready = true;
 }
 start();

@@ -72,7 +72,7 @@ async function main() {
     args: ['--headless', '--no-sandbox', '--disable-gpu', '--no-first-run', '--disable-background-networking',
       '--disable-component-update', '--disable-sync', '--disable-quic'],
   });
-  const loads = [];
+  const loads = [], marks = [];
   let page = null;
   for (let i = 0; i < LOADS; i++) {
     if (page) await page.context().close();
@@ -80,8 +80,12 @@ async function main() {
     await page.goto(link);
     await page.waitForFunction(() => window.meshik && meshik.state.firstMeshMs !== null, null, { timeout: 60000 });
     loads.push(await page.evaluate(() => meshik.state.firstMeshMs));
+    marks.push(await page.evaluate(() => meshik.state.timings));
   }
   say(`page load to first drawn pose (${model.vertices} vertices, ${LOADS} fresh loads): median ${median(loads).toFixed(0)} ms, min ${Math.min(...loads).toFixed(0)} ms`);
+  const mk = k => median(marks.map(m => m[k])).toFixed(0);
+  say(`  of which (medians, ms since navigation): modules run ${mk('script')}, session opened ${mk('open')}, ` +
+    `reference mesh in ${mk('mesh')}, welcome pose in ${mk('welcome')}`);
 
   if (process.env.EDGES === '0') await page.uncheck('#wireframe');
   if (process.env.EDGES === '1') await page.check('#wireframe');
