@@ -134,10 +134,12 @@ void operator delete[](void *p, const std::nothrow_t &) noexcept { budget_free(p
 #define MDRACO_DEFAULT_MAX_FACES (32u << 20)
 #define MDRACO_MAX_METADATA_DEPTH 16
 /* Declared points + faces per input byte. Regular synthetic meshes compress
- * far better than scanned ones: a flat 400 x 400 grid through
- * draco_encoder -cl 10 is ~46 items/byte at 14 bits and ~850 at 1 bit
- * (tests/unit/test_draco.c measures both); scanned meshes stay under 2.
- * 1024 accepts all of these and bounds a hostile header's claims. */
+ * far better than scanned ones: a flat 400 x 400 grid with integer
+ * coordinates (every prediction exact) through draco_encoder -cl 10 is ~46
+ * items/byte at 14 bits and ~530 at 1 bit (tests/unit/test_draco.c measures
+ * both); the horse and the elephant stay under 2. The ratio of such perfect
+ * grids grows with their size, so a huge one can hit this cap: that is the
+ * price of bounding what a hostile header can claim. */
 #define MDRACO_MAX_ITEMS_PER_BYTE 1024u
 /* Working memory: a base plus this much per declared point / face. Measured
  * peak of Draco's live allocations: 23 (sequential) to 53 (edgebreaker)
@@ -430,8 +432,8 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 			    (unsigned long long)h.faces, (unsigned long long)max_faces);
 	if (h.points + h.faces > (uint64_t)MDRACO_MAX_ITEMS_PER_BYTE * len)
 		return fail(err, errlen, MDRACO_E_INVALID,
-			    "Draco buffer declares %llu points and %llu faces, implausibly many for its %zu bytes",
-			    (unsigned long long)h.points, (unsigned long long)h.faces, len);
+			    "Draco buffer declares %llu points and %llu faces, implausibly many for its %zu bytes (limit: %u per byte)",
+			    (unsigned long long)h.points, (unsigned long long)h.faces, len, MDRACO_MAX_ITEMS_PER_BYTE);
 	if (h.points == 0 && !h.is_mesh)
 		return fail(err, errlen, MDRACO_E_INVALID, "Draco point cloud has no points");
 
@@ -677,8 +679,20 @@ extern "C" void mdraco_geometry_free(mdraco_geometry *g)
 }
 
 /* Encoding speed: 5 is Draco's default balance; sequential encoding is fast
- * at any speed (tests/unit/test_draco.c measures it). */
+ * at any speed (tests/unit/test_draco.c measures it). But Draco's entropy
+ * coder sizes a frequency table by the largest quantized residual: at 30
+ * bits it allocates > 1 GiB and takes seconds (measured, at any speed).
+ * Above MDRACO_ENTROPY_MAX_BITS we switch Draco's attribute entropy coding
+ * off: values are stored as raw 1-4 byte integers (a standard Draco
+ * option every decoder reads; little is lost since the low bits are noise). */
 #define MDRACO_ENCODE_SPEED 5
+#define MDRACO_ENTROPY_MAX_BITS 20
+static void set_encoder_options(draco::ExpertEncoder &enc, int bits)
+{
+	enc.SetSpeedOptions(MDRACO_ENCODE_SPEED, MDRACO_ENCODE_SPEED);
+	if (bits > MDRACO_ENTROPY_MAX_BITS)
+		enc.SetUseBuiltInAttributeCompression(false);
+}
 
 static int encode_mesh(const float *positions, uint32_t num_points, const uint32_t *triangles,
 		       uint32_t num_faces, const int32_t *point_ids, int bits, int method, void **out,
@@ -708,7 +722,7 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 		}
 		draco::ExpertEncoder enc(mesh);
 		enc.SetAttributeQuantization(pos_id, bits);
-		enc.SetSpeedOptions(MDRACO_ENCODE_SPEED, MDRACO_ENCODE_SPEED);
+		set_encoder_options(enc, bits);
 		enc.SetEncodingMethod(method);
 		/* Not "compress_connectivity": Draco 1.5.5's own decoder then rejects
 		 * any sequential mesh smaller than 3 bytes per face (its check
@@ -752,7 +766,7 @@ extern "C" int mdraco_encode_point_cloud(const float *positions, uint32_t num_po
 		const int pos_id = add_attributes(pc, positions, num_points, point_ids);
 		draco::ExpertEncoder enc(pc);
 		enc.SetAttributeQuantization(pos_id, bits);
-		enc.SetSpeedOptions(MDRACO_ENCODE_SPEED, MDRACO_ENCODE_SPEED);
+		set_encoder_options(enc, bits);
 		enc.SetEncodingMethod(draco::POINT_CLOUD_SEQUENTIAL_ENCODING);
 		return finish_encode(enc, out, out_len, err, errlen);
 	} catch (const std::bad_alloc &) {

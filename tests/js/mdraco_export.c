@@ -124,8 +124,8 @@ static int do_export(const char *dir)
 	void *b;
 	size_t l;
 	fprintf(js, "[");
-	static const int bits[] = {11, 14, 16};
-	for (int k = 0; k < 3; k++) {
+	static const int bits[] = {11, 14, 16, 24}; /* 24: raw attribute storage */
+	for (int k = 0; k < 4; k++) {
 		char name[64];
 		snprintf(name, sizeof name, "meshik_mesh_seq%d.drc", bits[k]);
 		rc = mdraco_encode_mesh(P, N, T, NF, NULL, bits[k], &b, &l, NULL, 0);

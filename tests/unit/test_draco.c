@@ -185,8 +185,8 @@ static void write_file(const char *path, const void *b, size_t len)
 
 static int run(const char *cmd)
 {
-	char full[1024];
-	snprintf(full, sizeof full, "%s >/dev/null 2>&1", cmd);
+	char full[2048];
+	snprintf(full, sizeof full, "(%s) >/dev/null 2>&1", cmd);
 	return system(full);
 }
 
@@ -588,8 +588,8 @@ static void test_cli(void)
 	}
 
 	/* (c) meshik's buffers through draco_decoder: same count, order, faces, bound. */
-	static const int bitsv[] = {11, 14, 16};
-	for (int bi = 0; bi < 3; bi++) {
+	static const int bitsv[] = {11, 14, 16, 24}; /* 24: raw attribute storage (no entropy coder) */
+	for (int bi = 0; bi < 4; bi++) {
 		void *eb;
 		size_t el;
 		char name[96];
@@ -950,6 +950,14 @@ static void test_figures(void)
 	CHECK("draco_encode_fast_enough", rc == 0 && enc < budget_ms && enc_pc < budget_ms,
 	      "encode %.2f ms (mesh), %.2f ms (point cloud) per frame (%s)", enc, enc_pc, err);
 	mdraco_free(buf);
+	/* 30 bits: Draco's entropy coder would allocate > 1 GiB here (see mdraco.cc) */
+	double t30 = now_ms();
+	rc = mdraco_encode_mesh(m.P, m.n, m.T, m.nf, NULL, 30, &buf, &len, err, sizeof err);
+	t30 = now_ms() - t30;
+	printf("# %u vertices, 30 bits sequential: %zu bytes, encode %.2f ms\n", m.n, len, t30);
+	CHECK("draco_encode_30bits_fast", rc == 0 && t30 < 10 * budget_ms, "rc %d, %.1f ms", rc, t30);
+	if (rc == 0)
+		mdraco_free(buf);
 	mesh_free(&m);
 
 	/* The decoder's cap of 1024 declared points + faces per input byte must
@@ -960,7 +968,7 @@ static void test_figures(void)
 		SKIP("draco_items_per_byte_margin", "draco_encoder not installed");
 		return;
 	}
-	m = grid(400, 400, 1.0f, 1.0f, 0.0f);
+	m = grid(400, 400, 399.0f, 399.0f, 0.0f); /* integer coordinates: exact predictions */
 	char path[256], cmd[768];
 	snprintf(path, sizeof path, "%s/flat.obj", tmpdir);
 	write_obj(path, m.P, m.n, m.T, m.nf);
@@ -984,6 +992,105 @@ static void test_figures(void)
 	mesh_free(&m);
 }
 
+/* Real meshes from MESHIK_DATA (horse, elephant): draco_encoder-made
+ * reference and pose correspond by rule 2; an OBJ reference refuses them;
+ * frame sizes for the record. SKIP when the data or the tools are absent. */
+static void test_real_data(void)
+{
+	const char *data = getenv("MESHIK_DATA");
+	char path[600], path2[600], cmd[1700], err[512];
+	if (!data) {
+		SKIP("draco_real_horse", "MESHIK_DATA not set (real meshes absent)");
+		return;
+	}
+	snprintf(path, sizeof path, "%s/horse/reference.obj", data);
+	snprintf(path2, sizeof path2, "%s/horse/poses/01.obj", data);
+	mesh_t ref, pose;
+	if (read_obj(path, &ref) || read_obj(path2, &pose) || ref.n != pose.n || ref.n == 0) {
+		SKIP("draco_real_horse", "%s or its pose 01 not readable (MESHIK_DATA absent?)", path);
+		return;
+	}
+	if (run("command -v draco_encoder")) {
+		SKIP("draco_real_horse", "draco_encoder not installed");
+	} else {
+		snprintf(cmd, sizeof cmd, "draco_encoder -i %s -o %s/h_ref.drc -cl 7 -qp 14 && draco_encoder -i %s -o %s/h_pose.drc -cl 7 -qp 14",
+			 path, tmpdir, path2, tmpdir);
+		int ok = run(cmd) == 0;
+		size_t l1 = 0, l2 = 0;
+		snprintf(path, sizeof path, "%s/h_ref.drc", tmpdir);
+		snprintf(path2, sizeof path2, "%s/h_pose.drc", tmpdir);
+		unsigned char *b1 = ok ? read_file(path, &l1) : NULL, *b2 = ok ? read_file(path2, &l2) : NULL;
+		mdraco_geometry gr, ge;
+		int r1 = b1 ? mdraco_decode(b1, l1, NULL, &gr, err, sizeof err) : -100;
+		int r2 = b2 ? mdraco_decode(b2, l2, NULL, &ge, err, sizeof err) : -100;
+		CHECK("draco_real_horse_decodes", r1 == 0 && r2 == 0 && r1 == 0 && gr.num_points == ref.n,
+		      "rc %d %d (%s)", r1, r2, err);
+		if (r1 == 0 && r2 == 0) {
+			float *out = malloc((size_t)ref.n * 12);
+			int rc = mdraco_match_reference(&ge, ref.T, ref.nf, ref.n, 0, out, err, sizeof err);
+			CHECK("draco_real_horse_vs_obj_reference_refused", rc == MDRACO_E_ORDER, "rc %d: %s", rc, err);
+			rc = mdraco_match_reference(&ge, gr.triangles, gr.num_faces, gr.num_points, 0, out, err, sizeof err);
+			double rb = mdraco_error_bound(ref.P, ref.n, 14), pb = mdraco_error_bound(pose.P, pose.n, 14);
+			int corr = rc == 0 && gr.num_points == ref.n;
+			long bad = -1;
+			/* decoded reference vertex i is the OBJ vertex nearest to it (within the bound) */
+			for (uint32_t i = 0; corr && i < gr.num_points; i++) {
+				uint32_t best = 0;
+				double bd = 1e30;
+				for (uint32_t v = 0; v < ref.n; v++) {
+					double d = max_err(gr.positions + 3 * i, ref.P + 3 * v, 1);
+					if (d < bd)
+						bd = d, best = v;
+				}
+				if (bd > rb || max_err(out + 3 * i, pose.P + 3 * best, 1) > pb)
+					corr = 0, bad = i;
+			}
+			CHECK("draco_real_horse_pose_matches_draco_reference", corr, "rc %d (%s), first bad vertex %ld", rc, err,
+			      bad);
+			printf("# horse, draco_encoder -cl 7 -qp 14: %zu bytes, %.2f points+faces per byte\n", l1,
+			       (double)(gr.num_points + gr.num_faces) / (double)l1);
+			free(out);
+		}
+		if (r1 == 0)
+			mdraco_geometry_free(&gr);
+		if (r2 == 0)
+			mdraco_geometry_free(&ge);
+		free(b1), free(b2);
+	}
+	/* frame sizes and encode times: horse and elephant, point cloud vs mesh */
+	static const char *names[2] = {"horse", "elephant"};
+	for (int k = 0; k < 2; k++) {
+		mesh_t m;
+		snprintf(path, sizeof path, "%s/%s/reference.obj", data, names[k]);
+		if (k == 0)
+			m = ref, ref.P = NULL, ref.T = NULL;
+		else if (read_obj(path, &m))
+			continue;
+		static const int bitsv[3] = {11, 14, 16};
+		for (int b = 0; b < 3; b++) {
+			void *buf;
+			size_t lp = 0, lm = 0;
+			double tp = 1e9, tm = 1e9;
+			for (int r = 0; r < 5; r++) {
+				double t0 = now_ms();
+				if (mdraco_encode_point_cloud(m.P, m.n, NULL, bitsv[b], &buf, &lp, err, sizeof err) == 0)
+					mdraco_free(buf);
+				double t1 = now_ms();
+				if (mdraco_encode_mesh(m.P, m.n, m.T, m.nf, NULL, bitsv[b], &buf, &lm, err, sizeof err) == 0)
+					mdraco_free(buf);
+				double t2 = now_ms();
+				tp = t1 - t0 < tp ? t1 - t0 : tp;
+				tm = t2 - t1 < tm ? t2 - t1 : tm;
+			}
+			printf("# %s %u vertices, %d bits: point cloud %zu bytes (%.2f ms), sequential mesh %zu bytes (%.2f ms), "
+			       "float32 %zu\n",
+			       names[k], m.n, bitsv[b], lp, tp, lm, tm, (size_t)m.n * 12);
+		}
+		mesh_free(&m);
+	}
+	free(ref.P), free(ref.T), mesh_free(&pose);
+}
+
 int main(void)
 {
 	snprintf(tmpdir, sizeof tmpdir, "/tmp/meshik-draco-XXXXXX");
@@ -991,13 +1098,17 @@ int main(void)
 		CHECK("draco_tmpdir", 0, "mkdtemp failed");
 		return 1;
 	}
-	test_roundtrip();
-	test_point_cloud();
-	test_matching();
-	test_id_rules();
-	test_cli();
-	test_bad_input();
-	test_figures();
+	static const struct {
+		const char *name;
+		void (*fn)(void);
+	} parts[] = {{"roundtrip", test_roundtrip}, {"point_cloud", test_point_cloud}, {"matching", test_matching},
+		     {"id_rules", test_id_rules},   {"cli", test_cli},               {"bad_input", test_bad_input},
+		     {"figures", test_figures},     {"real_data", test_real_data}};
+	for (size_t i = 0; i < sizeof parts / sizeof parts[0]; i++) {
+		double t0 = now_ms();
+		parts[i].fn();
+		printf("# part %s: %.0f ms\n", parts[i].name, now_ms() - t0);
+	}
 	char cmd[128];
 	snprintf(cmd, sizeof cmd, "rm -rf %s", tmpdir);
 	if (system(cmd) != 0)
