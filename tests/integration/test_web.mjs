@@ -230,6 +230,16 @@ async function main() {
   await b.waitForTimeout(200);
   await b.screenshot({ path: path.join(ART, 'web-share.png') });
 
+  // A share link with a wrong token: the server's refusal, in its words.
+  const wrong = await fetch(`${base}/v1/sessions/${sessionId}`, { headers: { Authorization: 'Bearer wrong-token' } });
+  const wrongErr = (await wrong.json()).error;
+  const c = await open(`${base}/#session=${sessionId}&token=wrong-token&name=eve`);
+  await c.waitForSelector('#error:not([hidden])');
+  const cText = await c.textContent('#error-text');
+  check('bad_token_shown', wrong.status === 401 && cText === wrongErr.message && !(await c.evaluate(() => meshik.state.connected)),
+    `server said ${wrong.status} ${JSON.stringify(wrongErr)}, page shows "${cText}"`);
+  await c.context().close();
+
   // A dropped connection comes back by itself with the whole state.
   const aOld = aId;
   await a.evaluate(() => meshik.dropConnection());
