@@ -3,18 +3,25 @@
 //
 // What it asserts, each from the page's own state compared with what the
 // test fetches from the daemon itself:
-//   - a real mouse click on the canvas pins the vertex under the cursor;
+//   - a real mouse click on the canvas pins the vertex under the cursor, and
+//     a real mouse drag of the gizmo's y arrow moves that handle along y only;
 //   - after a second handle and a drag, the page's positions equal the
 //     session's pose (GET /v1/sessions/{id}/mesh) to float32 precision, the
-//     dragged vertex is at its target and the mesh around it followed;
-//   - undo and redo move the handle back and forth, and the pose with it;
+//     dragged vertex is on its target (hard constraint) and the mesh followed;
+//   - undo, redo and reset move the handles and the pose with them;
 //   - a second browser context opened from the share link sees the same pose,
 //     sees the first person in its presence list (and vice versa), and sees
-//     a later drag of the first person live, with that person's handle owner;
+//     a later drag of the first person live, with that person as the owner;
+//   - a dropped WebSocket reconnects by itself with the whole state;
 //   - the OBJ export holds the current pose and the .glb export is glTF;
-//   - a malformed OBJ upload shows the server's own error message in words.
-// Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing.
-// Bounded: the whole run is killed (daemon and browser too) after 60 s.
+//   - OBJ and Draco uploads through the form open a session on the new model;
+//   - the server's refusals are shown in its own words: a malformed OBJ, a
+//     wrong token in a share link, removing the last handle (a WebSocket
+//     "error" message).
+// Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing
+// (and the Draco upload when draco_encoder is). Screenshots go to
+// tests/artifacts/web*.png. Bounded: after 60 s the run is ended, daemon and
+// browser with it.
 import { spawn, spawnSync } from 'node:child_process';
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
@@ -113,8 +120,12 @@ async function main() {
   // The page holds the float32 frame; the JSON pose is the same pose, so they
   // agree to float32 rounding (2^-24 relative, a few ulps of slack).
   const f32tol = coordMax * 8 * 2 ** -24;
-  // Handles are hard constraints; the solver meets them to its tolerance.
-  const handleTol = 1e-3 * diag;
+  // Handles are hard constraints (soft_weight 0): the solve puts a handle
+  // vertex exactly on its target, so the page sees it there to float32
+  // rounding. Whole-pose comparisons with a pose the solver must converge
+  // to (reset to rest) allow the solver's stopping tolerance instead.
+  const pinTol = f32tol;
+  const solverTol = 1e-3 * diag;
 
   // --- browser
   browser = await chromium.launch({
@@ -178,8 +189,8 @@ async function main() {
   };
   const p1 = await compare(a, 'pose_matches_server', 'after drag');
   const e1 = dist(vec(p1, h1), goal), e2 = dist(vec(p1, h2), vec(rest, h2));
-  check('handle_at_target', e1 <= handleTol && e2 <= handleTol,
-    `dragged vertex ${e1} from its target, fixed vertex ${e2} from rest (tolerance ${handleTol})`);
+  check('handle_at_target', e1 <= pinTol && e2 <= pinTol,
+    `dragged vertex ${e1} from its target, fixed vertex ${e2} from rest (tolerance ${pinTol})`);
   let followed = 0;
   for (let v = 0; v < rest.length / 3; v++) if (v !== h1 && dist(vec(p1, v), vec(rest, v)) > 0.01 * diag) followed++;
   check('mesh_follows', followed >= Math.min(10, rest.length / 3 - 2),
@@ -192,7 +203,7 @@ async function main() {
   await a.evaluate(() => meshik.redo());
   const pr = await compare(a, 'redo_pose_matches_server', 'after redo');
   const er = dist(vec(pr, h1), goal);
-  check('undo_redo', eu <= handleTol && er <= handleTol, `after undo ${eu} from rest, after redo ${er} from target`);
+  check('undo_redo', eu <= pinTol && er <= pinTol, `after undo ${eu} from rest, after redo ${er} from target`);
 
   await a.click('#btn-frame');   // fit the bent bar into the view
   await a.waitForTimeout(300);  // a couple of frames so the HUD shows the rates
@@ -223,7 +234,7 @@ async function main() {
   await b.waitForFunction(p => meshik.state.pose >= p, poseA);
   const pb2 = await compare(b, 'share_sees_drag', 'second page after the first dragged');
   const hb = (await b.evaluate(() => meshik.handles())).find(h => h.vertex === h1);
-  check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= handleTol && dist(vec(pb2, h1), goal2) <= handleTol,
+  check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= pinTol && dist(vec(pb2, h1), goal2) <= pinTol,
     'second page sees handle ' + JSON.stringify(hb) + ', first client ' + aId);
 
   await b.click('#btn-frame');
@@ -250,7 +261,7 @@ async function main() {
     'after reconnecting the handles this page made are owned by ' + owners.join(', '));
   const poseR = await a.evaluate(([v, g]) => meshik.dragHandle(v, g), [h1, goal]);
   const pR = await a.evaluate(() => meshik.positions());
-  check('reconnect_drag', poseR > poseA && dist(vec(pR, h1), goal) <= handleTol,
+  check('reconnect_drag', poseR > poseA && dist(vec(pR, h1), goal) <= pinTol,
     `after reconnecting, drag gave pose ${poseR} (before ${poseA}), vertex ${dist(vec(pR, h1), goal)} from target`);
 
   // A real mouse drag on the gizmo's y arrow moves the handle along y only.
@@ -269,7 +280,7 @@ async function main() {
   const after = (await a.evaluate(() => meshik.handles())).find(h => h.vertex === h1).position;
   const pm = await compare(a, 'mouse_drag_pose', 'after a mouse drag of the gizmo');
   check('mouse_drag_gizmo', after[1] - before[1] > 0.01 * diag && Math.abs(after[0] - before[0]) < 1e-6 * diag
-    && Math.abs(after[2] - before[2]) < 1e-6 * diag && dist(vec(pm, h1), after) <= handleTol,
+    && Math.abs(after[2] - before[2]) < 1e-6 * diag && dist(vec(pm, h1), after) <= pinTol,
     `handle went from ${before} to ${after}, vertex at ${vec(pm, h1)}`);
 
   // Exports.
@@ -285,7 +296,7 @@ async function main() {
   await a.click('#btn-reset');
   await a.waitForFunction(() => meshik.whenSolved(meshik.lastSeq()).then(() => true));
   const pz = await compare(a, 'reset_pose_matches_server', 'after reset');
-  check('reset_to_rest', maxDiff(pz, rest) <= handleTol, `after reset the pose is ${maxDiff(pz, rest)} from rest`);
+  check('reset_to_rest', maxDiff(pz, rest) <= solverTol, `after reset the pose is ${maxDiff(pz, rest)} from rest`);
 
   // Removing the last handle is refused by the server (a component needs
   // one); the page says why in the server's words and keeps the handle.
