@@ -133,6 +133,8 @@ void operator delete[](void *p, const std::nothrow_t &) noexcept { budget_free(p
 #define MDRACO_DEFAULT_MAX_POINTS (16u << 20)
 #define MDRACO_DEFAULT_MAX_FACES (32u << 20)
 #define MDRACO_MAX_METADATA_DEPTH 16
+/* Smallest quantization range the encoders use (see quant_box; mdraco.h). */
+#define MDRACO_MIN_RANGE 0x1p-60f
 /* Declared points + faces per input byte. Regular synthetic meshes compress
  * far better than scanned ones: a flat 400 x 400 grid with integer
  * coordinates (every prediction exact) through draco_encoder -cl 10 is ~46
@@ -580,6 +582,35 @@ bad:
 	return rc;
 }
 
+/* The quantization box, computed in float exactly as Draco's
+ * AttributeQuantizationTransform::ComputeParameters does (per-axis min, one
+ * range = the largest extent), except that the range is floored at
+ * MDRACO_MIN_RANGE: Draco computes (2^bits - 1) / range in float, which
+ * overflows for ranges below ~2^-98 and silently garbles the values (found
+ * by the fuzzer). Returns false when the extent overflows float. */
+bool quant_box(const float *positions, uint32_t n, float origin[3], float *range)
+{
+	float hi[3];
+	for (int c = 0; c < 3; c++)
+		origin[c] = hi[c] = positions[c];
+	for (size_t i = 1; i < n; i++)
+		for (int c = 0; c < 3; c++) {
+			const float v = positions[3 * i + c];
+			if (v < origin[c])
+				origin[c] = v;
+			if (v > hi[c])
+				hi[c] = v;
+		}
+	float r = 0.0f;
+	for (int c = 0; c < 3; c++)
+		if (hi[c] - origin[c] > r)
+			r = hi[c] - origin[c];
+	if (!std::isfinite(r))
+		return false;
+	*range = r < MDRACO_MIN_RANGE ? MDRACO_MIN_RANGE : r;
+	return true;
+}
+
 int check_encode_args(const float *positions, uint32_t num_points, const int32_t *point_ids, int *bits,
 		      void **out, size_t *out_len, char *err, size_t errlen)
 {
@@ -602,6 +633,9 @@ int check_encode_args(const float *positions, uint32_t num_points, const int32_t
 		for (uint32_t i = 0; i < num_points; i++)
 			if (point_ids[i] < 0)
 				return fail(err, errlen, MDRACO_E_ARG, "point id of point %u is negative", i);
+	float origin[3], range;
+	if (!quant_box(positions, num_points, origin, &range))
+		return fail(err, errlen, MDRACO_E_ARG, "positions span a range too large for float (over 3.4e38)");
 	return MDRACO_OK;
 }
 
@@ -721,7 +755,9 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 			mesh.SetFace(draco::FaceIndex(f), face);
 		}
 		draco::ExpertEncoder enc(mesh);
-		enc.SetAttributeQuantization(pos_id, bits);
+		float origin[3], range;
+		quant_box(positions, num_points, origin, &range); /* checked in check_encode_args */
+		enc.SetAttributeExplicitQuantization(pos_id, bits, 3, origin, range);
 		set_encoder_options(enc, bits);
 		enc.SetEncodingMethod(method);
 		/* Not "compress_connectivity": Draco 1.5.5's own decoder then rejects
@@ -765,7 +801,9 @@ extern "C" int mdraco_encode_point_cloud(const float *positions, uint32_t num_po
 		draco::PointCloud pc;
 		const int pos_id = add_attributes(pc, positions, num_points, point_ids);
 		draco::ExpertEncoder enc(pc);
-		enc.SetAttributeQuantization(pos_id, bits);
+		float origin[3], range;
+		quant_box(positions, num_points, origin, &range); /* checked in check_encode_args */
+		enc.SetAttributeExplicitQuantization(pos_id, bits, 3, origin, range);
 		set_encoder_options(enc, bits);
 		enc.SetEncodingMethod(draco::POINT_CLOUD_SEQUENTIAL_ENCODING);
 		return finish_encode(enc, out, out_len, err, errlen);

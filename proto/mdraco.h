@@ -19,12 +19,16 @@
  *
  * Quantization error bound. Draco quantizes positions over the axis-aligned
  * bounding box of the encoded points, with ONE range R = the largest box
- * extent (max over x, y, z of max - min) and 2^bits - 1 steps. The decoded
- * value of every coordinate satisfies, per axis,
- *     |decoded - original| <= R / (2^bits - 1) / 2  +  float rounding,
- * and mdraco_error_bound() returns a bound that includes the float rounding
- * (checked empirically by tests/unit/test_draco.c, also against the real
- * draco_decoder). Integer attributes (point ids) are lossless.
+ * extent (max over x, y, z of max - min, in float) and 2^bits - 1 steps;
+ * meshik's encoders floor R at 2^-60 (below ~2^-98 Draco's float arithmetic
+ * overflows and garbles values) and refuse extents that overflow float.
+ * The decoded value of every coordinate satisfies, per axis,
+ *     |decoded - original| <= R / (2^bits - 1) / 2
+ *                             + 4 * FLT_EPSILON * (max|coordinate| + R),
+ * the second term covering Draco's float rounding; mdraco_error_bound()
+ * computes it (checked at 1..30 bits by tests/unit/test_draco.c, also
+ * through draco_decoder and draco3d, and by the fuzzer's re-encode round
+ * trips). Integer attributes (point ids) are lossless.
  */
 #ifndef MESHIK_MDRACO_H
 #define MESHIK_MDRACO_H
@@ -129,7 +133,11 @@ void mdraco_geometry_free(mdraco_geometry *g);
  *   triangles: num_faces x 3 indices < num_points (num_faces may be 0 only
  *              if triangles is NULL; use mdraco_encode_point_cloud instead).
  *   point_ids: NULL, or num_points values >= 0, written as the point-id attribute.
- *   bits:      position quantization bits, 1..30 (0 means MDRACO_DEFAULT_BITS).
+ *   bits:      position quantization bits, 1..30 (0 means MDRACO_DEFAULT_BITS);
+ *              above 20 bits the values are stored without entropy coding
+ *              (Draco's coder would need a table of 2^bits entries).
+ * MDRACO_E_ARG for NULL/empty input, non-finite positions, a box extent over
+ * FLT_MAX, indices out of range, negative ids, bits outside 1..30.
  * On success *out is a malloc'd buffer of *out_len bytes: free with mdraco_free().
  */
 #define MDRACO_DEFAULT_BITS 14
@@ -167,9 +175,9 @@ void mdraco_free(void *p);
 
 /*
  * mdraco_error_bound: per-axis bound on |decoded - original| for the given
- * points encoded at the given bits (1..30): R / (2^bits - 1) / 2 plus float
- * rounding (see the top of this file). positions: n x 3 floats, n >= 1.
- * Returns 0 for n == 0 or a NULL pointer.
+ * points encoded by mdraco_encode_* at the given bits (1..30): the formula
+ * at the top of this file. positions: n x 3 floats, n >= 1.
+ * Returns 0 for n == 0, a NULL pointer or bits outside 1..30.
  */
 double mdraco_error_bound(const float *positions, uint32_t n, int bits);
 

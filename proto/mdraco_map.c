@@ -40,23 +40,26 @@ double mdraco_error_bound(const float *positions, uint32_t n, int bits)
 {
 	if (!positions || n == 0 || bits < 1 || bits > 30)
 		return 0;
-	double lo[3], hi[3], amax = 0;
+	/* the range as the encoder computes it: in float, floored at 2^-60 */
+	float lo[3], hi[3];
+	double amax = 0;
 	for (int k = 0; k < 3; k++)
 		lo[k] = hi[k] = positions[k];
 	for (size_t i = 0; i < n; i++)
 		for (int k = 0; k < 3; k++) {
-			double v = positions[3 * i + k];
+			float v = positions[3 * i + k];
 			if (v < lo[k])
 				lo[k] = v;
 			if (v > hi[k])
 				hi[k] = v;
-			if (fabs(v) > amax)
-				amax = fabs(v);
+			if (fabs((double)v) > amax)
+				amax = fabs((double)v);
 		}
-	double range = 0;
+	float rf = 0.0f;
 	for (int k = 0; k < 3; k++)
-		if (hi[k] - lo[k] > range)
-			range = hi[k] - lo[k];
+		if (hi[k] - lo[k] > rf)
+			rf = hi[k] - lo[k];
+	double range = rf < 0x1p-60f ? 0x1p-60 : (double)rf;
 	/* Half a quantization step, plus Draco's float arithmetic: the quantizer
 	 * and dequantizer each round a product of magnitude <= range and the
 	 * min offset adds/subtracts values of magnitude <= amax + range, each
