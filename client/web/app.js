@@ -48,6 +48,7 @@ let optimistic = [];           // [{seq, set: [{vertex, position}], remove: [v]}
 let undoStack = [], redoStack = [];
 let pendingDrag = null;        // {vertex, position} to send on the next frame
 const myIds = new Set();       // our client ids in this session, over reconnects
+const activeAt = new Map();    // client id -> when a pose last answered one of its edits
 const rttSamples = [];         // the last 1000 round trips, ms (for benchmarks)
 let ackSeq = 0;                // our latest seq a solved pose included
 let waiters = [];              // [{seq, resolve, reject}] for window.meshik
@@ -504,6 +505,8 @@ function onSolved(msg, pos, rtt) {
     if (rttSamples.length > 1000) rttSamples.shift();
   }
   if (msg.handles) serverHandles = msg.handles;
+  const now = performance.now();
+  for (const ans of msg.answers || []) if (ans && ans.client) activeAt.set(ans.client, now);
   optimistic = optimistic.filter(o => o.seq > (msg.seq || 0));
   ackSeq = Math.max(ackSeq, msg.seq || 0);
   posesThisSecond++;
@@ -756,6 +759,12 @@ function renderPresence() {
     sw.style.background = clientColour(c.id);
     li.appendChild(sw);
     li.appendChild(document.createTextNode(`${c.name || c.id}${c.id === state.clientId ? ' (you)' : ''}`));
+    if (performance.now() - (activeAt.get(c.id) || -1e9) < 1500) {
+      const act = document.createElement('span');
+      act.className = 'posing';
+      act.textContent = 'posing';
+      li.appendChild(act);
+    }
     ul.appendChild(li);
   }
   const st = $('conn');
@@ -853,6 +862,7 @@ function loop(now) {
     state.posesPerSec = posesThisSecond * 1000 / (now - lastTick);
     frames = 0; posesThisSecond = 0; lastTick = now;
     renderStats();
+    if (state.clients.size > 1) renderPresence();  // who is posing right now
   }
 }
 requestAnimationFrame(loop);
