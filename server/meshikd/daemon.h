@@ -338,6 +338,9 @@ enum MHD_Result mkd_reply_error(mkd_request *r, unsigned status, const char *cod
 /* Queues a binary answer (takes the malloc'd buffer). */
 enum MHD_Result mkd_reply_bytes(mkd_request *r, unsigned status, const char *content_type,
                                 void *data, size_t len);
+/* Queues a file (takes the descriptor; closed by libmicrohttpd). */
+enum MHD_Result mkd_reply_fd(mkd_request *r, unsigned status, const char *content_type, int fd,
+                             size_t size);
 /* Queues 204. */
 enum MHD_Result mkd_reply_empty(mkd_request *r, unsigned status);
 /* Adds a header to the next answer of r (up to 8; copied). */
@@ -367,6 +370,7 @@ struct mkd_request {
 	char extra_names[8][64];
 	char extra_values[8][2048];
 	int extra_count;
+	int cache_ok;             /* static files: no "Cache-Control: no-store" */
 	/* Route parameters. */
 	char id[64];              /* {id} of /v1/models/{id} or /v1/sessions/{id} */
 };

@@ -5,7 +5,7 @@
  * Paths are checked before any file is opened: only [A-Za-z0-9._-/]
  * characters, no "..", no leading dot in a segment, at most 512 bytes, so
  * nothing outside the web root can be named. Files are sent with
- * libmicrohttpd's fd response (no copy) and a content type by extension.
+ * libmicrohttpd's fd response through reply.c (no copy) and a content type by extension.
  */
 #include <fcntl.h>
 #include <stdio.h>
@@ -79,19 +79,7 @@ enum MHD_Result mkd_ep_static(mkd_request *r)
 			close(fd);
 		return mkd_reply_error(r, 404, "not_found", "no such file: %s", r->url);
 	}
-	struct MHD_Response *resp = MHD_create_response_from_fd((uint64_t)st.st_size, fd);
-	if (!resp) {
-		close(fd);
-		return MHD_NO;
-	}
-	MHD_add_response_header(resp, "Content-Type", content_type_of(path));
-	MHD_add_response_header(resp, "Cache-Control", "no-cache");
-	enum MHD_Result rv = MHD_queue_response(r->conn, 200, resp);
-	MHD_destroy_response(resp);
-	if (rv == MHD_YES) {
-		r->answered = 1;
-		r->status = 200;
-		r->bytes_out = (size_t)st.st_size;
-	}
-	return rv;
+	r->cache_ok = 1;
+	mkd_reply_header(r, "Cache-Control", "no-cache");
+	return mkd_reply_fd(r, 200, content_type_of(path), fd, (size_t)st.st_size);
 }

@@ -12,6 +12,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include <cjson/cJSON.h>
 
@@ -34,7 +35,8 @@ static enum MHD_Result queue(mkd_request *r, unsigned status, struct MHD_Respons
 		return MHD_NO;
 	if (content_type)
 		MHD_add_response_header(resp, "Content-Type", content_type);
-	MHD_add_response_header(resp, "Cache-Control", "no-store");
+	if (!r->cache_ok)
+		MHD_add_response_header(resp, "Cache-Control", "no-store");
 	for (int i = 0; i < r->extra_count; i++)
 		MHD_add_response_header(resp, r->extra_names[i], r->extra_values[i]);
 	r->extra_count = 0;
@@ -78,6 +80,17 @@ enum MHD_Result mkd_reply_cjson(mkd_request *r, unsigned status, cJSON *obj)
 		return mkd_reply_error(r, 503, "too_many", "out of memory");
 	/* cJSON allocates with malloc by default, so MHD may free() it. */
 	return mkd_reply_json(r, status, s);
+}
+
+enum MHD_Result mkd_reply_fd(mkd_request *r, unsigned status, const char *content_type, int fd,
+                             size_t size)
+{
+	struct MHD_Response *resp = MHD_create_response_from_fd((uint64_t)size, fd);
+	if (!resp) {
+		close(fd);
+		return MHD_NO;
+	}
+	return queue(r, status, resp, content_type, size);
 }
 
 enum MHD_Result mkd_reply_empty(mkd_request *r, unsigned status)
