@@ -448,6 +448,61 @@ static void test_id_rules(void)
 	mdraco_geometry_free(&pcg);
 }
 
+/* Real Draco edgebreaker behaviour: a non-manifold (bowtie) vertex is split
+ * into two points, an unreferenced vertex is dropped. Ids must fix the first
+ * and name the second. */
+static void test_edgebreaker_topology(void)
+{
+	static const float P[27] = {0, 0, 0, 1, 0, 0, 0, 1, 0, -1, 0, 0, 0, -1, 0, 2, 2, 0, 3, 2, 0, 2, 3, 0, 9, 9, 9};
+	static const uint32_t T[9] = {0, 1, 2, 0, 3, 4, 5, 6, 7};
+	static const int32_t I[9] = {0, 1, 2, 3, 4, 5, 6, 7, 8};
+	char err[512];
+	void *b;
+	size_t l;
+	mdraco_geometry g;
+	float out[27];
+	double bound = mdraco_error_bound(P, 8, 14);
+	int rc = mdraco_encode_mesh_edgebreaker(P, 8, T, 3, I, 14, &b, &l, err, sizeof err);
+	if (rc == 0)
+		rc = mdraco_decode(b, l, NULL, &g, err, sizeof err);
+	if (rc == 0) {
+		int split = g.num_points == 9;
+		rc = mdraco_match_reference(&g, T, 3, 8, 0, out, err, sizeof err);
+		CHECK("draco_edgebreaker_split_vertex_remapped", split && rc == 0 && max_err(out, P, 8) <= bound,
+		      "%u points (9 = split), rc %d: %s", g.num_points, rc, err);
+		mdraco_geometry_free(&g);
+		mdraco_free(b);
+	} else {
+		CHECK("draco_edgebreaker_split_vertex_remapped", 0, "%s", err);
+	}
+	/* 9 vertices, vertex 8 in no triangle: edgebreaker drops it */
+	rc = mdraco_encode_mesh_edgebreaker(P, 9, T, 3, I, 14, &b, &l, err, sizeof err);
+	if (rc == 0)
+		rc = mdraco_decode(b, l, NULL, &g, err, sizeof err);
+	if (rc == 0) {
+		rc = mdraco_match_reference(&g, T, 3, 9, 0, out, err, sizeof err);
+		CHECK("draco_edgebreaker_dropped_vertex_named", rc == MDRACO_E_ORDER && strstr(err, "point id 8"), "rc %d: %s", rc,
+		      err);
+		mdraco_geometry_free(&g);
+		mdraco_free(b);
+	} else {
+		CHECK("draco_edgebreaker_dropped_vertex_named", 0, "%s", err);
+	}
+	/* the sequential encoder keeps the unreferenced vertex */
+	rc = mdraco_encode_mesh(P, 9, T, 3, NULL, 14, &b, &l, err, sizeof err);
+	if (rc == 0)
+		rc = mdraco_decode(b, l, NULL, &g, err, sizeof err);
+	if (rc == 0) {
+		rc = mdraco_match_reference(&g, T, 3, 9, 0, out, err, sizeof err);
+		CHECK("draco_sequential_keeps_unreferenced_vertex", rc == 0 && max_err(out, P, 9) <= mdraco_error_bound(P, 9, 14),
+		      "rc %d: %s", rc, err);
+		mdraco_geometry_free(&g);
+		mdraco_free(b);
+	} else {
+		CHECK("draco_sequential_keeps_unreferenced_vertex", 0, "%s", err);
+	}
+}
+
 /* The real draco_encoder / draco_decoder. */
 static void test_cli(void)
 {
@@ -1102,7 +1157,8 @@ int main(void)
 		const char *name;
 		void (*fn)(void);
 	} parts[] = {{"roundtrip", test_roundtrip}, {"point_cloud", test_point_cloud}, {"matching", test_matching},
-		     {"id_rules", test_id_rules},   {"cli", test_cli},               {"bad_input", test_bad_input},
+		     {"id_rules", test_id_rules},   {"edgebreaker_topology", test_edgebreaker_topology},
+		     {"cli", test_cli},             {"bad_input", test_bad_input},
 		     {"figures", test_figures},     {"real_data", test_real_data}};
 	for (size_t i = 0; i < sizeof parts / sizeof parts[0]; i++) {
 		double t0 = now_ms();
