@@ -70,13 +70,16 @@ export function decodePositions(buf) {
   const version = dv.getUint8(4), format = dv.getUint8(5);
   if (version !== 1) throw new Error('positions frame version ' + version + ' is not supported');
   const seq = dv.getUint32(8, true), n = dv.getUint32(12, true);
-  const out = new Float32Array(n * 3);
+  // Sizes are checked against the buffer before anything is allocated.
   if (format === FORMAT_FLOAT32) {
     if (buf.byteLength !== FRAME_HEADER + n * 12) throw new Error('float32 positions frame has the wrong size');
+    const out = new Float32Array(n * 3);
     if (LITTLE_ENDIAN) out.set(new Float32Array(buf, FRAME_HEADER, n * 3));  // offset 16: aligned
     else for (let i = 0; i < n * 3; i++) out[i] = dv.getFloat32(FRAME_HEADER + 4 * i, true);
+    return { seq, vertices: n, positions: out };
   } else if (format === FORMAT_QUANT16) {
     if (buf.byteLength !== FRAME_HEADER + 24 + n * 6) throw new Error('quant16 positions frame has the wrong size');
+    const out = new Float32Array(n * 3);
     const lo = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 4 * k, true));
     const hi = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 12 + 4 * k, true));
     const base = FRAME_HEADER + 24;
@@ -84,10 +87,9 @@ export function decodePositions(buf) {
       const k = i % 3;
       out[i] = lo[k] + dv.getUint16(base + 2 * i, true) * (hi[k] - lo[k]) / 65535;
     }
-  } else {
-    throw new Error('positions frame format ' + format + ' is not supported by the page');
+    return { seq, vertices: n, positions: out };
   }
-  return { seq, vertices: n, positions: out };
+  throw new Error('positions frame format ' + format + ' is not supported by the page');
 }
 
 // One client's WebSocket to a session. Callbacks (all optional):
