@@ -118,6 +118,16 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	line(&b, "meshikd_factorizations_total{kind=\"modified\"} %llu\n",
 	     atomic_load(&m->factor_modified));
 
+	pthread_mutex_lock(&d->pool_lock);
+	int busy = d->pool_busy;
+	size_t queued = 0;
+	for (mkd_session *q = d->pool_head; q; q = q->pool_next)
+		queued++;
+	pthread_mutex_unlock(&d->pool_lock);
+	help(&b, "meshikd_solves_in_progress", "gauge", "Workers solving right now.");
+	line(&b, "meshikd_solves_in_progress %d\n", busy);
+	help(&b, "meshikd_sessions_queued", "gauge", "Sessions waiting for a worker.");
+	line(&b, "meshikd_sessions_queued %zu\n", queued);
 	help(&b, "meshikd_models", "gauge", "Models loaded.");
 	line(&b, "meshikd_models %zu\n", mkd_registry_model_count(d));
 	help(&b, "meshikd_sessions", "gauge", "Sessions open.");

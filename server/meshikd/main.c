@@ -12,8 +12,8 @@
  * of the daemon, since a signal handler has no context argument); the main
  * thread sleeps on that pipe. Shutdown order: stop accepting connections,
  * close WebSockets with 1001, let the worker pool finish every queued and
- * in-flight solve (waiting HTTP requests get their answers), then stop
- * libmicrohttpd and free everything.
+ * in-flight solve, wait (at most 5 s) until the waiting HTTP requests have
+ * sent their answers, then stop libmicrohttpd and free everything.
  */
 #include <errno.h>
 #include <fcntl.h>
@@ -475,6 +475,12 @@ int main(int argc, char **argv)
 	mkd_http_quiesce(d);
 	mkd_ws_shutdown(d, 3000);
 	mkd_pool_stop(d);
+	/* Answers of the solves just finished are queued but maybe not sent:
+	 * let in-flight requests complete (bounded) before stopping HTTP. */
+	for (int i = 0; i < 1000 && atomic_load(&d->metrics.http_in_flight) > 0; i++) {
+		struct timespec ts = {0, 5 * 1000 * 1000};
+		nanosleep(&ts, NULL);
+	}
 	mkd_http_stop(d);
 	mkd_registry_destroy(d);
 	mkd_cache_free(d->cache);

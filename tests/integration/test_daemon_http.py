@@ -407,6 +407,41 @@ def main():
                                                             m1.get("meshikd_cache_bytes"), st, again.get("factor")))
     d.stop()
 
+    # ------------------------------------------------------------------ SIGTERM during a solve
+    # a long first solve (a 9,000-vertex bar: full factorization); SIGTERM
+    # while it runs; the request still gets its pose and the daemon exits 0
+    d = mkd.start("--quiet", "--max-body-mb", "64")
+    longbar = os.path.join(tmp, "longbar")
+    mkd.genbar(longbar, "--segments", "300", "--ring", "30")
+    st, ml = upload_bar(d, longbar)
+    lh = json.load(open(os.path.join(longbar, "handles.json")))
+    sl2 = new_session(d, ml["id"])
+    out = {}
+
+    def slow_put():
+        out["r"] = d.json("PUT", "/v1/sessions/%s/handles" % sl2["id"], lh, auth(sl2))
+
+    t = threading.Thread(target=slow_put)
+    t.start()
+    seen = False
+    deadline = time.time() + 20
+    while time.time() < deadline and t.is_alive():
+        if d.metrics().get("meshikd_solves_in_progress", 0) >= 1:
+            seen = True
+            break
+        time.sleep(0.002)
+    if seen:
+        d.proc.send_signal(15)
+    t.join(60)
+    rc = d.proc.wait(30)
+    st, res = out.get("r", (None, None))
+    if not seen:
+        mkd.skip("http_sigterm_finishes_in_flight_solve", "the solve ended before it could be observed")
+    else:
+        report(st == 200 and len(res["positions"]) == 3 * ml["vertices"] and rc == 0,
+               "http_sigterm_finishes_in_flight_solve", "status %s exit %s" % (st, rc))
+    d.stop()
+
     # ------------------------------------------------------------------ concurrency
     d = mkd.start("--threads", "2", "--quiet")
     st, m = upload_bar(d, bar)
