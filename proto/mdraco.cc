@@ -133,7 +133,7 @@ void operator delete[](void *p, const std::nothrow_t &) noexcept { budget_free(p
 #define MDRACO_DEFAULT_MAX_POINTS (16u << 20)
 #define MDRACO_DEFAULT_MAX_FACES (32u << 20)
 #define MDRACO_MAX_METADATA_DEPTH 16
-/* Smallest quantization range the encoders use (see quant_box; mdraco.h). */
+/* Below this range the encoders do not quantize (see quant_range; mdraco.h). */
 #define MDRACO_MIN_RANGE 0x1p-60f
 /* Declared points + faces per input byte. Regular synthetic meshes compress
  * far better than scanned ones: a flat 400 x 400 grid with integer
@@ -582,33 +582,33 @@ bad:
 	return rc;
 }
 
-/* The quantization box, computed in float exactly as Draco's
- * AttributeQuantizationTransform::ComputeParameters does (per-axis min, one
- * range = the largest extent), except that the range is floored at
- * MDRACO_MIN_RANGE: Draco computes (2^bits - 1) / range in float, which
- * overflows for ranges below ~2^-98 and silently garbles the values (found
- * by the fuzzer). Returns false when the extent overflows float. */
-bool quant_box(const float *positions, uint32_t n, float origin[3], float *range)
+/* The quantization range, computed in float exactly as Draco's
+ * AttributeQuantizationTransform::ComputeParameters does (the largest
+ * per-axis extent). Returns false when the extent overflows float. Below
+ * MDRACO_MIN_RANGE the encoders store positions unquantized: Draco computes
+ * (2^bits - 1) / range in float, which overflows for ranges below ~2^-98
+ * and garbles the values (found by the fuzzer). (Draco's explicit
+ * quantization is no way out: its options store the origin and range via
+ * std::to_string, i.e. to 6 decimals.) */
+bool quant_range(const float *positions, uint32_t n, float *range)
 {
-	float hi[3];
+	float lo[3], hi[3];
 	for (int c = 0; c < 3; c++)
-		origin[c] = hi[c] = positions[c];
+		lo[c] = hi[c] = positions[c];
 	for (size_t i = 1; i < n; i++)
 		for (int c = 0; c < 3; c++) {
 			const float v = positions[3 * i + c];
-			if (v < origin[c])
-				origin[c] = v;
+			if (v < lo[c])
+				lo[c] = v;
 			if (v > hi[c])
 				hi[c] = v;
 		}
 	float r = 0.0f;
 	for (int c = 0; c < 3; c++)
-		if (hi[c] - origin[c] > r)
-			r = hi[c] - origin[c];
-	if (!std::isfinite(r))
-		return false;
-	*range = r < MDRACO_MIN_RANGE ? MDRACO_MIN_RANGE : r;
-	return true;
+		if (hi[c] - lo[c] > r)
+			r = hi[c] - lo[c];
+	*range = r;
+	return std::isfinite(r);
 }
 
 int check_encode_args(const float *positions, uint32_t num_points, const int32_t *point_ids, int *bits,
@@ -633,8 +633,8 @@ int check_encode_args(const float *positions, uint32_t num_points, const int32_t
 		for (uint32_t i = 0; i < num_points; i++)
 			if (point_ids[i] < 0)
 				return fail(err, errlen, MDRACO_E_ARG, "point id of point %u is negative", i);
-	float origin[3], range;
-	if (!quant_box(positions, num_points, origin, &range))
+	float range;
+	if (!quant_range(positions, num_points, &range))
 		return fail(err, errlen, MDRACO_E_ARG, "positions span a range too large for float (over 3.4e38)");
 	return MDRACO_OK;
 }
@@ -755,9 +755,10 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 			mesh.SetFace(draco::FaceIndex(f), face);
 		}
 		draco::ExpertEncoder enc(mesh);
-		float origin[3], range;
-		quant_box(positions, num_points, origin, &range); /* checked in check_encode_args */
-		enc.SetAttributeExplicitQuantization(pos_id, bits, 3, origin, range);
+		float range;
+		quant_range(positions, num_points, &range); /* finite: checked in check_encode_args */
+		if (range >= MDRACO_MIN_RANGE)
+			enc.SetAttributeQuantization(pos_id, bits);
 		set_encoder_options(enc, bits);
 		enc.SetEncodingMethod(method);
 		/* Not "compress_connectivity": Draco 1.5.5's own decoder then rejects
@@ -801,9 +802,10 @@ extern "C" int mdraco_encode_point_cloud(const float *positions, uint32_t num_po
 		draco::PointCloud pc;
 		const int pos_id = add_attributes(pc, positions, num_points, point_ids);
 		draco::ExpertEncoder enc(pc);
-		float origin[3], range;
-		quant_box(positions, num_points, origin, &range); /* checked in check_encode_args */
-		enc.SetAttributeExplicitQuantization(pos_id, bits, 3, origin, range);
+		float range;
+		quant_range(positions, num_points, &range); /* finite: checked in check_encode_args */
+		if (range >= MDRACO_MIN_RANGE)
+			enc.SetAttributeQuantization(pos_id, bits);
 		set_encoder_options(enc, bits);
 		enc.SetEncodingMethod(draco::POINT_CLOUD_SEQUENTIAL_ENCODING);
 		return finish_encode(enc, out, out_len, err, errlen);

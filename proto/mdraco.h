@@ -19,9 +19,10 @@
  *
  * Quantization error bound. Draco quantizes positions over the axis-aligned
  * bounding box of the encoded points, with ONE range R = the largest box
- * extent (max over x, y, z of max - min, in float) and 2^bits - 1 steps;
- * meshik's encoders floor R at 2^-60 (below ~2^-98 Draco's float arithmetic
- * overflows and garbles values) and refuse extents that overflow float.
+ * extent (max over x, y, z of max - min, in float) and 2^bits - 1 steps.
+ * meshik's encoders store positions unquantized (lossless float32) when
+ * R < 2^-60 (below ~2^-98 Draco's float arithmetic overflows and garbles
+ * values) and refuse extents that overflow float.
  * The decoded value of every coordinate satisfies, per axis,
  *     |decoded - original| <= R / (2^bits - 1) / 2
  *                             + 4 * FLT_EPSILON * (max|coordinate| + R),

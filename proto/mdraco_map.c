@@ -40,7 +40,7 @@ double mdraco_error_bound(const float *positions, uint32_t n, int bits)
 {
 	if (!positions || n == 0 || bits < 1 || bits > 30)
 		return 0;
-	/* the range as the encoder computes it: in float, floored at 2^-60 */
+	/* the range as Draco computes it: in float */
 	float lo[3], hi[3];
 	double amax = 0;
 	for (int k = 0; k < 3; k++)
@@ -59,7 +59,7 @@ double mdraco_error_bound(const float *positions, uint32_t n, int bits)
 	for (int k = 0; k < 3; k++)
 		if (hi[k] - lo[k] > rf)
 			rf = hi[k] - lo[k];
-	double range = rf < 0x1p-60f ? 0x1p-60 : (double)rf;
+	double range = rf; /* below 2^-60 the encoders store floats losslessly: the bound still holds */
 	/* Half a quantization step, plus Draco's float arithmetic: the quantizer
 	 * and dequantizer each round a product of magnitude <= range and the
 	 * min offset adds/subtracts values of magnitude <= amax + range, each

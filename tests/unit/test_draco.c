@@ -252,6 +252,52 @@ static void test_roundtrip(void)
 	mesh_free(&m);
 }
 
+/* Odd boxes: an origin far from 0 that 6 decimals cannot hold (Draco's
+ * explicit-quantization options would round it), ranges too small for
+ * Draco's float quantizer (meshik stores those losslessly), identical points. */
+static void test_odd_boxes(void)
+{
+	char err[256], name[80];
+	mesh_t m = grid(21, 11, 1e-3f, 5e-4f, 1e-4f);
+	for (uint32_t i = 0; i < m.n; i++)
+		m.P[3 * i] += 123.4567891f, m.P[3 * i + 1] -= 0.0001234567f;
+	static const int bits[] = {14, 24};
+	for (int b = 0; b < 2; b++) {
+		void *buf;
+		size_t len;
+		mdraco_geometry g;
+		int rc = mdraco_encode_mesh(m.P, m.n, m.T, m.nf, NULL, bits[b], &buf, &len, err, sizeof err);
+		if (rc == 0)
+			rc = mdraco_decode(buf, len, NULL, &g, err, sizeof err);
+		double e = rc ? -1 : max_err(g.positions, m.P, m.n), bound = mdraco_error_bound(m.P, m.n, bits[b]);
+		snprintf(name, sizeof name, "draco_offset_origin_%dbits", bits[b]);
+		CHECK(name, rc == 0 && e <= bound, "rc %d (%s), error %.3g vs bound %.3g", rc, err, e, bound);
+		if (rc == 0)
+			mdraco_geometry_free(&g), mdraco_free(buf);
+	}
+	mesh_free(&m);
+	static const float tiny[6][3] = {{1e-25f, 0, 0}, {2e-25f, 1e-26f, 0}, {3e-25f, 0, 5e-27f},
+					 {1e-10f, 1e-10f, 1e-10f}, {1e-10f, 1e-10f, 1e-10f}, {1e-10f, 1e-10f, 1e-10f}};
+	for (int c = 0; c < 2; c++) {
+		void *buf;
+		size_t len;
+		mdraco_geometry g;
+		int rc = mdraco_encode_point_cloud(&tiny[3 * c][0], 3, NULL, 14, &buf, &len, err, sizeof err);
+		if (rc == 0)
+			rc = mdraco_decode(buf, len, NULL, &g, err, sizeof err);
+		CHECK(c ? "draco_identical_points_exact" : "draco_tiny_range_lossless",
+		      rc == 0 && g.num_points == 3 && max_err(g.positions, &tiny[3 * c][0], 3) == 0 && g.position_bits == 0,
+		      "rc %d (%s), error %.3g", rc, err, rc ? -1.0 : max_err(g.positions, &tiny[3 * c][0], 3));
+		if (rc == 0)
+			mdraco_geometry_free(&g), mdraco_free(buf);
+	}
+	float huge[6] = {-3e38f, 0, 0, 3e38f, 0, 0};
+	void *buf;
+	size_t len;
+	CHECK("draco_encode_rejects_overflowing_box",
+	      mdraco_encode_point_cloud(huge, 2, NULL, 14, &buf, &len, err, sizeof err) == MDRACO_E_ARG, "accepted");
+}
+
 static void test_point_cloud(void)
 {
 	mesh_t m = grid(30, 30, 1.0f, 1.0f, 0.2f);
@@ -1156,7 +1202,8 @@ int main(void)
 	static const struct {
 		const char *name;
 		void (*fn)(void);
-	} parts[] = {{"roundtrip", test_roundtrip}, {"point_cloud", test_point_cloud}, {"matching", test_matching},
+	} parts[] = {{"roundtrip", test_roundtrip}, {"odd_boxes", test_odd_boxes}, {"point_cloud", test_point_cloud},
+		     {"matching", test_matching},
 		     {"id_rules", test_id_rules},   {"edgebreaker_topology", test_edgebreaker_topology},
 		     {"cli", test_cli},             {"bad_input", test_bad_input},
 		     {"figures", test_figures},     {"real_data", test_real_data}};
