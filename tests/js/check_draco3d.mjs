@@ -153,8 +153,22 @@ const mesh = (ids) => () => {
   if (ids) withIdMetadata(builder, geom, builder.AddInt32Attribute(geom, em.GENERIC, N, 1, IDS));
   return { geom, builder };
 };
+// A mesh with two vertices at one position (1 and 3): draco3d's encoder
+// merges points with identical attribute values unless ids keep them apart.
+const DP = new Float32Array([0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 0, 0, 1, 1, 0]);
+const DT = new Uint32Array([0, 1, 2, 3, 4, 2]);
+const dupMesh = (ids) => () => {
+  const builder = new em.MeshBuilder();
+  const geom = new em.Mesh();
+  builder.AddFacesToMesh(geom, 2, DT);
+  builder.AddFloatAttributeToMesh(geom, em.POSITION, 5, 3, DP);
+  if (ids) withIdMetadata(builder, geom, builder.AddInt32Attribute(geom, em.GENERIC, 5, 1, new Int32Array([0, 1, 2, 3, 4])));
+  return { geom, builder };
+};
 try {
   const sizes = [
+    encodeToFile('js_dup_noids.drc', dupMesh(false), true, em.MESH_SEQUENTIAL_ENCODING),
+    encodeToFile('js_dup_ids.drc', dupMesh(true), true, em.MESH_SEQUENTIAL_ENCODING),
     encodeToFile('js_handles_ids_meta.drc', handles(true), false),
     encodeToFile('js_handles_ids_nometa.drc', handles(false), false),
     encodeToFile('js_mesh_seq.drc', mesh(false), true, em.MESH_SEQUENTIAL_ENCODING),

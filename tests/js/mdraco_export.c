@@ -210,6 +210,37 @@ static void check_one(const char *dir, const char *file, const char *test)
 	mdraco_geometry_free(&g);
 }
 
+/* draco3d merged the duplicate-position vertices 1 and 3 of this mesh when
+ * it had no ids: the shim must refuse it (never pair by buffer position),
+ * and accept the version with ids. */
+static void check_dup(const char *dir)
+{
+	static const float DP[15] = {0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 0, 0, 1, 1, 0};
+	static const uint32_t DT[6] = {0, 1, 2, 3, 4, 2};
+	static const char *files[2] = {"js_dup_noids.drc", "js_dup_ids.drc"};
+	static const char *tests[2] = {"draco_js_merged_duplicates_refused", "draco_js_duplicates_with_ids_accepted"};
+	for (int k = 0; k < 2; k++) {
+		char err[512], why[700];
+		size_t len;
+		unsigned char *b = slurp(dir, files[k], &len);
+		mdraco_geometry g;
+		int rc = b ? mdraco_decode(b, len, NULL, &g, err, sizeof err) : -100;
+		free(b);
+		if (rc) {
+			snprintf(why, sizeof why, "decode rc %d", rc);
+			report(tests[k], 0, why);
+			continue;
+		}
+		float out[15];
+		unsigned np = g.num_points;
+		rc = mdraco_match_reference(&g, DT, 2, 5, 0, out, err, sizeof err);
+		int ok = k == 0 ? rc == MDRACO_E_ORDER && np == 4 : rc == 0 && max_err(out, DP, 5) <= mdraco_error_bound(DP, 5, 14);
+		snprintf(why, sizeof why, "%u points, match rc %d (%s)", np, rc, err);
+		report(tests[k], ok, why);
+		mdraco_geometry_free(&g);
+	}
+}
+
 int main(int argc, char **argv)
 {
 	if (argc != 3 || (strcmp(argv[1], "export") && strcmp(argv[1], "check"))) {
@@ -223,5 +254,6 @@ int main(int argc, char **argv)
 	check_one(argv[2], "js_handles_ids_nometa.drc", "draco_js_encoder_handles_first_generic_int");
 	check_one(argv[2], "js_mesh_seq.drc", "draco_js_encoder_sequential_mesh_keeps_order");
 	check_one(argv[2], "js_mesh_eb_ids.drc", "draco_js_encoder_edgebreaker_mesh_with_ids");
+	check_dup(argv[2]);
 	return failures ? 1 : 0;
 }
