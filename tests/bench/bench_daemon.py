@@ -127,6 +127,23 @@ def main():
         for fmt in ("float32", "quant16"):
             res["ws_" + fmt] = asyncio.run(ws_bench(fmt))
 
+    # the same drag with Node's ws client (tests/js/ws), if installed
+    node_ws = os.path.join(mkd.ROOT, "tests", "js", "ws", "node_modules", "ws")
+    if os.path.isdir(node_ws):
+        import subprocess
+        import tempfile
+        uf = os.path.join(tempfile.mkdtemp(prefix="meshikd-bench-"), "updates.json")
+        with open(uf, "w") as f:
+            json.dump([handles(k) for k in range(1, N + 1)], f)
+        r = subprocess.run(["node", os.path.join(mkd.ROOT, "tests", "js", "ws", "drag.mjs"), str(d.port), s["id"],
+                            s["token"], uf], stdout=subprocess.PIPE, timeout=600)
+        if r.returncode == 0:
+            j = json.loads(r.stdout.decode().strip().splitlines()[-1])
+            over = [a - b for a, b in zip(j["rt"], j["solve"])]
+            res["ws_float32_node"] = {"p50_ms": pct(j["rt"], 50), "p99_ms": pct(j["rt"], 99),
+                                      "solve_p50_ms": pct(j["solve"], 50), "overhead_p50_ms": pct(over, 50),
+                                      "overhead_p99_ms": pct(over, 99)}
+
     # sessions per second on the cached model; memory per session
     before = d.metrics()
     c = d.conn(120)
@@ -155,11 +172,11 @@ def main():
     with open(os.path.join(out_dir, "daemon.json"), "w") as f:
         json.dump(res, f, indent=1)
     print("meshikd on the horse (%d vertices, %d examples, %d handles), %d updates per row" % (nv, len(ex), len(hv), N))
-    print("%-14s %9s %9s %12s %14s %14s %9s" % ("transport", "p50 ms", "p99 ms", "solve p50", "overhead p50", "overhead p99", "frames/s"))
-    for label in ("http_json", "http_float32", "ws_float32", "ws_quant16"):
+    print("%-16s %9s %9s %12s %14s %14s %9s" % ("transport", "p50 ms", "p99 ms", "solve p50", "overhead p50", "overhead p99", "frames/s"))
+    for label in ("http_json", "http_float32", "ws_float32", "ws_quant16", "ws_float32_node"):
         r = res.get(label)
         if r:
-            print("%-14s %9.2f %9.2f %12.2f %14.2f %14.2f %9s" % (label, r["p50_ms"], r["p99_ms"], r["solve_p50_ms"],
+            print("%-16s %9.2f %9.2f %12.2f %14.2f %14.2f %9s" % (label, r["p50_ms"], r["p99_ms"], r["solve_p50_ms"],
                                                                  r["overhead_p50_ms"], r["overhead_p99_ms"],
                                                                  "%.0f" % r["frames_per_s"] if "frames_per_s" in r else "-"))
     print("sessions created per second on a cached model: %.0f; %d idle sessions held; memory per idle session %.0f KiB, "
