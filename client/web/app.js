@@ -607,6 +607,7 @@ async function openSession(id, token) {
     api(`/v1/models/${encodeURIComponent(info.model)}/mesh`),
   ]);
   state.model = summary;
+  if ([...$('model-select').options].some(o => o.value === summary.id)) $('model-select').value = summary.id;
   state.timings.mesh = performance.now();
   setMesh(mesh.positions, mesh.triangles);
   meshReady = true;
@@ -972,6 +973,15 @@ async function start() {
     try { await openSession(q.get('session'), q.get('token')); } catch (err) { showError(err); }
   }
   await models;
+  // A share link pasted into this tab's address bar changes only the hash.
+  window.addEventListener('hashchange', () => {
+    const h = new URLSearchParams(location.hash.slice(1));
+    if (h.get('name')) $('name').value = h.get('name');
+    if (h.get('session') && h.get('token') && (h.get('session') !== state.sessionId || h.get('token') !== state.token)) {
+      clearError();
+      openSession(h.get('session'), h.get('token')).catch(showError);
+    }
+  });
   window.meshik.ready = true;
 }
 start();
