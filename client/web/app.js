@@ -31,7 +31,7 @@ const state = {
   clientId: null,
   clients: new Map(),   // id -> {id, name}
   handles: new Map(),   // vertex -> {position: [x,y,z], owner}
-  pose: 0, weights: [], solveMs: null, rttMs: null, iterations: null,
+  pose: 0, weights: [], solveMs: null, rttMs: null, iterations: null, converged: null,
   fps: 0, posesPerSec: 0,
   selected: null,       // vertex whose handle carries the gizmo
   dragging: null,       // vertex being dragged by us
@@ -499,6 +499,7 @@ function onSolved(msg, pos, rtt) {
   if (msg.weights) state.weights = msg.weights;
   if (typeof msg.solve_ms === 'number') state.solveMs = msg.solve_ms;
   if (typeof msg.iterations === 'number') state.iterations = msg.iterations;
+  state.converged = msg.converged === undefined ? null : !!msg.converged;
   if (rtt !== null) {
     state.rttMs = rtt;
     rttSamples.push(rtt);
@@ -722,7 +723,8 @@ function renderStats() {
   $('stat-fps').textContent = f(state.fps, 0);
   $('stat-poses').textContent = f(state.posesPerSec, 0);
   $('stat-pose').textContent = String(state.pose);
-  $('stat-iter').textContent = state.iterations === null ? '–' : String(state.iterations);
+  $('stat-iter').textContent = state.iterations === null ? '–'
+    : String(state.iterations) + (state.converged === false ? ' (not converged)' : '');
 }
 
 function renderWeights() {
