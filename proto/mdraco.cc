@@ -639,9 +639,11 @@ int check_encode_args(const float *positions, uint32_t num_points, const int32_t
 	return MDRACO_OK;
 }
 
-/* Adds positions (+ ids) to pc, which has num_points points. Returns the position attribute id. */
-int add_attributes(draco::PointCloud &pc, const float *positions, uint32_t n, const int32_t *point_ids)
+/* Adds positions (+ ids) to pc, which has num_points points. Returns the
+ * position attribute id; *id_att gets the point-id attribute's (-1 if none). */
+int add_attributes(draco::PointCloud &pc, const float *positions, uint32_t n, const int32_t *point_ids, int *id_att)
 {
+	*id_att = -1;
 	pc.set_num_points(n);
 	draco::GeometryAttribute ga;
 	ga.Init(draco::GeometryAttribute::POSITION, nullptr, 3, draco::DT_FLOAT32, false, 3 * sizeof(float), 0);
@@ -659,6 +661,7 @@ int add_attributes(draco::PointCloud &pc, const float *positions, uint32_t n, co
 		std::unique_ptr<draco::AttributeMetadata> md(new draco::AttributeMetadata());
 		md->AddEntryString("name", MDRACO_POINT_ID_NAME);
 		pc.AddAttributeMetadata(id_id, std::move(md));
+		*id_att = id_id;
 	}
 	return pos_id;
 }
@@ -714,18 +717,30 @@ extern "C" void mdraco_geometry_free(mdraco_geometry *g)
 
 /* Encoding speed: 5 is Draco's default balance; sequential encoding is fast
  * at any speed (tests/unit/test_draco.c measures it). But Draco's entropy
- * coder sizes a frequency table by the largest quantized residual: at 30
- * bits it allocates > 1 GiB and takes seconds (measured, at any speed).
- * Above MDRACO_ENTROPY_MAX_BITS we switch Draco's attribute entropy coding
- * off: values are stored as raw 1-4 byte integers (a standard Draco
- * option every decoder reads; little is lost since the low bits are noise). */
+ * coder sizes its frequency tables by the largest value it codes (a
+ * quantized residual, a point id): at 30 bits it allocated > 1 GiB and took
+ * seconds (measured, at any speed), ids near 2^31 made it ask for 4 GiB
+ * (fuzzer). Above MDRACO_ENTROPY_MAX_BITS, or with ids over
+ * MDRACO_ENTROPY_MAX_ID, we switch Draco's attribute entropy coding off:
+ * values are stored as raw 1-4 byte integers (a standard Draco option
+ * every decoder reads). Within those limits the tables stay under ~24 MiB. */
 #define MDRACO_ENCODE_SPEED 5
 #define MDRACO_ENTROPY_MAX_BITS 20
-static void set_encoder_options(draco::ExpertEncoder &enc, int bits)
+#define MDRACO_ENTROPY_MAX_ID (1 << 20)
+static void set_encoder_options(draco::ExpertEncoder &enc, int bits, const int32_t *point_ids, uint32_t n,
+				int id_att)
 {
 	enc.SetSpeedOptions(MDRACO_ENCODE_SPEED, MDRACO_ENCODE_SPEED);
-	if (bits > MDRACO_ENTROPY_MAX_BITS)
+	bool entropy = bits <= MDRACO_ENTROPY_MAX_BITS, big_ids = false;
+	for (uint32_t i = 0; point_ids && i < n && !big_ids; i++)
+		big_ids = point_ids[i] > MDRACO_ENTROPY_MAX_ID;
+	if (!entropy || big_ids)
 		enc.SetUseBuiltInAttributeCompression(false);
+	/* Draco's difference prediction wraps int32 ranges wrongly: ids
+	 * {5, 2^31 - 1} came back as {-5, 2^31 - 1} (measured). Small ids are
+	 * safe and predict well (0, 1, 2, ... costs nothing). */
+	if (big_ids)
+		enc.SetAttributePredictionScheme(id_att, draco::PREDICTION_NONE);
 }
 
 static int encode_mesh(const float *positions, uint32_t num_points, const uint32_t *triangles,
@@ -746,7 +761,8 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 				    triangles[i], num_points);
 	try {
 		draco::Mesh mesh;
-		const int pos_id = add_attributes(mesh, positions, num_points, point_ids);
+		int id_att;
+		const int pos_id = add_attributes(mesh, positions, num_points, point_ids, &id_att);
 		mesh.SetNumFaces(num_faces);
 		for (uint32_t f = 0; f < num_faces; f++) {
 			draco::Mesh::Face face;
@@ -759,7 +775,7 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 		quant_range(positions, num_points, &range); /* finite: checked in check_encode_args */
 		if (range >= MDRACO_MIN_RANGE)
 			enc.SetAttributeQuantization(pos_id, bits);
-		set_encoder_options(enc, bits);
+		set_encoder_options(enc, bits, point_ids, num_points, id_att);
 		enc.SetEncodingMethod(method);
 		/* Not "compress_connectivity": Draco 1.5.5's own decoder then rejects
 		 * any sequential mesh smaller than 3 bytes per face (its check
@@ -800,13 +816,14 @@ extern "C" int mdraco_encode_point_cloud(const float *positions, uint32_t num_po
 		return rc;
 	try {
 		draco::PointCloud pc;
-		const int pos_id = add_attributes(pc, positions, num_points, point_ids);
+		int id_att;
+		const int pos_id = add_attributes(pc, positions, num_points, point_ids, &id_att);
 		draco::ExpertEncoder enc(pc);
 		float range;
 		quant_range(positions, num_points, &range); /* finite: checked in check_encode_args */
 		if (range >= MDRACO_MIN_RANGE)
 			enc.SetAttributeQuantization(pos_id, bits);
-		set_encoder_options(enc, bits);
+		set_encoder_options(enc, bits, point_ids, num_points, id_att);
 		enc.SetEncodingMethod(draco::POINT_CLOUD_SEQUENTIAL_ENCODING);
 		return finish_encode(enc, out, out_len, err, errlen);
 	} catch (const std::bad_alloc &) {

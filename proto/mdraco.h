@@ -135,8 +135,9 @@ void mdraco_geometry_free(mdraco_geometry *g);
  *              if triangles is NULL; use mdraco_encode_point_cloud instead).
  *   point_ids: NULL, or num_points values >= 0, written as the point-id attribute.
  *   bits:      position quantization bits, 1..30 (0 means MDRACO_DEFAULT_BITS);
- *              above 20 bits the values are stored without entropy coding
- *              (Draco's coder would need a table of 2^bits entries).
+ *              above 20 bits, or with point ids over 2^20, the values are
+ *              stored without entropy coding (Draco's coder would need a
+ *              table as large as the largest value).
  * MDRACO_E_ARG for NULL/empty input, non-finite positions, a box extent over
  * FLT_MAX, indices out of range, negative ids, bits outside 1..30.
  * On success *out is a malloc'd buffer of *out_len bytes: free with mdraco_free().

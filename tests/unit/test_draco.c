@@ -291,6 +291,23 @@ static void test_odd_boxes(void)
 		if (rc == 0)
 			mdraco_geometry_free(&g), mdraco_free(buf);
 	}
+	/* ids near 2^31: Draco's entropy coder would ask for a 4 GiB table */
+	{
+		float hp[9] = {0, 0, 0, 1, 1, 1, 2, 0, 1};
+		int32_t hid[3] = {2147483647, 5, 1 << 30};
+		void *hb;
+		size_t hl;
+		mdraco_geometry g;
+		double t0 = now_ms();
+		int rc = mdraco_encode_point_cloud(hp, 3, hid, 14, &hb, &hl, err, sizeof err);
+		double t = now_ms() - t0;
+		if (rc == 0)
+			rc = mdraco_decode(hb, hl, NULL, &g, err, sizeof err);
+		CHECK("draco_huge_point_ids", rc == 0 && memcmp(g.point_ids, hid, sizeof hid) == 0 && t < 1000,
+		      "rc %d (%s), %.0f ms", rc, err, t);
+		if (rc == 0)
+			mdraco_geometry_free(&g), mdraco_free(hb);
+	}
 	float huge[6] = {-3e38f, 0, 0, 3e38f, 0, 0};
 	void *buf;
 	size_t len;
