@@ -319,7 +319,6 @@ const char *mkd_ws_client_name(const mkd_ws *ws);
 void mkd_ws_set_client_id(mkd_ws *ws, const char *id);
 uint64_t *mkd_ws_seq_latest(mkd_ws *ws);   /* latest seq received */
 uint64_t *mkd_ws_seq_included(mkd_ws *ws); /* latest seq in a solved pose */
-uint64_t *mkd_ws_seq_answered(mkd_ws *ws); /* latest seq answered (pose or error) */
 
 /* ------------------------------------------------------------------------ */
 /* Replies (reply.c)                                                        */

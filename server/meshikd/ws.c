@@ -74,7 +74,7 @@ struct mkd_ws {
 	int format, bits;
 	char id[16];
 	char name[64];
-	uint64_t seq_latest, seq_included, seq_answered;
+	uint64_t seq_latest, seq_included;
 };
 
 const char *mkd_ws_client_id(const mkd_ws *ws) { return ws->id; }
@@ -85,7 +85,6 @@ void mkd_ws_set_client_id(mkd_ws *ws, const char *id)
 }
 uint64_t *mkd_ws_seq_latest(mkd_ws *ws) { return &ws->seq_latest; }
 uint64_t *mkd_ws_seq_included(mkd_ws *ws) { return &ws->seq_included; }
-uint64_t *mkd_ws_seq_answered(mkd_ws *ws) { return &ws->seq_answered; }
 
 static void poke(mkd_ws *ws)
 {
