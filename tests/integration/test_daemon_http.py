@@ -366,6 +366,10 @@ def main():
     time.sleep(0.3)
     report(d.healthy(), "http_connection_cap_recovers", "")
     d.stop()
+    d = mkd.start("--max-models", "1", "--demo", "--quiet")
+    st, obj = d.json("POST", "/v1/models", {"reference": {"positions": [0, 0, 0, 1, 0, 0, 0, 1, 0], "triangles": [0, 1, 2]}})
+    check_err("http_err_model_cap", st, obj, 503, "too_many")
+    d.stop()
     bad = os.path.join(tmp, "bad.conf")
     with open(bad, "w") as f:
         f.write("threads = lots\n")
