@@ -24,10 +24,21 @@
  * The replacement operator new/delete below are plain malloc/free when no
  * budget is active, i.e. everywhere outside mdraco_decode.
  *
+ * Positions are decoded with Draco's attribute transform skipped and
+ * dequantized here with Draco's own arithmetic, so that the quantization
+ * bits and range can be reported; non-numeric position types are refused
+ * (Draco's ConvertValue would read arbitrary bytes as bool: UB).
+ *
  * Encoding uses Draco's SEQUENTIAL methods, which keep point order (the
  * edgebreaker reorders points, drops unreferenced ones and splits
  * non-manifold ones), with a GENERIC int32 "point_id" attribute when the
- * caller gives ids.
+ * caller gives ids. Draco's encoder has traps of its own, each found by the
+ * fuzzer's re-encode round trip or by measurement and avoided below: tiny
+ * ranges overflow its float quantizer (we store such positions unquantized),
+ * its entropy coder allocates tables as large as the largest value (off
+ * above 20 bits or for ids over 2^20), its difference prediction wraps large
+ * int32 ranges wrongly (off for large ids), and its explicit-quantization
+ * options keep only 6 decimals (not used).
  */
 #include "mdraco.h"
 
