@@ -405,6 +405,9 @@ static double wall_ms(void)
 	return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
 }
 
+/* OpenBLAS's own (process-wide) thread count. */
+void openblas_set_num_threads(int num_threads);
+
 int main(int argc, char **argv)
 {
 	static mkd_daemon daemon_ctx; /* large; lives for the whole run */
@@ -413,6 +416,11 @@ int main(int argc, char **argv)
 	if (parse_args(&d->cfg, argc, argv))
 		return 2;
 
+	/* Parallelism comes from the worker pool, one solve per thread: BLAS
+	 * threads inside each solve would only fight the workers for the
+	 * cores (measured: most of a busy solve's time went to spinning BLAS
+	 * threads). */
+	openblas_set_num_threads(1);
 	signal(SIGPIPE, SIG_IGN);
 	if (pipe2(mkd_signal_pipe, O_CLOEXEC) != 0) {
 		perror("meshikd: pipe");
