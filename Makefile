@@ -101,11 +101,20 @@ web:
 # --- dependencies ------------------------------------------------------------
 DEB_PKGS = build-essential pkg-config libsuitesparse-dev libopenblas-dev libmicrohttpd-dev \
            libcjson-dev nettle-dev libdraco-dev draco curl python3 python3-websockets \
-           nodejs npm chromium clang libclang-rt-14-dev valgrind
+           chromium clang libclang-rt-14-dev valgrind
+# Tools that may come from elsewhere than Debian's package of that name
+# (this machine's Node.js is NodeSource's, whose nodejs bundles npm and
+# conflicts with Debian's npm): installed only when the command is missing.
+DEB_CMDS = node:nodejs npm:npm
+define missing_pkgs
+missing=""; \
+for p in $(DEB_PKGS); do \
+  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+done; \
+for pc in $(DEB_CMDS); do command -v $${pc%%:*} >/dev/null 2>&1 || missing="$$missing $${pc#*:}"; done
+endef
 deps:
-	@missing=""; for p in $(DEB_PKGS); do \
-	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
-	done; \
+	@$(missing_pkgs); \
 	if [ -n "$$missing" ]; then \
 	  echo "make deps: installing$$missing"; \
 	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
@@ -114,7 +123,7 @@ deps:
 
 # Run deps only when something is missing (cheap check), then build.
 check-deps:
-	@for p in $(DEB_PKGS); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || { $(MAKE) --no-print-directory deps; break; }; done
+	@$(missing_pkgs); if [ -n "$$missing" ]; then $(MAKE) --no-print-directory deps; fi
 
 test: check-deps
 	@$(MAKE) --no-print-directory all
