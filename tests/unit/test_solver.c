@@ -6,6 +6,7 @@
 #include "meshik.h"
 #include "check.h"
 
+#include <pthread.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -611,6 +612,83 @@ static void test_topologies(void)
 	free(ref); free(ex); free(tri);
 }
 
+/* One model and one factor shared read-only by four threads, each with its
+ * own solver and its own target: every thread must get what a lone solver
+ * gets (the API's promise: no global state, immutable shared objects). */
+typedef struct thread_job {
+	meshik_model *m;
+	meshik_factor *f;
+	const bar *b;
+	const uint32_t *hv;
+	size_t nh;
+	double bend;
+	double *out;
+	int rc;
+} thread_job;
+
+static void job_handles(const thread_job *j, double *hp)
+{
+	double *pose = bar_pose(j->b, j->bend);
+	for (size_t k = 0; k < j->nh; k++) memcpy(hp + 3 * k, pose + 3 * j->hv[k], 3 * sizeof(double));
+	free(pose);
+}
+
+static void *thread_solve(void *arg)
+{
+	thread_job *j = arg;
+	double hp[96];
+	job_handles(j, hp);
+	meshik_solver *s = meshik_solver_create(j->m, NULL, NULL);
+	j->rc = !s;
+	for (int rep = 0; rep < 20 && !j->rc; rep++) {
+		meshik_solver_reset(s);
+		j->rc = meshik_solver_set_handles(s, j->hv, hp, j->nh, NULL);
+		if (!j->rc) j->rc = meshik_solver_use_factor(s, j->f, NULL);
+		if (!j->rc) j->rc = meshik_solver_solve(s, j->out, NULL, NULL, NULL);
+	}
+	meshik_solver_destroy(s);
+	return NULL;
+}
+
+static void test_threads(const bar *b)
+{
+	double *ex[2] = {bar_pose(b, 0), bar_pose(b, PI / 2)};
+	meshik_model *m = model_of(b, ex, 2);
+	uint32_t hv[32];
+	size_t nh = 0;
+	for (size_t i = 0; i < b->ring; i++) {
+		hv[nh++] = (uint32_t)i;
+		hv[nh++] = (uint32_t)(b->seg * b->ring + i);
+	}
+	meshik_factor *f = meshik_factor_create(m, hv, nh, 0, NULL);
+	thread_job jobs[4];
+	pthread_t th[4];
+	for (int t = 0; t < 4; t++) {
+		jobs[t] = (thread_job){m, f, b, hv, nh, 0.3 * (t + 1), malloc(3 * b->nv * sizeof(double)), -1};
+		pthread_create(&th[t], NULL, thread_solve, &jobs[t]);
+	}
+	for (int t = 0; t < 4; t++) pthread_join(th[t], NULL);
+	double worst = 0;
+	int rc = 0;
+	double *x = malloc(3 * b->nv * sizeof(double));
+	for (int t = 0; t < 4; t++) {
+		double hp[96];
+		job_handles(&jobs[t], hp);
+		meshik_solver *s = meshik_solver_create(m, NULL, NULL);
+		meshik_solver_set_handles(s, hv, hp, nh, NULL);
+		rc |= meshik_solver_solve(s, x, NULL, NULL, NULL) | jobs[t].rc;
+		worst = fmax(worst, max_dist(x, jobs[t].out, b->nv));
+		meshik_solver_destroy(s);
+		free(jobs[t].out);
+	}
+	CHECK("4 threads sharing a model and a factor solve as a lone solver does", rc == 0 && worst < 1e-12 * b->length,
+	      "rc %d, max difference %.3g", rc, worst);
+	free(x);
+	meshik_factor_release(f);
+	meshik_model_release(m);
+	free(ex[0]); free(ex[1]);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -625,6 +703,7 @@ int main(void)
 	test_reproduce(&b);
 	test_permuted(&b);
 	test_topologies();
+	test_threads(&b);
 	test_bend(&thin);
 	free(thin.tri);
 	test_modify(&b);
