@@ -12,6 +12,16 @@
  * the float32 box (rounded outward), exactly the numbers the decoder will
  * read, so encoder and decoder agree on every step and the error bound
  * (extent / 131070 per axis) holds for every position inside the box.
+ *
+ * Session box: the 24-byte box is a fixed cost of every quant16 frame,
+ * which keeps it just above half of float32. A stream can instead
+ * announce one box for the whole session (mframe_session_box: the model's
+ * bounds with a margin) and send frames of 6 bytes a vertex over it,
+ * flagged MFRAME_FLAG_SESSION_BOX. A pose that leaves that box would be
+ * clamped, so the encoder checks every position first and falls back to
+ * the frame with its own box: the error bound holds for every frame. The
+ * flag is set on the new layout (not on the old one) so that decoders
+ * written before it refuse boxless frames as "unknown flags".
  */
 #include "mframe.h"
 
@@ -32,6 +42,7 @@ const char *mframe_strerror(int code)
 	case MFRAME_ESIZE: return "positions frame length does not match its header";
 	case MFRAME_ESPACE: return "output buffer too small";
 	case MFRAME_EVALUE: return "positions frame holds NaN or Inf";
+	case MFRAME_ENOBOX: return "quant16 frame over the session box, but no session box was announced (welcome \"quant_box\")";
 	default: return "unknown error";
 	}
 }
@@ -104,7 +115,7 @@ int mframe_header_decode(const uint8_t *data, size_t size, mframe_header *h)
 		return MFRAME_EVERSION;
 	if (t.format > MFRAME_DRACO)
 		return MFRAME_EFORMAT;
-	if (t.flags != 0)
+	if (t.flags != 0 && !(t.format == MFRAME_QUANT16 && t.flags == MFRAME_FLAG_SESSION_BOX))
 		return MFRAME_EFLAGS;
 	*h = t;
 	return MFRAME_OK;
@@ -123,6 +134,15 @@ size_t mframe_payload_size(int format, uint64_t vertex_count)
 		return 0;
 	/* SIZE_MAX itself would also be "overflow": keep room for the header */
 	return n > (uint64_t)(SIZE_MAX - MFRAME_HEADER_SIZE) ? SIZE_MAX : (size_t)n;
+}
+
+size_t mframe_header_payload_size(const mframe_header *h)
+{
+	if (h->format == MFRAME_QUANT16 && (h->flags & MFRAME_FLAG_SESSION_BOX)) {
+		size_t n = mframe_payload_size(MFRAME_QUANT16, h->vertex_count);
+		return n == SIZE_MAX ? n : n - MFRAME_QUANT16_BOX_SIZE;
+	}
+	return mframe_payload_size(h->format, h->vertex_count);
 }
 
 /* Space check shared by the encoders: returns the frame size or an error. */
@@ -144,9 +164,9 @@ static int f32_finite(double x)
 	return isfinite(x) && fabs(x) <= FLT_MAX;
 }
 
-static void write_header(uint8_t *out, int format, uint32_t seq, size_t n)
+static void write_header(uint8_t *out, int format, uint16_t flags, uint32_t seq, size_t n)
 {
-	mframe_header h = {MFRAME_VERSION, (uint8_t)format, 0, seq, (uint32_t)n};
+	mframe_header h = {MFRAME_VERSION, (uint8_t)format, flags, seq, (uint32_t)n};
 	mframe_header_encode(out, &h);
 }
 
@@ -167,7 +187,7 @@ long long mframe_encode_float32(uint8_t *out, size_t out_size, uint32_t seq,
 			return MFRAME_EINVAL;
 		put_f32(out + MFRAME_HEADER_SIZE + 4 * i, f);
 	}
-	write_header(out, MFRAME_FLOAT32, seq, vertex_count);
+	write_header(out, MFRAME_FLOAT32, 0, seq, vertex_count);
 	return total;
 }
 
@@ -189,6 +209,23 @@ static float f32_up(double x)
 	return f;
 }
 
+/* q = round((x - min) / extent * 65535) clamped to 0..65535 (0 on a
+ * zero-extent axis), written at q: both quant16 layouts use this. */
+static void quantize(uint8_t *q, const double *positions, size_t vertex_count, const float lo[3],
+                     const double extent[3])
+{
+	for (size_t v = 0; v < vertex_count; v++)
+		for (int a = 0; a < 3; a++) {
+			double t = 0.0;
+			long k;
+			if (extent[a] > 0.0)
+				t = (positions[3 * v + a] - (double)lo[a]) / extent[a] * 65535.0;
+			k = lround(t < 0.0 ? 0.0 : t > 65535.0 ? 65535.0 : t);
+			put_u16(q, (uint16_t)k);
+			q += 2;
+		}
+}
+
 long long mframe_encode_quant16(uint8_t *out, size_t out_size, uint32_t seq,
                                 const double *positions, size_t vertex_count,
                                 const double box_min[3], const double box_max[3])
@@ -196,7 +233,6 @@ long long mframe_encode_quant16(uint8_t *out, size_t out_size, uint32_t seq,
 	double lo[3], hi[3], extent[3];
 	float flo[3], fhi[3];
 	long long total;
-	uint8_t *q;
 
 	if (!out || (vertex_count && !positions) || (!box_min != !box_max))
 		return MFRAME_EINVAL;
@@ -236,27 +272,91 @@ long long mframe_encode_quant16(uint8_t *out, size_t out_size, uint32_t seq,
 		extent[a] = (double)fhi[a] - (double)flo[a];
 	}
 
-	write_header(out, MFRAME_QUANT16, seq, vertex_count);
+	write_header(out, MFRAME_QUANT16, 0, seq, vertex_count);
 	for (int a = 0; a < 3; a++) {
 		put_f32(out + MFRAME_HEADER_SIZE + 4 * a, flo[a]);
 		put_f32(out + MFRAME_HEADER_SIZE + 12 + 4 * a, fhi[a]);
 	}
-	q = out + MFRAME_HEADER_SIZE + MFRAME_QUANT16_BOX_SIZE;
-	for (size_t v = 0; v < vertex_count; v++)
-		for (int a = 0; a < 3; a++) {
-			double t = 0.0;
-			long k;
-			if (extent[a] > 0.0)
-				t = (positions[3 * v + a] - (double)flo[a]) / extent[a] * 65535.0;
-			k = lround(t < 0.0 ? 0.0 : t > 65535.0 ? 65535.0 : t);
-			put_u16(q, (uint16_t)k);
-			q += 2;
+	quantize(out + MFRAME_HEADER_SIZE + MFRAME_QUANT16_BOX_SIZE, positions, vertex_count, flo,
+	         extent);
+	return total;
+}
+
+static int box_ok(const mframe_box *b)
+{
+	for (int a = 0; a < 3; a++)
+		if (!isfinite(b->min[a]) || !isfinite(b->max[a]) || b->min[a] > b->max[a])
+			return 0;
+	return 1;
+}
+
+int mframe_session_box(const double model_min[3], const double model_max[3], mframe_box *box)
+{
+	double margin = 0.0;
+	mframe_box b;
+	if (!model_min || !model_max || !box)
+		return MFRAME_EINVAL;
+	for (int a = 0; a < 3; a++) {
+		if (!isfinite(model_min[a]) || !isfinite(model_max[a]) || model_min[a] > model_max[a])
+			return MFRAME_EINVAL;
+		margin = fmax(margin, model_max[a] - model_min[a]);
+	}
+	margin *= MFRAME_SESSION_MARGIN;
+	for (int a = 0; a < 3; a++) {
+		double lo = model_min[a] - margin, hi = model_max[a] + margin;
+		if (!f32_finite(lo) || !f32_finite(hi))
+			return MFRAME_EINVAL;
+		b.min[a] = f32_down(lo);
+		b.max[a] = f32_up(hi);
+	}
+	if (!box_ok(&b))
+		return MFRAME_EINVAL;
+	*box = b;
+	return MFRAME_OK;
+}
+
+long long mframe_encode_quant16_session(uint8_t *out, size_t out_size, uint32_t seq,
+                                        const double *positions, size_t vertex_count,
+                                        const mframe_box *session)
+{
+	double extent[3];
+	size_t payload;
+	long long total;
+
+	if (!out || (vertex_count && !positions))
+		return MFRAME_EINVAL;
+	if (session && !box_ok(session))
+		return MFRAME_EINVAL;
+	if (session)
+		for (size_t i = 0; i < 3 * vertex_count; i++) {
+			double x = positions[i];
+			if (!isfinite(x))
+				return MFRAME_EINVAL;
+			if (x < (double)session->min[i % 3] || x > (double)session->max[i % 3]) {
+				session = NULL; /* outside: this frame carries its own box */
+				break;
+			}
 		}
+	if (!session)
+		return mframe_encode_quant16(out, out_size, seq, positions, vertex_count, NULL, NULL);
+	if ((uint64_t)vertex_count > UINT32_MAX)
+		return MFRAME_EINVAL;
+	payload = mframe_payload_size(MFRAME_QUANT16, vertex_count);
+	if (payload == SIZE_MAX)
+		return MFRAME_EINVAL;
+	payload -= MFRAME_QUANT16_BOX_SIZE;
+	if (out_size < MFRAME_HEADER_SIZE || out_size - MFRAME_HEADER_SIZE < payload)
+		return MFRAME_ESPACE;
+	total = (long long)(MFRAME_HEADER_SIZE + payload);
+	for (int a = 0; a < 3; a++)
+		extent[a] = (double)session->max[a] - (double)session->min[a];
+	write_header(out, MFRAME_QUANT16, MFRAME_FLAG_SESSION_BOX, seq, vertex_count);
+	quantize(out + MFRAME_HEADER_SIZE, positions, vertex_count, session->min, extent);
 	return total;
 }
 
 int mframe_decode(const uint8_t *data, size_t size, mframe_header *h,
-                  double *positions, size_t capacity_vertices)
+                  double *positions, size_t capacity_vertices, const mframe_box *session)
 {
 	mframe_header t;
 	size_t payload;
@@ -269,11 +369,17 @@ int mframe_decode(const uint8_t *data, size_t size, mframe_header *h,
 		*h = t;
 	if (t.format == MFRAME_DRACO)
 		return MFRAME_EFORMAT;
-	payload = mframe_payload_size(t.format, t.vertex_count);
+	payload = mframe_header_payload_size(&t);
 	if (payload == SIZE_MAX || size - MFRAME_HEADER_SIZE != payload)
 		return MFRAME_ESIZE;
 	if (t.vertex_count > capacity_vertices)
 		return MFRAME_ESPACE;
+	if (t.flags & MFRAME_FLAG_SESSION_BOX) {
+		if (!session)
+			return MFRAME_ENOBOX;
+		if (!box_ok(session))
+			return MFRAME_EINVAL;
+	}
 	if (t.vertex_count && !positions)
 		return MFRAME_EINVAL;
 	p = data + MFRAME_HEADER_SIZE;
@@ -289,13 +395,21 @@ int mframe_decode(const uint8_t *data, size_t size, mframe_header *h,
 	{
 		double lo[3], step[3];
 		for (int a = 0; a < 3; a++) {
-			float flo = get_f32(p + 4 * a), fhi = get_f32(p + 12 + 4 * a);
+			float flo, fhi;
+			if (t.flags & MFRAME_FLAG_SESSION_BOX) {
+				flo = session->min[a];
+				fhi = session->max[a];
+			} else {
+				flo = get_f32(p + 4 * a);
+				fhi = get_f32(p + 12 + 4 * a);
+			}
 			if (!isfinite(flo) || !isfinite(fhi) || flo > fhi)
 				return MFRAME_ESIZE;
 			lo[a] = flo;
 			step[a] = ((double)fhi - (double)flo) / 65535.0;
 		}
-		p += MFRAME_QUANT16_BOX_SIZE;
+		if (!(t.flags & MFRAME_FLAG_SESSION_BOX))
+			p += MFRAME_QUANT16_BOX_SIZE;
 		for (size_t v = 0; v < t.vertex_count; v++)
 			for (int a = 0; a < 3; a++) {
 				positions[3 * v + a] = lo[a] + get_u16(p) * step[a];

@@ -10,7 +10,9 @@
  * (proto/mws.h parser, client role: our frames masked with getrandom
  * masks), decodes positions frames (proto/mframe.h; Draco payloads with
  * proto/mdraco.h) into the latest-pose
- * buffer, and calls the callbacks. Keeping the socket on one thread makes
+ * buffer, and calls the callbacks. quant16 frames without their own box
+ * are quantized over the session box the welcome announced ("quant_box"),
+ * kept per connection. Keeping the socket on one thread makes
  * the send path lock-free with respect to the network and the reconnection
  * logic sequential.
  *
@@ -36,6 +38,7 @@
 #include "mdraco.h"
 
 #include <errno.h>
+#include <float.h>
 #include <math.h>
 #include <poll.h>
 #include <pthread.h>
@@ -90,6 +93,8 @@ struct mkc_stream {
 	float *fbuf;
 	int64_t last_rx_ms, ping_sent_ms;
 	char client_id[MKC_ID_MAX]; /* ours on this connection (from the welcome) */
+	mframe_box quant_box;      /* the welcome's "quant_box", if has_quant_box */
+	int has_quant_box;
 	uint32_t last_sent_seq;    /* of the last update sent on this connection */
 	uint8_t *seen;             /* vertex_count scratch for sync_owned */
 	int close_received;
@@ -243,6 +248,43 @@ static void sync_owned(mkc_stream *st, const cJSON *j, uint32_t seq)
 	pthread_mutex_unlock(&st->mu);
 }
 
+/* A JSON array of exactly 3 numbers, each a float32 value (the server
+ * writes the box's floats exactly) -> out. Returns 0, or -1. */
+static int read_f32x3(const cJSON *arr, float out[3])
+{
+	if (!cJSON_IsArray(arr) || cJSON_GetArraySize(arr) != 3)
+		return -1;
+	for (int a = 0; a < 3; a++) {
+		const cJSON *x = cJSON_GetArrayItem(arr, a);
+		if (!cJSON_IsNumber(x) || !isfinite(x->valuedouble) || fabs(x->valuedouble) > FLT_MAX)
+			return -1;
+		out[a] = (float)x->valuedouble;
+		if ((double)out[a] != x->valuedouble)
+			return -1;
+	}
+	return 0;
+}
+
+/* The welcome's "quant_box" (absent: none, boxless quant16 frames are then
+ * a protocol error). Returns 0, or -1 if present but malformed. */
+static int read_quant_box(mkc_stream *st, const cJSON *j)
+{
+	const cJSON *qb = cJSON_GetObjectItemCaseSensitive(j, "quant_box");
+	mframe_box b;
+	st->has_quant_box = 0;
+	if (!qb || cJSON_IsNull(qb))
+		return 0;
+	if (read_f32x3(cJSON_GetObjectItemCaseSensitive(qb, "min"), b.min) ||
+	    read_f32x3(cJSON_GetObjectItemCaseSensitive(qb, "max"), b.max))
+		return -1;
+	for (int a = 0; a < 3; a++)
+		if (b.min[a] > b.max[a])
+			return -1;
+	st->quant_box = b;
+	st->has_quant_box = 1;
+	return 0;
+}
+
 static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
 {
 	/* The parser's buffer is not NUL-terminated: copy for the callback. */
@@ -270,6 +312,12 @@ static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *e
 		if (fi->welcome) {
 			const cJSON *id = cJSON_GetObjectItemCaseSensitive(j, "client");
 			snprintf(st->client_id, sizeof st->client_id, "%s", cJSON_IsString(id) ? id->valuestring : "");
+			if (read_quant_box(st, j)) {
+				cJSON_Delete(j);
+				free(text);
+				return mkc_fail(err, MKC_EPROTOCOL, "the welcome's \"quant_box\" is not "
+				                "{\"min\": [x,y,z], \"max\": [x,y,z]} of float32 values with min <= max");
+			}
 			st->got_welcome = 1;
 		} else {
 			sync_owned(st, j, fi->seq);
@@ -327,7 +375,8 @@ static int on_draco(mkc_stream *st, const mframe_header *h, const uint8_t *paylo
 static int on_binary(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
 {
 	mframe_header h;
-	int r = mframe_decode(data, len, &h, st->dbuf, st->vertex_count);
+	int r = mframe_decode(data, len, &h, st->dbuf, st->vertex_count,
+	                      st->has_quant_box ? &st->quant_box : NULL);
 	if (r == MFRAME_EFORMAT && h.format == MFRAME_DRACO)
 		return on_draco(st, &h, data + MFRAME_HEADER_SIZE, len - MFRAME_HEADER_SIZE, err);
 	if (r == MFRAME_ESPACE || (r == MFRAME_OK && h.vertex_count != st->vertex_count))

@@ -13,7 +13,8 @@
  *     that again gives the same vertices and bit-identical positions (the
  *     number writer round-trips doubles);
  *   - the error builders turn the (arbitrary) input bytes into valid JSON;
- *   - mframe_decode accepts a frame only if its length matches its header.
+ *   - mframe_decode accepts a frame only if its length matches its header
+ *     (given a session box, so that both quant16 layouts are reached).
  * Run by tests/integration/fuzz_mws.sh after fuzz_mws.
  */
 #include "mframe.h"
@@ -114,9 +115,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 
 	/* the same bytes as a positions frame */
 	static double pos[3 * 300];
+	static const mframe_box session = {{-1, -2, -3}, {1, 2, 3}};
 	mframe_header h;
-	if (mframe_decode(data, size, &h, pos, 300) == MFRAME_OK &&
-	    size != MFRAME_HEADER_SIZE + mframe_payload_size(h.format, h.vertex_count))
+	if (mframe_decode(data, size, &h, pos, 300, &session) == MFRAME_OK &&
+	    size != MFRAME_HEADER_SIZE + mframe_header_payload_size(&h))
 		abort();
 	return 0;
 }

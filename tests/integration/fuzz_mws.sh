@@ -72,7 +72,7 @@ seeds_fuzz_mws() {
 	seed ping16        '\x00\x11\x89\xfe\x00\x7e\x00\x00\x00\x00'"$(printf '%0126d' 0)"
 }
 
-# Seeds for fuzz_mmsg: the messages of PROTOCOL.md and two positions frames.
+# Seeds for fuzz_mmsg: the messages of PROTOCOL.md and three positions frames.
 seeds_fuzz_mmsg() {
 	local c=$1
 	printf '%s' '{"type":"update","seq":3,"set":[{"vertex":5,"position":[0.1,-2,3e-5]}],"remove":[7,9]}' > "$c/update"
@@ -80,6 +80,7 @@ seeds_fuzz_mmsg() {
 	printf '%s' '{"type":"update","set":[{"vertex":1,"position":[0,0,0]},{"vertex":1,"position":[1,1,1]}]}' > "$c/dup"
 	printf 'MIKP\x01\x00\x00\x00\x07\x00\x00\x00\x01\x00\x00\x00\x00\x00\x80\x3e\xcd\xcc\xcc\x3d\x00\x00\x00\x40' > "$c/float32"
 	printf 'MIKP\x01\x01\x00\x00\x07\x00\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x80\x3e\xcd\xcc\xcc\x3d\x00\x00\x00\x40\xff\xff\x00\x80\x01\x00' > "$c/quant16"
+	printf 'MIKP\x01\x01\x01\x00\x07\x00\x00\x00\x01\x00\x00\x00\xff\xff\x00\x80\x01\x00' > "$c/quant16_session"
 }
 
 status=0

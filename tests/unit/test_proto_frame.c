@@ -2,7 +2,10 @@
  * test_proto_frame.c - proto/mframe: header round trip, float32 and quant16
  * round trips, the quant16 error bound (half a step, extent / 131070 per
  * axis) over random data and boxes, degenerate axes, and hostile or
- * truncated frames rejected without touching the output.
+ * truncated frames rejected without touching the output. The session box
+ * layout (MFRAME_FLAG_SESSION_BOX): mframe_session_box, boxless round trips
+ * and their bound, the fallback to a frame with its own box for a pose that
+ * leaves the session box, and boxless frames refused without a box.
  */
 #include "check.h"
 #include "mframe.h"
@@ -58,6 +61,23 @@ static void test_header(void)
 	      "rejected");
 	memcpy(t, b, 16); t[7] = 0x80;
 	CHECK("frame.header.flags", mframe_header_decode(t, 16, &g) == MFRAME_EFLAGS, "accepted");
+	memcpy(t, b, 16); t[6] = MFRAME_FLAG_SESSION_BOX; /* b is quant16 */
+	int r_q = mframe_header_decode(t, 16, &g);
+	int r_q_flags = g.flags;
+	t[6] = MFRAME_FLAG_SESSION_BOX | 2;
+	int r_q3 = mframe_header_decode(t, 16, &g);
+	t[6] = MFRAME_FLAG_SESSION_BOX; t[5] = MFRAME_FLOAT32;
+	int r_f = mframe_header_decode(t, 16, &g);
+	t[5] = MFRAME_DRACO;
+	int r_d = mframe_header_decode(t, 16, &g);
+	CHECK("frame.header.session_box_flag", r_q == 0 && r_q_flags == MFRAME_FLAG_SESSION_BOX &&
+	      r_q3 == MFRAME_EFLAGS && r_f == MFRAME_EFLAGS && r_d == MFRAME_EFLAGS,
+	      "quant16 %d, quant16+2 %d, float32 %d, draco %d", r_q, r_q3, r_f, r_d);
+	mframe_header hq = {MFRAME_VERSION, MFRAME_QUANT16, 0, 0, 10}, hs = hq, hf = hq;
+	hs.flags = MFRAME_FLAG_SESSION_BOX;
+	hf.format = MFRAME_FLOAT32;
+	CHECK("frame.header_payload_size", mframe_header_payload_size(&hq) == 84 &&
+	      mframe_header_payload_size(&hs) == 60 && mframe_header_payload_size(&hf) == 120, "wrong sizes");
 	CHECK("frame.payload_size", mframe_payload_size(MFRAME_FLOAT32, 10) == 120 &&
 	      mframe_payload_size(MFRAME_QUANT16, 10) == 84 && mframe_payload_size(MFRAME_DRACO, 10) == 0 &&
 	      mframe_payload_size(7, 10) == 0 && mframe_payload_size(MFRAME_FLOAT32, 1ull << 33) == SIZE_MAX &&
@@ -72,7 +92,7 @@ static void test_float32(void)
 		pos[i] = urand(-1e3, 1e3);
 	long long n = mframe_encode_float32(buf, sizeof buf, 77, pos, NV);
 	mframe_header h;
-	int r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV) : -100;
+	int r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) : -100;
 	int exact = 1;
 	for (int i = 0; i < 3 * NV; i++)
 		if (dec[i] != (double)(float)pos[i]) exact = 0;
@@ -87,27 +107,27 @@ static void test_float32(void)
 	bad[1] = FLT_MAX;
 	CHECK("frame.float32.flt_max_ok", mframe_encode_float32(buf, sizeof buf, 0, bad, 1) == 28, "rejected");
 	CHECK("frame.float32.empty", mframe_encode_float32(buf, sizeof buf, 5, NULL, 0) == 16 &&
-	      mframe_decode(buf, 16, &h, NULL, 0) == 0 && h.vertex_count == 0, "wrong");
+	      mframe_decode(buf, 16, &h, NULL, 0, NULL) == 0 && h.vertex_count == 0, "wrong");
 
 	/* hostile float32 frames */
 	n = mframe_encode_float32(buf, sizeof buf, 1, pos, 10);
-	CHECK("frame.decode.trailing_byte", mframe_decode(buf, (size_t)n + 1, &h, dec, NV) == MFRAME_ESIZE, "accepted");
+	CHECK("frame.decode.trailing_byte", mframe_decode(buf, (size_t)n + 1, &h, dec, NV, NULL) == MFRAME_ESIZE, "accepted");
 	int trunc_ok = 1;
 	for (long long k = 16; k < n; k++)
-		if (mframe_decode(buf, (size_t)k, &h, dec, NV) != MFRAME_ESIZE) trunc_ok = 0;
+		if (mframe_decode(buf, (size_t)k, &h, dec, NV, NULL) != MFRAME_ESIZE) trunc_ok = 0;
 	CHECK("frame.decode.truncated_payload", trunc_ok, "a truncated frame was accepted");
 	for (int i = 0; i < 30; i++) dec[i] = -7.0;
-	CHECK("frame.decode.capacity", mframe_decode(buf, (size_t)n, &h, dec, 9) == MFRAME_ESPACE && dec[0] == -7.0 &&
+	CHECK("frame.decode.capacity", mframe_decode(buf, (size_t)n, &h, dec, 9, NULL) == MFRAME_ESPACE && dec[0] == -7.0 &&
 	      dec[29] == -7.0, "wrote or accepted");
 	buf[12] = buf[13] = buf[14] = buf[15] = 0xFF; /* vertex count 2^32-1 */
-	CHECK("frame.decode.huge_count", mframe_decode(buf, (size_t)n, &h, dec, NV) == MFRAME_ESIZE, "accepted");
+	CHECK("frame.decode.huge_count", mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) == MFRAME_ESIZE, "accepted");
 	n = mframe_encode_float32(buf, sizeof buf, 1, pos, 10);
 	uint32_t nanbits = 0x7FC00000u;
 	memcpy(buf + 16 + 4 * 13, &nanbits, 4); /* host is little-endian (x86) */
-	CHECK("frame.decode.nan_payload", mframe_decode(buf, (size_t)n, &h, dec, NV) == MFRAME_EVALUE, "accepted");
+	CHECK("frame.decode.nan_payload", mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) == MFRAME_EVALUE, "accepted");
 	n = mframe_encode_float32(buf, sizeof buf, 1, pos, 10);
 	buf[5] = MFRAME_DRACO;
-	CHECK("frame.decode.draco_refused", mframe_decode(buf, (size_t)n, &h, dec, NV) == MFRAME_EFORMAT &&
+	CHECK("frame.decode.draco_refused", mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) == MFRAME_EFORMAT &&
 	      h.format == MFRAME_DRACO, "accepted");
 }
 
@@ -117,7 +137,7 @@ static double quant_ratio(size_t nv, const double *bmin, const double *bmax, int
 {
 	long long n = mframe_encode_quant16(buf, sizeof buf, 9, pos, nv, bmin, bmax);
 	mframe_header h;
-	*r_out = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, nv) : (int)n;
+	*r_out = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, nv, NULL) : (int)n;
 	if (*r_out != 0 || n != (long long)(16 + 24 + 6 * nv))
 		return 1e300;
 	double worst = 0;
@@ -169,7 +189,7 @@ static void test_quant16(void)
 	/* outside the box: clamped to its faces */
 	pos[0] = -10; pos[1] = 10; pos[2] = 0;
 	long long n = mframe_encode_quant16(buf, sizeof buf, 0, pos, 1, bmin, bmax);
-	r = mframe_decode(buf, (size_t)n, NULL, dec, 1);
+	r = mframe_decode(buf, (size_t)n, NULL, dec, 1, NULL);
 	CHECK("frame.quant16.clamped", r == 0 && dec[0] == -2 && dec[1] == 3 && fabs(dec[2]) <= 8.0 / 131070, "%g %g %g",
 	      dec[0], dec[1], dec[2]);
 
@@ -193,7 +213,7 @@ static void test_quant16(void)
 	q = quant_ratio(1, NULL, NULL, &r);
 	CHECK("frame.quant16.single_vertex", q <= 1.0 && dec[0] == 42.0 && dec[2] == 42.0, "ratio %.3f", q);
 	CHECK("frame.quant16.empty", mframe_encode_quant16(buf, sizeof buf, 0, NULL, 0, NULL, NULL) == 40 &&
-	      mframe_decode(buf, 40, NULL, NULL, 0) == 0, "wrong");
+	      mframe_decode(buf, 40, NULL, NULL, 0, NULL) == 0, "wrong");
 
 	/* argument errors */
 	double inv_min[3] = {1, 0, 0}, inv_max[3] = {0, 1, 1}, nan3[3] = {0, NAN, 0};
@@ -210,12 +230,179 @@ static void test_quant16(void)
 	memcpy(saved, buf + 16, 24);
 	uint32_t nanbits = 0x7FC00000u;
 	memcpy(buf + 16 + 4, &nanbits, 4);
-	int r1 = mframe_decode(buf, (size_t)n, NULL, dec, NV);
+	int r1 = mframe_decode(buf, (size_t)n, NULL, dec, NV, NULL);
 	memcpy(buf + 16, saved, 24);
 	memcpy(buf + 16, saved + 12, 4); /* min x := max x ... */
 	memcpy(buf + 28, saved, 4);      /* ... and max x := min x: inverted */
-	int r2 = mframe_decode(buf, (size_t)n, NULL, dec, NV);
+	int r2 = mframe_decode(buf, (size_t)n, NULL, dec, NV, NULL);
 	CHECK("frame.quant16.hostile_box", r1 == MFRAME_ESIZE && r2 == MFRAME_ESIZE, "r1=%d r2=%d", r1, r2);
+}
+
+/* Reads the float32 at p (little-endian host). */
+static float f32_at(const uint8_t *p)
+{
+	float f;
+	memcpy(&f, p, 4);
+	return f;
+}
+
+/* Largest error / bound of dec against pos over the box lo..hi (as in
+ * quant_ratio: the documented bound plus the double arithmetic's rounding). */
+static double ratio_over(size_t nv, const float lo[3], const float hi[3])
+{
+	double worst = 0;
+	for (int a = 0; a < 3; a++) {
+		double bound = ((double)hi[a] - (double)lo[a]) / 131070.0;
+		double slack = 8 * DBL_EPSILON * (fabs(lo[a]) + fabs(hi[a]));
+		for (size_t v = 0; v < nv; v++) {
+			double e = fabs(dec[3 * v + a] - pos[3 * v + a]);
+			double ratio = bound > 0 ? (e - slack) / bound : (e > slack ? 1e300 : 0);
+			if (ratio > worst) worst = ratio;
+		}
+	}
+	return worst;
+}
+
+static void test_session_box(void)
+{
+	mframe_box box, untouched;
+	/* the model box (0,0,0)..(4,2,1): margin 25% of 4 = 1 on every side */
+	double mmin[3] = {0, 0, 0}, mmax[3] = {4, 2, 1};
+	int r = mframe_session_box(mmin, mmax, &box);
+	CHECK("frame.session_box.margin", r == 0 && box.min[0] == -1 && box.min[1] == -1 && box.min[2] == -1 &&
+	      box.max[0] == 5 && box.max[1] == 3 && box.max[2] == 2, "r=%d box %g %g %g .. %g %g %g", r,
+	      box.min[0], box.min[1], box.min[2], box.max[0], box.max[1], box.max[2]);
+	/* not float32 values: rounded outward, still containing the grown box */
+	double amin[3] = {0.1, -0.3, 1.7}, amax[3] = {0.2, 0.7, 1.9};
+	r = mframe_session_box(amin, amax, &box);
+	int outward = r == 0;
+	for (int a = 0; a < 3; a++)
+		outward = outward && (double)box.min[a] <= amin[a] - 0.25 && (double)box.max[a] >= amax[a] + 0.25 &&
+		          (double)nextafterf(box.min[a], INFINITY) > amin[a] - 0.25 &&
+		          (double)nextafterf(box.max[a], -INFINITY) < amax[a] + 0.25;
+	CHECK("frame.session_box.rounded_outward", outward, "r=%d", r);
+	memset(&untouched, 0x5A, sizeof untouched);
+	box = untouched;
+	double huge[3] = {0, 0, 3e38}, nan3[3] = {0, NAN, 0}, inv[3] = {5, 0, 0};
+	int bad = mframe_session_box(mmin, huge, &box) == MFRAME_EINVAL &&
+	          mframe_session_box(nan3, mmax, &box) == MFRAME_EINVAL &&
+	          mframe_session_box(inv, mmax, &box) == MFRAME_EINVAL &&
+	          mframe_session_box(NULL, mmax, &box) == MFRAME_EINVAL &&
+	          mframe_session_box(mmin, mmax, NULL) == MFRAME_EINVAL;
+	CHECK("frame.session_box.bad_args", bad && memcmp(&box, &untouched, sizeof box) == 0,
+	      "accepted or wrote the box");
+
+	/* boxless round trips over random session boxes, poses inside them */
+	double worst = 0;
+	int layout_ok = 1;
+	for (int trial = 0; trial < 20; trial++) {
+		double c = urand(-1e4, 1e4), s = pow(10, urand(-3, 3));
+		for (int a = 0; a < 3; a++) {
+			mmin[a] = c - s * urand(0.5, 1);
+			mmax[a] = c + s * urand(0.5, 1);
+		}
+		if (mframe_session_box(mmin, mmax, &box)) { layout_ok = 0; break; }
+		for (int v = 0; v < NV; v++)
+			for (int a = 0; a < 3; a++)
+				pos[3 * v + a] = urand(box.min[a], box.max[a]);
+		pos[0] = box.min[0]; pos[1] = box.max[1]; /* the faces themselves are inside */
+		long long n = mframe_encode_quant16_session(buf, 16 + 6 * NV, 11, pos, NV, &box);
+		mframe_header h;
+		r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV, &box) : (int)n;
+		if (n != 16 + 6 * NV || r != 0 || h.flags != MFRAME_FLAG_SESSION_BOX || h.seq != 11 ||
+		    h.format != MFRAME_QUANT16) { layout_ok = 0; break; }
+		double q = ratio_over(NV, box.min, box.max);
+		if (q > worst) worst = q;
+	}
+	CHECK("frame.session.boxless_layout", layout_ok, "r=%d", r);
+	CHECK("frame.session.error_within_bound", worst <= 1.0, "worst error / bound = %.6f", worst);
+	CHECK("frame.session.bound_is_tight", worst > 0.9, "worst error / bound = %.6f", worst);
+
+	/* the session box frame decodes exactly as the boxed frame over the same box */
+	{
+		double bmin[3] = {box.min[0], box.min[1], box.min[2]}, bmax[3] = {box.max[0], box.max[1], box.max[2]};
+		static double dec2[3 * NV];
+		long long n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, NV, &box);
+		r = mframe_decode(buf, (size_t)n, NULL, dec2, NV, &box);
+		long long n2 = mframe_encode_quant16(buf, sizeof buf, 1, pos, NV, bmin, bmax);
+		int r2 = mframe_decode(buf, (size_t)n2, NULL, dec, NV, NULL);
+		CHECK("frame.session.same_as_boxed", r == 0 && r2 == 0 && n2 == n + 24 &&
+		      memcmp(dec, dec2, sizeof dec) == 0, "r=%d r2=%d", r, r2);
+	}
+
+	/* a boxless frame without a session box: refused, output untouched */
+	long long n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
+	for (int i = 0; i < 30; i++) dec[i] = -7.0;
+	r = mframe_decode(buf, (size_t)n, NULL, dec, NV, NULL);
+	CHECK("frame.session.no_box_refused", n == 16 + 60 && r == MFRAME_ENOBOX && dec[0] == -7.0 && dec[29] == -7.0 &&
+	      strstr(mframe_strerror(r), "quant_box") != NULL, "r=%d (%s)", r, mframe_strerror(r));
+
+	/* a pose leaving the session box: the frame carries its own box, the
+	 * bound holds over that box, and it decodes without a session box */
+	for (int i = 0; i < 3 * NV; i++)
+		pos[i] = urand(box.min[i % 3], box.max[i % 3]);
+	pos[3 * 17 + 2] = box.max[2] + 1e-3 * ((double)box.max[2] - box.min[2]);
+	n = mframe_encode_quant16_session(buf, sizeof buf, 2, pos, NV, &box);
+	mframe_header h;
+	r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) : (int)n;
+	float lo[3], hi[3];
+	for (int a = 0; a < 3; a++) {
+		lo[a] = f32_at(buf + 16 + 4 * a);
+		hi[a] = f32_at(buf + 28 + 4 * a);
+	}
+	double q = ratio_over(NV, lo, hi);
+	CHECK("frame.session.outside_falls_back", n == 16 + 24 + 6 * NV && r == 0 && h.flags == 0 && q <= 1.0 &&
+	      hi[2] >= pos[3 * 17 + 2], "n=%lld r=%d ratio %.3f", n, r, q);
+	/* NULL session: always the frame with its own box */
+	n = mframe_encode_quant16_session(buf, sizeof buf, 2, pos, 3, NULL);
+	CHECK("frame.session.null_box_boxed", n == 16 + 24 + 18 && mframe_decode(buf, (size_t)n, &h, dec, 3, NULL) == 0 &&
+	      h.flags == 0, "n=%lld", n);
+
+	/* argument errors and space */
+	for (int i = 0; i < 30; i++) pos[i] = urand(box.min[i % 3], box.max[i % 3]);
+	mframe_box nanbox = box, invbox = box;
+	nanbox.min[1] = NAN;
+	invbox.min[0] = invbox.max[0] + 1;
+	double nanpos[3] = {box.min[0], NAN, box.min[2]};
+	CHECK("frame.session.bad_args",
+	      mframe_encode_quant16_session(buf, sizeof buf, 0, pos, 10, &nanbox) == MFRAME_EINVAL &&
+	      mframe_encode_quant16_session(buf, sizeof buf, 0, pos, 10, &invbox) == MFRAME_EINVAL &&
+	      mframe_encode_quant16_session(buf, sizeof buf, 0, nanpos, 1, &box) == MFRAME_EINVAL &&
+	      mframe_encode_quant16_session(buf, sizeof buf, 0, nanpos, 1, NULL) == MFRAME_EINVAL &&
+	      mframe_encode_quant16_session(NULL, sizeof buf, 0, pos, 10, &box) == MFRAME_EINVAL &&
+	      mframe_encode_quant16_session(buf, sizeof buf, 0, NULL, 10, &box) == MFRAME_EINVAL &&
+	      mframe_encode_quant16_session(buf, 16 + 60 - 1, 0, pos, 10, &box) == MFRAME_ESPACE &&
+	      mframe_encode_quant16_session(buf, 16 + 60, 0, pos, 10, &box) == 76 &&
+	      mframe_encode_quant16_session(buf, 15, 0, NULL, 0, &box) == MFRAME_ESPACE &&
+	      mframe_encode_quant16_session(buf, 16, 0, NULL, 0, &box) == 16, "accepted or refused wrongly");
+
+	/* hostile boxless frames */
+	n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
+	int trunc_ok = mframe_decode(buf, (size_t)n + 1, &h, dec, NV, &box) == MFRAME_ESIZE;
+	for (long long k = 16; k < n; k++)
+		if (mframe_decode(buf, (size_t)k, &h, dec, NV, &box) != MFRAME_ESIZE) trunc_ok = 0;
+	CHECK("frame.session.truncated_or_trailing", trunc_ok, "accepted");
+	for (int i = 0; i < 30; i++) dec[i] = -7.0;
+	int r_cap = mframe_decode(buf, (size_t)n, &h, dec, 9, &box);
+	int r_nan = mframe_decode(buf, (size_t)n, &h, dec, NV, &nanbox);
+	int r_inv = mframe_decode(buf, (size_t)n, &h, dec, NV, &invbox);
+	CHECK("frame.session.hostile_box_or_capacity", r_cap == MFRAME_ESPACE && r_nan == MFRAME_EINVAL &&
+	      r_inv == MFRAME_EINVAL && dec[0] == -7.0 && dec[29] == -7.0, "cap %d nan %d inv %d", r_cap, r_nan, r_inv);
+	/* a boxed frame relabelled boxless is 24 bytes too long, and back */
+	n = mframe_encode_quant16(buf, sizeof buf, 1, pos, 10, NULL, NULL);
+	buf[6] = MFRAME_FLAG_SESSION_BOX;
+	int r_a = mframe_decode(buf, (size_t)n, &h, dec, NV, &box);
+	n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
+	buf[6] = 0;
+	int r_b = mframe_decode(buf, (size_t)n, &h, dec, NV, &box);
+	buf[6] = MFRAME_FLAG_SESSION_BOX; buf[5] = MFRAME_FLOAT32;
+	int r_c = mframe_decode(buf, (size_t)n, &h, dec, NV, &box);
+	CHECK("frame.session.relabelled", r_a == MFRAME_ESIZE && r_b == MFRAME_ESIZE && r_c == MFRAME_EFLAGS,
+	      "%d %d %d", r_a, r_b, r_c);
+	/* a float32 frame ignores the session box */
+	n = mframe_encode_float32(buf, sizeof buf, 1, pos, 10);
+	CHECK("frame.session.float32_unaffected", mframe_decode(buf, (size_t)n, &h, dec, NV, &box) == 0 &&
+	      dec[5] == (double)(float)pos[5], "wrong");
 }
 
 /* Random bytes with a valid magic: the decoder must never accept a frame
@@ -224,16 +411,17 @@ static void test_quant16(void)
 static void test_random(void)
 {
 	static uint8_t junk[256];
+	const mframe_box session = {{-1, -2, -3}, {1, 2, 3}};
 	int bad = 0;
 	for (int t = 0; t < 200000; t++) {
 		size_t n = rng() % sizeof junk;
 		for (size_t i = 0; i < n; i++) junk[i] = (uint8_t)rng();
 		if (n >= 6) { memcpy(junk, "MIKP\x01", 5); junk[5] = (uint8_t)(rng() % 3); }
-		if (n >= 8) junk[6] = junk[7] = 0;
+		if (n >= 8) { junk[6] = (uint8_t)(rng() & 1); junk[7] = 0; }
 		if (n >= 16 && (rng() & 1)) { junk[13] = junk[14] = junk[15] = 0; junk[12] = (uint8_t)(rng() % 40); }
 		mframe_header h;
-		int r = mframe_decode(junk, n, &h, dec, 20);
-		if (r == 0 && (n != 16 + mframe_payload_size(h.format, h.vertex_count) || h.vertex_count > 20)) bad++;
+		int r = mframe_decode(junk, n, &h, dec, 20, (rng() & 1) ? &session : NULL);
+		if (r == 0 && (n != 16 + mframe_header_payload_size(&h) || h.vertex_count > 20)) bad++;
 	}
 	CHECK("frame.decode.random_bytes", bad == 0, "%d bad frames accepted", bad);
 }
@@ -243,6 +431,7 @@ int main(void)
 	test_header();
 	test_float32();
 	test_quant16();
+	test_session_box();
 	test_random();
 	return CHECK_DONE();
 }
