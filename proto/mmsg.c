@@ -776,7 +776,7 @@ static void key(mmsg_buf *b, const char *k)
 int mmsg_build_welcome(mmsg_buf *out, const mmsg_welcome *w)
 {
 	if (!out || !w || !handle_list_ok(&w->handles) || (w->weight_count && !w->weights) ||
-	    (w->client_count && !w->clients))
+	    (w->client_count && !w->clients) || (!w->quant_min != !w->quant_max))
 		return -1;
 	mmsg_buf_reset(out);
 	buf_puts(out, "{\"type\":\"welcome\"");
@@ -803,8 +803,27 @@ int mmsg_build_welcome(mmsg_buf *out, const mmsg_welcome *w)
 		mmsg_json_string(out, w->clients[i].name ? w->clients[i].name : "");
 		buf_puts(out, "}");
 	}
-	buf_puts(out, "]}");
+	buf_puts(out, "]");
+	if (w->quant_min) {
+		key(out, "quant_box");
+		mmsg_json_quant_box(out, w->quant_min, w->quant_max);
+	}
+	buf_puts(out, "}");
 	return finish(out);
+}
+
+void mmsg_json_quant_box(mmsg_buf *b, const float min[3], const float max[3])
+{
+	double lo[3], hi[3];
+	for (int a = 0; a < 3; a++) {
+		lo[a] = min[a];
+		hi[a] = max[a];
+	}
+	buf_puts(b, "{\"min\":");
+	mmsg_json_doubles(b, lo, 3, MMSG_PREC_DOUBLE);
+	buf_puts(b, ",\"max\":");
+	mmsg_json_doubles(b, hi, 3, MMSG_PREC_DOUBLE);
+	buf_puts(b, "}");
 }
 
 int mmsg_build_join(mmsg_buf *out, const char *id, const char *name)

@@ -202,6 +202,11 @@ typedef struct mmsg_welcome {
 	size_t weight_count;
 	const mmsg_client_info *clients; /* everyone connected, this one included */
 	size_t client_count;
+	/* The session's quant16 box (mframe.h mframe_box), 3 floats each,
+	 * written as "quant_box":{"min":[..],"max":[..]} with each float's
+	 * exact double (MMSG_PREC_DOUBLE: reads back bit for bit). Both NULL:
+	 * "quant_box" is omitted (only one NULL: an error). */
+	const float *quant_min, *quant_max;
 } mmsg_welcome;
 
 /* One client whose update a pose answers. */
@@ -235,8 +240,14 @@ typedef struct mmsg_solved {
  */
 
 /* {"type":"welcome","client":..,"session":..,"model":..,"mode":..,"pose":p,
- *  "handles":[..],"weights":[..],"clients":[{"id":..,"name":..},..]} */
+ *  "handles":[..],"weights":[..],"clients":[{"id":..,"name":..},..]
+ *  [,"quant_box":{"min":[x,y,z],"max":[x,y,z]}]} */
 int mmsg_build_welcome(mmsg_buf *out, const mmsg_welcome *w);
+
+/* Appends {"min":[x,y,z],"max":[x,y,z]} for the float32 box min[3], max[3]
+ * (each float's exact double, MMSG_PREC_DOUBLE): the "quant_box" of the
+ * welcome and of GET /v1/sessions/{id}. */
+void mmsg_json_quant_box(mmsg_buf *b, const float min[3], const float max[3]);
 
 /* {"type":"join","client":{"id":id,"name":name}} */
 int mmsg_build_join(mmsg_buf *out, const char *id, const char *name);

@@ -31,6 +31,7 @@
 #include <microhttpd.h>
 
 #include "meshik.h"
+#include "mframe.h"
 
 #if defined(__GNUC__)
 #define MKD_PRINTF(f, a) __attribute__((format(printf, f, a)))
@@ -139,6 +140,11 @@ typedef struct mkd_model {
 	meshik_model *model;
 	size_t vertex_count, triangle_count, example_count, component_count;
 	double bmin[3], bmax[3];
+	/* quant16 session box (mframe_session_box of bmin..bmax): announced in
+	 * every session's welcome; frames of poses inside it carry no box.
+	 * has_qbox 0 (a box beyond float32 range): frames always carry theirs. */
+	mframe_box qbox;
+	int has_qbox;
 	atomic_int deleted;
 } mkd_model;
 

@@ -152,7 +152,12 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s)
 			mmsg_json_string(&b, mkd_ws_client_name(s->clients[i]));
 			mmsg_buf_append(&b, "}", 1);
 		}
-		mmsg_buf_append(&b, "]}", 2);
+		mmsg_buf_append(&b, "]", 1);
+		if (s->model->has_qbox) {
+			mmsg_buf_append(&b, ",\"quant_box\":", 13);
+			mmsg_json_quant_box(&b, s->model->qbox.min, s->model->qbox.max);
+		}
+		mmsg_buf_append(&b, "}", 1);
 	} else {
 		b.failed = 1;
 	}

@@ -407,7 +407,8 @@ void *mkd_positions_frame(const mkd_model *m, const double *positions, int forma
 	if (!buf)
 		return NULL;
 	long long n = format == MKD_FMT_QUANT16
-	                  ? mframe_encode_quant16(buf, size, seq, positions, nv, NULL, NULL)
+	                  ? mframe_encode_quant16_session(buf, size, seq, positions, nv,
+	                                                  m->has_qbox ? &m->qbox : NULL)
 	                  : mframe_encode_float32(buf, size, seq, positions, nv);
 	if (n <= 0) {
 		free(buf);

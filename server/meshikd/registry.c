@@ -94,6 +94,7 @@ mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char
 	m->example_count = meshik_model_example_count(model);
 	m->component_count = meshik_model_component_count(model);
 	meshik_model_bounds(model, m->bmin, m->bmax);
+	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
 	atomic_store(&m->refcount, 1);
 	pthread_mutex_lock(&d->reg_lock);
 	if (d->model_count >= d->cfg.max_models ||

@@ -696,7 +696,9 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 		                  .mode = meshik_mode_name(s->mode), .pose = s->pose,
 		                  .handles = {n, verts, pos, (const char *const *)owners},
 		                  .weights = s->weights, .weight_count = s->model->example_count,
-		                  .clients = infos, .client_count = s->client_count};
+		                  .clients = infos, .client_count = s->client_count,
+		                  .quant_min = s->model->has_qbox ? s->model->qbox.min : NULL,
+		                  .quant_max = s->model->has_qbox ? s->model->qbox.max : NULL};
 		if (mmsg_build_welcome(&b, &w) == 0) {
 			mkd_ws_send_pose(ws, b.data, b.len, s->positions, 0, 0);
 			rc = 0;

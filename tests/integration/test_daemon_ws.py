@@ -8,7 +8,9 @@ idle timeout, a client that stops reading, and close 1001 on SIGTERM.
 
 Tolerances: float32 frames agree with the library's doubles to float32
 rounding (1e-6 of the mesh size asserted); quant16 within its stated bound
-(box extent / 131070 per axis, plus float32 rounding).
+(box extent / 131070 per axis, plus float32 rounding), over the welcome's
+session box ("quant_box", no box in the frame) and, for a pose that leaves
+that box, over the frame's own box.
 """
 import asyncio
 import base64
@@ -30,16 +32,30 @@ except ImportError:  # pragma: no cover
     websockets = None
 
 
-def frame_positions(b):
+def frame_positions(b, quant_box=None):
+    """seq, positions (and for quant16 the 6-float box used and the flags).
+    quant_box: the welcome's {"min", "max"}, for quant16 frames with flag 1
+    (no box of their own)."""
     magic, ver, fmt, flags, seq, n = struct.unpack("<4sBBHII", b[:16])
     assert magic == b"MIKP" and ver == 1, (magic, ver)
     if fmt == 0:
+        assert flags == 0 and len(b) == 16 + 12 * n, (flags, len(b))
         return seq, list(struct.unpack("<%df" % (3 * n), b[16:16 + 12 * n]))
     if fmt == 1:
-        box = struct.unpack("<6f", b[16:40])
-        q = struct.unpack("<%dH" % (3 * n), b[40:40 + 6 * n])
-        return seq, [box[i % 3] + q[i] * (box[3 + i % 3] - box[i % 3]) / 65535.0 for i in range(3 * n)], box
+        if flags == 1:
+            assert quant_box is not None, "boxless quant16 frame without a session box"
+            box, at = tuple(quant_box["min"]) + tuple(quant_box["max"]), 16
+        else:
+            assert flags == 0, flags
+            box, at = struct.unpack("<6f", b[16:40]), 40
+        assert len(b) == at + 6 * n, (len(b), at, n)
+        q = struct.unpack("<%dH" % (3 * n), b[at:at + 6 * n])
+        return seq, [box[i % 3] + q[i] * (box[3 + i % 3] - box[i % 3]) / 65535.0 for i in range(3 * n)], box, flags
     raise ValueError("format %d" % fmt)
+
+
+def is_float32(x):
+    return struct.unpack("<f", struct.pack("<f", x))[0] == x
 
 
 async def recv_json(ws, timeout=10):
@@ -298,17 +314,49 @@ async def run(d, bar, lib, handles, nv, scale):
         lv, _ = await recv_until(A, lambda j: j["type"] == "leave")
         report(lv["client"] == wd["client"], "ws_leave_announced", str(lv))
 
-    # 5. quant16 format within its bound
+    # 5. quant16 format within its bound: the welcome announces the session
+    # box (the model's bounds grown by 25% of the largest extent, float32
+    # rounded outward); poses inside it come without a box (16 + 6n bytes)
     s = session()
+    st, mdl = d.json("GET", "/v1/models/%s" % mid)
+    bmin, bmax = mdl["bounds"]["min"], mdl["bounds"]["max"]
+    margin = 0.25 * max(bmax[k] - bmin[k] for k in range(3))
     async with websockets.connect(url(s, "&format=quant16"), ping_interval=None) as ws:
-        await recv_json(ws)
-        await ws.recv()
+        w = await recv_json(ws)
+        qb = w.get("quant_box") or {"min": [0] * 3, "max": [0] * 3}
+        # outward to float32: within one float32 step (2^-23 relative) of the grown box
+        grown_ok = all(is_float32(qb["min"][k]) and is_float32(qb["max"][k])
+                       and bmin[k] - margin - 2 ** -22 * (abs(bmin[k]) + margin) <= qb["min"][k] <= bmin[k] - margin
+                       and bmax[k] + margin <= qb["max"][k] <= bmax[k] + margin + 2 ** -22 * (abs(bmax[k]) + margin)
+                       for k in range(3))
+        report("quant_box" in w and grown_ok, "ws_welcome_quant_box", "%s vs bounds %s %s" % (w.get("quant_box"), bmin, bmax))
+        st, state = d.json("GET", "/v1/sessions/%s?token=%s" % (s["id"], s["token"]))
+        report(st == 200 and state.get("quant_box") == w.get("quant_box"), "http_session_quant_box",
+               "%s %s" % (st, state.get("quant_box")))
+        b = await ws.recv()
+        seq, pos, box, flags = frame_positions(b, qb)
+        report(flags == 1 and len(b) == 16 + 6 * nv and mkd.max_rel_diff(pos, ref_pos) < 1e-4,
+               "ws_quant16_welcome_frame_boxless", "flags %d len %d" % (flags, len(b)))
         await ws.send(json.dumps({"type": "replace", "seq": 1, "handles": handles["handles"]}))
         j, b = await recv_until(ws, lambda j: j["type"] == "solved")
-        seq, pos, box = frame_positions(b)
+        seq, pos, box, flags = frame_positions(b, qb)
         bound = [(box[3 + k] - box[k]) / 131070 + 1e-6 * scale for k in range(3)]
         ok = all(abs(pos[i] - lib[i]) <= bound[i % 3] for i in range(3 * nv))
-        report(ok and len(b) == 16 + 24 + 6 * nv, "ws_quant16_within_bound", "len %d" % len(b))
+        report(ok and flags == 1 and len(b) == 16 + 6 * nv, "ws_quant16_within_bound",
+               "flags %d len %d" % (flags, len(b)))
+        # a handle dragged beyond the session box: the frame carries its own
+        # box (the pose's bounds) and the bound holds over it
+        far = json.loads(json.dumps(handles["handles"]))
+        far[0]["position"] = [qb["max"][0] + margin, far[0]["position"][1], far[0]["position"][2]]
+        await ws.send(json.dumps({"type": "replace", "seq": 2, "handles": far}))
+        j, b = await recv_until(ws, lambda j: j["type"] == "solved" and j["seq"] == 2)
+        seq, pos, box, flags = frame_positions(b, qb)
+        st, cur = d.json("GET", "/v1/sessions/%s/mesh?token=%s" % (s["id"], s["token"]))
+        exact = cur.get("positions", []) if st == 200 else []
+        bound = [(box[3 + k] - box[k]) / 131070 + 1e-6 * scale for k in range(3)]
+        ok = len(exact) == 3 * nv and all(abs(pos[i] - exact[i]) <= bound[i % 3] for i in range(3 * nv))
+        report(ok and flags == 0 and len(b) == 16 + 24 + 6 * nv and box[3] >= far[0]["position"][0],
+               "ws_quant16_outside_session_box_boxed", "flags %d len %d box %s" % (flags, len(b), box))
 
     # 6. wrong token: HTTP 401 before the upgrade; unknown session 404
     s = session()

@@ -352,7 +352,7 @@ static void test_builders(void)
 	const char *owners[2] = {"c3", NULL};
 	double weights[2] = {0.25, 0.75};
 	mmsg_client_info clients[2] = {{"c3", "alice"}, {"c4", NULL}};
-	mmsg_welcome w = {"c3", "s1", "m1", "nonlinear", 12, {2, verts, hp, owners}, weights, 2, clients, 2};
+	mmsg_welcome w = {"c3", "s1", "m1", "nonlinear", 12, {2, verts, hp, owners}, weights, 2, clients, 2, NULL, NULL};
 	int r = mmsg_build_welcome(&b, &w);
 	cJSON *j = cJSON_Parse(b.data);
 	const cJSON *hs = cJSON_GetObjectItemCaseSensitive(j, "handles");
@@ -366,9 +366,28 @@ static void test_builders(void)
 	      cJSON_GetArrayItem(cJSON_GetObjectItemCaseSensitive(h0, "position"), 2)->valuedouble == 1e-20 &&
 	      strcmp(str_of(h0, "owner"), "c3") == 0 && !cJSON_GetObjectItemCaseSensitive(h1, "owner") &&
 	      cJSON_GetArrayItem(cJSON_GetObjectItemCaseSensitive(j, "weights"), 1)->valuedouble == 0.75 &&
-	      cJSON_GetArraySize(cl) == 2 && strcmp(str_of(cJSON_GetArrayItem(cl, 1), "name"), "") == 0,
+	      cJSON_GetArraySize(cl) == 2 && strcmp(str_of(cJSON_GetArrayItem(cl, 1), "name"), "") == 0 &&
+	      !cJSON_GetObjectItemCaseSensitive(j, "quant_box"),
 	      "r=%d %s", r, b.data);
 	cJSON_Delete(j);
+
+	/* the session quant16 box: each float read back bit for bit */
+	float qmin[3] = {-0.1f, 1e-7f, -3.0f}, qmax[3] = {0.3f, 16777217.0f, 3.4e38f};
+	w.quant_min = qmin;
+	w.quant_max = qmax;
+	r = mmsg_build_welcome(&b, &w);
+	j = cJSON_Parse(b.data);
+	const cJSON *qb = cJSON_GetObjectItemCaseSensitive(j, "quant_box");
+	const cJSON *qlo = cJSON_GetObjectItemCaseSensitive(qb, "min"), *qhi = cJSON_GetObjectItemCaseSensitive(qb, "max");
+	int exact = r == 0 && cJSON_GetArraySize(qlo) == 3 && cJSON_GetArraySize(qhi) == 3;
+	for (int a = 0; exact && a < 3; a++)
+		exact = cJSON_GetArrayItem(qlo, a)->valuedouble == (double)qmin[a] &&
+		        cJSON_GetArrayItem(qhi, a)->valuedouble == (double)qmax[a];
+	w.quant_max = NULL;
+	CHECK("msg.build.welcome_quant_box", exact && strcmp(str_of(j, "type"), "welcome") == 0 &&
+	      mmsg_build_welcome(&b, &w) == -1, "r=%d %s", r, b.data);
+	cJSON_Delete(j);
+	w.quant_min = NULL;
 
 	mmsg_answer ans[2] = {{"c3", 7}, {"c4", 2}};
 	mmsg_solved s = {13, 7, ans, 2, 5, 1, 1.5e-9, weights, 2, 2.71828, "reused", {2, verts, hp, NULL}};
