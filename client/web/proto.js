@@ -4,7 +4,8 @@
 // or the DOM, so the page (app.js) only deals in plain arrays and objects:
 //   - api(): fetch with the session token, turning every non-2xx answer into
 //     a MeshikError that carries the server's own words (error.message);
-//   - decodePositions(): the binary "MIKP" positions frame (float32, quant16);
+//   - decodePositions(): the binary "MIKP" positions frame (float32, quant16
+//     with its own box or over the session box the welcome announced);
 //   - Session: one WebSocket to /v1/sessions/{id}/ws that pairs each text
 //     message ("welcome", "solved") with the binary frame that follows it,
 //     stamps outgoing updates with a rising seq and measures round trips.
@@ -56,12 +57,25 @@ export async function api(path, opts = {}) {
 
 export const FRAME_HEADER = 16;
 export const FORMAT_FLOAT32 = 0, FORMAT_QUANT16 = 1, FORMAT_DRACO = 2;
+// quant16 only: no box in the payload, quantized over the session box.
+export const FLAG_SESSION_BOX = 1;
 const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
 
-// Decodes a binary positions frame. Returns {seq, vertices, positions:
-// Float32Array(vertices*3)} or throws an Error saying what is wrong; never
-// reads past the buffer (the frame comes from the network).
-export function decodePositions(buf) {
+// The welcome's "quant_box" ({min: [x,y,z], max: [x,y,z]}) as [lo, hi], or
+// throws: 3 finite numbers each, min <= max.
+function sessionBox(box) {
+  const ok = a => Array.isArray(a) && a.length === 3 && a.every(x => typeof x === 'number' && Number.isFinite(x));
+  if (!box || !ok(box.min) || !ok(box.max) || [0, 1, 2].some(k => box.min[k] > box.max[k]))
+    throw new Error('cannot decode the quant16 frame: the session quant_box is not {min: [x,y,z], max: [x,y,z]} with min <= max');
+  return [box.min.map(Math.fround), box.max.map(Math.fround)];
+}
+
+// Decodes a binary positions frame. quantBox: the welcome's "quant_box"
+// (null if none was announced), used by quant16 frames that carry no box
+// of their own. Returns {seq, vertices, positions: Float32Array(vertices*3)}
+// or throws an Error saying what is wrong; never reads past the buffer (the
+// frame comes from the network).
+export function decodePositions(buf, quantBox = null) {
   if (!(buf instanceof ArrayBuffer) || buf.byteLength < FRAME_HEADER)
     throw new Error('positions frame shorter than its header');
   const dv = new DataView(buf);
@@ -69,7 +83,9 @@ export function decodePositions(buf) {
   if (magic !== 'MIKP') throw new Error('positions frame has a bad magic');
   const version = dv.getUint8(4), format = dv.getUint8(5);
   if (version !== 1) throw new Error('positions frame version ' + version + ' is not supported');
-  const seq = dv.getUint32(8, true), n = dv.getUint32(12, true);
+  const flags = dv.getUint16(6, true), seq = dv.getUint32(8, true), n = dv.getUint32(12, true);
+  if (flags !== 0 && !(format === FORMAT_QUANT16 && flags === FLAG_SESSION_BOX))
+    throw new Error('positions frame has unknown flags ' + flags);
   // Sizes are checked against the buffer before anything is allocated.
   if (format === FORMAT_FLOAT32) {
     if (buf.byteLength !== FRAME_HEADER + n * 12) throw new Error('float32 positions frame has the wrong size');
@@ -78,11 +94,20 @@ export function decodePositions(buf) {
     else for (let i = 0; i < n * 3; i++) out[i] = dv.getFloat32(FRAME_HEADER + 4 * i, true);
     return { seq, vertices: n, positions: out };
   } else if (format === FORMAT_QUANT16) {
-    if (buf.byteLength !== FRAME_HEADER + 24 + n * 6) throw new Error('quant16 positions frame has the wrong size');
+    const own = flags === 0, boxBytes = own ? 24 : 0;
+    if (buf.byteLength !== FRAME_HEADER + boxBytes + n * 6) throw new Error('quant16 positions frame has the wrong size');
+    let lo, hi;
+    if (own) {
+      lo = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 4 * k, true));
+      hi = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 12 + 4 * k, true));
+      if ([0, 1, 2].some(k => !Number.isFinite(lo[k]) || !Number.isFinite(hi[k]) || lo[k] > hi[k]))
+        throw new Error('quant16 positions frame has a bad box');
+    } else {
+      if (!quantBox) throw new Error('quant16 positions frame over the session box, but the welcome announced no quant_box');
+      [lo, hi] = sessionBox(quantBox);
+    }
     const out = new Float32Array(n * 3);
-    const lo = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 4 * k, true));
-    const hi = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 12 + 4 * k, true));
-    const base = FRAME_HEADER + 24;
+    const base = FRAME_HEADER + boxBytes;
     for (let i = 0; i < n * 3; i++) {
       const k = i % 3;
       out[i] = lo[k] + dv.getUint16(base + 2 * i, true) * (hi[k] - lo[k]) / 65535;
@@ -104,6 +129,7 @@ export class Session {
     this.seq = 0;
     this.sentAt = new Map();  // seq -> performance.now() when sent
     this.pending = null;      // text message waiting for its positions frame
+    this.quantBox = null;     // the welcome's quant_box (quant16 session box)
     const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
     const q = new URLSearchParams({ token, name, format });
     this.ws = new WebSocket(`${proto}//${location.host}/v1/sessions/${encodeURIComponent(id)}/ws?${q}`);
@@ -121,7 +147,8 @@ export class Session {
       let msg;
       try { msg = JSON.parse(data); } catch (e) { return this.fail('bad_message', 'the server sent a message that is not JSON'); }
       switch (msg.type) {
-        case 'welcome': case 'solved': this.pending = msg; break;
+        case 'welcome': this.quantBox = msg.quant_box || null; this.pending = msg; break;
+        case 'solved': this.pending = msg; break;
         case 'join': this.cb.onJoin && this.cb.onJoin(msg.client); break;
         case 'leave': this.cb.onLeave && this.cb.onLeave(msg.client); break;
         case 'error': {
@@ -134,7 +161,7 @@ export class Session {
       return;
     }
     let frame;
-    try { frame = decodePositions(data); } catch (e) { return this.fail('bad_frame', e.message); }
+    try { frame = decodePositions(data, this.quantBox); } catch (e) { return this.fail('bad_frame', e.message); }
     const msg = this.pending;
     this.pending = null;
     if (!msg) return;

@@ -1,23 +1,25 @@
 // test_web_proto.mjs - the browser page's protocol decoder (client/web/proto.js)
 // on its own, in node: positions frames as PROTOCOL.md lays them out
-// (float32 and quant16, with the quant16 error bound), and hostile frames
-// (short, bad magic, bad version, wrong size, unknown format) refused with an
-// Error rather than read past the buffer. No browser, no daemon.
+// (float32 and quant16, with the quant16 error bound, both with its own box
+// and over the welcome's session box "quant_box"), and hostile frames
+// (short, bad magic, bad version, wrong size, unknown format or flags, a
+// boxless frame without a session box) refused with an Error rather than
+// read past the buffer. No browser, no daemon.
 import path from 'node:path';
 import { fileURLToPath, pathToFileURL } from 'node:url';
 
 const ROOT = process.env.MESHIK_ROOT || path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
-const { decodePositions, FRAME_HEADER } = await import(pathToFileURL(path.join(ROOT, 'client/web/proto.js')).href);
+const { decodePositions, FRAME_HEADER, FLAG_SESSION_BOX } = await import(pathToFileURL(path.join(ROOT, 'client/web/proto.js')).href);
 
 let failures = 0;
 const check = (n, ok, why) => { if (ok) console.log(`PASS web_proto_${n}`); else { failures++; console.log(`FAIL web_proto_${n}: ${why}`); } };
 
 // A frame as the server writes it: header, then the payload bytes.
-function frame({ magic = 'MIKP', version = 1, format = 0, seq = 0, n = 0, payload = new Uint8Array(0) }) {
+function frame({ magic = 'MIKP', version = 1, format = 0, flags = 0, seq = 0, n = 0, payload = new Uint8Array(0) }) {
   const buf = new ArrayBuffer(FRAME_HEADER + payload.byteLength);
   const dv = new DataView(buf);
   for (let i = 0; i < 4; i++) dv.setUint8(i, magic.charCodeAt(i));
-  dv.setUint8(4, version); dv.setUint8(5, format); dv.setUint16(6, 0, true);
+  dv.setUint8(4, version); dv.setUint8(5, format); dv.setUint16(6, flags, true);
   dv.setUint32(8, seq, true); dv.setUint32(12, n, true);
   new Uint8Array(buf, FRAME_HEADER).set(payload);
   return buf;
@@ -61,6 +63,40 @@ const pos = Float32Array.from({ length: n * 3 }, rnd);
   check('quant16', f.seq === 3 && f.vertices === n && worst <= 1, `worst error is ${worst.toFixed(3)} of the bound`);
 }
 
+// The boxless layout: flags FLAG_SESSION_BOX, payload only n * 3 uint16 over
+// the session box of the welcome (as the daemon writes it: the model's
+// bounds grown by 25% of the largest extent, float32 corners).
+const quantBox = { min: [-15, -15.5, -14.25], max: [15, 14.75, 15.125] };
+function sessionPayload(box) {
+  const payload = new Uint8Array(n * 6);
+  const dv = new DataView(payload.buffer);
+  pos.forEach((x, i) => {
+    const k = i % 3;
+    dv.setUint16(2 * i, Math.round((x - box.min[k]) / (box.max[k] - box.min[k]) * 65535), true);
+  });
+  return payload;
+}
+{
+  const payload = sessionPayload(quantBox);
+  const f = decodePositions(frame({ format: 1, flags: FLAG_SESSION_BOX, seq: 4, n, payload }), quantBox);
+  let worst = 0;
+  for (let i = 0; i < n * 3; i++) {
+    const k = i % 3, bound = (quantBox.max[k] - quantBox.min[k]) / 131070 + 4 * 2 ** -24 * 15;
+    worst = Math.max(worst, Math.abs(f.positions[i] - pos[i]) / bound);
+  }
+  check('quant16_session_box', f.seq === 4 && f.vertices === n && payload.byteLength === 6 * n && worst <= 1 && worst > 0.5,
+    `worst error is ${worst.toFixed(3)} of the bound`);
+  // the Session object takes quant_box from its welcome and decodes with it
+  const { Session } = await import(pathToFileURL(path.join(ROOT, 'client/web/proto.js')).href);
+  const got = [];
+  const fake = Object.create(Session.prototype);
+  Object.assign(fake, { cb: { onWelcome: (m, p) => got.push(p), onError: e => got.push(e) }, pending: null, quantBox: null, sentAt: new Map() });
+  fake.receive(JSON.stringify({ type: 'welcome', client: 'c1', quant_box: quantBox }));
+  fake.receive(frame({ format: 1, flags: FLAG_SESSION_BOX, seq: 0, n, payload }));
+  check('session_uses_welcome_quant_box', got.length === 1 && got[0] instanceof Float32Array && got[0][5] === f.positions[5],
+    `got ${got.map(String).join(', ').slice(0, 200)}`);
+}
+
 const refuses = (name, buf) => {
   let msg = null;
   try { decodePositions(buf); } catch (e) { msg = e.message; }
@@ -75,6 +111,31 @@ refuses('float32_truncated', frame({ n: 2, payload: new Uint8Array(12) }));
 refuses('float32_trailing', frame({ n: 1, payload: new Uint8Array(16) }));
 refuses('huge_count', frame({ n: 0xffffffff, payload: new Uint8Array(12) }));
 refuses('quant16_truncated', frame({ format: 1, n: 2, payload: new Uint8Array(24 + 6) }));
+refuses('quant16_session_without_box', frame({ format: 1, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(6) }));
+{
+  let msg = null;
+  try { decodePositions(frame({ format: 1, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(6) })); } catch (e) { msg = e.message; }
+  check('quant16_session_without_box_says_why', msg !== null && /quant_box/.test(msg), String(msg));
+}
+refuses('quant16_session_sized_as_boxed', frame({ format: 1, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(24 + 6) }));
+refuses('quant16_boxed_sized_as_session', frame({ format: 1, flags: 0, n: 4, payload: new Uint8Array(24) }));
+refuses('unknown_flags', frame({ format: 1, flags: 2, n: 1, payload: new Uint8Array(24 + 6) }));
+refuses('session_flag_on_float32', frame({ format: 0, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(12) }));
+{
+  const bad = [{ min: [1, 0, 0], max: [0, 1, 1] }, { min: [0, 0], max: [1, 1, 1] }, { min: [0, NaN, 0], max: [1, 1, 1] }, { max: [1, 1, 1] }];
+  let all = true;
+  for (const box of bad) {
+    let msg = null;
+    try { decodePositions(frame({ format: 1, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(6) }), box); } catch (e) { msg = e.message; }
+    all = all && msg !== null && /quant_box/.test(msg);
+  }
+  check('refuses_bad_session_box', all, 'a malformed quant_box was used');
+}
+{
+  const b = new Uint8Array(24 + 6);
+  new DataView(b.buffer).setFloat32(0, NaN, true);
+  refuses('quant16_nan_box', frame({ format: 1, n: 1, payload: b }));
+}
 refuses('format', frame({ format: 9, n: 1, payload: new Uint8Array(12) }));
 
 process.exit(failures ? 1 : 0);
