@@ -344,7 +344,8 @@ typedef enum mkc_stream_state {
 
 /* Wire format for positions frames (the server's `format=` parameter).
  * float32 is exact; quant16 is within (max - min) / 131070 per axis of the
- * pose's box; draco within R / (2^bits - 1) / 2 plus float rounding (R the
+ * box the frame used (the session box the welcome announced, or for a pose
+ * outside it the pose's own box); draco within R / (2^bits - 1) / 2 plus float rounding (R the
  * box's largest extent, bits from mkc_stream_options.draco_bits). The
  * library decodes all three into the same float positions. */
 typedef enum mkc_format {

@@ -8,7 +8,8 @@
  *     (invalid_handles) surface the server's code and message;
  *   - the synchronous pose equals GET /v1/sessions/{id}/mesh bit for bit,
  *     and holds the handles (hard constraints) to float32 rounding;
- *   - streaming: updates answered by seq, quant16 within its error bound,
+ *   - streaming: updates answered by seq, quant16 within its error bound
+ *     (over the session box the welcome announces, "quant_box"),
  *     and a dropped and restored connection (an in-process TCP proxy that
  *     cuts every connection, then refuses new ones for a while): the stream
  *     reports RECONNECTING then OPEN, resends its handle state, delivers an
@@ -33,6 +34,7 @@
 #include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
+#include <cjson/cJSON.h>
 
 static const char *url, *tmpdir;
 
@@ -308,6 +310,31 @@ static int wait_state(mkc_stream *st, mkc_stream_state want, double timeout)
 }
 
 /* ------------------------------------------------------------------------ */
+
+/* The welcome's "quant_box" (on_message callback of the quant16 stream). */
+struct quant_box {
+	int found;
+	double min[3], max[3];
+};
+static struct quant_box qbox;
+
+static void welcome_quant_box(void *user, const char *json, size_t length)
+{
+	struct quant_box *q = user;
+	cJSON *j = cJSON_ParseWithLength(json, length);
+	const cJSON *type = cJSON_GetObjectItemCaseSensitive(j, "type");
+	const cJSON *box = cJSON_GetObjectItemCaseSensitive(j, "quant_box");
+	const cJSON *lo = cJSON_GetObjectItemCaseSensitive(box, "min"), *hi = cJSON_GetObjectItemCaseSensitive(box, "max");
+	if (cJSON_IsString(type) && !strcmp(type->valuestring, "welcome") && cJSON_GetArraySize(lo) == 3 &&
+	    cJSON_GetArraySize(hi) == 3) {
+		for (int k = 0; k < 3; k++) {
+			q->min[k] = cJSON_GetArrayItem(lo, k)->valuedouble;
+			q->max[k] = cJSON_GetArrayItem(hi, k)->valuedouble;
+		}
+		q->found = 1;
+	}
+	cJSON_Delete(j);
+}
 
 int main(int argc, char **argv)
 {
@@ -606,6 +633,8 @@ int main(int argc, char **argv)
 	/* quant16 stays within its error bound of the float32 pose */
 	mkc_stream_options_default(&o);
 	o.format = MKC_FORMAT_QUANT16;
+	o.on_message = welcome_quant_box;
+	o.user = &qbox;
 	st = mkc_stream_open(c, &s, &o, &e);
 	r = st ? mkc_stream_poll(st, pos2, nv, &fi, 0) : -1;
 	if (st && r == 1) {
@@ -615,6 +644,18 @@ int main(int argc, char **argv)
 			for (int k = 0; k < 3; k++) {
 				bmin[k] = fminf(bmin[k], pos[3 * i + k]);
 				bmax[k] = fmaxf(bmax[k], pos[3 * i + k]);
+			}
+		/* a pose inside the session box is quantized over it (the
+		 * daemon sends it without a box); otherwise over its own box */
+		int inside = qbox.found;
+		for (int k = 0; k < 3; k++)
+			inside = inside && qbox.min[k] < bmin[k] && bmax[k] < qbox.max[k];
+		CHECK("lib_stream_quant16_session_box", inside, "quant_box %s in the welcome, pose inside: %d",
+		      qbox.found ? "announced" : "not", inside);
+		if (inside)
+			for (int k = 0; k < 3; k++) {
+				bmin[k] = (float)qbox.min[k];
+				bmax[k] = (float)qbox.max[k];
 			}
 		float worst = 0;
 		for (uint32_t i = 0; i < nv; i++)
