@@ -36,10 +36,18 @@ build() {
 		clang -O1 -g -std=c11 $SAN -fsanitize=fuzzer-no-link $INC -c "$ROOT/proto/mdraco_map.c" -o "$T/mdraco_map.o" &&
 		clang -O1 -g -std=c11 $SAN -fsanitize=fuzzer-no-link $INC -c "$ROOT/tests/fuzz/fuzz_mdraco.c" -o "$T/fuzz.o" &&
 		clang++ $SAN -fsanitize=fuzzer "$T/fuzz.o" "$T/mdraco.o" "$T/mdraco_map.o" -ldraco -lm -o "$T/fuzz_mdraco" &&
+		build_seeds
+}
+# The seed writer needs no instrumentation: reuse the build's objects if there.
+build_seeds() {
+	local objs=("$B/obj/proto/mdraco.o" "$B/obj/proto/mdraco_map.o")
+	if [ ! -f "${objs[0]}" ] || [ ! -f "${objs[1]}" ] || [ "$ROOT/proto/mdraco.cc" -nt "${objs[0]}" ] ||
+		[ "$ROOT/proto/mdraco_map.c" -nt "${objs[1]}" ]; then
 		clang++ -O1 -g -std=c++17 $INC -c "$ROOT/proto/mdraco.cc" -o "$T/mdraco_plain.o" &&
-		clang -O1 -g -std=c11 $INC -c "$ROOT/proto/mdraco_map.c" -o "$T/mdraco_map_plain.o" &&
-		clang -O1 -g -std=c11 $INC "$ROOT/tests/fuzz/fuzz_mdraco_seeds.c" "$T/mdraco_plain.o" "$T/mdraco_map_plain.o" \
-			-ldraco -lstdc++ -lm -o "$T/seeds"
+			clang -O1 -g -std=c11 $INC -c "$ROOT/proto/mdraco_map.c" -o "$T/mdraco_map_plain.o" || return 1
+		objs=("$T/mdraco_plain.o" "$T/mdraco_map_plain.o")
+	fi
+	clang -O1 -g -std=c11 $INC "$ROOT/tests/fuzz/fuzz_mdraco_seeds.c" "${objs[@]}" -ldraco -lstdc++ -lm -o "$T/seeds"
 }
 if ! build 2>"$T/build.err"; then
 	echo "FAIL $NAME build: $(tail -c 600 "$T/build.err" | tr '\n' ' ')"
