@@ -98,7 +98,7 @@ typedef struct mdraco_geometry {
 
 /*
  * The point-id attribute. A GENERIC attribute with exactly 1 component of an
- * integer data type (int8..uint32). If several exist, the one whose
+ * integer data type (int8..uint64). If several exist, the one whose
  * attribute metadata has "name" = "point_id" wins; otherwise the first
  * (lowest attribute id) one. Every value must lie in [0, 2^31 - 1], else
  * the decode fails with MDRACO_E_INVALID. mdraco_encode_*() write it as a
@@ -111,12 +111,14 @@ typedef struct mdraco_geometry {
  *   lim may be NULL (all defaults). out must not be NULL; it is zeroed first.
  * Rejects (never crashes, never allocates without bound): len == 0, len over
  * max_bytes (E_TOO_LARGE), bad magic or an unsupported bitstream version
- * (only 2.2, written by Draco >= 1.3, is accepted), truncated or corrupt
- * data, declared counts over the limits or impossible for the input size
- * (E_LIMIT / E_INVALID), no POSITION attribute, positions without exactly 3
- * components, NaN/Inf positions, zero points, face indices out of range, a
- * geometry of the wrong kind for lim->expect (E_KIND), and a point-id
- * attribute with a negative / over-int32 value.
+ * (only 2.2, and 2.3 for point clouds, as written by Draco >= 1.3), truncated
+ * or corrupt data, declared counts over the limits (E_LIMIT) or implausible
+ * for the input size (E_INVALID), going over the memory budget (E_LIMIT),
+ * no POSITION attribute, positions without exactly 3 components or of a
+ * non-numeric type, bad quantization parameters, NaN/Inf positions, zero
+ * points, a mesh with no faces, face indices out of range, a geometry of the
+ * wrong kind for lim->expect (E_KIND), and a point-id attribute with a
+ * negative / over-int32 value.
  * Returns MDRACO_OK or a negative mdraco_status.
  */
 int mdraco_decode(const void *buf, size_t len, const mdraco_limits *lim,
@@ -131,8 +133,8 @@ void mdraco_geometry_free(mdraco_geometry *g);
  * output and the faces in their order (tests/unit/test_draco.c checks this,
  * also through the real draco_decoder).
  *   positions: num_points x 3 floats, finite; num_points >= 1.
- *   triangles: num_faces x 3 indices < num_points (num_faces may be 0 only
- *              if triangles is NULL; use mdraco_encode_point_cloud instead).
+ *   triangles: num_faces x 3 indices < num_points, num_faces >= 1 (for
+ *              points without faces use mdraco_encode_point_cloud).
  *   point_ids: NULL, or num_points values >= 0, written as the point-id attribute.
  *   bits:      position quantization bits, 1..30 (0 means MDRACO_DEFAULT_BITS);
  *              above 20 bits, or with point ids over 2^20, the values are
