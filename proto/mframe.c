@@ -13,15 +13,21 @@
  * read, so encoder and decoder agree on every step and the error bound
  * (extent / 131070 per axis) holds for every position inside the box.
  *
- * Session box: the 24-byte box is a fixed cost of every quant16 frame,
- * which keeps it just above half of float32. A stream can instead
- * announce one box for the whole session (mframe_session_box: the model's
- * bounds with a margin) and send frames of 6 bytes a vertex over it,
- * flagged MFRAME_FLAG_SESSION_BOX. A pose that leaves that box would be
- * clamped, so the encoder checks every position first and falls back to
- * the frame with its own box: the error bound holds for every frame. The
- * flag is set on the new layout (not on the old one) so that decoders
- * written before it refuse boxless frames as "unknown flags".
+ * Session box: 16 bits a coordinate can never make a frame half of
+ * float32's, since both share the 16-byte header (16 + 6n > (16 + 12n) / 2),
+ * and the 24-byte box adds to that. A stream instead announces one box for
+ * the whole session (mframe_session_box: the model's bounds with a margin)
+ * and sends frames flagged MFRAME_FLAG_SESSION_BOX without a box, their q
+ * delta coded along the vertex order (zigzag LEB128): mesh files list
+ * vertices mostly along the surface, so neighbours in the file are close
+ * in space and most deltas take 1 or 2 bytes instead of 2 (measured on the
+ * horse and the elephant: 0.44 of float32). The quantization grid, so the
+ * error bound, is the plain layout's. A pose that leaves that box would be
+ * clamped, and a vertex order without locality would make the deltas
+ * longer: in both cases the encoder sends the frame with its own box, so
+ * the bound holds for every frame and none is larger than before. The flag
+ * is set on the new layout (not on the old one) so that decoders written
+ * before it refuse boxless frames as "unknown flags".
  */
 #include "mframe.h"
 
@@ -138,10 +144,8 @@ size_t mframe_payload_size(int format, uint64_t vertex_count)
 
 size_t mframe_header_payload_size(const mframe_header *h)
 {
-	if (h->format == MFRAME_QUANT16 && (h->flags & MFRAME_FLAG_SESSION_BOX)) {
-		size_t n = mframe_payload_size(MFRAME_QUANT16, h->vertex_count);
-		return n == SIZE_MAX ? n : n - MFRAME_QUANT16_BOX_SIZE;
-	}
+	if (h->format == MFRAME_QUANT16 && (h->flags & MFRAME_FLAG_SESSION_BOX))
+		return 0; /* delta coded: 3 .. 9 bytes a vertex */
 	return mframe_payload_size(h->format, h->vertex_count);
 }
 
@@ -209,21 +213,52 @@ static float f32_up(double x)
 	return f;
 }
 
-/* q = round((x - min) / extent * 65535) clamped to 0..65535 (0 on a
- * zero-extent axis), written at q: both quant16 layouts use this. */
+/* q = round((x - lo) / extent * 65535) clamped to 0..65535 (0 on a
+ * zero-extent axis): both quant16 layouts use this. */
+static uint16_t quantize_one(double x, float lo, double extent)
+{
+	double t = 0.0;
+	if (extent > 0.0)
+		t = (x - (double)lo) / extent * 65535.0;
+	return (uint16_t)lround(t < 0.0 ? 0.0 : t > 65535.0 ? 65535.0 : t);
+}
+
+/* The quantized positions as plain uint16, written at q. */
 static void quantize(uint8_t *q, const double *positions, size_t vertex_count, const float lo[3],
                      const double extent[3])
 {
 	for (size_t v = 0; v < vertex_count; v++)
 		for (int a = 0; a < 3; a++) {
-			double t = 0.0;
-			long k;
-			if (extent[a] > 0.0)
-				t = (positions[3 * v + a] - (double)lo[a]) / extent[a] * 65535.0;
-			k = lround(t < 0.0 ? 0.0 : t > 65535.0 ? 65535.0 : t);
-			put_u16(q, (uint16_t)k);
+			put_u16(q, quantize_one(positions[3 * v + a], lo[a], extent[a]));
 			q += 2;
 		}
+}
+
+/*
+ * The session-box payload: per coordinate, d = q - (q of the same axis at
+ * the previous vertex, 0 before the first), zigzag z = 2d (d >= 0) or
+ * -2d - 1, as LEB128 (7 bits a byte, least significant first, bit 7 set
+ * when another byte follows): 1..3 bytes, since z < 2^17. Writes at out
+ * while the bytes fit in out_size, counts on beyond (one pass, whatever
+ * the outcome); returns the whole payload size.
+ */
+static uint64_t quantize_delta(uint8_t *out, size_t out_size, const double *positions,
+                               size_t vertex_count, const float lo[3], const double extent[3])
+{
+	uint64_t size = 0;
+	long prev[3] = {0, 0, 0};
+	for (size_t v = 0; v < vertex_count; v++)
+		for (int a = 0; a < 3; a++) {
+			long q = quantize_one(positions[3 * v + a], lo[a], extent[a]), d = q - prev[a];
+			uint32_t z = d >= 0 ? (uint32_t)d << 1 : ((uint32_t)-d << 1) - 1;
+			unsigned len = z < 0x80 ? 1 : z < 0x4000 ? 2 : 3;
+			prev[a] = q;
+			if (size + len <= out_size)
+				for (unsigned k = 0; k < len; k++, z >>= 7)
+					out[size + k] = (uint8_t)((z & 0x7F) | (k + 1 < len ? 0x80 : 0));
+			size += len;
+		}
+	return size;
 }
 
 long long mframe_encode_quant16(uint8_t *out, size_t out_size, uint32_t seq,
@@ -320,7 +355,7 @@ long long mframe_encode_quant16_session(uint8_t *out, size_t out_size, uint32_t 
                                         const mframe_box *session)
 {
 	double extent[3];
-	size_t payload;
+	uint64_t delta = 0;
 	long long total;
 
 	if (!out || (vertex_count && !positions))
@@ -337,22 +372,56 @@ long long mframe_encode_quant16_session(uint8_t *out, size_t out_size, uint32_t 
 				break;
 			}
 		}
+	if (session && (uint64_t)vertex_count <= UINT32_MAX) {
+		for (int a = 0; a < 3; a++)
+			extent[a] = (double)session->max[a] - (double)session->min[a];
+		/* the delta coding wins on meshes whose vertex order follows the
+		 * surface; where it does not, the frame with its own box is
+		 * smaller (and its box tighter), and overwrites what was written */
+		size_t room = out_size < MFRAME_HEADER_SIZE ? 0 : out_size - MFRAME_HEADER_SIZE;
+		delta = quantize_delta(room ? out + MFRAME_HEADER_SIZE : out, room, positions,
+		                       vertex_count, session->min, extent);
+		if (delta >= MFRAME_QUANT16_BOX_SIZE + 6 * (uint64_t)vertex_count)
+			session = NULL;
+	}
 	if (!session)
 		return mframe_encode_quant16(out, out_size, seq, positions, vertex_count, NULL, NULL);
 	if ((uint64_t)vertex_count > UINT32_MAX)
 		return MFRAME_EINVAL;
-	payload = mframe_payload_size(MFRAME_QUANT16, vertex_count);
-	if (payload == SIZE_MAX)
-		return MFRAME_EINVAL;
-	payload -= MFRAME_QUANT16_BOX_SIZE;
-	if (out_size < MFRAME_HEADER_SIZE || out_size - MFRAME_HEADER_SIZE < payload)
+	if (out_size < MFRAME_HEADER_SIZE || out_size - MFRAME_HEADER_SIZE < delta)
 		return MFRAME_ESPACE;
-	total = (long long)(MFRAME_HEADER_SIZE + payload);
-	for (int a = 0; a < 3; a++)
-		extent[a] = (double)session->max[a] - (double)session->min[a];
+	total = (long long)(MFRAME_HEADER_SIZE + delta);
 	write_header(out, MFRAME_QUANT16, MFRAME_FLAG_SESSION_BOX, seq, vertex_count);
-	quantize(out + MFRAME_HEADER_SIZE, positions, vertex_count, session->min, extent);
 	return total;
+}
+
+/* The delta-coded payload p..end (see quantize_delta): every byte read is
+ * checked against end, a varint longer than 3 bytes or a q outside
+ * 0..65535 is MFRAME_EVALUE, bytes left over or missing MFRAME_ESIZE. */
+static int decode_delta(const uint8_t *p, const uint8_t *end, size_t vertex_count,
+                        const double lo[3], const double step[3], double *positions)
+{
+	long prev[3] = {0, 0, 0};
+	for (size_t v = 0; v < vertex_count; v++)
+		for (int a = 0; a < 3; a++) {
+			uint32_t z = 0;
+			long q;
+			for (int k = 0;; k++) {
+				if (p == end)
+					return MFRAME_ESIZE;
+				if (k == 3)
+					return MFRAME_EVALUE;
+				z |= (uint32_t)(*p & 0x7F) << (7 * k);
+				if (!(*p++ & 0x80))
+					break;
+			}
+			q = prev[a] + ((z & 1) ? -(long)(z >> 1) - 1 : (long)(z >> 1));
+			if (q < 0 || q > 65535)
+				return MFRAME_EVALUE;
+			prev[a] = q;
+			positions[3 * v + a] = lo[a] + (double)q * step[a];
+		}
+	return p == end ? MFRAME_OK : MFRAME_ESIZE;
 }
 
 int mframe_decode(const uint8_t *data, size_t size, mframe_header *h,
@@ -369,9 +438,17 @@ int mframe_decode(const uint8_t *data, size_t size, mframe_header *h,
 		*h = t;
 	if (t.format == MFRAME_DRACO)
 		return MFRAME_EFORMAT;
-	payload = mframe_header_payload_size(&t);
-	if (payload == SIZE_MAX || size - MFRAME_HEADER_SIZE != payload)
-		return MFRAME_ESIZE;
+	if (t.flags & MFRAME_FLAG_SESSION_BOX) {
+		/* variable: 1 .. 3 bytes a coordinate (checked again while read) */
+		uint64_t have = size - MFRAME_HEADER_SIZE;
+		if (have < MFRAME_DELTA_MIN_BYTES * (uint64_t)t.vertex_count ||
+		    have > MFRAME_DELTA_MAX_BYTES * (uint64_t)t.vertex_count)
+			return MFRAME_ESIZE;
+	} else {
+		payload = mframe_header_payload_size(&t);
+		if (payload == SIZE_MAX || size - MFRAME_HEADER_SIZE != payload)
+			return MFRAME_ESIZE;
+	}
 	if (t.vertex_count > capacity_vertices)
 		return MFRAME_ESPACE;
 	if (t.flags & MFRAME_FLAG_SESSION_BOX) {
@@ -408,8 +485,9 @@ int mframe_decode(const uint8_t *data, size_t size, mframe_header *h,
 			lo[a] = flo;
 			step[a] = ((double)fhi - (double)flo) / 65535.0;
 		}
-		if (!(t.flags & MFRAME_FLAG_SESSION_BOX))
-			p += MFRAME_QUANT16_BOX_SIZE;
+		if (t.flags & MFRAME_FLAG_SESSION_BOX)
+			return decode_delta(p, data + size, t.vertex_count, lo, step, positions);
+		p += MFRAME_QUANT16_BOX_SIZE;
 		for (size_t v = 0; v < t.vertex_count; v++)
 			for (int a = 0; a < 3; a++) {
 				positions[3 * v + a] = lo[a] + get_u16(p) * step[a];

@@ -17,10 +17,15 @@
  *   quant16 (1), flags 0: 6 float32 (box min xyz, box max xyz), then
  *                vertex_count * 3 uint16 q; decoded
  *                x = min + q * (max - min) / 65535.
- *   quant16 (1), flags MFRAME_FLAG_SESSION_BOX: only the vertex_count * 3
- *                uint16 q, over the session box (mframe_box) that the
- *                server announced once (the welcome message's
- *                "quant_box"); decoded the same way with that box.
+ *   quant16 (1), flags MFRAME_FLAG_SESSION_BOX: no box; the same q, over
+ *                the session box (mframe_box) that the server announced
+ *                once (the welcome message's "quant_box"), delta coded:
+ *                for each vertex in order, for x, y, z, d = q - (q of that
+ *                axis at the previous vertex; 0 before the first), zigzag
+ *                z = 2d (d >= 0) or -2d - 1, as LEB128 (7 bits a byte, low
+ *                bits first, bit 7 set when a byte follows; at most 3
+ *                bytes). Payload 3 .. 9 bytes a vertex, exactly consumed.
+ *                Decoded x = min + q * (max - min) / 65535 of that box.
  *                Error bound per axis for both: half a quantization step,
  *                (max - min) / 131070 of the box the frame used, for
  *                positions inside it; a zero-extent axis (min == max)
@@ -50,10 +55,13 @@ extern "C" {
 #define MFRAME_QUANT16_BOX_SIZE 24 /* 6 float32 before the quant16 data */
 
 /* Header flag, quant16 only: the payload has no box of its own; it is
- * quantized over the session box given to the decoder. Any other flag, or
+ * quantized over the session box given to the decoder, and delta coded. Any other flag, or
  * this one on another format, is MFRAME_EFLAGS. A decoder that predates the
  * flag rejects such a frame (unknown flags) instead of misreading it. */
 #define MFRAME_FLAG_SESSION_BOX 0x0001
+/* Payload bounds of such a frame, bytes a vertex (1 .. 3 per coordinate). */
+#define MFRAME_DELTA_MIN_BYTES 3
+#define MFRAME_DELTA_MAX_BYTES 9
 
 /*
  * A quantization box as it travels: float32 corners, min <= max per axis,
@@ -87,7 +95,9 @@ typedef enum mframe_format {
                               (truncated, or trailing bytes), or the box of a
                               quant16 frame is non-finite or inverted */
 #define MFRAME_ESPACE   -8 /* the caller's output buffer is too small */
-#define MFRAME_EVALUE   -9 /* a float32 payload holds NaN or Inf */
+#define MFRAME_EVALUE   -9 /* a float32 payload holds NaN or Inf, or a
+                              delta-coded quant16 value is out of 0..65535
+                              or longer than 3 bytes */
 #define MFRAME_ENOBOX  -10 /* a quant16 frame over the session box, and
                               the decoder was given no session box */
 
@@ -137,7 +147,8 @@ int mframe_session_box(const double model_min[3], const double model_max[3], mfr
 size_t mframe_payload_size(int format, uint64_t vertex_count);
 
 /* The exact payload size announced by a decoded header: as
- * mframe_payload_size, except 6 bytes a vertex (no box) for a quant16
+ * mframe_payload_size, and 0 (variable: MFRAME_DELTA_MIN_BYTES ..
+ * MFRAME_DELTA_MAX_BYTES a vertex, known only by decoding) for a quant16
  * frame with MFRAME_FLAG_SESSION_BOX. */
 size_t mframe_header_payload_size(const mframe_header *h);
 
@@ -174,13 +185,14 @@ long long mframe_encode_quant16(uint8_t *out, size_t out_size, uint32_t seq,
 /*
  * Encodes a whole quant16 frame for a stream whose session box is
  * *session (announced to the receiver beforehand): if every position lies
- * inside it (min <= x <= max per axis, compared exactly), the boxless
- * frame (flags MFRAME_FLAG_SESSION_BOX, 16 + 6 * vertex_count bytes)
- * quantized over *session; otherwise, so that the error bound still holds,
- * the frame with its own box (flags 0, the positions' bounding box, as
- * mframe_encode_quant16 with NULL boxes). session NULL: always the latter.
- * 16 + mframe_payload_size(MFRAME_QUANT16, vertex_count) bytes of out
- * always suffice. Returns the frame size (> 0), MFRAME_ESPACE if the
+ * inside it (min <= x <= max per axis, compared exactly) and the delta
+ * coding is smaller than 24 + 6 * vertex_count bytes, the boxless frame
+ * (flags MFRAME_FLAG_SESSION_BOX) quantized over *session; otherwise the
+ * frame with its own box (flags 0, the positions' bounding box, as
+ * mframe_encode_quant16 with NULL boxes): so the error bound holds for
+ * every frame, and a frame is never larger than the boxed one. session
+ * NULL: always the latter. 16 + mframe_payload_size(MFRAME_QUANT16,
+ * vertex_count) bytes of out always suffice. Returns the frame size (> 0), MFRAME_ESPACE if the
  * chosen layout does not fit, or MFRAME_EINVAL (NULL pointer, non-finite
  * position, a session box that is not finite or has min > max).
  */
@@ -195,7 +207,9 @@ long long mframe_encode_quant16_session(uint8_t *out, size_t out_size, uint32_t 
  * welcome's "quant_box"), or NULL if none was announced; it is only read
  * for a quant16 frame with MFRAME_FLAG_SESSION_BOX. Checks the header
  * (mframe_header_decode), that size is exactly 16 +
- * mframe_header_payload_size(header), that vertex_count <=
+ * mframe_header_payload_size(header) (for a delta-coded frame: 16 + 3 ..
+ * 9 bytes a vertex before decoding, then every varint against the end and
+ * the payload consumed exactly), that vertex_count <=
  * capacity_vertices (before anything is written), for quant16 that the box
  * (the frame's own or *session) is finite with min <= max, and for float32
  * that every value is finite. Returns MFRAME_OK and fills *h (h may be

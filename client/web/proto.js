@@ -57,7 +57,8 @@ export async function api(path, opts = {}) {
 
 export const FRAME_HEADER = 16;
 export const FORMAT_FLOAT32 = 0, FORMAT_QUANT16 = 1, FORMAT_DRACO = 2;
-// quant16 only: no box in the payload, quantized over the session box.
+// quant16 only: no box in the payload, quantized over the session box and
+// delta coded (PROTOCOL.md).
 export const FLAG_SESSION_BOX = 1;
 const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
 
@@ -93,25 +94,44 @@ export function decodePositions(buf, quantBox = null) {
     if (LITTLE_ENDIAN) out.set(new Float32Array(buf, FRAME_HEADER, n * 3));  // offset 16: aligned
     else for (let i = 0; i < n * 3; i++) out[i] = dv.getFloat32(FRAME_HEADER + 4 * i, true);
     return { seq, vertices: n, positions: out };
-  } else if (format === FORMAT_QUANT16) {
-    const own = flags === 0, boxBytes = own ? 24 : 0;
-    if (buf.byteLength !== FRAME_HEADER + boxBytes + n * 6) throw new Error('quant16 positions frame has the wrong size');
-    let lo, hi;
-    if (own) {
-      lo = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 4 * k, true));
-      hi = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 12 + 4 * k, true));
-      if ([0, 1, 2].some(k => !Number.isFinite(lo[k]) || !Number.isFinite(hi[k]) || lo[k] > hi[k]))
-        throw new Error('quant16 positions frame has a bad box');
-    } else {
-      if (!quantBox) throw new Error('quant16 positions frame over the session box, but the welcome announced no quant_box');
-      [lo, hi] = sessionBox(quantBox);
-    }
+  } else if (format === FORMAT_QUANT16 && flags === 0) {
+    if (buf.byteLength !== FRAME_HEADER + 24 + n * 6) throw new Error('quant16 positions frame has the wrong size');
+    const lo = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 4 * k, true));
+    const hi = [0, 1, 2].map(k => dv.getFloat32(FRAME_HEADER + 12 + 4 * k, true));
+    if ([0, 1, 2].some(k => !Number.isFinite(lo[k]) || !Number.isFinite(hi[k]) || lo[k] > hi[k]))
+      throw new Error('quant16 positions frame has a bad box');
     const out = new Float32Array(n * 3);
-    const base = FRAME_HEADER + boxBytes;
+    const base = FRAME_HEADER + 24;
     for (let i = 0; i < n * 3; i++) {
       const k = i % 3;
       out[i] = lo[k] + dv.getUint16(base + 2 * i, true) * (hi[k] - lo[k]) / 65535;
     }
+    return { seq, vertices: n, positions: out };
+  } else if (format === FORMAT_QUANT16) {
+    // Over the session box, delta coded: per coordinate a zigzag LEB128
+    // delta (1..3 bytes) from the same axis of the previous vertex.
+    const len = buf.byteLength - FRAME_HEADER;
+    if (len < 3 * n || len > 9 * n) throw new Error('quant16 positions frame has the wrong size');
+    if (!quantBox) throw new Error('quant16 positions frame over the session box, but the welcome announced no quant_box');
+    const [lo, hi] = sessionBox(quantBox);
+    const step = [0, 1, 2].map(k => (hi[k] - lo[k]) / 65535);
+    const bytes = new Uint8Array(buf, FRAME_HEADER), out = new Float32Array(n * 3), prev = [0, 0, 0];
+    let at = 0;
+    for (let i = 0; i < n * 3; i++) {
+      let z = 0, b, shift = 0;
+      do {
+        if (at === len) throw new Error('quant16 positions frame ends inside a value');
+        if (shift === 21) throw new Error('quant16 positions frame has a value longer than 3 bytes');
+        b = bytes[at++];
+        z += (b & 0x7f) * 2 ** shift;
+        shift += 7;
+      } while (b & 0x80);
+      const k = i % 3, q = prev[k] + (z % 2 ? -(z - 1) / 2 - 1 : z / 2);
+      if (q < 0 || q > 65535) throw new Error('quant16 positions frame has a value outside 0..65535');
+      prev[k] = q;
+      out[i] = lo[k] + q * step[k];
+    }
+    if (at !== len) throw new Error('quant16 positions frame has ' + (len - at) + ' bytes after its values');
     return { seq, vertices: n, positions: out };
   }
   throw new Error('positions frame format ' + format + ' is not supported by the page');

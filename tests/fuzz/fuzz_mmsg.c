@@ -14,7 +14,8 @@
  *     number writer round-trips doubles);
  *   - the error builders turn the (arbitrary) input bytes into valid JSON;
  *   - mframe_decode accepts a frame only if its length matches its header
- *     (given a session box, so that both quant16 layouts are reached).
+ *     (given a session box, so that both quant16 layouts are reached; a
+ *     delta-coded one: 3 .. 9 bytes a vertex, every value inside the box).
  * Run by tests/integration/fuzz_mws.sh after fuzz_mws.
  */
 #include "mframe.h"
@@ -117,8 +118,16 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 	static double pos[3 * 300];
 	static const mframe_box session = {{-1, -2, -3}, {1, 2, 3}};
 	mframe_header h;
-	if (mframe_decode(data, size, &h, pos, 300, &session) == MFRAME_OK &&
-	    size != MFRAME_HEADER_SIZE + mframe_header_payload_size(&h))
-		abort();
+	if (mframe_decode(data, size, &h, pos, 300, &session) == MFRAME_OK) {
+		uint64_t n = h.vertex_count, payload = size - MFRAME_HEADER_SIZE;
+		if (h.format == MFRAME_QUANT16 && (h.flags & MFRAME_FLAG_SESSION_BOX)
+		        ? payload < MFRAME_DELTA_MIN_BYTES * n || payload > MFRAME_DELTA_MAX_BYTES * n
+		        : payload != mframe_header_payload_size(&h))
+			abort();
+		/* every decoded value lies in its box */
+		for (uint64_t i = 0; h.format == MFRAME_QUANT16 && (h.flags & MFRAME_FLAG_SESSION_BOX) && i < 3 * n; i++)
+			if (!(pos[i] >= session.min[i % 3] && pos[i] <= session.max[i % 3]))
+				abort();
+	}
 	return 0;
 }

@@ -44,14 +44,34 @@ def frame_positions(b, quant_box=None):
     if fmt == 1:
         if flags == 1:
             assert quant_box is not None, "boxless quant16 frame without a session box"
-            box, at = tuple(quant_box["min"]) + tuple(quant_box["max"]), 16
+            box = tuple(quant_box["min"]) + tuple(quant_box["max"])
+            q = delta_decode(b[16:], 3 * n)
         else:
-            assert flags == 0, flags
-            box, at = struct.unpack("<6f", b[16:40]), 40
-        assert len(b) == at + 6 * n, (len(b), at, n)
-        q = struct.unpack("<%dH" % (3 * n), b[at:at + 6 * n])
+            assert flags == 0 and len(b) == 40 + 6 * n, (flags, len(b), n)
+            box = struct.unpack("<6f", b[16:40])
+            q = struct.unpack("<%dH" % (3 * n), b[40:40 + 6 * n])
         return seq, [box[i % 3] + q[i] * (box[3 + i % 3] - box[i % 3]) / 65535.0 for i in range(3 * n)], box, flags
     raise ValueError("format %d" % fmt)
+
+
+def delta_decode(p, count):
+    """PROTOCOL.md's session-box payload: per coordinate a zigzag LEB128
+    delta from the same axis of the previous vertex; all bytes consumed."""
+    q, prev, at = [], [0, 0, 0], 0
+    for i in range(count):
+        z, shift = 0, 0
+        while True:
+            assert shift < 21 and at < len(p), "bad varint"
+            z |= (p[at] & 0x7F) << shift
+            at, shift = at + 1, shift + 7
+            if not p[at - 1] & 0x80:
+                break
+        v = prev[i % 3] + ((z >> 1) if not z & 1 else -(z >> 1) - 1)
+        assert 0 <= v <= 65535, v
+        prev[i % 3] = v
+        q.append(v)
+    assert at == len(p), "%d bytes left over" % (len(p) - at)
+    return q
 
 
 def is_float32(x):
@@ -316,7 +336,8 @@ async def run(d, bar, lib, handles, nv, scale):
 
     # 5. quant16 format within its bound: the welcome announces the session
     # box (the model's bounds grown by 25% of the largest extent, float32
-    # rounded outward); poses inside it come without a box (16 + 6n bytes)
+    # rounded outward); poses inside it come without a box, delta coded
+    # (smaller than the frame with its own box, or the encoder sends that)
     s = session()
     st, mdl = d.json("GET", "/v1/models/%s" % mid)
     bmin, bmax = mdl["bounds"]["min"], mdl["bounds"]["max"]
@@ -335,14 +356,14 @@ async def run(d, bar, lib, handles, nv, scale):
                "%s %s" % (st, state.get("quant_box")))
         b = await ws.recv()
         seq, pos, box, flags = frame_positions(b, qb)
-        report(flags == 1 and len(b) == 16 + 6 * nv and mkd.max_rel_diff(pos, ref_pos) < 1e-4,
+        report(flags == 1 and len(b) < 16 + 24 + 6 * nv and mkd.max_rel_diff(pos, ref_pos) < 1e-4,
                "ws_quant16_welcome_frame_boxless", "flags %d len %d" % (flags, len(b)))
         await ws.send(json.dumps({"type": "replace", "seq": 1, "handles": handles["handles"]}))
         j, b = await recv_until(ws, lambda j: j["type"] == "solved")
         seq, pos, box, flags = frame_positions(b, qb)
         bound = [(box[3 + k] - box[k]) / 131070 + 1e-6 * scale for k in range(3)]
         ok = all(abs(pos[i] - lib[i]) <= bound[i % 3] for i in range(3 * nv))
-        report(ok and flags == 1 and len(b) == 16 + 6 * nv, "ws_quant16_within_bound",
+        report(ok and flags == 1 and len(b) < 16 + 24 + 6 * nv, "ws_quant16_within_bound",
                "flags %d len %d" % (flags, len(b)))
         # a handle dragged beyond the session box: the frame carries its own
         # box (the pose's bounds) and the bound holds over it

@@ -63,18 +63,24 @@ const pos = Float32Array.from({ length: n * 3 }, rnd);
   check('quant16', f.seq === 3 && f.vertices === n && worst <= 1, `worst error is ${worst.toFixed(3)} of the bound`);
 }
 
-// The boxless layout: flags FLAG_SESSION_BOX, payload only n * 3 uint16 over
-// the session box of the welcome (as the daemon writes it: the model's
-// bounds grown by 25% of the largest extent, float32 corners).
+// The boxless layout: flags FLAG_SESSION_BOX, no box, the uint16 q over the
+// session box of the welcome (as the daemon writes it: the model's bounds
+// grown by 25% of the largest extent, float32 corners), delta coded: per
+// coordinate zigzag(q - q of that axis at the previous vertex) as LEB128.
 const quantBox = { min: [-15, -15.5, -14.25], max: [15, 14.75, 15.125] };
+function leb128(z) {
+  const out = [];
+  do { out.push((z & 0x7f) | (z >= 0x80 ? 0x80 : 0)); z >>>= 7; } while (z);
+  return out;
+}
 function sessionPayload(box) {
-  const payload = new Uint8Array(n * 6);
-  const dv = new DataView(payload.buffer);
+  const bytes = [], prev = [0, 0, 0];
   pos.forEach((x, i) => {
-    const k = i % 3;
-    dv.setUint16(2 * i, Math.round((x - box.min[k]) / (box.max[k] - box.min[k]) * 65535), true);
+    const k = i % 3, q = Math.round((x - box.min[k]) / (box.max[k] - box.min[k]) * 65535), d = q - prev[k];
+    prev[k] = q;
+    bytes.push(...leb128(d >= 0 ? 2 * d : -2 * d - 1));
   });
-  return payload;
+  return Uint8Array.from(bytes);
 }
 {
   const payload = sessionPayload(quantBox);
@@ -84,7 +90,7 @@ function sessionPayload(box) {
     const k = i % 3, bound = (quantBox.max[k] - quantBox.min[k]) / 131070 + 4 * 2 ** -24 * 15;
     worst = Math.max(worst, Math.abs(f.positions[i] - pos[i]) / bound);
   }
-  check('quant16_session_box', f.seq === 4 && f.vertices === n && payload.byteLength === 6 * n && worst <= 1 && worst > 0.5,
+  check('quant16_session_box', f.seq === 4 && f.vertices === n && payload.byteLength > 3 * n && worst <= 1 && worst > 0.5,
     `worst error is ${worst.toFixed(3)} of the bound`);
   // the Session object takes quant_box from its welcome and decodes with it
   const { Session } = await import(pathToFileURL(path.join(ROOT, 'client/web/proto.js')).href);
@@ -119,6 +125,27 @@ refuses('quant16_session_without_box', frame({ format: 1, flags: FLAG_SESSION_BO
 }
 refuses('quant16_session_sized_as_boxed', frame({ format: 1, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(24 + 6) }));
 refuses('quant16_boxed_sized_as_session', frame({ format: 1, flags: 0, n: 4, payload: new Uint8Array(24) }));
+// hand-made delta payloads (n = 1: three values)
+const session = (bytes, count = 1) => frame({ format: 1, flags: FLAG_SESSION_BOX, n: count, payload: Uint8Array.from(bytes) });
+{
+  // x: q = 65535, then 65534 (zigzag 1 = -1); y: 0, then 1 (zigzag 2); z: 0, 0
+  const f = decodePositions(session([0xfe, 0xff, 0x07, 0x00, 0x00, 0x01, 0x02, 0x00], 2), quantBox);
+  check('quant16_session_hand_made', f.positions[0] === Math.fround(15) && f.positions[1] === Math.fround(-15.5) &&
+    f.positions[3] === Math.fround(-15 + 65534 * (30 / 65535)) && f.positions[4] === Math.fround(-15.5 + 30.25 / 65535) &&
+    f.positions[5] === Math.fround(-14.25), `decoded ${Array.from(f.positions)}`);
+}
+const refusesWithBox = (name, buf) => {
+  let msg = null;
+  try { decodePositions(buf, quantBox); } catch (e) { msg = e.message; }
+  check('refuses_' + name, msg !== null && /frame/.test(msg), msg === null ? 'decoded a bad frame without an error' : 'failed with: ' + msg);
+};
+refusesWithBox('delta_below_zero', session([0x01, 0x00, 0x00]));
+refusesWithBox('delta_above_65535', session([0x80, 0x80, 0x08, 0x00, 0x00]));
+refusesWithBox('delta_overlong', session([0x80, 0x80, 0x80, 0x00, 0x00, 0x00]));
+refusesWithBox('delta_past_end', session([0x00, 0x00, 0x00, 0x00, 0x00, 0x81], 2));
+refusesWithBox('delta_trailing', session([0x00, 0x00, 0x00, 0x00]));
+refusesWithBox('delta_too_short_for_count', session([0, 0, 0, 0, 0, 0, 0, 0, 0], 4));
+refusesWithBox('delta_huge_count', session([0, 0, 0, 0, 0, 0, 0, 0, 0], 0xffffffff));
 refuses('unknown_flags', frame({ format: 1, flags: 2, n: 1, payload: new Uint8Array(24 + 6) }));
 refuses('session_flag_on_float32', frame({ format: 0, flags: FLAG_SESSION_BOX, n: 1, payload: new Uint8Array(12) }));
 {

@@ -3,9 +3,11 @@
  * round trips, the quant16 error bound (half a step, extent / 131070 per
  * axis) over random data and boxes, degenerate axes, and hostile or
  * truncated frames rejected without touching the output. The session box
- * layout (MFRAME_FLAG_SESSION_BOX): mframe_session_box, boxless round trips
- * and their bound, the fallback to a frame with its own box for a pose that
- * leaves the session box, and boxless frames refused without a box.
+ * layout (MFRAME_FLAG_SESSION_BOX): mframe_session_box, boxless delta-coded
+ * round trips and their bound, the fallback to a frame with its own box for
+ * a pose that leaves the session box or a vertex order without locality,
+ * hand-made and hostile delta payloads, and boxless frames refused without
+ * a box.
  */
 #include "check.h"
 #include "mframe.h"
@@ -77,7 +79,7 @@ static void test_header(void)
 	hs.flags = MFRAME_FLAG_SESSION_BOX;
 	hf.format = MFRAME_FLOAT32;
 	CHECK("frame.header_payload_size", mframe_header_payload_size(&hq) == 84 &&
-	      mframe_header_payload_size(&hs) == 60 && mframe_header_payload_size(&hf) == 120, "wrong sizes");
+	      mframe_header_payload_size(&hs) == 0 && mframe_header_payload_size(&hf) == 120, "wrong sizes");
 	CHECK("frame.payload_size", mframe_payload_size(MFRAME_FLOAT32, 10) == 120 &&
 	      mframe_payload_size(MFRAME_QUANT16, 10) == 84 && mframe_payload_size(MFRAME_DRACO, 10) == 0 &&
 	      mframe_payload_size(7, 10) == 0 && mframe_payload_size(MFRAME_FLOAT32, 1ull << 33) == SIZE_MAX &&
@@ -263,6 +265,35 @@ static double ratio_over(size_t nv, const float lo[3], const float hi[3])
 	return worst;
 }
 
+/* A pose inside box whose vertex order follows a path, as mesh files do:
+ * a random walk with steps of about `step` of each extent, reflected at
+ * the faces. The faces themselves are visited too. */
+static void walk(const mframe_box *box, size_t nv, double step)
+{
+	for (int a = 0; a < 3; a++) {
+		double lo = box->min[a], hi = box->max[a], x = urand(lo, hi);
+		for (size_t v = 0; v < nv; v++) {
+			x += (hi - lo) * step * urand(-1, 1);
+			if (x < lo) x = lo + (lo - x);
+			if (x > hi) x = hi - (x - hi);
+			if (x < lo || x > hi) x = urand(lo, hi);
+			pos[3 * v + a] = x;
+		}
+	}
+	pos[0] = box->min[0];
+	pos[1] = box->max[1];
+}
+
+/* Decodes a hand-made session-box frame of n vertices whose payload is
+ * bytes[0..len); returns mframe_decode's answer. */
+static int decode_raw_session(uint32_t n, const uint8_t *bytes, size_t len, const mframe_box *box)
+{
+	mframe_header h = {MFRAME_VERSION, MFRAME_QUANT16, MFRAME_FLAG_SESSION_BOX, 1, n};
+	mframe_header_encode(buf, &h);
+	memcpy(buf + 16, bytes, len);
+	return mframe_decode(buf, 16 + len, NULL, dec, NV, box);
+}
+
 static void test_session_box(void)
 {
 	mframe_box box, untouched;
@@ -292,9 +323,11 @@ static void test_session_box(void)
 	CHECK("frame.session_box.bad_args", bad && memcmp(&box, &untouched, sizeof box) == 0,
 	      "accepted or wrote the box");
 
-	/* boxless round trips over random session boxes, poses inside them */
-	double worst = 0;
+	/* boxless round trips over random session boxes, poses inside them
+	 * with locality (steps from 1e-4 to 1e-2 of the extent) */
+	double worst = 0, worst_size = 0;
 	int layout_ok = 1;
+	long long n = 0;
 	for (int trial = 0; trial < 20; trial++) {
 		double c = urand(-1e4, 1e4), s = pow(10, urand(-3, 3));
 		for (int a = 0; a < 3; a++) {
@@ -302,19 +335,18 @@ static void test_session_box(void)
 			mmax[a] = c + s * urand(0.5, 1);
 		}
 		if (mframe_session_box(mmin, mmax, &box)) { layout_ok = 0; break; }
-		for (int v = 0; v < NV; v++)
-			for (int a = 0; a < 3; a++)
-				pos[3 * v + a] = urand(box.min[a], box.max[a]);
-		pos[0] = box.min[0]; pos[1] = box.max[1]; /* the faces themselves are inside */
-		long long n = mframe_encode_quant16_session(buf, 16 + 6 * NV, 11, pos, NV, &box);
+		walk(&box, NV, pow(10, urand(-4, -2)));
+		n = mframe_encode_quant16_session(buf, 16 + 24 + 6 * NV, 11, pos, NV, &box);
 		mframe_header h;
 		r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV, &box) : (int)n;
-		if (n != 16 + 6 * NV || r != 0 || h.flags != MFRAME_FLAG_SESSION_BOX || h.seq != 11 ||
-		    h.format != MFRAME_QUANT16) { layout_ok = 0; break; }
+		if (r != 0 || h.flags != MFRAME_FLAG_SESSION_BOX || h.seq != 11 || h.format != MFRAME_QUANT16 ||
+		    n < 16 + 3 * NV || n > 16 + 6 * NV) { layout_ok = 0; break; }
 		double q = ratio_over(NV, box.min, box.max);
 		if (q > worst) worst = q;
+		if ((double)n / (16 + 12 * NV) > worst_size) worst_size = (double)n / (16 + 12 * NV);
 	}
-	CHECK("frame.session.boxless_layout", layout_ok, "r=%d", r);
+	CHECK("frame.session.delta_layout", layout_ok && worst_size <= 0.5, "r=%d n=%lld, largest %.4f of float32",
+	      r, n, worst_size);
 	CHECK("frame.session.error_within_bound", worst <= 1.0, "worst error / bound = %.6f", worst);
 	CHECK("frame.session.bound_is_tight", worst > 0.9, "worst error / bound = %.6f", worst);
 
@@ -322,28 +354,36 @@ static void test_session_box(void)
 	{
 		double bmin[3] = {box.min[0], box.min[1], box.min[2]}, bmax[3] = {box.max[0], box.max[1], box.max[2]};
 		static double dec2[3 * NV];
-		long long n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, NV, &box);
+		n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, NV, &box);
 		r = mframe_decode(buf, (size_t)n, NULL, dec2, NV, &box);
 		long long n2 = mframe_encode_quant16(buf, sizeof buf, 1, pos, NV, bmin, bmax);
 		int r2 = mframe_decode(buf, (size_t)n2, NULL, dec, NV, NULL);
-		CHECK("frame.session.same_as_boxed", r == 0 && r2 == 0 && n2 == n + 24 &&
+		CHECK("frame.session.same_as_boxed", r == 0 && r2 == 0 && n < n2 &&
 		      memcmp(dec, dec2, sizeof dec) == 0, "r=%d r2=%d", r, r2);
 	}
 
 	/* a boxless frame without a session box: refused, output untouched */
-	long long n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
+	n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
 	for (int i = 0; i < 30; i++) dec[i] = -7.0;
-	r = mframe_decode(buf, (size_t)n, NULL, dec, NV, NULL);
-	CHECK("frame.session.no_box_refused", n == 16 + 60 && r == MFRAME_ENOBOX && dec[0] == -7.0 && dec[29] == -7.0 &&
-	      strstr(mframe_strerror(r), "quant_box") != NULL, "r=%d (%s)", r, mframe_strerror(r));
+	mframe_header h;
+	r = mframe_decode(buf, (size_t)n, &h, dec, NV, NULL);
+	CHECK("frame.session.no_box_refused", n > 0 && h.flags == MFRAME_FLAG_SESSION_BOX && r == MFRAME_ENOBOX &&
+	      dec[0] == -7.0 && dec[29] == -7.0 && strstr(mframe_strerror(r), "quant_box") != NULL,
+	      "n=%lld r=%d (%s)", n, r, mframe_strerror(r));
+
+	/* no locality (each vertex anywhere in the box): the deltas are
+	 * longer than plain uint16, so the frame with its own box is sent */
+	for (int i = 0; i < 3 * NV; i++)
+		pos[i] = urand(box.min[i % 3], box.max[i % 3]);
+	n = mframe_encode_quant16_session(buf, sizeof buf, 3, pos, NV, &box);
+	r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) : (int)n;
+	CHECK("frame.session.no_locality_boxed", n == 16 + 24 + 6 * NV && r == 0 && h.flags == 0, "n=%lld r=%d", n, r);
 
 	/* a pose leaving the session box: the frame carries its own box, the
 	 * bound holds over that box, and it decodes without a session box */
-	for (int i = 0; i < 3 * NV; i++)
-		pos[i] = urand(box.min[i % 3], box.max[i % 3]);
+	walk(&box, NV, 1e-3);
 	pos[3 * 17 + 2] = box.max[2] + 1e-3 * ((double)box.max[2] - box.min[2]);
 	n = mframe_encode_quant16_session(buf, sizeof buf, 2, pos, NV, &box);
-	mframe_header h;
 	r = n > 0 ? mframe_decode(buf, (size_t)n, &h, dec, NV, NULL) : (int)n;
 	float lo[3], hi[3];
 	for (int a = 0; a < 3; a++) {
@@ -359,46 +399,71 @@ static void test_session_box(void)
 	      h.flags == 0, "n=%lld", n);
 
 	/* argument errors and space */
-	for (int i = 0; i < 30; i++) pos[i] = urand(box.min[i % 3], box.max[i % 3]);
+	walk(&box, 10, 1e-3);
+	long long exact = mframe_encode_quant16_session(buf, sizeof buf, 0, pos, 10, &box);
 	mframe_box nanbox = box, invbox = box;
 	nanbox.min[1] = NAN;
 	invbox.min[0] = invbox.max[0] + 1;
 	double nanpos[3] = {box.min[0], NAN, box.min[2]};
-	CHECK("frame.session.bad_args",
+	CHECK("frame.session.bad_args", exact > 16 && exact < 16 + 60 &&
 	      mframe_encode_quant16_session(buf, sizeof buf, 0, pos, 10, &nanbox) == MFRAME_EINVAL &&
 	      mframe_encode_quant16_session(buf, sizeof buf, 0, pos, 10, &invbox) == MFRAME_EINVAL &&
 	      mframe_encode_quant16_session(buf, sizeof buf, 0, nanpos, 1, &box) == MFRAME_EINVAL &&
 	      mframe_encode_quant16_session(buf, sizeof buf, 0, nanpos, 1, NULL) == MFRAME_EINVAL &&
 	      mframe_encode_quant16_session(NULL, sizeof buf, 0, pos, 10, &box) == MFRAME_EINVAL &&
 	      mframe_encode_quant16_session(buf, sizeof buf, 0, NULL, 10, &box) == MFRAME_EINVAL &&
-	      mframe_encode_quant16_session(buf, 16 + 60 - 1, 0, pos, 10, &box) == MFRAME_ESPACE &&
-	      mframe_encode_quant16_session(buf, 16 + 60, 0, pos, 10, &box) == 76 &&
+	      mframe_encode_quant16_session(buf, (size_t)exact - 1, 0, pos, 10, &box) == MFRAME_ESPACE &&
+	      mframe_encode_quant16_session(buf, (size_t)exact, 0, pos, 10, &box) == exact &&
 	      mframe_encode_quant16_session(buf, 15, 0, NULL, 0, &box) == MFRAME_ESPACE &&
-	      mframe_encode_quant16_session(buf, 16, 0, NULL, 0, &box) == 16, "accepted or refused wrongly");
+	      mframe_encode_quant16_session(buf, 16, 0, NULL, 0, &box) == 16, "accepted or refused wrongly (exact %lld)",
+	      exact);
 
 	/* hostile boxless frames */
 	n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
-	int trunc_ok = mframe_decode(buf, (size_t)n + 1, &h, dec, NV, &box) == MFRAME_ESIZE;
+	int trunc_ok = 1;
 	for (long long k = 16; k < n; k++)
-		if (mframe_decode(buf, (size_t)k, &h, dec, NV, &box) != MFRAME_ESIZE) trunc_ok = 0;
-	CHECK("frame.session.truncated_or_trailing", trunc_ok, "accepted");
+		if (mframe_decode(buf, (size_t)k, &h, dec, NV, &box) == 0) trunc_ok = 0;
+	buf[n] = 0;
+	CHECK("frame.session.truncated_or_trailing", trunc_ok && mframe_decode(buf, (size_t)n + 1, &h, dec, NV, &box) ==
+	      MFRAME_ESIZE, "accepted");
 	for (int i = 0; i < 30; i++) dec[i] = -7.0;
 	int r_cap = mframe_decode(buf, (size_t)n, &h, dec, 9, &box);
 	int r_nan = mframe_decode(buf, (size_t)n, &h, dec, NV, &nanbox);
 	int r_inv = mframe_decode(buf, (size_t)n, &h, dec, NV, &invbox);
 	CHECK("frame.session.hostile_box_or_capacity", r_cap == MFRAME_ESPACE && r_nan == MFRAME_EINVAL &&
 	      r_inv == MFRAME_EINVAL && dec[0] == -7.0 && dec[29] == -7.0, "cap %d nan %d inv %d", r_cap, r_nan, r_inv);
-	/* a boxed frame relabelled boxless is 24 bytes too long, and back */
-	n = mframe_encode_quant16(buf, sizeof buf, 1, pos, 10, NULL, NULL);
-	buf[6] = MFRAME_FLAG_SESSION_BOX;
-	int r_a = mframe_decode(buf, (size_t)n, &h, dec, NV, &box);
-	n = mframe_encode_quant16_session(buf, sizeof buf, 1, pos, 10, &box);
+	/* relabelled: a boxless frame as boxed is the wrong length; the flag on float32 is unknown */
 	buf[6] = 0;
 	int r_b = mframe_decode(buf, (size_t)n, &h, dec, NV, &box);
 	buf[6] = MFRAME_FLAG_SESSION_BOX; buf[5] = MFRAME_FLOAT32;
 	int r_c = mframe_decode(buf, (size_t)n, &h, dec, NV, &box);
-	CHECK("frame.session.relabelled", r_a == MFRAME_ESIZE && r_b == MFRAME_ESIZE && r_c == MFRAME_EFLAGS,
-	      "%d %d %d", r_a, r_b, r_c);
+	CHECK("frame.session.relabelled", r_b == MFRAME_ESIZE && r_c == MFRAME_EFLAGS, "%d %d", r_b, r_c);
+	/* hand-made payloads: zeros decode to min; -1, 65536 and a 4-byte
+	 * varint are refused as values; a varint running past the end, bytes
+	 * left over and counts the size cannot hold as sizes */
+	static const uint8_t zeros[9] = {0};
+	static const uint8_t up[8] = {0xFE, 0xFF, 0x07, 0x00, 0x00, 0x00, 0x00, 0x00}; /* x: q = 65535, then +0 */
+	static const uint8_t below[3] = {0x01, 0x00, 0x00};                    /* q = -1 */
+	static const uint8_t above[5] = {0x80, 0x80, 0x08, 0x00, 0x00};        /* q = 65536 */
+	static const uint8_t overlong[6] = {0x80, 0x80, 0x80, 0x00, 0x00, 0x00};
+	static const uint8_t past_end[6] = {0x00, 0x00, 0x00, 0x00, 0x00, 0x81};
+	int r_zero = decode_raw_session(3, zeros, 9, &box);
+	int zero_ok = r_zero == 0 && dec[0] == box.min[0] && dec[4] == box.min[1] && dec[8] == box.min[2];
+	int r_up = decode_raw_session(2, up, 8, &box);
+	int up_ok = r_up == 0 && fabs(dec[0] - box.max[0]) <= 1e-6 * fabs(box.max[0]) && dec[3] == dec[0] &&
+	            dec[1] == box.min[1] && dec[5] == box.min[2];
+	for (int i = 0; i < 30; i++) dec[i] = -7.0;
+	int r_few = decode_raw_session(4, zeros, 9, &box);       /* 9 < 3 * 4 */
+	int untouched_ok = dec[0] == -7.0;
+	int r_huge = decode_raw_session(0xFFFFFFFFu, zeros, 9, &box);
+	CHECK("frame.session.hand_made", zero_ok && up_ok && decode_raw_session(1, below, 3, &box) == MFRAME_EVALUE &&
+	      decode_raw_session(1, above, 5, &box) == MFRAME_EVALUE &&
+	      decode_raw_session(1, overlong, 6, &box) == MFRAME_EVALUE &&
+	      decode_raw_session(2, past_end, 6, &box) == MFRAME_ESIZE &&
+	      decode_raw_session(1, zeros, 4, &box) == MFRAME_ESIZE && r_few == MFRAME_ESIZE && untouched_ok &&
+	      r_huge == MFRAME_ESIZE && decode_raw_session(0, zeros, 0, &box) == 0 &&
+	      decode_raw_session(0, zeros, 1, &box) == MFRAME_ESIZE,
+	      "zero %d up %d few %d huge %d", r_zero, r_up, r_few, r_huge);
 	/* a float32 frame ignores the session box */
 	n = mframe_encode_float32(buf, sizeof buf, 1, pos, 10);
 	CHECK("frame.session.float32_unaffected", mframe_decode(buf, (size_t)n, &h, dec, NV, &box) == 0 &&
@@ -411,7 +476,7 @@ static void test_session_box(void)
 static void test_random(void)
 {
 	static uint8_t junk[256];
-	const mframe_box session = {{-1, -2, -3}, {1, 2, 3}};
+	const mframe_box session_box = {{-1, -2, -3}, {1, 2, 3}};
 	int bad = 0;
 	for (int t = 0; t < 200000; t++) {
 		size_t n = rng() % sizeof junk;
@@ -420,8 +485,12 @@ static void test_random(void)
 		if (n >= 8) { junk[6] = (uint8_t)(rng() & 1); junk[7] = 0; }
 		if (n >= 16 && (rng() & 1)) { junk[13] = junk[14] = junk[15] = 0; junk[12] = (uint8_t)(rng() % 40); }
 		mframe_header h;
-		int r = mframe_decode(junk, n, &h, dec, 20, (rng() & 1) ? &session : NULL);
-		if (r == 0 && (n != 16 + mframe_header_payload_size(&h) || h.vertex_count > 20)) bad++;
+		int r = mframe_decode(junk, n, &h, dec, 20, (rng() & 1) ? &session_box : NULL);
+		int session = h.format == MFRAME_QUANT16 && (h.flags & MFRAME_FLAG_SESSION_BOX);
+		if (r == 0 && (h.vertex_count > 20 ||
+		               (session ? n < 16 + 3 * h.vertex_count || n > 16 + 9 * h.vertex_count
+		                        : n != 16 + mframe_header_payload_size(&h))))
+			bad++;
 	}
 	CHECK("frame.decode.random_bytes", bad == 0, "%d bad frames accepted", bad);
 }
