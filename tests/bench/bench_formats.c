@@ -17,9 +17,13 @@
  *            "positions"}), built as ep_mesh.c does with mmsg_buf and
  *            mmsg_json_doubles(MMSG_PREC_DOUBLE): 17 significant digits;
  *   float32  mframe_encode_float32 (a whole MIKP frame);
- *   quant16  mframe_encode_quant16 over the model's bounding box
- *            (meshik_model_bounds; meshikd itself passes NULL = the pose's
- *            own box: same size, the error bound scales with the box);
+ *   quant16  mframe_encode_quant16_session over the session box, as
+ *            meshikd sends it: mframe_session_box of the model's bounds
+ *            (meshik_model_bounds grown by 25% of the largest extent),
+ *            announced once in the welcome; a pose inside it is sent
+ *            without a box, delta coded (1..3 bytes a coordinate), one
+ *            outside it (or whose deltas would be longer) with its own box
+ *            and 6 bytes a vertex (meta "quant16_layout" says which);
  *   dracoB   doubles -> float32, mdraco_encode_mesh (sequential, the
  *            reference's triangles, B bits), wrapped in a MIKP frame of
  *            format 2, as meshikd's WebSocket draco frame.
@@ -32,7 +36,9 @@
  *   OUT_DIR/NAME.<format>.bin    one encoded frame per format;
  *   OUT_DIR/NAME.positions.f64   the solved positions, float64 LE;
  *   OUT_DIR/NAME.meta.json       counts, sizes, encode and solve times,
- *                                each format's error bound.
+ *                                each format's error bound, the session
+ *                                box ("quant_box") a boxless quant16
+ *                                frame is decoded with.
  * Prints a one-line summary on stderr. Exit status 0, or 1 on any failure.
  */
 #include "meshik.h"
@@ -98,6 +104,7 @@ typedef struct bench_input {
 	const meshik_solve_stats *stats;
 	size_t vertex_count, triangle_count, example_count;
 	double box_min[3], box_max[3];
+	mframe_box quant_box;         /* the session box (mframe_session_box) */
 } bench_input;
 
 /* The PUT .../handles JSON answer, as server/meshikd/ep_mesh.c builds it. */
@@ -142,8 +149,8 @@ static frame encode_quant16(const bench_input *in)
 	uint8_t *buf = malloc(size);
 	if (!buf)
 		die("quant16", "out of memory");
-	long long n = mframe_encode_quant16(buf, size, 1, in->positions, in->vertex_count, in->box_min,
-	                                    in->box_max);
+	long long n = mframe_encode_quant16_session(buf, size, 1, in->positions, in->vertex_count,
+	                                            &in->quant_box);
 	if (n <= 0)
 		die("quant16", mframe_strerror((int)n));
 	frame f = {buf, (size_t)n};
@@ -296,13 +303,16 @@ int main(int argc, char **argv)
 	in.triangle_count = ref.triangle_count;
 	in.example_count = EXAMPLES;
 	meshik_model_bounds(m, in.box_min, in.box_max);
-	size_t outside = 0;
+	if (mframe_session_box(in.box_min, in.box_max, &in.quant_box) != MFRAME_OK)
+		die("quant16", "the model's session box is beyond float32 range");
+	size_t outside = 0, outside_quant = 0;
 	double maxabs[3] = {0, 0, 0};
 	for (size_t v = 0; v < nv; v++) {
 		int out_v = 0;
 		for (int a = 0; a < 3; a++) {
 			double c = x[3 * v + a];
 			out_v |= c < in.box_min[a] || c > in.box_max[a];
+			outside_quant += c < in.quant_box.min[a] || c > in.quant_box.max[a];
 			if (fabs(c) > maxabs[a])
 				maxabs[a] = fabs(c);
 		}
@@ -318,6 +328,7 @@ int main(int argc, char **argv)
 	double enc_ms[FORMAT_COUNT], enc_cpu_ms[FORMAT_COUNT];
 	size_t bytes[FORMAT_COUNT];
 	double bound[FORMAT_COUNT][3];
+	int quant16_boxless = 0;
 	for (int fi = 0; fi < FORMAT_COUNT; fi++) {
 		frame f = encode(&in, &FORMATS[fi]);
 		bytes[fi] = f.size;
@@ -333,9 +344,18 @@ int main(int argc, char **argv)
 			else if (!strcmp(FORMATS[fi].name, "float32"))
 				bound[fi][a] = f32_round * maxabs[a];
 			else if (!strcmp(FORMATS[fi].name, "quant16")) {
-				/* half a step of the box as stored (float32, rounded outward) */
+				/* half a step of the box the frame used: the session
+				 * box, or the frame's own (float32, rounded outward) */
 				const uint8_t *box = (const uint8_t *)f.data + MFRAME_HEADER_SIZE;
-				double lo = rd_f32(box + 4 * a), hi = rd_f32(box + 12 + 4 * a);
+				double lo, hi;
+				quant16_boxless = ((const uint8_t *)f.data)[6] & MFRAME_FLAG_SESSION_BOX;
+				if (quant16_boxless) {
+					lo = in.quant_box.min[a];
+					hi = in.quant_box.max[a];
+				} else {
+					lo = rd_f32(box + 4 * a);
+					hi = rd_f32(box + 12 + 4 * a);
+				}
 				bound[fi][a] = (hi - lo) / 131070.0 + f32_round * maxabs[a];
 			}
 		}
@@ -394,11 +414,15 @@ int main(int argc, char **argv)
 	        "\"reps\":%d,\"frame_solve\":{\"iterations\":%d,\"converged\":%s,\"solve_ms\":%.3f},"
 	        "\"drag_frame_ms\":%.3f,\"drag_frame_cpu_ms\":%.3f,\"drag_iterations\":%.1f,\"drag_frames\":%d,"
 	        "\"box_min\":[%.17g,%.17g,%.17g],\"box_max\":[%.17g,%.17g,%.17g],"
-	        "\"vertices_outside_box\":%zu,\"formats\":[",
+	        "\"vertices_outside_box\":%zu,\"quant_box\":{\"min\":[%.17g,%.17g,%.17g],"
+	        "\"max\":[%.17g,%.17g,%.17g]},\"coordinates_outside_quant_box\":%zu,"
+	        "\"quant16_layout\":\"%s\",\"formats\":[",
 	        name, nv, ref.triangle_count, EXAMPLES, HANDLES, reps, frame_stats.iterations,
 	        frame_stats.converged ? "true" : "false", frame_stats.solve_ms, drag_ms, drag_cpu_ms, drag_iterations,
 	        DRAG_FRAMES, in.box_min[0], in.box_min[1], in.box_min[2], in.box_max[0], in.box_max[1],
-	        in.box_max[2], outside);
+	        in.box_max[2], outside, (double)in.quant_box.min[0], (double)in.quant_box.min[1],
+	        (double)in.quant_box.min[2], (double)in.quant_box.max[0], (double)in.quant_box.max[1],
+	        (double)in.quant_box.max[2], outside_quant, quant16_boxless ? "session_box" : "own_box");
 	for (int fi = 0; fi < FORMAT_COUNT; fi++)
 		fprintf(fp,
 		        "%s{\"name\":\"%s\",\"bits\":%d,\"file\":\"%s.%s.bin\",\"bytes\":%zu,"
@@ -410,8 +434,9 @@ int main(int argc, char **argv)
 		die(path, "cannot write");
 	fprintf(stderr,
 	        "bench_formats: %s: %zu vertices, frame solved in %d iterations; float32 %zu B, "
-	        "quant16 %zu B, draco14 %zu B (%.2f ms); drag frame %.1f ms\n",
-	        name, nv, frame_stats.iterations, bytes[1], bytes[2], bytes[4], enc_ms[4], drag_ms);
+	        "quant16 %zu B (%s), draco14 %zu B (%.2f ms); drag frame %.1f ms\n",
+	        name, nv, frame_stats.iterations, bytes[1], bytes[2],
+	        quant16_boxless ? "over the session box" : "own box", bytes[4], enc_ms[4], drag_ms);
 
 	meshik_solver_destroy(s);
 	meshik_model_release(m);

@@ -8,7 +8,10 @@
 //            WebSocket text message or fetch().text() gives it), .positions;
 //   float32  MIKP header check + a Float32Array view over the payload;
 //   quant16  MIKP header check + dequantization into a new Float32Array,
-//            x = min + q * (max - min) / 65535 per axis (PROTOCOL.md);
+//            x = min + q * (max - min) / 65535 per axis (PROTOCOL.md), over
+//            the session box (meta "quant_box", as the welcome announces
+//            it) for a frame with flag 1 (its q delta coded: zigzag
+//            LEB128), else over the frame's own box (plain uint16);
 //   dracoB   MIKP header check + the npm draco3d WASM decoder
 //            (DecodeBufferToMesh, POSITION as float32 via
 //            GetAttributeDataArrayForAllPoints, as three.js's DRACOLoader).
@@ -47,7 +50,8 @@ function readArrayBuffer(path) {
   return ab;
 }
 
-// The MIKP header: returns { format, n } or throws.
+// The MIKP header: returns { format, flags, n } or throws. Flag 1 (no box
+// in the payload, the session box) is valid on quant16 only.
 function header(ab, wantFormat) {
   const dv = new DataView(ab);
   if (ab.byteLength < 16) throw new Error('frame shorter than its header');
@@ -55,8 +59,9 @@ function header(ab, wantFormat) {
   if (dv.getUint8(4) !== 1) throw new Error('bad version');
   const format = dv.getUint8(5);
   if (format !== wantFormat) throw new Error(`format ${format}, expected ${wantFormat}`);
-  if (dv.getUint16(6, true) !== 0) throw new Error('bad flags');
-  return { format, n: dv.getUint32(12, true) };
+  const flags = dv.getUint16(6, true);
+  if (flags !== 0 && !(format === 1 && flags === 1)) throw new Error('bad flags');
+  return { format, flags, n: dv.getUint32(12, true) };
 }
 
 function decodeFloat32(ab) {
@@ -65,10 +70,19 @@ function decodeFloat32(ab) {
   return new Float32Array(ab, 16, 3 * n);
 }
 
-function decodeQuant16(ab) {
-  const { n } = header(ab, 1);
-  if (ab.byteLength !== 16 + 24 + 6 * n) throw new Error('quant16 frame length');
-  const box = new Float32Array(ab, 16, 6);
+// The 6 floats (min xyz, max xyz) a quant16 frame is quantized over.
+function quant16Box(ab, sessionBox) {
+  const { flags } = header(ab, 1);
+  if (flags === 0) return new Float32Array(ab, 16, 6);
+  if (!sessionBox) throw new Error('quant16 frame over the session box, and no quant_box');
+  return Float32Array.from([...sessionBox.min, ...sessionBox.max]);
+}
+
+function decodeQuant16(ab, sessionBox) {
+  const { flags, n } = header(ab, 1);
+  if (flags === 1) return decodeQuant16Delta(ab, n, quant16Box(ab, sessionBox));
+  if (ab.byteLength !== 40 + 6 * n) throw new Error('quant16 frame length');
+  const box = quant16Box(ab, sessionBox);
   const min0 = box[0], min1 = box[1], min2 = box[2];
   const s0 = (box[3] - min0) / 65535, s1 = (box[4] - min1) / 65535, s2 = (box[5] - min2) / 65535;
   const q = new Uint16Array(ab, 40, 3 * n);
@@ -78,6 +92,34 @@ function decodeQuant16(ab) {
     out[i + 1] = min1 + q[i + 1] * s1;
     out[i + 2] = min2 + q[i + 2] * s2;
   }
+  return out;
+}
+
+// The session-box payload: per coordinate a zigzag LEB128 delta (1..3
+// bytes) from the same axis of the previous vertex, all bytes consumed.
+function decodeQuant16Delta(ab, n, box) {
+  const len = ab.byteLength - 16;
+  if (len < 3 * n || len > 9 * n) throw new Error('quant16 frame length');
+  const p = new Uint8Array(ab, 16), out = new Float32Array(3 * n);
+  const lo = [box[0], box[1], box[2]], s = [0, 1, 2].map((k) => (box[3 + k] - box[k]) / 65535);
+  let at = 0, q0 = 0, q1 = 0, q2 = 0;
+  const next = () => {
+    let b = p[at++], z = b & 0x7f;
+    if (b & 0x80) {
+      b = p[at++]; z |= (b & 0x7f) << 7;
+      if (b & 0x80) { b = p[at++]; z |= b << 14; if (b & 0x80) throw new Error('quant16 value longer than 3 bytes'); }
+    }
+    if (at > len) throw new Error('quant16 frame ends inside a value');
+    return z & 1 ? -(z >>> 1) - 1 : z >>> 1;
+  };
+  for (let i = 0; i < 3 * n; i += 3) {
+    q0 += next(); q1 += next(); q2 += next();
+    if ((q0 | q1 | q2) < 0 || q0 > 65535 || q1 > 65535 || q2 > 65535) throw new Error('quant16 value out of range');
+    out[i] = lo[0] + q0 * s[0];
+    out[i + 1] = lo[1] + q1 * s[1];
+    out[i + 2] = lo[2] + q2 * s[2];
+  }
+  if (at !== len) throw new Error('quant16 frame has bytes after its values');
   return out;
 }
 
@@ -134,7 +176,8 @@ for (const mesh of meshes) {
       decode = (s) => JSON.parse(s).positions;
     } else {
       input = readArrayBuffer(path);
-      decode = f.name === 'float32' ? decodeFloat32 : f.name === 'quant16' ? decodeQuant16 : decodeDraco;
+      decode = f.name === 'float32' ? decodeFloat32 : f.name === 'quant16' ? (ab) => decodeQuant16(ab, meta.quant_box)
+        : decodeDraco;
     }
     const row = { ...f, decode_ms: null, max_error: null, within_bound: false, error: null };
     try {
@@ -148,9 +191,10 @@ for (const mesh of meshes) {
       }
       row.decode_ms = median(times);
       if (out.length !== ref.length) throw new Error(`decoded ${out.length / 3} vertices, expected ${meta.vertices}`);
-      // quant16 clamps coordinates outside its box (the model's box here,
-      // which a solved pose may leave): their bound grows by the distance out.
-      const box = f.name === 'quant16' ? new Float32Array(input, 16, 6) : null;
+      // quant16 would clamp coordinates outside its box (the encoder picks
+      // the session box only if the pose is inside it): their bound would
+      // grow by the distance out; counted, expected 0.
+      const box = f.name === 'quant16' ? quant16Box(input, meta.quant_box) : null;
       let maxErr = 0, bad = 0, firstBad = -1, outside = 0;
       for (let i = 0; i < ref.length; i++) {
         const e = Math.abs(out[i] - ref[i]);
@@ -194,8 +238,12 @@ for (const mesh of meshes) {
       (r.error ? `  FAILED: ${r.error}` : ''));
   }
   console.log(`solver drag frame on ${mesh}: ${meta.drag_frame_ms.toFixed(1)} ms (cpu ${meta.drag_frame_cpu_ms.toFixed(1)} ms; median of ${meta.drag_frames} warm-started solves, ` +
-    `${meta.drag_iterations} iterations)` + (meta.vertices_outside_box ? `; ${meta.vertices_outside_box} vertices beyond the model's box, ` +
-      `${rows.find((r) => r.name === 'quant16').coordinates_outside_box ?? '?'} coordinates outside quant16's stored (float32, outward-rounded) box` : ''));
+    `${meta.drag_iterations} iterations)` + (meta.vertices_outside_box ? `; ${meta.vertices_outside_box} vertices beyond the model's box` : ''));
+  const qb = meta.quant_box, q16 = rows.find((r) => r.name === 'quant16');
+  console.log(`quant16 on ${mesh}: ${meta.quant16_layout === 'session_box' ? 'no box in the frame, over the session box' : 'the frame\'s own box (the pose leaves the session box)'} ` +
+    `[${qb.min.map((x) => x.toPrecision(6)).join(', ')}] .. [${qb.max.map((x) => x.toPrecision(6)).join(', ')}] ` +
+    `(model bounds + 25% of the largest extent; ${meta.coordinates_outside_quant_box} coordinates outside it, ` +
+    `${q16.coordinates_outside_box ?? '?'} outside the box used); bound per axis ${q16.bound.map(sci).join(' / ')}`);
 }
 
 console.log();
@@ -204,8 +252,13 @@ if (horse) {
   const q = horse.formats.find((f) => f.name === 'quant16'), f = horse.formats.find((f) => f.name === 'float32');
   const ratio = q.bytes / f.bytes;
   console.log(`quant16 / float32 on horse: ${ratio.toFixed(4)} (target <= 0.5)` +
-    (ratio <= 0.5 ? ': met' : `: NOT met, over by ${q.bytes - f.bytes / 2} bytes (the 24-byte box, and the 16-byte ` +
-      `header that does not halve; the quantized positions alone are ${((q.bytes - 16 - 24) / (f.bytes - 16)).toFixed(4)} of float32's)`));
+    (ratio <= 0.5 ? `: met (${q.bytes} of ${f.bytes} bytes, ${horse.quant16_layout === 'session_box' ? 'no box in the frame' : 'with its own box'})`
+      : `: NOT met, over by ${q.bytes - f.bytes / 2} bytes (${horse.quant16_layout === 'session_box' ? 'no box in the frame' : 'the frame carries its own 24-byte box: the pose leaves the session box'})`));
+}
+for (const r of results) {
+  if (r.mesh === 'horse') continue;
+  const q = r.formats.find((f) => f.name === 'quant16'), f = r.formats.find((f) => f.name === 'float32');
+  console.log(`quant16 / float32 on ${r.mesh}: ${(q.bytes / f.bytes).toFixed(4)} (${r.quant16_layout === 'session_box' ? 'no box in the frame' : 'with its own box'})`);
 }
 for (const r of results) {
   const d = r.formats.find((f) => f.name === 'draco14');
