@@ -36,7 +36,8 @@
  * Positions are double on the caller's side (the solver's type); encoders
  * convert, decoders write doubles. Caller-owned buffers throughout; the
  * decoders are safe on untrusted input (every size is checked in 64-bit
- * arithmetic before anything is read or written).
+ * arithmetic before anything is read or written, and every byte of a
+ * delta-coded payload against its end).
  * No global state; every function is reentrant.
  */
 #ifndef MFRAME_H
@@ -55,9 +56,10 @@ extern "C" {
 #define MFRAME_QUANT16_BOX_SIZE 24 /* 6 float32 before the quant16 data */
 
 /* Header flag, quant16 only: the payload has no box of its own; it is
- * quantized over the session box given to the decoder, and delta coded. Any other flag, or
- * this one on another format, is MFRAME_EFLAGS. A decoder that predates the
- * flag rejects such a frame (unknown flags) instead of misreading it. */
+ * quantized over the session box given to the decoder, and delta coded.
+ * Any other flag, or this one on another format, is MFRAME_EFLAGS. A
+ * decoder that predates the flag rejects such a frame (unknown flags)
+ * instead of misreading it. */
 #define MFRAME_FLAG_SESSION_BOX 0x0001
 /* Payload bounds of such a frame, bytes a vertex (1 .. 3 per coordinate). */
 #define MFRAME_DELTA_MIN_BYTES 3
@@ -192,9 +194,11 @@ long long mframe_encode_quant16(uint8_t *out, size_t out_size, uint32_t seq,
  * mframe_encode_quant16 with NULL boxes): so the error bound holds for
  * every frame, and a frame is never larger than the boxed one. session
  * NULL: always the latter. 16 + mframe_payload_size(MFRAME_QUANT16,
- * vertex_count) bytes of out always suffice. Returns the frame size (> 0), MFRAME_ESPACE if the
- * chosen layout does not fit, or MFRAME_EINVAL (NULL pointer, non-finite
- * position, a session box that is not finite or has min > max).
+ * vertex_count) bytes of out always suffice. One quantization pass (the
+ * deltas are written while counted; the fallback rewrites out). Returns
+ * the frame size (> 0), MFRAME_ESPACE if the chosen layout does not fit,
+ * or MFRAME_EINVAL (NULL pointer, non-finite position, a session box that
+ * is not finite or has min > max). On error out is unspecified.
  */
 long long mframe_encode_quant16_session(uint8_t *out, size_t out_size, uint32_t seq,
                                         const double *positions, size_t vertex_count,
@@ -215,8 +219,9 @@ long long mframe_encode_quant16_session(uint8_t *out, size_t out_size, uint32_t 
  * that every value is finite. Returns MFRAME_OK and fills *h (h may be
  * NULL), or a negative error: MFRAME_EFORMAT for a draco frame (decode its
  * payload with mdraco; *h is still filled), MFRAME_ESPACE if the frame has
- * more vertices than capacity_vertices, MFRAME_EVALUE for a NaN/Inf value,
- * MFRAME_ENOBOX for a boxless quant16 frame with session NULL,
+ * more vertices than capacity_vertices, MFRAME_EVALUE for a NaN/Inf value
+ * or a bad delta-coded value, MFRAME_ENOBOX for a boxless quant16 frame
+ * with session NULL,
  * MFRAME_ESIZE for a bad box in the frame, MFRAME_EINVAL for a bad
  * *session. On error the contents of positions are unspecified.
  */
