@@ -146,6 +146,8 @@ void operator delete[](void *p, const std::nothrow_t &) noexcept { budget_free(p
 #define MDRACO_MAX_METADATA_DEPTH 16
 /* Below this range the encoders do not quantize (see quant_range; mdraco.h). */
 #define MDRACO_MIN_RANGE 0x1p-60f
+/* Largest |coordinate| the encoders quantize (see check_encode_args). */
+#define MDRACO_MAX_COORD 0x1p125f
 /* Declared points + faces per input byte. Regular synthetic meshes compress
  * far better than scanned ones: a flat 400 x 400 grid with integer
  * coordinates (every prediction exact) through draco_encoder -cl 10 is ~46
@@ -647,6 +649,14 @@ int check_encode_args(const float *positions, uint32_t num_points, const int32_t
 	float range;
 	if (!quant_range(positions, num_points, &range))
 		return fail(err, errlen, MDRACO_E_ARG, "positions span a range too large for float (over 3.4e38)");
+	/* Near FLT_MAX Draco's dequantization (q * range / max_q + min) rounds
+	 * to infinity (fuzzer): keep quantized coordinates under 2^125. */
+	if (range >= MDRACO_MIN_RANGE)
+		for (size_t i = 0; i < (size_t)num_points * 3; i++)
+			if (std::fabs(positions[i]) > MDRACO_MAX_COORD)
+				return fail(err, errlen, MDRACO_E_ARG,
+					    "coordinate %zu of point %zu is too large to quantize (|x| over 4.2e37)", i % 3,
+					    i / 3);
 	return MDRACO_OK;
 }
 

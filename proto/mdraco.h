@@ -22,7 +22,8 @@
  * extent (max over x, y, z of max - min, in float) and 2^bits - 1 steps.
  * meshik's encoders store positions unquantized (lossless float32) when
  * R < 2^-60 (below ~2^-98 Draco's float arithmetic overflows and garbles
- * values) and refuse extents that overflow float.
+ * values), and refuse to quantize coordinates over 2^125 (~4.2e37: near
+ * FLT_MAX Draco's dequantization rounds to infinity).
  * The decoded value of every coordinate satisfies, per axis,
  *     |decoded - original| <= R / (2^bits - 1) / 2
  *                             + 4 * FLT_EPSILON * (max|coordinate| + R),
@@ -141,7 +142,8 @@ void mdraco_geometry_free(mdraco_geometry *g);
  *              stored without entropy coding (Draco's coder would need a
  *              table as large as the largest value).
  * MDRACO_E_ARG for NULL/empty input, non-finite positions, a box extent over
- * FLT_MAX, indices out of range, negative ids, bits outside 1..30.
+ * FLT_MAX or a coordinate over 2^125 (see the top), indices out of range,
+ * negative ids, bits outside 1..30.
  * On success *out is a malloc'd buffer of *out_len bytes: free with mdraco_free().
  */
 #define MDRACO_DEFAULT_BITS 14

@@ -66,7 +66,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 						    &buf, &len, err, sizeof err)
 			       : mdraco_encode_point_cloud(g.positions, g.num_points, g.point_ids, bits, &buf, &len, err,
 							   sizeof err);
-		if (rc == MDRACO_E_ARG && strstr(err, "range too large")) { /* documented refusal */
+		if (rc == MDRACO_E_ARG && (strstr(err, "range too large") || strstr(err, "too large to quantize"))) {
+			/* documented refusals (mdraco.h) */
 			mdraco_geometry_free(&g);
 			return 0;
 		}

@@ -313,6 +313,20 @@ static void test_odd_boxes(void)
 	size_t len;
 	CHECK("draco_encode_rejects_overflowing_box",
 	      mdraco_encode_point_cloud(huge, 2, NULL, 14, &buf, &len, err, sizeof err) == MDRACO_E_ARG, "accepted");
+	/* near FLT_MAX dequantization would round to infinity: refused, while
+	 * identical huge points (lossless path) and 1e37 still work */
+	float big[6] = {-3.4e38f, 0, 0, 1e29f, 0, 0};
+	CHECK("draco_encode_rejects_near_flt_max",
+	      mdraco_encode_point_cloud(big, 2, NULL, 11, &buf, &len, err, sizeof err) == MDRACO_E_ARG, "accepted");
+	float ok37[6] = {-1e37f, 0, 0, 1e37f, 2e36f, 0};
+	int rc37 = mdraco_encode_point_cloud(ok37, 2, NULL, 11, &buf, &len, err, sizeof err);
+	mdraco_geometry g37;
+	if (rc37 == 0)
+		rc37 = mdraco_decode(buf, len, NULL, &g37, err, sizeof err), mdraco_free(buf);
+	CHECK("draco_encode_1e37_box", rc37 == 0 && max_err(g37.positions, ok37, 2) <= mdraco_error_bound(ok37, 2, 11),
+	      "rc %d (%s)", rc37, err);
+	if (rc37 == 0)
+		mdraco_geometry_free(&g37);
 }
 
 static void test_point_cloud(void)
