@@ -188,9 +188,15 @@ async function main() {
     return mine.p;
   };
   const p1 = await compare(a, 'pose_matches_server', 'after drag');
-  const e1 = dist(vec(p1, h1), goal), e2 = dist(vec(p1, h2), vec(rest, h2));
-  check('handle_at_target', e1 <= pinTol && e2 <= pinTol,
-    `dragged vertex ${e1} from its target, fixed vertex ${e2} from rest (tolerance ${pinTol})`);
+  // The second handle was pinned where the page showed that vertex, which is
+  // the rest position only to within the solver's stopping tolerance: its
+  // target is what the server holds for it.
+  const srvHandles = (await get(`/v1/sessions/${sessionId}`, token)).handles;
+  const t2 = srvHandles.find(h => h.vertex === h2);
+  const e1 = dist(vec(p1, h1), goal), e2 = t2 ? dist(vec(p1, h2), t2.position) : Infinity;
+  check('handle_at_target', e1 <= pinTol && e2 <= pinTol && t2 && dist(t2.position, vec(rest, h2)) <= solverTol,
+    `dragged vertex ${e1} from its target, fixed vertex ${e2} from its target (tolerance ${pinTol}), ` +
+    `its target ${t2 ? dist(t2.position, vec(rest, h2)) : 'missing'} from rest (tolerance ${solverTol})`);
   let followed = 0;
   for (let v = 0; v < rest.length / 3; v++) if (v !== h1 && dist(vec(p1, v), vec(rest, v)) > 0.01 * diag) followed++;
   check('mesh_follows', followed >= Math.min(10, rest.length / 3 - 2),
