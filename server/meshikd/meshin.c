@@ -304,9 +304,11 @@ void *mkd_positions_draco(const mkd_model *m, const double *positions, int bits,
 	}
 	void *enc = NULL;
 	size_t enc_len = 0;
-	int rc = mdraco_encode_mesh(f, (uint32_t)m->vertex_count, meshik_model_triangles(m->model),
-	                            (uint32_t)m->triangle_count, NULL, bits, &enc, &enc_len, msg,
-	                            msg_size);
+	/* A point cloud, point i = vertex i: the client has the connectivity
+	 * already, and a sequential Draco mesh stores the faces raw in every
+	 * answer (larger than float32 on the elephant; the cloud is 4.5x smaller). */
+	int rc = mdraco_encode_point_cloud(f, (uint32_t)m->vertex_count, NULL, bits, &enc, &enc_len, msg,
+	                                   msg_size);
 	free(f);
 	if (rc != MDRACO_OK)
 		return NULL;

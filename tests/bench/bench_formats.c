@@ -24,8 +24,8 @@
  *            without a box, delta coded (1..3 bytes a coordinate), one
  *            outside it (or whose deltas would be longer) with its own box
  *            and 6 bytes a vertex (meta "quant16_layout" says which);
- *   dracoB   doubles -> float32, mdraco_encode_mesh (sequential, the
- *            reference's triangles, B bits), wrapped in a MIKP frame of
+ *   dracoB   doubles -> float32, mdraco_encode_point_cloud (a sequential cloud,
+ *            point i = vertex i, B bits), wrapped in a MIKP frame of
  *            format 2, as meshikd's WebSocket draco frame.
  * The median encode time is reported, wall clock and thread CPU time. Then ten drag frames (the first
  * handle moved by 0.2% of the box diagonal each time, one warm-started
@@ -168,9 +168,7 @@ static frame encode_draco(const bench_input *in, int bits)
 	void *enc = NULL;
 	size_t enc_len = 0;
 	char msg[256];
-	if (mdraco_encode_mesh(p, (uint32_t)nv, meshik_model_triangles(in->model),
-	                       (uint32_t)in->triangle_count, NULL, bits, &enc, &enc_len, msg,
-	                       sizeof msg) != MDRACO_OK)
+	if (mdraco_encode_point_cloud(p, (uint32_t)nv, NULL, bits, &enc, &enc_len, msg, sizeof msg) != MDRACO_OK)
 		die("draco", msg);
 	free(p);
 	uint8_t *buf = malloc(MFRAME_HEADER_SIZE + enc_len);

@@ -128,11 +128,12 @@ function decodeDraco(ab) {
   const bytes = new Int8Array(ab, 16);
   const decoder = new dm.Decoder();
   const buffer = new dm.DecoderBuffer();
-  const mesh = new dm.Mesh();
+  buffer.Init(bytes, bytes.byteLength);
+  // meshikd sends a point cloud (point i = vertex i); a mesh is accepted too
+  const isMesh = decoder.GetEncodedGeometryType(buffer) === dm.TRIANGULAR_MESH;
+  const mesh = isMesh ? new dm.Mesh() : new dm.PointCloud();
   try {
-    buffer.Init(bytes, bytes.byteLength);
-    if (decoder.GetEncodedGeometryType(buffer) !== dm.TRIANGULAR_MESH) throw new Error('not a Draco mesh');
-    const status = decoder.DecodeBufferToMesh(buffer, mesh);
+    const status = isMesh ? decoder.DecodeBufferToMesh(buffer, mesh) : decoder.DecodeBufferToPointCloud(buffer, mesh);
     if (!status.ok()) throw new Error(status.error_msg());
     if (mesh.num_points() !== n) throw new Error(`${mesh.num_points()} points, header says ${n}`);
     const att = decoder.GetAttribute(mesh, decoder.GetAttributeId(mesh, dm.POSITION));
