@@ -183,7 +183,8 @@ def main():
           "per posed session %.0f KiB; model upload + preprocessing %.2f s" %
           (res["sessions_per_s"], res["idle_sessions_held"], res["memory_per_idle_session_kb"],
            res["memory_per_posed_session_kb"], upload_s))
-    print("targets (issue 3): transport overhead <= 1 ms at p50 for binary positions; >= 150 solved frames/s; >= 500 idle sessions")
+    print("overhead = round trip - the solver's own solve time (what the daemon and the transport add); "
+          "frames/s = solved frames a client streaming updates as fast as it can receives")
 
 
 if __name__ == "__main__":
