@@ -379,9 +379,12 @@ meshik_factor *meshik_solver_factor(const meshik_solver *solver);
 
 /*
  * Solves for the pose. If the handle vertex set changed since the factor
- * was made, first obtains a factor: by meshik_factor_modify from the
- * current one when at most 64 vertices entered or left the set, else
- * meshik_factor_create (also when the modification fails).
+ * was made, first obtains a factor: when at most 64 vertices entered or
+ * left the set, through CHOLMOD's Modify module (in place when the solver
+ * holds the factor's only reference, else on a copy as
+ * meshik_factor_modify does, so a factor shared through a cache is never
+ * changed); otherwise, or when the modification fails, by
+ * meshik_factor_create.
  * Gauss-Newton on (x, w) from the previous solution (warm start), stopping
  * on the options' tolerances.
  * positions_out (may be NULL): 3 * vertex_count. weights_out (may be
