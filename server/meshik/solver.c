@@ -268,6 +268,12 @@ static int small_spd_solve(double *N, const double *g, double *d, size_t m)
 	return 0;
 }
 
+/* BLAS (OpenBLAS, the one CHOLMOD uses), Fortran interface. */
+void dsyrk_(const char *uplo, const char *trans, const int *n, const int *k, const double *alpha, const double *a,
+            const int *lda, const double *beta, double *c, const int *ldc);
+void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, const double *a, const int *lda,
+            const double *x, const int *incx, const double *beta, double *y, const int *incy);
+
 static int cmp_double(const void *a, const void *b)
 {
 	double x = *(const double *)a, y = *(const double *)b;
@@ -373,17 +379,15 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 					for (int c = 0; c < 3; c++) De[3 * j + c] -= Je[9 * j + 3 * r + c];
 			}
 			for (size_t k = 0; k < P; k++) E += s->a[k] * s->a[k];
-			for (size_t e = 0; e < ne; e++) {
-				const double *De = s->D + e * P;
-				double ge = 0;
-				for (size_t k = 0; k < P; k++) ge += De[k] * s->a[k];
-				g[e] += ge;
-				for (size_t e2 = 0; e2 <= e; e2++) {
-					const double *D2 = s->D + e2 * P;
-					double t = 0;
-					for (size_t k = 0; k < P; k++) t += De[k] * D2[k];
-					N[e * ne + e2] += t;
-				}
+			/* N += D^T D (its upper triangle in column-major order is the
+			 * lower one of N's row-major e * ne + e2 layout) and g += D^T a,
+			 * through BLAS: these dot products over every feature are the
+			 * largest part of an iteration outside CHOLMOD */
+			{
+				const int bn = (int)ne, bk = (int)P, one_i = 1;
+				const double one = 1.0;
+				dsyrk_("U", "T", &bn, &bk, &one, s->D, &bk, &one, N, &bn);
+				dgemv_("T", &bk, &bn, &one, s->D, &bk, s->a, &one_i, &one, g, &one_i);
 			}
 			if (!hard)
 				for (size_t k = 0; k < s->nh; k++) {
