@@ -94,6 +94,11 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 				return NULL;
 			}
 	}
+	/* every failure below goes to `fail`, which frees what exists: the
+	 * message is written first, while the model it may quote still lives */
+	double *feat = NULL;
+	unsigned char *used = NULL;
+	uint32_t *label = NULL;
 	meshik_model *m = calloc(1, sizeof *m);
 	if (!m) {
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
@@ -105,12 +110,12 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 	m->tri = malloc(3 * nt * sizeof(uint32_t));
 	m->comp = malloc(nv * sizeof(uint32_t));
 	m->vinv = malloc(9 * nt * sizeof(double));
-	double *feat = malloc(9 * nt * ne * sizeof(double));
-	if (!m->ref || !m->tri || !m->comp || !m->vinv || !feat) {
-		free(feat);
-		model_free(m);
+	feat = malloc(9 * nt * ne * sizeof(double));
+	used = calloc(nv, 1);
+	label = malloc(nv * sizeof(uint32_t));
+	if (!m->ref || !m->tri || !m->comp || !m->vinv || !feat || !used || !label) {
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory for a model of %zu vertices", nv);
-		return NULL;
+		goto fail;
 	}
 	memcpy(m->ref, desc->reference, 3 * nv * sizeof(double));
 	memcpy(m->tri, desc->triangles, 3 * nt * sizeof(uint32_t));
@@ -118,13 +123,6 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 
 	/* connected components of the referenced vertices */
 	for (size_t v = 0; v < nv; v++) m->comp[v] = (uint32_t)v;
-	unsigned char *used = calloc(nv, 1);
-	if (!used) {
-		free(feat);
-		model_free(m);
-		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
-		return NULL;
-	}
 	for (size_t j = 0; j < nt; j++) {
 		const uint32_t *t = m->tri + 3 * j;
 		uint32_t a = uf_find(m->comp, t[0]);
@@ -133,12 +131,6 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 			uint32_t b = uf_find(m->comp, t[k]);
 			if (a != b) m->comp[b] = a;
 		}
-	}
-	uint32_t *label = malloc(nv * sizeof(uint32_t));
-	if (!label) {
-		free(used); free(feat); model_free(m);
-		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
-		return NULL;
 	}
 	/* resolve every root before writing labels: m->comp is the union-find
 	 * parent array until then, and a label written into it would break
@@ -154,16 +146,13 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 	for (size_t v = 0; v < nv; v++)
 		m->comp[v] = used[v] ? label[m->comp[v]] : UINT32_MAX;
 	m->ncomp = ncomp;
-	free(label);
-	free(used);
 
 	/* reference tetrahedra and example gradients */
 	for (size_t j = 0; j < nt; j++) {
 		double E[9];
 		if (mk_tet_edges(m->ref, m->tri + 3 * j, E) != 0 || mk_mat3_inverse(E, m->vinv + 9 * j) != 0) {
-			free(feat); model_free(m);
 			meshik_fail(err, MESHIK_EMESH, "reference triangle %zu is degenerate", j);
-			return NULL;
+			goto fail;
 		}
 	}
 	for (size_t i = 0; i < ne; i++)
@@ -172,16 +161,12 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 			if (mk_tet_edges(desc->examples[i], m->tri + 3 * j, E) != 0) {
 				meshik_fail(err, MESHIK_EMESH, "example %zu: triangle %zu (%u %u %u) is degenerate", i, j,
 				            m->tri[3 * j], m->tri[3 * j + 1], m->tri[3 * j + 2]);
-				free(feat); model_free(m);
-				return NULL;
+				goto fail;
 			}
 			mk_mat3_mul(E, m->vinv + 9 * j, feat + (i * nt + j) * 9);
 		}
-	if (mk_featspace_init(m, feat, err) != 0) {
-		free(feat); model_free(m);
-		return NULL;
-	}
-	free(feat);
+	if (mk_featspace_init(m, feat, err) != 0)
+		goto fail;
 
 	cholmod_common c;
 	mk_cholmod_start(&c);
@@ -189,9 +174,8 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 	m->Mfull = m->M ? cholmod_copy(m->M, 0, 1, &c) : NULL;
 	cholmod_finish(&c);
 	if (!m->M || !m->Mfull) {
-		model_free(m);
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory building G^T G");
-		return NULL;
+		goto fail;
 	}
 	m->memory += (((int *)m->M->p)[m->n] + ((int *)m->Mfull->p)[m->n]) * (sizeof(double) + sizeof(int));
 
@@ -207,9 +191,19 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 				m->bounds[3 + d] = fmax(m->bounds[3 + d], p[3 * v + d]);
 			}
 	}
+	free(feat);
+	free(used);
+	free(label);
 	m->preprocess_ms = mk_now_ms() - t0;
 	meshik_ok(err);
 	return m;
+
+fail:
+	free(feat);
+	free(used);
+	free(label);
+	model_free(m);
+	return NULL;
 }
 
 meshik_model *meshik_model_retain(meshik_model *m)
