@@ -100,7 +100,7 @@ int meshik_model_features(const meshik_model *m, meshik_mode mode, const double 
 			mk_mat3_mul(R, S, f_out + 9 * j);
 		if (!jac_out)
 			continue;
-		double Jr[9], RS[9];
+		double Jr[9];
 		mk_rotation_right_jacobian(v, Jr);
 		for (size_t i = 0; i < ne; i++) {
 			const double *r = m->logr + (i * m->nt + j) * 3;
@@ -115,7 +115,6 @@ int meshik_model_features(const meshik_model *m, meshik_mode mode, const double 
 			double *out = jac_out + i * F + 9 * j;
 			for (int d = 0; d < 9; d++) out[d] = A[d] + B[d];
 		}
-		(void)RS;
 	}
 	return meshik_ok(err);
 }

@@ -45,7 +45,7 @@ struct meshik_solver {
 	double *w;         /* ne: last weights (warm start) */
 	double lambda;     /* penalty weight on |w|^2 (linear space only) */
 	/* work buffers, allocated on first solve */
-	double *f, *J, *cfix, *y, *gy, *a, *D, *tmp;
+	double *f, *J, *cfix, *gc, *y, *gy, *a, *D, *tmp; /* gc: G c_r, 3 x 3 nt */
 	unsigned char *fixed;
 	cholmod_dense *B;
 	/* cholmod_solve2's solution and workspace, kept between solves: a new
@@ -102,6 +102,15 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	return s;
 }
 
+/* The work buffers of alloc_work (B is freed with the CHOLMOD objects). */
+static void free_work(meshik_solver *s)
+{
+	free(s->f); free(s->J); free(s->cfix); free(s->gc); free(s->y); free(s->gy); free(s->a); free(s->D); free(s->tmp);
+	free(s->fixed);
+	s->f = s->J = s->cfix = s->gc = s->y = s->gy = s->a = s->D = s->tmp = NULL;
+	s->fixed = NULL;
+}
+
 void meshik_solver_destroy(meshik_solver *s)
 {
 	if (!s) return;
@@ -114,8 +123,7 @@ void meshik_solver_destroy(meshik_solver *s)
 	meshik_model_release(s->model);
 	free(s->hv); free(s->hp); free(s->hsorted);
 	free(s->pos); free(s->w);
-	free(s->f); free(s->J); free(s->cfix); free(s->y); free(s->gy); free(s->a); free(s->D); free(s->tmp);
-	free(s->fixed);
+	free_work(s);
 	free(s);
 }
 
@@ -223,6 +231,7 @@ static int alloc_work(meshik_solver *s)
 	s->f = malloc(F * sizeof(double));
 	s->J = s->opt.mode == MESHIK_NONLINEAR ? malloc(F * ne * sizeof(double)) : NULL;
 	s->cfix = malloc(3 * n * sizeof(double));
+	s->gc = malloc(3 * P * sizeof(double));
 	s->y = malloc(P * sizeof(double));
 	s->gy = malloc(n * sizeof(double));
 	s->a = malloc(P * sizeof(double));
@@ -230,9 +239,14 @@ static int alloc_work(meshik_solver *s)
 	s->tmp = malloc((n > P ? n : P) * sizeof(double));
 	s->fixed = malloc(n);
 	s->B = cholmod_allocate_dense(n, 3 * (ne + 1), n, CHOLMOD_REAL, &s->c);
-	if (!s->f || (s->opt.mode == MESHIK_NONLINEAR && !s->J) || !s->cfix || !s->y || !s->gy || !s->a || !s->D ||
-	    !s->tmp || !s->fixed || !s->B)
+	if (!s->f || (s->opt.mode == MESHIK_NONLINEAR && !s->J) || !s->cfix || !s->gc || !s->y || !s->gy ||
+	    !s->a || !s->D || !s->tmp || !s->fixed || !s->B) {
+		/* B marks the buffers as allocated: without it the next solve
+		 * tries again instead of using a NULL buffer */
+		if (s->B) cholmod_free_dense(&s->B, &s->c);
+		free_work(s);
 		return -1;
+	}
 	return 0;
 }
 
@@ -314,7 +328,10 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 		}
 	}
 
-	double *w = malloc(4 * ne * sizeof(double) + 2 * ne * ne * sizeof(double) + 64 * sizeof(double) +
+	/* the fixed positions do not change during the solve: G c_r once */
+	for (int r = 0; r < 3; r++) mk_apply_G(m, s->cfix + r * n, s->gc + (size_t)r * P);
+
+	double *w = malloc(4 * ne * sizeof(double) + 2 * ne * ne * sizeof(double) +
 	                   (size_t)s->opt.max_iterations * sizeof(double));
 	if (!w) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	double *w_prev = w + ne, *dw = w_prev + ne, *g = dw + ne, *N = g + ne, *iter_ms = N + 2 * ne * ne;
@@ -322,7 +339,7 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 	double *newpos = malloc(3 * nv * sizeof(double));
 	if (!newpos) { free(w); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
 
-	double E_prev = INFINITY, E = 0, E_pred = 0, dw_prev_scale = 0;
+	double E_prev = INFINITY, E = 0, E_pred = 0;
 	const double diag = sqrt((m->bounds[3] - m->bounds[0]) * (m->bounds[3] - m->bounds[0]) +
 	                         (m->bounds[4] - m->bounds[1]) * (m->bounds[4] - m->bounds[1]) +
 	                         (m->bounds[5] - m->bounds[2]) * (m->bounds[5] - m->bounds[2]));
@@ -337,9 +354,9 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 		/* right-hand sides: column r = G^T (f_r - G c_r) (hard) or G^T f_r + sw p (soft);
 		 * column 3 + r ne + i = G^T J_ri; fixed rows zero */
 		for (int r = 0; r < 3; r++) {
-			mk_apply_G(m, s->cfix + r * n, s->tmp);
+			const double *gcr = s->gc + (size_t)r * P;
 			for (size_t j = 0; j < nt; j++)
-				for (int c = 0; c < 3; c++) s->y[3 * j + c] = s->f[9 * j + 3 * r + c] - s->tmp[3 * j + c];
+				for (int c = 0; c < 3; c++) s->y[3 * j + c] = s->f[9 * j + 3 * r + c] - gcr[3 * j + c];
 			double *col = Bx + (size_t)r * n;
 			mk_apply_GT(m, s->y, col);
 			if (!hard)
@@ -461,7 +478,6 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 		/* what the next Gauss-Newton step can still gain, relative */
 		int small_decrease = E - E_pred <= s->opt.energy_tolerance * E;
 		E_prev = E;
-		dw_prev_scale = step;
 		iter_ms[it - 1] = mk_now_ms() - t_it;
 		if (linear || step <= s->opt.step_tolerance * wmax || small_decrease ||
 		    moved <= s->opt.position_tolerance * diag) {
@@ -469,7 +485,6 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 			break;
 		}
 	}
-	(void)dw_prev_scale;
 	if (rc == MESHIK_OK && !have_pos)
 		rc = meshik_fail(err, MESHIK_ENUMERIC, "no iteration completed");
 	if (rc == MESHIK_OK) {
