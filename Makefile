@@ -83,9 +83,9 @@ $(B)/meshik: $(patsubst %.c,$(B)/obj/%.o,$(wildcard client/cli/*.c)) $(B)/libmes
 $(B)/meshik-engine-loop: $(B)/obj/client/examples/engine_loop.o $(B)/libmeshikclient.a
 	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
 
-$(B)/bench_solver: tests/bench/bench_solver.c $(B)/libmeshik.a
+$(B)/bench_solver: tests/bench/bench_solver.c tests/bench/bench_util.h $(B)/libmeshik.a
 	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(LIBMESHIK_LIBS) $(LDFLAGS)
-$(B)/bench_formats: tests/bench/bench_formats.c $(B)/libmeshik.a $(B)/libmeshikproto.a
+$(B)/bench_formats: tests/bench/bench_formats.c tests/bench/bench_util.h $(B)/libmeshik.a $(B)/libmeshikproto.a
 	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(B)/libmeshikproto.a $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
 
 # Unit tests link everything that exists (static archives: only what is used is pulled in).

@@ -42,6 +42,7 @@
  * Prints a one-line summary on stderr. Exit status 0, or 1 on any failure.
  */
 #include "meshik.h"
+#include "bench_util.h"
 #include "mdraco.h"
 #include "mframe.h"
 #include "mmsg.h"
@@ -54,35 +55,6 @@
 #include <time.h>
 
 enum { EXAMPLES = 4, HANDLES = 10, DRAG_FRAMES = 10, MAX_REPS = 1000 };
-
-static double now_ms(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
-}
-
-/* CPU time of this thread: the work itself, less sensitive than the wall
- * clock to other processes on a shared machine (the program is single
- * threaded with OPENBLAS_NUM_THREADS=1). */
-static double cpu_ms(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-	return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
-}
-
-static int cmp_d(const void *a, const void *b)
-{
-	double x = *(const double *)a, y = *(const double *)b;
-	return x < y ? -1 : x > y;
-}
-
-static double median(double *v, int n)
-{
-	qsort(v, (size_t)n, sizeof *v, cmp_d);
-	return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
 
 static void die(const char *what, const char *why)
 {
