@@ -41,10 +41,10 @@
  * options keep only 6 decimals (not used).
  */
 #include "mdraco.h"
+#include "mdraco_internal.h"
 
 #include <malloc.h>
 #include <cmath>
-#include <cstdarg>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -163,19 +163,6 @@ void operator delete[](void *p, const std::nothrow_t &) noexcept { budget_free(p
 #define MDRACO_BUDGET_BASE ((size_t)16 << 20)
 #define MDRACO_BUDGET_PER_ITEM ((size_t)256)
 
-static int fail(char *err, size_t errlen, int status, const char *fmt, ...)
-	__attribute__((format(printf, 4, 5)));
-static int fail(char *err, size_t errlen, int status, const char *fmt, ...)
-{
-	if (err && errlen) {
-		va_list ap;
-		va_start(ap, fmt);
-		vsnprintf(err, errlen, fmt, ap);
-		va_end(ap);
-	}
-	return status;
-}
-
 static void clear_err(char *err, size_t errlen)
 {
 	if (err && errlen)
@@ -279,45 +266,45 @@ int parse_header(const uint8_t *buf, size_t len, header_info *h, char *err, size
 	uint8_t vmaj, vmin, type, method;
 	uint16_t flags;
 	if (len < 5 || memcmp(buf, "DRACO", 5) != 0)
-		return fail(err, errlen, MDRACO_E_INVALID, "not a Draco buffer (no DRACO magic)");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "not a Draco buffer (no DRACO magic)");
 	r.pos = 5;
 	if (!r.u8(&vmaj) || !r.u8(&vmin) || !r.u8(&type) || !r.u8(&method) || !r.u16(&flags))
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco buffer truncated in its header");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco buffer truncated in its header");
 	if (type != draco::POINT_CLOUD && type != draco::TRIANGULAR_MESH)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco geometry type %u is not a mesh or point cloud", type);
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco geometry type %u is not a mesh or point cloud", type);
 	h->is_mesh = type == draco::TRIANGULAR_MESH;
 	h->method = method;
 	if (vmaj != 2 || vmin < 2 || vmin > (h->is_mesh ? 2 : 3))
-		return fail(err, errlen, MDRACO_E_INVALID,
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID,
 			    "unsupported Draco bitstream version %u.%u (meshik accepts 2.2, written by Draco >= 1.3)",
 			    vmaj, vmin);
 	if (flags & 0x8000) { /* METADATA_FLAG_MASK */
 		uint64_t n;
 		if (!r.varint(&n) || n > len)
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco metadata truncated or corrupt");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco metadata truncated or corrupt");
 		for (uint64_t i = 0; i < n; i++) {
 			uint64_t uid;
 			if (!r.varint(&uid) || !skip_metadata(r, 0))
-				return fail(err, errlen, MDRACO_E_INVALID, "Draco metadata truncated or corrupt");
+				return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco metadata truncated or corrupt");
 		}
 		if (!skip_metadata(r, 0))
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco metadata truncated or corrupt");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco metadata truncated or corrupt");
 	}
 	h->points = h->faces = 0;
 	if (!h->is_mesh) {
 		int32_t np;
 		if (method != draco::POINT_CLOUD_SEQUENTIAL_ENCODING && method != draco::POINT_CLOUD_KD_TREE_ENCODING)
-			return fail(err, errlen, MDRACO_E_INVALID, "unknown Draco point cloud method %u", method);
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "unknown Draco point cloud method %u", method);
 		if (!r.i32(&np) || np < 0)
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco point count truncated or negative");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco point count truncated or negative");
 		h->points = (uint64_t)np;
 	} else if (method == draco::MESH_SEQUENTIAL_ENCODING) {
 		if (!r.varint(&h->faces) || !r.varint(&h->points))
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco mesh counts truncated");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco mesh counts truncated");
 		/* Every face index takes at least one bit, so... well: Draco itself
 		 * demands 3 bytes per face here (faces <= remaining / 3). */
 		if (h->faces > (len - r.pos) / 3)
-			return fail(err, errlen, MDRACO_E_INVALID,
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID,
 				    "Draco mesh declares %llu faces, more than its %zu remaining bytes can hold",
 				    (unsigned long long)h->faces, len - r.pos);
 	} else if (method == draco::MESH_EDGEBREAKER_ENCODING) {
@@ -325,15 +312,15 @@ int parse_header(const uint8_t *buf, size_t len, header_info *h, char *err, size
 		uint64_t verts, faces, syms, splits;
 		if (!r.u8(&trav) || !r.varint(&verts) || !r.varint(&faces) || !r.u8(&nattr) ||
 		    !r.varint(&syms) || !r.varint(&splits))
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco edgebreaker header truncated");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco edgebreaker header truncated");
 		if (trav > 2)
-			return fail(err, errlen, MDRACO_E_INVALID, "unknown Draco edgebreaker traversal %u", trav);
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "unknown Draco edgebreaker traversal %u", trav);
 		if (syms > faces || splits > syms)
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco edgebreaker counts inconsistent");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco edgebreaker counts inconsistent");
 		h->points = verts + splits;
 		h->faces = faces;
 	} else {
-		return fail(err, errlen, MDRACO_E_INVALID, "unknown Draco mesh method %u", method);
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "unknown Draco mesh method %u", method);
 	}
 	return MDRACO_OK;
 }
@@ -427,30 +414,30 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 	int expect = lim ? lim->expect : MDRACO_EXPECT_ANY;
 
 	if (len == 0)
-		return fail(err, errlen, MDRACO_E_INVALID, "empty Draco buffer");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "empty Draco buffer");
 	if (len > max_bytes)
-		return fail(err, errlen, MDRACO_E_TOO_LARGE, "Draco buffer of %zu bytes is over the limit of %zu bytes",
+		return mdraco_fail(err, errlen, MDRACO_E_TOO_LARGE, "Draco buffer of %zu bytes is over the limit of %zu bytes",
 			    len, max_bytes);
 	header_info h = {0, 0, 0, 0};
 	int rc = parse_header(buf, len, &h, err, errlen);
 	if (rc)
 		return rc;
 	if (expect == MDRACO_EXPECT_MESH && !h.is_mesh)
-		return fail(err, errlen, MDRACO_E_KIND, "a Draco point cloud was given where a mesh (with faces) is needed");
+		return mdraco_fail(err, errlen, MDRACO_E_KIND, "a Draco point cloud was given where a mesh (with faces) is needed");
 	if (expect == MDRACO_EXPECT_POINT_CLOUD && h.is_mesh)
-		return fail(err, errlen, MDRACO_E_KIND, "a Draco mesh was given where a point cloud is needed");
+		return mdraco_fail(err, errlen, MDRACO_E_KIND, "a Draco mesh was given where a point cloud is needed");
 	if (h.points > max_points)
-		return fail(err, errlen, MDRACO_E_LIMIT, "Draco buffer declares %llu points, over the limit of %llu",
+		return mdraco_fail(err, errlen, MDRACO_E_LIMIT, "Draco buffer declares %llu points, over the limit of %llu",
 			    (unsigned long long)h.points, (unsigned long long)max_points);
 	if (h.faces > max_faces)
-		return fail(err, errlen, MDRACO_E_LIMIT, "Draco buffer declares %llu faces, over the limit of %llu",
+		return mdraco_fail(err, errlen, MDRACO_E_LIMIT, "Draco buffer declares %llu faces, over the limit of %llu",
 			    (unsigned long long)h.faces, (unsigned long long)max_faces);
 	if (h.points + h.faces > (uint64_t)MDRACO_MAX_ITEMS_PER_BYTE * len)
-		return fail(err, errlen, MDRACO_E_INVALID,
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID,
 			    "Draco buffer declares %llu points and %llu faces, implausibly many for its %zu bytes (limit: %u per byte)",
 			    (unsigned long long)h.points, (unsigned long long)h.faces, len, MDRACO_MAX_ITEMS_PER_BYTE);
 	if (h.points == 0 && !h.is_mesh)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco point cloud has no points");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco point cloud has no points");
 
 	size_t budget = lim && lim->max_memory ? lim->max_memory
 		: MDRACO_BUDGET_BASE + MDRACO_BUDGET_PER_ITEM * (size_t)(h.points + h.faces) + 64 * len;
@@ -467,51 +454,51 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 		if (h.is_mesh) {
 			auto so = dec.DecodeMeshFromBuffer(&db);
 			if (!so.ok())
-				return fail(err, errlen, MDRACO_E_INVALID, "Draco buffer truncated or corrupt: %s",
+				return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco buffer truncated or corrupt: %s",
 					    so.status().error_msg());
 			pc = std::move(so).value();
 		} else {
 			auto so = dec.DecodePointCloudFromBuffer(&db);
 			if (!so.ok())
-				return fail(err, errlen, MDRACO_E_INVALID, "Draco buffer truncated or corrupt: %s",
+				return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco buffer truncated or corrupt: %s",
 					    so.status().error_msg());
 			pc = std::move(so).value();
 		}
 	} catch (const std::bad_alloc &) {
 		if (scope.tripped())
-			return fail(err, errlen, MDRACO_E_LIMIT,
+			return mdraco_fail(err, errlen, MDRACO_E_LIMIT,
 				    "decoding this Draco buffer needs more than its memory budget of %zu bytes", budget);
-		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory decoding a Draco buffer");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory decoding a Draco buffer");
 	} catch (const std::length_error &) {
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco buffer declares an impossible size");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco buffer declares an impossible size");
 	}
 	if (!pc)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco buffer did not decode to a geometry");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco buffer did not decode to a geometry");
 
 	const draco::Mesh *mesh = h.is_mesh ? static_cast<const draco::Mesh *>(pc.get()) : nullptr;
 	const uint64_t np = pc->num_points();
 	const uint64_t nf = mesh ? mesh->num_faces() : 0;
 	if (np == 0)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco geometry has no points");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco geometry has no points");
 	if (np > max_points)
-		return fail(err, errlen, MDRACO_E_LIMIT, "Draco geometry has %llu points, over the limit of %llu",
+		return mdraco_fail(err, errlen, MDRACO_E_LIMIT, "Draco geometry has %llu points, over the limit of %llu",
 			    (unsigned long long)np, (unsigned long long)max_points);
 	if (nf > max_faces)
-		return fail(err, errlen, MDRACO_E_LIMIT, "Draco geometry has %llu faces, over the limit of %llu",
+		return mdraco_fail(err, errlen, MDRACO_E_LIMIT, "Draco geometry has %llu faces, over the limit of %llu",
 			    (unsigned long long)nf, (unsigned long long)max_faces);
 	if (mesh && nf == 0)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco mesh has no faces");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco mesh has no faces");
 	const draco::PointAttribute *pos = pc->GetNamedAttribute(draco::GeometryAttribute::POSITION);
 	if (!pos)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco geometry has no POSITION attribute");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco geometry has no POSITION attribute");
 	if (pos->num_components() != 3)
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco positions have %d components, not 3",
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco positions have %d components, not 3",
 			    (int)pos->num_components());
 	if (!covers_points(pos, (uint32_t)np))
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco positions do not cover every point");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco positions do not cover every point");
 	const draco::PointAttribute *ids = find_point_ids(*pc);
 	if (ids && !covers_points(ids, (uint32_t)np))
-		return fail(err, errlen, MDRACO_E_INVALID, "Draco point ids do not cover every point");
+		return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco point ids do not cover every point");
 
 	std::unique_ptr<draco::AttributeQuantizationTransform> quant;
 	draco::Dequantizer deq;
@@ -523,13 +510,13 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 			    quant->quantization_bits() > 30 || quant->min_values().size() != 3 ||
 			    (pos->data_type() != draco::DT_UINT32 && pos->data_type() != draco::DT_INT32) ||
 			    !deq.Init(quant->range(), (int32_t)((1u << quant->quantization_bits()) - 1)))
-				return fail(err, errlen, MDRACO_E_INVALID, "Draco position quantization parameters are invalid");
+				return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco position quantization parameters are invalid");
 		} else if (pos->GetAttributeTransformData()) {
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco positions use an unsupported transform");
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco positions use an unsupported transform");
 		} else if (pos->data_type() != draco::DT_FLOAT32 && pos->data_type() != draco::DT_FLOAT64 &&
 			   !(pos->data_type() >= draco::DT_INT8 && pos->data_type() <= draco::DT_UINT32)) {
 			/* e.g. DT_BOOL: Draco's ConvertValue would load arbitrary bytes as bool (UB) */
-			return fail(err, errlen, MDRACO_E_INVALID, "Draco positions have an unsupported data type (%d)",
+			return mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco positions have an unsupported data type (%d)",
 				    (int)pos->data_type());
 		}
 	}
@@ -542,17 +529,17 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 		free(P);
 		free(T);
 		free(I);
-		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory copying a decoded Draco geometry");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory copying a decoded Draco geometry");
 	}
 	for (uint32_t i = 0; i < np; i++) {
 		const draco::AttributeValueIndex avi = pos->mapped_index(draco::PointIndex(i));
 		float v[3];
 		if (avi.value() >= pos->size() || !read_position(pos, quant.get(), deq, avi, v)) {
-			rc = fail(err, errlen, MDRACO_E_INVALID, "Draco position of point %u cannot be read", i);
+			rc = mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco position of point %u cannot be read", i);
 			goto bad;
 		}
 		if (!std::isfinite(v[0]) || !std::isfinite(v[1]) || !std::isfinite(v[2])) {
-			rc = fail(err, errlen, MDRACO_E_INVALID, "Draco position of point %u is not finite", i);
+			rc = mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco position of point %u is not finite", i);
 			goto bad;
 		}
 		memcpy(P + 3 * (size_t)i, v, sizeof v);
@@ -560,7 +547,7 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 			const draco::AttributeValueIndex ivi = ids->mapped_index(draco::PointIndex(i));
 			int64_t id;
 			if (ivi.value() >= ids->size() || !read_int_value(ids, ivi, &id) || id < 0 || id > INT32_MAX) {
-				rc = fail(err, errlen, MDRACO_E_INVALID,
+				rc = mdraco_fail(err, errlen, MDRACO_E_INVALID,
 					  "Draco point id of point %u is unreadable, negative or over 2^31 - 1", i);
 				goto bad;
 			}
@@ -572,7 +559,7 @@ int decode_impl(const uint8_t *buf, size_t len, const mdraco_limits *lim,
 		for (int k = 0; k < 3; k++) {
 			uint32_t v = face[k].value();
 			if (v >= np) {
-				rc = fail(err, errlen, MDRACO_E_INVALID, "Draco face %u has index %u out of range (%llu points)",
+				rc = mdraco_fail(err, errlen, MDRACO_E_INVALID, "Draco face %u has index %u out of range (%llu points)",
 					  f, v, (unsigned long long)np);
 				goto bad;
 			}
@@ -628,33 +615,33 @@ int check_encode_args(const float *positions, uint32_t num_points, const int32_t
 		      void **out, size_t *out_len, char *err, size_t errlen)
 {
 	if (!out || !out_len)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_encode: NULL output");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_encode: NULL output");
 	*out = nullptr;
 	*out_len = 0;
 	if (!positions || num_points == 0)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_encode: no points");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_encode: no points");
 	if (num_points > (uint32_t)INT32_MAX)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_encode: too many points");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_encode: too many points");
 	if (*bits == 0)
 		*bits = MDRACO_DEFAULT_BITS;
 	if (*bits < 1 || *bits > 30)
-		return fail(err, errlen, MDRACO_E_ARG, "quantization bits must be 1..30, not %d", *bits);
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "quantization bits must be 1..30, not %d", *bits);
 	for (size_t i = 0; i < (size_t)num_points * 3; i++)
 		if (!std::isfinite(positions[i]))
-			return fail(err, errlen, MDRACO_E_ARG, "position %zu of point %zu is not finite", i % 3, i / 3);
+			return mdraco_fail(err, errlen, MDRACO_E_ARG, "position %zu of point %zu is not finite", i % 3, i / 3);
 	if (point_ids)
 		for (uint32_t i = 0; i < num_points; i++)
 			if (point_ids[i] < 0)
-				return fail(err, errlen, MDRACO_E_ARG, "point id of point %u is negative", i);
+				return mdraco_fail(err, errlen, MDRACO_E_ARG, "point id of point %u is negative", i);
 	float range;
 	if (!quant_range(positions, num_points, &range))
-		return fail(err, errlen, MDRACO_E_ARG, "positions span a range too large for float (over 3.4e38)");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "positions span a range too large for float (over 3.4e38)");
 	/* Near FLT_MAX Draco's dequantization (q * range / max_q + min) rounds
 	 * to infinity (fuzzer): keep quantized coordinates under 2^125. */
 	if (range >= MDRACO_MIN_RANGE)
 		for (size_t i = 0; i < (size_t)num_points * 3; i++)
 			if (std::fabs(positions[i]) > MDRACO_MAX_COORD)
-				return fail(err, errlen, MDRACO_E_ARG,
+				return mdraco_fail(err, errlen, MDRACO_E_ARG,
 					    "coordinate %zu of point %zu is too large to quantize (|x| over 4.2e37)", i % 3,
 					    i / 3);
 	return MDRACO_OK;
@@ -692,10 +679,10 @@ int finish_encode(draco::ExpertEncoder &enc, void **out, size_t *out_len, char *
 	draco::EncoderBuffer eb;
 	const draco::Status st = enc.EncodeToBuffer(&eb);
 	if (!st.ok())
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed: %s", st.error_msg());
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed: %s", st.error_msg());
 	void *p = malloc(eb.size() ? eb.size() : 1);
 	if (!p)
-		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory for the Draco buffer");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory for the Draco buffer");
 	memcpy(p, eb.data(), eb.size());
 	*out = p;
 	*out_len = eb.size();
@@ -711,18 +698,18 @@ extern "C" int mdraco_decode(const void *buf, size_t len, const mdraco_limits *l
 {
 	clear_err(err, errlen);
 	if (!out)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_decode: NULL output");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_decode: NULL output");
 	memset(out, 0, sizeof *out);
 	if (!buf && len)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_decode: NULL buffer");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_decode: NULL buffer");
 	try {
 		return decode_impl(static_cast<const uint8_t *>(buf), len, lim, out, err, errlen);
 	} catch (const std::bad_alloc &) {
-		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory decoding a Draco buffer");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory decoding a Draco buffer");
 	} catch (const std::exception &e) {
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco decoder failed: %s", e.what());
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco decoder failed: %s", e.what());
 	} catch (...) {
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco decoder failed");
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco decoder failed");
 	}
 }
 
@@ -773,12 +760,12 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 	if (rc)
 		return rc;
 	if (!triangles || num_faces == 0)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_encode_mesh: no triangles (use mdraco_encode_point_cloud)");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_encode_mesh: no triangles (use mdraco_encode_point_cloud)");
 	if (num_faces > (uint32_t)INT32_MAX / 3)
-		return fail(err, errlen, MDRACO_E_ARG, "mdraco_encode_mesh: too many triangles");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_encode_mesh: too many triangles");
 	for (size_t i = 0; i < (size_t)num_faces * 3; i++)
 		if (triangles[i] >= num_points)
-			return fail(err, errlen, MDRACO_E_ARG, "triangle %zu has index %u out of range (%u points)", i / 3,
+			return mdraco_fail(err, errlen, MDRACO_E_ARG, "triangle %zu has index %u out of range (%u points)", i / 3,
 				    triangles[i], num_points);
 	try {
 		draco::Mesh mesh;
@@ -803,11 +790,11 @@ static int encode_mesh(const float *positions, uint32_t num_points, const uint32
 		 * faces <= remaining / 3 assumes raw indices); measured in test_draco. */
 		return finish_encode(enc, out, out_len, err, errlen);
 	} catch (const std::bad_alloc &) {
-		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory encoding a Draco mesh");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory encoding a Draco mesh");
 	} catch (const std::exception &e) {
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed: %s", e.what());
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed: %s", e.what());
 	} catch (...) {
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed");
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed");
 	}
 }
 
@@ -848,11 +835,11 @@ extern "C" int mdraco_encode_point_cloud(const float *positions, uint32_t num_po
 		enc.SetEncodingMethod(draco::POINT_CLOUD_SEQUENTIAL_ENCODING);
 		return finish_encode(enc, out, out_len, err, errlen);
 	} catch (const std::bad_alloc &) {
-		return fail(err, errlen, MDRACO_E_NOMEM, "out of memory encoding a Draco point cloud");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory encoding a Draco point cloud");
 	} catch (const std::exception &e) {
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed: %s", e.what());
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed: %s", e.what());
 	} catch (...) {
-		return fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed");
+		return mdraco_fail(err, errlen, MDRACO_E_INTERNAL, "Draco encoder failed");
 	}
 }
 

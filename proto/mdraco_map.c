@@ -15,6 +15,7 @@
  * Also here: the quantization error bound and the status names.
  */
 #include "mdraco.h"
+#include "mdraco_internal.h"
 
 #include <float.h>
 #include <math.h>
@@ -23,9 +24,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-static int map_fail(char *err, size_t errlen, int status, const char *fmt, ...)
-	__attribute__((format(printf, 4, 5)));
-static int map_fail(char *err, size_t errlen, int status, const char *fmt, ...)
+int mdraco_fail(char *err, size_t errlen, int status, const char *fmt, ...)
 {
 	if (err && errlen) {
 		va_list ap;
@@ -95,12 +94,12 @@ static int remap_by_ids(const mdraco_geometry *g, uint32_t count, float tol, flo
 {
 	unsigned char *seen = calloc(count ? count : 1, 1);
 	if (!seen)
-		return map_fail(err, errlen, MDRACO_E_NOMEM, "out of memory remapping point ids");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory remapping point ids");
 	for (uint32_t i = 0; i < g->num_points; i++) {
 		uint32_t id = (uint32_t)g->point_ids[i];
 		if (id >= count) {
 			free(seen);
-			return map_fail(err, errlen, MDRACO_E_ORDER,
+			return mdraco_fail(err, errlen, MDRACO_E_ORDER,
 					"Draco point %u has point id %u, out of range (the reference has %u vertices)", i,
 					id, count);
 		}
@@ -111,7 +110,7 @@ static int remap_by_ids(const mdraco_geometry *g, uint32_t count, float tol, flo
 			memcpy(q, p, 3 * sizeof(float));
 		} else if (fabsf(p[0] - q[0]) > tol || fabsf(p[1] - q[1]) > tol || fabsf(p[2] - q[2]) > tol) {
 			free(seen);
-			return map_fail(err, errlen, MDRACO_E_ORDER,
+			return mdraco_fail(err, errlen, MDRACO_E_ORDER,
 					"Draco points with point id %u have different positions "
 					"(%g %g %g vs %g %g %g): a split vertex must keep one position",
 					id, p[0], p[1], p[2], q[0], q[1], q[2]);
@@ -120,7 +119,7 @@ static int remap_by_ids(const mdraco_geometry *g, uint32_t count, float tol, flo
 	for (uint32_t v = 0; v < count; v++)
 		if (!seen[v]) {
 			free(seen);
-			return map_fail(err, errlen, MDRACO_E_ORDER,
+			return mdraco_fail(err, errlen, MDRACO_E_ORDER,
 					"no Draco point has point id %u, but every reference vertex needs one "
 					"(Draco drops vertices that no triangle uses)",
 					v);
@@ -134,7 +133,7 @@ int mdraco_apply_point_ids(mdraco_geometry *g, uint32_t expect_points, float tol
 	if (err && errlen)
 		err[0] = '\0';
 	if (!g || !g->positions || g->num_points == 0 || !(tol >= 0))
-		return map_fail(err, errlen, MDRACO_E_ARG, "mdraco_apply_point_ids: bad arguments");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_apply_point_ids: bad arguments");
 	if (!g->point_ids)
 		return MDRACO_OK;
 	uint32_t count = expect_points;
@@ -143,14 +142,14 @@ int mdraco_apply_point_ids(mdraco_geometry *g, uint32_t expect_points, float tol
 			if ((uint32_t)g->point_ids[i] + 1 > count)
 				count = (uint32_t)g->point_ids[i] + 1;
 		if (count > g->num_points)
-			return map_fail(err, errlen, MDRACO_E_ORDER,
+			return mdraco_fail(err, errlen, MDRACO_E_ORDER,
 					"Draco point ids go up to %u but there are only %u points: ids must number the "
 					"vertices 0..n-1 without gaps",
 					count - 1, g->num_points);
 	}
 	float *P = malloc((size_t)count * 3 * sizeof(float));
 	if (!P)
-		return map_fail(err, errlen, MDRACO_E_NOMEM, "out of memory remapping point ids");
+		return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory remapping point ids");
 	int rc = remap_by_ids(g, count, tol, P, err, errlen);
 	if (rc) {
 		free(P);
@@ -217,9 +216,9 @@ int mdraco_match_reference(const mdraco_geometry *g, const uint32_t *ref_triangl
 		err[0] = '\0';
 	if (!g || !g->positions || !ref_triangles || ref_faces == 0 || ref_points == 0 || !out_positions ||
 	    !(tol >= 0))
-		return map_fail(err, errlen, MDRACO_E_ARG, "mdraco_match_reference: bad arguments");
+		return mdraco_fail(err, errlen, MDRACO_E_ARG, "mdraco_match_reference: bad arguments");
 	if (!g->is_mesh || g->num_faces == 0)
-		return map_fail(err, errlen, MDRACO_E_KIND,
+		return mdraco_fail(err, errlen, MDRACO_E_KIND,
 				"a Draco point cloud was given where a mesh (with faces) is needed");
 	if (g->point_ids) {
 		float *P = malloc((size_t)ref_points * 3 * sizeof(float));
@@ -227,7 +226,7 @@ int mdraco_match_reference(const mdraco_geometry *g, const uint32_t *ref_triangl
 		if (!P || !T) {
 			free(P);
 			free(T);
-			return map_fail(err, errlen, MDRACO_E_NOMEM, "out of memory matching a Draco mesh");
+			return mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory matching a Draco mesh");
 		}
 		int rc = remap_by_ids(g, ref_points, tol, P, err, errlen);
 		if (rc == MDRACO_OK) {
@@ -235,9 +234,9 @@ int mdraco_match_reference(const mdraco_geometry *g, const uint32_t *ref_triangl
 				T[c] = (uint32_t)g->point_ids[g->triangles[c]];
 			int same = g->num_faces == ref_faces ? same_faces(T, ref_triangles, ref_faces) : 0;
 			if (same < 0)
-				rc = map_fail(err, errlen, MDRACO_E_NOMEM, "out of memory matching a Draco mesh");
+				rc = mdraco_fail(err, errlen, MDRACO_E_NOMEM, "out of memory matching a Draco mesh");
 			else if (!same)
-				rc = map_fail(err, errlen, MDRACO_E_MISMATCH,
+				rc = mdraco_fail(err, errlen, MDRACO_E_MISMATCH,
 					      "the Draco mesh's triangles, renumbered through its point ids, are not the "
 					      "reference's (%u vs %u triangles)",
 					      g->num_faces, ref_faces);
@@ -253,7 +252,7 @@ int mdraco_match_reference(const mdraco_geometry *g, const uint32_t *ref_triangl
 		memcpy(out_positions, g->positions, (size_t)ref_points * 3 * sizeof(float));
 		return MDRACO_OK;
 	}
-	return map_fail(err, errlen, MDRACO_E_ORDER,
+	return mdraco_fail(err, errlen, MDRACO_E_ORDER,
 			"no point ids, and the triangles (%u points, %u faces) are not the reference's (%u, %u) "
 			"in order: edgebreaker and draco_encoder renumber vertices; encode with "
 			"MESH_SEQUENTIAL_ENCODING from your arrays or add a point_id attribute",
