@@ -15,6 +15,7 @@
  * Build and run: tests/integration/fuzz_mws.sh.
  */
 #include "mws.h"
+#include "../unit/ref_utf8.h"
 
 #include <stdint.h>
 #include <stdlib.h>
@@ -31,31 +32,6 @@ static void mix(digest *d, const void *p, size_t n)
 	const uint8_t *b = p;
 	for (size_t i = 0; i < n; i++)
 		d->h = (d->h ^ b[i]) * 1099511628211ull;
-}
-
-/* UTF-8 by bit patterns, independent of mws.c's state machine, so a bug
- * there cannot hide behind itself. */
-static int ref_utf8_valid(const uint8_t *s, size_t n)
-{
-	size_t i = 0;
-	while (i < n) {
-		uint8_t c = s[i];
-		size_t len;
-		uint32_t cp, min;
-		if (c < 0x80) { i++; continue; }
-		else if ((c & 0xE0) == 0xC0) { len = 2; cp = c & 0x1F; min = 0x80; }
-		else if ((c & 0xF0) == 0xE0) { len = 3; cp = c & 0x0F; min = 0x800; }
-		else if ((c & 0xF8) == 0xF0) { len = 4; cp = c & 0x07; min = 0x10000; }
-		else return 0;
-		if (i + len > n) return 0;
-		for (size_t k = 1; k < len; k++) {
-			if ((s[i + k] & 0xC0) != 0x80) return 0;
-			cp = (cp << 6) | (s[i + k] & 0x3F);
-		}
-		if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return 0;
-		i += len;
-	}
-	return 1;
 }
 
 static void check_event(const mws_event *ev, size_t cap)

@@ -6,6 +6,7 @@
  */
 #include "check.h"
 #include "mws.h"
+#include "ref_utf8.h"
 
 #include <stdint.h>
 #include <string.h>
@@ -114,31 +115,6 @@ static unsigned violation(mws_role role, const uint8_t *data, size_t len, size_t
 	}
 	mws_parser_free(p);
 	return code;
-}
-
-/* ---- reference UTF-8 decoder (by bit patterns, independent of mws) ------ */
-
-static int ref_utf8_valid(const uint8_t *s, size_t n)
-{
-	size_t i = 0;
-	while (i < n) {
-		uint8_t c = s[i];
-		size_t len;
-		uint32_t cp, min;
-		if (c < 0x80) { i++; continue; }
-		else if ((c & 0xE0) == 0xC0) { len = 2; cp = c & 0x1F; min = 0x80; }
-		else if ((c & 0xF0) == 0xE0) { len = 3; cp = c & 0x0F; min = 0x800; }
-		else if ((c & 0xF8) == 0xF0) { len = 4; cp = c & 0x07; min = 0x10000; }
-		else return 0;
-		if (i + len > n) return 0;
-		for (size_t k = 1; k < len; k++) {
-			if ((s[i + k] & 0xC0) != 0x80) return 0;
-			cp = (cp << 6) | (s[i + k] & 0x3F);
-		}
-		if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return 0;
-		i += len;
-	}
-	return 1;
 }
 
 /* ---- tests -------------------------------------------------------------- */
