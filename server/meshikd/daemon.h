@@ -63,6 +63,18 @@ typedef struct mkd_config {
 	char web_root[1024];    /* --web-root, default <dir of binary>/web */
 	int demo;               /* --demo: load the generated "demo-bar" model */
 	int quiet;              /* --quiet: no request log lines */
+	/* Persistence and scale-out (store.c). */
+	char data_dir[1024];    /* --data-dir: durable store; "" = nothing persisted */
+	char replica[128];      /* --replica: this replica's name, default <hostname>:<port> */
+	char fsync[16];         /* --fsync always|never, default always */
+	/* Security (http.c, reply.c, ratelimit.c). */
+	char api_key_file[1024]; /* --api-key-file: key needed to create/delete models */
+	char tls_cert[1024];    /* --tls-cert: PEM certificate (with --tls-key: HTTPS) */
+	char tls_key[1024];     /* --tls-key: PEM private key */
+	char cors_origin[1024]; /* --cors-origin: allowed Origins, comma-separated; "*" = any */
+	int rate_limit;         /* --rate-limit: requests/s per client, 0 = off */
+	int rate_burst;         /* --rate-burst: bucket size, default 2 x rate */
+	int trust_proxy;        /* --trust-proxy: client address from X-Forwarded-For */
 } mkd_config;
 
 /* ------------------------------------------------------------------------ */

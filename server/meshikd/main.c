@@ -118,6 +118,16 @@ static const mkd_option mkd_options[] = {
 	{"web-root", OPT_STR, O(web_root), sizeof(((mkd_config *)0)->web_root), "browser front-end directory (<dir of binary>/web)"},
 	{"demo", OPT_FLAG, O(demo), 0, "load the generated model \"demo-bar\" at start"},
 	{"quiet", OPT_FLAG, O(quiet), 0, "no request log lines"},
+	{"data-dir", OPT_STR, O(data_dir), sizeof(((mkd_config *)0)->data_dir), "durable store for models and sessions (none: nothing persisted)"},
+	{"replica", OPT_STR, O(replica), sizeof(((mkd_config *)0)->replica), "this replica's name, in X-Meshik-Replica (<hostname>:<port>)"},
+	{"fsync", OPT_STR, O(fsync), sizeof(((mkd_config *)0)->fsync), "always|never: fsync store writes before answering (always)"},
+	{"api-key-file", OPT_STR, O(api_key_file), sizeof(((mkd_config *)0)->api_key_file), "file holding the key needed to create or delete models"},
+	{"tls-cert", OPT_STR, O(tls_cert), sizeof(((mkd_config *)0)->tls_cert), "PEM certificate: serve HTTPS/WSS (with --tls-key)"},
+	{"tls-key", OPT_STR, O(tls_key), sizeof(((mkd_config *)0)->tls_key), "PEM private key for --tls-cert"},
+	{"cors-origin", OPT_STR, O(cors_origin), sizeof(((mkd_config *)0)->cors_origin), "allowed browser Origins, comma-separated; * = any (none)"},
+	{"rate-limit", OPT_INT, O(rate_limit), 0, "HTTP requests per second per client (0 = off)"},
+	{"rate-burst", OPT_INT, O(rate_burst), 0, "rate-limit bucket size (2 x rate)"},
+	{"trust-proxy", OPT_FLAG, O(trust_proxy), 0, "take the client address from X-Forwarded-For (behind nginx)"},
 };
 #undef O
 
@@ -140,6 +150,7 @@ static void config_defaults(mkd_config *c, const char *argv0)
 	c->ws_max_message_mb = 16;
 	c->ws_idle_s = 120;
 	c->http_timeout_s = 60;
+	snprintf(c->fsync, sizeof c->fsync, "always");
 	/* <dir of the binary>/web */
 	char exe[PATH_MAX];
 	ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
