@@ -101,7 +101,7 @@ web:
 # --- dependencies ------------------------------------------------------------
 DEB_PKGS = build-essential pkg-config libsuitesparse-dev libopenblas-dev libmicrohttpd-dev \
            libcjson-dev nettle-dev libdraco-dev draco curl python3 python3-websockets \
-           chromium clang libclang-rt-14-dev valgrind
+           chromium clang libclang-rt-14-dev valgrind nginx wrk
 # Tools that may come from elsewhere than Debian's package of that name
 # (this machine's Node.js is NodeSource's, whose nodejs bundles npm and
 # conflicts with Debian's npm): installed only when the command is missing.
@@ -118,6 +118,13 @@ deps:
 	if [ -n "$$missing" ]; then \
 	  echo "make deps: installing$$missing"; \
 	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  policy=""; \
+	  if [ ! -e /usr/sbin/policy-rc.d ]; then \
+	    policy=/usr/sbin/policy-rc.d; \
+	    trap "$$SUDO rm -f $$policy" EXIT; trap 'exit 130' INT TERM HUP; \
+	    printf '#!/bin/sh\n# make deps: no service starts at install (nginx postinst; CI has no init)\nexit 101\n' | $$SUDO tee $$policy >/dev/null; \
+	    $$SUDO chmod 755 $$policy; \
+	  fi; \
 	  $$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q --no-install-recommends $$missing; \
 	else echo "make deps: all Debian packages present"; fi
 
