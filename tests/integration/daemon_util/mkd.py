@@ -5,6 +5,9 @@ start(): runs build/meshikd on an ephemeral loopback port (--port 0
 --port-file), waits for the port file, and returns a Daemon whose stop()
 sends SIGTERM, waits (bounded), and kills if needed. Daemons are also
 stopped at interpreter exit, so a failing test never leaves one behind.
+kill9() ends one with SIGKILL (no shutdown path runs: a crash);
+restart() starts a new one with the same arguments (same --data-dir) on a
+new ephemeral port. listen_s is the time from exec to the port file.
 """
 import atexit
 import http.client
@@ -43,8 +46,9 @@ def skip(name, why):
 
 
 class Daemon:
-    def __init__(self, proc, port, log_path, tmp):
+    def __init__(self, proc, port, log_path, tmp, args=(), listen_s=None):
         self.proc, self.port, self.log_path, self.tmp = proc, port, log_path, tmp
+        self.args, self.listen_s = tuple(args), listen_s
 
     def conn(self, timeout=30):
         return http.client.HTTPConnection("127.0.0.1", self.port, timeout=timeout)
@@ -148,26 +152,39 @@ class Daemon:
             _live.remove(self)
         return self.proc.returncode
 
+    def kill9(self):
+        """SIGKILL, as a crash: no shutdown code runs. Returns once it is gone."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        if self in _live:
+            _live.remove(self)
+
+    def restart(self, timeout=20):
+        """A new daemon with this one's arguments (stop or kill9 this one first)."""
+        return start(*self.args, timeout=timeout)
+
 
 def start(*args, timeout=20):
     tmp = tempfile.mkdtemp(prefix="meshikd-test-")
     port_file = os.path.join(tmp, "port")
     log_path = os.path.join(tmp, "log")
     log = open(log_path, "w")
+    t0 = time.time()
     proc = subprocess.Popen([MESHIKD, "--port", "0", "--port-file", port_file] + list(args),
                             stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.time() + timeout
+    deadline = t0 + timeout
     while time.time() < deadline:
         if os.path.exists(port_file):
             with open(port_file) as f:
                 txt = f.read().strip()
             if txt:
-                d = Daemon(proc, int(txt), log_path, tmp)
+                d = Daemon(proc, int(txt), log_path, tmp, args, time.time() - t0)
                 _live.append(d)
                 return d
         if proc.poll() is not None:
             raise RuntimeError("meshikd exited with %s: %s" % (proc.returncode, open(log_path).read()))
-        time.sleep(0.05)
+        time.sleep(0.01)
     proc.kill()
     raise RuntimeError("meshikd did not write its port file in %ss" % timeout)
 
