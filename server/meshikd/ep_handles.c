@@ -2,9 +2,9 @@
  * ep_handles.c - PUT /v1/sessions/{id}/handles: replace the handle set,
  * solve, answer the pose.
  *
- * The body is a JSON {"seq": n, "handles": [...]} (parsed and validated by
- * proto's mmsg_parse_handles: types, range, finiteness, duplicates, the
- * --max-handles cap) or a Draco point cloud whose point-id attribute names
+ * The body is a JSON {"seq": n, "handles": [...]} (decoded and validated by
+ * proto's mreq_parse_handles_body: types, range, finiteness, duplicates,
+ * the --max-handles cap) or a Draco point cloud whose point-id attribute names
  * each handle's vertex (Content-Type: application/x-draco). Everything is
  * validated before the session is touched; the solve itself runs on the
  * worker pool as an operation of its own (never coalesced with another
@@ -19,6 +19,7 @@
 
 #include "daemon.h"
 #include "mmsg.h"
+#include "mreq.h"
 
 enum MHD_Result mkd_ep_handles(mkd_request *r)
 {
@@ -53,37 +54,15 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 			seq = strtoull(qs, NULL, 10);
 	} else if (!strcmp(ct, "application/json") || !ct[0] ||
 	           !strcmp(ct, "application/x-www-form-urlencoded")) {
-		cJSON *root = cJSON_ParseWithLength(r->body, r->body_len);
-		if (!root) {
-			rv = mkd_reply_error(r, 400, "invalid_json", "the body is not valid JSON");
-			goto done;
-		}
-		const cJSON *jseq = cJSON_GetObjectItemCaseSensitive(root, "seq");
-		const cJSON *jh = cJSON_GetObjectItemCaseSensitive(root, "handles");
-		if (!cJSON_IsObject(root) || !jh) {
-			cJSON_Delete(root);
-			rv = mkd_reply_error(r, 400, "bad_request", "the body needs \"handles\": [...]");
-			goto done;
-		}
-		if (jseq && (!cJSON_IsNumber(jseq) || jseq->valuedouble < 0 ||
-		             jseq->valuedouble != floor(jseq->valuedouble) ||
-		             jseq->valuedouble > 4294967295.0)) {
-			cJSON_Delete(root);
-			rv = mkd_reply_error(r, 400, "bad_request",
-			                     "\"seq\" must be an integer 0..4294967295");
-			goto done;
-		}
-		if (jseq)
-			seq = (uint64_t)jseq->valuedouble;
 		mmsg_limits lim = {r->d->cfg.max_handles, (uint32_t)s->model->vertex_count};
-		mmsg_handles mh;
-		mmsg_error e;
-		if (mmsg_parse_handles(jh, &lim, &mh, &e)) {
-			cJSON_Delete(root);
+		mreq_handles_body body;
+		mreq_error e;
+		if (mreq_parse_handles_body(r->body, r->body_len, &lim, &body, &e)) {
 			rv = mkd_reply_error(r, (unsigned)e.status, e.code, "%s", e.message);
 			goto done;
 		}
-		cJSON_Delete(root);
+		seq = body.seq;
+		mmsg_handles mh = body.handles; /* freed below through mh */
 		n = mh.count;
 		h = calloc(n + 1, sizeof *h);
 		if (!h) {

@@ -19,6 +19,7 @@
 
 #include "daemon.h"
 #include "mmsg.h"
+#include "mreq.h"
 #include "mws.h"
 
 #define MAX_PARTS 80
@@ -38,68 +39,6 @@ static cJSON *model_summary(const mkd_model *m)
 	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
 	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));
 	return o;
-}
-
-/* A JSON array of numbers -> doubles, checking the count is a multiple of
- * `stride` and every value finite. */
-static int json_doubles(const cJSON *arr, size_t stride, size_t max_items, double **out,
-                        size_t *n, const char *what, char *msg, size_t msz, const char **code)
-{
-	*out = NULL;
-	*code = "bad_request";
-	if (!cJSON_IsArray(arr)) {
-		snprintf(msg, msz, "%s must be an array of numbers", what);
-		return -1;
-	}
-	size_t count = (size_t)cJSON_GetArraySize(arr);
-	if (count == 0 || count % stride) {
-		snprintf(msg, msz, "%s must hold a positive multiple of %zu numbers (has %zu)", what,
-		         stride, count);
-		return -1;
-	}
-	if (count / stride > max_items) {
-		*code = "limit_exceeded";
-		snprintf(msg, msz, "%s: %zu vertices is over the cap of %zu", what, count / stride,
-		         max_items);
-		return -1;
-	}
-	double *v = malloc(count * sizeof *v);
-	if (!v) {
-		*code = "too_many";
-		snprintf(msg, msz, "out of memory");
-		return -1;
-	}
-	size_t i = 0;
-	for (const cJSON *e = arr->child; e; e = e->next, i++) {
-		if (!cJSON_IsNumber(e)) {
-			snprintf(msg, msz, "%s[%zu] is not a number", what, i);
-			free(v);
-			return -1;
-		}
-		if (!isfinite(e->valuedouble)) {
-			*code = "invalid_mesh";
-			snprintf(msg, msz, "%s[%zu] is not finite", what, i);
-			free(v);
-			return -1;
-		}
-		v[i] = e->valuedouble;
-	}
-	*out = v;
-	*n = count / stride;
-	return 0;
-}
-
-static unsigned status_of(const char *code)
-{
-	if (!strcmp(code, "bad_request") || !strcmp(code, "invalid_json"))
-		return 400;
-	if (!strcmp(code, "too_many") || !strcmp(code, "unavailable"))
-		return 503;
-	if (!strcmp(code, "payload_too_large"))
-		return 413;
-	if (!strcmp(code, "internal") || !strcmp(code, "numeric"))
-		return 500;
-	return 422;
 }
 
 /* Creates and registers the model from a reference and aligned examples. */
@@ -152,121 +91,34 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 	return mkd_reply_cjson(r, 201, o);
 }
 
+/* The JSON body is decoded by proto (mreq_parse_model: every shape, cap
+ * and index check); the arrays are lent to create_model as meshbufs. */
 static enum MHD_Result upload_json(mkd_request *r)
 {
 	mkd_daemon *d = r->d;
-	cJSON *root = cJSON_ParseWithLength(r->body, r->body_len);
-	if (!root)
-		return mkd_reply_error(r, 400, "invalid_json", "the body is not valid JSON");
-	char msg[300];
-	const char *code = "bad_request";
-	enum MHD_Result rv;
+	mreq_model_limits lim = {d->cfg.max_vertices, d->cfg.max_triangles, d->cfg.max_examples};
+	mreq_model jm;
+	mreq_error e;
+	if (mreq_parse_model(r->body, r->body_len, &lim, &jm, &e))
+		return mkd_reply_error(r, (unsigned)e.status, e.code, "%s", e.message);
 	mkd_meshbuf ref = {0};
-	mkd_meshbuf *ex = NULL;
-	size_t nex = 0;
-	const cJSON *name = cJSON_GetObjectItemCaseSensitive(root, "name");
-	const cJSON *jref = cJSON_GetObjectItemCaseSensitive(root, "reference");
-	const cJSON *jex = cJSON_GetObjectItemCaseSensitive(root, "examples");
-	if (!cJSON_IsObject(root)) {
-		rv = mkd_reply_error(r, 400, "bad_request", "the body must be a JSON object");
-		goto done;
-	}
-	if (name && !cJSON_IsString(name)) {
-		rv = mkd_reply_error(r, 400, "bad_request", "\"name\" must be a string");
-		goto done;
-	}
-	if (!cJSON_IsObject(jref)) {
-		rv = mkd_reply_error(r, 400, "bad_request", "\"reference\" must be an object with "
-		                                             "\"positions\" and \"triangles\"");
-		goto done;
-	}
-	if (jex && !cJSON_IsArray(jex)) {
-		rv = mkd_reply_error(r, 400, "bad_request", "\"examples\" must be an array");
-		goto done;
-	}
-	if (json_doubles(cJSON_GetObjectItemCaseSensitive(jref, "positions"), 3, d->cfg.max_vertices,
-	                 &ref.positions, &ref.vertex_count, "reference.positions", msg, sizeof msg,
-	                 &code)) {
-		rv = mkd_reply_error(r, status_of(code), code, "%s", msg);
-		goto done;
-	}
-	{
-		const cJSON *jt = cJSON_GetObjectItemCaseSensitive(jref, "triangles");
-		if (!cJSON_IsArray(jt) || cJSON_GetArraySize(jt) == 0 || cJSON_GetArraySize(jt) % 3) {
-			rv = mkd_reply_error(r, 400, "bad_request",
-			                     "reference.triangles must hold a positive multiple of 3 integers");
-			goto done;
+	ref.vertex_count = jm.vertex_count;
+	ref.triangle_count = jm.triangle_count;
+	ref.positions = jm.positions;
+	ref.triangles = jm.triangles;
+	mkd_meshbuf *ex = calloc(jm.example_count + 1, sizeof *ex);
+	enum MHD_Result rv;
+	if (!ex) {
+		rv = mkd_reply_error(r, 503, "too_many", "out of memory");
+	} else {
+		for (size_t i = 0; i < jm.example_count; i++) {
+			ex[i].vertex_count = jm.vertex_count;
+			ex[i].positions = jm.examples[i];
 		}
-		size_t nt = (size_t)cJSON_GetArraySize(jt) / 3;
-		if (nt > d->cfg.max_triangles) {
-			rv = mkd_reply_error(r, 422, "limit_exceeded",
-			                     "%zu triangles is over the cap of %zu", nt, d->cfg.max_triangles);
-			goto done;
-		}
-		ref.triangles = malloc(3 * nt * sizeof(uint32_t));
-		if (!ref.triangles) {
-			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
-			goto done;
-		}
-		ref.triangle_count = nt;
-		size_t i = 0;
-		for (const cJSON *e = jt->child; e; e = e->next, i++) {
-			double v = cJSON_IsNumber(e) ? e->valuedouble : -1;
-			if (!cJSON_IsNumber(e) || v != floor(v) || v < 0) {
-				rv = mkd_reply_error(r, 400, "bad_request",
-				                     "reference.triangles[%zu] is not a non-negative integer", i);
-				goto done;
-			}
-			if (v >= (double)ref.vertex_count) {
-				rv = mkd_reply_error(r, 422, "invalid_mesh",
-				                     "triangle %zu: vertex %.0f is out of range (%zu vertices)",
-				                     i / 3, v, ref.vertex_count);
-				goto done;
-			}
-			ref.triangles[i] = (uint32_t)v;
-		}
+		rv = create_model(r, jm.name ? jm.name : "model", &ref, ex, jm.example_count);
 	}
-	if (jex) {
-		size_t n = (size_t)cJSON_GetArraySize(jex);
-		if (n > d->cfg.max_examples) {
-			rv = mkd_reply_error(r, 422, "limit_exceeded", "%zu examples is over the cap of %zu",
-			                     n, d->cfg.max_examples);
-			goto done;
-		}
-		ex = calloc(n + 1, sizeof *ex);
-		if (!ex) {
-			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
-			goto done;
-		}
-		for (const cJSON *e = jex->child; e; e = e->next) {
-			char what[48];
-			snprintf(what, sizeof what, "examples[%zu].positions", nex);
-			if (!cJSON_IsObject(e)) {
-				rv = mkd_reply_error(r, 400, "bad_request", "examples[%zu] must be an object", nex);
-				goto done;
-			}
-			if (json_doubles(cJSON_GetObjectItemCaseSensitive(e, "positions"), 3,
-			                 d->cfg.max_vertices, &ex[nex].positions, &ex[nex].vertex_count, what,
-			                 msg, sizeof msg, &code)) {
-				rv = mkd_reply_error(r, status_of(code), code, "%s", msg);
-				goto done;
-			}
-			nex++;
-			if (ex[nex - 1].vertex_count != ref.vertex_count) {
-				rv = mkd_reply_error(r, 422, "mismatch",
-				                     "example %zu has %zu vertices, the reference %zu", nex - 1,
-				                     ex[nex - 1].vertex_count, ref.vertex_count);
-				goto done;
-			}
-		}
-	}
-	rv = create_model(r, cJSON_IsString(name) ? name->valuestring : "model", &ref, ex, nex);
-done:
-	for (size_t i = 0; i < nex; i++)
-		mkd_meshbuf_free(&ex[i]);
-	free(ex);
-	mkd_meshbuf_free(&ref);
-	cJSON_Delete(root);
+	free(ex); /* the arrays belong to jm */
+	mreq_model_free(&jm);
 	return rv;
 }
 

@@ -16,6 +16,7 @@
 
 #include "daemon.h"
 #include "mmsg.h"
+#include "mreq.h"
 
 mkd_session *mkd_ep_session_auth(mkd_request *r, enum MHD_Result *rv)
 {
@@ -45,38 +46,16 @@ static enum MHD_Result create_session(mkd_request *r)
 	if (ct[0] && strcmp(ct, "application/json") && strcmp(ct, "application/x-www-form-urlencoded"))
 		return mkd_reply_error(r, 415, "unsupported_media_type",
 		                       "Content-Type '%s': use application/json", ct);
-	cJSON *root = cJSON_ParseWithLength(r->body, r->body_len);
-	if (!root)
-		return mkd_reply_error(r, 400, "invalid_json", "the body is not valid JSON");
+	mreq_session req;
+	mreq_error e;
+	if (mreq_parse_session(r->body, r->body_len, &req, &e))
+		return mkd_reply_error(r, (unsigned)e.status, e.code, "%s", e.message);
 	enum MHD_Result rv;
-	const cJSON *jm = cJSON_GetObjectItemCaseSensitive(root, "model");
-	const cJSON *jmode = cJSON_GetObjectItemCaseSensitive(root, "mode");
-	const cJSON *jw = cJSON_GetObjectItemCaseSensitive(root, "soft_weight");
-	int mode = MESHIK_NONLINEAR;
-	double w = 0;
-	if (!cJSON_IsObject(root) || !cJSON_IsString(jm)) {
-		rv = mkd_reply_error(r, 400, "bad_request", "\"model\" (a model id string) is required");
-		goto done;
-	}
-	if (jmode) {
-		mode = cJSON_IsString(jmode) ? meshik_mode_parse(jmode->valuestring) : -1;
-		if (mode < 0) {
-			rv = mkd_reply_error(r, 400, "bad_request",
-			                     "\"mode\" must be \"nonlinear\" or \"linear\"");
-			goto done;
-		}
-	}
-	if (jw) {
-		if (!cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) || jw->valuedouble < 0) {
-			rv = mkd_reply_error(r, 400, "bad_request",
-			                     "\"soft_weight\" must be a finite number >= 0");
-			goto done;
-		}
-		w = jw->valuedouble;
-	}
-	mkd_model *m = mkd_registry_find_model(d, jm->valuestring);
+	int mode = req.mode == MREQ_MODE_LINEAR ? MESHIK_LINEAR : MESHIK_NONLINEAR;
+	double w = req.soft_weight;
+	mkd_model *m = mkd_registry_find_model(d, req.model);
 	if (!m) {
-		rv = mkd_reply_error(r, 404, "not_found", "no model '%s'", jm->valuestring);
+		rv = mkd_reply_error(r, 404, "not_found", "no model '%s'", req.model);
 		goto done;
 	}
 	if (mkd_registry_session_count(d) >= d->cfg.max_sessions) {
@@ -111,7 +90,7 @@ static enum MHD_Result create_session(mkd_request *r)
 	mkd_session_release(s);
 	rv = mkd_reply_cjson(r, 201, o);
 done:
-	cJSON_Delete(root);
+	mreq_session_free(&req);
 	return rv;
 }
 
