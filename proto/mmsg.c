@@ -804,6 +804,14 @@ int mmsg_build_welcome(mmsg_buf *out, const mmsg_welcome *w)
 		buf_puts(out, "}");
 	}
 	buf_puts(out, "]");
+	if (w->role) {
+		key(out, "role");
+		mmsg_json_string(out, w->role);
+	}
+	if (w->replica) {
+		key(out, "replica");
+		mmsg_json_string(out, w->replica);
+	}
 	if (w->quant_min) {
 		key(out, "quant_box");
 		mmsg_json_quant_box(out, w->quant_min, w->quant_max);

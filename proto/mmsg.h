@@ -207,6 +207,9 @@ typedef struct mmsg_welcome {
 	 * exact double (MMSG_PREC_DOUBLE: reads back bit for bit). Both NULL:
 	 * "quant_box" is omitted (only one NULL: an error). */
 	const float *quant_min, *quant_max;
+	/* Optional (NULL: omitted): the role this connection's token gives
+	 * ("owner", "editor", "viewer") and the replica serving it. */
+	const char *role, *replica;
 } mmsg_welcome;
 
 /* One client whose update a pose answers. */

@@ -403,6 +403,16 @@ const double *meshik_solver_weights(const meshik_solver *solver);
 /* Forgets the warm start: the next solve starts from uniform weights. */
 void meshik_solver_reset(meshik_solver *solver);
 
+/*
+ * Sets the warm start, as if the last solve had ended at this pose:
+ * meshik_solver_positions/weights return copies of these, and the next
+ * solve starts from them (used to resume a session restored from disk).
+ * positions: 3 * vertex_count; weights: example_count; all finite.
+ * Errors: MESHIK_EINVAL (NULL or a non-finite value; nothing changed).
+ */
+int meshik_solver_set_warm_start(meshik_solver *solver, const double *positions,
+                                 const double *weights, meshik_error *err);
+
 /* ------------------------------------------------------------------------ */
 /* Generated example meshes (generate.c): for tests and the built-in demo   */
 /* ------------------------------------------------------------------------ */

@@ -134,6 +134,23 @@ const double *meshik_solver_positions(const meshik_solver *s) { return s ? s->po
 const double *meshik_solver_weights(const meshik_solver *s) { return s ? s->w : NULL; }
 void meshik_solver_reset(meshik_solver *s) { if (s) initial_weights(s); }
 
+int meshik_solver_set_warm_start(meshik_solver *s, const double *positions, const double *weights,
+                                 meshik_error *err)
+{
+	if (!s || !positions || !weights)
+		return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_set_warm_start: NULL argument");
+	size_t nv = s->model->nv, ne = s->model->ne;
+	for (size_t i = 0; i < 3 * nv; i++)
+		if (!isfinite(positions[i]))
+			return meshik_fail(err, MESHIK_EINVAL, "warm start: position %zu is not finite", i / 3);
+	for (size_t i = 0; i < ne; i++)
+		if (!isfinite(weights[i]))
+			return meshik_fail(err, MESHIK_EINVAL, "warm start: weight %zu is not finite", i);
+	memcpy(s->pos, positions, 3 * nv * sizeof *s->pos);
+	memcpy(s->w, weights, ne * sizeof *s->w);
+	return meshik_ok(err);
+}
+
 int meshik_solver_set_handles(meshik_solver *s, const uint32_t *vertices, const double *positions, size_t count,
                               meshik_error *err)
 {

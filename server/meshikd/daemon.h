@@ -89,7 +89,7 @@ typedef enum mkd_endpoint {
 	MKD_EP_COUNT
 } mkd_endpoint;
 
-#define MKD_STATUS_SLOTS 17
+#define MKD_STATUS_SLOTS 19
 #define MKD_HIST_BUCKETS 16
 
 typedef struct mkd_metrics {
@@ -105,6 +105,9 @@ typedef struct mkd_metrics {
 	atomic_llong http_in_flight;   /* gauge */
 	atomic_ullong sessions_created;
 	atomic_ullong models_created;
+	atomic_ullong store_skipped;    /* corrupt/partial files skipped (store.c) */
+	atomic_ullong store_errors;     /* writes that failed (update refused) */
+	atomic_ullong store_loads;      /* models/sessions loaded from the store */
 } mkd_metrics;
 
 void mkd_metrics_init(mkd_metrics *m);
@@ -149,7 +152,13 @@ typedef struct mkd_model {
 	char id[24];
 	char *name;
 	uint64_t serial;         /* unique for the daemon's life (cache key) */
+	/* The solver's model: NULL for a model restored from the store until
+	 * its first use (mkd_model_ensure, under load_lock). */
 	meshik_model *model;
+	pthread_mutex_t load_lock;
+	char blob[65];           /* SHA-256 of its stored content ("" unstored) */
+	double stored_preprocess_ms; /* summary values kept for unloaded models */
+	size_t stored_memory_bytes;
 	size_t vertex_count, triangle_count, example_count, component_count;
 	double bmin[3], bmax[3];
 	/* quant16 session box (mframe_session_box of bmin..bmax): announced in
@@ -162,6 +171,8 @@ typedef struct mkd_model {
 
 mkd_model *mkd_model_retain(mkd_model *m);
 void mkd_model_release(mkd_model *m);
+/* Loads a restored model's solver data on first use. 0, or -1 with err. */
+int mkd_model_ensure(mkd_daemon *d, mkd_model *m, meshik_error *err);
 
 /* One handle: a vertex, its target, and who set it. */
 typedef struct mkd_handle {
@@ -185,10 +196,16 @@ typedef struct mkd_result {
 	double *weights;         /* E */
 } mkd_result;
 
+/* Session roles, by decreasing power; index into token_hash. */
+enum { MKD_ROLE_OWNER = 0, MKD_ROLE_EDITOR = 1, MKD_ROLE_VIEWER = 2, MKD_ROLE_COUNT = 3 };
+const char *mkd_role_name(int role);
+
 struct mkd_session {
 	atomic_int refcount;
 	char id[24];
-	char token[40];
+	/* SHA-256 of each role's token: the tokens themselves are handed out
+	 * once, at creation, and neither kept nor stored. */
+	unsigned char token_hash[MKD_ROLE_COUNT][32];
 	mkd_model *model;
 	meshik_mode mode;
 	double soft_weight;
@@ -197,8 +214,18 @@ struct mkd_session {
 	pthread_mutex_t lock;
 	pthread_cond_t cond;     /* signalled when a solve finishes */
 
-	/* Touched only by the worker that holds `running`. */
+	/* Touched only by the worker that holds `running`. NULL (and positions
+	 * NULL) for a session restored from the store until mkd_session_ready. */
 	meshik_solver *solver;
+	pthread_mutex_t ready_lock;
+	atomic_int ready;
+
+	/* The journal as this process last wrote or read it (store.c), under
+	 * jlock: a different stat means another replica wrote it since. */
+	pthread_mutex_t jlock;
+	uint64_t j_ino, j_size;
+	int64_t j_mtime_ns;
+	size_t j_records;
 
 	/* Committed state (the last successful solve), under lock. */
 	uint64_t pose;
@@ -257,7 +284,45 @@ struct mkd_daemon {
 	pthread_cond_t ws_cond;
 	mkd_ws **ws_all;
 	size_t ws_count, ws_cap;
+
+	/* Security (http.c), set up by mkd_http_security_init. */
+	struct mkd_security *sec;
+
+	struct mkd_store *store; /* NULL without --data-dir */
 };
+
+/* store.c: the durable store (see the comment at its top). */
+typedef struct mkd_store mkd_store;
+int mkd_store_open(mkd_daemon *d);  /* 0 (also without --data-dir), -1 with a message */
+void mkd_store_close(mkd_daemon *d);
+/* Registers every stored model and session (lazily rebuilt on first use). */
+void mkd_store_scan(mkd_daemon *d);
+/* Loads model records not yet registered (another replica's uploads). */
+void mkd_store_scan_models(mkd_daemon *d);
+void mkd_store_token_hash(const char *token, unsigned char out[32]);
+/* Writes the model's blob (fills m->blob) and record, durably. 0 or -1. */
+int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *desc, char *msg,
+                        size_t msz);
+/* A stored model's record as an unloaded, unregistered mkd_model (NULL:
+ * absent, or corrupt and reported). */
+mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing);
+/* Reads and checks the blob, and preprocesses it. */
+meshik_model *mkd_store_model_data(mkd_daemon *d, const mkd_model *m, meshik_error *err);
+int mkd_store_model_exists(mkd_daemon *d, const char *id);
+void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m);
+/* Journals a new session (open + state records). 0 or -1. */
+int mkd_store_session_create(mkd_daemon *d, mkd_session *s, char *msg, size_t msz);
+/* Journals a committed state (and its pose in the pose cache). 0 or -1. */
+int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
+                             size_t n, const double *w, const double *positions, char *msg,
+                             size_t msz);
+void mkd_store_session_delete(mkd_daemon *d, mkd_session *s);
+/* 0 unchanged, 1 written by someone else since, -1 gone. */
+int mkd_store_session_changed(mkd_daemon *d, mkd_session *s);
+/* A stored session, unregistered and not ready (NULL: absent/corrupt). */
+mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing);
+/* The cached positions of the session's pose: 0, or -1 (absent, stale, corrupt). */
+int mkd_store_load_pose(mkd_daemon *d, const mkd_session *s, double *positions);
 
 /* registry.c */
 int mkd_registry_init(mkd_daemon *d);
@@ -267,6 +332,10 @@ void mkd_registry_destroy(mkd_daemon *d);
 mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char *name,
                                   int *status);
 mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id); /* retained */
+/* A model with a fresh random id, not registered (takes over `model`). */
+mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name);
+/* Registers m (the registry retains it). 0, or -1 at the cap / a taken id. */
+int mkd_registry_insert_model(mkd_daemon *d, mkd_model *m);
 /* Removes the model and closes its sessions. Returns 0 or -1 if unknown. */
 int mkd_registry_delete_model(mkd_daemon *d, const char *id);
 /* Snapshot of the models (each retained); free with mkd_registry_models_free. */
@@ -285,14 +354,28 @@ mkd_session **mkd_registry_sessions(mkd_daemon *d, size_t *count);
 int mkd_pool_start(mkd_daemon *d, int threads);
 /* Waits until no session is queued or running, then stops the workers. */
 void mkd_pool_stop(mkd_daemon *d);
+/* A new session with a fresh id and one fresh token per role (written
+ * into tokens, 33 bytes each). */
 mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                             double soft_weight, meshik_error *err);
+                             double soft_weight, char tokens[MKD_ROLE_COUNT][40],
+                             meshik_error *err);
+/* A session restored from the store, not ready; takes over handles and
+ * weights (malloc'd). */
+mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
+                                 double soft_weight, const char *id,
+                                 unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
+                                 mkd_handle *handles, size_t handle_count, double *weights);
+/* Makes a restored session usable: loads its model, makes its solver, and
+ * takes its pose from the pose cache, or solves it again. 0, or -1 with
+ * *status/code/msg. */
+int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char *msg,
+                      size_t msz);
 mkd_session *mkd_session_retain(mkd_session *s);
 void mkd_session_release(mkd_session *s);
 /* Marks the session closed and closes its WebSocket clients with `code`. */
 void mkd_session_close(mkd_session *s, unsigned code, const char *reason);
-/* Constant-time token check: 1 if it matches. */
-int mkd_session_token_ok(const mkd_session *s, const char *token);
+/* The role a token gives (MKD_ROLE_*), or -1 (constant time per role). */
+int mkd_session_role(const mkd_session *s, const char *token);
 /*
  * HTTP: replaces the handle set, solves it alone (never coalesced with
  * other requests) and waits for the answer. handles are validated by the
@@ -319,7 +402,7 @@ void mkd_session_leave(mkd_session *s, mkd_ws *ws);
 void mkd_ws_init(mkd_daemon *d);
 /* The upgrade handler's work (runs in the connection thread until the
  * connection ends). */
-void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int bits,
+void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
                 const char *extra_in, size_t extra_in_size, MHD_socket sock,
                 struct MHD_UpgradeResponseHandle *urh);
 /* Queues a text message (JSON) / a solved pose for a client. Thread-safe. */
@@ -336,7 +419,25 @@ const char *mkd_ws_client_id(const mkd_ws *ws);
 const char *mkd_ws_client_name(const mkd_ws *ws);
 void mkd_ws_set_client_id(mkd_ws *ws, const char *id);
 uint64_t *mkd_ws_seq_latest(mkd_ws *ws);   /* latest seq received */
+int mkd_ws_role(const mkd_ws *ws);         /* MKD_ROLE_* of its token */
 uint64_t *mkd_ws_seq_included(mkd_ws *ws); /* latest seq in a solved pose */
+
+/* ratelimit.c: token buckets per client in a fixed-size table (see the
+ * file's top comment). */
+typedef struct mkd_ratelimit mkd_ratelimit;
+/* rate: tokens per second (> 0); burst: bucket size (>= 1); slots: clients
+ * tracked at once (rounded up to a power of two times 8). NULL on bad
+ * arguments or out of memory. */
+mkd_ratelimit *mkd_ratelimit_new(double rate, double burst, size_t slots);
+void mkd_ratelimit_free(mkd_ratelimit *rl);
+/* Takes one token from the bucket of `client` (an address string) at
+ * monotonic time now_ms. Returns 1 if allowed; 0 if refused, with
+ * *retry_after_s = whole seconds (>= 1) until a token is back. Thread-safe. */
+int mkd_ratelimit_take(mkd_ratelimit *rl, const char *client, double now_ms,
+                       unsigned *retry_after_s);
+/* Requests refused / buckets evicted so far (0 for NULL). */
+unsigned long long mkd_ratelimit_refused(mkd_ratelimit *rl);
+unsigned long long mkd_ratelimit_evicted(mkd_ratelimit *rl);
 
 /* ------------------------------------------------------------------------ */
 /* Replies (reply.c)                                                        */
@@ -366,6 +467,10 @@ void mkd_reply_header(mkd_request *r, const char *name, const char *value);
 void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code);
 /* JSON text of the standard error body (malloc'd). */
 char *mkd_error_body(const char *code, const char *message);
+/* Adds the headers every answer carries (X-Meshik-Replica, the CORS
+ * headers of an allowed Origin) to a response built elsewhere (the 101 of
+ * a WebSocket upgrade); reply.c's own answers get them already. */
+void mkd_reply_common_headers(mkd_request *r, struct MHD_Response *resp);
 
 /* ------------------------------------------------------------------------ */
 /* HTTP requests (http.c)                                                   */
@@ -388,10 +493,31 @@ struct mkd_request {
 	char extra_values[8][2048];
 	int extra_count;
 	int cache_ok;             /* static files: no "Cache-Control: no-store" */
+	const char *cors_origin;  /* an allowed Origin to echo in the CORS headers, or NULL */
 	/* Route parameters. */
 	char id[64];              /* {id} of /v1/models/{id} or /v1/sessions/{id} */
 };
 
+/*
+ * Security set-up, before mkd_http_start: reads --api-key-file and the
+ * --tls-cert/--tls-key PEM files, parses --cors-origin, builds the rate
+ * limiter. On any problem logs a clear message and returns -1 (the daemon
+ * must not start). mkd_http_security_free releases it (after stop).
+ */
+int mkd_http_security_init(mkd_daemon *d);
+void mkd_http_security_free(mkd_daemon *d);
+/* 1 when serving HTTPS/WSS. */
+int mkd_http_tls(const mkd_daemon *d);
+/* Publishes d->cfg.replica (after main.c set it once the port is bound):
+ * from then on every answer carries X-Meshik-Replica. */
+void mkd_http_replica_ready(mkd_daemon *d);
+/* The replica name once published, else NULL. */
+const char *mkd_http_replica(const mkd_daemon *d);
+/* Requests refused with 429 so far (for /metrics). */
+unsigned long long mkd_http_rate_limited(const mkd_daemon *d);
+/* ws.c: +1 when a TLS WebSocket thread starts, -1 as its last act;
+ * mkd_http_stop waits (bounded) until none is left. */
+void mkd_http_upgraded_thread(mkd_daemon *d, int delta);
 int mkd_http_start(mkd_daemon *d, int *bound_port);
 void mkd_http_quiesce(mkd_daemon *d);
 void mkd_http_stop(mkd_daemon *d);
@@ -427,10 +553,14 @@ enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_res
  * a solve, so that a 406 never changes the session). */
 int mkd_req_pose_acceptable(mkd_request *r);
 
-/* Common session lookup for session endpoints: finds r->id, checks the
- * token. On failure queues the error and returns NULL (*rv holds the
- * MHD result). Returns a retained session. */
-mkd_session *mkd_ep_session_auth(mkd_request *r, enum MHD_Result *rv);
+/* Common session lookup for session endpoints: finds r->id (loading it
+ * from the store if need be), checks that the token's role is at least
+ * `need` (MKD_ROLE_*: 401 without a valid token, 403 below the role), and
+ * makes a restored session ready. On failure queues the error and returns
+ * NULL (*rv holds the MHD result). Returns a retained session; *role (may
+ * be NULL) gets the token's role. */
+mkd_session *mkd_ep_session_auth(mkd_request *r, int need, int *role, enum MHD_Result *rv);
+#define MKD_AUTH_NO_READY 0x100 /* or'ed into need: do not make it ready (DELETE) */
 
 /* ------------------------------------------------------------------------ */
 /* Meshes in and positions out (meshin.c)                                   */

@@ -33,8 +33,10 @@ static cJSON *model_summary(const mkd_model *m)
 	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
 	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
 	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
-	cJSON_AddNumberToObject(o, "preprocess_ms", meshik_model_preprocess_ms(m->model));
-	cJSON_AddNumberToObject(o, "memory_bytes", (double)meshik_model_memory_bytes(m->model));
+	/* (a model restored from the store and not used yet reports what it
+	 * had when it was made) */
+	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
+	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
 	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
 	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
 	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));
@@ -71,18 +73,32 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 	                          ref->positions, ref->triangles, exs};
 	meshik_error err = {0, ""};
 	meshik_model *mm = meshik_model_create(&desc, &err);
-	free(exs);
 	if (!mm) {
+		free(exs);
 		unsigned st;
 		const char *code;
 		mkd_status_of_meshik(err.code, &st, &code);
 		return mkd_reply_error(r, st, code, "%s", err.message);
 	}
-	int st;
-	mkd_model *m = mkd_registry_add_model(d, mm, name, &st);
+	/* Stored (durably) before it is registered or answered. */
+	mkd_model *m = mkd_model_new(d, mm, name);
+	char smsg[512];
+	int stored = m ? mkd_store_put_model(d, m, &desc, smsg, sizeof smsg) : -1;
+	free(exs);
 	if (!m)
+		return mkd_reply_error(r, 503, "too_many", "out of memory");
+	if (stored) {
+		atomic_fetch_add(&d->metrics.store_errors, 1);
+		mkd_log("model \"%s\": not created: %s", m->name, smsg);
+		mkd_model_release(m);
+		return mkd_reply_error(r, 503, "storage", "the model could not be stored: %s", smsg);
+	}
+	if (mkd_registry_insert_model(d, m)) {
+		mkd_store_delete_model(d, m);
+		mkd_model_release(m);
 		return mkd_reply_error(r, 503, "too_many", "over the model cap (%zu, --max-models)",
 		                       d->cfg.max_models);
+	}
 	mkd_log("model %s \"%s\": %zu vertices, %zu triangles, %zu examples, preprocessed in %.1f ms",
 	        m->id, m->name, m->vertex_count, m->triangle_count, m->example_count,
 	        meshik_model_preprocess_ms(m->model));
@@ -219,6 +235,13 @@ done:
 
 static enum MHD_Result model_mesh(mkd_request *r, mkd_model *m)
 {
+	meshik_error err = {0, ""};
+	if (mkd_model_ensure(r->d, m, &err)) {
+		unsigned st;
+		const char *code;
+		mkd_status_of_meshik(err.code, &st, &code);
+		return mkd_reply_error(r, st, code, "%s", err.message);
+	}
 	mmsg_buf b = {0};
 	mmsg_buf_append(&b, "{\"id\":", 6);
 	mmsg_json_string(&b, m->id);
@@ -246,6 +269,7 @@ enum MHD_Result mkd_ep_models(mkd_request *r)
 	if (r->ep == MKD_EP_MODELS) {
 		if (!strcmp(method, "GET")) {
 			size_t n;
+			mkd_store_scan_models(d); /* other replicas' uploads */
 			mkd_model **list = mkd_registry_models(d, &n);
 			cJSON *o = cJSON_CreateObject();
 			cJSON *arr = cJSON_AddArrayToObject(o, "models");

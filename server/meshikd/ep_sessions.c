@@ -18,15 +18,18 @@
 #include "mmsg.h"
 #include "mreq.h"
 
-mkd_session *mkd_ep_session_auth(mkd_request *r, enum MHD_Result *rv)
+mkd_session *mkd_ep_session_auth(mkd_request *r, int need, int *role_out, enum MHD_Result *rv)
 {
+	int no_ready = need & MKD_AUTH_NO_READY;
+	need &= ~MKD_AUTH_NO_READY;
 	mkd_session *s = mkd_registry_find_session(r->d, r->id);
 	if (!s) {
 		*rv = mkd_reply_error(r, 404, "not_found", "no session '%s'", r->id);
 		return NULL;
 	}
 	const char *tok = mkd_req_token(r);
-	if (!mkd_session_token_ok(s, tok)) {
+	int role = mkd_session_role(s, tok);
+	if (role < 0) {
 		mkd_session_release(s);
 		*rv = mkd_reply_error(r, 401, "unauthorized",
 		                      tok ? "wrong token for session '%s'"
@@ -35,6 +38,23 @@ mkd_session *mkd_ep_session_auth(mkd_request *r, enum MHD_Result *rv)
 		                      r->id);
 		return NULL;
 	}
+	if (role > need) {
+		mkd_session_release(s);
+		*rv = mkd_reply_error(r, 403, "forbidden", "%s %s needs the %s token of session '%s' "
+		                      "(this one is the %s's)", r->method, r->url, mkd_role_name(need),
+		                      r->id, mkd_role_name(role));
+		return NULL;
+	}
+	unsigned st;
+	const char *code;
+	char msg[512];
+	if (!no_ready && mkd_session_ready(s, &st, &code, msg, sizeof msg)) {
+		mkd_session_release(s);
+		*rv = mkd_reply_error(r, st, code, "%s", msg);
+		return NULL;
+	}
+	if (role_out)
+		*role_out = role;
 	return s;
 }
 
@@ -65,7 +85,8 @@ static enum MHD_Result create_session(mkd_request *r)
 		goto done;
 	}
 	meshik_error err = {0, ""};
-	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, &err);
+	char tokens[MKD_ROLE_COUNT][40];
+	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, tokens, &err);
 	mkd_model_release(m);
 	if (!s) {
 		unsigned st;
@@ -74,7 +95,18 @@ static enum MHD_Result create_session(mkd_request *r)
 		rv = mkd_reply_error(r, st, code, "%s", err.message);
 		goto done;
 	}
+	/* Journaled before it is registered or answered: a session a client
+	 * was told about survives a crash. */
+	char smsg[512];
+	if (mkd_store_session_create(d, s, smsg, sizeof smsg)) {
+		atomic_fetch_add(&d->metrics.store_errors, 1);
+		mkd_log("session %s: not created: %s", s->id, smsg);
+		mkd_session_release(s);
+		rv = mkd_reply_error(r, 503, "storage", "the session could not be stored: %s", smsg);
+		goto done;
+	}
 	if (mkd_registry_add_session(d, s)) {
+		mkd_store_session_delete(d, s);
 		mkd_session_release(s);
 		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
 		                     d->cfg.max_sessions);
@@ -82,7 +114,11 @@ static enum MHD_Result create_session(mkd_request *r)
 	}
 	cJSON *o = cJSON_CreateObject();
 	cJSON_AddStringToObject(o, "id", s->id);
-	cJSON_AddStringToObject(o, "token", s->token);
+	cJSON_AddStringToObject(o, "token", tokens[MKD_ROLE_OWNER]);
+	cJSON_AddStringToObject(o, "role", "owner");
+	cJSON *toks = cJSON_AddObjectToObject(o, "tokens");
+	for (int k = 0; k < MKD_ROLE_COUNT; k++)
+		cJSON_AddStringToObject(toks, mkd_role_name(k), tokens[k]);
 	cJSON_AddStringToObject(o, "model", s->model->id);
 	cJSON_AddStringToObject(o, "mode", meshik_mode_name(s->mode));
 	cJSON_AddNumberToObject(o, "soft_weight", s->soft_weight);
@@ -94,7 +130,7 @@ done:
 	return rv;
 }
 
-static enum MHD_Result session_state(mkd_request *r, mkd_session *s)
+static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 {
 	mmsg_buf b = {0};
 	pthread_mutex_lock(&s->lock);
@@ -116,6 +152,8 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s)
 		mmsg_json_string(&b, s->model->id);
 		mmsg_buf_append(&b, ",\"mode\":", 8);
 		mmsg_json_string(&b, meshik_mode_name(s->mode));
+		mmsg_buf_append(&b, ",\"role\":", 8);
+		mmsg_json_string(&b, mkd_role_name(role));
 		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,
 		                 (unsigned long long)s->pose);
 		mmsg_buf_append(&b, num, (size_t)k);
@@ -163,11 +201,13 @@ enum MHD_Result mkd_ep_sessions(mkd_request *r)
 		return mkd_reply_error(r, 405, "method_not_allowed", "%s %s: use GET or DELETE",
 		                       r->method, r->url);
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, &rv);
+	int get = !strcmp(r->method, "GET"), role;
+	mkd_session *s = mkd_ep_session_auth(
+	    r, get ? MKD_ROLE_VIEWER : (MKD_ROLE_OWNER | MKD_AUTH_NO_READY), &role, &rv);
 	if (!s)
 		return rv;
-	if (!strcmp(r->method, "GET")) {
-		rv = session_state(r, s);
+	if (get) {
+		rv = session_state(r, s, role);
 	} else {
 		rv = mkd_registry_delete_session(r->d, s->id) == 0
 		         ? mkd_reply_empty(r, 204)

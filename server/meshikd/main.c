@@ -385,12 +385,25 @@ static int load_demo(mkd_daemon *d)
 		const double *ex[2] = {straight, bent};
 		meshik_model_desc desc = {nv, nt, 2, straight, tri, ex};
 		meshik_error err;
-		meshik_model *m = meshik_model_create(&desc, &err);
-		if (!m) {
+		/* A fixed id, so that a restart on the same --data-dir finds the
+		 * demo model (and its sessions) it stored before. */
+		mkd_model *mm = mkd_registry_find_model(d, "mdemobar");
+		meshik_model *m = mm ? NULL : meshik_model_create(&desc, &err);
+		char msg[512];
+		if (!mm && !m) {
 			mkd_log("demo: model creation failed: %s", err.message);
 		} else {
-			int st;
-			mkd_model *mm = mkd_registry_add_model(d, m, "demo-bar", &st);
+			if (!mm) {
+				mm = mkd_model_new(d, m, "demo-bar");
+				if (mm)
+					snprintf(mm->id, sizeof mm->id, "mdemobar");
+				if (mm && (mkd_store_put_model(d, mm, &desc, msg, sizeof msg) ||
+				           mkd_registry_insert_model(d, mm))) {
+					mkd_log("demo: %s", d->store ? msg : "cannot register the model");
+					mkd_model_release(mm);
+					mm = NULL;
+				}
+			}
 			if (mm) {
 				mkd_log("demo: model %s \"demo-bar\": %zu vertices, %zu triangles, 2 examples "
 				        "(straight, bent 90 degrees); handles e.g. vertices 0 (one end) and "
@@ -456,6 +469,11 @@ int main(int argc, char **argv)
 		fprintf(stderr, "meshikd: cannot start worker threads\n");
 		return 1;
 	}
+	/* The store: every stored model and session is registered now and
+	 * rebuilt on first use, so a restart is ready at once. */
+	if (mkd_store_open(d))
+		return 2;
+	mkd_store_scan(d);
 	if (d->cfg.demo && load_demo(d)) {
 		fprintf(stderr, "meshikd: cannot build the demo model\n");
 		return 1;
@@ -506,3 +524,4 @@ int main(int argc, char **argv)
 	mkd_log("stopped");
 	return 0;
 }
+	mkd_store_close(d);

@@ -7,8 +7,17 @@
  * is retained, so a DELETE racing with a request in flight only removes
  * the name: the object lives until its last user releases it.
  *
- * Ids are short and sequential ("m1", "s7"); what protects a session is
- * its token (128 random bits), not the secrecy of its id.
+ * Ids are random ("m" or "s" + 16 hex digits), so that replicas sharing
+ * one store never hand out the same one; what protects a session is its
+ * tokens (128 random bits each), not the secrecy of its id.
+ *
+ * With a store (store.c), the registry is a cache of it: a lookup that
+ * misses loads the model or session from the store (another replica made
+ * it, or this process restarted), and a session lookup that hits checks
+ * the journal's stat first: if another replica wrote the journal since
+ * (it served the session while this one was unreachable), the copy here
+ * is stale and is replaced by a fresh load; if the journal is gone (the
+ * session was deleted elsewhere), the copy is dropped.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -28,14 +37,44 @@ void mkd_model_release(mkd_model *m)
 	if (!m || atomic_fetch_sub(&m->refcount, 1) != 1)
 		return;
 	meshik_model_release(m->model);
+	pthread_mutex_destroy(&m->load_lock);
 	free(m->name);
 	free(m);
+}
+
+int mkd_model_ensure(mkd_daemon *d, mkd_model *m, meshik_error *err)
+{
+	pthread_mutex_lock(&m->load_lock);
+	int rc = 0;
+	if (!m->model) {
+		double t0 = mkd_now_ms();
+		m->model = mkd_store_model_data(d, m, err);
+		if (m->model) {
+			atomic_fetch_add(&d->metrics.store_loads, 1);
+			mkd_log("model %s: restored from the store in %.1f ms", m->id, mkd_now_ms() - t0);
+		}
+		rc = m->model ? 0 : -1;
+	}
+	pthread_mutex_unlock(&m->load_lock);
+	return rc;
+}
+
+/* "m"/"s" + 16 hex digits of getrandom. */
+static int random_id(char prefix, char *out, size_t size)
+{
+	unsigned char rnd[8];
+	if (size < 18 || mkd_random_bytes(rnd, sizeof rnd))
+		return -1;
+	out[0] = prefix;
+	for (int i = 0; i < 8; i++)
+		snprintf(out + 1 + 2 * i, 3, "%02x", rnd[i]);
+	return 0;
 }
 
 int mkd_registry_init(mkd_daemon *d)
 {
 	pthread_mutex_init(&d->reg_lock, NULL);
-	d->next_model = d->next_session = d->next_serial = 1;
+	d->next_serial = 1;
 	return 0;
 }
 
@@ -72,20 +111,15 @@ static int grow(void ***arr, size_t *cap, size_t need)
 	return 0;
 }
 
-mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char *name,
-                                  int *status)
+mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 {
+	(void)d;
 	mkd_model *m = calloc(1, sizeof *m);
-	if (!m) {
-		meshik_model_release(model);
-		*status = 503;
-		return NULL;
-	}
-	m->name = strdup(name ? name : "");
-	if (!m->name) {
+	if (!m || !(m->name = strdup(name ? name : "")) || random_id('m', m->id, sizeof m->id)) {
+		if (m)
+			free(m->name);
 		free(m);
 		meshik_model_release(model);
-		*status = 503;
 		return NULL;
 	}
 	m->model = model;
@@ -93,25 +127,62 @@ mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char
 	m->triangle_count = meshik_model_triangle_count(model);
 	m->example_count = meshik_model_example_count(model);
 	m->component_count = meshik_model_component_count(model);
+	m->stored_preprocess_ms = meshik_model_preprocess_ms(model);
+	m->stored_memory_bytes = meshik_model_memory_bytes(model);
 	meshik_model_bounds(model, m->bmin, m->bmax);
 	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
+	pthread_mutex_init(&m->load_lock, NULL);
 	atomic_store(&m->refcount, 1);
+	return m;
+}
+
+/* Registers m (retained). Returns m itself, the model already registered
+ * under its id (retained; m is not registered), or NULL at the cap. */
+static mkd_model *insert_model(mkd_daemon *d, mkd_model *m)
+{
 	pthread_mutex_lock(&d->reg_lock);
+	for (size_t i = 0; i < d->model_count; i++)
+		if (!strcmp(d->models[i]->id, m->id)) {
+			mkd_model *old = mkd_model_retain(d->models[i]);
+			pthread_mutex_unlock(&d->reg_lock);
+			return old;
+		}
 	if (d->model_count >= d->cfg.max_models ||
 	    grow((void ***)&d->models, &d->model_cap, d->model_count + 1)) {
 		pthread_mutex_unlock(&d->reg_lock);
+		return NULL;
+	}
+	m->serial = d->next_serial++;
+	d->models[d->model_count++] = mkd_model_retain(m);
+	pthread_mutex_unlock(&d->reg_lock);
+	return mkd_model_retain(m);
+}
+
+int mkd_registry_insert_model(mkd_daemon *d, mkd_model *m)
+{
+	mkd_model *got = insert_model(d, m);
+	mkd_model_release(got);
+	if (got != m)
+		return -1;
+	atomic_fetch_add(&d->metrics.models_created, 1);
+	return 0;
+}
+
+mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char *name,
+                                  int *status)
+{
+	mkd_model *m = mkd_model_new(d, model, name);
+	if (!m || mkd_registry_insert_model(d, m)) {
 		mkd_model_release(m);
 		*status = 503;
 		return NULL;
 	}
-	snprintf(m->id, sizeof m->id, "m%llu", (unsigned long long)d->next_model++);
-	m->serial = d->next_serial++;
-	d->models[d->model_count++] = mkd_model_retain(m);
-	pthread_mutex_unlock(&d->reg_lock);
-	atomic_fetch_add(&d->metrics.models_created, 1);
 	*status = 201;
 	return m;
 }
+
+/* Unregisters a model without touching the store (deleted elsewhere). */
+static void forget_model(mkd_daemon *d, mkd_model *m);
 
 mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id)
 {
@@ -123,17 +194,37 @@ mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id)
 			break;
 		}
 	pthread_mutex_unlock(&d->reg_lock);
+	if (!d->store)
+		return m;
+	if (m) {
+		if (m->blob[0] && !mkd_store_model_exists(d, id)) {
+			/* deleted by another replica */
+			forget_model(d, m);
+			mkd_model_release(m);
+			return NULL;
+		}
+		return m;
+	}
+	mkd_model *loaded = mkd_store_load_model(d, id, 1);
+	if (!loaded)
+		return NULL;
+	m = insert_model(d, loaded);
+	mkd_model_release(loaded);
+	if (!m)
+		mkd_log("store: model %s not loaded: over the model cap (%zu, --max-models)", id,
+		        d->cfg.max_models);
 	return m;
 }
 
-int mkd_registry_delete_model(mkd_daemon *d, const char *id)
+/* Takes m out of the registry and closes its sessions. */
+static int unregister_model(mkd_daemon *d, mkd_model *target, const char *id, mkd_model **out)
 {
 	mkd_model *m = NULL;
 	mkd_session **doomed = NULL;
 	size_t ndoomed = 0;
 	pthread_mutex_lock(&d->reg_lock);
 	for (size_t i = 0; i < d->model_count; i++)
-		if (!strcmp(d->models[i]->id, id)) {
+		if (target ? d->models[i] == target : !strcmp(d->models[i]->id, id)) {
 			m = d->models[i];
 			d->models[i] = d->models[--d->model_count];
 			break;
@@ -155,11 +246,30 @@ int mkd_registry_delete_model(mkd_daemon *d, const char *id)
 	if (!m)
 		return -1;
 	for (size_t i = 0; i < ndoomed; i++) {
+		if (!target)
+			mkd_store_session_delete(d, doomed[i]);
 		mkd_session_close(doomed[i], 1001, "model deleted");
 		mkd_session_release(doomed[i]);
 	}
 	free(doomed);
 	mkd_cache_drop_model(d->cache, m->serial);
+	*out = m;
+	return 0;
+}
+
+static void forget_model(mkd_daemon *d, mkd_model *m)
+{
+	mkd_model *out;
+	if (unregister_model(d, m, NULL, &out) == 0)
+		mkd_model_release(out);
+}
+
+int mkd_registry_delete_model(mkd_daemon *d, const char *id)
+{
+	mkd_model *m;
+	if (unregister_model(d, NULL, id, &m))
+		return -1;
+	mkd_store_delete_model(d, m);
 	mkd_model_release(m);
 	return 0;
 }
@@ -188,16 +298,33 @@ void mkd_registry_models_free(mkd_model **list, size_t count)
 int mkd_registry_add_session(mkd_daemon *d, mkd_session *s)
 {
 	pthread_mutex_lock(&d->reg_lock);
-	if (d->session_count >= d->cfg.max_sessions || atomic_load(&s->model->deleted) ||
+	int dup = 0;
+	for (size_t i = 0; i < d->session_count && !dup; i++)
+		dup = !strcmp(d->sessions[i]->id, s->id);
+	if (dup || d->session_count >= d->cfg.max_sessions || atomic_load(&s->model->deleted) ||
 	    grow((void ***)&d->sessions, &d->session_cap, d->session_count + 1)) {
 		pthread_mutex_unlock(&d->reg_lock);
 		return -1;
 	}
-	snprintf(s->id, sizeof s->id, "s%llu", (unsigned long long)d->next_session++);
 	d->sessions[d->session_count++] = mkd_session_retain(s);
 	pthread_mutex_unlock(&d->reg_lock);
 	atomic_fetch_add(&d->metrics.sessions_created, 1);
 	return 0;
+}
+
+/* Removes exactly s from the registry (if there). Returns 1 if it was. */
+static int unregister_session(mkd_daemon *d, mkd_session *s)
+{
+	int found = 0;
+	pthread_mutex_lock(&d->reg_lock);
+	for (size_t i = 0; i < d->session_count; i++)
+		if (d->sessions[i] == s) {
+			d->sessions[i] = d->sessions[--d->session_count];
+			found = 1;
+			break;
+		}
+	pthread_mutex_unlock(&d->reg_lock);
+	return found;
 }
 
 mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
@@ -210,7 +337,40 @@ mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
 			break;
 		}
 	pthread_mutex_unlock(&d->reg_lock);
-	return s;
+	if (!d->store)
+		return s;
+	if (s) {
+		int changed = mkd_store_session_changed(d, s);
+		if (changed == 0)
+			return s;
+		/* Another replica deleted it, or served it and wrote its journal:
+		 * this copy is stale. Its WebSocket clients reconnect (1001) and
+		 * find the current state. */
+		if (unregister_session(d, s)) {
+			mkd_log("session %s: %s by another replica; %s", id,
+			        changed < 0 ? "deleted" : "written", changed < 0 ? "dropped" : "reloading");
+			mkd_session_close(s, 1001, changed < 0 ? "session deleted" : "session moved");
+			mkd_session_release(s); /* the registry's reference */
+		}
+		mkd_session_release(s);
+		if (changed < 0)
+			return NULL;
+	}
+	mkd_session *loaded = mkd_store_load_session(d, id, 1);
+	if (!loaded)
+		return NULL;
+	if (mkd_registry_add_session(d, loaded)) {
+		mkd_session_release(loaded);
+		/* a concurrent load won the race, or the cap */
+		pthread_mutex_lock(&d->reg_lock);
+		for (size_t i = 0; i < d->session_count && !s; i++)
+			if (!strcmp(d->sessions[i]->id, id))
+				s = mkd_session_retain(d->sessions[i]);
+		pthread_mutex_unlock(&d->reg_lock);
+		return s;
+	}
+	atomic_fetch_sub(&d->metrics.sessions_created, 1); /* restored, not created */
+	return loaded;
 }
 
 int mkd_registry_delete_session(mkd_daemon *d, const char *id)
@@ -226,6 +386,7 @@ int mkd_registry_delete_session(mkd_daemon *d, const char *id)
 	pthread_mutex_unlock(&d->reg_lock);
 	if (!s)
 		return -1;
+	mkd_store_session_delete(d, s);
 	mkd_session_close(s, 1001, "session deleted");
 	mkd_session_release(s);
 	return 0;

@@ -144,3 +144,4 @@ void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code)
 	default: *status = 500; *code = "internal"; break;
 	}
 }
+	case MESHIK_EIO: *status = 503; *code = "storage"; break;

@@ -109,39 +109,20 @@ static mkd_handle *merge(const mkd_handle *base, size_t nb, const mkd_handle *ad
 /* Lifetime                                                                 */
 /* ------------------------------------------------------------------------ */
 
-mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                             double soft_weight, meshik_error *err)
+static const char *const role_names[MKD_ROLE_COUNT] = {"owner", "editor", "viewer"};
+
+const char *mkd_role_name(int role)
+{
+	return role >= 0 && role < MKD_ROLE_COUNT ? role_names[role] : "none";
+}
+
+/* The parts every session has, ready or not. */
+static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode mode,
+                                  double soft_weight)
 {
 	mkd_session *s = calloc(1, sizeof *s);
-	if (!s) {
-		snprintf(err->message, sizeof err->message, "out of memory");
-		err->code = MESHIK_ENOMEM;
+	if (!s)
 		return NULL;
-	}
-	meshik_solver_options opt;
-	meshik_solver_options_default(&opt);
-	opt.mode = mode;
-	opt.soft_weight = soft_weight;
-	s->solver = meshik_solver_create(model->model, &opt, err);
-	size_t nv = model->vertex_count, ne = model->example_count;
-	s->positions = malloc(3 * nv * sizeof(double));
-	s->weights = calloc(ne ? ne : 1, sizeof(double));
-	unsigned char rnd[16];
-	if (!s->solver || !s->positions || !s->weights || mkd_random_bytes(rnd, sizeof rnd)) {
-		if (s->solver && err->code == 0) {
-			err->code = MESHIK_ENOMEM;
-			snprintf(err->message, sizeof err->message, "out of memory");
-		}
-		meshik_solver_destroy(s->solver);
-		free(s->positions);
-		free(s->weights);
-		free(s);
-		return NULL;
-	}
-	for (int i = 0; i < 16; i++)
-		snprintf(s->token + 2 * i, 3, "%02x", rnd[i]);
-	memcpy(s->positions, meshik_solver_positions(s->solver), 3 * nv * sizeof(double));
-	memcpy(s->weights, meshik_solver_weights(s->solver), ne * sizeof(double));
 	s->model = mkd_model_retain(model);
 	s->mode = mode;
 	s->soft_weight = soft_weight;
@@ -150,7 +131,151 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 	atomic_store(&s->refcount, 1);
 	pthread_mutex_init(&s->lock, NULL);
 	pthread_cond_init(&s->cond, NULL);
+	pthread_mutex_init(&s->ready_lock, NULL);
+	pthread_mutex_init(&s->jlock, NULL);
 	return s;
+}
+
+/* Makes the solver (s->ready_lock held or s not yet shared). */
+static int make_solver(mkd_session *s, meshik_error *err)
+{
+	meshik_solver_options opt;
+	meshik_solver_options_default(&opt);
+	opt.mode = s->mode;
+	opt.soft_weight = s->soft_weight;
+	if (mkd_model_ensure(s->d, s->model, err))
+		return -1;
+	s->solver = meshik_solver_create(s->model->model, &opt, err);
+	return s->solver ? 0 : -1;
+}
+
+mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
+                             double soft_weight, char tokens[MKD_ROLE_COUNT][40],
+                             meshik_error *err)
+{
+	mkd_session *s = session_alloc(d, model, mode, soft_weight);
+	if (!s) {
+		snprintf(err->message, sizeof err->message, "out of memory");
+		err->code = MESHIK_ENOMEM;
+		return NULL;
+	}
+	size_t nv = model->vertex_count, ne = model->example_count;
+	unsigned char rnd[8 + 16 * MKD_ROLE_COUNT];
+	if (make_solver(s, err)) {
+		mkd_session_release(s);
+		return NULL;
+	}
+	s->positions = malloc(3 * nv * sizeof(double));
+	s->weights = calloc(ne ? ne : 1, sizeof(double));
+	if (!s->positions || !s->weights || mkd_random_bytes(rnd, sizeof rnd)) {
+		err->code = MESHIK_ENOMEM;
+		snprintf(err->message, sizeof err->message, "out of memory");
+		mkd_session_release(s);
+		return NULL;
+	}
+	/* 64 random bits of id (unique across replicas sharing a store) and
+	 * 128 per token. */
+	s->id[0] = 's';
+	for (int i = 0; i < 8; i++)
+		snprintf(s->id + 1 + 2 * i, 3, "%02x", rnd[i]);
+	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
+		for (int i = 0; i < 16; i++)
+			snprintf(tokens[r] + 2 * i, 3, "%02x", rnd[8 + 16 * r + i]);
+		mkd_store_token_hash(tokens[r], s->token_hash[r]);
+	}
+	memcpy(s->positions, meshik_solver_positions(s->solver), 3 * nv * sizeof(double));
+	memcpy(s->weights, meshik_solver_weights(s->solver), ne * sizeof(double));
+	atomic_store(&s->ready, 1);
+	return s;
+}
+
+mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
+                                 double soft_weight, const char *id,
+                                 unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
+                                 mkd_handle *handles, size_t handle_count, double *weights)
+{
+	mkd_session *s = session_alloc(d, model, mode, soft_weight);
+	if (!s)
+		return NULL;
+	snprintf(s->id, sizeof s->id, "%s", id);
+	memcpy(s->token_hash, token_hash, sizeof s->token_hash);
+	s->pose = pose;
+	s->handles = handles;
+	s->handle_count = handle_count;
+	s->weights = weights;
+	s->last_factor = "restored";
+	return s;
+}
+
+int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char *msg,
+                      size_t msz)
+{
+	if (atomic_load(&s->ready))
+		return 0;
+	pthread_mutex_lock(&s->ready_lock);
+	int rc = 0;
+	if (!atomic_load(&s->ready)) {
+		meshik_error err = {0, ""};
+		double t0 = mkd_now_ms();
+		size_t nv = s->model->vertex_count, nh = s->handle_count;
+		double *pos = malloc(3 * nv * sizeof *pos);
+		const char *how = "reference";
+		rc = -1;
+		if (!pos) {
+			err.code = MESHIK_ENOMEM;
+			snprintf(err.message, sizeof err.message, "out of memory");
+		} else if (make_solver(s, &err) == 0) {
+			/* The pose: the pose cache when it holds this very pose; the
+			 * reference when there is no handle; else solved again from
+			 * the journaled handles, warm-started at the journaled weights. */
+			if (nh == 0) {
+				memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
+				rc = 0;
+			} else if (mkd_store_load_pose(s->d, s, pos) == 0) {
+				rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, &err);
+				how = "pose cache";
+			} else {
+				uint32_t *v = malloc(nh * sizeof *v);
+				double *t = malloc(3 * nh * sizeof *t);
+				how = "solved again";
+				if (!v || !t) {
+					err.code = MESHIK_ENOMEM;
+					snprintf(err.message, sizeof err.message, "out of memory");
+				} else {
+					for (size_t i = 0; i < nh; i++) {
+						v[i] = s->handles[i].vertex;
+						memcpy(t + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
+					}
+					memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
+					meshik_solve_stats st;
+					if (meshik_solver_set_warm_start(s->solver, pos, s->weights, &err) == 0 &&
+					    meshik_solver_set_handles(s->solver, v, t, nh, &err) == 0 &&
+					    meshik_solver_solve(s->solver, pos, s->weights, &st, &err) == 0)
+						rc = 0;
+				}
+				free(v);
+				free(t);
+			}
+		}
+		if (rc == 0) {
+			pthread_mutex_lock(&s->lock);
+			s->positions = pos;
+			pos = NULL;
+			pthread_mutex_unlock(&s->lock);
+			atomic_store(&s->ready, 1);
+			atomic_fetch_add(&s->d->metrics.store_loads, 1);
+			mkd_log("session %s: restored at pose %llu with %zu handles (%s) in %.1f ms", s->id,
+			        (unsigned long long)s->pose, nh, how, mkd_now_ms() - t0);
+		} else {
+			meshik_solver_destroy(s->solver);
+			s->solver = NULL;
+			mkd_status_of_meshik(err.code, status, code);
+			snprintf(msg, msz, "session %s could not be restored: %s", s->id, err.message);
+		}
+		free(pos);
+	}
+	pthread_mutex_unlock(&s->ready_lock);
+	return rc;
 }
 
 mkd_session *mkd_session_retain(mkd_session *s)
@@ -177,20 +302,28 @@ void mkd_session_release(mkd_session *s)
 	free(s->clients);
 	pthread_mutex_destroy(&s->lock);
 	pthread_cond_destroy(&s->cond);
+	pthread_mutex_destroy(&s->ready_lock);
+	pthread_mutex_destroy(&s->jlock);
 	free(s);
 }
 
-int mkd_session_token_ok(const mkd_session *s, const char *token)
+int mkd_session_role(const mkd_session *s, const char *token)
 {
-	if (!token)
-		return 0;
-	size_t n = strlen(s->token);
-	if (strlen(token) != n)
-		return 0;
-	unsigned char diff = 0;
-	for (size_t i = 0; i < n; i++)
-		diff |= (unsigned char)(s->token[i] ^ token[i]);
-	return diff == 0;
+	if (!token || strlen(token) > 256)
+		return -1;
+	unsigned char h[32];
+	mkd_store_token_hash(token, h);
+	int role = -1;
+	/* Every role is compared in full, whatever matches: the time does not
+	 * tell which role (or how much of a hash) a guess hit. */
+	for (int r = MKD_ROLE_COUNT - 1; r >= 0; r--) {
+		unsigned char diff = 0;
+		for (int i = 0; i < 32; i++)
+			diff |= (unsigned char)(s->token_hash[r][i] ^ h[i]);
+		if (diff == 0)
+			role = r;
+	}
+	return role;
 }
 
 static void fail_result(mkd_result *res, int status, const char *code, const char *msg)
@@ -387,6 +520,18 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
 	free(verts);
 	free(targets);
+	int storage_failed = 0;
+	if (rc == MESHIK_OK && d->store) {
+		/* Accepted only once journaled: s->pose is written by the running
+		 * worker alone (us), so reading it here is safe. */
+		if (mkd_store_session_commit(d, s, s->pose + 1, set, nset, w, pos, err.message,
+		                             sizeof err.message)) {
+			atomic_fetch_add(&d->metrics.store_errors, 1);
+			mkd_log("session %s: update refused: %s", s->id, err.message);
+			storage_failed = 1;
+			rc = MESHIK_EIO;
+		}
+	}
 
 	pthread_mutex_lock(&s->lock);
 	if (rc == MESHIK_OK) {
@@ -424,6 +569,10 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 		unsigned status;
 		const char *code;
 		mkd_status_of_meshik(rc, &status, &code);
+		if (storage_failed) {
+			status = 503;
+			code = "storage";
+		}
 		if (op->waiter)
 			fail_result(op->waiter, (int)status, code, err.message);
 		broadcast_error(s, op, code, err.message);
@@ -698,7 +847,9 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 		                  .weights = s->weights, .weight_count = s->model->example_count,
 		                  .clients = infos, .client_count = s->client_count,
 		                  .quant_min = s->model->has_qbox ? s->model->qbox.min : NULL,
-		                  .quant_max = s->model->has_qbox ? s->model->qbox.max : NULL};
+		                  .quant_max = s->model->has_qbox ? s->model->qbox.max : NULL,
+		                  .role = mkd_role_name(mkd_ws_role(ws)),
+		                  .replica = s->d->cfg.replica[0] ? s->d->cfg.replica : NULL};
 		if (mmsg_build_welcome(&b, &w) == 0) {
 			mkd_ws_send_pose(ws, b.data, b.len, s->positions, 0, 0);
 			rc = 0;

@@ -74,6 +74,7 @@ struct mkd_ws {
 	int format, bits;
 	char id[16];
 	char name[64];
+	int role;                /* MKD_ROLE_*: a viewer's updates are refused */
 	uint64_t seq_latest, seq_included;
 };
 
@@ -84,6 +85,7 @@ void mkd_ws_set_client_id(mkd_ws *ws, const char *id)
 	snprintf(ws->id, sizeof ws->id, "%s", id);
 }
 uint64_t *mkd_ws_seq_latest(mkd_ws *ws) { return &ws->seq_latest; }
+int mkd_ws_role(const mkd_ws *ws) { return ws->role; }
 uint64_t *mkd_ws_seq_included(mkd_ws *ws) { return &ws->seq_included; }
 
 static void poke(mkd_ws *ws)
@@ -253,6 +255,11 @@ static void on_text(mkd_ws *ws, const uint8_t *data, size_t len)
 		send_error(ws, m.seq, e.code, e.message);
 		return;
 	}
+	if (ws->role == MKD_ROLE_VIEWER) {
+		send_error(ws, m.seq, "forbidden", "a viewer token can watch but not move handles");
+		mmsg_client_msg_free(&m);
+		return;
+	}
 	size_t n = m.set.count + m.remove_count;
 	mkd_handle *h = calloc(n + 1, sizeof *h);
 	if (!h) {
@@ -281,6 +288,10 @@ static void on_binary(mkd_ws *ws, const uint8_t *data, size_t len)
 	size_t n = 0;
 	char msg[256];
 	uint64_t seq = ws->seq_latest + 1;
+	if (ws->role == MKD_ROLE_VIEWER) {
+		send_error(ws, (uint32_t)seq, "forbidden", "a viewer token can watch but not move handles");
+		return;
+	}
 	int rc = mkd_handles_from_draco(ws->s->model, data, len, &h, &n, msg, sizeof msg);
 	if (rc) {
 		send_error(ws, (uint32_t)seq, rc == -3 ? "invalid_handles" : "invalid_mesh", msg);
@@ -401,7 +412,7 @@ static void free_queue(mkd_ws *ws)
 	ws->head = ws->tail = NULL;
 }
 
-void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int bits,
+void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
                 const char *extra_in, size_t extra_in_size, MHD_socket sock,
                 struct MHD_UpgradeResponseHandle *urh)
 {
@@ -422,6 +433,7 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, const char *name, int format, int
 	ws->efd = efd;
 	ws->format = format;
 	ws->bits = bits;
+	ws->role = role;
 	snprintf(ws->name, sizeof ws->name, "%s", name ? name : "");
 	pthread_mutex_init(&ws->out_lock, NULL);
 	/* Small frames must not wait for Nagle (a 40 ms stall behind the
@@ -640,7 +652,7 @@ typedef struct upgrade_ctx {
 	mkd_daemon *d;
 	mkd_session *s;
 	char name[64];
-	int format, bits;
+	int format, bits, role;
 } upgrade_ctx;
 
 static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_cls,
@@ -650,7 +662,7 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
 	(void)connection;
 	(void)con_cls;
 	upgrade_ctx *u = cls;
-	mkd_ws_run(u->d, u->s, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
+	mkd_ws_run(u->d, u->s, u->role, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
 	mkd_session_release(u->s);
 	free(u);
 }
@@ -671,7 +683,8 @@ enum MHD_Result mkd_ep_ws(mkd_request *r)
 	if (st)
 		return mkd_reply_error(r, 400, "bad_request", "%s", msg);
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, &rv);
+	int role;
+	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, &role, &rv);
 	if (!s)
 		return rv;
 	int format = MKD_FMT_FLOAT32, bits = 14;
@@ -713,6 +726,7 @@ enum MHD_Result mkd_ep_ws(mkd_request *r)
 	u->s = s; /* the reference passes to the upgrade handler */
 	u->format = format;
 	u->bits = bits;
+	u->role = role;
 	snprintf(u->name, sizeof u->name, "%s", name ? name : "");
 	char accept[MWS_ACCEPT_LEN + 1];
 	char keybuf[257];

@@ -328,7 +328,7 @@ def main():
            "http_daemon_healthy_after_errors", "alive %s status %s" % (d.alive(), st))
     log = d.log()
     # --quiet: no request lines, but the daemon still logs models
-    report("model m1" in log, "http_log_lines", log[-300:])
+    report(("model %s " % mid) in log, "http_log_lines", log[-300:])
     rc = d.stop()
     report(rc == 0, "http_sigterm_clean_exit", "exit status %s" % rc)
 
@@ -351,7 +351,7 @@ def main():
     with open(cfg, "w") as f:
         f.write("# meshikd test config\nthreads = 1\ncache-mb = 3   # MiB\nmax-sessions = 5\n\nmax-connections = 4\n")
     d = mkd.start("--config", cfg, "--max-sessions", "2", "--demo", "--quiet")
-    made = [d.json("POST", "/v1/sessions", {"model": "m1"}) for _ in range(3)]
+    made = [d.json("POST", "/v1/sessions", {"model": "mdemobar"}) for _ in range(3)]
     mt = d.metrics()
     report([st for st, _ in made] == [201, 201, 503] and mt["meshikd_cache_capacity_bytes"] == 3 * 2 ** 20,
            "http_config_file_and_flag_override", "statuses %s, cache cap %s" % ([st for st, _ in made],

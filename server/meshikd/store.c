@@ -1,0 +1,1157 @@
+/*
+ * store.c - the durable store under --data-dir: models and session
+ * journals, shared by every replica that mounts the same directory.
+ *
+ * Layout:
+ *   blobs/<sha256>.mkm     a model's content (reference, triangles,
+ *                          examples), named by the SHA-256 of its bytes:
+ *                          two uploads of the same meshes share one blob
+ *   models/<id>.json       a model's record: name, blob, summary
+ *   sessions/<id>.mkj      a session's journal (below)
+ *   sessions/<id>.pose     the session's latest pose (a cache, below)
+ *   tmp/                   files being written
+ *
+ * Durability. Every whole file (blob, record, compacted journal) is
+ * written to tmp/, fsynced, renamed over its final name and its directory
+ * fsynced, so a reader sees the old file or the new one, never half of
+ * one. A journal grows by appends, one record per ACCEPTED update (a
+ * committed solve), each fsynced before the update is answered or
+ * broadcast: what a client was told is on disk. (--fsync never skips the
+ * fsyncs: survives kill -9, since the page cache does, but not a power
+ * cut.)
+ *
+ * Journal records: "MKJ1", u32 payload length, u32 CRC-32 of the payload,
+ * then the payload, one JSON object. The first record is
+ * {"t":"open", id, model, mode, soft_weight, tokens: {role: sha256 hex}}
+ * (only token hashes are stored: the data dir does not hold the keys to
+ * the sessions); every other one is {"t":"state", pose, handles, weights},
+ * the whole committed state, so replay keeps only the last good record.
+ * Numbers are written with 17 significant digits and read back by strtod:
+ * exact. A record that is short or fails its CRC (a crash mid-append) ends
+ * the replay: the state is the last good record's, which is the last one
+ * acknowledged, and the journal is rewritten without the torn tail so that
+ * later appends are not hidden behind it. A journal whose open record is
+ * bad is skipped whole. A journal is compacted (open + last state,
+ * rewritten atomically) past 256 records.
+ *
+ * The pose cache. Writing 3V doubles per solve into the journal would
+ * make it grow by megabytes a second; instead the latest positions go to
+ * <id>.pose, overwritten in place ("MKP1", pose, vertex count, positions,
+ * CRC-32 of all that), without fsync, before the journal record. On
+ * restore it is used only if its CRC holds and its pose number is the
+ * journal's; otherwise the pose is solved again from the journaled
+ * handles and weights. Either way nothing half-written is ever loaded.
+ *
+ * Replicas. Several meshikd may share the directory behind a load
+ * balancer that routes by session. A replica loads a model or session it
+ * does not hold when asked for it; it remembers the journal's (inode,
+ * size, mtime) after each of its own writes, and a lookup that finds the
+ * journal changed (another replica took the session over and wrote to
+ * it) or gone reloads or drops its copy (registry.c).
+ *
+ * Corrupt files (bad magic, CRC, SHA-256, JSON, sizes; a record naming a
+ * missing blob) are reported as "store: skipped ..." lines, counted in
+ * meshikd_store_skipped_total, and never loaded half.
+ */
+#include <dirent.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cjson/cJSON.h>
+#include <nettle/sha2.h>
+
+#include "daemon.h"
+#include "mmsg.h"
+
+#if __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "store.c writes doubles and integers in host order, which must be little-endian"
+#endif
+
+#define JOURNAL_MAGIC "MKJ1"
+#define POSE_MAGIC "MKP1"
+#define BLOB_MAGIC "MKMODEL1"
+#define JOURNAL_COMPACT_RECORDS 256
+#define RECORD_MAX (64u << 20)
+
+struct mkd_store {
+	char dir[1024];
+	int fsync;
+	atomic_ullong tmp_serial;
+};
+
+/* ------------------------------------------------------------------------ */
+/* Small helpers                                                            */
+/* ------------------------------------------------------------------------ */
+
+static uint32_t crc_table[256];
+static pthread_once_t crc_once = PTHREAD_ONCE_INIT;
+
+static void crc_init(void)
+{
+	for (uint32_t i = 0; i < 256; i++) {
+		uint32_t c = i;
+		for (int k = 0; k < 8; k++)
+			c = c & 1 ? 0xEDB88320u ^ (c >> 1) : c >> 1;
+		crc_table[i] = c;
+	}
+}
+
+static uint32_t crc32_of(const void *data, size_t n)
+{
+	pthread_once(&crc_once, crc_init);
+	const unsigned char *p = data;
+	uint32_t c = 0xFFFFFFFFu;
+	for (size_t i = 0; i < n; i++)
+		c = crc_table[(c ^ p[i]) & 0xFF] ^ (c >> 8);
+	return c ^ 0xFFFFFFFFu;
+}
+
+static void put_u32(unsigned char *p, uint32_t v)
+{
+	for (int i = 0; i < 4; i++)
+		p[i] = (unsigned char)(v >> (8 * i));
+}
+
+static void put_u64(unsigned char *p, uint64_t v)
+{
+	for (int i = 0; i < 8; i++)
+		p[i] = (unsigned char)(v >> (8 * i));
+}
+
+static uint32_t get_u32(const unsigned char *p)
+{
+	return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+static uint64_t get_u64(const unsigned char *p)
+{
+	uint64_t v = 0;
+	for (int i = 7; i >= 0; i--)
+		v = v << 8 | p[i];
+	return v;
+}
+
+static void hex(const unsigned char *in, size_t n, char *out)
+{
+	static const char digits[] = "0123456789abcdef";
+	for (size_t i = 0; i < n; i++) {
+		out[2 * i] = digits[in[i] >> 4];
+		out[2 * i + 1] = digits[in[i] & 15];
+	}
+	out[2 * n] = 0;
+}
+
+void mkd_store_token_hash(const char *token, unsigned char out[32])
+{
+	struct sha256_ctx c;
+	sha256_init(&c);
+	sha256_update(&c, strlen(token), (const uint8_t *)token);
+	sha256_digest(&c, 32, out);
+}
+
+static void skipped(mkd_daemon *d, const char *fmt, ...) MKD_PRINTF(2, 3);
+static void skipped(mkd_daemon *d, const char *fmt, ...)
+{
+	char msg[1024];
+	va_list ap;
+	va_start(ap, fmt);
+	vsnprintf(msg, sizeof msg, fmt, ap);
+	va_end(ap);
+	atomic_fetch_add(&d->metrics.store_skipped, 1);
+	mkd_log("store: skipped %s", msg);
+}
+
+static int write_all(int fd, const void *data, size_t len)
+{
+	const char *p = data;
+	while (len) {
+		ssize_t n = write(fd, p, len);
+		if (n < 0) {
+			if (errno == EINTR)
+				continue;
+			return -1;
+		}
+		p += n;
+		len -= (size_t)n;
+	}
+	return 0;
+}
+
+static int fsync_dir(const char *dir)
+{
+	int fd = open(dir, O_RDONLY | O_DIRECTORY);
+	if (fd < 0)
+		return -1;
+	int rc = fsync(fd);
+	close(fd);
+	return rc;
+}
+
+/* Reads a whole file (at most max bytes) into a malloc'd buffer. */
+static unsigned char *read_file(const char *path, size_t max, size_t *len, int *err)
+{
+	int fd = open(path, O_RDONLY);
+	*err = 0;
+	if (fd < 0) {
+		*err = errno;
+		return NULL;
+	}
+	struct stat sb;
+	if (fstat(fd, &sb) || sb.st_size < 0 || (size_t)sb.st_size > max) {
+		*err = EFBIG;
+		close(fd);
+		return NULL;
+	}
+	size_t n = (size_t)sb.st_size, got = 0;
+	unsigned char *buf = malloc(n + 1);
+	while (buf && got < n) {
+		ssize_t r = read(fd, buf + got, n - got);
+		if (r < 0 && errno == EINTR)
+			continue;
+		if (r <= 0)
+			break;
+		got += (size_t)r;
+	}
+	close(fd);
+	if (!buf || got != n) {
+		*err = buf ? EIO : ENOMEM;
+		free(buf);
+		return NULL;
+	}
+	buf[n] = 0;
+	*len = n;
+	return buf;
+}
+
+/*
+ * Writes data as `dir/sub/name` atomically: tmp file, fsync, rename,
+ * fsync of the directory. Returns 0, or -1 with msg.
+ */
+static int write_atomic(mkd_store *st, const char *sub, const char *name, const void *data,
+                        size_t len, char *msg, size_t msz)
+{
+	char tmp[1200], fin[1200], dir[1100];
+	snprintf(tmp, sizeof tmp, "%s/tmp/%d.%llu.%s.tmp", st->dir, (int)getpid(),
+	         (unsigned long long)atomic_fetch_add(&st->tmp_serial, 1), name);
+	snprintf(dir, sizeof dir, "%s/%s", st->dir, sub);
+	snprintf(fin, sizeof fin, "%s/%s", dir, name);
+	int fd = open(tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0600);
+	if (fd < 0) {
+		snprintf(msg, msz, "cannot create %s: %s", tmp, strerror(errno));
+		return -1;
+	}
+	if (write_all(fd, data, len) || (st->fsync && fsync(fd))) {
+		snprintf(msg, msz, "cannot write %s: %s", tmp, strerror(errno));
+		close(fd);
+		unlink(tmp);
+		return -1;
+	}
+	close(fd);
+	if (rename(tmp, fin)) {
+		snprintf(msg, msz, "cannot rename %s to %s: %s", tmp, fin, strerror(errno));
+		unlink(tmp);
+		return -1;
+	}
+	if (st->fsync && fsync_dir(dir)) {
+		snprintf(msg, msz, "cannot fsync %s: %s", dir, strerror(errno));
+		return -1;
+	}
+	return 0;
+}
+
+static int valid_name(const char *id)
+{
+	size_t n = strlen(id);
+	if (n == 0 || n > 64)
+		return 0;
+	for (size_t i = 0; i < n; i++) {
+		char c = id[i];
+		if (!((c >= 'a' && c <= 'z') || (c >= '0' && c <= '9')))
+			return 0;
+	}
+	return 1;
+}
+
+/* ------------------------------------------------------------------------ */
+/* Open                                                                     */
+/* ------------------------------------------------------------------------ */
+
+int mkd_store_open(mkd_daemon *d)
+{
+	if (!d->cfg.data_dir[0])
+		return 0;
+	mkd_store *st = calloc(1, sizeof *st);
+	if (!st)
+		return -1;
+	snprintf(st->dir, sizeof st->dir, "%s", d->cfg.data_dir);
+	if (!strcmp(d->cfg.fsync, "always"))
+		st->fsync = 1;
+	else if (!strcmp(d->cfg.fsync, "never"))
+		st->fsync = 0;
+	else {
+		fprintf(stderr, "meshikd: --fsync: expected always or never, got '%s'\n", d->cfg.fsync);
+		free(st);
+		return -1;
+	}
+	static const char *subs[] = {"", "/blobs", "/models", "/sessions", "/tmp"};
+	for (size_t i = 0; i < sizeof subs / sizeof subs[0]; i++) {
+		char p[1100];
+		snprintf(p, sizeof p, "%s%s", st->dir, subs[i]);
+		if (mkdir(p, 0700) && errno != EEXIST) {
+			fprintf(stderr, "meshikd: --data-dir: cannot create %s: %s\n", p, strerror(errno));
+			free(st);
+			return -1;
+		}
+	}
+	/* Our own leftovers in tmp/ are from a crash: never loaded, removed. */
+	char tdir[1100];
+	snprintf(tdir, sizeof tdir, "%s/tmp", st->dir);
+	DIR *dh = opendir(tdir);
+	if (!dh) {
+		fprintf(stderr, "meshikd: --data-dir: cannot read %s: %s\n", tdir, strerror(errno));
+		free(st);
+		return -1;
+	}
+	char probe[1200];
+	snprintf(probe, sizeof probe, "%s/probe.%d", tdir, (int)getpid());
+	int fd = open(probe, O_WRONLY | O_CREAT | O_TRUNC, 0600);
+	if (fd < 0) {
+		fprintf(stderr, "meshikd: --data-dir: %s is not writable: %s\n", tdir, strerror(errno));
+		closedir(dh);
+		free(st);
+		return -1;
+	}
+	close(fd);
+	unlink(probe);
+	struct dirent *e;
+	while ((e = readdir(dh))) {
+		if (e->d_name[0] == '.')
+			continue;
+		/* Another replica's file being written now has its live pid in
+		 * the name: only files of dead writers are removed. */
+		int pid = atoi(e->d_name); /* tmp names start with the writer's pid */
+		if (pid > 0 && pid != (int)getpid() && kill(pid, 0) == 0)
+			continue;
+		char path[1400];
+		snprintf(path, sizeof path, "%s/%s", tdir, e->d_name);
+		if (unlink(path) == 0)
+			mkd_log("store: removed the partial file tmp/%s (a write cut short)", e->d_name);
+	}
+	closedir(dh);
+	d->store = st;
+	mkd_log("store: %s (fsync %s)", st->dir, st->fsync ? "always" : "never");
+	return 0;
+}
+
+void mkd_store_close(mkd_daemon *d)
+{
+	free(d->store);
+	d->store = NULL;
+}
+
+/* ------------------------------------------------------------------------ */
+/* Models                                                                   */
+/* ------------------------------------------------------------------------ */
+
+static cJSON *bounds_json(const double *mn, const double *mx)
+{
+	cJSON *b = cJSON_CreateObject();
+	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(mn, 3));
+	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(mx, 3));
+	return b;
+}
+
+int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *desc, char *msg,
+                        size_t msz)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return 0;
+	size_t nv = desc->vertex_count, nt = desc->triangle_count, ne = desc->example_count;
+	size_t len = 8 + 24 + 12 * nt + 24 * nv * (1 + ne) + 32;
+	unsigned char *buf = malloc(len);
+	if (!buf) {
+		snprintf(msg, msz, "out of memory");
+		return -1;
+	}
+	unsigned char *p = buf;
+	memcpy(p, BLOB_MAGIC, 8);
+	put_u64(p + 8, nv);
+	put_u64(p + 16, nt);
+	put_u64(p + 24, ne);
+	p += 32;
+	for (size_t i = 0; i < 3 * nt; i++, p += 4)
+		put_u32(p, desc->triangles[i]);
+	memcpy(p, desc->reference, 24 * nv); /* little-endian hosts (checked at build) */
+	p += 24 * nv;
+	for (size_t e = 0; e < ne; e++, p += 24 * nv)
+		memcpy(p, desc->examples[e], 24 * nv);
+	struct sha256_ctx c;
+	sha256_init(&c);
+	sha256_update(&c, (size_t)(p - buf), buf);
+	sha256_digest(&c, 32, p);
+	hex(p, 32, m->blob);
+	char name[80];
+	snprintf(name, sizeof name, "%s.mkm", m->blob);
+	char path[1200];
+	snprintf(path, sizeof path, "%s/blobs/%s", st->dir, name);
+	struct stat sb;
+	int rc = 0;
+	/* Content-addressed: an existing blob of the same size is these bytes
+	 * (checked when it is loaded). */
+	if (stat(path, &sb) || (size_t)sb.st_size != len)
+		rc = write_atomic(st, "blobs", name, buf, len, msg, msz);
+	free(buf);
+	if (rc)
+		return -1;
+	cJSON *o = cJSON_CreateObject();
+	cJSON_AddStringToObject(o, "id", m->id);
+	cJSON_AddStringToObject(o, "name", m->name);
+	cJSON_AddStringToObject(o, "blob", m->blob);
+	cJSON_AddNumberToObject(o, "vertices", (double)m->vertex_count);
+	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
+	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
+	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
+	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
+	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
+	cJSON_AddItemToObject(o, "bounds", bounds_json(m->bmin, m->bmax));
+	char *json = cJSON_PrintUnformatted(o);
+	cJSON_Delete(o);
+	if (!json) {
+		snprintf(msg, msz, "out of memory");
+		return -1;
+	}
+	snprintf(name, sizeof name, "%s.json", m->id);
+	rc = write_atomic(st, "models", name, json, strlen(json), msg, msz);
+	free(json);
+	return rc;
+}
+
+static int get_size(const cJSON *o, const char *k, size_t *out)
+{
+	const cJSON *j = cJSON_GetObjectItemCaseSensitive(o, k);
+	if (!cJSON_IsNumber(j) || j->valuedouble < 0 || j->valuedouble > 4e9 ||
+	    j->valuedouble != floor(j->valuedouble))
+		return -1;
+	*out = (size_t)j->valuedouble;
+	return 0;
+}
+
+static int get_vec3(const cJSON *o, const char *k, double *out)
+{
+	const cJSON *a = cJSON_GetObjectItemCaseSensitive(o, k);
+	if (!cJSON_IsArray(a) || cJSON_GetArraySize(a) != 3)
+		return -1;
+	for (int i = 0; i < 3; i++) {
+		const cJSON *x = cJSON_GetArrayItem(a, i);
+		if (!cJSON_IsNumber(x) || !isfinite(x->valuedouble))
+			return -1;
+		out[i] = x->valuedouble;
+	}
+	return 0;
+}
+
+/* Checks a blob's size and SHA-256 (name and trailer). Returns the bytes. */
+static unsigned char *read_blob(mkd_store *st, const char *blob, size_t *len, char *why,
+                                size_t wsz)
+{
+	char path[1200];
+	snprintf(path, sizeof path, "%s/blobs/%s.mkm", st->dir, blob);
+	int err;
+	unsigned char *buf = read_file(path, (size_t)1 << 40, len, &err);
+	if (!buf) {
+		snprintf(why, wsz, "blob %s: %s", blob, strerror(err));
+		return NULL;
+	}
+	if (*len < 64 || memcmp(buf, BLOB_MAGIC, 8)) {
+		snprintf(why, wsz, "blob %s: not a model blob", blob);
+		free(buf);
+		return NULL;
+	}
+	uint64_t nv = get_u64(buf + 8), nt = get_u64(buf + 16), ne = get_u64(buf + 24);
+	if (nv > ((uint64_t)1 << 32) || nt > ((uint64_t)1 << 32) || ne > 4096 ||
+	    *len != 8 + 24 + 12 * nt + 24 * nv * (1 + ne) + 32) {
+		snprintf(why, wsz, "blob %s: its size does not match its counts (truncated?)", blob);
+		free(buf);
+		return NULL;
+	}
+	unsigned char dig[32];
+	char hx[65];
+	struct sha256_ctx c;
+	sha256_init(&c);
+	sha256_update(&c, *len - 32, buf);
+	sha256_digest(&c, 32, dig);
+	hex(dig, 32, hx);
+	if (memcmp(dig, buf + *len - 32, 32) || strcmp(hx, blob)) {
+		snprintf(why, wsz, "blob %s: SHA-256 mismatch (corrupt)", blob);
+		free(buf);
+		return NULL;
+	}
+	return buf;
+}
+
+mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing)
+{
+	mkd_store *st = d->store;
+	if (!st || !valid_name(id))
+		return NULL;
+	char path[1200];
+	snprintf(path, sizeof path, "%s/models/%s.json", st->dir, id);
+	size_t len;
+	int err;
+	char *text = (char *)read_file(path, 1 << 20, &len, &err);
+	if (!text) {
+		if (!(quiet_missing && err == ENOENT))
+			skipped(d, "model record %s: %s", id, strerror(err));
+		return NULL;
+	}
+	cJSON *o = cJSON_ParseWithLength(text, len);
+	free(text);
+	const cJSON *jid = cJSON_GetObjectItemCaseSensitive(o, "id");
+	const cJSON *jname = cJSON_GetObjectItemCaseSensitive(o, "name");
+	const cJSON *jblob = cJSON_GetObjectItemCaseSensitive(o, "blob");
+	const cJSON *jb = cJSON_GetObjectItemCaseSensitive(o, "bounds");
+	const cJSON *jpp = cJSON_GetObjectItemCaseSensitive(o, "preprocess_ms");
+	mkd_model *m = calloc(1, sizeof *m);
+	size_t mem = 0;
+	if (!m || !cJSON_IsObject(o) || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
+	    !cJSON_IsString(jname) || !cJSON_IsString(jblob) || strlen(jblob->valuestring) != 64 ||
+	    !valid_name(jblob->valuestring) || get_size(o, "vertices", &m->vertex_count) ||
+	    get_size(o, "triangles", &m->triangle_count) ||
+	    get_size(o, "examples", &m->example_count) ||
+	    get_size(o, "components", &m->component_count) || get_size(o, "memory_bytes", &mem) ||
+	    !cJSON_IsNumber(jpp) || get_vec3(jb, "min", m->bmin) || get_vec3(jb, "max", m->bmax)) {
+		skipped(d, "model record %s: not a valid record (bad JSON or missing fields)", id);
+		cJSON_Delete(o);
+		free(m);
+		return NULL;
+	}
+	char why[256];
+	size_t blen;
+	unsigned char *blob = read_blob(st, jblob->valuestring, &blen, why, sizeof why);
+	if (!blob || get_u64(blob + 8) != m->vertex_count || get_u64(blob + 16) != m->triangle_count ||
+	    get_u64(blob + 24) != m->example_count) {
+		skipped(d, "model %s: %s", id, blob ? "blob counts differ from the record" : why);
+		free(blob);
+		cJSON_Delete(o);
+		free(m);
+		return NULL;
+	}
+	free(blob);
+	snprintf(m->id, sizeof m->id, "%s", id);
+	snprintf(m->blob, sizeof m->blob, "%s", jblob->valuestring);
+	m->name = strdup(jname->valuestring);
+	m->stored_preprocess_ms = jpp->valuedouble;
+	m->stored_memory_bytes = mem;
+	cJSON_Delete(o);
+	if (!m->name) {
+		free(m);
+		return NULL;
+	}
+	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
+	pthread_mutex_init(&m->load_lock, NULL);
+	atomic_store(&m->refcount, 1);
+	return m;
+}
+
+meshik_model *mkd_store_model_data(mkd_daemon *d, const mkd_model *m, meshik_error *err)
+{
+	char why[256];
+	size_t len;
+	unsigned char *buf = d->store ? read_blob(d->store, m->blob, &len, why, sizeof why) : NULL;
+	if (!buf) {
+		err->code = MESHIK_EIO;
+		snprintf(err->message, sizeof err->message, "the stored model cannot be read: %.180s",
+		         d->store ? why : "no store");
+		if (d->store)
+			skipped(d, "model %s: %s", m->id, why);
+		return NULL;
+	}
+	size_t nv = get_u64(buf + 8), nt = get_u64(buf + 16), ne = get_u64(buf + 24);
+	uint32_t *tri = malloc((3 * nt + 1) * sizeof *tri);
+	double *pos = malloc((3 * nv * (1 + ne) + 1) * sizeof *pos);
+	const double **ex = malloc((ne + 1) * sizeof *ex);
+	meshik_model *mm = NULL;
+	if (tri && pos && ex) {
+		const unsigned char *p = buf + 32;
+		for (size_t i = 0; i < 3 * nt; i++, p += 4)
+			tri[i] = get_u32(p);
+		memcpy(pos, p, 24 * nv * (1 + ne));
+		for (size_t e = 0; e < ne; e++)
+			ex[e] = pos + 3 * nv * (1 + e);
+		meshik_model_desc desc = {nv, nt, ne, pos, tri, ex};
+		mm = meshik_model_create(&desc, err);
+	} else {
+		err->code = MESHIK_ENOMEM;
+		snprintf(err->message, sizeof err->message, "out of memory");
+	}
+	free(tri);
+	free(pos);
+	free(ex);
+	free(buf);
+	return mm;
+}
+
+int mkd_store_model_exists(mkd_daemon *d, const char *id)
+{
+	if (!d->store)
+		return 1;
+	char path[1200];
+	snprintf(path, sizeof path, "%s/models/%s.json", d->store->dir, id);
+	return access(path, F_OK) == 0 || errno != ENOENT;
+}
+
+/* Removes a model's record, and its blob if no other record names it. */
+void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return;
+	char path[1400], dir[1100];
+	snprintf(path, sizeof path, "%s/models/%s.json", st->dir, m->id);
+	unlink(path);
+	snprintf(dir, sizeof dir, "%s/models", st->dir);
+	if (st->fsync)
+		fsync_dir(dir);
+	if (!m->blob[0])
+		return;
+	DIR *dh = opendir(dir);
+	int used = 0;
+	struct dirent *e;
+	while (dh && !used && (e = readdir(dh))) {
+		if (e->d_name[0] == '.')
+			continue;
+		snprintf(path, sizeof path, "%s/%s", dir, e->d_name);
+		size_t len;
+		int err;
+		char *text = (char *)read_file(path, 1 << 20, &len, &err);
+		if (text && strstr(text, m->blob))
+			used = 1;
+		free(text);
+	}
+	if (dh)
+		closedir(dh);
+	if (!used) {
+		snprintf(path, sizeof path, "%s/blobs/%s.mkm", st->dir, m->blob);
+		unlink(path);
+	}
+}
+
+/* ------------------------------------------------------------------------ */
+/* Session journals                                                         */
+/* ------------------------------------------------------------------------ */
+
+static void session_path(mkd_store *st, const char *id, const char *ext, char *out, size_t n)
+{
+	snprintf(out, n, "%s/sessions/%s.%s", st->dir, id, ext);
+}
+
+static const char *role_names[MKD_ROLE_COUNT] = {"owner", "editor", "viewer"};
+
+static void open_record(mmsg_buf *b, const mkd_session *s)
+{
+	char num[96];
+	mmsg_buf_append(b, "{\"t\":\"open\",\"id\":", 17);
+	mmsg_json_string(b, s->id);
+	mmsg_buf_append(b, ",\"model\":", 9);
+	mmsg_json_string(b, s->model->id);
+	mmsg_buf_append(b, ",\"mode\":", 8);
+	mmsg_json_string(b, meshik_mode_name(s->mode));
+	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"tokens\":{", s->soft_weight);
+	mmsg_buf_append(b, num, (size_t)k);
+	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
+		char hx[65];
+		hex(s->token_hash[r], 32, hx);
+		k = snprintf(num, sizeof num, "%s\"%s\":\"%s\"", r ? "," : "", role_names[r], hx);
+		mmsg_buf_append(b, num, (size_t)k);
+	}
+	mmsg_buf_append(b, "}}", 2);
+}
+
+static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t n,
+                         const double *w, size_t ne)
+{
+	uint32_t *verts = malloc((n + 1) * sizeof *verts);
+	double *pos = malloc((3 * n + 1) * sizeof *pos);
+	const char **owners = malloc((n + 1) * sizeof *owners);
+	if (!verts || !pos || !owners) {
+		b->failed = 1;
+	} else {
+		for (size_t i = 0; i < n; i++) {
+			verts[i] = h[i].vertex;
+			memcpy(pos + 3 * i, h[i].pos, sizeof h[i].pos);
+			owners[i] = h[i].owner;
+		}
+		char num[64];
+		int k = snprintf(num, sizeof num, "{\"t\":\"state\",\"pose\":%llu,\"handles\":",
+		                 (unsigned long long)pose);
+		mmsg_buf_append(b, num, (size_t)k);
+		mmsg_handle_list hl = {n, verts, pos, (const char *const *)owners};
+		mmsg_json_handles(b, &hl);
+		mmsg_buf_append(b, ",\"weights\":", 11);
+		mmsg_json_doubles(b, w, ne, MMSG_PREC_DOUBLE);
+		mmsg_buf_append(b, "}", 1);
+	}
+	free(verts);
+	free(pos);
+	free(owners);
+}
+
+/* Frames a payload as a journal record, appended to out. */
+static void frame_record(mmsg_buf *out, const mmsg_buf *payload)
+{
+	unsigned char h[12];
+	memcpy(h, JOURNAL_MAGIC, 4);
+	put_u32(h + 4, (uint32_t)payload->len);
+	put_u32(h + 8, crc32_of(payload->data, payload->len));
+	mmsg_buf_append(out, (const char *)h, 12);
+	mmsg_buf_append(out, payload->data, payload->len);
+}
+
+static void remember_stat(mkd_session *s, const struct stat *sb)
+{
+	s->j_ino = (uint64_t)sb->st_ino;
+	s->j_size = (uint64_t)sb->st_size;
+	s->j_mtime_ns = (int64_t)sb->st_mtim.tv_sec * 1000000000 + sb->st_mtim.tv_nsec;
+}
+
+/* Rewrites the journal as open + one state record. Call with jlock. */
+static int rewrite_journal(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
+                           size_t n, const double *w, char *msg, size_t msz)
+{
+	mkd_store *st = d->store;
+	mmsg_buf rec = {0}, out = {0};
+	open_record(&rec, s);
+	frame_record(&out, &rec);
+	mmsg_buf_reset(&rec);
+	state_record(&rec, pose, h, n, w, s->model->example_count);
+	frame_record(&out, &rec);
+	int rc = -1;
+	if (rec.failed || out.failed) {
+		snprintf(msg, msz, "out of memory");
+	} else {
+		char name[80];
+		snprintf(name, sizeof name, "%s.mkj", s->id);
+		rc = write_atomic(st, "sessions", name, out.data, out.len, msg, msz);
+	}
+	mmsg_buf_free(&rec);
+	mmsg_buf_free(&out);
+	if (rc == 0) {
+		char path[1200];
+		struct stat sb;
+		session_path(st, s->id, "mkj", path, sizeof path);
+		if (stat(path, &sb) == 0)
+			remember_stat(s, &sb);
+		s->j_records = 2;
+	}
+	return rc;
+}
+
+int mkd_store_session_create(mkd_daemon *d, mkd_session *s, char *msg, size_t msz)
+{
+	if (!d->store)
+		return 0;
+	pthread_mutex_lock(&s->jlock);
+	int rc = rewrite_journal(d, s, s->pose, s->handles, s->handle_count, s->weights, msg, msz);
+	pthread_mutex_unlock(&s->jlock);
+	return rc;
+}
+
+static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
+                            const double *positions)
+{
+	size_t nv = s->model->vertex_count;
+	size_t len = 4 + 4 + 8 + 8 + 24 * nv + 4;
+	unsigned char *buf = malloc(len);
+	if (!buf)
+		return;
+	memcpy(buf, POSE_MAGIC, 4);
+	put_u32(buf + 4, 1);
+	put_u64(buf + 8, pose);
+	put_u64(buf + 16, nv);
+	memcpy(buf + 24, positions, 24 * nv);
+	put_u32(buf + len - 4, crc32_of(buf, len - 4));
+	char path[1200];
+	session_path(st, s->id, "pose", path, sizeof path);
+	int fd = open(path, O_WRONLY | O_CREAT | O_CLOEXEC, 0600);
+	if (fd >= 0) {
+		size_t off = 0;
+		while (off < len) {
+			ssize_t w = pwrite(fd, buf + off, len - off, (off_t)off);
+			if (w < 0 && errno == EINTR)
+				continue;
+			if (w <= 0)
+				break;
+			off += (size_t)w;
+		}
+		if (off == len && ftruncate(fd, (off_t)len)) {
+			/* a longer old file is harmless: the CRC covers len bytes */
+		}
+		close(fd);
+	}
+	free(buf);
+}
+
+int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
+                             size_t n, const double *w, const double *positions, char *msg,
+                             size_t msz)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return 0;
+	write_pose_file(st, s, pose, positions);
+	pthread_mutex_lock(&s->jlock);
+	int rc;
+	if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS) {
+		rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
+	} else {
+		mmsg_buf rec = {0}, out = {0};
+		state_record(&rec, pose, h, n, w, s->model->example_count);
+		frame_record(&out, &rec);
+		rc = -1;
+		char path[1200];
+		session_path(st, s->id, "mkj", path, sizeof path);
+		if (rec.failed || out.failed) {
+			snprintf(msg, msz, "out of memory");
+		} else {
+			/* No O_CREAT: a journal deleted meanwhile (the session was
+			 * deleted, maybe by another replica) is not brought back. */
+			int fd = open(path, O_WRONLY | O_APPEND | O_CLOEXEC);
+			if (fd < 0) {
+				snprintf(msg, msz, "cannot open the journal %s: %s", path, strerror(errno));
+			} else {
+				struct stat sb;
+				if (write_all(fd, out.data, out.len) || (st->fsync && fdatasync(fd)) ||
+				    fstat(fd, &sb)) {
+					snprintf(msg, msz, "cannot append to the journal %s: %s", path,
+					         strerror(errno));
+				} else {
+					remember_stat(s, &sb);
+					s->j_records++;
+					rc = 0;
+				}
+				close(fd);
+			}
+		}
+		mmsg_buf_free(&rec);
+		mmsg_buf_free(&out);
+	}
+	pthread_mutex_unlock(&s->jlock);
+	return rc;
+}
+
+void mkd_store_session_delete(mkd_daemon *d, mkd_session *s)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return;
+	char path[1200], dir[1100];
+	pthread_mutex_lock(&s->jlock);
+	session_path(st, s->id, "mkj", path, sizeof path);
+	unlink(path);
+	session_path(st, s->id, "pose", path, sizeof path);
+	unlink(path);
+	s->j_ino = 0;
+	pthread_mutex_unlock(&s->jlock);
+	snprintf(dir, sizeof dir, "%s/sessions", st->dir);
+	if (st->fsync)
+		fsync_dir(dir);
+}
+
+int mkd_store_session_changed(mkd_daemon *d, mkd_session *s)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return 0;
+	char path[1200];
+	session_path(st, s->id, "mkj", path, sizeof path);
+	struct stat sb;
+	pthread_mutex_lock(&s->jlock);
+	int rc;
+	if (stat(path, &sb))
+		rc = errno == ENOENT ? -1 : 0;
+	else
+		rc = (uint64_t)sb.st_ino != s->j_ino || (uint64_t)sb.st_size != s->j_size ||
+		     (int64_t)sb.st_mtim.tv_sec * 1000000000 + sb.st_mtim.tv_nsec != s->j_mtime_ns;
+	pthread_mutex_unlock(&s->jlock);
+	return rc;
+}
+
+/* Parses a state record's handles and weights. */
+static int parse_state(const cJSON *o, size_t nv, size_t ne, uint64_t *pose, mkd_handle **hout,
+                       size_t *nout, double *w)
+{
+	const cJSON *jp = cJSON_GetObjectItemCaseSensitive(o, "pose");
+	const cJSON *jh = cJSON_GetObjectItemCaseSensitive(o, "handles");
+	const cJSON *jw = cJSON_GetObjectItemCaseSensitive(o, "weights");
+	if (!cJSON_IsNumber(jp) || jp->valuedouble < 0 || !cJSON_IsArray(jh) || !cJSON_IsArray(jw) ||
+	    (size_t)cJSON_GetArraySize(jw) != ne)
+		return -1;
+	size_t n = (size_t)cJSON_GetArraySize(jh);
+	mkd_handle *h = calloc(n + 1, sizeof *h);
+	if (!h)
+		return -1;
+	size_t i = 0;
+	const cJSON *e;
+	cJSON_ArrayForEach(e, jh) {
+		const cJSON *jv = cJSON_GetObjectItemCaseSensitive(e, "vertex");
+		const cJSON *jo = cJSON_GetObjectItemCaseSensitive(e, "owner");
+		if (!cJSON_IsNumber(jv) || jv->valuedouble < 0 || jv->valuedouble >= (double)nv ||
+		    get_vec3(e, "position", h[i].pos) || (i && jv->valuedouble <= h[i - 1].vertex)) {
+			free(h);
+			return -1;
+		}
+		h[i].vertex = (uint32_t)jv->valuedouble;
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", cJSON_IsString(jo) ? jo->valuestring : "");
+		i++;
+	}
+	size_t k = 0;
+	cJSON_ArrayForEach(e, jw) {
+		if (!cJSON_IsNumber(e) || !isfinite(e->valuedouble)) {
+			free(h);
+			return -1;
+		}
+		w[k++] = e->valuedouble;
+	}
+	*pose = (uint64_t)jp->valuedouble;
+	*hout = h;
+	*nout = n;
+	return 0;
+}
+
+static int unhex(const char *s, unsigned char *out, size_t n)
+{
+	if (strlen(s) != 2 * n)
+		return -1;
+	for (size_t i = 0; i < 2 * n; i++) {
+		char c = s[i];
+		int v = c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : -1;
+		if (v < 0)
+			return -1;
+		if (i % 2 == 0)
+			out[i / 2] = (unsigned char)(v << 4);
+		else
+			out[i / 2] |= (unsigned char)v;
+	}
+	return 0;
+}
+
+mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing)
+{
+	mkd_store *st = d->store;
+	if (!st || !valid_name(id))
+		return NULL;
+	char path[1200];
+	session_path(st, id, "mkj", path, sizeof path);
+	size_t len;
+	int err;
+	unsigned char *buf = read_file(path, (size_t)1 << 32, &len, &err);
+	if (!buf) {
+		if (!(quiet_missing && err == ENOENT))
+			skipped(d, "session journal %s: %s", id, strerror(err));
+		return NULL;
+	}
+	struct stat sb;
+	int have_stat = stat(path, &sb) == 0;
+	size_t off = 0, good = 0, records = 0;
+	cJSON *open = NULL, *last = NULL;
+	const char *bad = NULL;
+	while (off < len) {
+		if (len - off < 12 || memcmp(buf + off, JOURNAL_MAGIC, 4)) {
+			bad = len - off < 12 ? "a record header cut short" : "bad record magic";
+			break;
+		}
+		uint32_t n = get_u32(buf + off + 4), crc = get_u32(buf + off + 8);
+		if (n > RECORD_MAX || n > len - off - 12) {
+			bad = "a record cut short";
+			break;
+		}
+		if (crc32_of(buf + off + 12, n) != crc) {
+			bad = "a record with a bad CRC";
+			break;
+		}
+		cJSON *o = cJSON_ParseWithLength((const char *)buf + off + 12, n);
+		const cJSON *t = cJSON_GetObjectItemCaseSensitive(o, "t");
+		if (!cJSON_IsString(t) || strcmp(t->valuestring, records ? "state" : "open")) {
+			cJSON_Delete(o);
+			bad = "a record that is not the expected JSON";
+			break;
+		}
+		if (records == 0) {
+			open = o;
+		} else {
+			cJSON_Delete(last);
+			last = o;
+		}
+		records++;
+		off += 12 + n;
+		good = off;
+	}
+	free(buf);
+	mkd_session *s = NULL;
+	const cJSON *jid = cJSON_GetObjectItemCaseSensitive(open, "id");
+	const cJSON *jm = cJSON_GetObjectItemCaseSensitive(open, "model");
+	const cJSON *jmode = cJSON_GetObjectItemCaseSensitive(open, "mode");
+	const cJSON *jw = cJSON_GetObjectItemCaseSensitive(open, "soft_weight");
+	const cJSON *jt = cJSON_GetObjectItemCaseSensitive(open, "tokens");
+	unsigned char th[MKD_ROLE_COUNT][32];
+	int tok_ok = cJSON_IsObject(jt);
+	for (int r = 0; tok_ok && r < MKD_ROLE_COUNT; r++) {
+		const cJSON *x = cJSON_GetObjectItemCaseSensitive(jt, role_names[r]);
+		tok_ok = cJSON_IsString(x) && unhex(x->valuestring, th[r], 32) == 0;
+	}
+	int mode = cJSON_IsString(jmode) ? meshik_mode_parse(jmode->valuestring) : -1;
+	if (!open || !last || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
+	    !cJSON_IsString(jm) || mode < 0 || !cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) ||
+	    jw->valuedouble < 0 || !tok_ok) {
+		skipped(d, "session journal %s: %s", id,
+		        !open ? (bad ? bad : "empty") : "its first records are not a valid session");
+		goto done;
+	}
+	mkd_model *m = mkd_registry_find_model(d, jm->valuestring);
+	if (!m) {
+		if (!mkd_store_model_exists(d, jm->valuestring)) {
+			/* Its model was deleted: the session went with it. */
+			char p2[1200];
+			session_path(st, id, "pose", p2, sizeof p2);
+			unlink(path);
+			unlink(p2);
+			mkd_log("store: removed session %s of the deleted model %s", id, jm->valuestring);
+		} else {
+			skipped(d, "session journal %s: its model %s cannot be loaded", id, jm->valuestring);
+		}
+		goto done;
+	}
+	size_t ne = m->example_count;
+	double *w = malloc((ne + 1) * sizeof *w);
+	mkd_handle *h = NULL;
+	size_t nh = 0;
+	uint64_t pose = 0;
+	if (!w || parse_state(last, m->vertex_count, ne, &pose, &h, &nh, w)) {
+		skipped(d, "session journal %s: its last state record is not valid", id);
+		free(w);
+		mkd_model_release(m);
+		goto done;
+	}
+	s = mkd_session_restore(d, m, (meshik_mode)mode, jw->valuedouble, id, th, pose, h, nh, w);
+	mkd_model_release(m);
+	if (!s) {
+		free(h);
+		free(w);
+		goto done;
+	}
+	s->j_records = records;
+	if (bad) {
+		/* A torn tail: the state is the last good record's. Rewrite the
+		 * journal without the tail so later appends are reachable. */
+		mkd_log("store: session %s: journal ends in %s at byte %zu; restored the state of "
+		        "record %zu (pose %llu) and dropped the rest",
+		        id, bad, good, records, (unsigned long long)pose);
+		atomic_fetch_add(&d->metrics.store_skipped, 1);
+		char msg[256];
+		pthread_mutex_lock(&s->jlock);
+		if (rewrite_journal(d, s, s->pose, s->handles, s->handle_count, s->weights, msg,
+		                    sizeof msg))
+			mkd_log("store: session %s: %s", id, msg);
+		pthread_mutex_unlock(&s->jlock);
+	} else if (have_stat) {
+		remember_stat(s, &sb);
+	}
+done:
+	cJSON_Delete(open);
+	cJSON_Delete(last);
+	return s;
+}
+
+int mkd_store_load_pose(mkd_daemon *d, const mkd_session *s, double *positions)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return -1;
+	char path[1200];
+	session_path(st, s->id, "pose", path, sizeof path);
+	size_t nv = s->model->vertex_count, len;
+	int err;
+	unsigned char *buf = read_file(path, 64 + 24 * nv, &len, &err);
+	int rc = -1;
+	if (buf && len == 28 + 24 * nv && !memcmp(buf, POSE_MAGIC, 4) && get_u32(buf + 4) == 1 &&
+	    get_u64(buf + 8) == s->pose && get_u64(buf + 16) == nv &&
+	    crc32_of(buf, len - 4) == get_u32(buf + len - 4)) {
+		memcpy(positions, buf + 24, 24 * nv);
+		rc = 0;
+		for (size_t i = 0; i < 3 * nv; i++)
+			if (!isfinite(positions[i]))
+				rc = -1;
+	}
+	free(buf);
+	return rc;
+}
+
+/* ------------------------------------------------------------------------ */
+/* Start-up scan                                                            */
+/* ------------------------------------------------------------------------ */
+
+/* Calls fn(d, id) for every `<id>.<ext>` in sub/ (id valid). */
+static void scan_dir(mkd_daemon *d, const char *sub, const char *ext,
+                     void (*fn)(mkd_daemon *, const char *))
+{
+	char dir[1100];
+	snprintf(dir, sizeof dir, "%s/%s", d->store->dir, sub);
+	DIR *dh = opendir(dir);
+	if (!dh)
+		return;
+	struct dirent *e;
+	size_t el = strlen(ext);
+	while ((e = readdir(dh))) {
+		size_t n = strlen(e->d_name);
+		if (e->d_name[0] == '.' || n <= el + 1 || n - el - 1 >= 64 ||
+		    strcmp(e->d_name + n - el, ext) || e->d_name[n - el - 1] != '.')
+			continue;
+		char id[64];
+		memcpy(id, e->d_name, n - el - 1);
+		id[n - el - 1] = 0;
+		if (!valid_name(id)) {
+			skipped(d, "%s/%s: not a name meshikd writes", sub, e->d_name);
+			continue;
+		}
+		fn(d, id);
+	}
+	closedir(dh);
+}
+
+static void scan_model(mkd_daemon *d, const char *id)
+{
+	mkd_model *m = mkd_registry_find_model(d, id);
+	mkd_model_release(m);
+}
+
+static void scan_session(mkd_daemon *d, const char *id)
+{
+	mkd_session *s = mkd_registry_find_session(d, id);
+	mkd_session_release(s);
+}
+
+void mkd_store_scan_models(mkd_daemon *d)
+{
+	if (d->store)
+		scan_dir(d, "models", "json", scan_model);
+}
+
+void mkd_store_scan(mkd_daemon *d)
+{
+	if (!d->store)
+		return;
+	double t0 = mkd_now_ms();
+	scan_dir(d, "models", "json", scan_model);
+	scan_dir(d, "sessions", "mkj", scan_session);
+	mkd_log("store: %zu models and %zu sessions restored in %.1f ms (rebuilt on first use)",
+	        mkd_registry_model_count(d), mkd_registry_session_count(d), mkd_now_ms() - t0);
+}
