@@ -521,7 +521,7 @@ int main(int argc, char **argv)
 	mkd_http_stop(d);
 	mkd_registry_destroy(d);
 	mkd_cache_free(d->cache);
+	mkd_store_close(d);
 	mkd_log("stopped");
 	return 0;
 }
-	mkd_store_close(d);
