@@ -141,7 +141,7 @@ void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code)
 	case MESHIK_EHANDLES: *status = 422; *code = "invalid_handles"; break;
 	case MESHIK_ENUMERIC: *status = 500; *code = "numeric"; break;
 	case MESHIK_ELIMIT: *status = 422; *code = "limit_exceeded"; break;
+	case MESHIK_EIO: *status = 503; *code = "storage"; break;
 	default: *status = 500; *code = "internal"; break;
 	}
 }
-	case MESHIK_EIO: *status = 503; *code = "storage"; break;
