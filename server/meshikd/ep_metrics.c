@@ -159,6 +159,24 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	line(&b, "meshikd_open_fds %ld\n", count_fds());
 	help(&b, "meshikd_threads", "gauge", "Threads of the process.");
 	line(&b, "meshikd_threads %ld\n", threads);
+	help(&b, "meshikd_rate_limited_total", "counter",
+	     "HTTP requests refused with 429 (--rate-limit).");
+	line(&b, "meshikd_rate_limited_total %llu\n", mkd_http_rate_limited(d));
+	const char *replica = mkd_http_replica(d);
+	if (replica) {
+		help(&b, "meshikd_replica_info", "gauge", "This replica's name (--replica), always 1.");
+		mmsg_buf_append(&b, "meshikd_replica_info{replica=\"", 30);
+		/* A label value escapes backslash, double quote and newline. */
+		for (const char *c = replica; *c; c++) {
+			if (*c == '\\' || *c == '"')
+				mmsg_buf_append(&b, "\\", 1);
+			if (*c == '\n')
+				mmsg_buf_append(&b, "\\n", 2);
+			else
+				mmsg_buf_append(&b, c, 1);
+		}
+		mmsg_buf_append(&b, "\"} 1\n", 5);
+	}
 	help(&b, "meshikd_uptime_seconds", "gauge", "Seconds since start.");
 	struct timespec ts;
 	clock_gettime(CLOCK_REALTIME, &ts);

@@ -24,8 +24,24 @@
  * Every request ends in mkd_request_done (libmicrohttpd's completion
  * callback), which writes the one log line (method, path, status, bytes,
  * milliseconds) and counts the request by endpoint and status.
+ *
+ * Security checks run in the first call of a request, on its headers
+ * alone, before any body is read, in this order: the rate limit
+ * (ratelimit.c; /healthz and /metrics are exempt so that load balancers
+ * and scrapers never see 429), the Origin of a WebSocket upgrade (browsers do not apply CORS to WebSockets, so the
+ * server refuses a cross-origin upgrade itself: allowed are no Origin, the
+ * same origin as Host, or one listed in --cors-origin), and the API key for
+ * creating and deleting models (constant-time compare). A refused upload
+ * is therefore answered before a byte of its body is accepted (and the
+ * connection closed: measured, a client that sends anyway gets about
+ * 2.6 MB into socket buffers before its connection is reset). A CORS
+ * preflight (OPTIONS on /v1/...) needs no token, since browsers send none;
+ * the Origin is matched exactly against --cors-origin (or "*"), and an
+ * answer to an allowed Origin carries Access-Control-Allow-Origin with it.
+ * TLS is libmicrohttpd's (GnuTLS) with the PEM files read once at start.
  */
 #include <ctype.h>
+#include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -37,6 +53,20 @@
 #include "daemon.h"
 
 static atomic_long mkd_connections;
+
+/* What mkd_http_security_init read and parsed at start. */
+struct mkd_security {
+	char *api_key;           /* --api-key-file content, or NULL */
+	size_t api_key_len;
+	char *tls_cert, *tls_key; /* PEM text, or NULL */
+	char **cors;             /* --cors-origin entries (not "*") */
+	size_t cors_count;
+	int cors_any;            /* "*" was listed */
+	int cors_configured;
+	mkd_ratelimit *rl;       /* NULL: no rate limit */
+	atomic_int replica_ready;
+	atomic_int upgraded_threads; /* TLS WebSocket threads running (ws.c) */
+};
 
 double mkd_now_ms(void)
 {
@@ -234,6 +264,414 @@ static enum MHD_Result dispatch(mkd_request *r)
 }
 
 /* ------------------------------------------------------------------------ */
+/* Security: set-up                                                         */
+/* ------------------------------------------------------------------------ */
+
+/* Reads a whole small file (at most max bytes), NUL-terminated. */
+static char *read_small_file(const char *path, size_t max, size_t *len, char *msg, size_t msz)
+{
+	FILE *f = fopen(path, "rb");
+	if (!f) {
+		snprintf(msg, msz, "cannot read %s: %s", path, strerror(errno));
+		return NULL;
+	}
+	char *buf = malloc(max + 1);
+	size_t n = buf ? fread(buf, 1, max + 1, f) : 0;
+	int err = ferror(f);
+	fclose(f);
+	if (!buf || err) {
+		snprintf(msg, msz, "cannot read %s%s", path, buf ? ": read error" : ": out of memory");
+		free(buf);
+		return NULL;
+	}
+	if (n > max) {
+		snprintf(msg, msz, "%s is larger than %zu bytes", path, max);
+		free(buf);
+		return NULL;
+	}
+	buf[n] = 0;
+	*len = n;
+	return buf;
+}
+
+/* "scheme://host[:port]", scheme http or https, no path, no userinfo. */
+static int valid_origin(const char *o)
+{
+	const char *rest;
+	if (!strncasecmp(o, "http://", 7))
+		rest = o + 7;
+	else if (!strncasecmp(o, "https://", 8))
+		rest = o + 8;
+	else
+		return 0;
+	if (!*rest)
+		return 0;
+	for (const char *c = rest; *c; c++)
+		if (*c == '/' || *c == '@' || *c == '?' || *c == '#' || *c <= ' ' || *c > '~')
+			return 0;
+	return 1;
+}
+
+static int parse_cors(struct mkd_security *sec, const char *list)
+{
+	const char *p = list;
+	while (*p) {
+		while (*p == ' ' || *p == ',')
+			p++;
+		if (!*p)
+			break;
+		size_t n = strcspn(p, ", ");
+		char *o = strndup(p, n);
+		if (!o)
+			return -1;
+		p += n;
+		sec->cors_configured = 1;
+		if (!strcmp(o, "*")) {
+			sec->cors_any = 1;
+			free(o);
+			continue;
+		}
+		if (!valid_origin(o)) {
+			mkd_log("--cors-origin: '%s' is not an origin: use scheme://host[:port] (http or "
+			        "https, no path, no trailing '/') or *",
+			        o);
+			free(o);
+			return -1;
+		}
+		char **nc = realloc(sec->cors, (sec->cors_count + 1) * sizeof *nc);
+		if (!nc) {
+			free(o);
+			return -1;
+		}
+		sec->cors = nc;
+		sec->cors[sec->cors_count++] = o;
+	}
+	return 0;
+}
+
+int mkd_http_security_init(mkd_daemon *d)
+{
+	mkd_config *c = &d->cfg;
+	struct mkd_security *sec = calloc(1, sizeof *sec);
+	char msg[1200];
+	if (!sec) {
+		mkd_log("out of memory");
+		return -1;
+	}
+	d->sec = sec;
+	if (c->api_key_file[0]) {
+		size_t n;
+		char *k = read_small_file(c->api_key_file, 4096, &n, msg, sizeof msg);
+		if (!k) {
+			mkd_log("--api-key-file: %s", msg);
+			return -1;
+		}
+		while (n > 0 && (k[n - 1] == '\n' || k[n - 1] == '\r'))
+			k[--n] = 0;
+		if (n == 0) {
+			mkd_log("--api-key-file %s is empty: refusing to start without a key", c->api_key_file);
+			free(k);
+			return -1;
+		}
+		for (size_t i = 0; i < n; i++)
+			if (k[i] <= ' ' || k[i] > '~') {
+				mkd_log("--api-key-file %s: the key must be one line of printable ASCII without "
+				        "spaces (byte %zu is 0x%02x)",
+				        c->api_key_file, i, (unsigned char)k[i]);
+				free(k);
+				return -1;
+			}
+		sec->api_key = k;
+		sec->api_key_len = n;
+	}
+	if (!c->tls_cert[0] != !c->tls_key[0]) {
+		mkd_log("TLS needs both --tls-cert and --tls-key (only %s was given)",
+		        c->tls_cert[0] ? "--tls-cert" : "--tls-key");
+		return -1;
+	}
+	if (c->tls_cert[0]) {
+		if (MHD_is_feature_supported(MHD_FEATURE_TLS) != MHD_YES) {
+			mkd_log("--tls-cert: this libmicrohttpd was built without TLS support");
+			return -1;
+		}
+		size_t n;
+		sec->tls_cert = read_small_file(c->tls_cert, 1 << 20, &n, msg, sizeof msg);
+		if (!sec->tls_cert) {
+			mkd_log("--tls-cert: %s", msg);
+			return -1;
+		}
+		if (!strstr(sec->tls_cert, "-----BEGIN CERTIFICATE-----")) {
+			mkd_log("--tls-cert %s: no PEM certificate in it (-----BEGIN CERTIFICATE-----)",
+			        c->tls_cert);
+			return -1;
+		}
+		sec->tls_key = read_small_file(c->tls_key, 1 << 20, &n, msg, sizeof msg);
+		if (!sec->tls_key) {
+			mkd_log("--tls-key: %s", msg);
+			return -1;
+		}
+		if (!strstr(sec->tls_key, "PRIVATE KEY-----")) {
+			mkd_log("--tls-key %s: no PEM private key in it (-----BEGIN ... PRIVATE KEY-----)",
+			        c->tls_key);
+			return -1;
+		}
+	}
+	if (c->cors_origin[0] && parse_cors(sec, c->cors_origin))
+		return -1;
+	if (c->rate_limit > 0) {
+		int burst = c->rate_burst > 0 ? c->rate_burst : 2 * c->rate_limit;
+		sec->rl = mkd_ratelimit_new(c->rate_limit, burst, 16384);
+		if (!sec->rl) {
+			mkd_log("--rate-limit: cannot allocate the client table");
+			return -1;
+		}
+	}
+	return 0;
+}
+
+void mkd_http_security_free(mkd_daemon *d)
+{
+	struct mkd_security *sec = d->sec;
+	if (!sec)
+		return;
+	if (sec->api_key)
+		memset(sec->api_key, 0, sec->api_key_len);
+	free(sec->api_key);
+	if (sec->tls_key)
+		memset(sec->tls_key, 0, strlen(sec->tls_key));
+	free(sec->tls_key);
+	free(sec->tls_cert);
+	for (size_t i = 0; i < sec->cors_count; i++)
+		free(sec->cors[i]);
+	free(sec->cors);
+	mkd_ratelimit_free(sec->rl);
+	free(sec);
+	d->sec = NULL;
+}
+
+int mkd_http_tls(const mkd_daemon *d)
+{
+	return d->sec && d->sec->tls_cert;
+}
+
+void mkd_http_replica_ready(mkd_daemon *d)
+{
+	if (d->sec)
+		atomic_store(&d->sec->replica_ready, 1);
+}
+
+const char *mkd_http_replica(const mkd_daemon *d)
+{
+	return d->sec && atomic_load(&d->sec->replica_ready) && d->cfg.replica[0] ? d->cfg.replica
+	                                                                          : NULL;
+}
+
+void mkd_http_upgraded_thread(mkd_daemon *d, int delta)
+{
+	if (d->sec)
+		atomic_fetch_add(&d->sec->upgraded_threads, delta);
+}
+
+unsigned long long mkd_http_rate_limited(const mkd_daemon *d)
+{
+	return d->sec ? mkd_ratelimit_refused(d->sec->rl) : 0;
+}
+
+/* ------------------------------------------------------------------------ */
+/* Security: per-request checks                                             */
+/* ------------------------------------------------------------------------ */
+
+/* The client's address: the socket's peer, or with --trust-proxy what
+ * the proxy says (X-Real-IP, else the last X-Forwarded-For entry: the one
+ * the proxy itself appended; earlier entries are the client's to forge). */
+static const char *client_address(mkd_request *r, char *buf, size_t size)
+{
+	if (r->d->cfg.trust_proxy) {
+		const char *v = mkd_req_header(r, "X-Real-IP");
+		const char *xff = mkd_req_header(r, "X-Forwarded-For");
+		if (!(v && *v) && xff) {
+			const char *comma = strrchr(xff, ',');
+			v = comma ? comma + 1 : xff;
+		}
+		if (v) {
+			while (*v == ' ' || *v == '\t')
+				v++;
+			size_t n = strcspn(v, " \t,");
+			if (n > 0) {
+				if (n >= size)
+					n = size - 1;
+				memcpy(buf, v, n);
+				buf[n] = 0;
+				return buf;
+			}
+		}
+	}
+	const union MHD_ConnectionInfo *ci =
+	    MHD_get_connection_info(r->conn, MHD_CONNECTION_INFO_CLIENT_ADDRESS);
+	snprintf(buf, size, "?");
+	if (ci && ci->client_addr) {
+		const struct sockaddr *sa = ci->client_addr;
+		if (sa->sa_family == AF_INET)
+			inet_ntop(AF_INET, &((const struct sockaddr_in *)sa)->sin_addr, buf, (socklen_t)size);
+		else if (sa->sa_family == AF_INET6)
+			inet_ntop(AF_INET6, &((const struct sockaddr_in6 *)sa)->sin6_addr, buf,
+			          (socklen_t)size);
+	}
+	return buf;
+}
+
+static int origin_listed(const struct mkd_security *sec, const char *origin)
+{
+	if (!sec || !sec->cors_configured || !origin)
+		return 0;
+	if (sec->cors_any)
+		return 1;
+	for (size_t i = 0; i < sec->cors_count; i++)
+		if (!strcasecmp(sec->cors[i], origin))
+			return 1;
+	return 0;
+}
+
+/* host[:port] without the scheme's default port, lowercased. */
+static void normal_host(const char *hostport, int https, char *out, size_t size)
+{
+	size_t n = 0;
+	for (; hostport[n] && n + 1 < size; n++)
+		out[n] = (char)tolower((unsigned char)hostport[n]);
+	out[n] = 0;
+	const char *def = https ? ":443" : ":80";
+	size_t dl = strlen(def);
+	if (n > dl && !strcmp(out + n - dl, def))
+		out[n - dl] = 0;
+}
+
+/* 1 if Origin names the host this request was sent to (Host header).
+ * The scheme is not compared: behind a TLS-terminating proxy the page is
+ * https and this daemon plain http. */
+static int same_origin(mkd_request *r, const char *origin)
+{
+	const char *host = mkd_req_header(r, "Host");
+	if (!host)
+		return 0;
+	int https = !strncasecmp(origin, "https://", 8);
+	const char *sep = strstr(origin, "://");
+	if (!sep)
+		return 0;
+	char a[300], b[300];
+	normal_host(sep + 3, https, a, sizeof a);
+	normal_host(host, https, b, sizeof b);
+	return a[0] && !strcmp(a, b);
+}
+
+/* Constant time in the key's length: 1 if `given` is the key. */
+static int key_equal(const char *key, size_t key_len, const char *given)
+{
+	size_t gl = strlen(given);
+	unsigned char diff = gl != key_len;
+	for (size_t i = 0; i < key_len; i++)
+		diff |= (unsigned char)key[i] ^ (unsigned char)(i < gl ? given[i] : 0);
+	return diff == 0;
+}
+
+static int api_key_ok(mkd_request *r, int *given)
+{
+	const struct mkd_security *sec = r->d->sec;
+	const char *x = mkd_req_header(r, "X-Meshik-Api-Key");
+	const char *auth = mkd_req_header(r, "Authorization");
+	const char *bearer = NULL;
+	if (auth) {
+		while (*auth == ' ')
+			auth++;
+		if (!strncasecmp(auth, "Bearer ", 7)) {
+			bearer = auth + 7;
+			while (*bearer == ' ')
+				bearer++;
+		}
+	}
+	*given = x || bearer;
+	int ok = 0;
+	if (x && key_equal(sec->api_key, sec->api_key_len, x))
+		ok = 1;
+	if (bearer && key_equal(sec->api_key, sec->api_key_len, bearer))
+		ok = 1;
+	return ok;
+}
+
+/* OPTIONS on /v1/...: a CORS preflight. Answered after the (empty) body
+ * rather than on the headers, so that the connection stays open for the
+ * request that follows. No CORS headers for an Origin not allowed: the
+ * browser then refuses the request itself. */
+static int is_preflight(const mkd_request *r)
+{
+	return !strcmp(r->method, "OPTIONS") && (!strncmp(r->url, "/v1/", 4) || !strcmp(r->url, "/v1"));
+}
+
+static enum MHD_Result preflight(mkd_request *r)
+{
+	mkd_reply_header(r, "Allow", "GET, POST, PUT, DELETE, OPTIONS");
+	if (r->cors_origin) {
+		mkd_reply_header(r, "Access-Control-Allow-Methods", "GET, POST, PUT, DELETE, OPTIONS");
+		mkd_reply_header(r, "Access-Control-Allow-Headers",
+		                 "Authorization, Content-Type, X-Meshik-Api-Key");
+		mkd_reply_header(r, "Access-Control-Max-Age", "600");
+	}
+	return mkd_reply_empty(r, 204);
+}
+
+/* Runs the checks of the top comment on a new request. Returns 1 with an
+ * answer queued in *rv when the request is refused or answered here. */
+static int security_checks(mkd_request *r, enum MHD_Result *rv)
+{
+	mkd_daemon *d = r->d;
+	struct mkd_security *sec = d->sec;
+	if (!sec)
+		return 0;
+	const char *origin = mkd_req_header(r, "Origin");
+
+	if (sec->rl && r->ep != MKD_EP_HEALTHZ && r->ep != MKD_EP_METRICS) {
+		char addr[64];
+		unsigned retry = 1;
+		if (!mkd_ratelimit_take(sec->rl, client_address(r, addr, sizeof addr), mkd_now_ms(),
+		                        &retry)) {
+			char v[16];
+			snprintf(v, sizeof v, "%u", retry);
+			mkd_reply_header(r, "Retry-After", v);
+			*rv = mkd_reply_error(r, 429, "rate_limited",
+			                      "over the rate limit of %d requests/s (burst %d) for %s; "
+			                      "retry in %u s",
+			                      d->cfg.rate_limit,
+			                      d->cfg.rate_burst > 0 ? d->cfg.rate_burst : 2 * d->cfg.rate_limit,
+			                      addr, retry);
+			return 1;
+		}
+	}
+
+	if (r->ep == MKD_EP_WS && origin && !r->cors_origin && !same_origin(r, origin)) {
+		*rv = mkd_reply_error(r, 403, "forbidden",
+		                      "WebSocket from Origin '%.200s' refused: only the same origin%s",
+		                      origin,
+		                      sec->cors_configured ? " or one listed in --cors-origin"
+		                                           : " (the server has no --cors-origin)");
+		return 1;
+	}
+
+	if (sec->api_key && ((r->ep == MKD_EP_MODELS && !strcmp(r->method, "POST")) ||
+	                     (r->ep == MKD_EP_MODEL && !strcmp(r->method, "DELETE")))) {
+		int given;
+		if (!api_key_ok(r, &given)) {
+			mkd_reply_header(r, "WWW-Authenticate", "Bearer realm=\"meshik\"");
+			*rv = mkd_reply_error(r, 401, "unauthorized",
+			                      given ? "wrong API key for %s %s"
+			                            : "%s %s needs the server's API key: send "
+			                              "'Authorization: Bearer KEY' or 'X-Meshik-Api-Key: KEY'",
+			                      r->method, r->url);
+			return 1;
+		}
+	}
+	return 0;
+}
+
+/* ------------------------------------------------------------------------ */
 /* libmicrohttpd callbacks                                                  */
 /* ------------------------------------------------------------------------ */
 
@@ -258,11 +696,19 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 		*con_cls = r;
 		atomic_fetch_add(&d->metrics.http_in_flight, 1);
 		r->ep = classify(r);
+		if (d->sec) {
+			const char *origin = mkd_req_header(r, "Origin");
+			if (origin_listed(d->sec, origin))
+				r->cors_origin = origin; /* every answer to it gets the CORS headers */
+		}
 		if (atomic_load(&mkd_connections) > (long)d->cfg.max_connections)
 			return mkd_reply_error(r, 503, "too_many", "over the connection cap (%zu)",
 			                       d->cfg.max_connections);
 		if (atomic_load(&d->shutting_down))
 			return mkd_reply_error(r, 503, "unavailable", "the server is shutting down");
+		enum MHD_Result rv;
+		if (security_checks(r, &rv))
+			return rv;
 		const char *cl = mkd_req_header(r, "Content-Length");
 		if (cl) {
 			char *end;
@@ -319,6 +765,8 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 		if (!r->body)
 			return MHD_NO;
 	}
+	if (is_preflight(r))
+		return preflight(r);
 	return dispatch(r);
 }
 
@@ -387,9 +835,18 @@ int mkd_http_start(mkd_daemon *d, int *bound_port)
 		mkd_log("--bind %s: not an IPv4 or IPv6 address", d->cfg.bind);
 		return -1;
 	}
+	/* TLS: libmicrohttpd's GnuTLS, with the PEM text read at start. */
+	struct MHD_OptionItem tls[3] = {{MHD_OPTION_END, 0, NULL}, {MHD_OPTION_END, 0, NULL},
+	                                {MHD_OPTION_END, 0, NULL}};
+	if (mkd_http_tls(d)) {
+		flags |= MHD_USE_TLS;
+		tls[0] = (struct MHD_OptionItem){MHD_OPTION_HTTPS_MEM_CERT, 0, d->sec->tls_cert};
+		tls[1] = (struct MHD_OptionItem){MHD_OPTION_HTTPS_MEM_KEY, 0, d->sec->tls_key};
+	}
 	d->mhd = MHD_start_daemon(
 	    flags, (uint16_t)d->cfg.port, NULL, NULL, on_request, d,
 	    MHD_OPTION_EXTERNAL_LOGGER, on_mhd_log, d,
+	    MHD_OPTION_ARRAY, tls,
 	    MHD_OPTION_SOCK_ADDR, sa,
 	    MHD_OPTION_NOTIFY_COMPLETED, on_completed, d,
 	    MHD_OPTION_NOTIFY_CONNECTION, on_connection, d,
@@ -398,8 +855,13 @@ int mkd_http_start(mkd_daemon *d, int *bound_port)
 	    MHD_OPTION_CONNECTION_MEMORY_LIMIT, (size_t)(128 * 1024),
 	    MHD_OPTION_LISTENING_ADDRESS_REUSE, (unsigned)1,
 	    MHD_OPTION_END);
-	if (!d->mhd)
+	if (!d->mhd) {
+		if (mkd_http_tls(d))
+			mkd_log("cannot start HTTPS with --tls-cert %s and --tls-key %s: a certificate and "
+			        "key that do not match or do not parse? (libmicrohttpd's message above)",
+			        d->cfg.tls_cert, d->cfg.tls_key);
 		return -1;
+	}
 	const union MHD_DaemonInfo *info = MHD_get_daemon_info(d->mhd, MHD_DAEMON_INFO_BIND_PORT);
 	*bound_port = info ? info->port : d->cfg.port;
 	return 0;
@@ -419,4 +881,10 @@ void mkd_http_stop(mkd_daemon *d)
 	if (d->mhd)
 		MHD_stop_daemon(d->mhd);
 	d->mhd = NULL;
+	/* TLS WebSockets run in threads of their own (ws.c): wait (at most
+	 * 3 s) for them to let go of their sessions before anything is freed. */
+	for (int i = 0; d->sec && i < 600 && atomic_load(&d->sec->upgraded_threads) > 0; i++) {
+		struct timespec ts = {0, 5 * 1000 * 1000};
+		nanosleep(&ts, NULL);
+	}
 }

@@ -478,14 +478,27 @@ int main(int argc, char **argv)
 		fprintf(stderr, "meshikd: cannot build the demo model\n");
 		return 1;
 	}
+	/* API key, TLS files, CORS list, rate limiter (http.c): any problem
+	 * is logged and stops the start. */
+	if (mkd_http_security_init(d))
+		return 2;
 	int port = 0;
 	if (mkd_http_start(d, &port)) {
 		fprintf(stderr, "meshikd: cannot listen on %s:%d\n", d->cfg.bind, d->cfg.port);
 		return 1;
 	}
-	mkd_log("meshikd %s listening on http://%s:%d/ (threads=%d cache-mb=%zu web-root=%s)",
-	        MESHIK_VERSION_STRING, d->cfg.bind, port, d->cfg.threads, d->cfg.cache_mb,
-	        d->cfg.web_root);
+	if (!d->cfg.replica[0]) {
+		char host[64];
+		if (gethostname(host, sizeof host) != 0)
+			snprintf(host, sizeof host, "meshikd");
+		host[sizeof host - 1] = 0;
+		snprintf(d->cfg.replica, sizeof d->cfg.replica, "%s:%d", host, port);
+	}
+	mkd_http_replica_ready(d);
+	mkd_log("meshikd %s listening on %s://%s:%d/ (replica %s, threads=%d cache-mb=%zu web-root=%s%s%s)",
+	        MESHIK_VERSION_STRING, mkd_http_tls(d) ? "https" : "http", d->cfg.bind, port,
+	        d->cfg.replica, d->cfg.threads, d->cfg.cache_mb, d->cfg.web_root,
+	        d->cfg.api_key_file[0] ? ", api key" : "", d->cfg.rate_limit > 0 ? ", rate limit" : "");
 	if (d->cfg.port_file[0]) {
 		char tmp[sizeof d->cfg.port_file + 8];
 		memcpy(tmp, d->cfg.port_file, strlen(d->cfg.port_file));
@@ -519,6 +532,7 @@ int main(int argc, char **argv)
 		nanosleep(&ts, NULL);
 	}
 	mkd_http_stop(d);
+	mkd_http_security_free(d);
 	mkd_registry_destroy(d);
 	mkd_cache_free(d->cache);
 	mkd_store_close(d);

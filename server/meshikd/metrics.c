@@ -4,7 +4,7 @@
  * Everything is a C11 atomic, bumped lock-free from any thread; the
  * Prometheus text rendering (ep_metrics.c) reads them without stopping
  * anyone, so a scrape never delays a solve. Requests are counted per
- * endpoint family and HTTP status (a fixed table: 12 families x the 17
+ * endpoint family and HTTP status (a fixed table: 12 families x the 19
  * statuses we answer with); the histogram has fixed buckets in
  * milliseconds chosen around interactive rates (1 ms .. 10 s).
  */
@@ -13,7 +13,7 @@
 #include "daemon.h"
 
 static const unsigned mkd_status_table[MKD_STATUS_SLOTS] = {
-    0, 101, 200, 201, 204, 400, 401, 404, 405, 406, 409, 413, 415, 422, 426, 500, 503};
+    0, 101, 200, 201, 204, 400, 401, 403, 404, 405, 406, 409, 413, 415, 422, 426, 429, 500, 503};
 
 const double mkd_hist_bounds_ms[MKD_HIST_BUCKETS] = {0.5, 1, 2, 5, 10, 20, 35, 50,
                                                       75, 100, 200, 500, 1000, 2000, 5000, 10000};

@@ -3,7 +3,8 @@
  * and the error body of PROTOCOL.md, {"error":{"code":...,"message":...}}.
  *
  * Every endpoint answers through these functions, so every answer gets the
- * same headers, is counted (status, bytes) for the log line and /metrics,
+ * same headers (X-Meshik-Replica, the CORS headers of an allowed Origin,
+ * Cache-Control), is counted (status, bytes) for the log line and /metrics,
  * and an error can never be anything but an HTTP status plus the JSON
  * error body. The mapping from libmeshik status codes to PROTOCOL.md codes
  * is here too (mkd_status_of_meshik).
@@ -28,11 +29,31 @@ void mkd_reply_header(mkd_request *r, const char *name, const char *value)
 	r->extra_count++;
 }
 
+/* The headers the client can read from a cross-origin answer (beyond
+ * the CORS-safelisted ones). */
+#define MKD_EXPOSE_HEADERS                                                                 \
+	"X-Meshik-Replica, X-Meshik-Seq, X-Meshik-Pose, X-Meshik-Iterations, X-Meshik-Solve-Ms, " \
+	"X-Meshik-Factor, X-Meshik-Weights, X-Meshik-Vertices, X-Meshik-Bits, Retry-After"
+
+void mkd_reply_common_headers(mkd_request *r, struct MHD_Response *resp)
+{
+	const char *replica = mkd_http_replica(r->d);
+	if (replica)
+		MHD_add_response_header(resp, "X-Meshik-Replica", replica);
+	if (r->d->cfg.cors_origin[0])
+		MHD_add_response_header(resp, "Vary", "Origin");
+	if (r->cors_origin) {
+		MHD_add_response_header(resp, "Access-Control-Allow-Origin", r->cors_origin);
+		MHD_add_response_header(resp, "Access-Control-Expose-Headers", MKD_EXPOSE_HEADERS);
+	}
+}
+
 static enum MHD_Result queue(mkd_request *r, unsigned status, struct MHD_Response *resp,
                              const char *content_type, size_t len)
 {
 	if (!resp)
 		return MHD_NO;
+	mkd_reply_common_headers(r, resp);
 	if (content_type)
 		MHD_add_response_header(resp, "Content-Type", content_type);
 	if (!r->cache_ok)

@@ -655,14 +655,77 @@ typedef struct upgrade_ctx {
 	int format, bits, role;
 } upgrade_ctx;
 
-static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_cls,
-                       const char *extra_in, size_t extra_in_size, MHD_socket sock,
-                       struct MHD_UpgradeResponseHandle *urh)
+static void serve_upgraded(void *cls, struct MHD_Connection *connection, void *con_cls,
+                           const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                           struct MHD_UpgradeResponseHandle *urh)
 {
 	(void)connection;
 	(void)con_cls;
 	upgrade_ctx *u = cls;
 	mkd_ws_run(u->d, u->s, u->role, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
+	mkd_session_release(u->s);
+	free(u);
+}
+
+/*
+ * With TLS, libmicrohttpd hands the upgrade handler one end of a
+ * socketpair and runs GnuTLS between it and the client in the connection's
+ * thread, but only once the handler has returned. So under TLS the
+ * WebSocket gets a thread of its own (the connection thread then
+ * forwards until the socket is closed), and http.c counts these threads so
+ * that mkd_http_stop waits for them. extra_in is libmicrohttpd's buffer,
+ * copied before the handler returns.
+ */
+typedef struct upgraded_thread {
+	void *cls;
+	mkd_daemon *d;
+	char *extra;
+	size_t extra_size;
+	MHD_socket sock;
+	struct MHD_UpgradeResponseHandle *urh;
+} upgraded_thread;
+
+static void *upgraded_thread_main(void *arg)
+{
+	upgraded_thread *t = arg;
+	mkd_daemon *d = t->d;
+	serve_upgraded(t->cls, NULL, NULL, t->extra, t->extra_size, t->sock, t->urh);
+	free(t->extra);
+	free(t);
+	mkd_http_upgraded_thread(d, -1);
+	return NULL;
+}
+
+static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_cls,
+                       const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                       struct MHD_UpgradeResponseHandle *urh)
+{
+	upgrade_ctx *u = cls;
+	if (!mkd_http_tls(u->d)) {
+		serve_upgraded(cls, connection, con_cls, extra_in, extra_in_size, sock, urh);
+		return;
+	}
+	upgraded_thread *t = calloc(1, sizeof *t);
+	char *extra = malloc(extra_in_size + 1);
+	pthread_t th;
+	pthread_attr_t attr;
+	pthread_attr_init(&attr);
+	pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+	if (t && extra) {
+		memcpy(extra, extra_in, extra_in_size);
+		*t = (upgraded_thread){cls, u->d, extra, extra_in_size, sock, urh};
+		mkd_http_upgraded_thread(u->d, 1);
+		if (pthread_create(&th, &attr, upgraded_thread_main, t) == 0) {
+			pthread_attr_destroy(&attr);
+			return;
+		}
+		mkd_http_upgraded_thread(u->d, -1);
+	}
+	pthread_attr_destroy(&attr);
+	free(t);
+	free(extra);
+	mkd_log("ws: cannot start a thread for a TLS WebSocket");
+	MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
 	mkd_session_release(u->s);
 	free(u);
 }
@@ -745,6 +808,7 @@ enum MHD_Result mkd_ep_ws(mkd_request *r)
 		free(u);
 		return MHD_NO;
 	}
+	mkd_reply_common_headers(r, resp); /* X-Meshik-Replica, CORS */
 	MHD_add_response_header(resp, "Upgrade", "websocket");
 	MHD_add_response_header(resp, "Connection", "Upgrade");
 	MHD_add_response_header(resp, "Sec-WebSocket-Accept", accept);

@@ -1,0 +1,228 @@
+/*
+ * ratelimit.c - request rate limits per client (--rate-limit N requests/s,
+ * --rate-burst B), with memory bounded whatever the clients do.
+ *
+ * Each client (an address string: the socket's peer, or with --trust-proxy
+ * the address nginx saw) has a token bucket: it holds at most B tokens,
+ * refills at N tokens per second, and every request takes one; a request
+ * that finds less than one token is refused (429) and told how many whole
+ * seconds until a token is back (Retry-After). B lets a page load or a
+ * burst of clicks through; N is the sustained rate.
+ *
+ * The buckets live in a fixed-size table allocated once: 8-way
+ * set-associative, like a CPU cache. A client's key is hashed (SipHash-2-4
+ * with a random key drawn at start, so nobody can aim many addresses at one
+ * set) to a set of 8 entries; a new client takes an empty entry of its set
+ * or evicts the set's least recently seen one. So an address flood (a
+ * botnet, or one host cycling through its IPv6 /64) costs no memory at all:
+ * it only evicts. Eviction forgets little: a bucket idle for B/N seconds is
+ * full again, exactly as good as a new one, and the least recently seen
+ * entry is the one most likely to be so. Only a flood of more live
+ * addresses than the table holds can reset an active client's bucket to
+ * full, which lets that client through, never refuses it.
+ *
+ * Thread safety: one mutex per set (lock striping): requests of different
+ * clients almost never wait for each other, and a lookup touches one cache
+ * line's worth of entries.
+ *
+ * IPv6 keys are the /64 prefix (one host usually owns a whole /64, so
+ * per-address buckets would be free for it to multiply); IPv4 keys the
+ * whole address; a key that is not an address (a proxy header we trust but
+ * cannot parse) is taken as it is, cut to 47 bytes.
+ */
+#include <arpa/inet.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "daemon.h"
+
+#define RL_WAYS 8
+#define RL_KEY 48
+
+typedef struct rl_entry {
+	uint64_t hash;          /* 0: empty */
+	double tokens;
+	double last_ms;         /* last refill = last seen (the LRU order) */
+	char key[RL_KEY];
+} rl_entry;
+
+typedef struct rl_set {
+	pthread_mutex_t lock;
+	rl_entry way[RL_WAYS];
+} rl_set;
+
+struct mkd_ratelimit {
+	double rate, burst;     /* tokens per ms, bucket size */
+	size_t set_mask;        /* set count - 1 (a power of two) */
+	uint64_t k0, k1;        /* SipHash key */
+	atomic_ullong refused, evicted;
+	rl_set *sets;
+};
+
+/* ------------------------------------------------------------------------ */
+/* SipHash-2-4 (Aumasson, Bernstein 2012), 64-bit output.                    */
+/* ------------------------------------------------------------------------ */
+
+#define ROTL(x, b) (uint64_t)(((x) << (b)) | ((x) >> (64 - (b))))
+#define SIPROUND                                                                 \
+	do {                                                                         \
+		v0 += v1; v1 = ROTL(v1, 13); v1 ^= v0; v0 = ROTL(v0, 32);                \
+		v2 += v3; v3 = ROTL(v3, 16); v3 ^= v2;                                   \
+		v0 += v3; v3 = ROTL(v3, 21); v3 ^= v0;                                   \
+		v2 += v1; v1 = ROTL(v1, 17); v1 ^= v2; v2 = ROTL(v2, 32);                \
+	} while (0)
+
+static uint64_t siphash24(uint64_t k0, uint64_t k1, const uint8_t *in, size_t len)
+{
+	uint64_t v0 = 0x736f6d6570736575ULL ^ k0, v1 = 0x646f72616e646f6dULL ^ k1;
+	uint64_t v2 = 0x6c7967656e657261ULL ^ k0, v3 = 0x7465646279746573ULL ^ k1;
+	size_t full = len & ~(size_t)7;
+	for (size_t i = 0; i < full; i += 8) {
+		uint64_t m = 0;
+		for (int j = 7; j >= 0; j--)
+			m = (m << 8) | in[i + (size_t)j];
+		v3 ^= m;
+		SIPROUND;
+		SIPROUND;
+		v0 ^= m;
+	}
+	uint64_t b = (uint64_t)len << 56;
+	for (size_t j = 0; j < (len & 7); j++)
+		b |= (uint64_t)in[full + j] << (8 * j);
+	v3 ^= b;
+	SIPROUND;
+	SIPROUND;
+	v0 ^= b;
+	v2 ^= 0xff;
+	SIPROUND;
+	SIPROUND;
+	SIPROUND;
+	SIPROUND;
+	return v0 ^ v1 ^ v2 ^ v3;
+}
+
+/* ------------------------------------------------------------------------ */
+
+mkd_ratelimit *mkd_ratelimit_new(double rate, double burst, size_t slots)
+{
+	if (!(rate > 0) || !(burst >= 1) || slots < RL_WAYS)
+		return NULL;
+	size_t sets = 1;
+	while (sets * RL_WAYS < slots)
+		sets *= 2;
+	mkd_ratelimit *rl = calloc(1, sizeof *rl);
+	if (!rl)
+		return NULL;
+	rl->sets = calloc(sets, sizeof *rl->sets);
+	uint64_t key[2];
+	if (!rl->sets || mkd_random_bytes(key, sizeof key) != 0) {
+		free(rl->sets);
+		free(rl);
+		return NULL;
+	}
+	for (size_t i = 0; i < sets; i++)
+		pthread_mutex_init(&rl->sets[i].lock, NULL);
+	rl->rate = rate / 1000.0;
+	rl->burst = burst;
+	rl->set_mask = sets - 1;
+	rl->k0 = key[0];
+	rl->k1 = key[1];
+	return rl;
+}
+
+void mkd_ratelimit_free(mkd_ratelimit *rl)
+{
+	if (!rl)
+		return;
+	for (size_t i = 0; i <= rl->set_mask; i++)
+		pthread_mutex_destroy(&rl->sets[i].lock);
+	free(rl->sets);
+	free(rl);
+}
+
+/* The bucket key of a client string (see the top comment). */
+static void client_key(const char *client, char out[RL_KEY])
+{
+	struct in6_addr a6;
+	struct in_addr a4;
+	if (inet_pton(AF_INET6, client, &a6) == 1) {
+		if (IN6_IS_ADDR_V4MAPPED(&a6)) {
+			memcpy(&a4, a6.s6_addr + 12, 4);
+			inet_ntop(AF_INET, &a4, out, RL_KEY);
+			return;
+		}
+		memset(a6.s6_addr + 8, 0, 8);
+		inet_ntop(AF_INET6, &a6, out, RL_KEY - 3);
+		strcat(out, "/64");
+		return;
+	}
+	if (inet_pton(AF_INET, client, &a4) == 1) {
+		inet_ntop(AF_INET, &a4, out, RL_KEY);
+		return;
+	}
+	size_t n = strlen(client);
+	if (n > RL_KEY - 1)
+		n = RL_KEY - 1;
+	memcpy(out, client, n);
+	out[n] = 0;
+}
+
+int mkd_ratelimit_take(mkd_ratelimit *rl, const char *client, double now_ms,
+                       unsigned *retry_after_s)
+{
+	char key[RL_KEY];
+	client_key(client ? client : "", key);
+	size_t klen = strlen(key);
+	uint64_t h = siphash24(rl->k0, rl->k1, (const uint8_t *)key, klen) | 1; /* 0 = empty */
+	rl_set *set = &rl->sets[(h >> 8) & rl->set_mask];
+	pthread_mutex_lock(&set->lock);
+	rl_entry *e = NULL, *victim = &set->way[0];
+	for (int i = 0; i < RL_WAYS; i++) {
+		rl_entry *w = &set->way[i];
+		if (w->hash == h && !strcmp(w->key, key)) {
+			e = w;
+			break;
+		}
+		/* Empty entries first, then the least recently seen. */
+		if (victim->hash && (!w->hash || w->last_ms < victim->last_ms))
+			victim = w;
+	}
+	if (!e) {
+		e = victim;
+		if (e->hash)
+			atomic_fetch_add(&rl->evicted, 1);
+		e->hash = h;
+		memcpy(e->key, key, klen + 1);
+		e->tokens = rl->burst;
+		e->last_ms = now_ms;
+	}
+	if (now_ms > e->last_ms) {
+		e->tokens += (now_ms - e->last_ms) * rl->rate;
+		if (e->tokens > rl->burst)
+			e->tokens = rl->burst;
+		e->last_ms = now_ms;
+	}
+	int ok = e->tokens >= 1.0;
+	if (ok) {
+		e->tokens -= 1.0;
+	} else {
+		double wait_s = (1.0 - e->tokens) / rl->rate / 1000.0;
+		double up = ceil(wait_s);
+		*retry_after_s = up < 1 ? 1 : up > 86400 ? 86400 : (unsigned)up;
+	}
+	pthread_mutex_unlock(&set->lock);
+	if (!ok)
+		atomic_fetch_add(&rl->refused, 1);
+	return ok;
+}
+
+unsigned long long mkd_ratelimit_refused(mkd_ratelimit *rl)
+{
+	return rl ? atomic_load(&rl->refused) : 0;
+}
+
+unsigned long long mkd_ratelimit_evicted(mkd_ratelimit *rl)
+{
+	return rl ? atomic_load(&rl->evicted) : 0;
+}
