@@ -2,9 +2,10 @@
 """Load and soak (issue 6): 50 WebSocket clients over 10 sessions for 60 s
 (MESHIK_SOAK_S overrides; the sanitizer pass uses 20), each streaming
 `update` messages with increasing seq at a steady rate (MESHIK_SOAK_HZ per
-client, default 5), plus HTTP load from wrk (GET model, session, mesh as
-JSON and float32, healthz, and PUT handles on two other sessions; a Lua
-script written into a temp dir, paced by its delay() hook).
+client, default 5), plus HTTP load from wrk: one wrk on GET endpoints (model, session, mesh as
+JSON and float32, healthz), one on PUT handles of two other sessions, two
+connections each, paced by their Lua scripts' delay() hook (10 ms between
+a connection's requests), the scripts written into a temp dir.
 
 Asserted:
   - no failed request: wrk reports 0 non-2xx answers and 0 socket errors
@@ -144,30 +145,35 @@ def lua_str(s):
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def write_wrk_script(tmp, model, mid, get_sessions, put_sessions, delay_ms):
-    reqs = []
+def write_wrk_scripts(tmp, model, mid, get_sessions, put_sessions, delay_ms):
+    """Two scripts: "get" (session state, mesh as float32 and JSON, model,
+    healthz) and "put" (PUT handles on put_sessions, six handle sets each,
+    float32 answers). Returns {kind: path}."""
+    reqs = {"get": [], "put": []}
 
-    def add(method, path, headers, body=None):
+    def add(kind, method, path, headers, body=None):
         h = "{" + ", ".join("[%s] = %s" % (lua_str(k), lua_str(v)) for k, v in headers.items()) + "}"
-        reqs.append("  {%s, %s, %s, %s}," % (lua_str(method), lua_str(path), h, lua_str(body) if body else "nil"))
+        reqs[kind].append("  {%s, %s, %s, %s}," % (lua_str(method), lua_str(path), h, lua_str(body) if body else "nil"))
     for s in get_sessions:
         auth = {"Authorization": "Bearer " + s["token"]}
-        add("GET", "/v1/sessions/" + s["id"], auth)
-        add("GET", "/v1/sessions/%s/mesh" % s["id"], dict(auth, Accept="application/octet-stream"))
-    add("GET", "/v1/models/" + mid, {})
-    add("GET", "/healthz", {})
-    add("GET", "/v1/sessions/%s/mesh" % get_sessions[0]["id"],
+        add("get", "GET", "/v1/sessions/" + s["id"], auth)
+        add("get", "GET", "/v1/sessions/%s/mesh" % s["id"], dict(auth, Accept="application/octet-stream"))
+    add("get", "GET", "/v1/models/" + mid, {})
+    add("get", "GET", "/healthz", {})
+    add("get", "GET", "/v1/sessions/%s/mesh" % get_sessions[0]["id"],
         {"Authorization": "Bearer " + get_sessions[0]["token"], "Accept": "application/json"})
     for j, s in enumerate(put_sessions):
         for k in range(6):
             body = json.dumps({"seq": k + 1, "handles": model.full(0.7 * k + j)})
-            add("PUT", "/v1/sessions/%s/handles" % s["id"],
+            add("put", "PUT", "/v1/sessions/%s/handles" % s["id"],
                 {"Authorization": "Bearer " + s["token"], "Content-Type": "application/json",
                  "Accept": "application/octet-stream"}, body)
-    path = os.path.join(tmp, "soak.lua")
-    with open(path, "w") as f:
-        f.write(WRK_LUA % {"reqs": "\n".join(reqs), "delay_ms": delay_ms})
-    return path, len(reqs)
+    out = {}
+    for kind in reqs:
+        out[kind] = os.path.join(tmp, "soak_%s.lua" % kind)
+        with open(out[kind], "w") as f:
+            f.write(WRK_LUA % {"reqs": "\n".join(reqs[kind]), "delay_ms": delay_ms})
+    return out
 
 
 def parse_wrk(out):
@@ -258,7 +264,7 @@ def rss_kb(pid):
     return None
 
 
-def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_delay_ms=10, wrk_conns=4, log=print):
+def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_delay_ms=10, wrk_conns=2):
     """Runs the load against daemon d; returns a dict of figures (see the
     module docstring). The caller asserts."""
     tmp = tempfile.mkdtemp(prefix="meshikd-soak-")
@@ -283,13 +289,14 @@ def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_
            "clients": len(clients), "sessions": N_SESSIONS}
     wrk = shutil.which("wrk") if use_wrk else None
     res["wrk"] = bool(wrk)
-    wrk_proc = None
+    wrk_procs = {}
     if wrk:
-        script, nreq = write_wrk_script(tmp, model, mid, ws_sessions[:4], put_sessions, wrk_delay_ms)
+        scripts = write_wrk_scripts(tmp, model, mid, ws_sessions[:4], put_sessions, wrk_delay_ms)
         wrk_s = int(math.ceil(warmup_s + duration_s))
-        wrk_proc = subprocess.Popen([wrk, "-t1", "-c%d" % wrk_conns, "-d%ds" % wrk_s, "--timeout", "5s", "--latency",
-                                     "-s", script, "http://127.0.0.1:%d" % d.port],
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        for kind, script in scripts.items():
+            wrk_procs[kind] = subprocess.Popen(
+                [wrk, "-t1", "-c%d" % wrk_conns, "-d%ds" % wrk_s, "--timeout", "5s", "-s", script,
+                 "http://127.0.0.1:%d" % d.port], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     samples = []
     stop_sampling = threading.Event()
     m0 = d.metrics()
@@ -332,8 +339,9 @@ def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_
         asyncio.run(main())
     finally:
         stop_sampling.set()
-        if wrk_proc and (not d.alive() or sys.exc_info()[0]):
-            wrk_proc.kill()
+        if not d.alive() or sys.exc_info()[0]:
+            for p in wrk_procs.values():
+                p.kill()
     m1 = d.metrics()
     res["updates_sent"] = sum(c.seq for c in clients)
     res["updates_answered_last"] = sum(1 for c in clients if c.answered == c.seq and c.seq > 0)
@@ -363,16 +371,17 @@ def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_
     res["rss_last_kb"] = sum(last) / len(last) if last else float("nan")
     res["rss_growth"] = res["rss_last_kb"] / res["rss_first_kb"] - 1 if first and last else float("nan")
     res["rss_max_kb"] = max(r for t, r in rss) if rss else float("nan")
-    if wrk_proc:
+    res["wrk_result"], res["wrk_raw"], res["wrk_rc"] = {}, {}, {}
+    for kind, p in wrk_procs.items():
         try:
-            out, _ = wrk_proc.communicate(timeout=30)
+            out, _ = p.communicate(timeout=30)
         except subprocess.TimeoutExpired:
-            wrk_proc.kill()
-            out, _ = wrk_proc.communicate()
+            p.kill()
+            out, _ = p.communicate()
         out = out.decode(errors="replace")
-        res["wrk_raw"] = out
-        res["wrk_result"] = parse_wrk(out)
-        res["wrk_rc"] = wrk_proc.returncode
+        res["wrk_raw"][kind] = out
+        res["wrk_result"][kind] = parse_wrk(out)
+        res["wrk_rc"][kind] = p.returncode
     return res
 
 
@@ -386,12 +395,13 @@ def print_figures(r, log=print):
     log("# soak: RSS first %.0f s %.1f MiB, last %.0f s %.1f MiB, growth %+.2f%%, max %.1f MiB (%d samples)"
         % (r["rss_window_s"], r["rss_first_kb"] / 1024, r["rss_window_s"], r["rss_last_kb"] / 1024,
            100 * r["rss_growth"], r["rss_max_kb"] / 1024, r["rss_samples"]))
-    w = r.get("wrk_result")
-    if w:
-        log("# soak: wrk %d requests (%.0f/s), latency p50 %.2f ms, p90 %.2f ms, p99 %.2f ms, max %.2f ms; "
-            "errors connect %d read %d write %d timeout %d, non-2xx %d"
-            % (w["requests"], w["requests"] / (w["duration_us"] / 1e6), w["p50_us"] / 1e3, w["p90_us"] / 1e3,
-               w["p99_us"] / 1e3, w["max_us"] / 1e3, w["connect"], w["read"], w["write"], w["timeout"], w["status"]))
+    for kind, w in sorted((r.get("wrk_result") or {}).items()):
+        if w:
+            log("# soak: wrk %s: %d requests (%.0f/s), latency p50 %.2f ms, p90 %.2f ms, p99 %.2f ms, max %.2f ms; "
+                "errors connect %d read %d write %d timeout %d, non-2xx %d"
+                % (kind.upper(), w["requests"], w["requests"] / (w["duration_us"] / 1e6), w["p50_us"] / 1e3,
+                   w["p90_us"] / 1e3, w["p99_us"] / 1e3, w["max_us"] / 1e3, w["connect"], w["read"], w["write"],
+                   w["timeout"], w["status"]))
 
 
 def main():
@@ -417,10 +427,12 @@ def main():
     report(r["rss_samples"] >= duration - 2 and r["rss_growth"] <= 0.05, "soak_memory_flat",
            "growth %+.2f%% over %d samples" % (100 * r["rss_growth"], r["rss_samples"]))
     if r["wrk"]:
-        w = r.get("wrk_result")
-        report(w is not None and r["wrk_rc"] == 0 and w["requests"] > 0 and w["connect"] == 0 and w["read"] == 0
-               and w["write"] == 0 and w["timeout"] == 0 and w["status"] == 0, "soak_wrk_no_failed_request",
-               "wrk rc %s: %s" % (r["wrk_rc"], w if w else r["wrk_raw"][-400:]))
+        for kind in ("get", "put"):
+            w = r["wrk_result"].get(kind)
+            report(w is not None and r["wrk_rc"][kind] == 0 and w["requests"] > 0 and w["connect"] == 0
+                   and w["read"] == 0 and w["write"] == 0 and w["timeout"] == 0 and w["status"] == 0,
+                   "soak_wrk_%s_no_failed_request" % kind,
+                   "wrk rc %s: %s" % (r["wrk_rc"].get(kind), w if w else r["wrk_raw"].get(kind, "")[-400:]))
     report(d.healthy(), "soak_daemon_healthy_after", "")
     rc = d.stop()
     report(rc == 0, "soak_daemon_clean_exit", "exit status %s" % rc)
