@@ -30,6 +30,7 @@ import asyncio
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -85,11 +86,13 @@ class Router:
         if not mine:
             return None
         self.seen = mine[-1] + 1
-        m = re.search(r"upstream=(\S+)", lines[mine[-1]])
-        if not m:
+        # "upstream=A:1, B:2 upstream_status=502, 200" when nginx retried:
+        # the last address is the one that answered.
+        m = re.search(r"upstream=(.*?) upstream_status=", lines[mine[-1]])
+        ports = re.findall(r":(\d+)", m.group(1)) if m else []
+        if not ports:
             return None
-        port = int(m.group(1).split(",")[-1].strip().rsplit(":", 1)[-1])
-        r = self.c.by_port(port)
+        r = self.c.by_port(int(ports[-1]))
         return r.name if r else None
 
     def request(self, method, path, body=None, headers=None):
@@ -254,7 +257,7 @@ def main():
             mc1 = {r.name: r.metrics().get("meshikd_websocket_connections_total", 0) for r in c.replicas}
             dws = {n: mc1[n] - mc0[n] for n in names}
             report(w.get("type") == "welcome" and w.get("session") == sid and w.get("replica") == R
-                   and hname == R and j is not None and j.get("type") == "solved"
+                   and hname in (None, R) and j is not None and j.get("type") == "solved"
                    and dws[R] == 1 and all(dws[n] == 0 for n in names if n != R),
                    "scaleout_websocket_on_home_replica",
                    "home %s; welcome replica %s, upgrade header %s, update %s, ws connections per replica %s"
@@ -288,7 +291,7 @@ def main():
     report(st == 200 and R2 is not None and R2 != R and name in (None, R2), "scaleout_moved_to_another_replica",
            "after kill -9 of %s: %s served by %s (header %s)" % (R, st, up, name))
     report(st == 200 and st_before is not None and state_key(st_after) == state_key(st_before)
-           and st_after.get("pose", 0) >= 1,
+           and st_after.get("pose", 0) >= 1 and len(st_after.get("handles") or []) == len(handles),
            "scaleout_same_state_after_move",
            "before %s\nafter %s" % (json.dumps(state_key(st_before or {}))[:300],
                                    json.dumps(state_key(st_after or {}))[:300]))
@@ -331,6 +334,7 @@ def main():
     creates = [rt.json("POST", "/v1/sessions", {"model": mid})[0] for _ in range(6)]
     report(all(x == 201 for x in creates), "scaleout_create_with_a_replica_dead", str(creates))
 
+    st, st_r2, _, _ = rt.json("GET", "/v1/sessions/" + sid, None, auth(s))
     if websockets is not None:
         async def reconnect():
             ws, w, frame = await ws_open(c.lb.port, s)
@@ -339,8 +343,9 @@ def main():
             return w, j, ws.response_headers.get("X-Meshik-Replica")
         try:
             w, j, hname = loop.run_until_complete(reconnect())
-            report(w.get("type") == "welcome" and w.get("replica") == R2 and w.get("pose") == pose_on_r2
-                   and w.get("handles") == st_after.get("handles") and hname in (None, R2)
+            report(w.get("type") == "welcome" and w.get("session") == sid and w.get("replica") == R2
+                   and w.get("pose") == pose_on_r2
+                   and w.get("handles") == (st_r2 or {}).get("handles") and hname in (None, R2)
                    and j is not None and j.get("type") == "solved" and j.get("pose") == pose_on_r2 + 1,
                    "scaleout_websocket_reconnect_new_replica",
                    "welcome replica %s (want %s), pose %s (want %s), header %s, update %s" % (
@@ -378,6 +383,7 @@ def main():
     report(elapsed < 85, "scaleout_time_bound", "%.1f s" % elapsed)
     print("# test_scaleout: %.1f s" % elapsed)
     c.close()
+    shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 

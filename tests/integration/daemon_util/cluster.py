@@ -21,7 +21,9 @@ its pid, logs and temp paths in the cluster's temporary directory, in its
 own process group. Every process started here is stopped at interpreter
 exit (SIGTERM, then SIGKILL), also on SIGTERM/SIGINT/SIGALRM of the test
 when install_signal_cleanup() was called, so a failing or timed-out test
-leaves nothing behind. Stopping uses the processes' own ids only.
+leaves nothing behind. Stopping uses the processes' own ids only. The
+temporary directory (replica logs, nginx.conf and its logs, the store) is
+removed at close unless MESHIK_KEEP_TMP is set.
 """
 import atexit
 import os
@@ -238,7 +240,7 @@ class Cluster:
         while True:  # the old socket may linger a moment
             try:
                 return r.restart()
-            except RuntimeError:
+            except (RuntimeError, OSError):  # port in TIME_WAIT; binary being relinked
                 if time.time() > deadline:
                     raise
                 time.sleep(0.2)
@@ -257,6 +259,8 @@ class Cluster:
                     r.proc.kill()
         if self in _clusters:
             _clusters.remove(self)
+        if not os.environ.get("MESHIK_KEEP_TMP"):  # logs, nginx.conf, the store
+            shutil.rmtree(self.tmp, ignore_errors=True)
 
 
 @atexit.register
