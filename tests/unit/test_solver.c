@@ -336,6 +336,48 @@ static void test_bend(const bar *b)
 	meshik_model_release(m);
 }
 
+/* A session restored from disk resumes from its stored pose: a solver
+ * given another solver's pose and weights as its warm start converges at
+ * once to the same pose; bad warm starts are refused and change nothing. */
+static void test_warm_start(const bar *b)
+{
+	double *ex[2] = {bar_pose(b, 0), bar_pose(b, PI / 2)};
+	double *half = bar_pose(b, PI / 3); /* not the initial guess (uniform weights: 45 degrees) */
+	meshik_model *m = model_of(b, ex, 2);
+	uint32_t hv[256];
+	double hp[768];
+	size_t nh, nh2, rings0[] = {0}, rings1[] = {b->seg};
+	ring_handles(b, rings0, 1, ex[0], hv, hp, &nh);
+	ring_handles(b, rings1, 1, half, hv + nh, hp + 3 * nh, &nh2);
+	nh += nh2;
+	size_t nv = b->nv;
+	double *xa = malloc(3 * nv * sizeof(double)), *xb = malloc(3 * nv * sizeof(double));
+	double wa[2], wb[2];
+	meshik_solve_stats sa, sb;
+	meshik_solver *a = meshik_solver_create(m, NULL, NULL), *c = meshik_solver_create(m, NULL, NULL);
+	meshik_solver_set_handles(a, hv, hp, nh, NULL);
+	int rc = meshik_solver_solve(a, xa, wa, &sa, NULL);
+	meshik_error err;
+	double bad[2] = {NAN, 0.5};
+	int rbad = meshik_solver_set_warm_start(c, xa, bad, &err);
+	CHECK("warm start: a NaN weight is refused and changes nothing",
+	      rbad == MESHIK_EINVAL && meshik_solver_weights(c)[0] == 0.5, "rc %d w0 %g", rbad,
+	      meshik_solver_weights(c)[0]);
+	int rw = meshik_solver_set_warm_start(c, xa, wa, &err);
+	meshik_solver_set_handles(c, hv, hp, nh, NULL);
+	int rc2 = meshik_solver_solve(c, xb, wb, &sb, NULL);
+	double d = max_dist(xa, xb, nv), diag = b->length; /* the bar's bounding-box diagonal is > length */
+	CHECK("warm start from a converged pose: one iteration, same pose within the position tolerance",
+	      rc == 0 && rw == 0 && rc2 == 0 && sb.iterations <= 1 && sa.iterations > sb.iterations &&
+	          d <= 1e-4 * diag * 2,
+	      "cold %d its, warm %d its, max distance %.3g (tolerance %.3g)", sa.iterations, sb.iterations, d,
+	      1e-4 * diag * 2);
+	meshik_solver_destroy(a);
+	meshik_solver_destroy(c);
+	free(xa); free(xb); free(half); free(ex[0]); free(ex[1]);
+	meshik_model_release(m);
+}
+
 static void test_modify(const bar *b)
 {
 	double *ex[2] = {bar_pose(b, 0), bar_pose(b, PI / 2)};
@@ -705,6 +747,7 @@ int main(void)
 	test_topologies();
 	test_threads(&b);
 	test_bend(&thin);
+	test_warm_start(&thin);
 	free(thin.tri);
 	test_modify(&b);
 	test_bad_input(&b);
