@@ -148,6 +148,15 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	help(&b, "meshikd_websocket_poses_dropped_total", "counter",
 	     "Unsent poses replaced by a newer one for a slow reader.");
 	line(&b, "meshikd_websocket_poses_dropped_total %llu\n", atomic_load(&m->ws_dropped_frames));
+	help(&b, "meshikd_store_skipped_total", "counter",
+	     "Corrupt or partial files of --data-dir skipped (or torn journal tails dropped).");
+	line(&b, "meshikd_store_skipped_total %llu\n", atomic_load(&m->store_skipped));
+	help(&b, "meshikd_store_errors_total", "counter",
+	     "Writes to --data-dir that failed (the model, session or update was refused).");
+	line(&b, "meshikd_store_errors_total %llu\n", atomic_load(&m->store_errors));
+	help(&b, "meshikd_store_loads_total", "counter",
+	     "Models and sessions rebuilt from --data-dir on first use.");
+	line(&b, "meshikd_store_loads_total %llu\n", atomic_load(&m->store_loads));
 	help(&b, "meshikd_http_requests_in_flight", "gauge", "HTTP requests being served.");
 	line(&b, "meshikd_http_requests_in_flight %lld\n", (long long)atomic_load(&m->http_in_flight));
 
