@@ -591,6 +591,7 @@ def main():
     journal = os.path.join(data, "sessions", sid_T + ".mkj")
     corrupt_ok = True
     names = {}
+    leftovers = []
     try:
         size = os.path.getsize(journal)
         os.truncate(journal, size - 10)  # into its last record
@@ -608,6 +609,7 @@ def main():
             f.write(b'{"id": "' + models["vrec"].encode() + b'", "name": \x00\xff\xfe garbage ]]]')
         names["record"] = [models["vrec"]]
         os.makedirs(os.path.join(data, "tmp"), exist_ok=True)
+        leftovers = os.listdir(os.path.join(data, "tmp"))  # from the mid-load kill, if not cleaned up
         tmpname = "m0123456789abcdef.json.partial"
         with open(os.path.join(data, "tmp", tmpname), "wb") as f:
             f.write(rec_text[: len(rec_text) // 2].encode())
@@ -667,8 +669,9 @@ def main():
             ok = (handle_pairs(info["handles"]) == handle_pairs(hs) and info["weights"] == hw
                   and (dev <= POSITION_TOL if p else pos == hpos) and p < history_T[-1][0])
             report(ok, "persist_truncated_journal_whole_or_absent",
-                   "pose %d (last %d): handles %s, weights %s, positions off by %.3g of the diagonal" % (
-                       p, history_T[-1][0], handle_pairs(info["handles"]) == handle_pairs(hs), info["weights"] == hw, dev))
+                   "pose %d (last %d): handles %s, weights %s (max |dw| %.3g), positions off by %.3g of the diagonal" % (
+                       p, history_T[-1][0], handle_pairs(info["handles"]) == handle_pairs(hs), info["weights"] == hw,
+                       max_abs(info["weights"], hw), dev))
             print("# truncated journal: session back at pose %d (the journal held %d)" % (p, history_T[-1][0]))
         else:
             report(False, "persist_truncated_journal_whole_or_absent", "pose %s was never acknowledged" % info["pose"])
@@ -681,18 +684,28 @@ def main():
     dev = max_abs(pos, json.loads(snap["sP"]["json"] or b"{}").get("positions", [])) / bars["c"].diag
     report(got["status"] == (200, 200, 200) and info.get("pose") == want["pose"] and info.get("weights") == want["weights"]
            and handle_pairs(info.get("handles", [])) == handle_pairs(want["handles"]) and dev <= POSITION_TOL,
-           "persist_pose_cache_lost_resolved", "pose %s/%s, positions off by %.3g of the diagonal" % (
-               info.get("pose"), want["pose"], dev))
+           "persist_pose_cache_lost_resolved",
+           "pose %s/%s, handles %s, weights %s (max |dw| %.3g), positions off by %.3g of the diagonal" % (
+               info.get("pose"), want["pose"], handle_pairs(info.get("handles", [])) == handle_pairs(want["handles"]),
+               info.get("weights") == want["weights"], max_abs(info.get("weights", []), want["weights"]), dev))
     # reported: one "store: skipped" line naming each bad file, and the counter
     log = d.log()
     lines = [l for l in log.splitlines() if "store: skipped" in l]
     unnamed = [k for k, alts in names.items() if not any(any(a in l for a in alts) for l in lines)]
-    m = d.metrics()
-    skipped = m.get("meshikd_store_skipped_total")
     report(len(lines) >= 4 and not unnamed, "persist_corrupt_files_logged",
            "%d 'store: skipped' lines, none naming %s: %s" % (len(lines), unnamed, lines[:6]))
-    report(skipped is not None and skipped >= 4 and skipped == len(lines), "persist_corrupt_files_counted",
-           "meshikd_store_skipped_total %s, %d log lines" % (skipped, len(lines)))
+    # touched twice (every model and session was asked for above, and again
+    # here): a bad file is one skip, not one per lookup
+    for mid in (models["vblob"], models["vrec"]):
+        model_state(d, mid)
+    session_state(d, sid_T, sess["sT"]["token"])
+    d.json("GET", "/v1/models")
+    m = d.metrics()
+    skipped = m.get("meshikd_store_skipped_total")
+    want = 4 + len(leftovers)
+    report(skipped == want, "persist_corrupt_files_counted",
+           "meshikd_store_skipped_total %s, want %d (4 bad files made + %d left in tmp/ by the kill); %d log lines"
+           % (skipped, want, len(leftovers), len(lines)))
     for l in lines:
         print("# " + l)
     report(d.healthy(), "persist_daemon_healthy_at_end", "")
