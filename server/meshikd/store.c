@@ -29,8 +29,8 @@
  * Numbers are written with 17 significant digits and read back by strtod:
  * exact. A record that is short or fails its CRC (a crash mid-append) ends
  * the replay: the state is the last good record's, which is the last one
- * acknowledged, and the journal is rewritten without the torn tail so that
- * later appends are not hidden behind it. A journal whose open record is
+ * acknowledged, and the next commit rewrites the journal without the torn
+ * tail instead of appending behind it. A journal whose open record is
  * bad is skipped whole. A journal is compacted (open + last state,
  * rewritten atomically) past 256 records.
  *
@@ -1049,21 +1049,18 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		goto done;
 	}
 	s->j_records = records;
+	if (have_stat)
+		remember_stat(s, &sb);
 	if (bad) {
-		/* A torn tail: the state is the last good record's. Rewrite the
-		 * journal without the tail so later appends are reachable. */
+		/* A torn tail: the state is the last good record's. The journal is
+		 * rewritten without the tail at this replica's next commit (not
+		 * now: a load alone must never rewrite a journal that another
+		 * replica may be appending to). */
 		mkd_log("store: session %s: journal ends in %s at byte %zu; restored the state of "
-		        "record %zu (pose %llu) and dropped the rest",
+		        "record %zu (pose %llu); the rest is dropped at the next update",
 		        id, bad, good, records, (unsigned long long)pose);
 		atomic_fetch_add(&d->metrics.store_skipped, 1);
-		char msg[256];
-		pthread_mutex_lock(&s->jlock);
-		if (rewrite_journal(d, s, s->pose, s->handles, s->handle_count, s->weights, msg,
-		                    sizeof msg))
-			mkd_log("store: session %s: %s", id, msg);
-		pthread_mutex_unlock(&s->jlock);
-	} else if (have_stat) {
-		remember_stat(s, &sb);
+		s->j_records = JOURNAL_COMPACT_RECORDS;
 	}
 done:
 	cJSON_Delete(open);
