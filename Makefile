@@ -6,6 +6,8 @@
 #   make demo       deps + build + start meshikd with a built-in example model
 #   make bench      benchmark tables (paper figures beside ours); needs ../shared/data
 #   make san        the same build with ASan + UBSan into build-san/
+#   make fuzz       every libFuzzer target for FUZZ_SECONDS (300) each; crashes
+#                   in tests/artifacts/fuzz/ (make test runs them ~20 s each)
 #
 # Sources are found by wildcard so that adding a file to a module needs no
 # edit here: server/meshik/*.c is the solver library, proto/*.c (+ *.cc, the
@@ -50,7 +52,7 @@ ifneq ($(wildcard client/examples/engine_loop.c),)
 PROGRAMS += $(B)/meshik-engine-loop
 endif
 
-.PHONY: all deps test demo bench san clean web check-deps
+.PHONY: all deps test demo bench san fuzz clean web check-deps
 all: $(PROGRAMS) $(UNIT_BIN) web
 
 # Header dependencies come from the compiler (-MMD): an object is rebuilt
@@ -138,6 +140,19 @@ test: check-deps
 
 san:
 	@$(MAKE) --no-print-directory B=build-san OPT=-O1 SANFLAGS="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" all
+
+# Every tests/integration/fuzz_*.sh, each target FUZZ_SECONDS long; the
+# corpus each one grows is kept in $(B)/fuzz/<target>/corpus.
+FUZZ_SECONDS ?= 300
+fuzz:
+	@mkdir -p tests/artifacts/fuzz; t0=tests/artifacts/fuzz/.started; touch $$t0; st=0; \
+	for s in tests/integration/fuzz_*.sh; do \
+	  MESHIK_ROOT=$(CURDIR) MESHIK_BUILD=$(abspath $(B)) FUZZ_SECONDS=$(FUZZ_SECONDS) bash $$s || st=1; \
+	done; \
+	new=$$(find tests/artifacts/fuzz -type f -newer $$t0 \( -name 'crash-*' -o -name 'leak-*' -o -name 'oom-*' -o -name 'timeout-*' \)); \
+	if [ $$st = 0 ] && [ -z "$$new" ]; then echo "make fuzz: no crash, leak, OOM or timeout in any target"; \
+	else echo "make fuzz: FAILED; failing inputs:"; for f in $$new; do echo "  $$f"; done; st=1; fi; \
+	exit $$st
 
 demo: check-deps
 	@$(MAKE) --no-print-directory all

@@ -10,6 +10,8 @@
 # tests/fuzz/regress/ (inputs that once failed: keep every crash found there).
 # Prints PASS/FAIL lines; SKIP only when clang or its fuzzer runtime is missing.
 # FUZZ_SECONDS (default 30) bounds the run.
+# (libFuzzer reads corpus directories recursively, so the other targets'
+# tests/fuzz/regress/<target>/ inputs are replayed here too: harmless.)
 ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
 B=${MESHIK_BUILD:-$ROOT/build}
 SECS=${FUZZ_SECONDS:-30}
@@ -84,16 +86,9 @@ else
 	exit 1
 fi
 
-timeout $((SECS + 60)) "$T/fuzz_mdraco" -max_total_time="$SECS" -rss_limit_mb=2048 -max_len=8192 -timeout=10 \
-	-print_final_stats=1 -artifact_prefix="$ART/" "$T/corpus" "$T/seeds_dir" "$ROOT/tests/fuzz/regress" >"$T/fuzz.log" 2>&1
-rc=$?
-execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$T/fuzz.log" | grep -o '[0-9]*$')
-cov=$(grep -o 'cov: [0-9]*' "$T/fuzz.log" | tail -1)
-cp "$T/fuzz.log" "$ART/fuzz_mdraco.log"
-if [ $rc = 0 ]; then
-	echo "PASS $NAME ${SECS}s, ${execs:-?} inputs, ${cov:-cov ?}, no crash / leak / OOM / timeout"
-else
-	crash=$(ls -t "$ART" 2>/dev/null | grep -E '^(crash|leak|oom|timeout|slow-unit)-' | head -1)
-	echo "FAIL $NAME: fuzzer exited $rc; artifact ${crash:-none}; $(grep -m1 -E 'ERROR|SUMMARY' "$T/fuzz.log")"
-	exit 1
-fi
+# Fuzzing (tests/fuzz/fuzz_common.sh: the corpus is kept in
+# $MESHIK_BUILD/fuzz/fuzz_mdraco/corpus, failing inputs go to
+# tests/artifacts/fuzz/fuzz_mdraco/).
+. "$ROOT/tests/fuzz/fuzz_common.sh"
+fuzz_init "$NAME" >/dev/null || exit 0
+FUZZ_MAX_LEN=8192 fuzz_run "$NAME" "$T/fuzz_mdraco" "$SECS" "$B/fuzz/fuzz_mdraco/corpus" "$T/seeds_dir" "$ROOT/tests/fuzz/regress"

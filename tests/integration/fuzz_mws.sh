@@ -3,58 +3,34 @@
 # ASan + UBSan and runs each for a bounded time:
 #   tests/fuzz/fuzz_mws.c   the WebSocket frame parser     (FUZZ_SECONDS, 20 s)
 #   tests/fuzz/fuzz_mmsg.c  client JSON messages and the positions frame
-#                           decoder                        (FUZZ_SECONDS / 2)
+#                           decoder                        (10 s)
 # Prints "PASS fuzz.mws: ...", "FAIL fuzz.mws: ..." (same for fuzz.mmsg),
 # or "SKIP fuzz.mws: ..." when clang or its libFuzzer runtime is missing.
 #
-# Environment: MESHIK_ROOT (repo), MESHIK_BUILD (build dir; artifacts go in
-# $MESHIK_BUILD/fuzz/<target>), FUZZ_SECONDS (default 20).
-ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
-B=${MESHIK_BUILD:-$ROOT/build}
-SECS=${FUZZ_SECONDS:-20}
-OUT=$B/fuzz
+# Environment: MESHIK_ROOT (repo), MESHIK_BUILD (build dir; binaries and the
+# kept corpus in $MESHIK_BUILD/fuzz/<target>), FUZZ_SECONDS (every target's
+# time; default 20 s for fuzz_mws, 10 s for fuzz_mmsg). Failing inputs go to
+# tests/artifacts/fuzz/<name>/; tests/fuzz/regress/{mws,mmsg}/ are replayed
+# first (see tests/fuzz/fuzz_common.sh).
+. "$(dirname "$0")/../fuzz/fuzz_common.sh"
 NAME=fuzz.mws
-mkdir -p "$OUT"
-
-CLANG=$(command -v clang || command -v clang-14)
-if [ -z "$CLANG" ]; then
-	echo "SKIP $NAME: clang not installed"
-	exit 0
-fi
-# Is the libFuzzer runtime there? (libclang-rt-14-dev)
-probe=$OUT/probe.c
-printf '#include <stdint.h>\n#include <stddef.h>\nint LLVMFuzzerTestOneInput(const uint8_t *d, size_t n) { (void)d; (void)n; return 0; }\n' > "$probe"
-if ! "$CLANG" -fsanitize=fuzzer "$probe" -o "$OUT/probe" 2>"$OUT/probe.log"; then
-	echo "SKIP $NAME: clang's libFuzzer runtime is missing (libclang-rt-14-dev): $(head -c 200 "$OUT/probe.log" | tr '\n' ' ')"
-	exit 0
-fi
-
+fuzz_init "$NAME" || exit 0
+SECS=${FUZZ_SECONDS:-20}
+MMSG_SECS=${FUZZ_SECONDS:-10}
+OUT=$B/fuzz
 
 # fuzz TARGET SECONDS SOURCES... : builds and runs one target, prints its line.
 fuzz() {
 	local t=$1 secs=$2; shift 2
 	local dir=$OUT/$t name=fuzz.${t#fuzz_}
-	mkdir -p "$dir/corpus" "$dir/crashes"
-	if ! "$CLANG" -std=c11 -D_GNU_SOURCE -g -O1 -fsanitize=fuzzer,address,undefined \
-		-fno-sanitize-recover=undefined -I"$ROOT/proto" \
+	mkdir -p "$dir/seeds"
+	if ! "$CLANG" $FUZZ_CFLAGS -I"$ROOT/proto" \
 		"$ROOT/tests/fuzz/$t.c" "$@" -o "$dir/$t" -lcjson -lnettle -lm 2>"$dir/build.log"; then
 		echo "FAIL $name: build failed: $(head -c 400 "$dir/build.log" | tr '\n' ' ')"
 		return 1
 	fi
-	seeds_$t "$dir/corpus"
-	# -max_total_time bounds the run; timeout is a safety net for a hang.
-	timeout $((secs + 60)) "$dir/$t" -max_total_time="$secs" -max_len=4096 -rss_limit_mb=2048 \
-		-timeout=10 -print_final_stats=1 -artifact_prefix="$dir/crashes/" "$dir/corpus" >"$dir/run.log" 2>&1
-	local rc=$? runs cov crash
-	runs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$dir/run.log" | grep -o '[0-9]*$')
-	cov=$(grep -o 'cov: [0-9]*' "$dir/run.log" | tail -1)
-	if [ "$rc" = 0 ]; then
-		echo "PASS $name: ${runs:-?} inputs in ${secs}s, no crash or invariant failure (${cov:-cov ?})"
-		return 0
-	fi
-	crash=$(ls -t "$dir/crashes" 2>/dev/null | head -1)
-	echo "FAIL $name: fuzzer exited $rc after ${runs:-?} inputs; artifact $dir/crashes/$crash; $(grep -m1 -E 'ERROR|SUMMARY|deadly' "$dir/run.log")"
-	return 1
+	seeds_$t "$dir/seeds"
+	fuzz_run "$name" "$dir/$t" "$secs" "$dir/corpus" "$dir/seeds" "$ROOT/tests/fuzz/regress/${t#fuzz_}"
 }
 
 # Seeds for fuzz_mws: RFC 6455 section 5.7 frames and a few edge cases, for
@@ -85,5 +61,5 @@ seeds_fuzz_mmsg() {
 
 status=0
 fuzz fuzz_mws "$SECS" "$ROOT/proto/mws.c" || status=1
-fuzz fuzz_mmsg $(( (SECS + 1) / 2 )) "$ROOT/proto/mmsg.c" "$ROOT/proto/mframe.c" "$ROOT/proto/mws.c" || status=1
+fuzz fuzz_mmsg "$MMSG_SECS" "$ROOT/proto/mmsg.c" "$ROOT/proto/mframe.c" "$ROOT/proto/mws.c" || status=1
 exit $status
