@@ -247,10 +247,13 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 						memcpy(t + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
 					}
 					memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
+					/* The session keeps its journaled weights (what it
+					 * reported before); the pose is solved again from them,
+					 * so it matches them within the solver's tolerance. */
 					meshik_solve_stats st;
 					if (meshik_solver_set_warm_start(s->solver, pos, s->weights, &err) == 0 &&
 					    meshik_solver_set_handles(s->solver, v, t, nh, &err) == 0 &&
-					    meshik_solver_solve(s->solver, pos, s->weights, &st, &err) == 0)
+					    meshik_solver_solve(s->solver, pos, NULL, &st, &err) == 0)
 						rc = 0;
 				}
 				free(v);

@@ -81,10 +81,21 @@
 #define JOURNAL_COMPACT_RECORDS 256
 #define RECORD_MAX (64u << 20)
 
+/* A file found corrupt, as it was then: it is reported once, and not read
+ * again until it changes. */
+typedef struct bad_file {
+	char path[1200];
+	uint64_t ino, size;
+	int64_t mtime_ns;
+} bad_file;
+
 struct mkd_store {
 	char dir[1024];
 	int fsync;
 	atomic_ullong tmp_serial;
+	pthread_mutex_t bad_lock;
+	bad_file *bad;
+	size_t bad_count, bad_cap;
 };
 
 /* ------------------------------------------------------------------------ */
@@ -157,9 +168,67 @@ void mkd_store_token_hash(const char *token, unsigned char out[32])
 	sha256_digest(&c, 32, out);
 }
 
-static void skipped(mkd_daemon *d, const char *fmt, ...) MKD_PRINTF(2, 3);
-static void skipped(mkd_daemon *d, const char *fmt, ...)
+static int stat_key(const char *path, bad_file *k)
 {
+	struct stat sb;
+	if (stat(path, &sb))
+		return -1;
+	snprintf(k->path, sizeof k->path, "%s", path);
+	k->ino = (uint64_t)sb.st_ino;
+	k->size = (uint64_t)sb.st_size;
+	k->mtime_ns = (int64_t)sb.st_mtim.tv_sec * 1000000000 + sb.st_mtim.tv_nsec;
+	return 0;
+}
+
+/* 1 if path was found corrupt before and has not changed since. */
+static int known_bad(mkd_store *st, const char *path)
+{
+	bad_file k;
+	if (stat_key(path, &k))
+		return 0;
+	int hit = 0;
+	pthread_mutex_lock(&st->bad_lock);
+	for (size_t i = 0; i < st->bad_count && !hit; i++)
+		hit = !strcmp(st->bad[i].path, path) && st->bad[i].ino == k.ino &&
+		      st->bad[i].size == k.size && st->bad[i].mtime_ns == k.mtime_ns;
+	pthread_mutex_unlock(&st->bad_lock);
+	return hit;
+}
+
+/*
+ * Reports a corrupt or partial file (path may be NULL: not remembered):
+ * one "store: skipped" log line and one count per file and version, however
+ * often it is looked up.
+ */
+static void skipped(mkd_daemon *d, const char *path, const char *fmt, ...) MKD_PRINTF(3, 4);
+static void skipped(mkd_daemon *d, const char *path, const char *fmt, ...)
+{
+	mkd_store *st = d->store;
+	bad_file k;
+	if (st && path && stat_key(path, &k) == 0) {
+		int seen = 0;
+		pthread_mutex_lock(&st->bad_lock);
+		for (size_t i = 0; i < st->bad_count && !seen; i++)
+			if (!strcmp(st->bad[i].path, path)) {
+				seen = st->bad[i].ino == k.ino && st->bad[i].size == k.size &&
+				       st->bad[i].mtime_ns == k.mtime_ns;
+				st->bad[i] = k;
+				seen = seen ? 1 : 2;
+			}
+		if (!seen && st->bad_count == st->bad_cap) {
+			size_t nc = st->bad_cap ? 2 * st->bad_cap : 16;
+			bad_file *nb = realloc(st->bad, nc * sizeof *nb);
+			if (nb) {
+				st->bad = nb;
+				st->bad_cap = nc;
+			}
+		}
+		if (!seen && st->bad_count < st->bad_cap)
+			st->bad[st->bad_count++] = k;
+		pthread_mutex_unlock(&st->bad_lock);
+		if (seen == 1)
+			return;
+	}
 	char msg[1024];
 	va_list ap;
 	va_start(ap, fmt);
@@ -292,6 +361,7 @@ int mkd_store_open(mkd_daemon *d)
 	if (!st)
 		return -1;
 	snprintf(st->dir, sizeof st->dir, "%s", d->cfg.data_dir);
+	pthread_mutex_init(&st->bad_lock, NULL);
 	if (!strcmp(d->cfg.fsync, "always"))
 		st->fsync = 1;
 	else if (!strcmp(d->cfg.fsync, "never"))
@@ -342,8 +412,11 @@ int mkd_store_open(mkd_daemon *d)
 			continue;
 		char path[1400];
 		snprintf(path, sizeof path, "%s/%s", tdir, e->d_name);
-		if (unlink(path) == 0)
-			mkd_log("store: removed the partial file tmp/%s (a write cut short)", e->d_name);
+		if (unlink(path) == 0) {
+			atomic_fetch_add(&d->metrics.store_skipped, 1);
+			mkd_log("store: skipped tmp/%s: a partial write cut short by a crash (never "
+			        "loaded; removed)", e->d_name);
+		}
 	}
 	closedir(dh);
 	d->store = st;
@@ -353,6 +426,10 @@ int mkd_store_open(mkd_daemon *d)
 
 void mkd_store_close(mkd_daemon *d)
 {
+	if (d->store) {
+		pthread_mutex_destroy(&d->store->bad_lock);
+		free(d->store->bad);
+	}
 	free(d->store);
 	d->store = NULL;
 }
@@ -505,12 +582,14 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 		return NULL;
 	char path[1200];
 	snprintf(path, sizeof path, "%s/models/%s.json", st->dir, id);
+	if (known_bad(st, path))
+		return NULL;
 	size_t len;
 	int err;
 	char *text = (char *)read_file(path, 1 << 20, &len, &err);
 	if (!text) {
 		if (!(quiet_missing && err == ENOENT))
-			skipped(d, "model record %s: %s", id, strerror(err));
+			skipped(d, path, "model record %s: %s", id, strerror(err));
 		return NULL;
 	}
 	cJSON *o = cJSON_ParseWithLength(text, len);
@@ -529,7 +608,7 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	    get_size(o, "examples", &m->example_count) ||
 	    get_size(o, "components", &m->component_count) || get_size(o, "memory_bytes", &mem) ||
 	    !cJSON_IsNumber(jpp) || get_vec3(jb, "min", m->bmin) || get_vec3(jb, "max", m->bmax)) {
-		skipped(d, "model record %s: not a valid record (bad JSON or missing fields)", id);
+		skipped(d, path, "model record %s: not a valid record (bad JSON or missing fields)", id);
 		cJSON_Delete(o);
 		free(m);
 		return NULL;
@@ -539,7 +618,7 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	unsigned char *blob = read_blob(st, jblob->valuestring, &blen, why, sizeof why);
 	if (!blob || get_u64(blob + 8) != m->vertex_count || get_u64(blob + 16) != m->triangle_count ||
 	    get_u64(blob + 24) != m->example_count) {
-		skipped(d, "model %s: %s", id, blob ? "blob counts differ from the record" : why);
+		skipped(d, path, "model %s: %s", id, blob ? "blob counts differ from the record" : why);
 		free(blob);
 		cJSON_Delete(o);
 		free(m);
@@ -571,8 +650,11 @@ meshik_model *mkd_store_model_data(mkd_daemon *d, const mkd_model *m, meshik_err
 		err->code = MESHIK_EIO;
 		snprintf(err->message, sizeof err->message, "the stored model cannot be read: %.180s",
 		         d->store ? why : "no store");
-		if (d->store)
-			skipped(d, "model %s: %s", m->id, why);
+		if (d->store) {
+			char path[1200];
+			snprintf(path, sizeof path, "%s/blobs/%s.mkm", d->store->dir, m->blob);
+			skipped(d, path, "model %s: %s", m->id, why);
+		}
 		return NULL;
 	}
 	size_t nv = get_u64(buf + 8), nt = get_u64(buf + 16), ne = get_u64(buf + 24);
@@ -951,12 +1033,14 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		return NULL;
 	char path[1200];
 	session_path(st, id, "mkj", path, sizeof path);
+	if (known_bad(st, path))
+		return NULL;
 	size_t len;
 	int err;
 	unsigned char *buf = read_file(path, (size_t)1 << 32, &len, &err);
 	if (!buf) {
 		if (!(quiet_missing && err == ENOENT))
-			skipped(d, "session journal %s: %s", id, strerror(err));
+			skipped(d, path, "session journal %s: %s", id, strerror(err));
 		return NULL;
 	}
 	struct stat sb;
@@ -1012,7 +1096,7 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 	if (!open || !last || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
 	    !cJSON_IsString(jm) || mode < 0 || !cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) ||
 	    jw->valuedouble < 0 || !tok_ok) {
-		skipped(d, "session journal %s: %s", id,
+		skipped(d, path, "session journal %s: %s", id,
 		        !open ? (bad ? bad : "empty") : "its first records are not a valid session");
 		goto done;
 	}
@@ -1026,7 +1110,8 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 			unlink(p2);
 			mkd_log("store: removed session %s of the deleted model %s", id, jm->valuestring);
 		} else {
-			skipped(d, "session journal %s: its model %s cannot be loaded", id, jm->valuestring);
+			skipped(d, path, "session journal %s: its model %s cannot be loaded", id,
+			        jm->valuestring);
 		}
 		goto done;
 	}
@@ -1036,7 +1121,7 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 	size_t nh = 0;
 	uint64_t pose = 0;
 	if (!w || parse_state(last, m->vertex_count, ne, &pose, &h, &nh, w)) {
-		skipped(d, "session journal %s: its last state record is not valid", id);
+		skipped(d, path, "session journal %s: its last state record is not valid", id);
 		free(w);
 		mkd_model_release(m);
 		goto done;
@@ -1056,10 +1141,9 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		 * rewritten without the tail at this replica's next commit (not
 		 * now: a load alone must never rewrite a journal that another
 		 * replica may be appending to). */
-		mkd_log("store: session %s: journal ends in %s at byte %zu; restored the state of "
-		        "record %zu (pose %llu); the rest is dropped at the next update",
-		        id, bad, good, records, (unsigned long long)pose);
-		atomic_fetch_add(&d->metrics.store_skipped, 1);
+		skipped(d, NULL, "the torn tail of session journal %s: %s at byte %zu; restored the "
+		        "state of record %zu (pose %llu), the last complete one; the tail is dropped "
+		        "at the next update", id, bad, good, records, (unsigned long long)pose);
 		s->j_records = JOURNAL_COMPACT_RECORDS;
 	}
 done:
@@ -1116,7 +1200,9 @@ static void scan_dir(mkd_daemon *d, const char *sub, const char *ext,
 		memcpy(id, e->d_name, n - el - 1);
 		id[n - el - 1] = 0;
 		if (!valid_name(id)) {
-			skipped(d, "%s/%s: not a name meshikd writes", sub, e->d_name);
+			char path[1400];
+			snprintf(path, sizeof path, "%s/%s", dir, e->d_name);
+			skipped(d, path, "%s/%s: not a name meshikd writes", sub, e->d_name);
 			continue;
 		}
 		fn(d, id);
