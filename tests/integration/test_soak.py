@@ -19,7 +19,10 @@ Asserted:
     window being 20 s, or a third of the run when it is shorter than 60 s.
     A warm-up (the same load for 5 s before the clock starts: sessions get
     their factors, threads their arenas, sockets their buffers) is not
-    measured: memory that grows once and stays is not a leak.
+    measured: memory that grows once and stays is not a leak. Against an
+    AddressSanitizer build this check is a SKIP line (ASan keeps freed
+    memory in its quarantine: +90% in 20 s here, +8% with a 16 MiB
+    quarantine); LeakSanitizer checks for leaks at exit there.
 Printed: updates sent, solves, update -> solved latency p50/p99 (from
 sending a seq to receiving the `solved` that answers it: queueing,
 coalescing, the solve, the journal if any, the broadcast), RSS, wrk figures.
@@ -404,6 +407,11 @@ def print_figures(r, log=print):
                    w["timeout"], w["status"]))
 
 
+def asan_build(path):
+    with open(path, "rb") as f:
+        return b"__asan_init" in f.read()
+
+
 def main():
     duration = float(os.environ.get("MESHIK_SOAK_S", "60"))
     hz = float(os.environ.get("MESHIK_SOAK_HZ", "5"))
@@ -424,8 +432,12 @@ def main():
            "soak_no_lost_update", "%d clients without their last seq answered within %.0f s: %s; %d updates sent"
            % (len(r["lost"]), DRAIN_S, r["lost"][:5], r["updates_sent"]))
     report(r["solve_errors"] == 0, "soak_no_solve_error", "%s solve errors" % r["solve_errors"])
-    report(r["rss_samples"] >= duration - 2 and r["rss_growth"] <= 0.05, "soak_memory_flat",
-           "growth %+.2f%% over %d samples" % (100 * r["rss_growth"], r["rss_samples"]))
+    if asan_build(mkd.MESHIKD):
+        mkd.skip("soak_memory_flat", "an AddressSanitizer build (its quarantine and allocator keep freed memory, "
+                 "RSS %+.2f%% here); LeakSanitizer checks for leaks at exit instead" % (100 * r["rss_growth"]))
+    else:
+        report(r["rss_samples"] >= duration - 2 and r["rss_growth"] <= 0.05, "soak_memory_flat",
+               "growth %+.2f%% over %d samples" % (100 * r["rss_growth"], r["rss_samples"]))
     if r["wrk"]:
         for kind in ("get", "put"):
             w = r["wrk_result"].get(kind)
