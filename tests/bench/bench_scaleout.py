@@ -20,7 +20,11 @@ answered without a solve would show here), p50/p99 latency (wrk), errors,
 and for three replicas how the solves split over r1/r2/r3. Meshes: the
 generated bar, and the horse when ../shared/data/horse exists.
 
-Environment: MESHIK_BENCH_SCALEOUT_S (seconds per run, 10),
+Both setups are up at once and their runs alternate (ROUNDS each, the
+median reported), so load from elsewhere on the machine falls on both.
+
+Environment: MESHIK_BENCH_SCALEOUT_S (seconds per run, 5),
+MESHIK_BENCH_SCALEOUT_ROUNDS (runs per setup, 3),
 MESHIK_BENCH_SCALEOUT_C (connections, 16), MESHIK_BENCH_SCALEOUT_SESSIONS
 (sessions, 24). Writes tests/artifacts/bench/scaleout.json.
 """
@@ -31,13 +35,13 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "integration", "daemon_util"))
 import mkd  # noqa: E402
 import cluster  # noqa: E402
 
-DURATION = int(os.environ.get("MESHIK_BENCH_SCALEOUT_S", "10"))
+DURATION = int(os.environ.get("MESHIK_BENCH_SCALEOUT_S", "5"))
+ROUNDS = int(os.environ.get("MESHIK_BENCH_SCALEOUT_ROUNDS", "3"))
 CONNS = int(os.environ.get("MESHIK_BENCH_SCALEOUT_C", "16"))
 SESSIONS = int(os.environ.get("MESHIK_BENCH_SCALEOUT_SESSIONS", "24"))
 STEPS = 16  # bodies along the drag path
@@ -113,16 +117,22 @@ def solves(c):
     return out
 
 
-def run_setup(n, mesh, tmp):
-    name, ref, ex, handles = mesh
-    c = cluster.Cluster(n, access_log=False, max_body_mb=256)
-    try:
+class Setup:
+    """One topology (n replicas behind nginx) with the model uploaded,
+    SESSIONS sessions created and solved once, and the wrk script."""
+
+    def __init__(self, n, mesh, tmp):
+        name, ref, ex, handles = mesh
+        self.n, self.mesh = n, name
+        self.c = cluster.Cluster(n, access_log=False, max_body_mb=256)
+        c = self.c
         fields = [("name", None, None, name.encode()), ("reference", "reference.obj", None, open(ref, "rb").read())] + \
                  [("example", os.path.basename(e), None, open(e, "rb").read()) for e in ex]
         body, ctype = mkd.multipart(fields)
         st, m = c.lb.json("POST", "/v1/models", body, {"Content-Type": ctype})
         if st != 201:
             raise RuntimeError("model upload through nginx: %s %s" % (st, m))
+        self.vertices = m["vertices"]
         sess = []
         for i in range(SESSIONS):
             st, s = c.lb.json("POST", "/v1/sessions", {"model": m["id"]})
@@ -135,13 +145,16 @@ def run_setup(n, mesh, tmp):
                                     timeout=120)
             if st != 200:
                 raise RuntimeError("warm-up solve: %s" % st)
-        lua = os.path.join(tmp, "load-%s-%d.lua" % (name, n))
-        with open(lua, "w") as f:
+        self.lua = os.path.join(tmp, "load-%s-%d.lua" % (name, n))
+        with open(self.lua, "w") as f:
             f.write(LUA % {
                 "sessions": ",\n".join('  {"/v1/sessions/%s/handles", "Bearer %s"}' % (s["id"], s["token"]) for s in sess),
                 "bodies": ",\n".join("  " + lua_str(json.dumps({"handles": handles(k)})) for k in range(1, STEPS + 1))})
+
+    def measure(self):
+        c = self.c
         before = solves(c)
-        r = subprocess.run(["wrk", "-t1", "-c%d" % CONNS, "-d%ds" % DURATION, "--timeout", "10s", "-s", lua,
+        r = subprocess.run(["wrk", "-t1", "-c%d" % CONNS, "-d%ds" % DURATION, "--timeout", "10s", "-s", self.lua,
                             "http://127.0.0.1:%d/" % c.lb.port], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            timeout=DURATION + 60)
         after = solves(c)
@@ -152,13 +165,32 @@ def run_setup(n, mesh, tmp):
         w = json.loads(mm.group(1))
         secs = w["duration_us"] / 1e6
         per = {k: after[k] - before[k] for k in after}
-        return {"replicas": n, "requests_per_s": w["requests"] / secs, "solves_per_s": sum(per.values()) / secs,
+        return {"requests_per_s": w["requests"] / secs, "solves_per_s": sum(per.values()) / secs,
                 "p50_ms": w["p50_us"] / 1e3, "p99_ms": w["p99_us"] / 1e3, "max_ms": w["max_us"] / 1e3,
                 "errors": w["connect"] + w["read"] + w["write"] + w["status"] + w["timeout"], "wrk": w,
-                "solves_per_replica": per, "vertices": m["vertices"],
-                "sessions_per_replica": {rr.name: rr.metrics().get("meshikd_sessions", 0) for rr in c.replicas}}
-    finally:
-        c.close()
+                "solves_per_replica": per}
+
+    def close(self):
+        self.c.close()
+
+
+def median(v):
+    v = sorted(v)
+    return v[len(v) // 2] if len(v) % 2 else 0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2])
+
+
+def summarize(setup, rounds):
+    per = {}
+    for r in rounds:
+        for k, v in r["solves_per_replica"].items():
+            per[k] = per.get(k, 0) + v
+    return {"mesh": setup.mesh, "replicas": setup.n, "vertices": setup.vertices, "rounds": rounds,
+            "requests_per_s": median([r["requests_per_s"] for r in rounds]),
+            "solves_per_s": median([r["solves_per_s"] for r in rounds]),
+            "p50_ms": median([r["p50_ms"] for r in rounds]), "p99_ms": median([r["p99_ms"] for r in rounds]),
+            "max_ms": max(r["max_ms"] for r in rounds), "errors": sum(r["errors"] for r in rounds),
+            "solves_per_replica": per,
+            "sessions_per_replica": {rr.name: rr.metrics().get("meshikd_sessions", 0) for rr in setup.c.replicas}}
 
 
 def main():
@@ -175,23 +207,34 @@ def main():
         print("bench_scaleout: %s/horse missing, bar only" % mkd.DATA)
     results = []
     for mesh in meshes:
-        for n in (1, 3):
-            print("bench_scaleout: %s, %d replica(s) ..." % (mesh[0], n), file=sys.stderr, flush=True)
-            try:
-                r = run_setup(n, mesh, tmp)
-            except Exception as e:  # noqa: BLE001
-                print("bench_scaleout: %s with %d replica(s) failed: %s" % (mesh[0], n, e))
-                continue
-            r["mesh"] = mesh[0]
-            results.append(r)
+        # Both setups stay up; their runs alternate (1, 3, 1, 3, ...) so
+        # that a noisy neighbour on this shared machine hits both alike.
+        setups = []
+        try:
+            for n in (1, 3):
+                print("bench_scaleout: %s, %d replica(s): setting up ..." % (mesh[0], n), file=sys.stderr, flush=True)
+                setups.append(Setup(n, mesh, tmp))
+            rounds = {s.n: [] for s in setups}
+            for k in range(ROUNDS):
+                for s in setups:
+                    print("bench_scaleout: %s, %d replica(s), round %d ..." % (mesh[0], s.n, k + 1),
+                          file=sys.stderr, flush=True)
+                    rounds[s.n].append(s.measure())
+            results += [summarize(s, rounds[s.n]) for s in setups]
+        except Exception as e:  # noqa: BLE001
+            print("bench_scaleout: %s failed: %s" % (mesh[0], e))
+        finally:
+            for s in setups:
+                s.close()
     out_dir = os.path.join(mkd.ROOT, "tests", "artifacts", "bench")
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "scaleout.json"), "w") as f:
-        json.dump({"duration_s": DURATION, "connections": CONNS, "sessions": SESSIONS, "cores": os.cpu_count(),
+        json.dump({"duration_s": DURATION, "rounds": ROUNDS, "connections": CONNS, "sessions": SESSIONS, "cores": os.cpu_count(),
                    "results": results}, f, indent=1)
 
-    print("Scale-out: PUT handles (float32 answer) through nginx, %d sessions, %d connections, %d s per row, "
-          "wrk on the same machine; %d cores" % (SESSIONS, CONNS, DURATION, os.cpu_count()))
+    print("Scale-out: PUT handles (float32 answer) through nginx, %d sessions, %d connections, wrk on the same "
+          "machine; medians of %d alternating runs of %d s; %d cores, load average %.1f at the end"
+          % (SESSIONS, CONNS, ROUNDS, DURATION, os.cpu_count(), os.getloadavg()[0]))
     print("%-6s %6s %8s | %9s %9s %8s %8s %8s %6s | %-22s" % ("mesh", "verts", "replicas", "req/s", "solves/s", "p50 ms",
                                                            "p99 ms", "max ms", "errors", "solves r1/r2/r3"))
     for r in results:
@@ -207,11 +250,13 @@ def main():
             print("%s: three replicas / one replica = %.2fx requests/s, %.2fx solves/s, p99 %.2fx" % (
                 mesh[0], three[0]["requests_per_s"] / one[0]["requests_per_s"],
                 three[0]["solves_per_s"] / max(1e-9, one[0]["solves_per_s"]), three[0]["p99_ms"] / one[0]["p99_ms"]))
-    print("On this machine all replicas, nginx and wrk share %d cores, and one replica already runs a solve on "
-          "every core (--threads = cores), so the ratio measures what the scale-out path costs (hashing, a second "
-          "hop is the same in both rows; three processes competing for the same cores), not how it scales: with one "
-          "machine per replica, solves/s grows with the replicas as long as the sessions spread (see the split)."
-          % os.cpu_count())
+    print("What the ratio means here: replicas, nginx and wrk share these %d cores, and one replica already runs "
+          "a solve per core (--threads = cores), so three replicas cannot solve faster than one. The ratio shows what "
+          "the scale-out path costs (hashing; a replica that did not create a session loading it from the store; "
+          "three processes on the same cores); under load from elsewhere, three replicas' threads also get a larger "
+          "share of the machine. With one machine (or pod CPU budget) per replica, solves/s grow with the replicas "
+          "as far as the sessions spread (the split column)." % os.cpu_count())
+    shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 
