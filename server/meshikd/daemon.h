@@ -312,7 +312,9 @@ int mkd_store_model_exists(mkd_daemon *d, const char *id);
 void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m);
 /* Journals a new session (open + state records). 0 or -1. */
 int mkd_store_session_create(mkd_daemon *d, mkd_session *s, char *msg, size_t msz);
-/* Journals a committed state (and its pose in the pose cache). 0 or -1. */
+/* Journals a committed state (and its pose in the pose cache). 0; -1 (a
+ * write failed); -2 (another replica wrote or deleted the journal since
+ * this process did: this copy is stale and must not write). */
 int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
                              size_t n, const double *w, const double *positions, char *msg,
                              size_t msz);
@@ -345,6 +347,8 @@ void mkd_registry_models_free(mkd_model **list, size_t count);
 int mkd_registry_add_session(mkd_daemon *d, mkd_session *s); /* 0, or -1 at the cap */
 mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id); /* retained */
 int mkd_registry_delete_session(mkd_daemon *d, const char *id);
+/* Takes exactly s out of the registry (if it is there), store untouched. */
+void mkd_registry_forget_session(mkd_daemon *d, mkd_session *s);
 size_t mkd_registry_session_count(mkd_daemon *d);
 size_t mkd_registry_model_count(mkd_daemon *d);
 /* Every session, retained (for shutdown). */

@@ -327,6 +327,12 @@ static int unregister_session(mkd_daemon *d, mkd_session *s)
 	return found;
 }
 
+void mkd_registry_forget_session(mkd_daemon *d, mkd_session *s)
+{
+	if (unregister_session(d, s))
+		mkd_session_release(s);
+}
+
 mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
 {
 	mkd_session *s = NULL;

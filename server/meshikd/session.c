@@ -527,11 +527,13 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	if (rc == MESHIK_OK && d->store) {
 		/* Accepted only once journaled: s->pose is written by the running
 		 * worker alone (us), so reading it here is safe. */
-		if (mkd_store_session_commit(d, s, s->pose + 1, set, nset, w, pos, err.message,
-		                             sizeof err.message)) {
-			atomic_fetch_add(&d->metrics.store_errors, 1);
+		int src = mkd_store_session_commit(d, s, s->pose + 1, set, nset, w, pos, err.message,
+		                                   sizeof err.message);
+		if (src) {
+			if (src == -1)
+				atomic_fetch_add(&d->metrics.store_errors, 1);
 			mkd_log("session %s: update refused: %s", s->id, err.message);
-			storage_failed = 1;
+			storage_failed = src == -2 ? 2 : 1;
 			rc = MESHIK_EIO;
 		}
 	}
@@ -574,8 +576,12 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 		mkd_status_of_meshik(rc, &status, &code);
 		if (storage_failed) {
 			status = 503;
-			code = "storage";
+			code = storage_failed == 2 ? "unavailable" : "storage";
 		}
+		if (storage_failed == 2)
+			snprintf(err.message, sizeof err.message,
+			         "session %s moved to another replica: retry (through the load balancer)",
+			         s->id);
 		if (op->waiter)
 			fail_result(op->waiter, (int)status, code, err.message);
 		broadcast_error(s, op, code, err.message);
@@ -590,6 +596,13 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	free(pos);
 	free(w);
 	op_free(op);
+	if (storage_failed == 2) {
+		/* Stale here: the next lookup loads the current state from the
+		 * store, and the WebSocket clients reconnect to where the load
+		 * balancer sends them now. */
+		mkd_registry_forget_session(d, s);
+		mkd_session_close(s, 1001, "session moved to another replica");
+	}
 }
 
 static void *worker_main(void *arg)

@@ -62,6 +62,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -882,6 +883,12 @@ static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
 	free(buf);
 }
 
+static int same_stat(const mkd_session *s, const struct stat *sb)
+{
+	return (uint64_t)sb->st_ino == s->j_ino && (uint64_t)sb->st_size == s->j_size &&
+	       (int64_t)sb->st_mtim.tv_sec * 1000000000 + sb->st_mtim.tv_nsec == s->j_mtime_ns;
+}
+
 int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
                              size_t n, const double *w, const double *positions, char *msg,
                              size_t msz)
@@ -889,43 +896,56 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 	mkd_store *st = d->store;
 	if (!st)
 		return 0;
-	write_pose_file(st, s, pose, positions);
+	char path[1200];
+	session_path(st, s->id, "mkj", path, sizeof path);
 	pthread_mutex_lock(&s->jlock);
-	int rc;
-	if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS) {
-		rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
+	/* The journal, locked (flock) against the other replicas sharing the
+	 * store, must be exactly as this process last left it: otherwise
+	 * another replica has served the session since (a failover, then the
+	 * load balancer routing it back) and this copy is stale; writing
+	 * would fork the session's history. No O_CREAT: a journal deleted
+	 * meanwhile is not brought back. */
+	int fd = open(path, O_WRONLY | O_APPEND | O_CLOEXEC);
+	struct stat sb;
+	int rc = -1;
+	if (fd < 0 && errno == ENOENT) {
+		snprintf(msg, msz, "session %s was deleted by another replica", s->id);
+		rc = -2;
+	} else if (fd < 0) {
+		snprintf(msg, msz, "cannot open the journal %s: %s", path, strerror(errno));
+	} else if (flock(fd, LOCK_EX) || fstat(fd, &sb)) {
+		snprintf(msg, msz, "cannot lock the journal %s: %s", path, strerror(errno));
+	} else if (!same_stat(s, &sb) || sb.st_nlink == 0) {
+		snprintf(msg, msz, "session %s was taken over by another replica since this one "
+		         "last wrote it", s->id);
+		rc = -2;
 	} else {
-		mmsg_buf rec = {0}, out = {0};
-		state_record(&rec, pose, h, n, w, s->model->example_count);
-		frame_record(&out, &rec);
-		rc = -1;
-		char path[1200];
-		session_path(st, s->id, "mkj", path, sizeof path);
-		if (rec.failed || out.failed) {
-			snprintf(msg, msz, "out of memory");
+		/* The pose first: a crash between the two leaves a pose cache
+		 * newer than the journal, which restore ignores. */
+		write_pose_file(st, s, pose, positions);
+		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS) {
+			rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
 		} else {
-			/* No O_CREAT: a journal deleted meanwhile (the session was
-			 * deleted, maybe by another replica) is not brought back. */
-			int fd = open(path, O_WRONLY | O_APPEND | O_CLOEXEC);
-			if (fd < 0) {
-				snprintf(msg, msz, "cannot open the journal %s: %s", path, strerror(errno));
+			mmsg_buf rec = {0}, out = {0};
+			state_record(&rec, pose, h, n, w, s->model->example_count);
+			frame_record(&out, &rec);
+			if (rec.failed || out.failed) {
+				snprintf(msg, msz, "out of memory");
+			} else if (write_all(fd, out.data, out.len) || (st->fsync && fdatasync(fd)) ||
+			           fstat(fd, &sb)) {
+				snprintf(msg, msz, "cannot append to the journal %s: %s", path,
+				         strerror(errno));
 			} else {
-				struct stat sb;
-				if (write_all(fd, out.data, out.len) || (st->fsync && fdatasync(fd)) ||
-				    fstat(fd, &sb)) {
-					snprintf(msg, msz, "cannot append to the journal %s: %s", path,
-					         strerror(errno));
-				} else {
-					remember_stat(s, &sb);
-					s->j_records++;
-					rc = 0;
-				}
-				close(fd);
+				remember_stat(s, &sb);
+				s->j_records++;
+				rc = 0;
 			}
+			mmsg_buf_free(&rec);
+			mmsg_buf_free(&out);
 		}
-		mmsg_buf_free(&rec);
-		mmsg_buf_free(&out);
 	}
+	if (fd >= 0)
+		close(fd); /* releases the flock */
 	pthread_mutex_unlock(&s->jlock);
 	return rc;
 }
