@@ -32,7 +32,8 @@
  * acknowledged, and the next commit rewrites the journal without the torn
  * tail instead of appending behind it. A journal whose open record is
  * bad is skipped whole. A journal is compacted (open + last state,
- * rewritten atomically) past 256 records.
+ * rewritten atomically) past 64 records or 1 MiB, which bounds what a
+ * restart reads per session.
  *
  * The pose cache. Writing 3V doubles per solve into the journal would
  * make it grow by megabytes a second; instead the latest positions go to
@@ -79,7 +80,8 @@
 #define JOURNAL_MAGIC "MKJ1"
 #define POSE_MAGIC "MKP1"
 #define BLOB_MAGIC "MKMODEL1"
-#define JOURNAL_COMPACT_RECORDS 256
+#define JOURNAL_COMPACT_RECORDS 64
+#define JOURNAL_COMPACT_BYTES (1u << 20)
 #define RECORD_MAX (64u << 20)
 
 /* A file found corrupt, as it was then: it is reported once, and not read
@@ -923,7 +925,7 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 		/* The pose first: a crash between the two leaves a pose cache
 		 * newer than the journal, which restore ignores. */
 		write_pose_file(st, s, pose, positions);
-		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS) {
+		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS || s->j_size >= JOURNAL_COMPACT_BYTES) {
 			rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
 		} else {
 			mmsg_buf rec = {0}, out = {0};

@@ -97,7 +97,7 @@ def main():
             r["config"], r["p50_ms"], r["p99_ms"], r["overhead_p50_ms"], r["overhead_p99_ms"], r["upload_s"],
             r["journal_bytes"] if r["journal_bytes"] is not None else "-",
             r["pose_cache_bytes"] if r["pose_cache_bytes"] is not None else "-"))
-    print("overhead = round trip - solve time; the journal (one record per accepted update, compacted past 256) is "
+    print("overhead = round trip - solve time; the journal (one record per accepted update, compacted past 64 records or 1 MiB) is "
           "what the store adds per update (%.2f ms over no store at p50 with fsync always)" % (rows[2]["overhead_p50_ms"] - base))
 
 
