@@ -257,7 +257,7 @@ def main():
             mc1 = {r.name: r.metrics().get("meshikd_websocket_connections_total", 0) for r in c.replicas}
             dws = {n: mc1[n] - mc0[n] for n in names}
             report(w.get("type") == "welcome" and w.get("session") == sid and w.get("replica") == R
-                   and hname in (None, R) and j is not None and j.get("type") == "solved"
+                   and hname == R and j is not None and j.get("type") == "solved"
                    and dws[R] == 1 and all(dws[n] == 0 for n in names if n != R),
                    "scaleout_websocket_on_home_replica",
                    "home %s; welcome replica %s, upgrade header %s, update %s, ws connections per replica %s"
@@ -288,7 +288,7 @@ def main():
     st, st_after, name, up = rt.json("GET", "/v1/sessions/" + sid, None, auth(s))
     t_first = time.time() - t_kill
     R2 = up
-    report(st == 200 and R2 is not None and R2 != R and name in (None, R2), "scaleout_moved_to_another_replica",
+    report(st == 200 and R2 is not None and R2 != R and name == R2, "scaleout_moved_to_another_replica",
            "after kill -9 of %s: %s served by %s (header %s)" % (R, st, up, name))
     report(st == 200 and st_before is not None and state_key(st_after) == state_key(st_before)
            and st_after.get("pose", 0) >= 1 and len(st_after.get("handles") or []) == len(handles),
@@ -345,7 +345,7 @@ def main():
             w, j, hname = loop.run_until_complete(reconnect())
             report(w.get("type") == "welcome" and w.get("session") == sid and w.get("replica") == R2
                    and w.get("pose") == pose_on_r2
-                   and w.get("handles") == (st_r2 or {}).get("handles") and hname in (None, R2)
+                   and w.get("handles") == (st_r2 or {}).get("handles") and hname == R2
                    and j is not None and j.get("type") == "solved" and j.get("pose") == pose_on_r2 + 1,
                    "scaleout_websocket_reconnect_new_replica",
                    "welcome replica %s (want %s), pose %s (want %s), header %s, update %s" % (
