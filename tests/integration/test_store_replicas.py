@@ -104,6 +104,28 @@ def main():
                "replicas_history_not_forked", "fresh daemon: %s pose %s (B's last %s), handle %s, same bytes %s" %
                (st, g.get("pose"), r.get("pose"), g.get("handles"), pos_c == pos_b))
         c.stop()
+    # compaction: 150 accepted updates leave a journal of at most 64 records,
+    # and the state survives kill -9 bit for bit
+    st, s2 = a.json("POST", "/v1/sessions", {"model": m["id"]})
+    own2 = {"Authorization": "Bearer " + s2["token"]}
+    c = a.conn()
+    sizes, last = [], None
+    for k in range(150):
+        st, last = a.json("PUT", "/v1/sessions/%s/handles" % s2["id"], hs(2.0 + 0.01 * k), own2, conn=c)
+        sizes.append(os.path.getsize(os.path.join(store, "sessions", s2["id"] + ".mkj")))
+    c.close()
+    with open(os.path.join(store, "sessions", s2["id"] + ".mkj"), "rb") as f:
+        records = f.read().count(b"MKJ1")
+    _, _, before = a.request("GET", "/v1/sessions/%s/mesh" % s2["id"], None, dict(own2, Accept="application/octet-stream"))
+    a.kill9()
+    a = a.restart()
+    st, g = a.json("GET", "/v1/sessions/%s" % s2["id"], None, own2)
+    _, _, after = a.request("GET", "/v1/sessions/%s/mesh" % s2["id"], None, dict(own2, Accept="application/octet-stream"))
+    report(st == 200 and records <= 64 and g["pose"] == last["pose"] == 150 and
+           g["weights"] == last["weights"] and g["handles"][1]["position"] == [2.0 + 0.01 * 149, 1.0, 0.1] and before == after,
+           "replicas_journal_compacted_and_restored",
+           "%d records left, journal %d..%d bytes, pose %s (last answer %s), same bytes %s" %
+           (records, min(sizes), max(sizes), g.get("pose"), last.get("pose"), before == after))
     st_d = b.request("DELETE", "/v1/sessions/%s" % s["id"], None, own)[0]
     st_a = a.request("GET", "/v1/sessions/%s" % s["id"], None, own)[0]
     report(st_d == 204 and st_a == 404, "replicas_session_delete_seen", "delete on B %s, GET on A %s" % (st_d, st_a))
