@@ -705,6 +705,15 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
 		serve_upgraded(cls, connection, con_cls, extra_in, extra_in_size, sock, urh);
 		return;
 	}
+	/* No Nagle on the client's TCP socket either (mkd_ws_run's TCP_NODELAY
+	 * lands on the socketpair here): measured, without it an update's
+	 * answer waited ~40 ms for the peer's delayed ACK. */
+	const union MHD_ConnectionInfo *ci =
+	    MHD_get_connection_info(connection, MHD_CONNECTION_INFO_CONNECTION_FD);
+	if (ci) {
+		int one = 1;
+		setsockopt(ci->connect_fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+	}
 	upgraded_thread *t = calloc(1, sizeof *t);
 	char *extra = malloc(extra_in_size + 1);
 	pthread_t th;
