@@ -20,8 +20,10 @@ What must hold (issue 6, "More than one machine"):
 - a WebSocket reconnect through nginx gets the welcome from the new
   replica with that pose, and updates solve there;
 - the dead replica restarted: its sessions come back to it and it serves
-  the pose the other replica wrote meanwhile (it notices the journal
-  changed);
+  the pose the other replica wrote meanwhile; once it has written, the
+  other replica's copy is stale: an update on a WebSocket still open there
+  is refused ("unavailable", close 1001) and the reconnect through nginx
+  lands on the restarted replica with its pose;
 - errors nginx makes itself (body over the cap) are the API's JSON errors.
 
 Bounded: an alarm stops everything after 85 s with a FAIL line.
@@ -356,6 +358,17 @@ def main():
     st, mesh_r2, _, _ = rt.json("GET", "/v1/sessions/%s/mesh" % sid, None, auth(s))
 
     # ------------------------------------------ the dead replica comes back
+    # A WebSocket stays open on R2 across the move back (nginx keeps an
+    # established connection where it is).
+    ws2 = None
+    if websockets is not None:
+        try:
+            ws2, w2, _ = loop.run_until_complete(ws_open(c.lb.port, s))
+            if w2.get("replica") != R2:
+                report(False, "scaleout_websocket_before_move_back", "welcome from %s, want %s" % (w2.get("replica"), R2))
+        except Exception as e:  # noqa: BLE001
+            report(False, "scaleout_websocket_before_move_back", "%s: %s" % (type(e).__name__, e))
+            ws2 = None
     c.restart(R)
     c.reload_nginx()  # forget that R had failed (else: back after fail_timeout)
     deadline = time.time() + 10
@@ -371,6 +384,45 @@ def main():
            "served by %s/%s (want %s), pose %s (want %s, written by %s), positions equal %s" % (
                up, up2, R, obj and obj.get("pose"), pose_on_r2, R2,
                mesh_back is not None and mesh_back.get("positions") == (mesh_r2 or {}).get("positions")))
+
+    # R now writes the session; R2's copy is stale: an update on the
+    # WebSocket still open there is refused (error "unavailable", then
+    # close 1001), and the reconnect through nginx lands on R with R's pose.
+    st, res, name, up = rt.json("PUT", "/v1/sessions/%s/handles" % sid, {"seq": 60, "handles": tip}, auth(s))
+    report(st == 200 and up == R and res.get("pose") == pose_on_r2 + 1, "scaleout_update_on_restarted_replica",
+           "%s on %s, pose %s (want %s)" % (st, up, res and res.get("pose"), pose_on_r2 + 1))
+    pose_on_r = res.get("pose") if st == 200 else None
+    if ws2 is not None:
+        async def stale():
+            await ws2.send(json.dumps({"type": "update", "seq": 61, "set": handles}))
+            err, code = None, None
+            try:
+                while True:
+                    m = await asyncio.wait_for(ws2.recv(), 10)
+                    if isinstance(m, str):
+                        j = json.loads(m)
+                        if j.get("type") == "error":
+                            err = j.get("error", {}).get("code")
+                        elif j.get("type") == "solved" and j.get("seq") == 61:
+                            return "solved", None
+            except websockets.exceptions.ConnectionClosed as e:
+                code = e.code
+            except asyncio.TimeoutError:
+                code = "timeout"
+            return err, code
+        async def again():
+            ws, w, _ = await ws_open(c.lb.port, s)
+            await ws.close()
+            return w
+        try:
+            err, code = loop.run_until_complete(stale())
+            w = loop.run_until_complete(again())
+            report(err == "unavailable" and code == 1001 and w.get("replica") == R and w.get("pose") == pose_on_r,
+                   "scaleout_stale_websocket_sent_back",
+                   "update on %s's stale copy: error %s, close %s; reconnect: welcome from %s (want %s), pose %s "
+                   "(want %s)" % (R2, err, code, w.get("replica"), R, w.get("pose"), pose_on_r))
+        except Exception as e:  # noqa: BLE001
+            report(False, "scaleout_stale_websocket_sent_back", "%s: %s" % (type(e).__name__, e))
 
     # Errors nginx makes itself are JSON errors.
     big = b"x" * (MAX_BODY_MB * 1024 * 1024 + 1)
