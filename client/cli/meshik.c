@@ -1,17 +1,30 @@
 /*
  * meshik.c - the command-line client of meshikd, on the client library.
  *
- *   meshik [--url URL] [--timeout MS] COMMAND [options]
+ *   meshik [--url URL] [--timeout MS] [--api-key KEY] COMMAND [options]
  *     upload --name N --reference R.obj [--example E.obj ...]   prints the model id
  *     models                                                    one line per model
- *     session --model ID [--mode linear|nonlinear]              prints "ID TOKEN"
+ *     delete-model --model ID
+ *     session --model ID [--mode linear|nonlinear]              prints the id and tokens
+ *     delete-session --session ID --token T                     (the owner token)
  *     pose --session ID --token T --handles H.json [--out OUT.obj]
  *     stream --session ID --token T --vertex V --from x,y,z --to x,y,z
  *            [--frames N] [--hz H]
  *     watch --session ID --token T [--count N]                  prints solved events
  *
- * Errors: one line on stderr "meshik: ...", exit status 1 (2 for usage
- * errors); --help prints the usage on stdout.
+ * `session` prints "ID OWNER_TOKEN" on its first line (so `read -r ID TOK`
+ * gets the owner's), then one "ROLE TOKEN" line for each of owner, editor
+ * and viewer: hand the editor token to people who pose with you, the
+ * viewer token to people who only watch. `watch` says on stderr which role
+ * its token has and which replica serves it.
+ * The API key (meshikd --api-key-file; needed by upload and delete-model)
+ * comes from --api-key or, better (a command line is visible to other
+ * users), the environment variable MESHIK_API_KEY; --api-key wins.
+ *
+ * Errors: one line on stderr "meshik: ...", exit status 1; 2 for usage
+ * errors; 3 when the token's role may not do it (forbidden: a viewer token
+ * posing, an editor token deleting the session); 4 for a missing or wrong
+ * token or API key (unauthorized). --help prints the usage on stdout.
  * Each command is a thin wrapper over one or two library calls, so the
  * tests of the CLI also exercise the library.
  */
@@ -28,17 +41,22 @@
 
 static const char *url = "http://127.0.0.1:8080";
 static int timeout_ms = 10000;
+static const char *api_key = NULL;
 
 static void usage(void)
 {
 	fprintf(stdout,
-	        "usage: meshik [--url URL] [--timeout MS] COMMAND [options]\n"
+	        "usage: meshik [--url URL] [--timeout MS] [--api-key KEY] COMMAND [options]\n"
 	        "  upload --name N --reference R.obj [--example E.obj ...]\n"
 	        "  models\n"
-	        "  session --model ID [--mode linear|nonlinear]\n"
+	        "  delete-model --model ID\n"
+	        "  session --model ID [--mode linear|nonlinear]   (prints ID OWNER_TOKEN, then ROLE TOKEN lines)\n"
+	        "  delete-session --session ID --token OWNER_TOKEN\n"
 	        "  pose --session ID --token T --handles H.json [--out OUT.obj]\n"
 	        "  stream --session ID --token T --vertex V --from x,y,z --to x,y,z [--frames N] [--hz H]\n"
-	        "  watch --session ID --token T [--count N]\n");
+	        "  watch --session ID --token T [--count N]\n"
+	        "The API key (meshikd --api-key-file) may come from the environment: MESHIK_API_KEY.\n"
+	        "Exit status: 0 ok, 1 error, 2 usage, 3 forbidden (the token's role may not), 4 unauthorized.\n");
 	exit(0);
 }
 
@@ -55,7 +73,7 @@ static int fail(const mkc_error *e)
 		fprintf(stderr, "meshik: %s (HTTP %d %s)\n", e->message, e->http_status, e->server_code);
 	else
 		fprintf(stderr, "meshik: %s (%s)\n", e->message, mkc_status_name(e->code));
-	return 1;
+	return e->code == MKC_EFORBIDDEN ? 3 : e->code == MKC_EUNAUTHORIZED ? 4 : 1;
 }
 
 static mkc_client *connect_client(mkc_error *e)
@@ -63,6 +81,10 @@ static mkc_client *connect_client(mkc_error *e)
 	mkc_client *c = mkc_client_new(url, NULL, e);
 	if (c)
 		mkc_client_set_timeout(c, timeout_ms);
+	if (c && api_key && mkc_client_set_api_key(c, api_key, e)) {
+		mkc_client_free(c);
+		return NULL;
+	}
 	return c;
 }
 
@@ -212,6 +234,43 @@ static int cmd_session(int argc, char **argv)
 	if (rc)
 		return fail(&e);
 	printf("%s %s\n", s.id, s.token);
+	static const mkc_role roles[] = { MKC_ROLE_OWNER, MKC_ROLE_EDITOR, MKC_ROLE_VIEWER };
+	for (int k = 0; k < 3; k++)
+		if (mkc_session_token(&s, roles[k])[0])
+			printf("%s %s\n", mkc_role_name(roles[k]), mkc_session_token(&s, roles[k]));
+	return 0;
+}
+
+static int cmd_delete_session(int argc, char **argv)
+{
+	static const char *const keys[] = { "--session", "--token", NULL };
+	check_known(argc, argv, keys);
+	mkc_error e;
+	mkc_session s;
+	memset(&s, 0, sizeof s);
+	snprintf(s.id, sizeof s.id, "%s", need(argc, argv, "--session"));
+	snprintf(s.token, sizeof s.token, "%s", need(argc, argv, "--token"));
+	mkc_client *c = connect_client(&e);
+	int rc = c ? mkc_session_delete(c, &s, &e) : e.code;
+	mkc_client_free(c);
+	if (rc)
+		return fail(&e);
+	fprintf(stderr, "meshik: session %s deleted\n", s.id);
+	return 0;
+}
+
+static int cmd_delete_model(int argc, char **argv)
+{
+	static const char *const keys[] = { "--model", NULL };
+	check_known(argc, argv, keys);
+	mkc_error e;
+	const char *id = need(argc, argv, "--model");
+	mkc_client *c = connect_client(&e);
+	int rc = c ? mkc_model_delete(c, id, &e) : e.code;
+	mkc_client_free(c);
+	if (rc)
+		return fail(&e);
+	fprintf(stderr, "meshik: model %s deleted\n", id);
 	return 0;
 }
 
@@ -448,7 +507,10 @@ static int cmd_watch(int argc, char **argv)
 	if (!st)
 		return fail(&e);
 	float *pos = malloc(12 * (size_t)s.vertex_count);
-	fprintf(stderr, "meshik: watching session %s\n", s.id);
+	mkc_stream_info si;
+	mkc_stream_info_get(st, &si);
+	fprintf(stderr, "meshik: watching session %s as %s on replica %s\n", s.id, mkc_role_name(si.role),
+	        si.replica[0] ? si.replica : "(unnamed)");
 	while (!w.count || __atomic_load_n(&w.seen, __ATOMIC_SEQ_CST) < w.count) {
 		mkc_stream_poll(st, pos, s.vertex_count, NULL, 200);
 		if (mkc_stream_state_get(st, &e, NULL) == MKC_STREAM_FAILED) {
@@ -475,9 +537,13 @@ int main(int argc, char **argv)
 			url = argv[i + 1];
 		else if (!strcmp(argv[i], "--timeout"))
 			timeout_ms = (int)parse_long(argv[i + 1], 1, 3600000, "--timeout");
+		else if (!strcmp(argv[i], "--api-key"))
+			api_key = argv[i + 1];
 		else
-			die_usage("unknown global option (--url URL, --timeout MS)");
+			die_usage("unknown global option (--url URL, --timeout MS, --api-key KEY)");
 	}
+	if (!api_key && getenv("MESHIK_API_KEY") && getenv("MESHIK_API_KEY")[0])
+		api_key = getenv("MESHIK_API_KEY");
 	if (i >= argc)
 		die_usage("no command");
 	const char *cmd = argv[i];
@@ -489,6 +555,10 @@ int main(int argc, char **argv)
 		return cmd_models(n, rest);
 	if (!strcmp(cmd, "session"))
 		return cmd_session(n, rest);
+	if (!strcmp(cmd, "delete-session"))
+		return cmd_delete_session(n, rest);
+	if (!strcmp(cmd, "delete-model"))
+		return cmd_delete_model(n, rest);
 	if (!strcmp(cmd, "pose"))
 		return cmd_pose(n, rest);
 	if (!strcmp(cmd, "stream"))

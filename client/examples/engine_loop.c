@@ -198,6 +198,8 @@ int main(int argc, char **argv)
 		mkc_stream_poll(stream, pos, m.vertex_count, &fi, 100);
 	unsigned reconnects = 0;
 	mkc_stream_state_get(stream, NULL, &reconnects);
+	mkc_stream_info si; /* who served the last connection, for the summary */
+	mkc_stream_info_get(stream, &si);
 	mkc_stream_close(stream); /* joins the stream thread: st is now stable */
 	mkc_session_delete(c, &s, NULL);
 	mkc_client_free(c);
@@ -215,6 +217,8 @@ int main(int argc, char **argv)
 	       (double)st.frames / dur);
 	printf("latency update->positions over %zu answered updates (%ld coalesced): p50 %.2f ms, p90 %.2f ms, p99 %.2f ms, max %.2f ms\n",
 	       n, sent - (long)n, pct(lat, n, 50), pct(lat, n, 90), pct(lat, n, 99), n ? lat[n - 1] : NAN);
+	printf("session %s as %s, served by replica %s\n", s.id, mkc_role_name(si.role),
+	       si.replica[0] ? si.replica : "(unnamed)");
 	printf("engine-loop: updates_hz=%.2f frames_hz=%.2f p50_ms=%.3f p90_ms=%.3f p99_ms=%.3f max_ms=%.3f answered=%zu coalesced=%ld reconnects=%u\n",
 	       (double)sent / dur, (double)st.frames / dur, pct(lat, n, 50), pct(lat, n, 90), pct(lat, n, 99),
 	       n ? lat[n - 1] : NAN, n, sent - (long)n, reconnects);

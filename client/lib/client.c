@@ -28,6 +28,52 @@ int mkc_token_valid(const char *s)
 	return n < MKC_TOKEN_MAX;
 }
 
+const char *mkc_role_name(mkc_role role)
+{
+	switch (role) {
+	case MKC_ROLE_OWNER: return "owner";
+	case MKC_ROLE_EDITOR: return "editor";
+	case MKC_ROLE_VIEWER: return "viewer";
+	default: return "unknown";
+	}
+}
+
+mkc_role mkc_role_parse(const char *s)
+{
+	if (!s)
+		return MKC_ROLE_UNKNOWN;
+	if (!strcmp(s, "owner"))
+		return MKC_ROLE_OWNER;
+	if (!strcmp(s, "editor"))
+		return MKC_ROLE_EDITOR;
+	if (!strcmp(s, "viewer"))
+		return MKC_ROLE_VIEWER;
+	return MKC_ROLE_UNKNOWN;
+}
+
+const char *mkc_session_token(const mkc_session *s, mkc_role role)
+{
+	if (!s)
+		return "";
+	switch (role) {
+	case MKC_ROLE_OWNER: return s->owner_token;
+	case MKC_ROLE_EDITOR: return s->editor_token;
+	case MKC_ROLE_VIEWER: return s->viewer_token;
+	default: return "";
+	}
+}
+
+/* The field of s that holds role's token, NULL for MKC_ROLE_UNKNOWN. */
+static char *role_token_field(mkc_session *s, mkc_role role)
+{
+	switch (role) {
+	case MKC_ROLE_OWNER: return s->owner_token;
+	case MKC_ROLE_EDITOR: return s->editor_token;
+	case MKC_ROLE_VIEWER: return s->viewer_token;
+	default: return NULL;
+	}
+}
+
 mkc_client *mkc_client_new(const char *url, const char *token, mkc_error *err)
 {
 	mkc_client *c = calloc(1, sizeof *c);
@@ -60,6 +106,24 @@ void mkc_client_free(mkc_client *c)
 		return;
 	mkc_conn_close(&c->conn);
 	free(c);
+}
+
+int mkc_client_set_api_key(mkc_client *c, const char *key, mkc_error *err)
+{
+	if (!c)
+		return mkc_fail(err, MKC_EINVAL, "NULL client");
+	if (!key || !key[0]) {
+		c->api_key[0] = '\0';
+		return MKC_OK;
+	}
+	size_t n = 0;
+	for (; key[n]; n++)
+		if ((unsigned char)key[n] <= ' ' || (unsigned char)key[n] >= 0x7f)
+			return mkc_fail(err, MKC_EINVAL, "API key: byte %zu is a space, a control character or not ASCII", n);
+	if (n >= sizeof c->api_key)
+		return mkc_fail(err, MKC_EINVAL, "API key: %zu bytes, at most %zu", n, sizeof c->api_key - 1);
+	memcpy(c->api_key, key, n + 1);
+	return MKC_OK;
 }
 
 void mkc_client_set_timeout(mkc_client *c, int ms)
@@ -150,7 +214,7 @@ int mkc_health(mkc_client *c, mkc_error *err)
 	mkc_http_response r;
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
-	int rc = mkc_http_expect(c, "GET", "/healthz", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
+	int rc = mkc_http_expect(c, 0, "GET", "/healthz", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "GET /healthz", err);
@@ -191,7 +255,7 @@ static int post_model(mkc_client *c, const char *ctype, const void *body, size_t
                       mkc_model_info *out, mkc_error *err)
 {
 	mkc_http_response r;
-	int rc = mkc_http_expect(c, "POST", "/v1/models", ctype, body, len, "application/json", NULL, 201, &r, err);
+	int rc = mkc_http_expect(c, MKC_REQ_API_KEY, "POST", "/v1/models", ctype, body, len, "application/json", NULL, 201, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "POST /v1/models", err);
@@ -447,7 +511,7 @@ int mkc_model_list(mkc_client *c, mkc_model_info *out, size_t capacity, size_t *
 	mkc_http_response r;
 	if (!c || !count || (capacity && !out))
 		return mkc_fail(err, MKC_EINVAL, "model list: NULL argument");
-	int rc = mkc_http_expect(c, "GET", "/v1/models", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
+	int rc = mkc_http_expect(c, 0, "GET", "/v1/models", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "GET /v1/models", err);
@@ -477,7 +541,7 @@ int mkc_model_get(mkc_client *c, const char *id, mkc_model_info *out, mkc_error 
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
 	int rc = make_path(path, sizeof path, "models", id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
+	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -524,7 +588,7 @@ int mkc_model_mesh(mkc_client *c, const char *id, float *positions, uint32_t ver
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
 	int rc = make_path(path, sizeof path, "models", id, "/mesh", err);
-	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
+	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -551,7 +615,7 @@ int mkc_model_delete(mkc_client *c, const char *id, mkc_error *err)
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
 	int rc = make_path(path, sizeof path, "models", id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, "DELETE", path, NULL, NULL, 0, "application/json", NULL, 204, &r, err)))
+	if (rc || (rc = mkc_http_expect(c, MKC_REQ_API_KEY, "DELETE", path, NULL, NULL, 0, "application/json", NULL, 204, &r, err)))
 		return rc;
 	mkc_http_response_free(&r);
 	return MKC_OK;
@@ -564,12 +628,18 @@ static const char *mode_name(mkc_mode m)
 	return m == MKC_MODE_LINEAR ? "linear" : "nonlinear";
 }
 
-/* Fills s's model fields from the session JSON and the model summary. */
+/* Fills s's model fields from the session JSON and the model summary, and
+ * its role ("role", absent from older daemons) with s->token put in that
+ * role's field. */
 static int fill_session(mkc_client *c, const cJSON *j, mkc_session *s, mkc_error *err)
 {
-	char mode[16];
+	char mode[16], role[16];
 	if (get_string(j, "model", s->model, sizeof s->model, 1))
 		return mkc_fail(err, MKC_EPROTOCOL, "session: no model id in the answer");
+	s->role = get_string(j, "role", role, sizeof role, 0) ? MKC_ROLE_UNKNOWN : mkc_role_parse(role);
+	char *mine = role_token_field(s, s->role);
+	if (mine)
+		memcpy(mine, s->token, sizeof s->token);
 	if (!get_string(j, "mode", mode, sizeof mode, 0))
 		s->mode = !strcmp(mode, "linear") ? MKC_MODE_LINEAR : MKC_MODE_NONLINEAR;
 	mkc_model_info m;
@@ -598,7 +668,7 @@ int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode, mkc_s
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");
 	}
-	int rc = mkc_http_expect(c, "POST", "/v1/sessions", "application/json", b.data, b.len,
+	int rc = mkc_http_expect(c, 0, "POST", "/v1/sessions", "application/json", b.data, b.len,
 	                         "application/json", NULL, 201, &r, err);
 	mmsg_buf_free(&b);
 	if (rc)
@@ -606,9 +676,19 @@ int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode, mkc_s
 	cJSON *j = parse_body(&r, "POST /v1/sessions", err);
 	if (!j)
 		return MKC_EPROTOCOL;
+	const cJSON *toks = cJSON_GetObjectItemCaseSensitive(j, "tokens");
 	if (get_string(j, "id", out->id, sizeof out->id, 1) ||
 	    get_string(j, "token", out->token, sizeof out->token, 1) || !mkc_token_valid(out->token))
 		rc = mkc_fail(err, MKC_EPROTOCOL, "POST /v1/sessions: missing or bad id or token");
+	else if (toks && (!cJSON_IsObject(toks) ||
+	                  get_string(toks, "owner", out->owner_token, sizeof out->owner_token, 1) ||
+	                  get_string(toks, "editor", out->editor_token, sizeof out->editor_token, 1) ||
+	                  get_string(toks, "viewer", out->viewer_token, sizeof out->viewer_token, 1) ||
+	                  !out->editor_token[0] || !out->viewer_token[0] ||
+	                  !mkc_token_valid(out->owner_token) || !mkc_token_valid(out->editor_token) ||
+	                  !mkc_token_valid(out->viewer_token) || strcmp(out->owner_token, out->token)))
+		rc = mkc_fail(err, MKC_EPROTOCOL, "POST /v1/sessions: \"tokens\" is not {\"owner\", \"editor\", \"viewer\"} "
+		              "with the owner's equal to \"token\"");
 	else
 		rc = fill_session(c, j, out, err);
 	cJSON_Delete(j);
@@ -631,7 +711,7 @@ int mkc_session_join(mkc_client *c, const char *session_id, const char *token, m
 		return rc;
 	strcpy(out->id, session_id);
 	strcpy(out->token, token);
-	if ((rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", out->token, 200, &r, err)))
+	if ((rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", out->token, 200, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -649,7 +729,7 @@ int mkc_session_handles(mkc_client *c, const mkc_session *s, mkc_handle *out, si
 	if (!c || !s || !count || (capacity && !out))
 		return mkc_fail(err, MKC_EINVAL, "session handles: NULL argument");
 	int rc = make_path(path, sizeof path, "sessions", s->id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/json", s->token, 200, &r, err)))
+	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", s->token, 200, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -683,7 +763,7 @@ int mkc_session_delete(mkc_client *c, const mkc_session *s, mkc_error *err)
 	if (!c || !s)
 		return mkc_fail(err, MKC_EINVAL, "NULL argument");
 	int rc = make_path(path, sizeof path, "sessions", s->id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, "DELETE", path, NULL, NULL, 0, "application/json", s->token, 204, &r, err)))
+	if (rc || (rc = mkc_http_expect(c, 0, "DELETE", path, NULL, NULL, 0, "application/json", s->token, 204, &r, err)))
 		return rc;
 	mkc_http_response_free(&r);
 	return MKC_OK;
@@ -766,7 +846,7 @@ int mkc_session_pose(mkc_client *c, const mkc_session *s, const mkc_handle *hand
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");
 	}
-	rc = mkc_http_expect(c, "PUT", path, "application/json", b.data, b.len, "application/octet-stream",
+	rc = mkc_http_expect(c, 0, "PUT", path, "application/json", b.data, b.len, "application/octet-stream",
 	                     s->token, 200, &r, err);
 	mmsg_buf_free(&b);
 	if (rc)
@@ -791,7 +871,7 @@ int mkc_session_mesh(mkc_client *c, const mkc_session *s, float *positions, uint
 	if (vertex_count != s->vertex_count)
 		return mkc_fail(err, MKC_ESIZE, "mesh: buffer for %u vertices, the model has %u", vertex_count, s->vertex_count);
 	int rc = make_path(path, sizeof path, "sessions", s->id, "/mesh", err);
-	if (rc || (rc = mkc_http_expect(c, "GET", path, NULL, NULL, 0, "application/octet-stream", s->token, 200, &r, err)))
+	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/octet-stream", s->token, 200, &r, err)))
 		return rc;
 	rc = take_positions(&r, positions, vertex_count, path, err);
 	if (!rc && info) {

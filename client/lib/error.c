@@ -4,7 +4,7 @@
  * Server errors keep three things: the HTTP status, the server's code and
  * its message (PROTOCOL.md "Errors"), and map to one mkc_status so that a
  * caller can switch on a small set of cases (wrong token, unknown session,
- * bad model...) without string compares.
+ * bad model, a role that may not do this...) without string compares.
  */
 #include "mkc_internal.h"
 
@@ -32,6 +32,7 @@ const char *mkc_status_name(int code)
 	case MKC_ESIZE: return "size";
 	case MKC_EUNAVAILABLE: return "unavailable";
 	case MKC_ESTATE: return "state";
+	case MKC_EFORBIDDEN: return "forbidden";
 	default: return "unknown";
 	}
 }
@@ -56,6 +57,8 @@ int mkc_status_from_http(int st, const char *code)
 		code = "";
 	if (st == 401 || !strcmp(code, "unauthorized"))
 		return MKC_EUNAUTHORIZED;
+	if (st == 403 || !strcmp(code, "forbidden"))
+		return MKC_EFORBIDDEN;
 	if (st == 404 || !strcmp(code, "not_found"))
 		return MKC_ENOTFOUND;
 	if (!strcmp(code, "invalid_handles"))

@@ -317,7 +317,7 @@ int mkc_http_read_response(mkc_conn *c, int64_t deadline, mkc_http_response *res
 	return MKC_OK;
 }
 
-int mkc_http_request(mkc_client *cl, const char *method, const char *path,
+int mkc_http_request(mkc_client *cl, unsigned flags, const char *method, const char *path,
                      const char *content_type, const void *body, size_t body_len,
                      const char *accept, const char *token,
                      mkc_http_response *resp, mkc_error *err)
@@ -325,12 +325,14 @@ int mkc_http_request(mkc_client *cl, const char *method, const char *path,
 	memset(resp, 0, sizeof *resp);
 	int64_t deadline = mkc_now_ms() + cl->timeout_ms;
 	const char *tok = token ? token : (cl->token[0] ? cl->token : NULL);
+	const char *key = (flags & MKC_REQ_API_KEY) && cl->api_key[0] ? cl->api_key : NULL;
 	char head[2048];
 	int hl = snprintf(head, sizeof head,
 	                  "%s %s%s HTTP/1.1\r\nHost: %s\r\nUser-Agent: meshik-client/" MKC_VERSION_STRING "\r\n"
-	                  "%s%s%s" "%s%s%s" "%s%s%s",
+	                  "%s%s%s" "%s%s%s" "%s%s%s" "%s%s%s",
 	                  method, cl->url.prefix, path, cl->url.hostport,
 	                  tok ? "Authorization: Bearer " : "", tok ? tok : "", tok ? "\r\n" : "",
+	                  key ? "X-Meshik-Api-Key: " : "", key ? key : "", key ? "\r\n" : "",
 	                  accept ? "Accept: " : "", accept ? accept : "", accept ? "\r\n" : "",
 	                  content_type ? "Content-Type: " : "", content_type ? content_type : "",
 	                  content_type ? "\r\n" : "");
@@ -381,12 +383,12 @@ int mkc_http_request(mkc_client *cl, const char *method, const char *path,
 	}
 }
 
-int mkc_http_expect(mkc_client *c, const char *method, const char *path,
+int mkc_http_expect(mkc_client *c, unsigned flags, const char *method, const char *path,
                     const char *content_type, const void *body, size_t body_len,
                     const char *accept, const char *token, int expect,
                     mkc_http_response *resp, mkc_error *err)
 {
-	int rc = mkc_http_request(c, method, path, content_type, body, body_len, accept, token, resp, err);
+	int rc = mkc_http_request(c, flags, method, path, content_type, body, body_len, accept, token, resp, err);
 	if (rc)
 		return rc;
 	if (resp->status >= 400) {

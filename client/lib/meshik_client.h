@@ -14,9 +14,11 @@
  *                connection. Synchronous calls (upload, list, create or join
  *                a session, pose) go through it. NOT thread-safe: use one
  *                client per thread (they are cheap).
- *   mkc_session  plain data: a session id and its token, the model and its
- *                sizes. Filled by mkc_session_create or mkc_session_join;
- *                may be copied freely.
+ *   mkc_session  plain data: a session id, the token used with it and that
+ *                token's role (owner, editor or viewer), the three role
+ *                tokens when this client created the session, the model
+ *                and its sizes. Filled by mkc_session_create or
+ *                mkc_session_join; may be copied freely.
  *   mkc_stream   a WebSocket connection to one session, owned by a
  *                background thread (one thread per stream). The caller sets
  *                handles with mkc_stream_update (never blocks on the
@@ -56,7 +58,7 @@
  *
  * Minimal use:
  *   mkc_client *c = mkc_client_new("http://127.0.0.1:8080", NULL, &err);
- *   mkc_session s;  mkc_session_create(c, "m1", MKC_MODE_NONLINEAR, &s, &err);
+ *   mkc_session s;  mkc_session_create(c, "mdemobar", MKC_MODE_NONLINEAR, &s, &err);
  *   mkc_stream *st = mkc_stream_open(c, &s, NULL, &err);
  *   each frame:  mkc_stream_update(st, &handle, 1, NULL, 0, &seq, &err);
  *                if (mkc_stream_poll(st, positions, s.vertex_count, &info, 0) == 1) draw(positions);
@@ -100,8 +102,13 @@ typedef enum mkc_status {
 	MKC_ESIZE = -13,        /* a caller buffer's count does not match the
 	                           model (e.g. vertex_count) */
 	MKC_EUNAVAILABLE = -14, /* 503: server shutting down or over a cap */
-	MKC_ESTATE = -15        /* the object is in the wrong state (a failed or
+	MKC_ESTATE = -15,       /* the object is in the wrong state (a failed or
 	                           closed stream) */
+	MKC_EFORBIDDEN = -16    /* 403 forbidden (or a WebSocket "error" message
+	                           with code forbidden): the token is valid but
+	                           its role may not do this, e.g. a viewer token
+	                           moving handles or an editor token deleting
+	                           the session; nothing was changed */
 } mkc_status;
 
 #define MKC_SERVER_CODE_MAX 32
@@ -117,7 +124,7 @@ typedef struct mkc_error {
 /* Short stable name of a status: "ok", "invalid_argument", "out_of_memory",
  * "connect", "timeout", "closed", "protocol", "http", "unauthorized",
  * "not_found", "bad_model", "bad_handles", "io", "size", "unavailable",
- * "state". Never NULL; unknown codes give "unknown". */
+ * "state", "forbidden". Never NULL; unknown codes give "unknown". */
 const char *mkc_status_name(int code);
 
 /* ------------------------------------------------------------------------ */
@@ -143,6 +150,20 @@ void mkc_client_free(mkc_client *c);
 /* Sets the bound of every blocking call of this client, in milliseconds
  * (connect plus the whole request and answer). ms <= 0 restores 10000. */
 void mkc_client_set_timeout(mkc_client *c, int ms);
+
+#define MKC_API_KEY_MAX 256
+
+/*
+ * Sets the server's API key (meshikd --api-key-file): sent as
+ * "X-Meshik-Api-Key: KEY" with the requests the daemon guards with it,
+ * model uploads (mkc_model_upload_*) and mkc_model_delete, and with no
+ * other request. key NULL or "" removes it. A key must be printable ASCII
+ * without spaces, shorter than MKC_API_KEY_MAX bytes (else MKC_EINVAL, the
+ * previous key is kept). Against a daemon with --api-key-file, those calls
+ * without the key or with a wrong one fail with MKC_EUNAUTHORIZED; a daemon
+ * without it ignores the header. Does not touch the network.
+ */
+int mkc_client_set_api_key(mkc_client *c, const char *key, mkc_error *err);
 
 /* GET /healthz. MKC_OK if the server answers {"status":"ok"}; else
  * MKC_ECONNECT (server down), MKC_ETIMEOUT, MKC_EPROTOCOL, MKC_EHTTP... */
@@ -176,7 +197,8 @@ typedef struct mkc_model_info {
  * may be NULL. On success fills *out (may be NULL) with the new model.
  * Errors: MKC_EINVAL (NULL arrays, zero counts, non-finite coordinates),
  * MKC_EBADMODEL with the server's code ("invalid_mesh", "mismatch",
- * "limit_exceeded") and message, transport errors (MKC_ECONNECT...).
+ * "limit_exceeded") and message, MKC_EUNAUTHORIZED (the daemon wants an
+ * API key: mkc_client_set_api_key), transport errors (MKC_ECONNECT...).
  */
 int mkc_model_upload_arrays(mkc_client *c, const char *name,
                             const float *positions, uint32_t vertex_count,
@@ -237,7 +259,9 @@ int mkc_model_mesh(mkc_client *c, const char *id,
                    float *positions, uint32_t vertex_count,
                    uint32_t *triangles, uint32_t triangle_count, mkc_error *err);
 
-/* DELETE /v1/models/{id}. Its sessions are closed by the server. */
+/* DELETE /v1/models/{id}. Its sessions are closed by the server.
+ * MKC_ENOTFOUND for an unknown id, MKC_EUNAUTHORIZED without the API key
+ * the daemon wants (mkc_client_set_api_key). */
 int mkc_model_delete(mkc_client *c, const char *id, mkc_error *err);
 
 /* ------------------------------------------------------------------------ */
@@ -246,15 +270,42 @@ int mkc_model_delete(mkc_client *c, const char *id, mkc_error *err);
 
 typedef enum mkc_mode { MKC_MODE_NONLINEAR = 0, MKC_MODE_LINEAR = 1 } mkc_mode;
 
+/* What a session token may do (PROTOCOL.md, "Sessions"): the owner
+ * everything, including deleting the session; an editor pose (PUT handles,
+ * stream updates); a viewer only read and watch. */
+typedef enum mkc_role {
+	MKC_ROLE_UNKNOWN = 0, /* the server did not say (an older daemon) */
+	MKC_ROLE_OWNER = 1,
+	MKC_ROLE_EDITOR = 2,
+	MKC_ROLE_VIEWER = 3
+} mkc_role;
+
+/* "owner", "editor", "viewer"; "unknown" for anything else. Never NULL. */
+const char *mkc_role_name(mkc_role role);
+
+/* Ids are opaque strings (PROTOCOL.md: "m"/"s" + 16 hex digits, the demo
+ * model "mdemobar"); compare them with strcmp, never parse them. */
 typedef struct mkc_session {
 	char id[MKC_ID_MAX];
-	char token[MKC_TOKEN_MAX];
+	char token[MKC_TOKEN_MAX]; /* the token this client uses for the session */
 	char model[MKC_ID_MAX];
 	mkc_mode mode;
 	uint32_t vertex_count;   /* of the model */
 	uint32_t triangle_count;
 	uint32_t example_count;
+	/* Added with roles (fields appended, so older fields keep their offsets). */
+	mkc_role role;           /* the role of `token`, as the server said */
+	char owner_token[MKC_TOKEN_MAX];  /* the tokens per role, "" when unknown: */
+	char editor_token[MKC_TOKEN_MAX]; /* mkc_session_create fills all three */
+	char viewer_token[MKC_TOKEN_MAX]; /* (token = owner_token); a join only its own */
 } mkc_session;
+
+/* The token of `role` in s (owner_token, editor_token or viewer_token), or
+ * "" when s does not know it (a joined session knows only the one it was
+ * joined with, also in s->token). NULL s or MKC_ROLE_UNKNOWN: "". Never
+ * NULL; the string lives in *s. To act as another role, copy the session
+ * and put that token in `token` (and the role in `role`). */
+const char *mkc_session_token(const mkc_session *s, mkc_role role);
 
 /* One handle: a vertex index and the position it is pinned to. */
 typedef struct mkc_handle {
@@ -264,15 +315,23 @@ typedef struct mkc_handle {
 
 /*
  * Creates a session on model `model_id` (POST /v1/sessions) and fills *out
- * with its id and token and the model's sizes (a second request, GET
- * /v1/models/{id}). Errors: MKC_ENOTFOUND (unknown model), transport errors.
+ * with its id, its three tokens (owner_token, editor_token, viewer_token;
+ * token = owner_token, role = MKC_ROLE_OWNER) and the model's sizes (a
+ * second request, GET /v1/models/{id}). The server hands the tokens out
+ * only here: keep the editor token for collaborators and the viewer token
+ * for people who only watch. A server that sends no "tokens" (an older
+ * daemon) leaves editor_token and viewer_token "" and, without "role", role
+ * MKC_ROLE_UNKNOWN. Errors: MKC_ENOTFOUND (unknown model), MKC_EPROTOCOL (a
+ * missing or malformed id or token), transport errors.
  */
 int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode,
                        mkc_session *out, mkc_error *err);
 
 /*
  * Joins an existing session given its id and token (token NULL: the
- * client's token): checks them with GET /v1/sessions/{id} and fills *out.
+ * client's token): checks them with GET /v1/sessions/{id} and fills *out,
+ * with the token's role as the server reports it (the token is also put
+ * in the field of that role; the other roles' tokens stay "").
  * Errors: MKC_EUNAUTHORIZED (wrong token), MKC_ENOTFOUND (unknown session),
  * MKC_EINVAL (id or token too long), transport errors.
  */
@@ -288,7 +347,8 @@ int mkc_session_join(mkc_client *c, const char *session_id, const char *token,
 int mkc_session_handles(mkc_client *c, const mkc_session *s, mkc_handle *out, size_t capacity,
                         size_t *count, mkc_error *err);
 
-/* DELETE /v1/sessions/{id}. */
+/* DELETE /v1/sessions/{id}: needs the owner token (s->token); an editor's
+ * or viewer's is MKC_EFORBIDDEN (the session stays). */
 int mkc_session_delete(mkc_client *c, const mkc_session *s, mkc_error *err);
 
 #define MKC_MAX_WEIGHTS 64
@@ -311,8 +371,9 @@ typedef struct mkc_pose_info {
  * MKC_ESIZE). info may be NULL. The sequence number sent is the client's
  * own counter (1, 2, ...), reported in info->seq.
  * Errors: MKC_EBADHANDLES (the server's message names the bad handle),
- * MKC_EUNAUTHORIZED, MKC_ENOTFOUND, MKC_EPROTOCOL (wrong body size),
- * transport errors. The session is unchanged on MKC_EBADHANDLES.
+ * MKC_EFORBIDDEN (a viewer token), MKC_EUNAUTHORIZED, MKC_ENOTFOUND,
+ * MKC_EPROTOCOL (wrong body size), transport errors. The session is
+ * unchanged on MKC_EBADHANDLES and MKC_EFORBIDDEN.
  */
 int mkc_session_pose(mkc_client *c, const mkc_session *s,
                      const mkc_handle *handles, size_t handle_count,
@@ -411,8 +472,12 @@ void mkc_stream_options_default(mkc_stream_options *opt);
  * have arrived (the on_positions callback, if any, has then been called
  * once with info->welcome = 1) or the client's timeout expires, then
  * starts the stream thread. opt may be NULL (defaults).
+ * A viewer token opens a watch-only stream (mkc_stream_info_get tells the
+ * role): it receives every pose, and its updates are refused.
  * Errors: MKC_EUNAUTHORIZED (wrong token), MKC_ENOTFOUND (unknown
- * session), MKC_ECONNECT, MKC_ETIMEOUT, MKC_EPROTOCOL (bad handshake).
+ * session), MKC_EFORBIDDEN (the server refused the upgrade, e.g. a
+ * disallowed Origin), MKC_ECONNECT, MKC_ETIMEOUT, MKC_EPROTOCOL (bad
+ * handshake).
  */
 mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s,
                             const mkc_stream_options *opt, mkc_error *err);
@@ -430,7 +495,9 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s,
  * *seq (may be NULL) gets the update's sequence number (1, 2, ...), which
  * frames report back in mkc_frame_info.seq once their pose includes it.
  * Errors: MKC_EINVAL (vertex >= vertex_count, non-finite position),
- * MKC_ESTATE (the stream has FAILED or is closed), MKC_ENOMEM.
+ * MKC_EFORBIDDEN (the latest welcome said this stream's token is a
+ * viewer's: nothing is queued or sent), MKC_ESTATE (the stream has FAILED
+ * or is closed), MKC_ENOMEM.
  * Thread-safe with respect to the stream thread and the poll calls.
  */
 int mkc_stream_update(mkc_stream *st, const mkc_handle *set, size_t set_count,
@@ -452,12 +519,26 @@ int mkc_stream_poll(mkc_stream *st, float *positions, uint32_t vertex_count,
  * The latest {"type":"error"} message the server sent on this stream (an
  * update it rejected, e.g. invalid_handles for a connected component left
  * without a handle; the session keeps its previous pose). Returns 1 and
- * fills *out (code mapped as for HTTP errors, http_status 0, server_code
- * and message the server's) and *seq (may be NULL: the rejected update's
+ * fills *out (code mapped as for HTTP errors, e.g. MKC_EFORBIDDEN for code
+ * "forbidden"; http_status 0, server_code and message the server's) and *seq (may be NULL: the rejected update's
  * seq) if one arrived since the last call, else 0. Errors are also passed
  * to on_message as they arrive.
  */
 int mkc_stream_server_error(mkc_stream *st, mkc_error *out, uint32_t *seq);
+
+/* What the latest welcome said (refreshed on every reconnection: behind a
+ * load balancer another replica may answer the new connection). */
+typedef struct mkc_stream_info {
+	char client[MKC_ID_MAX];   /* this connection's client id ("c3") */
+	mkc_role role;             /* the token's role; MKC_ROLE_UNKNOWN if the welcome had none */
+	char replica[MKC_NAME_MAX];/* the serving meshikd's --replica name, "" if none
+	                              (truncated to MKC_NAME_MAX - 1 bytes) */
+} mkc_stream_info;
+
+/* Copies the latest welcome's client id, role and replica name into *out.
+ * Valid from mkc_stream_open's return on. MKC_OK, or MKC_EINVAL for NULL
+ * arguments. Thread-safe with respect to the stream thread. */
+int mkc_stream_info_get(mkc_stream *st, mkc_stream_info *out);
 
 /*
  * The stream's current state; *why (may be NULL) gets the error behind

@@ -106,12 +106,18 @@ int mkc_http_header(const mkc_http_response *resp, const char *name, char *out, 
 
 void mkc_http_response_free(mkc_http_response *resp);
 
+/* Request flags. MKC_REQ_API_KEY: send the client's API key (if it has
+ * one, mkc_client_set_api_key) as "X-Meshik-Api-Key"; only the requests
+ * the daemon guards with --api-key-file (model create and delete) carry it,
+ * so it is not spread over every request and log line. */
+#define MKC_REQ_API_KEY 1u
+
 /* One request on the client's kept-alive connection (reconnecting once if a
  * reused connection turns out closed). path excludes the URL prefix.
  * content_type NULL: no body. token NULL: the client's token. accept may be
- * NULL. Any answer status is returned in resp (MKC_OK); transport failures
- * give a negative code. */
-int mkc_http_request(mkc_client *c, const char *method, const char *path,
+ * NULL. flags: MKC_REQ_* bits. Any answer status is returned in resp
+ * (MKC_OK); transport failures give a negative code. */
+int mkc_http_request(mkc_client *c, unsigned flags, const char *method, const char *path,
                      const char *content_type, const void *body, size_t body_len,
                      const char *accept, const char *token,
                      mkc_http_response *resp, mkc_error *err);
@@ -119,7 +125,7 @@ int mkc_http_request(mkc_client *c, const char *method, const char *path,
 /* Like mkc_http_request but turns an answer status >= 400 into an error
  * (mkc_fail_http, resp freed) and one other than `expect` into
  * MKC_EPROTOCOL. */
-int mkc_http_expect(mkc_client *c, const char *method, const char *path,
+int mkc_http_expect(mkc_client *c, unsigned flags, const char *method, const char *path,
                     const char *content_type, const void *body, size_t body_len,
                     const char *accept, const char *token, int expect,
                     mkc_http_response *resp, mkc_error *err);
@@ -129,6 +135,7 @@ int mkc_http_expect(mkc_client *c, const char *method, const char *path,
 struct mkc_client {
 	mkc_url url;
 	char token[MKC_TOKEN_MAX]; /* "" if none */
+	char api_key[MKC_API_KEY_MAX]; /* "" if none (mkc_client_set_api_key) */
 	int timeout_ms;
 	mkc_conn conn;             /* the kept-alive connection */
 	uint64_t seq;              /* last pose request's seq */
@@ -137,5 +144,9 @@ struct mkc_client {
 /* 1 if s is a usable token: printable ASCII without spaces, shorter than
  * MKC_TOKEN_MAX (it goes into a header and a query string). */
 int mkc_token_valid(const char *s);
+
+/* "owner", "editor", "viewer" -> the role; anything else (NULL too):
+ * MKC_ROLE_UNKNOWN. */
+mkc_role mkc_role_parse(const char *s);
 
 #endif

@@ -28,8 +28,15 @@
  * doubling up to backoff_max_ms). After a successful reconnection (a new
  * welcome) every OWNED vertex is marked PENDING again, so the server gets
  * this client's whole latest handle state (plus removals made while
- * disconnected). 401 and 404 answers (wrong token, session deleted) are
- * permanent: the stream goes FAILED, as it does after max_attempts.
+ * disconnected). 401, 403 and 404 answers (wrong token, a refused
+ * upgrade, session deleted) are permanent: the stream goes FAILED, as it
+ * does after max_attempts.
+ *
+ * Roles: each welcome says the token's role and the serving replica
+ * (kept in `info`, under mu, refreshed on every reconnection). A viewer's
+ * stream is watch-only: mkc_stream_update refuses edits at once
+ * (MKC_EFORBIDDEN) instead of queueing ones the server would answer with
+ * "forbidden" errors and that a reconnection would resend.
  */
 #include "mkc_internal.h"
 #include "mws.h"
@@ -83,6 +90,7 @@ struct mkc_stream {
 	mkc_error server_error;     /* the latest {"type":"error"} message */
 	uint32_t server_error_seq;
 	int server_error_new;
+	mkc_stream_info info;       /* from the latest welcome */
 
 	/* stream thread only (and open, before the thread starts) */
 	mkc_conn conn;
@@ -311,7 +319,15 @@ static int on_text(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *e
 		read_weights(j, fi);
 		if (fi->welcome) {
 			const cJSON *id = cJSON_GetObjectItemCaseSensitive(j, "client");
+			const cJSON *role = cJSON_GetObjectItemCaseSensitive(j, "role");
+			const cJSON *replica = cJSON_GetObjectItemCaseSensitive(j, "replica");
 			snprintf(st->client_id, sizeof st->client_id, "%s", cJSON_IsString(id) ? id->valuestring : "");
+			pthread_mutex_lock(&st->mu);
+			snprintf(st->info.client, sizeof st->info.client, "%s", st->client_id);
+			st->info.role = mkc_role_parse(cJSON_IsString(role) ? role->valuestring : NULL);
+			snprintf(st->info.replica, sizeof st->info.replica, "%s",
+			         cJSON_IsString(replica) ? replica->valuestring : "");
+			pthread_mutex_unlock(&st->mu);
 			if (read_quant_box(st, j)) {
 				cJSON_Delete(j);
 				free(text);
@@ -613,7 +629,8 @@ static void backoff_sleep(mkc_stream *st, int ms)
 
 static int permanent(int code)
 {
-	return code == MKC_EUNAUTHORIZED || code == MKC_ENOTFOUND || code == MKC_EINVAL || code == MKC_ENOMEM;
+	return code == MKC_EUNAUTHORIZED || code == MKC_EFORBIDDEN || code == MKC_ENOTFOUND || code == MKC_EINVAL ||
+	       code == MKC_ENOMEM;
 }
 
 static void *stream_main(void *arg)
@@ -795,6 +812,11 @@ int mkc_stream_update(mkc_stream *st, const mkc_handle *set, size_t set_count,
 		pthread_mutex_unlock(&st->mu);
 		return mkc_fail(err, MKC_ESTATE, "update: the stream has failed (%s)", why.message);
 	}
+	if (st->info.role == MKC_ROLE_VIEWER) {
+		pthread_mutex_unlock(&st->mu);
+		return mkc_fail(err, MKC_EFORBIDDEN, "update: this stream's token is the session's viewer token: "
+		                "it can watch, not move handles (an editor or owner token can)");
+	}
 	for (size_t i = 0; i < set_count; i++) {
 		uint32_t v = set[i].vertex;
 		memcpy(st->hpos + 3 * (size_t)v, set[i].position, 3 * sizeof(float));
@@ -870,6 +892,16 @@ int mkc_stream_server_error(mkc_stream *st, mkc_error *out, uint32_t *seq)
 	}
 	pthread_mutex_unlock(&st->mu);
 	return got;
+}
+
+int mkc_stream_info_get(mkc_stream *st, mkc_stream_info *out)
+{
+	if (!st || !out)
+		return MKC_EINVAL;
+	pthread_mutex_lock(&st->mu);
+	*out = st->info;
+	pthread_mutex_unlock(&st->mu);
+	return MKC_OK;
 }
 
 mkc_stream_state mkc_stream_state_get(mkc_stream *st, mkc_error *why, unsigned *reconnects)

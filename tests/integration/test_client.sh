@@ -9,9 +9,15 @@
 # ephemeral loopback port, runs it, then drives build/meshik (upload,
 # models, session, pose, stream, watch, and their errors: one stderr line,
 # non-zero exit) and build/meshik-engine-loop (must stream end to end on the
-# demo bar). Finally, with the daemon stopped, the CLI must report the
-# refused connection. Every step runs under `timeout`; the daemon is killed
-# on exit whatever happens.
+# demo bar). Roles: the three tokens `session` prints; a viewer token is
+# refused for handles (exit 3, forbidden; the session's handles unchanged)
+# and for stream updates but watches (its welcome says viewer and names the
+# replica), an editor token poses but cannot delete the session, the owner
+# deletes it. The API key: against a second daemon with --api-key-file,
+# upload and delete-model need it (exit 4 without it or with a wrong one;
+# --api-key or MESHIK_API_KEY), reads and sessions do not. Finally, with the
+# daemon stopped, the CLI must report the refused connection. Every step
+# runs under `timeout`; the daemons are killed on exit whatever happens.
 ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
 B=${MESHIK_BUILD:-$ROOT/build}
 PY=/usr/bin/python3
@@ -19,12 +25,16 @@ CLI=$B/meshik
 LOOP=$B/meshik-engine-loop
 T=$(mktemp -d /tmp/meshik_test_client.XXXXXX)
 DPID=
+KPID=
+stop_pid() {
+	[ -n "$1" ] || return 0
+	kill "$1" 2>/dev/null
+	for _ in $(seq 50); do kill -0 "$1" 2>/dev/null || break; sleep 0.1; done
+	kill -9 "$1" 2>/dev/null
+}
 cleanup() {
-	if [ -n "$DPID" ]; then
-		kill "$DPID" 2>/dev/null
-		for _ in $(seq 50); do kill -0 "$DPID" 2>/dev/null || break; sleep 0.1; done
-		kill -9 "$DPID" 2>/dev/null
-	fi
+	stop_pid "$DPID"
+	stop_pid "$KPID"
 	rm -rf "$T"
 }
 trap cleanup EXIT
@@ -55,7 +65,8 @@ else
 fi
 
 # ---- start the daemon ----
-"$B/meshikd" --port 0 --port-file "$T/port" --demo --quiet >"$T/meshikd.log" 2>&1 &
+REPLICA=client-test-replica
+"$B/meshikd" --port 0 --port-file "$T/port" --demo --quiet --replica "$REPLICA" >"$T/meshikd.log" 2>&1 &
 DPID=$!
 for _ in $(seq 100); do [ -s "$T/port" ] && break; sleep 0.1; done
 if [ ! -s "$T/port" ]; then
@@ -114,6 +125,18 @@ if timeout 30 "$CLI" --url "$URL" session --model "$DEMO" --mode nonlinear >"$T/
 	pass "cli session prints id and token"
 else
 	fail "cli session prints id and token" "$(cat "$T/sess" "$T/err" | head -c 300)"
+fi
+# The role lines: owner (the first line's token), editor, viewer; three
+# different tokens, as the server hands them out (32 hex digits each).
+OWNER=$(awk '$1 == "owner" { print $2 }' "$T/sess")
+EDITOR=$(awk '$1 == "editor" { print $2 }' "$T/sess")
+VIEWER=$(awk '$1 == "viewer" { print $2 }' "$T/sess")
+if [ "$(wc -l <"$T/sess")" = 4 ] && [ "$OWNER" = "$TOK" ] && [ -n "$EDITOR" ] && [ -n "$VIEWER" ] &&
+	[ "$EDITOR" != "$OWNER" ] && [ "$VIEWER" != "$OWNER" ] && [ "$VIEWER" != "$EDITOR" ] &&
+	[[ $SID =~ ^s[0-9a-f]{16}$ ]] && [[ $OWNER$EDITOR$VIEWER =~ ^[0-9a-f]{96}$ ]]; then
+	pass "cli session prints the owner, editor and viewer tokens"
+else
+	fail "cli session prints the owner, editor and viewer tokens" "$(head -c 400 "$T/sess")"
 fi
 cli_err "cli session unknown model" not_found --url "$URL" session --model no-such-model
 cli_err "cli session bad mode" "mode" --url "$URL" session --model "$DEMO" --mode sideways
@@ -197,6 +220,153 @@ r=$?
 if [ $r = 2 ]; then pass "cli unknown command is a usage error"; else fail "cli unknown command is a usage error" "status $r"; fi
 cli_err "cli bad url" "https" --url https://127.0.0.1:1 models
 
+# ---- roles: viewer, editor, owner ----
+# cli_status NAME STATUS WANT CMD...: exit status exactly STATUS, and (when
+# STATUS is not 0) one stderr line "meshik: ..." mentioning WANT.
+cli_status() {
+	local name=$1 st=$2 want=$3; shift 3
+	timeout 30 "$CLI" "$@" >"$T/out" 2>"$T/err"
+	local r=$?
+	if [ $r = "$st" ] && { [ "$st" = 0 ] || { [ "$(wc -l <"$T/err")" = 1 ] && grep -q '^meshik: ' "$T/err" &&
+		grep -qi -- "$want" "$T/err"; }; }; then
+		pass "$name"
+	else
+		fail "$name" "status $r (want $st), stderr: $(head -c 300 "$T/err")"
+	fi
+}
+# handles_json SID TOKEN: the session's handles as the server holds them
+# (canonical JSON), or "ERROR <status>".
+handles_json() {
+	$PY - "$PORT" "$1" "$2" <<'PYEOF'
+import json, sys, urllib.request, urllib.error
+port, sid, tok = sys.argv[1:]
+req = urllib.request.Request("http://127.0.0.1:%s/v1/sessions/%s" % (port, sid), headers={"Authorization": "Bearer " + tok})
+try:
+    j = json.load(urllib.request.urlopen(req, timeout=10))
+    print(json.dumps({"role": j.get("role"), "handles": j["handles"], "pose": j["pose"]}, sort_keys=True))
+except urllib.error.HTTPError as e:
+    print("ERROR %d" % e.code)
+PYEOF
+}
+if [ -f "$T/lib/ref.obj" ] && timeout 30 "$CLI" --url "$URL" session --model "$DEMO" >"$T/sess2" 2>"$T/err"; then
+	read -r RS ROWN <"$T/sess2"
+	REDIT=$(awk '$1 == "editor" { print $2 }' "$T/sess2")
+	RVIEW=$(awk '$1 == "viewer" { print $2 }' "$T/sess2")
+	# Viewer: GET works and says "viewer"; PUT handles is refused (exit 3,
+	# forbidden) and leaves the session as it was.
+	before=$(handles_json "$RS" "$RVIEW")
+	cli_status "cli viewer pose refused: exit 3, forbidden" 3 forbidden \
+		--url "$URL" pose --session "$RS" --token "$RVIEW" --handles "$T/h.json"
+	after=$(handles_json "$RS" "$RVIEW")
+	if [[ $before == *'"role": "viewer"'* ]] && [[ $before == *'"handles": []'* ]] && [ "$before" = "$after" ]; then
+		pass "cli viewer refusal leaves the session unchanged"
+	else
+		fail "cli viewer refusal leaves the session unchanged" "before $before, after $after"
+	fi
+	# The viewer watches: its welcome says viewer and names the replica; it
+	# sees the editor's pose. The editor token poses.
+	timeout 30 "$CLI" --url "$URL" watch --session "$RS" --token "$RVIEW" --count 1 >"$T/vwatch" 2>"$T/vwatch.err" &
+	VPID=$!
+	for _ in $(seq 50); do grep -q watching "$T/vwatch.err" 2>/dev/null && break; sleep 0.1; done
+	if grep -q "^meshik: watching session $RS as viewer on replica $REPLICA\$" "$T/vwatch.err"; then
+		pass "cli watch: the welcome's role (viewer) and replica"
+	else
+		fail "cli watch: the welcome's role (viewer) and replica" "$(head -c 300 "$T/vwatch.err")"
+	fi
+	cli_status "cli editor pose allowed" 0 "" --url "$URL" pose --session "$RS" --token "$REDIT" --handles "$T/h.json"
+	wait $VPID
+	vr=$?
+	posed=$(handles_json "$RS" "$REDIT")
+	if [ $vr = 0 ] && [ "$(grep -c '"type":"solved"' "$T/vwatch")" = 1 ] &&
+		$PY - "$posed" "$T/h.json" <<'PYEOF'; then
+import json, sys
+got = json.loads(sys.argv[1]); want = json.load(open(sys.argv[2]))["handles"]
+assert got["role"] == "editor" and got["pose"] >= 1, got
+# The CLI sends float32 values ("%.9g"): the server holds those.
+h = {x["vertex"]: x["position"] for x in got["handles"]}
+assert sorted(h) == sorted(x["vertex"] for x in want), (h, want)
+for x in want:
+    d = max(abs(a - b) for a, b in zip(h[x["vertex"]], x["position"]))
+    assert d <= 6e-8 * (1 + max(map(abs, x["position"]))), (x, h[x["vertex"]], d)
+PYEOF
+		pass "cli editor's pose reaches the server and the viewer's watch"
+	else
+		fail "cli editor's pose reaches the server and the viewer's watch" "watch status $vr, $(head -c 200 "$T/vwatch"); server: $posed"
+	fi
+	cli_status "cli viewer stream update refused: exit 3" 3 forbidden \
+		--url "$URL" stream --session "$RS" --token "$RVIEW" --vertex 0 --from 0,0,0 --to 0,1,0 --frames 2
+	[ "$(handles_json "$RS" "$RVIEW")" = "${posed/\"role\": \"editor\"/\"role\": \"viewer\"}" ] &&
+		pass "cli viewer stream leaves the session unchanged" ||
+		fail "cli viewer stream leaves the session unchanged" "now $(handles_json "$RS" "$RVIEW"), was $posed"
+	cli_status "cli editor cannot delete the session: exit 3" 3 forbidden \
+		--url "$URL" delete-session --session "$RS" --token "$REDIT"
+	cli_status "cli viewer cannot delete the session: exit 3" 3 forbidden \
+		--url "$URL" delete-session --session "$RS" --token "$RVIEW"
+	cli_status "cli wrong token cannot delete the session: exit 4" 4 unauthorized \
+		--url "$URL" delete-session --session "$RS" --token 0123456789abcdef0123456789abcdef
+	still=$(handles_json "$RS" "$ROWN")
+	[[ $still == *'"role": "owner"'* ]] && pass "cli session survives the refused deletes" ||
+		fail "cli session survives the refused deletes" "$still"
+	cli_status "cli owner deletes the session" 0 "" --url "$URL" delete-session --session "$RS" --token "$ROWN"
+	gone=$(handles_json "$RS" "$ROWN")
+	[ "$gone" = "ERROR 404" ] && pass "cli deleted session is gone (404)" || fail "cli deleted session is gone (404)" "$gone"
+else
+	fail "cli roles" "no reference OBJ from the library test, or no session: $(head -c 300 "$T/err")"
+fi
+
+# ---- the API key (a second daemon with --api-key-file) ----
+KEY=k-$(od -An -N12 -tx1 /dev/urandom | tr -d ' \n')
+printf '%s\n' "$KEY" >"$T/api.key"
+"$B/meshikd" --port 0 --port-file "$T/kport" --demo --quiet --api-key-file "$T/api.key" >"$T/kmeshikd.log" 2>&1 &
+KPID=$!
+for _ in $(seq 100); do [ -s "$T/kport" ] && break; sleep 0.1; done
+if [ ! -s "$T/kport" ]; then
+	fail "meshikd --api-key-file starts" "no port file after 10 s: $(tail -c 300 "$T/kmeshikd.log")"
+elif [ ! -f "$T/lib/ref.obj" ]; then
+	fail "cli api key" "the library test wrote no OBJ files to upload"
+else
+	KURL=http://127.0.0.1:$(cat "$T/kport")
+	cli_status "cli upload without the API key: exit 4" 4 unauthorized \
+		--url "$KURL" upload --name keyed --reference "$T/lib/ref.obj"
+	cli_status "cli upload with a wrong API key: exit 4" 4 unauthorized \
+		--url "$KURL" --api-key "not-$KEY" upload --name keyed --reference "$T/lib/ref.obj"
+	if MESHIK_API_KEY=$KEY timeout 30 "$CLI" --url "$KURL" upload --name keyed --reference "$T/lib/ref.obj" \
+		>"$T/kup" 2>"$T/err" && KM=$(cat "$T/kup") && [[ $KM =~ ^m[0-9a-f]{16}$ ]]; then
+		pass "cli upload with MESHIK_API_KEY"
+	else
+		fail "cli upload with MESHIK_API_KEY" "$(cat "$T/kup" "$T/err" | head -c 300)"
+		KM=
+	fi
+	# --api-key wins over the environment.
+	MESHIK_API_KEY=$KEY cli_status "cli --api-key overrides MESHIK_API_KEY" 4 unauthorized \
+		--url "$KURL" --api-key "not-$KEY" delete-model --model "${KM:-mdemobar}"
+	if [ -n "$KM" ] && timeout 30 "$CLI" --url "$KURL" models >"$T/kmodels" 2>"$T/err" &&
+		grep -q "^$KM"$'\tkeyed\t' "$T/kmodels"; then
+		pass "cli models (a read) needs no API key"
+	else
+		fail "cli models (a read) needs no API key" "$(cat "$T/kmodels" "$T/err" | head -c 300)"
+	fi
+	if timeout 30 "$CLI" --url "$KURL" session --model "${KM:-mdemobar}" >"$T/ksess" 2>"$T/err" &&
+		[ "$(wc -l <"$T/ksess")" = 4 ]; then
+		pass "cli session needs no API key"
+	else
+		fail "cli session needs no API key" "$(cat "$T/ksess" "$T/err" | head -c 300)"
+	fi
+	cli_status "cli delete-model without the API key: exit 4" 4 unauthorized \
+		--url "$KURL" delete-model --model "${KM:-mdemobar}"
+	cli_status "cli delete-model with --api-key" 0 "" --url "$KURL" --api-key "$KEY" delete-model --model "${KM:-none}"
+	if timeout 30 "$CLI" --url "$KURL" models >"$T/kmodels" 2>"$T/err" && ! grep -q $'\tkeyed\t' "$T/kmodels" &&
+		grep -q $'\tdemo-bar\t' "$T/kmodels"; then
+		pass "cli deleted model is gone, the others stay"
+	else
+		fail "cli deleted model is gone, the others stay" "$(cat "$T/kmodels" "$T/err" | head -c 300)"
+	fi
+	cli_status "cli malformed API key refused before sending" 1 "API key" \
+		--url "$KURL" --api-key "two words" models
+fi
+stop_pid "$KPID"
+KPID=
+
 # ---- the engine loop on the demo bar ----
 # It must run end to end: updates go out at its loop rate and solved frames
 # come back, matched by seq. How fast is a benchmark question (the machine
@@ -211,6 +381,11 @@ if timeout 30 "$LOOP" --url "$URL" --model demo-bar --seconds 3 --hz 60 >"$T/loo
 		pass "engine loop streams updates and receives solved frames"
 	else
 		fail "engine loop streams updates and receives solved frames" "summary: ${line:-none}"
+	fi
+	if grep -q "^session s[0-9a-f]\{16\} as owner, served by replica $REPLICA\$" "$T/loop"; then
+		pass "engine loop: the welcome's role (owner) and replica"
+	else
+		fail "engine loop: the welcome's role (owner) and replica" "$(grep '^session' "$T/loop")"
 	fi
 else
 	fail "engine loop streams updates and receives solved frames" "exit: $(head -c 200 "$T/err")"
