@@ -5,7 +5,8 @@ tests/bench/bench_soak.sh from `make bench`.
 The load of tests/integration/test_soak.py (run_soak(), shared): 50
 WebSocket clients over 10 sessions streaming updates at 5/s each, plus two
 wrk processes (GET endpoints; PUT handles on two other sessions), for
-MESHIK_BENCH_SOAK_S seconds (default 60) after a 5 s warm-up; on the
+MESHIK_BENCH_SOAK_S seconds (default 60) after a 5 s warm-up, with
+--data-dir and --fsync always as in the test; on the
 generated bar of the test (978 vertices) and, when ../shared/data has it,
 on the horse (8,431 vertices, 4 examples, 12 handles as bench_daemon).
 Figures: WebSocket update -> solved latency (from sending a seq to the
@@ -44,7 +45,8 @@ def main():
     rows = []
     for m in models:
         print("bench_soak: %s, %.0f s ..." % (m.name, duration), file=sys.stderr)
-        d = mkd.start("--threads", "2", "--quiet", "--max-body-mb", "256")
+        d = mkd.start("--threads", "2", "--quiet", "--max-body-mb", "256",
+                      "--data-dir", tempfile.mkdtemp(prefix="meshikd-bench-soak-data-"), "--fsync", "always")
         try:
             r = test_soak.run_soak(d, m, duration)
         except Exception as e:  # noqa: BLE001 - report, go on with the next mesh
@@ -54,13 +56,15 @@ def main():
         r["healthy_after"] = d.healthy()
         d.stop()
         r.pop("wrk_raw", None)
+        r.pop("session_list", None)
         rows.append(r)
     out_dir = os.path.join(mkd.ROOT, "tests", "artifacts", "bench")
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "soak.json"), "w") as f:
         json.dump(rows, f, indent=1)
     print("Latency under the soak load: 50 WebSocket clients over 10 sessions at 5 updates/s each + wrk "
-          "(GET and PUT, 2 connections each, 10 ms apart), %.0f s after a 5 s warm-up, 2 solver threads" % duration)
+          "(GET and PUT, 2 connections each, 10 ms apart), %.0f s after a 5 s warm-up, 2 solver threads, "
+          "--data-dir with --fsync always" % duration)
     print("%-8s %6s %8s | %7s %7s %5s | %7s %7s %7s %8s | %13s %13s | %13s %13s | %6s" % (
         "mesh", "verts", "solve", "updates", "solves", "lost", "ws p50", "ws p90", "ws p99", "ws max",
         "GET p50/p99", "GET req/s", "PUT p50/p99", "PUT req/s", "RSS"))

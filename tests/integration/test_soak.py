@@ -23,6 +23,10 @@ Asserted:
     AddressSanitizer build this check is a SKIP line (ASan keeps freed
     memory in its quarantine: +90% in 20 s here, +8% with a 16 MiB
     quarantine); LeakSanitizer checks for leaks at exit there.
+The daemon runs with --data-dir and --fsync always (every accepted update
+journaled and fsynced before it is answered, as in production); after the
+soak it is killed (-9) and restarted, and every session must come back
+byte for byte.
 Printed: updates sent, solves, update -> solved latency p50/p99 (from
 sending a seq to receiving the `solved` that answers it: queueing,
 coalescing, the solve, the journal if any, the broadcast), RSS, wrk figures.
@@ -282,13 +286,14 @@ def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_
         assert st == 200, (st, r)
         sess.append(s)
     ws_sessions, put_sessions = sess[:N_SESSIONS], sess[N_SESSIONS:]
+    res_sessions = sess
     nh = len(model.handles)
     clients = []
     for i in range(N_SESSIONS * CLIENTS_PER_SESSION):
         g = i % CLIENTS_PER_SESSION
         clients.append(Client(i, ws_sessions[i // CLIENTS_PER_SESSION], model,
                               list(range(g, nh, CLIENTS_PER_SESSION)), hz))
-    res = {"vertices": model.nv, "model": model.name, "duration_s": duration_s, "warmup_s": warmup_s, "hz": hz,
+    res = {"session_list": res_sessions, "vertices": model.nv, "model": model.name, "duration_s": duration_s, "warmup_s": warmup_s, "hz": hz,
            "clients": len(clients), "sessions": N_SESSIONS}
     wrk = shutil.which("wrk") if use_wrk else None
     res["wrk"] = bool(wrk)
@@ -420,7 +425,8 @@ def main():
     if not shutil.which("wrk"):
         mkd.skip("soak_wrk_http_load", "wrk is not installed (Debian package wrk; `make deps` installs it): "
                  "the WebSocket part runs without the HTTP load")
-    d = mkd.start("--threads", "2", "--quiet", "--max-connections", "512")
+    d = mkd.start("--threads", "2", "--quiet", "--max-connections", "512",
+                  "--data-dir", os.path.join(tmp, "data"), "--fsync", "always")
     t0 = time.time()
     r = run_soak(d, model, duration, hz)
     print_figures(r)
@@ -446,6 +452,27 @@ def main():
                    "soak_wrk_%s_no_failed_request" % kind,
                    "wrk rc %s: %s" % (r["wrk_rc"].get(kind), w if w else r["wrk_raw"].get(kind, "")[-400:]))
     report(d.healthy(), "soak_daemon_healthy_after", "")
+    # what the soak left in the store comes back after kill -9, byte for
+    # byte (the journals were compacted many times on the way)
+    data = os.path.join(tmp, "data")
+    print("# soak: data dir %.1f MiB after %d journaled solves" % (
+        sum(os.path.getsize(os.path.join(dp, f)) for dp, _, fs in os.walk(data) for f in fs) / 2 ** 20, r["solves"]))
+
+    def state(d, s):
+        h = {"Authorization": "Bearer " + s["token"]}
+        st, _, body = d.request("GET", "/v1/sessions/" + s["id"], headers=h)
+        info = json.loads(body) if st == 200 else {}
+        info.pop("clients", None)
+        st2, _, f32 = d.request("GET", "/v1/sessions/%s/mesh" % s["id"], headers=dict(h, Accept="application/octet-stream"))
+        return st, info, st2, f32
+    before = [state(d, s) for s in r["session_list"]]
+    d.kill9()
+    d = d.restart()
+    after = [state(d, s) for s in r["session_list"]]
+    bad = [i for i, (a, b) in enumerate(zip(before, after)) if a != b or a[0] != 200 or a[2] != 200]
+    report(not bad, "soak_store_restores_every_session",
+           "%d of %d sessions differ after kill -9 and restart: %s" % (len(bad), len(before),
+                                                                     [(before[i][1].get("pose"), after[i][1].get("pose")) for i in bad[:4]]))
     rc = d.stop()
     report(rc == 0, "soak_daemon_clean_exit", "exit status %s" % rc)
     print("# test_soak took %.1f s" % (time.time() - t0))
