@@ -59,7 +59,7 @@ try:
 except ImportError:  # pragma: no cover
     websockets = None
 
-TIME_LIMIT_S = 170          # the whole test; it takes ~30 s
+TIME_LIMIT_S = 110          # the whole test (it takes 2-10 s)
 POSITION_TOL = 2e-4         # x bounding-box diagonal, re-solved nonlinear poses (see above)
 STABLE_MODEL_KEYS = ("id", "name", "vertices", "triangles", "examples", "components", "bounds")
 
