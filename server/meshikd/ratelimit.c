@@ -43,12 +43,14 @@
 typedef struct rl_entry {
 	uint64_t hash;          /* 0: empty */
 	double tokens;
-	double last_ms;         /* last refill = last seen (the LRU order) */
+	double last_ms;         /* last refill */
+	uint64_t seen;          /* the set's tick when last used: the LRU order */
 	char key[RL_KEY];
 } rl_entry;
 
 typedef struct rl_set {
 	pthread_mutex_t lock;
+	uint64_t tick;          /* counts the set's lookups (a clock without ties) */
 	rl_entry way[RL_WAYS];
 } rl_set;
 
@@ -185,7 +187,7 @@ int mkd_ratelimit_take(mkd_ratelimit *rl, const char *client, double now_ms,
 			break;
 		}
 		/* Empty entries first, then the least recently seen. */
-		if (victim->hash && (!w->hash || w->last_ms < victim->last_ms))
+		if (victim->hash && (!w->hash || w->seen < victim->seen))
 			victim = w;
 	}
 	if (!e) {
@@ -197,6 +199,7 @@ int mkd_ratelimit_take(mkd_ratelimit *rl, const char *client, double now_ms,
 		e->tokens = rl->burst;
 		e->last_ms = now_ms;
 	}
+	e->seen = ++set->tick;
 	if (now_ms > e->last_ms) {
 		e->tokens += (now_ms - e->last_ms) * rl->rate;
 		if (e->tokens > rl->burst)
