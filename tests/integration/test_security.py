@@ -74,6 +74,16 @@ def upload(d, bar_dir, headers=None, name="bar", examples=None):
     return st, hd, parse(data)
 
 
+def stop(d, name):
+    """Stops a daemon and checks it ended cleanly: exit status 0 (SIGTERM is
+    a graceful stop) and no sanitizer report in its log (make san builds)."""
+    t0 = time.time()
+    rc = d.stop()
+    log = d.log()
+    bad = [l for l in log.splitlines() if "Sanitizer" in l or "runtime error" in l]
+    report(rc == 0 and not bad, name + "_clean_exit", "exit %s after %.1fs; %s" % (rc, time.time() - t0, bad[:3]))
+
+
 def run_daemon(args, timeout=10):
     """Runs meshikd expecting it to refuse to start: (exit code, output)."""
     tmp = tempfile.mkdtemp(prefix="meshikd-sec-")
@@ -244,7 +254,7 @@ def test_api_key(tmp, bar):
     sk.close()
     report(data.startswith(b"HTTP/1.1 401") and time.time() - t0 < 2, "apikey_refused_before_body",
            "%r after %.2fs" % (data[:40], time.time() - t0))
-    d.stop()
+    stop(d, "apikey_daemon1")
 
     # Start-up refusals: empty key, unreadable key file.
     empty = os.path.join(tmp, "empty.key")
@@ -352,6 +362,12 @@ def test_tls(tmp, bar, nv):
                             {"Origin": "https://evil.example"}, tls_ctx=ctx)
     check_err("tls_wss_cross_origin_403", st, obj, 403, "forbidden")
 
+    # A TLS WebSocket (its own thread) open at shutdown: closed with 1001,
+    # the daemon still stops cleanly.
+    st, hd, rest, open_ws = ws_handshake(d.port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]),
+                                         tls_ctx=ctx)
+    report(st == 101, "tls_wss_raw_handshake", str(st))
+
     # Cost of TLS per new connection: handshake + one GET /healthz.
     def one(conn_fn):
         c = conn_fn()
@@ -360,10 +376,14 @@ def test_tls(tmp, bar, nv):
         c.close()
     t_tls = median_ms(lambda: one(lambda: http.client.HTTPSConnection("127.0.0.1", d.port, timeout=5,
                                                                        context=ctx)), 30)
-    d.stop()
+    stop(d, "tls_daemon1_with_wss_open")
+    frames, eof = read_server_frames(open_ws, rest, 3)
+    closes = [int.from_bytes(p[:2], "big") for t, op, p in frames if op == 0x8]
+    report(1001 in closes, "tls_wss_closed_1001_on_shutdown", "frames %s eof %s" % ([(op, len(p)) for t, op, p in frames], eof))
+    open_ws.close()
     p = mkd.start("--quiet")
     t_plain = median_ms(lambda: one(lambda: http.client.HTTPConnection("127.0.0.1", p.port, timeout=5)), 30)
-    p.stop()
+    stop(p, "tls_daemon2")
     print("# new connection + GET /healthz: TLS (TLS 1.3, P-256) median %.2f ms, plain %.2f ms" % (t_tls, t_plain))
 
     # Start-up refusals.
@@ -430,7 +450,7 @@ def test_cors(tmp, bar, nv):
     report(st == 101, "cors_ws_same_origin_101", str(st))
     st, hd, _ = ws_status(d.port, path)
     report(st == 101, "cors_ws_no_origin_101", str(st))
-    d.stop()
+    stop(d, "cors_daemon1")
 
     # Without --cors-origin: no CORS headers, same-origin WebSockets only.
     d = mkd.start("--quiet")
@@ -450,7 +470,7 @@ def test_cors(tmp, bar, nv):
     report(st == 101, "cors_off_ws_same_origin_by_name_101", str(st))
     st, hd, _ = ws_status(d.port, path)
     report(st == 101, "cors_off_ws_no_origin_101", str(st))
-    d.stop()
+    stop(d, "cors_daemon2")
     rc, out = run_daemon(["--cors-origin", "http://app.example/"])
     report(rc not in (0, None) and "not an origin" in out, "cors_bad_origin_refuses_start", "%s %s" % (rc, out[-300:]))
 
@@ -490,7 +510,7 @@ def test_rate_limit(tmp, bar):
     sts = [d.request("GET", "/v1/models", headers={"X-Forwarded-For": "10.9.%d.1" % i})[0]
            for i in range(burst + 3)]
     report(429 in sts, "ratelimit_ignores_xff_untrusted", str(sts))
-    d.stop()
+    stop(d, "ratelimit_daemon1")
 
     d = mkd.start("--rate-limit", str(rate), "--rate-burst", str(burst), "--trust-proxy", "--quiet")
     sts = [d.request("GET", "/v1/models", headers={"X-Real-IP": "10.0.0.1"})[0] for _ in range(burst + 2)]
@@ -499,7 +519,7 @@ def test_rate_limit(tmp, bar):
     xff_forged = d.request("GET", "/v1/models", headers={"X-Forwarded-For": "10.0.0.3, 10.0.0.1"})[0]
     report(429 in sts and other == 200 and xff == 200 and xff_forged == 429, "ratelimit_trust_proxy_per_client",
            "10.0.0.1: %s, 10.0.0.2: %s, XFF last 10.0.0.3: %s, XFF last 10.0.0.1: %s" % (sts, other, xff, xff_forged))
-    d.stop()
+    stop(d, "ratelimit_daemon2")
 
 
 # ============================================================================ replica header
@@ -528,12 +548,12 @@ def test_replica(tmp, bar):
     st, s = d.json("POST", "/v1/sessions", {"model": m["id"]})
     st, hd, _ = ws_status(d.port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
     report(st == 101 and hd.get("x-meshik-replica") == "east-1", "replica_header[ws 101]", "%s %s" % (st, hd))
-    d.stop()
+    stop(d, "replica_daemon1")
     d = mkd.start("--quiet")
     st, hd, _ = d.request("GET", "/healthz")
     want = "%s:%d" % (socket.gethostname(), d.port)
     report(hd.get("x-meshik-replica") == want, "replica_default_host_port", "%s, want %s" % (hd.get("x-meshik-replica"), want))
-    d.stop()
+    stop(d, "replica_daemon2")
 
 
 # ============================================================================ limits
@@ -642,7 +662,7 @@ def test_limits(tmp, bar, nv, nt):
     sk.close()
     report(closed and 1.5 <= took <= 5, "limit_http_idle_timeout", "closed %s after %.2fs" % (closed, took))
     report(d.alive(), "limit_daemon_alive", "daemon died: " + d.log()[-500:])
-    d.stop()
+    stop(d, "limit_daemon1")
 
 
 # ============================================================================ roles
@@ -653,7 +673,7 @@ def test_roles(tmp, bar, nv):
     toks = s.get("tokens") if isinstance(s, dict) else None
     if st != 201 or not isinstance(toks, dict) or set(toks) != {"owner", "editor", "viewer"}:
         report(False, "roles_session_tokens", "%s %s" % (st, s))
-        d.stop()
+        stop(d, "roles_daemon1")
         return
     report(s.get("role") == "owner" and s.get("token") == toks["owner"] and len(set(toks.values())) == 3,
            "roles_session_tokens", str(s))
@@ -757,7 +777,7 @@ def test_roles(tmp, bar, nv):
     st, s2 = d.json("POST", "/v1/sessions", {"model": m["id"]})
     st, hd, data = d.request("GET", "/v1/sessions/" + s2["id"], headers=hdrs(toks["owner"]))
     check_err("roles_other_sessions_token_401", st, parse(data), 401, "unauthorized")
-    d.stop()
+    stop(d, "roles_daemon2")
 
 
 def main():
