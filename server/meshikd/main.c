@@ -124,7 +124,7 @@ static const mkd_option mkd_options[] = {
 	{"api-key-file", OPT_STR, O(api_key_file), sizeof(((mkd_config *)0)->api_key_file), "file holding the key needed to create or delete models"},
 	{"tls-cert", OPT_STR, O(tls_cert), sizeof(((mkd_config *)0)->tls_cert), "PEM certificate: serve HTTPS/WSS (with --tls-key)"},
 	{"tls-key", OPT_STR, O(tls_key), sizeof(((mkd_config *)0)->tls_key), "PEM private key for --tls-cert"},
-	{"cors-origin", OPT_STR, O(cors_origin), sizeof(((mkd_config *)0)->cors_origin), "allowed browser Origins, comma-separated; * = any (none)"},
+	{"cors-origin", OPT_STR, O(cors_origin), sizeof(((mkd_config *)0)->cors_origin), "allowed browser Origins, comma-separated, repeatable; * = any (none)"},
 	{"rate-limit", OPT_INT, O(rate_limit), 0, "HTTP requests per second per client (0 = off)"},
 	{"rate-burst", OPT_INT, O(rate_burst), 0, "rate-limit bucket size (2 x rate)"},
 	{"trust-proxy", OPT_FLAG, O(trust_proxy), 0, "take the client address from X-Forwarded-For (behind nginx)"},
@@ -199,11 +199,18 @@ static int set_option(mkd_config *c, const char *name, const char *value, char *
 			return -1;
 		}
 		if (o->kind == OPT_STR) {
-			if (strlen(value) >= o->size) {
+			/* --cors-origin is repeatable: each one adds to the list. */
+			int append = !strcmp(name, "cors-origin") && field[0];
+			if (strlen(value) + (append ? strlen(field) + 1 : 0) >= o->size) {
 				snprintf(msg, msz, "%s: value too long", name);
 				return -1;
 			}
-			snprintf(field, o->size, "%s", value);
+			if (append) {
+				size_t n = strlen(field);
+				snprintf(field + n, o->size - n, ",%s", value);
+			} else {
+				snprintf(field, o->size, "%s", value);
+			}
 			return 0;
 		}
 		char *end;

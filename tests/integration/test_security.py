@@ -405,7 +405,7 @@ def test_tls(tmp, bar, nv):
 # ============================================================================ CORS
 def test_cors(tmp, bar, nv):
     allowed = "http://app.example:3000"
-    d = mkd.start("--cors-origin", allowed + ",https://b.example", "--quiet")
+    d = mkd.start("--cors-origin", allowed, "--cors-origin", "https://b.example", "--quiet")  # repeatable
     st, hd, _ = d.request("GET", "/healthz", headers={"Origin": allowed})
     report(st == 200 and hd.get("access-control-allow-origin") == allowed and "Origin" in hd.get("vary", "")
            and "X-Meshik-Replica" in hd.get("access-control-expose-headers", ""), "cors_allowed_origin",
