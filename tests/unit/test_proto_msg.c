@@ -352,12 +352,15 @@ static void test_builders(void)
 	const char *owners[2] = {"c3", NULL};
 	double weights[2] = {0.25, 0.75};
 	mmsg_client_info clients[2] = {{"c3", "alice"}, {"c4", NULL}};
-	mmsg_welcome w = {"c3", "s1", "m1", "nonlinear", 12, {2, verts, hp, owners}, weights, 2, clients, 2, NULL, NULL};
+	mmsg_welcome w = {"c3", "s1", "m1", "nonlinear", 12, {2, verts, hp, owners}, weights, 2, clients, 2, NULL, NULL,
+	                  "viewer", "r2"};
 	int r = mmsg_build_welcome(&b, &w);
 	cJSON *j = cJSON_Parse(b.data);
 	const cJSON *hs = cJSON_GetObjectItemCaseSensitive(j, "handles");
 	const cJSON *h0 = cJSON_GetArrayItem(hs, 0), *h1 = cJSON_GetArrayItem(hs, 1);
 	const cJSON *cl = cJSON_GetObjectItemCaseSensitive(j, "clients");
+	CHECK("msg.build.welcome_role_replica", r == 0 && j && str_of(j, "role") && str_of(j, "replica") &&
+	      strcmp(str_of(j, "role"), "viewer") == 0 && strcmp(str_of(j, "replica"), "r2") == 0, "%s", b.data ? b.data : "(null)");
 	CHECK("msg.build.welcome", r == 0 && j && strcmp(str_of(j, "type"), "welcome") == 0 &&
 	      strcmp(str_of(j, "client"), "c3") == 0 && strcmp(str_of(j, "session"), "s1") == 0 &&
 	      strcmp(str_of(j, "model"), "m1") == 0 && strcmp(str_of(j, "mode"), "nonlinear") == 0 &&
