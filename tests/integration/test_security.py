@@ -477,7 +477,7 @@ def test_cors(tmp, bar, nv):
 
 # ============================================================================ rate limit
 def test_rate_limit(tmp, bar):
-    rate, burst = 5, 5
+    rate, burst = 2, 5  # slow refill: a loaded machine cannot blur the counts
     d = mkd.start("--rate-limit", str(rate), "--rate-burst", str(burst), "--quiet")
     c = d.conn()
     got = []
@@ -495,7 +495,7 @@ def test_rate_limit(tmp, bar):
         st, hd, data = got[first_429]
         ra = hd.get("retry-after", "")
         check_err("ratelimit_429_body", st, parse(data), 429, "rate_limited",
-                  ra.isdigit() and 1 <= int(ra) <= 2, "Retry-After %r (1 token at %d/s: 1 s)" % (ra, rate))
+                  ra.isdigit() and int(ra) == 1, "Retry-After %r (1 token at %d/s: 0.5 s, rounded up)" % (ra, rate))
         # /healthz and /metrics are exempt.
         st, _, _ = d.request("GET", "/healthz")
         report(st == 200, "ratelimit_healthz_exempt", str(st))
@@ -512,6 +512,7 @@ def test_rate_limit(tmp, bar):
     report(429 in sts, "ratelimit_ignores_xff_untrusted", str(sts))
     stop(d, "ratelimit_daemon1")
 
+    rate, burst = 1, 3
     d = mkd.start("--rate-limit", str(rate), "--rate-burst", str(burst), "--trust-proxy", "--quiet")
     sts = [d.request("GET", "/v1/models", headers={"X-Real-IP": "10.0.0.1"})[0] for _ in range(burst + 2)]
     other = d.request("GET", "/v1/models", headers={"X-Real-IP": "10.0.0.2"})[0]
