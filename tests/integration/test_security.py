@@ -294,6 +294,7 @@ def test_tls(tmp, bar, nv):
         return
     crt, key = make_cert(tmp)
     ctx = ssl.create_default_context(cafile=crt)
+    wss_rtt = [None, None]  # WSS median, the coroutine (rerun on plain ws below)
     d = mkd.start("--tls-cert", crt, "--tls-key", key, "--quiet")
     d.conn = lambda timeout=30: http.client.HTTPSConnection("127.0.0.1", d.port, timeout=timeout, context=ctx)
     st, obj = d.json("GET", "/healthz")
@@ -331,9 +332,10 @@ def test_tls(tmp, bar, nv):
     if websockets is None:
         skip("tls_wss", "python3-websockets is not installed")
     else:
-        async def wss():
-            uri = "wss://127.0.0.1:%d/v1/sessions/%s/ws?token=%s" % (d.port, s["id"], s["token"])
-            async with websockets.connect(uri, ssl=ctx, open_timeout=5, max_size=None) as ws:
+        async def wss(port=d.port, sess=s, tls=True):
+            uri = "%s://127.0.0.1:%d/v1/sessions/%s/ws?token=%s" % ("wss" if tls else "ws", port, sess["id"],
+                                                                  sess["token"])
+            async with websockets.connect(uri, ssl=ctx if tls else None, open_timeout=5, max_size=None) as ws:
                 w = await recv_until(ws, lambda j: j.get("type") == "welcome")
                 await ws.send(json.dumps({"type": "update", "seq": 7, "set": handles_for(nv, 2.0)}))
                 j = await recv_until(ws, lambda j: j.get("type") == "solved")
@@ -349,12 +351,13 @@ def test_tls(tmp, bar, nv):
                     await asyncio.wait_for(ws.recv(), 10)
                     ts.append((time.perf_counter() - t0) * 1e3)
                 return w, j, frame, statistics.median(ts)
+        wss_rtt[1] = wss
         try:
             w, j, frame, rtt = asyncio.run(asyncio.wait_for(wss(), 30))
             report(w.get("session") == s["id"] and any(a.get("seq") == 7 for a in j.get("answers", []))
                    and isinstance(frame, bytes) and len(frame) >= 12 * nv,
                    "tls_wss_round_trip", "%s %s %s" % (w, j, type(frame)))
-            print("# wss update -> solved + frame round trip: median %.2f ms (20 updates, %d vertices)" % (rtt, nv))
+            wss_rtt[0] = rtt
         except Exception as e:  # noqa: BLE001
             report(False, "tls_wss_round_trip", repr(e))
     # The Origin check applies under TLS too.
@@ -383,6 +386,17 @@ def test_tls(tmp, bar, nv):
     open_ws.close()
     p = mkd.start("--quiet")
     t_plain = median_ms(lambda: one(lambda: http.client.HTTPConnection("127.0.0.1", p.port, timeout=5)), 30)
+    if wss_rtt[0] is not None:
+        # The same update loop on plain ws, for comparison.
+        st, hd, pm = upload(p, bar)
+        st, ps = p.json("POST", "/v1/sessions", {"model": pm["id"]})
+        try:
+            ws_rtt = asyncio.run(asyncio.wait_for(wss_rtt[1](p.port, ps, False), 30))[3]
+        except Exception as e:  # noqa: BLE001
+            ws_rtt = float("nan")
+            print("# plain ws comparison failed: %r" % e)
+        print("# update -> solved + frame round trip (%d vertices, median of 20): wss %.2f ms, ws %.2f ms"
+              % (nv, wss_rtt[0], ws_rtt))
     stop(p, "tls_daemon2")
     print("# new connection + GET /healthz: TLS (TLS 1.3, P-256) median %.2f ms, plain %.2f ms" % (t_tls, t_plain))
 
