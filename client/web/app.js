@@ -13,6 +13,17 @@
 //   - Undo/redo keep edits as per-vertex before/after pairs and replay them
 //     as "update" messages, so undoing my edit never clobbers another
 //     person's handles in a shared session.
+//   - Roles (PROTOCOL.md): a session has an owner, editor and viewer token.
+//     The welcome's "role" decides what the page offers: a viewer's page is
+//     watch-only (no handle creation, drag, removal, undo or reset; a
+//     "viewing" badge), an owner's also offers deleting the session. The
+//     server enforces the same (a viewer's update is answered with a
+//     "forbidden" error, shown in its words). The share box offers an edit
+//     link (editor token) and a view link (viewer token), as far as this
+//     page knows them: the creator's page gets all three tokens (and keeps
+//     them in localStorage for reloads); a page opened from a link knows
+//     only its own.
+//   - Ids (models, sessions, clients) are opaque strings: never parsed.
 //   - window.meshik is a small hook for tests and the console: it drives the
 //     same code paths as the mouse (addHandle, dragHandle, ...).
 import * as THREE from 'three';
@@ -28,6 +39,9 @@ const state = {
   models: [],
   model: null,          // summary of the model being posed
   sessionId: null, token: null, mode: null,
+  role: null,           // our token's role: 'owner' | 'editor' | 'viewer' (the welcome's; null before)
+  tokens: {},           // role -> token, the ones this page knows (share links)
+  replica: null,        // the meshikd replica serving our connection (the welcome's)
   clientId: null,
   clients: new Map(),   // id -> {id, name}
   handles: new Map(),   // vertex -> {position: [x,y,z], owner}
@@ -57,6 +71,13 @@ let dirty = true;              // the view needs drawing (drawn on demand, not e
 const redraw = () => { dirty = true; };
 let triangles = null;          // Uint32Array
 let restPositions = null;      // reference positions, Float32Array
+
+// ------------------------------------------------------------------ roles
+
+// A viewer's page only watches; an unknown role (an older daemon) edits and
+// lets the server decide.
+const canEdit = () => state.role !== 'viewer';
+const VIEW_ONLY = 'this page was opened from a view link: it can watch the session but not move its handles (an edit link can)';
 
 // ---------------------------------------------------------------- colours
 
@@ -251,10 +272,14 @@ function drawHandles() {
   renderHandleList();
 }
 
+// Selects handle v (highlighted, listed); an editor's page also puts the
+// gizmo on it, a viewer's never does (nothing to drag).
 function select(v) {
   state.selected = v;
   if (v === null || !state.handles.has(v)) {
     state.selected = null;
+    transform.detach();
+  } else if (!canEdit()) {
     transform.detach();
   } else {
     dragProxy.position.fromArray(state.handles.get(v).position);
@@ -267,6 +292,7 @@ function select(v) {
 // direction `which`, applying it on screen at once. Returns its seq.
 function applyEdit(edit, which) {
   if (!session || !state.connected) throw new MeshikError('closed', 'not connected to a session');
+  if (!canEdit()) throw new MeshikError('forbidden', VIEW_ONLY);
   const set = [], remove = [];
   for (const c of edit) {
     if (c[which]) set.push({ vertex: c.vertex, position: c[which].slice() });
@@ -348,7 +374,7 @@ let dragBefore = null;
 transform.addEventListener('dragging-changed', e => {
   orbit.enabled = !e.value;
   if (e.value) {
-    if (state.selected === null) return;
+    if (state.selected === null || !canEdit()) return;
     state.dragging = state.selected;
     dragBefore = state.handles.get(state.selected).position.slice();
     pressDragged = true;
@@ -376,6 +402,7 @@ transform.addEventListener('objectChange', () => {
 // Streams the latest drag position, at most once per animation frame.
 function flushDrag() {
   if (!pendingDrag || !session || !state.connected) return;
+  if (!canEdit()) { pendingDrag = null; return; }
   const d = pendingDrag;
   pendingDrag = null;
   const seq = session.update([{ vertex: d.vertex, position: d.position }], []);
@@ -433,6 +460,7 @@ canvas.addEventListener('pointerup', e => {
   try {
     const hv = markerAt(e.clientX, e.clientY);
     if (hv !== null) { select(hv); return; }
+    if (!canEdit()) { select(null); return; }  // watching: a click pins nothing
     const v = pickAt(e.clientX, e.clientY);
     if (v < 0) { select(null); return; }
     addHandle(v);
@@ -441,6 +469,8 @@ canvas.addEventListener('pointerup', e => {
 
 window.addEventListener('keydown', e => {
   if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;
+  const editKey = e.key === 'Delete' || e.key === 'Backspace' || ((e.ctrlKey || e.metaKey) && /^[zy]$/i.test(e.key));
+  if (editKey && !canEdit()) return;  // watching: the editing keys do nothing
   try {
     if ((e.key === 'Delete' || e.key === 'Backspace') && state.selected !== null) removeHandle(state.selected);
     else if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z' && !e.shiftKey) undo();
@@ -469,6 +499,10 @@ let meshReady = false, heldWelcome = null;
 function onWelcome(msg, pos) {
   state.timings.welcome = performance.now();
   if (!meshReady) { heldWelcome = [msg, pos]; return; }
+  // The welcome's role decides what this page offers (GET /v1/sessions/{id}
+  // gave a first answer before the connection).
+  if (typeof msg.role === 'string') setRole(msg.role);
+  state.replica = typeof msg.replica === 'string' && msg.replica ? msg.replica : null;
   state.clientId = msg.client;
   myIds.add(msg.client);
   state.connected = true;
@@ -521,6 +555,8 @@ function onSolved(msg, pos, rtt) {
 }
 
 function onSessionError(err, seq) {
+  // The server says this token may not edit: watch from now on.
+  if (err.code === 'forbidden') setRole('viewer');
   // The server refused our update `seq`: drop its on-screen effect.
   if (seq) {
     optimistic = optimistic.filter(o => o.seq !== seq);
@@ -549,7 +585,7 @@ function onClose(code, reason) {
   for (const w of waiters) w.reject(new MeshikError('closed', 'connection closed'));
   waiters = [];
   pendingDrag = null;
-  if (s.closing) { renderPresence(); renderButtons(); return; }
+  if (s.closing || deleting) { renderPresence(); renderButtons(); return; }
   // The daemon closes a connection it has heard nothing from for a while
   // (1001 "idle timeout"; a browser cannot send WebSocket pings), even one
   // that is only watching: that one comes straight back.
@@ -587,6 +623,35 @@ function myName() {
   return n;
 }
 
+// Sets our role (from GET /v1/sessions/{id}, the welcome, or a "forbidden"
+// refusal). Becoming a viewer drops any drag in progress and the gizmo.
+function setRole(role) {
+  if (role === state.role) return;
+  state.role = role;
+  if (state.token && role) state.tokens[role] = state.token;
+  if (!canEdit()) {
+    pendingDrag = null;
+    state.dragging = null;
+    transform.detach();
+    orbit.enabled = true;
+  }
+  renderAll();
+}
+
+// The tokens this page knows for session id: the creator's page stored all
+// three (savedTokens); otherwise only `token`, under its role.
+function tokensKey(id) { return 'meshik.tokens.' + id; }
+function savedTokens(id, token) {
+  try {
+    const t = JSON.parse(localStorage.getItem(tokensKey(id)) || 'null');
+    if (t && typeof t === 'object' && Object.values(t).includes(token)) return t;
+  } catch (e) { /* private mode or junk */ }
+  return null;
+}
+function saveTokens(id, tokens) {
+  try { localStorage.setItem(tokensKey(id), JSON.stringify(tokens)); } catch (e) { /* private mode */ }
+}
+
 async function openSession(id, token) {
   if (session) { session.close(); session = null; }
   if (retryTimer) { clearTimeout(retryTimer); retryTimer = null; }
@@ -600,6 +665,10 @@ async function openSession(id, token) {
   // the server's words here (a refused WebSocket only says "closed").
   const info = await api(`/v1/sessions/${encodeURIComponent(id)}`, { token });
   state.sessionId = id; state.token = token; state.mode = info.mode;
+  state.replica = null;
+  state.role = null;
+  state.tokens = savedTokens(id, token) || {};
+  setRole(typeof info.role === 'string' ? info.role : null);
   meshReady = false;
   heldWelcome = null;
   connect();  // while the mesh downloads; its welcome waits for the mesh
@@ -626,13 +695,45 @@ async function openSession(id, token) {
 
 async function createSession(modelId, mode) {
   const s = await api('/v1/sessions', { json: { model: modelId, mode } });
+  // The only time the server hands out the editor's and viewer's tokens.
+  if (s.tokens && typeof s.tokens === 'object') saveTokens(s.id, s.tokens);
   await openSession(s.id, s.token);
   return s;
 }
 
-function shareLink() {
-  if (!state.sessionId) return '';
-  return `${location.origin}/#${new URLSearchParams({ session: state.sessionId, token: state.token })}`;
+// The link that opens this session with `role`'s token ('editor': the edit
+// link, 'viewer': the view link), '' if this page does not know that token.
+function shareLink(role = 'editor') {
+  const token = state.sessionId && state.tokens[role];
+  if (!token) return '';
+  return `${location.origin}/#${new URLSearchParams({ session: state.sessionId, token })}`;
+}
+
+// Owner only: ends the session for everyone (their connections close).
+let deleting = false;
+async function deleteSession() {
+  if (!state.sessionId || state.role !== 'owner') throw new MeshikError('forbidden', 'only the owner\'s page can delete the session');
+  if (!confirm('Delete this session for everyone in it?')) return false;
+  const id = state.sessionId;
+  deleting = true;
+  try {
+    await api(`/v1/sessions/${encodeURIComponent(id)}`, { method: 'DELETE', token: state.token });
+  } catch (e) {
+    deleting = false;
+    throw e;
+  }
+  if (session) { session.close(); session = null; }
+  if (retryTimer) { clearTimeout(retryTimer); retryTimer = null; }
+  try { localStorage.removeItem(tokensKey(id)); } catch (e) { /* private mode */ }
+  Object.assign(state, { sessionId: null, token: null, role: null, tokens: {}, replica: null, connected: false, clientId: null });
+  state.clients = new Map();
+  serverHandles = []; optimistic = []; undoStack = []; redoStack = [];
+  select(null);
+  rebuildHandles();
+  history.replaceState(null, '', location.pathname);
+  deleting = false;
+  renderAll();
+  return true;
 }
 
 async function refreshModels(selectId) {
@@ -773,6 +874,9 @@ function renderPresence() {
   const st = $('conn');
   st.textContent = state.connected ? 'connected' : retryTimer ? 'reconnecting…' : (state.sessionId ? 'disconnected' : 'no session');
   st.className = state.connected ? 'ok' : 'off';
+  $('viewing').hidden = !(state.sessionId && state.role === 'viewer');
+  $('role').textContent = state.sessionId && state.role ? state.role : '';
+  $('replica').textContent = state.sessionId && state.replica ? 'replica ' + state.replica : '';
 }
 
 function renderHandleList() {
@@ -784,7 +888,7 @@ function renderHandleList() {
     const owner = state.clients.get(h.owner);
     li.innerHTML = `<span class="swatch" style="background:${clientColour(h.owner)}"></span>`
       + `<span class="hv">v${v}</span><span class="hp">${h.position.map(x => x.toFixed(2)).join(', ')}</span>`
-      + `<span class="ho"></span><button class="rm" title="remove handle">×</button>`;
+      + `<span class="ho"></span>` + (canEdit() ? `<button class="rm" title="remove handle">×</button>` : '<span></span>');
     li.querySelector('.ho').textContent = h.owner === state.clientId ? 'you'
       : owner ? (owner.name || owner.id) : h.owner ? h.owner + ' (left)' : '';
     li.addEventListener('click', ev => {
@@ -798,15 +902,26 @@ function renderHandleList() {
 }
 
 function renderButtons() {
-  const live = !!(session && state.connected);
-  $('btn-undo').disabled = !live || !undoStack.length;
-  $('btn-redo').disabled = !live || !redoStack.length;
-  $('btn-remove').disabled = !live || state.selected === null;
-  $('btn-reset').disabled = !live || !state.handles.size;
+  const live = !!(session && state.connected), edit = live && canEdit();
+  $('btn-undo').disabled = !edit || !undoStack.length;
+  $('btn-redo').disabled = !edit || !redoStack.length;
+  $('btn-remove').disabled = !edit || state.selected === null;
+  $('btn-reset').disabled = !edit || !state.handles.size;
   $('btn-obj').disabled = $('btn-glb').disabled = !positions;
   $('btn-open').disabled = !state.models.length;
-  $('share').value = shareLink();
-  $('btn-copy').disabled = !state.sessionId;
+  const editLink = shareLink('editor'), viewLink = shareLink('viewer');
+  $('share-edit').value = editLink;
+  $('share-view').value = viewLink;
+  $('btn-copy-edit').disabled = !editLink;
+  $('btn-copy-view').disabled = !viewLink;
+  $('share-note').textContent = !state.sessionId ? ''
+    : !editLink && !viewLink ? 'the links come from the page that created the session'
+    : !editLink ? 'only the view link is known here'
+    : !viewLink ? 'the view link is on the page that created the session' : '';
+  $('btn-delete').hidden = !(state.sessionId && state.role === 'owner');
+  $('handles-hint').textContent = canEdit()
+    ? 'Click the mesh to pin a vertex; drag the gizmo to pose. Delete removes, Ctrl+Z / Ctrl+Y undo and redo.'
+    : 'Watching from a view link: the handles and the pose follow the people editing. Export still works.';
 }
 
 function renderAll() {
@@ -834,10 +949,13 @@ on('btn-remove', 'click', () => removeHandle(state.selected));
 on('btn-reset', 'click', () => reset());
 on('btn-obj', 'click', () => download(exportOBJ(), poseObject().name + '.obj', 'text/plain'));
 on('btn-glb', 'click', async () => download(await exportGLB(), poseObject().name + '.glb', 'model/gltf-binary'));
-on('btn-copy', 'click', async () => {
-  $('share').select();
-  try { await navigator.clipboard.writeText(shareLink()); } catch (e) { document.execCommand('copy'); }
-});
+for (const [btn, box, role] of [['btn-copy-edit', 'share-edit', 'editor'], ['btn-copy-view', 'share-view', 'viewer']]) {
+  on(btn, 'click', async () => {
+    $(box).select();
+    try { await navigator.clipboard.writeText(shareLink(role)); } catch (e) { document.execCommand('copy'); }
+  });
+}
+on('btn-delete', 'click', () => deleteSession());
 on('btn-frame', 'click', () => frameCamera(false));
 $('error-close').addEventListener('click', clearError);
 $('wireframe').addEventListener('change', () => { wire.visible = positions !== null && $('wireframe').checked; redraw(); });
@@ -922,7 +1040,15 @@ window.meshik = {
   redo: () => whenSolved(redo()),
   reset: () => whenSolved(reset()),
   select,
-  openSession, createSession, shareLink, refreshModels,
+  openSession, createSession, shareLink, refreshModels, deleteSession,
+  canEdit: () => canEdit(),
+  // Sends an update as it is, past the page's own role check (tests: what
+  // the page shows when the server refuses). Resolves with the pose that
+  // includes it, rejects with the server's error.
+  rawUpdate: (set, remove = []) => {
+    if (!session || !state.connected) return Promise.reject(new MeshikError('closed', 'not connected to a session'));
+    return whenSolved(session.update(set, remove));
+  },
   pickAt, project, whenSolved,
   lastSeq: () => session ? session.seq : 0,
   rttSamples: () => rttSamples.slice(),

@@ -50,7 +50,9 @@ export async function api(path, opts = {}) {
     throw new MeshikError('network', 'cannot reach the meshik server (' + e.message + ')', 0);
   }
   if (!res.ok) throw await errorFrom(res);
-  if (res.status === 204) return null;
+  // The (empty) body is read all the same: a 204 left unread shows up in
+  // (headless) Chromium as an aborted request (net::ERR_ABORTED).
+  if (res.status === 204) { await res.arrayBuffer(); return null; }
   if (opts.accept === 'application/octet-stream') return res.arrayBuffer();
   return res.json();
 }

@@ -9,9 +9,18 @@
 //     session's pose (GET /v1/sessions/{id}/mesh) to float32 precision, the
 //     dragged vertex is on its target (hard constraint) and the mesh followed;
 //   - undo, redo and reset move the handles and the pose with them;
-//   - a second browser context opened from the share link sees the same pose,
-//     sees the first person in its presence list (and vice versa), and sees
-//     a later drag of the first person live, with that person as the owner;
+//   - a second browser context opened from the edit link (the editor token the
+//     session was created with) sees the same pose, sees the first person in
+//     its presence list (and vice versa), and sees a later drag of the first
+//     person live, with that person as the owner;
+//   - a third context opened from the view link (the viewer token) is
+//     watch-only: it shows the "viewing" badge and the replica's name, sees
+//     the owner's drag, and a real mouse drag on where the gizmo would be, a
+//     click on the mesh and the Delete key change nothing on the server
+//     (GET /v1/sessions/{id}: same handles, same pose) and send nothing; an
+//     update forced past the page's check gets the server's "forbidden",
+//     shown in its words; only the owner's page offers deleting the
+//     session, and deleting it there makes the server forget it (404);
 //   - a dropped WebSocket reconnects by itself with the whole state;
 //   - the OBJ export holds the current pose and the .glb export is glTF;
 //   - OBJ and Draco uploads through the form open a session on the new model;
@@ -20,7 +29,7 @@
 //     "error" message).
 // Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing
 // (and the Draco upload when draco_encoder is). Screenshots go to
-// tests/artifacts/web*.png. Bounded: after 60 s the run is ended, daemon and
+// tests/artifacts/web*.png. Bounded: after 90 s the run is ended, daemon and
 // browser with it.
 import { spawn, spawnSync } from 'node:child_process';
 import { createRequire } from 'node:module';
@@ -68,10 +77,10 @@ async function cleanup() {
   fs.rmSync(tmp, { recursive: true, force: true });
 }
 const watchdog = setTimeout(async () => {
-  console.log(`FAIL ${T}: timed out after 60 s`);
+  console.log(`FAIL ${T}: timed out after 90 s`);
   await cleanup();
   process.exit(1);
-}, 60000);
+}, 90000);
 
 function sleep(ms) { return new Promise(r => setTimeout(r, ms)); }
 async function until(what, fn, ms = 10000) {
@@ -96,7 +105,9 @@ async function main() {
   // --- daemon
   const portFile = path.join(tmp, 'port');
   const log = fs.openSync(path.join(ART, 'web-meshikd.log'), 'w');
-  daemon = spawn(path.join(B, 'meshikd'), ['--demo', '--port', '0', '--port-file', portFile, '--web-root', path.join(B, 'web')],
+  const REPLICA = 'web-test-replica';
+  daemon = spawn(path.join(B, 'meshikd'), ['--demo', '--port', '0', '--port-file', portFile, '--web-root', path.join(B, 'web'),
+    '--replica', REPLICA],
     { stdio: ['ignore', log, log] });
   const port = await until('meshikd to write its port file', () => {
     if (daemon.exitCode !== null) throw new Error(`meshikd exited with status ${daemon.exitCode} (tests/artifacts/web-meshikd.log)`);
@@ -139,7 +150,7 @@ async function main() {
     const page = await ctx.newPage();
     page.setDefaultTimeout(15000);
     page.on('pageerror', e => pageErrors.push(String(e)));
-    page.on('requestfailed', r => pageErrors.push('request failed: ' + r.url()));
+    page.on('requestfailed', r => pageErrors.push('request failed: ' + r.method() + ' ' + r.url() + ' (' + (r.failure() && r.failure().errorText) + ')'));
     await page.goto(url);
     await page.waitForFunction(() => window.meshik && window.meshik.ready);
     return page;
@@ -217,9 +228,25 @@ async function main() {
   const hud = await a.evaluate(() => ({ solve: meshik.state.solveMs, rtt: meshik.state.rttMs, fps: meshik.state.fps }));
   check('stats', hud.solve !== null && hud.rtt > 0 && hud.fps > 0, JSON.stringify(hud));
 
-  // Second person through the share link.
-  const link = await a.evaluate(() => meshik.shareLink());
-  check('share_link', link.includes(sessionId) && link.includes(token), link);
+  // The share box: an edit link (editor token) and a view link (viewer
+  // token), the tokens the server handed out with the session; never the
+  // owner's. The server says each is what the link claims.
+  const tokens = await a.evaluate(() => meshik.state.tokens);
+  const link = await a.evaluate(() => meshik.shareLink('editor'));
+  const viewLink = await a.evaluate(() => meshik.shareLink('viewer'));
+  const boxes = await a.evaluate(() => [document.querySelector('#share-edit').value, document.querySelector('#share-view').value]);
+  const roleOf = async t => (await get(`/v1/sessions/${sessionId}`, t)).role;
+  const [roleE, roleV, roleO] = [await roleOf(tokens.editor), await roleOf(tokens.viewer), await roleOf(token)];
+  check('share_link', tokens.owner === token && link.includes(sessionId) && link.includes(tokens.editor) && !link.includes(token)
+    && viewLink.includes(tokens.viewer) && !viewLink.includes(token) && boxes[0] === link && boxes[1] === viewLink
+    && roleE === 'editor' && roleV === 'viewer' && roleO === 'owner',
+    `edit link ${link}, view link ${viewLink}, boxes ${boxes}, roles ${roleE}/${roleV}/${roleO}`);
+  const aView = await a.evaluate(() => ({ role: meshik.state.role, replica: document.querySelector('#replica').textContent,
+    badge: !document.querySelector('#viewing').hidden, del: !document.querySelector('#btn-delete').hidden }));
+  check('owner_page', aView.role === 'owner' && !aView.badge && aView.del && aView.replica.includes(REPLICA),
+    'owner page: ' + JSON.stringify(aView));
+
+  // Second person through the edit link.
   const b = await open(link + '&name=bob');
   await b.waitForFunction(() => meshik.state.connected);
   await b.waitForFunction(() => meshik.state.firstMeshMs !== null);
@@ -233,6 +260,20 @@ async function main() {
     'second page presence: ' + JSON.stringify(bSees));
   await a.waitForFunction(() => document.querySelector('#presence').textContent.includes('bob'));
   pass('presence_join');
+  const bView = await b.evaluate(() => ({ role: meshik.state.role, edit: meshik.canEdit(), badge: !document.querySelector('#viewing').hidden,
+    del: !document.querySelector('#btn-delete').hidden, view: meshik.shareLink('viewer') }));
+  check('editor_page', bView.role === 'editor' && bView.edit && !bView.badge && !bView.del && bView.view === '',
+    'edit-link page: ' + JSON.stringify(bView));
+
+  // Third person through the view link: watch-only.
+  const w = await open(viewLink + '&name=vera');
+  await w.waitForFunction(() => meshik.state.connected);
+  const wView = await w.evaluate(() => ({ role: meshik.state.role, edit: meshik.canEdit(),
+    replica: document.querySelector('#replica').textContent, del: !document.querySelector('#btn-delete').hidden,
+    reset: document.querySelector('#btn-reset').disabled, rm: document.querySelectorAll('#handles .rm').length }));
+  check('viewer_badge', (await w.isVisible('#viewing')) && (await w.textContent('#viewing')) === 'viewing'
+    && wView.role === 'viewer' && !wView.edit && !wView.del && wView.reset && wView.rm === 0 && wView.replica.includes(REPLICA),
+    'view-link page: ' + JSON.stringify(wView));
 
   // The first person drags again; the second sees it live.
   const goal2 = vec(rest, h1).map((x, k) => x + (k === 0 ? 0.15 * diag : 0));
@@ -242,6 +283,47 @@ async function main() {
   const hb = (await b.evaluate(() => meshik.handles())).find(h => h.vertex === h1);
   check('share_owner', hb && hb.owner === aId && dist(hb.position, goal2) <= pinTol && dist(vec(pb2, h1), goal2) <= pinTol,
     'second page sees handle ' + JSON.stringify(hb) + ', first client ' + aId);
+  await w.waitForFunction(p => meshik.state.pose >= p, poseA);
+  const pw = await compare(w, 'viewer_sees_drag', 'view-link page after the owner dragged');
+  check('viewer_sees_drag_target', dist(vec(pw, h1), goal2) <= pinTol, `viewer's vertex ${dist(vec(pw, h1), goal2)} from the target`);
+
+  // The viewer tries what an editor would: select the handle, a real mouse
+  // drag where the gizmo's y arrow would be, a click on the mesh, Delete.
+  // None of it reaches the server.
+  const srvBefore = await get(`/v1/sessions/${sessionId}`, token);
+  await w.click(`#handles li:has(.hv:text-is("v${h1}"))`);
+  const wax = await w.evaluate(([v, d]) => meshik.projectHandleAxis(v, 1, d), [h1, 0.01 * diag]);
+  const wlen = Math.hypot(wax.to.x - wax.from.x, wax.to.y - wax.from.y);
+  const wdir = { x: (wax.to.x - wax.from.x) / wlen, y: (wax.to.y - wax.from.y) / wlen };
+  const wgrab = { x: wax.from.x + wdir.x * 45, y: wax.from.y + wdir.y * 45 };
+  await w.mouse.move(wgrab.x, wgrab.y);
+  await w.mouse.down();
+  for (let i = 1; i <= 10; i++) await w.mouse.move(wgrab.x + wdir.x * 6 * i, wgrab.y + wdir.y * 6 * i);
+  await w.mouse.up();
+  const wt = await w.evaluate(() => meshik.clickTarget());
+  if (wt) await w.mouse.click(wt.x, wt.y);
+  await w.keyboard.press('Delete');
+  await w.waitForTimeout(600);  // time for anything sent to be solved and broadcast
+  const srvAfter = await get(`/v1/sessions/${sessionId}`, token);
+  const wState = await w.evaluate(() => ({ seq: meshik.lastSeq(), gizmo: meshik.state.dragging, errors: meshik.state.lastError }));
+  check('viewer_cannot_drag', JSON.stringify(srvAfter.handles) === JSON.stringify(srvBefore.handles) && srvAfter.pose === srvBefore.pose
+    && wState.seq === 0 && wt !== null,
+    `server handles ${JSON.stringify(srvBefore.handles)} pose ${srvBefore.pose} -> ${JSON.stringify(srvAfter.handles)} pose ${srvAfter.pose}; ` +
+    `viewer page sent ${wState.seq} updates, click target ${JSON.stringify(wt)}`);
+  await w.click('#btn-frame');  // fit the pose into the view for the screenshot
+  // An update forced past the page's own check: the server refuses it with
+  // "forbidden" and the page shows that in the server's words.
+  const forced = await w.evaluate(v => meshik.rawUpdate([{ vertex: v, position: [0, 0, 0] }]).then(() => null,
+    e => ({ code: e.code, message: e.message })), h2);
+  const wErr = await w.evaluate(() => ({ shown: !document.querySelector('#error').hidden, code: document.querySelector('#error-code').textContent,
+    text: document.querySelector('#error-text').textContent, badge: !document.querySelector('#viewing').hidden }));
+  const srvForced = await get(`/v1/sessions/${sessionId}`, token);
+  check('viewer_forbidden_shown', forced && forced.code === 'forbidden' && forced.message && wErr.shown && wErr.code === 'forbidden'
+    && wErr.text === forced.message && wErr.badge && JSON.stringify(srvForced.handles) === JSON.stringify(srvBefore.handles)
+    && srvForced.pose === srvBefore.pose,
+    `refusal ${JSON.stringify(forced)}, page ${JSON.stringify(wErr)}, server pose ${srvBefore.pose} -> ${srvForced.pose}`);
+  await w.screenshot({ path: path.join(ART, 'web-viewer.png') });  // badge, replica, the refusal in words
+  await w.context().close();
 
   await b.click('#btn-frame');
   await b.waitForTimeout(200);
@@ -372,6 +454,17 @@ async function main() {
     check('upload_draco', !ud.error && ud.model.vertices === demo.vertices && ud.model.examples === 1 && ud.d <= f32tol,
       JSON.stringify(ud));
   }
+  // Only the owner deletes the session: the page asks first, then the
+  // server forgets it.
+  const own = await a.evaluate(() => ({ id: meshik.state.sessionId, token: meshik.state.token, role: meshik.state.role }));
+  a.once('dialog', d => d.accept());
+  await a.click('#btn-delete');
+  await a.waitForFunction(() => meshik.state.sessionId === null);
+  const gone = await fetch(`${base}/v1/sessions/${own.id}`, { headers: { Authorization: 'Bearer ' + own.token } });
+  const aAfter = await a.evaluate(() => ({ del: !document.querySelector('#btn-delete').hidden, conn: document.querySelector('#conn').textContent,
+    error: document.querySelector('#error').hidden ? null : document.querySelector('#error-text').textContent }));
+  check('owner_deletes_session', own.role === 'owner' && gone.status === 404 && !aAfter.del && aAfter.conn === 'no session' && !aAfter.error,
+    `owner ${JSON.stringify(own)}: GET after delete ${gone.status}, page ${JSON.stringify(aAfter)}`);
   check('no_page_errors', pageErrors.length === 0, pageErrors.join('; '));
   console.log(`# share link: page load to first drawn pose ${firstMeshMs.toFixed(0)} ms (headless Chromium, software WebGL)`);
 }

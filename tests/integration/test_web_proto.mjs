@@ -4,7 +4,12 @@
 // and over the welcome's session box "quant_box"), and hostile frames
 // (short, bad magic, bad version, wrong size, unknown format or flags, a
 // boxless frame without a session box) refused with an Error rather than
-// read past the buffer. No browser, no daemon.
+// read past the buffer. Roles: the Session hands a server "error" with code
+// "forbidden" (a viewer's update) to the page as that code, the server's
+// words and the update's seq, and the welcome's "role" and "replica" reach
+// the page as sent; api() turns a 403 answer into a MeshikError with the
+// server's code and message, and a 204 into null. No browser, no daemon
+// (fetch is a stand-in returning real Response objects).
 import path from 'node:path';
 import { fileURLToPath, pathToFileURL } from 'node:url';
 
@@ -164,5 +169,44 @@ refuses('session_flag_on_float32', frame({ format: 0, flags: FLAG_SESSION_BOX, n
   refuses('quant16_nan_box', frame({ format: 1, n: 1, payload: b }));
 }
 refuses('format', frame({ format: 9, n: 1, payload: new Uint8Array(12) }));
+
+// ---- roles: forbidden errors and the welcome's role/replica ----
+{
+  const { Session, api, MeshikError } = await import(pathToFileURL(path.join(ROOT, 'client/web/proto.js')).href);
+  const seen = [];
+  const fake = Object.create(Session.prototype);
+  Object.assign(fake, { cb: { onWelcome: m => seen.push(['welcome', m]), onError: (e, seq) => seen.push(['error', e, seq]) },
+    pending: null, quantBox: null, sentAt: new Map() });
+  fake.receive(JSON.stringify({ type: 'welcome', client: 'c7', role: 'viewer', replica: 'east-1', pose: 0 }));
+  fake.receive(frame({ format: 0, n: 1, payload: new Uint8Array(12) }));
+  const words = 'a viewer token can watch but not move handles';
+  fake.receive(JSON.stringify({ type: 'error', seq: 5, error: { code: 'forbidden', message: words } }));
+  const w = seen.find(x => x[0] === 'welcome'), e = seen.find(x => x[0] === 'error');
+  check('welcome_role_replica', w && w[1].role === 'viewer' && w[1].replica === 'east-1' && w[1].client === 'c7',
+    JSON.stringify(seen.map(x => [x[0], x[1] && x[1].role, x[1] && x[1].replica])));
+  check('ws_forbidden_error', e && e[1] instanceof MeshikError && e[1].code === 'forbidden' && e[1].message === words && e[2] === 5,
+    e ? `code ${e[1].code}, message ${e[1].message}, seq ${e[2]}` : 'no error passed on');
+
+  const realFetch = globalThis.fetch;
+  const calls = [];
+  globalThis.fetch = async (url, opts) => {
+    calls.push([url, opts.method, opts.headers.Authorization]);
+    if (opts.method === 'DELETE' && opts.headers.Authorization === 'Bearer ed')
+      return new Response(JSON.stringify({ error: { code: 'forbidden', message: 'needs the owner token' } }),
+        { status: 403, headers: { 'Content-Type': 'application/json' } });
+    return new Response(null, { status: 204 });
+  };
+  let refused = null, deleted;
+  try {
+    try { await api('/v1/sessions/s0123456789abcdef', { method: 'DELETE', token: 'ed' }); } catch (err) { refused = err; }
+    deleted = await api('/v1/sessions/s0123456789abcdef', { method: 'DELETE', token: 'own' });
+  } finally {
+    globalThis.fetch = realFetch;
+  }
+  check('api_forbidden', refused instanceof MeshikError && refused.code === 'forbidden' && refused.status === 403 &&
+    refused.message === 'needs the owner token' && calls[0][2] === 'Bearer ed',
+    refused ? `${refused.code} ${refused.status} ${refused.message}` : 'the 403 was not an error');
+  check('api_204_is_null', deleted === null && calls.length === 2 && calls[1][1] === 'DELETE', `got ${JSON.stringify(deleted)}`);
+}
 
 process.exit(failures ? 1 : 0);
