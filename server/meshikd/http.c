@@ -545,9 +545,19 @@ static void normal_host(const char *hostport, int https, char *out, size_t size)
 		out[n - dl] = 0;
 }
 
+/* The host name of "host[:port]" / "[v6]:port" (drops the port). */
+static void host_name(char *hp)
+{
+	char *colon = strrchr(hp, ':');
+	if (colon && (hp[0] != '[' || colon > strchr(hp, ']')))
+		*colon = 0;
+}
+
 /* 1 if Origin names the host this request was sent to (Host header).
  * The scheme is not compared: behind a TLS-terminating proxy the page is
- * https and this daemon plain http. */
+ * https and this daemon plain http. Behind a trusted proxy (--trust-proxy)
+ * that passes Host without the port (nginx's $host), only the names can be
+ * compared; $http_host keeps the port and the comparison exact. */
 static int same_origin(mkd_request *r, const char *origin)
 {
 	const char *host = mkd_req_header(r, "Host");
@@ -560,7 +570,16 @@ static int same_origin(mkd_request *r, const char *origin)
 	char a[300], b[300];
 	normal_host(sep + 3, https, a, sizeof a);
 	normal_host(host, https, b, sizeof b);
-	return a[0] && !strcmp(a, b);
+	if (a[0] && !strcmp(a, b))
+		return 1;
+	/* Does Host carry a port? (An IPv6 "[...]" has colons of its own.) */
+	const char *after = b[0] == '[' ? strchr(b, ']') : b;
+	int host_has_port = after && strchr(after, ':');
+	if (r->d->cfg.trust_proxy && !host_has_port) {
+		host_name(a);
+		return a[0] && !strcmp(a, b);
+	}
+	return 0;
 }
 
 /* Constant time in the key's length: 1 if `given` is the key. */
