@@ -7,7 +7,9 @@
  * runs on the worker pool (the connection thread waits on the session's
  * condition variable), and a WebSocket, once upgraded, is served by the
  * same thread until it ends (mkd_ws_run), which libmicrohttpd allows in
- * this mode only.
+ * this mode only. Under TLS the connection thread forwards the upgraded
+ * bytes through GnuTLS itself, so there a WebSocket gets a thread of its
+ * own (ws.c), counted here so that mkd_http_stop waits for it.
  *
  * Bodies are accumulated into one buffer per request with a hard cap
  * (--max-body-mb): a Content-Length over the cap is refused at once with
@@ -28,10 +30,11 @@
  * Security checks run in the first call of a request, on its headers
  * alone, before any body is read, in this order: the rate limit
  * (ratelimit.c; /healthz and /metrics are exempt so that load balancers
- * and scrapers never see 429), the Origin of a WebSocket upgrade (browsers do not apply CORS to WebSockets, so the
- * server refuses a cross-origin upgrade itself: allowed are no Origin, the
- * same origin as Host, or one listed in --cors-origin), and the API key for
- * creating and deleting models (constant-time compare). A refused upload
+ * and scrapers never see 429), the Origin of a WebSocket upgrade
+ * (browsers do not apply CORS to WebSockets, so the server refuses a
+ * cross-origin upgrade itself: allowed are no Origin, the same origin as
+ * Host, or one listed in --cors-origin), and the API key for creating and
+ * deleting models (constant-time compare). A refused upload
  * is therefore answered before a byte of its body is accepted (and the
  * connection closed: measured, a client that sends anyway gets about
  * 2.6 MB into socket buffers before its connection is reset). A CORS
@@ -419,7 +422,7 @@ int mkd_http_security_init(mkd_daemon *d)
 	if (c->cors_origin[0] && parse_cors(sec, c->cors_origin))
 		return -1;
 	if (c->rate_limit > 0) {
-		int burst = c->rate_burst > 0 ? c->rate_burst : 2 * c->rate_limit;
+		double burst = c->rate_burst > 0 ? c->rate_burst : 2.0 * c->rate_limit;
 		sec->rl = mkd_ratelimit_new(c->rate_limit, burst, 16384);
 		if (!sec->rl) {
 			mkd_log("--rate-limit: cannot allocate the client table");
@@ -656,10 +659,11 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 			snprintf(v, sizeof v, "%u", retry);
 			mkd_reply_header(r, "Retry-After", v);
 			*rv = mkd_reply_error(r, 429, "rate_limited",
-			                      "over the rate limit of %d requests/s (burst %d) for %s; "
+			                      "over the rate limit of %d requests/s (burst %lld) for %s; "
 			                      "retry in %u s",
 			                      d->cfg.rate_limit,
-			                      d->cfg.rate_burst > 0 ? d->cfg.rate_burst : 2 * d->cfg.rate_limit,
+			                      d->cfg.rate_burst > 0 ? (long long)d->cfg.rate_burst
+			                                            : 2LL * d->cfg.rate_limit,
 			                      addr, retry);
 			return 1;
 		}
