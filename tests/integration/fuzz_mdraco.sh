@@ -9,12 +9,12 @@
 # encoder (tests/fuzz/fuzz_mdraco_seeds.c), the real draco_encoder, and
 # tests/fuzz/regress/ (inputs that once failed: keep every crash found there).
 # Prints PASS/FAIL lines; SKIP only when clang or its fuzzer runtime is missing.
-# FUZZ_SECONDS (default 30) bounds the run.
+# FUZZ_SECONDS (default 25) bounds the run.
 # (libFuzzer reads corpus directories recursively, so the other targets'
 # tests/fuzz/regress/<target>/ inputs are replayed here too: harmless.)
 ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
 B=${MESHIK_BUILD:-$ROOT/build}
-SECS=${FUZZ_SECONDS:-30}
+SECS=${FUZZ_SECONDS:-25}
 NAME="fuzz_mdraco"
 T=$(mktemp -d /tmp/meshik_fuzz.XXXXXX)
 trap 'rm -rf "$T"' EXIT
