@@ -160,6 +160,8 @@ static void test_errors(void)
 	CHECK("error_body_mapped", rc == MKC_EBADMODEL && e.http_status == 422 && !strcmp(e.server_code, "invalid_mesh") &&
 	      !strcmp(e.message, "triangle 3 is degenerate"), "rc %d %s %s", rc, e.server_code, e.message);
 	CHECK("error_map_401", mkc_status_from_http(401, "unauthorized") == MKC_EUNAUTHORIZED, "no");
+	CHECK("error_map_403", mkc_status_from_http(403, "forbidden") == MKC_EFORBIDDEN, "no");
+	CHECK("error_map_ws_forbidden", mkc_status_from_http(0, "forbidden") == MKC_EFORBIDDEN, "no");
 	CHECK("error_map_404", mkc_status_from_http(404, "not_found") == MKC_ENOTFOUND, "no");
 	CHECK("error_map_handles", mkc_status_from_http(422, "invalid_handles") == MKC_EBADHANDLES, "no");
 	CHECK("error_map_mismatch", mkc_status_from_http(422, "mismatch") == MKC_EBADMODEL, "no");
