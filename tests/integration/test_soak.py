@@ -371,6 +371,7 @@ def run_soak(d, model, duration_s, hz=5.0, warmup_s=WARMUP_S, use_wrk=True, wrk_
     res["solve_mean_ms"] = (delta("meshikd_solve_duration_seconds_sum") / res["solves"] * 1000) if res["solves"] else float("nan")
     rss = [(t, r) for t, r in samples if r]
     res["rss_samples"] = len(rss)
+    res["rss_kb_series"] = [r for t, r in rss]
     win = min(20.0, duration_s / 3.0)
     first = [r for t, r in rss if t < win]
     last = [r for t, r in rss if t >= duration_s - win]
