@@ -198,6 +198,7 @@ def main():
     if why or not shutil.which("wrk"):
         print("bench_scaleout: skipped: %s" % (why or "wrk is not installed (Debian package wrk; make deps)"))
         return 0
+    load_before = os.getloadavg()[0]  # the machine is shared: say how busy it was
     tmp = tempfile.mkdtemp(prefix="meshik-bench-scaleout-")
     meshes = [bar_mesh(tmp)]
     horse = horse_mesh()
@@ -229,12 +230,12 @@ def main():
     out_dir = os.path.join(mkd.ROOT, "tests", "artifacts", "bench")
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "scaleout.json"), "w") as f:
-        json.dump({"duration_s": DURATION, "rounds": ROUNDS, "connections": CONNS, "sessions": SESSIONS, "cores": os.cpu_count(),
+        json.dump({"load_before": load_before, "duration_s": DURATION, "rounds": ROUNDS, "connections": CONNS, "sessions": SESSIONS, "cores": os.cpu_count(),
                    "results": results}, f, indent=1)
 
     print("Scale-out: PUT handles (float32 answer) through nginx, %d sessions, %d connections, wrk on the same "
-          "machine; medians of %d alternating runs of %d s; %d cores, load average %.1f at the end"
-          % (SESSIONS, CONNS, ROUNDS, DURATION, os.cpu_count(), os.getloadavg()[0]))
+          "machine; medians of %d alternating runs of %d s; %d cores, load average %.1f before, %.1f at the end"
+          % (SESSIONS, CONNS, ROUNDS, DURATION, os.cpu_count(), load_before, os.getloadavg()[0]))
     print("%-6s %6s %8s | %9s %9s %8s %8s %8s %6s | %-22s" % ("mesh", "verts", "replicas", "req/s", "solves/s", "p50 ms",
                                                            "p99 ms", "max ms", "errors", "solves r1/r2/r3"))
     for r in results:
