@@ -29,6 +29,7 @@ What must hold (issue 6, "More than one machine"):
 Bounded: an alarm stops everything after 85 s with a FAIL line.
 """
 import asyncio
+import atexit
 import json
 import os
 import re
@@ -151,6 +152,7 @@ def main():
     cluster.install_signal_cleanup(85, lambda: print("FAIL scaleout_time_bound: not done in 85 s", flush=True))
     t_start = time.time()
     tmp = tempfile.mkdtemp(prefix="meshik-scaleout-")
+    atexit.register(shutil.rmtree, tmp, True)
     bar = os.path.join(tmp, "bar")
     mkd.genbar(bar)
     handles = json.load(open(os.path.join(bar, "handles.json")))["handles"]
@@ -435,7 +437,6 @@ def main():
     report(elapsed < 85, "scaleout_time_bound", "%.1f s" % elapsed)
     print("# test_scaleout: %.1f s" % elapsed)
     c.close()
-    shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 
