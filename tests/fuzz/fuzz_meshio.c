@@ -20,7 +20,9 @@
  *   - writing the mesh back (meshik_mesh_write_obj, and an OFF text written
  *     here) and reading it again gives the same triangles and bit-identical
  *     positions (%.17g round-trips a double);
- *   - meshik_mesh_validate returns OK or EMESH on it.
+ *   - meshik_mesh_validate returns OK or EMESH on it;
+ *   - line endings do not matter: the same text with every "\n" turned
+ *     into "\r\n" gives the same status and, parsed, the same mesh.
  * Run by tests/integration/fuzz_meshio.sh.
  */
 #include "meshik.h"
@@ -67,6 +69,37 @@ static char *write_off(const meshik_mesh *m, size_t *len)
 	return buf;
 }
 
+/* The text with every \n replaced by \r\n: parsed, the same outcome. */
+static void check_crlf(const char *text, size_t n, int off, const meshik_parse_options *opt,
+                       int rc, const meshik_mesh *m)
+{
+	size_t lf = 0;
+	for (size_t i = 0; i < n; i++)
+		lf += text[i] == '\n';
+	char *t = malloc(n + lf + 1);
+	if (!t)
+		abort();
+	size_t k = 0;
+	for (size_t i = 0; i < n; i++) {
+		if (text[i] == '\n')
+			t[k++] = '\r';
+		t[k++] = text[i];
+	}
+	meshik_mesh m2;
+	meshik_error err;
+	int rc2 = off ? meshik_mesh_parse_off(t, k, opt, &m2, &err)
+	              : meshik_mesh_parse_obj(t, k, opt, &m2, &err);
+	if (rc2 != rc)
+		abort();
+	if (rc == MESHIK_OK) {
+		same_mesh(m, &m2);
+		if (m2.polygons_triangulated != m->polygons_triangulated)
+			abort();
+	}
+	meshik_mesh_free(&m2);
+	free(t);
+}
+
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
 	if (size < 1)
@@ -90,6 +123,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 	memset(&m, 0x5a, sizeof m); /* must be overwritten either way */
 	int rc = off ? meshik_mesh_parse_off(text, n, &opt, &m, &err)
 	             : meshik_mesh_parse_obj(text, n, &opt, &m, &err);
+	if (rc != MESHIK_ENOMEM)
+		check_crlf(text, n, off, &opt, rc, &m);
 	if (rc != MESHIK_OK) {
 		if (rc != MESHIK_EPARSE && rc != MESHIK_EMESH && rc != MESHIK_ELIMIT &&
 		    rc != MESHIK_ENOMEM)
