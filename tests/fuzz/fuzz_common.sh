@@ -69,7 +69,7 @@ fuzz_run() {
 	ft=$(grep -o 'ft: [0-9]*' "$log" | tail -1 | grep -o '[0-9]*')
 	cp "$log" "$ART/$label.log" 2>/dev/null
 	if [ "$rc" = 0 ]; then
-		echo "PASS $label: ${runs:-?} inputs in ${secs}s (${eps:-?} exec/s), cov ${cov:-?} edges, ft ${ft:-?}, corpus $(ls "$corpus" | wc -l), no crash/leak/timeout (first replayed ${nreg:-?} inputs: seeds, regressions, kept corpus)"
+		echo "PASS $label: ${runs:-?} inputs in ${secs}s (${eps:-?} exec/s), cov ${cov:-?} edges, ft ${ft:-?}, corpus $(ls "$corpus" | wc -l), no crash/leak/timeout (seeds, regressions and kept corpus replayed first: ${nreg:-?} of them add coverage)"
 		return 0
 	fi
 	crash=$(ls -t "$crashdir" 2>/dev/null | grep -E '^(crash|leak|oom|timeout|slow-unit)-' | head -1)
