@@ -75,8 +75,11 @@ static int parse(mws_role role, size_t max, unsigned seed)
 	size_t len, off = 0;
 	uint8_t *data = read_all(stdin, &len);
 	mws_parser *p = mws_parser_new(role, max);
-	if (!data || !p)
+	if (!data || !p) {
+		free(data);
+		mws_parser_free(p);
 		return 2;
+	}
 	srand(seed);
 	while (off < len) {
 		size_t chunk = (size_t)(rand() % 3 == 0 ? 1 + rand() % 4 : 1 + rand() % 3000);
@@ -89,6 +92,8 @@ static int parse(mws_role role, size_t max, unsigned seed)
 			int r = mws_parser_feed(p, c, n, &used, &ev);
 			if (r == MWS_ERROR) {
 				printf("ERROR %u\n", mws_parser_close_code(p));
+				mws_parser_free(p);
+				free(data);
 				return 0;
 			}
 			if (r == MWS_EVENT) {
