@@ -650,16 +650,21 @@ def test_limits(tmp, bar, nv, nt):
         async def ws_limits():
             uri = "ws://127.0.0.1:%d/v1/sessions/%s/ws?token=%s" % (d.port, s["id"], s["token"])
             out = {}
-            async with websockets.connect(uri, open_timeout=5, max_size=None) as ws:
+            ws = await websockets.connect(uri, open_timeout=5, max_size=None)
+            try:
                 await recv_until(ws, lambda j: j.get("type") == "welcome")
                 await ws.send(json.dumps({"type": "update", "seq": 3, "set": six}))
                 out["handles"] = await recv_until(ws, lambda j: j.get("type") == "error")
+                # The server closes with 1009 as soon as it reads the frame's
+                # declared length: the close may arrive while this send is
+                # still writing the payload, so the send may raise it too.
                 await ws.send("x" * (1024 * 1024 + 1))
-                try:
-                    while True:
-                        await asyncio.wait_for(ws.recv(), 5)
-                except websockets.exceptions.ConnectionClosed as e:
-                    out["size_close"] = e.code
+                while True:
+                    await asyncio.wait_for(ws.recv(), 5)
+            except websockets.exceptions.ConnectionClosed as e:
+                out["size_close"] = e.rcvd.code if e.rcvd is not None else e.code
+            finally:
+                await ws.close()
             return out
         try:
             out = asyncio.run(asyncio.wait_for(ws_limits(), 20))
