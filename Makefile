@@ -103,7 +103,7 @@ web:
 # --- dependencies ------------------------------------------------------------
 DEB_PKGS = build-essential pkg-config libsuitesparse-dev libopenblas-dev libmicrohttpd-dev \
            libcjson-dev nettle-dev libdraco-dev draco curl python3 python3-websockets \
-           chromium clang libclang-rt-14-dev valgrind nginx wrk
+           chromium clang libclang-rt-14-dev valgrind nginx wrk openssl
 # Tools that may come from elsewhere than Debian's package of that name
 # (this machine's Node.js is NodeSource's, whose nodejs bundles npm and
 # conflicts with Debian's npm): installed only when the command is missing.
