@@ -64,6 +64,7 @@ $(B)/obj/%.o: %.cc
 	@mkdir -p $(dir $@)
 	$(CXX) $(CPPFLAGS) $(CXXFLAGS) -MMD -MP -c $< -o $@
 -include $(shell find $(B)/obj -name '*.d' 2>/dev/null)
+# (unit tests write theirs to $(B)/obj/tests: two of them #include a daemon .c file)
 
 $(B)/libmeshik.a: $(patsubst %.c,$(B)/obj/%.o,$(MESHIK_SRC))
 	@rm -f $@; ar rcs $@ $^
@@ -94,7 +95,8 @@ $(B)/bench_formats: tests/bench/bench_formats.c tests/bench/bench_util.h $(B)/li
 UNIT_LIBS = $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(if $(CLIENT_SRC),$(B)/libmeshikclient.a)
 $(B)/tests/%: tests/unit/%.c $(UNIT_LIBS) $(HDRS)
 	@mkdir -p $(dir $@)
-	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(filter-out $(B)/libmeshikproto.a,$(UNIT_LIBS)) $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(HTTPD_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
+	@mkdir -p $(B)/obj/tests
+	$(CC) $(CPPFLAGS) $(CFLAGS) -MMD -MP -MF $(B)/obj/tests/$*.d -MT $@ $< -o $@ $(filter-out $(B)/libmeshikproto.a,$(UNIT_LIBS)) $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(HTTPD_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
 
 # Browser front-end: three.js from npm, copied into build/web at build time.
 web:
