@@ -32,6 +32,7 @@
 
 #include "meshik.h"
 #include "mframe.h"
+#include "mmsg.h"
 
 #if defined(__GNUC__)
 #define MKD_PRINTF(f, a) __attribute__((format(printf, f, a)))
@@ -181,6 +182,22 @@ typedef struct mkd_handle {
 	double pos[3];
 	char owner[16];          /* "c3", "http" */
 } mkd_handle;
+
+/*
+ * A handle array seen the way the solver and proto's writers take it:
+ * vertices, positions (3 each) and owners in arrays of their own, and
+ * `list` pointing at them. mkd_handle_view_init returns 0, or -1 out of
+ * memory (the view is then empty; mkd_handle_view_free is safe either way).
+ * The view borrows the owners' strings from h: keep h alive meanwhile.
+ */
+typedef struct mkd_handle_view {
+	mmsg_handle_list list;
+	uint32_t *vertices;
+	double *positions;
+	const char **owners;
+} mkd_handle_view;
+int mkd_handle_view_init(mkd_handle_view *v, const mkd_handle *h, size_t n);
+void mkd_handle_view_free(mkd_handle_view *v);
 
 /* Answer of one solve, for HTTP waiters. */
 typedef struct mkd_result {

@@ -134,17 +134,8 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 {
 	mmsg_buf b = {0};
 	pthread_mutex_lock(&s->lock);
-	size_t n = s->handle_count;
-	uint32_t *verts = malloc((n + 1) * sizeof *verts);
-	double *pos = malloc((3 * n + 1) * sizeof *pos);
-	const char **owners = malloc((n + 1) * sizeof *owners);
-	if (verts && pos && owners) {
-		for (size_t i = 0; i < n; i++) {
-			verts[i] = s->handles[i].vertex;
-			memcpy(pos + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
-			owners[i] = s->handles[i].owner;
-		}
-		mmsg_handle_list hl = {n, verts, pos, (const char *const *)owners};
+	mkd_handle_view hv;
+	if (mkd_handle_view_init(&hv, s->handles, s->handle_count) == 0) {
 		char num[64];
 		mmsg_buf_append(&b, "{\"id\":", 6);
 		mmsg_json_string(&b, s->id);
@@ -158,7 +149,7 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 		                 (unsigned long long)s->pose);
 		mmsg_buf_append(&b, num, (size_t)k);
 		mmsg_buf_append(&b, ",\"handles\":", 11);
-		mmsg_json_handles(&b, &hl);
+		mmsg_json_handles(&b, &hv.list);
 		mmsg_buf_append(&b, ",\"weights\":", 11);
 		mmsg_json_doubles(&b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
 		mmsg_buf_append(&b, ",\"clients\":[", 12);
@@ -179,9 +170,7 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 		b.failed = 1;
 	}
 	pthread_mutex_unlock(&s->lock);
-	free(verts);
-	free(pos);
-	free(owners);
+	mkd_handle_view_free(&hv);
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkd_reply_error(r, 503, "too_many", "out of memory");

@@ -68,6 +68,33 @@ static void op_free(mkd_op *op)
 	free(op);
 }
 
+int mkd_handle_view_init(mkd_handle_view *v, const mkd_handle *h, size_t n)
+{
+	memset(v, 0, sizeof *v);
+	v->vertices = malloc((n + 1) * sizeof *v->vertices);
+	v->positions = malloc((3 * n + 1) * sizeof *v->positions);
+	v->owners = malloc((n + 1) * sizeof *v->owners);
+	if (!v->vertices || !v->positions || !v->owners) {
+		mkd_handle_view_free(v);
+		return -1;
+	}
+	for (size_t i = 0; i < n; i++) {
+		v->vertices[i] = h[i].vertex;
+		memcpy(v->positions + 3 * i, h[i].pos, sizeof h[i].pos);
+		v->owners[i] = h[i].owner;
+	}
+	v->list = (mmsg_handle_list){n, v->vertices, v->positions, (const char *const *)v->owners};
+	return 0;
+}
+
+void mkd_handle_view_free(mkd_handle_view *v)
+{
+	free(v->vertices);
+	free(v->positions);
+	free(v->owners);
+	memset(v, 0, sizeof *v);
+}
+
 static int cmp_handle(const void *a, const void *b)
 {
 	uint32_t x = ((const mkd_handle *)a)->vertex, y = ((const mkd_handle *)b)->vertex;
@@ -235,29 +262,24 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 				rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, &err);
 				how = "pose cache";
 			} else {
-				uint32_t *v = malloc(nh * sizeof *v);
-				double *t = malloc(3 * nh * sizeof *t);
+				mkd_handle_view hv;
 				how = "solved again";
-				if (!v || !t) {
+				if (mkd_handle_view_init(&hv, s->handles, nh)) {
 					err.code = MESHIK_ENOMEM;
 					snprintf(err.message, sizeof err.message, "out of memory");
 				} else {
-					for (size_t i = 0; i < nh; i++) {
-						v[i] = s->handles[i].vertex;
-						memcpy(t + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
-					}
 					memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
 					/* The session keeps its journaled weights (what it
 					 * reported before); the pose is solved again from them,
 					 * so it matches them within the solver's tolerance. */
 					meshik_solve_stats st;
 					if (meshik_solver_set_warm_start(s->solver, pos, s->weights, &err) == 0 &&
-					    meshik_solver_set_handles(s->solver, v, t, nh, &err) == 0 &&
+					    meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nh,
+					                              &err) == 0 &&
 					    meshik_solver_solve(s->solver, pos, NULL, &st, &err) == 0)
 						rc = 0;
 				}
-				free(v);
-				free(t);
+				mkd_handle_view_free(&hv);
 			}
 		}
 		if (rc == 0) {
@@ -391,19 +413,12 @@ static void schedule(mkd_session *s)
 static void solved_message(mkd_session *s, mmsg_buf *b, uint32_t seq, const mkd_answer *answers,
                            size_t nanswers)
 {
-	size_t n = s->handle_count;
-	uint32_t *verts = malloc((n + 1) * sizeof *verts);
-	double *pos = malloc((3 * n + 1) * sizeof *pos);
-	const char **owners = malloc((n + 1) * sizeof *owners);
+	mkd_handle_view hv;
+	int hv_failed = mkd_handle_view_init(&hv, s->handles, s->handle_count);
 	mmsg_answer *ans = malloc((nanswers + 1) * sizeof *ans);
-	if (!verts || !pos || !owners || !ans) {
+	if (hv_failed || !ans) {
 		b->failed = 1;
 	} else {
-		for (size_t i = 0; i < n; i++) {
-			verts[i] = s->handles[i].vertex;
-			memcpy(pos + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
-			owners[i] = s->handles[i].owner;
-		}
 		for (size_t i = 0; i < nanswers; i++) {
 			ans[i].client = answers[i].client;
 			ans[i].seq = answers[i].seq;
@@ -414,12 +429,10 @@ static void solved_message(mkd_session *s, mmsg_buf *b, uint32_t seq, const mkd_
 		    .residual = s->last_stats.residual, .weights = s->weights,
 		    .weight_count = s->model->example_count, .solve_ms = s->last_stats.solve_ms,
 		    .factor = s->last_factor,
-		    .handles = {n, verts, pos, (const char *const *)owners}};
+		    .handles = hv.list};
 		mmsg_build_solved(b, &m);
 	}
-	free(verts);
-	free(pos);
-	free(owners);
+	mkd_handle_view_free(&hv);
 	free(ans);
 }
 
@@ -479,8 +492,8 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	pthread_mutex_unlock(&s->lock);
 
 	size_t nv = s->model->vertex_count, ne = s->model->example_count;
-	uint32_t *verts = malloc((nset + 1) * sizeof *verts);
-	double *targets = malloc((3 * nset + 1) * sizeof *targets);
+	mkd_handle_view hv = {0};
+	int hv_failed = set ? mkd_handle_view_init(&hv, set, nset) : -1;
 	double *pos = malloc(3 * nv * sizeof *pos);
 	double *w = malloc((ne + 1) * sizeof *w);
 	meshik_error err = {0, ""};
@@ -489,18 +502,14 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	const char *factor = "reused";
 	int rc;
 	double t0 = mkd_now_ms();
-	if (!set || !verts || !targets || !pos || !w) {
+	if (hv_failed || !pos || !w) {
 		rc = MESHIK_ENOMEM;
 		snprintf(err.message, sizeof err.message, "out of memory");
 	} else {
-		for (size_t i = 0; i < nset; i++) {
-			verts[i] = set[i].vertex;
-			memcpy(targets + 3 * i, set[i].pos, sizeof set[i].pos);
-		}
-		rc = meshik_solver_set_handles(s->solver, verts, targets, nset, &err);
+		rc = meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nset, &err);
 		if (rc == MESHIK_OK && meshik_solver_needs_factor(s->solver)) {
 			meshik_factor *f =
-			    mkd_cache_get(d->cache, s->model->serial, verts, nset, s->soft_weight);
+			    mkd_cache_get(d->cache, s->model->serial, hv.vertices, nset, s->soft_weight);
 			if (f) {
 				if (meshik_solver_use_factor(s->solver, f, NULL) == MESHIK_OK)
 					factor = "cached";
@@ -521,8 +530,7 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	}
 	double ms = mkd_now_ms() - t0;
 	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
-	free(verts);
-	free(targets);
+	mkd_handle_view_free(&hv);
 	int storage_failed = 0;
 	if (rc == MESHIK_OK && d->store) {
 		/* Accepted only once journaled: s->pose is written by the running
@@ -841,25 +849,18 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 			mkd_ws_send_text(s->clients[i], b.data, b.len);
 
 	/* The full state for the newcomer: welcome + a positions frame. */
-	size_t n = s->handle_count;
-	uint32_t *verts = malloc((n + 1) * sizeof *verts);
-	double *pos = malloc((3 * n + 1) * sizeof *pos);
-	const char **owners = malloc((n + 1) * sizeof *owners);
+	mkd_handle_view hv;
+	int hv_failed = mkd_handle_view_init(&hv, s->handles, s->handle_count);
 	mmsg_client_info *infos = malloc(s->client_count * sizeof *infos);
 	int rc = -1;
-	if (verts && pos && owners && infos) {
-		for (size_t i = 0; i < n; i++) {
-			verts[i] = s->handles[i].vertex;
-			memcpy(pos + 3 * i, s->handles[i].pos, sizeof s->handles[i].pos);
-			owners[i] = s->handles[i].owner;
-		}
+	if (!hv_failed && infos) {
 		for (size_t i = 0; i < s->client_count; i++) {
 			infos[i].id = mkd_ws_client_id(s->clients[i]);
 			infos[i].name = mkd_ws_client_name(s->clients[i]);
 		}
 		mmsg_welcome w = {.client = id, .session = s->id, .model = s->model->id,
 		                  .mode = meshik_mode_name(s->mode), .pose = s->pose,
-		                  .handles = {n, verts, pos, (const char *const *)owners},
+		                  .handles = hv.list,
 		                  .weights = s->weights, .weight_count = s->model->example_count,
 		                  .clients = infos, .client_count = s->client_count,
 		                  .quant_min = s->model->has_qbox ? s->model->qbox.min : NULL,
@@ -871,9 +872,7 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 			rc = 0;
 		}
 	}
-	free(verts);
-	free(pos);
-	free(owners);
+	mkd_handle_view_free(&hv);
 	free(infos);
 	mmsg_buf_free(&b);
 	if (rc) {

@@ -764,30 +764,20 @@ static void open_record(mmsg_buf *b, const mkd_session *s)
 static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t n,
                          const double *w, size_t ne)
 {
-	uint32_t *verts = malloc((n + 1) * sizeof *verts);
-	double *pos = malloc((3 * n + 1) * sizeof *pos);
-	const char **owners = malloc((n + 1) * sizeof *owners);
-	if (!verts || !pos || !owners) {
+	mkd_handle_view hv;
+	if (mkd_handle_view_init(&hv, h, n)) {
 		b->failed = 1;
 	} else {
-		for (size_t i = 0; i < n; i++) {
-			verts[i] = h[i].vertex;
-			memcpy(pos + 3 * i, h[i].pos, sizeof h[i].pos);
-			owners[i] = h[i].owner;
-		}
 		char num[64];
 		int k = snprintf(num, sizeof num, "{\"t\":\"state\",\"pose\":%llu,\"handles\":",
 		                 (unsigned long long)pose);
 		mmsg_buf_append(b, num, (size_t)k);
-		mmsg_handle_list hl = {n, verts, pos, (const char *const *)owners};
-		mmsg_json_handles(b, &hl);
+		mmsg_json_handles(b, &hv.list);
 		mmsg_buf_append(b, ",\"weights\":", 11);
 		mmsg_json_doubles(b, w, ne, MMSG_PREC_DOUBLE);
 		mmsg_buf_append(b, "}", 1);
 	}
-	free(verts);
-	free(pos);
-	free(owners);
+	mkd_handle_view_free(&hv);
 }
 
 /* Frames a payload as a journal record, appended to out. */
