@@ -650,5 +650,8 @@ int mkd_multipart_parse(const char *content_type, const char *body, size_t len,
 /* main.c helpers */
 void mkd_log(const char *fmt, ...) MKD_PRINTF(1, 2);
 int mkd_random_bytes(void *buf, size_t n);
+/* nbytes (at most 64) random bytes as 2 * nbytes lowercase hex digits and a
+ * NUL into out: ids ("m"/"s" + 16 digits) and tokens (32). 0, or -1. */
+int mkd_random_hex(char *out, size_t nbytes);
 
 #endif /* MESHIKD_DAEMON_H */

@@ -83,6 +83,20 @@ int mkd_random_bytes(void *buf, size_t n)
 	return 0;
 }
 
+int mkd_random_hex(char *out, size_t nbytes)
+{
+	static const char digits[] = "0123456789abcdef";
+	unsigned char rnd[64];
+	if (nbytes > sizeof rnd || mkd_random_bytes(rnd, nbytes))
+		return -1;
+	for (size_t i = 0; i < nbytes; i++) {
+		out[2 * i] = digits[rnd[i] >> 4];
+		out[2 * i + 1] = digits[rnd[i] & 15];
+	}
+	out[2 * nbytes] = 0;
+	return 0;
+}
+
 /* ------------------------------------------------------------------------ */
 /* Options                                                                  */
 /* ------------------------------------------------------------------------ */

@@ -59,17 +59,7 @@ int mkd_model_ensure(mkd_daemon *d, mkd_model *m, meshik_error *err)
 	return rc;
 }
 
-/* "m"/"s" + 16 hex digits of getrandom. */
-static int random_id(char prefix, char *out, size_t size)
-{
-	unsigned char rnd[8];
-	if (size < 18 || mkd_random_bytes(rnd, sizeof rnd))
-		return -1;
-	out[0] = prefix;
-	for (int i = 0; i < 8; i++)
-		snprintf(out + 1 + 2 * i, 3, "%02x", rnd[i]);
-	return 0;
-}
+
 
 int mkd_registry_init(mkd_daemon *d)
 {
@@ -115,13 +105,14 @@ mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 {
 	(void)d;
 	mkd_model *m = calloc(1, sizeof *m);
-	if (!m || !(m->name = strdup(name ? name : "")) || random_id('m', m->id, sizeof m->id)) {
+	if (!m || !(m->name = strdup(name ? name : "")) || mkd_random_hex(m->id + 1, 8)) {
 		if (m)
 			free(m->name);
 		free(m);
 		meshik_model_release(model);
 		return NULL;
 	}
+	m->id[0] = 'm'; /* + 16 random hex digits (unique across replicas) */
 	m->model = model;
 	m->vertex_count = meshik_model_vertex_count(model);
 	m->triangle_count = meshik_model_triangle_count(model);

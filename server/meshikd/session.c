@@ -187,29 +187,26 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 		return NULL;
 	}
 	size_t nv = model->vertex_count, ne = model->example_count;
-	unsigned char rnd[8 + 16 * MKD_ROLE_COUNT];
 	if (make_solver(s, err)) {
 		mkd_session_release(s);
 		return NULL;
 	}
 	s->positions = malloc(3 * nv * sizeof(double));
 	s->weights = calloc(ne ? ne : 1, sizeof(double));
-	if (!s->positions || !s->weights || mkd_random_bytes(rnd, sizeof rnd)) {
+	/* 64 random bits of id (unique across replicas sharing a store) and
+	 * 128 per token. */
+	s->id[0] = 's';
+	int rnd_failed = mkd_random_hex(s->id + 1, 8);
+	for (int r = 0; r < MKD_ROLE_COUNT && !rnd_failed; r++)
+		rnd_failed = mkd_random_hex(tokens[r], 16);
+	if (!s->positions || !s->weights || rnd_failed) {
 		err->code = MESHIK_ENOMEM;
 		snprintf(err->message, sizeof err->message, "out of memory");
 		mkd_session_release(s);
 		return NULL;
 	}
-	/* 64 random bits of id (unique across replicas sharing a store) and
-	 * 128 per token. */
-	s->id[0] = 's';
-	for (int i = 0; i < 8; i++)
-		snprintf(s->id + 1 + 2 * i, 3, "%02x", rnd[i]);
-	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
-		for (int i = 0; i < 16; i++)
-			snprintf(tokens[r] + 2 * i, 3, "%02x", rnd[8 + 16 * r + i]);
+	for (int r = 0; r < MKD_ROLE_COUNT; r++)
 		mkd_store_token_hash(tokens[r], s->token_hash[r]);
-	}
 	memcpy(s->positions, meshik_solver_positions(s->solver), 3 * nv * sizeof(double));
 	memcpy(s->weights, meshik_solver_weights(s->solver), ne * sizeof(double));
 	atomic_store(&s->ready, 1);
