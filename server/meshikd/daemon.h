@@ -213,6 +213,12 @@ typedef struct mkd_result {
 	double *weights;         /* E */
 } mkd_result;
 
+/* A file as stat() saw it: a different version means someone wrote it. */
+typedef struct mkd_file_version {
+	uint64_t ino, size;
+	int64_t mtime_ns;
+} mkd_file_version;
+
 /* Session roles, by decreasing power; index into token_hash. */
 enum { MKD_ROLE_OWNER = 0, MKD_ROLE_EDITOR = 1, MKD_ROLE_VIEWER = 2, MKD_ROLE_COUNT = 3 };
 const char *mkd_role_name(int role);
@@ -240,8 +246,7 @@ struct mkd_session {
 	/* The journal as this process last wrote or read it (store.c), under
 	 * jlock: a different stat means another replica wrote it since. */
 	pthread_mutex_t jlock;
-	uint64_t j_ino, j_size;
-	int64_t j_mtime_ns;
+	mkd_file_version jver;
 	size_t j_records;
 
 	/* Committed state (the last successful solve), under lock. */

@@ -88,8 +88,7 @@
  * again until it changes. */
 typedef struct bad_file {
 	char path[1200];
-	uint64_t ino, size;
-	int64_t mtime_ns;
+	mkd_file_version version;
 } bad_file;
 
 struct mkd_store {
@@ -171,16 +170,35 @@ void mkd_store_token_hash(const char *token, unsigned char out[32])
 	sha256_digest(&c, 32, out);
 }
 
+static mkd_file_version version_of(const struct stat *sb)
+{
+	mkd_file_version v = {(uint64_t)sb->st_ino, (uint64_t)sb->st_size,
+	                      (int64_t)sb->st_mtim.tv_sec * 1000000000 + sb->st_mtim.tv_nsec};
+	return v;
+}
+
+static int same_version(mkd_file_version a, mkd_file_version b)
+{
+	return a.ino == b.ino && a.size == b.size && a.mtime_ns == b.mtime_ns;
+}
+
 static int stat_key(const char *path, bad_file *k)
 {
 	struct stat sb;
 	if (stat(path, &sb))
 		return -1;
 	snprintf(k->path, sizeof k->path, "%s", path);
-	k->ino = (uint64_t)sb.st_ino;
-	k->size = (uint64_t)sb.st_size;
-	k->mtime_ns = (int64_t)sb.st_mtim.tv_sec * 1000000000 + sb.st_mtim.tv_nsec;
+	k->version = version_of(&sb);
 	return 0;
+}
+
+/* The entry of path in st->bad, or NULL. Call with bad_lock. */
+static bad_file *find_bad(mkd_store *st, const char *path)
+{
+	for (size_t i = 0; i < st->bad_count; i++)
+		if (!strcmp(st->bad[i].path, path))
+			return &st->bad[i];
+	return NULL;
 }
 
 /* 1 if path was found corrupt before and has not changed since. */
@@ -189,11 +207,9 @@ static int known_bad(mkd_store *st, const char *path)
 	bad_file k;
 	if (stat_key(path, &k))
 		return 0;
-	int hit = 0;
 	pthread_mutex_lock(&st->bad_lock);
-	for (size_t i = 0; i < st->bad_count && !hit; i++)
-		hit = !strcmp(st->bad[i].path, path) && st->bad[i].ino == k.ino &&
-		      st->bad[i].size == k.size && st->bad[i].mtime_ns == k.mtime_ns;
+	bad_file *b = find_bad(st, path);
+	int hit = b && same_version(b->version, k.version);
 	pthread_mutex_unlock(&st->bad_lock);
 	return hit;
 }
@@ -209,15 +225,11 @@ static void skipped(mkd_daemon *d, const char *path, const char *fmt, ...)
 	mkd_store *st = d->store;
 	bad_file k;
 	if (st && path && stat_key(path, &k) == 0) {
-		int seen = 0;
 		pthread_mutex_lock(&st->bad_lock);
-		for (size_t i = 0; i < st->bad_count && !seen; i++)
-			if (!strcmp(st->bad[i].path, path)) {
-				seen = st->bad[i].ino == k.ino && st->bad[i].size == k.size &&
-				       st->bad[i].mtime_ns == k.mtime_ns;
-				st->bad[i] = k;
-				seen = seen ? 1 : 2;
-			}
+		bad_file *b = find_bad(st, path);
+		int seen = b ? (same_version(b->version, k.version) ? 1 : 2) : 0;
+		if (b)
+			*b = k;
 		if (!seen && st->bad_count == st->bad_cap) {
 			size_t nc = st->bad_cap ? 2 * st->bad_cap : 16;
 			bad_file *nb = realloc(st->bad, nc * sizeof *nb);
@@ -337,6 +349,13 @@ static int write_atomic(mkd_store *st, const char *sub, const char *name, const 
 		return -1;
 	}
 	return 0;
+}
+
+/* dir/sub/name.ext: every file of the store but those in tmp/. */
+static void store_path(const mkd_store *st, const char *sub, const char *name, const char *ext,
+                       char *out, size_t n)
+{
+	snprintf(out, n, "%s/%s/%s.%s", st->dir, sub, name, ext);
 }
 
 static int valid_name(const char *id)
@@ -482,7 +501,7 @@ int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *de
 	char name[80];
 	snprintf(name, sizeof name, "%s.mkm", m->blob);
 	char path[1200];
-	snprintf(path, sizeof path, "%s/blobs/%s", st->dir, name);
+	store_path(st, "blobs", m->blob, "mkm", path, sizeof path);
 	struct stat sb;
 	int rc = 0;
 	/* Content-addressed: an existing blob of the same size is these bytes
@@ -544,7 +563,7 @@ static unsigned char *read_blob(mkd_store *st, const char *blob, size_t *len, ch
                                 size_t wsz)
 {
 	char path[1200];
-	snprintf(path, sizeof path, "%s/blobs/%s.mkm", st->dir, blob);
+	store_path(st, "blobs", blob, "mkm", path, sizeof path);
 	int err;
 	unsigned char *buf = read_file(path, (size_t)1 << 40, len, &err);
 	if (!buf) {
@@ -584,7 +603,7 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	if (!st || !valid_name(id))
 		return NULL;
 	char path[1200];
-	snprintf(path, sizeof path, "%s/models/%s.json", st->dir, id);
+	store_path(st, "models", id, "json", path, sizeof path);
 	if (known_bad(st, path))
 		return NULL;
 	size_t len;
@@ -655,7 +674,7 @@ meshik_model *mkd_store_model_data(mkd_daemon *d, const mkd_model *m, meshik_err
 		         d->store ? why : "no store");
 		if (d->store) {
 			char path[1200];
-			snprintf(path, sizeof path, "%s/blobs/%s.mkm", d->store->dir, m->blob);
+			store_path(d->store, "blobs", m->blob, "mkm", path, sizeof path);
 			skipped(d, path, "model %s: %s", m->id, why);
 		}
 		return NULL;
@@ -690,7 +709,7 @@ int mkd_store_model_exists(mkd_daemon *d, const char *id)
 	if (!d->store)
 		return 1;
 	char path[1200];
-	snprintf(path, sizeof path, "%s/models/%s.json", d->store->dir, id);
+	store_path(d->store, "models", id, "json", path, sizeof path);
 	return access(path, F_OK) == 0 || errno != ENOENT;
 }
 
@@ -701,7 +720,7 @@ void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
 	if (!st)
 		return;
 	char path[1400], dir[1100];
-	snprintf(path, sizeof path, "%s/models/%s.json", st->dir, m->id);
+	store_path(st, "models", m->id, "json", path, sizeof path);
 	unlink(path);
 	snprintf(dir, sizeof dir, "%s/models", st->dir);
 	if (st->fsync)
@@ -725,7 +744,7 @@ void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
 	if (dh)
 		closedir(dh);
 	if (!used) {
-		snprintf(path, sizeof path, "%s/blobs/%s.mkm", st->dir, m->blob);
+		store_path(st, "blobs", m->blob, "mkm", path, sizeof path);
 		unlink(path);
 	}
 }
@@ -734,10 +753,6 @@ void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
 /* Session journals                                                         */
 /* ------------------------------------------------------------------------ */
 
-static void session_path(mkd_store *st, const char *id, const char *ext, char *out, size_t n)
-{
-	snprintf(out, n, "%s/sessions/%s.%s", st->dir, id, ext);
-}
 
 static const char *role_names[MKD_ROLE_COUNT] = {"owner", "editor", "viewer"};
 
@@ -793,9 +808,12 @@ static void frame_record(mmsg_buf *out, const mmsg_buf *payload)
 
 static void remember_stat(mkd_session *s, const struct stat *sb)
 {
-	s->j_ino = (uint64_t)sb->st_ino;
-	s->j_size = (uint64_t)sb->st_size;
-	s->j_mtime_ns = (int64_t)sb->st_mtim.tv_sec * 1000000000 + sb->st_mtim.tv_nsec;
+	s->jver = version_of(sb);
+}
+
+static int same_stat(const mkd_session *s, const struct stat *sb)
+{
+	return same_version(s->jver, version_of(sb));
 }
 
 /* Rewrites the journal as open + one state record. Call with jlock. */
@@ -822,7 +840,7 @@ static int rewrite_journal(mkd_daemon *d, mkd_session *s, uint64_t pose, const m
 	if (rc == 0) {
 		char path[1200];
 		struct stat sb;
-		session_path(st, s->id, "mkj", path, sizeof path);
+		store_path(st, "sessions", s->id, "mkj", path, sizeof path);
 		if (stat(path, &sb) == 0)
 			remember_stat(s, &sb);
 		s->j_records = 2;
@@ -855,7 +873,7 @@ static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
 	memcpy(buf + 24, positions, 24 * nv);
 	put_u32(buf + len - 4, crc32_of(buf, len - 4));
 	char path[1200];
-	session_path(st, s->id, "pose", path, sizeof path);
+	store_path(st, "sessions", s->id, "pose", path, sizeof path);
 	int fd = open(path, O_WRONLY | O_CREAT | O_CLOEXEC, 0600);
 	if (fd >= 0) {
 		size_t off = 0;
@@ -875,12 +893,6 @@ static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
 	free(buf);
 }
 
-static int same_stat(const mkd_session *s, const struct stat *sb)
-{
-	return (uint64_t)sb->st_ino == s->j_ino && (uint64_t)sb->st_size == s->j_size &&
-	       (int64_t)sb->st_mtim.tv_sec * 1000000000 + sb->st_mtim.tv_nsec == s->j_mtime_ns;
-}
-
 int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
                              size_t n, const double *w, const double *positions, char *msg,
                              size_t msz)
@@ -889,7 +901,7 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 	if (!st)
 		return 0;
 	char path[1200];
-	session_path(st, s->id, "mkj", path, sizeof path);
+	store_path(st, "sessions", s->id, "mkj", path, sizeof path);
 	pthread_mutex_lock(&s->jlock);
 	/* The journal, locked (flock) against the other replicas sharing the
 	 * store, must be exactly as this process last left it: otherwise
@@ -915,7 +927,7 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 		/* The pose first: a crash between the two leaves a pose cache
 		 * newer than the journal, which restore ignores. */
 		write_pose_file(st, s, pose, positions);
-		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS || s->j_size >= JOURNAL_COMPACT_BYTES) {
+		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS || s->jver.size >= JOURNAL_COMPACT_BYTES) {
 			rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
 		} else {
 			mmsg_buf rec = {0}, out = {0};
@@ -949,11 +961,11 @@ void mkd_store_session_delete(mkd_daemon *d, mkd_session *s)
 		return;
 	char path[1200], dir[1100];
 	pthread_mutex_lock(&s->jlock);
-	session_path(st, s->id, "mkj", path, sizeof path);
+	store_path(st, "sessions", s->id, "mkj", path, sizeof path);
 	unlink(path);
-	session_path(st, s->id, "pose", path, sizeof path);
+	store_path(st, "sessions", s->id, "pose", path, sizeof path);
 	unlink(path);
-	s->j_ino = 0;
+	memset(&s->jver, 0, sizeof s->jver);
 	pthread_mutex_unlock(&s->jlock);
 	snprintf(dir, sizeof dir, "%s/sessions", st->dir);
 	if (st->fsync)
@@ -966,15 +978,14 @@ int mkd_store_session_changed(mkd_daemon *d, mkd_session *s)
 	if (!st)
 		return 0;
 	char path[1200];
-	session_path(st, s->id, "mkj", path, sizeof path);
+	store_path(st, "sessions", s->id, "mkj", path, sizeof path);
 	struct stat sb;
 	pthread_mutex_lock(&s->jlock);
 	int rc;
 	if (stat(path, &sb))
 		rc = errno == ENOENT ? -1 : 0;
 	else
-		rc = (uint64_t)sb.st_ino != s->j_ino || (uint64_t)sb.st_size != s->j_size ||
-		     (int64_t)sb.st_mtim.tv_sec * 1000000000 + sb.st_mtim.tv_nsec != s->j_mtime_ns;
+		rc = !same_stat(s, &sb);
 	pthread_mutex_unlock(&s->jlock);
 	return rc;
 }
@@ -1044,7 +1055,7 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 	if (!st || !valid_name(id))
 		return NULL;
 	char path[1200];
-	session_path(st, id, "mkj", path, sizeof path);
+	store_path(st, "sessions", id, "mkj", path, sizeof path);
 	if (known_bad(st, path))
 		return NULL;
 	size_t len;
@@ -1117,7 +1128,7 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		if (!mkd_store_model_exists(d, jm->valuestring)) {
 			/* Its model was deleted: the session went with it. */
 			char p2[1200];
-			session_path(st, id, "pose", p2, sizeof p2);
+			store_path(st, "sessions", id, "pose", p2, sizeof p2);
 			unlink(path);
 			unlink(p2);
 			mkd_log("store: removed session %s of the deleted model %s", id, jm->valuestring);
@@ -1170,7 +1181,7 @@ int mkd_store_load_pose(mkd_daemon *d, const mkd_session *s, double *positions)
 	if (!st)
 		return -1;
 	char path[1200];
-	session_path(st, s->id, "pose", path, sizeof path);
+	store_path(st, "sessions", s->id, "pose", path, sizeof path);
 	size_t nv = s->model->vertex_count, len;
 	int err;
 	unsigned char *buf = read_file(path, 64 + 24 * nv, &len, &err);
