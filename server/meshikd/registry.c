@@ -127,17 +127,52 @@ mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 	return m;
 }
 
+/* The registered model / session with that id, or NULL; not retained.
+ * Call with reg_lock held. */
+static mkd_model *model_named(mkd_daemon *d, const char *id)
+{
+	for (size_t i = 0; i < d->model_count; i++)
+		if (!strcmp(d->models[i]->id, id))
+			return d->models[i];
+	return NULL;
+}
+
+static mkd_session *session_named(mkd_daemon *d, const char *id)
+{
+	for (size_t i = 0; i < d->session_count; i++)
+		if (!strcmp(d->sessions[i]->id, id))
+			return d->sessions[i];
+	return NULL;
+}
+
+/* Retained lookups (they take reg_lock). */
+static mkd_model *lookup_model(mkd_daemon *d, const char *id)
+{
+	pthread_mutex_lock(&d->reg_lock);
+	mkd_model *m = mkd_model_retain(model_named(d, id));
+	pthread_mutex_unlock(&d->reg_lock);
+	return m;
+}
+
+static mkd_session *lookup_session(mkd_daemon *d, const char *id)
+{
+	pthread_mutex_lock(&d->reg_lock);
+	mkd_session *s = mkd_session_retain(session_named(d, id));
+	pthread_mutex_unlock(&d->reg_lock);
+	return s;
+}
+
 /* Registers m (retained). Returns m itself, the model already registered
  * under its id (retained; m is not registered), or NULL at the cap. */
 static mkd_model *insert_model(mkd_daemon *d, mkd_model *m)
 {
 	pthread_mutex_lock(&d->reg_lock);
-	for (size_t i = 0; i < d->model_count; i++)
-		if (!strcmp(d->models[i]->id, m->id)) {
-			mkd_model *old = mkd_model_retain(d->models[i]);
-			pthread_mutex_unlock(&d->reg_lock);
-			return old;
-		}
+	mkd_model *old = model_named(d, m->id);
+	if (old) {
+		mkd_model_retain(old);
+		pthread_mutex_unlock(&d->reg_lock);
+		return old;
+	}
 	if (d->model_count >= d->cfg.max_models ||
 	    grow((void ***)&d->models, &d->model_cap, d->model_count + 1)) {
 		pthread_mutex_unlock(&d->reg_lock);
@@ -177,14 +212,7 @@ static void forget_model(mkd_daemon *d, mkd_model *m);
 
 mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id)
 {
-	mkd_model *m = NULL;
-	pthread_mutex_lock(&d->reg_lock);
-	for (size_t i = 0; i < d->model_count; i++)
-		if (!strcmp(d->models[i]->id, id)) {
-			m = mkd_model_retain(d->models[i]);
-			break;
-		}
-	pthread_mutex_unlock(&d->reg_lock);
+	mkd_model *m = lookup_model(d, id);
 	if (!d->store)
 		return m;
 	if (m) {
@@ -289,10 +317,7 @@ void mkd_registry_models_free(mkd_model **list, size_t count)
 int mkd_registry_add_session(mkd_daemon *d, mkd_session *s)
 {
 	pthread_mutex_lock(&d->reg_lock);
-	int dup = 0;
-	for (size_t i = 0; i < d->session_count && !dup; i++)
-		dup = !strcmp(d->sessions[i]->id, s->id);
-	if (dup || d->session_count >= d->cfg.max_sessions || atomic_load(&s->model->deleted) ||
+	if (session_named(d, s->id) || d->session_count >= d->cfg.max_sessions || atomic_load(&s->model->deleted) ||
 	    grow((void ***)&d->sessions, &d->session_cap, d->session_count + 1)) {
 		pthread_mutex_unlock(&d->reg_lock);
 		return -1;
@@ -326,14 +351,7 @@ void mkd_registry_forget_session(mkd_daemon *d, mkd_session *s)
 
 mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
 {
-	mkd_session *s = NULL;
-	pthread_mutex_lock(&d->reg_lock);
-	for (size_t i = 0; i < d->session_count; i++)
-		if (!strcmp(d->sessions[i]->id, id)) {
-			s = mkd_session_retain(d->sessions[i]);
-			break;
-		}
-	pthread_mutex_unlock(&d->reg_lock);
+	mkd_session *s = lookup_session(d, id);
 	if (!d->store)
 		return s;
 	if (s) {
@@ -358,13 +376,9 @@ mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
 		return NULL;
 	if (mkd_registry_add_session(d, loaded)) {
 		mkd_session_release(loaded);
-		/* a concurrent load won the race, or the cap */
-		pthread_mutex_lock(&d->reg_lock);
-		for (size_t i = 0; i < d->session_count && !s; i++)
-			if (!strcmp(d->sessions[i]->id, id))
-				s = mkd_session_retain(d->sessions[i]);
-		pthread_mutex_unlock(&d->reg_lock);
-		return s;
+		/* a concurrent load won the race (or the cap): take the winner. (s
+		 * is not reused here: it may be the stale copy released above.) */
+		return lookup_session(d, id);
 	}
 	atomic_fetch_sub(&d->metrics.sessions_created, 1); /* restored, not created */
 	return loaded;
