@@ -238,13 +238,4 @@ def main():
 
 
 if __name__ == "__main__":
-    if not os.path.exists(mkd.MESHIKD):
-        mkd.skip("test_daemon_draco", "build/meshikd missing")
-        sys.exit(0)
-    try:
-        main()
-    except Exception as e:  # noqa: BLE001
-        import traceback
-        traceback.print_exc()
-        report(False, "test_daemon_draco", "exception: %r" % e)
-    sys.exit(1 if mkd.failures else 0)
+    mkd.run_main("test_daemon_draco", main)

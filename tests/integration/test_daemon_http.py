@@ -12,7 +12,6 @@ answers agree to float32 rounding (2^-24 relative to the coordinate, 1e-6
 of the bounding size asserted).
 """
 import json
-import math
 import os
 import random
 import struct
@@ -533,13 +532,4 @@ def main():
 
 
 if __name__ == "__main__":
-    if not os.path.exists(mkd.MESHIKD):
-        mkd.skip("test_daemon_http", "build/meshikd missing")
-        sys.exit(0)
-    try:
-        main()
-    except Exception as e:  # noqa: BLE001
-        import traceback
-        traceback.print_exc()
-        report(False, "test_daemon_http", "exception: %r" % e)
-    sys.exit(1 if mkd.failures else 0)
+    mkd.run_main("test_daemon_http", main)

@@ -43,7 +43,6 @@ import asyncio
 import json
 import os
 import random
-import signal
 import struct
 import sys
 import tempfile
@@ -714,16 +713,4 @@ def main():
 
 
 if __name__ == "__main__":
-    if not os.path.exists(mkd.MESHIKD):
-        mkd.skip("test_persistence", "build/meshikd missing")
-        sys.exit(0)
-    if websockets is None:
-        mkd.skip("test_persistence", "python3-websockets is not installed")
-        sys.exit(0)
-    try:
-        main()
-    except Exception as e:  # noqa: BLE001
-        import traceback
-        traceback.print_exc()
-        report(False, "test_persistence", "exception: %r" % e)
-    sys.exit(1 if mkd.failures else 0)
+    mkd.run_main("test_persistence", main, needs_websockets=True)

@@ -480,16 +480,4 @@ def main():
 
 
 if __name__ == "__main__":
-    if not os.path.exists(mkd.MESHIKD):
-        mkd.skip("test_soak", "build/meshikd missing")
-        sys.exit(0)
-    if websockets is None:
-        mkd.skip("test_soak", "python3-websockets is not installed")
-        sys.exit(0)
-    try:
-        main()
-    except Exception as e:  # noqa: BLE001
-        import traceback
-        traceback.print_exc()
-        report(False, "test_soak", "exception: %r" % e)
-    sys.exit(1 if mkd.failures else 0)
+    mkd.run_main("test_soak", main, needs_websockets=True)

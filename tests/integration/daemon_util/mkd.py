@@ -45,6 +45,28 @@ def skip(name, why):
     print("SKIP %s: %s" % (name, why), flush=True)
 
 
+def run_main(name, main, needs_websockets=False):
+    """The entry point of a daemon test: SKIP (saying why) when build/meshikd
+    or python3-websockets is missing, a FAIL line for an uncaught exception
+    (with its traceback on stderr), and exit status 1 if any check failed."""
+    if not os.path.exists(MESHIKD):
+        skip(name, "build/meshikd missing")
+        sys.exit(0)
+    if needs_websockets:
+        try:
+            import websockets  # noqa: F401
+        except ImportError:
+            skip(name, "python3-websockets is not installed")
+            sys.exit(0)
+    try:
+        main()
+    except Exception as e:  # noqa: BLE001
+        import traceback
+        traceback.print_exc()
+        report(False, name, "exception: %r" % e)
+    sys.exit(1 if failures else 0)
+
+
 class Daemon:
     def __init__(self, proc, port, log_path, tmp, args=(), listen_s=None):
         self.proc, self.port, self.log_path, self.tmp = proc, port, log_path, tmp
