@@ -1,38 +1,53 @@
 /*
- * core.h - private layout of the solver objects, shared by model.c,
- * features.c, featspace.c, factor.c and solver.c. Not part of the API.
+ * core.h - private layout of the solver objects, shared by the files of
+ * libmeshik. Not part of the API.
  *
- * Unknowns: the n = V + T columns of G are the V mesh vertices followed by
- * one fourth vertex per triangle (index V + j for triangle j). G acts on
- * one coordinate at a time; G is never stored: each of its rows (triangle
- * j, column c of T_j) has four entries that follow from V_j^{-1}, the
- * inverse of the reference tetrahedron's edge matrix, so applying G or G^T
- * is a loop over triangles. M = G^T G is stored for CHOLMOD.
+ * Unknowns: the mesh vertices only, one coordinate at a time (one matrix
+ * serves x, y and z). The fourth vertex of each triangle's tetrahedron is
+ * eliminated exactly (features.c): it appears only in its own triangle's
+ * three gradient rows, so minimising over it projects that triangle's
+ * residual onto the plane orthogonal to one direction d_j. What remains
+ * per triangle is a 3x3 operator Gh_j = P_j B_j on the triangle's edge
+ * vectors (P_j = I - d_j d_j^T) and the projected feature P_j f_j; the
+ * energy, the pose and the weights are those of the 4-vertex system to
+ * rounding. M = sum_j Gh_j^T Gh_j (V x V) is stored for CHOLMOD.
  */
 #ifndef MESHIK_CORE_H
 #define MESHIK_CORE_H
 
+#include <pthread.h>
 #include <stdatomic.h>
 #include <cholmod.h>
 
 #include "internal.h"
 
+/* Per-triangle condensed operator (features.c): the residual of coordinate
+ * r is res_c = g[2c] e1 + g[2c+1] e2 - (P f_r)_c, with e1 = x1 - x0,
+ * e2 = x2 - x0 and P f = f - d (d . f). */
+typedef struct mk_tri_op {
+	double g[6]; /* Gh_j: row c = feature column, (edge 1, edge 2) */
+	double d[3]; /* unit direction eliminated with the fourth vertex */
+} mk_tri_op;
+
 struct meshik_model {
 	atomic_int refcount;
-	size_t nv, nt, ne, n;   /* vertices, triangles, examples, unknowns (nv + nt) */
+	size_t nv, nt, ne;      /* vertices, triangles, examples */
 	size_t ncomp;           /* connected components (of referenced vertices) */
 	double *ref;            /* 3 nv */
 	uint32_t *tri;          /* 3 nt */
 	uint32_t *comp;         /* nv: component id, UINT32_MAX if unreferenced */
-	double *vinv;           /* 9 nt: V_j^{-1}, row-major */
-	cholmod_sparse *M;      /* G^T G, n x n, upper triangle stored (stype 1) */
-	cholmod_sparse *Mfull;  /* the same, both triangles (for column extraction) */
+	double *vinv;           /* 9 nt: V_j^{-1}, row-major (gradients of a pose) */
+	mk_tri_op *op;          /* nt: the condensed operator */
+	cholmod_sparse *M;      /* sum Gh^T Gh, nv x nv, upper triangle stored (stype 1) */
+	cholmod_sparse *Mfull;  /* the same, both triangles (column extraction) */
 	/* linear space: mean (9 nt) and dfeat (ne columns of 9 nt: f_i - mean) */
 	double *mean, *dfeat;
 	double lin_scale;       /* mean of |f_i - mean|^2: the penalty's unit */
-	/* nonlinear space: per example i and triangle j, log R_ij (3) and S_ij (9) */
-	double *logr, *sym;
+	/* nonlinear space, one record of 12 ne doubles per triangle j: for each
+	 * example i, log R_ij (3) then S_ij (9): one stream per sweep */
+	double *rs;
 	double bounds[6];
+	double diag;            /* bounding-box diagonal */
 	double preprocess_ms;
 	size_t memory;
 };
@@ -43,10 +58,80 @@ struct meshik_factor {
 	uint32_t *handles;      /* sorted */
 	size_t nh;
 	double soft_weight;
-	cholmod_factor *L;
+	cholmod_factor *L;      /* simplicial LDL' once returned */
 	int *pinv;              /* inverse of L->Perm */
 	meshik_factor_info info;
 };
+
+/*
+ * A solve's work space (workspace.c): everything a solve needs for its
+ * duration and nothing a session keeps. Buffers grow to the largest model
+ * served and are reused. `use` of the `threads` threads (the caller plus
+ * helpers started on first need) share the sweeps.
+ */
+typedef struct mk_thread_job {
+	void (*fn)(void *ctx, int tid, int nthreads);
+	void *ctx;
+} mk_thread_job;
+
+struct meshik_workspace {
+	cholmod_common c;
+	int threads, use;
+	/* helper threads (threads - 1 of them once started) */
+	pthread_t *helpers;
+	int helpers_started;
+	pthread_mutex_t lock;
+	pthread_cond_t go, done;
+	unsigned long generation;
+	int pending, stopping, job_threads;
+	mk_thread_job job;
+	/* buffers: see mk_ws_reserve */
+	size_t cap_nv, cap_nt, cap_ne, cap_k;
+	double *acc;            /* threads x (nv * k): per-thread right-hand sides, row-major */
+	double *rows;           /* nv * k: the solution, row-major */
+	double *pos[2];         /* 3 nv each: exact poses (current, previous) */
+	double *bfix;           /* 3 nv: the handles' constant part of the right-hand side */
+	double *cval;           /* 3 nv: the values of fixed unknowns */
+	unsigned char *fixed;   /* nv */
+	double *tri_buf;        /* threads x per-thread triangle scratch (Jacobian, chunks) */
+	size_t tri_buf_each;
+	double *partial;        /* threads x (2 + ne + ne * ne): per-thread sums */
+	cholmod_dense *B3, *X3, *Y3, *E3;  /* the 3-column solve */
+	cholmod_dense *Bk, *Xk, *Yk, *Ek;  /* the full iteration's 3 (ne + 1) columns */
+	size_t bytes;
+};
+
+/* Makes every buffer big enough for model m (k = 3 (ne + 1) columns).
+ * 0 or -1 (out of memory; the workspace stays usable). */
+int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m);
+/* Runs fn(ctx, tid, n) on n = ws->use threads (tid 0 is the caller) and
+ * waits for all of them. */
+void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ctx);
+/* [*lo, *hi): thread tid's share of `count` items. */
+void mk_split(size_t count, int tid, int n, size_t *lo, size_t *hi);
+
+/* sweep.c: the passes of an iteration over triangles and vertices, on the
+ * work space's threads. Every one reads ws->fixed, ws->bfix and ws->cval
+ * (set by the solver for the current handles). */
+/* ws->B3 = Gh^T f(w) + bfix, fixed rows 0 (3 columns x, y, z). */
+void mk_sweep_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w);
+/* pos (3 nv, interleaved) from the solution X (nv x 3 column-major) and
+ * the fixed values; returns the largest vertex distance to prev (NULL: 0). */
+double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *X, double *pos,
+                     const double *prev);
+/* The triangles' part of the energy at (pos, w), and grad (ne) = the half
+ * gradient -sum <df/dw_i, residual> (the optimal pose makes it exact). */
+double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
+                         const double *pos, double *grad);
+/* The full iteration's right-hand sides in ws->Bk: columns r = 0..2 as
+ * mk_sweep_rhs, column 3 + r ne + i = Gh^T (df/dw_i)_r. */
+void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w);
+/* From the full solution X (nv x k column-major): ws->rows (row-major, fixed
+ * rows = values / 0), pos (3 nv), and the reduced system of the step:
+ * N (ne x ne, row-major, full) = sum D^T D, grad = sum D^T a, return
+ * value sum |a|^2, with a the residual and D = Gh Z - P J. */
+double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
+                            const double *X, double *pos, double *N, double *grad);
 
 /* 3x3 helpers (rotation.c), row-major. */
 void mk_mat3_mul(const double a[9], const double b[9], double out[9]);
@@ -54,26 +139,40 @@ double mk_mat3_det(const double a[9]);
 int mk_mat3_inverse(const double a[9], double out[9]);
 /* exp(v + d) ~= exp(v) exp(J d) for small d. */
 void mk_rotation_right_jacobian(const double v[3], double J[9]);
+/* exp(v) and its right Jacobian together (one sin/cos). */
+void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9]);
 
 /* features.c */
 /* Edge matrix [p1-p0, p2-p0, p3-p0] (columns) of triangle j's tetrahedron
  * for positions pos (3 nv); the fourth vertex is computed from the normal.
  * Returns -1 if the triangle is degenerate. */
 int mk_tet_edges(const double *pos, const uint32_t *t, double E[9]);
-/* out (3 nt) = G x for one coordinate; x has n entries. */
-void mk_apply_G(const meshik_model *m, const double *x, double *out);
-/* out (n) = G^T y for one coordinate; y has 3 nt entries. */
-void mk_apply_GT(const meshik_model *m, const double *y, double *out);
-/* Builds M = G^T G (upper). NULL on allocation failure. */
+/* The condensed operator of a triangle from its V^{-1}. */
+void mk_tri_op_from_vinv(const double vinv[9], mk_tri_op *op);
+/* Builds M = sum Gh^T Gh (upper), nv x nv. NULL on allocation failure. */
 cholmod_sparse *mk_build_M(const meshik_model *m, cholmod_common *c);
 
 /* featspace.c: nonlinear/linear preprocessing from the examples' gradients
  * (feat: ne blocks of 9 nt). 0 or MESHIK_ENOMEM. */
 int mk_featspace_init(meshik_model *m, const double *feat, meshik_error *err);
 
+/* The nonlinear feature of triangle j at w, with what its Jacobian needs:
+ * R = exp(sum w_i log R_ij), S = sum w_i S_ij, Jr = the right Jacobian of
+ * exp there (NULL: not computed); f = R S (may be NULL). */
+void mk_nl_tri(const meshik_model *m, size_t j, const double *w, double R[9], double S[9], double Jr[9],
+               double f[9]);
+/* The Jacobian of triangle j's nonlinear feature: jac + 9 i = df_j / dw_i,
+ * from mk_nl_tri's R, S, Jr. */
+void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], const double S[9],
+                        const double Jr[9], double *jac);
+/* grad_i -= <df_j/dw_i, res> (Frobenius) without forming the Jacobian:
+ * <R [Jr r_i]x S, res> + <R s_i, res> = r_i . (Jr^T axial(R^T res S^T))
+ * + <s_i, R^T res>. */
+void mk_nl_tri_gradient(const meshik_model *m, size_t j, const double R[9], const double S[9],
+                        const double Jr[9], const double res[9], double *grad);
+
 double mk_now_ms(void);
 void mk_cholmod_start(cholmod_common *c);
-
 
 /* factor.c: validates a handle set and returns a sorted copy in *sorted
  * (malloc'd). MESHIK_EHANDLES names the offending handle. */

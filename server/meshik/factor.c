@@ -82,7 +82,7 @@ int mk_check_handles(const meshik_model *m, const uint32_t *v, size_t count, uin
 /* fixed[i] = 1 for unknowns whose rows are identity in the factored matrix. */
 static unsigned char *fixed_flags(const meshik_model *m, const uint32_t *h, size_t nh, int hard)
 {
-	unsigned char *fixed = calloc(m->n, 1);
+	unsigned char *fixed = calloc(m->nv, 1);
 	if (!fixed) return NULL;
 	for (size_t v = 0; v < m->nv; v++)
 		if (m->comp[v] == UINT32_MAX) fixed[v] = 1;
@@ -134,6 +134,25 @@ static void factor_free(meshik_factor *f)
 	free(f);
 }
 
+/*
+ * The numeric factorization, and the kind of factor kept. A drag solves
+ * far more often than it factors, and CHOLMOD's Modify module needs a
+ * simplicial LDL' factor, so that is what every factor is once returned.
+ * It is computed supernodally (BLAS-3) and converted, which is O(|L|);
+ * see DESIGN.md for the figures behind the choice. Leaves room to grow:
+ * a rowadd extends the columns on its elimination-tree path, and growing
+ * L itself means copying all of it. 1 on success.
+ */
+static int factor_numeric(cholmod_sparse *A, meshik_factor *f, cholmod_common *c)
+{
+	f->L = cholmod_analyze(A, c);
+	if (!f->L || !cholmod_factorize(A, f->L, c) || c->status == CHOLMOD_NOT_POSDEF || f->L->minor < f->L->n)
+		return 0;
+	if (f->L->is_super && !cholmod_change_factor(CHOLMOD_REAL, 0, 0, 0, 1, f->L, c))
+		return 0;
+	return cholmod_reallocate_factor(f->L->nzmax + f->L->nzmax / 8 + 4 * f->L->n, f->L, c);
+}
+
 meshik_factor *meshik_factor_create(meshik_model *m, const uint32_t *vertices, size_t count, double soft_weight,
                                     meshik_error *err)
 {
@@ -165,7 +184,7 @@ meshik_factor *meshik_factor_create(meshik_model *m, const uint32_t *vertices, s
 	f->soft_weight = soft_weight;
 	const int *Ap = A->p, *Ai = A->i;
 	double *Ax = A->x;
-	for (size_t j = 0; j < m->n; j++)
+	for (size_t j = 0; j < m->nv; j++)
 		for (int p = Ap[j]; p < Ap[j + 1]; p++) {
 			size_t i = (size_t)Ai[p];
 			if (fixed[i] || fixed[j]) Ax[p] = i == j ? 1.0 : 0.0;
@@ -173,10 +192,9 @@ meshik_factor *meshik_factor_create(meshik_model *m, const uint32_t *vertices, s
 				Ax[p] += soft_weight;
 		}
 	free(fixed);
-	f->L = cholmod_analyze(A, &c);
-	int ok = f->L && cholmod_factorize(A, f->L, &c);
+	int ok = factor_numeric(A, f, &c);
 	cholmod_free_sparse(&A, &c);
-	if (!ok || c.status == CHOLMOD_NOT_POSDEF || f->L->minor < f->L->n) {
+	if (!ok) {
 		int nomem = c.status == CHOLMOD_OUT_OF_MEMORY;
 		cholmod_finish(&c);
 		factor_free(f);
@@ -246,14 +264,6 @@ static int factor_apply(meshik_factor *f, uint32_t *sorted, size_t count, cholmo
 		else if (i >= count || f->handles[k] < sorted[i]) removed[nr++] = f->handles[k++];
 		else { i++; k++; }
 	}
-	if (!fail && f->L->is_super && (na || nr)) {
-		/* Modify works on simplicial LDL' only. Leave room to grow: a
-		 * rowadd extends the columns on its elimination-tree path, and
-		 * growing L itself means copying all of it. */
-		fail = !cholmod_change_factor(CHOLMOD_REAL, 0, 0, 0, 1, f->L, c);
-		if (!fail)
-			fail = !cholmod_reallocate_factor(f->L->nzmax + f->L->nzmax / 8 + 4 * f->L->n, f->L, c);
-	}
 	if (!fail && hard) {
 		for (size_t i = 0; i < na && !fail; i++)
 			fail = !cholmod_rowdel((size_t)f->pinv[added[i]], NULL, f->L, c);
@@ -272,7 +282,7 @@ static int factor_apply(meshik_factor *f, uint32_t *sorted, size_t count, cholmo
 			size_t cnt = pass == 0 ? na : nr;
 			if (!cnt) continue;
 			/* one column per handle: s e_h, in permuted order */
-			cholmod_sparse *C = cholmod_allocate_sparse(m->n, cnt, cnt, 1, 1, 0, CHOLMOD_REAL, c);
+			cholmod_sparse *C = cholmod_allocate_sparse(m->nv, cnt, cnt, 1, 1, 0, CHOLMOD_REAL, c);
 			fail = !C;
 			if (C) {
 				int *Cp = C->p, *Ci = C->i;
@@ -315,7 +325,7 @@ meshik_factor *meshik_factor_modify(const meshik_factor *base, const uint32_t *v
 	cholmod_common c;
 	mk_cholmod_start(&c);
 	if (f) f->L = cholmod_copy_factor(base->L, &c);
-	if (f) f->pinv = malloc(m->n * sizeof(int));
+	if (f) f->pinv = malloc(m->nv * sizeof(int));
 	if (f) f->handles = malloc((base->nh ? base->nh : 1) * sizeof(uint32_t));
 	if (!f || !f->L || !f->pinv || !f->handles) {
 		if (f) { cholmod_free_factor(&f->L, &c); free(f->pinv); free(f->handles); }
@@ -324,7 +334,7 @@ meshik_factor *meshik_factor_modify(const meshik_factor *base, const uint32_t *v
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory copying the factor");
 		return NULL;
 	}
-	memcpy(f->pinv, base->pinv, m->n * sizeof(int));
+	memcpy(f->pinv, base->pinv, m->nv * sizeof(int));
 	memcpy(f->handles, base->handles, base->nh * sizeof(uint32_t));
 	atomic_init(&f->refcount, 1);
 	f->model = meshik_model_retain(m);

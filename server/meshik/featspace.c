@@ -25,9 +25,8 @@ int mk_featspace_init(meshik_model *m, const double *feat, meshik_error *err)
 	const size_t F = 9 * m->nt, ne = m->ne;
 	m->mean = calloc(F, sizeof(double));
 	m->dfeat = malloc(F * ne * sizeof(double));
-	m->logr = malloc(3 * m->nt * ne * sizeof(double));
-	m->sym = malloc(9 * m->nt * ne * sizeof(double));
-	if (!m->mean || !m->dfeat || !m->logr || !m->sym)
+	m->rs = malloc(12 * m->nt * ne * sizeof(double));
+	if (!m->mean || !m->dfeat || !m->rs)
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the feature space (%zu examples x %zu triangles)",
 		                   ne, m->nt);
 	for (size_t i = 0; i < ne; i++)
@@ -44,11 +43,11 @@ int mk_featspace_init(meshik_model *m, const double *feat, meshik_error *err)
 	/* One example (or identical ones): no spread; use the scale of an
 	 * identity feature so the penalty is still well defined. */
 	m->lin_scale = sq > 1e-20 * (double)m->nt ? sq : 3.0 * (double)m->nt;
-	for (size_t i = 0; i < ne; i++)
-		for (size_t j = 0; j < m->nt; j++) {
-			double R[9];
-			meshik_polar(feat + i * F + 9 * j, R, m->sym + (i * m->nt + j) * 9);
-			meshik_rotation_log(R, m->logr + (i * m->nt + j) * 3);
+	for (size_t j = 0; j < m->nt; j++)
+		for (size_t i = 0; i < ne; i++) {
+			double R[9], *rec = m->rs + (j * ne + i) * 12;
+			meshik_polar(feat + i * F + 9 * j, R, rec + 3);
+			meshik_rotation_log(R, rec);
 		}
 	m->memory += (F * (1 + ne) + 12 * m->nt * ne) * sizeof(double);
 	return 0;
@@ -59,6 +58,58 @@ static void skew(const double u[3], double K[9])
 	K[0] = 0; K[1] = -u[2]; K[2] = u[1];
 	K[3] = u[2]; K[4] = 0; K[5] = -u[0];
 	K[6] = -u[1]; K[7] = u[0]; K[8] = 0;
+}
+
+void mk_nl_tri(const meshik_model *m, size_t j, const double *w, double R[9], double S[9], double Jr[9], double f[9])
+{
+	const size_t ne = m->ne;
+	const double *rec = m->rs + j * ne * 12;
+	double v[3] = {0, 0, 0};
+	for (int d = 0; d < 9; d++) S[d] = 0;
+	for (size_t i = 0; i < ne; i++, rec += 12) {
+		double wi = w[i];
+		for (int d = 0; d < 3; d++) v[d] += wi * rec[d];
+		for (int d = 0; d < 9; d++) S[d] += wi * rec[3 + d];
+	}
+	mk_rotation_exp_jacobian(v, R, Jr);
+	if (f) mk_mat3_mul(R, S, f);
+}
+
+void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], const double S[9], const double Jr[9],
+                        double *jac)
+{
+	const double *rec = m->rs + j * m->ne * 12;
+	for (size_t i = 0; i < m->ne; i++, rec += 12) {
+		double u[3], K[9], KS[9], A[9], B[9];
+		for (int d = 0; d < 3; d++)
+			u[d] = Jr[3 * d] * rec[0] + Jr[3 * d + 1] * rec[1] + Jr[3 * d + 2] * rec[2];
+		skew(u, K);
+		mk_mat3_mul(K, S, KS);
+		mk_mat3_mul(R, KS, A);
+		mk_mat3_mul(R, rec + 3, B);
+		for (int d = 0; d < 9; d++) jac[9 * i + d] = A[d] + B[d];
+	}
+}
+
+void mk_nl_tri_gradient(const meshik_model *m, size_t j, const double R[9], const double S[9], const double Jr[9],
+                        const double res[9], double *grad)
+{
+	double A[9], M[9]; /* A = R^T res, M = A S^T */
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++)
+			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++)
+			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
+	double ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+	double q[3]; /* Jr^T ax */
+	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+	const double *rec = m->rs + j * m->ne * 12;
+	for (size_t i = 0; i < m->ne; i++, rec += 12) {
+		const double *s = rec + 3;
+		grad[i] -= rec[0] * q[0] + rec[1] * q[1] + rec[2] * q[2] + s[0] * A[0] + s[1] * A[1] + s[2] * A[2] +
+		           s[3] * A[3] + s[4] * A[4] + s[5] * A[5] + s[6] * A[6] + s[7] * A[7] + s[8] * A[8];
+	}
 }
 
 int meshik_model_features(const meshik_model *m, meshik_mode mode, const double *w, double *f_out,
@@ -86,36 +137,18 @@ int meshik_model_features(const meshik_model *m, meshik_mode mode, const double 
 	}
 	if (mode != MESHIK_NONLINEAR)
 		return meshik_fail(err, MESHIK_EINVAL, "unknown feature space mode %d", (int)mode);
+	double *jac = jac_out ? malloc(9 * ne * sizeof(double)) : NULL;
+	if (jac_out && !jac)
+		return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	for (size_t j = 0; j < m->nt; j++) {
-		double v[3] = {0, 0, 0}, S[9] = {0};
-		for (size_t i = 0; i < ne; i++) {
-			const double *r = m->logr + (i * m->nt + j) * 3;
-			const double *s = m->sym + (i * m->nt + j) * 9;
-			for (int d = 0; d < 3; d++) v[d] += w[i] * r[d];
-			for (int d = 0; d < 9; d++) S[d] += w[i] * s[d];
-		}
-		double R[9];
-		meshik_rotation_exp(v, R);
-		if (f_out)
-			mk_mat3_mul(R, S, f_out + 9 * j);
-		if (!jac_out)
-			continue;
-		double Jr[9];
-		mk_rotation_right_jacobian(v, Jr);
-		for (size_t i = 0; i < ne; i++) {
-			const double *r = m->logr + (i * m->nt + j) * 3;
-			const double *s = m->sym + (i * m->nt + j) * 9;
-			double u[3], K[9], KS[9], A[9], B[9];
-			for (int d = 0; d < 3; d++)
-				u[d] = Jr[3 * d] * r[0] + Jr[3 * d + 1] * r[1] + Jr[3 * d + 2] * r[2];
-			skew(u, K);
-			mk_mat3_mul(K, S, KS);
-			mk_mat3_mul(R, KS, A);
-			mk_mat3_mul(R, s, B);
-			double *out = jac_out + i * F + 9 * j;
-			for (int d = 0; d < 9; d++) out[d] = A[d] + B[d];
-		}
+		double R[9], S[9], Jr[9], f[9];
+		mk_nl_tri(m, j, w, R, S, Jr, f);
+		if (f_out) memcpy(f_out + 9 * j, f, sizeof f);
+		if (!jac) continue;
+		mk_nl_tri_jacobian(m, j, R, S, Jr, jac);
+		for (size_t i = 0; i < ne; i++) memcpy(jac_out + i * F + 9 * j, jac + 9 * i, 9 * sizeof(double));
 	}
+	free(jac);
 	return meshik_ok(err);
 }
 

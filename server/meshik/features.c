@@ -7,10 +7,16 @@
  * well shaped whatever the triangle's size. With E = [p1-p0, p2-p0, p3-p0]
  * the gradient that maps the reference tetrahedron to a posed one is
  * T = E' E^{-1}. Row r of T is linear in coordinate r of the four posed
- * vertices with coefficients from E^{-1} alone, so one operator G (3T rows,
- * V + T columns) serves x, y and z: that is why the solver factors one
- * n x n matrix and solves with three right-hand sides per feature column.
- * G has four entries per row and is applied on the fly from E^{-1}.
+ * vertices with coefficients from E^{-1} alone, so one operator serves x,
+ * y and z.
+ *
+ * The fourth vertex of a posed tetrahedron is not an unknown: it appears in
+ * its own triangle's rows only, so it is eliminated exactly, triangle by
+ * triangle (static condensation). With d = row 3 of E^{-1}, minimising
+ * |B e + d u - f|^2 over the fourth vertex's offset u leaves |P (B e - f)|^2
+ * with P = I - d d^T / |d|^2; Gh = P B is stored per triangle (mk_tri_op)
+ * and the factored matrix is vertices x vertices (a third of the unknowns,
+ * a quarter of the factor's entries on the horse).
  */
 #include "core.h"
 
@@ -44,34 +50,19 @@ int mk_tet_edges(const double *pos, const uint32_t *t, double E[9])
 	return 0;
 }
 
-void mk_apply_G(const meshik_model *m, const double *x, double *out)
+void mk_tri_op_from_vinv(const double vi[9], mk_tri_op *op)
 {
-	const size_t nv = m->nv;
-	for (size_t j = 0; j < m->nt; j++) {
-		const uint32_t *t = m->tri + 3 * j;
-		const double *vi = m->vinv + 9 * j;
-		double x0 = x[t[0]];
-		double e0 = x[t[1]] - x0, e1 = x[t[2]] - x0, e2 = x[nv + j] - x0;
-		for (int c = 0; c < 3; c++)
-			out[3 * j + c] = e0 * vi[c] + e1 * vi[3 + c] + e2 * vi[6 + c];
-	}
-}
-
-void mk_apply_GT(const meshik_model *m, const double *y, double *out)
-{
-	const size_t nv = m->nv;
-	memset(out, 0, m->n * sizeof(double));
-	for (size_t j = 0; j < m->nt; j++) {
-		const uint32_t *t = m->tri + 3 * j;
-		const double *vi = m->vinv + 9 * j;
-		const double *yj = y + 3 * j;
-		double a0 = vi[0] * yj[0] + vi[1] * yj[1] + vi[2] * yj[2];
-		double a1 = vi[3] * yj[0] + vi[4] * yj[1] + vi[5] * yj[2];
-		double a2 = vi[6] * yj[0] + vi[7] * yj[1] + vi[8] * yj[2];
-		out[t[1]] += a0;
-		out[t[2]] += a1;
-		out[nv + j] += a2;
-		out[t[0]] -= a0 + a1 + a2;
+	/* T row r = e1_r vi[0..2] + e2_r vi[3..5] + (x3 - x0)_r vi[6..8]: the
+	 * free fourth vertex can cancel any residual component along
+	 * d = vi[6..8], so the optimum leaves the residual projected on d's
+	 * orthogonal plane */
+	double d[3] = {vi[6], vi[7], vi[8]};
+	double dn = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+	for (int c = 0; c < 3; c++) op->d[c] = d[c] / dn;
+	for (int k = 0; k < 2; k++) {
+		const double *b = vi + 3 * k;
+		double dot = op->d[0] * b[0] + op->d[1] * b[1] + op->d[2] * b[2];
+		for (int c = 0; c < 3; c++) op->g[2 * c + k] = b[c] - op->d[c] * dot;
 	}
 }
 
@@ -79,8 +70,8 @@ cholmod_sparse *mk_build_M(const meshik_model *m, cholmod_common *c)
 {
 	/* every diagonal entry is present, even for vertices that no triangle
 	 * uses: the factor sets those rows to identity and needs the slot */
-	size_t nnz = m->nt * 3 * 10 + m->n;
-	cholmod_triplet *T = cholmod_allocate_triplet(m->n, m->n, nnz, 1, CHOLMOD_REAL, c);
+	size_t nnz = m->nt * 6 + m->nv;
+	cholmod_triplet *T = cholmod_allocate_triplet(m->nv, m->nv, nnz, 1, CHOLMOD_REAL, c);
 	if (!T)
 		return NULL;
 	int *ti = T->i, *tj = T->j;
@@ -88,22 +79,24 @@ cholmod_sparse *mk_build_M(const meshik_model *m, cholmod_common *c)
 	size_t k = 0;
 	for (size_t j = 0; j < m->nt; j++) {
 		const uint32_t *t = m->tri + 3 * j;
-		const double *vi = m->vinv + 9 * j;
-		int idx[4] = {(int)t[0], (int)t[1], (int)t[2], (int)(m->nv + j)};
+		const double *g = m->op[j].g;
+		double A[3][3]; /* A[c][a]: feature column c, corner a */
 		for (int col = 0; col < 3; col++) {
-			double g[4] = {-(vi[col] + vi[3 + col] + vi[6 + col]), vi[col], vi[3 + col], vi[6 + col]};
-			for (int a = 0; a < 4; a++)
-				for (int b = 0; b < 4; b++) {
-					if (idx[a] > idx[b])
-						continue;
-					ti[k] = idx[a];
-					tj[k] = idx[b];
-					tx[k] = g[a] * g[b];
-					k++;
-				}
+			A[col][1] = g[2 * col];
+			A[col][2] = g[2 * col + 1];
+			A[col][0] = -(A[col][1] + A[col][2]);
 		}
+		for (int a = 0; a < 3; a++)
+			for (int b = 0; b < 3; b++) {
+				if (t[a] > t[b] || (t[a] == t[b] && a > b))
+					continue;
+				ti[k] = (int)t[a];
+				tj[k] = (int)t[b];
+				tx[k] = A[0][a] * A[0][b] + A[1][a] * A[1][b] + A[2][a] * A[2][b];
+				k++;
+			}
 	}
-	for (size_t v = 0; v < m->n; v++) {
+	for (size_t v = 0; v < m->nv; v++) {
 		ti[k] = tj[k] = (int)v;
 		tx[k] = 0;
 		k++;

@@ -16,8 +16,13 @@
  *                  and safe to share read-only between threads (a cache can
  *                  hand one factor to many solvers). Reference counted.
  *   meshik_solver  one posing session: mode, handle set and positions, the
- *                  factor in use and the warm-start state. Not thread-safe;
+ *                  factor in use and the warm-start state (weights, pose,
+ *                  the m x m Gauss-Newton matrix in w). Not thread-safe;
  *                  distinct solvers are safe on distinct threads.
+ *   meshik_workspace  the work space of a solve (buffers sized by the
+ *                  largest model served, and the threads a solve may
+ *                  use). Owned by a thread, not by a session: a daemon
+ *                  keeps one per worker. Not thread-safe.
  *
  * Conventions:
  *   - Positions are double, xyz interleaved: 3 * vertex_count values.
@@ -253,7 +258,8 @@ typedef struct meshik_factor meshik_factor;
 
 /* How a factor was obtained. */
 typedef enum meshik_factor_origin {
-	MESHIK_FACTOR_FULL = 0,   /* analysis (METIS/AMD) + supernodal factorization */
+	MESHIK_FACTOR_FULL = 0,   /* analysis (METIS/AMD) + supernodal factorization,
+	                             converted to simplicial LDL' */
 	MESHIK_FACTOR_MODIFIED = 1 /* derived from another factor through CHOLMOD's
 	                              Modify module (rowadd/rowdel, updown) */
 } meshik_factor_origin;
@@ -262,13 +268,13 @@ typedef struct meshik_factor_info {
 	meshik_factor_origin origin;
 	size_t handle_count;
 	double soft_weight;      /* 0 for hard handles */
-	size_t unknowns;         /* vertices + one fourth vertex per triangle */
+	size_t unknowns;         /* the vertices (fourth vertices are eliminated) */
 	size_t factor_nonzeros;  /* entries of L */
 	size_t memory_bytes;
 	double build_ms;         /* wall time of create or modify */
 	size_t rows_added;       /* modify: handles removed (hard: rowadd; soft: downdate) */
 	size_t rows_deleted;     /* modify: handles added (hard: rowdel; soft: update) */
-	int supernodal;          /* 1 while L is supernodal, 0 once simplicial */
+	int supernodal;          /* 0: L is simplicial LDL' (always, once returned) */
 } meshik_factor_info;
 
 /*
@@ -311,6 +317,7 @@ int meshik_factor_matches(const meshik_factor *factor, const uint32_t *vertices,
 /* ------------------------------------------------------------------------ */
 
 typedef struct meshik_solver meshik_solver;
+typedef struct meshik_workspace meshik_workspace;
 
 typedef struct meshik_solver_options {
 	meshik_mode mode;          /* default MESHIK_NONLINEAR */
@@ -329,20 +336,43 @@ typedef struct meshik_solver_options {
 	double energy_tolerance;   /* or when the energy decrease the step is
 	                              predicted to bring is below this * the
 	                              energy; default 1e-5 (0: off) */
+	int threads;               /* threads of meshik_solver_solve's own work
+	                              space (1 to 256); default 1. Solves through
+	                              meshik_solver_solve_with use the work
+	                              space's setting instead. */
 } meshik_solver_options;
 
 void meshik_solver_options_default(meshik_solver_options *opt);
 
 typedef struct meshik_solve_stats {
-	int iterations;            /* Gauss-Newton iterations (sparse solves) */
+	int iterations;            /* iterations: sparse solves, full or 3-column */
+	int full_iterations;       /* of which full ones (3 (m + 1) columns: the
+	                              Gauss-Newton matrix in w was formed) */
 	int converged;             /* 1: a tolerance was met; 0: max_iterations */
 	double residual;           /* sqrt(|G x - f(w)|^2 + penalty) at the result */
-	double energy;             /* the objective at the result */
+	double energy;             /* the objective at the result (as the last
+	                              step's model predicts it when the solve
+	                              stopped right after that step) */
 	double solve_ms;           /* the whole call */
 	double iteration_ms;       /* median over this call's iterations */
 	double factor_ms;          /* time spent in this call obtaining a factor */
 	int factor_action;         /* 0 reused, 1 modified, 2 full factorization */
 } meshik_solve_stats;
+
+/*
+ * A work space for solves on one thread at a time. threads (1 to 256): how
+ * many threads a solve on it may use (helpers start on the first solve
+ * that uses more than one). Buffers are allocated on the first solve and
+ * grow with the model. Errors: MESHIK_EINVAL, MESHIK_ENOMEM.
+ */
+meshik_workspace *meshik_workspace_create(int threads, meshik_error *err);
+void meshik_workspace_destroy(meshik_workspace *ws);
+/* Threads the next solves may use: 1 .. the count given at creation
+ * (larger values are capped). A daemon lowers it when it is busy. */
+void meshik_workspace_set_threads(meshik_workspace *ws, int threads);
+int meshik_workspace_threads(const meshik_workspace *ws);
+/* Bytes the work space holds now. */
+size_t meshik_workspace_memory_bytes(const meshik_workspace *ws);
 
 /* A solver for one posing session. Holds a reference to model. */
 meshik_solver *meshik_solver_create(meshik_model *model, const meshik_solver_options *opt,
@@ -385,8 +415,10 @@ meshik_factor *meshik_solver_factor(const meshik_solver *solver);
  * meshik_factor_modify does, so a factor shared through a cache is never
  * changed); otherwise, or when the modification fails, by
  * meshik_factor_create.
- * Gauss-Newton on (x, w) from the previous solution (warm start), stopping
- * on the options' tolerances.
+ * Gauss-Newton in w from the previous solution (warm start; see solver.c:
+ * a drag frame is usually two 3-column solves), stopping on the options'
+ * tolerances. The pose returned is the exact optimum for the weights
+ * returned.
  * positions_out (may be NULL): 3 * vertex_count. weights_out (may be
  * NULL): example_count. stats (may be NULL).
  * Errors: MESHIK_EHANDLES (no handles set), MESHIK_ENUMERIC, MESHIK_ENOMEM.
@@ -394,6 +426,18 @@ meshik_factor *meshik_solver_factor(const meshik_solver *solver);
  */
 int meshik_solver_solve(meshik_solver *solver, double *positions_out, double *weights_out,
                         meshik_solve_stats *stats, meshik_error *err);
+
+/*
+ * meshik_solver_solve on a caller's work space (which must not be in use
+ * by another thread). meshik_solver_solve itself uses a work space the
+ * solver creates on first use and keeps.
+ */
+int meshik_solver_solve_with(meshik_solver *solver, meshik_workspace *ws, double *positions_out,
+                             double *weights_out, meshik_solve_stats *stats, meshik_error *err);
+
+/* Bytes a solver keeps between solves (handles, pose, weights, the
+ * Gauss-Newton matrix), without its factor and without a work space. */
+size_t meshik_solver_memory_bytes(const meshik_solver *solver);
 
 /* The last solved pose (3 * vertex_count, the reference before any solve)
  * and weights (example_count). Borrowed, valid until the next solve. */

@@ -2,8 +2,8 @@
  * model.c - a reference mesh and its examples, preprocessed once.
  *
  * Everything that depends on the reference and the examples only is
- * computed here and never changes: V_j^{-1} per triangle (which is G), the
- * matrix M = G^T G, the connected components (each needs a handle, or the
+ * computed here and never changes: V_j^{-1} per triangle, the condensed
+ * per-triangle operator Gh_j (features.c), the matrix M = sum Gh^T Gh, the connected components (each needs a handle, or the
  * system has a free translation), the linear space (mean and centred
  * examples) and the nonlinear space (rotation logs and stretch matrices).
  * A model is immutable afterwards, so any number of factors and solvers on
@@ -57,8 +57,8 @@ static void model_free(meshik_model *m)
 	free(m->vinv);
 	free(m->mean);
 	free(m->dfeat);
-	free(m->logr);
-	free(m->sym);
+	free(m->op);
+	free(m->rs);
 	free(m);
 }
 
@@ -105,21 +105,22 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 		return NULL;
 	}
 	atomic_init(&m->refcount, 1);
-	m->nv = nv; m->nt = nt; m->ne = ne; m->n = nv + nt;
+	m->nv = nv; m->nt = nt; m->ne = ne;
 	m->ref = malloc(3 * nv * sizeof(double));
 	m->tri = malloc(3 * nt * sizeof(uint32_t));
 	m->comp = malloc(nv * sizeof(uint32_t));
 	m->vinv = malloc(9 * nt * sizeof(double));
+	m->op = malloc(nt * sizeof *m->op);
 	feat = malloc(9 * nt * ne * sizeof(double));
 	used = calloc(nv, 1);
 	label = malloc(nv * sizeof(uint32_t));
-	if (!m->ref || !m->tri || !m->comp || !m->vinv || !feat || !used || !label) {
+	if (!m->ref || !m->tri || !m->comp || !m->vinv || !m->op || !feat || !used || !label) {
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory for a model of %zu vertices", nv);
 		goto fail;
 	}
 	memcpy(m->ref, desc->reference, 3 * nv * sizeof(double));
 	memcpy(m->tri, desc->triangles, 3 * nt * sizeof(uint32_t));
-	m->memory = sizeof *m + (3 * nv + 9 * nt) * sizeof(double) + (3 * nt + nv) * sizeof(uint32_t);
+	m->memory = sizeof *m + (3 * nv + 9 * nt) * sizeof(double) + nt * sizeof *m->op + (3 * nt + nv) * sizeof(uint32_t);
 
 	/* connected components of the referenced vertices */
 	for (size_t v = 0; v < nv; v++) m->comp[v] = (uint32_t)v;
@@ -154,6 +155,7 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 			meshik_fail(err, MESHIK_EMESH, "reference triangle %zu is degenerate", j);
 			goto fail;
 		}
+		mk_tri_op_from_vinv(m->vinv + 9 * j, m->op + j);
 	}
 	for (size_t i = 0; i < ne; i++)
 		for (size_t j = 0; j < nt; j++) {
@@ -177,7 +179,7 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory building G^T G");
 		goto fail;
 	}
-	m->memory += (((int *)m->M->p)[m->n] + ((int *)m->Mfull->p)[m->n]) * (sizeof(double) + sizeof(int));
+	m->memory += (((int *)m->M->p)[nv] + ((int *)m->Mfull->p)[nv]) * (sizeof(double) + sizeof(int));
 
 	for (int d = 0; d < 3; d++) {
 		m->bounds[d] = INFINITY;
@@ -191,6 +193,9 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 				m->bounds[3 + d] = fmax(m->bounds[3 + d], p[3 * v + d]);
 			}
 	}
+	m->diag = sqrt((m->bounds[3] - m->bounds[0]) * (m->bounds[3] - m->bounds[0]) +
+	               (m->bounds[4] - m->bounds[1]) * (m->bounds[4] - m->bounds[1]) +
+	               (m->bounds[5] - m->bounds[2]) * (m->bounds[5] - m->bounds[2]));
 	free(feat);
 	free(used);
 	free(label);

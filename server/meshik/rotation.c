@@ -264,3 +264,39 @@ void mk_rotation_right_jacobian(const double v[3], double J[9])
 	J[7] = -c1 * x + c2 * y * z;
 	J[8] = 1 + c2 * (z * z - t2);
 }
+
+void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9])
+{
+	/* meshik_rotation_exp and mk_rotation_right_jacobian with one sin and
+	 * one cos: the sweeps call this once per triangle */
+	double t2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+	double t = sqrt(t2);
+	double a, b, c1, c2;
+	if (t < 1e-3) {
+		if (t < 1e-4) {
+			a = 1 - t2 / 6 * (1 - t2 / 20);
+			b = 0.5 * (1 - t2 / 12 * (1 - t2 / 30));
+		} else {
+			a = sin(t) / t;
+			double h = sin(t / 2) / t;
+			b = 2 * h * h;
+		}
+		c1 = 0.5 - t2 / 24 * (1 - t2 / 30);
+		c2 = 1.0 / 6 - t2 / 120 * (1 - t2 / 42);
+	} else {
+		double st = sin(t), h = sin(t / 2) / t;
+		a = st / t;
+		b = 2 * h * h;
+		c1 = b;
+		c2 = (t - st) / (t2 * t);
+	}
+	double x = v[0], y = v[1], z = v[2];
+	double xx = x * x - t2, yy = y * y - t2, zz = z * z - t2, xy = x * y, xz = x * z, yz = y * z;
+	R[0] = 1 + b * xx;  R[1] = -a * z + b * xy; R[2] = a * y + b * xz;
+	R[3] = a * z + b * xy; R[4] = 1 + b * yy;  R[5] = -a * x + b * yz;
+	R[6] = -a * y + b * xz; R[7] = a * x + b * yz; R[8] = 1 + b * zz;
+	if (!J) return;
+	J[0] = 1 + c2 * xx;  J[1] = c1 * z + c2 * xy;  J[2] = -c1 * y + c2 * xz;
+	J[3] = -c1 * z + c2 * xy; J[4] = 1 + c2 * yy;  J[5] = c1 * x + c2 * yz;
+	J[6] = c1 * y + c2 * xz; J[7] = -c1 * x + c2 * yz; J[8] = 1 + c2 * zz;
+}

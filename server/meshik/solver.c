@@ -1,30 +1,43 @@
 /*
- * solver.c - Gauss-Newton on (x, w) with one reused sparse factorization.
+ * solver.c - MeshIK's solve: Gauss-Newton in the weights w, each pose an
+ * exact sparse solve with one reused factorization.
  *
- * The energy is E(x, w) = sum_r |G x_r - f_r(w)|^2 (+ the soft-handle terms
- * and the linear space's penalty lambda |w|^2), r = x, y, z. Each iteration
- * linearizes f around w: f(w + d) ~ f(w) + J d. For a fixed d the optimal
- * free x solves K x_r = G^T (f_r + J_r d - G c_r) (c: the fixed handle
- * positions), with K the factored matrix (factor.c). By linearity
- * x_r(d) = U_r + Z_r d, where U_r = K^{-1} b_r and Z_r = K^{-1} G^T J_r:
- * one CHOLMOD solve with 3 (m + 1) right-hand sides per iteration. With
- * a_r = G (U_r + c_r) - f_r and D_r = G Z_r - J_r the reduced problem in d
- * is min sum_r |a_r + D_r d|^2 + lambda |w + d|^2, an m x m system: this is
- * the Schur complement of the (x, w) normal equations, formed from the
- * residuals rather than from K^{-1} explicitly, which keeps it accurate.
+ * The energy is E(x, w) = sum_r |Gh x_r - P f_r(w)|^2 (+ the soft-handle
+ * terms and the linear space's penalty lambda |w|^2), r = x, y, z, over
+ * the vertices alone (features.c eliminates the fourth vertices). For
+ * fixed w the optimal pose is one solve with 3 right-hand sides,
+ * K x*_r = Gh^T f_r(w) (- the fixed handles' part). The reduced energy
+ * E(w) = E(x*(w), w) has the exact gradient -sum_r J_r^T res_r at x*(w)
+ * alone (the optimality of x* removes the x terms), so
  *
- * Stopping: the step d moves no vertex by more than the position
- * tolerance (relative to the model's size: what a viewer could see), or
- * max |d_i| is below the step tolerance, or the decrease the linearized
- * model predicts for the step is below the energy tolerance (relative to
- * the energy), or the iteration cap. The last two matter when the handles
- * ask for a pose far outside the examples' space: there the residual is
- * large, Gauss-Newton converges only linearly, and the energy is flat. An iteration
- * that increases the true energy halves the previous step instead (the
- * exact energy at w is |a|^2 + lambda |w|^2, available every iteration for
- * free). The linear space is exactly linear, so it converges in one
- * iteration. The last w is kept as the warm start: during a drag the next
- * solve starts next to its answer and needs one or two iterations.
+ *   a quasi-Newton iteration is one 3-column solve and two sweeps:
+ *   the gradient at the current w, then the step d = -N^{-1} g with the
+ *   m x m Gauss-Newton matrix N kept from the last full iteration, then
+ *   the exact pose x*(w + d).
+ *
+ * A full iteration also solves for Z = K^{-1} Gh^T J (3 m more columns)
+ * and forms N = sum_r D_r^T D_r with D_r = Gh Z_r - P J_r: the Schur
+ * complement of the (x, w) normal equations, formed from residuals. N
+ * depends on w and on the handle vertex set only (not on where the
+ * handles are), so a drag keeps it: a frame is a solve at the new handles,
+ * a step, and a solve at the new weights. N is refreshed by a full
+ * iteration when the handle set changes, when w has moved far from where
+ * N was formed, or when a step's actual decrease falls short of the
+ * predicted one; a step with a fresh N that increases the energy is
+ * halved instead (up to 12 times). In the linear space N is exact for the
+ * handle set, so one step lands on the optimum.
+ *
+ * Stopping (the rule of the earlier solver, on exact poses): after a step
+ * d, stop when d moved no vertex by more than the position tolerance
+ * (relative to the model's size: what a viewer could see), or max |d_i|
+ * is below the step tolerance, or the decrease predicted for d was below
+ * the energy tolerance (relative to the energy), or at the iteration cap.
+ * Before a step, stop if it provably moves no vertex visibly: after a full
+ * iteration the move Z d is known; otherwise sqrt(zmax) |d|, zmax the
+ * largest per-vertex |Z_v|_F^2 of the last full iteration, bounds it. The
+ * pose returned is always the exact optimum for the weights returned (or,
+ * after a full iteration whose step is below the step tolerance, that
+ * step's linear update, exact to second order in it).
  */
 #include "core.h"
 
@@ -35,7 +48,6 @@
 struct meshik_solver {
 	meshik_model *model;
 	meshik_solver_options opt;
-	cholmod_common c;
 	meshik_factor *factor;
 	uint32_t *hv;      /* handles as given */
 	double *hp;        /* 3 per handle */
@@ -44,14 +56,12 @@ struct meshik_solver {
 	double *pos;       /* 3 nv: last pose */
 	double *w;         /* ne: last weights (warm start) */
 	double lambda;     /* penalty weight on |w|^2 (linear space only) */
-	/* work buffers, allocated on first solve */
-	double *f, *J, *cfix, *gc, *y, *gy, *a, *D, *tmp; /* gc: G c_r, 3 x 3 nt */
-	unsigned char *fixed;
-	cholmod_dense *B;
-	/* cholmod_solve2's solution and workspace, kept between solves: a new
-	 * allocation per iteration would cost page faults (tens of MB on a
-	 * large mesh), which on a virtual machine are not cheap */
-	cholmod_dense *X, *Y, *E;
+	/* the Gauss-Newton matrix in w of the last full iteration */
+	double *N;         /* ne x ne, row-major */
+	double *w_N;       /* the weights it was formed at */
+	double zmax;       /* max over vertices of |Z_v|_F^2 there */
+	int n_valid;       /* 0: the next solve starts with a full iteration */
+	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
 };
 
 void meshik_solver_options_default(meshik_solver_options *o)
@@ -63,6 +73,7 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->step_tolerance = 1e-7;
 	o->position_tolerance = 1e-4;
 	o->energy_tolerance = 1e-5;
+	o->threads = 1;
 }
 
 static void initial_weights(meshik_solver *s)
@@ -79,7 +90,8 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	if (opt) o = *opt; else meshik_solver_options_default(&o);
 	if ((o.mode != MESHIK_LINEAR && o.mode != MESHIK_NONLINEAR) || !(o.soft_weight >= 0) || !isfinite(o.soft_weight) ||
 	    !(o.weight_penalty >= 0) || !isfinite(o.weight_penalty) || o.max_iterations < 1 || o.max_iterations > 1000 ||
-	    !(o.step_tolerance >= 0) || !(o.energy_tolerance >= 0) || !(o.position_tolerance >= 0)) {
+	    !(o.step_tolerance >= 0) || !(o.energy_tolerance >= 0) || !(o.position_tolerance >= 0) ||
+	    o.threads < 0 || o.threads > 256) {
 		meshik_fail(err, MESHIK_EINVAL, "invalid solver options");
 		return NULL;
 	}
@@ -89,7 +101,9 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	s->model = meshik_model_retain(m);
 	s->pos = malloc(3 * m->nv * sizeof(double));
 	s->w = malloc(m->ne * sizeof(double));
-	if (!s->pos || !s->w) {
+	s->N = malloc(m->ne * m->ne * sizeof(double));
+	s->w_N = malloc(m->ne * sizeof(double));
+	if (!s->pos || !s->w || !s->N || !s->w_N) {
 		meshik_solver_destroy(s);
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		return NULL;
@@ -97,33 +111,18 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	memcpy(s->pos, m->ref, 3 * m->nv * sizeof(double));
 	initial_weights(s);
 	s->lambda = o.mode == MESHIK_LINEAR ? o.weight_penalty * m->lin_scale : 0.0;
-	mk_cholmod_start(&s->c);
 	meshik_ok(err);
 	return s;
-}
-
-/* The work buffers of alloc_work (B is freed with the CHOLMOD objects). */
-static void free_work(meshik_solver *s)
-{
-	free(s->f); free(s->J); free(s->cfix); free(s->gc); free(s->y); free(s->gy); free(s->a); free(s->D); free(s->tmp);
-	free(s->fixed);
-	s->f = s->J = s->cfix = s->gc = s->y = s->gy = s->a = s->D = s->tmp = NULL;
-	s->fixed = NULL;
 }
 
 void meshik_solver_destroy(meshik_solver *s)
 {
 	if (!s) return;
-	if (s->B) cholmod_free_dense(&s->B, &s->c);
-	if (s->X) cholmod_free_dense(&s->X, &s->c);
-	if (s->Y) cholmod_free_dense(&s->Y, &s->c);
-	if (s->E) cholmod_free_dense(&s->E, &s->c);
-	if (s->model) cholmod_finish(&s->c);
 	meshik_factor_release(s->factor);
 	meshik_model_release(s->model);
+	meshik_workspace_destroy(s->own_ws);
 	free(s->hv); free(s->hp); free(s->hsorted);
-	free(s->pos); free(s->w);
-	free_work(s);
+	free(s->pos); free(s->w); free(s->N); free(s->w_N);
 	free(s);
 }
 
@@ -132,7 +131,12 @@ const meshik_model *meshik_solver_model(const meshik_solver *s) { return s ? s->
 meshik_factor *meshik_solver_factor(const meshik_solver *s) { return s ? s->factor : NULL; }
 const double *meshik_solver_positions(const meshik_solver *s) { return s ? s->pos : NULL; }
 const double *meshik_solver_weights(const meshik_solver *s) { return s ? s->w : NULL; }
-void meshik_solver_reset(meshik_solver *s) { if (s) initial_weights(s); }
+void meshik_solver_reset(meshik_solver *s)
+{
+	if (!s) return;
+	initial_weights(s);
+	s->n_valid = 0;
+}
 
 int meshik_solver_set_warm_start(meshik_solver *s, const double *positions, const double *weights,
                                  meshik_error *err)
@@ -148,6 +152,7 @@ int meshik_solver_set_warm_start(meshik_solver *s, const double *positions, cons
 			return meshik_fail(err, MESHIK_EINVAL, "warm start: weight %zu is not finite", i);
 	memcpy(s->pos, positions, 3 * nv * sizeof *s->pos);
 	memcpy(s->w, weights, ne * sizeof *s->w);
+	s->n_valid = 0;
 	return meshik_ok(err);
 }
 
@@ -195,6 +200,7 @@ int meshik_solver_use_factor(meshik_solver *s, meshik_factor *f, meshik_error *e
 	meshik_factor_retain(f);
 	meshik_factor_release(s->factor);
 	s->factor = f;
+	s->n_valid = 0; /* N belongs to the handle set it was formed for */
 	return meshik_ok(err);
 }
 
@@ -240,33 +246,6 @@ static int obtain_factor(meshik_solver *s, meshik_solve_stats *st, meshik_error 
 	return MESHIK_OK;
 }
 
-static int alloc_work(meshik_solver *s)
-{
-	const meshik_model *m = s->model;
-	if (s->B) return 0;
-	size_t P = 3 * m->nt, F = 9 * m->nt, ne = m->ne, n = m->n;
-	s->f = malloc(F * sizeof(double));
-	s->J = s->opt.mode == MESHIK_NONLINEAR ? malloc(F * ne * sizeof(double)) : NULL;
-	s->cfix = malloc(3 * n * sizeof(double));
-	s->gc = malloc(3 * P * sizeof(double));
-	s->y = malloc(P * sizeof(double));
-	s->gy = malloc(n * sizeof(double));
-	s->a = malloc(P * sizeof(double));
-	s->D = malloc(P * ne * sizeof(double));
-	s->tmp = malloc((n > P ? n : P) * sizeof(double));
-	s->fixed = malloc(n);
-	s->B = cholmod_allocate_dense(n, 3 * (ne + 1), n, CHOLMOD_REAL, &s->c);
-	if (!s->f || (s->opt.mode == MESHIK_NONLINEAR && !s->J) || !s->cfix || !s->gc || !s->y || !s->gy ||
-	    !s->a || !s->D || !s->tmp || !s->fixed || !s->B) {
-		/* B marks the buffers as allocated: without it the next solve
-		 * tries again instead of using a NULL buffer */
-		if (s->B) cholmod_free_dense(&s->B, &s->c);
-		free_work(s);
-		return -1;
-	}
-	return 0;
-}
-
 /* Dense m x m Cholesky solve of N d = -g (N symmetric positive semidefinite):
  * a tiny ridge keeps it defined when an example direction has no effect. */
 static int small_spd_solve(double *N, const double *g, double *d, size_t m)
@@ -299,226 +278,509 @@ static int small_spd_solve(double *N, const double *g, double *d, size_t m)
 	return 0;
 }
 
-/* BLAS (OpenBLAS, the one CHOLMOD uses), Fortran interface. */
-void dsyrk_(const char *uplo, const char *trans, const int *n, const int *k, const double *alpha, const double *a,
-            const int *lda, const double *beta, double *c, const int *ldc);
-void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, const double *a, const int *lda,
-            const double *x, const int *incx, const double *beta, double *y, const int *incy);
-
 static int cmp_double(const void *a, const void *b)
 {
 	double x = *(const double *)a, y = *(const double *)b;
 	return x < y ? -1 : x > y;
 }
 
-int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights_out, meshik_solve_stats *stats,
-                        meshik_error *err)
-{
-	double t_start = mk_now_ms();
-	meshik_solve_stats st_local, *st = stats ? stats : &st_local;
-	memset(st, 0, sizeof *st);
-	if (!s) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_solve: NULL solver");
-	if (!s->nh) return meshik_fail(err, MESHIK_EHANDLES, "no handles set");
-	const meshik_model *m = s->model;
-	const size_t nv = m->nv, nt = m->nt, ne = m->ne, n = m->n, P = 3 * nt, F = 9 * nt;
-	const int hard = s->opt.soft_weight == 0, linear = s->opt.mode == MESHIK_LINEAR;
-	const double sw = s->opt.soft_weight, ssw = sqrt(sw), lambda = s->lambda;
-	if (alloc_work(s) != 0) return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work buffers");
-	if (meshik_solver_needs_factor(s)) {
-		int rc = obtain_factor(s, st, err);
-		if (rc != MESHIK_OK) return rc;
-	}
 
-	/* fixed unknowns and their values */
-	memset(s->fixed, 0, n);
-	memset(s->cfix, 0, 3 * n * sizeof(double));
+/* --- one solve ------------------------------------------------------------ */
+
+/* What a solve carries between its steps. */
+typedef struct solve_run {
+	meshik_solver *s;
+	meshik_workspace *ws;
+	const meshik_model *m;
+	int linear;
+	double *w, *w_new, *g, *g_new, *dw, *Nc; /* ne each (Nc: ne x ne) */
+	double *pos, *pos_new;                   /* exact poses at w and w_new */
+	double E;                                /* energy at w */
+	int it, full_its, halvings;
+	double *iter_ms;
+	meshik_error *err;
+} solve_run;
+
+/* Fixed unknowns (hard handles, unreferenced vertices), their values, and
+ * the constant part of the right-hand side they bring: -K(:, fixed) c for
+ * hard handles, sw p for soft ones. */
+static void set_fixed(meshik_solver *s, meshik_workspace *ws)
+{
+	const meshik_model *m = s->model;
+	const int hard = s->opt.soft_weight == 0;
+	const size_t nv = m->nv;
+	memset(ws->fixed, 0, nv);
+	memset(ws->bfix, 0, 3 * nv * sizeof(double));
 	for (size_t v = 0; v < nv; v++)
 		if (m->comp[v] == UINT32_MAX) {
-			s->fixed[v] = 1;
-			for (int r = 0; r < 3; r++) s->cfix[r * n + v] = m->ref[3 * v + r];
+			ws->fixed[v] = 1;
+			memcpy(ws->cval + 3 * v, m->ref + 3 * v, 3 * sizeof(double));
 		}
 	for (size_t k = 0; k < s->nh; k++) {
 		uint32_t v = s->hv[k];
 		if (hard || m->comp[v] == UINT32_MAX) {
-			s->fixed[v] = 1;
-			for (int r = 0; r < 3; r++) s->cfix[r * n + v] = s->hp[3 * k + r];
+			ws->fixed[v] = 1;
+			memcpy(ws->cval + 3 * v, s->hp + 3 * k, 3 * sizeof(double));
 		}
 	}
-
-	/* the fixed positions do not change during the solve: G c_r once */
-	for (int r = 0; r < 3; r++) mk_apply_G(m, s->cfix + r * n, s->gc + (size_t)r * P);
-
-	double *w = malloc(4 * ne * sizeof(double) + 2 * ne * ne * sizeof(double) +
-	                   (size_t)s->opt.max_iterations * sizeof(double));
-	if (!w) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
-	double *w_prev = w + ne, *dw = w_prev + ne, *g = dw + ne, *N = g + ne, *iter_ms = N + 2 * ne * ne;
-	memcpy(w, s->w, ne * sizeof(double));
-	double *newpos = malloc(3 * nv * sizeof(double));
-	if (!newpos) { free(w); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
-
-	double E_prev = INFINITY, E = 0, E_pred = 0;
-	const double diag = sqrt((m->bounds[3] - m->bounds[0]) * (m->bounds[3] - m->bounds[0]) +
-	                         (m->bounds[4] - m->bounds[1]) * (m->bounds[4] - m->bounds[1]) +
-	                         (m->bounds[5] - m->bounds[2]) * (m->bounds[5] - m->bounds[2]));
-	int it = 0, halvings = 0, converged = 0, have_pos = 0, rc = MESHIK_OK;
-	double *Bx = s->B->x;
-	while (it < s->opt.max_iterations) {
-		double t_it = mk_now_ms();
-		it++;
-		const double *J = linear ? m->dfeat : s->J;
-		rc = meshik_model_features(m, s->opt.mode, w, s->f, linear ? NULL : s->J, err);
-		if (rc != MESHIK_OK) break;
-		/* right-hand sides: column r = G^T (f_r - G c_r) (hard) or G^T f_r + sw p (soft);
-		 * column 3 + r ne + i = G^T J_ri; fixed rows zero */
-		for (int r = 0; r < 3; r++) {
-			const double *gcr = s->gc + (size_t)r * P;
-			for (size_t j = 0; j < nt; j++)
-				for (int c = 0; c < 3; c++) s->y[3 * j + c] = s->f[9 * j + 3 * r + c] - gcr[3 * j + c];
-			double *col = Bx + (size_t)r * n;
-			mk_apply_GT(m, s->y, col);
-			if (!hard)
-				for (size_t k = 0; k < s->nh; k++) col[s->hv[k]] += sw * s->hp[3 * k + r];
-			for (size_t i = 0; i < n; i++) if (s->fixed[i]) col[i] = 0;
-			for (size_t e = 0; e < ne; e++) {
-				const double *Je = J + e * F;
-				for (size_t j = 0; j < nt; j++)
-					for (int c = 0; c < 3; c++) s->y[3 * j + c] = Je[9 * j + 3 * r + c];
-				double *colz = Bx + (3 + (size_t)r * ne + e) * n;
-				mk_apply_GT(m, s->y, colz);
-				for (size_t i = 0; i < n; i++) if (s->fixed[i]) colz[i] = 0;
-			}
-		}
-		cholmod_dense *X = NULL;
-		if (cholmod_solve2(CHOLMOD_A, s->factor->L, s->B, NULL, &s->X, NULL, &s->Y, &s->E, &s->c))
-			X = s->X;
-		if (!X) { rc = meshik_fail(err, MESHIK_ENUMERIC, "CHOLMOD solve failed (status %d)", s->c.status); break; }
-		const double *Xx = X->x;
-		/* energy at w, and the reduced system in dw */
-		E = 0;
-		memset(N, 0, ne * ne * sizeof(double));
-		memset(g, 0, ne * sizeof(double));
-		for (int r = 0; r < 3; r++) {
-			double *xr = s->gy;
-			for (size_t i = 0; i < n; i++) xr[i] = s->fixed[i] ? s->cfix[r * n + i] : Xx[(size_t)r * n + i];
-			mk_apply_G(m, xr, s->a);
-			for (size_t j = 0; j < nt; j++)
-				for (int c = 0; c < 3; c++) s->a[3 * j + c] -= s->f[9 * j + 3 * r + c];
-			for (size_t e = 0; e < ne; e++) {
-				const double *Je = J + e * F;
-				double *De = s->D + e * P;
-				const double *Z = Xx + (3 + (size_t)r * ne + e) * n;
-				for (size_t i = 0; i < n; i++) s->tmp[i] = s->fixed[i] ? 0 : Z[i];
-				mk_apply_G(m, s->tmp, De);
-				for (size_t j = 0; j < nt; j++)
-					for (int c = 0; c < 3; c++) De[3 * j + c] -= Je[9 * j + 3 * r + c];
-			}
-			for (size_t k = 0; k < P; k++) E += s->a[k] * s->a[k];
-			/* N += D^T D (its upper triangle in column-major order is the
-			 * lower one of N's row-major e * ne + e2 layout) and g += D^T a,
-			 * through BLAS: these dot products over every feature are the
-			 * largest part of an iteration outside CHOLMOD */
-			{
-				const int bn = (int)ne, bk = (int)P, one_i = 1;
-				const double one = 1.0;
-				dsyrk_("U", "T", &bn, &bk, &one, s->D, &bk, &one, N, &bn);
-				dgemv_("T", &bk, &bn, &one, s->D, &bk, s->a, &one_i, &one, g, &one_i);
-			}
-			if (!hard)
-				for (size_t k = 0; k < s->nh; k++) {
-					uint32_t v = s->hv[k];
-					if (s->fixed[v]) continue;
-					double ak = ssw * (Xx[(size_t)r * n + v] - s->hp[3 * k + r]);
-					E += ak * ak;
-					for (size_t e = 0; e < ne; e++) {
-						double de = ssw * Xx[(3 + (size_t)r * ne + e) * n + v];
-						g[e] += de * ak;
-						for (size_t e2 = 0; e2 <= e; e2++)
-							N[e * ne + e2] += de * ssw * Xx[(3 + (size_t)r * ne + e2) * n + v];
-					}
-				}
-		}
-		for (size_t e = 0; e < ne; e++) {
-			E += lambda * w[e] * w[e];
-			g[e] += lambda * w[e];
-			N[e * ne + e] += lambda;
-			for (size_t e2 = 0; e2 < e; e2++) N[e2 * ne + e] = N[e * ne + e2];
-		}
-		if (!isfinite(E)) {
-			X = NULL;
-			rc = meshik_fail(err, MESHIK_ENUMERIC, "the energy is not finite");
-			break;
-		}
-		/* a step that made things worse: go back half way */
-		if (it > 1 && E > E_prev * (1 + 1e-10) + 1e-300 && halvings < 12) {
-			X = NULL;
-			halvings++;
-			for (size_t e = 0; e < ne; e++) w[e] = w_prev[e] + 0.5 * (w[e] - w_prev[e]);
-			iter_ms[it - 1] = mk_now_ms() - t_it;
+	const cholmod_sparse *M = m->Mfull;
+	const int *Mp = M->p, *Mi = M->i;
+	const double *Mx = M->x;
+	for (size_t k = 0; k < s->nh; k++) {
+		uint32_t h = s->hv[k];
+		const double *p = s->hp + 3 * k;
+		if (!hard) {
+			for (int r = 0; r < 3; r++) ws->bfix[3 * h + r] += s->opt.soft_weight * p[r];
 			continue;
 		}
-		double *Nc = N + ne * ne;
-		memcpy(Nc, N, ne * ne * sizeof(double));
-		if (small_spd_solve(Nc, g, dw, ne) != 0) memset(dw, 0, ne * sizeof(double));
-		/* predicted energy at w + dw, and the pose x(dw) = U + Z dw + c */
-		E_pred = E;
-		for (size_t e = 0; e < ne; e++) {
-			double t = 0;
-			for (size_t e2 = 0; e2 < ne; e2++) t += N[e * ne + e2] * dw[e2];
-			E_pred += 2 * g[e] * dw[e] + dw[e] * t;
-		}
-		double moved = 0; /* how far the step dw moves the pose */
-		for (size_t v = 0; v < nv; v++) {
-			double d2 = 0;
-			for (int r = 0; r < 3; r++) {
-				double x;
-				if (s->fixed[v]) x = s->cfix[r * n + v];
-				else {
-					double dx = 0;
-					for (size_t e = 0; e < ne; e++) dx += Xx[(3 + (size_t)r * ne + e) * n + v] * dw[e];
-					x = Xx[(size_t)r * n + v] + dx;
-					d2 += dx * dx;
-				}
-				newpos[3 * v + r] = x;
-			}
-			moved = fmax(moved, d2);
-		}
-		moved = sqrt(moved);
-		have_pos = 1;
-		X = NULL;
-		double step = 0, wmax = 1;
-		for (size_t e = 0; e < ne; e++) {
-			step = fmax(step, fabs(dw[e]));
-			wmax = fmax(wmax, fabs(w[e]));
-		}
-		memcpy(w_prev, w, ne * sizeof(double));
-		for (size_t e = 0; e < ne; e++) w[e] += dw[e];
-		/* what the next Gauss-Newton step can still gain, relative */
-		int small_decrease = E - E_pred <= s->opt.energy_tolerance * E;
-		E_prev = E;
-		iter_ms[it - 1] = mk_now_ms() - t_it;
-		if (linear || step <= s->opt.step_tolerance * wmax || small_decrease ||
-		    moved <= s->opt.position_tolerance * diag) {
-			converged = 1;
-			break;
+		for (int q = Mp[h]; q < Mp[h + 1]; q++)
+			for (int r = 0; r < 3; r++) ws->bfix[3 * (size_t)Mi[q] + r] -= Mx[q] * p[r];
+	}
+}
+
+/* Soft handles' energy at an exact pose (0 for hard handles). */
+static double soft_energy(const meshik_solver *s, const meshik_workspace *ws, const double *pos)
+{
+	double E = 0;
+	if (s->opt.soft_weight == 0) return 0;
+	for (size_t k = 0; k < s->nh; k++) {
+		uint32_t v = s->hv[k];
+		if (ws->fixed[v]) continue;
+		for (int r = 0; r < 3; r++) {
+			double d = pos[3 * v + r] - s->hp[3 * k + r];
+			E += s->opt.soft_weight * d * d;
 		}
 	}
-	if (rc == MESHIK_OK && !have_pos)
+	return E;
+}
+
+static int cholmod_solve_into(solve_run *R, cholmod_dense *B, cholmod_dense **X, cholmod_dense **Y,
+                              cholmod_dense **E)
+{
+	if (!cholmod_solve2(CHOLMOD_A, R->s->factor->L, B, NULL, X, NULL, Y, E, &R->ws->c))
+		return meshik_fail(R->err, R->ws->c.status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
+		                   "CHOLMOD solve failed (status %d)", R->ws->c.status);
+	return MESHIK_OK;
+}
+
+/* The exact pose at w into pos (one 3-column solve); *move: its largest
+ * vertex distance to prev. */
+static int solve_pose(solve_run *R, const double *w, double *pos, const double *prev, double *move)
+{
+	meshik_workspace *ws = R->ws;
+	mk_sweep_rhs(ws, R->m, R->s->opt.mode, w);
+	int rc = cholmod_solve_into(R, ws->B3, &ws->X3, &ws->Y3, &ws->E3);
+	if (rc != MESHIK_OK) return rc;
+	*move = mk_sweep_pose(ws, R->m, ws->X3->x, pos, prev);
+	return MESHIK_OK;
+}
+
+/* Energy and half gradient at w with the exact pose pos. */
+static double evaluate(solve_run *R, const double *w, const double *pos, double *g)
+{
+	const meshik_solver *s = R->s;
+	double E = mk_sweep_residual(R->ws, R->m, s->opt.mode, w, pos, g) + soft_energy(s, R->ws, pos);
+	for (size_t i = 0; i < R->m->ne; i++) {
+		E += s->lambda * w[i] * w[i];
+		g[i] += s->lambda * w[i];
+	}
+	return E;
+}
+
+/* The soft handles' and the penalty's part of a full iteration's system. */
+static void full_extra_terms(solve_run *R, double *E, double *g, double *N)
+{
+	const meshik_solver *s = R->s;
+	const size_t ne = R->m->ne, k = 3 * (ne + 1);
+	const double ssw = sqrt(s->opt.soft_weight);
+	if (s->opt.soft_weight > 0)
+		for (size_t h = 0; h < s->nh; h++) {
+			uint32_t v = s->hv[h];
+			if (R->ws->fixed[v]) continue;
+			const double *row = R->ws->rows + v * k;
+			for (int r = 0; r < 3; r++) {
+				double a = ssw * (row[r] - s->hp[3 * h + r]);
+				const double *z = row + 3 + (size_t)r * ne;
+				*E += a * a;
+				for (size_t i = 0; i < ne; i++) {
+					g[i] += ssw * z[i] * a;
+					for (size_t i2 = 0; i2 < ne; i2++) N[i * ne + i2] += s->opt.soft_weight * z[i] * z[i2];
+				}
+			}
+		}
+	for (size_t i = 0; i < ne; i++) {
+		*E += s->lambda * R->w[i] * R->w[i];
+		g[i] += s->lambda * R->w[i];
+		N[i * ne + i] += s->lambda;
+	}
+}
+
+/* max over free vertices of |Z_v|_F^2 (bounds the move of any step). */
+static double z_bound(const solve_run *R)
+{
+	const size_t ne = R->m->ne, k = 3 * (ne + 1);
+	double zmax = 0;
+	for (size_t v = 0; v < R->m->nv; v++) {
+		const double *z = R->ws->rows + v * k + 3;
+		double s = 0;
+		for (size_t q = 0; q < 3 * ne; q++) s += z[q] * z[q];
+		zmax = fmax(zmax, s);
+	}
+	return zmax;
+}
+
+/* A full iteration at R->w: the exact pose there, the energy, the gradient,
+ * and N (stored in the solver with where it was formed). */
+static int full_iteration(solve_run *R)
+{
+	meshik_solver *s = R->s;
+	meshik_workspace *ws = R->ws;
+	const size_t ne = R->m->ne;
+	mk_sweep_full_rhs(ws, R->m, s->opt.mode, R->w);
+	int rc = cholmod_solve_into(R, ws->Bk, &ws->Xk, &ws->Yk, &ws->Ek);
+	if (rc != MESHIK_OK) return rc;
+	R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->Xk->x, R->pos, s->N, R->g);
+	full_extra_terms(R, &R->E, R->g, s->N);
+	if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
+	memcpy(s->w_N, R->w, ne * sizeof(double));
+	s->zmax = z_bound(R);
+	s->n_valid = 1;
+	R->full_its++;
+	return MESHIK_OK;
+}
+
+/* The pose move of a step d after a full iteration (exact: Z d), and the
+ * update pos += Z d. */
+static double full_step_move(const solve_run *R, const double *d, double *apply_to)
+{
+	const size_t ne = R->m->ne, k = 3 * (ne + 1);
+	double move2 = 0;
+	for (size_t v = 0; v < R->m->nv; v++) {
+		const double *z = R->ws->rows + v * k + 3;
+		double d2 = 0;
+		for (int r = 0; r < 3; r++) {
+			double dx = 0;
+			for (size_t i = 0; i < ne; i++) dx += z[(size_t)r * ne + i] * d[i];
+			if (apply_to) apply_to[3 * v + r] += dx;
+			d2 += dx * dx;
+		}
+		move2 = fmax(move2, d2);
+	}
+	return sqrt(move2);
+}
+
+/* d = -N^{-1} g; returns the decrease the model predicts, g^T N^{-1} g. */
+static double gn_step(solve_run *R)
+{
+	const size_t ne = R->m->ne;
+	memcpy(R->Nc, R->s->N, ne * ne * sizeof(double));
+	if (small_spd_solve(R->Nc, R->g, R->dw, ne) != 0) memset(R->dw, 0, ne * sizeof(double));
+	double dec = 0;
+	for (size_t i = 0; i < ne; i++) dec -= R->g[i] * R->dw[i];
+	return dec;
+}
+
+/* Decrease predicted for an arbitrary step d: -(2 g.d + d^T N d). */
+static double predicted_decrease(const solve_run *R, const double *d)
+{
+	const size_t ne = R->m->ne;
+	double dec = 0;
+	for (size_t i = 0; i < ne; i++) {
+		double t = 0;
+		for (size_t i2 = 0; i2 < ne; i2++) t += R->s->N[i * ne + i2] * d[i2];
+		dec -= 2 * R->g[i] * d[i] + d[i] * t;
+	}
+	return dec;
+}
+
+static double max_abs(const double *v, size_t n, double floor)
+{
+	double x = floor;
+	for (size_t i = 0; i < n; i++) x = fmax(x, fabs(v[i]));
+	return x;
+}
+
+static double norm2(const double *v, size_t n)
+{
+	double x = 0;
+	for (size_t i = 0; i < n; i++) x += v[i] * v[i];
+	return sqrt(x);
+}
+
+static void swap_ptr(double **a, double **b)
+{
+	double *t = *a;
+	*a = *b;
+	*b = t;
+}
+
+enum { RUN_GO, RUN_DONE, RUN_CAP };
+
+/* After a full iteration at w: stop here if its step is negligible (1% of
+ * the position tolerance) or below the step tolerance (see the top
+ * comment), RUN_GO to take it. */
+static int after_full(solve_run *R, double dec, int *converged)
+{
+	const meshik_solver_options *o = &R->s->opt;
+	const size_t ne = R->m->ne;
+	double step = max_abs(R->dw, ne, 0), wmax = max_abs(R->w, ne, 1);
+	if (R->linear || step <= o->step_tolerance * wmax) {
+		full_step_move(R, R->dw, R->pos);
+		for (size_t i = 0; i < ne; i++) R->w[i] += R->dw[i];
+		*converged = 1;
+		return RUN_DONE;
+	}
+	(void)dec;
+	if (full_step_move(R, R->dw, NULL) <= 1e-2 * o->position_tolerance * R->m->diag) {
+		*converged = 1;
+		return RUN_DONE;
+	}
+	return RUN_GO;
+}
+
+/*
+ * How far below the position tolerance a step's move must be to stop. 1 on
+ * the hot path (a drag frame: N kept from an earlier solve). A solve that
+ * had to form N (a cold pose, a new handle set) goes on to 1e-4 of it: its
+ * steps after the first converge superlinearly, not quadratically as
+ * Gauss-Newton's with a fresh N each step would, and the answer should not
+ * depend on where the solve started (a modified and a fresh factor agree to
+ * 1e-8 of the model's size).
+ */
+static double strictness(const solve_run *R)
+{
+	return R->full_its ? 1e-4 : 1.0;
+}
+
+/*
+ * BFGS update of N with the step w_new - w and the change of the exact
+ * gradient: N+ = N - (N s)(N s)^T / s^T N s + y y^T / y^T s. It makes N
+ * agree with the energy's curvature along the step, which the Jacobian of
+ * the last full iteration no longer does once w has moved (without it the
+ * steps converge only linearly). Skipped when y^T s is not safely
+ * positive (N stays positive definite).
+ */
+static void secant_update(solve_run *R)
+{
+	const size_t ne = R->m->ne;
+	double *N = R->s->N, *Ns = R->Nc; /* Nc is free between steps */
+	double sNs = 0, ys = 0, yy = 0, ss = 0;
+	for (size_t i = 0; i < ne; i++) {
+		double t = 0;
+		for (size_t i2 = 0; i2 < ne; i2++) t += N[i * ne + i2] * R->dw[i2];
+		Ns[i] = t;
+	}
+	for (size_t i = 0; i < ne; i++) {
+		double y = R->g_new[i] - R->g[i];
+		sNs += R->dw[i] * Ns[i];
+		ys += y * R->dw[i];
+		yy += y * y;
+		ss += R->dw[i] * R->dw[i];
+	}
+	if (!(sNs > 0) || !(ys > 1e-10 * sqrt(yy * ss)))
+		return;
+	for (size_t i = 0; i < ne; i++)
+		for (size_t i2 = 0; i2 < ne; i2++) {
+			double yi = R->g_new[i] - R->g[i], yi2 = R->g_new[i2] - R->g[i2];
+			N[i * ne + i2] += yi * yi2 / ys - Ns[i] * Ns[i2] / sNs;
+		}
+}
+
+/* Takes the step R->dw from w (halving it while a fresh N's step increases
+ * the energy), refreshing N when the step disappoints. */
+static int take_step(solve_run *R, double dec, int fresh, int *converged, int *rc)
+{
+	meshik_solver *s = R->s;
+	const meshik_solver_options *o = &s->opt;
+	const size_t ne = R->m->ne;
+	const double diag = R->m->diag;
+	double wmax = max_abs(R->w, ne, 1);
+	for (;;) {
+		double t0 = mk_now_ms(), move;
+		for (size_t i = 0; i < ne; i++) R->w_new[i] = R->w[i] + R->dw[i];
+		*rc = solve_pose(R, R->w_new, R->pos_new, R->pos, &move);
+		if (*rc != MESHIK_OK) return RUN_DONE;
+		R->it++;
+		double step = max_abs(R->dw, ne, 0);
+		int small = R->linear || step <= o->step_tolerance * wmax || dec <= o->energy_tolerance * R->E ||
+		            move <= strictness(R) * o->position_tolerance * diag;
+		if (small || R->it >= o->max_iterations) {
+			swap_ptr(&R->w, &R->w_new);
+			swap_ptr(&R->pos, &R->pos_new);
+			R->E = fmax(R->E - dec, 0);
+			R->iter_ms[R->it - 1] = mk_now_ms() - t0;
+			*converged = small;
+			return small ? RUN_DONE : RUN_CAP;
+		}
+		double E_new = evaluate(R, R->w_new, R->pos_new, R->g_new);
+		R->iter_ms[R->it - 1] = mk_now_ms() - t0;
+		if (!isfinite(E_new)) {
+			*rc = meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
+			return RUN_DONE;
+		}
+		int worse = E_new > R->E * (1 + 1e-10) + 1e-300;
+		int short_of_model = dec > 1e-12 * R->E && R->E - E_new < 0.25 * dec;
+		if (!worse && (fresh || !short_of_model)) {
+			secant_update(R);
+			swap_ptr(&R->w, &R->w_new);
+			swap_ptr(&R->pos, &R->pos_new);
+			swap_ptr(&R->g, &R->g_new);
+			R->E = E_new;
+			return RUN_GO;
+		}
+		if (!fresh) {
+			/* a stale N: refresh it, from the better of the two points */
+			if (!worse) {
+				swap_ptr(&R->w, &R->w_new);
+				swap_ptr(&R->pos, &R->pos_new);
+			}
+			return RUN_GO | 0x100; /* the caller runs a full iteration */
+		}
+		if (R->halvings >= 12) {
+			swap_ptr(&R->w, &R->w_new);
+			swap_ptr(&R->pos, &R->pos_new);
+			swap_ptr(&R->g, &R->g_new);
+			R->E = E_new;
+			return RUN_GO;
+		}
+		R->halvings++;
+		for (size_t i = 0; i < ne; i++) R->dw[i] *= 0.5;
+		dec = predicted_decrease(R, R->dw);
+	}
+}
+
+/* w has moved far from where N was formed: its Jacobian is out of date. */
+static int far_from_N(const solve_run *R)
+{
+	const size_t ne = R->m->ne;
+	double scale = max_abs(R->s->w_N, ne, 1), d = 0;
+	for (size_t i = 0; i < ne; i++) d = fmax(d, fabs(R->w[i] - R->s->w_N[i]));
+	return d > 0.25 * scale;
+}
+
+/* The iteration from s->w; on success R->w / R->pos hold the answer. */
+static int iterate(solve_run *R, int *converged)
+{
+	meshik_solver *s = R->s;
+	const meshik_solver_options *o = &s->opt;
+	const size_t ne = R->m->ne;
+	int rc = MESHIK_OK, need_full = !s->n_valid;
+	int fresh = 0; /* N formed at the current w */
+	double last_step = INFINITY; /* |d| of the step before, in this solve */
+	if (!need_full) {
+		double t0 = mk_now_ms(), move;
+		rc = solve_pose(R, R->w, R->pos, s->pos, &move);
+		if (rc != MESHIK_OK) return rc;
+		R->it++;
+		R->E = evaluate(R, R->w, R->pos, R->g);
+		R->iter_ms[R->it - 1] = mk_now_ms() - t0;
+		if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
+		need_full = !R->linear && far_from_N(R);
+		fresh = R->linear;
+	}
+	for (;;) {
+		int just_full = 0;
+		if (need_full) {
+			if (R->it >= o->max_iterations) return MESHIK_OK;
+			double t0 = mk_now_ms();
+			rc = full_iteration(R);
+			if (rc != MESHIK_OK) return rc;
+			R->it++;
+			R->iter_ms[R->it - 1] = mk_now_ms() - t0;
+			need_full = 0;
+			fresh = just_full = 1;
+		}
+		double dec = gn_step(R);
+		double step = norm2(R->dw, ne);
+		if (!just_full && !R->linear && step > 0.1 * last_step) {
+			/* contracting by less than 10x a step: the kept N no longer
+			 * matches, and a Gauss-Newton step from here would be */
+			need_full = 1;
+			last_step = INFINITY;
+			continue;
+		}
+		last_step = step;
+		if (just_full) {
+			if (after_full(R, dec, converged) == RUN_DONE) return MESHIK_OK;
+		} else if (sqrt(s->zmax) * norm2(R->dw, ne) <= strictness(R) * o->position_tolerance * R->m->diag ||
+		           max_abs(R->dw, ne, 0) == 0) {
+			*converged = 1; /* the step cannot move any vertex visibly */
+			return MESHIK_OK;
+		}
+		if (R->it >= o->max_iterations) return MESHIK_OK;
+		int r = take_step(R, dec, fresh, converged, &rc);
+		if (rc != MESHIK_OK || r == RUN_DONE || r == RUN_CAP) return rc;
+		if (r & 0x100) need_full = 1;
+		else if (!R->linear) need_full = far_from_N(R);
+		fresh = R->linear;
+	}
+}
+
+int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *positions_out, double *weights_out,
+                             meshik_solve_stats *stats, meshik_error *err)
+{
+	double t_start = mk_now_ms();
+	meshik_solve_stats st_local, *st = stats ? stats : &st_local;
+	memset(st, 0, sizeof *st);
+	if (!s || !ws) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_solve_with: NULL argument");
+	if (!s->nh) return meshik_fail(err, MESHIK_EHANDLES, "no handles set");
+	const meshik_model *m = s->model;
+	const size_t nv = m->nv, ne = m->ne;
+	if (mk_ws_reserve(ws, m) != 0)
+		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work space");
+	if (meshik_solver_needs_factor(s)) {
+		int rc = obtain_factor(s, st, err);
+		if (rc != MESHIK_OK) return rc;
+		s->n_valid = 0;
+	}
+	set_fixed(s, ws);
+	size_t cap = (size_t)s->opt.max_iterations;
+	double *buf = malloc((5 * ne + ne * ne + cap) * sizeof(double));
+	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+	solve_run R = {.s = s, .ws = ws, .m = m, .linear = s->opt.mode == MESHIK_LINEAR, .err = err};
+	R.w = buf; R.w_new = buf + ne; R.g = buf + 2 * ne; R.g_new = buf + 3 * ne; R.dw = buf + 4 * ne;
+	R.Nc = buf + 5 * ne; R.iter_ms = R.Nc + ne * ne;
+	R.pos = ws->pos[0]; R.pos_new = ws->pos[1];
+	memcpy(R.w, s->w, ne * sizeof(double));
+	int converged = 0;
+	int rc = iterate(&R, &converged);
+	if (rc == MESHIK_OK && R.it == 0)
 		rc = meshik_fail(err, MESHIK_ENUMERIC, "no iteration completed");
 	if (rc == MESHIK_OK) {
-		memcpy(s->pos, newpos, 3 * nv * sizeof(double));
-		memcpy(s->w, w, ne * sizeof(double));
-		if (positions_out) memcpy(positions_out, newpos, 3 * nv * sizeof(double));
-		if (weights_out) memcpy(weights_out, w, ne * sizeof(double));
-		qsort(iter_ms, (size_t)it, sizeof(double), cmp_double);
-		st->iterations = it;
+		memcpy(s->pos, R.pos, 3 * nv * sizeof(double));
+		memcpy(s->w, R.w, ne * sizeof(double));
+		if (positions_out) memcpy(positions_out, R.pos, 3 * nv * sizeof(double));
+		if (weights_out) memcpy(weights_out, R.w, ne * sizeof(double));
+		qsort(R.iter_ms, (size_t)R.it, sizeof(double), cmp_double);
+		st->iterations = R.it;
+		st->full_iterations = R.full_its;
 		st->converged = converged;
-		st->energy = E_pred > 0 ? E_pred : 0;
+		st->energy = R.E > 0 ? R.E : 0;
 		st->residual = sqrt(st->energy);
-		st->iteration_ms = it % 2 ? iter_ms[it / 2] : 0.5 * (iter_ms[it / 2 - 1] + iter_ms[it / 2]);
+		st->iteration_ms = R.it % 2 ? R.iter_ms[R.it / 2] : 0.5 * (R.iter_ms[R.it / 2 - 1] + R.iter_ms[R.it / 2]);
 		meshik_ok(err);
+	} else {
+		s->n_valid = 0; /* N may be half written */
 	}
-	free(newpos);
-	free(w);
+	free(buf);
 	st->solve_ms = mk_now_ms() - t_start;
 	return rc;
+}
+
+int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights_out, meshik_solve_stats *stats,
+                        meshik_error *err)
+{
+	if (!s) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_solve: NULL solver");
+	if (!s->own_ws) {
+		s->own_ws = meshik_workspace_create(s->opt.threads > 0 ? s->opt.threads : 1, err);
+		if (!s->own_ws) return err ? err->code : MESHIK_ENOMEM;
+	}
+	return meshik_solver_solve_with(s, s->own_ws, positions_out, weights_out, stats, err);
+}
+
+size_t meshik_solver_memory_bytes(const meshik_solver *s)
+{
+	if (!s) return 0;
+	const size_t nv = s->model->nv, ne = s->model->ne;
+	return sizeof *s + (3 * nv + ne + ne * ne + ne + 3 * s->nh) * sizeof(double) + 2 * s->nh * sizeof(uint32_t);
 }

@@ -1,0 +1,357 @@
+/*
+ * sweep.c - the passes over triangles and vertices that make up an
+ * iteration, run on the work space's threads.
+ *
+ * A quasi-Newton iteration (solver.c) needs, at weights w:
+ *   - the right-hand sides Gh^T f_r(w), r = x, y, z (mk_sweep_rhs);
+ *   - after the solve, the exact pose (mk_sweep_pose) and at it the energy
+ *     and the exact gradient in w, -sum_j <dT_j/dw, residual_j>
+ *     (mk_sweep_residual). The gradient never forms the Jacobian
+ *     (featspace.c: mk_nl_tri_gradient), so a sweep costs one exp and
+ *     about 12 ne flops per triangle beyond the residual.
+ * A full iteration (the Gauss-Newton matrix in w) also solves for
+ * Z = K^{-1} Gh^T J, 3 ne more columns (mk_sweep_full_rhs, and
+ * mk_sweep_full_reduce for D = Gh Z - P J and N = D^T D through BLAS).
+ *
+ * Layout: a triangle's features are visited once per sweep, its example
+ * data (featspace.c) is one contiguous record, and right-hand sides are
+ * summed per thread in vertex-major rows (one cache line per corner for
+ * all columns), then reduced and transposed into CHOLMOD's column-major
+ * blocks in a pass over vertices. Triangles are split by index range
+ * between threads; each thread writes only its own buffers.
+ */
+#include "core.h"
+
+#include <math.h>
+#include <string.h>
+
+/* BLAS (OpenBLAS, the one CHOLMOD uses), Fortran interface. */
+void dsyrk_(const char *uplo, const char *trans, const int *n, const int *k, const double *alpha, const double *a,
+            const int *lda, const double *beta, double *c, const int *ldc);
+void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, const double *a, const int *lda,
+            const double *x, const int *incx, const double *beta, double *y, const int *incy);
+
+#define MK_CHUNK 256 /* triangles per BLAS block in mk_sweep_full_reduce (workspace.c sizes it) */
+
+typedef struct sweep_ctx {
+	meshik_workspace *ws;
+	const meshik_model *m;
+	meshik_mode mode;
+	const double *w;
+	const double *X;   /* a solution, column-major nv x k */
+	const double *prev;
+	double *pos;
+	size_t k;          /* columns of the pass */
+	int with_jacobian; /* full passes: the Jacobian columns too */
+} sweep_ctx;
+
+static double *thread_acc(const sweep_ctx *x, int tid)
+{
+	return x->ws->acc + (size_t)tid * x->ws->cap_nv * x->ws->cap_k;
+}
+
+static double *thread_partial(const sweep_ctx *x, int tid)
+{
+	size_t ne = x->ws->cap_ne;
+	return x->ws->partial + (size_t)tid * (2 + ne + ne * ne);
+}
+
+/* Linear space: f_j = mean_j + sum w_i dfeat_ij. */
+static void linear_feature(const meshik_model *m, size_t j, const double *w, double f[9])
+{
+	const size_t F = 9 * m->nt;
+	memcpy(f, m->mean + 9 * j, 9 * sizeof(double));
+	for (size_t i = 0; i < m->ne; i++) {
+		const double *d = m->dfeat + i * F + 9 * j;
+		for (int q = 0; q < 9; q++) f[q] += w[i] * d[q];
+	}
+}
+
+/* f_j (and, if jac != NULL, df_j/dw_i at jac + 9 i) in either space. */
+static void tri_feature(const meshik_model *m, meshik_mode mode, size_t j, const double *w, double f[9], double *jac)
+{
+	if (mode == MESHIK_LINEAR) {
+		linear_feature(m, j, w, f);
+		if (jac)
+			for (size_t i = 0; i < m->ne; i++) memcpy(jac + 9 * i, m->dfeat + i * 9 * m->nt + 9 * j, 9 * sizeof(double));
+		return;
+	}
+	double R[9], S[9], Jr[9];
+	mk_nl_tri(m, j, w, R, S, jac ? Jr : NULL, f);
+	if (jac) mk_nl_tri_jacobian(m, j, R, S, Jr, jac);
+}
+
+/* Adds Gh_j^T y (y: one row of a feature, 3 values) to column `col` of the
+ * vertex-major block acc (row length k) at the triangle's corners. */
+static inline void scatter_GT(const mk_tri_op *op, const uint32_t *t, const double *y, double *acc, size_t k,
+                              size_t col)
+{
+	const double *g = op->g;
+	double a1 = g[0] * y[0] + g[2] * y[1] + g[4] * y[2];
+	double a2 = g[1] * y[0] + g[3] * y[1] + g[5] * y[2];
+	acc[t[1] * k + col] += a1;
+	acc[t[2] * k + col] += a2;
+	acc[t[0] * k + col] -= a1 + a2;
+}
+
+/* One row of the residual: Gh e - P y for the edges (e1, e2) and a feature
+ * row y, into out[0..2]. */
+static inline void residual_row(const mk_tri_op *op, double e1, double e2, const double *y, double *out)
+{
+	const double *g = op->g, *d = op->d;
+	double dy = d[0] * y[0] + d[1] * y[1] + d[2] * y[2];
+	for (int c = 0; c < 3; c++) out[c] = g[2 * c] * e1 + g[2 * c + 1] * e2 - (y[c] - d[c] * dy);
+}
+
+/* --- right-hand sides ---------------------------------------------------- */
+
+static void rhs_triangles(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	const meshik_model *m = x->m;
+	size_t k = x->k, lo, hi;
+	double *acc = thread_acc(x, tid);
+	double *jac = x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each;
+	memset(acc, 0, m->nv * k * sizeof(double));
+	mk_split(m->nt, tid, n, &lo, &hi);
+	for (size_t j = lo; j < hi; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		const mk_tri_op *op = m->op + j;
+		double f[9];
+		tri_feature(m, x->mode, j, x->w, f, x->with_jacobian ? jac : NULL);
+		for (int r = 0; r < 3; r++) scatter_GT(op, t, f + 3 * r, acc, k, (size_t)r);
+		if (!x->with_jacobian) continue;
+		for (int r = 0; r < 3; r++)
+			for (size_t i = 0; i < m->ne; i++)
+				scatter_GT(op, t, jac + 9 * i + 3 * r, acc, k, 3 + (size_t)r * m->ne + i);
+	}
+}
+
+/* Sums the threads' rows into the column-major block B (leading dimension
+ * nv), adds bfix to the first three columns, zeroes fixed rows. */
+static void rhs_vertices(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	const meshik_model *m = x->m;
+	meshik_workspace *ws = x->ws;
+	size_t k = x->k, nv = m->nv, lo, hi;
+	double *B = k == 3 ? ws->B3->x : ws->Bk->x;
+	int nthreads = ws->use < ws->threads ? ws->use : ws->threads;
+	mk_split(nv, tid, n, &lo, &hi);
+	for (size_t v = lo; v < hi; v++) {
+		if (ws->fixed[v]) {
+			for (size_t col = 0; col < k; col++) B[col * nv + v] = 0;
+			continue;
+		}
+		for (size_t col = 0; col < k; col++) {
+			double s = col < 3 ? ws->bfix[3 * v + col] : 0;
+			for (int t = 0; t < nthreads; t++) s += thread_acc(x, t)[v * k + col];
+			B[col * nv + v] = s;
+		}
+	}
+}
+
+static void run_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w, int full)
+{
+	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .k = full ? 3 * (m->ne + 1) : 3, .with_jacobian = full};
+	mk_ws_parallel(ws, rhs_triangles, &x);
+	mk_ws_parallel(ws, rhs_vertices, &x);
+}
+
+void mk_sweep_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w)
+{
+	run_rhs(ws, m, mode, w, 0);
+}
+
+void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w)
+{
+	run_rhs(ws, m, mode, w, 1);
+}
+
+/* --- the pose ------------------------------------------------------------- */
+
+static void pose_vertices(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	const meshik_model *m = x->m;
+	meshik_workspace *ws = x->ws;
+	size_t nv = m->nv, lo, hi;
+	double move2 = 0;
+	mk_split(nv, tid, n, &lo, &hi);
+	for (size_t v = lo; v < hi; v++) {
+		double d2 = 0;
+		for (int r = 0; r < 3; r++) {
+			double p = ws->fixed[v] ? ws->cval[3 * v + r] : x->X[(size_t)r * nv + v];
+			if (x->prev) {
+				double d = p - x->prev[3 * v + r];
+				d2 += d * d;
+			}
+			x->pos[3 * v + r] = p;
+		}
+		move2 = fmax(move2, d2);
+	}
+	thread_partial(x, tid)[0] = move2;
+}
+
+double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *X, double *pos, const double *prev)
+{
+	sweep_ctx x = {.ws = ws, .m = m, .X = X, .pos = pos, .prev = prev};
+	mk_ws_parallel(ws, pose_vertices, &x);
+	double move2 = 0;
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	for (int t = 0; t < n; t++) move2 = fmax(move2, thread_partial(&x, t)[0]);
+	return sqrt(move2);
+}
+
+/* --- energy and gradient at an exact pose --------------------------------- */
+
+static void residual_triangles(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	const meshik_model *m = x->m;
+	const size_t ne = m->ne, F = 9 * m->nt;
+	double *part = thread_partial(x, tid), *grad = part + 1;
+	size_t lo, hi;
+	double E = 0;
+	memset(grad, 0, ne * sizeof(double));
+	mk_split(m->nt, tid, n, &lo, &hi);
+	for (size_t j = lo; j < hi; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		const mk_tri_op *op = m->op + j;
+		const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
+		double R[9], S[9], Jr[9], f[9], res[9];
+		if (x->mode == MESHIK_LINEAR) linear_feature(m, j, x->w, f);
+		else mk_nl_tri(m, j, x->w, R, S, Jr, f);
+		for (int r = 0; r < 3; r++) residual_row(op, p1[r] - p0[r], p2[r] - p0[r], f + 3 * r, res + 3 * r);
+		for (int q = 0; q < 9; q++) E += res[q] * res[q];
+		if (x->mode == MESHIK_LINEAR) {
+			for (size_t i = 0; i < ne; i++) {
+				const double *d = m->dfeat + i * F + 9 * j;
+				double s = 0;
+				for (int q = 0; q < 9; q++) s += d[q] * res[q];
+				grad[i] -= s;
+			}
+		} else {
+			mk_nl_tri_gradient(m, j, R, S, Jr, res, grad);
+		}
+	}
+	part[0] = E;
+}
+
+double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
+                         const double *pos, double *grad)
+{
+	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .pos = (double *)pos};
+	mk_ws_parallel(ws, residual_triangles, &x);
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	double E = 0;
+	memset(grad, 0, m->ne * sizeof(double));
+	for (int t = 0; t < n; t++) {
+		const double *part = thread_partial(&x, t);
+		E += part[0];
+		for (size_t i = 0; i < m->ne; i++) grad[i] += part[1 + i];
+	}
+	return E;
+}
+
+/* --- the full iteration's reduced system ---------------------------------- */
+
+/* ws->rows (vertex-major) from X, fixed rows: values in the pose columns, 0
+ * in the Z columns; and pos. */
+static void full_rows(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	meshik_workspace *ws = x->ws;
+	size_t nv = x->m->nv, k = x->k, lo, hi;
+	mk_split(nv, tid, n, &lo, &hi);
+	for (size_t v = lo; v < hi; v++) {
+		double *row = ws->rows + v * k;
+		if (ws->fixed[v]) {
+			for (size_t col = 0; col < k; col++) row[col] = col < 3 ? ws->cval[3 * v + col] : 0;
+		} else {
+			for (size_t col = 0; col < k; col++) row[col] = x->X[col * nv + v];
+		}
+		for (int r = 0; r < 3; r++) x->pos[3 * v + r] = row[r];
+	}
+}
+
+/* Adds one block of `rows` rows of D (column-major, leading dimension ld)
+ * and a to N (upper, column-major) and grad. */
+static void flush_block(const double *D, const double *a, int rows, int ld, int ne, double *N, double *grad)
+{
+	if (rows == 0) return;
+	const double one = 1.0;
+	const int inc = 1;
+	dsyrk_("U", "T", &ne, &rows, &one, D, &ld, &one, N, &ne);
+	dgemv_("T", &rows, &ne, &one, D, &ld, a, &inc, &one, grad, &inc);
+}
+
+static void full_triangles(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	meshik_workspace *ws = x->ws;
+	const meshik_model *m = x->m;
+	const size_t ne = m->ne, k = x->k;
+	const int ld = 9 * MK_CHUNK;
+	double *scratch = ws->tri_buf + (size_t)tid * ws->tri_buf_each;
+	double *jac = scratch, *a = jac + 9 * ne, *D = a + ld;
+	double *part = thread_partial(x, tid), *grad = part + 1, *N = grad + ne;
+	double E = 0;
+	int rows = 0;
+	size_t lo, hi;
+	memset(grad, 0, (ne + ne * ne) * sizeof(double));
+	mk_split(m->nt, tid, n, &lo, &hi);
+	for (size_t j = lo; j < hi; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		const mk_tri_op *op = m->op + j;
+		const double *x0 = ws->rows + t[0] * k, *x1 = ws->rows + t[1] * k, *x2 = ws->rows + t[2] * k;
+		double f[9];
+		tri_feature(m, x->mode, j, x->w, f, jac);
+		for (int r = 0; r < 3; r++) {
+			double res[3];
+			residual_row(op, x1[r] - x0[r], x2[r] - x0[r], f + 3 * r, res);
+			for (int c = 0; c < 3; c++) {
+				a[rows + 3 * r + c] = res[c];
+				E += res[c] * res[c];
+			}
+			for (size_t i = 0; i < ne; i++) {
+				size_t col = 3 + (size_t)r * ne + i;
+				residual_row(op, x1[col] - x0[col], x2[col] - x0[col], jac + 9 * i + 3 * r, res);
+				for (int c = 0; c < 3; c++) D[i * (size_t)ld + (size_t)rows + 3 * (size_t)r + (size_t)c] = res[c];
+			}
+		}
+		rows += 9;
+		if (rows == ld) {
+			flush_block(D, a, rows, ld, (int)ne, N, grad);
+			rows = 0;
+		}
+	}
+	flush_block(D, a, rows, ld, (int)ne, N, grad);
+	part[0] = E;
+}
+
+static void full_rows_job(void *arg, int tid, int n) { full_rows(arg, tid, n); }
+
+double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
+                            const double *X, double *pos, double *N, double *grad)
+{
+	const size_t ne = m->ne;
+	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .X = X, .pos = pos, .k = 3 * (ne + 1)};
+	mk_ws_parallel(ws, full_rows_job, &x);
+	mk_ws_parallel(ws, full_triangles, &x);
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	double E = 0;
+	memset(grad, 0, ne * sizeof(double));
+	memset(N, 0, ne * ne * sizeof(double));
+	for (int t = 0; t < n; t++) {
+		const double *part = thread_partial(&x, t);
+		E += part[0];
+		for (size_t i = 0; i < ne; i++) grad[i] += part[1 + i];
+		/* upper triangle, column-major: (i, i2) with i <= i2 at i + i2 ne */
+		for (size_t i2 = 0; i2 < ne; i2++)
+			for (size_t i = 0; i <= i2; i++) N[i2 * ne + i] += part[1 + ne + i2 * ne + i];
+	}
+	for (size_t i2 = 0; i2 < ne; i2++)
+		for (size_t i = 0; i < i2; i++) N[i * ne + i2] = N[i2 * ne + i];
+	return E;
+}

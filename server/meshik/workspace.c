@@ -1,0 +1,209 @@
+/*
+ * workspace.c - a solve's work space, and the threads that share a solve.
+ *
+ * A posing session keeps only what defines it (handles, weights, pose, the
+ * factor and the small Gauss-Newton matrix in w); everything a solve needs
+ * while it runs lives here, so a daemon holds one work space per worker
+ * thread instead of one per session. Buffers grow to the largest model
+ * served and are kept: a fresh allocation per solve would cost page
+ * faults, which on a virtual machine are not cheap.
+ *
+ * Threads: a work space may start up to `threads - 1` helper threads, on
+ * the first solve that is allowed more than one (meshik_workspace_set_threads).
+ * mk_ws_parallel hands every thread the same function and a thread index;
+ * the sweeps split triangles and vertices by index, and each thread sums
+ * into its own buffer, so no two threads write the same memory.
+ */
+#include "core.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+typedef struct helper_arg {
+	meshik_workspace *ws;
+	int tid;
+} helper_arg;
+
+static void *helper_main(void *arg)
+{
+	helper_arg *h = arg;
+	meshik_workspace *ws = h->ws;
+	int tid = h->tid;
+	free(h);
+	unsigned long seen = 0;
+	pthread_mutex_lock(&ws->lock);
+	for (;;) {
+		while (ws->generation == seen && !ws->stopping)
+			pthread_cond_wait(&ws->go, &ws->lock);
+		if (ws->stopping)
+			break;
+		seen = ws->generation;
+		mk_thread_job job = ws->job;
+		int n = ws->job_threads;
+		pthread_mutex_unlock(&ws->lock);
+		if (tid < n)
+			job.fn(job.ctx, tid, n);
+		pthread_mutex_lock(&ws->lock);
+		if (--ws->pending == 0)
+			pthread_cond_signal(&ws->done);
+	}
+	pthread_mutex_unlock(&ws->lock);
+	return NULL;
+}
+
+/* Starts the helpers once; on failure the work space runs single-threaded. */
+static void start_helpers(meshik_workspace *ws)
+{
+	if (ws->helpers_started || ws->threads < 2)
+		return;
+	ws->helpers = calloc((size_t)ws->threads - 1, sizeof *ws->helpers);
+	if (!ws->helpers) {
+		ws->threads = 1;
+		return;
+	}
+	int started = 0;
+	for (int t = 1; t < ws->threads; t++) {
+		helper_arg *h = malloc(sizeof *h);
+		if (h) { h->ws = ws; h->tid = t; }
+		if (!h || pthread_create(&ws->helpers[t - 1], NULL, helper_main, h) != 0) {
+			free(h);
+			break;
+		}
+		started++;
+	}
+	ws->helpers_started = started;
+	ws->threads = started + 1;
+	if (ws->use > ws->threads) ws->use = ws->threads;
+}
+
+void mk_split(size_t count, int tid, int n, size_t *lo, size_t *hi)
+{
+	*lo = count * (size_t)tid / (size_t)n;
+	*hi = count * (size_t)(tid + 1) / (size_t)n;
+}
+
+void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ctx)
+{
+	if (ws->use > 1) start_helpers(ws);
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	if (n <= 1) {
+		fn(ctx, 0, 1);
+		return;
+	}
+	pthread_mutex_lock(&ws->lock);
+	ws->job.fn = fn;
+	ws->job.ctx = ctx;
+	ws->job_threads = n;
+	ws->pending = ws->helpers_started;
+	ws->generation++;
+	pthread_cond_broadcast(&ws->go);
+	pthread_mutex_unlock(&ws->lock);
+	fn(ctx, 0, n);
+	pthread_mutex_lock(&ws->lock);
+	while (ws->pending > 0)
+		pthread_cond_wait(&ws->done, &ws->lock);
+	pthread_mutex_unlock(&ws->lock);
+}
+
+meshik_workspace *meshik_workspace_create(int threads, meshik_error *err)
+{
+	if (threads < 1 || threads > 256) {
+		meshik_fail(err, MESHIK_EINVAL, "a work space needs 1 to 256 threads, not %d", threads);
+		return NULL;
+	}
+	meshik_workspace *ws = calloc(1, sizeof *ws);
+	if (!ws) {
+		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		return NULL;
+	}
+	ws->threads = ws->use = threads;
+	pthread_mutex_init(&ws->lock, NULL);
+	pthread_cond_init(&ws->go, NULL);
+	pthread_cond_init(&ws->done, NULL);
+	mk_cholmod_start(&ws->c);
+	meshik_ok(err);
+	return ws;
+}
+
+static void free_buffers(meshik_workspace *ws)
+{
+	cholmod_dense **d[] = {&ws->B3, &ws->X3, &ws->Y3, &ws->E3, &ws->Bk, &ws->Xk, &ws->Yk, &ws->Ek};
+	for (size_t i = 0; i < sizeof d / sizeof d[0]; i++)
+		if (*d[i]) cholmod_free_dense(d[i], &ws->c);
+	free(ws->acc); free(ws->rows); free(ws->pos[0]); free(ws->pos[1]); free(ws->bfix); free(ws->cval); free(ws->fixed);
+	free(ws->tri_buf); free(ws->partial);
+	ws->acc = ws->rows = ws->pos[0] = ws->pos[1] = ws->bfix = ws->cval = ws->tri_buf = ws->partial = NULL;
+	ws->fixed = NULL;
+	ws->cap_nv = ws->cap_nt = ws->cap_ne = ws->cap_k = 0;
+	ws->bytes = 0;
+}
+
+void meshik_workspace_destroy(meshik_workspace *ws)
+{
+	if (!ws) return;
+	if (ws->helpers_started) {
+		pthread_mutex_lock(&ws->lock);
+		ws->stopping = 1;
+		pthread_cond_broadcast(&ws->go);
+		pthread_mutex_unlock(&ws->lock);
+		for (int t = 0; t < ws->helpers_started; t++) pthread_join(ws->helpers[t], NULL);
+	}
+	free(ws->helpers);
+	free_buffers(ws);
+	cholmod_finish(&ws->c);
+	pthread_mutex_destroy(&ws->lock);
+	pthread_cond_destroy(&ws->go);
+	pthread_cond_destroy(&ws->done);
+	free(ws);
+}
+
+void meshik_workspace_set_threads(meshik_workspace *ws, int threads)
+{
+	if (!ws) return;
+	if (threads < 1) threads = 1;
+	ws->use = threads;
+}
+
+int meshik_workspace_threads(const meshik_workspace *ws) { return ws ? ws->threads : 0; }
+
+size_t meshik_workspace_memory_bytes(const meshik_workspace *ws) { return ws ? ws->bytes : 0; }
+
+/* Per-thread triangle scratch: one triangle's Jacobian (9 ne) and the
+ * full iteration's chunk of rows (MK_CHUNK triangles x 9 rows x (ne + 1)). */
+#define MK_CHUNK 256
+
+int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
+{
+	size_t nv = m->nv, nt = m->nt, ne = m->ne, k = 3 * (ne + 1);
+	int T = ws->threads;
+	if (nv <= ws->cap_nv && nt <= ws->cap_nt && ne <= ws->cap_ne && k <= ws->cap_k)
+		return 0;
+	nv = nv > ws->cap_nv ? nv : ws->cap_nv;
+	nt = nt > ws->cap_nt ? nt : ws->cap_nt;
+	ne = ne > ws->cap_ne ? ne : ws->cap_ne;
+	k = 3 * (ne + 1);
+	free_buffers(ws);
+	size_t each = 9 * ne + (size_t)MK_CHUNK * 9 * (ne + 1);
+	ws->acc = malloc((size_t)T * nv * k * sizeof(double));
+	ws->rows = malloc(nv * k * sizeof(double));
+	ws->pos[0] = malloc(3 * nv * sizeof(double));
+	ws->pos[1] = malloc(3 * nv * sizeof(double));
+	ws->bfix = malloc(3 * nv * sizeof(double));
+	ws->cval = malloc(3 * nv * sizeof(double));
+	ws->fixed = malloc(nv);
+	ws->tri_buf = malloc((size_t)T * each * sizeof(double));
+	ws->partial = malloc((size_t)T * (2 + ne + ne * ne) * sizeof(double));
+	ws->tri_buf_each = each;
+	ws->B3 = cholmod_allocate_dense(nv, 3, nv, CHOLMOD_REAL, &ws->c);
+	ws->Bk = cholmod_allocate_dense(nv, k, nv, CHOLMOD_REAL, &ws->c);
+	if (!ws->acc || !ws->rows || !ws->pos[0] || !ws->pos[1] || !ws->bfix || !ws->cval || !ws->fixed || !ws->tri_buf ||
+	    !ws->partial || !ws->B3 || !ws->Bk) {
+		free_buffers(ws);
+		return -1;
+	}
+	ws->cap_nv = nv; ws->cap_nt = nt; ws->cap_ne = ne; ws->cap_k = k;
+	ws->bytes = sizeof *ws + ((size_t)T * nv * k + nv * k + 12 * nv + (size_t)T * each +
+	                          (size_t)T * (2 + ne + ne * ne)) * sizeof(double) + nv +
+	            2 * (size_t)(3 + k) * nv * sizeof(double) * 2;
+	return 0;
+}
