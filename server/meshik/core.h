@@ -96,7 +96,22 @@ struct meshik_workspace {
 	double *tri_buf;        /* threads x per-thread triangle scratch (Jacobian, chunks) */
 	size_t tri_buf_each;
 	double *partial;        /* threads x (2 + ne + ne * ne): per-thread sums */
-	cholmod_dense *B3, *X3, *Y3, *E3;  /* the 3-column solve */
+	/* The weights' side of the last right-hand-side sweep, for the sweeps
+	 * that follow at the same weights (the gradient after a solve, the
+	 * next frame's first solve): per triangle R, S, Jr and f (36 doubles;
+	 * f only in the linear space) and Gh^T f (3 nv, interleaved). Valid
+	 * for (cache_model, cache_mode, cache_w); the model is retained. */
+	meshik_model *cache_model;
+	int cache_mode;
+	double *cache_w;
+	double *tri_cache;
+	double *bres;
+	/* the 3-column solve: columns split between up to 3 threads, each with
+	 * its own CHOLMOD common (a common is not shared between threads) */
+	cholmod_dense *B3;
+	cholmod_common tc[3];
+	int tc_started;
+	cholmod_dense *X3[3], *Y3[3], *E3[3];
 	cholmod_dense *Bk, *Xk, *Yk, *Ek;  /* the full iteration's 3 (ne + 1) columns */
 	size_t bytes;
 };
@@ -104,6 +119,8 @@ struct meshik_workspace {
 /* Makes every buffer big enough for model m (k = 3 (ne + 1) columns).
  * 0 or -1 (out of memory; the workspace stays usable). */
 int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m);
+/* 1 if the weights cache holds (m, mode, w). */
+int mk_ws_cache_holds(const meshik_workspace *ws, const meshik_model *m, int mode, const double *w);
 /* Runs fn(ctx, tid, n) on n = ws->use threads (tid 0 is the caller) and
  * waits for all of them. */
 void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ctx);
@@ -113,14 +130,16 @@ void mk_split(size_t count, int tid, int n, size_t *lo, size_t *hi);
 /* sweep.c: the passes of an iteration over triangles and vertices, on the
  * work space's threads. Every one reads ws->fixed, ws->bfix and ws->cval
  * (set by the solver for the current handles). */
-/* ws->B3 = Gh^T f(w) + bfix, fixed rows 0 (3 columns x, y, z). */
+/* ws->B3 = Gh^T f(w) + bfix, fixed rows 0 (3 columns x, y, z); fills the
+ * weights cache (or uses it when it holds w). */
 void mk_sweep_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w);
-/* pos (3 nv, interleaved) from the solution X (nv x 3 column-major) and
+/* pos (3 nv, interleaved) from the solution's columns X[r] (nv each) and
  * the fixed values; returns the largest vertex distance to prev (NULL: 0). */
-double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *X, double *pos,
+double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *const X[3], double *pos,
                      const double *prev);
 /* The triangles' part of the energy at (pos, w), and grad (ne) = the half
- * gradient -sum <df/dw_i, residual> (the optimal pose makes it exact). */
+ * gradient -sum <df/dw_i, residual> (the optimal pose makes it exact).
+ * Uses the weights cache when it holds w (no exp per triangle). */
 double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                          const double *pos, double *grad);
 /* The full iteration's right-hand sides in ws->Bk: columns r = 0..2 as
@@ -132,6 +151,15 @@ void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode 
  * value sum |a|^2, with a the residual and D = Gh Z - P J. */
 double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                             const double *X, double *pos, double *N, double *grad);
+
+/* out = a b for row-major 3x3 (out must not alias a or b): the sweeps'
+ * inner product, inlined. */
+static inline void mk_mul3(const double *restrict a, const double *restrict b, double *restrict out)
+{
+	for (int i = 0; i < 3; i++)
+		for (int j = 0; j < 3; j++)
+			out[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
 
 /* 3x3 helpers (rotation.c), row-major. */
 void mk_mat3_mul(const double a[9], const double b[9], double out[9]);

@@ -135,16 +135,20 @@ static void factor_free(meshik_factor *f)
 }
 
 /*
- * The numeric factorization, and the kind of factor kept. A drag solves
- * far more often than it factors, and CHOLMOD's Modify module needs a
- * simplicial LDL' factor, so that is what every factor is once returned.
- * It is computed supernodally (BLAS-3) and converted, which is O(|L|);
- * see DESIGN.md for the figures behind the choice. Leaves room to grow:
- * a rowadd extends the columns on its elimination-tree path, and growing
- * L itself means copying all of it. 1 on success.
+ * The numeric factorization, and the kind of factor kept: simplicial LDL'.
+ * A drag solves far more often than it factors, and CHOLMOD's Modify
+ * module needs a simplicial LDL' factor anyway. Measured on this vertex-only
+ * system (DESIGN.md): simplicial factors faster here too (the supernodes
+ * of a surface mesh's matrix are small), and a 3-column solve on it is
+ * 1.7x (horse) to 1.5x (elephant) faster than on a supernodal factor
+ * converted to simplicial, whose relaxed supernodes leave 30-60% explicit
+ * zeros in L. Leaves room to grow: a rowadd extends the columns on its
+ * elimination-tree path, and growing L itself means copying all of it.
+ * 1 on success.
  */
 static int factor_numeric(cholmod_sparse *A, meshik_factor *f, cholmod_common *c)
 {
+	c->supernodal = CHOLMOD_SIMPLICIAL;
 	f->L = cholmod_analyze(A, c);
 	if (!f->L || !cholmod_factorize(A, f->L, c) || c->status == CHOLMOD_NOT_POSDEF || f->L->minor < f->L->n)
 		return 0;

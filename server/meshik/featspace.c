@@ -64,15 +64,20 @@ void mk_nl_tri(const meshik_model *m, size_t j, const double *w, double R[9], do
 {
 	const size_t ne = m->ne;
 	const double *rec = m->rs + j * ne * 12;
-	double v[3] = {0, 0, 0};
-	for (int d = 0; d < 9; d++) S[d] = 0;
+	/* local sums: the outputs may alias nothing, but the compiler cannot
+	 * know that, and would store every partial sum */
+	double v0 = 0, v1 = 0, v2 = 0, s[9] = {0};
 	for (size_t i = 0; i < ne; i++, rec += 12) {
 		double wi = w[i];
-		for (int d = 0; d < 3; d++) v[d] += wi * rec[d];
-		for (int d = 0; d < 9; d++) S[d] += wi * rec[3 + d];
+		v0 += wi * rec[0];
+		v1 += wi * rec[1];
+		v2 += wi * rec[2];
+		for (int d = 0; d < 9; d++) s[d] += wi * rec[3 + d];
 	}
+	double v[3] = {v0, v1, v2};
 	mk_rotation_exp_jacobian(v, R, Jr);
-	if (f) mk_mat3_mul(R, S, f);
+	memcpy(S, s, sizeof s);
+	if (f) mk_mul3(R, s, f);
 }
 
 void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], const double S[9], const double Jr[9],
@@ -84,9 +89,9 @@ void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], cons
 		for (int d = 0; d < 3; d++)
 			u[d] = Jr[3 * d] * rec[0] + Jr[3 * d + 1] * rec[1] + Jr[3 * d + 2] * rec[2];
 		skew(u, K);
-		mk_mat3_mul(K, S, KS);
-		mk_mat3_mul(R, KS, A);
-		mk_mat3_mul(R, rec + 3, B);
+		mk_mul3(K, S, KS);
+		mk_mul3(R, KS, A);
+		mk_mul3(R, rec + 3, B);
 		for (int d = 0; d < 9; d++) jac[9 * i + d] = A[d] + B[d];
 	}
 }

@@ -284,7 +284,10 @@ void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9])
 		c1 = 0.5 - t2 / 24 * (1 - t2 / 30);
 		c2 = 1.0 / 6 - t2 / 120 * (1 - t2 / 42);
 	} else {
-		double st = sin(t), h = sin(t / 2) / t;
+		/* one sincos of the half angle: sin t = 2 sin(t/2) cos(t/2) */
+		double sh, ch;
+		sincos(0.5 * t, &sh, &ch);
+		double st = 2 * sh * ch, h = sh / t;
 		a = st / t;
 		b = 2 * h * h;
 		c1 = b;

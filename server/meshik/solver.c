@@ -32,9 +32,10 @@
  * (relative to the model's size: what a viewer could see), or max |d_i|
  * is below the step tolerance, or the decrease predicted for d was below
  * the energy tolerance (relative to the energy), or at the iteration cap.
- * Before a step, stop if it provably moves no vertex visibly: after a full
- * iteration the move Z d is known; otherwise sqrt(zmax) |d|, zmax the
- * largest per-vertex |Z_v|_F^2 of the last full iteration, bounds it. The
+ * Before a step, stop if it would move no vertex visibly: after a full
+ * iteration the move Z d is known; otherwise it is estimated from the rows
+ * of Z kept from the last full iteration (those of the vertices that move
+ * most, and a bound for the others). The
  * pose returned is always the exact optimum for the weights returned (or,
  * after a full iteration whose step is below the step tolerance, that
  * step's linear update, exact to second order in it).
@@ -44,6 +45,8 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+
+#define MK_TOP 32
 
 struct meshik_solver {
 	meshik_model *model;
@@ -59,7 +62,12 @@ struct meshik_solver {
 	/* the Gauss-Newton matrix in w of the last full iteration */
 	double *N;         /* ne x ne, row-major */
 	double *w_N;       /* the weights it was formed at */
-	double zmax;       /* max over vertices of |Z_v|_F^2 there */
+	/* to predict how far a step d moves the pose: the rows Z_v (3 x ne) of
+	 * the MK_TOP vertices with the largest |Z_v|_F there, and the largest
+	 * |Z_v|_F^2 of the others */
+	double *ztop;      /* MK_TOP x 3 ne */
+	size_t ntop;
+	double zrest;
 	int n_valid;       /* 0: the next solve starts with a full iteration */
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
 };
@@ -103,7 +111,8 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	s->w = malloc(m->ne * sizeof(double));
 	s->N = malloc(m->ne * m->ne * sizeof(double));
 	s->w_N = malloc(m->ne * sizeof(double));
-	if (!s->pos || !s->w || !s->N || !s->w_N) {
+	s->ztop = malloc(MK_TOP * 3 * m->ne * sizeof(double));
+	if (!s->pos || !s->w || !s->N || !s->w_N || !s->ztop) {
 		meshik_solver_destroy(s);
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		return NULL;
@@ -122,7 +131,7 @@ void meshik_solver_destroy(meshik_solver *s)
 	meshik_model_release(s->model);
 	meshik_workspace_destroy(s->own_ws);
 	free(s->hv); free(s->hp); free(s->hsorted);
-	free(s->pos); free(s->w); free(s->N); free(s->w_N);
+	free(s->pos); free(s->w); free(s->N); free(s->w_N); free(s->ztop);
 	free(s);
 }
 
@@ -297,6 +306,7 @@ typedef struct solve_run {
 	double *pos, *pos_new;                   /* exact poses at w and w_new */
 	double E;                                /* energy at w */
 	int it, full_its, halvings;
+	double move_per_step;                    /* last step's move / |d|, 0: none yet */
 	double *iter_ms;
 	meshik_error *err;
 } solve_run;
@@ -363,15 +373,46 @@ static int cholmod_solve_into(solve_run *R, cholmod_dense *B, cholmod_dense **X,
 	return MESHIK_OK;
 }
 
+/* The 3-column solve, its columns split between up to 3 threads (x, y and z
+ * are independent): thread t solves its share into ws->X3[t] with its own
+ * CHOLMOD common. */
+typedef struct column_job {
+	solve_run *R;
+	const double *col[3];
+	int failed[3];
+} column_job;
+
+static void solve_columns(void *arg, int tid, int n)
+{
+	column_job *job = arg;
+	meshik_workspace *ws = job->R->ws;
+	int n3 = n < 3 ? n : 3;
+	if (tid >= n3) return;
+	size_t lo, hi, nv = job->R->m->nv;
+	mk_split(3, tid, n3, &lo, &hi);
+	cholmod_dense B = *ws->B3;
+	B.x = (double *)ws->B3->x + lo * nv;
+	B.ncol = hi - lo;
+	B.nzmax = (hi - lo) * nv;
+	job->failed[tid] = !cholmod_solve2(CHOLMOD_A, job->R->s->factor->L, &B, NULL, &ws->X3[tid], NULL, &ws->Y3[tid],
+	                                   &ws->E3[tid], &ws->tc[tid]);
+	for (size_t c = lo; c < hi && !job->failed[tid]; c++)
+		job->col[c] = (const double *)ws->X3[tid]->x + (c - lo) * nv;
+}
+
 /* The exact pose at w into pos (one 3-column solve); *move: its largest
  * vertex distance to prev. */
 static int solve_pose(solve_run *R, const double *w, double *pos, const double *prev, double *move)
 {
 	meshik_workspace *ws = R->ws;
 	mk_sweep_rhs(ws, R->m, R->s->opt.mode, w);
-	int rc = cholmod_solve_into(R, ws->B3, &ws->X3, &ws->Y3, &ws->E3);
-	if (rc != MESHIK_OK) return rc;
-	*move = mk_sweep_pose(ws, R->m, ws->X3->x, pos, prev);
+	column_job job = {.R = R};
+	mk_ws_parallel(ws, solve_columns, &job);
+	for (int t = 0; t < 3; t++)
+		if (job.failed[t])
+			return meshik_fail(R->err, ws->tc[t].status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
+			                   "CHOLMOD solve failed (status %d)", ws->tc[t].status);
+	*move = mk_sweep_pose(ws, R->m, job.col, pos, prev);
 	return MESHIK_OK;
 }
 
@@ -415,18 +456,54 @@ static void full_extra_terms(solve_run *R, double *E, double *g, double *N)
 	}
 }
 
-/* max over free vertices of |Z_v|_F^2 (bounds the move of any step). */
-static double z_bound(const solve_run *R)
+/* Keeps the rows of Z of the MK_TOP vertices that move most per unit of
+ * w, and the largest squared norm of the rest (see step_move_estimate). */
+static void keep_top_rows(solve_run *R)
 {
+	meshik_solver *s = R->s;
 	const size_t ne = R->m->ne, k = 3 * (ne + 1);
-	double zmax = 0;
+	size_t idx[MK_TOP];
+	double nrm[MK_TOP];
+	size_t n = 0;
+	double rest = 0;
 	for (size_t v = 0; v < R->m->nv; v++) {
 		const double *z = R->ws->rows + v * k + 3;
-		double s = 0;
-		for (size_t q = 0; q < 3 * ne; q++) s += z[q] * z[q];
-		zmax = fmax(zmax, s);
+		double q = 0;
+		for (size_t c = 0; c < 3 * ne; c++) q += z[c] * z[c];
+		if (n < MK_TOP) { idx[n] = v; nrm[n++] = q; continue; }
+		size_t lo = 0; /* the smallest kept row */
+		for (size_t t = 1; t < n; t++) if (nrm[t] < nrm[lo]) lo = t;
+		if (q > nrm[lo]) { rest = fmax(rest, nrm[lo]); idx[lo] = v; nrm[lo] = q; }
+		else rest = fmax(rest, q);
 	}
-	return zmax;
+	for (size_t t = 0; t < n; t++) memcpy(s->ztop + t * 3 * ne, R->ws->rows + idx[t] * k + 3, 3 * ne * sizeof(double));
+	s->ntop = n;
+	s->zrest = rest;
+}
+
+/* How far the step d would move the pose, from the kept rows of Z: exact
+ * for them at the weights of the last full iteration, a bound for the rest
+ * (loose: |Z_v|_F against the step's own direction; 5x on the horse).
+ * After a step in this solve, the rest is estimated from how far that
+ * step moved the pose per unit of |d| instead (the steps of one solve
+ * point the same way; 0.7x to 1.5x the move on the horse's drag). */
+static double step_move_estimate(const meshik_solver *s, const double *d, size_t ne, double move_per_step)
+{
+	double move2 = 0;
+	for (size_t t = 0; t < s->ntop; t++) {
+		const double *z = s->ztop + t * 3 * ne;
+		double m2 = 0;
+		for (int r = 0; r < 3; r++) {
+			double dx = 0;
+			for (size_t i = 0; i < ne; i++) dx += z[(size_t)r * ne + i] * d[i];
+			m2 += dx * dx;
+		}
+		move2 = fmax(move2, m2);
+	}
+	double dd = 0;
+	for (size_t i = 0; i < ne; i++) dd += d[i] * d[i];
+	if (move_per_step > 0) return fmax(sqrt(move2), move_per_step * sqrt(dd));
+	return sqrt(fmax(move2, s->zrest * dd));
 }
 
 /* A full iteration at R->w: the exact pose there, the energy, the gradient,
@@ -443,7 +520,7 @@ static int full_iteration(solve_run *R)
 	full_extra_terms(R, &R->E, R->g, s->N);
 	if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
 	memcpy(s->w_N, R->w, ne * sizeof(double));
-	s->zmax = z_bound(R);
+	keep_top_rows(R);
 	s->n_valid = 1;
 	R->full_its++;
 	return MESHIK_OK;
@@ -553,6 +630,22 @@ static double strictness(const solve_run *R)
 }
 
 /*
+ * How small the bound on the next step's move must be, against the
+ * position tolerance, to stop before taking it. Gauss-Newton with a fresh
+ * N applied that step (as a linear update); here it would cost a solve, so
+ * it is skipped only when it is clearly below what a viewer could see:
+ * 1e-2 while no step has been taken in this solve (the first step answers
+ * the new handles), else 0.2 (the bound is conservative: on the bar's drag
+ * it was 1.7x the move the step then made), and never looser than
+ * strictness().
+ */
+static double pre_step_strictness(const solve_run *R, int steps)
+{
+	double s = strictness(R), p = steps == 0 ? 1e-2 : 0.2;
+	return s < p ? s : p;
+}
+
+/*
  * BFGS update of N with the step w_new - w and the change of the exact
  * gradient: N+ = N - (N s)(N s)^T / s^T N s + y y^T / y^T s. It makes N
  * agree with the energy's curvature along the step, which the Jacobian of
@@ -601,6 +694,8 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		*rc = solve_pose(R, R->w_new, R->pos_new, R->pos, &move);
 		if (*rc != MESHIK_OK) return RUN_DONE;
 		R->it++;
+		double dn = norm2(R->dw, ne);
+		R->move_per_step = dn > 0 ? move / dn : 0;
 		double step = max_abs(R->dw, ne, 0);
 		int small = R->linear || step <= o->step_tolerance * wmax || dec <= o->energy_tolerance * R->E ||
 		            move <= strictness(R) * o->position_tolerance * diag;
@@ -667,6 +762,7 @@ static int iterate(solve_run *R, int *converged)
 	int rc = MESHIK_OK, need_full = !s->n_valid;
 	int fresh = 0; /* N formed at the current w */
 	double last_step = INFINITY; /* |d| of the step before, in this solve */
+	int slow_refreshes = 0, steps = 0;
 	if (!need_full) {
 		double t0 = mk_now_ms(), move;
 		rc = solve_pose(R, R->w, R->pos, s->pos, &move);
@@ -692,23 +788,27 @@ static int iterate(solve_run *R, int *converged)
 		}
 		double dec = gn_step(R);
 		double step = norm2(R->dw, ne);
-		if (!just_full && !R->linear && step > 0.1 * last_step) {
+		if (!just_full && !R->linear && step > 0.1 * last_step && slow_refreshes < 2) {
 			/* contracting by less than 10x a step: the kept N no longer
-			 * matches, and a Gauss-Newton step from here would be */
+			 * matches, and a Gauss-Newton step from here would be (twice
+			 * at most: far from a zero residual Gauss-Newton itself
+			 * converges linearly) */
 			need_full = 1;
+			slow_refreshes++;
 			last_step = INFINITY;
 			continue;
 		}
 		last_step = step;
 		if (just_full) {
 			if (after_full(R, dec, converged) == RUN_DONE) return MESHIK_OK;
-		} else if (sqrt(s->zmax) * norm2(R->dw, ne) <= strictness(R) * o->position_tolerance * R->m->diag ||
+		} else if (step_move_estimate(s, R->dw, ne, R->move_per_step) <= pre_step_strictness(R, steps) * o->position_tolerance * R->m->diag ||
 		           max_abs(R->dw, ne, 0) == 0) {
 			*converged = 1; /* the step cannot move any vertex visibly */
 			return MESHIK_OK;
 		}
 		if (R->it >= o->max_iterations) return MESHIK_OK;
 		int r = take_step(R, dec, fresh, converged, &rc);
+		steps++;
 		if (rc != MESHIK_OK || r == RUN_DONE || r == RUN_CAP) return rc;
 		if (r & 0x100) need_full = 1;
 		else if (!R->linear) need_full = far_from_N(R);

@@ -43,6 +43,8 @@ typedef struct sweep_ctx {
 	double *pos;
 	size_t k;          /* columns of the pass */
 	int with_jacobian; /* full passes: the Jacobian columns too */
+	int cached;        /* the weights cache holds w: read it, no exp */
+	const double *const *Xcol; /* mk_sweep_pose: column r of the solution */
 } sweep_ctx;
 
 static double *thread_acc(const sweep_ctx *x, int tid)
@@ -117,8 +119,17 @@ static void rhs_triangles(void *arg, int tid, int n)
 	for (size_t j = lo; j < hi; j++) {
 		const uint32_t *t = m->tri + 3 * j;
 		const mk_tri_op *op = m->op + j;
-		double f[9];
-		tri_feature(m, x->mode, j, x->w, f, x->with_jacobian ? jac : NULL);
+		double fj[9], *f = fj;
+		if (x->with_jacobian) {
+			tri_feature(m, x->mode, j, x->w, f, jac);
+		} else {
+			/* a 3-column sweep leaves the triangle's state for the
+			 * gradient sweep at the same weights */
+			double *c = x->ws->tri_cache + 36 * j;
+			f = c + 27;
+			if (x->mode == MESHIK_LINEAR) linear_feature(m, j, x->w, f);
+			else mk_nl_tri(m, j, x->w, c, c + 9, c + 18, f);
+		}
 		for (int r = 0; r < 3; r++) scatter_GT(op, t, f + 3 * r, acc, k, (size_t)r);
 		if (!x->with_jacobian) continue;
 		for (int r = 0; r < 3; r++)
@@ -139,6 +150,17 @@ static void rhs_vertices(void *arg, int tid, int n)
 	int nthreads = ws->use < ws->threads ? ws->use : ws->threads;
 	mk_split(nv, tid, n, &lo, &hi);
 	for (size_t v = lo; v < hi; v++) {
+		if (k == 3) {
+			double *b = ws->bres + 3 * v;
+			if (!x->cached)
+				for (int r = 0; r < 3; r++) {
+					double s = 0;
+					for (int t = 0; t < nthreads; t++) s += thread_acc(x, t)[3 * v + (size_t)r];
+					b[r] = s;
+				}
+			for (int r = 0; r < 3; r++) B[(size_t)r * nv + v] = ws->fixed[v] ? 0 : b[r] + ws->bfix[3 * v + r];
+			continue;
+		}
 		if (ws->fixed[v]) {
 			for (size_t col = 0; col < k; col++) B[col * nv + v] = 0;
 			continue;
@@ -151,21 +173,29 @@ static void rhs_vertices(void *arg, int tid, int n)
 	}
 }
 
-static void run_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w, int full)
-{
-	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .k = full ? 3 * (m->ne + 1) : 3, .with_jacobian = full};
-	mk_ws_parallel(ws, rhs_triangles, &x);
-	mk_ws_parallel(ws, rhs_vertices, &x);
-}
-
 void mk_sweep_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w)
 {
-	run_rhs(ws, m, mode, w, 0);
+	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .k = 3};
+	x.cached = mk_ws_cache_holds(ws, m, mode, w);
+	if (!x.cached) {
+		/* the cache is rewritten: it holds nothing until the sweep is done */
+		meshik_model_release(ws->cache_model);
+		ws->cache_model = NULL;
+		mk_ws_parallel(ws, rhs_triangles, &x);
+	}
+	mk_ws_parallel(ws, rhs_vertices, &x);
+	if (!x.cached) {
+		ws->cache_model = meshik_model_retain((meshik_model *)m);
+		ws->cache_mode = mode;
+		memcpy(ws->cache_w, w, m->ne * sizeof(double));
+	}
 }
 
 void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w)
 {
-	run_rhs(ws, m, mode, w, 1);
+	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .k = 3 * (m->ne + 1), .with_jacobian = 1};
+	mk_ws_parallel(ws, rhs_triangles, &x);
+	mk_ws_parallel(ws, rhs_vertices, &x);
 }
 
 /* --- the pose ------------------------------------------------------------- */
@@ -181,7 +211,7 @@ static void pose_vertices(void *arg, int tid, int n)
 	for (size_t v = lo; v < hi; v++) {
 		double d2 = 0;
 		for (int r = 0; r < 3; r++) {
-			double p = ws->fixed[v] ? ws->cval[3 * v + r] : x->X[(size_t)r * nv + v];
+			double p = ws->fixed[v] ? ws->cval[3 * v + r] : x->Xcol[r][v];
 			if (x->prev) {
 				double d = p - x->prev[3 * v + r];
 				d2 += d * d;
@@ -193,9 +223,10 @@ static void pose_vertices(void *arg, int tid, int n)
 	thread_partial(x, tid)[0] = move2;
 }
 
-double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *X, double *pos, const double *prev)
+double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *const X[3], double *pos,
+                     const double *prev)
 {
-	sweep_ctx x = {.ws = ws, .m = m, .X = X, .pos = pos, .prev = prev};
+	sweep_ctx x = {.ws = ws, .m = m, .Xcol = X, .pos = pos, .prev = prev};
 	mk_ws_parallel(ws, pose_vertices, &x);
 	double move2 = 0;
 	int n = ws->use < ws->threads ? ws->use : ws->threads;
@@ -219,9 +250,16 @@ static void residual_triangles(void *arg, int tid, int n)
 		const uint32_t *t = m->tri + 3 * j;
 		const mk_tri_op *op = m->op + j;
 		const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
-		double R[9], S[9], Jr[9], f[9], res[9];
-		if (x->mode == MESHIK_LINEAR) linear_feature(m, j, x->w, f);
-		else mk_nl_tri(m, j, x->w, R, S, Jr, f);
+		double Rb[9], Sb[9], Jrb[9], fb[9], res[9];
+		const double *R = Rb, *S = Sb, *Jr = Jrb, *f = fb;
+		if (x->cached) {
+			const double *c = x->ws->tri_cache + 36 * j;
+			R = c; S = c + 9; Jr = c + 18; f = c + 27;
+		} else if (x->mode == MESHIK_LINEAR) {
+			linear_feature(m, j, x->w, fb);
+		} else {
+			mk_nl_tri(m, j, x->w, Rb, Sb, Jrb, fb);
+		}
 		for (int r = 0; r < 3; r++) residual_row(op, p1[r] - p0[r], p2[r] - p0[r], f + 3 * r, res + 3 * r);
 		for (int q = 0; q < 9; q++) E += res[q] * res[q];
 		if (x->mode == MESHIK_LINEAR) {
@@ -242,6 +280,7 @@ double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mod
                          const double *pos, double *grad)
 {
 	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .pos = (double *)pos};
+	x.cached = mk_ws_cache_holds(ws, m, mode, w);
 	mk_ws_parallel(ws, residual_triangles, &x);
 	int n = ws->use < ws->threads ? ws->use : ws->threads;
 	double E = 0;

@@ -127,9 +127,19 @@ meshik_workspace *meshik_workspace_create(int threads, meshik_error *err)
 
 static void free_buffers(meshik_workspace *ws)
 {
-	cholmod_dense **d[] = {&ws->B3, &ws->X3, &ws->Y3, &ws->E3, &ws->Bk, &ws->Xk, &ws->Yk, &ws->Ek};
+	cholmod_dense **d[] = {&ws->B3, &ws->Bk, &ws->Xk, &ws->Yk, &ws->Ek};
 	for (size_t i = 0; i < sizeof d / sizeof d[0]; i++)
 		if (*d[i]) cholmod_free_dense(d[i], &ws->c);
+	for (int t = 0; t < 3; t++)
+		if (ws->tc_started & (1 << t)) {
+			cholmod_dense **e[] = {&ws->X3[t], &ws->Y3[t], &ws->E3[t]};
+			for (int i = 0; i < 3; i++)
+				if (*e[i]) cholmod_free_dense(e[i], &ws->tc[t]);
+		}
+	meshik_model_release(ws->cache_model);
+	ws->cache_model = NULL;
+	free(ws->cache_w); free(ws->tri_cache); free(ws->bres);
+	ws->cache_w = ws->tri_cache = ws->bres = NULL;
 	free(ws->acc); free(ws->rows); free(ws->pos[0]); free(ws->pos[1]); free(ws->bfix); free(ws->cval); free(ws->fixed);
 	free(ws->tri_buf); free(ws->partial);
 	ws->acc = ws->rows = ws->pos[0] = ws->pos[1] = ws->bfix = ws->cval = ws->tri_buf = ws->partial = NULL;
@@ -150,6 +160,8 @@ void meshik_workspace_destroy(meshik_workspace *ws)
 	}
 	free(ws->helpers);
 	free_buffers(ws);
+	for (int t = 0; t < 3; t++)
+		if (ws->tc_started & (1 << t)) cholmod_finish(&ws->tc[t]);
 	cholmod_finish(&ws->c);
 	pthread_mutex_destroy(&ws->lock);
 	pthread_cond_destroy(&ws->go);
@@ -172,12 +184,23 @@ size_t meshik_workspace_memory_bytes(const meshik_workspace *ws) { return ws ? w
  * full iteration's chunk of rows (MK_CHUNK triangles x 9 rows x (ne + 1)). */
 #define MK_CHUNK 256
 
+/* The dense blocks are sized for the largest model; CHOLMOD wants this
+ * model's exact shape (nzmax stays). */
+static void shape_blocks(meshik_workspace *ws, const meshik_model *m)
+{
+	ws->B3->nrow = ws->B3->d = m->nv;
+	ws->Bk->nrow = ws->Bk->d = m->nv;
+	ws->Bk->ncol = 3 * (m->ne + 1);
+}
+
 int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 {
 	size_t nv = m->nv, nt = m->nt, ne = m->ne, k = 3 * (ne + 1);
 	int T = ws->threads;
-	if (nv <= ws->cap_nv && nt <= ws->cap_nt && ne <= ws->cap_ne && k <= ws->cap_k)
+	if (nv <= ws->cap_nv && nt <= ws->cap_nt && ne <= ws->cap_ne && k <= ws->cap_k) {
+		shape_blocks(ws, m);
 		return 0;
+	}
 	nv = nv > ws->cap_nv ? nv : ws->cap_nv;
 	nt = nt > ws->cap_nt ? nt : ws->cap_nt;
 	ne = ne > ws->cap_ne ? ne : ws->cap_ne;
@@ -194,16 +217,30 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ws->tri_buf = malloc((size_t)T * each * sizeof(double));
 	ws->partial = malloc((size_t)T * (2 + ne + ne * ne) * sizeof(double));
 	ws->tri_buf_each = each;
+	ws->cache_w = malloc(ne * sizeof(double));
+	ws->tri_cache = malloc(36 * nt * sizeof(double));
+	ws->bres = malloc(3 * nv * sizeof(double));
+	for (int t = 0; t < 3; t++)
+		if (!(ws->tc_started & (1 << t))) {
+			mk_cholmod_start(&ws->tc[t]);
+			ws->tc_started |= 1 << t;
+		}
 	ws->B3 = cholmod_allocate_dense(nv, 3, nv, CHOLMOD_REAL, &ws->c);
 	ws->Bk = cholmod_allocate_dense(nv, k, nv, CHOLMOD_REAL, &ws->c);
 	if (!ws->acc || !ws->rows || !ws->pos[0] || !ws->pos[1] || !ws->bfix || !ws->cval || !ws->fixed || !ws->tri_buf ||
-	    !ws->partial || !ws->B3 || !ws->Bk) {
+	    !ws->partial || !ws->B3 || !ws->Bk || !ws->cache_w || !ws->tri_cache || !ws->bres) {
 		free_buffers(ws);
 		return -1;
 	}
 	ws->cap_nv = nv; ws->cap_nt = nt; ws->cap_ne = ne; ws->cap_k = k;
+	shape_blocks(ws, m);
 	ws->bytes = sizeof *ws + ((size_t)T * nv * k + nv * k + 12 * nv + (size_t)T * each +
-	                          (size_t)T * (2 + ne + ne * ne)) * sizeof(double) + nv +
+	                          (size_t)T * (2 + ne + ne * ne) + ne + 36 * nt + 3 * nv) * sizeof(double) + nv +
 	            2 * (size_t)(3 + k) * nv * sizeof(double) * 2;
 	return 0;
+}
+
+int mk_ws_cache_holds(const meshik_workspace *ws, const meshik_model *m, int mode, const double *w)
+{
+	return ws->cache_model == m && ws->cache_mode == mode && memcmp(ws->cache_w, w, m->ne * sizeof(double)) == 0;
 }

@@ -48,7 +48,9 @@ typedef struct mkd_config {
 	char bind[64];          /* --bind, default 127.0.0.1 */
 	int port;               /* --port, default 8080; 0 = ephemeral */
 	char port_file[1024];   /* --port-file: the bound port is written here */
-	int threads;            /* --threads: solver workers, default #cores */
+	int threads;            /* --threads: solver workers (solves at once), default #cores */
+	int solve_threads;      /* --solve-threads: cores one solve may use when others are idle
+	                           (0: all; 1: none shared) */
 	size_t cache_mb;        /* --cache-mb: factor cache cap, default 512 */
 	size_t max_body_mb;     /* --max-body-mb, default 64 */
 	size_t max_vertices;    /* --max-vertices, default 2,000,000 */
@@ -109,6 +111,7 @@ typedef struct mkd_metrics {
 	atomic_ullong store_skipped;    /* corrupt/partial files skipped (store.c) */
 	atomic_ullong store_errors;     /* writes that failed (update refused) */
 	atomic_ullong store_loads;      /* models/sessions loaded from the store */
+	atomic_llong workspace_bytes;   /* gauge: the workers' solve work spaces */
 } mkd_metrics;
 
 void mkd_metrics_init(mkd_metrics *m);
@@ -168,6 +171,9 @@ typedef struct mkd_model {
 	mframe_box qbox;
 	int has_qbox;
 	atomic_int deleted;
+	/* last seen by a solve (0 before the first): one factor's bytes, and
+	 * what one session keeps between solves (factor and work space aside) */
+	atomic_size_t factor_bytes, session_bytes;
 } mkd_model;
 
 mkd_model *mkd_model_retain(mkd_model *m);
@@ -240,6 +246,7 @@ struct mkd_session {
 	/* Touched only by the worker that holds `running`. NULL (and positions
 	 * NULL) for a session restored from the store until mkd_session_ready. */
 	meshik_solver *solver;
+	atomic_size_t kept_bytes; /* what the session keeps between solves */
 	pthread_mutex_t ready_lock;
 	atomic_int ready;
 

@@ -49,6 +49,35 @@ static long count_fds(void)
 	return n - 1; /* the directory's own descriptor */
 }
 
+/* Where the memory goes: loaded models, what sessions keep between solves,
+ * and the workers' work spaces (the factors are meshikd_cache_bytes). A
+ * model being loaded right now is skipped (its lock is held for the whole
+ * preprocessing). */
+static void memory_gauges(mkd_daemon *d, mmsg_buf *b)
+{
+	size_t n = 0, model_bytes = 0, session_bytes = 0;
+	mkd_model **models = mkd_registry_models(d, &n);
+	for (size_t i = 0; i < n; i++)
+		if (pthread_mutex_trylock(&models[i]->load_lock) == 0) {
+			model_bytes += meshik_model_memory_bytes(models[i]->model);
+			pthread_mutex_unlock(&models[i]->load_lock);
+		}
+	mkd_registry_models_free(models, n);
+	mkd_session **sessions = mkd_registry_sessions(d, &n);
+	for (size_t i = 0; i < n; i++) {
+		session_bytes += atomic_load(&sessions[i]->kept_bytes);
+		mkd_session_release(sessions[i]);
+	}
+	free(sessions);
+	help(b, "meshikd_model_bytes", "gauge", "Bytes of the loaded models (features, operator, G^T G).");
+	line(b, "meshikd_model_bytes %zu\n", model_bytes);
+	help(b, "meshikd_session_bytes", "gauge",
+	     "Bytes the sessions keep between solves (handles, weights, pose, the Gauss-Newton matrix); factors aside.");
+	line(b, "meshikd_session_bytes %zu\n", session_bytes);
+	help(b, "meshikd_workspace_bytes", "gauge", "Bytes of the solver workers' work spaces (one per worker).");
+	line(b, "meshikd_workspace_bytes %lld\n", (long long)atomic_load(&d->metrics.workspace_bytes));
+}
+
 static void proc_status(long *rss_kb, long *threads)
 {
 	*rss_kb = -1;
@@ -160,6 +189,7 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	help(&b, "meshikd_http_requests_in_flight", "gauge", "HTTP requests being served.");
 	line(&b, "meshikd_http_requests_in_flight %lld\n", (long long)atomic_load(&m->http_in_flight));
 
+	memory_gauges(d, &b);
 	long rss_kb, threads;
 	proc_status(&rss_kb, &threads);
 	help(&b, "meshikd_resident_memory_bytes", "gauge", "Resident set size (/proc/self/status).");

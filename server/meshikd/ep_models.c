@@ -37,6 +37,10 @@ static cJSON *model_summary(const mkd_model *m)
 	 * had when it was made) */
 	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
 	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
+	/* what a session adds: one factor (shared by the sessions with its
+	 * handle set) and its own state; 0 until a first solve */
+	cJSON_AddNumberToObject(o, "factor_bytes", (double)atomic_load(&((mkd_model *)m)->factor_bytes));
+	cJSON_AddNumberToObject(o, "session_bytes", (double)atomic_load(&((mkd_model *)m)->session_bytes));
 	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
 	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
 	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));

@@ -116,7 +116,8 @@ static const mkd_option mkd_options[] = {
 	{"bind", OPT_STR, O(bind), sizeof(((mkd_config *)0)->bind), "address to listen on (127.0.0.1)"},
 	{"port", OPT_INT, O(port), 0, "TCP port (8080); 0 picks a free one"},
 	{"port-file", OPT_STR, O(port_file), sizeof(((mkd_config *)0)->port_file), "write the bound port here once listening"},
-	{"threads", OPT_INT, O(threads), 0, "solver worker threads (number of cores)"},
+	{"threads", OPT_INT, O(threads), 0, "solver workers: solves run at once (number of cores)"},
+	{"solve-threads", OPT_INT, O(solve_threads), 0, "cores one solve may share when other workers are idle (0 = all cores)"},
 	{"cache-mb", OPT_SIZE, O(cache_mb), 0, "factor cache cap in MiB (512)"},
 	{"max-body-mb", OPT_SIZE, O(max_body_mb), 0, "request body cap in MiB (64)"},
 	{"max-vertices", OPT_SIZE, O(max_vertices), 0, "vertices per model (2000000)"},
@@ -368,6 +369,10 @@ static int parse_args(mkd_config *c, int argc, char **argv)
 		c->threads = 1;
 	if (c->threads > 256)
 		c->threads = 256;
+	if (c->solve_threads < 0)
+		c->solve_threads = 0;
+	if (c->solve_threads > 256)
+		c->solve_threads = 256;
 	if (c->max_body_mb < 1)
 		c->max_body_mb = 1;
 	if (c->max_connections < 4)
@@ -461,10 +466,10 @@ int main(int argc, char **argv)
 	if (parse_args(&d->cfg, argc, argv))
 		return 2;
 
-	/* Parallelism comes from the worker pool, one solve per thread: BLAS
-	 * threads inside each solve would only fight the workers for the
-	 * cores (measured: most of a busy solve's time went to spinning BLAS
-	 * threads). */
+	/* Parallelism comes from the worker pool and from the solves' own
+	 * sweeps (idle cores only, session.c): BLAS threads inside each solve
+	 * would only fight the workers for the cores (measured: most of a
+	 * busy solve's time went to spinning BLAS threads). */
 	openblas_set_num_threads(1);
 	signal(SIGPIPE, SIG_IGN);
 	if (pipe2(mkd_signal_pipe, O_CLOEXEC) != 0) {

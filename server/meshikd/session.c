@@ -38,6 +38,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "daemon.h"
 #include "mmsg.h"
@@ -58,6 +59,8 @@ typedef struct mkd_op {
 	mkd_result *waiter;    /* HTTP */
 	uint64_t seq;
 } mkd_op;
+
+static void note_memory(mkd_session *s);
 
 static void op_free(mkd_op *op)
 {
@@ -209,6 +212,7 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 		mkd_store_token_hash(tokens[r], s->token_hash[r]);
 	memcpy(s->positions, meshik_solver_positions(s->solver), 3 * nv * sizeof(double));
 	memcpy(s->weights, meshik_solver_weights(s->solver), ne * sizeof(double));
+	note_memory(s);
 	atomic_store(&s->ready, 1);
 	return s;
 }
@@ -270,11 +274,15 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 					 * reported before); the pose is solved again from them,
 					 * so it matches them within the solver's tolerance. */
 					meshik_solve_stats st;
-					if (meshik_solver_set_warm_start(s->solver, pos, s->weights, &err) == 0 &&
+					/* (a work space for this one solve: it runs on the
+					 * requesting thread, not on a worker) */
+					meshik_workspace *ws = meshik_workspace_create(1, &err);
+					if (ws && meshik_solver_set_warm_start(s->solver, pos, s->weights, &err) == 0 &&
 					    meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nh,
 					                              &err) == 0 &&
-					    meshik_solver_solve(s->solver, pos, NULL, &st, &err) == 0)
+					    meshik_solver_solve_with(s->solver, ws, pos, NULL, &st, &err) == 0)
 						rc = 0;
+					meshik_workspace_destroy(ws);
 				}
 				mkd_handle_view_free(&hv);
 			}
@@ -468,8 +476,26 @@ static void broadcast_error(mkd_session *s, const mkd_op *op, const char *code, 
 	mmsg_buf_free(&b);
 }
 
+/* What a session keeps between solves (its solver's state, its committed
+ * pose, weights and handles), and one factor's bytes, for /metrics and the
+ * model summary. */
+static void note_memory(mkd_session *s)
+{
+	size_t nv = s->model->vertex_count, ne = s->model->example_count;
+	size_t bytes = sizeof *s + meshik_solver_memory_bytes(s->solver) + (3 * nv + ne) * sizeof(double) +
+	               s->handle_count * sizeof(mkd_handle);
+	atomic_store(&s->kept_bytes, bytes);
+	atomic_store(&s->model->session_bytes, bytes);
+	meshik_factor *f = meshik_solver_factor(s->solver);
+	if (f) {
+		meshik_factor_info info;
+		meshik_factor_get_info(f, &info);
+		atomic_store(&s->model->factor_bytes, info.memory_bytes);
+	}
+}
+
 /* Runs one operation of s (s->running is ours). */
-static void run_one(mkd_daemon *d, mkd_session *s)
+static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws)
 {
 	pthread_mutex_lock(&s->lock);
 	mkd_op *op = s->ops_head;
@@ -514,7 +540,7 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 			}
 		}
 		if (rc == MESHIK_OK)
-			rc = meshik_solver_solve(s->solver, pos, w, &st, &err);
+			rc = meshik_solver_solve_with(s->solver, ws, pos, w, &st, &err);
 		if (rc == MESHIK_OK && st.factor_action != 0) {
 			factor = st.factor_action == 1 ? "modified" : "full";
 			atomic_fetch_add(st.factor_action == 1 ? &d->metrics.factor_modified
@@ -524,6 +550,8 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 			if (f && !atomic_load(&s->model->deleted))
 				mkd_cache_put(d->cache, s->model->serial, f);
 		}
+		if (rc == MESHIK_OK)
+			note_memory(s);
 	}
 	double ms = mkd_now_ms() - t0;
 	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
@@ -610,9 +638,27 @@ static void run_one(mkd_daemon *d, mkd_session *s)
 	}
 }
 
+/* Threads a solve may use now: the cores no other worker is solving on
+ * (pool_lock held; pool_busy counts this worker). A queue means the
+ * daemon is saturated: one each. */
+static int solve_threads(const mkd_daemon *d)
+{
+	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
+	int cores = ncpu > 0 ? (int)ncpu : 1;
+	if (d->cfg.solve_threads > 0 && d->cfg.solve_threads < cores)
+		cores = d->cfg.solve_threads;
+	int idle = cores - d->pool_busy + 1;
+	return d->pool_head || idle < 1 ? 1 : idle;
+}
+
 static void *worker_main(void *arg)
 {
 	mkd_daemon *d = arg;
+	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
+	int most = d->cfg.solve_threads > 0 ? d->cfg.solve_threads : (ncpu > 0 ? (int)ncpu : 1);
+	/* the worker's own work space: every session it serves solves in it */
+	meshik_workspace *ws = meshik_workspace_create(most > 256 ? 256 : most, NULL);
+	long long ws_bytes = 0;
 	pthread_mutex_lock(&d->pool_lock);
 	for (;;) {
 		while (!d->pool_head && !d->pool_stop)
@@ -624,14 +670,21 @@ static void *worker_main(void *arg)
 		if (!d->pool_head)
 			d->pool_tail = NULL;
 		d->pool_busy++;
+		meshik_workspace_set_threads(ws, solve_threads(d));
 		pthread_mutex_unlock(&d->pool_lock);
 
 		pthread_mutex_lock(&s->lock);
 		s->queued = 0;
 		s->running = 1;
 		pthread_mutex_unlock(&s->lock);
-		run_one(d, s);
+		if (ws)
+			run_one(d, s, ws);
+		else
+			mkd_session_close(s, 1011, "out of memory for a solve");
 		mkd_session_release(s);
+		long long now = (long long)meshik_workspace_memory_bytes(ws);
+		atomic_fetch_add(&d->metrics.workspace_bytes, now - ws_bytes);
+		ws_bytes = now;
 
 		pthread_mutex_lock(&d->pool_lock);
 		d->pool_busy--;
@@ -639,6 +692,8 @@ static void *worker_main(void *arg)
 			pthread_cond_broadcast(&d->pool_idle);
 	}
 	pthread_mutex_unlock(&d->pool_lock);
+	atomic_fetch_add(&d->metrics.workspace_bytes, -ws_bytes);
+	meshik_workspace_destroy(ws);
 	return NULL;
 }
 
