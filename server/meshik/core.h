@@ -43,14 +43,24 @@ struct meshik_model {
 	/* linear space: mean (9 nt) and dfeat (ne columns of 9 nt: f_i - mean) */
 	double *mean, *dfeat;
 	double lin_scale;       /* mean of |f_i - mean|^2: the penalty's unit */
-	/* nonlinear space, one record of 12 ne doubles per triangle j: for each
-	 * example i, log R_ij (3) then S_ij (9): one stream per sweep */
+	/* nonlinear space: for each triangle j and example i, log R_ij (3) then
+	 * S_ij (9), in blocks of MK_LANES triangles, lane-interleaved (value q
+	 * of example i of block b at ((b ne + i) 12 + q) MK_LANES + lane; see
+	 * MK_RS), so that four triangles load as one vector (featblock.h).
+	 * The last block is padded with copies of the last triangle. */
 	double *rs;
+	/* the condensed operator in the same blocks: g (6) then d (3) */
+	double *opb;
+	size_t nblocks;
 	double bounds[6];
 	double diag;            /* bounding-box diagonal */
 	double preprocess_ms;
 	size_t memory;
 };
+
+#define MK_LANES 4
+/* Index of value q of example i of triangle j in m->rs. */
+#define MK_RS(m, j, i, q) ((((j) / MK_LANES * (m)->ne + (i)) * 12 + (q)) * MK_LANES + (j) % MK_LANES)
 
 struct meshik_factor {
 	atomic_int refcount;
@@ -82,8 +92,10 @@ struct meshik_workspace {
 	int helpers_started;
 	pthread_mutex_t lock;
 	pthread_cond_t go, done;
-	unsigned long generation;
-	int pending, stopping, job_threads;
+	atomic_ulong generation;   /* +1 per job */
+	atomic_int pending;        /* helpers still running the job */
+	atomic_int sleepers;       /* helpers blocked on `go` */
+	int stopping, job_threads;
 	mk_thread_job job;
 	/* buffers: see mk_ws_reserve */
 	size_t cap_nv, cap_nt, cap_ne, cap_k;
@@ -97,10 +109,11 @@ struct meshik_workspace {
 	size_t tri_buf_each;
 	double *partial;        /* threads x (2 + ne + ne * ne): per-thread sums */
 	/* The weights' side of the last right-hand-side sweep, for the sweeps
-	 * that follow at the same weights (the gradient after a solve, the
-	 * next frame's first solve): per triangle R, S, Jr and f (36 doubles;
-	 * f only in the linear space) and Gh^T f (3 nv, interleaved). Valid
-	 * for (cache_model, cache_mode, cache_w); the model is retained. */
+	 * that follow at the same weights (the next frame's first solve needs
+	 * no sweep): Gh^T f (3 nv, interleaved), and for the gradient sweep
+	 * f itself (9 per triangle) in the linear space, v and the exp
+	 * coefficients (7 per triangle, in blocks) in the nonlinear one. Valid for (cache_model,
+	 * cache_mode, cache_w); the model is retained. */
 	meshik_model *cache_model;
 	int cache_mode;
 	double *cache_w;
@@ -138,8 +151,7 @@ void mk_sweep_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode,
 double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *const X[3], double *pos,
                      const double *prev);
 /* The triangles' part of the energy at (pos, w), and grad (ne) = the half
- * gradient -sum <df/dw_i, residual> (the optimal pose makes it exact).
- * Uses the weights cache when it holds w (no exp per triangle). */
+ * gradient -sum <df/dw_i, residual> (the optimal pose makes it exact). */
 double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                          const double *pos, double *grad);
 /* The full iteration's right-hand sides in ws->Bk: columns r = 0..2 as

@@ -25,8 +25,11 @@ int mk_featspace_init(meshik_model *m, const double *feat, meshik_error *err)
 	const size_t F = 9 * m->nt, ne = m->ne;
 	m->mean = calloc(F, sizeof(double));
 	m->dfeat = malloc(F * ne * sizeof(double));
-	m->rs = malloc(12 * m->nt * ne * sizeof(double));
-	if (!m->mean || !m->dfeat || !m->rs)
+	m->nblocks = (m->nt + MK_LANES - 1) / MK_LANES;
+	size_t padded = m->nblocks * MK_LANES;
+	m->rs = malloc(12 * padded * ne * sizeof(double));
+	m->opb = malloc(9 * padded * sizeof(double));
+	if (!m->mean || !m->dfeat || !m->rs || !m->opb)
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the feature space (%zu examples x %zu triangles)",
 		                   ne, m->nt);
 	for (size_t i = 0; i < ne; i++)
@@ -43,13 +46,21 @@ int mk_featspace_init(meshik_model *m, const double *feat, meshik_error *err)
 	/* One example (or identical ones): no spread; use the scale of an
 	 * identity feature so the penalty is still well defined. */
 	m->lin_scale = sq > 1e-20 * (double)m->nt ? sq : 3.0 * (double)m->nt;
-	for (size_t j = 0; j < m->nt; j++)
+	for (size_t j = 0; j < padded; j++) {
+		size_t src = j < m->nt ? j : m->nt - 1; /* padding: the last triangle again */
 		for (size_t i = 0; i < ne; i++) {
-			double R[9], *rec = m->rs + (j * ne + i) * 12;
-			meshik_polar(feat + i * F + 9 * j, R, rec + 3);
-			meshik_rotation_log(R, rec);
+			double R[9], S[9], v[3];
+			meshik_polar(feat + i * F + 9 * src, R, S);
+			meshik_rotation_log(R, v);
+			for (int q = 0; q < 3; q++) m->rs[MK_RS(m, j, i, q)] = v[q];
+			for (int q = 0; q < 9; q++) m->rs[MK_RS(m, j, i, 3 + q)] = S[q];
 		}
-	m->memory += (F * (1 + ne) + 12 * m->nt * ne) * sizeof(double);
+		const mk_tri_op *op = m->op + src;
+		double *ob = m->opb + j / MK_LANES * 9 * MK_LANES + j % MK_LANES;
+		for (int q = 0; q < 6; q++) ob[q * MK_LANES] = op->g[q];
+		for (int q = 0; q < 3; q++) ob[(6 + q) * MK_LANES] = op->d[q];
+	}
+	m->memory += (F * (1 + ne) + 12 * padded * ne + 9 * padded) * sizeof(double);
 	return 0;
 }
 
@@ -60,19 +71,24 @@ static void skew(const double u[3], double K[9])
 	K[6] = -u[1]; K[7] = u[0]; K[8] = 0;
 }
 
+/* Value q of example i of triangle j. */
+static inline double rs_at(const meshik_model *m, size_t j, size_t i, int q)
+{
+	return m->rs[MK_RS(m, j, i, (size_t)q)];
+}
+
 void mk_nl_tri(const meshik_model *m, size_t j, const double *w, double R[9], double S[9], double Jr[9], double f[9])
 {
 	const size_t ne = m->ne;
-	const double *rec = m->rs + j * ne * 12;
 	/* local sums: the outputs may alias nothing, but the compiler cannot
 	 * know that, and would store every partial sum */
 	double v0 = 0, v1 = 0, v2 = 0, s[9] = {0};
-	for (size_t i = 0; i < ne; i++, rec += 12) {
+	for (size_t i = 0; i < ne; i++) {
 		double wi = w[i];
-		v0 += wi * rec[0];
-		v1 += wi * rec[1];
-		v2 += wi * rec[2];
-		for (int d = 0; d < 9; d++) s[d] += wi * rec[3 + d];
+		v0 += wi * rs_at(m, j, i, 0);
+		v1 += wi * rs_at(m, j, i, 1);
+		v2 += wi * rs_at(m, j, i, 2);
+		for (int d = 0; d < 9; d++) s[d] += wi * rs_at(m, j, i, 3 + d);
 	}
 	double v[3] = {v0, v1, v2};
 	mk_rotation_exp_jacobian(v, R, Jr);
@@ -83,9 +99,9 @@ void mk_nl_tri(const meshik_model *m, size_t j, const double *w, double R[9], do
 void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], const double S[9], const double Jr[9],
                         double *jac)
 {
-	const double *rec = m->rs + j * m->ne * 12;
-	for (size_t i = 0; i < m->ne; i++, rec += 12) {
-		double u[3], K[9], KS[9], A[9], B[9];
+	for (size_t i = 0; i < m->ne; i++) {
+		double rec[12], u[3], K[9], KS[9], A[9], B[9];
+		for (int q = 0; q < 12; q++) rec[q] = rs_at(m, j, i, q);
 		for (int d = 0; d < 3; d++)
 			u[d] = Jr[3 * d] * rec[0] + Jr[3 * d + 1] * rec[1] + Jr[3 * d + 2] * rec[2];
 		skew(u, K);
@@ -109,8 +125,9 @@ void mk_nl_tri_gradient(const meshik_model *m, size_t j, const double R[9], cons
 	double ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
 	double q[3]; /* Jr^T ax */
 	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
-	const double *rec = m->rs + j * m->ne * 12;
-	for (size_t i = 0; i < m->ne; i++, rec += 12) {
+	for (size_t i = 0; i < m->ne; i++) {
+		double rec[12];
+		for (int q = 0; q < 12; q++) rec[q] = rs_at(m, j, i, q);
 		const double *s = rec + 3;
 		grad[i] -= rec[0] * q[0] + rec[1] * q[1] + rec[2] * q[2] + s[0] * A[0] + s[1] * A[1] + s[2] * A[2] +
 		           s[3] * A[3] + s[4] * A[4] + s[5] * A[5] + s[6] * A[6] + s[7] * A[7] + s[8] * A[8];

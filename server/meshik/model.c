@@ -59,6 +59,7 @@ static void model_free(meshik_model *m)
 	free(m->dfeat);
 	free(m->op);
 	free(m->rs);
+	free(m->opb);
 	free(m);
 }
 

@@ -21,6 +21,7 @@
  * between threads; each thread writes only its own buffers.
  */
 #include "core.h"
+#include "featblock.h"
 
 #include <math.h>
 #include <string.h>
@@ -32,6 +33,16 @@ void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, 
             const double *x, const int *incx, const double *beta, double *y, const int *incy);
 
 #define MK_CHUNK 256 /* triangles per BLAS block in mk_sweep_full_reduce (workspace.c sizes it) */
+
+/* The block sweeps, compiled twice: for AVX2 + FMA (x86-64-v3) and for the
+ * baseline, picked once at load time. Contraction into FMA changes
+ * results by rounding only. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define MK_CLONES __attribute__((target_clones("arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
+#else
+#define MK_CLONES
+#endif
+
 
 typedef struct sweep_ctx {
 	meshik_workspace *ws;
@@ -107,9 +118,48 @@ static inline void residual_row(const mk_tri_op *op, double e1, double e2, const
 
 /* --- right-hand sides ---------------------------------------------------- */
 
+/* The 3-column sweep of the nonlinear space, four triangles at a time:
+ * Gh^T f into the thread's rows, and the transcendental part of each
+ * feature (v and the exp coefficients, 7 numbers) into the weights cache:
+ * the gradient sweep at the same weights rebuilds R, S, Jr and f from
+ * them and the example data it reads anyway (cheaper than storing and
+ * reloading all 36). */
+MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
+	double *acc = thread_acc(x, tid);
+	size_t lo, hi;
+	memset(acc, 0, 3 * m->nv * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		v4d R[9], S[9], Jr[9], f[9], g[6], a1[3], a2[3];
+		v4_nl_block(m, b, x->w, R, S, Jr, f, x->ws->tri_cache + b * 7 * MK_LANES, 0);
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int r = 0; r < 3; r++) {
+			a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
+			a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
+		}
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l;
+			if (j >= m->nt) break;
+			const uint32_t *t = m->tri + 3 * j;
+			for (int r = 0; r < 3; r++) {
+				acc[3 * (size_t)t[1] + (size_t)r] += a1[r][l];
+				acc[3 * (size_t)t[2] + (size_t)r] += a2[r][l];
+				acc[3 * (size_t)t[0] + (size_t)r] -= a1[r][l] + a2[r][l];
+			}
+		}
+	}
+}
+
 static void rhs_triangles(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
+	if (!x->with_jacobian && x->mode == MESHIK_NONLINEAR) {
+		rhs_blocks(x, tid, n);
+		return;
+	}
 	const meshik_model *m = x->m;
 	size_t k = x->k, lo, hi;
 	double *acc = thread_acc(x, tid);
@@ -123,12 +173,10 @@ static void rhs_triangles(void *arg, int tid, int n)
 		if (x->with_jacobian) {
 			tri_feature(m, x->mode, j, x->w, f, jac);
 		} else {
-			/* a 3-column sweep leaves the triangle's state for the
-			 * gradient sweep at the same weights */
-			double *c = x->ws->tri_cache + 36 * j;
-			f = c + 27;
-			if (x->mode == MESHIK_LINEAR) linear_feature(m, j, x->w, f);
-			else mk_nl_tri(m, j, x->w, c, c + 9, c + 18, f);
+			/* (the linear space; the nonlinear one runs rhs_blocks) the
+			 * 3-column sweep leaves f for the gradient sweep */
+			linear_feature(m, j, x->w, f);
+			memcpy(x->ws->tri_cache + 9 * j, f, sizeof fj);
 		}
 		for (int r = 0; r < 3; r++) scatter_GT(op, t, f + 3 * r, acc, k, (size_t)r);
 		if (!x->with_jacobian) continue;
@@ -236,9 +284,56 @@ double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *
 
 /* --- energy and gradient at an exact pose --------------------------------- */
 
+/* The gradient sweep of the nonlinear space, four triangles at a time
+ * (lanes past the last triangle add nothing). */
+MK_CLONES static void residual_blocks(sweep_ctx *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
+	const size_t ne = m->ne;
+	double *part = thread_partial(x, tid), *grad = part + 1;
+	double *acc = x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each; /* 4 per example */
+	v4d E = v4_set1(0);
+	size_t lo, hi;
+	memset(acc, 0, 4 * ne * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid;
+		v4_nl_block(m, b, x->w, R, S, Jr, f, x->cached ? x->ws->tri_cache + b * 7 * MK_LANES : NULL, x->cached);
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l;
+			size_t jj = j < m->nt ? j : m->nt - 1;
+			const uint32_t *t = m->tri + 3 * jj;
+			const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
+			for (int r = 0; r < 3; r++) {
+				e1[r][l] = p1[r] - p0[r];
+				e2[r][l] = p2[r] - p0[r];
+			}
+			valid[l] = j < m->nt ? 1.0 : 0.0;
+		}
+		for (int r = 0; r < 3; r++) {
+			v4d df = d[0] * f[3 * r] + d[1] * f[3 * r + 1] + d[2] * f[3 * r + 2];
+			for (int q = 0; q < 3; q++) {
+				v4d rq = g[2 * q] * e1[r] + g[2 * q + 1] * e2[r] - (f[3 * r + q] - d[q] * df);
+				res[3 * r + q] = rq * valid;
+				E += res[3 * r + q] * res[3 * r + q];
+			}
+		}
+		v4_nl_block_gradient(m, b, R, S, Jr, res, acc);
+	}
+	part[0] = E[0] + E[1] + E[2] + E[3];
+	for (size_t i = 0; i < ne; i++) grad[i] = acc[4 * i] + acc[4 * i + 1] + acc[4 * i + 2] + acc[4 * i + 3];
+}
+
 static void residual_triangles(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
+	if (x->mode == MESHIK_NONLINEAR) {
+		residual_blocks(x, tid, n);
+		return;
+	}
 	const meshik_model *m = x->m;
 	const size_t ne = m->ne, F = 9 * m->nt;
 	double *part = thread_partial(x, tid), *grad = part + 1;
@@ -250,27 +345,18 @@ static void residual_triangles(void *arg, int tid, int n)
 		const uint32_t *t = m->tri + 3 * j;
 		const mk_tri_op *op = m->op + j;
 		const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
-		double Rb[9], Sb[9], Jrb[9], fb[9], res[9];
-		const double *R = Rb, *S = Sb, *Jr = Jrb, *f = fb;
-		if (x->cached) {
-			const double *c = x->ws->tri_cache + 36 * j;
-			R = c; S = c + 9; Jr = c + 18; f = c + 27;
-		} else if (x->mode == MESHIK_LINEAR) {
-			linear_feature(m, j, x->w, fb);
-		} else {
-			mk_nl_tri(m, j, x->w, Rb, Sb, Jrb, fb);
-		}
+		double f[9], res[9];
+		if (x->cached)
+			memcpy(f, x->ws->tri_cache + 9 * j, sizeof f);
+		else
+			linear_feature(m, j, x->w, f);
 		for (int r = 0; r < 3; r++) residual_row(op, p1[r] - p0[r], p2[r] - p0[r], f + 3 * r, res + 3 * r);
 		for (int q = 0; q < 9; q++) E += res[q] * res[q];
-		if (x->mode == MESHIK_LINEAR) {
-			for (size_t i = 0; i < ne; i++) {
-				const double *d = m->dfeat + i * F + 9 * j;
-				double s = 0;
-				for (int q = 0; q < 9; q++) s += d[q] * res[q];
-				grad[i] -= s;
-			}
-		} else {
-			mk_nl_tri_gradient(m, j, R, S, Jr, res, grad);
+		for (size_t i = 0; i < ne; i++) {
+			const double *d = m->dfeat + i * F + 9 * j;
+			double s = 0;
+			for (int q = 0; q < 9; q++) s += d[q] * res[q];
+			grad[i] -= s;
 		}
 	}
 	part[0] = E;

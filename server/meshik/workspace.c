@@ -24,6 +24,19 @@ typedef struct helper_arg {
 	int tid;
 } helper_arg;
 
+/* A job is a few hundred microseconds, and a frame hands out about ten:
+ * waking a thread blocked on a condition variable costs tens of
+ * microseconds on a virtual machine, so both sides spin for a while first
+ * (about 100 us), then block. */
+#define MK_SPINS 20000
+
+static inline void cpu_relax(void)
+{
+#if defined(__x86_64__) || defined(__i386__)
+	__builtin_ia32_pause();
+#endif
+}
+
 static void *helper_main(void *arg)
 {
 	helper_arg *h = arg;
@@ -31,23 +44,30 @@ static void *helper_main(void *arg)
 	int tid = h->tid;
 	free(h);
 	unsigned long seen = 0;
-	pthread_mutex_lock(&ws->lock);
 	for (;;) {
-		while (ws->generation == seen && !ws->stopping)
-			pthread_cond_wait(&ws->go, &ws->lock);
-		if (ws->stopping)
-			break;
-		seen = ws->generation;
+		for (int spin = 0; spin < MK_SPINS && atomic_load(&ws->generation) == seen; spin++)
+			cpu_relax();
+		if (atomic_load(&ws->generation) == seen) {
+			pthread_mutex_lock(&ws->lock);
+			atomic_fetch_add(&ws->sleepers, 1);
+			while (atomic_load(&ws->generation) == seen && !ws->stopping)
+				pthread_cond_wait(&ws->go, &ws->lock);
+			atomic_fetch_sub(&ws->sleepers, 1);
+			int stop = ws->stopping;
+			pthread_mutex_unlock(&ws->lock);
+			if (stop) break;
+		}
+		seen = atomic_load(&ws->generation);
 		mk_thread_job job = ws->job;
 		int n = ws->job_threads;
-		pthread_mutex_unlock(&ws->lock);
 		if (tid < n)
 			job.fn(job.ctx, tid, n);
-		pthread_mutex_lock(&ws->lock);
-		if (--ws->pending == 0)
+		if (atomic_fetch_sub(&ws->pending, 1) == 1) {
+			pthread_mutex_lock(&ws->lock);
 			pthread_cond_signal(&ws->done);
+			pthread_mutex_unlock(&ws->lock);
+		}
 	}
-	pthread_mutex_unlock(&ws->lock);
 	return NULL;
 }
 
@@ -90,19 +110,25 @@ void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ct
 		fn(ctx, 0, 1);
 		return;
 	}
-	pthread_mutex_lock(&ws->lock);
 	ws->job.fn = fn;
 	ws->job.ctx = ctx;
 	ws->job_threads = n;
-	ws->pending = ws->helpers_started;
-	ws->generation++;
-	pthread_cond_broadcast(&ws->go);
-	pthread_mutex_unlock(&ws->lock);
+	atomic_store(&ws->pending, ws->helpers_started);
+	atomic_fetch_add(&ws->generation, 1); /* publishes the job (seq_cst) */
+	if (atomic_load(&ws->sleepers) > 0) {
+		pthread_mutex_lock(&ws->lock);
+		pthread_cond_broadcast(&ws->go);
+		pthread_mutex_unlock(&ws->lock);
+	}
 	fn(ctx, 0, n);
-	pthread_mutex_lock(&ws->lock);
-	while (ws->pending > 0)
-		pthread_cond_wait(&ws->done, &ws->lock);
-	pthread_mutex_unlock(&ws->lock);
+	for (int spin = 0; spin < MK_SPINS && atomic_load(&ws->pending) > 0; spin++)
+		cpu_relax();
+	if (atomic_load(&ws->pending) > 0) {
+		pthread_mutex_lock(&ws->lock);
+		while (atomic_load(&ws->pending) > 0)
+			pthread_cond_wait(&ws->done, &ws->lock);
+		pthread_mutex_unlock(&ws->lock);
+	}
 }
 
 meshik_workspace *meshik_workspace_create(int threads, meshik_error *err)
@@ -206,7 +232,7 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ne = ne > ws->cap_ne ? ne : ws->cap_ne;
 	k = 3 * (ne + 1);
 	free_buffers(ws);
-	size_t each = 9 * ne + (size_t)MK_CHUNK * 9 * (ne + 1);
+	size_t each = 9 * ne + (size_t)MK_CHUNK * 9 * (ne + 1) + 4 * ne + 4;
 	ws->acc = malloc((size_t)T * nv * k * sizeof(double));
 	ws->rows = malloc(nv * k * sizeof(double));
 	ws->pos[0] = malloc(3 * nv * sizeof(double));
@@ -218,7 +244,8 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ws->partial = malloc((size_t)T * (2 + ne + ne * ne) * sizeof(double));
 	ws->tri_buf_each = each;
 	ws->cache_w = malloc(ne * sizeof(double));
-	ws->tri_cache = malloc(36 * nt * sizeof(double));
+	/* linear: f (9 per triangle); nonlinear: v and the exp coefficients (7 per lane of a block) */
+	ws->tri_cache = malloc(9 * (nt + MK_LANES) * sizeof(double));
 	ws->bres = malloc(3 * nv * sizeof(double));
 	for (int t = 0; t < 3; t++)
 		if (!(ws->tc_started & (1 << t))) {
@@ -235,7 +262,7 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ws->cap_nv = nv; ws->cap_nt = nt; ws->cap_ne = ne; ws->cap_k = k;
 	shape_blocks(ws, m);
 	ws->bytes = sizeof *ws + ((size_t)T * nv * k + nv * k + 12 * nv + (size_t)T * each +
-	                          (size_t)T * (2 + ne + ne * ne) + ne + 36 * nt + 3 * nv) * sizeof(double) + nv +
+	                          (size_t)T * (2 + ne + ne * ne) + ne + 9 * (nt + MK_LANES) + 3 * nv) * sizeof(double) + nv +
 	            2 * (size_t)(3 + k) * nv * sizeof(double) * 2;
 	return 0;
 }

@@ -1,0 +1,185 @@
+/*
+ * featblock.h - the nonlinear feature space, four triangles at a time.
+ *
+ * The sweeps of a drag frame (sweep.c) spend their time in one exp per
+ * triangle and a few 3x3 products; done one triangle at a time these are
+ * chains of dependent scalar operations. Here the same formulas
+ * (featspace.c: mk_nl_tri, mk_nl_tri_gradient; rotation.c:
+ * mk_rotation_exp_jacobian) run on the four lanes of a vector, one
+ * triangle per lane, with the model's per-triangle data stored in blocks
+ * of four (core.h: MK_LANES). sin and cos come from a polynomial kernel
+ * (the coefficients of FreeBSD's msun __kernel_sin/__kernel_cos, with a
+ * two-part Cody-Waite reduction), so they vectorize too; the answers
+ * agree with the scalar path to rounding (test_solver.c checks it).
+ *
+ * GCC vector extensions: without AVX a vector of four doubles is two SSE2
+ * registers; sweep.c compiles its block sweeps for x86-64-v3 (AVX2, FMA)
+ * as well and picks at run time. Private to libmeshik; every function is
+ * static inline so that each compiled variant gets its own copy.
+ */
+#ifndef MESHIK_FEATBLOCK_H
+#define MESHIK_FEATBLOCK_H
+
+#include "core.h"
+
+/* vectors are passed by value between always-inlined functions only: no
+ * call ever crosses the ABI the warning is about */
+#pragma GCC diagnostic ignored "-Wpsabi"
+
+typedef double v4d __attribute__((vector_size(32)));
+typedef long v4l __attribute__((vector_size(32)));
+
+#define MK_INLINE static inline __attribute__((always_inline))
+
+MK_INLINE v4d v4_load(const double *p)
+{
+	v4d v;
+	__builtin_memcpy(&v, p, sizeof v);
+	return v;
+}
+
+MK_INLINE void v4_store(double *p, v4d v) { __builtin_memcpy(p, &v, sizeof v); }
+
+MK_INLINE v4d v4_set1(double x) { return (v4d){x, x, x, x}; }
+
+/* mask ? a : b, lane by lane (mask lanes all ones or all zeros) */
+MK_INLINE v4d v4_select(v4l mask, v4d a, v4d b)
+{
+	v4l ia, ib;
+	__builtin_memcpy(&ia, &a, sizeof ia);
+	__builtin_memcpy(&ib, &b, sizeof ib);
+	v4l r = (ia & mask) | (ib & ~mask);
+	v4d out;
+	__builtin_memcpy(&out, &r, sizeof out);
+	return out;
+}
+
+MK_INLINE v4d v4_sqrt(v4d x)
+{
+	return (v4d){__builtin_sqrt(x[0]), __builtin_sqrt(x[1]), __builtin_sqrt(x[2]), __builtin_sqrt(x[3])};
+}
+
+/* sin and cos of x >= 0 (x below 2^30): round x to the nearest multiple
+ * k of pi/2, reduce, evaluate both kernels, and swap/negate by k mod 4. */
+MK_INLINE void v4_sincos(v4d x, v4d *s_out, v4d *c_out)
+{
+	const v4d magic = v4_set1(6755399441055744.0); /* 1.5 * 2^52: round to integer */
+	v4d k = (x * v4_set1(6.36619772367581382433e-01) + magic) - magic;
+	v4d r = (x - k * v4_set1(1.57079632673412561417e+00)) - k * v4_set1(6.07710050650619224932e-11);
+	v4d z = r * r, w = z * z;
+	v4d sp = v4_set1(8.33333333332248946124e-03) +
+	         z * (v4_set1(-1.98412698298579493134e-04) + z * v4_set1(2.75573137070700676789e-06)) +
+	         z * w * (v4_set1(-2.50507602534068634195e-08) + z * v4_set1(1.58969099521155010221e-10));
+	v4d s = r + r * z * (v4_set1(-1.66666666666666324348e-01) + z * sp);
+	v4d cp = z * (v4_set1(4.16666666666666019037e-02) +
+	              z * (v4_set1(-1.38888888888741095749e-03) + z * v4_set1(2.48015872894767294178e-05))) +
+	         w * w * (v4_set1(-2.75573143513906633035e-07) +
+	                  z * (v4_set1(2.08757232129817482790e-09) + z * v4_set1(-1.13596475577881948265e-11)));
+	v4d hz = v4_set1(0.5) * z, one_minus = v4_set1(1.0) - hz;
+	v4d c = one_minus + (((v4_set1(1.0) - one_minus) - hz) + z * cp);
+	v4l q = __builtin_convertvector(k, v4l);
+	v4l swap = -(q & 1), sneg = -((q >> 1) & 1), cneg = -(((q + 1) >> 1) & 1);
+	v4d sq = v4_select(swap, c, s), cq = v4_select(swap, s, c);
+	*s_out = v4_select(sneg, -sq, sq);
+	*c_out = v4_select(cneg, -cq, cq);
+}
+
+/* The scalar coefficients of Rodrigues' exp(v) = I + a [v]x + b [v]x^2 and
+ * of its right Jacobian I - c1 [v]x + c2 [v]x^2, as mk_rotation_exp_jacobian:
+ * series below an angle of 1e-3, else the half-angle forms. coef: a, b,
+ * c1, c2. */
+MK_INLINE void v4_exp_coefficients(const v4d v[3], v4d coef[4])
+{
+	v4d x = v[0], y = v[1], z = v[2];
+	v4d t2 = x * x + y * y + z * z, t = v4_sqrt(t2);
+	v4l small = t < v4_set1(1e-3);
+	/* a large-branch value computed at t = 0 would divide by zero: feed it
+	 * a harmless angle in those lanes, the select drops the result */
+	v4d tl = v4_select(small, v4_set1(1.0), t), t2l = tl * tl;
+	v4d sh, ch;
+	v4_sincos(v4_set1(0.5) * tl, &sh, &ch);
+	v4d st = v4_set1(2.0) * sh * ch, h = sh / tl;
+	v4d a_l = st / tl, b_l = v4_set1(2.0) * h * h, c2_l = (tl - st) / (t2l * tl);
+	v4d a_s = v4_set1(1.0) - t2 / v4_set1(6.0) * (v4_set1(1.0) - t2 / v4_set1(20.0));
+	v4d b_s = v4_set1(0.5) * (v4_set1(1.0) - t2 / v4_set1(12.0) * (v4_set1(1.0) - t2 / v4_set1(30.0)));
+	v4d c1_s = v4_set1(0.5) - t2 / v4_set1(24.0) * (v4_set1(1.0) - t2 / v4_set1(30.0));
+	v4d c2_s = v4_set1(1.0 / 6) - t2 / v4_set1(120.0) * (v4_set1(1.0) - t2 / v4_set1(42.0));
+	coef[0] = v4_select(small, a_s, a_l);
+	coef[1] = v4_select(small, b_s, b_l);
+	coef[2] = v4_select(small, c1_s, b_l);
+	coef[3] = v4_select(small, c2_s, c2_l);
+}
+
+/* R = exp(v) and J, its right Jacobian, from v4_exp_coefficients. */
+MK_INLINE void v4_exp_from_coefficients(const v4d v[3], const v4d coef[4], v4d R[9], v4d J[9])
+{
+	v4d x = v[0], y = v[1], z = v[2];
+	v4d a = coef[0], b = coef[1], c1 = coef[2], c2 = coef[3];
+	v4d t2 = x * x + y * y + z * z, one = v4_set1(1.0);
+	v4d xx = x * x - t2, yy = y * y - t2, zz = z * z - t2, xy = x * y, xz = x * z, yz = y * z;
+	R[0] = one + b * xx;   R[1] = -a * z + b * xy; R[2] = a * y + b * xz;
+	R[3] = a * z + b * xy; R[4] = one + b * yy;    R[5] = -a * x + b * yz;
+	R[6] = -a * y + b * xz; R[7] = a * x + b * yz; R[8] = one + b * zz;
+	J[0] = one + c2 * xx;    J[1] = c1 * z + c2 * xy;  J[2] = -c1 * y + c2 * xz;
+	J[3] = -c1 * z + c2 * xy; J[4] = one + c2 * yy;    J[5] = c1 * x + c2 * yz;
+	J[6] = c1 * y + c2 * xz; J[7] = -c1 * x + c2 * yz; J[8] = one + c2 * zz;
+}
+
+MK_INLINE void v4_mul3(const v4d a[9], const v4d b[9], v4d out[9])
+{
+	for (int i = 0; i < 3; i++)
+		for (int j = 0; j < 3; j++)
+			out[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
+
+/* R, S, Jr and f = R S of block `blk` at weights w (mk_nl_tri's outputs).
+ * vc (7 vectors: v, then the exp coefficients): when `have_vc`, taken from
+ * there (the transcendental part skipped), else computed and stored. */
+MK_INLINE void v4_nl_block(const meshik_model *m, size_t blk, const double *w, v4d R[9], v4d S[9], v4d Jr[9],
+                           v4d f[9], double *vc, int have_vc)
+{
+	const size_t ne = m->ne;
+	const double *rec = m->rs + blk * ne * 12 * MK_LANES;
+	v4d v[3] = {v4_set1(0), v4_set1(0), v4_set1(0)};
+	for (int d = 0; d < 9; d++) S[d] = v4_set1(0);
+	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
+		v4d wi = v4_set1(w[i]);
+		for (int d = 0; d < 3; d++) v[d] += wi * v4_load(rec + d * MK_LANES);
+		for (int d = 0; d < 9; d++) S[d] += wi * v4_load(rec + (3 + d) * MK_LANES);
+	}
+	v4d coef[4];
+	if (have_vc) {
+		for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
+	} else {
+		v4_exp_coefficients(v, coef);
+		if (vc)
+			for (int q = 0; q < 7; q++) v4_store(vc + q * MK_LANES, q < 3 ? v[q] : coef[q - 3]);
+	}
+	v4_exp_from_coefficients(v, coef, R, Jr);
+	v4_mul3(R, S, f);
+}
+
+/* acc[4 i .. 4 i + 3] -= <df/dw_i, res> for the four lanes
+ * (mk_nl_tri_gradient); acc need not be aligned. */
+MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],
+                                    const v4d res[9], double *acc)
+{
+	v4d A[9], M[9];
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++)
+			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++)
+			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
+	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+	v4d q[3];
+	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
+	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
+		v4d s = v4_load(rec) * q[0] + v4_load(rec + MK_LANES) * q[1] + v4_load(rec + 2 * MK_LANES) * q[2];
+		for (int d = 0; d < 9; d++) s += v4_load(rec + (3 + d) * MK_LANES) * A[d];
+		v4_store(acc + 4 * i, v4_load(acc + 4 * i) - s);
+	}
+}
+
+#endif
