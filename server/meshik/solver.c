@@ -706,8 +706,10 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		int small = R->linear || step <= o->step_tolerance * wmax || dec <= o->energy_tolerance * R->E ||
 		            move <= strictness(R) * o->position_tolerance * diag;
 		/* on the hot path, the step after this one is predicted from the
-		 * contraction seen before: when it stays below 0.1 of the
-		 * tolerance, the sweep that would compute it is skipped */
+		 * contraction seen before: when it stays below a tenth of the
+		 * tolerance, the sweep that would compute it is skipped (half
+		 * the tolerance measured 5x the error of the earlier solver on a
+		 * session alternating between two handle sets) */
 		if (!small && !R->full_its && R->contraction >= 0 &&
 		    R->contraction * move <= 0.1 * o->position_tolerance * diag)
 			small = 1;
