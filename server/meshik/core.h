@@ -125,7 +125,9 @@ struct meshik_workspace {
 	cholmod_common tc[3];
 	int tc_started;
 	cholmod_dense *X3[3], *Y3[3], *E3[3];
-	cholmod_dense *Bk, *Xk, *Yk, *Ek;  /* the full iteration's 3 (ne + 1) columns */
+	cholmod_dense *Bk;                 /* the full iteration's 3 (ne + 1) columns, */
+	cholmod_dense *Xk[3], *Yk[3], *Ek[3]; /* split between threads as B3's */
+	const double **kcol;               /* 3 (ne + 1): column c of its solution */
 	size_t bytes;
 };
 
@@ -157,12 +159,12 @@ double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mod
 /* The full iteration's right-hand sides in ws->Bk: columns r = 0..2 as
  * mk_sweep_rhs, column 3 + r ne + i = Gh^T (df/dw_i)_r. */
 void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w);
-/* From the full solution X (nv x k column-major): ws->rows (row-major, fixed
+/* From the full solution's columns X[c] (nv each): ws->rows (row-major, fixed
  * rows = values / 0), pos (3 nv), and the reduced system of the step:
  * N (ne x ne, row-major, full) = sum D^T D, grad = sum D^T a, return
  * value sum |a|^2, with a the residual and D = Gh Z - P J. */
 double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
-                            const double *X, double *pos, double *N, double *grad);
+                            const double *const *X, double *pos, double *N, double *grad);
 
 /* out = a b for row-major 3x3 (out must not alias a or b): the sweeps'
  * inner product, inlined. */

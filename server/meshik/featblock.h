@@ -159,6 +159,30 @@ MK_INLINE void v4_nl_block(const meshik_model *m, size_t blk, const double *w, v
 	v4_mul3(R, S, f);
 }
 
+/* jac[9 i + q] = (df/dw_i)_q for the four lanes (mk_nl_tri_jacobian):
+ * R [Jr r_i]x S + R s_i = R ([u]x S + s_i), with the skew product written
+ * out. jac: 9 ne vectors, stored through v4_store (need not be aligned). */
+MK_INLINE void v4_nl_block_jacobian(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9],
+                                    const v4d Jr[9], double *jac)
+{
+	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
+	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
+		v4d r0 = v4_load(rec), r1 = v4_load(rec + MK_LANES), r2 = v4_load(rec + 2 * MK_LANES);
+		v4d u0 = Jr[0] * r0 + Jr[1] * r1 + Jr[2] * r2;
+		v4d u1 = Jr[3] * r0 + Jr[4] * r1 + Jr[5] * r2;
+		v4d u2 = Jr[6] * r0 + Jr[7] * r1 + Jr[8] * r2;
+		v4d T[9];
+		for (int b = 0; b < 3; b++) {
+			T[b] = -u2 * S[3 + b] + u1 * S[6 + b] + v4_load(rec + (3 + b) * MK_LANES);
+			T[3 + b] = u2 * S[b] - u0 * S[6 + b] + v4_load(rec + (6 + b) * MK_LANES);
+			T[6 + b] = -u1 * S[b] + u0 * S[3 + b] + v4_load(rec + (9 + b) * MK_LANES);
+		}
+		v4d Jv[9];
+		v4_mul3(R, T, Jv);
+		for (int q = 0; q < 9; q++) v4_store(jac + (9 * i + (size_t)q) * MK_LANES, Jv[q]);
+	}
+}
+
 /* acc[4 i .. 4 i + 3] -= <df/dw_i, res> for the four lanes
  * (mk_nl_tri_gradient); acc need not be aligned. */
 MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],

@@ -370,21 +370,14 @@ static double soft_energy(const meshik_solver *s, const meshik_workspace *ws, co
 	return E;
 }
 
-static int cholmod_solve_into(solve_run *R, cholmod_dense *B, cholmod_dense **X, cholmod_dense **Y,
-                              cholmod_dense **E)
-{
-	if (!cholmod_solve2(CHOLMOD_A, R->s->factor->L, B, NULL, X, NULL, Y, E, &R->ws->c))
-		return meshik_fail(R->err, R->ws->c.status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
-		                   "CHOLMOD solve failed (status %d)", R->ws->c.status);
-	return MESHIK_OK;
-}
-
-/* The 3-column solve, its columns split between up to 3 threads (x, y and z
- * are independent): thread t solves its share into ws->X3[t] with its own
- * CHOLMOD common. */
+/* A multi-column solve, its columns split between up to 3 threads (the
+ * columns are independent): thread t solves its share into X[t] with its
+ * own CHOLMOD common; col[c] points at column c of the solution. */
 typedef struct column_job {
 	solve_run *R;
-	const double *col[3];
+	cholmod_dense *B;
+	cholmod_dense **X, **Y, **E; /* 3 each */
+	const double **col;
 	int failed[3];
 } column_job;
 
@@ -395,15 +388,28 @@ static void solve_columns(void *arg, int tid, int n)
 	int n3 = n < 3 ? n : 3;
 	if (tid >= n3) return;
 	size_t lo, hi, nv = job->R->m->nv;
-	mk_split(3, tid, n3, &lo, &hi);
-	cholmod_dense B = *ws->B3;
-	B.x = (double *)ws->B3->x + lo * nv;
+	mk_split(job->B->ncol, tid, n3, &lo, &hi);
+	if (hi == lo) return;
+	cholmod_dense B = *job->B;
+	B.x = (double *)job->B->x + lo * nv;
 	B.ncol = hi - lo;
 	B.nzmax = (hi - lo) * nv;
-	job->failed[tid] = !cholmod_solve2(CHOLMOD_A, job->R->s->factor->L, &B, NULL, &ws->X3[tid], NULL, &ws->Y3[tid],
-	                                   &ws->E3[tid], &ws->tc[tid]);
+	job->failed[tid] = !cholmod_solve2(CHOLMOD_A, job->R->s->factor->L, &B, NULL, &job->X[tid], NULL, &job->Y[tid],
+	                                   &job->E[tid], &ws->tc[tid]);
 	for (size_t c = lo; c < hi && !job->failed[tid]; c++)
-		job->col[c] = (const double *)ws->X3[tid]->x + (c - lo) * nv;
+		job->col[c] = (const double *)job->X[tid]->x + (c - lo) * nv;
+}
+
+static int solve_split(solve_run *R, cholmod_dense *B, cholmod_dense **X, cholmod_dense **Y, cholmod_dense **E,
+                       const double **col)
+{
+	column_job job = {.R = R, .B = B, .X = X, .Y = Y, .E = E, .col = col};
+	mk_ws_parallel(R->ws, solve_columns, &job);
+	for (int t = 0; t < 3; t++)
+		if (job.failed[t])
+			return meshik_fail(R->err, R->ws->tc[t].status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
+			                   "CHOLMOD solve failed (status %d)", R->ws->tc[t].status);
+	return MESHIK_OK;
 }
 
 /* The exact pose at w into pos (one 3-column solve); *move: its largest
@@ -412,13 +418,10 @@ static int solve_pose(solve_run *R, const double *w, double *pos, const double *
 {
 	meshik_workspace *ws = R->ws;
 	mk_sweep_rhs(ws, R->m, R->s->opt.mode, w);
-	column_job job = {.R = R};
-	mk_ws_parallel(ws, solve_columns, &job);
-	for (int t = 0; t < 3; t++)
-		if (job.failed[t])
-			return meshik_fail(R->err, ws->tc[t].status == CHOLMOD_OUT_OF_MEMORY ? MESHIK_ENOMEM : MESHIK_ENUMERIC,
-			                   "CHOLMOD solve failed (status %d)", ws->tc[t].status);
-	*move = mk_sweep_pose(ws, R->m, job.col, pos, prev);
+	const double *col[3];
+	int rc = solve_split(R, ws->B3, ws->X3, ws->Y3, ws->E3, col);
+	if (rc != MESHIK_OK) return rc;
+	*move = mk_sweep_pose(ws, R->m, col, pos, prev);
 	return MESHIK_OK;
 }
 
@@ -520,9 +523,9 @@ static int full_iteration(solve_run *R)
 	meshik_workspace *ws = R->ws;
 	const size_t ne = R->m->ne;
 	mk_sweep_full_rhs(ws, R->m, s->opt.mode, R->w);
-	int rc = cholmod_solve_into(R, ws->Bk, &ws->Xk, &ws->Yk, &ws->Ek);
+	int rc = solve_split(R, ws->Bk, ws->Xk, ws->Yk, ws->Ek, ws->kcol);
 	if (rc != MESHIK_OK) return rc;
-	R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->Xk->x, R->pos, s->N, R->g);
+	R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->kcol, R->pos, s->N, R->g);
 	full_extra_terms(R, &R->E, R->g, s->N);
 	if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
 	memcpy(s->w_N, R->w, ne * sizeof(double));

@@ -49,13 +49,13 @@ typedef struct sweep_ctx {
 	const meshik_model *m;
 	meshik_mode mode;
 	const double *w;
-	const double *X;   /* a solution, column-major nv x k */
 	const double *prev;
 	double *pos;
 	size_t k;          /* columns of the pass */
 	int with_jacobian; /* full passes: the Jacobian columns too */
 	int cached;        /* the weights cache holds w: read it, no exp */
 	const double *const *Xcol; /* mk_sweep_pose: column r of the solution */
+	const double *const *Xk;   /* mk_sweep_full_reduce: column c of the solution */
 } sweep_ctx;
 
 static double *thread_acc(const sweep_ctx *x, int tid)
@@ -153,11 +153,51 @@ MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 	}
 }
 
+/* The full iteration's right-hand sides in the nonlinear space, four
+ * triangles at a time: Gh^T f (columns 0..2) and Gh^T (df/dw_i) (columns
+ * 3 + r ne + i) into the thread's vertex-major rows. */
+MK_CLONES static void full_rhs_blocks(sweep_ctx *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
+	const size_t ne = m->ne, k = x->k;
+	double *acc = thread_acc(x, tid);
+	double *jac = x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each; /* 9 ne vectors */
+	size_t lo, hi;
+	memset(acc, 0, m->nv * k * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		v4d R[9], S[9], Jr[9], f[9], g[6];
+		v4_nl_block(m, b, x->w, R, S, Jr, f, NULL, 0);
+		v4_nl_block_jacobian(m, b, R, S, Jr, jac);
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		int lanes = (int)(m->nt - b * MK_LANES < MK_LANES ? m->nt - b * MK_LANES : MK_LANES);
+		for (size_t col = 0; col < k; col++) {
+			int r = col < 3 ? (int)col : (int)((col - 3) / ne);
+			v4d y0, y1, y2;
+			if (col < 3) {
+				y0 = f[3 * r]; y1 = f[3 * r + 1]; y2 = f[3 * r + 2];
+			} else {
+				const double *J = jac + 9 * ((col - 3) % ne) * MK_LANES + 3 * (size_t)r * MK_LANES;
+				y0 = v4_load(J); y1 = v4_load(J + MK_LANES); y2 = v4_load(J + 2 * MK_LANES);
+			}
+			v4d a1 = g[0] * y0 + g[2] * y1 + g[4] * y2, a2 = g[1] * y0 + g[3] * y1 + g[5] * y2;
+			for (int l = 0; l < lanes; l++) {
+				const uint32_t *t = m->tri + 3 * (b * MK_LANES + (size_t)l);
+				acc[t[1] * k + col] += a1[l];
+				acc[t[2] * k + col] += a2[l];
+				acc[t[0] * k + col] -= a1[l] + a2[l];
+			}
+		}
+	}
+}
+
 static void rhs_triangles(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
-	if (!x->with_jacobian && x->mode == MESHIK_NONLINEAR) {
-		rhs_blocks(x, tid, n);
+	if (x->mode == MESHIK_NONLINEAR) {
+		if (x->with_jacobian) full_rhs_blocks(x, tid, n);
+		else rhs_blocks(x, tid, n);
 		return;
 	}
 	const meshik_model *m = x->m;
@@ -394,7 +434,7 @@ static void full_rows(void *arg, int tid, int n)
 		if (ws->fixed[v]) {
 			for (size_t col = 0; col < k; col++) row[col] = col < 3 ? ws->cval[3 * v + col] : 0;
 		} else {
-			for (size_t col = 0; col < k; col++) row[col] = x->X[col * nv + v];
+			for (size_t col = 0; col < k; col++) row[col] = x->Xk[col][v];
 		}
 		for (int r = 0; r < 3; r++) x->pos[3 * v + r] = row[r];
 	}
@@ -411,9 +451,79 @@ static void flush_block(const double *D, const double *a, int rows, int ld, int 
 	dgemv_("T", &rows, &ne, &one, D, &ld, a, &inc, &one, grad, &inc);
 }
 
+/* The full iteration's reduced system in the nonlinear space, four
+ * triangles at a time. The rows of a block go into the BLAS chunk as
+ * (row of the feature, lane): the order of the rows of D and a does not
+ * change D^T D or D^T a. */
+MK_CLONES static void full_reduce_blocks(sweep_ctx *x, int tid, int n)
+{
+	meshik_workspace *ws = x->ws;
+	const meshik_model *m = x->m;
+	const size_t ne = m->ne, k = x->k;
+	const int ld = 9 * MK_CHUNK;
+	double *jac = ws->tri_buf + (size_t)tid * ws->tri_buf_each, *a = jac + 36 * ne, *D = a + ld;
+	double *part = thread_partial(x, tid), *grad = part + 1, *N = grad + ne;
+	v4d E = v4_set1(0);
+	int rows = 0;
+	size_t lo, hi;
+	memset(grad, 0, (ne + ne * ne) * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], valid;
+		v4_nl_block(m, b, x->w, R, S, Jr, f, NULL, 0);
+		v4_nl_block_jacobian(m, b, R, S, Jr, jac);
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
+		const double *x0[MK_LANES], *x1[MK_LANES], *x2[MK_LANES];
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+			const uint32_t *t = m->tri + 3 * jj;
+			x0[l] = ws->rows + t[0] * k; x1[l] = ws->rows + t[1] * k; x2[l] = ws->rows + t[2] * k;
+			valid[l] = j < m->nt ? 1.0 : 0.0;
+		}
+		for (size_t col = 0; col < k; col++) {
+			int r = col < 3 ? (int)col : (int)((col - 3) / ne);
+			v4d e1, e2, y[3];
+			for (int l = 0; l < MK_LANES; l++) {
+				e1[l] = x1[l][col] - x0[l][col];
+				e2[l] = x2[l][col] - x0[l][col];
+			}
+			if (col < 3) {
+				for (int c = 0; c < 3; c++) y[c] = f[3 * r + c];
+			} else {
+				const double *J = jac + 9 * ((col - 3) % ne) * MK_LANES + 3 * (size_t)r * MK_LANES;
+				for (int c = 0; c < 3; c++) y[c] = v4_load(J + (size_t)c * MK_LANES);
+			}
+			v4d dy = d[0] * y[0] + d[1] * y[1] + d[2] * y[2];
+			for (int c = 0; c < 3; c++) {
+				v4d res = (g[2 * c] * e1 + g[2 * c + 1] * e2 - (y[c] - d[c] * dy)) * valid;
+				size_t row = (size_t)rows + (3 * (size_t)r + (size_t)c) * MK_LANES;
+				if (col < 3) {
+					v4_store(a + row, res);
+					E += res * res;
+				} else {
+					v4_store(D + ((col - 3) % ne) * (size_t)ld + row, res);
+				}
+			}
+		}
+		rows += 9 * MK_LANES;
+		if (rows == ld) {
+			flush_block(D, a, rows, ld, (int)ne, N, grad);
+			rows = 0;
+		}
+	}
+	flush_block(D, a, rows, ld, (int)ne, N, grad);
+	part[0] = E[0] + E[1] + E[2] + E[3];
+}
+
 static void full_triangles(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
+	if (x->mode == MESHIK_NONLINEAR) {
+		full_reduce_blocks(x, tid, n);
+		return;
+	}
 	meshik_workspace *ws = x->ws;
 	const meshik_model *m = x->m;
 	const size_t ne = m->ne, k = x->k;
@@ -458,10 +568,10 @@ static void full_triangles(void *arg, int tid, int n)
 static void full_rows_job(void *arg, int tid, int n) { full_rows(arg, tid, n); }
 
 double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
-                            const double *X, double *pos, double *N, double *grad)
+                            const double *const *X, double *pos, double *N, double *grad)
 {
 	const size_t ne = m->ne;
-	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .X = X, .pos = pos, .k = 3 * (ne + 1)};
+	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .Xk = X, .pos = pos, .k = 3 * (ne + 1)};
 	mk_ws_parallel(ws, full_rows_job, &x);
 	mk_ws_parallel(ws, full_triangles, &x);
 	int n = ws->use < ws->threads ? ws->use : ws->threads;

@@ -153,13 +153,13 @@ meshik_workspace *meshik_workspace_create(int threads, meshik_error *err)
 
 static void free_buffers(meshik_workspace *ws)
 {
-	cholmod_dense **d[] = {&ws->B3, &ws->Bk, &ws->Xk, &ws->Yk, &ws->Ek};
+	cholmod_dense **d[] = {&ws->B3, &ws->Bk};
 	for (size_t i = 0; i < sizeof d / sizeof d[0]; i++)
 		if (*d[i]) cholmod_free_dense(d[i], &ws->c);
 	for (int t = 0; t < 3; t++)
 		if (ws->tc_started & (1 << t)) {
-			cholmod_dense **e[] = {&ws->X3[t], &ws->Y3[t], &ws->E3[t]};
-			for (int i = 0; i < 3; i++)
+			cholmod_dense **e[] = {&ws->X3[t], &ws->Y3[t], &ws->E3[t], &ws->Xk[t], &ws->Yk[t], &ws->Ek[t]};
+			for (int i = 0; i < 6; i++)
 				if (*e[i]) cholmod_free_dense(e[i], &ws->tc[t]);
 		}
 	meshik_model_release(ws->cache_model);
@@ -167,7 +167,8 @@ static void free_buffers(meshik_workspace *ws)
 	free(ws->cache_w); free(ws->tri_cache); free(ws->bres);
 	ws->cache_w = ws->tri_cache = ws->bres = NULL;
 	free(ws->acc); free(ws->rows); free(ws->pos[0]); free(ws->pos[1]); free(ws->bfix); free(ws->cval); free(ws->fixed);
-	free(ws->tri_buf); free(ws->partial);
+	free(ws->tri_buf); free(ws->partial); free(ws->kcol);
+	ws->kcol = NULL;
 	ws->acc = ws->rows = ws->pos[0] = ws->pos[1] = ws->bfix = ws->cval = ws->tri_buf = ws->partial = NULL;
 	ws->fixed = NULL;
 	ws->cap_nv = ws->cap_nt = ws->cap_ne = ws->cap_k = 0;
@@ -206,8 +207,9 @@ int meshik_workspace_threads(const meshik_workspace *ws) { return ws ? ws->threa
 
 size_t meshik_workspace_memory_bytes(const meshik_workspace *ws) { return ws ? ws->bytes : 0; }
 
-/* Per-thread triangle scratch: one triangle's Jacobian (9 ne) and the
- * full iteration's chunk of rows (MK_CHUNK triangles x 9 rows x (ne + 1)). */
+/* Per-thread triangle scratch: one block's Jacobian (9 ne x 4 lanes) and
+ * the full iteration's chunk of rows (MK_CHUNK triangles x 9 rows x
+ * (ne + 1)); the gradient sweep's sums (4 ne) fit in it too. */
 #define MK_CHUNK 256
 
 /* The dense blocks are sized for the largest model; CHOLMOD wants this
@@ -232,7 +234,7 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ne = ne > ws->cap_ne ? ne : ws->cap_ne;
 	k = 3 * (ne + 1);
 	free_buffers(ws);
-	size_t each = 9 * ne + (size_t)MK_CHUNK * 9 * (ne + 1) + 4 * ne + 4;
+	size_t each = 36 * ne + (size_t)MK_CHUNK * 9 * (ne + 1) + 4 * ne + 4;
 	ws->acc = malloc((size_t)T * nv * k * sizeof(double));
 	ws->rows = malloc(nv * k * sizeof(double));
 	ws->pos[0] = malloc(3 * nv * sizeof(double));
@@ -244,6 +246,7 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ws->partial = malloc((size_t)T * (2 + ne + ne * ne) * sizeof(double));
 	ws->tri_buf_each = each;
 	ws->cache_w = malloc(ne * sizeof(double));
+	ws->kcol = malloc(k * sizeof *ws->kcol);
 	/* linear: f (9 per triangle); nonlinear: v and the exp coefficients (7 per lane of a block) */
 	ws->tri_cache = malloc(9 * (nt + MK_LANES) * sizeof(double));
 	ws->bres = malloc(3 * nv * sizeof(double));
@@ -255,7 +258,7 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ws->B3 = cholmod_allocate_dense(nv, 3, nv, CHOLMOD_REAL, &ws->c);
 	ws->Bk = cholmod_allocate_dense(nv, k, nv, CHOLMOD_REAL, &ws->c);
 	if (!ws->acc || !ws->rows || !ws->pos[0] || !ws->pos[1] || !ws->bfix || !ws->cval || !ws->fixed || !ws->tri_buf ||
-	    !ws->partial || !ws->B3 || !ws->Bk || !ws->cache_w || !ws->tri_cache || !ws->bres) {
+	    !ws->partial || !ws->B3 || !ws->Bk || !ws->cache_w || !ws->tri_cache || !ws->bres || !ws->kcol) {
 		free_buffers(ws);
 		return -1;
 	}
