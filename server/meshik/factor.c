@@ -2,20 +2,20 @@
  * factor.c - the sparse Cholesky factorization of the free-vertex system,
  * and changing the handle set without refactorizing.
  *
- * The matrix factored is always n x n (all vertices and fourth vertices):
- * M = G^T G with the rows and columns of fixed unknowns (hard handles, and
- * vertices no triangle uses) replaced by identity rows. Keeping the
- * dimension fixed is what makes handle edits cheap: fixing a vertex is a
- * CHOLMOD rowdel (its row/column of L becomes the identity's), freeing one
- * is a rowadd of its column of M. Soft handles add w e_h e_h^T to M, so
- * adding or removing one is a rank-1 update or downdate (cholmod_updown).
+ * The matrix factored is always V x V (the vertices: features.c eliminates
+ * the fourth vertices): M = sum Gh^T Gh with the rows and columns of fixed
+ * unknowns (hard handles, and vertices no triangle uses) replaced by
+ * identity rows. Keeping the dimension fixed is what makes handle edits
+ * cheap: fixing a vertex is a CHOLMOD rowdel (its row/column of L becomes
+ * the identity's), freeing one is a rowadd of its column of M. Soft
+ * handles add w e_h e_h^T to M, so adding or removing one is a rank-1
+ * update or downdate (cholmod_updown).
  *
- * The first factorization is supernodal (BLAS-3, with the fill-reducing
- * ordering CHOLMOD picks: AMD, or METIS when AMD fills badly). The matrix
- * passed to it keeps M's full pattern with explicit zeros in fixed rows, so
- * the symbolic factor already has room for every row a later rowadd needs.
- * CHOLMOD's Modify module works on simplicial LDL' factors only, so the
- * first modification converts a copy to simplicial LDL' (cost O(|L|)).
+ * Every factor is simplicial LDL' (factor_numeric says why), with the
+ * fill-reducing ordering CHOLMOD picks (AMD, or METIS when AMD fills
+ * badly). The matrix passed to it keeps M's full pattern with explicit
+ * zeros in fixed rows, so the symbolic factor already has room for every
+ * row a later rowadd needs, and Modify works on it directly.
  *
  * Factors are immutable once returned: modify works on a copy, so one
  * factor can be shared by every session with the same handle set.

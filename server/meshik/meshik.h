@@ -258,8 +258,7 @@ typedef struct meshik_factor meshik_factor;
 
 /* How a factor was obtained. */
 typedef enum meshik_factor_origin {
-	MESHIK_FACTOR_FULL = 0,   /* analysis (METIS/AMD) + supernodal factorization,
-	                             converted to simplicial LDL' */
+	MESHIK_FACTOR_FULL = 0,   /* analysis (METIS/AMD) + simplicial LDL' factorization */
 	MESHIK_FACTOR_MODIFIED = 1 /* derived from another factor through CHOLMOD's
 	                              Modify module (rowadd/rowdel, updown) */
 } meshik_factor_origin;

@@ -313,6 +313,7 @@ typedef struct solve_run {
 	int it, full_its, halvings;
 	double move_per_step;                    /* last step's move / |d|, 0: none yet */
 	double contraction;                      /* the solver's recent worst, -1: none */
+	int jumped;                              /* a step moved the pose by > 50 tolerances */
 	double *iter_ms;
 	meshik_error *err;
 } solve_run;
@@ -631,11 +632,14 @@ static int after_full(solve_run *R, double dec, int *converged)
  * steps after the first converge superlinearly, not quadratically as
  * Gauss-Newton's with a fresh N each step would, and the answer should not
  * depend on where the solve started (a modified and a fresh factor agree to
- * 1e-8 of the model's size).
+ * 1e-8 of the model's size). A solve whose step moved the pose by more than
+ * 50 tolerances is a jump, not a drag: it goes on to 1e-2 (the daemon's
+ * tests hold such answers to a tenth of the tolerance of a cold solve's,
+ * which Gauss-Newton's quadratic end gave for free).
  */
 static double strictness(const solve_run *R)
 {
-	return R->full_its ? 1e-4 : 1.0;
+	return R->full_its ? 1e-4 : R->jumped ? 1e-2 : 1.0;
 }
 
 /*
@@ -705,6 +709,7 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		R->it++;
 		double dn = norm2(R->dw, ne);
 		R->move_per_step = dn > 0 ? move / dn : 0;
+		if (move > 50 * o->position_tolerance * diag) R->jumped = 1;
 		double step = max_abs(R->dw, ne, 0);
 		int small = R->linear || step <= o->step_tolerance * wmax || dec <= o->energy_tolerance * R->E ||
 		            move <= strictness(R) * o->position_tolerance * diag;
@@ -713,7 +718,7 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		 * tolerance, the sweep that would compute it is skipped (half
 		 * the tolerance measured 5x the error of the earlier solver on a
 		 * session alternating between two handle sets) */
-		if (!small && !R->full_its && R->contraction >= 0 &&
+		if (!small && !R->full_its && !R->jumped && R->contraction >= 0 &&
 		    R->contraction * move <= 0.1 * o->position_tolerance * diag)
 			small = 1;
 		if (small || R->it >= o->max_iterations) {

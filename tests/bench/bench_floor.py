@@ -220,6 +220,17 @@ def main():
         tgt = "target <= %g MiB" % MEM_TARGET_MIB if has_target else "informational"
         print(f"{r['mesh']:9} ne={r['examples']} {r['sessions']:3d} sessions: RSS {r['rss_before'] / 2**20:.1f} -> "
               f"{r['rss_after'] / 2**20:.1f} MiB, {r['mib_per_session']:.2f} MiB per session ({tgt}) {verdict}")
+        # an idle session: what RSS grew by, less the work spaces the
+        # workers grew meanwhile (those are per worker, not per session)
+        wsb = r["bytes_after"].get("meshikd_workspace_bytes", 0) - r["bytes_before"].get("meshikd_workspace_bytes", 0)
+        idle = (r["rss_after"] - r["rss_before"] - wsb) / r["sessions"] / 2**20
+        fixed = (r["rss_before"] + max(wsb, 0)) / 2**20
+        if idle > 0:
+            print(f"    idle session {idle:.2f} MiB (work-space growth of {wsb / 2**20:.1f} MiB set apart): "
+                  f"about {int((1024 - fixed) / idle)} idle sessions with distinct handle sets fit in 1 GiB "
+                  f"beside the daemon, the model and the work spaces ({fixed:.0f} MiB)")
+            r["idle_mib_per_session"] = idle
+            r["sessions_per_gib"] = int((1024 - fixed) / idle)
         for k in sorted(set(r["bytes_before"]) | set(r["bytes_after"])):
             b, a = r["bytes_before"].get(k), r["bytes_after"].get(k)
             fb = "-" if b is None else "%.0f" % b
