@@ -68,11 +68,6 @@ struct meshik_solver {
 	double *ztop;      /* MK_TOP x 3 ne */
 	size_t ntop;
 	double zrest;
-	/* how much each quasi-Newton step shrank the next, last few seen
-	 * (|d_k+1| / |d_k| within a solve): predicts the step after a
-	 * frame's step without the sweep that computes it */
-	double contraction[4];
-	int ncontraction, contraction_at;
 	int n_valid;       /* 0: the next solve starts with a full iteration */
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
 };
@@ -312,7 +307,6 @@ typedef struct solve_run {
 	double E;                                /* energy at w */
 	int it, full_its, halvings;
 	double move_per_step;                    /* last step's move / |d|, 0: none yet */
-	double contraction;                      /* the solver's recent worst, -1: none */
 	int jumped;                              /* a step moved the pose by > 50 tolerances */
 	double *iter_ms;
 	meshik_error *err;
@@ -643,18 +637,19 @@ static double strictness(const solve_run *R)
 }
 
 /*
- * How small the bound on the next step's move must be, against the
+ * How small the estimate of the next step's move must be, against the
  * position tolerance, to stop before taking it. Gauss-Newton with a fresh
  * N applied that step (as a linear update); here it would cost a solve, so
  * it is skipped only when it is clearly below what a viewer could see:
  * 1e-2 while no step has been taken in this solve (the first step answers
- * the new handles), else 0.2 (the bound is conservative: on the bar's drag
- * it was 1.7x the move the step then made), and never looser than
- * strictness().
+ * the new handles), else 0.1 (the daemon's tests hold warm answers to a
+ * tenth of the tolerance of cold ones; on the bar's small drag in
+ * test_solver.c the estimate was 1.7x the move the step then made), and
+ * never looser than strictness().
  */
 static double pre_step_strictness(const solve_run *R, int steps)
 {
-	double s = strictness(R), p = steps == 0 ? 1e-2 : 0.2;
+	double s = strictness(R), p = steps == 0 ? 1e-2 : 0.1;
 	return s < p ? s : p;
 }
 
@@ -713,14 +708,6 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		double step = max_abs(R->dw, ne, 0);
 		int small = R->linear || step <= o->step_tolerance * wmax || dec <= o->energy_tolerance * R->E ||
 		            move <= strictness(R) * o->position_tolerance * diag;
-		/* on the hot path, the step after this one is predicted from the
-		 * contraction seen before: when it stays below a tenth of the
-		 * tolerance, the sweep that would compute it is skipped (half
-		 * the tolerance measured 5x the error of the earlier solver on a
-		 * session alternating between two handle sets) */
-		if (!small && !R->full_its && !R->jumped && R->contraction >= 0 &&
-		    R->contraction * move <= 0.1 * o->position_tolerance * diag)
-			small = 1;
 		if (small || R->it >= o->max_iterations) {
 			swap_ptr(&R->w, &R->w_new);
 			swap_ptr(&R->pos, &R->pos_new);
@@ -764,21 +751,6 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		for (size_t i = 0; i < ne; i++) R->dw[i] *= 0.5;
 		dec = predicted_decrease(R, R->dw);
 	}
-}
-
-static void note_contraction(meshik_solver *s, double ratio)
-{
-	s->contraction[s->contraction_at] = ratio;
-	s->contraction_at = (s->contraction_at + 1) % 4;
-	if (s->ncontraction < 4) s->ncontraction++;
-}
-
-/* The worst of the recent contractions (-1 before any). */
-static double recent_contraction(const meshik_solver *s)
-{
-	double k = -1;
-	for (int i = 0; i < s->ncontraction; i++) k = fmax(k, s->contraction[i]);
-	return k;
 }
 
 /* w has moved far from where N was formed: its Jacobian is out of date. */
@@ -825,7 +797,6 @@ static int iterate(solve_run *R, int *converged)
 		}
 		double dec = gn_step(R);
 		double step = norm2(R->dw, ne);
-		if (!just_full && isfinite(last_step) && last_step > 0) note_contraction(s, step / last_step);
 		if (!just_full && !R->linear && step > 0.1 * last_step && slow_refreshes < 2) {
 			/* contracting by less than 10x a step: the kept N no longer
 			 * matches, and a Gauss-Newton step from here would be (twice
@@ -870,7 +841,6 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 		int rc = obtain_factor(s, st, err);
 		if (rc != MESHIK_OK) return rc;
 		s->n_valid = 0;
-		s->ncontraction = 0;
 	}
 	set_fixed(s, ws);
 	size_t cap = (size_t)s->opt.max_iterations;
@@ -881,7 +851,6 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 	R.Nc = buf + 5 * ne; R.iter_ms = R.Nc + ne * ne;
 	R.pos = ws->pos[0]; R.pos_new = ws->pos[1];
 	memcpy(R.w, s->w, ne * sizeof(double));
-	R.contraction = s->n_valid ? recent_contraction(s) : -1;
 	int converged = 0;
 	int rc = iterate(&R, &converged);
 	if (rc == MESHIK_OK && R.it == 0)

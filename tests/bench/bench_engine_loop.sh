@@ -1,13 +1,17 @@
 #!/bin/bash
 # tests/bench/bench_engine_loop.sh BUILD_DIR [MODEL [SECONDS]] - the engine-loop
-# benchmark of issue 5: starts meshikd on an ephemeral loopback port,
+# benchmark of issue 5 (MODEL: horse, then elephant, when not given): starts meshikd on an ephemeral loopback port,
 # uploads MESHIK_DATA/MODEL (reference + its first 4 poses, as in the
 # paper's horse row) with the meshik CLI, then runs meshik-engine-loop at
 # 60 Hz in both modes and prints its summary lines (sustained frame rate,
 # latency percentiles). Needs ../shared/data; says so and exits 0 without it.
 B=${1:-build}
-MODEL=${2:-horse}
 SECS=${3:-10}
+if [ -z "$2" ]; then
+	for m in horse elephant; do bash "$0" "$B" "$m" "$SECS"; done
+	exit 0
+fi
+MODEL=$2
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 DATA=${MESHIK_DATA:-$ROOT/../shared/data}
 D=$DATA/$MODEL

@@ -6,7 +6,7 @@
  * Loads DATA_DIR/NAME/reference.obj and the first EXAMPLES poses (poses/01.obj ...), picks
  * handles (the vertices extreme along +-x, +-y, +-z and a few spread by
  * farthest-point sampling), targets them half way to the last example's
- * positions, and measures: preprocessing, the full supernodal
+ * positions, and measures: preprocessing, the full (simplicial LDL')
  * factorization, a cold solve, warm-started drag frames (median), a
  * handle added and one removed through CHOLMOD's Modify module against a
  * full refactorization, and solves on the modified (simplicial) factor.
@@ -121,8 +121,8 @@ int main(int argc, char **argv)
 		double drag_ms = median(fms, frames), drag_it = median(fit, frames);
 		hp[0] -= 0.01 * span * frames;
 		/* add one handle (rowdel) and remove it again (rowadd) via Modify:
-		 * the first modification also converts the supernodal factor to
-		 * simplicial LDL'; then steady-state add/remove cycles */
+		 * the first modification of a copy, then steady-state add/remove
+		 * cycles */
 		uint32_t hv2[33];
 		double hp2[99];
 		memcpy(hv2, hv, nh * sizeof *hv);
@@ -175,7 +175,7 @@ int main(int argc, char **argv)
 			}
 			meshik_solver_destroy(s2);
 		}
-		/* the first in-place add includes the supernodal -> simplicial conversion */
+		/* the first in-place add, apart: it may grow L once */
 		double ip_first = ip_add[0];
 		double ip_add_ms = median(ip_add + 1, CYCLES - 1), ip_rem_ms = median(ip_rem, CYCLES);
 		hv2[nh] = (uint32_t)(nv / 2);
@@ -185,7 +185,7 @@ int main(int argc, char **argv)
 		meshik_factor *ffull = meshik_factor_create(m, hv2, nh + 1, 0, &err);
 		double full_ms = now_ms() - t1;
 		if (!ffull) die("full", &err);
-		/* solves on the modified (simplicial) factor */
+		/* solves on the modified factor */
 		meshik_solver_set_handles(s, hv2, hp2, nh + 1, NULL);
 		meshik_solver_use_factor(s, fadd, NULL);
 		for (int f = 0; f < frames; f++) {

@@ -36,7 +36,8 @@ paper = {  # MeshIK paper, Pentium IV 3.4 GHz: preprocess (factorization), one s
     "lion": (9996, 10, 0.0475, 0.210), "horse": (16846, 4, 0.610, 0.160), "elephant": (84638, 4, 13.249, 0.906)}
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 print()
-print("MeshIK solver, nonlinear feature space (medians; one BLAS thread; paper: Pentium IV 3.4 GHz)")
+print("MeshIK solver, nonlinear feature space (medians; one BLAS thread; paper: Pentium IV 3.4 GHz;")
+print(" GN iter: median iteration of the cold solve, full and quasi-Newton ones; a drag frame is two 3-column solves)")
 print(f"{'mesh':9} {'tris':>7} {'ex':>3} | {'features':>8} {'factor':>7} {'paper':>7} | {'GN iter':>7} {'paper':>7} {'speedup':>7} | {'cold':>6} {'its':>3} | {'drag frame':>10} {'its':>4}")
 print(f"{'':9} {'':>7} {'':>3} | {'s':>8} {'s':>7} {'s':>7} | {'s':>7} {'s':>7} {'x':>7} | {'s':>6} {'':>3} | {'ms':>10} {'':>4}")
 for r in rows:
@@ -54,8 +55,8 @@ for r in rows:
 print()
 print("Changing the handle set: one handle added / removed through CHOLMOD's Modify module vs a full factorization")
 print("(in place: the session owns its factor; copy: the factor is shared through the cache and copied first;")
-print(" first: the first change after a full factorization, which converts the supernodal factor to simplicial LDL')")
-print(f"{'mesh':9} | {'add ms':>7} {'remove ms':>9} {'first ms':>8} | {'copy add':>8} {'copy rm':>8} | {'refactor ms':>11} | {'refactor/add':>12} | {'iter super':>10} {'iter simpl':>10}")
+print(" first: the first change after a full factorization; every factor is simplicial LDL', so Modify works on it as it is)")
+print(f"{'mesh':9} | {'add ms':>7} {'remove ms':>9} {'first ms':>8} | {'copy add':>8} {'copy rm':>8} | {'refactor ms':>11} | {'refactor/add':>12} | {'iter full':>10} {'iter mod':>10}")
 for r in rows:
     n = r["nonlinear"]
     print(f"{r['mesh']:9} | {n['inplace_add_ms']:7.2f} {n['inplace_remove_ms']:9.2f} {n['inplace_first_ms']:8.1f} | {n['modify_add_ms']:8.1f} {n['modify_remove_ms']:8.1f} | "

@@ -16,7 +16,8 @@
  * to 1e-9 of the bounding-box diagonal and weights to 1e-9, in both
  * spaces, with hard and soft handles. Also: a work space reused across
  * models of other sizes, and a solve shared between threads, give the
- * answers of a fresh single-threaded solve.
+ * answers of a fresh single-threaded solve; warm-started solves after a
+ * handle move in parts end where a cold solve does.
  */
 #include "meshik.h"
 #include "check.h"
@@ -399,6 +400,59 @@ static void test_workspace_reuse(void)
 	      "code %d", err.code);
 }
 
+/* A session that receives a handle move in one piece or in up to 24
+ * coalesced parts, warm-starting each solve from the last, ends where a
+ * cold solve of the last handles does, to 1e-5 of the bar's size (what
+ * the daemon's coalescing test asks; the earlier Gauss-Newton solver was
+ * within 5e-7). */
+static void test_warm_equals_cold(void)
+{
+	size_t seg = 20, ring = 8;
+	mesh b = bar_mesh(seg, ring);
+	double *ex[2] = {bar_pose(seg, ring, 0, 0), bar_pose(seg, ring, PI / 2, 0)};
+	double *start = bar_pose(seg, ring, PI / 4, 0);
+	meshik_model_desc d = {b.nv, b.nt, 2, b.ref, b.tri, (const double *const *)ex};
+	meshik_model *m = meshik_model_create(&d, NULL);
+	uint32_t hv[16];
+	double hp0[48], hp[48];
+	size_t nh = 0;
+	for (size_t k = 0; k < ring; k++) hv[nh++] = (uint32_t)k;
+	for (size_t k = 0; k < ring; k++) hv[nh++] = (uint32_t)(seg * ring + k);
+	for (size_t k = 0; k < nh; k++) memcpy(hp0 + 3 * k, start + 3 * hv[k], 3 * sizeof(double));
+	double scale = 0, worst = 0;
+	for (size_t i = 0; i < 3 * b.nv; i++) scale = fmax(scale, fabs(b.ref[i]));
+	int worst_parts = 0, rc_all = 0;
+	double *x = malloc(3 * b.nv * sizeof(double)), *xc = malloc(3 * b.nv * sizeof(double));
+	for (int parts = 1; parts <= 24; parts++) {
+		meshik_solver *s = meshik_solver_create(m, NULL, NULL);
+		memcpy(hp, hp0, sizeof hp);
+		rc_all |= meshik_solver_set_handles(s, hv, hp, nh, NULL) | meshik_solver_solve(s, x, NULL, NULL, NULL);
+		for (int p = 1; p <= parts; p++) {
+			memcpy(hp, hp0, sizeof hp);
+			for (size_t k = ring; k < nh; k++) hp[3 * k + 1] += 0.4 * p / parts;
+			rc_all |= meshik_solver_set_handles(s, hv, hp, nh, NULL) | meshik_solver_solve(s, x, NULL, NULL, NULL);
+		}
+		meshik_solver_options o;
+		meshik_solver_options_default(&o);
+		o.position_tolerance = 0;
+		o.energy_tolerance = 0;
+		o.step_tolerance = 1e-13;
+		o.max_iterations = 200;
+		meshik_solver *c = meshik_solver_create(m, &o, NULL);
+		rc_all |= meshik_solver_set_handles(c, hv, hp, nh, NULL) | meshik_solver_solve(c, xc, NULL, NULL, NULL);
+		double e = 0;
+		for (size_t i = 0; i < 3 * b.nv; i++) e = fmax(e, fabs(x[i] - xc[i]));
+		if (e / scale > worst) { worst = e / scale; worst_parts = parts; }
+		meshik_solver_destroy(s);
+		meshik_solver_destroy(c);
+	}
+	CHECK("a handle move in 1 to 24 warm-started parts ends where a cold solve does (1e-5 of the size)",
+	      rc_all == 0 && worst <= 1e-5, "rc %d, worst %.3g (in %d parts)", rc_all, worst, worst_parts);
+	printf("# warm after coalesced moves vs cold: worst %.2g of the size (%d parts)\n", worst, worst_parts);
+	free(x); free(xc); free(start); free(ex[0]); free(ex[1]); free(b.tri); free(b.ref);
+	meshik_model_release(m);
+}
+
 int main(void)
 {
 	compare_case("nonlinear, hard handles", 8, 6, MESHIK_NONLINEAR, 0);
@@ -406,5 +460,6 @@ int main(void)
 	compare_case("linear, hard handles", 8, 6, MESHIK_LINEAR, 0);
 	compare_case("linear, soft handles", 7, 5, MESHIK_LINEAR, 20);
 	test_workspace_reuse();
+	test_warm_equals_cold();
 	return CHECK_DONE();
 }
