@@ -891,5 +891,6 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 {
 	if (!s) return 0;
 	const size_t nv = s->model->nv, ne = s->model->ne;
-	return sizeof *s + (3 * nv + ne + ne * ne + ne + 3 * s->nh) * sizeof(double) + 2 * s->nh * sizeof(uint32_t);
+	return sizeof *s + (3 * nv + ne + ne * ne + ne + MK_TOP * 3 * ne + 3 * s->nh) * sizeof(double) +
+	       2 * s->nh * sizeof(uint32_t);
 }
