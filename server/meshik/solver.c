@@ -308,6 +308,7 @@ typedef struct solve_run {
 	int it, full_its, halvings;
 	double move_per_step;                    /* last step's move / |d|, 0: none yet */
 	int jumped;                              /* a step moved the pose by > 50 tolerances */
+	int cold;                                /* the solve began by forming N */
 	double *iter_ms;
 	meshik_error *err;
 } solve_run;
@@ -622,7 +623,8 @@ static int after_full(solve_run *R, double dec, int *converged)
 /*
  * How far below the position tolerance a step's move must be to stop. 1 on
  * the hot path (a drag frame: N kept from an earlier solve). A solve that
- * had to form N (a cold pose, a new handle set) goes on to 1e-4 of it: its
+ * began by forming N (a cold pose, a new handle set) goes on to 1e-4 of it
+ * (a frame that forms N again on the way stays a frame): its
  * steps after the first converge superlinearly, not quadratically as
  * Gauss-Newton's with a fresh N each step would, and the answer should not
  * depend on where the solve started (a modified and a fresh factor agree to
@@ -633,7 +635,7 @@ static int after_full(solve_run *R, double dec, int *converged)
  */
 static double strictness(const solve_run *R)
 {
-	return R->full_its ? 1e-4 : R->jumped ? 1e-2 : 1.0;
+	return R->cold ? 1e-4 : R->jumped ? 1e-2 : 1.0;
 }
 
 /*
@@ -769,6 +771,7 @@ static int iterate(solve_run *R, int *converged)
 	const meshik_solver_options *o = &s->opt;
 	const size_t ne = R->m->ne;
 	int rc = MESHIK_OK, need_full = !s->n_valid;
+	R->cold = need_full;
 	int fresh = 0; /* N formed at the current w */
 	double last_step = INFINITY; /* |d| of the step before, in this solve */
 	int slow_refreshes = 0, steps = 0;
@@ -797,7 +800,7 @@ static int iterate(solve_run *R, int *converged)
 		}
 		double dec = gn_step(R);
 		double step = norm2(R->dw, ne);
-		if (!just_full && !R->linear && step > 0.1 * last_step && slow_refreshes < 2) {
+		if (!just_full && !R->linear && R->cold && step > 0.1 * last_step && slow_refreshes < 2) {
 			/* contracting by less than 10x a step: the kept N no longer
 			 * matches, and a Gauss-Newton step from here would be (twice
 			 * at most: far from a zero residual Gauss-Newton itself
