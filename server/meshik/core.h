@@ -179,9 +179,8 @@ static inline void mk_mul3(const double *restrict a, const double *restrict b, d
 void mk_mat3_mul(const double a[9], const double b[9], double out[9]);
 double mk_mat3_det(const double a[9]);
 int mk_mat3_inverse(const double a[9], double out[9]);
-/* exp(v + d) ~= exp(v) exp(J d) for small d. */
-void mk_rotation_right_jacobian(const double v[3], double J[9]);
-/* exp(v) and its right Jacobian together (one sin/cos). */
+/* exp(v) and its right Jacobian J (exp(v + d) ~= exp(v) exp(J d) for
+ * small d), with one sin/cos; J may be NULL (meshik_rotation_exp). */
 void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9]);
 
 /* features.c */

@@ -213,62 +213,10 @@ void meshik_rotation_log(const double R[9], double v[3])
 	v[2] = q[3] * f;
 }
 
-void meshik_rotation_exp(const double v[3], double R[9])
-{
-	double t2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
-	double t = sqrt(t2);
-	double a, b; /* R = I + a [v]x + b [v]x^2 */
-	if (t < 1e-4) {
-		a = 1 - t2 / 6 * (1 - t2 / 20);
-		b = 0.5 * (1 - t2 / 12 * (1 - t2 / 30));
-	} else {
-		a = sin(t) / t;
-		double h = sin(t / 2) / t;
-		b = 2 * h * h;
-	}
-	double x = v[0], y = v[1], z = v[2];
-	/* [v]x^2 = v v^T - t2 I */
-	R[0] = 1 + b * (x * x - t2);
-	R[1] = -a * z + b * x * y;
-	R[2] = a * y + b * x * z;
-	R[3] = a * z + b * x * y;
-	R[4] = 1 + b * (y * y - t2);
-	R[5] = -a * x + b * y * z;
-	R[6] = -a * y + b * x * z;
-	R[7] = a * x + b * y * z;
-	R[8] = 1 + b * (z * z - t2);
-}
-
-void mk_rotation_right_jacobian(const double v[3], double J[9])
-{
-	/* exp(v + d) ~= exp(v) exp(J d): J = I - c1 [v]x + c2 [v]x^2 */
-	double t2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
-	double t = sqrt(t2);
-	double c1, c2;
-	if (t < 1e-3) {
-		c1 = 0.5 - t2 / 24 * (1 - t2 / 30);
-		c2 = 1.0 / 6 - t2 / 120 * (1 - t2 / 42);
-	} else {
-		double h = sin(t / 2) / t;
-		c1 = 2 * h * h;
-		c2 = (t - sin(t)) / (t2 * t);
-	}
-	double x = v[0], y = v[1], z = v[2];
-	J[0] = 1 + c2 * (x * x - t2);
-	J[1] = c1 * z + c2 * x * y;
-	J[2] = -c1 * y + c2 * x * z;
-	J[3] = -c1 * z + c2 * x * y;
-	J[4] = 1 + c2 * (y * y - t2);
-	J[5] = c1 * x + c2 * y * z;
-	J[6] = c1 * y + c2 * x * z;
-	J[7] = -c1 * x + c2 * y * z;
-	J[8] = 1 + c2 * (z * z - t2);
-}
-
 void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9])
 {
-	/* meshik_rotation_exp and mk_rotation_right_jacobian with one sin and
-	 * one cos: the sweeps call this once per triangle */
+	/* Rodrigues' exp(v) = I + a [v]x + b [v]x^2 and J = I - c1 [v]x + c2 [v]x^2,
+	 * with one sincos of the half angle (series for small angles) */
 	double t2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
 	double t = sqrt(t2);
 	double a, b, c1, c2;
@@ -302,4 +250,9 @@ void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9])
 	J[0] = 1 + c2 * xx;  J[1] = c1 * z + c2 * xy;  J[2] = -c1 * y + c2 * xz;
 	J[3] = -c1 * z + c2 * xy; J[4] = 1 + c2 * yy;  J[5] = c1 * x + c2 * yz;
 	J[6] = c1 * y + c2 * xz; J[7] = -c1 * x + c2 * yz; J[8] = 1 + c2 * zz;
+}
+
+void meshik_rotation_exp(const double v[3], double R[9])
+{
+	mk_rotation_exp_jacobian(v, R, NULL);
 }
