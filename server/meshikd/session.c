@@ -495,7 +495,7 @@ static void note_memory(mkd_session *s)
 }
 
 /* Runs one operation of s (s->running is ours). */
-static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws)
+static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
 {
 	pthread_mutex_lock(&s->lock);
 	mkd_op *op = s->ops_head;
@@ -552,6 +552,11 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws)
 		}
 		if (rc == MESHIK_OK)
 			note_memory(s);
+		/* the worker's work space as it is now, before anyone sees the
+		 * answer (a client reading /metrics next must find it counted) */
+		long long now = (long long)meshik_workspace_memory_bytes(ws);
+		atomic_fetch_add(&d->metrics.workspace_bytes, now - *ws_reported);
+		*ws_reported = now;
 	}
 	double ms = mkd_now_ms() - t0;
 	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
@@ -678,13 +683,10 @@ static void *worker_main(void *arg)
 		s->running = 1;
 		pthread_mutex_unlock(&s->lock);
 		if (ws)
-			run_one(d, s, ws);
+			run_one(d, s, ws, &ws_bytes);
 		else
 			mkd_session_close(s, 1011, "out of memory for a solve");
 		mkd_session_release(s);
-		long long now = (long long)meshik_workspace_memory_bytes(ws);
-		atomic_fetch_add(&d->metrics.workspace_bytes, now - ws_bytes);
-		ws_bytes = now;
 
 		pthread_mutex_lock(&d->pool_lock);
 		d->pool_busy--;

@@ -38,10 +38,11 @@
  * The pose cache. Writing 3V doubles per solve into the journal would
  * make it grow by megabytes a second; instead the latest positions go to
  * <id>.pose, overwritten in place ("MKP1", pose, vertex count, positions,
- * CRC-32 of all that), without fsync, before the journal record. On
- * restore it is used only if its CRC holds and its pose number is the
- * journal's; otherwise the pose is solved again from the journaled
- * handles and weights. Either way nothing half-written is ever loaded.
+ * CRC-32 of all that), without fsync, after the journal record (so every
+ * answered pose has a matching cache). On restore it is used only if its
+ * CRC holds and its pose number is the journal's; otherwise the pose is
+ * solved again from the journaled handles and weights. Either way nothing
+ * half-written is ever loaded.
  *
  * Replicas. Several meshikd may share the directory behind a load
  * balancer that routes by session. A replica loads a model or session it
@@ -924,9 +925,6 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 		         "last wrote it", s->id);
 		rc = -2;
 	} else {
-		/* The pose first: a crash between the two leaves a pose cache
-		 * newer than the journal, which restore ignores. */
-		write_pose_file(st, s, pose, positions);
 		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS || s->jver.size >= JOURNAL_COMPACT_BYTES) {
 			rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
 		} else {
@@ -947,6 +945,12 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 			mmsg_buf_free(&rec);
 			mmsg_buf_free(&out);
 		}
+		/* The pose after the journal: a crash between the two leaves the
+		 * journal a pose ahead of the cache, which restore then ignores
+		 * (and solves again) for that one unanswered pose; every answered
+		 * pose keeps a matching cache, so it comes back bit for bit. */
+		if (rc == 0)
+			write_pose_file(st, s, pose, positions);
 	}
 	if (fd >= 0)
 		close(fd); /* releases the flock */
