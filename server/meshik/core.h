@@ -206,11 +206,6 @@ void mk_nl_tri(const meshik_model *m, size_t j, const double *w, double R[9], do
  * from mk_nl_tri's R, S, Jr. */
 void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], const double S[9],
                         const double Jr[9], double *jac);
-/* grad_i -= <df_j/dw_i, res> (Frobenius) without forming the Jacobian:
- * <R [Jr r_i]x S, res> + <R s_i, res> = r_i . (Jr^T axial(R^T res S^T))
- * + <s_i, R^T res>. */
-void mk_nl_tri_gradient(const meshik_model *m, size_t j, const double R[9], const double S[9],
-                        const double Jr[9], const double res[9], double *grad);
 
 double mk_now_ms(void);
 void mk_cholmod_start(cholmod_common *c);

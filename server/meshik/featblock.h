@@ -4,7 +4,7 @@
  * The sweeps of a drag frame (sweep.c) spend their time in one exp per
  * triangle and a few 3x3 products; done one triangle at a time these are
  * chains of dependent scalar operations. Here the same formulas
- * (featspace.c: mk_nl_tri, mk_nl_tri_gradient; rotation.c:
+ * (featspace.c: mk_nl_tri, mk_nl_tri_jacobian; rotation.c:
  * mk_rotation_exp_jacobian) run on the four lanes of a vector, one
  * triangle per lane, with the model's per-triangle data stored in blocks
  * of four (core.h: MK_LANES). sin and cos come from a polynomial kernel
@@ -183,8 +183,10 @@ MK_INLINE void v4_nl_block_jacobian(const meshik_model *m, size_t blk, const v4d
 	}
 }
 
-/* acc[4 i .. 4 i + 3] -= <df/dw_i, res> for the four lanes
- * (mk_nl_tri_gradient); acc need not be aligned. */
+/* acc[4 i .. 4 i + 3] -= <df/dw_i, res> for the four lanes, without
+ * forming the Jacobian: <R [Jr r_i]x S, res> + <R s_i, res>
+ * = r_i . (Jr^T axial(R^T res S^T)) + <s_i, R^T res>; acc need not be
+ * aligned. */
 MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],
                                     const v4d res[9], double *acc)
 {

@@ -112,28 +112,6 @@ void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], cons
 	}
 }
 
-void mk_nl_tri_gradient(const meshik_model *m, size_t j, const double R[9], const double S[9], const double Jr[9],
-                        const double res[9], double *grad)
-{
-	double A[9], M[9]; /* A = R^T res, M = A S^T */
-	for (int a = 0; a < 3; a++)
-		for (int b = 0; b < 3; b++)
-			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
-	for (int a = 0; a < 3; a++)
-		for (int b = 0; b < 3; b++)
-			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
-	double ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
-	double q[3]; /* Jr^T ax */
-	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
-	for (size_t i = 0; i < m->ne; i++) {
-		double rec[12];
-		for (int q = 0; q < 12; q++) rec[q] = rs_at(m, j, i, q);
-		const double *s = rec + 3;
-		grad[i] -= rec[0] * q[0] + rec[1] * q[1] + rec[2] * q[2] + s[0] * A[0] + s[1] * A[1] + s[2] * A[2] +
-		           s[3] * A[3] + s[4] * A[4] + s[5] * A[5] + s[6] * A[6] + s[7] * A[7] + s[8] * A[8];
-	}
-}
-
 int meshik_model_features(const meshik_model *m, meshik_mode mode, const double *w, double *f_out,
                           double *jac_out, meshik_error *err)
 {

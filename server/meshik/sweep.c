@@ -7,14 +7,18 @@
  *   - after the solve, the exact pose (mk_sweep_pose) and at it the energy
  *     and the exact gradient in w, -sum_j <dT_j/dw, residual_j>
  *     (mk_sweep_residual). The gradient never forms the Jacobian
- *     (featspace.c: mk_nl_tri_gradient), so a sweep costs one exp and
+ *     (featblock.h: v4_nl_block_gradient), so a sweep costs one exp and
  *     about 12 ne flops per triangle beyond the residual.
  * A full iteration (the Gauss-Newton matrix in w) also solves for
  * Z = K^{-1} Gh^T J, 3 ne more columns (mk_sweep_full_rhs, and
  * mk_sweep_full_reduce for D = Gh Z - P J and N = D^T D through BLAS).
  *
+ * The nonlinear space runs four triangles at a time (featblock.h); the
+ * scalar loops below serve the linear space, whose features are a blend
+ * of stored arrays.
+ *
  * Layout: a triangle's features are visited once per sweep, its example
- * data (featspace.c) is one contiguous record, and right-hand sides are
+ * data (featspace.c) is interleaved in blocks of four, and right-hand sides are
  * summed per thread in vertex-major rows (one cache line per corner for
  * all columns), then reduced and transposed into CHOLMOD's column-major
  * blocks in a pass over vertices. Triangles are split by index range
@@ -80,18 +84,11 @@ static void linear_feature(const meshik_model *m, size_t j, const double *w, dou
 	}
 }
 
-/* f_j (and, if jac != NULL, df_j/dw_i at jac + 9 i) in either space. */
-static void tri_feature(const meshik_model *m, meshik_mode mode, size_t j, const double *w, double f[9], double *jac)
+/* Linear space: f_j and its (constant) Jacobian, df_j/dw_i at jac + 9 i. */
+static void linear_feature_jacobian(const meshik_model *m, size_t j, const double *w, double f[9], double *jac)
 {
-	if (mode == MESHIK_LINEAR) {
-		linear_feature(m, j, w, f);
-		if (jac)
-			for (size_t i = 0; i < m->ne; i++) memcpy(jac + 9 * i, m->dfeat + i * 9 * m->nt + 9 * j, 9 * sizeof(double));
-		return;
-	}
-	double R[9], S[9], Jr[9];
-	mk_nl_tri(m, j, w, R, S, jac ? Jr : NULL, f);
-	if (jac) mk_nl_tri_jacobian(m, j, R, S, Jr, jac);
+	linear_feature(m, j, w, f);
+	for (size_t i = 0; i < m->ne; i++) memcpy(jac + 9 * i, m->dfeat + i * 9 * m->nt + 9 * j, 9 * sizeof(double));
 }
 
 /* Adds Gh_j^T y (y: one row of a feature, 3 values) to column `col` of the
@@ -209,14 +206,13 @@ static void rhs_triangles(void *arg, int tid, int n)
 	for (size_t j = lo; j < hi; j++) {
 		const uint32_t *t = m->tri + 3 * j;
 		const mk_tri_op *op = m->op + j;
-		double fj[9], *f = fj;
+		double f[9];
 		if (x->with_jacobian) {
-			tri_feature(m, x->mode, j, x->w, f, jac);
+			linear_feature_jacobian(m, j, x->w, f, jac);
 		} else {
-			/* (the linear space; the nonlinear one runs rhs_blocks) the
-			 * 3-column sweep leaves f for the gradient sweep */
+			/* the 3-column sweep leaves f for the gradient sweep */
 			linear_feature(m, j, x->w, f);
-			memcpy(x->ws->tri_cache + 9 * j, f, sizeof fj);
+			memcpy(x->ws->tri_cache + 9 * j, f, sizeof f);
 		}
 		for (int r = 0; r < 3; r++) scatter_GT(op, t, f + 3 * r, acc, k, (size_t)r);
 		if (!x->with_jacobian) continue;
@@ -541,7 +537,7 @@ static void full_triangles(void *arg, int tid, int n)
 		const mk_tri_op *op = m->op + j;
 		const double *x0 = ws->rows + t[0] * k, *x1 = ws->rows + t[1] * k, *x2 = ws->rows + t[2] * k;
 		double f[9];
-		tri_feature(m, x->mode, j, x->w, f, jac);
+		linear_feature_jacobian(m, j, x->w, f, jac);
 		for (int r = 0; r < 3; r++) {
 			double res[3];
 			residual_row(op, x1[r] - x0[r], x2[r] - x0[r], f + 3 * r, res);
@@ -565,14 +561,12 @@ static void full_triangles(void *arg, int tid, int n)
 	part[0] = E;
 }
 
-static void full_rows_job(void *arg, int tid, int n) { full_rows(arg, tid, n); }
-
 double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                             const double *const *X, double *pos, double *N, double *grad)
 {
 	const size_t ne = m->ne;
 	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .Xk = X, .pos = pos, .k = 3 * (ne + 1)};
-	mk_ws_parallel(ws, full_rows_job, &x);
+	mk_ws_parallel(ws, full_rows, &x);
 	mk_ws_parallel(ws, full_triangles, &x);
 	int n = ws->use < ws->threads ? ws->use : ws->threads;
 	double E = 0;
