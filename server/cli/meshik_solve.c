@@ -3,6 +3,7 @@
  *
  *   meshik-solve --reference R.obj --example E1.obj [--example E2.obj ...]
  *                --handles H.json [--mode nonlinear|linear] [--soft-weight W]
+ *                [--regions K] [--region-beta B] [--rest-example]
  *                [--out OUT.obj] [--stats]
  *
  * Loads the meshes (OBJ or OFF), builds the model, factorizes the system
@@ -38,6 +39,7 @@
 static const char USAGE[] =
 	"usage: meshik-solve --reference R.obj --example E.obj [--example E2.obj ...]\n"
 	"                    --handles H.json [--mode nonlinear|linear] [--soft-weight W]\n"
+	"                    [--regions K] [--region-beta B] [--rest-example]\n"
 	"                    [--out OUT.obj] [--stats]\n"
 	"\n"
 	"Mesh-based inverse kinematics (Sumner et al. 2005): poses the reference mesh\n"
@@ -51,6 +53,11 @@ static const char USAGE[] =
 	"                    0-based vertex indices\n"
 	"  --mode M          nonlinear (default) or linear feature space\n"
 	"  --soft-weight W   soft handle constraints with weight W > 0 (default: hard)\n"
+	"  --regions K       spatially varying weights: K regions (2 to 256, at least\n"
+	"                    the handle count), each with its own blend (0 or 1: the\n"
+	"                    paper's single weight vector, the default)\n"
+	"  --region-beta B   the regions' smoothness weight (default 1)\n"
+	"  --rest-example    add the reference itself as one more example\n"
 	"  --out OUT.obj     write the solved pose\n"
 	"  --stats           print one JSON object of figures on stdout\n"
 	"  --help            this text\n";
@@ -213,7 +220,8 @@ int main(int argc, char **argv)
 	size_t example_count = 0;
 	int stats = 0;
 	meshik_mode mode = MESHIK_NONLINEAR;
-	double soft_weight = 0;
+	double soft_weight = 0, region_beta = 1.0;
+	int regions = 0, rest_example = 0;
 	if (!examples)
 		die(1, "out of memory");
 
@@ -228,8 +236,13 @@ int main(int argc, char **argv)
 			stats = 1;
 			continue;
 		}
+		if (!strcmp(a, "--rest-example")) {
+			rest_example = 1;
+			continue;
+		}
 		int takes = !strcmp(a, "--reference") || !strcmp(a, "--example") || !strcmp(a, "--handles") ||
-		            !strcmp(a, "--mode") || !strcmp(a, "--soft-weight") || !strcmp(a, "--out");
+		            !strcmp(a, "--mode") || !strcmp(a, "--soft-weight") || !strcmp(a, "--out") ||
+		            !strcmp(a, "--regions") || !strcmp(a, "--region-beta");
 		if (!takes)
 			die(2, "unknown argument '%s' (see --help)", a);
 		if (i + 1 >= argc)
@@ -248,6 +261,19 @@ int main(int argc, char **argv)
 			if (m < 0)
 				die(2, "--mode must be nonlinear or linear, not '%s'", v);
 			mode = (meshik_mode)m;
+		} else if (!strcmp(a, "--regions")) {
+			char *end;
+			errno = 0;
+			long k = strtol(v, &end, 10);
+			if (end == v || *end || errno == ERANGE || k < 0 || k > 256)
+				die(2, "--regions must be an integer from 0 to 256, not '%s'", v);
+			regions = (int)k;
+		} else if (!strcmp(a, "--region-beta")) {
+			char *end;
+			errno = 0;
+			region_beta = strtod(v, &end);
+			if (end == v || *end || errno == ERANGE || !isfinite(region_beta) || region_beta < 0)
+				die(2, "--region-beta must be a finite number >= 0, not '%s'", v);
 		} else {
 			char *end;
 			errno = 0;
@@ -268,7 +294,7 @@ int main(int argc, char **argv)
 	meshik_mesh ref;
 	load_mesh("reference", reference, &ref);
 	meshik_mesh *ex = calloc(example_count, sizeof *ex);
-	const double **ex_pos = calloc(example_count, sizeof *ex_pos);
+	const double **ex_pos = calloc(example_count + 1, sizeof *ex_pos);
 	if (!ex || !ex_pos)
 		die(1, "out of memory");
 	for (size_t i = 0; i < example_count; i++) {
@@ -291,13 +317,16 @@ int main(int argc, char **argv)
 	double *hp;
 	size_t hcount = load_handles(handles, ref.vertex_count, &hv, &hp);
 	double load_ms = now_ms() - t0;
+	size_t model_examples = example_count;
+	if (rest_example)
+		ex_pos[model_examples++] = ref.positions; /* log R = 0, S = I */
 
 	/* Preprocess: the model, then the factor for the handle set. */
 	meshik_error err;
 	meshik_model_desc desc = {
 		.vertex_count = ref.vertex_count,
 		.triangle_count = ref.triangle_count,
-		.example_count = example_count,
+		.example_count = model_examples,
 		.reference = ref.positions,
 		.triangles = ref.triangles,
 		.examples = ex_pos,
@@ -314,6 +343,8 @@ int main(int argc, char **argv)
 	meshik_solver_options_default(&sopt);
 	sopt.mode = mode;
 	sopt.soft_weight = soft_weight;
+	sopt.regions = regions;
+	sopt.region_beta = region_beta;
 	meshik_solver *solver = meshik_solver_create(model, &sopt, &err);
 	if (!solver)
 		die(1, "%s", err.message);
@@ -333,7 +364,7 @@ int main(int argc, char **argv)
 	/* Solve. */
 	size_t nv = ref.vertex_count;
 	double *x = malloc(nv * 3 * sizeof *x);
-	double *w = malloc(example_count * sizeof *w);
+	double *w = malloc(model_examples * sizeof *w);
 	if (!x || !w)
 		die(1, "out of memory");
 	meshik_solve_stats st;
@@ -364,8 +395,20 @@ int main(int argc, char **argv)
 		cJSON_AddNumberToObject(o, "iterations", st.iterations);
 		cJSON_AddBoolToObject(o, "converged", st.converged);
 		cJSON *wa = cJSON_AddArrayToObject(o, "weights");
-		for (size_t i = 0; i < example_count; i++)
+		for (size_t i = 0; i < model_examples; i++)
 			cJSON_AddItemToArray(wa, cJSON_CreateNumber(w[i]));
+		size_t K = meshik_solver_region_count(solver);
+		cJSON_AddNumberToObject(o, "regions", (double)K);
+		if (K) {
+			const double *W = meshik_solver_region_weights(solver);
+			cJSON *ra = cJSON_AddArrayToObject(o, "region_weights");
+			for (size_t k = 0; k < K; k++) {
+				cJSON *row = cJSON_CreateArray();
+				for (size_t i = 0; i < model_examples; i++)
+					cJSON_AddItemToArray(row, cJSON_CreateNumber(W[k * model_examples + i]));
+				cJSON_AddItemToArray(ra, row);
+			}
+		}
 		cJSON_AddNumberToObject(o, "residual", st.residual);
 		cJSON_AddNumberToObject(o, "energy", st.energy);
 		cJSON_AddNumberToObject(o, "load_ms", load_ms);

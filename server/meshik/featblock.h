@@ -159,6 +159,32 @@ MK_INLINE void v4_nl_block(const meshik_model *m, size_t blk, const double *w, v
 	v4_mul3(R, S, f);
 }
 
+/* v4_nl_block with weights of their own per lane (regions): wl holds ne
+ * vectors, weight i of lane l at wl[4 i + l]. */
+MK_INLINE void v4_nl_block_lanes(const meshik_model *m, size_t blk, const double *wl, v4d R[9], v4d S[9], v4d Jr[9],
+                                 v4d f[9], double *vc, int have_vc)
+{
+	const size_t ne = m->ne;
+	const double *rec = m->rs + blk * ne * 12 * MK_LANES;
+	v4d v[3] = {v4_set1(0), v4_set1(0), v4_set1(0)};
+	for (int d = 0; d < 9; d++) S[d] = v4_set1(0);
+	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
+		v4d wi = v4_load(wl + 4 * i);
+		for (int d = 0; d < 3; d++) v[d] += wi * v4_load(rec + d * MK_LANES);
+		for (int d = 0; d < 9; d++) S[d] += wi * v4_load(rec + (3 + d) * MK_LANES);
+	}
+	v4d coef[4];
+	if (have_vc) {
+		for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
+	} else {
+		v4_exp_coefficients(v, coef);
+		if (vc)
+			for (int q = 0; q < 7; q++) v4_store(vc + q * MK_LANES, q < 3 ? v[q] : coef[q - 3]);
+	}
+	v4_exp_from_coefficients(v, coef, R, Jr);
+	v4_mul3(R, S, f);
+}
+
 /* jac[9 i + q] = (df/dw_i)_q for the four lanes (mk_nl_tri_jacobian):
  * R [Jr r_i]x S + R s_i = R ([u]x S + s_i), with the skew product written
  * out. jac: 9 ne vectors, stored through v4_store (need not be aligned). */

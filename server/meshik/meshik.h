@@ -339,6 +339,19 @@ typedef struct meshik_solver_options {
 	                              space (1 to 256); default 1. Solves through
 	                              meshik_solver_solve_with use the work
 	                              space's setting instead. */
+	/* Spatially varying weights (Wampler 2016; regions.c). regions 0 or 1:
+	 * the paper, one weight vector. K >= 2 (at most 256; nonlinear mode
+	 * only): max(K, handle count) regions centred on the handles, then on
+	 * geodesic farthest points, each with its own weights, blended per
+	 * triangle by smooth functions; default 0. The regularisation
+	 * region_beta sum_{adjacent k,l} |W_k - W_l|^2 + region_alpha
+	 * sum_k |W_k - mean W|^2 is in units of 1 % of the mean diagonal of
+	 * the data's Gauss-Newton matrix in W (formed when the regions are
+	 * built for a handle set), so one default serves every model;
+	 * defaults 1 and 1e-3. */
+	int regions;
+	double region_beta;
+	double region_alpha;
 } meshik_solver_options;
 
 void meshik_solver_options_default(meshik_solver_options *opt);
@@ -443,11 +456,24 @@ size_t meshik_solver_memory_bytes(const meshik_solver *solver);
 const double *meshik_solver_positions(const meshik_solver *solver);
 const double *meshik_solver_weights(const meshik_solver *solver);
 
+/* With regions: their count K (0 for the paper, or before the first
+ * solve) and the weights W, K x example_count, region-major (borrowed,
+ * valid until the next solve; NULL for the paper). meshik_solver_weights
+ * and the solve's weights_out are then their area-weighted mean. */
+size_t meshik_solver_region_count(const meshik_solver *solver);
+const double *meshik_solver_region_weights(const meshik_solver *solver);
+/* With regions: the region's share of the surface area (K values summing
+ * to 1, the mean's coefficients) and centre vertices (K); NULL otherwise. */
+const double *meshik_solver_region_areas(const meshik_solver *solver);
+const uint32_t *meshik_solver_region_centres(const meshik_solver *solver);
+
 /* Forgets the warm start: the next solve starts from uniform weights. */
 void meshik_solver_reset(meshik_solver *solver);
 
 /*
- * Sets the warm start, as if the last solve had ended at this pose:
+ * Sets the warm start, as if the last solve had ended at this pose (with
+ * regions: every region starts from these weights, after a solve of the
+ * paper from them):
  * meshik_solver_positions/weights return copies of these, and the next
  * solve starts from them (used to resume a session restored from disk).
  * positions: 3 * vertex_count; weights: example_count; all finite.

@@ -41,6 +41,7 @@
  * step's linear update, exact to second order in it).
  */
 #include "core.h"
+#include "regions.h"
 
 #include <math.h>
 #include <stdlib.h>
@@ -70,6 +71,12 @@ struct meshik_solver {
 	double zrest;
 	int n_valid;       /* 0: the next solve starts with a full iteration */
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
+	/* regions (regions.h, opt.regions >= 2): the unknowns are W (nw = K ne)
+	 * and w is their area-weighted mean; N, w_N and ztop are sized nw */
+	size_t nw;         /* ne, or K ne */
+	mk_regions *rg;    /* for the handle set of the last solve; NULL: none yet */
+	double *W;         /* K ne */
+	double reg_scale;  /* the regularisation's unit; 0: set by the next full iteration */
 };
 
 void meshik_solver_options_default(meshik_solver_options *o)
@@ -82,6 +89,9 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->position_tolerance = 1e-4;
 	o->energy_tolerance = 1e-5;
 	o->threads = 1;
+	o->regions = 0;
+	o->region_beta = 1.0;
+	o->region_alpha = 1e-3;
 }
 
 static void initial_weights(meshik_solver *s)
@@ -103,6 +113,12 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 		meshik_fail(err, MESHIK_EINVAL, "invalid solver options");
 		return NULL;
 	}
+	if (o.regions < 0 || o.regions > MK_REGIONS_MAX || !(o.region_beta >= 0) || !isfinite(o.region_beta) ||
+	    !(o.region_alpha >= 0) || !isfinite(o.region_alpha) || (o.regions >= 2 && o.mode != MESHIK_NONLINEAR)) {
+		meshik_fail(err, MESHIK_EINVAL, "invalid region options (regions 0 to %d, nonlinear mode only; beta, alpha >= 0)",
+		            MK_REGIONS_MAX);
+		return NULL;
+	}
 	meshik_solver *s = calloc(1, sizeof *s);
 	if (!s) { meshik_fail(err, MESHIK_ENOMEM, "out of memory"); return NULL; }
 	s->opt = o;
@@ -112,6 +128,7 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	s->N = malloc(m->ne * m->ne * sizeof(double));
 	s->w_N = malloc(m->ne * sizeof(double));
 	s->ztop = malloc(MK_TOP * 3 * m->ne * sizeof(double));
+	s->nw = m->ne;
 	if (!s->pos || !s->w || !s->N || !s->w_N || !s->ztop) {
 		meshik_solver_destroy(s);
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
@@ -132,6 +149,7 @@ void meshik_solver_destroy(meshik_solver *s)
 	meshik_workspace_destroy(s->own_ws);
 	free(s->hv); free(s->hp); free(s->hsorted);
 	free(s->pos); free(s->w); free(s->N); free(s->w_N); free(s->ztop);
+	mk_regions_free(s->rg); free(s->W);
 	free(s);
 }
 
@@ -140,10 +158,24 @@ const meshik_model *meshik_solver_model(const meshik_solver *s) { return s ? s->
 meshik_factor *meshik_solver_factor(const meshik_solver *s) { return s ? s->factor : NULL; }
 const double *meshik_solver_positions(const meshik_solver *s) { return s ? s->pos : NULL; }
 const double *meshik_solver_weights(const meshik_solver *s) { return s ? s->w : NULL; }
+size_t meshik_solver_region_count(const meshik_solver *s) { return s && s->rg ? s->rg->K : 0; }
+const double *meshik_solver_region_weights(const meshik_solver *s) { return s && s->rg ? s->W : NULL; }
+const double *meshik_solver_region_areas(const meshik_solver *s) { return s && s->rg ? s->rg->omega : NULL; }
+const uint32_t *meshik_solver_region_centres(const meshik_solver *s) { return s && s->rg ? s->rg->centre : NULL; }
+
+/* Forgets the regions and their weights (the next solve builds them again
+ * and starts them from a solve of the paper). */
+static void drop_regions(meshik_solver *s)
+{
+	mk_regions_free(s->rg);
+	s->rg = NULL;
+}
+
 void meshik_solver_reset(meshik_solver *s)
 {
 	if (!s) return;
 	initial_weights(s);
+	drop_regions(s);
 	s->n_valid = 0;
 }
 
@@ -161,6 +193,7 @@ int meshik_solver_set_warm_start(meshik_solver *s, const double *positions, cons
 			return meshik_fail(err, MESHIK_EINVAL, "warm start: weight %zu is not finite", i);
 	memcpy(s->pos, positions, 3 * nv * sizeof *s->pos);
 	memcpy(s->w, weights, ne * sizeof *s->w);
+	drop_regions(s);
 	s->n_valid = 0;
 	return meshik_ok(err);
 }
@@ -302,7 +335,8 @@ typedef struct solve_run {
 	meshik_workspace *ws;
 	const meshik_model *m;
 	int linear;
-	double *w, *w_new, *g, *g_new, *dw, *Nc; /* ne each (Nc: ne x ne) */
+	size_t nw;                               /* weight unknowns: s->nw */
+	double *w, *w_new, *g, *g_new, *dw, *Nc; /* nw each (Nc: nw x nw) */
 	double *pos, *pos_new;                   /* exact poses at w and w_new */
 	double E;                                /* energy at w */
 	int it, full_its, halvings;
@@ -413,7 +447,8 @@ static int solve_split(solve_run *R, cholmod_dense *B, cholmod_dense **X, cholmo
 static int solve_pose(solve_run *R, const double *w, double *pos, const double *prev, double *move)
 {
 	meshik_workspace *ws = R->ws;
-	mk_sweep_rhs(ws, R->m, R->s->opt.mode, w);
+	if (R->s->rg) mk_rsweep_rhs(ws, R->m, R->s->rg, w);
+	else mk_sweep_rhs(ws, R->m, R->s->opt.mode, w);
 	const double *col[3];
 	int rc = solve_split(R, ws->B3, ws->X3, ws->Y3, ws->E3, col);
 	if (rc != MESHIK_OK) return rc;
@@ -421,15 +456,24 @@ static int solve_pose(solve_run *R, const double *w, double *pos, const double *
 	return MESHIK_OK;
 }
 
+/* The regions' regularisation at W (regions.h), in units of reg_scale. */
+static double region_penalty(const meshik_solver *s, const double *W, double *g, double *N)
+{
+	return mk_regions_penalty(s->rg, s->opt.region_beta * s->reg_scale, s->opt.region_alpha * s->reg_scale, W,
+	                          s->model->ne, g, N);
+}
+
 /* Energy and half gradient at w with the exact pose pos. */
 static double evaluate(solve_run *R, const double *w, const double *pos, double *g)
 {
 	const meshik_solver *s = R->s;
-	double E = mk_sweep_residual(R->ws, R->m, s->opt.mode, w, pos, g) + soft_energy(s, R->ws, pos);
-	for (size_t i = 0; i < R->m->ne; i++) {
+	double E = s->rg ? mk_rsweep_residual(R->ws, R->m, s->rg, w, pos, g) : mk_sweep_residual(R->ws, R->m, s->opt.mode, w, pos, g);
+	E += soft_energy(s, R->ws, pos);
+	for (size_t i = 0; i < R->nw; i++) {
 		E += s->lambda * w[i] * w[i];
 		g[i] += s->lambda * w[i];
 	}
+	if (s->rg) E += region_penalty(s, w, g, NULL);
 	return E;
 }
 
@@ -437,7 +481,7 @@ static double evaluate(solve_run *R, const double *w, const double *pos, double 
 static void full_extra_terms(solve_run *R, double *E, double *g, double *N)
 {
 	const meshik_solver *s = R->s;
-	const size_t ne = R->m->ne, k = 3 * (ne + 1);
+	const size_t ne = R->nw, k = 3 * (ne + 1);
 	const double ssw = sqrt(s->opt.soft_weight);
 	if (s->opt.soft_weight > 0)
 		for (size_t h = 0; h < s->nh; h++) {
@@ -459,6 +503,7 @@ static void full_extra_terms(solve_run *R, double *E, double *g, double *N)
 		g[i] += s->lambda * R->w[i];
 		N[i * ne + i] += s->lambda;
 	}
+	if (s->rg) *E += region_penalty(s, R->w, g, N);
 }
 
 /* Keeps the rows of Z of the MK_TOP vertices that move most per unit of
@@ -466,7 +511,7 @@ static void full_extra_terms(solve_run *R, double *E, double *g, double *N)
 static void keep_top_rows(solve_run *R)
 {
 	meshik_solver *s = R->s;
-	const size_t ne = R->m->ne, k = 3 * (ne + 1);
+	const size_t ne = R->nw, k = 3 * (ne + 1);
 	size_t idx[MK_TOP];
 	double nrm[MK_TOP];
 	size_t n = 0;
@@ -511,17 +556,34 @@ static double step_move_estimate(const meshik_solver *s, const double *d, size_t
 	return sqrt(fmax(move2, s->zrest * dd));
 }
 
+/* The regularisation's unit: 1 % of the mean diagonal of the data's
+ * Gauss-Newton matrix in W (the issue's measure; scale-free, so one beta
+ * serves every model), fixed for the handle set once formed. */
+static double region_scale(const double *N, size_t nw)
+{
+	double tr = 0;
+	for (size_t i = 0; i < nw; i++) tr += N[i * nw + i];
+	double u = 0.01 * tr / (double)nw;
+	return u > 0 && isfinite(u) ? u : 1e-300;
+}
+
 /* A full iteration at R->w: the exact pose there, the energy, the gradient,
  * and N (stored in the solver with where it was formed). */
 static int full_iteration(solve_run *R)
 {
 	meshik_solver *s = R->s;
 	meshik_workspace *ws = R->ws;
-	const size_t ne = R->m->ne;
-	mk_sweep_full_rhs(ws, R->m, s->opt.mode, R->w);
+	const size_t ne = R->nw;
+	if (s->rg) mk_rsweep_full_rhs(ws, R->m, s->rg, R->w);
+	else mk_sweep_full_rhs(ws, R->m, s->opt.mode, R->w);
 	int rc = solve_split(R, ws->Bk, ws->Xk, ws->Yk, ws->Ek, ws->kcol);
 	if (rc != MESHIK_OK) return rc;
-	R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->kcol, R->pos, s->N, R->g);
+	if (s->rg) {
+		R->E = mk_rsweep_full_reduce(ws, R->m, s->rg, R->w, ws->kcol, R->pos, s->N, R->g);
+		if (s->reg_scale == 0) s->reg_scale = region_scale(s->N, ne);
+	} else {
+		R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->kcol, R->pos, s->N, R->g);
+	}
 	full_extra_terms(R, &R->E, R->g, s->N);
 	if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
 	memcpy(s->w_N, R->w, ne * sizeof(double));
@@ -535,7 +597,7 @@ static int full_iteration(solve_run *R)
  * update pos += Z d. */
 static double full_step_move(const solve_run *R, const double *d, double *apply_to)
 {
-	const size_t ne = R->m->ne, k = 3 * (ne + 1);
+	const size_t ne = R->nw, k = 3 * (ne + 1);
 	double move2 = 0;
 	for (size_t v = 0; v < R->m->nv; v++) {
 		const double *z = R->ws->rows + v * k + 3;
@@ -554,7 +616,7 @@ static double full_step_move(const solve_run *R, const double *d, double *apply_
 /* d = -N^{-1} g; returns the decrease the model predicts, g^T N^{-1} g. */
 static double gn_step(solve_run *R)
 {
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	memcpy(R->Nc, R->s->N, ne * ne * sizeof(double));
 	if (small_spd_solve(R->Nc, R->g, R->dw, ne) != 0) memset(R->dw, 0, ne * sizeof(double));
 	double dec = 0;
@@ -565,7 +627,7 @@ static double gn_step(solve_run *R)
 /* Decrease predicted for an arbitrary step d: -(2 g.d + d^T N d). */
 static double predicted_decrease(const solve_run *R, const double *d)
 {
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	double dec = 0;
 	for (size_t i = 0; i < ne; i++) {
 		double t = 0;
@@ -604,7 +666,7 @@ enum { RUN_GO, RUN_DONE, RUN_CAP };
 static int after_full(solve_run *R, double dec, int *converged)
 {
 	const meshik_solver_options *o = &R->s->opt;
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	double step = max_abs(R->dw, ne, 0), wmax = max_abs(R->w, ne, 1);
 	if (R->linear || step <= o->step_tolerance * wmax) {
 		full_step_move(R, R->dw, R->pos);
@@ -665,7 +727,7 @@ static double pre_step_strictness(const solve_run *R, int steps)
  */
 static void secant_update(solve_run *R)
 {
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	double *N = R->s->N, *Ns = R->Nc; /* Nc is free between steps */
 	double sNs = 0, ys = 0, yy = 0, ss = 0;
 	for (size_t i = 0; i < ne; i++) {
@@ -695,7 +757,7 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 {
 	meshik_solver *s = R->s;
 	const meshik_solver_options *o = &s->opt;
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	const double diag = R->m->diag;
 	double wmax = max_abs(R->w, ne, 1);
 	for (;;) {
@@ -758,7 +820,7 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 /* w has moved far from where N was formed: its Jacobian is out of date. */
 static int far_from_N(const solve_run *R)
 {
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	double scale = max_abs(R->s->w_N, ne, 1), d = 0;
 	for (size_t i = 0; i < ne; i++) d = fmax(d, fabs(R->w[i] - R->s->w_N[i]));
 	return d > 0.25 * scale;
@@ -769,7 +831,7 @@ static int iterate(solve_run *R, int *converged)
 {
 	meshik_solver *s = R->s;
 	const meshik_solver_options *o = &s->opt;
-	const size_t ne = R->m->ne;
+	const size_t ne = R->nw;
 	int rc = MESHIK_OK, need_full = !s->n_valid;
 	R->cold = need_full;
 	int fresh = 0; /* N formed at the current w */
@@ -828,6 +890,67 @@ static int iterate(solve_run *R, int *converged)
 	}
 }
 
+/* --- regions ---------------------------------------------------------------- */
+
+/* The paper's solve for the current handles from s->w, on a solver of its
+ * own that shares the factor (the starting point of the regions: the
+ * issue's experiment found lower energies from uniform weights that were
+ * worse poses). s->w gets its weights; its iterations count in st. */
+static int paper_solve(meshik_solver *s, meshik_workspace *ws, meshik_solve_stats *st, meshik_error *err)
+{
+	meshik_solver_options o = s->opt;
+	o.regions = 0;
+	meshik_solver *p = meshik_solver_create(s->model, &o, err);
+	if (!p) return err ? err->code : MESHIK_ENOMEM;
+	meshik_solve_stats ps;
+	int rc = meshik_solver_set_handles(p, s->hv, s->hp, s->nh, err);
+	if (rc == MESHIK_OK) rc = meshik_solver_use_factor(p, s->factor, err);
+	if (rc == MESHIK_OK) rc = meshik_solver_set_warm_start(p, s->pos, s->w, err);
+	if (rc == MESHIK_OK) rc = meshik_solver_solve_with(p, ws, NULL, s->w, &ps, err);
+	if (rc == MESHIK_OK) {
+		st->iterations += ps.iterations;
+		st->full_iterations += ps.full_iterations;
+	}
+	meshik_solver_destroy(p);
+	return rc;
+}
+
+/* Regions for the current handle set, built when it changed: W carried
+ * over from the old regions by least squares, or (no regions yet) every
+ * W_k = the paper's solution. Then the work space for K ne unknowns. */
+static int prepare_regions(meshik_solver *s, meshik_workspace *ws, meshik_solve_stats *st, meshik_error *err)
+{
+	const meshik_model *m = s->model;
+	const size_t ne = m->ne;
+	if (!s->rg || s->rg->nh != s->nh || memcmp(s->rg->handles, s->hsorted, s->nh * sizeof(uint32_t)) != 0) {
+		mk_regions *rg = mk_regions_build(m, s->hsorted, s->nh, (size_t)s->opt.regions, err);
+		if (!rg) return MESHIK_ENOMEM;
+		size_t nw = rg->K * ne;
+		double *W = malloc(nw * sizeof *W), *N = malloc(nw * nw * sizeof *N), *w_N = malloc(nw * sizeof *w_N);
+		double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop);
+		int rc = W && N && w_N && ztop ? MESHIK_OK : meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		if (rc == MESHIK_OK && !(s->rg && mk_regions_transfer(s->rg, s->W, rg, W, ne) == 0)) {
+			rc = paper_solve(s, ws, st, err);
+			for (size_t k = 0; rc == MESHIK_OK && k < rg->K; k++) memcpy(W + k * ne, s->w, ne * sizeof *W);
+		}
+		if (rc != MESHIK_OK) {
+			mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop);
+			return rc;
+		}
+		mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop);
+		s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop;
+		s->nw = nw;
+		s->n_valid = 0;
+		s->reg_scale = 0;
+	}
+	if (mk_ws_reserve_nw(ws, m, s->nw) != 0)
+		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work space");
+	/* the weights cache is read only within the region solve that wrote it */
+	meshik_model_release(ws->cache_model);
+	ws->cache_model = NULL;
+	return MESHIK_OK;
+}
+
 int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *positions_out, double *weights_out,
                              meshik_solve_stats *stats, meshik_error *err)
 {
@@ -837,7 +960,8 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 	if (!s || !ws) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_solve_with: NULL argument");
 	if (!s->nh) return meshik_fail(err, MESHIK_EHANDLES, "no handles set");
 	const meshik_model *m = s->model;
-	const size_t nv = m->nv, ne = m->ne;
+	const size_t nv = m->nv;
+	size_t ne = m->ne; /* the weight unknowns: K ne with regions */
 	if (mk_ws_reserve(ws, m) != 0)
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work space");
 	if (meshik_solver_needs_factor(s)) {
@@ -845,27 +969,38 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 		if (rc != MESHIK_OK) return rc;
 		s->n_valid = 0;
 	}
+	const size_t ne_m = ne;
+	if (s->opt.regions >= 2) {
+		int rc = prepare_regions(s, ws, st, err);
+		if (rc != MESHIK_OK) return rc;
+		ne = s->nw;
+	}
 	set_fixed(s, ws);
 	size_t cap = (size_t)s->opt.max_iterations;
 	double *buf = malloc((5 * ne + ne * ne + cap) * sizeof(double));
 	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
-	solve_run R = {.s = s, .ws = ws, .m = m, .linear = s->opt.mode == MESHIK_LINEAR, .err = err};
+	solve_run R = {.s = s, .ws = ws, .m = m, .linear = s->opt.mode == MESHIK_LINEAR, .nw = ne, .err = err};
 	R.w = buf; R.w_new = buf + ne; R.g = buf + 2 * ne; R.g_new = buf + 3 * ne; R.dw = buf + 4 * ne;
 	R.Nc = buf + 5 * ne; R.iter_ms = R.Nc + ne * ne;
 	R.pos = ws->pos[0]; R.pos_new = ws->pos[1];
-	memcpy(R.w, s->w, ne * sizeof(double));
+	memcpy(R.w, s->rg ? s->W : s->w, ne * sizeof(double));
 	int converged = 0;
 	int rc = iterate(&R, &converged);
 	if (rc == MESHIK_OK && R.it == 0)
 		rc = meshik_fail(err, MESHIK_ENUMERIC, "no iteration completed");
 	if (rc == MESHIK_OK) {
 		memcpy(s->pos, R.pos, 3 * nv * sizeof(double));
-		memcpy(s->w, R.w, ne * sizeof(double));
+		if (s->rg) {
+			memcpy(s->W, R.w, ne * sizeof(double));
+			mk_regions_mean(s->rg, s->W, ne_m, s->w);
+		} else {
+			memcpy(s->w, R.w, ne * sizeof(double));
+		}
 		if (positions_out) memcpy(positions_out, R.pos, 3 * nv * sizeof(double));
-		if (weights_out) memcpy(weights_out, R.w, ne * sizeof(double));
+		if (weights_out) memcpy(weights_out, s->w, ne_m * sizeof(double));
 		qsort(R.iter_ms, (size_t)R.it, sizeof(double), cmp_double);
-		st->iterations = R.it;
-		st->full_iterations = R.full_its;
+		st->iterations += R.it;
+		st->full_iterations += R.full_its;
 		st->converged = converged;
 		st->energy = R.E > 0 ? R.E : 0;
 		st->residual = sqrt(st->energy);
@@ -893,7 +1028,11 @@ int meshik_solver_solve(meshik_solver *s, double *positions_out, double *weights
 size_t meshik_solver_memory_bytes(const meshik_solver *s)
 {
 	if (!s) return 0;
-	const size_t nv = s->model->nv, ne = s->model->ne;
-	return sizeof *s + (3 * nv + ne + ne * ne + ne + MK_TOP * 3 * ne + 3 * s->nh) * sizeof(double) +
-	       2 * s->nh * sizeof(uint32_t);
+	const size_t nv = s->model->nv, ne = s->model->ne, nw = s->nw;
+	size_t rg = 0;
+	if (s->rg)
+		rg = (nw + s->rg->K * 2) * sizeof(double) + (2 * s->rg->K + s->nh + s->rg->nt + 1) * sizeof(uint32_t) +
+		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double);
+	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
+	       2 * s->nh * sizeof(uint32_t) + rg;
 }

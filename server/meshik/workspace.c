@@ -15,6 +15,7 @@
  * into its own buffer, so no two threads write the same memory.
  */
 #include "core.h"
+#include "regions.h"
 
 #include <stdlib.h>
 #include <string.h>
@@ -214,19 +215,26 @@ size_t meshik_workspace_memory_bytes(const meshik_workspace *ws) { return ws ? w
 
 /* The dense blocks are sized for the largest model; CHOLMOD wants this
  * model's exact shape (nzmax stays). */
-static void shape_blocks(meshik_workspace *ws, const meshik_model *m)
+static void shape_blocks(meshik_workspace *ws, const meshik_model *m, size_t nw)
 {
 	ws->B3->nrow = ws->B3->d = m->nv;
 	ws->Bk->nrow = ws->Bk->d = m->nv;
-	ws->Bk->ncol = 3 * (m->ne + 1);
+	ws->Bk->ncol = 3 * (nw + 1);
 }
 
 int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 {
-	size_t nv = m->nv, nt = m->nt, ne = m->ne, k = 3 * (ne + 1);
+	return mk_ws_reserve_nw(ws, m, m->ne);
+}
+
+/* nw weight unknowns: ne for the paper, K ne with regions (regions.h);
+ * the "ne" below is nw (the per-example scratch is sized for nw >= ne). */
+int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
+{
+	size_t nv = m->nv, nt = m->nt, ne = nw, k = 3 * (ne + 1);
 	int T = ws->threads;
 	if (nv <= ws->cap_nv && nt <= ws->cap_nt && ne <= ws->cap_ne && k <= ws->cap_k) {
-		shape_blocks(ws, m);
+		shape_blocks(ws, m, nw);
 		return 0;
 	}
 	nv = nv > ws->cap_nv ? nv : ws->cap_nv;
@@ -234,6 +242,8 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 	ne = ne > ws->cap_ne ? ne : ws->cap_ne;
 	k = 3 * (ne + 1);
 	free_buffers(ws);
+	/* with regions (nw = K ne_model) this also holds regsweep.c's lane
+	 * weights and dense phi of a block (4 ne_model + 4 K <= 4 nw + 4) */
 	size_t each = 36 * ne + (size_t)MK_CHUNK * 9 * (ne + 1) + 4 * ne + 4;
 	ws->acc = malloc((size_t)T * nv * k * sizeof(double));
 	ws->rows = malloc(nv * k * sizeof(double));
@@ -263,7 +273,7 @@ int mk_ws_reserve(meshik_workspace *ws, const meshik_model *m)
 		return -1;
 	}
 	ws->cap_nv = nv; ws->cap_nt = nt; ws->cap_ne = ne; ws->cap_k = k;
-	shape_blocks(ws, m);
+	shape_blocks(ws, m, nw);
 	ws->bytes = sizeof *ws + ((size_t)T * nv * k + nv * k + 12 * nv + (size_t)T * each +
 	                          (size_t)T * (2 + ne + ne * ne) + ne + 9 * (nt + MK_LANES) + 3 * nv) * sizeof(double) + nv +
 	            2 * (size_t)(3 + k) * nv * sizeof(double) * 2;

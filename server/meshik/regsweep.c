@@ -1,0 +1,440 @@
+/*
+ * regsweep.c - the sweeps of sweep.c for spatially varying weights
+ * (regions.h): the unknowns are W (K x ne, region-major), triangle t uses
+ * w_t = sum_k phi_k(t) W_k in the paper's nonlinear space, and by the
+ * chain rule df_t/dW_ki = phi_k(t) df_t/dw_i.
+ *
+ * The four-lane kernels of featblock.h run as in sweep.c, with one weight
+ * vector per lane (v4_nl_block_lanes) blended from the few nonzero phi of
+ * each triangle. The gradient sweep keeps the per-triangle gradient of
+ * v4_nl_block_gradient and scatters it into the regions that triangle
+ * touches, so it still never forms the Jacobian: a drag frame costs about
+ * what the paper's does (one exp per triangle) plus nnz(phi) ne flops per
+ * triangle. A full iteration solves for all 3 (K ne + 1) columns; each
+ * triangle adds Gh^T phi_k J to the columns of its own regions only.
+ *
+ * The weights cache of the work space: mk_rsweep_rhs leaves the exp
+ * coefficients for the gradient sweep that follows at the same W (mode
+ * key MK_CACHE_REGIONS, which no paper sweep matches). The solver clears
+ * the cache when a region solve starts, so it is only ever read within the
+ * solve (and thus for the regions) that wrote it; the first solve of a
+ * frame always sweeps.
+ */
+#include "regions.h"
+#include "featblock.h"
+
+#include <math.h>
+#include <string.h>
+
+void dsyrk_(const char *uplo, const char *trans, const int *n, const int *k, const double *alpha, const double *a,
+            const int *lda, const double *beta, double *c, const int *ldc);
+void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, const double *a, const int *lda,
+            const double *x, const int *incx, const double *beta, double *y, const int *incy);
+
+#define MK_CHUNK 256
+#define MK_CACHE_REGIONS 7
+
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define MK_CLONES __attribute__((target_clones("arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
+#else
+#define MK_CLONES
+#endif
+
+typedef struct rsweep {
+	meshik_workspace *ws;
+	const meshik_model *m;
+	const mk_regions *rg;
+	const double *W;
+	size_t nw, k;       /* weight unknowns (K ne), columns of the pass */
+	int cached, jac;    /* read the cache; full pass */
+	const double *pos;  /* residual sweep: the exact pose */
+	double *pos_out;    /* full reduce: the pose */
+	const double *const *X;
+} rsweep;
+
+static double *acc_of(const rsweep *x, int tid)
+{
+	return x->ws->acc + (size_t)tid * x->ws->cap_nv * x->ws->cap_k;
+}
+
+static double *part_of(const rsweep *x, int tid)
+{
+	size_t c = x->ws->cap_ne;
+	return x->ws->partial + (size_t)tid * (2 + c + c * c);
+}
+
+static double *scratch_of(const rsweep *x, int tid)
+{
+	return x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each;
+}
+
+static int threads_of(const meshik_workspace *ws)
+{
+	return ws->use < ws->threads ? ws->use : ws->threads;
+}
+
+/* wl[4 i + l] = w_t of lane l of block b (padded lanes: the last triangle,
+ * as the model's blocks are padded). */
+static void lane_weights(const rsweep *x, size_t b, double *wl)
+{
+	const meshik_model *m = x->m;
+	const mk_regions *rg = x->rg;
+	const size_t ne = m->ne;
+	memset(wl, 0, 4 * ne * sizeof *wl);
+	for (int l = 0; l < MK_LANES; l++) {
+		size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+		for (uint32_t q = rg->ptr[jj]; q < rg->ptr[jj + 1]; q++) {
+			const double p = rg->phi[q], *Wk = x->W + (size_t)rg->reg[q] * ne;
+			for (size_t i = 0; i < ne; i++) wl[4 * i + (size_t)l] += p * Wk[i];
+		}
+	}
+}
+
+/* --- right-hand sides ----------------------------------------------------- */
+
+MK_CLONES static void rhs_blocks(rsweep *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
+	double *acc = acc_of(x, tid), *wl = scratch_of(x, tid);
+	size_t lo, hi;
+	memset(acc, 0, 3 * m->nv * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		v4d R[9], S[9], Jr[9], f[9], g[6], a1[3], a2[3];
+		lane_weights(x, b, wl);
+		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, x->ws->tri_cache + b * 7 * MK_LANES, 0);
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int r = 0; r < 3; r++) {
+			a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
+			a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
+		}
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l;
+			if (j >= m->nt) break;
+			const uint32_t *t = m->tri + 3 * j;
+			for (int r = 0; r < 3; r++) {
+				acc[3 * (size_t)t[1] + (size_t)r] += a1[r][l];
+				acc[3 * (size_t)t[2] + (size_t)r] += a2[r][l];
+				acc[3 * (size_t)t[0] + (size_t)r] -= a1[r][l] + a2[r][l];
+			}
+		}
+	}
+}
+
+/* Columns 0..2: Gh^T f; column 3 + r nw + k ne + i: Gh^T phi_k (df/dw_i)_r,
+ * for the regions k of each triangle only. */
+MK_CLONES static void full_rhs_blocks(rsweep *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
+	const mk_regions *rg = x->rg;
+	const size_t ne = m->ne, k = x->k, nw = x->nw;
+	double *acc = acc_of(x, tid), *jac = scratch_of(x, tid), *wl = jac + 36 * ne;
+	size_t lo, hi;
+	memset(acc, 0, m->nv * k * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		v4d R[9], S[9], Jr[9], f[9], g[6];
+		lane_weights(x, b, wl);
+		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, NULL, 0);
+		v4_nl_block_jacobian(m, b, R, S, Jr, jac);
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l;
+			if (j >= m->nt) break;
+			const uint32_t *t = m->tri + 3 * j;
+			double *c0 = acc + t[0] * k, *c1 = acc + t[1] * k, *c2 = acc + t[2] * k;
+			for (int r = 0; r < 3; r++) {
+				double y0 = f[3 * r][l], y1 = f[3 * r + 1][l], y2 = f[3 * r + 2][l];
+				double a1 = g[0][l] * y0 + g[2][l] * y1 + g[4][l] * y2, a2 = g[1][l] * y0 + g[3][l] * y1 + g[5][l] * y2;
+				c1[r] += a1; c2[r] += a2; c0[r] -= a1 + a2;
+			}
+			for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++) {
+				const double p = rg->phi[q];
+				const size_t base = 3 + (size_t)rg->reg[q] * ne;
+				for (int r = 0; r < 3; r++)
+					for (size_t i = 0; i < ne; i++) {
+						const double *J = jac + (9 * i + 3 * (size_t)r) * MK_LANES + (size_t)l;
+						double y0 = p * J[0], y1 = p * J[MK_LANES], y2 = p * J[2 * MK_LANES];
+						double a1 = g[0][l] * y0 + g[2][l] * y1 + g[4][l] * y2;
+						double a2 = g[1][l] * y0 + g[3][l] * y1 + g[5][l] * y2;
+						size_t col = base + (size_t)r * nw + i;
+						c1[col] += a1; c2[col] += a2; c0[col] -= a1 + a2;
+					}
+			}
+		}
+	}
+}
+
+static void rhs_triangles(void *arg, int tid, int n)
+{
+	rsweep *x = arg;
+	if (x->jac) full_rhs_blocks(x, tid, n);
+	else rhs_blocks(x, tid, n);
+}
+
+/* The threads' rows summed into CHOLMOD's column-major block, bfix added
+ * to the pose columns, fixed rows zero (sweep.c: rhs_vertices). */
+static void rhs_vertices(void *arg, int tid, int n)
+{
+	rsweep *x = arg;
+	meshik_workspace *ws = x->ws;
+	const size_t k = x->k, nv = x->m->nv;
+	double *B = k == 3 ? ws->B3->x : ws->Bk->x;
+	int nthreads = threads_of(ws);
+	size_t lo, hi;
+	mk_split(nv, tid, n, &lo, &hi);
+	for (size_t v = lo; v < hi; v++)
+		for (size_t col = 0; col < k; col++) {
+			double s = 0;
+			if (!ws->fixed[v]) {
+				s = col < 3 ? ws->bfix[3 * v + col] : 0;
+				for (int t = 0; t < nthreads; t++) s += acc_of(x, t)[v * k + col];
+			}
+			B[col * nv + v] = s;
+		}
+}
+
+void mk_rsweep_rhs(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W)
+{
+	rsweep x = {.ws = ws, .m = m, .rg = rg, .W = W, .nw = rg->K * m->ne, .k = 3};
+	meshik_model_release(ws->cache_model); /* tri_cache is rewritten */
+	ws->cache_model = NULL;
+	mk_ws_parallel(ws, rhs_triangles, &x);
+	mk_ws_parallel(ws, rhs_vertices, &x);
+	ws->cache_model = meshik_model_retain((meshik_model *)m);
+	ws->cache_mode = MK_CACHE_REGIONS;
+	memcpy(ws->cache_w, W, x.nw * sizeof(double));
+}
+
+void mk_rsweep_full_rhs(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W)
+{
+	size_t nw = rg->K * m->ne;
+	rsweep x = {.ws = ws, .m = m, .rg = rg, .W = W, .nw = nw, .k = 3 * (nw + 1), .jac = 1};
+	mk_ws_parallel(ws, rhs_triangles, &x);
+	mk_ws_parallel(ws, rhs_vertices, &x);
+}
+
+/* --- energy and gradient at an exact pose --------------------------------- */
+
+MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
+	const mk_regions *rg = x->rg;
+	const size_t ne = m->ne;
+	double *part = part_of(x, tid), *grad = part + 1;
+	double *lacc = scratch_of(x, tid), *wl = lacc + 4 * ne;
+	v4d E = v4_set1(0);
+	size_t lo, hi;
+	memset(grad, 0, x->nw * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid;
+		lane_weights(x, b, wl);
+		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, x->cached ? x->ws->tri_cache + b * 7 * MK_LANES : NULL, x->cached);
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+			const uint32_t *t = m->tri + 3 * jj;
+			const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
+			for (int r = 0; r < 3; r++) {
+				e1[r][l] = p1[r] - p0[r];
+				e2[r][l] = p2[r] - p0[r];
+			}
+			valid[l] = j < m->nt ? 1.0 : 0.0;
+		}
+		for (int r = 0; r < 3; r++) {
+			v4d df = d[0] * f[3 * r] + d[1] * f[3 * r + 1] + d[2] * f[3 * r + 2];
+			for (int q = 0; q < 3; q++) {
+				v4d rq = g[2 * q] * e1[r] + g[2 * q + 1] * e2[r] - (f[3 * r + q] - d[q] * df);
+				res[3 * r + q] = rq * valid;
+				E += res[3 * r + q] * res[3 * r + q];
+			}
+		}
+		memset(lacc, 0, 4 * ne * sizeof(double));
+		v4_nl_block_gradient(m, b, R, S, Jr, res, lacc);
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l;
+			if (j >= m->nt) break;
+			for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++) {
+				const double p = rg->phi[q];
+				double *gk = grad + (size_t)rg->reg[q] * ne;
+				for (size_t i = 0; i < ne; i++) gk[i] += p * lacc[4 * i + (size_t)l];
+			}
+		}
+	}
+	part[0] = E[0] + E[1] + E[2] + E[3];
+}
+
+static void residual_triangles(void *arg, int tid, int n)
+{
+	residual_blocks(arg, tid, n);
+}
+
+double mk_rsweep_residual(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W,
+                          const double *pos, double *grad)
+{
+	size_t nw = rg->K * m->ne;
+	rsweep x = {.ws = ws, .m = m, .rg = rg, .W = W, .nw = nw, .pos = pos};
+	x.cached = ws->cache_model == m && ws->cache_mode == MK_CACHE_REGIONS &&
+	           memcmp(ws->cache_w, W, nw * sizeof(double)) == 0;
+	mk_ws_parallel(ws, residual_triangles, &x);
+	double E = 0;
+	memset(grad, 0, nw * sizeof(double));
+	for (int t = 0; t < threads_of(ws); t++) {
+		const double *part = part_of(&x, t);
+		E += part[0];
+		for (size_t i = 0; i < nw; i++) grad[i] += part[1 + i];
+	}
+	return E;
+}
+
+/* --- the full iteration's reduced system ---------------------------------- */
+
+static void full_rows(void *arg, int tid, int n)
+{
+	rsweep *x = arg;
+	meshik_workspace *ws = x->ws;
+	size_t nv = x->m->nv, k = x->k, lo, hi;
+	mk_split(nv, tid, n, &lo, &hi);
+	for (size_t v = lo; v < hi; v++) {
+		double *row = ws->rows + v * k;
+		if (ws->fixed[v])
+			for (size_t col = 0; col < k; col++) row[col] = col < 3 ? ws->cval[3 * v + col] : 0;
+		else
+			for (size_t col = 0; col < k; col++) row[col] = x->X[col][v];
+		for (int r = 0; r < 3; r++) x->pos_out[3 * v + r] = row[r];
+	}
+}
+
+static void flush_block(const double *D, const double *a, int rows, int ld, int nw, double *N, double *grad)
+{
+	if (rows == 0) return;
+	const double one = 1.0;
+	const int inc = 1;
+	dsyrk_("U", "T", &nw, &rows, &one, D, &ld, &one, N, &nw);
+	dgemv_("T", &rows, &nw, &one, D, &ld, a, &inc, &one, grad, &inc);
+}
+
+/* D = Gh Z - P phi J for every column of Z (Z is dense over the vertices,
+ * so every triangle has a row in every column), a the residual. */
+MK_CLONES static void full_reduce_blocks(rsweep *x, int tid, int n)
+{
+	meshik_workspace *ws = x->ws;
+	const meshik_model *m = x->m;
+	const mk_regions *rg = x->rg;
+	const size_t ne = m->ne, k = x->k, nw = x->nw, K = rg->K;
+	const int ld = 9 * MK_CHUNK;
+	double *jac = scratch_of(x, tid), *a = jac + 36 * ne, *D = a + ld, *wl = D + nw * (size_t)ld, *phib = wl + 4 * ne;
+	double *part = part_of(x, tid), *grad = part + 1, *N = grad + nw;
+	v4d E = v4_set1(0);
+	int rows = 0;
+	size_t lo, hi;
+	memset(grad, 0, (nw + nw * nw) * sizeof(double));
+	mk_split(m->nblocks, tid, n, &lo, &hi);
+	for (size_t b = lo; b < hi; b++) {
+		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], valid;
+		lane_weights(x, b, wl);
+		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, NULL, 0);
+		v4_nl_block_jacobian(m, b, R, S, Jr, jac);
+		const double *ob = m->opb + b * 9 * MK_LANES;
+		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
+		const double *x0[MK_LANES], *x1[MK_LANES], *x2[MK_LANES];
+		memset(phib, 0, 4 * K * sizeof(double));
+		for (int l = 0; l < MK_LANES; l++) {
+			size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+			const uint32_t *t = m->tri + 3 * jj;
+			x0[l] = ws->rows + t[0] * k; x1[l] = ws->rows + t[1] * k; x2[l] = ws->rows + t[2] * k;
+			valid[l] = j < m->nt ? 1.0 : 0.0;
+			for (uint32_t q = rg->ptr[jj]; q < rg->ptr[jj + 1]; q++) phib[4 * (size_t)rg->reg[q] + (size_t)l] = rg->phi[q];
+		}
+		for (size_t col = 0; col < k; col++) {
+			size_t c3 = col - 3, rem = col < 3 ? 0 : c3 % nw;
+			int r = col < 3 ? (int)col : (int)(c3 / nw);
+			v4d e1, e2, y[3];
+			for (int l = 0; l < MK_LANES; l++) {
+				e1[l] = x1[l][col] - x0[l][col];
+				e2[l] = x2[l][col] - x0[l][col];
+			}
+			if (col < 3) {
+				for (int c = 0; c < 3; c++) y[c] = f[3 * r + c];
+			} else {
+				v4d p = v4_load(phib + 4 * (rem / ne));
+				const double *J = jac + (9 * (rem % ne) + 3 * (size_t)r) * MK_LANES;
+				for (int c = 0; c < 3; c++) y[c] = p * v4_load(J + (size_t)c * MK_LANES);
+			}
+			v4d dy = d[0] * y[0] + d[1] * y[1] + d[2] * y[2];
+			for (int c = 0; c < 3; c++) {
+				v4d res = (g[2 * c] * e1 + g[2 * c + 1] * e2 - (y[c] - d[c] * dy)) * valid;
+				size_t row = (size_t)rows + (3 * (size_t)r + (size_t)c) * MK_LANES;
+				if (col < 3) {
+					v4_store(a + row, res);
+					E += res * res;
+				} else {
+					v4_store(D + rem * (size_t)ld + row, res);
+				}
+			}
+		}
+		rows += 9 * MK_LANES;
+		if (rows == ld) {
+			flush_block(D, a, rows, ld, (int)nw, N, grad);
+			rows = 0;
+		}
+	}
+	flush_block(D, a, rows, ld, (int)nw, N, grad);
+	part[0] = E[0] + E[1] + E[2] + E[3];
+}
+
+static void full_triangles(void *arg, int tid, int n)
+{
+	full_reduce_blocks(arg, tid, n);
+}
+
+double mk_rsweep_full_reduce(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W,
+                             const double *const *X, double *pos, double *N, double *grad)
+{
+	const size_t nw = rg->K * m->ne;
+	rsweep x = {.ws = ws, .m = m, .rg = rg, .W = W, .nw = nw, .k = 3 * (nw + 1), .X = X, .pos_out = pos};
+	mk_ws_parallel(ws, full_rows, &x);
+	mk_ws_parallel(ws, full_triangles, &x);
+	double E = 0;
+	memset(grad, 0, nw * sizeof(double));
+	memset(N, 0, nw * nw * sizeof(double));
+	for (int t = 0; t < threads_of(ws); t++) {
+		const double *part = part_of(&x, t);
+		E += part[0];
+		for (size_t i = 0; i < nw; i++) grad[i] += part[1 + i];
+		for (size_t i2 = 0; i2 < nw; i2++)
+			for (size_t i = 0; i <= i2; i++) N[i2 * nw + i] += part[1 + nw + i2 * nw + i];
+	}
+	for (size_t i2 = 0; i2 < nw; i2++)
+		for (size_t i = 0; i < i2; i++) N[i * nw + i2] = N[i2 * nw + i];
+	return E;
+}
+
+/* --- the reference (scalar) feature space ---------------------------------- */
+
+void mk_regions_features(const meshik_model *m, const mk_regions *rg, const double *W, double *f, double *jac)
+{
+	const size_t ne = m->ne, nt = m->nt, nw = rg->K * ne;
+	double wt[64], jt[9 * 64]; /* ne <= 64: the tests' models */
+	if (jac) memset(jac, 0, 9 * nt * nw * sizeof *jac);
+	for (size_t j = 0; j < nt; j++) {
+		for (size_t i = 0; i < ne && i < 64; i++) wt[i] = 0;
+		for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++)
+			for (size_t i = 0; i < ne && i < 64; i++) wt[i] += rg->phi[q] * W[(size_t)rg->reg[q] * ne + i];
+		double R[9], S[9], Jr[9], fj[9];
+		mk_nl_tri(m, j, wt, R, S, Jr, fj);
+		if (f) memcpy(f + 9 * j, fj, sizeof fj);
+		if (!jac) continue;
+		mk_nl_tri_jacobian(m, j, R, S, Jr, jt);
+		for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++)
+			for (size_t i = 0; i < ne && i < 64; i++)
+				for (int c = 0; c < 9; c++)
+					jac[((size_t)rg->reg[q] * ne + i) * 9 * nt + 9 * j + (size_t)c] = rg->phi[q] * jt[9 * i + (size_t)c];
+	}
+}

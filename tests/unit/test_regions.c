@@ -1,0 +1,388 @@
+/*
+ * test_regions.c - spatially varying example weights (regions.c,
+ * regsweep.c, the region solve in solver.c) on meshes the test generates.
+ *
+ *   - the regions: K, centres (handles first), phi a partition of unity
+ *     with no value below 1e-6, area shares summing to 1, adjacency;
+ *   - the blended feature's Jacobian against central finite differences;
+ *   - the sweeps: the gradient sweep's gradient against finite differences
+ *     of its own energy, and the full iteration's Gauss-Newton matrix and
+ *     gradient (with Z = 0) against J^T P J and J^T P res from that
+ *     Jacobian;
+ *   - regions = 1 is the paper bit for bit (poses and weights, over a drag);
+ *   - a bar with two joints, whose two examples each bend one joint, posed
+ *     with both bent: the regions (beta 0.01) reach the target within 1 %
+ *     of the mean edge length, the paper (one weight vector) cannot (> 10 %);
+ *   - hostile options are refused with MESHIK_EINVAL.
+ */
+#include "meshik.h"
+#include "regions.h"
+#include "check.h"
+
+#include <stdint.h>
+#include <string.h>
+
+typedef struct bar {
+	size_t seg, ring, nv, nt;
+	uint32_t *tri;
+	double *ref;
+} bar;
+
+#define LEN 6.0
+#define RAD 0.3
+
+static bar bar_make(size_t seg, size_t ring)
+{
+	bar b = {seg, ring, meshik_bar_vertex_count(seg, ring), meshik_bar_triangle_count(seg, ring), NULL, NULL};
+	b.tri = malloc(3 * b.nt * sizeof(uint32_t));
+	b.ref = malloc(3 * b.nv * sizeof(double));
+	meshik_bar_generate(seg, ring, LEN, RAD, 0, b.ref, b.tri);
+	return b;
+}
+
+/* Heading of the centre line at arclength s: the middle (s = LEN/2) keeps
+ * its place; joint 1 (around s = 1.2) turns the first part by a1, joint 2
+ * (around s = LEN - 1.2) the last part by a2, both about z, each over a
+ * zone of half-width 0.4 (a circular arc). */
+static double heading(double s, double a1, double a2)
+{
+	const double h = 0.4, j1 = 1.2, j2 = LEN - 1.2;
+	double t1 = fmin(fmax((j1 + h - s) / (2 * h), 0), 1), t2 = fmin(fmax((s - (j2 - h)) / (2 * h), 0), 1);
+	return -a1 * t1 + a2 * t2;
+}
+
+/* The straight bar bent at its joints: (x, y, z) -> c(x) + y n(x) + z e_z. */
+static double *bar_joints(const bar *b, double a1, double a2)
+{
+	double *p = malloc(3 * b->nv * sizeof(double));
+	for (size_t v = 0; v < b->nv; v++) {
+		double x = b->ref[3 * v], cx = LEN / 2, cy = 0;
+		const int n = 4000;
+		double ds = (x - LEN / 2) / n;
+		for (int i = 0; i < n; i++) { /* midpoint rule from the middle */
+			double ph = heading(LEN / 2 + (i + 0.5) * ds, a1, a2);
+			cx += cos(ph) * ds;
+			cy += sin(ph) * ds;
+		}
+		double ph = heading(x, a1, a2);
+		p[3 * v] = cx - sin(ph) * b->ref[3 * v + 1];
+		p[3 * v + 1] = cy + cos(ph) * b->ref[3 * v + 1];
+		p[3 * v + 2] = b->ref[3 * v + 2];
+	}
+	return p;
+}
+
+static meshik_model *model_of(const bar *b, double **ex, size_t ne)
+{
+	meshik_model_desc d = {b->nv, b->nt, ne, b->ref, b->tri, (const double *const *)ex};
+	meshik_error err;
+	meshik_model *m = meshik_model_create(&d, &err);
+	if (!m) printf("# model_create: %s\n", err.message);
+	return m;
+}
+
+static uint64_t rng = 88172645463325252ull;
+static double urand(void)
+{
+	rng ^= rng << 13; rng ^= rng >> 7; rng ^= rng << 17;
+	return (double)(rng >> 11) / 9007199254740992.0;
+}
+
+static double mean_edge(const bar *b)
+{
+	double s = 0;
+	for (size_t j = 0; j < b->nt; j++)
+		for (int c = 0; c < 3; c++) {
+			const double *p = b->ref + 3 * b->tri[3 * j + c], *q = b->ref + 3 * b->tri[3 * j + (c + 1) % 3];
+			s += sqrt((p[0] - q[0]) * (p[0] - q[0]) + (p[1] - q[1]) * (p[1] - q[1]) + (p[2] - q[2]) * (p[2] - q[2]));
+		}
+	return s / (3.0 * (double)b->nt);
+}
+
+static double max_dist(const double *a, const double *b, size_t nv)
+{
+	double m = 0;
+	for (size_t v = 0; v < nv; v++) {
+		double dx = a[3 * v] - b[3 * v], dy = a[3 * v + 1] - b[3 * v + 1], dz = a[3 * v + 2] - b[3 * v + 2];
+		m = fmax(m, sqrt(dx * dx + dy * dy + dz * dz));
+	}
+	return m;
+}
+
+/* Handles: both cap centres, two vertices of each end ring, three of the middle ring. */
+static size_t joint_handles(const bar *b, uint32_t *hv)
+{
+	size_t n = 0, r = b->ring, mid = b->seg / 2;
+	hv[n++] = (uint32_t)((b->seg + 1) * r);
+	hv[n++] = (uint32_t)((b->seg + 1) * r + 1);
+	hv[n++] = 0; hv[n++] = (uint32_t)(r / 2);
+	hv[n++] = (uint32_t)(b->seg * r); hv[n++] = (uint32_t)(b->seg * r + r / 2);
+	for (size_t k = 0; k < 3; k++) hv[n++] = (uint32_t)(mid * r + k * r / 3);
+	return n;
+}
+
+static void test_build(const bar *b, meshik_model *m)
+{
+	uint32_t hv[16];
+	size_t nh = joint_handles(b, hv);
+	uint32_t sorted[16];
+	memcpy(sorted, hv, nh * sizeof *hv);
+	for (size_t i = 0; i < nh; i++)
+		for (size_t k = i + 1; k < nh; k++)
+			if (sorted[k] < sorted[i]) { uint32_t t = sorted[i]; sorted[i] = sorted[k]; sorted[k] = t; }
+	mk_regions *rg = mk_regions_build(m, sorted, nh, 12, NULL);
+	CHECK("regions: built", rg != NULL, "NULL");
+	if (!rg) return;
+	CHECK("regions: K = max(12, handles)", rg->K == 12, "K = %zu", rg->K);
+	int handles_first = 1;
+	for (size_t k = 0; k < nh; k++) handles_first &= rg->centre[k] == sorted[k];
+	CHECK("regions: the handles are the first centres", handles_first, "no");
+	double worst_sum = 0, smallest = 1, omega = 0;
+	size_t most = 0;
+	for (size_t j = 0; j < b->nt; j++) {
+		double s = 0;
+		for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++) { s += rg->phi[q]; smallest = fmin(smallest, rg->phi[q]); }
+		worst_sum = fmax(worst_sum, fabs(s - 1));
+		if (rg->ptr[j + 1] - rg->ptr[j] > most) most = rg->ptr[j + 1] - rg->ptr[j];
+	}
+	for (size_t k = 0; k < rg->K; k++) omega += rg->omega[k];
+	CHECK("regions: phi sums to 1 per triangle", worst_sum < 1e-12, "off by %g", worst_sum);
+	CHECK("regions: no phi below 1e-6", smallest >= 1e-6, "smallest %g", smallest);
+	CHECK("regions: a few nonzero phi per triangle, not all K", most >= 2 && most < rg->K, "at most %zu", most);
+	CHECK_NEAR("regions: area shares sum to 1", omega, 1.0, 1e-12);
+	CHECK("regions: adjacency", rg->nadj >= rg->K - 1 && rg->nadj < rg->K * (rg->K - 1) / 2, "%zu pairs", rg->nadj);
+	CHECK("regions: width positive", rg->width > 0 && rg->width < LEN, "s = %g", rg->width);
+	/* transfer onto itself is the identity */
+	size_t ne = meshik_model_example_count(m), nw = rg->K * ne;
+	double *W = malloc(nw * sizeof *W), *W2 = malloc(nw * sizeof *W2);
+	for (size_t i = 0; i < nw; i++) W[i] = urand() - 0.5;
+	int rc = mk_regions_transfer(rg, W, rg, W2, ne);
+	CHECK("regions: transfer onto the same regions is the identity", rc == 0 && max_dist(W, W2, nw / 3) < 1e-6,
+	      "rc %d, off by %g", rc, max_dist(W, W2, nw / 3));
+	free(W); free(W2);
+	mk_regions_free(rg);
+}
+
+/* The sweeps at a pose that is not optimal, on a work space set up by hand:
+ * no fixed vertices, no handle terms. */
+static void test_jacobian(meshik_model *m)
+{
+	uint32_t hv[3] = {0, 7, 20};
+	mk_regions *rg = mk_regions_build(m, hv, 3, 4, NULL);
+	if (!rg) { CHECK("jacobian: regions", 0, "NULL"); return; }
+	const size_t ne = m->ne, nt = m->nt, nw = rg->K * ne;
+	double *W = malloc(nw * sizeof *W), *Wp = malloc(nw * sizeof *W);
+	for (size_t i = 0; i < nw; i++) W[i] = 0.3 + 0.8 * urand();
+	double *f = malloc(9 * nt * sizeof *f), *fp = malloc(9 * nt * sizeof *f), *fm = malloc(9 * nt * sizeof *f);
+	double *jac = malloc(9 * nt * nw * sizeof *jac);
+	mk_regions_features(m, rg, W, f, jac);
+	double worst = 0, scale = 0;
+	const double h = 1e-6;
+	for (size_t c = 0; c < nw; c++) {
+		memcpy(Wp, W, nw * sizeof *W);
+		Wp[c] += h;
+		mk_regions_features(m, rg, Wp, fp, NULL);
+		Wp[c] -= 2 * h;
+		mk_regions_features(m, rg, Wp, fm, NULL);
+		for (size_t q = 0; q < 9 * nt; q++) {
+			double fd = (fp[q] - fm[q]) / (2 * h);
+			worst = fmax(worst, fabs(fd - jac[c * 9 * nt + q]));
+			scale = fmax(scale, fabs(jac[c * 9 * nt + q]));
+		}
+	}
+	CHECK("jacobian: blended features vs central differences", worst <= 1e-7 * scale, "%g (scale %g)", worst, scale);
+
+	/* the gradient sweep, against finite differences of its own energy */
+	meshik_workspace *ws = meshik_workspace_create(1, NULL);
+	if (mk_ws_reserve_nw(ws, m, nw) != 0) { CHECK("jacobian: work space", 0, "no memory"); return; }
+	double *pos = malloc(3 * m->nv * sizeof *pos), *g = malloc(nw * sizeof *g), *g2 = malloc(nw * sizeof *g);
+	for (size_t i = 0; i < 3 * m->nv; i++) pos[i] = m->ref[i] + 0.05 * (urand() - 0.5);
+	memset(ws->fixed, 0, m->nv);
+	memset(ws->bfix, 0, 3 * m->nv * sizeof(double));
+	double E0 = mk_rsweep_residual(ws, m, rg, W, pos, g);
+	double gworst = 0, gscale = 0;
+	for (size_t c = 0; c < nw; c++) {
+		memcpy(Wp, W, nw * sizeof *W);
+		Wp[c] += 1e-5;
+		double Ep = mk_rsweep_residual(ws, m, rg, Wp, pos, g2);
+		Wp[c] -= 2e-5;
+		double Em = mk_rsweep_residual(ws, m, rg, Wp, pos, g2);
+		double fd = (Ep - Em) / (2e-5) / 2; /* g is the half gradient */
+		gworst = fmax(gworst, fabs(fd - g[c]));
+		gscale = fmax(gscale, fabs(g[c]));
+	}
+	CHECK("jacobian: gradient sweep vs differences of its energy", E0 > 0 && gworst <= 1e-6 * gscale,
+	      "%g (scale %g, E %g)", gworst, gscale, E0);
+	/* the cached second sweep at the same W (after the rhs sweep) agrees */
+	mk_rsweep_rhs(ws, m, rg, W);
+	double E1 = mk_rsweep_residual(ws, m, rg, W, pos, g2);
+	CHECK("jacobian: the cached gradient sweep agrees", fabs(E1 - E0) <= 1e-12 * E0 && max_dist(g, g2, nw / 3) <= 1e-12 * gscale,
+	      "E %g vs %g", E1, E0);
+
+	/* the full iteration's system with Z = 0: N = sum (P J)^T (P J), grad = -sum (P J)^T res */
+	const size_t k = 3 * (nw + 1);
+	double *Xbuf = calloc(k * m->nv, sizeof *Xbuf);
+	const double **X = malloc(k * sizeof *X);
+	for (size_t c = 0; c < k; c++) X[c] = Xbuf + c * m->nv;
+	for (size_t v = 0; v < m->nv; v++)
+		for (int r = 0; r < 3; r++) Xbuf[(size_t)r * m->nv + v] = pos[3 * v + r];
+	double *N = malloc(nw * nw * sizeof *N), *gf = malloc(nw * sizeof *gf), *pos2 = malloc(3 * m->nv * sizeof *pos2);
+	double Ef = mk_rsweep_full_reduce(ws, m, rg, W, X, pos2, N, gf);
+	double nworst = 0, nscale = 0;
+	for (size_t a = 0; a < nw; a++)
+		for (size_t c = 0; c < nw; c++) {
+			double s = 0;
+			for (size_t j = 0; j < nt; j++) {
+				const double *d = m->op[j].d;
+				for (int r = 0; r < 3; r++) {
+					const double *ya = jac + a * 9 * nt + 9 * j + 3 * r, *yc = jac + c * 9 * nt + 9 * j + 3 * r;
+					double da = d[0] * ya[0] + d[1] * ya[1] + d[2] * ya[2], dc = d[0] * yc[0] + d[1] * yc[1] + d[2] * yc[2];
+					for (int q = 0; q < 3; q++) s += (ya[q] - d[q] * da) * (yc[q] - d[q] * dc);
+				}
+			}
+			nworst = fmax(nworst, fabs(s - N[a * nw + c]));
+			nscale = fmax(nscale, fabs(s));
+		}
+	CHECK("jacobian: full iteration's N (Z = 0) = J^T P J", nworst <= 1e-10 * nscale, "%g (scale %g)", nworst, nscale);
+	CHECK("jacobian: full iteration's gradient and energy = the sweep's",
+	      max_dist(gf, g, nw / 3) <= 1e-10 * gscale && fabs(Ef - E0) <= 1e-10 * E0, "E %g vs %g", Ef, E0);
+	free(Xbuf); free(X); free(N); free(gf); free(pos2);
+	free(pos); free(g); free(g2);
+	meshik_workspace_destroy(ws);
+	free(W); free(Wp); free(f); free(fp); free(fm); free(jac);
+	mk_regions_free(rg);
+}
+
+/* regions 0 and 1 answer the same bits, over a cold solve and a drag. */
+static void test_one_region(const bar *b, meshik_model *m, const double *target)
+{
+	uint32_t hv[16];
+	size_t nh = joint_handles(b, hv);
+	double hp[48];
+	int same = 1;
+	meshik_solver *s[2];
+	for (int q = 0; q < 2; q++) {
+		meshik_solver_options o;
+		meshik_solver_options_default(&o);
+		o.regions = q;
+		s[q] = meshik_solver_create(m, &o, NULL);
+	}
+	double *x[2] = {malloc(3 * b->nv * sizeof(double)), malloc(3 * b->nv * sizeof(double))};
+	double w[2][4];
+	for (int frame = 0; frame < 6; frame++) {
+		for (size_t h = 0; h < nh; h++)
+			for (int r = 0; r < 3; r++) hp[3 * h + r] = target[3 * hv[h] + r] + (h == 0 ? 0.02 * frame : 0);
+		for (int q = 0; q < 2; q++) {
+			meshik_solver_set_handles(s[q], hv, hp, nh, NULL);
+			meshik_solver_solve(s[q], x[q], w[q], NULL, NULL);
+		}
+		same &= memcmp(x[0], x[1], 3 * b->nv * sizeof(double)) == 0 && memcmp(w[0], w[1], m->ne * sizeof(double)) == 0;
+	}
+	CHECK("regions = 1 equals the paper bit for bit", same && meshik_solver_region_count(s[1]) == 0, "differs");
+	for (int q = 0; q < 2; q++) { meshik_solver_destroy(s[q]); free(x[q]); }
+}
+
+static void test_two_joints(const bar *b, meshik_model *m, const double *target)
+{
+	uint32_t hv[16];
+	size_t nh = joint_handles(b, hv);
+	double hp[48];
+	for (size_t h = 0; h < nh; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
+	double edge = mean_edge(b), err[2] = {0, 0};
+	double *x = malloc(3 * b->nv * sizeof(double));
+	for (int q = 0; q < 2; q++) {
+		meshik_solver_options o;
+		meshik_solver_options_default(&o);
+		o.regions = q ? 12 : 0;
+		/* the target lies in the regions' space, so the smoothness term
+		 * only pulls away from it (max error 0.0027 edge lengths at beta
+		 * 0.01, 0.023 at 0.1, 0.12 at 1): a small beta shows the space */
+		o.region_beta = 0.01;
+		meshik_error e;
+		meshik_solver *s = meshik_solver_create(m, &o, &e);
+		meshik_solve_stats st;
+		int rc = meshik_solver_set_handles(s, hv, hp, nh, &e);
+		if (rc == MESHIK_OK) rc = meshik_solver_solve(s, x, NULL, &st, &e);
+		err[q] = rc == MESHIK_OK ? max_dist(x, target, b->nv) / edge : INFINITY;
+		printf("# two joints, %s: max error %.4g edge lengths, %d iterations (%d full), energy %.3g\n",
+		       q ? "12 regions" : "paper", err[q], st.iterations, st.full_iterations, st.energy);
+		if (q) {
+			const double *W = meshik_solver_region_weights(s);
+			size_t K = meshik_solver_region_count(s);
+			for (size_t k = 0; W && k < K; k++) printf("#   W_%zu = (%.3f, %.3f)\n", k, W[2 * k], W[2 * k + 1]);
+		}
+		meshik_solver_destroy(s);
+	}
+	CHECK("two joints: the paper's one weight vector cannot bend both", err[0] > 0.1, "error %g edge lengths", err[0]);
+	CHECK("two joints: the regions bend both within 1 % of the edge length", err[1] <= 0.01, "error %g edge lengths",
+	      err[1]);
+	free(x);
+}
+
+static void test_hostile(meshik_model *m, meshik_model *lin_m)
+{
+	(void)lin_m;
+	int bad[] = {-1, 257, 1 << 30};
+	int refused = 1;
+	for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+		meshik_solver_options o;
+		meshik_solver_options_default(&o);
+		o.regions = bad[i];
+		meshik_error e;
+		meshik_solver *s = meshik_solver_create(m, &o, &e);
+		refused &= s == NULL && e.code == MESHIK_EINVAL;
+		meshik_solver_destroy(s);
+	}
+	double badf[] = {-1, NAN, INFINITY};
+	for (size_t i = 0; i < 3; i++)
+		for (int which = 0; which < 2; which++) {
+			meshik_solver_options o;
+			meshik_solver_options_default(&o);
+			o.regions = 12;
+			if (which) o.region_alpha = badf[i]; else o.region_beta = badf[i];
+			meshik_error e;
+			meshik_solver *s = meshik_solver_create(m, &o, &e);
+			refused &= s == NULL && e.code == MESHIK_EINVAL;
+			meshik_solver_destroy(s);
+		}
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.regions = 12;
+	o.mode = MESHIK_LINEAR;
+	meshik_error e;
+	meshik_solver *s = meshik_solver_create(m, &o, &e);
+	refused &= s == NULL && e.code == MESHIK_EINVAL;
+	meshik_solver_destroy(s);
+	CHECK("hostile region options are refused (EINVAL)", refused, "accepted");
+	/* 256 regions on a mesh with fewer vertices: capped, solved */
+	meshik_solver_options_default(&o);
+	o.regions = 256;
+	s = meshik_solver_create(m, &o, &e);
+	uint32_t hv[2] = {0, (uint32_t)(meshik_model_vertex_count(m) - 1)};
+	double hp[6];
+	memcpy(hp, meshik_model_reference(m), 3 * sizeof(double));
+	memcpy(hp + 3, meshik_model_reference(m) + 3 * hv[1], 3 * sizeof(double));
+	hp[3] += 0.1;
+	int rc = meshik_solver_set_handles(s, hv, hp, 2, &e);
+	if (rc == MESHIK_OK) rc = meshik_solver_solve(s, NULL, NULL, NULL, &e);
+	size_t K = meshik_solver_region_count(s);
+	CHECK("256 regions on a small mesh: capped and solved", rc == MESHIK_OK && K >= 2 && K <= 256, "rc %d K %zu", rc, K);
+	meshik_solver_destroy(s);
+}
+
+int main(void)
+{
+	bar b = bar_make(30, 8);
+	double *ex[2] = {bar_joints(&b, 1.0, 0), bar_joints(&b, 0, 1.0)};
+	double *target = bar_joints(&b, 1.0, 1.0);
+	meshik_model *m = model_of(&b, ex, 2);
+	if (!m) return 1;
+	test_build(&b, m);
+	test_jacobian(m);
+	test_one_region(&b, m, target);
+	test_two_joints(&b, m, target);
+	test_hostile(m, NULL);
+	meshik_model_release(m);
+	free(ex[0]); free(ex[1]); free(target); free(b.tri); free(b.ref);
+	return CHECK_DONE();
+}
