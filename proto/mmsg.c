@@ -858,10 +858,26 @@ int mmsg_build_leave(mmsg_buf *out, const char *id)
 	return finish(out);
 }
 
+void mmsg_json_region_weights(mmsg_buf *b, const double *w, size_t regions, size_t count)
+{
+	buf_puts(b, "[");
+	for (size_t k = 0; k < regions; k++) {
+		if (k) buf_puts(b, ",");
+		mmsg_json_doubles(b, w + k * count, count, MMSG_PREC_DOUBLE);
+	}
+	buf_puts(b, "]");
+}
+
 int mmsg_build_solved(mmsg_buf *out, const mmsg_solved *s)
 {
+	return mmsg_build_solved_regions(out, s, NULL, 0);
+}
+
+int mmsg_build_solved_regions(mmsg_buf *out, const mmsg_solved *s, const double *region_weights,
+                              size_t region_count)
+{
 	if (!out || !s || !handle_list_ok(&s->handles) || (s->weight_count && !s->weights) ||
-	    (s->answer_count && !s->answers))
+	    (s->answer_count && !s->answers) || (region_count && !region_weights))
 		return -1;
 	mmsg_buf_reset(out);
 	buf_puts(out, "{\"type\":\"solved\"");
@@ -887,6 +903,10 @@ int mmsg_build_solved(mmsg_buf *out, const mmsg_solved *s)
 	}
 	key(out, "weights");
 	mmsg_json_doubles(out, s->weights, s->weight_count, MMSG_PREC_DOUBLE);
+	if (region_count) {
+		key(out, "region_weights");
+		mmsg_json_region_weights(out, region_weights, region_count, s->weight_count);
+	}
 	key(out, "solve_ms");
 	if (isfinite(s->solve_ms))
 		buf_printf(out, "%.3f", s->solve_ms);

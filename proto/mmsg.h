@@ -252,6 +252,10 @@ int mmsg_build_welcome(mmsg_buf *out, const mmsg_welcome *w);
  * welcome and of GET /v1/sessions/{id}. */
 void mmsg_json_quant_box(mmsg_buf *b, const float min[3], const float max[3]);
 
+/* Appends [[w_00, ..], [w_10, ..], ..]: `regions` rows of `count` doubles
+ * (MMSG_PREC_DOUBLE), the "region_weights" of a solved pose. */
+void mmsg_json_region_weights(mmsg_buf *b, const double *w, size_t regions, size_t count);
+
 /* {"type":"join","client":{"id":id,"name":name}} */
 int mmsg_build_join(mmsg_buf *out, const char *id, const char *name);
 
@@ -260,8 +264,12 @@ int mmsg_build_leave(mmsg_buf *out, const char *id);
 
 /* {"type":"solved","pose":p,"seq":n,"answers":[{"client":..,"seq":n},..],
  *  "iterations":k,["converged":b,"residual":r,]"weights":[..],
- *  "solve_ms":t,["factor":"..",]"handles":[..]} */
+ *  ["region_weights":[[..],..],]"solve_ms":t,["factor":"..",]"handles":[..]} */
 int mmsg_build_solved(mmsg_buf *out, const mmsg_solved *s);
+/* The same with "region_weights" (after "weights") when region_count > 0:
+ * region_count rows of s->weight_count doubles, region-major. */
+int mmsg_build_solved_regions(mmsg_buf *out, const mmsg_solved *s, const double *region_weights,
+                              size_t region_count);
 
 /* {"type":"error","seq":n,"error":{"code":code,"message":message}} */
 int mmsg_build_ws_error(mmsg_buf *out, uint32_t seq, const char *code,

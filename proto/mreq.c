@@ -225,6 +225,17 @@ static int session_from_tree(const cJSON *root, mreq_session *out, mreq_error *e
 			return BAD_REQUEST(err, "\"soft_weight\" must be a finite number >= 0");
 		out->soft_weight = jw->valuedouble;
 	}
+	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(root, "regions");
+	if (jr) {
+		if (!cJSON_IsNumber(jr) || !(jr->valuedouble >= 0 && jr->valuedouble <= 256) ||
+		    jr->valuedouble != floor(jr->valuedouble))
+			return set_err(err, "invalid_regions", 422,
+			               "\"regions\" must be an integer from 0 to 256 (0 or 1: one weight vector)");
+		out->regions = (int)jr->valuedouble;
+		if (out->regions >= 2 && out->mode == MREQ_MODE_LINEAR)
+			return set_err(err, "invalid_regions", 422,
+			               "\"regions\" needs the nonlinear mode (the regions blend in its rotation space)");
+	}
 	if (!(out->model = copy_string(jm->valuestring)))
 		return NO_MEMORY(err);
 	return 0;

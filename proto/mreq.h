@@ -119,15 +119,20 @@ typedef struct mreq_session {
 	                       format (an unknown id is the daemon's 404) */
 	mreq_mode mode;     /* "mode", default MREQ_MODE_NONLINEAR */
 	double soft_weight; /* "soft_weight", finite and >= 0; default 0 */
+	int regions;        /* "regions", an integer 0..256 (0 or 1: the paper's
+	                       one weight vector; >= 2 nonlinear mode only); default 0 */
 } mreq_session;
 
 /*
- * Decodes {"model": id, "mode": "nonlinear"|"linear", "soft_weight": w}.
+ * Decodes {"model": id, "mode": "nonlinear"|"linear", "soft_weight": w,
+ * "regions": K}.
  * Errors, in this order:
  *   invalid_json 400   not JSON;
  *   bad_request 400    not an object, or "model" missing / not a string;
  *                      "mode" present and not one of the two names;
  *                      "soft_weight" present and not a finite number >= 0;
+ *   invalid_regions 422  "regions" present and not an integer 0..256, or
+ *                      >= 2 with the linear mode;
  *   too_many 503       out of memory.
  * Returns 0 and fills *out (free with mreq_session_free), or -1 and fills
  * *err (err may be NULL) with *out zeroed.

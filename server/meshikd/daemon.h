@@ -217,6 +217,8 @@ typedef struct mkd_result {
 	const char *factor;      /* "reused" | "cached" | "modified" | "full" */
 	double *positions;       /* 3 V, malloc'd (success) */
 	double *weights;         /* E */
+	double *region_weights;  /* region_count x E, malloc'd (NULL: no regions) */
+	size_t region_count;
 } mkd_result;
 
 /* A file as stat() saw it: a different version means someone wrote it. */
@@ -238,6 +240,8 @@ struct mkd_session {
 	mkd_model *model;
 	meshik_mode mode;
 	double soft_weight;
+	int regions;             /* requested region count (0/1: one weight vector); the
+	                            regions themselves are derived by the solver, never stored */
 	mkd_daemon *d;
 
 	pthread_mutex_t lock;
@@ -261,7 +265,9 @@ struct mkd_session {
 	mkd_handle *handles;     /* sorted by vertex */
 	size_t handle_count;
 	double *positions;       /* 3 V */
-	double *weights;         /* E */
+	double *weights;         /* E (with regions: their area-weighted mean) */
+	double *region_weights;  /* region_count x E, region-major (NULL: none) */
+	size_t region_count;
 	meshik_solve_stats last_stats;
 	const char *last_factor;
 
@@ -390,12 +396,12 @@ void mkd_pool_stop(mkd_daemon *d);
 /* A new session with a fresh id and one fresh token per role (written
  * into tokens, 33 bytes each). */
 mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                             double soft_weight, char tokens[MKD_ROLE_COUNT][40],
+                             double soft_weight, int regions, char tokens[MKD_ROLE_COUNT][40],
                              meshik_error *err);
 /* A session restored from the store, not ready; takes over handles and
  * weights (malloc'd). */
 mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                 double soft_weight, const char *id,
+                                 double soft_weight, int regions, const char *id,
                                  unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
                                  mkd_handle *handles, size_t handle_count, double *weights);
 /* Makes a restored session usable: loads its model, makes its solver, and

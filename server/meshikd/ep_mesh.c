@@ -105,6 +105,10 @@ enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_res
 	}
 	mmsg_buf_append(&b, ",\"weights\":", 11);
 	mmsg_json_doubles(&b, res->weights, m->example_count, MMSG_PREC_DOUBLE);
+	if (res->region_count) {
+		mmsg_buf_append(&b, ",\"region_weights\":", 18);
+		mmsg_json_region_weights(&b, res->region_weights, res->region_count, m->example_count);
+	}
 	mmsg_buf_append(&b, ",\"positions\":", 13);
 	mmsg_json_doubles(&b, res->positions, 3 * m->vertex_count, MMSG_PREC_DOUBLE);
 	mmsg_buf_append(&b, "}", 1);

@@ -86,7 +86,7 @@ static enum MHD_Result create_session(mkd_request *r)
 	}
 	meshik_error err = {0, ""};
 	char tokens[MKD_ROLE_COUNT][40];
-	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, tokens, &err);
+	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, req.regions, tokens, &err);
 	mkd_model_release(m);
 	if (!s) {
 		unsigned st;
@@ -122,6 +122,7 @@ static enum MHD_Result create_session(mkd_request *r)
 	cJSON_AddStringToObject(o, "model", s->model->id);
 	cJSON_AddStringToObject(o, "mode", meshik_mode_name(s->mode));
 	cJSON_AddNumberToObject(o, "soft_weight", s->soft_weight);
+	cJSON_AddNumberToObject(o, "regions", s->regions);
 	cJSON_AddNumberToObject(o, "vertices", (double)s->model->vertex_count);
 	mkd_session_release(s);
 	rv = mkd_reply_cjson(r, 201, o);
@@ -152,6 +153,12 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 		mmsg_json_handles(&b, &hv.list);
 		mmsg_buf_append(&b, ",\"weights\":", 11);
 		mmsg_json_doubles(&b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
+		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
+		mmsg_buf_append(&b, num, (size_t)k);
+		if (s->region_count) {
+			mmsg_buf_append(&b, ",\"region_weights\":", 18);
+			mmsg_json_region_weights(&b, s->region_weights, s->region_count, s->model->example_count);
+		}
 		mmsg_buf_append(&b, ",\"clients\":[", 12);
 		for (size_t i = 0; i < s->client_count; i++) {
 			mmsg_buf_append(&b, i ? ",{\"id\":" : "{\"id\":", i ? 7 : 6);

@@ -148,7 +148,7 @@ const char *mkd_role_name(int role)
 
 /* The parts every session has, ready or not. */
 static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                  double soft_weight)
+                                  double soft_weight, int regions)
 {
 	mkd_session *s = calloc(1, sizeof *s);
 	if (!s)
@@ -156,6 +156,7 @@ static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode m
 	s->model = mkd_model_retain(model);
 	s->mode = mode;
 	s->soft_weight = soft_weight;
+	s->regions = regions;
 	s->d = d;
 	s->last_factor = "none";
 	atomic_store(&s->refcount, 1);
@@ -173,6 +174,7 @@ static int make_solver(mkd_session *s, meshik_error *err)
 	meshik_solver_options_default(&opt);
 	opt.mode = s->mode;
 	opt.soft_weight = s->soft_weight;
+	opt.regions = s->regions;
 	if (mkd_model_ensure(s->d, s->model, err))
 		return -1;
 	s->solver = meshik_solver_create(s->model->model, &opt, err);
@@ -180,10 +182,10 @@ static int make_solver(mkd_session *s, meshik_error *err)
 }
 
 mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                             double soft_weight, char tokens[MKD_ROLE_COUNT][40],
+                             double soft_weight, int regions, char tokens[MKD_ROLE_COUNT][40],
                              meshik_error *err)
 {
-	mkd_session *s = session_alloc(d, model, mode, soft_weight);
+	mkd_session *s = session_alloc(d, model, mode, soft_weight, regions);
 	if (!s) {
 		snprintf(err->message, sizeof err->message, "out of memory");
 		err->code = MESHIK_ENOMEM;
@@ -218,11 +220,11 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 }
 
 mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                 double soft_weight, const char *id,
+                                 double soft_weight, int regions, const char *id,
                                  unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
                                  mkd_handle *handles, size_t handle_count, double *weights)
 {
-	mkd_session *s = session_alloc(d, model, mode, soft_weight);
+	mkd_session *s = session_alloc(d, model, mode, soft_weight, regions);
 	if (!s)
 		return NULL;
 	snprintf(s->id, sizeof s->id, "%s", id);
@@ -329,6 +331,7 @@ void mkd_session_release(mkd_session *s)
 	free(s->handles);
 	free(s->positions);
 	free(s->weights);
+	free(s->region_weights);
 	free(s->clients);
 	pthread_mutex_destroy(&s->lock);
 	pthread_cond_destroy(&s->cond);
@@ -389,7 +392,9 @@ void mkd_result_free(mkd_result *res)
 {
 	free(res->positions);
 	free(res->weights);
-	res->positions = res->weights = NULL;
+	free(res->region_weights);
+	res->positions = res->weights = res->region_weights = NULL;
+	res->region_count = 0;
 }
 
 /* ------------------------------------------------------------------------ */
@@ -415,6 +420,21 @@ static void schedule(mkd_session *s)
 	pthread_mutex_unlock(&d->pool_lock);
 }
 
+/* The solver's per-region weights into the committed state (s->lock held,
+ * by the worker that ran the solve). Out of memory: none are reported
+ * (the mean in s->weights still is). */
+static void keep_region_weights(mkd_session *s)
+{
+	size_t K = meshik_solver_region_count(s->solver), ne = s->model->example_count;
+	if (K != s->region_count) {
+		free(s->region_weights);
+		s->region_weights = K ? malloc(K * ne * sizeof(double)) : NULL;
+		s->region_count = s->region_weights ? K : 0;
+	}
+	if (s->region_count)
+		memcpy(s->region_weights, meshik_solver_region_weights(s->solver), K * ne * sizeof(double));
+}
+
 static void solved_message(mkd_session *s, mmsg_buf *b, uint32_t seq, const mkd_answer *answers,
                            size_t nanswers)
 {
@@ -435,7 +455,7 @@ static void solved_message(mkd_session *s, mmsg_buf *b, uint32_t seq, const mkd_
 		    .weight_count = s->model->example_count, .solve_ms = s->last_stats.solve_ms,
 		    .factor = s->last_factor,
 		    .handles = hv.list};
-		mmsg_build_solved(b, &m);
+		mmsg_build_solved_regions(b, &m, s->region_weights, s->region_count);
 	}
 	mkd_handle_view_free(&hv);
 	free(ans);
@@ -586,6 +606,7 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 		s->positions = pos;
 		pos = tmp;
 		memcpy(s->weights, w, ne * sizeof *w);
+		keep_region_weights(s);
 		s->last_stats = st;
 		s->last_factor = factor;
 		s->pose++;
@@ -599,6 +620,13 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 			} else {
 				memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
 				memcpy(res->weights, s->weights, ne * sizeof(double));
+				if (s->region_count) {
+					res->region_weights = malloc(s->region_count * ne * sizeof(double));
+					if (res->region_weights) {
+						memcpy(res->region_weights, s->region_weights, s->region_count * ne * sizeof(double));
+						res->region_count = s->region_count;
+					}
+				}
 				res->stats = st;
 				res->factor = factor;
 				res->pose = s->pose;

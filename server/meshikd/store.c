@@ -766,8 +766,13 @@ static void open_record(mmsg_buf *b, const mkd_session *s)
 	mmsg_json_string(b, s->model->id);
 	mmsg_buf_append(b, ",\"mode\":", 8);
 	mmsg_json_string(b, meshik_mode_name(s->mode));
-	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"tokens\":{", s->soft_weight);
+	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g", s->soft_weight);
 	mmsg_buf_append(b, num, (size_t)k);
+	if (s->regions >= 2) { /* the setting only: the regions are derived again */
+		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
+		mmsg_buf_append(b, num, (size_t)k);
+	}
+	mmsg_buf_append(b, ",\"tokens\":{", 11);
 	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
 		char hx[65];
 		hex(s->token_hash[r], 32, hx);
@@ -1120,9 +1125,13 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		tok_ok = cJSON_IsString(x) && unhex(x->valuestring, th[r], 32) == 0;
 	}
 	int mode = cJSON_IsString(jmode) ? meshik_mode_parse(jmode->valuestring) : -1;
+	/* "regions" is optional (absent: one weight vector) */
+	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(open, "regions");
+	int regions = cJSON_IsNumber(jr) && jr->valuedouble >= 2 && jr->valuedouble <= 256 &&
+	              mode == MESHIK_NONLINEAR ? (int)jr->valuedouble : 0;
 	if (!open || !last || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
 	    !cJSON_IsString(jm) || mode < 0 || !cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) ||
-	    jw->valuedouble < 0 || !tok_ok) {
+	    jw->valuedouble < 0 || !tok_ok || (jr && !regions)) {
 		skipped(d, path, "session journal %s: %s", id,
 		        !open ? (bad ? bad : "empty") : "its first records are not a valid session");
 		goto done;
@@ -1153,7 +1162,7 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		mkd_model_release(m);
 		goto done;
 	}
-	s = mkd_session_restore(d, m, (meshik_mode)mode, jw->valuedouble, id, th, pose, h, nh, w);
+	s = mkd_session_restore(d, m, (meshik_mode)mode, jw->valuedouble, regions, id, th, pose, h, nh, w);
 	mkd_model_release(m);
 	if (!s) {
 		free(h);

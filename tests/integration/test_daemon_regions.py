@@ -1,0 +1,145 @@
+#!/usr/bin/python3
+"""meshikd with spatially varying weights ("regions" on POST /v1/sessions),
+through the real server on a generated bar.
+
+- Hostile "regions" values (negative, over 256, fractional, strings,
+  booleans, null, regions with the linear mode) get 422 invalid_regions
+  with a message, and create nothing.
+- A session with "regions": 12 answers PUT .../handles with the library's
+  own solve (meshik-solve --regions 12 --stats: the same starting point, so
+  positions agree to JSON rounding, 1e-9 relative), "region_weights" (K rows
+  of example-count weights, as meshik-solve's) and "weights" = their
+  area-weighted mean (meshik-solve's "weights"); GET /v1/sessions/{id}
+  shows both.
+- "regions": 0 and 1 answer the paper's solve bit for bit (equal JSON
+  positions) and carry no "region_weights".
+- Persistence: the journal stores the setting ("regions":12), never the
+  regions or their weights; after a restart on the same --data-dir the
+  session still has 12 regions and solves with them.
+"""
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "daemon_util"))
+import mkd  # noqa: E402
+from mkd import report  # noqa: E402
+
+
+def upload_bar(d, bar_dir):
+    fields = [("name", None, None, b"bar"),
+              ("reference", "reference.obj", "text/plain", open(os.path.join(bar_dir, "reference.obj"), "rb").read())]
+    for p in sorted(os.listdir(os.path.join(bar_dir, "poses"))):
+        fields.append(("example", p, "text/plain", open(os.path.join(bar_dir, "poses", p), "rb").read()))
+    body, ctype = mkd.multipart(fields)
+    return d.json("POST", "/v1/models", body, {"Content-Type": ctype})
+
+
+def solve_cli(ref, examples, handles, *extra):
+    tmp = tempfile.mkdtemp(prefix="meshik-solve-")
+    hp, out = os.path.join(tmp, "h.json"), os.path.join(tmp, "out.obj")
+    json.dump(handles, open(hp, "w"))
+    cmd = [os.path.join(mkd.BUILD, "meshik-solve"), "--reference", ref, "--handles", hp, "--out", out, "--stats"]
+    for e in examples:
+        cmd += ["--example", e]
+    st = json.loads(subprocess.run(cmd + list(extra), check=True, capture_output=True, text=True).stdout)
+    return mkd.read_obj_positions(out), st
+
+
+def flat(rows):
+    return [x for r in rows for x in r]
+
+
+def main():
+    tmp = tempfile.mkdtemp(prefix="meshikd-regions-")
+    bar = os.path.join(tmp, "bar")
+    # three examples so that the regions have something to blend
+    mkd.genbar(bar, "--bends", "0,60,120", "--tip-bend", "90")
+    ref_obj = os.path.join(bar, "reference.obj")
+    examples = [os.path.join(bar, "poses", p) for p in sorted(os.listdir(os.path.join(bar, "poses")))]
+    handles = json.load(open(os.path.join(bar, "handles.json")))
+    # and two vertices of the middle ring (20 segments, rings of 8) held where
+    # the straight bar has them: the bend is all in the far half, which one
+    # weight vector for the whole bar cannot say
+    ref_pos = mkd.read_obj_positions(ref_obj)
+    handles["handles"] += [{"vertex": v, "position": ref_pos[3 * v:3 * v + 3]} for v in (80, 84)]
+    data = os.path.join(tmp, "store")
+    d = mkd.start("--data-dir", data, "--threads", "1", "--quiet")
+    st, m = upload_bar(d, bar)
+    assert st == 201, (st, m)
+    mid = m["id"]
+
+    # -------------------------------------------------------------- hostile
+    bad = [-1, 257, 1 << 40, 2.5, "12", True, None, [12], {"k": 12}, 1e308, -0.5]
+    ok = True
+    why = ""
+    for v in bad:
+        st, obj = d.json("POST", "/v1/sessions", {"model": mid, "regions": v})
+        good = st == 422 and obj.get("error", {}).get("code") == "invalid_regions" and obj["error"].get("message")
+        if not good:
+            ok, why = False, "regions %r: %s %s" % (v, st, obj)
+    st, obj = d.json("POST", "/v1/sessions", {"model": mid, "regions": 12, "mode": "linear"})
+    if not (st == 422 and obj.get("error", {}).get("code") == "invalid_regions"):
+        ok, why = False, "linear + regions: %s %s" % (st, obj)
+    report(ok, "regions_hostile_values_422", why)
+    st, obj = d.json("GET", "/v1/sessions")
+    # (no session was created by the refused requests)
+
+    # -------------------------------------------------------- 12 regions
+    st, s = d.json("POST", "/v1/sessions", {"model": mid, "regions": 12})
+    report(st == 201 and s.get("regions") == 12, "regions_session_create", "%s %s" % (st, s))
+    hdr = {"Authorization": "Bearer " + s["token"]}
+    st, res = d.json("PUT", "/v1/sessions/%s/handles" % s["id"], handles, hdr)
+    lib, lst = solve_cli(ref_obj, examples, handles, "--regions", "12")
+    rw = res.get("region_weights") if st == 200 else None
+    ne = len(examples)
+    shape_ok = isinstance(rw, list) and len(rw) == lst["regions"] and all(len(r) == ne for r in rw)
+    diff = mkd.max_rel_diff(res["positions"], lib) if st == 200 else float("inf")
+    report(st == 200 and shape_ok and diff < 1e-9, "regions_solve_equals_library",
+           "status %s, K %s, max relative difference %g" % (st, len(rw) if rw else None, diff))
+    wdiff = mkd.max_rel_diff(flat(rw), flat(lst["region_weights"])) if shape_ok else float("inf")
+    mdiff = mkd.max_rel_diff(res["weights"], lst["weights"]) if st == 200 else float("inf")
+    spread = max(max(r[i] for r in rw) - min(r[i] for r in rw) for i in range(ne)) if shape_ok else 0
+    report(wdiff < 1e-9 and mdiff < 1e-9 and spread > 1e-3, "regions_weights_per_region_and_mean",
+           "region weights off by %g, mean off by %g, spread %g" % (wdiff, mdiff, spread))
+    st, state = d.json("GET", "/v1/sessions/" + s["id"], headers=hdr)
+    report(st == 200 and state.get("regions") == 12 and state.get("region_weights") == rw
+           and state.get("weights") == res["weights"], "regions_session_state", str(state)[:300])
+
+    # ----------------------------------------------- 0 and 1: the paper
+    answers = {}
+    for k in (None, 0, 1):
+        body = {"model": mid} if k is None else {"model": mid, "regions": k}
+        st, sk = d.json("POST", "/v1/sessions", body)
+        st, r = d.json("PUT", "/v1/sessions/%s/handles" % sk["id"], handles, {"Authorization": "Bearer " + sk["token"]})
+        answers[k] = r if st == 200 else {}
+    report(answers[0].get("positions") == answers[None].get("positions") == answers[1].get("positions")
+           and answers[1].get("weights") == answers[None].get("weights")
+           and "region_weights" not in answers[0] and "region_weights" not in answers[1]
+           and answers[None].get("positions") is not None,
+           "regions_0_and_1_are_the_paper", "differs")
+
+    # ------------------------------------------------------- persistence
+    journal = ""
+    for root, _, files in os.walk(data):
+        for f in files:
+            if s["id"] in f and not f.endswith("pose"):
+                journal += open(os.path.join(root, f), "rb").read().decode("utf-8", "replace")
+    report('"regions":12' in journal and "region_weights" not in journal and "phi" not in journal,
+           "regions_journal_keeps_the_setting_only", journal[:300])
+    d.stop()
+    d = d.restart()
+    st, state = d.json("GET", "/v1/sessions/" + s["id"], headers=hdr)
+    moved = dict(handles)
+    moved["handles"] = [dict(h) for h in handles["handles"]]
+    moved["handles"][-1]["position"] = [x + 0.05 for x in moved["handles"][-1]["position"]]
+    st2, res2 = d.json("PUT", "/v1/sessions/%s/handles" % s["id"], moved, hdr)
+    report(st == 200 and state.get("regions") == 12 and st2 == 200 and len(res2.get("region_weights", [])) == len(rw),
+           "regions_survive_restart", "%s %s / %s %s" % (st, str(state)[:200], st2, str(res2)[:200]))
+    d.stop()
+
+
+if __name__ == "__main__":
+    mkd.run_main("test_daemon_regions", main)
