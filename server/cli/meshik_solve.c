@@ -56,7 +56,7 @@ static const char USAGE[] =
 	"  --regions K       spatially varying weights: K regions (2 to 256, at least\n"
 	"                    the handle count), each with its own blend (0 or 1: the\n"
 	"                    paper's single weight vector, the default)\n"
-	"  --region-beta B   the regions' smoothness weight (default 1)\n"
+	"  --region-beta B   the regions' smoothness weight (default 0.5)\n"
 	"  --rest-example    add the reference itself as one more example\n"
 	"  --out OUT.obj     write the solved pose\n"
 	"  --stats           print one JSON object of figures on stdout\n"
@@ -220,7 +220,7 @@ int main(int argc, char **argv)
 	size_t example_count = 0;
 	int stats = 0;
 	meshik_mode mode = MESHIK_NONLINEAR;
-	double soft_weight = 0, region_beta = 1.0;
+	double soft_weight = 0, region_beta = 0.5;
 	int regions = 0, rest_example = 0;
 	if (!examples)
 		die(1, "out of memory");

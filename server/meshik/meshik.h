@@ -348,7 +348,7 @@ typedef struct meshik_solver_options {
 	 * sum_k |W_k - mean W|^2 is in units of 1 % of the mean diagonal of
 	 * the data's Gauss-Newton matrix in W (formed when the regions are
 	 * built for a handle set), so one default serves every model;
-	 * defaults 1 and 1e-3. */
+	 * defaults 0.5 and 1e-3 (README: the leave-one-out table). */
 	int regions;
 	double region_beta;
 	double region_alpha;

@@ -90,7 +90,7 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->energy_tolerance = 1e-5;
 	o->threads = 1;
 	o->regions = 0;
-	o->region_beta = 1.0;
+	o->region_beta = 0.5;
 	o->region_alpha = 1e-3;
 }
 
@@ -823,7 +823,10 @@ static int far_from_N(const solve_run *R)
 	const size_t ne = R->nw;
 	double scale = max_abs(R->s->w_N, ne, 1), d = 0;
 	for (size_t i = 0; i < ne; i++) d = fmax(d, fabs(R->w[i] - R->s->w_N[i]));
-	return d > 0.25 * scale;
+	/* regions: W_k moves with its own part of the pose, and the secant
+	 * updates keep N useful over a larger move (on the horse's drag 0.25
+	 * refreshed N every other frame, 55 ms each, for the same answers) */
+	return d > (R->s->rg ? 1.0 : 0.25) * scale;
 }
 
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
