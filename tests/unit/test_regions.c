@@ -13,6 +13,7 @@
  *   - a bar with two joints, whose two examples each bend one joint, posed
  *     with both bent: the regions (beta 0.01) reach the target within 1 %
  *     of the mean edge length, the paper (one weight vector) cannot (> 10 %);
+ *   - two threads answer what one does; soft handles work with regions;
  *   - hostile options are refused with MESHIK_EINVAL.
  */
 #include "meshik.h"
@@ -319,6 +320,37 @@ static void test_two_joints(const bar *b, meshik_model *m, const double *target)
 	free(x);
 }
 
+/* Two threads answer what one does (to rounding: the sums split
+ * differently), and soft handles solve with regions too. */
+static void test_threads_soft(const bar *b, meshik_model *m, const double *target)
+{
+	uint32_t hv[16];
+	size_t nh = joint_handles(b, hv);
+	double hp[48];
+	for (size_t h = 0; h < nh; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
+	double *x[3];
+	int rc[3];
+	for (int q = 0; q < 3; q++) {
+		meshik_solver_options o;
+		meshik_solver_options_default(&o);
+		o.regions = 12;
+		o.region_beta = 0.01;
+		o.threads = q == 1 ? 2 : 1;
+		if (q == 2) o.soft_weight = 1e4;
+		meshik_solver *s = meshik_solver_create(m, &o, NULL);
+		x[q] = malloc(3 * b->nv * sizeof(double));
+		rc[q] = meshik_solver_set_handles(s, hv, hp, nh, NULL);
+		if (rc[q] == MESHIK_OK) rc[q] = meshik_solver_solve(s, x[q], NULL, NULL, NULL);
+		meshik_solver_destroy(s);
+	}
+	double edge = mean_edge(b), d12 = max_dist(x[0], x[1], b->nv), ds = max_dist(x[2], target, b->nv);
+	CHECK("regions: two threads answer what one does", rc[0] == 0 && rc[1] == 0 && d12 <= 1e-6 * edge,
+	      "rc %d %d, off by %g edge lengths", rc[0], rc[1], d12 / edge);
+	CHECK("regions: soft handles (weight 1e4) reach the target within 2 % of the edge length",
+	      rc[2] == 0 && ds <= 0.02 * edge, "rc %d, %g edge lengths", rc[2], ds / edge);
+	for (int q = 0; q < 3; q++) free(x[q]);
+}
+
 static void test_hostile(meshik_model *m, meshik_model *lin_m)
 {
 	(void)lin_m;
@@ -381,6 +413,7 @@ int main(void)
 	test_jacobian(m);
 	test_one_region(&b, m, target);
 	test_two_joints(&b, m, target);
+	test_threads_soft(&b, m, target);
 	test_hostile(m, NULL);
 	meshik_model_release(m);
 	free(ex[0]); free(ex[1]); free(target); free(b.tri); free(b.ref);
