@@ -14,10 +14,13 @@
  *     with both bent: the regions (beta 0.01) reach the target within 1 %
  *     of the mean edge length, the paper (one weight vector) cannot (> 10 %);
  *   - two threads answer what one does; soft handles work with regions;
+ *   - a new handle set moves the regions and carries W over;
+ *   - the solved message's "region_weights";
  *   - hostile options are refused with MESHIK_EINVAL.
  */
 #include "meshik.h"
 #include "regions.h"
+#include "mmsg.h"
 #include "check.h"
 
 #include <stdint.h>
@@ -351,6 +354,61 @@ static void test_threads_soft(const bar *b, meshik_model *m, const double *targe
 	for (int q = 0; q < 3; q++) free(x[q]);
 }
 
+/* A new handle set: the regions move with it and W is carried over by
+ * least squares; the pose still reaches the target (it lies in the
+ * space), as a cold solve with that set does. */
+static void test_handle_change(const bar *b, meshik_model *m, const double *target)
+{
+	uint32_t hv[16];
+	size_t nh = joint_handles(b, hv);
+	double hp[48], edge = mean_edge(b);
+	for (size_t h = 0; h < nh; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.regions = 12;
+	o.region_beta = 0.01;
+	meshik_solver *warm = meshik_solver_create(m, &o, NULL), *cold = meshik_solver_create(m, &o, NULL);
+	double *x = malloc(3 * b->nv * sizeof(double)), *xc = malloc(3 * b->nv * sizeof(double));
+	int rc = meshik_solver_set_handles(warm, hv, hp, nh, NULL);
+	if (rc == MESHIK_OK) rc = meshik_solver_solve(warm, x, NULL, NULL, NULL);
+	const uint32_t before = meshik_solver_region_centres(warm) ? meshik_solver_region_centres(warm)[nh - 1] : 0;
+	/* drop the last middle-ring handle */
+	if (rc == MESHIK_OK) rc = meshik_solver_set_handles(warm, hv, hp, nh - 1, NULL);
+	meshik_solve_stats st;
+	if (rc == MESHIK_OK) rc = meshik_solver_solve(warm, x, NULL, &st, NULL);
+	int rcc = meshik_solver_set_handles(cold, hv, hp, nh - 1, NULL);
+	if (rcc == MESHIK_OK) rcc = meshik_solver_solve(cold, xc, NULL, NULL, NULL);
+	const uint32_t *c = meshik_solver_region_centres(warm);
+	int moved = c && c[nh - 1] != before; /* that centre is a farthest point now */
+	double e = max_dist(x, target, b->nv) / edge, ec = max_dist(xc, target, b->nv) / edge;
+	CHECK("regions: a new handle set moves the regions and carries W over", rc == 0 && rcc == 0 && moved &&
+	      meshik_solver_region_count(warm) == 12 && e <= 0.01 && ec <= 0.01,
+	      "rc %d %d, moved %d, errors %g (carried) %g (cold) edge lengths", rc, rcc, moved, e, ec);
+	meshik_solver_destroy(warm);
+	meshik_solver_destroy(cold);
+	free(x); free(xc);
+}
+
+/* The solved message with region weights (mmsg.c). */
+static void test_message(void)
+{
+	mmsg_buf b = {0};
+	double w[2] = {0.25, 0.75}, rw[4] = {0.5, 0.5, 0, 1};
+	mmsg_solved m;
+	memset(&m, 0, sizeof m);
+	m.weights = w;
+	m.weight_count = 2;
+	int rc = mmsg_build_solved_regions(&b, &m, rw, 2);
+	CHECK("solved message carries region_weights after weights",
+	      rc == 0 && b.data && strstr(b.data, "\"weights\":[0.25,0.75],\"region_weights\":[[0.5,0.5],[0,1]],\"solve_ms\""),
+	      "%s", b.data ? b.data : "(null)");
+	rc = mmsg_build_solved(&b, &m);
+	CHECK("solved message without regions has no region_weights", rc == 0 && !strstr(b.data, "region_weights"), "%s",
+	      b.data);
+	CHECK("region_weights without the array is refused", mmsg_build_solved_regions(&b, &m, NULL, 2) == -1, "accepted");
+	mmsg_buf_free(&b);
+}
+
 static void test_hostile(meshik_model *m, meshik_model *lin_m)
 {
 	(void)lin_m;
@@ -414,6 +472,8 @@ int main(void)
 	test_one_region(&b, m, target);
 	test_two_joints(&b, m, target);
 	test_threads_soft(&b, m, target);
+	test_handle_change(&b, m, target);
+	test_message();
 	test_hostile(m, NULL);
 	meshik_model_release(m);
 	free(ex[0]); free(ex[1]); free(target); free(b.tri); free(b.ref);
