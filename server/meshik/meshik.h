@@ -466,6 +466,10 @@ const double *meshik_solver_region_weights(const meshik_solver *solver);
  * to 1, the mean's coefficients) and centre vertices (K); NULL otherwise. */
 const double *meshik_solver_region_areas(const meshik_solver *solver);
 const uint32_t *meshik_solver_region_centres(const meshik_solver *solver);
+/* With regions: labels[v] (vertex_count values) = the region whose phi is
+ * largest among the triangles of vertex v (UINT32_MAX for a vertex in no
+ * triangle): what a viewer colours by. MESHIK_EINVAL without regions. */
+int meshik_solver_region_labels(const meshik_solver *solver, uint32_t *labels, meshik_error *err);
 
 /* Forgets the warm start: the next solve starts from uniform weights. */
 void meshik_solver_reset(meshik_solver *solver);

@@ -381,6 +381,22 @@ void mk_regions_free(mk_regions *rg)
 	free(rg);
 }
 
+void mk_regions_vertex_labels(const mk_regions *rg, const meshik_model *m, uint32_t *labels)
+{
+	double *best = malloc(m->nv * sizeof *best);
+	for (size_t v = 0; v < m->nv; v++) labels[v] = UINT32_MAX;
+	for (size_t j = 0; j < m->nt; j++)
+		for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++)
+			for (int c = 0; c < 3; c++) {
+				uint32_t v = m->tri[3 * j + (size_t)c];
+				if (labels[v] == UINT32_MAX || (best && rg->phi[q] > best[v])) {
+					labels[v] = rg->reg[q];
+					if (best) best[v] = rg->phi[q];
+				}
+			}
+	free(best);
+}
+
 /* --- the weights ---------------------------------------------------------- */
 
 void mk_regions_mean(const mk_regions *rg, const double *W, size_t ne, double *w)

@@ -42,6 +42,10 @@ typedef struct mk_regions {
 mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, size_t nh, size_t K, meshik_error *err);
 void mk_regions_free(mk_regions *rg);
 
+/* labels (nv) = per vertex, the region of the largest phi among its
+ * triangles (UINT32_MAX: in no triangle). */
+void mk_regions_vertex_labels(const mk_regions *rg, const meshik_model *m, uint32_t *labels);
+
 /* w (ne) = sum_k omega_k W_k: the area-weighted mean of the blended weights. */
 void mk_regions_mean(const mk_regions *rg, const double *W, size_t ne, double *w);
 

@@ -163,6 +163,14 @@ const double *meshik_solver_region_weights(const meshik_solver *s) { return s &&
 const double *meshik_solver_region_areas(const meshik_solver *s) { return s && s->rg ? s->rg->omega : NULL; }
 const uint32_t *meshik_solver_region_centres(const meshik_solver *s) { return s && s->rg ? s->rg->centre : NULL; }
 
+int meshik_solver_region_labels(const meshik_solver *s, uint32_t *labels, meshik_error *err)
+{
+	if (!s || !labels) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_region_labels: NULL argument");
+	if (!s->rg) return meshik_fail(err, MESHIK_EINVAL, "the solver has no regions (yet)");
+	mk_regions_vertex_labels(s->rg, s->model, labels);
+	return meshik_ok(err);
+}
+
 /* Forgets the regions and their weights (the next solve builds them again
  * and starts them from a solve of the paper). */
 static void drop_regions(meshik_solver *s)

@@ -268,6 +268,7 @@ struct mkd_session {
 	double *weights;         /* E (with regions: their area-weighted mean) */
 	double *region_weights;  /* region_count x E, region-major (NULL: none) */
 	size_t region_count;
+	uint32_t *region_labels; /* V: each vertex's dominant region (with region_weights) */
 	meshik_solve_stats last_stats;
 	const char *last_factor;
 

@@ -158,6 +158,15 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 		if (s->region_count) {
 			mmsg_buf_append(&b, ",\"region_weights\":", 18);
 			mmsg_json_region_weights(&b, s->region_weights, s->region_count, s->model->example_count);
+			/* what a viewer colours by: each vertex's dominant region */
+			mmsg_buf_append(&b, ",\"region_labels\":[", 18);
+			for (size_t v = 0; v < s->model->vertex_count; v++) {
+				uint32_t l = s->region_labels[v];
+				k = l == UINT32_MAX ? snprintf(num, sizeof num, v ? ",-1" : "-1")
+				                    : snprintf(num, sizeof num, v ? ",%u" : "%u", l);
+				mmsg_buf_append(&b, num, (size_t)k);
+			}
+			mmsg_buf_append(&b, "]", 1);
 		}
 		mmsg_buf_append(&b, ",\"clients\":[", 12);
 		for (size_t i = 0; i < s->client_count; i++) {

@@ -332,6 +332,7 @@ void mkd_session_release(mkd_session *s)
 	free(s->positions);
 	free(s->weights);
 	free(s->region_weights);
+	free(s->region_labels);
 	free(s->clients);
 	pthread_mutex_destroy(&s->lock);
 	pthread_cond_destroy(&s->cond);
@@ -431,8 +432,14 @@ static void keep_region_weights(mkd_session *s)
 		s->region_weights = K ? malloc(K * ne * sizeof(double)) : NULL;
 		s->region_count = s->region_weights ? K : 0;
 	}
-	if (s->region_count)
+	if (s->region_count && !s->region_labels)
+		s->region_labels = malloc(s->model->vertex_count * sizeof(uint32_t));
+	if (s->region_count && !s->region_labels)
+		s->region_count = 0;
+	if (s->region_count) {
 		memcpy(s->region_weights, meshik_solver_region_weights(s->solver), K * ne * sizeof(double));
+		meshik_solver_region_labels(s->solver, s->region_labels, NULL);
+	}
 }
 
 static void solved_message(mkd_session *s, mmsg_buf *b, uint32_t seq, const mkd_answer *answers,

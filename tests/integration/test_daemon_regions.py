@@ -10,7 +10,8 @@ through the real server on a generated bar.
   positions agree to JSON rounding, 1e-9 relative), "region_weights" (K rows
   of example-count weights, as meshik-solve's) and "weights" = their
   area-weighted mean (meshik-solve's "weights"); GET /v1/sessions/{id}
-  shows both.
+  shows both, and "region_labels", each vertex's dominant region (a
+  handle's own region is the one centred on it).
 - "regions": 0 and 1 answer the paper's solve bit for bit (equal JSON
   positions) and carry no "region_weights".
 - Persistence: the journal stores the setting ("regions":12), never the
@@ -107,6 +108,12 @@ def main():
     st, state = d.json("GET", "/v1/sessions/" + s["id"], headers=hdr)
     report(st == 200 and state.get("regions") == 12 and state.get("region_weights") == rw
            and state.get("weights") == res["weights"], "regions_session_state", str(state)[:300])
+    labels = state.get("region_labels") or []
+    nv = len(ref_pos) // 3
+    report(len(labels) == nv and all(0 <= x < len(rw) for x in labels) and len(set(labels)) >= 3
+           and all(labels[h["vertex"]] == i for i, h in enumerate(sorted(handles["handles"], key=lambda h: h["vertex"]))),
+           "regions_session_state_vertex_labels",
+           "%d labels for %d vertices, %d distinct" % (len(labels), nv, len(set(labels))))
 
     # ----------------------------------------------- 0 and 1: the paper
     answers = {}
