@@ -46,6 +46,9 @@ const state = {
   clients: new Map(),   // id -> {id, name}
   handles: new Map(),   // vertex -> {position: [x,y,z], owner}
   pose: 0, weights: [], solveMs: null, rttMs: null, iterations: null, converged: null,
+  regionWeights: null,  // a session with regions: K rows of example weights (solved messages)
+  regionLabels: null,   // each vertex's dominant region (GET /v1/sessions/{id}), for regionKey
+  regionKey: '',        // the handle vertex set the labels are for
   fps: 0, posesPerSec: 0,
   selected: null,       // vertex whose handle carries the gizmo
   dragging: null,       // vertex being dragged by us
@@ -540,6 +543,7 @@ function onSolved(msg, pos, rtt) {
     if (rttSamples.length > 1000) rttSamples.shift();
   }
   if (msg.handles) serverHandles = msg.handles;
+  state.regionWeights = Array.isArray(msg.region_weights) ? msg.region_weights : null;
   const now = performance.now();
   for (const ans of msg.answers || []) if (ans && ans.client) activeAt.set(ans.client, now);
   optimistic = optimistic.filter(o => o.seq > (msg.seq || 0));
@@ -550,6 +554,7 @@ function onSolved(msg, pos, rtt) {
   rebuildHandles();
   renderStats();
   renderWeights();
+  renderRegions();
   state.poseWorkMs = performance.now() - t0;
   settle(msg.seq || 0, null);
 }
@@ -852,6 +857,48 @@ function renderWeights() {
   $('weights-empty').hidden = w.length > 0;
 }
 
+// Region colours: each vertex takes its region's weights as a mix of one
+// hue per example (negative weights count as 0). The regions follow the
+// handle set, so the labels are fetched again when that set changes.
+const exampleHue = (i, n) => new THREE.Color().setHSL(i / Math.max(n, 1), 0.7, 0.5);
+let regionFetch = null;
+function renderRegions() {
+  const W = state.regionWeights, on = $('region-colours').checked && W && positions;
+  $('region-colours-row').hidden = !W;
+  const key = serverHandles.map(h => h.vertex).sort((a, b) => a - b).join(',');
+  if (on && key !== state.regionKey && !regionFetch) {
+    regionFetch = api(`/v1/sessions/${encodeURIComponent(state.sessionId)}`, { token: state.token })
+      .then(info => { state.regionLabels = info.region_labels || null; state.regionKey = key; })
+      .catch(() => {}).finally(() => { regionFetch = null; renderRegions(); });
+  }
+  const labels = state.regionLabels;
+  const use = on && labels && labels.length === positions.length / 3;
+  if (use) {
+    const n = W[0].length, hues = [...Array(n).keys()].map(i => exampleHue(i, n));
+    const col = new Float32Array(positions.length);
+    for (let v = 0; v < labels.length; v++) {
+      const w = W[labels[v]] || [];
+      let r = 0.55, g = 0.58, b = 0.62, sum = 0;
+      for (let i = 0; i < n; i++) sum += Math.max(0, w[i] || 0);
+      if (sum > 0) {
+        r = g = b = 0;
+        for (let i = 0; i < n; i++) {
+          const a = Math.max(0, w[i] || 0) / sum;
+          r += a * hues[i].r; g += a * hues[i].g; b += a * hues[i].b;
+        }
+      }
+      col[3 * v] = r; col[3 * v + 1] = g; col[3 * v + 2] = b;
+    }
+    geometry.setAttribute('color', new THREE.BufferAttribute(col, 3));
+  }
+  if (surface.material.vertexColors !== !!use) {
+    surface.material.vertexColors = !!use;
+    surface.material.color.set(use ? 0xffffff : 0xc9d3e0);
+    surface.material.needsUpdate = true;
+  }
+  redraw();
+}
+
 function renderPresence() {
   const ul = $('presence');
   ul.textContent = '';
@@ -959,6 +1006,7 @@ on('btn-delete', 'click', () => deleteSession());
 on('btn-frame', 'click', () => frameCamera(false));
 $('error-close').addEventListener('click', clearError);
 $('wireframe').addEventListener('change', () => { wire.visible = positions !== null && $('wireframe').checked; redraw(); });
+$('region-colours').addEventListener('change', () => renderRegions());
 $('name').value = (() => { try { return localStorage.getItem('meshik.name'); } catch (e) { return null; } })()
   || 'guest-' + Math.random().toString(36).slice(2, 6);
 
@@ -1050,6 +1098,9 @@ window.meshik = {
     return whenSolved(session.update(set, remove));
   },
   pickAt, project, whenSolved,
+  // The per-vertex colours drawn (region colours on), else null.
+  vertexColours: () => surface.material.vertexColors && geometry.getAttribute('color')
+    ? Array.from(geometry.getAttribute('color').array) : null,
   lastSeq: () => session ? session.seq : 0,
   rttSamples: () => rttSamples.slice(),
   // Client coordinates of the point `worldOffset` away from vertex v's
