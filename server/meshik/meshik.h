@@ -341,7 +341,8 @@ typedef struct meshik_solver_options {
 	                              space's setting instead. */
 	/* Spatially varying weights (Wampler 2016; regions.c). regions 0 or 1:
 	 * the paper, one weight vector. K >= 2 (at most 256; nonlinear mode
-	 * only): max(K, handle count) regions centred on the handles, then on
+	 * only): max(K, handle count) regions (at most 256 / example_count)
+	 * centred on the handles, then on
 	 * geodesic farthest points, each with its own weights, blended per
 	 * triangle by smooth functions; default 0. The regularisation
 	 * region_beta sum_{adjacent k,l} |W_k - W_l|^2 + region_alpha

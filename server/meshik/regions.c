@@ -339,6 +339,7 @@ mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, siz
 {
 	if (K < nh) K = nh;
 	if (K > MK_REGIONS_MAX) K = MK_REGIONS_MAX;
+	if (K > MK_REGION_UNKNOWNS_MAX / m->ne) K = MK_REGION_UNKNOWNS_MAX / m->ne;
 	if (K < 1) K = 1;
 	size_t nhc = nh < K ? nh : K;
 	build b = {.m = m};

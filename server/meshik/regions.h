@@ -26,12 +26,16 @@ typedef struct mk_regions {
 	double width;        /* s: mean geodesic distance centre -> nearest centre */
 } mk_regions;
 
-/* The most regions a solver builds (more unknowns than this make a full
- * iteration's 3 (K ne + 1) right-hand sides unreasonable). */
+/* The most regions a solver builds, and the most weight unknowns K ne
+ * (a full iteration solves 3 (K ne + 1) right-hand sides and keeps them
+ * per thread: a handle set of thousands of vertices must not make K that
+ * large; past the cap the later handles are not centres). */
 #define MK_REGIONS_MAX 256
+#define MK_REGION_UNKNOWNS_MAX 256
 
 /*
- * Builds K_eff = min(max(K, nh), MK_REGIONS_MAX, referenced vertices)
+ * Builds K_eff = min(max(K, nh), MK_REGIONS_MAX, MK_REGION_UNKNOWNS_MAX / ne,
+ * referenced vertices; at least 1)
  * regions: centres are the sorted handles, then geodesic farthest points
  * along the edge graph of the reference; phi_k(t) = exp(-(d_k^2 -
  * min_l d_l^2) / s^2) normalised, values below 1e-6 dropped (then

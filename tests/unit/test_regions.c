@@ -458,6 +458,20 @@ static void test_hostile(meshik_model *m, meshik_model *lin_m)
 	size_t K = meshik_solver_region_count(s);
 	CHECK("256 regions on a small mesh: capped and solved", rc == MESHIK_OK && K >= 2 && K <= 256, "rc %d K %zu", rc, K);
 	meshik_solver_destroy(s);
+	/* every vertex a handle: the regions stay at 256 / examples unknowns */
+	size_t nv = meshik_model_vertex_count(m), ne = meshik_model_example_count(m);
+	uint32_t *all = malloc(nv * sizeof *all);
+	for (size_t v = 0; v < nv; v++) all[v] = (uint32_t)v;
+	meshik_solver_options_default(&o);
+	o.regions = 2;
+	s = meshik_solver_create(m, &o, &e);
+	rc = meshik_solver_set_handles(s, all, meshik_model_reference(m), nv, &e);
+	if (rc == MESHIK_OK) rc = meshik_solver_solve(s, NULL, NULL, NULL, &e);
+	K = meshik_solver_region_count(s);
+	CHECK("every vertex a handle: K x examples capped at 256", rc == MESHIK_OK && K * ne <= 256 && K >= 2,
+	      "rc %d (%s) K %zu", rc, e.message, K);
+	meshik_solver_destroy(s);
+	free(all);
 }
 
 int main(void)
