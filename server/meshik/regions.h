@@ -16,7 +16,8 @@ typedef struct mk_regions {
 	uint32_t *handles;   /* the sorted handle set they were built for */
 	size_t nh;
 	uint32_t *centre;    /* K vertices: the handles, then farthest points */
-	uint32_t *ptr;       /* nt + 1: triangle t's phi at [ptr[t], ptr[t+1]) */
+	uint32_t *ptr;       /* nt + 1: triangle t's phi at [ptr[t], ptr[t+1]), at least one
+	                        (its nearest centre's phi is the largest) */
 	uint32_t *reg;       /* region of each phi value */
 	double *phi;         /* the values, summing to 1 per triangle */
 	double *area;        /* nt: reference triangle areas */

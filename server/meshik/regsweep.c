@@ -74,16 +74,19 @@ static int threads_of(const meshik_workspace *ws)
 }
 
 /* wl[4 i + l] = w_t of lane l of block b (padded lanes: the last triangle,
- * as the model's blocks are padded). */
-static void lane_weights(const rsweep *x, size_t b, double *wl)
+ * as the model's blocks are padded). Inlined into each compiled variant of
+ * the block sweeps (it was 8 % of a drag frame as a call). */
+MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
 {
 	const meshik_model *m = x->m;
 	const mk_regions *rg = x->rg;
 	const size_t ne = m->ne;
-	memset(wl, 0, 4 * ne * sizeof *wl);
 	for (int l = 0; l < MK_LANES; l++) {
 		size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
-		for (uint32_t q = rg->ptr[jj]; q < rg->ptr[jj + 1]; q++) {
+		uint32_t q = rg->ptr[jj], end = rg->ptr[jj + 1];
+		const double p0 = rg->phi[q], *W0 = x->W + (size_t)rg->reg[q] * ne;
+		for (size_t i = 0; i < ne; i++) wl[4 * i + (size_t)l] = p0 * W0[i];
+		for (q++; q < end; q++) {
 			const double p = rg->phi[q], *Wk = x->W + (size_t)rg->reg[q] * ne;
 			for (size_t i = 0; i < ne; i++) wl[4 * i + (size_t)l] += p * Wk[i];
 		}
