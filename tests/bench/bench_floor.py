@@ -43,7 +43,7 @@ MEM_TARGET_MIB = 4.0
 CASES = [
     ("drag", "horse", 4, 24, "nonlinear"),
     ("drag", "lion", 9, 24, "nonlinear"),
-    ("drag", "elephant", 4, 12, "nonlinear"),
+    ("drag", "elephant", 4, 24, "nonlinear"),
     ("cold", "horse", 10, 6, "nonlinear"),
     ("cold", "elephant", 10, 6, "nonlinear"),
     ("drag", "horse", 4, 24, "linear"),  # informational
