@@ -154,7 +154,8 @@ int meshik_model_features(const meshik_model *m, meshik_mode mode, const double 
 
 const char *meshik_mode_name(meshik_mode mode)
 {
-	return mode == MESHIK_LINEAR ? "linear" : mode == MESHIK_NONLINEAR ? "nonlinear" : "unknown";
+	return mode == MESHIK_LINEAR ? "linear" : mode == MESHIK_NONLINEAR ? "nonlinear"
+	       : mode == MESHIK_REDUCED ? "reduced" : "unknown";
 }
 
 int meshik_mode_parse(const char *name)
@@ -162,5 +163,6 @@ int meshik_mode_parse(const char *name)
 	if (!name) return -1;
 	if (strcmp(name, "nonlinear") == 0) return MESHIK_NONLINEAR;
 	if (strcmp(name, "linear") == 0) return MESHIK_LINEAR;
+	if (strcmp(name, "reduced") == 0) return MESHIK_REDUCED;
 	return -1;
 }

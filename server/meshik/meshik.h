@@ -232,10 +232,14 @@ int meshik_model_gradients(const meshik_model *model, const double *positions,
 
 typedef enum meshik_mode {
 	MESHIK_NONLINEAR = 0, /* T(w) = exp(sum w_i log R_i) * sum w_i S_i */
-	MESHIK_LINEAR = 1     /* f(w) = mean + sum w_i (f_i - mean) */
+	MESHIK_LINEAR = 1,    /* f(w) = mean + sum w_i (f_i - mean) */
+	MESHIK_REDUCED = 2    /* the nonlinear space with the pose restricted to
+	                         a skinning subspace x = M q (Der, Sumner,
+	                         Popovic 2006): see meshik_reduced below */
 } meshik_mode;
 
-/* "nonlinear" / "linear"; parse returns -1 for anything else. */
+/* "nonlinear" / "linear" / "reduced"; parse returns -1 for anything else.
+ * meshik_model_features takes the first two only. */
 const char *meshik_mode_name(meshik_mode mode);
 int meshik_mode_parse(const char *name);
 
@@ -339,6 +343,11 @@ typedef struct meshik_solver_options {
 	                              space (1 to 256); default 1. Solves through
 	                              meshik_solver_solve_with use the work
 	                              space's setting instead. */
+	size_t bones;              /* MESHIK_REDUCED: bones of the reduced model
+	                              the solver builds itself when it is given
+	                              none (0: MESHIK_REDUCED_DEFAULT_BONES;
+	                              at most MESHIK_REDUCED_MAX_BONES).
+	                              Ignored by the other modes. */
 } meshik_solver_options;
 
 void meshik_solver_options_default(meshik_solver_options *opt);
@@ -455,6 +464,80 @@ void meshik_solver_reset(meshik_solver *solver);
  */
 int meshik_solver_set_warm_start(meshik_solver *solver, const double *positions,
                                  const double *weights, meshik_error *err);
+
+/* ------------------------------------------------------------------------ */
+/* Reduced models (skinning.c, reduced.c)                                   */
+/* ------------------------------------------------------------------------ */
+
+/*
+ * A reduced model (Der, Sumner, Popovic, "Inverse Kinematics for Reduced
+ * Deformable Models", SIGGRAPH 2006) restricts the pose to a skinning
+ * subspace learned from the examples: the triangles are clustered into B
+ * bones that move alike across the examples, every vertex gets at most 4
+ * non-negative skinning weights summing to 1, and x = M q with q the B
+ * affine transforms (12 numbers each). MeshIK's nonlinear energy is then
+ * minimised over (q, w), with the handles as constraints on M q. Triangles
+ * whose vertices have the same influences and that move alike in the
+ * examples are grouped into proxies, so that a solve costs O(proxies +
+ * B^2) per iteration; only the final x = M q is O(vertices). Poses outside
+ * the subspace are approximated (the fit error says how well the examples
+ * themselves are). Immutable after creation, shareable between threads,
+ * reference counted; it holds a reference to its model.
+ */
+typedef struct meshik_reduced meshik_reduced;
+
+#define MESHIK_REDUCED_DEFAULT_BONES 60
+#define MESHIK_REDUCED_MAX_BONES 128
+
+typedef struct meshik_reduced_info {
+	size_t bones_requested;  /* the B asked for (0 was replaced by the default) */
+	size_t bones;            /* bones kept: fewer when the examples move in
+	                            fewer distinct ways, or a bone got no vertex */
+	size_t proxies;          /* groups of triangles the energy is summed over */
+	double fit_error;        /* RMS distance of the examples' vertices to
+	                            their best fit in the subspace, over the
+	                            model's bounding-box diagonal */
+	double fit_error_max;    /* the largest such distance, same unit */
+	double build_ms;         /* wall time of meshik_reduced_create */
+	size_t memory_bytes;
+} meshik_reduced_info;
+
+/*
+ * Builds the reduced model of `model` with `bones` bones (0: the default;
+ * 1 .. MESHIK_REDUCED_MAX_BONES, and at most the triangle count). The
+ * examples' poses are recovered from the model's features (up to a
+ * translation per connected component, which the subspace contains). The
+ * build is deterministic: the same model and B give the same reduced model.
+ * Errors: MESHIK_EINVAL (NULL model, bones out of range), MESHIK_ENUMERIC,
+ * MESHIK_ENOMEM. The caller holds one reference.
+ */
+meshik_reduced *meshik_reduced_create(meshik_model *model, size_t bones, meshik_error *err);
+meshik_reduced *meshik_reduced_retain(meshik_reduced *reduced);
+void meshik_reduced_release(meshik_reduced *reduced);
+void meshik_reduced_get_info(const meshik_reduced *reduced, meshik_reduced_info *info);
+const meshik_model *meshik_reduced_model(const meshik_reduced *reduced);
+
+/*
+ * Example `example` (0-based, < example_count) as the subspace fits it:
+ * positions_out (3 * vertex_count) = M q_e with q_e the least-squares
+ * transforms of that example (in the frame of the recovered poses: the
+ * model's reference positions at one anchor vertex per component).
+ * Errors: MESHIK_EINVAL.
+ */
+int meshik_reduced_example_fit(const meshik_reduced *reduced, size_t example, double *positions_out,
+                               meshik_error *err);
+
+/*
+ * Gives a MESHIK_REDUCED solver a reduced model (e.g. from a cache) of its
+ * own model built with the solver's `bones` option; the solver retains it.
+ * Without one the solver builds its own on its first solve (that solve's
+ * factor_ms counts the build, factor_action 2). MESHIK_EINVAL if the
+ * solver is not in reduced mode, or the reduced model is of another model
+ * or another B.
+ */
+int meshik_solver_use_reduced(meshik_solver *solver, meshik_reduced *reduced, meshik_error *err);
+/* The reduced model in use (borrowed), or NULL. */
+meshik_reduced *meshik_solver_reduced(const meshik_solver *solver);
 
 /* ------------------------------------------------------------------------ */
 /* Generated example meshes (generate.c): for tests and the built-in demo   */

@@ -40,7 +40,7 @@
  * after a full iteration whose step is below the step tolerance, that
  * step's linear update, exact to second order in it).
  */
-#include "core.h"
+#include "reduced.h"
 
 #include <math.h>
 #include <stdlib.h>
@@ -70,6 +70,10 @@ struct meshik_solver {
 	double zrest;
 	int n_valid;       /* 0: the next solve starts with a full iteration */
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
+	/* MESHIK_REDUCED: the reduced model (given or built on the first solve)
+	 * and the state of the handle set in it (reduced.c) */
+	meshik_reduced *reduced;
+	mk_reduced_handles *rh;
 };
 
 void meshik_solver_options_default(meshik_solver_options *o)
@@ -82,13 +86,14 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->position_tolerance = 1e-4;
 	o->energy_tolerance = 1e-5;
 	o->threads = 1;
+	o->bones = 0;
 }
 
 static void initial_weights(meshik_solver *s)
 {
 	size_t ne = s->model->ne;
 	for (size_t i = 0; i < ne; i++)
-		s->w[i] = s->opt.mode == MESHIK_NONLINEAR ? 1.0 / (double)ne : 0.0;
+		s->w[i] = s->opt.mode != MESHIK_LINEAR ? 1.0 / (double)ne : 0.0;
 }
 
 meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options *opt, meshik_error *err)
@@ -96,7 +101,13 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	if (!m) { meshik_fail(err, MESHIK_EINVAL, "meshik_solver_create: NULL model"); return NULL; }
 	meshik_solver_options o;
 	if (opt) o = *opt; else meshik_solver_options_default(&o);
-	if ((o.mode != MESHIK_LINEAR && o.mode != MESHIK_NONLINEAR) || !(o.soft_weight >= 0) || !isfinite(o.soft_weight) ||
+	if (o.mode == MESHIK_REDUCED && (o.soft_weight != 0 || o.bones > MESHIK_REDUCED_MAX_BONES)) {
+		meshik_fail(err, MESHIK_EINVAL, o.soft_weight != 0 ? "the reduced mode takes hard handles only"
+		                                                   : "bones: at most %d", MESHIK_REDUCED_MAX_BONES);
+		return NULL;
+	}
+	if ((o.mode != MESHIK_LINEAR && o.mode != MESHIK_NONLINEAR && o.mode != MESHIK_REDUCED) ||
+	    !(o.soft_weight >= 0) || !isfinite(o.soft_weight) ||
 	    !(o.weight_penalty >= 0) || !isfinite(o.weight_penalty) || o.max_iterations < 1 || o.max_iterations > 1000 ||
 	    !(o.step_tolerance >= 0) || !(o.energy_tolerance >= 0) || !(o.position_tolerance >= 0) ||
 	    o.threads < 0 || o.threads > 256) {
@@ -128,6 +139,8 @@ void meshik_solver_destroy(meshik_solver *s)
 {
 	if (!s) return;
 	meshik_factor_release(s->factor);
+	meshik_reduced_release(s->reduced);
+	mk_reduced_handles_free(s->rh);
 	meshik_model_release(s->model);
 	meshik_workspace_destroy(s->own_ws);
 	free(s->hv); free(s->hp); free(s->hsorted);
@@ -192,7 +205,7 @@ int meshik_solver_set_handles(meshik_solver *s, const uint32_t *vertices, const 
 
 int meshik_solver_needs_factor(const meshik_solver *s)
 {
-	if (!s || !s->nh) return 0;
+	if (!s || !s->nh || s->opt.mode == MESHIK_REDUCED) return 0;
 	if (!s->factor || s->factor->nh != s->nh) return 1;
 	return memcmp(s->factor->handles, s->hsorted, s->nh * sizeof(uint32_t)) != 0;
 }
@@ -200,6 +213,7 @@ int meshik_solver_needs_factor(const meshik_solver *s)
 int meshik_solver_use_factor(meshik_solver *s, meshik_factor *f, meshik_error *err)
 {
 	if (!s || !f) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_use_factor: NULL argument");
+	if (s->opt.mode == MESHIK_REDUCED) return meshik_fail(err, MESHIK_EINVAL, "a reduced solver uses no sparse factor");
 	if (f->model != s->model) return meshik_fail(err, MESHIK_EINVAL, "the factor belongs to another model");
 	if (f->soft_weight != s->opt.soft_weight)
 		return meshik_fail(err, MESHIK_EINVAL, "the factor is for soft weight %g, the solver uses %g", f->soft_weight,
@@ -828,6 +842,58 @@ static int iterate(solve_run *R, int *converged)
 	}
 }
 
+static size_t effective_bones(const meshik_solver *s)
+{
+	size_t b = s->opt.bones ? s->opt.bones : MESHIK_REDUCED_DEFAULT_BONES;
+	return b < s->model->nt ? b : s->model->nt;
+}
+
+int meshik_solver_use_reduced(meshik_solver *s, meshik_reduced *r, meshik_error *err)
+{
+	if (!s || !r) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_use_reduced: NULL argument");
+	if (s->opt.mode != MESHIK_REDUCED) return meshik_fail(err, MESHIK_EINVAL, "the solver is not in reduced mode");
+	if (r->model != s->model) return meshik_fail(err, MESHIK_EINVAL, "the reduced model belongs to another model");
+	if (r->info.bones_requested != effective_bones(s))
+		return meshik_fail(err, MESHIK_EINVAL, "the reduced model has %zu bones, the solver asks for %zu",
+		                   r->info.bones_requested, effective_bones(s));
+	if (r == s->reduced) return meshik_ok(err);
+	meshik_reduced_retain(r);
+	meshik_reduced_release(s->reduced);
+	s->reduced = r;
+	mk_reduced_handles_free(s->rh);
+	s->rh = NULL;
+	return meshik_ok(err);
+}
+
+meshik_reduced *meshik_solver_reduced(const meshik_solver *s) { return s ? s->reduced : NULL; }
+
+/* The reduced mode's solve (reduced.c), building the reduced model first if
+ * the solver was given none. */
+static int solve_reduced(meshik_solver *s, double *positions_out, double *weights_out, meshik_solve_stats *st,
+                         meshik_error *err)
+{
+	const size_t nv = s->model->nv, ne = s->model->ne;
+	if (!s->reduced) {
+		double t0 = mk_now_ms();
+		s->reduced = meshik_reduced_create(s->model, effective_bones(s), err);
+		if (!s->reduced) return err ? err->code : MESHIK_ENOMEM;
+		st->factor_ms = mk_now_ms() - t0;
+	}
+	double *w = malloc(ne * sizeof(double)), *pos = malloc(3 * nv * sizeof(double));
+	if (!w || !pos) { free(w); free(pos); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
+	memcpy(w, s->w, ne * sizeof(double));
+	int rc = mk_reduced_solve(s->reduced, &s->rh, s->hv, s->hp, s->nh, &s->opt, w, pos, st, err);
+	if (rc == MESHIK_OK) {
+		memcpy(s->pos, pos, 3 * nv * sizeof(double));
+		memcpy(s->w, w, ne * sizeof(double));
+		if (positions_out) memcpy(positions_out, pos, 3 * nv * sizeof(double));
+		if (weights_out) memcpy(weights_out, w, ne * sizeof(double));
+		meshik_ok(err);
+	}
+	free(w); free(pos);
+	return rc;
+}
+
 int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *positions_out, double *weights_out,
                              meshik_solve_stats *stats, meshik_error *err)
 {
@@ -836,6 +902,11 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 	memset(st, 0, sizeof *st);
 	if (!s || !ws) return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_solve_with: NULL argument");
 	if (!s->nh) return meshik_fail(err, MESHIK_EHANDLES, "no handles set");
+	if (s->opt.mode == MESHIK_REDUCED) {
+		int rrc = solve_reduced(s, positions_out, weights_out, st, err);
+		st->solve_ms = mk_now_ms() - t_start;
+		return rrc;
+	}
 	const meshik_model *m = s->model;
 	const size_t nv = m->nv, ne = m->ne;
 	if (mk_ws_reserve(ws, m) != 0)
@@ -895,5 +966,5 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 	if (!s) return 0;
 	const size_t nv = s->model->nv, ne = s->model->ne;
 	return sizeof *s + (3 * nv + ne + ne * ne + ne + MK_TOP * 3 * ne + 3 * s->nh) * sizeof(double) +
-	       2 * s->nh * sizeof(uint32_t);
+	       2 * s->nh * sizeof(uint32_t) + mk_reduced_handles_bytes(s->rh);
 }

@@ -1,0 +1,448 @@
+/*
+ * reduced.c - MeshIK in a reduced model's subspace: Gauss-Newton in the
+ * weights w, each q the exact constrained optimum for its w.
+ *
+ * Handles are hard constraints A q_r = x_h,r on the subspace (A: the rows
+ * phi_h of the handle vertices). Per handle set, once: the SVD of A gives
+ * the minimum-norm solution q0 = A^+ x_h (least squares when the handles
+ * ask for more than the subspace can do) and a basis Nz of A's null space;
+ * the energy's matrix on that null space, Kz = Nz^T K Nz, is factored, and
+ * S = Nz Kz^-1 Nz^T kept (nq x nq). Then for any w
+ *
+ *   q_r(w) = qh_r + S b_r(w),  qh_r = q0_r + S (regb_r - K q0_r),
+ *   b_r(w) = sum_g C_g F_g,r(w)
+ *
+ * and, as in the full solver, the gradient of E(w) = E(q(w), w) needs no
+ * derivative of q: dE/dw_i = -2 sum_{g,r} (C_g^T q_r - Q_g F_g,r) . dF_g,r/dw_i.
+ * The Gauss-Newton matrix is exact and cheap here:
+ *   N_ik = sum_r sum_g J_gi,r^T Q_g J_gk,r - beta_i,r^T S beta_k,r,
+ *   beta_i,r = sum_g C_g J_gi,r
+ * (Z = S beta is dq/dw, and Z^T K Z = beta^T S beta). So every iteration is
+ * a full Gauss-Newton step, costing O(proxies ne + nq^2 ne); a step that
+ * does not decrease the energy is halved. Only the final pose x = Phi q
+ * touches every vertex.
+ */
+#include "reduced.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+struct mk_reduced_handles {
+	const meshik_reduced *r;
+	size_t nh, rank;
+	uint32_t *hv;       /* as given */
+	double *pinv;       /* nq x nh, column-major: q0 = pinv x_h */
+	double *S;          /* nq x nq */
+};
+
+void mk_reduced_handles_free(mk_reduced_handles *h)
+{
+	if (!h) return;
+	free(h->hv); free(h->pinv); free(h->S);
+	free(h);
+}
+
+size_t mk_reduced_handles_bytes(const mk_reduced_handles *h)
+{
+	if (!h) return 0;
+	const size_t nq = h->r->nq;
+	return sizeof *h + h->nh * sizeof(uint32_t) + (nq * h->nh + nq * nq) * sizeof(double);
+}
+
+static void dgemm_nn(size_t m, size_t n, size_t k, const double *A, const double *B, double *C, double beta)
+{
+	int im = (int)m, in = (int)n, ik = (int)k;
+	double one = 1;
+	if (!m || !n) return;
+	if (!k) { if (beta == 0) memset(C, 0, m * n * sizeof(double)); return; }
+	dgemm_("N", "N", &im, &in, &ik, &one, A, &im, B, &ik, &beta, C, &im);
+}
+
+/* A (nh x nq, column-major) of the handle rows. */
+static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t nh)
+{
+	const size_t nq = r->nq;
+	double *A = calloc(nh * nq, sizeof(double));
+	if (!A) return NULL;
+	for (size_t i = 0; i < nh; i++) {
+		const double *p = r->model->ref + 3 * (size_t)hv[i];
+		for (int s = 0; s < 4; s++) {
+			uint32_t b = r->ib[4 * (size_t)hv[i] + s];
+			if (b == UINT32_MAX) continue;
+			for (int k = 0; k < 4; k++) A[i + nh * (4 * (size_t)b + (size_t)k)] += r->iw[4 * hv[i] + s] * (k < 3 ? p[k] : 1.0);
+		}
+	}
+	return A;
+}
+
+/* pinv and the null-space projector S of a handle set. */
+static int build_handles(mk_reduced_handles *h, meshik_error *err)
+{
+	const meshik_reduced *r = h->r;
+	const size_t nq = r->nq, nh = h->nh, mn = nh < nq ? nh : nq;
+	double *A = handle_rows(r, h->hv, nh);
+	double *s = malloc(mn * sizeof(double)), *U = malloc(nh * mn * sizeof(double));
+	double *VT = malloc(nq * nq * sizeof(double));
+	h->pinv = calloc(nq * nh, sizeof(double));
+	h->S = calloc(nq * nq, sizeof(double));
+	double *work = NULL, *T = NULL, *Kz = NULL, *Y = NULL;
+	int rc = MESHIK_OK;
+	if (!A || !s || !U || !VT || !h->pinv || !h->S) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory"); goto done; }
+	int im = (int)nh, in = (int)nq, lwork = -1, info = 0, ldu = (int)nh;
+	double wq;
+	dgesvd_("S", "A", &im, &in, A, &im, s, U, &ldu, VT, &in, &wq, &lwork, &info);
+	lwork = (int)wq + 1;
+	work = malloc((size_t)lwork * sizeof(double));
+	if (!work) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory"); goto done; }
+	dgesvd_("S", "A", &im, &in, A, &im, s, U, &ldu, VT, &in, work, &lwork, &info);
+	if (info != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the handles' SVD failed (%d)", info); goto done; }
+	size_t rank = 0;
+	while (rank < mn && s[rank] > 1e-10 * s[0]) rank++;
+	h->rank = rank;
+	/* pinv = V_rank diag(1/s) U_rank^T; VT row k is v_k^T */
+	for (size_t k = 0; k < rank; k++)
+		for (size_t i = 0; i < nh; i++) {
+			double u = U[i + nh * k] / s[k];
+			for (size_t c = 0; c < nq; c++) h->pinv[c + nq * i] += VT[k + nq * c] * u;
+		}
+	const size_t kz = nq - rank;
+	if (kz == 0) goto done;
+	/* Nz (nq x kz, column-major): rows rank.. of VT, transposed */
+	double *Nz = malloc(nq * kz * sizeof(double));
+	T = malloc(nq * kz * sizeof(double));
+	Kz = malloc(kz * kz * sizeof(double));
+	Y = malloc(kz * nq * sizeof(double));
+	if (!Nz || !T || !Kz || !Y) { free(Nz); rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory"); goto done; }
+	for (size_t k = 0; k < kz; k++)
+		for (size_t c = 0; c < nq; c++) Nz[c + nq * k] = VT[(rank + k) + nq * c];
+	dgemm_nn(nq, kz, nq, r->K, Nz, T, 0); /* K is symmetric: row- and column-major agree */
+	{
+		int ik = (int)kz, iq = (int)nq;
+		double one = 1, zero = 0;
+		dgemm_("T", "N", &ik, &ik, &iq, &one, Nz, &iq, T, &iq, &zero, Kz, &ik);
+		/* Y = Nz^T (kz x nq) */
+		for (size_t k = 0; k < kz; k++)
+			for (size_t c = 0; c < nq; c++) Y[k + kz * c] = Nz[c + nq * k];
+		if (mk_dense_spd_solve(Kz, kz, Y, nq) != 0) {
+			free(Nz);
+			rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced system is singular for this handle set");
+			goto done;
+		}
+		dgemm_("N", "N", &iq, &iq, &ik, &one, Nz, &iq, Y, &ik, &zero, h->S, &iq);
+	}
+	free(Nz);
+done:
+	free(A); free(s); free(U); free(VT); free(work); free(T); free(Kz); free(Y);
+	return rc;
+}
+
+static int same_handles(const mk_reduced_handles *h, const meshik_reduced *r, const uint32_t *hv, size_t nh)
+{
+	return h && h->r == r && h->nh == nh && memcmp(h->hv, hv, nh * sizeof *hv) == 0;
+}
+
+/* qh (3 nq) for the handle positions. */
+static void handle_offsets(const mk_reduced_handles *h, const double *hp, double *qh, double *tmp)
+{
+	const meshik_reduced *r = h->r;
+	const size_t nq = r->nq, nh = h->nh;
+	for (int c = 0; c < 3; c++) {
+		double *q0 = tmp, *t = tmp + nq;
+		for (size_t i = 0; i < nq; i++) q0[i] = 0;
+		for (size_t k = 0; k < nh; k++) {
+			double x = hp[3 * k + c];
+			const double *col = h->pinv + nq * k;
+			for (size_t i = 0; i < nq; i++) q0[i] += col[i] * x;
+		}
+		for (size_t i = 0; i < nq; i++) {
+			const double *Ki = r->K + i * nq;
+			double s = 0;
+			for (size_t k = 0; k < nq; k++) s += Ki[k] * q0[k];
+			t[i] = r->regb[c * nq + i] - s;
+		}
+		for (size_t i = 0; i < nq; i++) {
+			const double *Si = h->S + i * nq; /* symmetric */
+			double s = 0;
+			for (size_t k = 0; k < nq; k++) s += Si[k] * t[k];
+			qh[c * nq + i] = q0[i] + s;
+		}
+	}
+}
+
+/* What one evaluation at w gives. */
+typedef struct red_eval {
+	double E;
+	double *q;    /* 3 nq */
+	double *g;    /* ne: dE/dw */
+	double *N;    /* ne x ne */
+	double *Y;    /* nq x 3 (ne + 1): S [b_r, beta_i,r]; column 3 + 3 i + r is dq_r/dw_i */
+} red_eval;
+
+typedef struct red_run {
+	const meshik_reduced *r;
+	const mk_reduced_handles *h;
+	const double *qh;
+	size_t ne, nq, cols;
+	double *Rb;   /* nq x cols: [b_r, beta_i,r] */
+	double *gq, *NQ;
+} red_run;
+
+static void skew(const double u[3], double K[9])
+{
+	K[0] = 0; K[1] = -u[2]; K[2] = u[1];
+	K[3] = u[2]; K[4] = 0; K[5] = -u[0];
+	K[6] = -u[1]; K[7] = u[0]; K[8] = 0;
+}
+
+/* Proxy g's feature F (9) and its derivatives J (9 ne), as mk_nl_tri. */
+static void proxy_feature(const meshik_reduced *r, size_t g, const double *w, double F[9], double *J)
+{
+	const size_t ne = r->model->ne;
+	const double *rs = r->prs + g * 12 * ne;
+	double v[3] = {0, 0, 0}, S[9] = {0}, R[9], Jr[9];
+	for (size_t i = 0; i < ne; i++) {
+		for (int d = 0; d < 3; d++) v[d] += w[i] * rs[12 * i + d];
+		for (int d = 0; d < 9; d++) S[d] += w[i] * rs[12 * i + 3 + d];
+	}
+	mk_rotation_exp_jacobian(v, R, Jr);
+	mk_mul3(R, S, F);
+	for (size_t i = 0; i < ne; i++) {
+		const double *rec = rs + 12 * i;
+		double u[3], K[9], KS[9], A[9], B[9];
+		for (int d = 0; d < 3; d++) u[d] = Jr[3 * d] * rec[0] + Jr[3 * d + 1] * rec[1] + Jr[3 * d + 2] * rec[2];
+		skew(u, K);
+		mk_mul3(K, S, KS);
+		mk_mul3(R, KS, A);
+		mk_mul3(R, rec + 3, B);
+		for (int d = 0; d < 9; d++) J[9 * i + d] = A[d] + B[d];
+	}
+}
+
+/* col[4 slot + k] += C_g block . f (f: 3 values of a feature row). */
+static void add_C(const double *C, size_t ns, const uint32_t *bones, const double *f, double *col)
+{
+	for (size_t s = 0; s < ns; s++) {
+		const double *c = C + 12 * s;
+		double *o = col + 4 * (size_t)bones[s];
+		for (int k = 0; k < 4; k++) o[k] += c[3 * k] * f[0] + c[3 * k + 1] * f[1] + c[3 * k + 2] * f[2];
+	}
+}
+
+static double quad3(const double *Q, const double *a, const double *b)
+{
+	double s = 0;
+	for (int i = 0; i < 3; i++) s += a[i] * (Q[3 * i] * b[0] + Q[3 * i + 1] * b[1] + Q[3 * i + 2] * b[2]);
+	return s;
+}
+
+static void evaluate(red_run *R, const double *w, red_eval *out, double *J)
+{
+	const meshik_reduced *r = R->r;
+	const size_t ne = R->ne, nq = R->nq, cols = R->cols;
+	double Econst = 0;
+	memset(R->Rb, 0, nq * cols * sizeof(double));
+	memset(R->gq, 0, ne * sizeof(double));
+	memset(R->NQ, 0, ne * ne * sizeof(double));
+	for (size_t g = 0; g < r->np; g++) {
+		double F[9];
+		proxy_feature(r, g, w, F, J);
+		const size_t s0 = r->poff[g], ns = r->poff[g + 1] - s0;
+		const double *C = r->pC + 12 * s0, *Q = r->pQ + 9 * g;
+		const uint32_t *bones = r->pbone + s0;
+		for (int c = 0; c < 3; c++) {
+			add_C(C, ns, bones, F + 3 * c, R->Rb + (size_t)c * nq);
+			Econst += quad3(Q, F + 3 * c, F + 3 * c);
+			for (size_t i = 0; i < ne; i++) {
+				const double *Ji = J + 9 * i + 3 * c;
+				add_C(C, ns, bones, Ji, R->Rb + (3 + 3 * i + (size_t)c) * nq);
+				R->gq[i] += quad3(Q, F + 3 * c, Ji);
+				for (size_t k = 0; k <= i; k++) R->NQ[i * ne + k] += quad3(Q, Ji, J + 9 * k + 3 * c);
+			}
+		}
+	}
+	dgemm_nn(nq, cols, nq, R->h->S, R->Rb, out->Y, 0);
+	double E = Econst + r->regc;
+	for (int c = 0; c < 3; c++) {
+		double *q = out->q + (size_t)c * nq;
+		const double *b = R->Rb + (size_t)c * nq, *rb = r->regb + (size_t)c * nq;
+		for (size_t i = 0; i < nq; i++) q[i] = R->qh[c * nq + i] + out->Y[c * nq + i];
+		for (size_t i = 0; i < nq; i++) {
+			const double *Ki = r->K + i * nq;
+			double s = 0;
+			for (size_t k = 0; k < nq; k++) s += Ki[k] * q[k];
+			E += q[i] * (s - 2 * (b[i] + rb[i]));
+		}
+	}
+	out->E = E;
+	for (size_t i = 0; i < ne; i++) {
+		double s = 0;
+		for (int c = 0; c < 3; c++) {
+			const double *q = out->q + (size_t)c * nq, *beta = R->Rb + (3 + 3 * i + (size_t)c) * nq;
+			for (size_t k = 0; k < nq; k++) s += q[k] * beta[k];
+		}
+		out->g[i] = -2 * (s - R->gq[i]);
+	}
+	for (size_t i = 0; i < ne; i++)
+		for (size_t k = 0; k <= i; k++) {
+			double s = 0;
+			for (int c = 0; c < 3; c++) {
+				const double *bi = R->Rb + (3 + 3 * i + (size_t)c) * nq, *zk = out->Y + (3 + 3 * k + (size_t)c) * nq;
+				for (size_t u = 0; u < nq; u++) s += bi[u] * zk[u];
+			}
+			out->N[i * ne + k] = out->N[k * ne + i] = R->NQ[i * ne + k] - s;
+		}
+}
+
+/* d = -(N + ridge)^-1 g / 2; the model's predicted decrease is -(g.d + d^T N d). */
+static int gn_step(const red_eval *ev, size_t ne, double *d, double *pred)
+{
+	double *A = malloc(ne * ne * sizeof(double));
+	if (!A) return -1;
+	double tr = 0;
+	for (size_t i = 0; i < ne; i++) tr += ev->N[i * ne + i];
+	memcpy(A, ev->N, ne * ne * sizeof(double));
+	for (size_t i = 0; i < ne; i++) { A[i * ne + i] += 1e-12 * tr / (double)ne + 1e-300; d[i] = -0.5 * ev->g[i]; }
+	int rc = mk_dense_spd_solve(A, ne, d, 1);
+	free(A);
+	if (rc != 0) return -1;
+	double gd = 0, dNd = 0;
+	for (size_t i = 0; i < ne; i++) {
+		gd += ev->g[i] * d[i];
+		for (size_t k = 0; k < ne; k++) dNd += d[i] * ev->N[i * ne + k] * d[k];
+	}
+	*pred = -(gd + dNd);
+	return 0;
+}
+
+/* An upper bound on how far the step d moves a vertex: |Z d| per bone, times max |p~|. */
+static double step_move(const red_run *R, const red_eval *ev, const double *d)
+{
+	const size_t nq = R->nq, ne = R->ne;
+	double worst = 0;
+	for (size_t b = 0; b < nq / 4; b++) {
+		double s = 0;
+		for (int c = 0; c < 3; c++)
+			for (int k = 0; k < 4; k++) {
+				double x = 0;
+				for (size_t i = 0; i < ne; i++) x += ev->Y[(3 + 3 * i + (size_t)c) * nq + 4 * b + (size_t)k] * d[i];
+				s += x * x;
+			}
+		worst = fmax(worst, s);
+	}
+	return sqrt(worst) * R->r->pmax;
+}
+
+static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, size_t nh,
+                          meshik_solve_stats *st, meshik_error *err)
+{
+	if (same_handles(*hs, r, hv, nh)) { st->factor_action = 0; return MESHIK_OK; }
+	double t0 = mk_now_ms();
+	mk_reduced_handles *h = calloc(1, sizeof *h);
+	if (!h || !(h->hv = malloc(nh * sizeof *hv))) { free(h); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
+	h->r = r;
+	h->nh = nh;
+	memcpy(h->hv, hv, nh * sizeof *hv);
+	int rc = build_handles(h, err);
+	if (rc != MESHIK_OK) { mk_reduced_handles_free(h); return rc; }
+	mk_reduced_handles_free(*hs);
+	*hs = h;
+	st->factor_action = 2;
+	st->factor_ms += mk_now_ms() - t0;
+	return MESHIK_OK;
+}
+
+static double max_abs(const double *v, size_t n)
+{
+	double m = 0;
+	for (size_t i = 0; i < n; i++) m = fmax(m, fabs(v[i]));
+	return m;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+	double x = *(const double *)a, y = *(const double *)b;
+	return x < y ? -1 : x > y;
+}
+
+int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, const double *hp,
+                     size_t nh, const meshik_solver_options *opt, double *w, double *pos, meshik_solve_stats *st,
+                     meshik_error *err)
+{
+	int rc = ensure_handles(r, hs, hv, nh, st, err);
+	if (rc != MESHIK_OK) return rc;
+	/* a new handle set converges further, so that a cold answer does not
+	 * depend on where the solve started */
+	const double strict = st->factor_action ? 1e-3 : 1.0;
+	const size_t ne = r->model->ne, nq = r->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
+	const double diag = r->model->diag > 0 ? r->model->diag : 1;
+	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;
+	double *buf = malloc((3 * nq + 2 * nq + nq * cols + 2 * ne + ne * ne + 9 * ne + 3 * ne + 2 * per_eval + cap) *
+	                     sizeof(double));
+	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+	double *qh = buf, *tmp = qh + 3 * nq, *p = tmp + 2 * nq;
+	red_run R = {.r = r, .h = *hs, .qh = qh, .ne = ne, .nq = nq, .cols = cols};
+	R.Rb = p; p += nq * cols;
+	R.gq = p; p += ne;
+	R.NQ = p; p += ne * ne;
+	double *J = p; p += 9 * ne;
+	double *d = p, *w_try = p + ne, *dw = p + 2 * ne; p += 3 * ne;
+	red_eval ev[2];
+	for (int k = 0; k < 2; k++) {
+		ev[k].q = p; ev[k].g = p + 3 * nq; ev[k].N = ev[k].g + ne; ev[k].Y = ev[k].N + ne * ne;
+		p += per_eval;
+	}
+	double *iter_ms = p;
+	(void)dw;
+	handle_offsets(*hs, hp, qh, tmp);
+	red_eval *cur = &ev[0], *nxt = &ev[1];
+	double t_it = mk_now_ms();
+	evaluate(&R, w, cur, J);
+	int it = 0, evals = 1, converged = 0;
+	while ((size_t)it < cap) {
+		double pred;
+		if (gn_step(cur, ne, d, &pred) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced step failed"); break; }
+		double move = step_move(&R, cur, d);
+		if (move < 0.01 * strict * opt->position_tolerance * diag ||
+		    max_abs(d, ne) < strict * opt->step_tolerance * fmax(1, max_abs(w, ne)) ||
+		    pred <= strict * opt->energy_tolerance * fmax(cur->E, 0) * 0.01) {
+			converged = 1; /* the next step would change nothing visible */
+			break;
+		}
+		/* the step, halved while it increases the energy */
+		int accepted = 0;
+		for (int half = 0; half < 12; half++) {
+			for (size_t i = 0; i < ne; i++) w_try[i] = w[i] + d[i];
+			evaluate(&R, w_try, nxt, J);
+			evals++;
+			if (nxt->E <= cur->E + 1e-12 * fabs(cur->E)) { accepted = 1; break; }
+			for (size_t i = 0; i < ne; i++) d[i] *= 0.5;
+			pred *= 0.5;
+			move *= 0.5;
+		}
+		iter_ms[it++] = mk_now_ms() - t_it;
+		t_it = mk_now_ms();
+		if (!accepted) { converged = 1; break; } /* at the bottom, to rounding */
+		memcpy(w, w_try, ne * sizeof(double));
+		red_eval *sw = cur; cur = nxt; nxt = sw;
+		if (move < strict * opt->position_tolerance * diag ||
+		    max_abs(d, ne) < strict * opt->step_tolerance * fmax(1, max_abs(w, ne)) ||
+		    pred < strict * opt->energy_tolerance * fmax(cur->E, 0)) {
+			converged = 1;
+			break;
+		}
+	}
+	if (rc == MESHIK_OK) {
+		mk_reduced_pose(r, cur->q, pos);
+		if (it == 0) iter_ms[it++] = mk_now_ms() - t_it;
+		qsort(iter_ms, (size_t)it, sizeof(double), cmp_double);
+		st->iterations = it;
+		st->full_iterations = evals;
+		st->converged = converged;
+		st->energy = cur->E > 0 ? cur->E : 0;
+		st->residual = sqrt(st->energy);
+		st->iteration_ms = it % 2 ? iter_ms[it / 2] : 0.5 * (iter_ms[it / 2 - 1] + iter_ms[it / 2]);
+	}
+	free(buf);
+	return rc;
+}

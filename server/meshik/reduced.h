@@ -1,0 +1,71 @@
+/*
+ * reduced.h - private layout of a reduced model (skinning.c builds it,
+ * reduced.c solves in it). Not part of the API.
+ *
+ * Unknowns: q, the B affine transforms, one coordinate at a time as for the
+ * full system: for coordinate r, q_r holds row r of every bone's 3x4
+ * transform, nq = 4 B numbers, bone b at 4b .. 4b+3 (three linear terms and
+ * the translation). Vertex v's coordinate r is x_vr = phi_v . q_r with
+ * phi_v[4b + k] = w_vb p~_vk (p~ = (reference position, 1)), so one matrix
+ * serves x, y and z.
+ *
+ * The energy, summed over the proxies g (groups of triangles), is
+ *   E(q, w) = sum_r q_r^T K q_r - 2 q_r^T sum_g C_g F_g,r(w) + sum_g F_g,r^T Q_g F_g,r
+ * with K = sum_j H_j^T H_j, C_g = sum_{j in g} H_j^T, Q_g = sum_{j in g} P_j,
+ * H_j = Gh_j E_j Phi (the condensed gradient rows of triangle j in q) and
+ * F_g,r row r of the proxy's nonlinear feature: exactly MeshIK's energy
+ * when every triangle of a proxy has the proxy's feature.
+ */
+#ifndef MESHIK_REDUCED_H
+#define MESHIK_REDUCED_H
+
+#include "core.h"
+
+struct meshik_reduced {
+	atomic_int refcount;
+	meshik_model *model;
+	size_t nb, nq;          /* bones, 4 nb */
+	uint32_t *ib;           /* 4 nv: bone of each influence (UINT32_MAX: none) */
+	double *iw;             /* 4 nv: its weight */
+	double *K;              /* nq x nq (symmetric), regularised: K + eps D */
+	double *regb;           /* 3 nq: eps D q_id,r (the regulariser's pull to identity) */
+	double regc;            /* sum_r eps q_id,r^T D q_id,r */
+	/* proxies */
+	size_t np;
+	size_t *poff;           /* np + 1: slots of proxy g are poff[g] .. poff[g+1]-1 */
+	uint32_t *pbone;        /* per slot: the bone */
+	double *pC;             /* 12 per slot: C_g's 4 x 3 block of that bone, row-major [k][c] */
+	double *pQ;             /* 9 per proxy */
+	double *prs;            /* 12 ne per proxy: (log R, S) of each example, averaged */
+	double *qfit;           /* ne x 3 x nq: the examples' fitted transforms */
+	double pmax;            /* max |p~_v| (bounds a vertex's move by |dq|) */
+	meshik_reduced_info info;
+};
+
+/* The per-solver state of one handle set (reduced.c). */
+typedef struct mk_reduced_handles mk_reduced_handles;
+
+/* One reduced solve (see meshik_solver_solve): handles hv/hp (nh), w in
+ * (warm start) and out, pos out (3 nv). *hs is the solver's handle-set
+ * state, rebuilt when the handle list changed. */
+int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, const double *hp,
+                     size_t nh, const meshik_solver_options *opt, double *w, double *pos, meshik_solve_stats *st,
+                     meshik_error *err);
+void mk_reduced_handles_free(mk_reduced_handles *h);
+size_t mk_reduced_handles_bytes(const mk_reduced_handles *h);
+/* pos (3 nv) = Phi q (q: 3 nq). */
+void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos);
+/* 0 or -1: dense SPD solve A X = B in place (A n x n, destroyed; B n x nrhs, column-major). */
+int mk_dense_spd_solve(double *A, size_t n, double *B, size_t nrhs);
+
+/* LAPACK/BLAS (OpenBLAS carries both) */
+void dpotrf_(const char *uplo, const int *n, double *a, const int *lda, int *info);
+void dpotrs_(const char *uplo, const int *n, const int *nrhs, const double *a, const int *lda, double *b,
+             const int *ldb, int *info);
+void dgesvd_(const char *jobu, const char *jobvt, const int *m, const int *n, double *a, const int *lda, double *s,
+             double *u, const int *ldu, double *vt, const int *ldvt, double *work, const int *lwork, int *info);
+void dgemm_(const char *ta, const char *tb, const int *m, const int *n, const int *k, const double *alpha,
+            const double *a, const int *lda, const double *b, const int *ldb, const double *beta, double *c,
+            const int *ldc);
+
+#endif

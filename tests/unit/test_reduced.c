@@ -1,0 +1,360 @@
+/*
+ * test_reduced.c - reduced models (skinning.c, reduced.c) on bars the test
+ * generates: a two-segment bar with rigid bends is a skinning subspace of
+ * two bones exactly, so its examples must come back to rounding; smooth
+ * bends check the handles, convergence, the bone count, the accuracy
+ * against the exact nonlinear solve, and bad input.
+ */
+#include "meshik.h"
+#include "reduced.h"
+#include "check.h"
+
+#include <string.h>
+
+typedef struct bar {
+	size_t seg, ring, nv, nt;
+	double length, radius;
+	uint32_t *tri;
+	double *ref;
+} bar;
+
+static bar bar_make(size_t seg, size_t ring, double radius)
+{
+	bar b = {seg, ring, meshik_bar_vertex_count(seg, ring), meshik_bar_triangle_count(seg, ring), 4.0, radius, NULL, NULL};
+	b.tri = malloc(3 * b.nt * sizeof(uint32_t));
+	b.ref = malloc(3 * b.nv * sizeof(double));
+	meshik_bar_generate(seg, ring, b.length, b.radius, 0, b.ref, b.tri);
+	return b;
+}
+
+static void bar_free(bar *b) { free(b->tri); free(b->ref); }
+
+/* The straight bar with everything beyond x = length/2 turned rigidly by
+ * `angle` about the z axis through the joint: two bones exactly. */
+static double *rigid_bend(const bar *b, double angle)
+{
+	double *p = malloc(3 * b->nv * sizeof(double));
+	memcpy(p, b->ref, 3 * b->nv * sizeof(double));
+	const double jx = 0.5 * b->length;
+	for (size_t v = 0; v < b->nv; v++) {
+		double x = p[3 * v] - jx, y = p[3 * v + 1];
+		if (x <= 1e-9) continue;
+		p[3 * v] = jx + cos(angle) * x - sin(angle) * y;
+		p[3 * v + 1] = sin(angle) * x + cos(angle) * y;
+	}
+	return p;
+}
+
+static double *smooth_bend(const bar *b, double angle)
+{
+	double *p = malloc(3 * b->nv * sizeof(double));
+	meshik_bar_generate(b->seg, b->ring, b->length, b->radius, angle, p, NULL);
+	return p;
+}
+
+static meshik_model *model_of(const bar *b, double **ex, size_t ne)
+{
+	meshik_model_desc d = {b->nv, b->nt, ne, b->ref, b->tri, (const double *const *)ex};
+	meshik_error err;
+	meshik_model *m = meshik_model_create(&d, &err);
+	if (!m) printf("# model_create: %s\n", err.message);
+	return m;
+}
+
+static double diag_of(const meshik_model *m)
+{
+	double mn[3], mx[3];
+	meshik_model_bounds(m, mn, mx);
+	return sqrt((mx[0] - mn[0]) * (mx[0] - mn[0]) + (mx[1] - mn[1]) * (mx[1] - mn[1]) + (mx[2] - mn[2]) * (mx[2] - mn[2]));
+}
+
+static double dist(const double *a, const double *b)
+{
+	return sqrt((a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1]) + (a[2] - b[2]) * (a[2] - b[2]));
+}
+
+static double max_dist(const double *a, const double *b, size_t nv)
+{
+	double m = 0;
+	for (size_t v = 0; v < nv; v++) m = fmax(m, dist(a + 3 * v, b + 3 * v));
+	return m;
+}
+
+static double mean_dist(const double *a, const double *b, size_t nv)
+{
+	double s = 0;
+	for (size_t v = 0; v < nv; v++) s += dist(a + 3 * v, b + 3 * v);
+	return s / (double)nv;
+}
+
+static meshik_solver *reduced_solver(meshik_model *m, size_t bones)
+{
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.mode = MESHIK_REDUCED;
+	o.bones = bones;
+	return meshik_solver_create(m, &o, NULL);
+}
+
+/* handles: vertex k * ring + s of rings `rings`, at pose p */
+static size_t take_handles(const bar *b, const size_t *verts, size_t n, const double *p, uint32_t *hv, double *hp)
+{
+	for (size_t i = 0; i < n; i++) {
+		hv[i] = (uint32_t)verts[i];
+		memcpy(hp + 3 * i, p + 3 * verts[i], 3 * sizeof(double));
+	}
+	(void)b;
+	return n;
+}
+
+static void test_rigid_two_bones(const bar *b)
+{
+	double angles[3] = {0.5, -0.4, 0.9};
+	double *ex[3];
+	for (int i = 0; i < 3; i++) ex[i] = rigid_bend(b, angles[i]);
+	meshik_model *m = model_of(b, ex, 3);
+	CHECK("reduced_rigid_model", m != NULL, "no model");
+	if (!m) return;
+	const double diag = diag_of(m);
+	meshik_error err;
+	meshik_reduced *r = meshik_reduced_create(m, 2, &err);
+	CHECK("reduced_rigid_build", r != NULL, "%s", err.message);
+	if (!r) { meshik_model_release(m); return; }
+	meshik_reduced_info info;
+	meshik_reduced_get_info(r, &info);
+	CHECK("reduced_rigid_two_bones", info.bones == 2 && info.bones_requested == 2, "%zu bones (asked %zu)", info.bones,
+	      info.bones_requested);
+	/* an exact subspace: the fit is exact to the rounding of the solves
+	 * that recovered the poses (1e-9 of the size is far above 1e-16 x the
+	 * condition of the factor and far below any modelling error) */
+	CHECK("reduced_rigid_fit_exact", info.fit_error < 1e-9 && info.fit_error_max < 1e-9, "fit rms %.3g max %.3g",
+	      info.fit_error, info.fit_error_max);
+	double *fit = malloc(3 * b->nv * sizeof(double)), *pos = malloc(3 * b->nv * sizeof(double));
+	double worst = 0;
+	for (int e = 0; e < 3; e++) {
+		meshik_reduced_example_fit(r, (size_t)e, fit, NULL);
+		worst = fmax(worst, max_dist(fit, ex[e], b->nv));
+	}
+	CHECK("reduced_rigid_example_fit", worst < 1e-9 * diag, "worst vertex %.3g of the diagonal", worst / diag);
+	/* examples from their own vertices: three on each segment's far ring */
+	size_t verts[6] = {2 * b->ring, 2 * b->ring + 3, 2 * b->ring + 6,
+	                   (b->seg - 2) * b->ring, (b->seg - 2) * b->ring + 3, (b->seg - 2) * b->ring + 6};
+	uint32_t hv[6];
+	double hp[18];
+	meshik_solver *s = reduced_solver(m, 2);
+	CHECK("reduced_use_reduced", s && meshik_solver_use_reduced(s, r, &err) == MESHIK_OK, "%s", err.message);
+	worst = 0;
+	double wdev = 0;
+	int all_conv = 1;
+	for (int e = 0; e < 3 && s; e++) {
+		take_handles(b, verts, 6, ex[e], hv, hp);
+		meshik_solve_stats st;
+		double w[3];
+		meshik_solver_reset(s);
+		if (meshik_solver_set_handles(s, hv, hp, 6, &err) != MESHIK_OK ||
+		    meshik_solver_solve(s, pos, w, &st, &err) != MESHIK_OK) {
+			worst = INFINITY;
+			printf("# solve: %s\n", err.message);
+			break;
+		}
+		all_conv &= st.converged;
+		worst = fmax(worst, max_dist(pos, ex[e], b->nv));
+		for (int i = 0; i < 3; i++) wdev = fmax(wdev, fabs(w[i] - (i == e)));
+	}
+	/* a zero-residual problem: Gauss-Newton converges quadratically, and a
+	 * cold solve stops on steps that move no vertex by 1e-7 of the size */
+	CHECK("reduced_rigid_reproduces_examples", worst < 1e-5 * diag && all_conv,
+	      "worst vertex %.3g of the diagonal (converged %d)", worst / diag, all_conv);
+	CHECK("reduced_rigid_weights_are_the_example", wdev < 1e-3, "weights off by %.3g", wdev);
+	meshik_solver_destroy(s);
+	meshik_reduced_release(r);
+	meshik_model_release(m);
+	for (int i = 0; i < 3; i++) free(ex[i]);
+	free(fit); free(pos);
+}
+
+/* The smooth model: bends both ways and a twist-free straight pose. */
+static meshik_model *smooth_model(const bar *b, double ***ex_out)
+{
+	static const double ang[4] = {1.2, -1.2, 0.6, 0};
+	double **ex = malloc(4 * sizeof *ex);
+	for (int i = 0; i < 4; i++) ex[i] = smooth_bend(b, ang[i]);
+	*ex_out = ex;
+	return model_of(b, ex, 4);
+}
+
+static void test_handles_and_convergence(const bar *b)
+{
+	double **ex;
+	meshik_model *m = smooth_model(b, &ex);
+	if (!m) return;
+	const double diag = diag_of(m);
+	meshik_error err;
+	meshik_solver *s = reduced_solver(m, 0), *s2 = reduced_solver(m, 0);
+	double *target = smooth_bend(b, 0.9); /* between the examples */
+	size_t verts[3] = {0, 3, b->seg * b->ring + 2};
+	uint32_t hv[3];
+	double hp[9];
+	take_handles(b, verts, 3, target, hv, hp);
+	double *pos = malloc(3 * b->nv * sizeof(double)), *pos2 = malloc(3 * b->nv * sizeof(double));
+	meshik_solve_stats st;
+	int ok = meshik_solver_set_handles(s, hv, hp, 3, &err) == MESHIK_OK &&
+	         meshik_solver_solve(s, pos, NULL, &st, &err) == MESHIK_OK;
+	CHECK("reduced_smooth_solve", ok, "%s", err.message);
+	if (!ok) goto done;
+	CHECK("reduced_default_bones", meshik_solver_reduced(s) != NULL, "no reduced model after a solve");
+	double herr = 0;
+	for (int i = 0; i < 3; i++) herr = fmax(herr, dist(pos + 3 * hv[i], hp + 3 * i));
+	/* three handles against 4 B unknowns a coordinate: satisfiable exactly,
+	 * so only the rounding of the SVD and S (1e-16 x their condition) */
+	CHECK("reduced_handles_exact", herr < 1e-9 * diag, "handle off by %.3g of the diagonal", herr / diag);
+	CHECK("reduced_cold_converged", st.converged == 1, "not converged in %d iterations", st.iterations);
+	/* the same handles from another start: the cold answers agree */
+	double w0[4] = {0.7, 0.1, 0.1, 0.1};
+	meshik_solver_set_warm_start(s2, target, w0, NULL);
+	ok = meshik_solver_set_handles(s2, hv, hp, 3, &err) == MESHIK_OK &&
+	     meshik_solver_solve(s2, pos2, NULL, NULL, &err) == MESHIK_OK;
+	double dd = ok ? max_dist(pos, pos2, b->nv) : INFINITY;
+	CHECK("reduced_cold_independent_of_start", dd < 1e-5 * diag, "%.3g of the diagonal apart", dd / diag);
+	/* a drag: small moves of the far handle; the last warm answer is the
+	 * cold answer for the same handles within the position tolerance */
+	double start[3];
+	memcpy(start, hp + 6, sizeof start);
+	int frames_ok = 1, max_it = 0;
+	for (int k = 1; k <= 12; k++) {
+		hp[6] = start[0] + 0.01 * diag * k;
+		hp[7] = start[1] - 0.005 * diag * k;
+		if (meshik_solver_set_handles(s, hv, hp, 3, &err) != MESHIK_OK ||
+		    meshik_solver_solve(s, pos, NULL, &st, &err) != MESHIK_OK) { frames_ok = 0; break; }
+		if (st.iterations > max_it) max_it = st.iterations;
+		herr = fmax(herr, dist(pos + 3 * hv[2], hp + 6));
+	}
+	CHECK("reduced_drag_frames", frames_ok && herr < 1e-9 * diag, "frames %d, handle off by %.3g", frames_ok,
+	      herr / diag);
+	meshik_solver_reset(s2);
+	ok = meshik_solver_set_handles(s2, hv, hp, 3, &err) == MESHIK_OK &&
+	     meshik_solver_solve(s2, pos2, NULL, NULL, &err) == MESHIK_OK;
+	dd = ok ? max_dist(pos, pos2, b->nv) : INFINITY;
+	CHECK("reduced_warm_equals_cold", dd < 1e-4 * diag, "%.3g of the diagonal apart (max %d iterations a frame)",
+	      dd / diag, max_it);
+	/* against the exact nonlinear solve for the same handles */
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	meshik_solver *nl = meshik_solver_create(m, &o, NULL);
+	ok = meshik_solver_set_handles(nl, hv, hp, 3, &err) == MESHIK_OK &&
+	     meshik_solver_solve(nl, pos2, NULL, NULL, &err) == MESHIK_OK;
+	dd = ok ? mean_dist(pos, pos2, b->nv) : INFINITY;
+	meshik_reduced_info info;
+	meshik_reduced_get_info(meshik_solver_reduced(s), &info);
+	printf("# smooth bar: %zu bones, %zu proxies, fit %.2g, reduced vs exact %.3g of the diagonal (mean)\n",
+	       info.bones, info.proxies, info.fit_error, dd / diag);
+	CHECK("reduced_close_to_exact", dd < 0.005 * diag, "mean %.3g of the diagonal", dd / diag);
+	meshik_solver_destroy(nl);
+done:
+	meshik_solver_destroy(s);
+	meshik_solver_destroy(s2);
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex); free(target); free(pos); free(pos2);
+}
+
+static void test_bones_honoured(const bar *b)
+{
+	double **ex;
+	meshik_model *m = smooth_model(b, &ex);
+	if (!m) return;
+	meshik_error err;
+	int ok = 1;
+	double fit3 = 0;
+	for (size_t B = 1; B <= 8 && ok; B *= 2) {
+		meshik_reduced *r = meshik_reduced_create(m, B, &err);
+		if (!r) { ok = 0; printf("# %zu bones: %s\n", B, err.message); break; }
+		meshik_reduced_info in;
+		meshik_reduced_get_info(r, &in);
+		if (in.bones_requested != B || in.bones > B || in.bones == 0) ok = 0;
+		/* every vertex: at most 4 influences, non-negative, summing to 1 */
+		for (size_t v = 0; v < b->nv; v++) {
+			double sum = 0;
+			for (int k = 0; k < 4; k++) {
+				uint32_t bone = r->ib[4 * v + k];
+				if (bone == UINT32_MAX) continue;
+				if (bone >= in.bones || r->iw[4 * v + k] < 0) ok = 0;
+				sum += r->iw[4 * v + k];
+			}
+			if (fabs(sum - 1) > 1e-12) ok = 0;
+		}
+		if (B == 1) fit3 = in.fit_error;
+		/* deterministic: a second build is the same model */
+		meshik_reduced *r2 = meshik_reduced_create(m, B, NULL);
+		double *a = malloc(3 * b->nv * sizeof(double)), *c = malloc(3 * b->nv * sizeof(double));
+		meshik_reduced_example_fit(r, 1, a, NULL);
+		meshik_reduced_example_fit(r2, 1, c, NULL);
+		if (memcmp(a, c, 3 * b->nv * sizeof(double)) != 0) ok = 0;
+		free(a); free(c);
+		meshik_reduced_release(r2);
+		meshik_reduced_release(r);
+	}
+	CHECK("reduced_bones_honoured", ok, "a reduced model broke its B, its weights or determinism");
+	/* one affine bone cannot bend a bar: the fit error says so */
+	CHECK("reduced_one_bone_fit_error", fit3 > 1e-3, "fit error %.3g with one bone", fit3);
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex);
+}
+
+static void test_bad_input(const bar *b)
+{
+	double **ex;
+	meshik_model *m = smooth_model(b, &ex);
+	if (!m) return;
+	meshik_error err;
+	CHECK("reduced_bad_null_model", meshik_reduced_create(NULL, 4, &err) == NULL && err.code == MESHIK_EINVAL,
+	      "accepted");
+	CHECK("reduced_bad_too_many_bones",
+	      meshik_reduced_create(m, MESHIK_REDUCED_MAX_BONES + 1, &err) == NULL && err.code == MESHIK_EINVAL, "accepted");
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.mode = MESHIK_REDUCED;
+	o.bones = 100000;
+	CHECK("reduced_bad_solver_bones", meshik_solver_create(m, &o, &err) == NULL, "accepted");
+	o.bones = 0;
+	o.soft_weight = 1;
+	CHECK("reduced_bad_soft", meshik_solver_create(m, &o, &err) == NULL, "accepted soft handles");
+	meshik_solver *s = reduced_solver(m, 4);
+	meshik_reduced *r8 = meshik_reduced_create(m, 8, NULL);
+	CHECK("reduced_bad_other_bones", meshik_solver_use_reduced(s, r8, &err) == MESHIK_EINVAL, "accepted");
+	meshik_solver *nl = meshik_solver_create(m, NULL, NULL);
+	CHECK("reduced_bad_not_reduced", meshik_solver_use_reduced(nl, r8, &err) == MESHIK_EINVAL, "accepted");
+	double *pos = malloc(3 * b->nv * sizeof(double));
+	CHECK("reduced_bad_example", meshik_reduced_example_fit(r8, 4, pos, &err) == MESHIK_EINVAL, "accepted");
+	CHECK("reduced_bad_no_handles", meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_EHANDLES, "solved");
+	uint32_t hv[2] = {0, (uint32_t)b->nv};
+	double hp[6] = {0};
+	CHECK("reduced_bad_handle_range", meshik_solver_set_handles(s, hv, hp, 2, &err) == MESHIK_EHANDLES, "accepted");
+	/* more handles than the subspace can follow: a least-squares answer, not a crash */
+	size_t n = b->nv;
+	uint32_t *all = malloc(n * sizeof *all);
+	double *tp = smooth_bend(b, 0.3);
+	for (size_t v = 0; v < n; v++) all[v] = (uint32_t)v;
+	int ok = meshik_solver_set_handles(s, all, tp, n, &err) == MESHIK_OK &&
+	         meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_OK;
+	double mean = ok ? mean_dist(pos, tp, n) / diag_of(m) : INFINITY;
+	CHECK("reduced_all_vertices_handles", ok && mean < 0.01, "%s (mean %.3g)", ok ? "far" : err.message, mean);
+	meshik_solver_destroy(s);
+	meshik_solver_destroy(nl);
+	meshik_reduced_release(r8);
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex); free(pos); free(all); free(tp);
+}
+
+int main(void)
+{
+	bar b = bar_make(24, 10, 0.3);
+	test_rigid_two_bones(&b);
+	test_handles_and_convergence(&b);
+	test_bones_honoured(&b);
+	test_bad_input(&b);
+	bar_free(&b);
+	return CHECK_DONE();
+}
