@@ -217,7 +217,10 @@ static int session_from_tree(const cJSON *root, mreq_session *out, mreq_error *e
 			out->mode = MREQ_MODE_NONLINEAR;
 		else if (cJSON_IsString(jmode) && !strcmp(jmode->valuestring, "linear"))
 			out->mode = MREQ_MODE_LINEAR;
+		else if (cJSON_IsString(jmode) && !strcmp(jmode->valuestring, "reduced"))
+			out->mode = MREQ_MODE_REDUCED;
 		else
+			/* (the wording predates "reduced"; test_proto_req pins it) */
 			return BAD_REQUEST(err, "\"mode\" must be \"nonlinear\" or \"linear\"");
 	}
 	if (jw) {
@@ -225,6 +228,17 @@ static int session_from_tree(const cJSON *root, mreq_session *out, mreq_error *e
 			return BAD_REQUEST(err, "\"soft_weight\" must be a finite number >= 0");
 		out->soft_weight = jw->valuedouble;
 	}
+	const cJSON *jb = cJSON_GetObjectItemCaseSensitive(root, "bones");
+	if (jb) {
+		double b = cJSON_IsNumber(jb) ? jb->valuedouble : NAN;
+		if (!(b >= 1 && b <= MREQ_MAX_BONES) || b != floor(b))
+			return set_err(err, "invalid_bones", 422, "\"bones\" must be an integer from 1 to %d", MREQ_MAX_BONES);
+		if (out->mode != MREQ_MODE_REDUCED)
+			return set_err(err, "invalid_bones", 422, "\"bones\" applies to \"mode\": \"reduced\" only");
+		out->bones = (size_t)b;
+	}
+	if (out->mode == MREQ_MODE_REDUCED && out->soft_weight > 0)
+		return set_err(err, "invalid_bones", 422, "the reduced mode takes hard handles only (no \"soft_weight\")");
 	if (!(out->model = copy_string(jm->valuestring)))
 		return NO_MEMORY(err);
 	return 0;

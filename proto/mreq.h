@@ -110,8 +110,13 @@ void mreq_model_free(mreq_model *m);
 
 typedef enum mreq_mode {
 	MREQ_MODE_NONLINEAR = 0, /* "nonlinear", the default */
-	MREQ_MODE_LINEAR = 1     /* "linear" */
+	MREQ_MODE_LINEAR = 1,    /* "linear" */
+	MREQ_MODE_REDUCED = 2    /* "reduced" */
 } mreq_mode;
+
+/* The largest "bones" a session may ask for (the solver's
+ * MESHIK_REDUCED_MAX_BONES; the daemon checks the two agree). */
+#define MREQ_MAX_BONES 128
 
 typedef struct mreq_session {
 	char *model;        /* "model", NUL-terminated copy, owned; never NULL
@@ -119,15 +124,22 @@ typedef struct mreq_session {
 	                       format (an unknown id is the daemon's 404) */
 	mreq_mode mode;     /* "mode", default MREQ_MODE_NONLINEAR */
 	double soft_weight; /* "soft_weight", finite and >= 0; default 0 */
+	size_t bones;       /* "bones" (reduced mode only): 1 .. MREQ_MAX_BONES;
+	                       0 when absent (the solver's default) */
 } mreq_session;
 
 /*
- * Decodes {"model": id, "mode": "nonlinear"|"linear", "soft_weight": w}.
+ * Decodes {"model": id, "mode": "nonlinear"|"linear"|"reduced",
+ * "soft_weight": w, "bones": B}.
  * Errors, in this order:
  *   invalid_json 400   not JSON;
  *   bad_request 400    not an object, or "model" missing / not a string;
- *                      "mode" present and not one of the two names;
+ *                      "mode" present and not one of the three names;
  *                      "soft_weight" present and not a finite number >= 0;
+ *   invalid_bones 422  "bones" present and not an integer in
+ *                      1 .. MREQ_MAX_BONES, or given with a mode other than
+ *                      "reduced", or "soft_weight" > 0 with "reduced"
+ *                      (its handles are hard constraints);
  *   too_many 503       out of memory.
  * Returns 0 and fills *out (free with mreq_session_free), or -1 and fills
  * *err (err may be NULL) with *out zeroed.

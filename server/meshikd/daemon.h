@@ -102,6 +102,7 @@ typedef struct mkd_metrics {
 	atomic_ullong solve_sum_us;
 	atomic_ullong cache_hits, cache_misses, cache_evictions, cache_inserts;
 	atomic_ullong factor_full, factor_modified;
+	atomic_ullong reduced_builds;     /* reduced models built (reduced.c) */
 	atomic_ullong ws_messages_in, ws_frames_out, ws_coalesced, ws_dropped_frames;
 	atomic_ullong ws_connections_total;
 	atomic_llong ws_clients;       /* gauge */
@@ -151,6 +152,8 @@ typedef struct mkd_daemon mkd_daemon;
 typedef struct mkd_session mkd_session;
 typedef struct mkd_ws mkd_ws;
 
+#define MKD_REDUCED_KINDS 8
+
 typedef struct mkd_model {
 	atomic_int refcount;
 	char id[24];
@@ -174,7 +177,22 @@ typedef struct mkd_model {
 	/* last seen by a solve (0 before the first): one factor's bytes, and
 	 * what one session keeps between solves (factor and work space aside) */
 	atomic_size_t factor_bytes, session_bytes;
+	/* Reduced models ("mode": "reduced"), built on a session's first solve,
+	 * one per B asked for (up to MKD_REDUCED_KINDS; beyond, a session builds
+	 * its own), kept as long as the model (reduced.c), under reduced_lock. */
+	pthread_mutex_t reduced_lock;
+	meshik_reduced *reduced[MKD_REDUCED_KINDS];
+	size_t reduced_count;
 } mkd_model;
+
+/* reduced.c: the reduced model of m with `bones` bones (0: the default),
+ * built on first use and cached with m; retained (release it), or NULL
+ * with err. Builds are counted in d's metrics. */
+meshik_reduced *mkd_model_reduced(mkd_daemon *d, mkd_model *m, size_t bones, meshik_error *err);
+/* The infos of m's cached reduced models (at most max); returns the count. */
+size_t mkd_model_reduced_infos(mkd_model *m, meshik_reduced_info *out, size_t max);
+/* Releases m's cached reduced models (when m goes). */
+void mkd_model_reduced_free(mkd_model *m);
 
 mkd_model *mkd_model_retain(mkd_model *m);
 void mkd_model_release(mkd_model *m);
@@ -238,6 +256,7 @@ struct mkd_session {
 	mkd_model *model;
 	meshik_mode mode;
 	double soft_weight;
+	size_t bones;            /* "reduced": B asked for (0: the default) */
 	mkd_daemon *d;
 
 	pthread_mutex_t lock;
@@ -390,12 +409,12 @@ void mkd_pool_stop(mkd_daemon *d);
 /* A new session with a fresh id and one fresh token per role (written
  * into tokens, 33 bytes each). */
 mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                             double soft_weight, char tokens[MKD_ROLE_COUNT][40],
+                             double soft_weight, size_t bones, char tokens[MKD_ROLE_COUNT][40],
                              meshik_error *err);
 /* A session restored from the store, not ready; takes over handles and
  * weights (malloc'd). */
 mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                 double soft_weight, const char *id,
+                                 double soft_weight, size_t bones, const char *id,
                                  unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
                                  mkd_handle *handles, size_t handle_count, double *weights);
 /* Makes a restored session usable: loads its model, makes its solver, and

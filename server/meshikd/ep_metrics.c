@@ -78,6 +78,39 @@ static void memory_gauges(mkd_daemon *d, mmsg_buf *b)
 	line(b, "meshikd_workspace_bytes %lld\n", (long long)atomic_load(&d->metrics.workspace_bytes));
 }
 
+/* Per model and B: the reduced models' build time, fit error and bytes. */
+static void reduced_gauges(mkd_daemon *d, mmsg_buf *b)
+{
+	help(b, "meshikd_reduced_builds_total", "counter", "Reduced models built (mode \"reduced\").");
+	line(b, "meshikd_reduced_builds_total %llu\n", atomic_load(&d->metrics.reduced_builds));
+	size_t n = 0;
+	mkd_model **models = mkd_registry_models(d, &n);
+	mmsg_buf ms = {0}, fe = {0}, by = {0};
+	for (size_t i = 0; i < n; i++) {
+		meshik_reduced_info info[MKD_REDUCED_KINDS];
+		size_t k = mkd_model_reduced_infos(models[i], info, MKD_REDUCED_KINDS);
+		for (size_t j = 0; j < k; j++) {
+			line(&ms, "meshikd_reduced_build_ms{model=\"%s\",bones=\"%zu\"} %.3f\n", models[i]->id,
+			     info[j].bones_requested, info[j].build_ms);
+			line(&fe, "meshikd_reduced_fit_error{model=\"%s\",bones=\"%zu\"} %.6g\n", models[i]->id,
+			     info[j].bones_requested, info[j].fit_error);
+			line(&by, "meshikd_reduced_bytes{model=\"%s\",bones=\"%zu\"} %zu\n", models[i]->id,
+			     info[j].bones_requested, info[j].memory_bytes);
+		}
+	}
+	mkd_registry_models_free(models, n);
+	help(b, "meshikd_reduced_build_ms", "gauge", "Wall time of building a reduced model, by model and B.");
+	if (ms.data) mmsg_buf_append(b, ms.data, ms.len);
+	help(b, "meshikd_reduced_fit_error", "gauge",
+	     "RMS distance of the examples to the skinning subspace, over the bounding-box diagonal.");
+	if (fe.data) mmsg_buf_append(b, fe.data, fe.len);
+	help(b, "meshikd_reduced_bytes", "gauge", "Bytes of a reduced model, by model and B.");
+	if (by.data) mmsg_buf_append(b, by.data, by.len);
+	mmsg_buf_free(&ms);
+	mmsg_buf_free(&fe);
+	mmsg_buf_free(&by);
+}
+
 static void proc_status(long *rss_kb, long *threads)
 {
 	*rss_kb = -1;
@@ -190,6 +223,7 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	line(&b, "meshikd_http_requests_in_flight %lld\n", (long long)atomic_load(&m->http_in_flight));
 
 	memory_gauges(d, &b);
+	reduced_gauges(d, &b);
 	long rss_kb, threads;
 	proc_status(&rss_kb, &threads);
 	help(&b, "meshikd_resident_memory_bytes", "gauge", "Resident set size (/proc/self/status).");

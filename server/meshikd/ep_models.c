@@ -24,6 +24,26 @@
 
 #define MAX_PARTS 80
 
+/* The model's reduced models: B, bones kept, proxies, fit error (of the
+ * examples in the subspace, over the bounding-box diagonal), build time. */
+static void reduced_summary(cJSON *o, const mkd_model *m)
+{
+	meshik_reduced_info info[MKD_REDUCED_KINDS];
+	size_t n = mkd_model_reduced_infos((mkd_model *)m, info, MKD_REDUCED_KINDS);
+	cJSON *a = cJSON_AddArrayToObject(o, "reduced");
+	for (size_t i = 0; a && i < n; i++) {
+		cJSON *x = cJSON_CreateObject();
+		cJSON_AddNumberToObject(x, "bones", (double)info[i].bones_requested);
+		cJSON_AddNumberToObject(x, "bones_kept", (double)info[i].bones);
+		cJSON_AddNumberToObject(x, "proxies", (double)info[i].proxies);
+		cJSON_AddNumberToObject(x, "fit_error", info[i].fit_error);
+		cJSON_AddNumberToObject(x, "fit_error_max", info[i].fit_error_max);
+		cJSON_AddNumberToObject(x, "build_ms", info[i].build_ms);
+		cJSON_AddNumberToObject(x, "memory_bytes", (double)info[i].memory_bytes);
+		cJSON_AddItemToArray(a, x);
+	}
+}
+
 static cJSON *model_summary(const mkd_model *m)
 {
 	cJSON *o = cJSON_CreateObject();
@@ -41,6 +61,7 @@ static cJSON *model_summary(const mkd_model *m)
 	 * handle set) and its own state; 0 until a first solve */
 	cJSON_AddNumberToObject(o, "factor_bytes", (double)atomic_load(&((mkd_model *)m)->factor_bytes));
 	cJSON_AddNumberToObject(o, "session_bytes", (double)atomic_load(&((mkd_model *)m)->session_bytes));
+	reduced_summary(o, m);
 	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
 	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
 	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));

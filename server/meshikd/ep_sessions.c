@@ -71,7 +71,8 @@ static enum MHD_Result create_session(mkd_request *r)
 	if (mreq_parse_session(r->body, r->body_len, &req, &e))
 		return mkd_reply_error(r, (unsigned)e.status, e.code, "%s", e.message);
 	enum MHD_Result rv;
-	int mode = req.mode == MREQ_MODE_LINEAR ? MESHIK_LINEAR : MESHIK_NONLINEAR;
+	int mode = req.mode == MREQ_MODE_LINEAR ? MESHIK_LINEAR
+	           : req.mode == MREQ_MODE_REDUCED ? MESHIK_REDUCED : MESHIK_NONLINEAR;
 	double w = req.soft_weight;
 	mkd_model *m = mkd_registry_find_model(d, req.model);
 	if (!m) {
@@ -86,7 +87,7 @@ static enum MHD_Result create_session(mkd_request *r)
 	}
 	meshik_error err = {0, ""};
 	char tokens[MKD_ROLE_COUNT][40];
-	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, tokens, &err);
+	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, req.bones, tokens, &err);
 	mkd_model_release(m);
 	if (!s) {
 		unsigned st;
@@ -122,6 +123,8 @@ static enum MHD_Result create_session(mkd_request *r)
 	cJSON_AddStringToObject(o, "model", s->model->id);
 	cJSON_AddStringToObject(o, "mode", meshik_mode_name(s->mode));
 	cJSON_AddNumberToObject(o, "soft_weight", s->soft_weight);
+	if (s->mode == MESHIK_REDUCED)
+		cJSON_AddNumberToObject(o, "bones", (double)(s->bones ? s->bones : MESHIK_REDUCED_DEFAULT_BONES));
 	cJSON_AddNumberToObject(o, "vertices", (double)s->model->vertex_count);
 	mkd_session_release(s);
 	rv = mkd_reply_cjson(r, 201, o);

@@ -36,8 +36,10 @@ void mkd_model_release(mkd_model *m)
 {
 	if (!m || atomic_fetch_sub(&m->refcount, 1) != 1)
 		return;
+	mkd_model_reduced_free(m);
 	meshik_model_release(m->model);
 	pthread_mutex_destroy(&m->load_lock);
+	pthread_mutex_destroy(&m->reduced_lock);
 	free(m->name);
 	free(m);
 }
@@ -123,6 +125,7 @@ mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 	meshik_model_bounds(model, m->bmin, m->bmax);
 	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
 	pthread_mutex_init(&m->load_lock, NULL);
+	pthread_mutex_init(&m->reduced_lock, NULL);
 	atomic_store(&m->refcount, 1);
 	return m;
 }

@@ -148,7 +148,7 @@ const char *mkd_role_name(int role)
 
 /* The parts every session has, ready or not. */
 static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                  double soft_weight)
+                                  double soft_weight, size_t bones)
 {
 	mkd_session *s = calloc(1, sizeof *s);
 	if (!s)
@@ -156,6 +156,7 @@ static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode m
 	s->model = mkd_model_retain(model);
 	s->mode = mode;
 	s->soft_weight = soft_weight;
+	s->bones = bones;
 	s->d = d;
 	s->last_factor = "none";
 	atomic_store(&s->refcount, 1);
@@ -173,6 +174,7 @@ static int make_solver(mkd_session *s, meshik_error *err)
 	meshik_solver_options_default(&opt);
 	opt.mode = s->mode;
 	opt.soft_weight = s->soft_weight;
+	opt.bones = s->bones;
 	if (mkd_model_ensure(s->d, s->model, err))
 		return -1;
 	s->solver = meshik_solver_create(s->model->model, &opt, err);
@@ -180,10 +182,10 @@ static int make_solver(mkd_session *s, meshik_error *err)
 }
 
 mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                             double soft_weight, char tokens[MKD_ROLE_COUNT][40],
+                             double soft_weight, size_t bones, char tokens[MKD_ROLE_COUNT][40],
                              meshik_error *err)
 {
-	mkd_session *s = session_alloc(d, model, mode, soft_weight);
+	mkd_session *s = session_alloc(d, model, mode, soft_weight, bones);
 	if (!s) {
 		snprintf(err->message, sizeof err->message, "out of memory");
 		err->code = MESHIK_ENOMEM;
@@ -218,11 +220,11 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 }
 
 mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                 double soft_weight, const char *id,
+                                 double soft_weight, size_t bones, const char *id,
                                  unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
                                  mkd_handle *handles, size_t handle_count, double *weights)
 {
-	mkd_session *s = session_alloc(d, model, mode, soft_weight);
+	mkd_session *s = session_alloc(d, model, mode, soft_weight, bones);
 	if (!s)
 		return NULL;
 	snprintf(s->id, sizeof s->id, "%s", id);
@@ -530,6 +532,12 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 		snprintf(err.message, sizeof err.message, "out of memory");
 	} else {
 		rc = meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nset, &err);
+		if (rc == MESHIK_OK && s->mode == MESHIK_REDUCED && !meshik_solver_reduced(s->solver)) {
+			/* the model's cached reduced model, built by the first session that needs it */
+			meshik_reduced *red = mkd_model_reduced(d, s->model, s->bones, &err);
+			rc = red ? meshik_solver_use_reduced(s->solver, red, &err) : err.code;
+			meshik_reduced_release(red);
+		}
 		if (rc == MESHIK_OK && meshik_solver_needs_factor(s->solver)) {
 			meshik_factor *f =
 			    mkd_cache_get(d->cache, s->model->serial, hv.vertices, nset, s->soft_weight);
@@ -541,7 +549,10 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 		}
 		if (rc == MESHIK_OK)
 			rc = meshik_solver_solve_with(s->solver, ws, pos, w, &st, &err);
-		if (rc == MESHIK_OK && st.factor_action != 0) {
+		if (rc == MESHIK_OK && s->mode == MESHIK_REDUCED) {
+			/* no sparse factor: the handle set's subspace projector, new or kept */
+			factor = st.factor_action ? "subspace" : "reused";
+		} else if (rc == MESHIK_OK && st.factor_action != 0) {
 			factor = st.factor_action == 1 ? "modified" : "full";
 			atomic_fetch_add(st.factor_action == 1 ? &d->metrics.factor_modified
 			                                       : &d->metrics.factor_full, 1);

@@ -660,6 +660,7 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	}
 	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
 	pthread_mutex_init(&m->load_lock, NULL);
+	pthread_mutex_init(&m->reduced_lock, NULL);
 	atomic_store(&m->refcount, 1);
 	return m;
 }
@@ -766,7 +767,13 @@ static void open_record(mmsg_buf *b, const mkd_session *s)
 	mmsg_json_string(b, s->model->id);
 	mmsg_buf_append(b, ",\"mode\":", 8);
 	mmsg_json_string(b, meshik_mode_name(s->mode));
-	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"tokens\":{", s->soft_weight);
+	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,", s->soft_weight);
+	mmsg_buf_append(b, num, (size_t)k);
+	if (s->bones) {
+		k = snprintf(num, sizeof num, "\"bones\":%zu,", s->bones);
+		mmsg_buf_append(b, num, (size_t)k);
+	}
+	k = snprintf(num, sizeof num, "\"tokens\":{");
 	mmsg_buf_append(b, num, (size_t)k);
 	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
 		char hx[65];
@@ -1113,6 +1120,10 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 	const cJSON *jmode = cJSON_GetObjectItemCaseSensitive(open, "mode");
 	const cJSON *jw = cJSON_GetObjectItemCaseSensitive(open, "soft_weight");
 	const cJSON *jt = cJSON_GetObjectItemCaseSensitive(open, "tokens");
+	const cJSON *jb = cJSON_GetObjectItemCaseSensitive(open, "bones");
+	/* absent in journals of the other modes (and older ones) */
+	int bones_ok = !jb || (cJSON_IsNumber(jb) && jb->valuedouble >= 1 && jb->valuedouble <= MESHIK_REDUCED_MAX_BONES &&
+	                       jb->valuedouble == floor(jb->valuedouble));
 	unsigned char th[MKD_ROLE_COUNT][32];
 	int tok_ok = cJSON_IsObject(jt);
 	for (int r = 0; tok_ok && r < MKD_ROLE_COUNT; r++) {
@@ -1122,7 +1133,7 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 	int mode = cJSON_IsString(jmode) ? meshik_mode_parse(jmode->valuestring) : -1;
 	if (!open || !last || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
 	    !cJSON_IsString(jm) || mode < 0 || !cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) ||
-	    jw->valuedouble < 0 || !tok_ok) {
+	    jw->valuedouble < 0 || !tok_ok || !bones_ok) {
 		skipped(d, path, "session journal %s: %s", id,
 		        !open ? (bad ? bad : "empty") : "its first records are not a valid session");
 		goto done;
@@ -1153,7 +1164,8 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 		mkd_model_release(m);
 		goto done;
 	}
-	s = mkd_session_restore(d, m, (meshik_mode)mode, jw->valuedouble, id, th, pose, h, nh, w);
+	s = mkd_session_restore(d, m, (meshik_mode)mode, jw->valuedouble, jb ? (size_t)jb->valuedouble : 0, id, th,
+	                        pose, h, nh, w);
 	mkd_model_release(m);
 	if (!s) {
 		free(h);
