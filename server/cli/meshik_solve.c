@@ -2,7 +2,7 @@
  * meshik_solve.c - meshik-solve, the offline MeshIK solver.
  *
  *   meshik-solve --reference R.obj --example E1.obj [--example E2.obj ...]
- *                --handles H.json [--mode nonlinear|linear] [--soft-weight W]
+ *                --handles H.json [--mode nonlinear|linear|reduced] [--bones B] [--soft-weight W]
  *                [--out OUT.obj] [--stats]
  *
  * Loads the meshes (OBJ or OFF), builds the model, factorizes the system
@@ -37,7 +37,7 @@
 
 static const char USAGE[] =
 	"usage: meshik-solve --reference R.obj --example E.obj [--example E2.obj ...]\n"
-	"                    --handles H.json [--mode nonlinear|linear] [--soft-weight W]\n"
+	"                    --handles H.json [--mode nonlinear|linear|reduced] [--bones B] [--soft-weight W]\n"
 	"                    [--out OUT.obj] [--stats]\n"
 	"\n"
 	"Mesh-based inverse kinematics (Sumner et al. 2005): poses the reference mesh\n"
@@ -49,7 +49,9 @@ static const char USAGE[] =
 	"                    triangles; repeatable, in order (at least one)\n"
 	"  --handles H.json  {\"handles\":[{\"vertex\":I,\"position\":[X,Y,Z]}, ...]},\n"
 	"                    0-based vertex indices\n"
-	"  --mode M          nonlinear (default) or linear feature space\n"
+	"  --mode M          nonlinear (default) or linear feature space, or reduced\n"
+	"                    (the nonlinear space in a skinning subspace of B bones)\n"
+	"  --bones B         reduced: bones (1 to 128; default 60)\n"
 	"  --soft-weight W   soft handle constraints with weight W > 0 (default: hard)\n"
 	"  --out OUT.obj     write the solved pose\n"
 	"  --stats           print one JSON object of figures on stdout\n"
@@ -214,6 +216,7 @@ int main(int argc, char **argv)
 	int stats = 0;
 	meshik_mode mode = MESHIK_NONLINEAR;
 	double soft_weight = 0;
+	size_t bones = 0;
 	if (!examples)
 		die(1, "out of memory");
 
@@ -229,7 +232,8 @@ int main(int argc, char **argv)
 			continue;
 		}
 		int takes = !strcmp(a, "--reference") || !strcmp(a, "--example") || !strcmp(a, "--handles") ||
-		            !strcmp(a, "--mode") || !strcmp(a, "--soft-weight") || !strcmp(a, "--out");
+		            !strcmp(a, "--mode") || !strcmp(a, "--soft-weight") || !strcmp(a, "--out") ||
+		            !strcmp(a, "--bones");
 		if (!takes)
 			die(2, "unknown argument '%s' (see --help)", a);
 		if (i + 1 >= argc)
@@ -246,8 +250,15 @@ int main(int argc, char **argv)
 		} else if (!strcmp(a, "--mode")) {
 			int m = meshik_mode_parse(v);
 			if (m < 0)
-				die(2, "--mode must be nonlinear or linear, not '%s'", v);
+				die(2, "--mode must be nonlinear, linear or reduced, not '%s'", v);
 			mode = (meshik_mode)m;
+		} else if (!strcmp(a, "--bones")) {
+			char *end;
+			errno = 0;
+			unsigned long b = strtoul(v, &end, 10);
+			if (end == v || *end || errno || b < 1 || b > MESHIK_REDUCED_MAX_BONES || v[0] == '-')
+				die(2, "--bones must be an integer from 1 to %d, not '%s'", MESHIK_REDUCED_MAX_BONES, v);
+			bones = (size_t)b;
 		} else {
 			char *end;
 			errno = 0;
@@ -314,21 +325,36 @@ int main(int argc, char **argv)
 	meshik_solver_options_default(&sopt);
 	sopt.mode = mode;
 	sopt.soft_weight = soft_weight;
+	sopt.bones = bones;
+	if (bones && mode != MESHIK_REDUCED)
+		die(2, "--bones applies to --mode reduced only");
 	meshik_solver *solver = meshik_solver_create(model, &sopt, &err);
 	if (!solver)
 		die(1, "%s", err.message);
 	if (meshik_solver_set_handles(solver, hv, hp, hcount, &err) != MESHIK_OK)
 		die(1, "%s: %s", handles, err.message);
 	double t2 = now_ms();
-	meshik_factor *factor = meshik_factor_create(model, hv, hcount, soft_weight, &err);
-	if (!factor)
-		die(1, "%s", err.message);
-	double factor_ms = now_ms() - t2;
-	if (meshik_solver_use_factor(solver, factor, &err) != MESHIK_OK)
-		die(1, "%s", err.message);
 	meshik_factor_info finfo;
-	meshik_factor_get_info(factor, &finfo);
-	meshik_factor_release(factor); /* the solver holds its own reference */
+	memset(&finfo, 0, sizeof finfo);
+	meshik_reduced_info rinfo;
+	memset(&rinfo, 0, sizeof rinfo);
+	if (mode == MESHIK_REDUCED) {
+		/* the reduced model takes the factor's place in the preprocessing */
+		meshik_reduced *red = meshik_reduced_create(model, bones, &err);
+		if (!red || meshik_solver_use_reduced(solver, red, &err) != MESHIK_OK)
+			die(1, "%s", err.message);
+		meshik_reduced_get_info(red, &rinfo);
+		meshik_reduced_release(red);
+	} else {
+		meshik_factor *factor = meshik_factor_create(model, hv, hcount, soft_weight, &err);
+		if (!factor)
+			die(1, "%s", err.message);
+		if (meshik_solver_use_factor(solver, factor, &err) != MESHIK_OK)
+			die(1, "%s", err.message);
+		meshik_factor_get_info(factor, &finfo);
+		meshik_factor_release(factor); /* the solver holds its own reference */
+	}
+	double factor_ms = now_ms() - t2;
 
 	/* Solve. */
 	size_t nv = ref.vertex_count;
@@ -361,6 +387,13 @@ int main(int argc, char **argv)
 		cJSON_AddNumberToObject(o, "components", (double)meshik_model_component_count(model));
 		cJSON_AddStringToObject(o, "mode", meshik_mode_name(mode));
 		cJSON_AddNumberToObject(o, "soft_weight", soft_weight);
+		if (mode == MESHIK_REDUCED) {
+			cJSON_AddNumberToObject(o, "bones", (double)rinfo.bones_requested);
+			cJSON_AddNumberToObject(o, "bones_kept", (double)rinfo.bones);
+			cJSON_AddNumberToObject(o, "proxies", (double)rinfo.proxies);
+			cJSON_AddNumberToObject(o, "fit_error", rinfo.fit_error);
+			cJSON_AddNumberToObject(o, "reduced_build_ms", rinfo.build_ms);
+		}
 		cJSON_AddNumberToObject(o, "iterations", st.iterations);
 		cJSON_AddBoolToObject(o, "converged", st.converged);
 		cJSON *wa = cJSON_AddArrayToObject(o, "weights");
