@@ -28,6 +28,15 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* The per-proxy sums, compiled for AVX2+FMA and the baseline (chosen at
+ * load time, as sweep.c's), vectorised over the 3 (ne + 1) columns. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define MK_RED_CLONES __attribute__((target_clones("arch=x86-64-v3", "default"), \
+                                     optimize("fp-contract=fast", "no-math-errno", "tree-vectorize")))
+#else
+#define MK_RED_CLONES
+#endif
+
 struct mk_reduced_handles {
 	const meshik_reduced *r;
 	size_t nh, rank;
@@ -142,32 +151,22 @@ static int same_handles(const mk_reduced_handles *h, const meshik_reduced *r, co
 	return h && h->r == r && h->nh == nh && memcmp(h->hv, hv, nh * sizeof *hv) == 0;
 }
 
-/* qh (3 nq) for the handle positions. */
+/* qh (3 nq) for the handle positions: q0 = pinv x_h, qh = q0 + S (regb - K q0).
+ * tmp: 3 nh + 6 nq. */
 static void handle_offsets(const mk_reduced_handles *h, const double *hp, double *qh, double *tmp)
 {
 	const meshik_reduced *r = h->r;
 	const size_t nq = r->nq, nh = h->nh;
-	for (int c = 0; c < 3; c++) {
-		double *q0 = tmp, *t = tmp + nq;
-		for (size_t i = 0; i < nq; i++) q0[i] = 0;
-		for (size_t k = 0; k < nh; k++) {
-			double x = hp[3 * k + c];
-			const double *col = h->pinv + nq * k;
-			for (size_t i = 0; i < nq; i++) q0[i] += col[i] * x;
-		}
-		for (size_t i = 0; i < nq; i++) {
-			const double *Ki = r->K + i * nq;
-			double s = 0;
-			for (size_t k = 0; k < nq; k++) s += Ki[k] * q0[k];
-			t[i] = r->regb[c * nq + i] - s;
-		}
-		for (size_t i = 0; i < nq; i++) {
-			const double *Si = h->S + i * nq; /* symmetric */
-			double s = 0;
-			for (size_t k = 0; k < nq; k++) s += Si[k] * t[k];
-			qh[c * nq + i] = q0[i] + s;
-		}
-	}
+	double *xh = tmp, *q0 = xh + 3 * nh, *t = q0 + 3 * nq;
+	for (size_t k = 0; k < nh; k++)
+		for (int c = 0; c < 3; c++) xh[(size_t)c * nh + k] = hp[3 * k + c];
+	dgemm_nn(nq, 3, nh, h->pinv, xh, q0, 0);
+	memcpy(t, r->regb, 3 * nq * sizeof(double));
+	int iq = (int)nq, three = 3;
+	double mone = -1, one = 1;
+	dgemm_("N", "N", &iq, &three, &iq, &mone, r->K, &iq, q0, &iq, &one, t, &iq);
+	memcpy(qh, q0, 3 * nq * sizeof(double));
+	dgemm_("N", "N", &iq, &three, &iq, &one, h->S, &iq, t, &iq, &one, qh, &iq);
 }
 
 /* What one evaluation at w gives. */
@@ -184,11 +183,15 @@ typedef struct red_run {
 	const mk_reduced_handles *h;
 	const double *qh;
 	size_t ne, nq, cols;
-	double *Rb;   /* nq x cols: [b_r, beta_i,r] */
+	double *Rb;   /* nq x cols, row-major: [b_r, beta_i,r] as summed */
+	double *RbC;  /* the same, column-major */
+	double *Mg;   /* 3 x cols scratch: a proxy's feature rows and derivatives */
 	double *gq, *NQ;
+	double *QJ;   /* 3 ne scratch: Q_g J_gi,r */
+	double *Kq;   /* 3 nq scratch */
 } red_run;
 
-static void skew(const double u[3], double K[9])
+static inline __attribute__((always_inline)) void skew(const double u[3], double K[9])
 {
 	K[0] = 0; K[1] = -u[2]; K[2] = u[1];
 	K[3] = u[2]; K[4] = 0; K[5] = -u[0];
@@ -196,7 +199,8 @@ static void skew(const double u[3], double K[9])
 }
 
 /* Proxy g's feature F (9) and its derivatives J (9 ne), as mk_nl_tri. */
-static void proxy_feature(const meshik_reduced *r, size_t g, const double *w, double F[9], double *J)
+static inline __attribute__((always_inline)) void proxy_feature(const meshik_reduced *r, size_t g, const double *w,
+                                                               double F[9], double *J)
 {
 	const size_t ne = r->model->ne;
 	const double *rs = r->prs + g * 12 * ne;
@@ -209,18 +213,18 @@ static void proxy_feature(const meshik_reduced *r, size_t g, const double *w, do
 	mk_mul3(R, S, F);
 	for (size_t i = 0; i < ne; i++) {
 		const double *rec = rs + 12 * i;
-		double u[3], K[9], KS[9], A[9], B[9];
+		/* J_i = R ([Jr r_i]x S + S_i) */
+		double u[3], K[9], M[9];
 		for (int d = 0; d < 3; d++) u[d] = Jr[3 * d] * rec[0] + Jr[3 * d + 1] * rec[1] + Jr[3 * d + 2] * rec[2];
 		skew(u, K);
-		mk_mul3(K, S, KS);
-		mk_mul3(R, KS, A);
-		mk_mul3(R, rec + 3, B);
-		for (int d = 0; d < 9; d++) J[9 * i + d] = A[d] + B[d];
+		mk_mul3(K, S, M);
+		for (int d = 0; d < 9; d++) M[d] += rec[3 + d];
+		mk_mul3(R, M, J + 9 * i);
 	}
 }
 
 /* col[4 slot + k] += C_g block . f (f: 3 values of a feature row). */
-static void add_C(const double *C, size_t ns, const uint32_t *bones, const double *f, double *col)
+static inline void add_C(const double *C, size_t ns, const uint32_t *bones, const double *f, double *col)
 {
 	for (size_t s = 0; s < ns; s++) {
 		const double *c = C + 12 * s;
@@ -229,14 +233,14 @@ static void add_C(const double *C, size_t ns, const uint32_t *bones, const doubl
 	}
 }
 
-static double quad3(const double *Q, const double *a, const double *b)
+static inline __attribute__((always_inline)) double dot3(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+static inline __attribute__((always_inline)) void mul_sym3(const double *Q, const double *a, double *out)
 {
-	double s = 0;
-	for (int i = 0; i < 3; i++) s += a[i] * (Q[3 * i] * b[0] + Q[3 * i + 1] * b[1] + Q[3 * i + 2] * b[2]);
-	return s;
+	for (int i = 0; i < 3; i++) out[i] = Q[3 * i] * a[0] + Q[3 * i + 1] * a[1] + Q[3 * i + 2] * a[2];
 }
 
-static void evaluate(red_run *R, const double *w, red_eval *out, double *J)
+MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, double *J)
 {
 	const meshik_reduced *r = R->r;
 	const size_t ne = R->ne, nq = R->nq, cols = R->cols;
@@ -244,41 +248,52 @@ static void evaluate(red_run *R, const double *w, red_eval *out, double *J)
 	memset(R->Rb, 0, nq * cols * sizeof(double));
 	memset(R->gq, 0, ne * sizeof(double));
 	memset(R->NQ, 0, ne * ne * sizeof(double));
+	double *QJ = R->QJ, *Mg = R->Mg;
 	for (size_t g = 0; g < r->np; g++) {
 		double F[9];
 		proxy_feature(r, g, w, F, J);
 		const size_t s0 = r->poff[g], ns = r->poff[g + 1] - s0;
 		const double *C = r->pC + 12 * s0, *Q = r->pQ + 9 * g;
 		const uint32_t *bones = r->pbone + s0;
+		/* Mg (3 x cols, row-major): column c is F's row c, column 3 + 3 i + c is J_i's */
 		for (int c = 0; c < 3; c++) {
-			add_C(C, ns, bones, F + 3 * c, R->Rb + (size_t)c * nq);
-			Econst += quad3(Q, F + 3 * c, F + 3 * c);
+			const double *Fc = F + 3 * c;
+			double QF[3];
+			mul_sym3(Q, Fc, QF);
+			Econst += dot3(Fc, QF);
+			for (int d = 0; d < 3; d++) Mg[(size_t)d * cols + (size_t)c] = Fc[d];
 			for (size_t i = 0; i < ne; i++) {
 				const double *Ji = J + 9 * i + 3 * c;
-				add_C(C, ns, bones, Ji, R->Rb + (3 + 3 * i + (size_t)c) * nq);
-				R->gq[i] += quad3(Q, F + 3 * c, Ji);
-				for (size_t k = 0; k <= i; k++) R->NQ[i * ne + k] += quad3(Q, Ji, J + 9 * k + 3 * c);
+				for (int d = 0; d < 3; d++) Mg[(size_t)d * cols + 3 + 3 * i + (size_t)c] = Ji[d];
+				mul_sym3(Q, Ji, QJ + 3 * i);
+				R->gq[i] += dot3(QF, Ji);
+				for (size_t k = 0; k <= i; k++) R->NQ[i * ne + k] += dot3(Ji, QJ + 3 * k);
+			}
+		}
+		/* RbT rows 4 b + k (cols contiguous) += C block row k . Mg */
+		for (size_t sl = 0; sl < ns; sl++) {
+			const double *cb = C + 12 * sl;
+			for (int k = 0; k < 4; k++) {
+				double *row = R->Rb + (4 * (size_t)bones[sl] + (size_t)k) * cols;
+				const double c0 = cb[3 * k], c1 = cb[3 * k + 1], c2 = cb[3 * k + 2];
+				const double *m0 = Mg, *m1 = Mg + cols, *m2 = Mg + 2 * cols;
+				for (size_t col = 0; col < cols; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
 			}
 		}
 	}
-	dgemm_nn(nq, cols, nq, R->h->S, R->Rb, out->Y, 0);
+	/* Rb column-major (nq x cols) for the products below */
+	for (size_t i = 0; i < nq; i++)
+		for (size_t col = 0; col < cols; col++) R->RbC[col * nq + i] = R->Rb[i * cols + col];
+	dgemm_nn(nq, cols, nq, R->h->S, R->RbC, out->Y, 0);
 	double E = Econst + r->regc;
-	for (int c = 0; c < 3; c++) {
-		double *q = out->q + (size_t)c * nq;
-		const double *b = R->Rb + (size_t)c * nq, *rb = r->regb + (size_t)c * nq;
-		for (size_t i = 0; i < nq; i++) q[i] = R->qh[c * nq + i] + out->Y[c * nq + i];
-		for (size_t i = 0; i < nq; i++) {
-			const double *Ki = r->K + i * nq;
-			double s = 0;
-			for (size_t k = 0; k < nq; k++) s += Ki[k] * q[k];
-			E += q[i] * (s - 2 * (b[i] + rb[i]));
-		}
-	}
+	for (size_t i = 0; i < 3 * nq; i++) out->q[i] = R->qh[i] + out->Y[i];
+	dgemm_nn(nq, 3, nq, r->K, out->q, R->Kq, 0);
+	for (size_t i = 0; i < 3 * nq; i++) E += out->q[i] * (R->Kq[i] - 2 * (R->RbC[i] + r->regb[i]));
 	out->E = E;
 	for (size_t i = 0; i < ne; i++) {
 		double s = 0;
 		for (int c = 0; c < 3; c++) {
-			const double *q = out->q + (size_t)c * nq, *beta = R->Rb + (3 + 3 * i + (size_t)c) * nq;
+			const double *q = out->q + (size_t)c * nq, *beta = R->RbC + (3 + 3 * i + (size_t)c) * nq;
 			for (size_t k = 0; k < nq; k++) s += q[k] * beta[k];
 		}
 		out->g[i] = -2 * (s - R->gq[i]);
@@ -287,7 +302,7 @@ static void evaluate(red_run *R, const double *w, red_eval *out, double *J)
 		for (size_t k = 0; k <= i; k++) {
 			double s = 0;
 			for (int c = 0; c < 3; c++) {
-				const double *bi = R->Rb + (3 + 3 * i + (size_t)c) * nq, *zk = out->Y + (3 + 3 * k + (size_t)c) * nq;
+				const double *bi = R->RbC + (3 + 3 * i + (size_t)c) * nq, *zk = out->Y + (3 + 3 * k + (size_t)c) * nq;
 				for (size_t u = 0; u < nq; u++) s += bi[u] * zk[u];
 			}
 			out->N[i * ne + k] = out->N[k * ne + i] = R->NQ[i * ne + k] - s;
@@ -315,22 +330,30 @@ static int gn_step(const red_eval *ev, size_t ne, double *d, double *pred)
 	return 0;
 }
 
-/* An upper bound on how far the step d moves a vertex: |Z d| per bone, times max |p~|. */
+/* An upper bound on how far the step d moves a vertex, to first order: with
+ * dq = Z d, bone b moves a vertex p by dA (p - c_b) + (dA c_b + dt), so by
+ * at most |dA|_F rad_b + |dA c_b + dt|, and a blend of bones by the largest. */
 static double step_move(const red_run *R, const red_eval *ev, const double *d)
 {
 	const size_t nq = R->nq, ne = R->ne;
 	double worst = 0;
 	for (size_t b = 0; b < nq / 4; b++) {
-		double s = 0;
-		for (int c = 0; c < 3; c++)
+		const double *c = R->r->bcen + 3 * b;
+		double a2 = 0, t2 = 0;
+		for (int r = 0; r < 3; r++) {
+			double dq[4];
 			for (int k = 0; k < 4; k++) {
 				double x = 0;
-				for (size_t i = 0; i < ne; i++) x += ev->Y[(3 + 3 * i + (size_t)c) * nq + 4 * b + (size_t)k] * d[i];
-				s += x * x;
+				for (size_t i = 0; i < ne; i++) x += ev->Y[(3 + 3 * i + (size_t)r) * nq + 4 * b + (size_t)k] * d[i];
+				dq[k] = x;
 			}
-		worst = fmax(worst, s);
+			a2 += dq[0] * dq[0] + dq[1] * dq[1] + dq[2] * dq[2];
+			double t = dq[0] * c[0] + dq[1] * c[1] + dq[2] * c[2] + dq[3];
+			t2 += t * t;
+		}
+		worst = fmax(worst, sqrt(a2) * R->r->brad[b] + sqrt(t2));
 	}
-	return sqrt(worst) * R->r->pmax;
+	return worst;
 }
 
 static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, size_t nh,
@@ -377,15 +400,19 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	const size_t ne = r->model->ne, nq = r->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
 	const double diag = r->model->diag > 0 ? r->model->diag : 1;
 	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;
-	double *buf = malloc((3 * nq + 2 * nq + nq * cols + 2 * ne + ne * ne + 9 * ne + 3 * ne + 2 * per_eval + cap) *
+	double *buf = malloc((3 * nq + 3 * nh + 6 * nq + 2 * nq * cols + 3 * cols + 2 * ne + ne * ne + 9 * ne + 3 * ne + 3 * ne + 3 * nq + 2 * per_eval + cap) *
 	                     sizeof(double));
 	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
-	double *qh = buf, *tmp = qh + 3 * nq, *p = tmp + 2 * nq;
+	double *qh = buf, *tmp = qh + 3 * nq, *p = tmp + 3 * nh + 6 * nq;
 	red_run R = {.r = r, .h = *hs, .qh = qh, .ne = ne, .nq = nq, .cols = cols};
 	R.Rb = p; p += nq * cols;
+	R.RbC = p; p += nq * cols;
+	R.Mg = p; p += 3 * cols;
 	R.gq = p; p += ne;
 	R.NQ = p; p += ne * ne;
 	double *J = p; p += 9 * ne;
+	R.QJ = p; p += 3 * ne;
+	R.Kq = p; p += 3 * nq;
 	double *d = p, *w_try = p + ne, *dw = p + 2 * ne; p += 3 * ne;
 	red_eval ev[2];
 	for (int k = 0; k < 2; k++) {
@@ -403,7 +430,8 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		double pred;
 		if (gn_step(cur, ne, d, &pred) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced step failed"); break; }
 		double move = step_move(&R, cur, d);
-		if (move < 0.01 * strict * opt->position_tolerance * diag ||
+		/* (1 % of the tolerance before any step, 10 % after one, as solver.c) */
+		if (move < (it ? 0.1 : 0.01) * strict * opt->position_tolerance * diag ||
 		    max_abs(d, ne) < strict * opt->step_tolerance * fmax(1, max_abs(w, ne)) ||
 		    pred <= strict * opt->energy_tolerance * fmax(cur->E, 0) * 0.01) {
 			converged = 1; /* the next step would change nothing visible */

@@ -38,7 +38,9 @@ struct meshik_reduced {
 	double *pQ;             /* 9 per proxy */
 	double *prs;            /* 12 ne per proxy: (log R, S) of each example, averaged */
 	double *qfit;           /* ne x 3 x nq: the examples' fitted transforms */
-	double pmax;            /* max |p~_v| (bounds a vertex's move by |dq|) */
+	double *bcen;           /* 3 nb: centre of each bone's vertices */
+	double *brad;           /* nb: their largest distance to it (with bcen,
+	                           bounds how far a change of q moves a vertex) */
 	meshik_reduced_info info;
 };
 

@@ -775,12 +775,43 @@ static int regularise(meshik_reduced *r)
 	return 0;
 }
 
+/* Each bone's centre and radius over the vertices it influences. */
+static int bone_extents(meshik_reduced *r)
+{
+	const meshik_model *m = r->model;
+	const size_t nb = r->nb;
+	r->bcen = calloc(3 * nb, sizeof(double));
+	r->brad = calloc(nb, sizeof(double));
+	size_t *cnt = calloc(nb, sizeof(size_t));
+	if (!r->bcen || !r->brad || !cnt) { free(cnt); return -1; }
+	for (int pass = 0; pass < 2; pass++)
+		for (size_t v = 0; v < m->nv; v++)
+			for (int s = 0; s < 4; s++) {
+				uint32_t b = r->ib[4 * v + s];
+				if (b == UINT32_MAX) continue;
+				const double *p = m->ref + 3 * v;
+				if (pass == 0) {
+					for (int d = 0; d < 3; d++) r->bcen[3 * b + d] += p[d];
+					cnt[b]++;
+				} else {
+					if (cnt[b]) {
+						for (int d = 0; d < 3; d++) r->bcen[3 * b + d] /= (double)cnt[b];
+						cnt[b] = 0; /* divided */
+					}
+					r->brad[b] = fmax(r->brad[b], sqrt(dist2(p, r->bcen + 3 * b, 3)));
+				}
+			}
+	free(cnt);
+	return 0;
+}
+
 static void reduced_free(meshik_reduced *r)
 {
 	if (!r) return;
 	meshik_model_release(r->model);
 	free(r->ib); free(r->iw); free(r->K); free(r->regb);
 	free(r->poff); free(r->pbone); free(r->pC); free(r->pQ); free(r->prs); free(r->qfit);
+	free(r->bcen); free(r->brad);
 	free(r);
 }
 
@@ -824,12 +855,7 @@ static int build(meshik_reduced *r, meshik_error *err)
 		rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
 		goto done;
 	}
-	double pmax = 0;
-	for (size_t v = 0; v < nv; v++) {
-		const double *p = m->ref + 3 * v;
-		pmax = fmax(pmax, sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2] + 1));
-	}
-	r->pmax = pmax;
+	if (bone_extents(r) != 0) rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
 done:
 	free(X); free(Y); free(t); free(srs); free(label); free(voff); free(vtri);
 	return rc;
