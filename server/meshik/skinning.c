@@ -30,7 +30,7 @@
 #define MK_SAMPLE 8192      /* triangles k-means runs on */
 #define MK_LLOYD 10         /* its iterations */
 #define MK_CANDIDATES 8     /* bones a vertex's weights are fitted over */
-#define MK_PROXY_BUDGET 1536 /* proxies at most */
+#define MK_PROXY_BUDGET 768 /* proxies at most (horse: 505 / 1091 / 2615 of them gave a pose 0.0093 / 0.0086 / 0.0086 of the diagonal from the exact one, frames 1.4 / 2.0 / 5.0 ms) */
 #define MK_PROXY_TOL 0.02   /* first RMS feature difference (per example) tried within a proxy */
 #define MK_PROXY_SPLIT 64   /* proxies per influence set at most */
 #define MK_SPATIAL 30.0     /* weight of the centroid in the clustering feature (x sqrt(ne) / diagonal) */
