@@ -146,6 +146,10 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 		mmsg_json_string(&b, s->model->id);
 		mmsg_buf_append(&b, ",\"mode\":", 8);
 		mmsg_json_string(&b, meshik_mode_name(s->mode));
+		if (s->mode == MESHIK_REDUCED) {
+			int k = snprintf(num, sizeof num, ",\"bones\":%zu", s->bones ? s->bones : (size_t)MESHIK_REDUCED_DEFAULT_BONES);
+			mmsg_buf_append(&b, num, (size_t)k);
+		}
 		mmsg_buf_append(&b, ",\"role\":", 8);
 		mmsg_json_string(&b, mkd_role_name(role));
 		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,

@@ -162,7 +162,7 @@ def main():
     d = d.restart()
     st, got = d.json("GET", "/v1/sessions/%s?token=%s" % (s["id"], s["token"]))
     st2, mesh = d.json("GET", "/v1/sessions/%s/mesh?token=%s" % (s["id"], s["token"]))
-    report(st == 200 and got.get("mode") == "reduced" and st2 == 200 and
+    report(st == 200 and got.get("mode") == "reduced" and got.get("bones") == BONES and st2 == 200 and
            mesh["positions"] == before["positions"], "reduced_restored_after_kill",
            "%s %s, mesh %s" % (st, {k: got.get(k) for k in ("mode", "bones")} if isinstance(got, dict) else got, st2))
     st, after = put(d, s, again, 3)
