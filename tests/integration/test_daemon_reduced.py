@@ -10,7 +10,8 @@ through the real daemon, on a bar the project generates (mkd.py):
     report its build time and fit error;
   - hostile "bones" get 422 invalid_bones, and the daemon stays healthy;
   - under --data-dir a killed daemon brings a reduced session back (mode,
-    B, pose), and its next answer is the one an unkilled session gives.
+    B, pose), and its next answer is an unkilled twin's, to the position
+    tolerance.
 """
 import json
 import os
