@@ -110,8 +110,13 @@ void mreq_model_free(mreq_model *m);
 
 typedef enum mreq_mode {
 	MREQ_MODE_NONLINEAR = 0, /* "nonlinear", the default */
-	MREQ_MODE_LINEAR = 1     /* "linear" */
+	MREQ_MODE_LINEAR = 1,    /* "linear" */
+	MREQ_MODE_REDUCED = 2    /* "reduced" */
 } mreq_mode;
+
+/* The largest "bones" a session may ask for (the solver's
+ * MESHIK_REDUCED_MAX_BONES; the daemon checks the two agree). */
+#define MREQ_MAX_BONES 128
 
 typedef struct mreq_session {
 	char *model;        /* "model", NUL-terminated copy, owned; never NULL
@@ -121,18 +126,24 @@ typedef struct mreq_session {
 	double soft_weight; /* "soft_weight", finite and >= 0; default 0 */
 	int regions;        /* "regions", an integer 0..256 (0 or 1: the paper's
 	                       one weight vector; >= 2 nonlinear mode only); default 0 */
+	size_t bones;       /* "bones" (reduced mode only): 1 .. MREQ_MAX_BONES;
+	                       0 when absent (the solver's default) */
 } mreq_session;
 
 /*
- * Decodes {"model": id, "mode": "nonlinear"|"linear", "soft_weight": w,
- * "regions": K}.
+ * Decodes {"model": id, "mode": "nonlinear"|"linear"|"reduced",
+ * "soft_weight": w, "regions": K, "bones": B}.
  * Errors, in this order:
  *   invalid_json 400   not JSON;
  *   bad_request 400    not an object, or "model" missing / not a string;
- *                      "mode" present and not one of the two names;
+ *                      "mode" present and not one of the three names;
  *                      "soft_weight" present and not a finite number >= 0;
  *   invalid_regions 422  "regions" present and not an integer 0..256, or
- *                      >= 2 with the linear mode;
+ *                      >= 2 with a mode other than "nonlinear";
+ *   invalid_bones 422  "bones" present and not an integer in
+ *                      1 .. MREQ_MAX_BONES, or given with a mode other than
+ *                      "reduced", or "soft_weight" > 0 with "reduced"
+ *                      (its handles are hard constraints);
  *   too_many 503       out of memory.
  * Returns 0 and fills *out (free with mreq_session_free), or -1 and fills
  * *err (err may be NULL) with *out zeroed.
