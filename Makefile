@@ -28,6 +28,8 @@ LDFLAGS  = -pthread $(SANFLAGS)
 LIBMESHIK_LIBS = -lcholmod -lopenblas -lm
 PROTO_LIBS     = $(shell pkg-config --libs libcjson nettle 2>/dev/null || echo -lcjson -lnettle) -ldraco -lstdc++
 HTTPD_LIBS     = $(shell pkg-config --libs libmicrohttpd 2>/dev/null || echo -lmicrohttpd)
+# The client library's HTTP and TLS: libcurl, GnuTLS build (libcurl4-gnutls-dev).
+CURL_LIBS      = $(shell pkg-config --libs libcurl 2>/dev/null || echo -lcurl)
 
 MESHIK_SRC  = $(wildcard server/meshik/*.c)
 PROTO_SRC   = $(wildcard proto/*.c)
@@ -80,11 +82,11 @@ $(B)/meshikd: $(patsubst %.c,$(B)/obj/%.o,$(DAEMON_SRC)) $(B)/libmeshik.a $(B)/l
 $(B)/libmeshikclient.a: $(patsubst %.c,$(B)/obj/%.o,$(CLIENT_SRC)) $(patsubst %.c,$(B)/obj/%.o,$(PROTO_SRC)) $(patsubst %.cc,$(B)/obj/%.o,$(PROTO_CXX))
 	@rm -f $@; ar rcs $@ $^
 $(B)/libmeshikclient.so: $(patsubst %.c,$(B)/obj/%.o,$(CLIENT_SRC)) $(patsubst %.c,$(B)/obj/%.o,$(PROTO_SRC)) $(patsubst %.cc,$(B)/obj/%.o,$(PROTO_CXX))
-	$(CXX) -shared $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+	$(CXX) -shared $(LDFLAGS) $^ -o $@ $(CURL_LIBS) $(PROTO_LIBS) -lm
 $(B)/meshik: $(patsubst %.c,$(B)/obj/%.o,$(wildcard client/cli/*.c)) $(B)/libmeshikclient.a
-	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+	$(CC) $(LDFLAGS) $^ -o $@ $(CURL_LIBS) $(PROTO_LIBS) -lm
 $(B)/meshik-engine-loop: $(B)/obj/client/examples/engine_loop.o $(B)/libmeshikclient.a
-	$(CC) $(LDFLAGS) $^ -o $@ $(PROTO_LIBS) -lm
+	$(CC) $(LDFLAGS) $^ -o $@ $(CURL_LIBS) $(PROTO_LIBS) -lm
 
 $(B)/bench_solver: tests/bench/bench_solver.c tests/bench/bench_util.h $(B)/libmeshik.a
 	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(LIBMESHIK_LIBS) $(LDFLAGS)
@@ -96,7 +98,7 @@ UNIT_LIBS = $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a
 $(B)/tests/%: tests/unit/%.c $(UNIT_LIBS) $(HDRS)
 	@mkdir -p $(dir $@)
 	@mkdir -p $(B)/obj/tests
-	$(CC) $(CPPFLAGS) $(CFLAGS) -MMD -MP -MF $(B)/obj/tests/$*.d -MT $@ $< -o $@ $(filter-out $(B)/libmeshikproto.a,$(UNIT_LIBS)) $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(HTTPD_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
+	$(CC) $(CPPFLAGS) $(CFLAGS) -MMD -MP -MF $(B)/obj/tests/$*.d -MT $@ $< -o $@ $(filter-out $(B)/libmeshikproto.a,$(UNIT_LIBS)) $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(HTTPD_LIBS) $(CURL_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
 
 # Browser front-end: three.js from npm, copied into build/web at build time.
 web:
@@ -105,7 +107,8 @@ web:
 # --- dependencies ------------------------------------------------------------
 DEB_PKGS = build-essential pkg-config libsuitesparse-dev libopenblas-dev libmicrohttpd-dev \
            libcjson-dev nettle-dev libdraco-dev draco curl python3 python3-websockets \
-           chromium clang libclang-rt-14-dev valgrind nginx wrk openssl
+           chromium clang libclang-rt-14-dev valgrind nginx wrk openssl \
+           libcurl4-gnutls-dev ca-certificates
 # Tools that may come from elsewhere than Debian's package of that name
 # (this machine's Node.js is NodeSource's, whose nodejs bundles npm and
 # conflicts with Debian's npm): installed only when the command is missing.

@@ -1,7 +1,8 @@
 /*
  * meshik.c - the command-line client of meshikd, on the client library.
  *
- *   meshik [--url URL] [--timeout MS] [--api-key KEY] COMMAND [options]
+ *   meshik [--url URL] [--timeout MS] [--api-key KEY] [--ca-file CA.pem] [--insecure]
+ *          COMMAND [options]
  *     upload --name N --reference R.obj [--example E.obj ...]   prints the model id
  *     models                                                    one line per model
  *     delete-model --model ID
@@ -20,6 +21,10 @@
  * The API key (meshikd --api-key-file; needed by upload and delete-model)
  * comes from --api-key or, better (a command line is visible to other
  * users), the environment variable MESHIK_API_KEY; --api-key wins.
+ * An https:// URL is checked against the system's CAs, or only those of
+ * --ca-file; --insecure skips the check (testing only). A refused
+ * certificate is one line naming the reason, exit status 1. https_proxy is
+ * honoured (libcurl's rules, no_proxy too).
  *
  * Errors: one line on stderr "meshik: ...", exit status 1; 2 for usage
  * errors; 3 when the token's role may not do it (forbidden: a viewer token
@@ -42,11 +47,14 @@
 static const char *url = "http://127.0.0.1:8080";
 static int timeout_ms = 10000;
 static const char *api_key = NULL;
+static const char *ca_file = NULL;
+static int insecure = 0;
 
 static void usage(void)
 {
 	fprintf(stdout,
-	        "usage: meshik [--url URL] [--timeout MS] [--api-key KEY] COMMAND [options]\n"
+	        "usage: meshik [--url URL] [--timeout MS] [--api-key KEY] [--ca-file CA.pem] [--insecure]\n"
+	        "              COMMAND [options]\n"
 	        "  upload --name N --reference R.obj [--example E.obj ...]\n"
 	        "  models\n"
 	        "  delete-model --model ID\n"
@@ -56,6 +64,8 @@ static void usage(void)
 	        "  stream --session ID --token T --vertex V --from x,y,z --to x,y,z [--frames N] [--hz H]\n"
 	        "  watch --session ID --token T [--count N]\n"
 	        "The API key (meshikd --api-key-file) may come from the environment: MESHIK_API_KEY.\n"
+	        "https URLs: the certificate is checked against the system's CAs, or those of --ca-file;\n"
+	        "--insecure skips the check (testing only). https_proxy is honoured.\n"
 	        "Exit status: 0 ok, 1 error, 2 usage, 3 forbidden (the token's role may not), 4 unauthorized.\n");
 	exit(0);
 }
@@ -81,7 +91,7 @@ static mkc_client *connect_client(mkc_error *e)
 	mkc_client *c = mkc_client_new(url, NULL, e);
 	if (c)
 		mkc_client_set_timeout(c, timeout_ms);
-	if (c && api_key && mkc_client_set_api_key(c, api_key, e)) {
+	if (c && (mkc_client_set_tls(c, ca_file, insecure, e) || (api_key && mkc_client_set_api_key(c, api_key, e)))) {
 		mkc_client_free(c);
 		return NULL;
 	}
@@ -531,6 +541,11 @@ int main(int argc, char **argv)
 		if (!strcmp(argv[i], "--help")) {
 			usage();
 		}
+		if (!strcmp(argv[i], "--insecure")) {
+			insecure = 1;
+			i--; /* no value */
+			continue;
+		}
 		if (i + 1 >= argc)
 			die_usage("an option needs a value");
 		if (!strcmp(argv[i], "--url"))
@@ -539,8 +554,10 @@ int main(int argc, char **argv)
 			timeout_ms = (int)parse_long(argv[i + 1], 1, 3600000, "--timeout");
 		else if (!strcmp(argv[i], "--api-key"))
 			api_key = argv[i + 1];
+		else if (!strcmp(argv[i], "--ca-file"))
+			ca_file = argv[i + 1];
 		else
-			die_usage("unknown global option (--url URL, --timeout MS, --api-key KEY)");
+			die_usage("unknown global option (--url URL, --timeout MS, --api-key KEY, --ca-file CA.pem, --insecure)");
 	}
 	if (!api_key && getenv("MESHIK_API_KEY") && getenv("MESHIK_API_KEY")[0])
 		api_key = getenv("MESHIK_API_KEY");

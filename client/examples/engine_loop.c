@@ -12,7 +12,7 @@
  * Updates the server coalesces (sent while it was still solving) are never
  * reported by seq and are counted separately, not guessed at.
  *
- *   meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H]
+ *   meshik-engine-loop [--url URL] [--ca-file CA.pem] [--insecure] [--model ID] [--seconds S] [--hz H]
  *                      [--mode linear|nonlinear] [--format float32|quant16|draco]
  *
  * Without --model it uses "demo-bar" (meshikd --demo); --model takes an id
@@ -83,18 +83,24 @@ static int fail(const char *what, const mkc_error *e)
 
 int main(int argc, char **argv)
 {
-	const char *url = "http://127.0.0.1:8080", *model = "demo-bar";
+	const char *url = "http://127.0.0.1:8080", *model = "demo-bar", *ca_file = NULL;
+	int insecure = 0;
 	double seconds = 5, hz = 60;
 	mkc_mode mode = MKC_MODE_NONLINEAR;
 	mkc_format format = MKC_FORMAT_FLOAT32;
 	for (int i = 1; i < argc; i++) {
 		const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+		if (!strcmp(a, "--insecure")) { /* https without certificate checks: testing only */
+			insecure = 1;
+			continue;
+		}
 		if (!v) {
 			fprintf(stderr, "meshik-engine-loop: %s needs a value\n", a);
 			return 2;
 		}
 		i++;
 		if (!strcmp(a, "--url")) url = v;
+		else if (!strcmp(a, "--ca-file")) ca_file = v;
 		else if (!strcmp(a, "--model")) model = v;
 		else if (!strcmp(a, "--seconds")) seconds = atof(v);
 		else if (!strcmp(a, "--hz")) hz = atof(v);
@@ -102,7 +108,8 @@ int main(int argc, char **argv)
 		else if (!strcmp(a, "--format"))
 			format = !strcmp(v, "quant16") ? MKC_FORMAT_QUANT16 : !strcmp(v, "draco") ? MKC_FORMAT_DRACO : MKC_FORMAT_FLOAT32;
 		else {
-			fprintf(stderr, "usage: meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H] "
+			fprintf(stderr, "usage: meshik-engine-loop [--url URL] [--ca-file CA.pem] [--insecure] [--model ID] "
+			                "[--seconds S] [--hz H] "
 			                "[--mode linear|nonlinear] [--format float32|quant16|draco]\n");
 			return 2;
 		}
@@ -114,7 +121,7 @@ int main(int argc, char **argv)
 
 	mkc_error e;
 	mkc_client *c = mkc_client_new(url, NULL, &e);
-	if (!c)
+	if (!c || mkc_client_set_tls(c, ca_file, insecure, &e))
 		return fail("client", &e);
 	mkc_model_info m;
 	mkc_session s;

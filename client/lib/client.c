@@ -18,6 +18,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <cjson/cJSON.h>
+#include <curl/curl.h>
 
 int mkc_token_valid(const char *s)
 {
@@ -94,7 +95,6 @@ mkc_client *mkc_client_new(const char *url, const char *token, mkc_error *err)
 		strcpy(c->token, token);
 	}
 	c->timeout_ms = 10000;
-	mkc_conn_init(&c->conn);
 	if (err)
 		mkc_fail(err, MKC_OK, "ok");
 	return c;
@@ -104,7 +104,8 @@ void mkc_client_free(mkc_client *c)
 {
 	if (!c)
 		return;
-	mkc_conn_close(&c->conn);
+	if (c->curl)
+		curl_easy_cleanup(c->curl);
 	free(c);
 }
 
@@ -130,6 +131,18 @@ void mkc_client_set_timeout(mkc_client *c, int ms)
 {
 	if (c)
 		c->timeout_ms = ms > 0 ? ms : 10000;
+}
+
+int mkc_client_set_tls(mkc_client *c, const char *ca_file, int insecure, mkc_error *err)
+{
+	if (!c)
+		return mkc_fail(err, MKC_EINVAL, "NULL client");
+	if (ca_file && strlen(ca_file) >= sizeof c->tls.ca_file)
+		return mkc_fail(err, MKC_EINVAL, "CA file path of %zu bytes, at most %zu", strlen(ca_file),
+		                sizeof c->tls.ca_file - 1);
+	snprintf(c->tls.ca_file, sizeof c->tls.ca_file, "%s", ca_file ? ca_file : "");
+	c->tls.insecure = insecure != 0;
+	return MKC_OK;
 }
 
 /* Parses resp's body as JSON (freeing resp). NULL with MKC_EPROTOCOL. */

@@ -33,6 +33,7 @@ const char *mkc_status_name(int code)
 	case MKC_EUNAVAILABLE: return "unavailable";
 	case MKC_ESTATE: return "state";
 	case MKC_EFORBIDDEN: return "forbidden";
+	case MKC_ETLS: return "tls";
 	default: return "unknown";
 	}
 }

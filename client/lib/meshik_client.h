@@ -1,17 +1,21 @@
 /*
  * meshik_client.h - C client library for the meshik solver daemon (meshikd).
  *
- * One public header. The library talks to meshikd over HTTP/1.1 and
- * WebSocket (RFC 6455) as described in proto/PROTOCOL.md; it carries no
- * solver code. It is meant to be embedded in game-engine plugins and tools:
- * small, no libcurl, caller-owned buffers, explicit context objects, no
- * hidden global state.
+ * One public header. The library talks to meshikd over HTTP(S) and
+ * WebSocket (RFC 6455, ws or wss) as described in proto/PROTOCOL.md; it
+ * carries no solver code. It is meant to be embedded in game-engine plugins
+ * and tools: small, caller-owned buffers, explicit context objects. HTTP
+ * and TLS are libcurl's (GnuTLS build); the WebSocket framing is
+ * proto/mws's, carried over a libcurl connection (CURLOPT_CONNECT_ONLY).
+ * The only process-wide state is libcurl's, initialised once on first use
+ * (curl_global_init, thread-safe in libcurl >= 7.84).
  *
  * Objects:
  *
- *   mkc_client   the server address (a URL "http://host:port") and an
- *                optional bearer token, a timeout, and one kept-alive HTTP
- *                connection. Synchronous calls (upload, list, create or join
+ *   mkc_client   the server address (a URL "http://host:port" or
+ *                "https://host:port") and an optional bearer token, a
+ *                timeout, TLS options, and one libcurl easy handle that
+ *                keeps the connection alive. Synchronous calls (upload, list, create or join
  *                a session, pose) go through it. NOT thread-safe: use one
  *                client per thread (they are cheap).
  *   mkc_session  plain data: a session id, the token used with it and that
@@ -48,11 +52,17 @@
  *   - Every blocking call is bounded by the client's timeout
  *     (mkc_client_set_timeout, default 10 s); exceeding it gives
  *     MKC_ETIMEOUT.
- *   - The library ignores SIGPIPE on its own sockets (MSG_NOSIGNAL); it
- *     installs no signal handlers.
+ *   - The library installs no signal handlers and has libcurl use none
+ *     (CURLOPT_NOSIGNAL); libcurl ignores SIGPIPE during its calls.
+ *   - TLS: https URLs are checked against the system's CA store
+ *     (certificate and host name) unless mkc_client_set_tls says
+ *     otherwise; a refused certificate or a failed handshake is MKC_ETLS.
+ *     The environment's https_proxy / http_proxy / no_proxy are honoured
+ *     (libcurl's rules), by requests and streams alike.
  *
  * Building against it: #include "meshik_client.h" and link
- *   build/libmeshikclient.a -lcjson -lnettle -ldraco -lstdc++ -lm -pthread
+ *   build/libmeshikclient.a $(pkg-config --libs libcurl)
+ *   -lcjson -lnettle -ldraco -lstdc++ -lm -pthread
  * (or -lmeshikclient for the shared library). It includes proto/'s
  * WebSocket, message, frame and Draco code; no solver.
  *
@@ -104,11 +114,16 @@ typedef enum mkc_status {
 	MKC_EUNAVAILABLE = -14, /* 503: server shutting down or over a cap */
 	MKC_ESTATE = -15,       /* the object is in the wrong state (a failed or
 	                           closed stream) */
-	MKC_EFORBIDDEN = -16    /* 403 forbidden (or a WebSocket "error" message
+	MKC_EFORBIDDEN = -16,   /* 403 forbidden (or a WebSocket "error" message
 	                           with code forbidden): the token is valid but
 	                           its role may not do this, e.g. a viewer token
 	                           moving handles or an editor token deleting
 	                           the session; nothing was changed */
+	MKC_ETLS = -17          /* TLS failed: the server's certificate was
+	                           refused (unknown CA, wrong host name,
+	                           expired) or the handshake failed (e.g. an
+	                           https URL on a plain-HTTP port); see
+	                           mkc_client_set_tls */
 } mkc_status;
 
 #define MKC_SERVER_CODE_MAX 32
@@ -124,7 +139,7 @@ typedef struct mkc_error {
 /* Short stable name of a status: "ok", "invalid_argument", "out_of_memory",
  * "connect", "timeout", "closed", "protocol", "http", "unauthorized",
  * "not_found", "bad_model", "bad_handles", "io", "size", "unavailable",
- * "state", "forbidden". Never NULL; unknown codes give "unknown". */
+ * "state", "forbidden", "tls". Never NULL; unknown codes give "unknown". */
 const char *mkc_status_name(int code);
 
 /* ------------------------------------------------------------------------ */
@@ -134,10 +149,10 @@ const char *mkc_status_name(int code);
 typedef struct mkc_client mkc_client;
 
 /*
- * Creates a client for the server at `url`: "http://HOST[:PORT][/PREFIX]"
+ * Creates a client for the server at `url`: "http[s]://HOST[:PORT][/PREFIX]"
  * (HOST a name, an IPv4 address or a bracketed IPv6 address; PORT defaults
- * to 80; a PREFIX path is prepended to every request path). https is not
- * supported (MKC_EINVAL). `token` (may be NULL) is sent as
+ * to 80 for http, 443 for https; a PREFIX path is prepended to every
+ * request path). Streams opened through it use ws:// or wss:// alike. `token` (may be NULL) is sent as
  * "Authorization: Bearer TOKEN" on requests that have no session token of
  * their own. Does not touch the network (see mkc_health).
  * Returns NULL with MKC_EINVAL (bad URL) or MKC_ENOMEM.
@@ -150,6 +165,18 @@ void mkc_client_free(mkc_client *c);
 /* Sets the bound of every blocking call of this client, in milliseconds
  * (connect plus the whole request and answer). ms <= 0 restores 10000. */
 void mkc_client_set_timeout(mkc_client *c, int ms);
+
+/*
+ * TLS options for https URLs (and the streams opened later through c).
+ * ca_file (NULL or "": the system's store) is a PEM file of the CAs to
+ * trust instead of the system's; insecure = 1 skips the certificate and
+ * host-name checks altogether (testing only: anyone on the path can then
+ * read and change the traffic). Checked when a connection is made: an
+ * unreadable ca_file or a certificate it does not vouch for is MKC_ETLS
+ * then. Here: MKC_EINVAL for a path too long (1023 bytes), else MKC_OK.
+ * Does not touch the network; no effect on http URLs.
+ */
+int mkc_client_set_tls(mkc_client *c, const char *ca_file, int insecure, mkc_error *err);
 
 #define MKC_API_KEY_MAX 256
 

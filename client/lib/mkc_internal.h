@@ -1,8 +1,8 @@
 /*
  * mkc_internal.h - what the client library's files share and the public
  * header does not promise: URL parsing, the socket layer with deadlines,
- * the minimal HTTP/1.1 client, the error helpers. Unit tests include it
- * to test these parts against a fake server on a socket pair.
+ * the libcurl transport, HTTP requests, the error helpers. Unit tests
+ * include it to test these parts against a fake server.
  */
 #ifndef MKC_INTERNAL_H
 #define MKC_INTERNAL_H
@@ -28,80 +28,81 @@ int mkc_fail_http(mkc_error *err, int http_status, const char *body, size_t body
 /* ---- URLs (url.c) ---- */
 
 typedef struct mkc_url {
+	int tls;          /* 1 for https:// (and wss:// for the stream), 0 for http:// */
 	char host[256];   /* without brackets for IPv6 */
 	char port[8];     /* decimal */
 	char prefix[256]; /* path prefix without trailing '/', "" if none */
 	char hostport[272]; /* the Host header value as given: "host:port" or "[::1]:port" */
 } mkc_url;
 
-/* Parses "http://HOST[:PORT][/PREFIX]". Returns MKC_OK or MKC_EINVAL. */
+/* Parses "http[s]://HOST[:PORT][/PREFIX]" (port 80 or 443 by default).
+ * Returns MKC_OK or MKC_EINVAL. */
 int mkc_url_parse(const char *url, mkc_url *out, mkc_error *err);
+
+/* Writes "http[s]://HOSTPORT PREFIX path" (path starts with '/', already
+ * escaped) into out (capacity size). MKC_OK or MKC_EINVAL if too long. */
+int mkc_url_full(const mkc_url *u, const char *path, char *out, size_t size, mkc_error *err);
 
 /* Percent-encodes s (unreserved characters pass) into out (capacity size).
  * Returns MKC_OK or MKC_EINVAL if it does not fit. */
 int mkc_url_escape(const char *s, char *out, size_t size);
 
-/* ---- sockets with deadlines (net.c) ---- */
+/* ---- the libcurl transport (net.c) ---- */
+
+/* TLS settings of a client, copied into each stream it opens. */
+typedef struct mkc_tls {
+	char ca_file[1024]; /* PEM CA bundle to trust instead of the system store; "" none */
+	int insecure;       /* 1: no certificate or host-name check */
+} mkc_tls;
 
 /* Monotonic clock in milliseconds. */
 int64_t mkc_now_ms(void);
 
-/* Connects to host:port (TCP, TCP_NODELAY), giving up at deadline_ms
- * (mkc_now_ms() scale). Returns the fd (blocking mode is left off: the fd
- * is non-blocking) or a negative mkc_status (MKC_ECONNECT, MKC_ETIMEOUT). */
-int mkc_net_connect(const char *host, const char *port, int64_t deadline_ms, mkc_error *err);
-
-/* Writes all n bytes to the non-blocking fd before the deadline.
- * MKC_OK, MKC_ETIMEOUT or MKC_ECLOSED. */
-int mkc_net_write_all(int fd, const void *data, size_t n, int64_t deadline_ms, mkc_error *err);
-
-/* Reads at most n bytes (at least one) before the deadline. Returns the
- * count, 0 at end of stream, or a negative mkc_status. */
-long mkc_net_read(int fd, void *buf, size_t n, int64_t deadline_ms, mkc_error *err);
-
 /* Fills buf with n cryptographically random bytes (getrandom). */
 void mkc_random(void *buf, size_t n);
 
-/* ---- HTTP/1.1 client (http.c) ---- */
+/* curl_global_init, once per process (thread-safe). MKC_OK or MKC_ENOMEM. */
+int mkc_net_global_init(mkc_error *err);
 
-/* A connection with its read buffer (bytes received past the last answer
- * stay here: they belong to the next one, or to the WebSocket). */
-typedef struct mkc_conn {
-	int fd;            /* -1 when closed */
-	char *rbuf;
-	size_t rlen, rcap;
-} mkc_conn;
+/* Sets on a fresh (or reset) easy handle what every transfer of the
+ * library shares: the URL, protocols http/https only, no signals, the
+ * timeout (connect and whole transfer), TLS verification from *tls, and
+ * `errbuf` (CURL_ERROR_SIZE bytes) for curl's message. Returns a CURLcode. */
+int mkc_net_setup(void *curl, const char *url, const mkc_tls *tls, int timeout_ms, char *errbuf);
 
-#define MKC_HTTP_MAX_HEAD (64 * 1024)
+/* Maps a failed transfer (CURLcode rc, curl's message in errbuf) on host
+ * u to an mkc_status with a one-line message: MKC_ECONNECT (refused,
+ * unresolvable), MKC_ETIMEOUT, MKC_ETLS (handshake or certificate),
+ * MKC_ECLOSED (dropped), MKC_EPROTOCOL (a malformed answer), MKC_ENOMEM. */
+int mkc_net_fail(mkc_error *err, void *curl, int rc, const char *errbuf, const mkc_url *u);
+
+/* A connection made with CURLOPT_CONNECT_ONLY (the stream's): raw bytes
+ * through curl_easy_send / curl_easy_recv (TLS or not), fd its socket
+ * (CURLINFO_ACTIVESOCKET) to poll on.
+ * send_all: all n bytes before the deadline; MKC_OK, MKC_ETIMEOUT, MKC_ECLOSED.
+ * recv: at most n bytes (at least one) before the deadline; the count, 0
+ * at end of stream, or a negative status; with deadline_ms < 0 it does not
+ * wait and gives MKC_NET_AGAIN (err untouched) when nothing is there. A
+ * caller that polls fd must first read until MKC_NET_AGAIN: TLS may hold
+ * decrypted bytes that the socket no longer shows. */
+#define MKC_NET_AGAIN (-1000)
+int mkc_net_send_all(void *curl, int fd, const void *data, size_t n, int64_t deadline_ms, mkc_error *err);
+long mkc_net_recv(void *curl, int fd, void *buf, size_t n, int64_t deadline_ms, mkc_error *err);
+
+/* ---- HTTP through libcurl (http.c) ---- */
+
 #define MKC_HTTP_MAX_BODY ((size_t)1 << 30)
 
 typedef struct mkc_http_response {
 	int status;
-	char *head;        /* the status line and headers, NUL-terminated (owned) */
-	size_t head_len;
 	char *body;        /* NUL-terminated (owned), body_len bytes before the NUL */
 	size_t body_len;
-	int keep_alive;    /* 1 if the connection may be reused */
+	void *curl;        /* the handle it came from: its headers, until the next request */
 } mkc_http_response;
 
-void mkc_conn_init(mkc_conn *c);
-void mkc_conn_close(mkc_conn *c);
-
-/* Reads one HTTP/1.1 answer head from c, up to the blank line, keeping any
- * later bytes in c->rbuf. On success the head is in resp->head and the
- * status in resp->status. MKC_EPROTOCOL for a malformed or oversize head. */
-int mkc_http_read_head(mkc_conn *c, int64_t deadline_ms, mkc_http_response *resp, mkc_error *err);
-
-/* Reads the body that follows a head read by mkc_http_read_head
- * (Content-Length, chunked, or until close) into resp->body. */
-int mkc_http_read_body(mkc_conn *c, int64_t deadline, mkc_http_response *resp, mkc_error *err);
-
-/* Reads a whole answer (head and body: Content-Length, chunked, or until
- * close) from c. Fills *resp (free with mkc_http_response_free). */
-int mkc_http_read_response(mkc_conn *c, int64_t deadline_ms, mkc_http_response *resp, mkc_error *err);
-
-/* Copies the value of header `name` (case-insensitive) into out (capacity
- * size, NUL-terminated, truncated). Returns 1 if present, 0 if not. */
+/* Copies the value of the answer's header `name` (case-insensitive) into
+ * out (capacity size, NUL-terminated, truncated). Returns 1 if present, 0
+ * if not. Valid until the next request on the same client. */
 int mkc_http_header(const mkc_http_response *resp, const char *name, char *out, size_t size);
 
 void mkc_http_response_free(mkc_http_response *resp);
@@ -112,11 +113,11 @@ void mkc_http_response_free(mkc_http_response *resp);
  * so it is not spread over every request and log line. */
 #define MKC_REQ_API_KEY 1u
 
-/* One request on the client's kept-alive connection (reconnecting once if a
- * reused connection turns out closed). path excludes the URL prefix.
- * content_type NULL: no body. token NULL: the client's token. accept may be
- * NULL. flags: MKC_REQ_* bits. Any answer status is returned in resp
- * (MKC_OK); transport failures give a negative code. */
+/* One request on the client's easy handle (libcurl keeps the connection
+ * alive and reconnects when a reused one turns out closed). path excludes
+ * the URL prefix. content_type NULL: no body. token NULL: the client's
+ * token. accept may be NULL. flags: MKC_REQ_* bits. Any answer status is
+ * returned in resp (MKC_OK); transport failures give a negative code. */
 int mkc_http_request(mkc_client *c, unsigned flags, const char *method, const char *path,
                      const char *content_type, const void *body, size_t body_len,
                      const char *accept, const char *token,
@@ -137,7 +138,9 @@ struct mkc_client {
 	char token[MKC_TOKEN_MAX]; /* "" if none */
 	char api_key[MKC_API_KEY_MAX]; /* "" if none (mkc_client_set_api_key) */
 	int timeout_ms;
-	mkc_conn conn;             /* the kept-alive connection */
+	mkc_tls tls;               /* mkc_client_set_tls */
+	void *curl;                /* the easy handle (kept-alive connection), NULL until first use */
+	char errbuf[256];          /* CURL_ERROR_SIZE: curl's message of the last transfer */
 	uint64_t seq;              /* last pose request's seq */
 };
 

@@ -22,6 +22,16 @@
  * messages keep OWNED true to the shared set (sync_owned): a handle another
  * client removed or took over stops being ours.
  *
+ * Transport: a libcurl easy handle per connection with
+ * CURLOPT_CONNECT_ONLY, so ws:// and wss:// differ only in the URL: curl
+ * makes the TCP connection, the TLS handshake with the client's checks
+ * (ca_file, insecure) and any proxy tunnel (https_proxy: CONNECT), then
+ * carries raw bytes (curl_easy_send / curl_easy_recv). Over it go the
+ * upgrade request and the frames, both proto/mws's; the answer head is
+ * delimited and checked by proto/mws too. The thread polls the socket
+ * (CURLINFO_ACTIVESOCKET) and, since TLS may hold decrypted bytes the
+ * socket no longer shows, reads until curl says "again" before polling.
+ *
  * Reconnection: any transport failure, protocol error, close frame, or a
  * ping unanswered for pong_timeout_ms drops the connection and enters
  * RECONNECTING; the thread retries with exponential backoff (backoff_min_ms
@@ -57,12 +67,14 @@
 #include <time.h>
 #include <unistd.h>
 #include <cjson/cJSON.h>
+#include <curl/curl.h>
 
 enum { H_OWNED = 1, H_PENDING = 2 };
 
 struct mkc_stream {
 	/* fixed after open */
 	mkc_url url;
+	mkc_tls tls;
 	char path[2048];           /* request target with the query */
 	int timeout_ms;
 	uint32_t vertex_count;
@@ -93,7 +105,9 @@ struct mkc_stream {
 	mkc_stream_info info;       /* from the latest welcome */
 
 	/* stream thread only (and open, before the thread starts) */
-	mkc_conn conn;
+	CURL *curl;                /* the connection (CONNECT_ONLY), NULL when none */
+	int fd;                    /* its socket, -1 when none; set under mu (close may shut it down) */
+	char errbuf[CURL_ERROR_SIZE];
 	mws_parser *parser;
 	int got_welcome, got_first_frame;
 	mkc_frame_info next_info;  /* from the text message before a binary frame */
@@ -141,7 +155,7 @@ static int send_frame(mkc_stream *st, mws_opcode op, const void *data, size_t le
 	mkc_random(mask, sizeof mask);
 	if (mws_buf_frame(&b, op, data, len, mask))
 		return mkc_fail(err, MKC_ENOMEM, "out of memory building a frame");
-	int rc = mkc_net_write_all(st->conn.fd, b.data, b.size, mkc_now_ms() + st->timeout_ms, err);
+	int rc = mkc_net_send_all(st->curl, st->fd, b.data, b.size, mkc_now_ms() + st->timeout_ms, err);
 	mws_buf_free(&b);
 	return rc;
 }
@@ -461,32 +475,140 @@ static int feed(mkc_stream *st, const uint8_t *data, size_t len, mkc_error *err)
 	return MKC_OK;
 }
 
-/* Reads what the socket has (waiting up to deadline) and feeds it. */
+/* Reads what the connection has (waiting up to deadline for the first
+ * bytes; deadline < 0: not at all), until curl has no more, and feeds it. */
 static int receive_some(mkc_stream *st, int64_t deadline, mkc_error *err)
 {
 	uint8_t buf[65536];
-	long n = mkc_net_read(st->conn.fd, buf, sizeof buf, deadline, err);
-	if (n < 0)
-		return (int)n;
-	if (n == 0)
-		return mkc_fail(err, MKC_ECLOSED, "the server dropped the stream connection");
-	return feed(st, buf, (size_t)n, err);
+	for (int first = 1;; first = 0) {
+		long n = mkc_net_recv(st->curl, st->fd, buf, sizeof buf, first ? deadline : -1, err);
+		if (n == MKC_NET_AGAIN)
+			return MKC_OK;
+		if (n < 0)
+			return (int)n;
+		if (n == 0)
+			return mkc_fail(err, MKC_ECLOSED, "the server dropped the stream connection");
+		int rc = feed(st, buf, (size_t)n, err);
+		if (rc || st->close_received)
+			return rc;
+	}
 }
 
 static void disconnect(mkc_stream *st, int send_close)
 {
-	if (st->conn.fd >= 0 && send_close && !st->close_received) {
+	if (st->curl && st->fd >= 0 && send_close && !st->close_received) {
 		uint8_t mask[4], fr[MWS_MAX_HEADER + 125];
 		mkc_random(mask, sizeof mask);
 		size_t n = mws_close_frame_write(fr, sizeof fr, MWS_CLOSE_NORMAL, "bye", mask);
-		mkc_net_write_all(st->conn.fd, fr, n, mkc_now_ms() + 200, NULL);
+		mkc_net_send_all(st->curl, st->fd, fr, n, mkc_now_ms() + 200, NULL);
 	}
 	/* under the lock: mkc_stream_close may shut this fd down */
 	pthread_mutex_lock(&st->mu);
-	mkc_conn_close(&st->conn);
+	if (st->curl)
+		curl_easy_cleanup(st->curl);
+	st->curl = NULL;
+	st->fd = -1;
 	pthread_mutex_unlock(&st->mu);
 	mws_parser_free(st->parser);
 	st->parser = NULL;
+}
+
+/* libcurl's progress callback during the connect: a close cuts it short. */
+static int connect_progress(void *user, curl_off_t dt, curl_off_t dn, curl_off_t ut, curl_off_t un)
+{
+	(void)dt, (void)dn, (void)ut, (void)un;
+	mkc_stream *st = user;
+	pthread_mutex_lock(&st->mu);
+	int stop = st->stop;
+	pthread_mutex_unlock(&st->mu);
+	return stop;
+}
+
+/* TCP (and TLS, and any proxy tunnel) to the server through libcurl. */
+static int transport_connect(mkc_stream *st, int64_t deadline, mkc_error *err)
+{
+	char url[4096];
+	int rc = mkc_url_full(&st->url, "/", url, sizeof url, err); /* curl only connects: the path is ours */
+	if (rc || (rc = mkc_net_global_init(err)))
+		return rc;
+	CURL *h = curl_easy_init();
+	if (!h)
+		return mkc_fail(err, MKC_ENOMEM, "cannot make a libcurl handle");
+	int left = (int)(deadline - mkc_now_ms());
+	CURLcode cr = (CURLcode)mkc_net_setup(h, url, &st->tls, left > 1 ? left : 1, st->errbuf);
+#define SET(opt, val) do { if (cr == CURLE_OK) cr = curl_easy_setopt(h, opt, val); } while (0)
+	SET(CURLOPT_CONNECT_ONLY, 1L);
+	SET(CURLOPT_HTTPPROXYTUNNEL, 1L);
+	SET(CURLOPT_XFERINFOFUNCTION, connect_progress);
+	SET(CURLOPT_XFERINFODATA, st);
+	SET(CURLOPT_NOPROGRESS, 0L);
+#undef SET
+	if (cr == CURLE_OK)
+		cr = curl_easy_perform(h);
+	curl_socket_t fd = CURL_SOCKET_BAD;
+	if (cr == CURLE_OK)
+		cr = curl_easy_getinfo(h, CURLINFO_ACTIVESOCKET, &fd);
+	if (cr == CURLE_OK && fd == CURL_SOCKET_BAD)
+		cr = CURLE_COULDNT_CONNECT;
+	if (cr != CURLE_OK) {
+		rc = mkc_net_fail(err, h, cr, st->errbuf, &st->url);
+		curl_easy_cleanup(h);
+		return rc;
+	}
+	pthread_mutex_lock(&st->mu);
+	st->curl = h;
+	st->fd = (int)fd;
+	pthread_mutex_unlock(&st->mu);
+	return MKC_OK;
+}
+
+#define HANDSHAKE_MAX (64 * 1024)
+
+/* Reads the answer to the upgrade request: up to the end of its head
+ * (proto/mws delimits it), into buf (HANDSHAKE_MAX bytes). *head_len and
+ * *got (all bytes read so far) are set. */
+static int read_handshake(mkc_stream *st, char *buf, size_t *head_len, size_t *got, int64_t deadline, mkc_error *err)
+{
+	*got = 0;
+	for (;;) {
+		long n = mkc_net_recv(st->curl, st->fd, buf + *got, HANDSHAKE_MAX - 1 - *got, deadline, err);
+		if (n < 0)
+			return (int)n;
+		if (n == 0)
+			return mkc_fail(err, MKC_ECLOSED, *got ? "connection closed in the middle of the upgrade answer"
+			                                       : "the server closed the connection without answering");
+		*got += (size_t)n;
+		buf[*got] = '\0';
+		if ((*head_len = mws_http_head_length(buf, *got)))
+			return MKC_OK;
+		if (*got >= HANDSHAKE_MAX - 1)
+			return mkc_fail(err, MKC_EPROTOCOL, "the upgrade answer's head is over %d bytes", HANDSHAKE_MAX);
+	}
+}
+
+/* The server refused the upgrade with HTTP `status`: its body (framed by
+ * Content-Length, else by the connection's end; at most what fits in buf)
+ * has the error code and message. */
+static int refused_upgrade(mkc_stream *st, int status, char *buf, size_t head_len, size_t got, int64_t deadline,
+                           mkc_error *err)
+{
+	size_t vn = 0, want = HANDSHAKE_MAX - 1;
+	const char *v = mws_http_header(buf, head_len, "Content-Length", &vn);
+	if (v && vn < 10) {
+		char num[16];
+		memcpy(num, v, vn);
+		num[vn] = '\0';
+		size_t cl = strtoul(num, NULL, 10);
+		if (head_len + cl < want)
+			want = head_len + cl;
+	}
+	while (got < want) {
+		long n = mkc_net_recv(st->curl, st->fd, buf + got, want - got, deadline, NULL);
+		if (n <= 0)
+			break;
+		got += (size_t)n;
+	}
+	return mkc_fail_http(err, status, buf + head_len, got > head_len ? got - head_len : 0);
 }
 
 /* Connects, upgrades, and waits for the welcome and its positions frame. */
@@ -495,19 +617,16 @@ static int ws_connect(mkc_stream *st, mkc_error *err)
 	int64_t deadline = mkc_now_ms() + st->timeout_ms;
 	uint8_t rnd[16];
 	char key[MWS_KEY_LEN + 1], req[3072], msg[256];
+	size_t head_len = 0, got = 0;
 	st->got_welcome = st->got_first_frame = 0;
 	st->last_sent_seq = 0;
 	st->client_id[0] = '\0';
 	st->close_received = 0;
 	st->ping_sent_ms = 0;
 	memset(&st->next_info, 0, sizeof st->next_info);
-	int fd = mkc_net_connect(st->url.host, st->url.port, deadline, err);
-	if (fd < 0)
-		return fd;
-	pthread_mutex_lock(&st->mu);
-	mkc_conn_init(&st->conn);
-	st->conn.fd = fd;
-	pthread_mutex_unlock(&st->mu);
+	int rc = transport_connect(st, deadline, err);
+	if (rc)
+		return rc;
 	mkc_random(rnd, sizeof rnd);
 	mws_client_key(rnd, key);
 	int n = mws_client_request(req, sizeof req, st->url.hostport, st->path, key,
@@ -516,44 +635,31 @@ static int ws_connect(mkc_stream *st, mkc_error *err)
 		disconnect(st, 0);
 		return mkc_fail(err, MKC_EINVAL, "WebSocket request does not fit");
 	}
-	mkc_http_response resp;
-	int rc = mkc_net_write_all(fd, req, (size_t)n, deadline, err);
-	if (!rc)
-		rc = mkc_http_read_head(&st->conn, deadline, &resp, err);
-	if (rc) {
-		disconnect(st, 0);
-		return rc;
-	}
-	int chk = mws_client_check_response(resp.head, resp.head_len, key, msg, sizeof msg);
-	if (chk > 0) {
-		/* An HTTP error instead of the upgrade: its body has the server's
-		 * error code and message. */
-		rc = mkc_http_read_body(&st->conn, deadline, &resp, err);
-		rc = mkc_fail_http(err, chk, rc ? NULL : resp.body, rc ? 0 : resp.body_len);
-		mkc_http_response_free(&resp);
-		disconnect(st, 0);
-		return rc;
-	}
-	mkc_http_response_free(&resp);
-	if (chk < 0) {
-		disconnect(st, 0);
-		return mkc_fail(err, MKC_EPROTOCOL, "bad WebSocket handshake: %s", msg);
-	}
-	size_t cap = 12 * (size_t)st->vertex_count + 4096;
-	st->parser = mws_parser_new(MWS_CLIENT, cap > MWS_DEFAULT_MAX_MESSAGE ? cap : 0);
-	if (!st->parser) {
+	char *buf = malloc(HANDSHAKE_MAX);
+	if (!buf) {
 		disconnect(st, 0);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");
 	}
+	rc = mkc_net_send_all(st->curl, st->fd, req, (size_t)n, deadline, err);
+	if (!rc)
+		rc = read_handshake(st, buf, &head_len, &got, deadline, err);
+	int chk = rc ? 0 : mws_client_check_response(buf, head_len, key, msg, sizeof msg);
+	if (!rc && chk > 0)
+		rc = refused_upgrade(st, chk, buf, head_len, got, deadline, err);
+	else if (!rc && chk < 0)
+		rc = mkc_fail(err, MKC_EPROTOCOL, "bad WebSocket handshake: %s", msg);
+	size_t cap = 12 * (size_t)st->vertex_count + 4096;
+	if (!rc && !(st->parser = mws_parser_new(MWS_CLIENT, cap > MWS_DEFAULT_MAX_MESSAGE ? cap : 0)))
+		rc = mkc_fail(err, MKC_ENOMEM, "out of memory");
 	st->last_rx_ms = mkc_now_ms();
 	/* Bytes that came with the handshake answer belong to the stream. */
-	if (st->conn.rlen) {
-		size_t k = st->conn.rlen;
-		st->conn.rlen = 0;
-		rc = feed(st, (const uint8_t *)st->conn.rbuf, k, err);
-	}
+	if (!rc && got > head_len)
+		rc = feed(st, (const uint8_t *)buf + head_len, got - head_len, err);
+	free(buf);
 	while (!rc && !st->got_first_frame)
 		rc = receive_some(st, deadline, err);
+	if (!rc)
+		rc = receive_some(st, -1, err); /* nothing left in TLS's buffer before the thread polls */
 	if (rc) {
 		disconnect(st, 0);
 		return rc;
@@ -601,7 +707,7 @@ static int serve(mkc_stream *st, mkc_error *err)
 			}
 			wait = st->last_rx_ms + st->opt.ping_interval_ms - now;
 		}
-		struct pollfd p[2] = { { .fd = st->conn.fd, .events = POLLIN }, { .fd = st->wake_fd, .events = POLLIN } };
+		struct pollfd p[2] = { { .fd = st->fd, .events = POLLIN }, { .fd = st->wake_fd, .events = POLLIN } };
 		int r = poll(p, 2, (int)(wait > 60000 ? 60000 : wait < 1 ? 1 : wait));
 		if (r < 0 && errno != EINTR)
 			return mkc_fail(err, MKC_ECLOSED, "poll: %s", strerror(errno));
@@ -716,7 +822,7 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s, const mkc
 	pthread_condattr_setclock(&ca, CLOCK_MONOTONIC);
 	pthread_cond_init(&st->cond, &ca);
 	pthread_condattr_destroy(&ca);
-	mkc_conn_init(&st->conn);
+	st->fd = -1;
 	st->wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
 	if (opt)
 		st->opt = *opt;
@@ -731,6 +837,7 @@ mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s, const mkc
 	if (st->opt.pong_timeout_ms <= 0)
 		st->opt.pong_timeout_ms = 10000;
 	st->url = c->url;
+	st->tls = c->tls;
 	st->timeout_ms = c->timeout_ms;
 	st->vertex_count = s->vertex_count;
 	size_t v = s->vertex_count;
@@ -925,8 +1032,8 @@ void mkc_stream_close(mkc_stream *st)
 	/* A reconnection attempt may be waiting for a silent server for up to
 	 * the timeout: cut it short (an open stream instead wakes through the
 	 * eventfd and closes cleanly with a close frame). */
-	if (st->thread_started && st->state != MKC_STREAM_OPEN && st->conn.fd >= 0)
-		shutdown(st->conn.fd, SHUT_RDWR);
+	if (st->thread_started && st->state != MKC_STREAM_OPEN && st->fd >= 0)
+		shutdown(st->fd, SHUT_RDWR);
 	pthread_mutex_unlock(&st->mu);
 	wake(st);
 	if (st->thread_started)

@@ -1,9 +1,11 @@
 /*
- * url.c - the server URL: "http://HOST[:PORT][/PREFIX]".
+ * url.c - the server URL: "http[s]://HOST[:PORT][/PREFIX]".
  *
- * Only what a client of meshikd needs: http, a host name or an IPv4/IPv6
- * literal, a port, an optional path prefix. No userinfo, query or fragment
- * (they are rejected rather than silently ignored).
+ * Only what a client of meshikd needs: http or https, a host name or an
+ * IPv4/IPv6 literal, a port, an optional path prefix. No userinfo, query
+ * or fragment (they are rejected rather than silently ignored). The parts
+ * are kept apart because the stream writes its own upgrade request (Host,
+ * path); libcurl gets the URL rebuilt from them (mkc_url_full).
  */
 #include "mkc_internal.h"
 
@@ -18,10 +20,10 @@ int mkc_url_parse(const char *url, mkc_url *out, mkc_error *err)
 	if (!url)
 		return mkc_fail(err, MKC_EINVAL, "no URL");
 	if (!strncasecmp(url, "https://", 8))
-		return mkc_fail(err, MKC_EINVAL, "URL %.100s: https is not supported", url);
-	if (strncasecmp(url, "http://", 7))
-		return mkc_fail(err, MKC_EINVAL, "URL %.100s: must start with http://", url);
-	const char *p = url + 7, *host, *host_end, *port = NULL, *port_end = NULL;
+		out->tls = 1;
+	else if (strncasecmp(url, "http://", 7))
+		return mkc_fail(err, MKC_EINVAL, "URL %.100s: must start with http:// or https://", url);
+	const char *p = url + (out->tls ? 8 : 7), *host, *host_end, *port = NULL, *port_end = NULL;
 	if (*p == '[') {
 		host = p + 1;
 		host_end = strchr(host, ']');
@@ -65,7 +67,7 @@ int mkc_url_parse(const char *url, mkc_url *out, mkc_error *err)
 			return mkc_fail(err, MKC_EINVAL, "URL %.100s: port out of range", url);
 		snprintf(out->port, sizeof out->port, "%ld", v);
 	} else {
-		strcpy(out->port, "80");
+		strcpy(out->port, out->tls ? "443" : "80");
 	}
 	size_t plen = strlen(p);
 	while (plen > 0 && p[plen - 1] == '/')
@@ -76,6 +78,14 @@ int mkc_url_parse(const char *url, mkc_url *out, mkc_error *err)
 	out->prefix[plen] = '\0';
 	int ipv6 = strchr(out->host, ':') != NULL;
 	snprintf(out->hostport, sizeof out->hostport, ipv6 ? "[%s]:%s" : "%s:%s", out->host, out->port);
+	return MKC_OK;
+}
+
+int mkc_url_full(const mkc_url *u, const char *path, char *out, size_t size, mkc_error *err)
+{
+	int n = snprintf(out, size, "%s://%s%s%s", u->tls ? "https" : "http", u->hostport, u->prefix, path);
+	if (n < 0 || (size_t)n >= size)
+		return mkc_fail(err, MKC_EINVAL, "URL of %s too long", path);
 	return MKC_OK;
 }
 

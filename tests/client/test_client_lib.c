@@ -336,6 +336,18 @@ static void welcome_quant_box(void *user, const char *json, size_t length)
 	cJSON_Delete(j);
 }
 
+/* A client for URL u that trusts the CA of MESHIK_TEST_CA_FILE when the
+ * environment names one (test_client.sh's TLS run). */
+static mkc_client *client_new(const char *u, const char *token, mkc_error *e)
+{
+	mkc_client *c = mkc_client_new(u, token, e);
+	if (c && mkc_client_set_tls(c, getenv("MESHIK_TEST_CA_FILE"), 0, e)) {
+		mkc_client_free(c);
+		return NULL;
+	}
+	return c;
+}
+
 int main(int argc, char **argv)
 {
 	if (argc < 3) {
@@ -353,7 +365,7 @@ int main(int argc, char **argv)
 		close(fd); /* nobody listens there now */
 		char down[64];
 		snprintf(down, sizeof down, "http://127.0.0.1:%d", port);
-		mkc_client *d = mkc_client_new(down, NULL, &e);
+		mkc_client *d = client_new(down, NULL, &e);
 		rc = mkc_health(d, &e);
 		CHECK("lib_server_down_health", rc == MKC_ECONNECT && e.http_status == 0 && strstr(e.message, "refused"),
 		      "rc %d (%s) %s", rc, mkc_status_name(rc), e.message);
@@ -366,7 +378,7 @@ int main(int argc, char **argv)
 		mkc_client_free(d);
 	}
 
-	mkc_client *c = mkc_client_new(url, NULL, &e);
+	mkc_client *c = client_new(url, NULL, &e);
 	if (!c) {
 		CHECK("lib_client_new", 0, "%s", e.message);
 		return CHECK_DONE();
@@ -604,7 +616,7 @@ int main(int argc, char **argv)
 	/* a shared session: a second client (joined by id and token) sees the
 	 * first one's drag, with seq 0 (none of its own updates included) */
 	{
-		mkc_client *c2 = mkc_client_new(url, s.token, &e);
+		mkc_client *c2 = client_new(url, s.token, &e);
 		mkc_session s2;
 		rc = c2 ? mkc_session_join(c2, s.id, NULL, &s2, &e) : e.code;
 		mkc_stream *a = rc ? NULL : mkc_stream_open(c, &s, NULL, &e);
@@ -747,8 +759,8 @@ int main(int argc, char **argv)
 		return CHECK_DONE();
 	}
 	char purl[64];
-	snprintf(purl, sizeof purl, "http://127.0.0.1:%d", px.port);
-	mkc_client *pc = mkc_client_new(purl, NULL, &e);
+	snprintf(purl, sizeof purl, "%s://127.0.0.1:%d", strncmp(url, "https:", 6) ? "http" : "https", px.port);
+	mkc_client *pc = client_new(purl, NULL, &e);
 	mkc_client_set_timeout(pc, 2000);
 	memset(&ob, 0, sizeof ob);
 	pthread_mutex_init(&ob.mu, NULL);

@@ -49,7 +49,7 @@ for exe in "$B/meshikd" "$CLI" "$LOOP" "$B/libmeshikclient.a"; do
 done
 
 # ---- build the library test program ----
-LIBS=$(pkg-config --libs libcjson nettle 2>/dev/null || echo -lcjson -lnettle)
+LIBS="$(pkg-config --libs libcurl 2>/dev/null || echo -lcurl) $(pkg-config --libs libcjson nettle 2>/dev/null || echo -lcjson -lnettle)"
 SAN=
 syms=$(nm "$B/libmeshikclient.a" 2>/dev/null)
 grep -q __asan_ <<<"$syms" && SAN="$SAN -fsanitize=address"
@@ -218,7 +218,7 @@ fi
 timeout 10 "$CLI" --url "$URL" frobnicate >/dev/null 2>&1
 r=$?
 if [ $r = 2 ]; then pass "cli unknown command is a usage error"; else fail "cli unknown command is a usage error" "status $r"; fi
-cli_err "cli bad url" "https" --url https://127.0.0.1:1 models
+cli_err "cli bad url" "https" --url ftp://127.0.0.1:1 models
 
 # ---- roles: viewer, editor, owner ----
 # cli_status NAME STATUS WANT CMD...: exit status exactly STATUS, and (when
