@@ -524,6 +524,20 @@ static int connect_progress(void *user, curl_off_t dt, curl_off_t dn, curl_off_t
 	return stop;
 }
 
+/* libcurl made the connection's socket: known at once, so that a close
+ * can shut it down even in the middle of a TLS handshake with a silent
+ * peer (curl looks at the progress callback only about once a second). */
+static int on_socket(void *user, curl_socket_t fd, curlsocktype purpose)
+{
+	mkc_stream *st = user;
+	(void)purpose;
+	pthread_mutex_lock(&st->mu);
+	st->fd = (int)fd;
+	int stop = st->stop;
+	pthread_mutex_unlock(&st->mu);
+	return stop ? CURL_SOCKOPT_ERROR : CURL_SOCKOPT_OK;
+}
+
 /* TCP (and TLS, and any proxy tunnel) to the server through libcurl. */
 static int transport_connect(mkc_stream *st, int64_t deadline, mkc_error *err)
 {
@@ -542,6 +556,8 @@ static int transport_connect(mkc_stream *st, int64_t deadline, mkc_error *err)
 	SET(CURLOPT_XFERINFOFUNCTION, connect_progress);
 	SET(CURLOPT_XFERINFODATA, st);
 	SET(CURLOPT_NOPROGRESS, 0L);
+	SET(CURLOPT_SOCKOPTFUNCTION, on_socket);
+	SET(CURLOPT_SOCKOPTDATA, st);
 #undef SET
 	if (cr == CURLE_OK)
 		cr = curl_easy_perform(h);
@@ -552,6 +568,9 @@ static int transport_connect(mkc_stream *st, int64_t deadline, mkc_error *err)
 		cr = CURLE_COULDNT_CONNECT;
 	if (cr != CURLE_OK) {
 		rc = mkc_net_fail(err, h, cr, st->errbuf, &st->url);
+		pthread_mutex_lock(&st->mu);
+		st->fd = -1; /* before curl closes it: a close must not shut down a reused number */
+		pthread_mutex_unlock(&st->mu);
 		curl_easy_cleanup(h);
 		return rc;
 	}

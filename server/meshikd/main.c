@@ -525,6 +525,14 @@ int main(int argc, char **argv)
 	        MESHIK_VERSION_STRING, mkd_http_tls(d) ? "https" : "http", d->cfg.bind, port,
 	        d->cfg.replica, d->cfg.threads, d->cfg.cache_mb, d->cfg.web_root,
 	        d->cfg.api_key_file[0] ? ", api key" : "", d->cfg.rate_limit > 0 ? ", rate limit" : "");
+	/* libmicrohttpd 0.9.75 forwards an upgraded TLS connection through a
+	 * socket pair with its 8-byte emergency buffer (the connection's memory
+	 * pool is spent by then): 4 bytes per TLS record. HTTPS is fine. */
+	if (mkd_http_tls(d))
+		mkd_log("warning: WebSockets over meshikd's own TLS (--tls-cert) are slow: libmicrohttpd %s forwards "
+		        "an upgraded TLS connection 4 bytes per record (tens of ms per update, against ~1 ms on ws://); "
+		        "for wss:// put TLS at nginx in front (README \"TLS\", docker/nginx-conf.sh --tls-listen)",
+		        MHD_get_version());
 	if (d->cfg.port_file[0]) {
 		char tmp[sizeof d->cfg.port_file + 8];
 		memcpy(tmp, d->cfg.port_file, strlen(d->cfg.port_file));

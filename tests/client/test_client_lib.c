@@ -750,6 +750,26 @@ int main(int argc, char **argv)
 		free(tri2);
 	}
 
+	/* ---- TLS (test_client.sh's second run): a certificate from another CA
+	 * is refused by requests and by streams alike, MKC_ETLS; insecure
+	 * accepts it for both ---- */
+	if (getenv("MESHIK_TEST_OTHER_CA_FILE") && !strncmp(url, "https:", 6)) {
+		mkc_client *oc = mkc_client_new(url, NULL, &e);
+		mkc_client_set_tls(oc, getenv("MESHIK_TEST_OTHER_CA_FILE"), 0, &e);
+		rc = mkc_health(oc, &e);
+		CHECK("lib_tls_other_ca_request", rc == MKC_ETLS && strstr(e.message, "certificate"), "rc %d %s", rc, e.message);
+		mkc_stream *ts = mkc_stream_open(oc, &s, NULL, &e);
+		CHECK("lib_tls_other_ca_stream", !ts && e.code == MKC_ETLS && strstr(e.message, "certificate"), "code %d %s",
+		      e.code, e.message);
+		mkc_stream_close(ts);
+		mkc_client_set_tls(oc, getenv("MESHIK_TEST_OTHER_CA_FILE"), 1, &e);
+		rc = mkc_health(oc, &e);
+		ts = mkc_stream_open(oc, &s, NULL, &e);
+		CHECK("lib_tls_insecure_accepts", rc == MKC_OK && ts, "health %d, stream %s", rc, ts ? "open" : e.message);
+		mkc_stream_close(ts);
+		mkc_client_free(oc);
+	}
+
 	/* ---- streaming through a proxy that drops and refuses ---- */
 	int dport = 0;
 	sscanf(strrchr(url, ':') + 1, "%d", &dport);

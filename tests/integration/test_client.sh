@@ -18,11 +18,23 @@
 # --api-key or MESHIK_API_KEY), reads and sessions do not. Finally, with the
 # daemon stopped, the CLI must report the refused connection. Every step
 # runs under `timeout`; the daemons are killed on exit whatever happens.
+#
+# Then all of it runs a second time over TLS (MESHIK_CLIENT_TLS=1, test
+# names prefixed "tls: "): the test makes a CA and a certificate for
+# 127.0.0.1 with openssl, both daemons run with --tls-cert/--tls-key, every
+# URL is https:// (streams: wss://), the CLI, the engine loop and the
+# library trust that CA (--ca-file, MESHIK_TEST_CA_FILE) and the Python
+# checks too. Over TLS only: a certificate from another CA, a wrong host
+# name and the system store (which has not this CA) are refused with one
+# line and exit 1 (the library: MKC_ETLS, by requests and by streams);
+# --insecure accepts them; requests and streams go through an https_proxy
+# (a CONNECT proxy here that records what it tunnels).
 ROOT=${MESHIK_ROOT:-$(cd "$(dirname "$0")/../.." && pwd)}
 B=${MESHIK_BUILD:-$ROOT/build}
 PY=/usr/bin/python3
 CLI=$B/meshik
 LOOP=$B/meshik-engine-loop
+TLS=${MESHIK_CLIENT_TLS:-0}
 T=$(mktemp -d /tmp/meshik_test_client.XXXXXX)
 DPID=
 KPID=
@@ -38,8 +50,13 @@ cleanup() {
 	rm -rf "$T"
 }
 trap cleanup EXIT
-pass() { echo "PASS $1"; }
-fail() { echo "FAIL $1: $2"; }
+if [ "$TLS" = 1 ]; then
+	pass() { echo "PASS tls: $1"; }
+	fail() { echo "FAIL tls: $1: $2"; }
+else
+	pass() { echo "PASS $1"; }
+	fail() { echo "FAIL $1: $2"; }
+fi
 
 for exe in "$B/meshikd" "$CLI" "$LOOP" "$B/libmeshikclient.a"; do
 	if [ ! -e "$exe" ]; then
@@ -64,9 +81,47 @@ else
 	exit 1
 fi
 
+# ---- TLS: a CA and a certificate for 127.0.0.1, another CA ----
+TLSARGS=()
+SCHEME=http
+REAL_CLI=$CLI
+REAL_LOOP=$LOOP
+if [ "$TLS" = 1 ]; then
+	mkcert() { # NAME CN [SAN] [SIGNING-CA]: NAME.pem and NAME.key in $T
+		local name=$1 cn=$2 san=$3 ca=$4
+		if [ -z "$ca" ]; then
+			openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj "/CN=$cn" \
+				-addext basicConstraints=critical,CA:TRUE -addext keyUsage=critical,keyCertSign,cRLSign \
+				-keyout "$T/$name.key" -out "$T/$name.pem"
+		else
+			openssl req -newkey rsa:2048 -nodes -subj "/CN=$cn" -keyout "$T/$name.key" -out "$T/$name.csr" &&
+				printf 'subjectAltName=%s\nbasicConstraints=CA:FALSE\nextendedKeyUsage=serverAuth\n' "$san" >"$T/$name.ext" &&
+				openssl x509 -req -in "$T/$name.csr" -CA "$T/$ca.pem" -CAkey "$T/$ca.key" -CAcreateserial \
+					-days 2 -extfile "$T/$name.ext" -out "$T/$name.pem"
+		fi
+	}
+	if mkcert ca "meshik test CA" >"$T/openssl.log" 2>&1 && mkcert other-ca "another CA" >>"$T/openssl.log" 2>&1 &&
+		mkcert server 127.0.0.1 IP:127.0.0.1 ca >>"$T/openssl.log" 2>&1; then
+		pass "test CA and server certificate made (openssl)"
+	else
+		fail "test CA and server certificate made (openssl)" "$(tail -c 400 "$T/openssl.log")"
+		exit 1
+	fi
+	TLSARGS=(--tls-cert "$T/server.pem" --tls-key "$T/server.key")
+	SCHEME=https
+	export MESHIK_TEST_CA_FILE=$T/ca.pem # the library test and the Python checks
+	export MESHIK_TEST_OTHER_CA_FILE=$T/other-ca.pem # the library test: refused, then insecure
+	# The CLI and the engine loop as every command below calls them: trusting the test CA.
+	printf '#!/bin/sh\nexec "%s" --ca-file "%s" "$@"\n' "$REAL_CLI" "$T/ca.pem" >"$T/meshik"
+	printf '#!/bin/sh\nexec "%s" --ca-file "%s" "$@"\n' "$REAL_LOOP" "$T/ca.pem" >"$T/meshik-engine-loop"
+	chmod +x "$T/meshik" "$T/meshik-engine-loop"
+	CLI=$T/meshik
+	LOOP=$T/meshik-engine-loop
+fi
+
 # ---- start the daemon ----
 REPLICA=client-test-replica
-"$B/meshikd" --port 0 --port-file "$T/port" --demo --quiet --replica "$REPLICA" >"$T/meshikd.log" 2>&1 &
+"$B/meshikd" --port 0 --port-file "$T/port" --demo --quiet --replica "$REPLICA" "${TLSARGS[@]}" >"$T/meshikd.log" 2>&1 &
 DPID=$!
 for _ in $(seq 100); do [ -s "$T/port" ] && break; sleep 0.1; done
 if [ ! -s "$T/port" ]; then
@@ -74,12 +129,18 @@ if [ ! -s "$T/port" ]; then
 	exit 1
 fi
 PORT=$(cat "$T/port")
-URL=http://127.0.0.1:$PORT
+URL=$SCHEME://127.0.0.1:$PORT
+export MESHIK_TEST_URL=$URL
 
 # ---- the library, call by call ----
 mkdir -p "$T/lib"
-timeout 120 "$T/test_client_lib" "$URL" "$T/lib"
-rc=$?
+if [ "$TLS" = 1 ]; then
+	timeout 120 "$T/test_client_lib" "$URL" "$T/lib" | sed -u 's/^\(PASS\|FAIL\|SKIP\) /\1 tls: /'
+	rc=${PIPESTATUS[0]}
+else
+	timeout 120 "$T/test_client_lib" "$URL" "$T/lib"
+	rc=$?
+fi
 [ $rc = 0 ] || [ $rc = 1 ] || fail "client lib test exits" "status $rc (124 = timed out after 120 s)"
 
 # ---- the CLI ----
@@ -159,8 +220,10 @@ PYEOF
 		fail "cli pose" "$(cat "$T/pose.out" "$T/err" | head -c 300)"
 	fi
 	if $PY - "$T/pose.obj" "$T/h.json" "$T/lib/ref.obj" "$PORT" "$SID" "$TOK" <<'PYEOF'; then
-import json, sys, urllib.request
+import json, os, ssl, sys, urllib.request
 obj, hj, ref, port, sid, tok = sys.argv[1:]
+ca = os.environ.get("MESHIK_TEST_CA_FILE")
+ctx = ssl.create_default_context(cafile=ca) if ca else None
 v = [list(map(float, l.split()[1:4])) for l in open(obj) if l.startswith("v ")]
 f = [l for l in open(obj) if l.startswith("f ")]
 rv = [l for l in open(ref) if l.startswith("v ")]
@@ -171,9 +234,9 @@ for h in json.load(open(hj))["handles"]:
     p = v[h["vertex"]]
     d = max(abs(a - b) for a, b in zip(p, h["position"]))
     assert d <= 1e-5 * (1 + max(map(abs, h["position"]))), "handle %d off by %g" % (h["vertex"], d)
-req = urllib.request.Request("http://127.0.0.1:%s/v1/sessions/%s/mesh" % (port, sid),
+req = urllib.request.Request("%s/v1/sessions/%s/mesh" % (os.environ["MESHIK_TEST_URL"], sid),
                              headers={"Authorization": "Bearer " + tok, "Accept": "application/json"})
-m = json.load(urllib.request.urlopen(req, timeout=10))["positions"]
+m = json.load(urllib.request.urlopen(req, timeout=10, context=ctx))["positions"]
 # both are the same float32 pose, printed with 9 significant digits
 d = max(abs(m[3 * i + k] - v[i][k]) for i in range(len(v)) for k in range(3))
 assert d <= 1e-6 * (1 + max(abs(x) for x in m)), "pose OBJ differs from GET mesh by %g" % d
@@ -238,11 +301,13 @@ cli_status() {
 # (canonical JSON), or "ERROR <status>".
 handles_json() {
 	$PY - "$PORT" "$1" "$2" <<'PYEOF'
-import json, sys, urllib.request, urllib.error
+import json, os, ssl, sys, urllib.request, urllib.error
 port, sid, tok = sys.argv[1:]
-req = urllib.request.Request("http://127.0.0.1:%s/v1/sessions/%s" % (port, sid), headers={"Authorization": "Bearer " + tok})
+ca = os.environ.get("MESHIK_TEST_CA_FILE")
+ctx = ssl.create_default_context(cafile=ca) if ca else None
+req = urllib.request.Request("%s/v1/sessions/%s" % (os.environ["MESHIK_TEST_URL"], sid), headers={"Authorization": "Bearer " + tok})
 try:
-    j = json.load(urllib.request.urlopen(req, timeout=10))
+    j = json.load(urllib.request.urlopen(req, timeout=10, context=ctx))
     print(json.dumps({"role": j.get("role"), "handles": j["handles"], "pose": j["pose"]}, sort_keys=True))
 except urllib.error.HTTPError as e:
     print("ERROR %d" % e.code)
@@ -317,7 +382,8 @@ fi
 # ---- the API key (a second daemon with --api-key-file) ----
 KEY=k-$(od -An -N12 -tx1 /dev/urandom | tr -d ' \n')
 printf '%s\n' "$KEY" >"$T/api.key"
-"$B/meshikd" --port 0 --port-file "$T/kport" --demo --quiet --api-key-file "$T/api.key" >"$T/kmeshikd.log" 2>&1 &
+"$B/meshikd" --port 0 --port-file "$T/kport" --demo --quiet --api-key-file "$T/api.key" "${TLSARGS[@]}" \
+	>"$T/kmeshikd.log" 2>&1 &
 KPID=$!
 for _ in $(seq 100); do [ -s "$T/kport" ] && break; sleep 0.1; done
 if [ ! -s "$T/kport" ]; then
@@ -325,7 +391,7 @@ if [ ! -s "$T/kport" ]; then
 elif [ ! -f "$T/lib/ref.obj" ]; then
 	fail "cli api key" "the library test wrote no OBJ files to upload"
 else
-	KURL=http://127.0.0.1:$(cat "$T/kport")
+	KURL=$SCHEME://127.0.0.1:$(cat "$T/kport")
 	cli_status "cli upload without the API key: exit 4" 4 unauthorized \
 		--url "$KURL" upload --name keyed --reference "$T/lib/ref.obj"
 	cli_status "cli upload with a wrong API key: exit 4" 4 unauthorized \
@@ -391,10 +457,100 @@ else
 	fail "engine loop streams updates and receives solved frames" "exit: $(head -c 200 "$T/err")"
 fi
 
+# ---- TLS only: refused certificates, --insecure, https_proxy ----
+if [ "$TLS" = 1 ]; then
+	# the real CLI (not the wrapper that trusts the test CA)
+	cli_tls_refused() { # NAME ARGS...: exit 1, one line naming the certificate problem
+		local name=$1; shift
+		timeout 30 "$REAL_CLI" "$@" models >"$T/out" 2>"$T/err"
+		local r=$?
+		if [ $r = 1 ] && [ "$(wc -l <"$T/err")" = 1 ] && grep -q '^meshik: TLS: .*certificate.*(tls)$' "$T/err"; then
+			pass "$name"
+		else
+			fail "$name" "status $r, stderr: $(head -c 300 "$T/err")"
+		fi
+	}
+	cli_tls_refused "cli refuses a certificate from another CA: exit 1, one line" --url "$URL" --ca-file "$T/other-ca.pem"
+	cli_tls_refused "cli refuses a wrong host name: exit 1, one line" --url "https://localhost:$PORT" --ca-file "$T/ca.pem"
+	cli_tls_refused "cli refuses a CA the system store lacks: exit 1, one line" --url "$URL"
+	sed 's/^/# /' "$T/err"
+	for args in "--url $URL --ca-file $T/other-ca.pem --insecure" "--url https://localhost:$PORT --insecure"; do
+		# shellcheck disable=SC2086
+		if timeout 30 "$REAL_CLI" $args models >"$T/out" 2>"$T/err" && grep -q $'\tdemo-bar\t' "$T/out"; then
+			pass "cli --insecure accepts ($args)"
+		else
+			fail "cli --insecure accepts ($args)" "$(head -c 300 "$T/err")"
+		fi
+	done
+	if timeout 30 "$REAL_LOOP" --url "$URL" --ca-file "$T/other-ca.pem" --seconds 1 >"$T/out" 2>"$T/err"; then
+		fail "engine loop refuses a certificate from another CA" "it ran"
+	elif grep -qi "certificate" "$T/err"; then
+		pass "engine loop refuses a certificate from another CA"
+	else
+		fail "engine loop refuses a certificate from another CA" "$(head -c 300 "$T/err")"
+	fi
+	# https_proxy: a CONNECT proxy that writes each tunnel's target to a log.
+	$PY - "$T/proxy.port" "$T/proxy.log" <<'PYEOF' &
+import socket, sys, threading
+ls = socket.socket(); ls.bind(("127.0.0.1", 0)); ls.listen(16)
+open(sys.argv[1] + ".tmp", "w").write(str(ls.getsockname()[1]))
+import os; os.rename(sys.argv[1] + ".tmp", sys.argv[1])
+def pump(a, b):
+    try:
+        while True:
+            d = a.recv(65536)
+            if not d: break
+            b.sendall(d)
+    except OSError: pass
+    for s in (a, b):
+        try: s.shutdown(socket.SHUT_RDWR)
+        except OSError: pass
+def serve(c):
+    head = b""
+    while b"\r\n\r\n" not in head:
+        d = c.recv(4096)
+        if not d: return
+        head += d
+    line = head.split(b"\r\n")[0].decode()
+    with open(sys.argv[2], "a") as f: f.write(line + "\n")
+    m, target = line.split()[:2]
+    if m != "CONNECT":
+        c.sendall(b"HTTP/1.1 405 Method Not Allowed\r\nContent-Length: 0\r\n\r\n"); c.close(); return
+    host, port = target.rsplit(":", 1)
+    u = socket.create_connection((host, int(port)))
+    c.sendall(b"HTTP/1.1 200 Connection established\r\n\r\n")
+    threading.Thread(target=pump, args=(u, c), daemon=True).start()
+    pump(c, u)
+while True:
+    c, _ = ls.accept()
+    threading.Thread(target=serve, args=(c,), daemon=True).start()
+PYEOF
+	PXPID=$!
+	for _ in $(seq 50); do [ -s "$T/proxy.port" ] && break; sleep 0.1; done
+	PX=http://127.0.0.1:$(cat "$T/proxy.port" 2>/dev/null)
+	if https_proxy=$PX no_proxy= timeout 30 "$CLI" --url "$URL" models >"$T/out" 2>"$T/err" &&
+		grep -q $'\tdemo-bar\t' "$T/out" && grep -q "^CONNECT 127.0.0.1:$PORT " "$T/proxy.log"; then
+		pass "cli requests go through https_proxy (CONNECT)"
+	else
+		fail "cli requests go through https_proxy (CONNECT)" "$(head -c 200 "$T/err"); proxy log: $(head -c 200 "$T/proxy.log" 2>/dev/null)"
+	fi
+	: >"$T/proxy.log"
+	if https_proxy=$PX no_proxy= timeout 30 "$LOOP" --url "$URL" --seconds 1 --hz 30 >"$T/loop" 2>"$T/err" &&
+		grep -q 'frames_hz=[1-9]' "$T/loop" && [ "$(grep -c "^CONNECT 127.0.0.1:$PORT " "$T/proxy.log")" -ge 2 ]; then
+		pass "engine loop's requests and wss stream go through https_proxy"
+	else
+		fail "engine loop's requests and wss stream go through https_proxy" "$(grep engine-loop: "$T/loop") $(head -c 200 "$T/err"); proxy log: $(head -c 300 "$T/proxy.log" 2>/dev/null)"
+	fi
+	kill "$PXPID" 2>/dev/null
+fi
+
 # ---- server down ----
 kill "$DPID"
 wait "$DPID" 2>/dev/null
 DPID=
 cli_err "cli server down: connection refused" refused --url "$URL" models
 cli_err "cli server down: session" refused --url "$URL" session --model "$DEMO"
+if [ "$TLS" = 0 ]; then
+	MESHIK_CLIENT_TLS=1 bash "${BASH_SOURCE[0]}"
+fi
 exit 0

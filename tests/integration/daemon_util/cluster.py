@@ -24,6 +24,10 @@ when install_signal_cleanup() was called, so a failing or timed-out test
 leaves nothing behind. Stopping uses the processes' own ids only. The
 temporary directory (replica logs, nginx.conf and its logs, the store) is
 removed at close unless MESHIK_KEEP_TMP is set.
+
+Cluster(tls=(CERT, KEY)) also has nginx listen with TLS on a second free
+loopback port (tls_port; nginx-conf.sh --tls-listen), the replicas staying
+plain HTTP behind it, as README "TLS" deploys it.
 """
 import atexit
 import os
@@ -139,12 +143,13 @@ class Cluster:
     """n replicas r1..rn on one shared --data-dir, behind nginx (lb)."""
 
     def __init__(self, n=3, daemon_args=(), data_dir=None, max_body_mb=64, nginx=True,
-                 workers="1", access_log=True, quiet=True):
+                 workers="1", access_log=True, quiet=True, tls=None):
         self.tmp = tempfile.mkdtemp(prefix="meshik-cluster-")
         self.data_dir = data_dir or os.path.join(self.tmp, "data")
         os.makedirs(self.data_dir, exist_ok=True)
         self.max_body_mb, self.workers, self.access_log = max_body_mb, str(workers), access_log
         self.replicas, self.lb = [], None
+        self.tls, self.tls_port = tls, None
         _clusters.append(self)
         for k in range(1, n + 1):
             name = "r%d" % k
@@ -160,6 +165,8 @@ class Cluster:
         prefix = os.path.join(self.tmp, "nginx")
         os.makedirs(prefix, exist_ok=True)
         cmd = ["sh", RENDER, "--listen", "127.0.0.1:%d" % port, "--prefix", prefix,
+               *(["--tls-listen", "127.0.0.1:%d" % self.tls_port, "--tls-cert", self.tls[0], "--tls-key", self.tls[1]]
+                 if self.tls else []),
                "--max-body-mb", str(self.max_body_mb), "--workers", self.workers,
                "--error-log", os.path.join(prefix, "error.log"),
                "--access-log", os.path.join(prefix, "access.log") if self.access_log else "off"]
@@ -173,6 +180,8 @@ class Cluster:
         last = ""
         for attempt in range(3):
             port = free_port()
+            if self.tls:
+                self.tls_port = free_port()
             text = self.nginx_conf(port)
             conf = os.path.join(prefix, "nginx.conf")
             with open(conf, "w") as f:
@@ -187,6 +196,8 @@ class Cluster:
             while time.time() < deadline and proc.poll() is None:
                 try:
                     socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                    if self.tls:
+                        socket.create_connection(("127.0.0.1", self.tls_port), timeout=1).close()
                     self.lb = lb
                     return lb
                 except OSError:
