@@ -489,6 +489,9 @@ static void watch_message(void *user, const char *json, size_t len)
 {
 	struct watch_state *w = user;
 	if (strstr(json, "\"type\":\"solved\"") || strstr(json, "\"type\": \"solved\"")) {
+		/* --count N prints exactly N, even if more arrive before the stream closes */
+		if (w->count && __atomic_load_n(&w->seen, __ATOMIC_SEQ_CST) >= w->count)
+			return;
 		fwrite(json, 1, len, stdout);
 		fputc('\n', stdout);
 		fflush(stdout);

@@ -131,6 +131,15 @@ fi
 PORT=$(cat "$T/port")
 URL=$SCHEME://127.0.0.1:$PORT
 export MESHIK_TEST_URL=$URL
+if [ "$TLS" = 1 ]; then
+	if grep -q "warning: WebSockets over meshikd's own TLS (--tls-cert) are slow" "$T/meshikd.log"; then
+		pass "meshikd --tls-cert warns at start-up that its WSS is slow (use nginx)"
+	else
+		fail "meshikd --tls-cert warns at start-up that its WSS is slow (use nginx)" "$(head -c 400 "$T/meshikd.log")"
+	fi
+elif grep -q "warning: WebSockets over" "$T/meshikd.log"; then
+	fail "meshikd without TLS does not warn about TLS" "$(head -c 400 "$T/meshikd.log")"
+fi
 
 # ---- the library, call by call ----
 mkdir -p "$T/lib"
