@@ -49,6 +49,11 @@ services:
     # docker/nginx.conf.template with them, then runs nginx in the foreground)
     command: ["--listen", "8080", "--max-body-mb", "64", "--user", "www-data",
               "r1:8080", "r2:8080", "r3:8080"]
+    # TLS (https://, wss://) ends here, not in meshikd (README "TLS"): put
+    # the certificate chain and key in docker/tls/ and add before "r1:8080"
+    #   "--tls-listen", "8443", "--tls-cert", "/etc/meshik/tls/fullchain.pem",
+    #   "--tls-key", "/etc/meshik/tls/privkey.pem",
+    # plus   volumes: ["./tls:/etc/meshik/tls:ro"]   and the port "8443:8443".
     ports:
       - "8080:8080"
     depends_on:
