@@ -26,7 +26,7 @@ FROM debian:12 AS build
 RUN apt-get update -q \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
       make build-essential pkg-config ca-certificates \
-      libsuitesparse-dev libopenblas-dev libmicrohttpd-dev libcjson-dev nettle-dev libdraco-dev \
+      libsuitesparse-dev libopenblas-dev libmicrohttpd-dev libcjson-dev nettle-dev libdraco-dev libcurl4-gnutls-dev \
       nodejs npm \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
