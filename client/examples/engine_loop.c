@@ -72,12 +72,16 @@ static double pct(const double *v, size_t n, double p)
 	return v[i ? i - 1 : 0];
 }
 
+static mkc_client *client; /* freed by fail(): an error exit leaks nothing */
+
 static int fail(const char *what, const mkc_error *e)
 {
 	fprintf(stderr, "meshik-engine-loop: %s: %s (%s", what, e->message, mkc_status_name(e->code));
 	if (e->http_status)
 		fprintf(stderr, ", HTTP %d %s", e->http_status, e->server_code);
 	fprintf(stderr, ")\n");
+	mkc_client_free(client);
+	client = NULL;
 	return 1;
 }
 
@@ -120,7 +124,7 @@ int main(int argc, char **argv)
 	}
 
 	mkc_error e;
-	mkc_client *c = mkc_client_new(url, NULL, &e);
+	mkc_client *c = client = mkc_client_new(url, NULL, &e);
 	if (!c || mkc_client_set_tls(c, ca_file, insecure, &e))
 		return fail("client", &e);
 	mkc_model_info m;
@@ -210,6 +214,7 @@ int main(int argc, char **argv)
 	mkc_stream_close(stream); /* joins the stream thread: st is now stable */
 	mkc_session_delete(c, &s, NULL);
 	mkc_client_free(c);
+	client = NULL;
 
 	double *lat = malloc(st.cap * sizeof(double));
 	size_t n = 0;
