@@ -494,8 +494,9 @@ void mkc_stream_options_default(mkc_stream_options *opt);
 
 /*
  * Opens a WebSocket stream to session s (GET /v1/sessions/{id}/ws) using
- * the client's URL and timeout (the client is not used afterwards and may
- * be freed). Blocks until the server's welcome and first positions frame
+ * the client's URL, timeout and TLS options: ws:// for an http URL, wss://
+ * for https, through https_proxy if set (the client is not used afterwards
+ * and may be freed; the stream has its own libcurl connection). Blocks until the server's welcome and first positions frame
  * have arrived (the on_positions callback, if any, has then been called
  * once with info->welcome = 1) or the client's timeout expires, then
  * starts the stream thread. opt may be NULL (defaults).
@@ -503,8 +504,9 @@ void mkc_stream_options_default(mkc_stream_options *opt);
  * role): it receives every pose, and its updates are refused.
  * Errors: MKC_EUNAUTHORIZED (wrong token), MKC_ENOTFOUND (unknown
  * session), MKC_EFORBIDDEN (the server refused the upgrade, e.g. a
- * disallowed Origin), MKC_ECONNECT, MKC_ETIMEOUT, MKC_EPROTOCOL (bad
- * handshake).
+ * disallowed Origin), MKC_ECONNECT, MKC_ETIMEOUT, MKC_ETLS (the server's
+ * certificate refused, see mkc_client_set_tls), MKC_EPROTOCOL (bad
+ * handshake). Reconnections check the certificate again.
  */
 mkc_stream *mkc_stream_open(const mkc_client *c, const mkc_session *s,
                             const mkc_stream_options *opt, mkc_error *err);
