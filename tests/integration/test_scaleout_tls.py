@@ -123,7 +123,17 @@ def main():
     sp = subprocess.Popen(cli + ["stream", "--session", sid, "--token", tok, "--vertex", str(nv - 1),
                                  "--from", "0,0,0", "--to", "0,1,0", "--frames", str(frames), "--hz", "30"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.0)
+    # Kill once the stream is open on the victim and its updates flow
+    # (opening may take a while on a loaded machine or under ASan).
+    deadline, flowing = time.time() + 20, False
+    while time.time() < deadline and sp.poll() is None and not flowing:
+        try:
+            m = victim.metrics()
+            flowing = m.get("meshikd_websocket_clients", 0) >= 1 and m.get("meshikd_websocket_messages_received_total", 0) >= 5
+        except OSError:
+            pass
+        time.sleep(0.05)
+    report(flowing, "scaleout_tls_wss_stream_reaches_the_replica", "no WebSocket updates on %s within 20 s" % victim.name)
     c.kill(victim.name)
     try:
         out, err = sp.communicate(timeout=40)
