@@ -7,7 +7,9 @@ frame whose seq reports it, on the stream thread), linear mode on the
 generated demo bar (meshikd --demo, 494 vertices), so that the solve is a
 small, equal share and the transport is what differs. Four paths, each run
 ROUNDS times for SECONDS, interleaved (a slow moment of the shared machine
-hits every path alike); a path's figure is the median over its rounds:
+hits every path alike; meshikd's own TLS last in a round, as it keeps a
+core busy for a while after its client is gone); a path's figure is the
+median over its rounds:
 
   ws://  meshikd                       plain, the reference
   wss:// meshikd --tls-cert            libmicrohttpd's own TLS
@@ -26,6 +28,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "integration", "daemon_util"))
 import cluster  # noqa: E402
@@ -66,9 +69,13 @@ def main():
                  ("ws://  nginx -> meshikd", "http://127.0.0.1:%d" % c.lb.port, None),
                  ("wss:// nginx (TLS) -> meshikd", "https://127.0.0.1:%d" % c.tls_port, ca)]
         runs = {p[0]: [] for p in paths}
+        # meshikd's own TLS last in each round, then a pause: its forwarding
+        # thread may still be draining 4-byte records when the client is gone.
+        order = [paths[0], paths[2], paths[3], paths[1]]
         for _ in range(ROUNDS):
-            for name, url, cafile in paths:
+            for name, url, cafile in order:
                 runs[name].append(loop(url, cafile))
+            time.sleep(1.0)
         c.close()
         plain.stop()
         own_tls.stop()
@@ -76,19 +83,26 @@ def main():
         shutil.rmtree(tmp, ignore_errors=True)
 
     med = {n: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for n, rs in runs.items()}
-    ref = med[paths[0][0]]["p50_ms"]
+    # Paired: each round's p50 minus the plain ws p50 of the same round
+    # (and of the same round through nginx), then the median over rounds.
+    def paired(name, against):
+        return statistics.median(a["p50_ms"] - b["p50_ms"] for a, b in zip(runs[name], runs[against]))
+    ws, ws_lb = paths[0][0], paths[2][0]
     print("WSS against plain ws: update -> positions latency of meshik-engine-loop (C client, 60 Hz, linear,")
     print(" demo bar 494 vertices, one meshikd worker thread), median over %d interleaved rounds of %g s each"
           % (ROUNDS, SECONDS))
+    print(" (p50 - ws: per round, this path's p50 minus plain ws's p50 of the same round; median over rounds)")
     print(f"{'path':38} | {'p50 ms':>7} {'p90 ms':>7} {'p99 ms':>7} | {'frames/s':>8} {'answered':>8} | {'p50 - ws':>8}")
     for name, _, _ in paths:
         m = med[name]
         print(f"{name:38} | {m['p50_ms']:7.2f} {m['p90_ms']:7.2f} {m['p99_ms']:7.2f} | {m['frames_hz']:8.1f} "
-              f"{m['answered']:8.0f} | {m['p50_ms'] - ref:+8.2f}")
-    own = med[paths[1][0]]["p50_ms"] - ref
-    lb = med[paths[3][0]]["p50_ms"] - ref
-    print("goal: wss within 1 ms of plain ws at p50. meshikd's own TLS: %+.2f ms (%s); TLS at nginx: %+.2f ms (%s)"
-          % (own, "met" if own <= 1 else "missed", lb, "met" if lb <= 1 else "missed"))
+              f"{m['answered']:8.0f} | {paired(name, ws):+8.2f}")
+    own, lb, tls_lb = paired(paths[1][0], ws), paired(paths[3][0], ws), paired(paths[3][0], ws_lb)
+    verdict = lambda d: "met" if d <= 1 else "missed"  # noqa: E731
+    print("goal: wss within 1 ms of plain ws at p50. meshikd's own TLS: %+.2f ms (%s); TLS at nginx: %+.2f ms (%s);"
+          % (own, verdict(own), lb, verdict(lb)))
+    print("      TLS at nginx against ws through the same nginx (the cost of TLS alone): %+.2f ms (%s)"
+          % (tls_lb, verdict(tls_lb)))
     return 0
 
 
