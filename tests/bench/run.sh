@@ -6,6 +6,8 @@
 # taken between figures measured in the same run. Needs ../shared/data
 # (MESHIK_DATA); says so and exits 0 when it is absent. Other benchmark
 # scripts tests/bench/bench_*.sh run after the solver table.
+# (bench_wss.sh, WSS against plain ws, needs no ../shared/data: it runs
+# with or without the pose sets.)
 B=${1:-build}
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 export MESHIK_BUILD=$(cd "$ROOT" && cd "$B" && pwd)
