@@ -264,11 +264,14 @@ static int finite_all(const float *v, size_t n)
 }
 
 /* Sends a model body and parses the 201 summary. */
-static int post_model(mkc_client *c, const char *ctype, const void *body, size_t len,
+/* POST /v1/models with a JSON body (ctype, body, len) or a form (ctype NULL). */
+static int post_model(mkc_client *c, const char *ctype, const void *body, size_t len, const mkc_form *form,
                       mkc_model_info *out, mkc_error *err)
 {
 	mkc_http_response r;
-	int rc = mkc_http_expect(c, MKC_REQ_API_KEY, "POST", "/v1/models", ctype, body, len, "application/json", NULL, 201, &r, err);
+	int rc = form ? mkc_http_expect_form(c, MKC_REQ_API_KEY, "/v1/models", form, "application/json", 201, &r, err)
+	              : mkc_http_expect(c, MKC_REQ_API_KEY, "POST", "/v1/models", ctype, body, len, "application/json",
+	                                NULL, 201, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "POST /v1/models", err);
@@ -318,7 +321,7 @@ int mkc_model_upload_arrays(mkc_client *c, const char *name,
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory building the upload");
 	}
-	int rc = post_model(c, "application/json", b.data, b.len, out, err);
+	int rc = post_model(c, "application/json", b.data, b.len, NULL, out, err);
 	mmsg_buf_free(&b);
 	return rc;
 }
@@ -375,8 +378,8 @@ static const char *file_type(const char *path)
 	return "model/obj";
 }
 
-/* Appends one multipart file part named `field` with the file's contents. */
-static int add_file_part(mmsg_buf *b, const char *boundary, const char *field, const char *path, mkc_error *err)
+/* Adds one form part named `field` with the file's contents. */
+static int add_file_part(mkc_form *f, const char *field, const char *path, mkc_error *err)
 {
 	char *data = NULL;
 	size_t len = 0;
@@ -390,15 +393,9 @@ static int add_file_part(mmsg_buf *b, const char *boundary, const char *field, c
 	for (; *base && k + 1 < sizeof fname; base++)
 		fname[k++] = (*base == '"' || *base == '\\' || (unsigned char)*base < ' ') ? '_' : *base;
 	fname[k] = '\0';
-	char head[512];
-	int hl = snprintf(head, sizeof head,
-	                  "--%s\r\nContent-Disposition: form-data; name=\"%s\"; filename=\"%s\"\r\n"
-	                  "Content-Type: %s\r\n\r\n", boundary, field, fname, file_type(path));
-	mmsg_buf_append(b, head, (size_t)hl);
-	mmsg_buf_append(b, data, len);
-	mmsg_buf_append(b, "\r\n", 2);
+	rc = mkc_form_add(f, field, fname, file_type(path), data, len, err);
 	free(data);
-	return MKC_OK;
+	return rc;
 }
 
 int mkc_model_upload_files(mkc_client *c, const char *name,
@@ -408,43 +405,23 @@ int mkc_model_upload_files(mkc_client *c, const char *name,
 {
 	if (!c || !reference_path || (example_count && !example_paths))
 		return mkc_fail(err, MKC_EINVAL, "upload: NULL client or path");
-	uint8_t rnd[12];
-	char boundary[48];
-	mkc_random(rnd, sizeof rnd);
-	int bl = snprintf(boundary, sizeof boundary, "meshik-");
-	for (size_t i = 0; i < sizeof rnd; i++)
-		bl += snprintf(boundary + bl, sizeof boundary - (size_t)bl, "%02x", rnd[i]);
-	mmsg_buf b = {0};
-	int rc = MKC_OK;
-	if (name) {
-		char head[160];
-		int hl = snprintf(head, sizeof head, "--%s\r\nContent-Disposition: form-data; name=\"name\"\r\n\r\n", boundary);
-		mmsg_buf_append(&b, head, (size_t)hl);
-		mmsg_buf_append(&b, name, strlen(name));
-		mmsg_buf_append(&b, "\r\n", 2);
-	}
-	rc = add_file_part(&b, boundary, "reference", reference_path, err);
+	mkc_form *f = mkc_form_new(c, err);
+	if (!f)
+		return err ? err->code : MKC_ENOMEM;
+	int rc = name ? mkc_form_add(f, "name", NULL, NULL, name, strlen(name), err) : MKC_OK;
+	if (!rc)
+		rc = add_file_part(f, "reference", reference_path, err);
 	for (uint32_t k = 0; !rc && k < example_count; k++)
-		rc = example_paths[k] ? add_file_part(&b, boundary, "example", example_paths[k], err)
+		rc = example_paths[k] ? add_file_part(f, "example", example_paths[k], err)
 		                      : mkc_fail(err, MKC_EINVAL, "upload: example path %u is NULL", k);
-	if (!rc) {
-		char tail[64];
-		int tl = snprintf(tail, sizeof tail, "--%s--\r\n", boundary);
-		mmsg_buf_append(&b, tail, (size_t)tl);
-		if (b.failed)
-			rc = mkc_fail(err, MKC_ENOMEM, "out of memory building the upload");
-	}
-	if (!rc) {
-		char ctype[96];
-		snprintf(ctype, sizeof ctype, "multipart/form-data; boundary=%s", boundary);
-		rc = post_model(c, ctype, b.data, b.len, out, err);
-	}
-	mmsg_buf_free(&b);
+	if (!rc)
+		rc = post_model(c, NULL, NULL, 0, f, out, err);
+	mkc_form_free(f);
 	return rc;
 }
 
-/* Appends one multipart part holding a Draco encoding of one mesh. */
-static int add_draco_part(mmsg_buf *b, const char *boundary, const char *field, const char *fname,
+/* Adds one form part holding a Draco encoding of one mesh. */
+static int add_draco_part(mkc_form *f, const char *field, const char *fname,
                           const float *positions, uint32_t nv, const uint32_t *tri, uint32_t nt, int bits,
                           mkc_error *err)
 {
@@ -456,15 +433,9 @@ static int add_draco_part(mmsg_buf *b, const char *boundary, const char *field, 
 		return mkc_fail(err, MKC_ENOMEM, "out of memory encoding %s as Draco", fname);
 	if (r)
 		return mkc_fail(err, MKC_EBADMODEL, "Draco cannot encode %s: %s", fname, msg);
-	char head[320];
-	int hl = snprintf(head, sizeof head,
-	                  "--%s\r\nContent-Disposition: form-data; name=\"%s\"; filename=\"%s\"\r\n"
-	                  "Content-Type: application/x-draco\r\n\r\n", boundary, field, fname);
-	mmsg_buf_append(b, head, (size_t)hl);
-	mmsg_buf_append(b, buf, len);
-	mmsg_buf_append(b, "\r\n", 2);
+	int rc = mkc_form_add(f, field, fname, "application/x-draco", buf, len, err);
 	mdraco_free(buf);
-	return MKC_OK;
+	return rc;
 }
 
 int mkc_model_upload_draco(mkc_client *c, const char *name,
@@ -486,36 +457,21 @@ int mkc_model_upload_draco(mkc_client *c, const char *name,
 	for (size_t i = 0; i < 3 * (size_t)triangle_count; i++)
 		if (triangles[i] >= vertex_count)
 			return mkc_fail(err, MKC_EINVAL, "upload: triangle %zu has vertex %u >= %u", i / 3, triangles[i], vertex_count);
-	uint8_t rnd[12];
-	char boundary[48], fname[32];
-	mkc_random(rnd, sizeof rnd);
-	int bl = snprintf(boundary, sizeof boundary, "meshik-");
-	for (size_t i = 0; i < sizeof rnd; i++)
-		bl += snprintf(boundary + bl, sizeof boundary - (size_t)bl, "%02x", rnd[i]);
-	mmsg_buf b = {0};
-	if (name) {
-		char head[160];
-		int hl = snprintf(head, sizeof head, "--%s\r\nContent-Disposition: form-data; name=\"name\"\r\n\r\n", boundary);
-		mmsg_buf_append(&b, head, (size_t)hl);
-		mmsg_buf_append(&b, name, strlen(name));
-		mmsg_buf_append(&b, "\r\n", 2);
-	}
-	int rc = add_draco_part(&b, boundary, "reference", "reference.drc", positions, vertex_count, triangles,
-	                        triangle_count, bits, err);
+	char fname[32];
+	mkc_form *f = mkc_form_new(c, err);
+	if (!f)
+		return err ? err->code : MKC_ENOMEM;
+	int rc = name ? mkc_form_add(f, "name", NULL, NULL, name, strlen(name), err) : MKC_OK;
+	if (!rc)
+		rc = add_draco_part(f, "reference", "reference.drc", positions, vertex_count, triangles, triangle_count,
+		                    bits, err);
 	for (uint32_t k = 0; !rc && k < example_count; k++) {
 		snprintf(fname, sizeof fname, "example%u.drc", k);
-		rc = add_draco_part(&b, boundary, "example", fname, examples[k], vertex_count, triangles, triangle_count,
-		                    bits, err);
+		rc = add_draco_part(f, "example", fname, examples[k], vertex_count, triangles, triangle_count, bits, err);
 	}
-	if (!rc) {
-		char tail[64], ctype[96];
-		int tl = snprintf(tail, sizeof tail, "--%s--\r\n", boundary);
-		mmsg_buf_append(&b, tail, (size_t)tl);
-		snprintf(ctype, sizeof ctype, "multipart/form-data; boundary=%s", boundary);
-		rc = b.failed ? mkc_fail(err, MKC_ENOMEM, "out of memory building the upload")
-		              : post_model(c, ctype, b.data, b.len, out, err);
-	}
-	mmsg_buf_free(&b);
+	if (!rc)
+		rc = post_model(c, NULL, NULL, 0, f, out, err);
+	mkc_form_free(f);
 	return rc;
 }
 

@@ -14,7 +14,8 @@
  * MKC_HTTP_MAX_BODY (CURLOPT_MAXFILESIZE refuses a larger Content-Length
  * before any byte of it arrives; a body without one is cut at the cap).
  * libcurl does all the HTTP framing: Content-Length, chunked, close-
- * delimited, 100 Continue (which this client does not ask for: "Expect:").
+ * delimited, 100 Continue (which this client does not ask for: "Expect:"),
+ * and multipart/form-data bodies (mkc_form, curl's MIME API).
  */
 #include "mkc_internal.h"
 
@@ -109,10 +110,57 @@ static CURL *client_handle(mkc_client *cl, mkc_error *err)
 	return cl->curl;
 }
 
+struct mkc_form {
+	curl_mime *mime;
+};
+
+mkc_form *mkc_form_new(mkc_client *c, mkc_error *err)
+{
+	CURL *h = client_handle(c, err);
+	mkc_form *f = h ? calloc(1, sizeof *f) : NULL;
+	if (f && !(f->mime = curl_mime_init(h))) {
+		free(f);
+		f = NULL;
+	}
+	if (h && !f)
+		mkc_fail(err, MKC_ENOMEM, "out of memory for a form");
+	return f;
+}
+
+int mkc_form_add(mkc_form *f, const char *name, const char *filename, const char *type,
+                 const void *data, size_t len, mkc_error *err)
+{
+	curl_mimepart *p = curl_mime_addpart(f->mime);
+	if (!p || curl_mime_name(p, name) || curl_mime_data(p, data, len) || (filename && curl_mime_filename(p, filename)) ||
+	    (type && curl_mime_type(p, type)))
+		return mkc_fail(err, MKC_ENOMEM, "out of memory adding the form part %s", name);
+	return MKC_OK;
+}
+
+void mkc_form_free(mkc_form *f)
+{
+	if (f) {
+		curl_mime_free(f->mime);
+		free(f);
+	}
+}
+
+static int perform(mkc_client *cl, unsigned flags, const char *method, const char *path,
+                   const char *content_type, const void *body, size_t body_len, const mkc_form *form,
+                   const char *accept, const char *token, mkc_http_response *resp, mkc_error *err);
+
 int mkc_http_request(mkc_client *cl, unsigned flags, const char *method, const char *path,
                      const char *content_type, const void *body, size_t body_len,
                      const char *accept, const char *token,
                      mkc_http_response *resp, mkc_error *err)
+{
+	return perform(cl, flags, method, path, content_type, body, body_len, NULL, accept, token, resp, err);
+}
+
+/* One request: a body (content_type, body, body_len), a form, or neither. */
+static int perform(mkc_client *cl, unsigned flags, const char *method, const char *path,
+                   const char *content_type, const void *body, size_t body_len, const mkc_form *form,
+                   const char *accept, const char *token, mkc_http_response *resp, mkc_error *err)
 {
 	char url[4096];
 	memset(resp, 0, sizeof *resp);
@@ -131,11 +179,13 @@ int mkc_http_request(mkc_client *cl, unsigned flags, const char *method, const c
 	SET(CURLOPT_WRITEFUNCTION, on_body);
 	SET(CURLOPT_WRITEDATA, &sink);
 	SET(CURLOPT_MAXFILESIZE_LARGE, (curl_off_t)MKC_HTTP_MAX_BODY);
-	if (content_type || body_len) {
+	if (form) {
+		SET(CURLOPT_MIMEPOST, form->mime);
+	} else if (content_type || body_len) {
 		SET(CURLOPT_POSTFIELDSIZE_LARGE, (curl_off_t)body_len);
 		SET(CURLOPT_POSTFIELDS, body_len ? body : "");
 	}
-	if (strcmp(method, content_type || body_len ? "POST" : "GET"))
+	if (strcmp(method, form || content_type || body_len ? "POST" : "GET"))
 		SET(CURLOPT_CUSTOMREQUEST, method);
 #undef SET
 	if (cr == CURLE_OK)
@@ -162,16 +212,29 @@ int mkc_http_request(mkc_client *cl, unsigned flags, const char *method, const c
 	return MKC_OK;
 }
 
+/* An answer status >= 400 becomes an error, one other than expect a protocol error. */
+static int expect_status(const char *method, const char *path, int expect, mkc_http_response *resp, mkc_error *err);
+
+int mkc_http_expect_form(mkc_client *c, unsigned flags, const char *path, const mkc_form *form,
+                         const char *accept, int expect, mkc_http_response *resp, mkc_error *err)
+{
+	int rc = perform(c, flags, "POST", path, NULL, NULL, 0, form, accept, NULL, resp, err);
+	return rc ? rc : expect_status("POST", path, expect, resp, err);
+}
+
 int mkc_http_expect(mkc_client *c, unsigned flags, const char *method, const char *path,
                     const char *content_type, const void *body, size_t body_len,
                     const char *accept, const char *token, int expect,
                     mkc_http_response *resp, mkc_error *err)
 {
 	int rc = mkc_http_request(c, flags, method, path, content_type, body, body_len, accept, token, resp, err);
-	if (rc)
-		return rc;
+	return rc ? rc : expect_status(method, path, expect, resp, err);
+}
+
+static int expect_status(const char *method, const char *path, int expect, mkc_http_response *resp, mkc_error *err)
+{
 	if (resp->status >= 400) {
-		rc = mkc_fail_http(err, resp->status, resp->body, resp->body_len);
+		int rc = mkc_fail_http(err, resp->status, resp->body, resp->body_len);
 		mkc_http_response_free(resp);
 		return rc;
 	}

@@ -131,6 +131,24 @@ int mkc_http_expect(mkc_client *c, unsigned flags, const char *method, const cha
                     const char *accept, const char *token, int expect,
                     mkc_http_response *resp, mkc_error *err);
 
+/* A multipart/form-data body (libcurl's MIME API: curl builds the parts,
+ * the boundary and the framing). Made for one client's handle. */
+typedef struct mkc_form mkc_form;
+
+/* NULL with MKC_ENOMEM. */
+mkc_form *mkc_form_new(mkc_client *c, mkc_error *err);
+
+/* Adds a part named `name` holding len bytes of data (copied), with a
+ * filename and a Content-Type when those are not NULL. */
+int mkc_form_add(mkc_form *f, const char *name, const char *filename, const char *type,
+                 const void *data, size_t len, mkc_error *err);
+
+void mkc_form_free(mkc_form *f);
+
+/* mkc_http_expect for a POST of form (multipart/form-data) to path. */
+int mkc_http_expect_form(mkc_client *c, unsigned flags, const char *path, const mkc_form *form,
+                         const char *accept, int expect, mkc_http_response *resp, mkc_error *err);
+
 /* ---- the client object (client.c) ---- */
 
 struct mkc_client {
