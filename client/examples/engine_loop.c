@@ -12,7 +12,7 @@
  * Updates the server coalesces (sent while it was still solving) are never
  * reported by seq and are counted separately, not guessed at.
  *
- *   meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H]
+ *   meshik-engine-loop [--url URL] [--ca-file CA.pem] [--insecure] [--model ID] [--seconds S] [--hz H]
  *                      [--mode linear|nonlinear] [--format float32|quant16|draco]
  *
  * Without --model it uses "demo-bar" (meshikd --demo); --model takes an id
@@ -72,29 +72,39 @@ static double pct(const double *v, size_t n, double p)
 	return v[i ? i - 1 : 0];
 }
 
+static mkc_client *client; /* freed by fail(): an error exit leaks nothing */
+
 static int fail(const char *what, const mkc_error *e)
 {
 	fprintf(stderr, "meshik-engine-loop: %s: %s (%s", what, e->message, mkc_status_name(e->code));
 	if (e->http_status)
 		fprintf(stderr, ", HTTP %d %s", e->http_status, e->server_code);
 	fprintf(stderr, ")\n");
+	mkc_client_free(client);
+	client = NULL;
 	return 1;
 }
 
 int main(int argc, char **argv)
 {
-	const char *url = "http://127.0.0.1:8080", *model = "demo-bar";
+	const char *url = "http://127.0.0.1:8080", *model = "demo-bar", *ca_file = NULL;
+	int insecure = 0;
 	double seconds = 5, hz = 60;
 	mkc_mode mode = MKC_MODE_NONLINEAR;
 	mkc_format format = MKC_FORMAT_FLOAT32;
 	for (int i = 1; i < argc; i++) {
 		const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+		if (!strcmp(a, "--insecure")) { /* https without certificate checks: testing only */
+			insecure = 1;
+			continue;
+		}
 		if (!v) {
 			fprintf(stderr, "meshik-engine-loop: %s needs a value\n", a);
 			return 2;
 		}
 		i++;
 		if (!strcmp(a, "--url")) url = v;
+		else if (!strcmp(a, "--ca-file")) ca_file = v;
 		else if (!strcmp(a, "--model")) model = v;
 		else if (!strcmp(a, "--seconds")) seconds = atof(v);
 		else if (!strcmp(a, "--hz")) hz = atof(v);
@@ -102,7 +112,8 @@ int main(int argc, char **argv)
 		else if (!strcmp(a, "--format"))
 			format = !strcmp(v, "quant16") ? MKC_FORMAT_QUANT16 : !strcmp(v, "draco") ? MKC_FORMAT_DRACO : MKC_FORMAT_FLOAT32;
 		else {
-			fprintf(stderr, "usage: meshik-engine-loop [--url URL] [--model ID] [--seconds S] [--hz H] "
+			fprintf(stderr, "usage: meshik-engine-loop [--url URL] [--ca-file CA.pem] [--insecure] [--model ID] "
+			                "[--seconds S] [--hz H] "
 			                "[--mode linear|nonlinear] [--format float32|quant16|draco]\n");
 			return 2;
 		}
@@ -113,8 +124,8 @@ int main(int argc, char **argv)
 	}
 
 	mkc_error e;
-	mkc_client *c = mkc_client_new(url, NULL, &e);
-	if (!c)
+	mkc_client *c = client = mkc_client_new(url, NULL, &e);
+	if (!c || mkc_client_set_tls(c, ca_file, insecure, &e))
 		return fail("client", &e);
 	mkc_model_info m;
 	mkc_session s;
@@ -203,6 +214,7 @@ int main(int argc, char **argv)
 	mkc_stream_close(stream); /* joins the stream thread: st is now stable */
 	mkc_session_delete(c, &s, NULL);
 	mkc_client_free(c);
+	client = NULL;
 
 	double *lat = malloc(st.cap * sizeof(double));
 	size_t n = 0;
