@@ -78,6 +78,12 @@ typedef struct mkd_config {
 	int rate_limit;         /* --rate-limit: requests/s per client, 0 = off */
 	int rate_burst;         /* --rate-burst: bucket size, default 2 x rate */
 	int trust_proxy;        /* --trust-proxy: client address from X-Forwarded-For */
+	/* Review sessions (history.c). */
+	size_t history_poses;   /* --history-poses: poses kept in memory without --data-dir (256) */
+	size_t history_cache_mb; /* --history-cache-mb: past poses' positions cached per session (64) */
+	size_t max_notes;       /* --max-notes per session (1000) */
+	size_t note_max_bytes;  /* --note-max-bytes: a note's text (4096) */
+	size_t export_max_poses; /* --export-max-poses: morph targets in one export.glb (1000) */
 } mkd_config;
 
 /* ------------------------------------------------------------------------ */
@@ -89,6 +95,8 @@ typedef enum mkd_endpoint {
 	MKD_EP_MODELS = 0, MKD_EP_MODEL, MKD_EP_MODEL_MESH, MKD_EP_SESSIONS,
 	MKD_EP_SESSION, MKD_EP_HANDLES, MKD_EP_SESSION_MESH, MKD_EP_WS,
 	MKD_EP_HEALTHZ, MKD_EP_METRICS, MKD_EP_STATIC, MKD_EP_OTHER,
+	MKD_EP_HISTORY, MKD_EP_POSE, MKD_EP_RESTORE, MKD_EP_NOTES, MKD_EP_EXPORT,
+	MKD_EP_MODEL_MIRROR,
 	MKD_EP_COUNT
 } mkd_endpoint;
 
@@ -276,6 +284,9 @@ struct mkd_session {
 	unsigned next_client;
 
 	struct mkd_session *pool_next; /* worker queue link (pool lock) */
+
+	/* Poses and notes (history.c), under its own lock. */
+	struct mkd_history *hist;
 };
 
 /* ------------------------------------------------------------------------ */
@@ -354,6 +365,102 @@ int mkd_store_session_changed(mkd_daemon *d, mkd_session *s);
 mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing);
 /* The cached positions of the session's pose: 0, or -1 (absent, stale, corrupt). */
 int mkd_store_load_pose(mkd_daemon *d, const mkd_session *s, double *positions);
+
+/* History records: the session's <id>.hist file (every pose and note,
+ * never compacted) and <id>.hpos (every pose's positions). See store.c. */
+/* Appends one JSON record (framed like the journal's) to <id>.hist and,
+ * with positions, pose's positions to <id>.hpos. 0, or -1 with msg. */
+int mkd_store_history_append(mkd_daemon *d, const mkd_session *s, const char *json, size_t len,
+                             uint64_t pose, const double *positions, char *msg, size_t msz);
+/* Calls fn(arg, json, len) for every good record of <id>.hist, in order
+ * (a torn tail ends it). 0 (also for no file). */
+int mkd_store_history_read(mkd_daemon *d, const mkd_session *s,
+                           void (*fn)(void *arg, const char *json, size_t len), void *arg);
+/* Pose `pose`'s positions from <id>.hpos: 0, or -1 (absent or corrupt). */
+int mkd_store_history_pose(mkd_daemon *d, const mkd_session *s, uint64_t pose, double *positions);
+
+/* history.c: every committed pose (pose number, time, client, handles,
+ * weights, what changed) and every note of a session. With --data-dir
+ * they live in the store and are loaded on first use; without it the last
+ * --history-poses poses are kept in memory (positions too). */
+typedef struct mkd_history mkd_history;
+typedef struct mkd_hist_pose {
+	uint64_t pose;
+	double time_ms;          /* Unix time, ms */
+	char client[48];         /* "c2" / "http" */
+	char client_name[64];
+	mkd_handle *handles;     /* the whole set, sorted by vertex */
+	size_t handle_count;
+	uint32_t *changed;       /* vertices set, moved or removed by this pose */
+	size_t changed_count;
+	double *weights;
+} mkd_hist_pose;
+typedef struct mkd_note {
+	uint64_t id, pose;
+	long long vertex;        /* -1: none */
+	double time_ms;
+	char author[64];
+	char *text;
+} mkd_note;
+mkd_history *mkd_history_new(mkd_daemon *d); /* NULL out of memory */
+void mkd_history_free(mkd_history *h);
+/* Records a committed pose (called by the worker after the journal). The
+ * previous handle set tells what changed. 0, or -1 with msg (store). */
+int mkd_history_commit(mkd_session *s, uint64_t pose, const mkd_handle *prev, size_t nprev,
+                       const mkd_handle *h, size_t n, const double *w, const double *positions,
+                       const char *client, const char *client_name, char *msg, size_t msz);
+/* Copies pose n's record (deep: free with mkd_hist_pose_free). 0; -1
+ * unknown; -2 no longer kept (memory mode); -3 out of memory. */
+int mkd_history_get(mkd_session *s, uint64_t n, mkd_hist_pose *out);
+void mkd_hist_pose_free(mkd_hist_pose *p);
+/* Pose n's positions (3 V, malloc'd into *pos) and weights: the cache,
+ * the store's copy, or one solve of its handles warm-started at its
+ * weights. *how: "memory" | "stored" | "solved". 0, or <0 as
+ * mkd_history_get, or -4 when the solve failed (msg). */
+int mkd_history_positions(mkd_session *s, uint64_t n, double **pos, double **w, const char **how,
+                          char *msg, size_t msz);
+/* Poses kept: first and last pose number and count (0 when none). */
+void mkd_history_range(mkd_session *s, uint64_t *first, uint64_t *last, size_t *count);
+/* "data-dir" or "memory", and the number of poses kept in memory mode. */
+const char *mkd_history_storage(const mkd_session *s, size_t *keep);
+/* Lists poses from..from+limit-1 as a JSON array (appended to b). */
+struct mmsg_buf;
+void mkd_history_list_json(mkd_session *s, uint64_t from, size_t limit, struct mmsg_buf *b,
+                           uint64_t *next);
+/* Adds a note (checked by the caller): journals it and broadcasts a
+ * "note" message to the session's WebSocket clients. 0; -1 store error
+ * (msg); -2 at the cap. The note's JSON object is appended to out. */
+int mkd_history_add_note(mkd_session *s, uint64_t pose, long long vertex, const char *text,
+                         const char *author, struct mmsg_buf *out, char *msg, size_t msz);
+/* Notes from id `from`, at most limit, as a JSON array. */
+void mkd_history_notes_json(mkd_session *s, uint64_t from, size_t limit, struct mmsg_buf *b,
+                            size_t *total, uint64_t *next);
+size_t mkd_history_note_count(mkd_session *s);
+/* One note as the JSON object of the "note" message's "note" field. */
+void mkd_note_json(const mkd_note *n, struct mmsg_buf *b);
+
+/* mirror.c: the mirror map across the reference's symmetry plane (see the
+ * file's top comment). */
+typedef struct mkd_mirror {
+	int32_t *map;            /* V entries: the mirror vertex, or -1 (malloc'd) */
+	size_t matched;
+	double point[3], normal[3]; /* the plane */
+	double tolerance;        /* absolute: rel_tol x the bounding-box diagonal */
+	double diagonal;
+	double max_error;        /* largest distance of a match to the exact image */
+} mkd_mirror;
+/* 0, or -1 out of memory. rel_tol > 0. */
+int mkd_mirror_map(const double *positions, size_t vertex_count, double rel_tol, mkd_mirror *out);
+
+/* gltf.c: a .glb of the reference, one morph target per pose and an
+ * animation through them (see the file's top comment). */
+/* Bytes of the binary chunk for nv vertices, nt triangles, frames poses. */
+size_t mkd_gltf_size(size_t nv, size_t nt, size_t frames);
+/* The .glb (malloc'd, *len), or NULL out of memory. frames >= 1, fps > 0;
+ * linear: blend between poses (else each pose is held a frame). */
+void *mkd_gltf_animation(const double *reference, size_t nv, const uint32_t *triangles,
+                         size_t nt, const double *const *poses, const uint64_t *pose_numbers,
+                         size_t frames, double fps, int linear, size_t *len_out);
 
 /* registry.c */
 int mkd_registry_init(mkd_daemon *d);
@@ -529,6 +636,7 @@ struct mkd_request {
 	const char *cors_origin;  /* an allowed Origin to echo in the CORS headers, or NULL */
 	/* Route parameters. */
 	char id[64];              /* {id} of /v1/models/{id} or /v1/sessions/{id} */
+	char sub[32];             /* {n} of /v1/sessions/{id}/poses/{n} */
 };
 
 /*
@@ -557,6 +665,12 @@ void mkd_http_stop(mkd_daemon *d);
 /* Request helpers. */
 const char *mkd_req_header(mkd_request *r, const char *name);
 const char *mkd_req_arg(mkd_request *r, const char *name);
+/* ?name= as a decimal integer in lo..hi (def when absent): 0, or -1 when
+ * malformed or out of range. */
+int mkd_req_uint_arg(mkd_request *r, const char *name, uint64_t def, uint64_t lo, uint64_t hi,
+                     uint64_t *out);
+/* A JSON number that is an integer in 0..max: 0 (into *out), or -1. */
+int mkd_json_uint(const struct cJSON *item, uint64_t max, uint64_t *out);
 /* Bearer token from Authorization or ?token=. */
 const char *mkd_req_token(mkd_request *r);
 /* 1 if the Accept header accepts `type` more specifically than JSON. */
@@ -577,6 +691,12 @@ enum MHD_Result mkd_ep_ws(mkd_request *r);            /* /v1/sessions/{id}/ws */
 enum MHD_Result mkd_ep_healthz(mkd_request *r);
 enum MHD_Result mkd_ep_metrics(mkd_request *r);
 enum MHD_Result mkd_ep_static(mkd_request *r);
+enum MHD_Result mkd_ep_history(mkd_request *r);      /* /v1/sessions/{id}/history */
+enum MHD_Result mkd_ep_pose(mkd_request *r);         /* /v1/sessions/{id}/poses/{n} */
+enum MHD_Result mkd_ep_restore(mkd_request *r);      /* /v1/sessions/{id}/restore */
+enum MHD_Result mkd_ep_notes(mkd_request *r);        /* /v1/sessions/{id}/notes */
+enum MHD_Result mkd_ep_export(mkd_request *r);       /* /v1/sessions/{id}/export.glb */
+enum MHD_Result mkd_ep_mirror(mkd_request *r);       /* /v1/models/{id}/mirror */
 
 /* Answers a pose (PUT handles, GET mesh) as JSON, float32 or Draco per
  * Accept; with_solve adds the solve fields (seq, iterations, ...). */

@@ -161,6 +161,12 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 			mmsg_buf_append(&b, "}", 1);
 		}
 		mmsg_buf_append(&b, "]", 1);
+		size_t keep;
+		const char *storage = mkd_history_storage(s, &keep);
+		k = keep ? snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\",\"keep\":%zu}",
+		                    storage, keep)
+		         : snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\"}", storage);
+		mmsg_buf_append(&b, num, (size_t)k);
 		if (s->model->has_qbox) {
 			mmsg_buf_append(&b, ",\"quant_box\":", 13);
 			mmsg_json_quant_box(&b, s->model->qbox.min, s->model->qbox.max);

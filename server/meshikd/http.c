@@ -88,6 +88,27 @@ const char *mkd_req_arg(mkd_request *r, const char *name)
 	return MHD_lookup_connection_value(r->conn, MHD_GET_ARGUMENT_KIND, name);
 }
 
+int mkd_req_uint_arg(mkd_request *r, const char *name, uint64_t def, uint64_t lo, uint64_t hi,
+                     uint64_t *out)
+{
+	const char *v = mkd_req_arg(r, name);
+	*out = def;
+	if (!v)
+		return 0;
+	uint64_t x = 0;
+	if (!*v || strlen(v) > 19)
+		return -1;
+	for (const char *p = v; *p; p++) {
+		if (*p < '0' || *p > '9')
+			return -1;
+		x = 10 * x + (uint64_t)(*p - '0');
+	}
+	if (x < lo || x > hi)
+		return -1;
+	*out = x;
+	return 0;
+}
+
 const char *mkd_req_token(mkd_request *r)
 {
 	const char *auth = mkd_req_header(r, "Authorization");
@@ -220,6 +241,9 @@ static mkd_endpoint classify(mkd_request *r)
 		return MKD_EP_OTHER;
 	if (n >= 3)
 		snprintf(r->id, sizeof r->id, "%s", s2);
+	if (n == 5 && !strcmp(s1, "sessions") && segment(u, 3, s3, sizeof s3) >= 0 &&
+	    !strcmp(s3, "poses") && segment(u, 4, r->sub, sizeof r->sub) >= 0)
+		return MKD_EP_POSE;
 	if (n >= 5)
 		return MKD_EP_OTHER;
 	if (!strcmp(s1, "models")) {
@@ -227,8 +251,12 @@ static mkd_endpoint classify(mkd_request *r)
 			return MKD_EP_MODELS;
 		if (n == 3)
 			return MKD_EP_MODEL;
-		if (segment(u, 3, s3, sizeof s3) >= 0 && !strcmp(s3, "mesh"))
+		if (segment(u, 3, s3, sizeof s3) < 0)
+			return MKD_EP_OTHER;
+		if (!strcmp(s3, "mesh"))
 			return MKD_EP_MODEL_MESH;
+		if (!strcmp(s3, "mirror"))
+			return MKD_EP_MODEL_MIRROR;
 		return MKD_EP_OTHER;
 	}
 	if (!strcmp(s1, "sessions")) {
@@ -244,6 +272,14 @@ static mkd_endpoint classify(mkd_request *r)
 			return MKD_EP_SESSION_MESH;
 		if (!strcmp(s3, "ws"))
 			return MKD_EP_WS;
+		if (!strcmp(s3, "history"))
+			return MKD_EP_HISTORY;
+		if (!strcmp(s3, "restore"))
+			return MKD_EP_RESTORE;
+		if (!strcmp(s3, "notes"))
+			return MKD_EP_NOTES;
+		if (!strcmp(s3, "export.glb"))
+			return MKD_EP_EXPORT;
 	}
 	return MKD_EP_OTHER;
 }
@@ -262,6 +298,12 @@ static enum MHD_Result dispatch(mkd_request *r)
 	case MKD_EP_SESSION_MESH: return mkd_ep_mesh(r);
 	case MKD_EP_WS: return mkd_ep_ws(r);
 	case MKD_EP_STATIC: return mkd_ep_static(r);
+	case MKD_EP_HISTORY: return mkd_ep_history(r);
+	case MKD_EP_POSE: return mkd_ep_pose(r);
+	case MKD_EP_RESTORE: return mkd_ep_restore(r);
+	case MKD_EP_NOTES: return mkd_ep_notes(r);
+	case MKD_EP_EXPORT: return mkd_ep_export(r);
+	case MKD_EP_MODEL_MIRROR: return mkd_ep_mirror(r);
 	default: return mkd_reply_error(r, MHD_HTTP_NOT_FOUND, "not_found", "no such path: %s", r->url);
 	}
 }

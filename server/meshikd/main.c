@@ -143,6 +143,11 @@ static const mkd_option mkd_options[] = {
 	{"rate-limit", OPT_INT, O(rate_limit), 0, "HTTP requests per second per client (0 = off)"},
 	{"rate-burst", OPT_INT, O(rate_burst), 0, "rate-limit bucket size (2 x rate)"},
 	{"trust-proxy", OPT_FLAG, O(trust_proxy), 0, "take the client address from X-Forwarded-For (behind nginx)"},
+	{"history-poses", OPT_SIZE, O(history_poses), 0, "poses of a session kept in memory without --data-dir (256)"},
+	{"history-cache-mb", OPT_SIZE, O(history_cache_mb), 0, "past poses' positions cached per session, MiB (64)"},
+	{"max-notes", OPT_SIZE, O(max_notes), 0, "notes per session (1000)"},
+	{"note-max-bytes", OPT_SIZE, O(note_max_bytes), 0, "bytes of a note's text (4096)"},
+	{"export-max-poses", OPT_SIZE, O(export_max_poses), 0, "poses in one export.glb (1000)"},
 };
 #undef O
 
@@ -165,6 +170,11 @@ static void config_defaults(mkd_config *c, const char *argv0)
 	c->ws_max_message_mb = 16;
 	c->ws_idle_s = 120;
 	c->http_timeout_s = 60;
+	c->history_poses = 256;
+	c->history_cache_mb = 64;
+	c->max_notes = 1000;
+	c->note_max_bytes = 4096;
+	c->export_max_poses = 1000;
 	snprintf(c->fsync, sizeof c->fsync, "always");
 	/* <dir of the binary>/web */
 	char exe[PATH_MAX];
@@ -385,6 +395,10 @@ static int parse_args(mkd_config *c, int argc, char **argv)
 		c->ws_max_message_mb = 1;
 	if (c->max_handles < 1)
 		c->max_handles = 1;
+	if (c->history_poses < 1)
+		c->history_poses = 1;
+	if (c->note_max_bytes < 1)
+		c->note_max_bytes = 1;
 	if (c->port > 65535) {
 		fprintf(stderr, "meshikd: --port out of range\n");
 		return -1;

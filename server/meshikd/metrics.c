@@ -20,7 +20,8 @@ const double mkd_hist_bounds_ms[MKD_HIST_BUCKETS] = {0.5, 1, 2, 5, 10, 20, 35, 5
 
 static const char *const mkd_ep_names[MKD_EP_COUNT] = {
     "models", "model", "model_mesh", "sessions", "session", "handles",
-    "session_mesh", "ws", "healthz", "metrics", "static", "other"};
+    "session_mesh", "ws", "healthz", "metrics", "static", "other",
+    "history", "pose", "restore", "notes", "export", "model_mirror"};
 
 const char *mkd_endpoint_name(mkd_endpoint ep)
 {

@@ -9,6 +9,7 @@
  * error body. The mapping from libmeshik status codes to PROTOCOL.md codes
  * is here too (mkd_status_of_meshik).
  */
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -165,4 +166,15 @@ void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code)
 	case MESHIK_EIO: *status = 503; *code = "storage"; break;
 	default: *status = 500; *code = "internal"; break;
 	}
+}
+
+int mkd_json_uint(const cJSON *item, uint64_t max, uint64_t *out)
+{
+	if (!cJSON_IsNumber(item))
+		return -1;
+	double v = item->valuedouble;
+	if (!(v >= 0) || v > (double)max || v != floor(v))
+		return -1;
+	*out = (uint64_t)v;
+	return 0;
 }

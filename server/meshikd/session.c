@@ -163,6 +163,11 @@ static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode m
 	pthread_cond_init(&s->cond, NULL);
 	pthread_mutex_init(&s->ready_lock, NULL);
 	pthread_mutex_init(&s->jlock, NULL);
+	s->hist = mkd_history_new(d);
+	if (!s->hist) {
+		mkd_session_release(s);
+		return NULL;
+	}
 	return s;
 }
 
@@ -330,6 +335,7 @@ void mkd_session_release(mkd_session *s)
 	free(s->positions);
 	free(s->weights);
 	free(s->clients);
+	mkd_history_free(s->hist);
 	pthread_mutex_destroy(&s->lock);
 	pthread_cond_destroy(&s->cond);
 	pthread_mutex_destroy(&s->ready_lock);
@@ -494,6 +500,18 @@ static void note_memory(mkd_session *s)
 	}
 }
 
+/* Who an operation is from, for the history: "http", or the first
+ * WebSocket client it answers and that client's name. s->lock held. */
+static void op_client(mkd_session *s, const mkd_op *op, char *id, size_t idsz, char *name,
+                      size_t namesz)
+{
+	snprintf(id, idsz, "%s", op->http || !op->answer_count ? "http" : op->answers[0].client);
+	name[0] = 0;
+	for (size_t i = 0; i < s->client_count && !op->http; i++)
+		if (!strcmp(mkd_ws_client_id(s->clients[i]), id))
+			snprintf(name, namesz, "%s", mkd_ws_client_name(s->clients[i]));
+}
+
 /* Runs one operation of s (s->running is ours). */
 static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
 {
@@ -512,6 +530,8 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 	mkd_handle *set = op->from_empty ? merge(NULL, 0, op->entries, op->count, 1, &nset)
 	                                 : merge(s->handles, s->handle_count, op->entries, op->count,
 	                                         1, &nset);
+	char client[48], client_name[64];
+	op_client(s, op, client, sizeof client, client_name, sizeof client_name);
 	pthread_mutex_unlock(&s->lock);
 
 	size_t nv = s->model->vertex_count, ne = s->model->example_count;
@@ -573,6 +593,18 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 			mkd_log("session %s: update refused: %s", s->id, err.message);
 			storage_failed = src == -2 ? 2 : 1;
 			rc = MESHIK_EIO;
+		}
+	}
+	if (rc == MESHIK_OK) {
+		/* After the journal: what history lacks after a crash between the
+		 * two was never answered. A history that cannot be written does not
+		 * refuse an update the journal already holds: it is logged. */
+		char hmsg[256];
+		if (mkd_history_commit(s, s->pose + 1, s->handles, s->handle_count, set, nset, w, pos,
+		                       client, client_name, hmsg, sizeof hmsg)) {
+			atomic_fetch_add(&d->metrics.store_errors, 1);
+			mkd_log("session %s: pose %llu not in the history: %s", s->id,
+			        (unsigned long long)s->pose + 1, hmsg);
 		}
 	}
 

@@ -9,6 +9,8 @@
  *   models/<id>.json       a model's record: name, blob, summary
  *   sessions/<id>.mkj      a session's journal (below)
  *   sessions/<id>.pose     the session's latest pose (a cache, below)
+ *   sessions/<id>.hist     every pose and note of the session (History, below)
+ *   sessions/<id>.hpos     every pose's positions
  *   tmp/                   files being written
  *
  * Durability. Every whole file (blob, record, compacted journal) is
@@ -969,6 +971,10 @@ void mkd_store_session_delete(mkd_daemon *d, mkd_session *s)
 	unlink(path);
 	store_path(st, "sessions", s->id, "pose", path, sizeof path);
 	unlink(path);
+	store_path(st, "sessions", s->id, "hist", path, sizeof path);
+	unlink(path);
+	store_path(st, "sessions", s->id, "hpos", path, sizeof path);
+	unlink(path);
 	memset(&s->jver, 0, sizeof s->jver);
 	pthread_mutex_unlock(&s->jlock);
 	snprintf(dir, sizeof dir, "%s/sessions", st->dir);
@@ -1135,6 +1141,10 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 			store_path(st, "sessions", id, "pose", p2, sizeof p2);
 			unlink(path);
 			unlink(p2);
+			store_path(st, "sessions", id, "hist", p2, sizeof p2);
+			unlink(p2);
+			store_path(st, "sessions", id, "hpos", p2, sizeof p2);
+			unlink(p2);
 			mkd_log("store: removed session %s of the deleted model %s", id, jm->valuestring);
 		} else {
 			skipped(d, path, "session journal %s: its model %s cannot be loaded", id,
@@ -1264,4 +1274,155 @@ void mkd_store_scan(mkd_daemon *d)
 	scan_dir(d, "sessions", "mkj", scan_session);
 	mkd_log("store: %zu models and %zu sessions restored in %.1f ms (rebuilt on first use)",
 	        mkd_registry_model_count(d), mkd_registry_session_count(d), mkd_now_ms() - t0);
+}
+
+/* ------------------------------------------------------------------------ */
+/* History: <id>.hist (poses and notes) and <id>.hpos (their positions)     */
+/* ------------------------------------------------------------------------ */
+
+/*
+ * The journal is compacted, so it cannot be the history. <id>.hist holds
+ * one record per committed pose and per note, framed like the journal's
+ * (magic, length, CRC), appended and fdatasynced under the journal's lock
+ * before the update is answered, and never compacted. <id>.hpos holds
+ * each pose's double positions as they were answered, in fixed-size
+ * records ("MKH1", pose, positions, CRC): a past pose is served with the
+ * very bytes it had live. It is written like the pose cache, without
+ * fsync (it survives kill -9, the page cache does); a record that is
+ * missing or fails its CRC is rebuilt by solving its journaled handles
+ * (history.c). The cost is 24 bytes per vertex per pose on disk, which
+ * the pose cache already writes today, in place.
+ */
+#define HIST_MAGIC "MKH1"
+
+static size_t hpos_record_size(size_t nv)
+{
+	return 16 + 24 * nv + 8;
+}
+
+int mkd_store_history_append(mkd_daemon *d, const mkd_session *s, const char *json, size_t len,
+                             uint64_t pose, const double *positions, char *msg, size_t msz)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return 0;
+	char path[1200];
+	store_path(st, "sessions", s->id, "hist", path, sizeof path);
+	mmsg_buf payload = {0}, out = {0};
+	mmsg_buf_append(&payload, json, len);
+	frame_record(&out, &payload);
+	int rc = -1;
+	int fd = open(path, O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC, 0600);
+	if (payload.failed || out.failed)
+		snprintf(msg, msz, "out of memory");
+	else if (fd < 0)
+		snprintf(msg, msz, "cannot open %s: %s", path, strerror(errno));
+	else if (write_all(fd, out.data, out.len) || (st->fsync && fdatasync(fd)))
+		snprintf(msg, msz, "cannot append to %s: %s", path, strerror(errno));
+	else
+		rc = 0;
+	if (fd >= 0)
+		close(fd);
+	mmsg_buf_free(&payload);
+	mmsg_buf_free(&out);
+	if (rc || !positions)
+		return rc;
+	size_t nv = s->model->vertex_count, rs = hpos_record_size(nv);
+	unsigned char *buf = malloc(rs);
+	store_path(st, "sessions", s->id, "hpos", path, sizeof path);
+	fd = buf ? open(path, O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC, 0600) : -1;
+	if (fd >= 0) {
+		memcpy(buf, HIST_MAGIC, 4);
+		put_u32(buf + 4, 0);
+		put_u64(buf + 8, pose);
+		memcpy(buf + 16, positions, 24 * nv);
+		put_u32(buf + rs - 8, crc32_of(buf, rs - 8));
+		put_u32(buf + rs - 4, 0);
+		/* (a failure here only costs a solve when the pose is asked for) */
+		if (write_all(fd, buf, rs)) {
+		}
+		close(fd);
+	}
+	free(buf);
+	return 0;
+}
+
+int mkd_store_history_read(mkd_daemon *d, const mkd_session *s,
+                           void (*fn)(void *arg, const char *json, size_t len), void *arg)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return 0;
+	char path[1200];
+	store_path(st, "sessions", s->id, "hist", path, sizeof path);
+	size_t len;
+	int err;
+	unsigned char *buf = read_file(path, (size_t)1 << 34, &len, &err);
+	if (!buf)
+		return 0;
+	size_t off = 0;
+	while (off + 12 <= len && !memcmp(buf + off, JOURNAL_MAGIC, 4)) {
+		uint32_t n = get_u32(buf + off + 4), crc = get_u32(buf + off + 8);
+		if (n > RECORD_MAX || n > len - off - 12 || crc32_of(buf + off + 12, n) != crc)
+			break;
+		fn(arg, (const char *)buf + off + 12, n);
+		off += 12 + n;
+	}
+	if (off < len)
+		skipped(d, NULL, "the torn tail of history %s at byte %zu (%zu bytes dropped)", s->id,
+		        off, len - off);
+	free(buf);
+	return 0;
+}
+
+/* Reads record k of an open .hpos file into buf; its pose, or UINT64_MAX. */
+static uint64_t hpos_pose_at(int fd, size_t k, unsigned char *buf, size_t rs)
+{
+	ssize_t got = pread(fd, buf, rs, (off_t)(k * rs));
+	if (got != (ssize_t)rs || memcmp(buf, HIST_MAGIC, 4))
+		return UINT64_MAX;
+	return get_u64(buf + 8);
+}
+
+int mkd_store_history_pose(mkd_daemon *d, const mkd_session *s, uint64_t pose, double *positions)
+{
+	mkd_store *st = d->store;
+	if (!st)
+		return -1;
+	char path[1200];
+	store_path(st, "sessions", s->id, "hpos", path, sizeof path);
+	int fd = open(path, O_RDONLY | O_CLOEXEC);
+	struct stat sb;
+	if (fd < 0)
+		return -1;
+	size_t nv = s->model->vertex_count, rs = hpos_record_size(nv);
+	unsigned char *buf = fstat(fd, &sb) == 0 ? malloc(rs) : NULL;
+	int rc = -1;
+	if (buf) {
+		/* Poses increase along the file: binary search on the records. */
+		size_t lo = 0, hi = (size_t)sb.st_size / rs;
+		while (lo < hi) {
+			size_t mid = lo + (hi - lo) / 2;
+			uint64_t p = hpos_pose_at(fd, mid, buf, rs);
+			if (p == pose) {
+				if (crc32_of(buf, rs - 8) == get_u32(buf + rs - 8)) {
+					memcpy(positions, buf + 16, 24 * nv);
+					rc = 0;
+				}
+				break;
+			}
+			if (p == UINT64_MAX)
+				break;
+			if (p < pose)
+				lo = mid + 1;
+			else
+				hi = mid;
+		}
+	}
+	free(buf);
+	close(fd);
+	for (size_t i = 0; rc == 0 && i < 3 * nv; i++)
+		if (!isfinite(positions[i]))
+			rc = -1;
+	return rc;
 }

@@ -1,0 +1,222 @@
+/*
+ * gltf.c - a binary glTF 2.0 (.glb) of a pose sequence: the reference
+ * mesh, one morph target per pose, and an animation through them.
+ *
+ * Layout: one buffer; a buffer view and an accessor for the base
+ * positions (float32 VEC3, with min/max as the spec requires for
+ * POSITION), one for the triangles (uint32), one per morph target (the
+ * pose minus the base, float32 VEC3, min/max), one for the key times
+ * (frame k at k / fps) and one for the weights (frames x targets scalars,
+ * frame k = target k alone). The animation samples the mesh node's
+ * "weights" with STEP (hold each pose for a frame) or LINEAR (blend from
+ * one pose to the next) interpolation.
+ *
+ * Each displacement is chosen so that base + displacement, summed in
+ * float32 as a renderer does, gives the pose's float32 value back: exactly
+ * whenever such a float exists (always when the two are within a factor
+ * of two, Sterbenz; also most other times), else within one ulp of the
+ * larger of the two (a coordinate near 0 in one and not the other).
+ */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "daemon.h"
+#include "mmsg.h"
+
+static void put32(unsigned char *p, uint32_t v)
+{
+	memcpy(p, &v, 4); /* little-endian hosts (store.c checks it at build) */
+}
+
+/* The float d nearest to p - b for which b + d, added in float32, is p;
+ * when none is (|b| much larger than |p|: b + d moves in b's ulps), the
+ * closest found, within one ulp of max(|b|, |p|). */
+static float displacement(float b, float p)
+{
+	float d = (float)((double)p - (double)b);
+	for (int k = 0; k < 4; k++) {
+		volatile float sum = b + d;
+		if (sum == p)
+			break;
+		d = nextafterf(d, sum < p ? INFINITY : -INFINITY);
+	}
+	volatile float sum = b + d;
+	if (sum != p)
+		d = (float)((double)p - (double)b);
+	return d;
+}
+
+static void vec3_bounds(const float *v, size_t n, float mn[3], float mx[3])
+{
+	for (int r = 0; r < 3; r++) {
+		mn[r] = n ? INFINITY : 0;
+		mx[r] = n ? -INFINITY : 0;
+	}
+	for (size_t i = 0; i < n; i++)
+		for (int r = 0; r < 3; r++) {
+			mn[r] = fminf(mn[r], v[3 * i + r]);
+			mx[r] = fmaxf(mx[r], v[3 * i + r]);
+		}
+}
+
+static void json_floats(mmsg_buf *b, const float *v, size_t n)
+{
+	double d[3];
+	for (size_t i = 0; i < n; i++)
+		d[i] = v[i];
+	mmsg_json_doubles(b, d, n, MMSG_PREC_FLOAT);
+}
+
+/* One buffer view + accessor (the caller numbers them alike). */
+static void view_json(mmsg_buf *b, size_t offset, size_t len, int target, int first)
+{
+	char num[160];
+	int k = target ? snprintf(num, sizeof num, "%s{\"buffer\":0,\"byteOffset\":%zu,\"byteLength\":%zu,\"target\":%d}",
+	                          first ? "" : ",", offset, len, target)
+	               : snprintf(num, sizeof num, "%s{\"buffer\":0,\"byteOffset\":%zu,\"byteLength\":%zu}",
+	                          first ? "" : ",", offset, len);
+	mmsg_buf_append(b, num, (size_t)k);
+}
+
+static void accessor_json(mmsg_buf *b, int view, int ctype, size_t count, const char *type,
+                          const float *mn, const float *mx, int nminmax, int first)
+{
+	char num[160];
+	int k = snprintf(num, sizeof num, "%s{\"bufferView\":%d,\"componentType\":%d,\"count\":%zu,\"type\":\"%s\"",
+	                 first ? "" : ",", view, ctype, count, type);
+	mmsg_buf_append(b, num, (size_t)k);
+	if (nminmax) {
+		mmsg_buf_append(b, ",\"min\":", 7);
+		json_floats(b, mn, (size_t)nminmax);
+		mmsg_buf_append(b, ",\"max\":", 7);
+		json_floats(b, mx, (size_t)nminmax);
+	}
+	mmsg_buf_append(b, "}", 1);
+}
+
+size_t mkd_gltf_size(size_t nv, size_t nt, size_t frames)
+{
+	return 12 * nv + 12 * nt + 12 * nv * frames + 4 * frames + 4 * frames * frames;
+}
+
+void *mkd_gltf_animation(const double *reference, size_t nv, const uint32_t *triangles,
+                         size_t nt, const double *const *poses, const uint64_t *pose_numbers,
+                         size_t frames, double fps, int linear, size_t *len_out)
+{
+	size_t bin_len = mkd_gltf_size(nv, nt, frames);
+	unsigned char *bin = malloc(bin_len + 4);
+	float *base = malloc(12 * nv + 4);
+	mmsg_buf j = {0};
+	if (!bin || !base) {
+		free(bin);
+		free(base);
+		return NULL;
+	}
+	/* the binary chunk */
+	size_t off = 0;
+	for (size_t i = 0; i < 3 * nv; i++)
+		base[i] = (float)reference[i];
+	memcpy(bin, base, 12 * nv);
+	off += 12 * nv;
+	memcpy(bin + off, triangles, 12 * nt);
+	off += 12 * nt;
+	size_t targets_at = off;
+	for (size_t f = 0; f < frames; f++) {
+		float *t = (float *)(void *)(bin + off);
+		for (size_t i = 0; i < 3 * nv; i++) {
+			float dlt = displacement(base[i], (float)poses[f][i]);
+			memcpy(t + i, &dlt, 4);
+		}
+		off += 12 * nv;
+	}
+	size_t times_at = off;
+	for (size_t f = 0; f < frames; f++) {
+		float t = (float)((double)f / fps);
+		memcpy(bin + off, &t, 4);
+		off += 4;
+	}
+	size_t weights_at = off;
+	for (size_t f = 0; f < frames; f++)
+		for (size_t k = 0; k < frames; k++) {
+			float w = f == k ? 1.0f : 0.0f;
+			memcpy(bin + off, &w, 4);
+			off += 4;
+		}
+	/* the JSON chunk */
+	char num[256];
+	float mn[3], mx[3];
+	static const char head[] =
+	    "{\"asset\":{\"version\":\"2.0\",\"generator\":\"meshikd\"},\"scene\":0,"
+	    "\"scenes\":[{\"nodes\":[0]}],\"nodes\":[{\"mesh\":0,\"name\":\"meshik\"}],"
+	    "\"meshes\":[{\"name\":\"meshik\",\"primitives\":[{\"attributes\":{\"POSITION\":0},"
+	    "\"indices\":1,\"mode\":4,\"targets\":[";
+	mmsg_buf_append(&j, head, sizeof head - 1);
+	for (size_t f = 0; f < frames; f++) {
+		int k = snprintf(num, sizeof num, "%s{\"POSITION\":%zu}", f ? "," : "", f + 2);
+		mmsg_buf_append(&j, num, (size_t)k);
+	}
+	mmsg_buf_append(&j, "]}],\"weights\":[", 15);
+	for (size_t f = 0; f < frames; f++)
+		mmsg_buf_append(&j, f ? ",0" : "0", f ? 2 : 1);
+	mmsg_buf_append(&j, "],\"extras\":{\"targetNames\":[", 27);
+	for (size_t f = 0; f < frames; f++) {
+		int k = snprintf(num, sizeof num, "%s\"pose %llu\"", f ? "," : "",
+		                 (unsigned long long)pose_numbers[f]);
+		mmsg_buf_append(&j, num, (size_t)k);
+	}
+	int k = snprintf(num, sizeof num,
+	                 "]}}],\"animations\":[{\"name\":\"history\",\"samplers\":[{\"input\":%zu,"
+	                 "\"output\":%zu,\"interpolation\":\"%s\"}],\"channels\":[{\"sampler\":0,"
+	                 "\"target\":{\"node\":0,\"path\":\"weights\"}}]}],",
+	                 frames + 2, frames + 3, linear ? "LINEAR" : "STEP");
+	mmsg_buf_append(&j, num, (size_t)k);
+	k = snprintf(num, sizeof num, "\"buffers\":[{\"byteLength\":%zu}],\"bufferViews\":[", bin_len);
+	mmsg_buf_append(&j, num, (size_t)k);
+	view_json(&j, 0, 12 * nv, 34962, 1);
+	view_json(&j, 12 * nv, 12 * nt, 34963, 0);
+	for (size_t f = 0; f < frames; f++)
+		view_json(&j, targets_at + 12 * nv * f, 12 * nv, 34962, 0);
+	view_json(&j, times_at, 4 * frames, 0, 0);
+	view_json(&j, weights_at, 4 * frames * frames, 0, 0);
+	mmsg_buf_append(&j, "],\"accessors\":[", 15);
+	vec3_bounds(base, nv, mn, mx);
+	accessor_json(&j, 0, 5126, nv, "VEC3", mn, mx, 3, 1);
+	accessor_json(&j, 1, 5125, 3 * nt, "SCALAR", NULL, NULL, 0, 0);
+	for (size_t f = 0; f < frames; f++) {
+		vec3_bounds((const float *)(const void *)(bin + targets_at + 12 * nv * f), nv, mn, mx);
+		accessor_json(&j, (int)(f + 2), 5126, nv, "VEC3", mn, mx, 3, 0);
+	}
+	float t0 = 0, t1 = (float)((double)(frames - 1) / fps);
+	accessor_json(&j, (int)frames + 2, 5126, frames, "SCALAR", &t0, &t1, 1, 0);
+	accessor_json(&j, (int)frames + 3, 5126, frames * frames, "SCALAR", NULL, NULL, 0, 0);
+	mmsg_buf_append(&j, "]}", 2);
+	free(base);
+	if (j.failed) {
+		free(bin);
+		mmsg_buf_free(&j);
+		return NULL;
+	}
+	/* header, JSON chunk (padded with spaces), BIN chunk (padded with 0) */
+	size_t jl = (j.len + 3) & ~(size_t)3, bl = (bin_len + 3) & ~(size_t)3;
+	size_t total = 12 + 8 + jl + 8 + bl;
+	unsigned char *out = malloc(total);
+	if (out) {
+		memcpy(out, "glTF", 4);
+		put32(out + 4, 2);
+		put32(out + 8, (uint32_t)total);
+		put32(out + 12, (uint32_t)jl);
+		memcpy(out + 16, "JSON", 4);
+		memcpy(out + 20, j.data, j.len);
+		memset(out + 20 + j.len, ' ', jl - j.len);
+		put32(out + 20 + jl, (uint32_t)bl);
+		memcpy(out + 24 + jl, "BIN\0", 4);
+		memcpy(out + 28 + jl, bin, bin_len);
+		memset(out + 28 + jl + bin_len, 0, bl - bin_len);
+		*len_out = total;
+	}
+	free(bin);
+	mmsg_buf_free(&j);
+	return out;
+}

@@ -1,0 +1,238 @@
+/*
+ * mirror.c - the mirror map of a mesh: which vertex is each vertex's
+ * mirror image across the mesh's symmetry plane.
+ *
+ * The plane goes through the centroid; its normal is one of the principal
+ * axes (eigenvectors of the vertices' covariance, by Jacobi rotations),
+ * or, since a mesh with two equal principal moments (a bar, a cylinder)
+ * has no preferred axes in that plane, one of the coordinate axes. Each
+ * candidate reflects every vertex and looks for the nearest vertex to the
+ * image within the tolerance (a hash grid of cells one tolerance wide:
+ * the 27 cells around the image hold every vertex that close). The
+ * candidate matching the most vertices (then the smallest total error)
+ * wins; its plane is moved along the normal to the mean of the matched
+ * pairs' midpoints (a centroid off the plane when one side has more
+ * vertices) and the matching redone once. Vertices without a match within
+ * the tolerance get -1: the caller says so rather than guess.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "daemon.h"
+
+typedef struct grid_entry {
+	uint64_t key;
+	uint32_t vertex;
+} grid_entry;
+
+typedef struct grid {
+	grid_entry *e;
+	size_t n;
+	double lo[3], cell;
+} grid;
+
+static int64_t cell_of(const grid *g, const double *p, int r)
+{
+	return (int64_t)floor((p[r] - g->lo[r]) / g->cell);
+}
+
+static uint64_t key_of(int64_t x, int64_t y, int64_t z)
+{
+	/* 21 bits each, offset so that the neighbours of cell 0 stay positive */
+	return ((uint64_t)(x + 2) & 0x1FFFFF) << 42 | ((uint64_t)(y + 2) & 0x1FFFFF) << 21 |
+	       ((uint64_t)(z + 2) & 0x1FFFFF);
+}
+
+static int cmp_entry(const void *a, const void *b)
+{
+	uint64_t x = ((const grid_entry *)a)->key, y = ((const grid_entry *)b)->key;
+	return x < y ? -1 : x > y;
+}
+
+static int grid_build(grid *g, const double *pos, size_t nv, double cell)
+{
+	g->e = malloc((nv + 1) * sizeof *g->e);
+	if (!g->e)
+		return -1;
+	g->n = nv;
+	g->cell = cell;
+	for (int r = 0; r < 3; r++) {
+		g->lo[r] = INFINITY;
+		for (size_t v = 0; v < nv; v++)
+			g->lo[r] = fmin(g->lo[r], pos[3 * v + r]);
+	}
+	for (size_t v = 0; v < nv; v++) {
+		const double *p = pos + 3 * v;
+		g->e[v].key = key_of(cell_of(g, p, 0), cell_of(g, p, 1), cell_of(g, p, 2));
+		g->e[v].vertex = (uint32_t)v;
+	}
+	qsort(g->e, nv, sizeof *g->e, cmp_entry);
+	return 0;
+}
+
+/* The vertex nearest to q within tol, or -1; *dist its distance. */
+static long long grid_nearest(const grid *g, const double *pos, const double *q, double tol,
+                              double *dist)
+{
+	long long best = -1;
+	double bd = tol * tol;
+	int64_t c[3] = {cell_of(g, q, 0), cell_of(g, q, 1), cell_of(g, q, 2)};
+	for (int dx = -1; dx <= 1; dx++)
+		for (int dy = -1; dy <= 1; dy++)
+			for (int dz = -1; dz <= 1; dz++) {
+				if (c[0] + dx < -2 || c[1] + dy < -2 || c[2] + dz < -2 ||
+				    c[0] + dx > 0x1FFFF0 || c[1] + dy > 0x1FFFF0 || c[2] + dz > 0x1FFFF0)
+					continue;
+				uint64_t k = key_of(c[0] + dx, c[1] + dy, c[2] + dz);
+				size_t lo = 0, hi = g->n;
+				while (lo < hi) {
+					size_t mid = lo + (hi - lo) / 2;
+					if (g->e[mid].key < k)
+						lo = mid + 1;
+					else
+						hi = mid;
+				}
+				for (size_t i = lo; i < g->n && g->e[i].key == k; i++) {
+					const double *p = pos + 3 * (size_t)g->e[i].vertex;
+					double d2 = 0;
+					for (int r = 0; r < 3; r++)
+						d2 += (p[r] - q[r]) * (p[r] - q[r]);
+					if (d2 <= bd && (best < 0 || d2 < bd || g->e[i].vertex < best)) {
+						bd = d2;
+						best = g->e[i].vertex;
+					}
+				}
+			}
+	*dist = sqrt(bd);
+	return best;
+}
+
+/* Eigenvectors of the symmetric 3 x 3 matrix A (columns of V), by Jacobi. */
+static void eigen3(double A[3][3], double V[3][3])
+{
+	for (int i = 0; i < 3; i++)
+		for (int j = 0; j < 3; j++)
+			V[i][j] = i == j;
+	for (int sweep = 0; sweep < 50; sweep++) {
+		double off = fabs(A[0][1]) + fabs(A[0][2]) + fabs(A[1][2]);
+		if (off < 1e-300)
+			break;
+		for (int p = 0; p < 2; p++)
+			for (int q = p + 1; q < 3; q++) {
+				if (fabs(A[p][q]) < 1e-300)
+					continue;
+				double th = 0.5 * atan2(2 * A[p][q], A[q][q] - A[p][p]);
+				double c = cos(th), s = sin(th);
+				for (int k = 0; k < 3; k++) {
+					double akp = A[k][p], akq = A[k][q];
+					A[k][p] = c * akp - s * akq;
+					A[k][q] = s * akp + c * akq;
+				}
+				for (int k = 0; k < 3; k++) {
+					double apk = A[p][k], aqk = A[q][k];
+					A[p][k] = c * apk - s * aqk;
+					A[q][k] = s * apk + c * aqk;
+				}
+				for (int k = 0; k < 3; k++) {
+					double vkp = V[k][p], vkq = V[k][q];
+					V[k][p] = c * vkp - s * vkq;
+					V[k][q] = s * vkp + c * vkq;
+				}
+			}
+	}
+}
+
+/* Matches every vertex across the plane (point c, unit normal n). */
+static size_t match(const grid *g, const double *pos, size_t nv, const double *c,
+                    const double *n, double tol, int32_t *map, double *err_sum, double *err_max)
+{
+	size_t matched = 0;
+	*err_sum = *err_max = 0;
+	for (size_t v = 0; v < nv; v++) {
+		const double *p = pos + 3 * v;
+		double t = 0, q[3], dist;
+		for (int r = 0; r < 3; r++)
+			t += (p[r] - c[r]) * n[r];
+		for (int r = 0; r < 3; r++)
+			q[r] = p[r] - 2 * t * n[r];
+		long long m = grid_nearest(g, pos, q, tol, &dist);
+		map[v] = (int32_t)m;
+		if (m >= 0) {
+			matched++;
+			*err_sum += dist;
+			*err_max = fmax(*err_max, dist);
+		}
+	}
+	return matched;
+}
+
+int mkd_mirror_map(const double *pos, size_t nv, double rel_tol, mkd_mirror *out)
+{
+	memset(out, 0, sizeof *out);
+	double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+	double c[3] = {0, 0, 0}, A[3][3] = {{0}}, V[3][3];
+	for (size_t v = 0; v < nv; v++)
+		for (int r = 0; r < 3; r++) {
+			lo[r] = fmin(lo[r], pos[3 * v + r]);
+			hi[r] = fmax(hi[r], pos[3 * v + r]);
+			c[r] += pos[3 * v + r] / (double)nv;
+		}
+	for (size_t v = 0; v < nv; v++)
+		for (int i = 0; i < 3; i++)
+			for (int j = 0; j < 3; j++)
+				A[i][j] += (pos[3 * v + i] - c[i]) * (pos[3 * v + j] - c[j]);
+	eigen3(A, V);
+	double diag = 0;
+	for (int r = 0; r < 3; r++)
+		diag += (hi[r] - lo[r]) * (hi[r] - lo[r]);
+	diag = sqrt(diag);
+	double tol = rel_tol * (diag > 0 ? diag : 1);
+	grid g = {0};
+	int32_t *map = malloc((nv + 1) * sizeof *map), *best = malloc((nv + 1) * sizeof *best);
+	if (!map || !best || grid_build(&g, pos, nv, tol)) {
+		free(map);
+		free(best);
+		free(g.e);
+		return -1;
+	}
+	/* candidates: the principal axes, then the coordinate axes */
+	double cand[6][3];
+	for (int k = 0; k < 3; k++)
+		for (int r = 0; r < 3; r++) {
+			cand[k][r] = V[r][k];
+			cand[3 + k][r] = r == k;
+		}
+	size_t best_matched = 0;
+	double best_err = INFINITY, best_n[3] = {1, 0, 0}, esum, emax;
+	for (int k = 0; k < 6; k++) {
+		size_t m = match(&g, pos, nv, c, cand[k], tol, map, &esum, &emax);
+		if (m > best_matched || (m == best_matched && esum < best_err)) {
+			best_matched = m;
+			best_err = esum;
+			memcpy(best_n, cand[k], sizeof best_n);
+			memcpy(best, map, nv * sizeof *map);
+		}
+	}
+	/* move the plane to the matched pairs' midpoints */
+	double shift = 0;
+	size_t pairs = 0;
+	for (size_t v = 0; v < nv; v++)
+		if (best[v] >= 0) {
+			for (int r = 0; r < 3; r++)
+				shift += (0.5 * (pos[3 * v + r] + pos[3 * (size_t)best[v] + r]) - c[r]) * best_n[r];
+			pairs++;
+		}
+	if (pairs)
+		for (int r = 0; r < 3; r++)
+			c[r] += shift / (double)pairs * best_n[r];
+	out->matched = match(&g, pos, nv, c, best_n, tol, best, &esum, &out->max_error);
+	out->map = best;
+	memcpy(out->point, c, sizeof c);
+	memcpy(out->normal, best_n, sizeof best_n);
+	out->tolerance = tol;
+	out->diagonal = diag;
+	free(map);
+	free(g.e);
+	return 0;
+}
