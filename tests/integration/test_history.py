@@ -357,6 +357,22 @@ def data_dir_part(root):
            "how %s, again %s" % (hows, h.get("x-meshik-rebuilt")))
     d.stop()
 
+    # a torn history tail (the last note cut short) is skipped and said;
+    # --history-cache-mb 0 keeps only the pose read last
+    hist_path = os.path.join(data, "sessions", s["id"] + ".hist")
+    with open(hist_path, "r+b") as f:
+        f.truncate(os.path.getsize(hist_path) - 7)
+    d = mkd.start("--data-dir", data, "--fsync", "never", "--threads", "1", "--history-cache-mb", "0")
+    st, j = d.json("GET", "/v1/sessions/%s/notes" % s["id"], headers=bearer(s["tokens"]["viewer"]))
+    st2, hj = d.json("GET", "/v1/sessions/%s/history?limit=1000" % s["id"], headers=bearer(s["tokens"]["viewer"]))
+    hows = [get_pose(d, s, n)[1].get("x-meshik-rebuilt") for n in (5, 5, 6, 5)]
+    log = d.log()
+    ok = ([n["text"] for n in j["notes"]] == [n["text"] for n in notes] and len(hj["poses"]) == 50
+          and "store: skipped the torn tail of history" in log and hows == ["solved", "memory", "solved", "solved"])
+    report(ok, NAME + ": a torn history tail is logged and dropped (its last record, pose 51), the rest kept; --history-cache-mb 0 caches only the last pose read",
+           "notes %s, poses %d, logged %s, hows %s" % ([n["text"] for n in j["notes"]], len(hj["poses"]), "torn tail" in log, hows))
+    d.stop()
+
 
 def memory_part(root):
     os.makedirs(os.path.join(root, "mem"))
