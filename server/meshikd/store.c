@@ -1331,6 +1331,11 @@ int mkd_store_history_append(mkd_daemon *d, const mkd_session *s, const char *js
 	unsigned char *buf = malloc(rs);
 	store_path(st, "sessions", s->id, "hpos", path, sizeof path);
 	fd = buf ? open(path, O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC, 0600) : -1;
+	struct stat sb;
+	if (fd >= 0 && fstat(fd, &sb) == 0 && (size_t)sb.st_size % rs &&
+	    ftruncate(fd, sb.st_size - (off_t)((size_t)sb.st_size % rs))) {
+		/* (a record cut short stays: the CRC check skips it) */
+	}
 	if (fd >= 0) {
 		memcpy(buf, HIST_MAGIC, 4);
 		put_u32(buf + 4, 0);
@@ -1360,17 +1365,34 @@ int mkd_store_history_read(mkd_daemon *d, const mkd_session *s,
 	unsigned char *buf = read_file(path, (size_t)1 << 34, &len, &err);
 	if (!buf)
 		return 0;
-	size_t off = 0;
-	while (off + 12 <= len && !memcmp(buf + off, JOURNAL_MAGIC, 4)) {
+	size_t off = 0, dropped = 0, first_bad = 0, start;
+	while (off + 12 <= len) {
 		uint32_t n = get_u32(buf + off + 4), crc = get_u32(buf + off + 8);
-		if (n > RECORD_MAX || n > len - off - 12 || crc32_of(buf + off + 12, n) != crc)
-			break;
-		fn(arg, (const char *)buf + off + 12, n);
-		off += 12 + n;
+		if (!memcmp(buf + off, JOURNAL_MAGIC, 4) && n <= RECORD_MAX && n <= len - off - 12 &&
+		    crc32_of(buf + off + 12, n) == crc) {
+			fn(arg, (const char *)buf + off + 12, n);
+			off += 12 + n;
+			continue;
+		}
+		/* A record cut short by a crash, with later appends behind it (the
+		 * file is never rewritten): skip to the next good record. */
+		if (!dropped)
+			first_bad = off;
+		start = off++;
+		while (off + 12 <= len && memcmp(buf + off, JOURNAL_MAGIC, 4))
+			off++;
+		if (off + 12 > len)
+			off = len;
+		dropped += off - start;
 	}
-	if (off < len)
-		skipped(d, NULL, "the torn tail of history %s at byte %zu (%zu bytes dropped)", s->id,
-		        off, len - off);
+	if (off < len) {
+		if (!dropped)
+			first_bad = off;
+		dropped += len - off;
+	}
+	if (dropped)
+		skipped(d, NULL, "history %s: %zu bytes of torn or damaged records from byte %zu "
+		        "(the records around them are kept)", s->id, dropped, first_bad);
 	free(buf);
 	return 0;
 }

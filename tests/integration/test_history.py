@@ -367,10 +367,17 @@ def data_dir_part(root):
     st2, hj = d.json("GET", "/v1/sessions/%s/history?limit=1000" % s["id"], headers=bearer(s["tokens"]["viewer"]))
     hows = [get_pose(d, s, n)[1].get("x-meshik-rebuilt") for n in (5, 5, 6, 5)]
     log = d.log()
+    # records appended behind the torn one are read back too
+    pose52, f32_52, _ = put(d, s, drag(handles, 77))
+    d.stop()
+    d = d.restart()
+    st3, hj2 = d.json("GET", "/v1/sessions/%s/history?limit=1000" % s["id"], headers=bearer(s["tokens"]["viewer"]))
+    after = [p["pose"] for p in hj2["poses"]]
     ok = ([n["text"] for n in j["notes"]] == [n["text"] for n in notes] and len(hj["poses"]) == 50
-          and "store: skipped the torn tail of history" in log and hows == ["solved", "memory", "solved", "solved"])
-    report(ok, NAME + ": a torn history tail is logged and dropped (its last record, pose 51), the rest kept; --history-cache-mb 0 caches only the last pose read",
-           "notes %s, poses %d, logged %s, hows %s" % ([n["text"] for n in j["notes"]], len(hj["poses"]), "torn tail" in log, hows))
+          and "store: skipped history %s" % s["id"] in log and hows == ["solved", "memory", "solved", "solved"]
+          and pose52 == 52 and after == list(range(1, 51)) + [52] and get_pose(d, s, 52)[2] == f32_52)
+    report(ok, NAME + ": a torn history record (pose 51) is logged and skipped, the records before and after it kept; --history-cache-mb 0 caches only the last pose read",
+           "notes %s, poses %d, logged %s, hows %s, after %s" % ([n["text"] for n in j["notes"]], len(hj["poses"]), "store: skipped history" in log, hows, after[-3:]))
     d.stop()
 
 
