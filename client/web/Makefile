@@ -14,15 +14,17 @@ OUT   := $(B)/web
 THREE := node_modules/three
 STAMP := node_modules/.meshik-installed
 
-APP_FILES := index.html app.js proto.js style.css
+APP_FILES := index.html app.js proto.js style.css review.js
 # three.module.js imports ./three.core.js; the addons import "three".
 THREE_FILES := build/three.module.js build/three.core.js LICENSE
 ADDON_FILES := controls/OrbitControls.js controls/TransformControls.js \
-               exporters/GLTFExporter.js exporters/OBJExporter.js
+               exporters/GLTFExporter.js exporters/OBJExporter.js \
+               loaders/GLTFLoader.js utils/BufferGeometryUtils.js utils/SkeletonUtils.js
 
 .PHONY: all clean
 all: $(STAMP)
-	@mkdir -p $(OUT)/three/addons/controls $(OUT)/three/addons/exporters
+	@mkdir -p $(OUT)/three/addons/controls $(OUT)/three/addons/exporters \
+	          $(OUT)/three/addons/loaders $(OUT)/three/addons/utils
 	@cp -p $(APP_FILES) $(OUT)/
 	@for f in $(THREE_FILES); do cp -p $(THREE)/$$f $(OUT)/three/; done
 	@for f in $(ADDON_FILES); do cp -p $(THREE)/examples/jsm/$$f $(OUT)/three/addons/$$f; done

@@ -32,6 +32,7 @@ import { TransformControls } from 'three/addons/controls/TransformControls.js';
 import { OBJExporter } from 'three/addons/exporters/OBJExporter.js';
 import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
 import { api, Session, MeshikError, closeText } from './proto.js';
+import { initReview } from './review.js';
 
 const $ = id => document.getElementById(id);
 
@@ -214,6 +215,7 @@ function setPositions(p) {
   attr.needsUpdate = true;
   geometry.computeVertexNormals();
   geometry.computeBoundingSphere();  // raycasting tests against it
+  if (review) review.afterPositions(positions);  // note pins follow the pose shown
   redraw();
 }
 
@@ -306,6 +308,7 @@ function applyEdit(edit, which) {
 }
 
 function commit(edit) {
+  edit = review.mirrorEdit(edit);  // the mirror toggle: mirror vertices follow
   const seq = applyEdit(edit, 'after');
   undoStack.push(edit);
   redoStack = [];
@@ -405,8 +408,9 @@ function flushDrag() {
   if (!canEdit()) { pendingDrag = null; return; }
   const d = pendingDrag;
   pendingDrag = null;
-  const seq = session.update([{ vertex: d.vertex, position: d.position }], []);
-  optimistic.push({ seq, set: [{ vertex: d.vertex, position: d.position }], remove: [] });
+  const set = review.mirrorSet([{ vertex: d.vertex, position: d.position }]);
+  const seq = session.update(set, []);
+  optimistic.push({ seq, set, remove: [] });
 }
 
 // ------------------------------------------------------------------ picking
@@ -511,10 +515,11 @@ function onWelcome(msg, pos) {
   state.clients = new Map((msg.clients || []).map(c => [c.id, c]));
   serverHandles = msg.handles || [];
   optimistic = [];
-  setPositions(pos);
+  if (review.viewingPast()) review.hold(pos); else setPositions(pos);
   if (myIds.size === 1) frameCamera(true);  // the first pose of a session we join (not a reconnect)
   rebuildHandles();
   renderAll();
+  review.onPose();
 }
 
 let posesThisSecond = 0;
@@ -546,7 +551,9 @@ function onSolved(msg, pos, rtt) {
   ackSeq = Math.max(ackSeq, msg.seq || 0);
   posesThisSecond++;
   const t0 = performance.now();
-  setPositions(pos);
+  if (review.viewingPast()) review.hold(pos);  // the timeline shows a past pose: live ones wait
+  else setPositions(pos);
+  review.onPose();
   rebuildHandles();
   renderStats();
   renderWeights();
@@ -610,7 +617,7 @@ function connect() {
   const only = fn => (...args) => { if (session === s) fn(...args); };
   s = session = new Session({ id: state.sessionId, token: state.token, name: myName() },
     { onWelcome: only(onWelcome), onSolved: only(onSolved), onJoin: only(onJoin), onLeave: only(onLeave),
-      onError: only(onSessionError), onClose: only(onClose) });
+      onError: only(onSessionError), onClose: only(onClose), onNote: only(n => review.onNote(n)) });
   session.opened.then(() => { retries = 0; }, () => {});
   return session;
 }
@@ -684,6 +691,7 @@ async function openSession(id, token) {
   if (heldWelcome) { const [m, p] = heldWelcome; heldWelcome = null; onWelcome(m, p); }
   history.replaceState(null, '', '#' + new URLSearchParams({ session: id, token }));
   renderAll();
+  review.onSession();  // the timeline's range, the notes, the mirror map
   await session.opened;
   await new Promise((resolve, reject) => {
     const t = setInterval(() => {
@@ -959,6 +967,13 @@ on('btn-delete', 'click', () => deleteSession());
 on('btn-frame', 'click', () => frameCamera(false));
 $('error-close').addEventListener('click', clearError);
 $('wireframe').addEventListener('change', () => { wire.visible = positions !== null && $('wireframe').checked; redraw(); });
+// The review tools (review.js): timeline, notes, mirror, animation export.
+const review = initReview({
+  $, THREE, state, scene, on, showError, download, redraw, myName, canEdit,
+  showPositions: p => setPositions(p),
+  currentPositions: () => positions,
+  boundsRadius: () => (geometry.boundingSphere ? geometry.boundingSphere.radius : 0),
+});
 $('name').value = (() => { try { return localStorage.getItem('meshik.name'); } catch (e) { return null; } })()
   || 'guest-' + Math.random().toString(36).slice(2, 6);
 
@@ -1082,6 +1097,7 @@ window.meshik = {
   // Drops the WebSocket as a network failure would (the page reconnects).
   dropConnection: () => { if (session) session.ws.close(4000, 'test drop'); },
   exportOBJ,
+  review,
   // {bytes, magic} of the .glb the Export button would save.
   exportGLB: async () => {
     const b = new Uint8Array(await exportGLB());

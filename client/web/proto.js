@@ -173,6 +173,7 @@ export class Session {
         case 'solved': this.pending = msg; break;
         case 'join': this.cb.onJoin && this.cb.onJoin(msg.client); break;
         case 'leave': this.cb.onLeave && this.cb.onLeave(msg.client); break;
+        case 'note': this.cb.onNote && this.cb.onNote(msg.note); break;
         case 'error': {
           const err = msg.error || {};
           this.cb.onError && this.cb.onError(new MeshikError(err.code || 'error', err.message || 'unknown error', 0), msg.seq);
