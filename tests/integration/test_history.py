@@ -11,7 +11,8 @@
    viewer's restore is 403; an editor's restore of pose 10 makes pose 51
    with pose 10's handles. Hostile from/limit/n/bodies get clear 4xx.
    Then kill -9 and a restart: every pose 1..51 comes back bit for bit
-   (float32 and JSON bytes), the notes too. With the positions file
+   (float32 and JSON bytes), the notes too (and a second replica on the
+   same directory serves the same history before that). With the positions file
    (<id>.hpos) removed, a past pose is rebuilt by a solve: within 2e-4 x
    the bounding-box diagonal of the live pose (the nonlinear solver stops
    at position_tolerance 1e-4 x diagonal; warm and cold solves each lie
@@ -23,6 +24,7 @@
 import asyncio
 import json
 import os
+import random
 import struct
 import sys
 import tempfile
@@ -199,6 +201,49 @@ def check_hostile(d, s):
            "; ".join(bad))
 
 
+def fuzz_endpoints(d, s, rounds=300):
+    """Random query strings and bodies on the new endpoints: every answer is
+    a 2xx or a 4xx with an error body, and the daemon stays up."""
+    rnd = random.Random(12)
+    sid = s["id"]
+    toks = [s["tokens"]["viewer"], s["tokens"]["editor"], "bad", ""]
+    junk = ["", "-1", "0", "1", "7", "1e3", "abc", "9" * 30, "%00", "1.5", "+3", "%2B2", "0x10", "18446744073709551615", "%202"]
+    vals = [None, True, -1, 0, 1, 2.5, 1e308, -1e308, "x", "", [], {}, [1], {"a": 1}, "\u0000", "\ud800", "é" * 3000]
+    bad = []
+    for i in range(rounds):
+        kind = rnd.randrange(6)
+        tok = rnd.choice(toks)
+        hdr = {"Authorization": "Bearer " + tok} if tok else {}
+        if kind == 0:
+            path = "/v1/sessions/%s/history?from=%s&limit=%s" % (sid, rnd.choice(junk), rnd.choice(junk))
+            method, body = "GET", None
+        elif kind == 1:
+            path, method, body = "/v1/sessions/%s/poses/%s" % (sid, rnd.choice(junk) or "x"), "GET", None
+            hdr["Accept"] = rnd.choice(["application/octet-stream", "application/json", "application/x-draco", "text/html"])
+        elif kind == 2:
+            path = "/v1/sessions/%s/export.glb?from=%s&to=%s&fps=%s&interpolation=%s" % (
+                sid, rnd.choice(junk), rnd.choice(junk), rnd.choice(junk), rnd.choice(["step", "linear", "", "x"]))
+            method, body = "GET", None
+        elif kind == 3:
+            path, method = "/v1/sessions/%s/restore" % sid, "POST"
+            body = {"pose": rnd.choice(vals)} if rnd.random() < 0.8 else bytes(rnd.randrange(256) for _ in range(rnd.randrange(40)))
+        else:
+            path, method = "/v1/sessions/%s/notes" % sid, rnd.choice(["POST", "POST", "GET"])
+            body = {k: rnd.choice(vals) for k in rnd.sample(["pose", "vertex", "text", "author", "x"], rnd.randrange(6))}
+            if rnd.random() < 0.2:
+                body = bytes(rnd.randrange(256) for _ in range(rnd.randrange(60)))
+            if method == "GET":
+                path += "?from=%s&limit=%s" % (rnd.choice(junk), rnd.choice(junk))
+                body = None
+        if isinstance(body, bytes):
+            hdr["Content-Type"] = "application/json"
+        st, h, data = d.request(method, path, body, hdr)
+        if st >= 500 or (st >= 400 and b'"error"' not in data):
+            bad.append("%s %s %r: %d %s" % (method, path.split(sid)[1], body if not isinstance(body, bytes) else body[:16], st, data[:80]))
+    report(not bad and d.healthy(), NAME + ": %d random requests on history/poses/export/restore/notes: 2xx or 4xx with an error body" % rounds,
+           "; ".join(bad[:4]))
+
+
 def data_dir_part(root):
     data = os.path.join(root, "data")
     fields, handles, nv, diag = make_bar(root)
@@ -303,6 +348,16 @@ def data_dir_part(root):
         bad.append("GET notes paged: %s" % [n["text"] for n in notes])
     report(not bad, NAME + ": notes from viewer and editor (201, author), sent as WebSocket 'note', paged by GET notes", "; ".join(bad))
 
+    # another replica on the same --data-dir serves the same history
+    r2 = mkd.start("--data-dir", data, "--fsync", "never", "--quiet", "--threads", "1")
+    bad = [n for n in (1, 17, 42, 50) if get_pose(r2, s, n)[2] != live_f32(n)]
+    st, j2 = r2.json("GET", "/v1/sessions/%s/history?limit=1000" % s["id"], headers=bearer(s["tokens"]["viewer"]))
+    st, nj = r2.json("GET", "/v1/sessions/%s/notes" % s["id"], headers=bearer(s["tokens"]["viewer"]))
+    ok = not bad and [p["pose"] for p in j2["poses"]] == list(range(1, 51)) and [n["text"] for n in nj["notes"]] == [n["text"] for n in notes]
+    report(ok, NAME + ": a second replica on the same --data-dir serves the same history, poses and notes",
+           "poses differing %s, history %d, notes %d" % (bad, len(j2["poses"]), len(nj["notes"])))
+    r2.stop()
+
     # restore: viewer 403, editor makes a new pose with pose 10's handles
     st, j = d.json("POST", "/v1/sessions/%s/restore" % s["id"], {"pose": 10}, bearer(s["tokens"]["viewer"]))
     st2, h2, body2 = d.request("POST", "/v1/sessions/%s/restore" % s["id"], {"pose": 10}, bearer(s["tokens"]["editor"], F32))
@@ -378,6 +433,7 @@ def data_dir_part(root):
           and pose52 == 52 and after == list(range(1, 51)) + [52] and get_pose(d, s, 52)[2] == f32_52)
     report(ok, NAME + ": a torn history record (pose 51) is logged and skipped, the records before and after it kept; --history-cache-mb 0 caches only the last pose read",
            "notes %s, poses %d, logged %s, hows %s, after %s" % ([n["text"] for n in j["notes"]], len(hj["poses"]), "store: skipped history" in log, hows, after[-3:]))
+    fuzz_endpoints(d, s)
     d.stop()
 
 
