@@ -21,6 +21,7 @@ export function initReview(ctx) {
   const { $, THREE, state } = ctx;
   const r = {
     first: 0,           // first pose the history keeps
+    keep: 0,            // without --data-dir: how many poses it keeps
     shown: null,        // pose shown from the history, or null (live)
     held: null,         // the latest live positions while a past pose is shown
     notes: [],
@@ -41,7 +42,8 @@ export function initReview(ctx) {
   function renderTimeline() {
     const sc = $('scrubber');
     const last = state.pose;
-    const lo = Math.max(1, r.first || 1);
+    // (in memory mode the server keeps only the last `keep` poses)
+    const lo = Math.max(1, r.first || 1, r.keep ? last - r.keep + 1 : 1);
     sc.min = String(lo);
     sc.max = String(Math.max(lo, last));
     sc.disabled = !state.sessionId || last < 1;
@@ -264,8 +266,10 @@ export function initReview(ctx) {
     r.first = 1;
     renderNotes();
     if (!state.sessionId) return;
-    const h = await api(`/v1/sessions/${sid()}/history?limit=1`, auth());
+    const [h, info] = await Promise.all([api(`/v1/sessions/${sid()}/history?limit=1`, auth()),
+      api(`/v1/sessions/${sid()}`, auth())]);
     r.first = h.first || 1;
+    r.keep = info.history && info.history.storage === 'memory' ? info.history.keep : 0;
     await loadNotes();
     if (r.mirrorOn) await loadMirror();
   }

@@ -17,8 +17,11 @@
    the bounding-box diagonal of the live pose (the nonlinear solver stops
    at position_tolerance 1e-4 x diagonal; warm and cold solves each lie
    within that of the minimizer, as in test_persistence.py).
+   300 random requests on the new endpoints get 2xx or 4xx with an error
+   body; DELETE of the session removes its history files.
 2. No --data-dir, --history-poses 5: after 8 updates the history keeps
-   poses 4..8 (GET .../poses/3 is 410 gone, 4..8 are the live bytes) and
+   poses 4..8 (GET .../poses/3 and a restore of pose 2 are 410 gone, 4..8
+   are the live bytes) and
    GET /v1/sessions/{id} says "history": {"storage": "memory", "keep": 5}.
 """
 import asyncio
@@ -434,6 +437,10 @@ def data_dir_part(root):
     report(ok, NAME + ": a torn history record (pose 51) is logged and skipped, the records before and after it kept; --history-cache-mb 0 caches only the last pose read",
            "notes %s, poses %d, logged %s, hows %s, after %s" % ([n["text"] for n in j["notes"]], len(hj["poses"]), "store: skipped history" in log, hows, after[-3:]))
     fuzz_endpoints(d, s)
+    # deleting the session removes its history with it
+    st, h, b = d.request("DELETE", "/v1/sessions/" + s["id"], headers=bearer(s["tokens"]["owner"]))
+    left = [f for f in os.listdir(os.path.join(data, "sessions")) if f.startswith(s["id"])]
+    report(st == 204 and not left, NAME + ": DELETE /v1/sessions/{id} removes its .hist and .hpos", "status %d, left %s" % (st, left))
     d.stop()
 
 
@@ -449,12 +456,13 @@ def memory_part(root):
     st, info = d.json("GET", "/v1/sessions/" + s["id"], headers=bearer(s["tokens"]["viewer"]))
     st2, hist = d.json("GET", "/v1/sessions/%s/history" % s["id"], headers=bearer(s["tokens"]["viewer"]))
     gone = get_pose(d, s, 3)
+    rst, rj = d.json("POST", "/v1/sessions/%s/restore" % s["id"], {"pose": 2}, bearer(s["tokens"]["editor"]))
     same = all(get_pose(d, s, n)[2] == live[n] for n in range(4, 9))
     ok = (info.get("history") == {"storage": "memory", "keep": 5} and hist["storage"] == "memory"
           and [p["pose"] for p in hist["poses"]] == [4, 5, 6, 7, 8] and gone[0] == 410
-          and json.loads(gone[2])["error"]["code"] == "gone" and same)
+          and json.loads(gone[2])["error"]["code"] == "gone" and same and rst == 410)
     report(ok, NAME + ": without --data-dir the last 5 poses (--history-poses 5) are kept, older ones 410",
-           "info %s, poses %s, pose 3 %d, live bytes %s" % (info.get("history"), [p["pose"] for p in hist["poses"]], gone[0], same))
+           "info %s, poses %s, pose 3 %d, live bytes %s, restore of pose 2 %d" % (info.get("history"), [p["pose"] for p in hist["poses"]], gone[0], same, rst))
     d.stop()
 
 
