@@ -167,11 +167,12 @@ static size_t match(const grid *g, const double *pos, size_t nv, const double *c
 	return matched;
 }
 
-int mkd_mirror_map(const double *pos, size_t nv, double rel_tol, mkd_mirror *out)
+/* Centroid c, principal axes (columns of V) and bounding-box diagonal. */
+static double principal_axes(const double *pos, size_t nv, double c[3], double V[3][3])
 {
-	memset(out, 0, sizeof *out);
 	double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
-	double c[3] = {0, 0, 0}, A[3][3] = {{0}}, V[3][3];
+	double A[3][3] = {{0}};
+	c[0] = c[1] = c[2] = 0;
 	for (size_t v = 0; v < nv; v++)
 		for (int r = 0; r < 3; r++) {
 			lo[r] = fmin(lo[r], pos[3 * v + r]);
@@ -186,7 +187,57 @@ int mkd_mirror_map(const double *pos, size_t nv, double rel_tol, mkd_mirror *out
 	double diag = 0;
 	for (int r = 0; r < 3; r++)
 		diag += (hi[r] - lo[r]) * (hi[r] - lo[r]);
-	diag = sqrt(diag);
+	return sqrt(diag);
+}
+
+/* The candidate normal matching the most vertices (then the least total
+ * error) into n, its map into best. */
+static void best_normal(const grid *g, const double *pos, size_t nv, const double *c,
+                        double V[3][3], double tol, int32_t *map, int32_t *best, double n[3])
+{
+	double cand[6][3];
+	for (int k = 0; k < 3; k++)
+		for (int r = 0; r < 3; r++) {
+			cand[k][r] = V[r][k];
+			cand[3 + k][r] = r == k;
+		}
+	size_t best_matched = 0;
+	double best_err = INFINITY, esum, emax;
+	n[0] = 1;
+	n[1] = n[2] = 0;
+	for (int k = 0; k < 6; k++) {
+		size_t m = match(g, pos, nv, c, cand[k], tol, map, &esum, &emax);
+		if (m > best_matched || (m == best_matched && esum < best_err)) {
+			best_matched = m;
+			best_err = esum;
+			memcpy(n, cand[k], 3 * sizeof *n);
+			memcpy(best, map, nv * sizeof *map);
+		}
+	}
+}
+
+/* Moves c along n to the mean of the matched pairs' midpoints. */
+static void centre_plane(const double *pos, size_t nv, const int32_t *map, const double *n,
+                         double c[3])
+{
+	double shift = 0;
+	size_t pairs = 0;
+	for (size_t v = 0; v < nv; v++)
+		if (map[v] >= 0) {
+			for (int r = 0; r < 3; r++)
+				shift += (0.5 * (pos[3 * v + r] + pos[3 * (size_t)map[v] + r]) - c[r]) * n[r];
+			pairs++;
+		}
+	if (pairs)
+		for (int r = 0; r < 3; r++)
+			c[r] += shift / (double)pairs * n[r];
+}
+
+int mkd_mirror_map(const double *pos, size_t nv, double rel_tol, mkd_mirror *out)
+{
+	memset(out, 0, sizeof *out);
+	double c[3], V[3][3], n[3], esum;
+	double diag = principal_axes(pos, nv, c, V);
 	double tol = rel_tol * (diag > 0 ? diag : 1);
 	grid g = {0};
 	int32_t *map = malloc((nv + 1) * sizeof *map), *best = malloc((nv + 1) * sizeof *best);
@@ -196,40 +247,14 @@ int mkd_mirror_map(const double *pos, size_t nv, double rel_tol, mkd_mirror *out
 		free(g.e);
 		return -1;
 	}
-	/* candidates: the principal axes, then the coordinate axes */
-	double cand[6][3];
-	for (int k = 0; k < 3; k++)
-		for (int r = 0; r < 3; r++) {
-			cand[k][r] = V[r][k];
-			cand[3 + k][r] = r == k;
-		}
-	size_t best_matched = 0;
-	double best_err = INFINITY, best_n[3] = {1, 0, 0}, esum, emax;
-	for (int k = 0; k < 6; k++) {
-		size_t m = match(&g, pos, nv, c, cand[k], tol, map, &esum, &emax);
-		if (m > best_matched || (m == best_matched && esum < best_err)) {
-			best_matched = m;
-			best_err = esum;
-			memcpy(best_n, cand[k], sizeof best_n);
-			memcpy(best, map, nv * sizeof *map);
-		}
-	}
-	/* move the plane to the matched pairs' midpoints */
-	double shift = 0;
-	size_t pairs = 0;
 	for (size_t v = 0; v < nv; v++)
-		if (best[v] >= 0) {
-			for (int r = 0; r < 3; r++)
-				shift += (0.5 * (pos[3 * v + r] + pos[3 * (size_t)best[v] + r]) - c[r]) * best_n[r];
-			pairs++;
-		}
-	if (pairs)
-		for (int r = 0; r < 3; r++)
-			c[r] += shift / (double)pairs * best_n[r];
-	out->matched = match(&g, pos, nv, c, best_n, tol, best, &esum, &out->max_error);
+		best[v] = -1;
+	best_normal(&g, pos, nv, c, V, tol, map, best, n);
+	centre_plane(pos, nv, best, n, c);
+	out->matched = match(&g, pos, nv, c, n, tol, best, &esum, &out->max_error);
 	out->map = best;
 	memcpy(out->point, c, sizeof c);
-	memcpy(out->normal, best_n, sizeof best_n);
+	memcpy(out->normal, n, sizeof n);
 	out->tolerance = tol;
 	out->diagonal = diag;
 	free(map);
