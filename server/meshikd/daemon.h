@@ -456,10 +456,11 @@ int mkd_mirror_map(const double *positions, size_t vertex_count, double rel_tol,
  * animation through them (see the file's top comment). */
 /* Bytes of the binary chunk for nv vertices, nt triangles, frames poses. */
 size_t mkd_gltf_size(size_t nv, size_t nt, size_t frames);
-/* The .glb (malloc'd, *len), or NULL out of memory. frames >= 1, fps > 0;
- * linear: blend between poses (else each pose is held a frame). */
+/* The .glb (malloc'd, *len), or NULL out of memory. poses: frames arrays
+ * of 3 nv float32 positions; frames >= 1, fps > 0; linear: blend between
+ * poses (else each pose is held a frame). */
 void *mkd_gltf_animation(const double *reference, size_t nv, const uint32_t *triangles,
-                         size_t nt, const double *const *poses, const uint64_t *pose_numbers,
+                         size_t nt, const float *const *poses, const uint64_t *pose_numbers,
                          size_t frames, double fps, int linear, size_t *len_out);
 
 /* registry.c */

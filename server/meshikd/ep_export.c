@@ -21,7 +21,8 @@ static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t fro
                                     double fps, int linear)
 {
 	size_t frames = (size_t)(to - from + 1), nv = s->model->vertex_count;
-	double **poses = calloc(frames, sizeof *poses);
+	/* float32 at once: the doubles of 1000 poses would take twice the file */
+	float **poses = calloc(frames, sizeof *poses);
 	uint64_t *numbers = calloc(frames, sizeof *numbers);
 	enum MHD_Result rv = MHD_NO;
 	int failed = 0;
@@ -32,10 +33,15 @@ static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t fro
 		failed = 1;
 	}
 	for (size_t f = 0; f < frames && !failed; f++) {
-		double *w = NULL;
+		double *w = NULL, *pos = NULL;
 		const char *how;
 		numbers[f] = from + f;
-		int rc = mkd_history_positions(s, from + f, &poses[f], &w, &how, msg, sizeof msg);
+		int rc = mkd_history_positions(s, from + f, &pos, &w, &how, msg, sizeof msg);
+		if (rc == 0 && !(poses[f] = malloc(12 * nv + 4)))
+			rc = -3;
+		for (size_t i = 0; rc == 0 && i < 3 * nv; i++)
+			poses[f][i] = (float)pos[i];
+		free(pos);
 		free(w);
 		if (rc) {
 			failed = 1;
@@ -58,7 +64,7 @@ static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t fro
 		size_t len;
 		void *glb = mkd_gltf_animation(meshik_model_reference(s->model->model), nv,
 		                               meshik_model_triangles(s->model->model),
-		                               s->model->triangle_count, (const double *const *)poses,
+		                               s->model->triangle_count, (const float *const *)poses,
 		                               numbers, frames, fps, linear, &len);
 		if (!glb) {
 			rv = mkd_reply_error(r, 503, "too_many", "out of memory");

@@ -118,14 +118,14 @@ static glb_layout layout_of(size_t nv, size_t nt, size_t frames)
 
 /* The binary chunk: base, triangles, displacements, key times, weights. */
 static void write_bin(unsigned char *bin, const glb_layout *L, const float *base,
-                      const uint32_t *triangles, const double *const *poses, double fps)
+                      const uint32_t *triangles, const float *const *poses, double fps)
 {
 	memcpy(bin, base, 12 * L->nv);
 	memcpy(bin + 12 * L->nv, triangles, 12 * L->nt);
 	for (size_t f = 0; f < L->frames; f++) {
 		unsigned char *t = bin + L->targets_at + 12 * L->nv * f;
 		for (size_t i = 0; i < 3 * L->nv; i++) {
-			float dlt = displacement(base[i], (float)poses[f][i]);
+			float dlt = displacement(base[i], poses[f][i]);
 			memcpy(t + 4 * i, &dlt, 4);
 		}
 	}
@@ -224,7 +224,7 @@ static void *pack_glb(const mmsg_buf *j, const unsigned char *bin, size_t bin_le
 }
 
 void *mkd_gltf_animation(const double *reference, size_t nv, const uint32_t *triangles,
-                         size_t nt, const double *const *poses, const uint64_t *pose_numbers,
+                         size_t nt, const float *const *poses, const uint64_t *pose_numbers,
                          size_t frames, double fps, int linear, size_t *len_out)
 {
 	glb_layout L = layout_of(nv, nt, frames);

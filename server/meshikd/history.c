@@ -8,8 +8,9 @@
  * the history, and then kept in memory and appended to by each commit;
  * positions stay on disk (<id>.hpos) and the recently asked ones are
  * cached here up to --history-cache-mb per session. Without --data-dir
- * the last --history-poses poses are kept in memory with their positions
- * and older ones are gone (410).
+ * the last --history-poses poses are kept in memory with their positions,
+ * as many as --history-cache-mb holds at most, and older ones are gone
+ * (410).
  *
  * A past pose is answered with the positions it had live: the cache or the
  * store's copy, both the exact doubles. A pose whose copy is missing or
@@ -217,7 +218,10 @@ static int push_pose(mkd_history *h, mkd_hist_pose *p, double *positions, size_t
 			entry_free(e);
 		}
 	}
-	if (h->memory && h->count >= h->keep)
+	/* memory mode: the last `keep` poses, and no more positions than the
+	 * cache cap holds (one pose at least) */
+	while (h->memory && h->count &&
+	       (h->count >= h->keep || h->cached_bytes + pos_bytes > h->cache_cap))
 		drop_oldest(h, pos_bytes);
 	if (h->count == h->cap) {
 		size_t nc = h->cap ? 2 * h->cap : 64;
@@ -629,7 +633,8 @@ void mkd_history_range(mkd_session *s, uint64_t *first, uint64_t *last, size_t *
 const char *mkd_history_storage(const mkd_session *s, size_t *keep)
 {
 	const mkd_history *h = s->hist;
-	*keep = h && h->memory ? h->keep : 0;
+	size_t fit = h ? h->cache_cap / (24 * s->model->vertex_count + 1) : 0;
+	*keep = h && h->memory ? (fit < h->keep ? (fit ? fit : 1) : h->keep) : 0;
 	return h && h->memory ? "memory" : "data-dir";
 }
 

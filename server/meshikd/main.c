@@ -144,7 +144,7 @@ static const mkd_option mkd_options[] = {
 	{"rate-burst", OPT_INT, O(rate_burst), 0, "rate-limit bucket size (2 x rate)"},
 	{"trust-proxy", OPT_FLAG, O(trust_proxy), 0, "take the client address from X-Forwarded-For (behind nginx)"},
 	{"history-poses", OPT_SIZE, O(history_poses), 0, "poses of a session kept in memory without --data-dir (256)"},
-	{"history-cache-mb", OPT_SIZE, O(history_cache_mb), 0, "past poses' positions cached per session, MiB (64)"},
+	{"history-cache-mb", OPT_SIZE, O(history_cache_mb), 0, "past poses' positions cached per session, MiB (64); without --data-dir it also caps the poses kept"},
 	{"max-notes", OPT_SIZE, O(max_notes), 0, "notes per session (1000)"},
 	{"note-max-bytes", OPT_SIZE, O(note_max_bytes), 0, "bytes of a note's text (4096)"},
 	{"export-max-poses", OPT_SIZE, O(export_max_poses), 0, "poses in one export.glb (1000)"},

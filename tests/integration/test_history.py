@@ -461,8 +461,16 @@ def memory_part(root):
     ok = (info.get("history") == {"storage": "memory", "keep": 5} and hist["storage"] == "memory"
           and [p["pose"] for p in hist["poses"]] == [4, 5, 6, 7, 8] and gone[0] == 410
           and json.loads(gone[2])["error"]["code"] == "gone" and same and rst == 410)
-    report(ok, NAME + ": without --data-dir the last 5 poses (--history-poses 5) are kept, older ones 410",
-           "info %s, poses %s, pose 3 %d, live bytes %s, restore of pose 2 %d" % (info.get("history"), [p["pose"] for p in hist["poses"]], gone[0], same, rst))
+    d.stop()
+    d = mkd.start("--quiet", "--history-poses", "5", "--history-cache-mb", "0")
+    m, s = new_session(d, fields)
+    for k in range(1, 4):
+        put(d, s, drag(handles, k))
+    st, info2 = d.json("GET", "/v1/sessions/" + s["id"], headers=bearer(s["tokens"]["viewer"]))
+    st, hist2 = d.json("GET", "/v1/sessions/%s/history" % s["id"], headers=bearer(s["tokens"]["viewer"]))
+    ok = ok and info2.get("history") == {"storage": "memory", "keep": 1} and [p["pose"] for p in hist2["poses"]] == [3]
+    report(ok, NAME + ": without --data-dir the last 5 poses (--history-poses 5) are kept, older ones 410; --history-cache-mb 0 keeps one",
+           "info %s, poses %s, pose 3 %d, live bytes %s, restore of pose 2 %d; capped %s %s" % (info.get("history"), [p["pose"] for p in hist["poses"]], gone[0], same, rst, info2.get("history"), [p["pose"] for p in hist2["poses"]]))
     d.stop()
 
 
