@@ -22,7 +22,9 @@
 //     float32 positions (GET .../poses/{n}) within one float32 ulp of the
 //     coordinates (see gltf.c);
 //   - with ../shared/data/horse (skipped, saying so, when absent): the same
-//     GLTFLoader check on a 200-pose horse history.
+//     GLTFLoader check on a 200-pose horse history, and a mirrored drag on
+//     the horse through the page's toggle: the mirror handle is at the
+//     reflected target and the pose holds the pair to 1e-9 x diagonal.
 // Skips when /usr/bin/chromium, build/meshikd or playwright-core is missing.
 // Screenshot: tests/artifacts/web-review.png. Bounded: 150 s.
 import { spawn } from 'node:child_process';
@@ -325,6 +327,29 @@ async function main() {
     }
     const gh = await gltfFrames(a, hs.id, hs.token, 1, 200);
     check('horse_gltfloader', !gh.error && gh.frames === 200 && gh.worst.every(x => x <= 0), JSON.stringify(gh).slice(0, 300));
+    // the page's mirror toggle on the horse: a drag sets the mirror vertex too
+    await a.evaluate(([id, t]) => meshik.openSession(id, t), [hs.id, hs.token]);
+    if (!(await a.evaluate(() => meshik.review.info().mirrorOn))) await a.click('#mirror');
+    await a.waitForFunction(() => meshik.review.info().mirror !== null);
+    const hm = await get(`/v1/models/${m.id}/mirror`);
+    const hlo = [0, 1, 2].map(k => Math.min(...hpos.filter((_, i) => i % 3 === k)));
+    const hhi = [0, 1, 2].map(k => Math.max(...hpos.filter((_, i) => i % 3 === k)));
+    const hdiag = dist(hlo, hhi);
+    const side = v => [0, 1, 2].reduce((t, k) => t + (hpos[3 * v + k] - hm.plane.point[k]) * hm.plane.normal[k], 0);
+    let hvtx = -1;
+    for (let v = 0; v < hn && hvtx < 0; v += 7) if (hm.map[v] >= 0 && hm.map[v] !== v && Math.abs(side(v)) > 0.05 * hdiag && v !== top && v !== low) hvtx = v;
+    await a.evaluate(v => meshik.addHandle(v), hvtx);
+    const hp0 = vec(await a.evaluate(() => meshik.positions()), hvtx);
+    const hgoal = [hp0[0] + 0.02 * hdiag, hp0[1] + 0.03 * hdiag, hp0[2]];
+    await a.evaluate(([v, g]) => meshik.dragHandle(v, g, 4), [hvtx, hgoal]);
+    const hsrv = await get(`/v1/sessions/${hs.id}`, hs.token);
+    const hpose = (await get(`/v1/sessions/${hs.id}/mesh`, hs.token)).positions;
+    const hrefl = p => { const t = [0, 1, 2].reduce((x, k) => x + (p[k] - hm.plane.point[k]) * hm.plane.normal[k], 0); return p.map((x, k) => x - 2 * t * hm.plane.normal[k]); };
+    const hmate = hm.map[hvtx];
+    const hh = hsrv.handles.find(h => h.vertex === hmate);
+    const eHold = dist(vec(hpose, hmate), hrefl(vec(hpose, hvtx))) / hdiag;
+    check('horse_mirror_drag', hh && dist(hh.position, hrefl(hgoal)) / hdiag <= 1e-12 && dist(vec(hpose, hvtx), hgoal) / hdiag <= 1e-9 && eHold <= 1e-9,
+      `vertex ${hvtx} mirror ${hmate}: mirror handle ${hh && hh.position}, pose holds the pair to ${eHold} x diagonal`);
   }
   check('no_page_errors', pageErrors.length === 0, pageErrors.join('; '));
 }
