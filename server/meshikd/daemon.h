@@ -15,6 +15,9 @@
  *   ws.c         mkd_ws_*       WebSocket connections after the upgrade
  *   multipart.c  mkd_multipart_* multipart/form-data parser
  *   meshin.c     mkd_meshin_*   meshes from JSON/OBJ/OFF/Draco, answer encoders
+ *   history.c    mkd_history_*  a session's past poses and notes (review sessions)
+ *   mirror.c     mkd_mirror_*   the mirror map across a mesh's symmetry plane
+ *   gltf.c       mkd_gltf_*     a pose sequence as a glTF 2.0 animation (.glb)
  *   ep_*.c       one file per endpoint family, mkd_ep_*
  *
  * There is no global state but the signal self-pipe in main.c: every
