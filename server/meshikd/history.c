@@ -450,10 +450,12 @@ int mkd_history_commit(mkd_session *s, uint64_t pose, const mkd_handle *prev, si
 			snprintf(msg, msz, "out of memory");
 	}
 	if (rc == 0 && h->loaded) {
-		/* the newest pose is the likeliest asked for: cached */
-		push_pose(h, &p, pos, 24 * nv);
+		/* the newest pose is the likeliest asked for: cached (push_pose
+		 * takes pos over, or frees it when out of memory) */
+		int pushed = push_pose(h, &p, pos, 24 * nv) == 0;
 		pos = NULL;
-		evict(h, 24 * nv, &h->e[h->count - 1]);
+		if (pushed)
+			evict(h, 24 * nv, &h->e[h->count - 1]);
 	}
 	pthread_mutex_unlock(&h->lock);
 	mmsg_buf_free(&rec);
