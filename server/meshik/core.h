@@ -92,10 +92,13 @@ struct meshik_workspace {
 	int helpers_started;
 	pthread_mutex_t lock;
 	pthread_cond_t go, done;
-	atomic_ulong generation;   /* +1 per job */
-	atomic_int pending;        /* helpers still running the job */
+	atomic_ulong claim;        /* the job's generation << 32 | its part count << 16 |
+	                              the next unclaimed part (workspace.c) */
+	atomic_int pending;        /* parts of the job not yet finished */
 	atomic_int sleepers;       /* helpers blocked on `go` */
-	int stopping, job_threads;
+	int stopping;
+	int late, solo;            /* jobs in a row a helper finished late; jobs left
+	                              to run on the calling thread alone (workspace.c) */
 	mk_thread_job job;
 	/* buffers: see mk_ws_reserve */
 	size_t cap_nv, cap_nt, cap_ne, cap_k;

@@ -10,9 +10,13 @@
  *
  * Threads: a work space may start up to `threads - 1` helper threads, on
  * the first solve that is allowed more than one (meshik_workspace_set_threads).
- * mk_ws_parallel hands every thread the same function and a thread index;
- * the sweeps split triangles and vertices by index, and each thread sums
- * into its own buffer, so no two threads write the same memory.
+ * mk_ws_parallel splits a job into n parts; the sweeps split triangles and
+ * vertices by part index, and each part sums into its own buffer, so no two
+ * parts write the same memory. Parts are claimed, not assigned: the calling
+ * thread runs every part that no helper has taken, so a helper the kernel
+ * has descheduled (a loaded machine) delays nobody. Each part's output
+ * depends on its index only, so the answer is the same bit for bit
+ * whichever thread ran it.
  */
 #include "core.h"
 #include "regions.h"
@@ -38,36 +42,55 @@ static inline void cpu_relax(void)
 #endif
 }
 
+/* The claim word: generation, part count, next part. */
+#define CLAIM_GEN(v) ((unsigned long)(v) >> 32)
+#define CLAIM_PARTS(v) ((int)(((v) >> 16) & 0xffff))
+#define CLAIM_NEXT(v) ((int)((v) & 0xffff))
+
+/* Runs parts of the job of generation gen until none is left unclaimed.
+ * The job's fields are read after a successful claim: the job cannot be
+ * replaced while one of its parts is outstanding. */
+static int run_parts(meshik_workspace *ws, unsigned long gen)
+{
+	for (int ran = 0;; ran++) {
+		unsigned long v = atomic_load(&ws->claim);
+		if (CLAIM_GEN(v) != gen || CLAIM_NEXT(v) >= CLAIM_PARTS(v))
+			return ran;
+		if (!atomic_compare_exchange_weak(&ws->claim, &v, v + 1)) {
+			ran--;
+			continue;
+		}
+		mk_thread_job job = ws->job;
+		job.fn(job.ctx, CLAIM_NEXT(v), CLAIM_PARTS(v));
+		if (atomic_fetch_sub(&ws->pending, 1) == 1) {
+			pthread_mutex_lock(&ws->lock);
+			pthread_cond_signal(&ws->done);
+			pthread_mutex_unlock(&ws->lock);
+		}
+	}
+}
+
 static void *helper_main(void *arg)
 {
 	helper_arg *h = arg;
 	meshik_workspace *ws = h->ws;
-	int tid = h->tid;
 	free(h);
 	unsigned long seen = 0;
 	for (;;) {
-		for (int spin = 0; spin < MK_SPINS && atomic_load(&ws->generation) == seen; spin++)
+		for (int spin = 0; spin < MK_SPINS && CLAIM_GEN(atomic_load(&ws->claim)) == seen; spin++)
 			cpu_relax();
-		if (atomic_load(&ws->generation) == seen) {
+		if (CLAIM_GEN(atomic_load(&ws->claim)) == seen) {
 			pthread_mutex_lock(&ws->lock);
 			atomic_fetch_add(&ws->sleepers, 1);
-			while (atomic_load(&ws->generation) == seen && !ws->stopping)
+			while (CLAIM_GEN(atomic_load(&ws->claim)) == seen && !ws->stopping)
 				pthread_cond_wait(&ws->go, &ws->lock);
 			atomic_fetch_sub(&ws->sleepers, 1);
 			int stop = ws->stopping;
 			pthread_mutex_unlock(&ws->lock);
 			if (stop) break;
 		}
-		seen = atomic_load(&ws->generation);
-		mk_thread_job job = ws->job;
-		int n = ws->job_threads;
-		if (tid < n)
-			job.fn(job.ctx, tid, n);
-		if (atomic_fetch_sub(&ws->pending, 1) == 1) {
-			pthread_mutex_lock(&ws->lock);
-			pthread_cond_signal(&ws->done);
-			pthread_mutex_unlock(&ws->lock);
-		}
+		seen = CLAIM_GEN(atomic_load(&ws->claim));
+		run_parts(ws, seen);
 	}
 	return NULL;
 }
@@ -103,6 +126,27 @@ void mk_split(size_t count, int tid, int n, size_t *lo, size_t *hi)
 	*hi = count * (size_t)(tid + 1) / (size_t)n;
 }
 
+/* A helper that finishes its part later than the calling thread took for
+ * one of its own was not running: on a loaded machine the kernel
+ * deschedules it, and a frame then waits for it (the horse's drag frames
+ * took 4x longer with two threads than with one beside two busy
+ * processes). After two such jobs in a row the calling thread runs the
+ * next MK_SOLO_JOBS jobs alone, every part in turn, then tries the helpers
+ * again. The parts are the same, so the answer is too. */
+#define MK_SOLO_JOBS 64
+
+static void note_lateness(meshik_workspace *ws, int own, int n, double own_ms, double wait_ms)
+{
+	if (own > 0 && own < n && wait_ms > own_ms / own) {
+		if (++ws->late >= 2) {
+			ws->solo = MK_SOLO_JOBS;
+			ws->late = 0;
+		}
+	} else {
+		ws->late = 0;
+	}
+}
+
 void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ctx)
 {
 	if (ws->use > 1) start_helpers(ws);
@@ -111,17 +155,24 @@ void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ct
 		fn(ctx, 0, 1);
 		return;
 	}
+	if (ws->solo > 0) {
+		ws->solo--;
+		for (int part = 0; part < n; part++) fn(ctx, part, n);
+		return;
+	}
 	ws->job.fn = fn;
 	ws->job.ctx = ctx;
-	ws->job_threads = n;
-	atomic_store(&ws->pending, ws->helpers_started);
-	atomic_fetch_add(&ws->generation, 1); /* publishes the job (seq_cst) */
+	atomic_store(&ws->pending, n);
+	unsigned long gen = CLAIM_GEN(atomic_load(&ws->claim)) + 1;
+	atomic_store(&ws->claim, gen << 32 | (unsigned long)n << 16); /* publishes the job (seq_cst) */
 	if (atomic_load(&ws->sleepers) > 0) {
 		pthread_mutex_lock(&ws->lock);
 		pthread_cond_broadcast(&ws->go);
 		pthread_mutex_unlock(&ws->lock);
 	}
-	fn(ctx, 0, n);
+	double t0 = mk_now_ms();
+	int own = run_parts(ws, gen);
+	double t1 = mk_now_ms();
 	for (int spin = 0; spin < MK_SPINS && atomic_load(&ws->pending) > 0; spin++)
 		cpu_relax();
 	if (atomic_load(&ws->pending) > 0) {
@@ -130,6 +181,7 @@ void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ct
 			pthread_cond_wait(&ws->done, &ws->lock);
 		pthread_mutex_unlock(&ws->lock);
 	}
+	note_lateness(ws, own, n, t1 - t0, mk_now_ms() - t1);
 }
 
 meshik_workspace *meshik_workspace_create(int threads, meshik_error *err)

@@ -400,6 +400,45 @@ static void test_workspace_reuse(void)
 	      "code %d", err.code);
 }
 
+/* The threads of a work space claim a solve's parts as they come (a
+ * descheduled helper's part is run by the caller), so which thread runs
+ * which part changes from run to run. Each part writes only its own
+ * buffer, so a drag solved again on fresh 3-thread work spaces gives the
+ * same bits every time. */
+static void test_parts_any_thread(void)
+{
+	size_t seg = 24, ring = 10;
+	mesh b = bar_mesh(seg, ring);
+	double *ex[3] = {bar_pose(seg, ring, 0, 0), bar_pose(seg, ring, 0.9, 0.2), bar_pose(seg, ring, -0.5, 0.6)};
+	meshik_model_desc d = {b.nv, b.nt, 3, b.ref, b.tri, (const double *const *)ex};
+	meshik_model *m = meshik_model_create(&d, NULL);
+	double *target = bar_pose(seg, ring, 0.4, 0.3);
+	uint32_t hv[3] = {0, (uint32_t)(seg * ring + 1), (uint32_t)(seg / 2 * ring)};
+	double *first = malloc(3 * b.nv * sizeof(double)), *x = malloc(3 * b.nv * sizeof(double));
+	int rc_all = 0, same = 1;
+	for (int run = 0; run < 6; run++) {
+		meshik_workspace *ws = meshik_workspace_create(3, NULL);
+		meshik_solver *s = meshik_solver_create(m, NULL, NULL);
+		for (int frame = 0; frame < 8; frame++) {
+			double hp[9];
+			for (int h = 0; h < 3; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
+			hp[1] += 0.02 * frame;
+			meshik_solver_set_handles(s, hv, hp, 3, NULL);
+			rc_all |= meshik_solver_solve_with(s, ws, x, NULL, NULL, NULL);
+			if (run == 0 && frame == 7) memcpy(first, x, 3 * b.nv * sizeof(double));
+		}
+		if (run > 0) same &= memcmp(first, x, 3 * b.nv * sizeof(double)) == 0;
+		meshik_solver_destroy(s);
+		meshik_workspace_destroy(ws);
+	}
+	CHECK("a 3-thread work space gives the same bits whichever thread runs which part", rc_all == 0 && same,
+	      "rc %d, same %d", rc_all, same);
+	meshik_model_release(m);
+	free(first); free(x); free(target);
+	for (int i = 0; i < 3; i++) free(ex[i]);
+	free(b.tri); free(b.ref);
+}
+
 /* A session that receives a handle move in one piece or in up to 24
  * coalesced parts, warm-starting each solve from the last, ends where a
  * cold solve of the last handles does, to 1e-5 of the bar's size (what
@@ -460,6 +499,7 @@ int main(void)
 	compare_case("linear, hard handles", 8, 6, MESHIK_LINEAR, 0);
 	compare_case("linear, soft handles", 7, 5, MESHIK_LINEAR, 20);
 	test_workspace_reuse();
+	test_parts_any_thread();
 	test_warm_equals_cold();
 	return CHECK_DONE();
 }
