@@ -54,6 +54,7 @@ struct meshik_model {
 	size_t nblocks;
 	double bounds[6];
 	double diag;            /* bounding-box diagonal */
+	size_t *collapsed;      /* 2 ne: per example, triangles collapsed to zero area and the first (SIZE_MAX: none) */
 	double preprocess_ms;
 	size_t memory;
 };
@@ -188,6 +189,17 @@ void mk_rotation_exp_jacobian(const double v[3], double R[9], double J[9]);
  * for positions pos (3 nv); the fourth vertex is computed from the normal.
  * Returns -1 if the triangle is degenerate. */
 int mk_tet_edges(const double *pos, const uint32_t *t, double E[9]);
+/* The edge matrix of triangle t where it collapsed in pose pos (mk_tet_edges
+ * refused it): its two edges as they are, the fourth vertex along `around`
+ * (a surface normal there, any length, may be zero) made perpendicular to
+ * the collapsed line, else along the reference normal, at the reference
+ * height; Eref is the reference's edge matrix. Always finite. */
+void mk_tet_edges_collapsed(const double *pos, const uint32_t *t, const double Eref[9], const double around[3],
+                            double E[9]);
+/* The sum of (p1-p0) x (p2-p0) over the triangles at t's three vertices in
+ * pose pos; vt_start (nv + 1) / vt list each vertex's triangles. */
+void mk_surface_normal_around(const double *pos, const uint32_t *tri, const size_t *vt_start, const uint32_t *vt,
+                              const uint32_t *t, double out[3]);
 /* The condensed operator of a triangle from its V^{-1}. */
 void mk_tri_op_from_vinv(const double vinv[9], mk_tri_op *op);
 /* Builds M = sum Gh^T Gh (upper), nv x nv. NULL on allocation failure. */

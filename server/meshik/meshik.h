@@ -191,12 +191,18 @@ typedef struct meshik_model_desc {
 
 /*
  * Validates and preprocesses a model: checks the reference with
- * meshik_mesh_validate, checks every example (finite, non-degenerate in the
- * same triangles), builds G, the example features, and the polar
- * decompositions and rotation logs for the nonlinear space. Copies what it
+ * meshik_mesh_validate (a triangle of zero area there is MESHIK_EMESH: its
+ * gradient operator needs the area), checks every example (finite), builds
+ * G, the example features, and the polar decompositions and rotation logs for the nonlinear space. Copies what it
  * needs; desc's arrays may be freed afterwards. The caller holds one
  * reference. Errors: MESHIK_EINVAL, MESHIK_EMESH (reference),
  * MESHIK_EMISMATCH (an example: the message names it), MESHIK_ENOMEM.
+ * A triangle may collapse to zero area in an example (Draco's default
+ * 11-bit quantization does that to small triangles): that is a legitimate
+ * pose, counted (meshik_model_collapsed_count). Its gradient is
+ * rank-deficient; its fourth vertex is taken along the example's surface
+ * normal around it, at the reference tetrahedron's height (features.c), so
+ * its rotation is that of the surrounding surface and nothing is NaN.
  */
 meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *err);
 
@@ -219,6 +225,10 @@ void meshik_model_bounds(const meshik_model *model, double min[3], double max[3]
 size_t meshik_model_memory_bytes(const meshik_model *model);
 /* Wall time meshik_model_create spent, in milliseconds. */
 double meshik_model_preprocess_ms(const meshik_model *model);
+/* The number of triangles that collapse to zero area in example `example`
+ * (0-based); *first (first may be NULL) gets the lowest such triangle, or
+ * SIZE_MAX if there is none. 0 and SIZE_MAX for an example out of range. */
+size_t meshik_model_collapsed_count(const meshik_model *model, size_t example, size_t *first);
 
 /*
  * Deformation gradients of a pose of the model's mesh: for every triangle

@@ -60,7 +60,67 @@ static void model_free(meshik_model *m)
 	free(m->op);
 	free(m->rs);
 	free(m->opb);
+	free(m->collapsed);
 	free(m);
+}
+
+/* Each vertex's triangles (CSR: the triangles of v are vt[start[v] ..
+ * start[v+1]-1]); 0 or -1 when out of memory. */
+static int vertex_triangles(const meshik_model *m, size_t **start_out, uint32_t **vt_out)
+{
+	size_t *start = calloc(m->nv + 1, sizeof *start);
+	uint32_t *vt = malloc(3 * m->nt * sizeof *vt);
+	if (!start || !vt) {
+		free(start);
+		free(vt);
+		return -1;
+	}
+	for (size_t k = 0; k < 3 * m->nt; k++) start[m->tri[k] + 1]++;
+	for (size_t v = 0; v < m->nv; v++) start[v + 1] += start[v];
+	for (size_t j = 0; j < m->nt; j++)
+		for (int k = 0; k < 3; k++) vt[start[m->tri[3 * j + k]]++] = (uint32_t)j;
+	for (size_t v = m->nv; v > 0; v--) start[v] = start[v - 1]; /* the fill moved each start to the next */
+	start[0] = 0;
+	*start_out = start;
+	*vt_out = vt;
+	return 0;
+}
+
+/* The examples' gradients T_ij = E_ij V_j^{-1} into feat (ne blocks of 9
+ * nt). A triangle collapsed in an example is a legitimate pose (it is
+ * counted in m->collapsed): its fourth vertex comes from the surface around
+ * it (mk_tet_edges_collapsed); the vertex-to-triangle lists that needs are
+ * built on the first one. */
+static int example_gradients(meshik_model *m, const double *const *examples, double *feat, meshik_error *err)
+{
+	const size_t nt = m->nt;
+	size_t *vt_start = NULL;
+	uint32_t *vt = NULL;
+	int rc = 0;
+	for (size_t i = 0; i < m->ne && rc == 0; i++) {
+		m->collapsed[2 * i] = 0;
+		m->collapsed[2 * i + 1] = SIZE_MAX;
+		for (size_t j = 0; j < nt; j++) {
+			const uint32_t *t = m->tri + 3 * j;
+			double E[9];
+			if (mk_tet_edges(examples[i], t, E) != 0) {
+				double Eref[9], around[3];
+				if (!vt && vertex_triangles(m, &vt_start, &vt) != 0) {
+					rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for the vertex-triangle lists");
+					break;
+				}
+				mk_tet_edges(m->ref, t, Eref); /* the reference passed: never fails */
+				mk_surface_normal_around(examples[i], m->tri, vt_start, vt, t, around);
+				mk_tet_edges_collapsed(examples[i], t, Eref, around, E);
+				if (m->collapsed[2 * i]++ == 0)
+					m->collapsed[2 * i + 1] = j;
+			}
+			mk_mat3_mul(E, m->vinv + 9 * j, feat + (i * nt + j) * 9);
+		}
+	}
+	free(vt_start);
+	free(vt);
+	return rc;
 }
 
 meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *err)
@@ -112,10 +172,11 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 	m->comp = malloc(nv * sizeof(uint32_t));
 	m->vinv = malloc(9 * nt * sizeof(double));
 	m->op = malloc(nt * sizeof *m->op);
+	m->collapsed = malloc(2 * ne * sizeof *m->collapsed);
 	feat = malloc(9 * nt * ne * sizeof(double));
 	used = calloc(nv, 1);
 	label = malloc(nv * sizeof(uint32_t));
-	if (!m->ref || !m->tri || !m->comp || !m->vinv || !m->op || !feat || !used || !label) {
+	if (!m->ref || !m->tri || !m->comp || !m->vinv || !m->op || !m->collapsed || !feat || !used || !label) {
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory for a model of %zu vertices", nv);
 		goto fail;
 	}
@@ -158,16 +219,8 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 		}
 		mk_tri_op_from_vinv(m->vinv + 9 * j, m->op + j);
 	}
-	for (size_t i = 0; i < ne; i++)
-		for (size_t j = 0; j < nt; j++) {
-			double E[9];
-			if (mk_tet_edges(desc->examples[i], m->tri + 3 * j, E) != 0) {
-				meshik_fail(err, MESHIK_EMESH, "example %zu: triangle %zu (%u %u %u) is degenerate", i, j,
-				            m->tri[3 * j], m->tri[3 * j + 1], m->tri[3 * j + 2]);
-				goto fail;
-			}
-			mk_mat3_mul(E, m->vinv + 9 * j, feat + (i * nt + j) * 9);
-		}
+	if (example_gradients(m, desc->examples, feat, err) != 0)
+		goto fail;
 	if (mk_featspace_init(m, feat, err) != 0)
 		goto fail;
 
@@ -232,6 +285,13 @@ const double *meshik_model_reference(const meshik_model *m) { return m ? m->ref 
 const uint32_t *meshik_model_triangles(const meshik_model *m) { return m ? m->tri : NULL; }
 size_t meshik_model_memory_bytes(const meshik_model *m) { return m ? m->memory : 0; }
 double meshik_model_preprocess_ms(const meshik_model *m) { return m ? m->preprocess_ms : 0; }
+
+size_t meshik_model_collapsed_count(const meshik_model *m, size_t example, size_t *first)
+{
+	int ok = m && example < m->ne;
+	if (first) *first = ok ? m->collapsed[2 * example + 1] : SIZE_MAX;
+	return ok ? m->collapsed[2 * example] : 0;
+}
 
 void meshik_model_bounds(const meshik_model *m, double mn[3], double mx[3])
 {

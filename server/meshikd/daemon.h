@@ -164,6 +164,7 @@ typedef struct mkd_model {
 	double stored_preprocess_ms; /* summary values kept for unloaded models */
 	size_t stored_memory_bytes;
 	size_t vertex_count, triangle_count, example_count, component_count;
+	size_t collapsed_count;  /* triangles collapsed to zero area, summed over the examples */
 	double bmin[3], bmax[3];
 	/* quant16 session box (mframe_session_box of bmin..bmax): announced in
 	 * every session's welcome; frames of poses inside it carry no box.
@@ -365,6 +366,9 @@ mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char
 mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id); /* retained */
 /* A model with a fresh random id, not registered (takes over `model`). */
 mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name);
+/* Logs one warning line per example of m (loaded) with triangles collapsed
+ * to zero area: how many, and the first. */
+void mkd_log_collapsed(const mkd_model *m);
 /* Registers m (the registry retains it). 0, or -1 at the cap / a taken id. */
 int mkd_registry_insert_model(mkd_daemon *d, mkd_model *m);
 /* Removes the model and closes its sessions. Returns 0 or -1 if unknown. */

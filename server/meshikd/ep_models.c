@@ -33,6 +33,8 @@ static cJSON *model_summary(const mkd_model *m)
 	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
 	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
 	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
+	/* triangles of zero area in the examples (a legitimate pose; PROTOCOL.md) */
+	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
 	/* (a model restored from the store and not used yet reports what it
 	 * had when it was made) */
 	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
@@ -106,6 +108,7 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 	mkd_log("model %s \"%s\": %zu vertices, %zu triangles, %zu examples, preprocessed in %.1f ms",
 	        m->id, m->name, m->vertex_count, m->triangle_count, m->example_count,
 	        meshik_model_preprocess_ms(m->model));
+	mkd_log_collapsed(m);
 	cJSON *o = model_summary(m);
 	mkd_model_release(m);
 	return mkd_reply_cjson(r, 201, o);

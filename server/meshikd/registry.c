@@ -118,6 +118,8 @@ mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 	m->triangle_count = meshik_model_triangle_count(model);
 	m->example_count = meshik_model_example_count(model);
 	m->component_count = meshik_model_component_count(model);
+	for (size_t i = 0; i < m->example_count; i++)
+		m->collapsed_count += meshik_model_collapsed_count(model, i, NULL);
 	m->stored_preprocess_ms = meshik_model_preprocess_ms(model);
 	m->stored_memory_bytes = meshik_model_memory_bytes(model);
 	meshik_model_bounds(model, m->bmin, m->bmax);
@@ -125,6 +127,19 @@ mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 	pthread_mutex_init(&m->load_lock, NULL);
 	atomic_store(&m->refcount, 1);
 	return m;
+}
+
+void mkd_log_collapsed(const mkd_model *m)
+{
+	const uint32_t *tri = m->model ? meshik_model_triangles(m->model) : NULL;
+	for (size_t i = 0; tri && i < m->example_count; i++) {
+		size_t first, n = meshik_model_collapsed_count(m->model, i, &first);
+		if (n)
+			mkd_log("model %s \"%s\": warning: example %zu: %zu triangle%s collapsed to zero area "
+			        "(first: triangle %zu (%u %u %u)); accepted as posed, each with its fourth vertex along "
+			        "the surface normal around it", m->id, m->name, i, n, n == 1 ? "" : "s", first,
+			        tri[3 * first], tri[3 * first + 1], tri[3 * first + 2]);
+	}
 }
 
 /* The registered model / session with that id, or NULL; not retained.

@@ -520,6 +520,7 @@ int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *de
 	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
 	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
 	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
+	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
 	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
 	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
 	cJSON_AddItemToObject(o, "bounds", bounds_json(m->bmin, m->bmax));
@@ -653,6 +654,10 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	m->name = strdup(jname->valuestring);
 	m->stored_preprocess_ms = jpp->valuedouble;
 	m->stored_memory_bytes = mem;
+	/* records from before collapsed example triangles were accepted have
+	 * no count: such a model had none */
+	if (get_size(o, "collapsed_triangles", &m->collapsed_count))
+		m->collapsed_count = 0;
 	cJSON_Delete(o);
 	if (!m->name) {
 		free(m);

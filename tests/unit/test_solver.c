@@ -489,8 +489,15 @@ static void test_bad_input(const bar *b)
 	CHECK("a NaN in an example is rejected", !meshik_model_create(&d, &err) && err.code == MESHIK_EMESH, "%s", err.message);
 	memcpy(ex[0] + 3 * b->tri[1], ex[0] + 3 * b->tri[0], 3 * sizeof(double));
 	ex[0][7] = 0;
-	CHECK("a triangle degenerate in an example is rejected", !meshik_model_create(&d, &err) && err.code == MESHIK_EMESH,
-	      "%s", err.message);
+	/* issue 13: a triangle collapsed in an example is a legitimate pose
+	 * (Draco's default quantization makes them), accepted and counted;
+	 * tests/unit/test_collapsed.c checks its gradient */
+	meshik_model *mc = meshik_model_create(&d, &err);
+	size_t first_collapsed = 0;
+	CHECK("a triangle collapsed in an example is accepted and counted",
+	      mc && meshik_model_collapsed_count(mc, 0, &first_collapsed) >= 1 && first_collapsed == 0, "%s",
+	      mc ? "not counted" : err.message);
+	meshik_model_release(mc);
 	/* two components, handles on one only */
 	size_t nv2 = 2 * b->nv, nt2 = 2 * b->nt;
 	double *ref2 = malloc(3 * nv2 * sizeof(double));
