@@ -1,8 +1,11 @@
 #!/bin/bash
 # tests/demo.sh BUILD_DIR - `make demo`: starts meshikd with the built-in
-# generated model "demo-bar" on localhost (port 8080, or $MESHIK_PORT),
-# prints the browser front-end's URL and a curl line that creates a session
-# and poses the bar, and stays in the foreground until Ctrl-C.
+# generated model "demo-bar" (id mdemobar, a finger with two joints) on
+# localhost (port 8080, or $MESHIK_PORT; 0 = any free port), prints the
+# browser front-end's URL and shell lines that create a session, pose the
+# finger and give the session's link for the browser, and stays in the
+# foreground until Ctrl-C. tests/integration/test_demo.sh pastes the printed
+# lines and checks their answers: keep the two in step.
 B=${1:-build}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 case "$B" in /*) ;; *) B=$ROOT/$B ;; esac
@@ -20,18 +23,22 @@ P=$(cat "$TMP/port")
 U=http://127.0.0.1:$P
 cat <<MSG
 
-  meshikd is running with the model "demo-bar" (a bar of 40 segments x 12
-  vertices per ring; examples: straight and bent by 90 degrees).
+  meshikd is running with the model "demo-bar" (id mdemobar): a finger, a tube
+  of 40 segments x 12 vertices with two joints; its examples are straight,
+  bent 90 degrees at the first joint, and bent 90 degrees at both.
 
   Browser front-end:  $U/
+                      (opens a session on it: click the tip, drag the arrows)
   Metrics:            $U/metrics
 
-  Pose it from a shell (creates a session, holds one end, moves the other):
+  Pose it from a shell: create a session, hold the base (vertices 492, 0, 6),
+  move the tip (vertex 493) to where both joints bend by 60 degrees; the
+  answer's "weights" mix the three examples. Paste these lines:
 
-    S=\$(curl -s -X POST $U/v1/sessions -H 'Content-Type: application/json' -d '{"model":"m1"}'); \\
-    ID=\$(echo "\$S" | sed 's/.*"id":"\\([^"]*\\)".*/\\1/'); TOK=\$(echo "\$S" | sed 's/.*"token":"\\([^"]*\\)".*/\\1/'); \\
-    curl -s -X PUT $U/v1/sessions/\$ID/handles -H "Authorization: Bearer \$TOK" -H 'Content-Type: application/json' \\
-      -d '{"seq":1,"handles":[{"vertex":0,"position":[0,0,0]},{"vertex":480,"position":[2.6,1.6,0]}]}' | head -c 300; echo
+    S=\$(curl -s -X POST $U/v1/sessions -d '{"model":"mdemobar"}'); echo "\$S" | head -c 150; echo
+    ID=\$(echo "\$S" | sed 's/.*"id":"\\([^"]*\\)".*/\\1/'); TOK=\$(echo "\$S" | sed 's/.*"token":"\\([^"]*\\)".*/\\1/')
+    curl -s -X PUT $U/v1/sessions/\$ID/handles -H "Authorization: Bearer \$TOK" -d '{"seq":1,"handles":[{"vertex":492,"position":[0,0,0]},{"vertex":0,"position":[0,0.2,0]},{"vertex":6,"position":[0,-0.2,0]},{"vertex":493,"position":[1.39,2.42,0]}]}' | head -c 300; echo
+    echo "the same session in the browser: $U/#session=\$ID&token=\$TOK"
 
   Ctrl-C stops the daemon.
 

@@ -488,6 +488,21 @@ size_t meshik_bar_triangle_count(size_t segments, size_t ring);
 void meshik_bar_generate(size_t segments, size_t ring, double length, double radius,
                          double bend_angle, double *positions, uint32_t *triangles);
 
+/*
+ * The same tube (same vertex order and triangles as meshik_bar_generate for
+ * the same segments and ring) bent at joints, like a finger: the centre line
+ * (length `length`) is straight except over [joint_at[i] - joint_width / 2,
+ * joint_at[i] + joint_width / 2] (arc lengths from the base), where it turns
+ * evenly by joint_angle[i] radians in the xy plane (towards +y for a
+ * positive angle). Rings stay perpendicular to the centre line; keep
+ * radius * |joint_angle[i]| / joint_width below 1 so the inner side does not
+ * fold. All angles 0: the straight bar. Preconditions as for
+ * meshik_bar_generate; joint_width > 0.
+ */
+void meshik_jointed_bar_generate(size_t segments, size_t ring, double length, double radius, size_t joints,
+                                 const double *joint_at, const double *joint_angle, double joint_width,
+                                 double *positions, uint32_t *triangles);
+
 #ifdef __cplusplus
 }
 #endif

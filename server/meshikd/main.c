@@ -131,7 +131,7 @@ static const mkd_option mkd_options[] = {
 	{"ws-idle-s", OPT_INT, O(ws_idle_s), 0, "WebSocket idle timeout in seconds (120)"},
 	{"http-timeout-s", OPT_INT, O(http_timeout_s), 0, "idle HTTP connection timeout (60)"},
 	{"web-root", OPT_STR, O(web_root), sizeof(((mkd_config *)0)->web_root), "browser front-end directory (<dir of binary>/web)"},
-	{"demo", OPT_FLAG, O(demo), 0, "load the generated model \"demo-bar\" at start"},
+	{"demo", OPT_FLAG, O(demo), 0, "load the generated model \"demo-bar\" (a finger with two joints) at start"},
 	{"quiet", OPT_FLAG, O(quiet), 0, "no request log lines"},
 	{"data-dir", OPT_STR, O(data_dir), sizeof(((mkd_config *)0)->data_dir), "durable store for models and sessions (none: nothing persisted)"},
 	{"replica", OPT_STR, O(replica), sizeof(((mkd_config *)0)->replica), "this replica's name, in X-Meshik-Replica (<hostname>:<port>)"},
@@ -396,20 +396,29 @@ static int parse_args(mkd_config *c, int argc, char **argv)
 /* The demo model                                                           */
 /* ------------------------------------------------------------------------ */
 
+/* "demo-bar": a finger, a tube of 40 segments x 12 vertices (length 4,
+ * radius 0.2) with two joints at a third and two thirds of its length;
+ * examples straight, bent 90 degrees at the first joint, and bent 90
+ * degrees at both. The example space has two degrees of freedom, so a drag
+ * of the tip bends both joints in proportion, as a finger does. The name
+ * and id stay those of the earlier one-bend bar, which clients know. */
 static int load_demo(mkd_daemon *d)
 {
 	const size_t segs = 40, ring = 12;
+	const double pi = 3.14159265358979323846, len = 4.0, radius = 0.2, width = 0.8;
+	const double at[2] = {len / 3, 2 * len / 3};
+	const double bends[3][2] = {{0, 0}, {pi / 2, 0}, {pi / 2, pi / 2}};
 	size_t nv = meshik_bar_vertex_count(segs, ring), nt = meshik_bar_triangle_count(segs, ring);
-	double *straight = malloc(3 * nv * sizeof(double));
-	double *bent = malloc(3 * nv * sizeof(double));
+	double *pose[3];
 	uint32_t *tri = malloc(3 * nt * sizeof(uint32_t));
-	int rc = -1;
-	if (straight && bent && tri) {
-		const double pi = 3.14159265358979323846;
-		meshik_bar_generate(segs, ring, 4.0, 0.25, 0.0, straight, tri);
-		meshik_bar_generate(segs, ring, 4.0, 0.25, pi / 2, bent, NULL);
-		const double *ex[2] = {straight, bent};
-		meshik_model_desc desc = {nv, nt, 2, straight, tri, ex};
+	int rc = -1, ok = tri != NULL;
+	for (int k = 0; k < 3; k++)
+		ok &= (pose[k] = malloc(3 * nv * sizeof(double))) != NULL;
+	if (ok) {
+		for (int k = 0; k < 3; k++)
+			meshik_jointed_bar_generate(segs, ring, len, radius, 2, at, bends[k], width, pose[k], k ? NULL : tri);
+		const double *ex[3] = {pose[0], pose[1], pose[2]};
+		meshik_model_desc desc = {nv, nt, 3, pose[0], tri, ex};
 		meshik_error err;
 		/* A fixed id, so that a restart on the same --data-dir finds the
 		 * demo model (and its sessions) it stored before. */
@@ -431,17 +440,18 @@ static int load_demo(mkd_daemon *d)
 				}
 			}
 			if (mm) {
-				mkd_log("demo: model %s \"demo-bar\": %zu vertices, %zu triangles, 2 examples "
-				        "(straight, bent 90 degrees); handles e.g. vertices 0 (one end) and "
-				        "%zu (the other end)",
-				        mm->id, nv, nt, segs * ring);
+				mkd_log("demo: model %s \"demo-bar\": %zu vertices, %zu triangles, %zu examples "
+				        "(a finger: straight, bent at one joint, bent at both); handles e.g. the base "
+				        "centre %zu and the tip centre %zu",
+				        mm->id, mm->vertex_count, mm->triangle_count, mm->example_count,
+				        (segs + 1) * ring, (segs + 1) * ring + 1);
 				mkd_model_release(mm);
 				rc = 0;
 			}
 		}
 	}
-	free(straight);
-	free(bent);
+	for (int k = 0; k < 3; k++)
+		free(pose[k]); /* each was assigned, NULL or not */
 	free(tri);
 	return rc;
 }
