@@ -33,6 +33,11 @@ import { OBJExporter } from 'three/addons/exporters/OBJExporter.js';
 import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
 import { api, Session, MeshikError, closeText } from './proto.js';
 
+// The model list is asked for before anything else (WebGL's set-up below
+// takes a while in software): the landing needs it to open a session.
+const firstModels = api('/v1/models');
+firstModels.catch(() => {});  // its error is shown where it is awaited
+
 const $ = id => document.getElementById(id);
 
 const state = {
@@ -140,12 +145,15 @@ surface.name = 'meshik-pose';
 const wire = new THREE.Mesh(geometry, new THREE.MeshBasicMaterial({
   color: 0x0b0e13, wireframe: true, transparent: true, opacity: 0.18,
 }));
-surface.visible = wire.visible = false;
 scene.add(surface, wire);
 const markers = new THREE.Group();
 scene.add(markers);
 let markerRadius = 0.03;
 const markerGeometry = new THREE.SphereGeometry(1, 16, 12);
+// The shaders compile now, while the model and session download, not in
+// the first frame (in software WebGL that is the slowest step of a load).
+if (renderer) renderer.compileAsync(scene, camera).catch(() => {});
+surface.visible = wire.visible = false;
 
 function resize() {
   const w = viewport.clientWidth, h = viewport.clientHeight;
@@ -652,18 +660,38 @@ function saveTokens(id, tokens) {
   try { localStorage.setItem(tokensKey(id), JSON.stringify(tokens)); } catch (e) { /* private mode */ }
 }
 
-async function openSession(id, token) {
+// Closes this page's connection to its session (the session itself lives on).
+function leaveSession() {
   if (session) { session.close(); session = null; }
   if (retryTimer) { clearTimeout(retryTimer); retryTimer = null; }
   retries = 0;
   state.connected = false;
+}
+
+// A model's summary and reference mesh, fetched once for the model last
+// asked for (models never change; the landing asks before its session
+// exists, so both downloads overlap the session's creation).
+let modelFetch = null;
+function modelData(id) {
+  if (!modelFetch || modelFetch.id !== id) {
+    const p = Promise.all([api(`/v1/models/${encodeURIComponent(id)}`), api(`/v1/models/${encodeURIComponent(id)}/mesh`)]);
+    modelFetch = { id, p };
+    p.catch(() => { if (modelFetch && modelFetch.p === p) modelFetch = null; });
+  }
+  return modelFetch.p;
+}
+
+// known: what the server said of the session when it created it ({model,
+// mode, role}), so that a page that just made it need not ask again.
+async function openSession(id, token, known = null) {
+  leaveSession();
   undoStack = []; redoStack = []; optimistic = []; serverHandles = [];
   myIds.clear();
   select(null);
   state.timings.open = performance.now();
   // The session's own answer first: a wrong token or a gone session gets
   // the server's words here (a refused WebSocket only says "closed").
-  const info = await api(`/v1/sessions/${encodeURIComponent(id)}`, { token });
+  const info = known || await api(`/v1/sessions/${encodeURIComponent(id)}`, { token });
   state.sessionId = id; state.token = token; state.mode = info.mode;
   state.replica = null;
   state.role = null;
@@ -672,10 +700,7 @@ async function openSession(id, token) {
   meshReady = false;
   heldWelcome = null;
   connect();  // while the mesh downloads; its welcome waits for the mesh
-  const [summary, mesh] = await Promise.all([
-    api(`/v1/models/${encodeURIComponent(info.model)}`),
-    api(`/v1/models/${encodeURIComponent(info.model)}/mesh`),
-  ]);
+  const [summary, mesh] = await modelData(info.model);
   state.model = summary;
   if ([...$('model-select').options].some(o => o.value === summary.id)) $('model-select').value = summary.id;
   state.timings.mesh = performance.now();
@@ -694,10 +719,14 @@ async function openSession(id, token) {
 }
 
 async function createSession(modelId, mode) {
+  // The page leaves the session it shows at once: until the new one
+  // welcomes it, it is connected to none (not still to the old one).
+  leaveSession();
+  renderButtons();
   const s = await api('/v1/sessions', { json: { model: modelId, mode } });
   // The only time the server hands out the editor's and viewer's tokens.
   if (s.tokens && typeof s.tokens === 'object') saveTokens(s.id, s.tokens);
-  await openSession(s.id, s.token);
+  await openSession(s.id, s.token, typeof s.model === 'string' && typeof s.mode === 'string' ? s : null);
   return s;
 }
 
@@ -736,8 +765,10 @@ async function deleteSession() {
   return true;
 }
 
+let modelsAsked = false;
 async function refreshModels(selectId) {
-  const r = await api('/v1/models');
+  const r = modelsAsked ? await api('/v1/models') : await firstModels;
+  modelsAsked = true;
   state.models = r.models || [];
   const sel = $('model-select');
   sel.textContent = '';
@@ -919,9 +950,21 @@ function renderButtons() {
     : !editLink ? 'only the view link is known here'
     : !viewLink ? 'the view link is on the page that created the session' : '';
   $('btn-delete').hidden = !(state.sessionId && state.role === 'owner');
+  renderLandingHint();
   $('handles-hint').textContent = canEdit()
     ? 'Click the mesh to pin a vertex; drag the gizmo to pose. Delete removes, Ctrl+Z / Ctrl+Y undo and redo.'
     : 'Watching from a view link: the handles and the pose follow the people editing. Export still works.';
+}
+
+// The first gesture, named over the view while the session has fewer than
+// two handles (one handle only moves the mesh; two bend it).
+function renderLandingHint() {
+  const el = $('landing-hint'), n = state.handles.size;
+  const show = !!(session && state.connected && canEdit() && positions) && n < 2;
+  el.hidden = !show;
+  el.textContent = !show ? ''
+    : n === 0 ? 'Click the mesh to pin a vertex, then drag its arrows to pose.'
+    : 'Drag an arrow to move it; pin a second vertex (the other end) to bend the mesh.';
 }
 
 function renderAll() {
@@ -1101,6 +1144,17 @@ async function start() {
     try { await openSession(q.get('session'), q.get('token')); } catch (err) { showError(err); }
   }
   await models;
+  // The landing (no session in the URL): a session on the model the URL
+  // names (#model=ID), else on the selected one (the only one, or the first
+  // in the list), so the mesh shows at once, ready to click. "New session"
+  // still opens another on whichever model is chosen.
+  if (!q.get('session') && state.models.length) {
+    const wanted = q.get('model'), ids = state.models.map(m => m.id);
+    const id = ids.includes(wanted) ? wanted : ids.includes($('model-select').value) ? $('model-select').value : ids[0];
+    $('model-select').value = id;
+    modelData(id).catch(() => {});  // downloads while the session is made
+    try { await createSession(id, $('mode-select').value); } catch (err) { showError(err); }
+  }
   // A share link pasted into this tab's address bar changes only the hash.
   window.addEventListener('hashchange', () => {
     const h = new URLSearchParams(location.hash.slice(1));

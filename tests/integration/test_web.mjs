@@ -3,6 +3,10 @@
 //
 // What it asserts, each from the page's own state compared with what the
 // test fetches from the daemon itself:
+//   - the landing: the bare URL opens a session on the only model by itself,
+//     draws the mesh within 2 s of navigation start, shows a hint naming the
+//     first gesture, and a real click on the mesh then a real drag of the
+//     gizmo's arrow pose it, nothing else clicked first;
 //   - a real mouse click on the canvas pins the vertex under the cursor, and
 //     a real mouse drag of the gizmo's y arrow moves that handle along y only;
 //   - after a second handle and a drag, the page's positions equal the
@@ -155,6 +159,52 @@ async function main() {
     await page.waitForFunction(() => window.meshik && window.meshik.ready);
     return page;
   };
+  // The landing: the bare URL, as `make demo` prints it. With one model on
+  // the server the page opens a session on it by itself, draws the mesh
+  // within 2 s of navigation start, names the first gesture, and a real
+  // click on the mesh then a real drag of the gizmo's arrow pose it, with
+  // nothing else clicked first.
+  {
+    const L = await open(base + '/');
+    const land = await L.evaluate(() => ({ id: meshik.state.sessionId, token: meshik.state.token, connected: meshik.state.connected,
+      model: meshik.state.model && meshik.state.model.id, n: meshik.positions().length / 3, hash: location.hash,
+      hint: document.querySelector('#landing-hint').hidden ? null : document.querySelector('#landing-hint').textContent }));
+    await L.waitForFunction(() => meshik.state.firstMeshMs !== null, null, { timeout: 5000 }).catch(() => {});
+    const drawnMs = await L.evaluate(() => meshik.state.firstMeshMs);
+    const srvLand = land.id ? await get(`/v1/sessions/${land.id}`, land.token) : null;
+    check('landing_opens_session', land.connected && land.model === demo.id && land.n === demo.vertices && srvLand
+      && srvLand.model === demo.id && srvLand.role === 'owner' && land.hash.includes(land.id),
+      'landing page: ' + JSON.stringify(land));
+    check('landing_mesh_within_2s', drawnMs !== null && drawnMs <= 2000, `first mesh drawn at ${drawnMs} ms after navigation start`);
+    check('landing_hint', land.hint && /click the mesh/i.test(land.hint), `hint: ${JSON.stringify(land.hint)}`);
+    await L.screenshot({ path: path.join(ART, 'web-landing.png') });
+    const lt = await L.evaluate(() => meshik.clickTarget());
+    if (!lt) throw new Error('landing: no vertex of the demo model is visible to click');
+    await L.mouse.click(lt.x, lt.y);
+    await until('the landing click to pin a vertex on the server', async () =>
+      (await get(`/v1/sessions/${land.id}`, land.token)).handles.some(h => h.vertex === lt.vertex));
+    const lax = await L.evaluate(([v, d]) => meshik.projectHandleAxis(v, 1, d), [lt.vertex, 0.01 * diag]);
+    const llen = Math.hypot(lax.to.x - lax.from.x, lax.to.y - lax.from.y);
+    const ldir = { x: (lax.to.x - lax.from.x) / llen, y: (lax.to.y - lax.from.y) / llen };
+    const lgrab = { x: lax.from.x + ldir.x * 45, y: lax.from.y + ldir.y * 45 };
+    await L.mouse.move(lgrab.x, lgrab.y);
+    await L.mouse.down();
+    for (let i = 1; i <= 10; i++) await L.mouse.move(lgrab.x + ldir.x * 6 * i, lgrab.y + ldir.y * 6 * i);
+    await L.mouse.up();
+    await L.evaluate(s => meshik.whenSolved(s), await L.evaluate(() => meshik.lastSeq()));
+    const lh = (await get(`/v1/sessions/${land.id}`, land.token)).handles.find(h => h.vertex === lt.vertex);
+    const lpose = (await get(`/v1/sessions/${land.id}/mesh`, land.token)).positions;
+    const lmine = await L.evaluate(() => meshik.positions());
+    const lrest = vec(rest, lt.vertex);
+    check('landing_drag', lh && lh.position[1] - lrest[1] > 0.01 * diag && Math.abs(lh.position[0] - lrest[0]) < 1e-6 * diag
+      && dist(vec(lpose, lt.vertex), lh.position) <= pinTol && maxDiff(lmine, lpose) <= f32tol,
+      `handle ${JSON.stringify(lh)} (rest ${lrest}), page vs server ${maxDiff(lmine, lpose)}`);
+    const hint2 = await L.evaluate(() => document.querySelector('#landing-hint').hidden ? null : document.querySelector('#landing-hint').textContent);
+    check('landing_hint_next', hint2 && /second vertex/.test(hint2), `hint after one handle: ${JSON.stringify(hint2)}`);
+    console.log(`# landing: page load to first drawn mesh ${drawnMs.toFixed(0)} ms (headless Chromium, software WebGL)`);
+    await L.context().close();
+  }
+
   const a = await open(base + '/#name=alice');
   check('loads', pageErrors.length === 0, pageErrors.join('; '));
 
