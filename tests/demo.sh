@@ -25,19 +25,22 @@ cat <<MSG
 
   meshikd is running with the model "demo-bar" (id mdemobar): a finger, a tube
   of 40 segments x 12 vertices with two joints; its examples are straight,
-  bent 90 degrees at the first joint, and bent 90 degrees at both.
+  bent 90 degrees at both joints, and bent back 90 degrees at one joint (each).
 
   Browser front-end:  $U/
                       (opens a session on it: click the tip, drag the arrows)
   Metrics:            $U/metrics
 
-  Pose it from a shell: create a session, hold the base (vertices 492, 0, 6),
-  move the tip (vertex 493) to where both joints bend by 60 degrees; the
-  answer's "weights" mix the three examples. Paste these lines:
+  Pose it from a shell: create a session, pin the base (vertices 492, 0, 6)
+  and the tip (493) where they are, then move the tip to where both joints
+  bend by 60 degrees (each update starts from the last pose, as a drag
+  does); the answer's "weights" mix the examples. Paste these lines:
 
     S=\$(curl -s -X POST $U/v1/sessions -d '{"model":"mdemobar"}'); echo "\$S" | head -c 150; echo
     ID=\$(echo "\$S" | sed 's/.*"id":"\\([^"]*\\)".*/\\1/'); TOK=\$(echo "\$S" | sed 's/.*"token":"\\([^"]*\\)".*/\\1/')
-    curl -s -X PUT $U/v1/sessions/\$ID/handles -H "Authorization: Bearer \$TOK" -d '{"seq":1,"handles":[{"vertex":492,"position":[0,0,0]},{"vertex":0,"position":[0,0.2,0]},{"vertex":6,"position":[0,-0.2,0]},{"vertex":493,"position":[1.39,2.42,0]}]}' | head -c 300; echo
+    B='{"vertex":492,"position":[0,0,0]},{"vertex":0,"position":[0,0.2,0]},{"vertex":6,"position":[0,-0.2,0]}'
+    curl -s -X PUT $U/v1/sessions/\$ID/handles -H "Authorization: Bearer \$TOK" -d '{"seq":1,"handles":['"\$B"',{"vertex":493,"position":[4,0,0]}]}' | head -c 120; echo
+    curl -s -X PUT $U/v1/sessions/\$ID/handles -H "Authorization: Bearer \$TOK" -d '{"seq":2,"handles":['"\$B"',{"vertex":493,"position":[1.39,2.42,0]}]}' | head -c 300; echo
     echo "the same session in the browser: $U/#session=\$ID&token=\$TOK"
 
   Ctrl-C stops the daemon.

@@ -720,10 +720,18 @@ async function openSession(id, token, known = null) {
 
 async function createSession(modelId, mode) {
   // The page leaves the session it shows at once: until the new one
-  // welcomes it, it is connected to none (not still to the old one).
+  // welcomes it, it is connected to none (not still to the old one). If the
+  // server refuses the new one, the page goes back to the old.
+  const prev = state.sessionId && state.token ? [state.sessionId, state.token] : null;
   leaveSession();
   renderButtons();
-  const s = await api('/v1/sessions', { json: { model: modelId, mode } });
+  let s;
+  try {
+    s = await api('/v1/sessions', { json: { model: modelId, mode } });
+  } catch (err) {
+    if (prev) openSession(...prev).catch(showError);
+    throw err;
+  }
   // The only time the server hands out the editor's and viewer's tokens.
   if (s.tokens && typeof s.tokens === 'object') saveTokens(s.id, s.tokens);
   await openSession(s.id, s.token, typeof s.model === 'string' && typeof s.mode === 'string' ? s : null);

@@ -398,27 +398,37 @@ static int parse_args(mkd_config *c, int argc, char **argv)
 
 /* "demo-bar": a finger, a tube of 40 segments x 12 vertices (length 4,
  * radius 0.2) with two joints at a third and two thirds of its length;
- * examples straight, bent 90 degrees at the first joint, and bent 90
- * degrees at both. The example space has two degrees of freedom, so a drag
- * of the tip bends both joints in proportion, as a finger does. The name
- * and id stay those of the earlier one-bend bar, which clients know. */
+ * examples straight, bent 90 degrees at both joints (towards +y), and bent
+ * back 90 degrees at the first joint only and at the second only. The
+ * example space has two degrees of freedom (joint 1 turns by 90 (w1 - w2)
+ * degrees, joint 2 by 90 (w1 - w3)), so a drag of the tip bends both
+ * joints in proportion, as a finger does. The bends back matter for the
+ * first click: with one handle every example is an exact pose and the
+ * solve from uniform weights goes to the nearest; with bends both ways the
+ * nearest is the straight one (the rest pose: measured within 0.002 of
+ * it), so a first click pins without moving the mesh (with straight, bent
+ * at one joint and bent at both, it bent the finger). The name and id stay
+ * those of the earlier one-bend bar, which clients know. */
 static int load_demo(mkd_daemon *d)
 {
 	const size_t segs = 40, ring = 12;
 	const double pi = 3.14159265358979323846, len = 4.0, radius = 0.2, width = 0.8;
 	const double at[2] = {len / 3, 2 * len / 3};
-	const double bends[3][2] = {{0, 0}, {pi / 2, 0}, {pi / 2, pi / 2}};
+	enum { NEX = 4 };
+	const double bends[NEX][2] = {{0, 0}, {pi / 2, pi / 2}, {-pi / 2, 0}, {0, -pi / 2}};
 	size_t nv = meshik_bar_vertex_count(segs, ring), nt = meshik_bar_triangle_count(segs, ring);
-	double *pose[3];
+	double *pose[NEX];
 	uint32_t *tri = malloc(3 * nt * sizeof(uint32_t));
 	int rc = -1, ok = tri != NULL;
-	for (int k = 0; k < 3; k++)
+	for (int k = 0; k < NEX; k++)
 		ok &= (pose[k] = malloc(3 * nv * sizeof(double))) != NULL;
 	if (ok) {
-		for (int k = 0; k < 3; k++)
+		const double *ex[NEX];
+		for (int k = 0; k < NEX; k++) {
 			meshik_jointed_bar_generate(segs, ring, len, radius, 2, at, bends[k], width, pose[k], k ? NULL : tri);
-		const double *ex[3] = {pose[0], pose[1], pose[2]};
-		meshik_model_desc desc = {nv, nt, 3, pose[0], tri, ex};
+			ex[k] = pose[k];
+		}
+		meshik_model_desc desc = {nv, nt, NEX, pose[0], tri, ex};
 		meshik_error err;
 		/* A fixed id, so that a restart on the same --data-dir finds the
 		 * demo model (and its sessions) it stored before. */
@@ -441,7 +451,7 @@ static int load_demo(mkd_daemon *d)
 			}
 			if (mm) {
 				mkd_log("demo: model %s \"demo-bar\": %zu vertices, %zu triangles, %zu examples "
-				        "(a finger: straight, bent at one joint, bent at both); handles e.g. the base "
+				        "(a finger: straight, bent at both joints, bent back at one); handles e.g. the base "
 				        "centre %zu and the tip centre %zu",
 				        mm->id, mm->vertex_count, mm->triangle_count, mm->example_count,
 				        (segs + 1) * ring, (segs + 1) * ring + 1);
@@ -450,7 +460,7 @@ static int load_demo(mkd_daemon *d)
 			}
 		}
 	}
-	for (int k = 0; k < 3; k++)
+	for (int k = 0; k < NEX; k++)
 		free(pose[k]); /* each was assigned, NULL or not */
 	free(tri);
 	return rc;

@@ -1,5 +1,6 @@
 // bench_web.mjs BUILD_DIR [MODEL] - the browser page's figures (issue 5):
-// page load to the first drawn pose of a shared session, in headless
+// page load to the first drawn pose of a shared session and of the landing
+// (the bare URL, issue 13: goal under 2 s), in headless
 // Chromium (software WebGL), and a drag streamed through the page: poses
 // drawn per second and round-trip latency percentiles as the page saw them.
 //
@@ -86,6 +87,18 @@ async function main() {
   const mk = k => median(marks.map(m => m[k])).toFixed(0);
   say(`  of which (medians, ms since navigation): modules run ${mk('script')}, session opened ${mk('open')}, ` +
     `reference mesh in ${mk('mesh')}, welcome pose in ${mk('welcome')}`);
+  // The landing (issue 13): the bare URL, which opens a session on the only
+  // model by itself; goal: the mesh drawn within 2 s of navigation start.
+  const lands = [];
+  for (let i = 0; i < LOADS; i++) {
+    const lp = await (await browser.newContext({ viewport: { width: 1280, height: 800 } })).newPage();
+    await lp.goto(base + '/');
+    await lp.waitForFunction(() => window.meshik && meshik.state.firstMeshMs !== null, null, { timeout: 60000 });
+    lands.push(await lp.evaluate(() => meshik.state.firstMeshMs));
+    await lp.context().close();
+  }
+  say(`landing (bare URL, session opened by the page; ${LOADS} fresh loads): page load to first drawn mesh median ` +
+    `${median(lands).toFixed(0)} ms, min ${Math.min(...lands).toFixed(0)} ms (goal: under 2000 ms)`);
 
   if (process.env.EDGES === '0') await page.uncheck('#wireframe');
   if (process.env.EDGES === '1') await page.check('#wireframe');

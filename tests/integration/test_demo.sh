@@ -4,12 +4,14 @@
 # Runs tests/demo.sh (as `make demo` does, on a free port), takes the shell
 # lines it prints between "Paste these lines:" and "Ctrl-C", runs them with
 # bash exactly as printed, and checks their answers against the daemon:
-# the session was created on the demo model, the pose answer is seq 1,
-# converged, with the handles where the lines put them (hard constraints:
+# the session was created on the demo model, the pose answers are seq 1 and
+# 2, converged, with the handles where the last line put them (hard constraints:
 # to the 17 digits of the JSON), and weights that bend both joints by 60
-# degrees: joint 1 turns by 90 (w1 + w2) degrees and joint 2 by 90 w2, so
-# w2 = 2/3 and w1 = 0 (0.1 of slack: the tip target is rounded to 2
-# decimals and three base vertices are held). The printed browser and
+# degrees: with the examples straight, +90 at both joints, -90 at joint 1,
+# -90 at joint 2, the rotations blend in the log domain, so joint 1 turns
+# by 90 (w1 - w2) degrees and joint 2 by 90 (w1 - w3); 10
+# degrees of slack (the tip target is rounded to 2 decimals, three base
+# vertices are held, and the stretches blend too). The printed browser and
 # metrics URLs answer 200 with a page and the metrics, and the printed
 # browser link names a session its token opens. Ctrl-C (SIGINT, as a
 # terminal sends it) stops the demo and its daemon.
@@ -54,24 +56,29 @@ fi
 if $PY - "$T/answers" "$T/lines.sh" "$URL" <<'PYEOF'; then
 import json, re, sys, urllib.request
 answers, lines, url = open(sys.argv[1]).read().splitlines(), open(sys.argv[2]).read(), sys.argv[3].rstrip("/")
-created, posed, link = answers[0], answers[1], answers[2]
+created, pinned, posed, link = answers[0], answers[1], answers[2], answers[3]
 assert re.match(r'^\{"id":"s[0-9a-f]{16}","token":"[0-9a-f]{32}"', created), "session line: " + created
 assert '"model":"mdemobar"' in lines, "the lines do not name the demo model"
-assert posed.startswith('{"seq":1,"pose":1,') and '"converged":true' in posed, "pose answer: " + posed[:300]
+assert pinned.startswith('{"seq":1,"pose":1,') and '"converged":true' in pinned, "first pose answer: " + pinned[:300]
+assert posed.startswith('{"seq":2,"pose":2,') and '"converged":true' in posed, "second pose answer: " + posed[:300]
 m = re.search(r"#session=(s[0-9a-f]{16})&token=([0-9a-f]{32})$", link)
 assert link.startswith("the same session in the browser: " + url + "/#session=") and m, "browser link: " + link
 sid, tok = m.groups()
 get = lambda p: json.load(urllib.request.urlopen(urllib.request.Request(url + p, headers={"Authorization": "Bearer " + tok}), timeout=10))
 sess, mesh = get("/v1/sessions/" + sid), get("/v1/sessions/%s/mesh" % sid)
-sent = json.loads(re.search(r"-d '(\{\"seq\":1,.*?\})' ", lines).group(1))["handles"]
-assert sess["model"] == "mdemobar" and sess["pose"] == 1, "session %s" % sess
+base = re.search(r"^B='(.*)'$", lines, re.M).group(1)
+tip = re.search(r"-d '\{\"seq\":2,\"handles\":\['\"\$B\"',(\{.*?\})\]\}' ", lines).group(1)
+sent = json.loads("[" + base + "," + tip + "]")
+assert sess["model"] == "mdemobar" and sess["pose"] == 2, "session %s" % sess
+assert sorted(h["vertex"] for h in sess["handles"]) == sorted(h["vertex"] for h in sent), "handles %s" % sess["handles"]
 for h in sent:
     p = mesh["positions"][3 * h["vertex"]:3 * h["vertex"] + 3]
     d = max(abs(a - b) for a, b in zip(p, h["position"]))
     assert d <= 1e-12, "handle %d is %g from its target" % (h["vertex"], d)
 w = mesh["weights"]
-assert len(w) == 3 and abs(w[2] - 2 / 3) < 0.1 and abs(w[1]) < 0.1, "weights %s: not both joints at 60 degrees" % w
-print("# demo pose: weights %s" % ", ".join("%.3f" % x for x in w))
+j1, j2 = (90 * (w[1] - w[2]), 90 * (w[1] - w[3])) if len(w) == 4 else (None, None)
+assert len(w) == 4 and abs(j1 - 60) <= 10 and abs(j2 - 60) <= 10, "weights %s: joints at %s, %s degrees, not 60" % (w, j1, j2)
+print("# demo pose: weights %s: joints at %.1f and %.1f degrees" % (", ".join("%.3f" % x for x in w), j1, j2))
 PYEOF
 	pass lines_answers
 else

@@ -4,9 +4,10 @@
 // What it asserts, each from the page's own state compared with what the
 // test fetches from the daemon itself:
 //   - the landing: the bare URL opens a session on the only model by itself,
-//     draws the mesh within 2 s of navigation start, shows a hint naming the
-//     first gesture, and a real click on the mesh then a real drag of the
-//     gizmo's arrow pose it, nothing else clicked first;
+//     draws the mesh with nothing clicked (the time is printed; its 2 s goal
+//     is bench_web's), shows a hint naming the first gesture, and a real
+//     click on the mesh then a real drag of the gizmo's arrow pose it,
+//     nothing else clicked first;
 //   - a real mouse click on the canvas pins the vertex under the cursor, and
 //     a real mouse drag of the gizmo's y arrow moves that handle along y only;
 //   - after a second handle and a drag, the page's positions equal the
@@ -160,22 +161,25 @@ async function main() {
     return page;
   };
   // The landing: the bare URL, as `make demo` prints it. With one model on
-  // the server the page opens a session on it by itself, draws the mesh
-  // within 2 s of navigation start, names the first gesture, and a real
-  // click on the mesh then a real drag of the gizmo's arrow pose it, with
-  // nothing else clicked first.
+  // the server the page opens a session on it by itself and draws the mesh
+  // with nothing clicked, names the first gesture, and a real click on the
+  // mesh then a real drag of the gizmo's arrow pose it, with nothing else
+  // clicked first. The time to the drawn mesh is printed; its 2 s goal is
+  // measured by tests/bench/bench_web.sh (speed targets live in make bench:
+  // here, under sanitizers or a loaded machine, it only has to be drawn,
+  // within a bound that catches a page that waits for a click).
   {
     const L = await open(base + '/');
     const land = await L.evaluate(() => ({ id: meshik.state.sessionId, token: meshik.state.token, connected: meshik.state.connected,
       model: meshik.state.model && meshik.state.model.id, n: meshik.positions().length / 3, hash: location.hash,
       hint: document.querySelector('#landing-hint').hidden ? null : document.querySelector('#landing-hint').textContent }));
-    await L.waitForFunction(() => meshik.state.firstMeshMs !== null, null, { timeout: 5000 }).catch(() => {});
+    await L.waitForFunction(() => meshik.state.firstMeshMs !== null, null, { timeout: 10000 }).catch(() => {});
     const drawnMs = await L.evaluate(() => meshik.state.firstMeshMs);
     const srvLand = land.id ? await get(`/v1/sessions/${land.id}`, land.token) : null;
     check('landing_opens_session', land.connected && land.model === demo.id && land.n === demo.vertices && srvLand
       && srvLand.model === demo.id && srvLand.role === 'owner' && land.hash.includes(land.id),
       'landing page: ' + JSON.stringify(land));
-    check('landing_mesh_within_2s', drawnMs !== null && drawnMs <= 2000, `first mesh drawn at ${drawnMs} ms after navigation start`);
+    check('landing_mesh_drawn', drawnMs !== null && drawnMs <= 10000, `first mesh drawn at ${drawnMs} ms after navigation start`);
     check('landing_hint', land.hint && /click the mesh/i.test(land.hint), `hint: ${JSON.stringify(land.hint)}`);
     await L.screenshot({ path: path.join(ART, 'web-landing.png') });
     const lt = await L.evaluate(() => meshik.clickTarget());
