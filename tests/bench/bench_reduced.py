@@ -8,7 +8,8 @@ tests/bench/bench_reduced.sh, which builds the floor and starts meshikd:
 In one run, one thing at a time, with the 12 handles of bench_floor.py
 (vertices spread evenly over the index range):
   - frame: ../shared/bench/drag.py ... 24 reduced on the horse and the
-    elephant (4 examples; median server solve_ms of the drag frames), and
+    elephant (4 examples; median server solve_ms of the drag frames), the
+    same with nonlinear (the exact frame, as bench_floor.py times it), and
     floor.c's solve3 on the elephant. Targets: elephant frame <= 0.25 x
     elephant floor solve3, and <= 2 x the horse frame.
   - accuracy: drag.py's drag (the cold pose at pose 05's handles, then 24
@@ -160,8 +161,12 @@ def main():
         hs = ",".join(map(str, handle_ids(nv)))
         print("reduced bench: drag.py %s reduced ..." % mesh, file=sys.stderr, flush=True)
         dr = run_json([sys.executable, drag, url, data, mesh, "4", hs, str(STEPS), "reduced"], 1200)
+        # the exact frame as bench_floor.py times it (drag.py, nonlinear), in this run: the replay's exact
+        # frames below are the same drag and the same server solve_ms, but taken between the reduced
+        # sessions' frames, so they are quoted against this one
+        ex = run_json([sys.executable, drag, url, data, mesh, "4", hs, str(STEPS), "nonlinear"], 1200)
         fl = run_json([floor, os.path.join(data, mesh, "reference.obj"), "4", hs], 600)
-        res["frames"][mesh] = {"drag": dr, "floor": fl}
+        res["frames"][mesh] = {"drag": dr, "exact": ex, "floor": fl}
     # accuracy, build and the B table
     res["accuracy"] = []
     for mesh, ne, bl in (("horse", 4, [15, 30, DEFAULT_B, 120]), ("elephant", 4, [DEFAULT_B]),
@@ -191,6 +196,10 @@ def report(res, out):
         print(f"  {m:9} frame {x['drag']['frame_ms']:7.3f} ms ({x['drag']['frame_iterations']:g} iterations, cold "
               f"{x['drag']['cold_ms']:.1f} ms) | floor solve3 {x['floor']['solve3_ms']:7.3f} ms, factor "
               f"{x['floor']['factor_ms']:.1f} ms")
+        if x.get("exact"):
+            print(f"  {'':9} exact (drag.py ... 24 nonlinear) frame {x['exact']['frame_ms']:7.3f} ms "
+                  f"({x['exact']['frame_iterations']:g} iterations) = {x['exact']['frame_ms'] / x['drag']['frame_ms']:.1f} x "
+                  f"the reduced frame")
     if ok:
         e, h = fr["elephant"], fr["horse"]
         r1 = e["drag"]["frame_ms"] / e["floor"]["solve3_ms"]
@@ -215,7 +224,8 @@ def report(res, out):
         print(f"  {r['mesh']:9} {r['examples']:3d} {r['bones']:4d} ({r['bones_kept']:3d}) {r['proxies']:7d} "
               f"{r['fit_error']:8.5f} {r['diff_mean']:9.5f} {r['diff_max']:9.5f} {r['build_ms']:9.1f} "
               f"{r['preprocess_ms']:8.1f} {r['frame_ms']:8.3f} {r['nonlinear_frame_ms']:8.3f} | {tgt}")
-    print("(frame ms here: median server solve_ms of the replay's frames 5..24, JSON answers; exact ms: the nonlinear session's)")
+    print("(frame ms here: median server solve_ms of the replay's frames 5..24, JSON answers; exact ms: the nonlinear session's,")
+    print(" taken between the reduced sessions' frames of the same daemon; the exact drag.py frame above is timed alone)")
     print()
     print("reduced bench: load average %s after the run, %.0f s; raw figures in %s" % (res["loadavg_after"], res["seconds"], out))
 
