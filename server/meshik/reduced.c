@@ -43,12 +43,22 @@ struct mk_reduced_handles {
 	uint32_t *hv;       /* as given */
 	double *pinv;       /* nq x nh, column-major: q0 = pinv x_h */
 	double *S;          /* nq x nq */
+	/* the projected solve; pg 0 when its constraint system is singular
+	 * (more handles than the subspace has freedom): then q is the energy's */
+	int pg;
+	size_t nc;          /* nh + ncomp */
+	double *A;          /* nh x nq, column-major: the handle rows */
+	double *Th;         /* nq x nh, column-major: P L^-1 e_h */
+	double *Ci;         /* nc x nc, column-major: inverse of [[Ghh, 1 per component], [sum per component, 0]] */
+	double *Hy;         /* 3 nh per proxy ([c][nh]): sum_{j in g} A_j L^-1 e_h, row c */
+	double *GA;         /* nq x nh: (Phi^T Phi)^-1 A^T Sc, the least-position change meeting the handles */
 };
 
 void mk_reduced_handles_free(mk_reduced_handles *h)
 {
 	if (!h) return;
 	free(h->hv); free(h->pinv); free(h->S);
+	free(h->A); free(h->Th); free(h->Ci); free(h->Hy); free(h->GA);
 	free(h);
 }
 
@@ -56,7 +66,8 @@ size_t mk_reduced_handles_bytes(const mk_reduced_handles *h)
 {
 	if (!h) return 0;
 	const size_t nq = h->r->nq;
-	return sizeof *h + h->nh * sizeof(uint32_t) + (nq * h->nh + nq * nq) * sizeof(double);
+	return sizeof *h + h->nh * sizeof(uint32_t) + (nq * h->nh + nq * nq) * sizeof(double) +
+	       (h->pg ? (3 * nq * h->nh + h->nc * h->nc + 3 * h->nh * h->r->np) * sizeof(double) : 0);
 }
 
 static void dgemm_nn(size_t m, size_t n, size_t k, const double *A, const double *B, double *C, double beta)
@@ -146,6 +157,152 @@ done:
 	return rc;
 }
 
+/* Pseudo-inverse (n x n, column-major) of the n x n S by its SVD, singular
+ * values below 1e-12 of the largest dropped; S is destroyed. -1 on failure. */
+static int pinv_square(double *S, size_t n, double *out)
+{
+	double *s = malloc(n * sizeof(double)), *U = malloc(n * n * sizeof(double)), *VT = malloc(n * n * sizeof(double));
+	double *work = NULL, wq;
+	int in = (int)n, lwork = -1, info = 0, rc = -1;
+	if (!s || !U || !VT) goto done;
+	dgesvd_("A", "A", &in, &in, S, &in, s, U, &in, VT, &in, &wq, &lwork, &info);
+	lwork = (int)wq + 1;
+	if (!(work = malloc((size_t)lwork * sizeof(double)))) goto done;
+	dgesvd_("A", "A", &in, &in, S, &in, s, U, &in, VT, &in, work, &lwork, &info);
+	if (info != 0 || !(s[0] > 0)) goto done;
+	memset(out, 0, n * n * sizeof(double));
+	for (size_t k = 0; k < n && s[k] > 1e-12 * s[0]; k++)
+		for (size_t i = 0; i < n; i++) {
+			double u = U[i + n * k] / s[k];
+			for (size_t c = 0; c < n; c++) out[c + n * i] += VT[k + n * c] * u;
+		}
+	rc = 0;
+done:
+	free(s); free(U); free(VT); free(work);
+	return rc;
+}
+
+/* U (nv x nh, column-major) = L^-1 e_h with the reduced model's anchored
+ * factor: a handle set's Green's functions (0 at the anchors). */
+static double *green_functions(const meshik_reduced *r, const uint32_t *hv, size_t nh)
+{
+	const meshik_model *m = r->model;
+	const size_t nv = m->nv;
+	unsigned char *fixed = calloc(nv, 1), *seen = calloc(m->ncomp ? m->ncomp : 1, 1);
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	cholmod_dense *B = fixed && seen ? cholmod_zeros(nv, nh, CHOLMOD_REAL, &c) : NULL, *X = NULL;
+	double *U = NULL;
+	if (B) {
+		/* the anchors (first vertex of each component) and unused vertices are fixed */
+		for (size_t v = 0; v < nv; v++) {
+			uint32_t cp = m->comp[v];
+			if (cp == UINT32_MAX) fixed[v] = 1;
+			else if (!seen[cp]) { seen[cp] = 1; fixed[v] = 1; }
+		}
+		double *bx = B->x;
+		for (size_t i = 0; i < nh; i++) bx[i * nv + hv[i]] = fixed[hv[i]] ? 0 : 1;
+		X = cholmod_solve(CHOLMOD_A, r->fac->L, B, &c);
+	}
+	if (X && (U = malloc(nv * nh * sizeof(double)))) {
+		memcpy(U, X->x, nv * nh * sizeof(double));
+		for (size_t v = 0; v < nv; v++)
+			if (fixed[v])
+				for (size_t i = 0; i < nh; i++) U[i * nv + v] = 0;
+	}
+	cholmod_free_dense(&B, &c);
+	cholmod_free_dense(&X, &c);
+	cholmod_finish(&c);
+	free(fixed); free(seen);
+	return U;
+}
+
+/* The projected solve's operators for a handle set (reduced.h): the
+ * handles' Green's functions give the exact pose's handle equations
+ * x_h = (L^-1 y)_h + Ghh lambda + t_c = x_h (with sum lambda = 0 per
+ * component); Th maps lambda into the projection; GA is the least change
+ * of the projected pose, in positions, that meets the handles. Leaves
+ * h->pg 0 (the energy's q) for more handles than unknowns a coordinate. */
+static int build_projected(mk_reduced_handles *h, meshik_error *err)
+{
+	const meshik_reduced *r = h->r;
+	const meshik_model *m = r->model;
+	const size_t nq = r->nq, nh = h->nh, ncp = r->ncomp, nc = nh + ncp, nv = m->nv, np = r->np;
+	h->pg = 0;
+	if (nh > nq || !r->fac) return MESHIK_OK;
+	double *U = green_functions(r, h->hv, nh);
+	h->A = handle_rows(r, h->hv, nh);
+	h->Th = malloc(nq * nh * sizeof(double));
+	h->Ci = malloc(nc * nc * sizeof(double));
+	h->Hy = calloc(3 * nh * np, sizeof(double));
+	h->GA = malloc(nq * nh * sizeof(double));
+	double *Sys = calloc(nc * nc, sizeof(double)), *GiA = malloc(nq * nh * sizeof(double));
+	double *Sa = malloc(nh * nh * sizeof(double)), *Sai = malloc(nh * nh * sizeof(double));
+	int rc = MESHIK_OK;
+	if (!U || !h->A || !h->Th || !h->Ci || !h->Hy || !h->GA || !Sys || !GiA || !Sa || !Sai) {
+		rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		goto done;
+	}
+	int in = (int)nq, ih = (int)nh, info = 0;
+	/* Th = (Phi^T Phi)^-1 Phi^T U */
+	memset(h->Th, 0, nq * nh * sizeof(double));
+	for (size_t v = 0; v < nv; v++) {
+		size_t ci[16];
+		double cv[16];
+		int n = 0;
+		const double *p = m->ref + 3 * v;
+		for (int sl = 0; sl < 4; sl++) {
+			uint32_t b = r->ib[4 * v + sl];
+			if (b == UINT32_MAX) continue;
+			for (int k = 0; k < 4; k++) { ci[n] = 4 * (size_t)b + (size_t)k; cv[n++] = r->iw[4 * v + sl] * (k < 3 ? p[k] : 1.0); }
+		}
+		for (size_t i = 0; i < nh; i++) {
+			const double u = U[i * nv + v];
+			if (u == 0) continue;
+			for (int a = 0; a < n; a++) h->Th[i * nq + ci[a]] += cv[a] * u;
+		}
+	}
+	dpotrs_("L", &in, &ih, r->MtM, &in, h->Th, &in, &info);
+	if (info != 0) goto done;
+	/* Sys column-major: [Ghh | 1 of each handle's component] over [sum per component | 0] */
+	for (size_t col = 0; col < nh; col++) {
+		for (size_t i = 0; i < nh; i++) Sys[i + nc * col] = U[col * nv + h->hv[i]];
+		Sys[nh + m->comp[h->hv[col]] + nc * col] = 1;
+		Sys[col + nc * (nh + m->comp[h->hv[col]])] = 1;
+	}
+	if (pinv_square(Sys, nc, h->Ci) != 0) goto done;
+	for (size_t j = 0; j < m->nt; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		const mk_tri_op *op = &m->op[j];
+		double *hy = h->Hy + 3 * nh * (size_t)r->ptri[j];
+		for (int cc = 0; cc < 3; cc++) {
+			const double a1 = op->g[2 * cc], a2 = op->g[2 * cc + 1], a0 = -(a1 + a2);
+			for (size_t i = 0; i < nh; i++) {
+				const double *u = U + i * nv;
+				hy[(size_t)cc * nh + i] += a0 * u[t[0]] + a1 * u[t[1]] + a2 * u[t[2]];
+			}
+		}
+	}
+	/* GA = G^-1 A^T (A G^-1 A^T)^+ with G = Phi^T Phi */
+	for (size_t i = 0; i < nh; i++)
+		for (size_t k = 0; k < nq; k++) GiA[i * nq + k] = h->A[i + nh * k];
+	dpotrs_("L", &in, &ih, r->MtM, &in, GiA, &in, &info);
+	if (info != 0) goto done;
+	for (size_t i = 0; i < nh; i++)
+		for (size_t j = 0; j < nh; j++) {
+			double x = 0;
+			for (size_t k = 0; k < nq; k++) x += h->A[i + nh * k] * GiA[j * nq + k];
+			Sa[i + nh * j] = x;
+		}
+	if (pinv_square(Sa, nh, Sai) != 0) goto done;
+	dgemm_nn(nq, nh, nh, GiA, Sai, h->GA, 0);
+	h->nc = nc;
+	h->pg = 1;
+done:
+	free(U); free(Sys); free(GiA); free(Sa); free(Sai);
+	return rc;
+}
+
 static int same_handles(const mk_reduced_handles *h, const meshik_reduced *r, const uint32_t *hv, size_t nh)
 {
 	return h && h->r == r && h->nh == nh && memcmp(h->hv, hv, nh * sizeof *hv) == 0;
@@ -199,11 +356,11 @@ static inline __attribute__((always_inline)) void skew(const double u[3], double
 }
 
 /* Proxy g's feature F (9) and its derivatives J (9 ne), as mk_nl_tri. */
-static inline __attribute__((always_inline)) void proxy_feature(const meshik_reduced *r, size_t g, const double *w,
-                                                               double F[9], double *J)
+static inline __attribute__((always_inline)) void proxy_feature(const meshik_reduced *r, const double *base, size_t g,
+                                                               const double *w, double F[9], double *J)
 {
 	const size_t ne = r->model->ne;
-	const double *rs = r->prs + g * 12 * ne;
+	const double *rs = base + g * 12 * ne;
 	double v[3] = {0, 0, 0}, S[9] = {0}, R[9], Jr[9];
 	for (size_t i = 0; i < ne; i++) {
 		for (int d = 0; d < 3; d++) v[d] += w[i] * rs[12 * i + d];
@@ -251,7 +408,7 @@ MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, d
 	double *QJ = R->QJ, *Mg = R->Mg;
 	for (size_t g = 0; g < r->np; g++) {
 		double F[9];
-		proxy_feature(r, g, w, F, J);
+		proxy_feature(r, r->prs, g, w, F, J);
 		const size_t s0 = r->poff[g], ns = r->poff[g + 1] - s0;
 		const double *C = r->pC + 12 * s0, *Q = r->pQ + 9 * g;
 		const uint32_t *bones = r->pbone + s0;
@@ -356,6 +513,49 @@ static double step_move(const red_run *R, const red_eval *ev, const double *d)
 	return worst;
 }
 
+/* The projected pose's q (3 nq) at w: the projection P x of the exact pose
+ * x = L^-1 (y + E_h^T lambda) + t for the examples' own features (y), with
+ * lambda and t such that x meets the handles, then the least change in
+ * positions that makes M q meet them too. tmp: 3 nq + 3 nh + 6 nc + 9 ne. */
+static void projected_q(const mk_reduced_handles *h, const double *hp, const double *w, double *q, double *tmp)
+{
+	const meshik_reduced *r = h->r;
+	const size_t nq = r->nq, nh = h->nh, nc = h->nc;
+	double *rhs = tmp, *sol = rhs + 3 * nc, *res = sol + 3 * nc, *J = res + 3 * nh;
+	memset(q, 0, 3 * nq * sizeof(double));
+	memset(rhs, 0, 3 * nc * sizeof(double));
+	for (size_t g = 0; g < r->np; g++) {
+		double F[9];
+		proxy_feature(r, r->prs_raw, g, w, F, J);
+		const double *X = r->pX + 3 * nq * g, *Y = h->Hy + 3 * nh * g;
+		for (int rr = 0; rr < 3; rr++) {
+			double *qr = q + (size_t)rr * nq, *xr = rhs + (size_t)rr * nc;
+			const double f0 = F[3 * rr], f1 = F[3 * rr + 1], f2 = F[3 * rr + 2];
+			for (size_t k = 0; k < nq; k++) qr[k] += X[k] * f0 + X[nq + k] * f1 + X[2 * nq + k] * f2;
+			for (size_t i = 0; i < nh; i++) xr[i] -= Y[i] * f0 + Y[nh + i] * f1 + Y[2 * nh + i] * f2;
+		}
+	}
+	for (int rr = 0; rr < 3; rr++)
+		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] += hp[3 * i + (size_t)rr];
+	dgemm_nn(nc, 3, nc, h->Ci, rhs, sol, 0);
+	for (int rr = 0; rr < 3; rr++) {
+		double *qr = q + (size_t)rr * nq;
+		const double *sr = sol + (size_t)rr * nc;
+		for (size_t i = 0; i < nc; i++) {
+			const double *v = i < nh ? h->Th + i * nq : r->Q1 + (i - nh) * nq;
+			for (size_t k = 0; k < nq; k++) qr[k] += sr[i] * v[k];
+		}
+		for (size_t i = 0; i < nh; i++) {
+			double x = 0;
+			for (size_t k = 0; k < nq; k++) x += h->A[i + nh * k] * qr[k];
+			res[(size_t)rr * nh + i] = hp[3 * i + (size_t)rr] - x;
+		}
+	}
+	double one = 1;
+	int iq = (int)nq, ih = (int)nh, three = 3;
+	if (nh) dgemm_("N", "N", &iq, &three, &ih, &one, h->GA, &iq, res, &ih, &one, q, &iq);
+}
+
 static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, size_t nh,
                           meshik_solve_stats *st, meshik_error *err)
 {
@@ -367,6 +567,7 @@ static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, cons
 	h->nh = nh;
 	memcpy(h->hv, hv, nh * sizeof *hv);
 	int rc = build_handles(h, err);
+	if (rc == MESHIK_OK) rc = build_projected(h, err);
 	if (rc != MESHIK_OK) { mk_reduced_handles_free(h); return rc; }
 	mk_reduced_handles_free(*hs);
 	*hs = h;
@@ -460,8 +661,15 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 			break;
 		}
 	}
-	if (rc == MESHIK_OK) {
+	if (rc == MESHIK_OK && (*hs)->pg) {
+		double *qp = malloc((6 * nq + 3 * nh + 6 * (*hs)->nc + 9 * ne) * sizeof(double));
+		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
+		projected_q(*hs, hp, w, qp, qp + 3 * nq);
+		mk_reduced_pose(r, qp, pos);
+		free(qp);
+	} else if (rc == MESHIK_OK)
 		mk_reduced_pose(r, cur->q, pos);
+	if (rc == MESHIK_OK) {
 		if (it == 0) iter_ms[it++] = mk_now_ms() - t_it;
 		qsort(iter_ms, (size_t)it, sizeof(double), cmp_double);
 		st->iterations = it;

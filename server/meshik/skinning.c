@@ -713,9 +713,10 @@ static int sum_proxies(meshik_reduced *r, const double *srs, const uint32_t *ptr
 	r->pC = calloc(12 * slots, sizeof(double));
 	r->pQ = calloc(9 * np, sizeof(double));
 	r->prs = calloc(D * np, sizeof(double));
+	r->prs_raw = calloc(D * np, sizeof(double));
 	size_t *cnt = calloc(np, sizeof *cnt);
 	double *x = malloc(D * sizeof(double));
-	if (!r->K || !r->pC || !r->pQ || !r->prs || !cnt || !x) { free(cnt); free(x); return -1; }
+	if (!r->K || !r->pC || !r->pQ || !r->prs || !r->prs_raw || !cnt || !x) { free(cnt); free(x); return -1; }
 	for (size_t j = 0; j < m->nt; j++) {
 		const uint32_t *t = m->tri + 3 * j;
 		const size_t g = ptri[j], s0 = r->poff[g], ns = r->poff[g + 1] - s0;
@@ -748,12 +749,110 @@ static int sum_proxies(meshik_reduced *r, const double *srs, const uint32_t *ptr
 			for (int b = 0; b < 3; b++) r->pQ[9 * g + 3 * a + b] += (a == b) - d[a] * d[b];
 		tri_rs(r, srs, j, x);
 		for (size_t k = 0; k < D; k++) r->prs[g * D + k] += x[k];
+		for (size_t e = 0; e < ne; e++)
+			for (size_t q = 0; q < 12; q++) r->prs_raw[g * D + 12 * e + q] += m->rs[MK_RS(m, j, e, q)];
 		cnt[g]++;
 	}
 	for (size_t g = 0; g < np; g++)
-		for (size_t k = 0; k < D; k++) r->prs[g * D + k] /= (double)(cnt[g] ? cnt[g] : 1);
+		for (size_t k = 0; k < D; k++) {
+			r->prs[g * D + k] /= (double)(cnt[g] ? cnt[g] : 1);
+			r->prs_raw[g * D + k] /= (double)(cnt[g] ? cnt[g] : 1);
+		}
 	free(cnt); free(x);
 	return 0;
+}
+
+/* Step 5: the operators of the projected solve (reduced.h): T0 = L^-1 Phi
+ * by nq solves with the anchored factor, the Cholesky factor of Phi^T Phi,
+ * P 1_c, and per proxy P L^-1 sum_j A_j^T. Why: the energy's minimiser in
+ * the subspace is the projection of the exact pose in the metric of the
+ * gradients, which turns what the bones cannot follow at their borders
+ * into bending far from them; this gives the projection in positions. */
+static int projected_operators(meshik_reduced *r, const uint32_t *ptri, meshik_error *err)
+{
+	meshik_model *m = r->model;
+	const size_t nv = m->nv, nq = r->nq, np = r->np;
+	r->ncomp = m->ncomp;
+	uint32_t *anchor = malloc((m->ncomp ? m->ncomp : 1) * sizeof *anchor);
+	unsigned char *fixed = calloc(nv, 1);
+	r->MtM = calloc(nq * nq, sizeof(double));
+	r->Q1 = calloc((m->ncomp ? m->ncomp : 1) * nq, sizeof(double));
+	r->pX = calloc(3 * nq * np, sizeof(double));
+	double *T0 = malloc(nv * nq * sizeof(double));
+	double *D = calloc(3 * nq * np, sizeof(double));
+	if (!anchor || !fixed || !r->MtM || !r->Q1 || !r->pX || !T0 || !D) {
+		free(anchor); free(fixed); free(D); free(T0);
+		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
+	}
+	size_t na = 0;
+	for (size_t v = 0; v < nv; v++) {
+		uint32_t c = m->comp[v];
+		if (c == UINT32_MAX) { fixed[v] = 1; continue; }
+		if (c == na) { anchor[na++] = (uint32_t)v; fixed[v] = 1; }
+	}
+	size_t ci[16];
+	double cv[16];
+	for (size_t v = 0; v < nv; v++) {
+		if (m->comp[v] == UINT32_MAX) continue;
+		int n = vertex_phi(r, m->ref, v, ci, cv);
+		for (int a = 0; a < n; a++) {
+			for (int b = 0; b < n; b++) r->MtM[ci[a] * nq + ci[b]] += cv[a] * cv[b];
+			r->Q1[m->comp[v] * nq + ci[a]] += cv[a];
+		}
+	}
+	double maxd = 0;
+	for (size_t i = 0; i < nq; i++) maxd = fmax(maxd, r->MtM[i * nq + i]);
+	for (size_t i = 0; i < nq; i++) r->MtM[i * nq + i] += 1e-12 * r->MtM[i * nq + i] + 1e-14 * maxd + 1e-300;
+	int rc = MESHIK_OK;
+	if (mk_dense_spd_solve(r->MtM, nq, r->Q1, na) != 0) {
+		rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular");
+		goto done;
+	}
+	meshik_factor *f = meshik_factor_create(m, anchor, na, 0, err);
+	if (!f) { rc = err ? err->code : MESHIK_ENUMERIC; goto done; }
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	cholmod_dense *B = cholmod_zeros(nv, nq, CHOLMOD_REAL, &c), *S = NULL;
+	if (B) {
+		double *bx = B->x;
+		for (size_t v = 0; v < nv; v++) {
+			if (fixed[v]) continue;
+			int n = vertex_phi(r, m->ref, v, ci, cv);
+			for (int a = 0; a < n; a++) bx[ci[a] * nv + v] = cv[a];
+		}
+		S = cholmod_solve(CHOLMOD_A, f->L, B, &c);
+	}
+	if (!S) rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced model's projected solve failed");
+	else {
+		const double *sx = S->x;
+		for (size_t v = 0; v < nv; v++)
+			for (size_t k = 0; k < nq; k++) T0[v * nq + k] = fixed[v] ? 0 : sx[k * nv + v];
+	}
+	cholmod_free_dense(&B, &c);
+	cholmod_free_dense(&S, &c);
+	cholmod_finish(&c);
+	r->fac = f;
+	if (rc != MESHIK_OK) goto done;
+	for (size_t j = 0; j < m->nt; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		double A[3][3];
+		corner_rows(&m->op[j], A);
+		double *d = D + 3 * nq * (size_t)ptri[j];
+		for (int cc = 0; cc < 3; cc++)
+			for (int a = 0; a < 3; a++) {
+				const double *row = T0 + (size_t)t[a] * nq, s = A[cc][a];
+				for (size_t k = 0; k < nq; k++) d[(size_t)cc * nq + k] += s * row[k];
+			}
+	}
+	{
+		int in = (int)nq, nr = (int)(3 * np), info = 0;
+		dpotrs_("L", &in, &nr, r->MtM, &in, D, &in, &info);
+		if (info != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular"); goto done; }
+		memcpy(r->pX, D, 3 * nq * np * sizeof(double));
+	}
+done:
+	free(anchor); free(fixed); free(D); free(T0);
+	return rc;
 }
 
 /* K + eps D with D = diag K (+ a floor): defines q in directions the energy
@@ -812,6 +911,9 @@ static void reduced_free(meshik_reduced *r)
 	free(r->ib); free(r->iw); free(r->K); free(r->regb);
 	free(r->poff); free(r->pbone); free(r->pC); free(r->pQ); free(r->prs); free(r->qfit);
 	free(r->bcen); free(r->brad);
+	meshik_factor_release(r->fac);
+	free(r->ptri);
+	free(r->MtM); free(r->Q1); free(r->pX); free(r->prs_raw);
 	free(r);
 }
 
@@ -855,7 +957,10 @@ static int build(meshik_reduced *r, meshik_error *err)
 		rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
 		goto done;
 	}
-	if (bone_extents(r) != 0) rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
+	if (bone_extents(r) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model"); goto done; }
+	rc = projected_operators(r, label, err);
+	r->ptri = label;
+	label = NULL;
 done:
 	free(X); free(Y); free(t); free(srs); free(label); free(voff); free(vtri);
 	return rc;
@@ -883,6 +988,11 @@ meshik_reduced *meshik_reduced_create(meshik_model *m, size_t bones, meshik_erro
 	                       (r->nq * r->nq + 3 * r->nq + 3 * m->ne * r->nq) * sizeof(double) +
 	                       (r->np + 1) * sizeof(size_t) + r->poff[r->np] * (sizeof(uint32_t) + 12 * sizeof(double)) +
 	                       r->np * (9 + 12 * m->ne) * sizeof(double);
+	/* the projected solve's operators and the anchored factor */
+	meshik_factor_info fi;
+	meshik_factor_get_info(r->fac, &fi);
+	r->info.memory_bytes += (r->nq * r->nq + r->ncomp * r->nq + r->np * (3 * r->nq + 12 * m->ne)) * sizeof(double) +
+	                        m->nt * sizeof(uint32_t) + fi.memory_bytes;
 	r->info.build_ms = mk_now_ms() - t0;
 	meshik_ok(err);
 	return r;

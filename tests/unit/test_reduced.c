@@ -248,7 +248,10 @@ static void test_handles_and_convergence(const bar *b)
 	meshik_reduced_get_info(meshik_solver_reduced(s), &info);
 	printf("# smooth bar: %zu bones, %zu proxies, fit %.2g, reduced vs exact %.3g of the diagonal (mean)\n",
 	       info.bones, info.proxies, info.fit_error, dd / diag);
-	CHECK("reduced_close_to_exact", dd < 0.005 * diag, "mean %.3g of the diagonal", dd / diag);
+	/* the pose is the projection of the exact pose for the reduced w (6.9e-5
+	 * of the diagonal here); the energy's own minimiser in the subspace,
+	 * which an earlier version returned, was 1.1e-4 away */
+	CHECK("reduced_close_to_exact", dd < 1e-4 * diag, "mean %.3g of the diagonal", dd / diag);
 	meshik_solver_destroy(nl);
 done:
 	meshik_solver_destroy(s);
