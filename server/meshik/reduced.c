@@ -516,27 +516,30 @@ static double step_move(const red_run *R, const red_eval *ev, const double *d)
 /* The projected pose's q (3 nq) at w: the projection P x of the exact pose
  * x = L^-1 (y + E_h^T lambda) + t for the examples' own features (y), with
  * lambda and t such that x meets the handles, then the least change in
- * positions that makes M q meet them too. tmp: 3 nq + 3 nh + 6 nc + 9 ne. */
+ * positions that makes M q meet them too. The proxies' features go in
+ * one matrix Fm (3 np x 3), so the sums over proxies are two dgemm.
+ * tmp: 9 np + 3 nh + 6 nc + 9 ne. */
 static void projected_q(const mk_reduced_handles *h, const double *hp, const double *w, double *q, double *tmp)
 {
 	const meshik_reduced *r = h->r;
-	const size_t nq = r->nq, nh = h->nh, nc = h->nc;
-	double *rhs = tmp, *sol = rhs + 3 * nc, *res = sol + 3 * nc, *J = res + 3 * nh;
-	memset(q, 0, 3 * nq * sizeof(double));
-	memset(rhs, 0, 3 * nc * sizeof(double));
-	for (size_t g = 0; g < r->np; g++) {
+	const size_t nq = r->nq, nh = h->nh, nc = h->nc, np = r->np, n3 = 3 * np;
+	double *Fm = tmp, *rhs = Fm + 3 * n3, *sol = rhs + 3 * nc, *res = sol + 3 * nc, *J = res + 3 * nh;
+	for (size_t g = 0; g < np; g++) {
 		double F[9];
 		proxy_feature(r, r->prs_raw, g, w, F, J);
-		const double *X = r->pX + 3 * nq * g, *Y = h->Hy + 3 * nh * g;
-		for (int rr = 0; rr < 3; rr++) {
-			double *qr = q + (size_t)rr * nq, *xr = rhs + (size_t)rr * nc;
-			const double f0 = F[3 * rr], f1 = F[3 * rr + 1], f2 = F[3 * rr + 2];
-			for (size_t k = 0; k < nq; k++) qr[k] += X[k] * f0 + X[nq + k] * f1 + X[2 * nq + k] * f2;
-			for (size_t i = 0; i < nh; i++) xr[i] -= Y[i] * f0 + Y[nh + i] * f1 + Y[2 * nh + i] * f2;
-		}
+		for (int rr = 0; rr < 3; rr++)
+			for (int c = 0; c < 3; c++) Fm[3 * g + (size_t)c + n3 * (size_t)rr] = F[3 * rr + c];
 	}
-	for (int rr = 0; rr < 3; rr++)
-		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] += hp[3 * i + (size_t)rr];
+	dgemm_nn(nq, 3, n3, r->pX, Fm, q, 0);
+	/* rhs = [x_h - (L^-1 y)_h; 0] */
+	memset(rhs, 0, 3 * nc * sizeof(double));
+	{
+		int ih = (int)nh, in3 = (int)n3, three = 3, ic = (int)nc;
+		double mone = -1, one = 1;
+		for (int rr = 0; rr < 3; rr++)
+			for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr];
+		if (nh) dgemm_("N", "N", &ih, &three, &in3, &mone, h->Hy, &ih, Fm, &in3, &one, rhs, &ic);
+	}
 	dgemm_nn(nc, 3, nc, h->Ci, rhs, sol, 0);
 	for (int rr = 0; rr < 3; rr++) {
 		double *qr = q + (size_t)rr * nq;
@@ -662,7 +665,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		}
 	}
 	if (rc == MESHIK_OK && (*hs)->pg) {
-		double *qp = malloc((6 * nq + 3 * nh + 6 * (*hs)->nc + 9 * ne) * sizeof(double));
+		double *qp = malloc((3 * nq + 9 * r->np + 3 * nh + 6 * (*hs)->nc + 9 * ne) * sizeof(double));
 		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
 		projected_q(*hs, hp, w, qp, qp + 3 * nq);
 		mk_reduced_pose(r, qp, pos);
