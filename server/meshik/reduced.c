@@ -19,7 +19,12 @@
  *   beta_i,r = sum_g C_g J_gi,r
  * (Z = S beta is dq/dw, and Z^T K Z = beta^T S beta). So every iteration is
  * a full Gauss-Newton step, costing O(proxies ne + nq^2 ne); a step that
- * does not decrease the energy is halved. Only the final pose x = Phi q
+ * does not decrease the energy is halved.
+ *
+ * The pose returned is not that q's but the projection of the exact pose
+ * for the w found, changed as little as possible in positions to meet the
+ * handles (projected_q; DESIGN.md section 6: the energy's q bends whole
+ * bones for what they cannot follow at their borders). Only x = Phi q
  * touches every vertex.
  */
 #include "reduced.h"

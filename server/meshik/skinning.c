@@ -20,6 +20,8 @@
  *     features agree across the examples (within MK_PROXY_TOL) form one
  *     proxy, with the averaged feature data; K = sum H^T H, C_g and Q_g are
  *     summed over the triangles (reduced.h).
+ *  5. The projected solve's operators (reduced.h): the anchored factor,
+ *     kept, and per proxy the projection of L^-1 applied to its features.
  */
 #include "reduced.h"
 
