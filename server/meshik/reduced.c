@@ -42,6 +42,8 @@
 #define MK_RED_CLONES
 #endif
 
+#define MK_PG_MAX_HANDLES 64 /* handles the projected pose serves at most */
+
 struct mk_reduced_handles {
 	const meshik_reduced *r;
 	size_t nh, rank;
@@ -227,14 +229,15 @@ static double *green_functions(const meshik_reduced *r, const uint32_t *hv, size
  * x_h = (L^-1 y)_h + Ghh lambda + t_c = x_h (with sum lambda = 0 per
  * component); Th maps lambda into the projection; GA is the least change
  * of the projected pose, in positions, that meets the handles. Leaves
- * h->pg 0 (the energy's q) for more handles than unknowns a coordinate. */
+ * h->pg 0 (the energy's q) for more handles than unknowns a coordinate,
+ * or than MK_PG_MAX_HANDLES (the Green's functions are nv x nh). */
 static int build_projected(mk_reduced_handles *h, meshik_error *err)
 {
 	const meshik_reduced *r = h->r;
 	const meshik_model *m = r->model;
 	const size_t nq = r->nq, nh = h->nh, ncp = r->ncomp, nc = nh + ncp, nv = m->nv, np = r->np;
 	h->pg = 0;
-	if (nh > nq || !r->fac) return MESHIK_OK;
+	if (nh > nq || nh > MK_PG_MAX_HANDLES || !r->fac) return MESHIK_OK;
 	double *U = green_functions(r, h->hv, nh);
 	h->A = handle_rows(r, h->hv, nh);
 	h->Th = malloc(nq * nh * sizeof(double));

@@ -770,31 +770,16 @@ static int sum_proxies(meshik_reduced *r, const double *srs, const uint32_t *ptr
  * the subspace is the projection of the exact pose in the metric of the
  * gradients, which turns what the bones cannot follow at their borders
  * into bending far from them; this gives the projection in positions. */
-static int projected_operators(meshik_reduced *r, const uint32_t *ptri, meshik_error *err)
+#define MK_PROJ_BLOCK 32 /* columns of L^-1 Phi solved at a time (bounds the build's memory) */
+
+/* Phi^T Phi + ridge, factored in place (r->MtM), and Q1 = P 1_c. */
+static int skinning_gram(meshik_reduced *r)
 {
-	meshik_model *m = r->model;
-	const size_t nv = m->nv, nq = r->nq, np = r->np;
-	r->ncomp = m->ncomp;
-	uint32_t *anchor = malloc((m->ncomp ? m->ncomp : 1) * sizeof *anchor);
-	unsigned char *fixed = calloc(nv, 1);
-	r->MtM = calloc(nq * nq, sizeof(double));
-	r->Q1 = calloc((m->ncomp ? m->ncomp : 1) * nq, sizeof(double));
-	r->pX = calloc(3 * nq * np, sizeof(double));
-	double *T0 = malloc(nv * nq * sizeof(double));
-	double *D = calloc(3 * nq * np, sizeof(double));
-	if (!anchor || !fixed || !r->MtM || !r->Q1 || !r->pX || !T0 || !D) {
-		free(anchor); free(fixed); free(D); free(T0);
-		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
-	}
-	size_t na = 0;
-	for (size_t v = 0; v < nv; v++) {
-		uint32_t c = m->comp[v];
-		if (c == UINT32_MAX) { fixed[v] = 1; continue; }
-		if (c == na) { anchor[na++] = (uint32_t)v; fixed[v] = 1; }
-	}
+	const meshik_model *m = r->model;
+	const size_t nq = r->nq;
 	size_t ci[16];
 	double cv[16];
-	for (size_t v = 0; v < nv; v++) {
+	for (size_t v = 0; v < m->nv; v++) {
 		if (m->comp[v] == UINT32_MAX) continue;
 		int n = vertex_phi(r, m->ref, v, ci, cv);
 		for (int a = 0; a < n; a++) {
@@ -805,55 +790,87 @@ static int projected_operators(meshik_reduced *r, const uint32_t *ptri, meshik_e
 	double maxd = 0;
 	for (size_t i = 0; i < nq; i++) maxd = fmax(maxd, r->MtM[i * nq + i]);
 	for (size_t i = 0; i < nq; i++) r->MtM[i * nq + i] += 1e-12 * r->MtM[i * nq + i] + 1e-14 * maxd + 1e-300;
-	int rc = MESHIK_OK;
-	if (mk_dense_spd_solve(r->MtM, nq, r->Q1, na) != 0) {
-		rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular");
-		goto done;
-	}
-	meshik_factor *f = meshik_factor_create(m, anchor, na, 0, err);
-	if (!f) { rc = err ? err->code : MESHIK_ENUMERIC; goto done; }
-	cholmod_common c;
-	mk_cholmod_start(&c);
-	cholmod_dense *B = cholmod_zeros(nv, nq, CHOLMOD_REAL, &c), *S = NULL;
-	if (B) {
-		double *bx = B->x;
-		for (size_t v = 0; v < nv; v++) {
-			if (fixed[v]) continue;
-			int n = vertex_phi(r, m->ref, v, ci, cv);
-			for (int a = 0; a < n; a++) bx[ci[a] * nv + v] = cv[a];
-		}
-		S = cholmod_solve(CHOLMOD_A, f->L, B, &c);
-	}
-	if (!S) rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced model's projected solve failed");
-	else {
-		const double *sx = S->x;
-		for (size_t v = 0; v < nv; v++)
-			for (size_t k = 0; k < nq; k++) T0[v * nq + k] = fixed[v] ? 0 : sx[k * nv + v];
-	}
-	cholmod_free_dense(&B, &c);
-	cholmod_free_dense(&S, &c);
-	cholmod_finish(&c);
-	r->fac = f;
-	if (rc != MESHIK_OK) goto done;
+	return mk_dense_spd_solve(r->MtM, nq, r->Q1, r->ncomp);
+}
+
+/* D (3 nq per proxy, [c][nq]) += sum_{j in g} A_j row c . (L^-1 Phi)
+ * columns k0 .. k0 + nk - 1, given them as S (nv x nk, column-major). */
+static void add_proxy_rows(const meshik_reduced *r, const uint32_t *ptri, const double *S, size_t k0, size_t nk,
+                           double *D)
+{
+	const meshik_model *m = r->model;
+	const size_t nv = m->nv, nq = r->nq;
 	for (size_t j = 0; j < m->nt; j++) {
 		const uint32_t *t = m->tri + 3 * j;
 		double A[3][3];
 		corner_rows(&m->op[j], A);
-		double *d = D + 3 * nq * (size_t)ptri[j];
-		for (int cc = 0; cc < 3; cc++)
-			for (int a = 0; a < 3; a++) {
-				const double *row = T0 + (size_t)t[a] * nq, s = A[cc][a];
-				for (size_t k = 0; k < nq; k++) d[(size_t)cc * nq + k] += s * row[k];
+		double *d = D + 3 * nq * (size_t)ptri[j] + k0;
+		for (size_t k = 0; k < nk; k++) {
+			const double *col = S + k * nv;
+			const double u0 = col[t[0]], u1 = col[t[1]], u2 = col[t[2]];
+			for (int cc = 0; cc < 3; cc++) d[(size_t)cc * nq + k] += A[cc][0] * u0 + A[cc][1] * u1 + A[cc][2] * u2;
+		}
+	}
+}
+
+static int projected_operators(meshik_reduced *r, const uint32_t *ptri, meshik_error *err)
+{
+	meshik_model *m = r->model;
+	const size_t nv = m->nv, nq = r->nq, np = r->np;
+	r->ncomp = m->ncomp;
+	uint32_t *anchor = malloc((m->ncomp ? m->ncomp : 1) * sizeof *anchor);
+	unsigned char *fixed = calloc(nv, 1);
+	r->MtM = calloc(nq * nq, sizeof(double));
+	r->Q1 = calloc((m->ncomp ? m->ncomp : 1) * nq, sizeof(double));
+	r->pX = calloc(3 * nq * np, sizeof(double));
+	if (!anchor || !fixed || !r->MtM || !r->Q1 || !r->pX) {
+		free(anchor); free(fixed);
+		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
+	}
+	size_t na = 0;
+	for (size_t v = 0; v < nv; v++) {
+		uint32_t c = m->comp[v];
+		if (c == UINT32_MAX) { fixed[v] = 1; continue; }
+		if (c == na) { anchor[na++] = (uint32_t)v; fixed[v] = 1; }
+	}
+	int rc = MESHIK_OK;
+	if (skinning_gram(r) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular"); goto done; }
+	if (!(r->fac = meshik_factor_create(m, anchor, na, 0, err))) { rc = err ? err->code : MESHIK_ENUMERIC; goto done; }
+	cholmod_common c;
+	mk_cholmod_start(&c);
+	size_t ci[16];
+	double cv[16];
+	for (size_t k0 = 0; k0 < nq && rc == MESHIK_OK; k0 += MK_PROJ_BLOCK) {
+		const size_t nk = nq - k0 < MK_PROJ_BLOCK ? nq - k0 : MK_PROJ_BLOCK;
+		cholmod_dense *B = cholmod_zeros(nv, nk, CHOLMOD_REAL, &c), *S = NULL;
+		if (B) {
+			double *bx = B->x;
+			for (size_t v = 0; v < nv; v++) {
+				if (fixed[v]) continue;
+				int n = vertex_phi(r, m->ref, v, ci, cv);
+				for (int a = 0; a < n; a++)
+					if (ci[a] >= k0 && ci[a] < k0 + nk) bx[(ci[a] - k0) * nv + v] = cv[a];
 			}
+			S = cholmod_solve(CHOLMOD_A, r->fac->L, B, &c);
+		}
+		if (!S) rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced model's projected solve failed");
+		else {
+			double *sx = S->x;
+			for (size_t v = 0; v < nv; v++)
+				if (fixed[v])
+					for (size_t k = 0; k < nk; k++) sx[k * nv + v] = 0;
+			add_proxy_rows(r, ptri, sx, k0, nk, r->pX);
+		}
+		cholmod_free_dense(&B, &c);
+		cholmod_free_dense(&S, &c);
 	}
-	{
-		int in = (int)nq, nr = (int)(3 * np), info = 0;
-		dpotrs_("L", &in, &nr, r->MtM, &in, D, &in, &info);
-		if (info != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular"); goto done; }
-		memcpy(r->pX, D, 3 * nq * np * sizeof(double));
-	}
+	cholmod_finish(&c);
+	if (rc != MESHIK_OK) goto done;
+	int in = (int)nq, nr = (int)(3 * np), info = 0;
+	dpotrs_("L", &in, &nr, r->MtM, &in, r->pX, &in, &info);
+	if (info != 0) rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular");
 done:
-	free(anchor); free(fixed); free(D); free(T0);
+	free(anchor); free(fixed);
 	return rc;
 }
 
