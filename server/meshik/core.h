@@ -98,8 +98,9 @@ struct meshik_workspace {
 	atomic_int pending;        /* parts of the job not yet finished */
 	atomic_int sleepers;       /* helpers blocked on `go` */
 	int stopping;
-	int late, solo;            /* jobs in a row a helper finished late; jobs left
-	                              to run on the calling thread alone (workspace.c) */
+	atomic_int descheduled;    /* a helper lost its core during this job */
+	int late, solo;            /* jobs in a row with one; jobs left to run on
+	                              the calling thread alone (workspace.c) */
 	mk_thread_job job;
 	/* buffers: see mk_ws_reserve */
 	size_t cap_nv, cap_nt, cap_ne, cap_k;

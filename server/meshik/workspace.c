@@ -23,6 +23,7 @@
 
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 typedef struct helper_arg {
 	meshik_workspace *ws;
@@ -47,10 +48,19 @@ static inline void cpu_relax(void)
 #define CLAIM_PARTS(v) ((int)(((v) >> 16) & 0xffff))
 #define CLAIM_NEXT(v) ((int)((v) & 0xffff))
 
-/* Runs parts of the job of generation gen until none is left unclaimed.
- * The job's fields are read after a successful claim: the job cannot be
- * replaced while one of its parts is outstanding. */
-static int run_parts(meshik_workspace *ws, unsigned long gen)
+static double thread_cpu_ms(void)
+{
+	struct timespec t;
+	clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+	return 1e3 * (double)t.tv_sec + 1e-6 * (double)t.tv_nsec;
+}
+
+/* Runs parts of the job of generation gen until none is left unclaimed;
+ * returns how many it ran. The job's fields are read after a successful
+ * claim: the job cannot be replaced while one of its parts is outstanding.
+ * A helper notes when its part took clearly longer in wall time than in
+ * CPU time: the kernel took the core away (a loaded machine). */
+static int run_parts(meshik_workspace *ws, unsigned long gen, int helper)
 {
 	for (int ran = 0;; ran++) {
 		unsigned long v = atomic_load(&ws->claim);
@@ -61,7 +71,12 @@ static int run_parts(meshik_workspace *ws, unsigned long gen)
 			continue;
 		}
 		mk_thread_job job = ws->job;
+		double wall0 = helper ? mk_now_ms() : 0, cpu0 = helper ? thread_cpu_ms() : 0;
 		job.fn(job.ctx, CLAIM_NEXT(v), CLAIM_PARTS(v));
+		if (helper) {
+			double cpu = thread_cpu_ms() - cpu0, wall = mk_now_ms() - wall0;
+			if (wall > 1.5 * cpu + 0.05) atomic_store(&ws->descheduled, 1);
+		}
 		if (atomic_fetch_sub(&ws->pending, 1) == 1) {
 			pthread_mutex_lock(&ws->lock);
 			pthread_cond_signal(&ws->done);
@@ -90,7 +105,7 @@ static void *helper_main(void *arg)
 			if (stop) break;
 		}
 		seen = CLAIM_GEN(atomic_load(&ws->claim));
-		run_parts(ws, seen);
+		run_parts(ws, seen, 1);
 	}
 	return NULL;
 }
@@ -126,18 +141,17 @@ void mk_split(size_t count, int tid, int n, size_t *lo, size_t *hi)
 	*hi = count * (size_t)(tid + 1) / (size_t)n;
 }
 
-/* A helper that finishes its part later than the calling thread took for
- * one of its own was not running: on a loaded machine the kernel
- * deschedules it, and a frame then waits for it (the horse's drag frames
- * took 4x longer with two threads than with one beside two busy
- * processes). After two such jobs in a row the calling thread runs the
- * next MK_SOLO_JOBS jobs alone, every part in turn, then tries the helpers
- * again. The parts are the same, so the answer is too. */
+/* A helper whose part was descheduled (run_parts) holds the whole job: on
+ * a loaded machine the horse's drag frames took 4x longer with two threads
+ * than with one beside two busy processes. After two such jobs in a row
+ * the calling thread runs the next MK_SOLO_JOBS jobs alone, every part in
+ * turn, then tries the helpers again. The parts are the same, so the
+ * answer is too. */
 #define MK_SOLO_JOBS 64
 
-static void note_lateness(meshik_workspace *ws, int own, int n, double own_ms, double wait_ms)
+static void note_lateness(meshik_workspace *ws)
 {
-	if (own > 0 && own < n && wait_ms > own_ms / own) {
+	if (atomic_load(&ws->descheduled)) {
 		if (++ws->late >= 2) {
 			ws->solo = MK_SOLO_JOBS;
 			ws->late = 0;
@@ -163,6 +177,7 @@ void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ct
 	ws->job.fn = fn;
 	ws->job.ctx = ctx;
 	atomic_store(&ws->pending, n);
+	atomic_store(&ws->descheduled, 0);
 	unsigned long gen = CLAIM_GEN(atomic_load(&ws->claim)) + 1;
 	atomic_store(&ws->claim, gen << 32 | (unsigned long)n << 16); /* publishes the job (seq_cst) */
 	if (atomic_load(&ws->sleepers) > 0) {
@@ -170,9 +185,7 @@ void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ct
 		pthread_cond_broadcast(&ws->go);
 		pthread_mutex_unlock(&ws->lock);
 	}
-	double t0 = mk_now_ms();
-	int own = run_parts(ws, gen);
-	double t1 = mk_now_ms();
+	run_parts(ws, gen, 0);
 	for (int spin = 0; spin < MK_SPINS && atomic_load(&ws->pending) > 0; spin++)
 		cpu_relax();
 	if (atomic_load(&ws->pending) > 0) {
@@ -181,7 +194,7 @@ void mk_ws_parallel(meshik_workspace *ws, void (*fn)(void *, int, int), void *ct
 			pthread_cond_wait(&ws->done, &ws->lock);
 		pthread_mutex_unlock(&ws->lock);
 	}
-	note_lateness(ws, own, n, t1 - t0, mk_now_ms() - t1);
+	note_lateness(ws);
 }
 
 meshik_workspace *meshik_workspace_create(int threads, meshik_error *err)
