@@ -38,7 +38,8 @@ static void check_error(const mreq_error *e)
 		int status;
 	} ok[] = {{"invalid_json", 400}, {"bad_request", 400},     {"invalid_mesh", 422},
 	          {"mismatch", 422},     {"invalid_handles", 422}, {"limit_exceeded", 422},
-	          {"too_many", 503},     {"internal", 500}};
+	          {"too_many", 503},     {"internal", 500},        {"invalid_bones", 422},
+	          {"invalid_regions", 422}};
 	size_t i;
 	for (i = 0; i < sizeof ok / sizeof ok[0]; i++)
 		if (e->code && !strcmp(e->code, ok[i].code) && e->status == ok[i].status)
@@ -151,14 +152,17 @@ static void fuzz_session(const char *body, size_t n)
 		return;
 	}
 	if (!s.model || !isfinite(s.soft_weight) || s.soft_weight < 0 ||
-	    (s.mode != MREQ_MODE_NONLINEAR && s.mode != MREQ_MODE_LINEAR))
+	    (s.mode != MREQ_MODE_NONLINEAR && s.mode != MREQ_MODE_LINEAR && s.mode != MREQ_MODE_REDUCED) ||
+	    s.regions < 0 || s.regions > 256 || (s.regions >= 2 && s.mode != MREQ_MODE_NONLINEAR) ||
+	    s.bones > MREQ_MAX_BONES || (s.bones && s.mode != MREQ_MODE_REDUCED) ||
+	    (s.mode == MREQ_MODE_REDUCED && s.soft_weight > 0))
 		abort();
+	const char *mode = s.mode == MREQ_MODE_LINEAR ? "linear" : s.mode == MREQ_MODE_REDUCED ? "reduced" : "nonlinear";
 	mmsg_buf b = {0};
-	char num[64];
+	char num[160];
 	mmsg_buf_append(&b, "{\"model\":", 9);
 	mmsg_json_string(&b, s.model);
-	int k = snprintf(num, sizeof num, ",\"mode\":\"%s\",\"soft_weight\":",
-	                 s.mode == MREQ_MODE_LINEAR ? "linear" : "nonlinear");
+	int k = snprintf(num, sizeof num, ",\"mode\":\"%s\",\"soft_weight\":", mode);
 	mmsg_buf_append(&b, num, (size_t)k);
 	mmsg_json_doubles(&b, &s.soft_weight, 1, MMSG_PREC_DOUBLE); /* [w] */
 	mmsg_buf_append(&b, "}", 1);
@@ -172,12 +176,18 @@ static void fuzz_session(const char *body, size_t n)
 	mmsg_buf_reset(&b);
 	mmsg_buf_append(&b, "{\"model\":", 9);
 	mmsg_json_string(&b, s.model);
-	k = snprintf(num, sizeof num, ",\"mode\":\"%s\",\"soft_weight\":%.17g}",
-	             s.mode == MREQ_MODE_LINEAR ? "linear" : "nonlinear", s.soft_weight);
+	k = snprintf(num, sizeof num, ",\"mode\":\"%s\",\"soft_weight\":%.17g,\"regions\":%d", mode, s.soft_weight,
+	             s.regions);
 	mmsg_buf_append(&b, num, (size_t)k);
+	if (s.bones) {
+		k = snprintf(num, sizeof num, ",\"bones\":%zu", s.bones);
+		mmsg_buf_append(&b, num, (size_t)k);
+	}
+	mmsg_buf_append(&b, "}", 1);
 	if (b.failed || mreq_parse_session(b.data, b.len, &back, &e))
 		abort();
 	if (back.mode != s.mode || memcmp(&back.soft_weight, &s.soft_weight, sizeof(double)) ||
+	    back.regions != s.regions || back.bones != s.bones ||
 	    (mws_utf8_valid((const uint8_t *)s.model, strlen(s.model)) && strcmp(back.model, s.model)))
 		abort();
 	mreq_session_free(&back);
