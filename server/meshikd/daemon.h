@@ -195,6 +195,13 @@ typedef struct mkd_model {
 	pthread_mutex_t reduced_lock;
 	meshik_reduced *reduced[MKD_REDUCED_KINDS];
 	size_t reduced_count;
+	/* The last mirror map answered (ep_mirror.c), for its tolerance: every
+	 * client of a review asks for the same one, and the elephant's takes
+	 * 0.4 s to find. Under mirror_lock; NULL before the first request. */
+	pthread_mutex_t mirror_lock;
+	double mirror_rel;
+	char *mirror_json;
+	size_t mirror_len;
 } mkd_model;
 
 /* reduced.c: the reduced model of m with `bones` bones (0: the default),

@@ -5,7 +5,9 @@
  *
  * tolerance: relative to the bounding-box diagonal, 1e-6 .. 0.1, default
  * 0.01. The answer lists, per vertex, its mirror vertex or -1 when none
- * lies within the tolerance of its image ("unmatched" lists those).
+ * lies within the tolerance of its image ("unmatched" lists those). The
+ * model keeps the last answer, for its tolerance: the map depends on the
+ * reference only.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -13,6 +15,63 @@
 
 #include "daemon.h"
 #include "mmsg.h"
+
+/* The answer's JSON for m at tolerance rel into *b (mirror.c finds the
+ * map); -1 when out of memory. */
+static int mirror_json(const mkd_model *m, double rel, mmsg_buf *b)
+{
+	mkd_mirror mm;
+	if (mkd_mirror_map(meshik_model_reference(m->model), m->vertex_count, rel, &mm))
+		return -1;
+	char num[256];
+	mmsg_buf_append(b, "{\"model\":", 9);
+	mmsg_json_string(b, m->id);
+	mmsg_buf_append(b, ",\"plane\":{\"point\":", 18);
+	mmsg_json_doubles(b, mm.point, 3, MMSG_PREC_DOUBLE);
+	mmsg_buf_append(b, ",\"normal\":", 10);
+	mmsg_json_doubles(b, mm.normal, 3, MMSG_PREC_DOUBLE);
+	int k = snprintf(num, sizeof num,
+	                 "},\"relative_tolerance\":%.17g,\"tolerance\":%.17g,\"diagonal\":%.17g,"
+	                 "\"vertices\":%zu,\"matched\":%zu,\"max_error\":%.17g,\"map\":[",
+	                 rel, mm.tolerance, mm.diagonal, m->vertex_count, mm.matched, mm.max_error);
+	mmsg_buf_append(b, num, (size_t)k);
+	for (size_t v = 0; v < m->vertex_count; v++) {
+		k = snprintf(num, sizeof num, v ? ",%d" : "%d", mm.map[v]);
+		mmsg_buf_append(b, num, (size_t)k);
+	}
+	mmsg_buf_append(b, "],\"unmatched\":[", 15);
+	for (size_t v = 0, c = 0; v < m->vertex_count; v++)
+		if (mm.map[v] < 0) {
+			k = snprintf(num, sizeof num, c++ ? ",%zu" : "%zu", v);
+			mmsg_buf_append(b, num, (size_t)k);
+		}
+	mmsg_buf_append(b, "]}", 2);
+	free(mm.map);
+	return b->failed ? -1 : 0;
+}
+
+/* A copy of m's answer at rel into *b: the cached one, or a new one that
+ * replaces it. -1 when out of memory. */
+static int cached_mirror_json(mkd_model *m, double rel, mmsg_buf *b)
+{
+	pthread_mutex_lock(&m->mirror_lock);
+	int rc = 0;
+	if (!m->mirror_json || m->mirror_rel != rel) {
+		mmsg_buf fresh = {0};
+		rc = mirror_json(m, rel, &fresh);
+		if (rc == 0) {
+			free(m->mirror_json);
+			m->mirror_json = fresh.data; /* the buffer is taken over */
+			m->mirror_len = fresh.len;
+			m->mirror_rel = rel;
+		} else {
+			mmsg_buf_free(&fresh);
+		}
+	}
+	if (rc == 0) mmsg_buf_append(b, m->mirror_json, m->mirror_len);
+	pthread_mutex_unlock(&m->mirror_lock);
+	return rc == 0 && !b->failed ? 0 : -1;
+}
 
 enum MHD_Result mkd_ep_mirror(mkd_request *r)
 {
@@ -32,47 +91,17 @@ enum MHD_Result mkd_ep_mirror(mkd_request *r)
 		return mkd_reply_error(r, 404, "not_found", "no model '%s'", r->id);
 	meshik_error err = {0, ""};
 	enum MHD_Result rv;
-	mkd_mirror mm;
+	mmsg_buf b = {0};
 	if (mkd_model_ensure(r->d, m, &err)) {
 		unsigned st;
 		const char *code;
 		mkd_status_of_meshik(err.code, &st, &code);
 		rv = mkd_reply_error(r, st, code, "%s", err.message);
-	} else if (mkd_mirror_map(meshik_model_reference(m->model), m->vertex_count, rel, &mm)) {
+	} else if (cached_mirror_json(m, rel, &b)) {
+		mmsg_buf_free(&b);
 		rv = mkd_reply_error(r, 503, "too_many", "out of memory");
 	} else {
-		mmsg_buf b = {0};
-		char num[256];
-		mmsg_buf_append(&b, "{\"model\":", 9);
-		mmsg_json_string(&b, m->id);
-		mmsg_buf_append(&b, ",\"plane\":{\"point\":", 18);
-		mmsg_json_doubles(&b, mm.point, 3, MMSG_PREC_DOUBLE);
-		mmsg_buf_append(&b, ",\"normal\":", 10);
-		mmsg_json_doubles(&b, mm.normal, 3, MMSG_PREC_DOUBLE);
-		int k = snprintf(num, sizeof num,
-		                 "},\"relative_tolerance\":%.17g,\"tolerance\":%.17g,\"diagonal\":%.17g,"
-		                 "\"vertices\":%zu,\"matched\":%zu,\"max_error\":%.17g,\"map\":[",
-		                 rel, mm.tolerance, mm.diagonal, m->vertex_count, mm.matched,
-		                 mm.max_error);
-		mmsg_buf_append(&b, num, (size_t)k);
-		for (size_t v = 0; v < m->vertex_count; v++) {
-			k = snprintf(num, sizeof num, v ? ",%d" : "%d", mm.map[v]);
-			mmsg_buf_append(&b, num, (size_t)k);
-		}
-		mmsg_buf_append(&b, "],\"unmatched\":[", 15);
-		for (size_t v = 0, c = 0; v < m->vertex_count; v++)
-			if (mm.map[v] < 0) {
-				k = snprintf(num, sizeof num, c++ ? ",%zu" : "%zu", v);
-				mmsg_buf_append(&b, num, (size_t)k);
-			}
-		mmsg_buf_append(&b, "]}", 2);
-		free(mm.map);
-		if (b.failed) {
-			mmsg_buf_free(&b);
-			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
-		} else {
-			rv = mkd_reply_bytes(r, 200, "application/json", b.data, b.len);
-		}
+		rv = mkd_reply_bytes(r, 200, "application/json", b.data, b.len);
 	}
 	mkd_model_release(m);
 	return rv;

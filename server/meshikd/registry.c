@@ -40,6 +40,8 @@ void mkd_model_release(mkd_model *m)
 	meshik_model_release(m->model);
 	pthread_mutex_destroy(&m->load_lock);
 	pthread_mutex_destroy(&m->reduced_lock);
+	pthread_mutex_destroy(&m->mirror_lock);
+	free(m->mirror_json);
 	free(m->name);
 	free(m);
 }
@@ -128,6 +130,7 @@ mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
 	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
 	pthread_mutex_init(&m->load_lock, NULL);
 	pthread_mutex_init(&m->reduced_lock, NULL);
+	pthread_mutex_init(&m->mirror_lock, NULL);
 	atomic_store(&m->refcount, 1);
 	return m;
 }

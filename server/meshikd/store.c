@@ -668,6 +668,7 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
 	pthread_mutex_init(&m->load_lock, NULL);
 	pthread_mutex_init(&m->reduced_lock, NULL);
+	pthread_mutex_init(&m->mirror_lock, NULL);
 	atomic_store(&m->refcount, 1);
 	return m;
 }

@@ -149,6 +149,16 @@ def main():
     report(ok, NAME + ": a vertex without a mirror is reported unmatched (-1), the others keep theirs",
            "status %d, unmatched %s (want %s), others %s" % (st, mb.get("unmatched"), [v0, want[v0]], others_ok))
 
+    # the model keeps its last answer, per tolerance: a wider tolerance
+    # matches the moved vertex, and the default answer then comes back as it was
+    st1, _, raw1 = d.request("GET", "/v1/models/%s/mirror" % mid2)
+    st_w, mw = d.json("GET", "/v1/models/%s/mirror?tolerance=0.1" % mid2)
+    st2, _, raw2 = d.request("GET", "/v1/models/%s/mirror" % mid2)
+    ok = (st1 == 200 and st_w == 200 and st2 == 200 and raw1 == raw2 and json.loads(raw1) == mb
+          and mw["unmatched"] == [] and mw["map"][v0] >= 0 and mw["relative_tolerance"] == 0.1)
+    report(ok, NAME + ": the answer is the same when asked again, and a tolerance change is not answered from the cache",
+           "status %d/%d/%d, same bytes %s, wide unmatched %s" % (st1, st_w, st2, raw1 == raw2, mw.get("unmatched")))
+
     bad = []
     for q in ("?tolerance=0", "?tolerance=-1", "?tolerance=abc", "?tolerance=1", "?tolerance=nan", "?tolerance=1e-9"):
         st, j = d.json("GET", "/v1/models/%s/mirror%s" % (mid, q))
