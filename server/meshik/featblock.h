@@ -234,4 +234,29 @@ MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d
 	}
 }
 
+/* Block blk's right-hand side Gh^T f added into acc (3 nv, vertex-major
+ * x, y, z): per triangle and row r of f, a1 = g_even . f_r and
+ * a2 = g_odd . f_r go to its second and third corners, minus their sum to
+ * its first (the condensed operator, mk_tri_op). */
+MK_INLINE void v4_block_scatter_rhs(const meshik_model *m, size_t blk, const v4d f[9], double *acc)
+{
+	v4d g[6], a1[3], a2[3];
+	const double *ob = m->opb + blk * 9 * MK_LANES;
+	for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+	for (int r = 0; r < 3; r++) {
+		a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
+		a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
+	}
+	for (int l = 0; l < MK_LANES; l++) {
+		size_t j = blk * MK_LANES + (size_t)l;
+		if (j >= m->nt) break;
+		const uint32_t *t = m->tri + 3 * j;
+		for (int r = 0; r < 3; r++) {
+			acc[3 * (size_t)t[1] + (size_t)r] += a1[r][l];
+			acc[3 * (size_t)t[2] + (size_t)r] += a2[r][l];
+			acc[3 * (size_t)t[0] + (size_t)r] -= a1[r][l] + a2[r][l];
+		}
+	}
+}
+
 #endif

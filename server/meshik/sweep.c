@@ -129,24 +129,9 @@ MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 	memset(acc, 0, 3 * m->nv * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
-		v4d R[9], S[9], Jr[9], f[9], g[6], a1[3], a2[3];
+		v4d R[9], S[9], Jr[9], f[9];
 		v4_nl_block(m, b, x->w, R, S, Jr, f, x->ws->tri_cache + b * 7 * MK_LANES, 0);
-		const double *ob = m->opb + b * 9 * MK_LANES;
-		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
-		for (int r = 0; r < 3; r++) {
-			a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
-			a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
-		}
-		for (int l = 0; l < MK_LANES; l++) {
-			size_t j = b * MK_LANES + (size_t)l;
-			if (j >= m->nt) break;
-			const uint32_t *t = m->tri + 3 * j;
-			for (int r = 0; r < 3; r++) {
-				acc[3 * (size_t)t[1] + (size_t)r] += a1[r][l];
-				acc[3 * (size_t)t[2] + (size_t)r] += a2[r][l];
-				acc[3 * (size_t)t[0] + (size_t)r] -= a1[r][l] + a2[r][l];
-			}
-		}
+		v4_block_scatter_rhs(m, b, f, acc);
 	}
 }
 
