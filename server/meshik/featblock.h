@@ -132,18 +132,21 @@ MK_INLINE void v4_mul3(const v4d a[9], const v4d b[9], v4d out[9])
 			out[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
 }
 
-/* R, S, Jr and f = R S of block `blk` at weights w (mk_nl_tri's outputs).
- * vc (7 vectors: v, then the exp coefficients): when `have_vc`, taken from
- * there (the transcendental part skipped), else computed and stored. */
-MK_INLINE void v4_nl_block(const meshik_model *m, size_t blk, const double *w, v4d R[9], v4d S[9], v4d Jr[9],
-                           v4d f[9], double *vc, int have_vc)
+/* R, S, Jr and f = R S of block `blk` (mk_nl_tri's outputs), at one weight
+ * vector w for all four lanes (per_lane 0), or at weights of each lane's own
+ * (per_lane 1: weight i of lane l at w[4 i + l]). per_lane is a constant in
+ * both callers, so the always-inlined loop has no branch. vc (7 vectors: v, then the exp coefficients):
+ * when `have_vc`, taken from there (the transcendental part skipped), else
+ * computed and stored. */
+MK_INLINE void v4_nl_block_blend(const meshik_model *m, size_t blk, const double *w, int per_lane, v4d R[9],
+                                 v4d S[9], v4d Jr[9], v4d f[9], double *vc, int have_vc)
 {
 	const size_t ne = m->ne;
 	const double *rec = m->rs + blk * ne * 12 * MK_LANES;
 	v4d v[3] = {v4_set1(0), v4_set1(0), v4_set1(0)};
 	for (int d = 0; d < 9; d++) S[d] = v4_set1(0);
 	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
-		v4d wi = v4_set1(w[i]);
+		v4d wi = per_lane ? v4_load(w + 4 * i) : v4_set1(w[i]);
 		for (int d = 0; d < 3; d++) v[d] += wi * v4_load(rec + d * MK_LANES);
 		for (int d = 0; d < 9; d++) S[d] += wi * v4_load(rec + (3 + d) * MK_LANES);
 	}
@@ -159,30 +162,18 @@ MK_INLINE void v4_nl_block(const meshik_model *m, size_t blk, const double *w, v
 	v4_mul3(R, S, f);
 }
 
-/* v4_nl_block with weights of their own per lane (regions): wl holds ne
- * vectors, weight i of lane l at wl[4 i + l]. */
+/* At weights w, the same for all four lanes. */
+MK_INLINE void v4_nl_block(const meshik_model *m, size_t blk, const double *w, v4d R[9], v4d S[9], v4d Jr[9],
+                           v4d f[9], double *vc, int have_vc)
+{
+	v4_nl_block_blend(m, blk, w, 0, R, S, Jr, f, vc, have_vc);
+}
+
+/* With weights of their own per lane (regions). */
 MK_INLINE void v4_nl_block_lanes(const meshik_model *m, size_t blk, const double *wl, v4d R[9], v4d S[9], v4d Jr[9],
                                  v4d f[9], double *vc, int have_vc)
 {
-	const size_t ne = m->ne;
-	const double *rec = m->rs + blk * ne * 12 * MK_LANES;
-	v4d v[3] = {v4_set1(0), v4_set1(0), v4_set1(0)};
-	for (int d = 0; d < 9; d++) S[d] = v4_set1(0);
-	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
-		v4d wi = v4_load(wl + 4 * i);
-		for (int d = 0; d < 3; d++) v[d] += wi * v4_load(rec + d * MK_LANES);
-		for (int d = 0; d < 9; d++) S[d] += wi * v4_load(rec + (3 + d) * MK_LANES);
-	}
-	v4d coef[4];
-	if (have_vc) {
-		for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
-	} else {
-		v4_exp_coefficients(v, coef);
-		if (vc)
-			for (int q = 0; q < 7; q++) v4_store(vc + q * MK_LANES, q < 3 ? v[q] : coef[q - 3]);
-	}
-	v4_exp_from_coefficients(v, coef, R, Jr);
-	v4_mul3(R, S, f);
+	v4_nl_block_blend(m, blk, wl, 1, R, S, Jr, f, vc, have_vc);
 }
 
 /* jac[9 i + q] = (df/dw_i)_q for the four lanes (mk_nl_tri_jacobian):
