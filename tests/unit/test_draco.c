@@ -299,13 +299,16 @@ static void test_odd_boxes(void)
 		void *hb;
 		size_t hl;
 		mdraco_geometry g;
-		double t0 = now_ms();
+		/* memory, not time, tells a 4 GiB table: the peak RSS barely moves */
+		struct rusage ru0, ru1;
+		getrusage(RUSAGE_SELF, &ru0);
 		int rc = mdraco_encode_point_cloud(hp, 3, hid, 14, &hb, &hl, err, sizeof err);
-		double t = now_ms() - t0;
 		if (rc == 0)
 			rc = mdraco_decode(hb, hl, NULL, &g, err, sizeof err);
-		CHECK("draco_huge_point_ids", rc == 0 && memcmp(g.point_ids, hid, sizeof hid) == 0 && t < 1000,
-		      "rc %d (%s), %.0f ms", rc, err, t);
+		getrusage(RUSAGE_SELF, &ru1);
+		double grew_mb = (double)(ru1.ru_maxrss - ru0.ru_maxrss) / 1024.0;
+		CHECK("draco_huge_point_ids", rc == 0 && memcmp(g.point_ids, hid, sizeof hid) == 0 && grew_mb < 256,
+		      "rc %d (%s), peak RSS grew by %.1f MB", rc, err, grew_mb);
 		if (rc == 0)
 			mdraco_geometry_free(&g), mdraco_free(hb);
 	}
@@ -1132,15 +1135,24 @@ static void test_real_data(void)
 {
 	const char *data = getenv("MESHIK_DATA");
 	char path[600], path2[600], cmd[1700], err[512];
-	if (!data) {
-		SKIP("draco_real_horse", "MESHIK_DATA not set (real meshes absent)");
-		return;
-	}
+	if (!data)
+		data = "../shared/data";
 	snprintf(path, sizeof path, "%s/horse/reference.obj", data);
 	snprintf(path2, sizeof path2, "%s/horse/poses/01.obj", data);
+	if (access(path, F_OK) != 0) {
+		SKIP_NO_DATA("draco_real_horse", path);
+		return;
+	}
+	/* the horse is there: from here on it must be read */
 	mesh_t ref, pose;
-	if (read_obj(path, &ref) || read_obj(path2, &pose) || ref.n != pose.n || ref.n == 0) {
-		SKIP("draco_real_horse", "%s or its pose 01 not readable (MESHIK_DATA absent?)", path);
+	int rr = read_obj(path, &ref), rp = rr ? -1 : read_obj(path2, &pose);
+	CHECK("draco_real_horse_reads", rr == 0 && rp == 0 && ref.n == pose.n && ref.n > 0,
+	      "%s: %s", rr ? path : path2, rr || rp ? "not readable as OBJ" : "vertex counts differ or are 0");
+	if (rr || rp || ref.n != pose.n || ref.n == 0) {
+		if (!rr)
+			mesh_free(&ref);
+		if (!rp)
+			mesh_free(&pose);
 		return;
 	}
 	if (run("command -v draco_encoder")) {
