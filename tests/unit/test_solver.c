@@ -297,7 +297,7 @@ static void test_bend(const bar *b)
 	nh += nh2;
 	double *x = malloc(3 * b->nv * sizeof(double));
 	double lo[2], hi[2], mid_err[2];
-	int iters[2];
+	int iters[2], rcs[2], conv[2];
 	for (int mode = 0; mode < 2; mode++) {
 		meshik_solver_options o;
 		meshik_solver_options_default(&o);
@@ -311,6 +311,8 @@ static void test_bend(const bar *b)
 		edge_ratios(b, ex[0], x, &lo[mode], &hi[mode]);
 		mid_err[mode] = max_dist(x, half, b->nv) / b->length;
 		iters[mode] = st.iterations;
+		rcs[mode] = rc;
+		conv[mode] = st.converged;
 		printf("# %s bend: edge ratios [%.4f, %.4f], max distance to the 45-degree bar %.4f x length, %d iterations\n",
 		       mode ? "linear" : "nonlinear", lo[mode], hi[mode], mid_err[mode], st.iterations);
 		if (mode == 0) {
@@ -329,7 +331,8 @@ static void test_bend(const bar *b)
 	}
 	CHECK("nonlinear bend keeps every edge length within 2%", lo[0] >= 0.98 && hi[0] <= 1.02, "[%.4f, %.4f]", lo[0], hi[0]);
 	CHECK("nonlinear bend follows the 45-degree pose (within 2% of the length)", mid_err[0] < 0.02, "%.4f", mid_err[0]);
-	CHECK("nonlinear bend converged", iters[0] < 30, "%d", iters[0]);
+	CHECK("nonlinear bend converged", rcs[0] == 0 && conv[0], "rc %d, converged %d after %d iterations", rcs[0], conv[0],
+	      iters[0]);
 	/* linear blending of identity and a 90-degree rotation shrinks by up to cos 45 */
 	CHECK("linear bend shrinks measurably (some edge below 95%)", lo[1] < 0.95, "[%.4f, %.4f]", lo[1], hi[1]);
 	free(x); free(half); free(ex[0]); free(ex[1]);
