@@ -222,12 +222,20 @@ static int make_path(char *out, size_t size, const char *part, const char *id, c
 	return MKC_OK;
 }
 
+/* GET path, wanting 200 with Content-Type accept; token NULL: the client's. */
+static int get_expect(mkc_client *c, const char *path, const char *accept, const char *token, mkc_http_response *r,
+                      mkc_error *err)
+{
+	return mkc_http_expect(c, &(mkc_http_req){ .method = "GET", .path = path, .accept = accept, .token = token,
+	                                           .expect = 200 }, r, err);
+}
+
 int mkc_health(mkc_client *c, mkc_error *err)
 {
 	mkc_http_response r;
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
-	int rc = mkc_http_expect(c, 0, "GET", "/healthz", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
+	int rc = get_expect(c, "/healthz", "application/json", NULL, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "GET /healthz", err);
@@ -269,9 +277,10 @@ static int post_model(mkc_client *c, const char *ctype, const void *body, size_t
                       mkc_model_info *out, mkc_error *err)
 {
 	mkc_http_response r;
-	int rc = form ? mkc_http_expect_form(c, MKC_REQ_API_KEY, "/v1/models", form, "application/json", 201, &r, err)
-	              : mkc_http_expect(c, MKC_REQ_API_KEY, "POST", "/v1/models", ctype, body, len, "application/json",
-	                                NULL, 201, &r, err);
+	mkc_http_req req = { .flags = MKC_REQ_API_KEY, .method = "POST", .path = "/v1/models",
+	                     .content_type = form ? NULL : ctype, .body = body, .body_len = len, .form = form,
+	                     .accept = "application/json", .expect = 201 };
+	int rc = mkc_http_expect(c, &req, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "POST /v1/models", err);
@@ -480,7 +489,7 @@ int mkc_model_list(mkc_client *c, mkc_model_info *out, size_t capacity, size_t *
 	mkc_http_response r;
 	if (!c || !count || (capacity && !out))
 		return mkc_fail(err, MKC_EINVAL, "model list: NULL argument");
-	int rc = mkc_http_expect(c, 0, "GET", "/v1/models", NULL, NULL, 0, "application/json", NULL, 200, &r, err);
+	int rc = get_expect(c, "/v1/models", "application/json", NULL, &r, err);
 	if (rc)
 		return rc;
 	cJSON *j = parse_body(&r, "GET /v1/models", err);
@@ -510,7 +519,7 @@ int mkc_model_get(mkc_client *c, const char *id, mkc_model_info *out, mkc_error 
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
 	int rc = make_path(path, sizeof path, "models", id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
+	if (rc || (rc = get_expect(c, path, "application/json", NULL, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -557,7 +566,7 @@ int mkc_model_mesh(mkc_client *c, const char *id, float *positions, uint32_t ver
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
 	int rc = make_path(path, sizeof path, "models", id, "/mesh", err);
-	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", NULL, 200, &r, err)))
+	if (rc || (rc = get_expect(c, path, "application/json", NULL, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -584,7 +593,9 @@ int mkc_model_delete(mkc_client *c, const char *id, mkc_error *err)
 	if (!c)
 		return mkc_fail(err, MKC_EINVAL, "NULL client");
 	int rc = make_path(path, sizeof path, "models", id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, MKC_REQ_API_KEY, "DELETE", path, NULL, NULL, 0, "application/json", NULL, 204, &r, err)))
+	mkc_http_req req = { .flags = MKC_REQ_API_KEY, .method = "DELETE", .path = path, .accept = "application/json",
+	                     .expect = 204 };
+	if (rc || (rc = mkc_http_expect(c, &req, &r, err)))
 		return rc;
 	mkc_http_response_free(&r);
 	return MKC_OK;
@@ -637,8 +648,9 @@ int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode, mkc_s
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");
 	}
-	int rc = mkc_http_expect(c, 0, "POST", "/v1/sessions", "application/json", b.data, b.len,
-	                         "application/json", NULL, 201, &r, err);
+	mkc_http_req req = { .method = "POST", .path = "/v1/sessions", .content_type = "application/json",
+	                     .body = b.data, .body_len = b.len, .accept = "application/json", .expect = 201 };
+	int rc = mkc_http_expect(c, &req, &r, err);
 	mmsg_buf_free(&b);
 	if (rc)
 		return rc;
@@ -680,7 +692,7 @@ int mkc_session_join(mkc_client *c, const char *session_id, const char *token, m
 		return rc;
 	strcpy(out->id, session_id);
 	strcpy(out->token, token);
-	if ((rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", out->token, 200, &r, err)))
+	if ((rc = get_expect(c, path, "application/json", out->token, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -698,7 +710,7 @@ int mkc_session_handles(mkc_client *c, const mkc_session *s, mkc_handle *out, si
 	if (!c || !s || !count || (capacity && !out))
 		return mkc_fail(err, MKC_EINVAL, "session handles: NULL argument");
 	int rc = make_path(path, sizeof path, "sessions", s->id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/json", s->token, 200, &r, err)))
+	if (rc || (rc = get_expect(c, path, "application/json", s->token, &r, err)))
 		return rc;
 	cJSON *j = parse_body(&r, path, err);
 	if (!j)
@@ -732,7 +744,9 @@ int mkc_session_delete(mkc_client *c, const mkc_session *s, mkc_error *err)
 	if (!c || !s)
 		return mkc_fail(err, MKC_EINVAL, "NULL argument");
 	int rc = make_path(path, sizeof path, "sessions", s->id, NULL, err);
-	if (rc || (rc = mkc_http_expect(c, 0, "DELETE", path, NULL, NULL, 0, "application/json", s->token, 204, &r, err)))
+	mkc_http_req req = { .method = "DELETE", .path = path, .accept = "application/json", .token = s->token,
+	                     .expect = 204 };
+	if (rc || (rc = mkc_http_expect(c, &req, &r, err)))
 		return rc;
 	mkc_http_response_free(&r);
 	return MKC_OK;
@@ -815,8 +829,9 @@ int mkc_session_pose(mkc_client *c, const mkc_session *s, const mkc_handle *hand
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");
 	}
-	rc = mkc_http_expect(c, 0, "PUT", path, "application/json", b.data, b.len, "application/octet-stream",
-	                     s->token, 200, &r, err);
+	mkc_http_req req = { .method = "PUT", .path = path, .content_type = "application/json", .body = b.data,
+	                     .body_len = b.len, .accept = "application/octet-stream", .token = s->token, .expect = 200 };
+	rc = mkc_http_expect(c, &req, &r, err);
 	mmsg_buf_free(&b);
 	if (rc)
 		return rc;
@@ -840,7 +855,7 @@ int mkc_session_mesh(mkc_client *c, const mkc_session *s, float *positions, uint
 	if (vertex_count != s->vertex_count)
 		return mkc_fail(err, MKC_ESIZE, "mesh: buffer for %u vertices, the model has %u", vertex_count, s->vertex_count);
 	int rc = make_path(path, sizeof path, "sessions", s->id, "/mesh", err);
-	if (rc || (rc = mkc_http_expect(c, 0, "GET", path, NULL, NULL, 0, "application/octet-stream", s->token, 200, &r, err)))
+	if (rc || (rc = get_expect(c, path, "application/octet-stream", s->token, &r, err)))
 		return rc;
 	rc = take_positions(&r, positions, vertex_count, path, err);
 	if (!rc && info) {

@@ -145,33 +145,22 @@ void mkc_form_free(mkc_form *f)
 	}
 }
 
-static int perform(mkc_client *cl, unsigned flags, const char *method, const char *path,
-                   const char *content_type, const void *body, size_t body_len, const mkc_form *form,
-                   const char *accept, const char *token, mkc_http_response *resp, mkc_error *err);
-
-int mkc_http_request(mkc_client *cl, unsigned flags, const char *method, const char *path,
-                     const char *content_type, const void *body, size_t body_len,
-                     const char *accept, const char *token,
-                     mkc_http_response *resp, mkc_error *err)
-{
-	return perform(cl, flags, method, path, content_type, body, body_len, NULL, accept, token, resp, err);
-}
-
 /* One request: a body (content_type, body, body_len), a form, or neither. */
-static int perform(mkc_client *cl, unsigned flags, const char *method, const char *path,
-                   const char *content_type, const void *body, size_t body_len, const mkc_form *form,
-                   const char *accept, const char *token, mkc_http_response *resp, mkc_error *err)
+int mkc_http_request(mkc_client *cl, const mkc_http_req *req, mkc_http_response *resp, mkc_error *err)
 {
+	const char *content_type = req->content_type;
+	size_t body_len = req->body_len;
+	const mkc_form *form = req->form;
 	char url[4096];
 	memset(resp, 0, sizeof *resp);
-	int rc = mkc_url_full(&cl->url, path, url, sizeof url, err);
+	int rc = mkc_url_full(&cl->url, req->path, url, sizeof url, err);
 	if (rc)
 		return rc;
 	CURL *h = client_handle(cl, err);
 	if (!h)
 		return err ? err->code : MKC_ENOMEM;
 	curl_easy_reset(h);
-	struct curl_slist *hdrs = request_headers(cl, flags, content_type, accept, token);
+	struct curl_slist *hdrs = request_headers(cl, req->flags, content_type, req->accept, req->token);
 	body_sink sink = { .resp = resp };
 	CURLcode cr = hdrs ? (CURLcode)mkc_net_setup(h, url, &cl->tls, cl->timeout_ms, cl->errbuf) : CURLE_OUT_OF_MEMORY;
 #define SET(opt, val) do { if (cr == CURLE_OK) cr = curl_easy_setopt(h, opt, val); } while (0)
@@ -183,10 +172,10 @@ static int perform(mkc_client *cl, unsigned flags, const char *method, const cha
 		SET(CURLOPT_MIMEPOST, form->mime);
 	} else if (content_type || body_len) {
 		SET(CURLOPT_POSTFIELDSIZE_LARGE, (curl_off_t)body_len);
-		SET(CURLOPT_POSTFIELDS, body_len ? body : "");
+		SET(CURLOPT_POSTFIELDS, body_len ? req->body : "");
 	}
-	if (strcmp(method, form || content_type || body_len ? "POST" : "GET"))
-		SET(CURLOPT_CUSTOMREQUEST, method);
+	if (strcmp(req->method, form || content_type || body_len ? "POST" : "GET"))
+		SET(CURLOPT_CUSTOMREQUEST, req->method);
 #undef SET
 	if (cr == CURLE_OK)
 		cr = curl_easy_perform(h);
@@ -213,35 +202,24 @@ static int perform(mkc_client *cl, unsigned flags, const char *method, const cha
 }
 
 /* An answer status >= 400 becomes an error, one other than expect a protocol error. */
-static int expect_status(const char *method, const char *path, int expect, mkc_http_response *resp, mkc_error *err);
-
-int mkc_http_expect_form(mkc_client *c, unsigned flags, const char *path, const mkc_form *form,
-                         const char *accept, int expect, mkc_http_response *resp, mkc_error *err)
-{
-	int rc = perform(c, flags, "POST", path, NULL, NULL, 0, form, accept, NULL, resp, err);
-	return rc ? rc : expect_status("POST", path, expect, resp, err);
-}
-
-int mkc_http_expect(mkc_client *c, unsigned flags, const char *method, const char *path,
-                    const char *content_type, const void *body, size_t body_len,
-                    const char *accept, const char *token, int expect,
-                    mkc_http_response *resp, mkc_error *err)
-{
-	int rc = mkc_http_request(c, flags, method, path, content_type, body, body_len, accept, token, resp, err);
-	return rc ? rc : expect_status(method, path, expect, resp, err);
-}
-
-static int expect_status(const char *method, const char *path, int expect, mkc_http_response *resp, mkc_error *err)
+static int expect_status(const mkc_http_req *req, mkc_http_response *resp, mkc_error *err)
 {
 	if (resp->status >= 400) {
 		int rc = mkc_fail_http(err, resp->status, resp->body, resp->body_len);
 		mkc_http_response_free(resp);
 		return rc;
 	}
-	if (resp->status != expect) {
+	if (resp->status != req->expect) {
 		int st = resp->status;
 		mkc_http_response_free(resp);
-		return mkc_fail(err, MKC_EPROTOCOL, "%s %s: expected HTTP %d, got %d", method, path, expect, st);
+		return mkc_fail(err, MKC_EPROTOCOL, "%s %s: expected HTTP %d, got %d", req->method, req->path, req->expect,
+		                st);
 	}
 	return MKC_OK;
+}
+
+int mkc_http_expect(mkc_client *c, const mkc_http_req *req, mkc_http_response *resp, mkc_error *err)
+{
+	int rc = mkc_http_request(c, req, resp, err);
+	return rc ? rc : expect_status(req, resp, err);
 }

@@ -113,27 +113,39 @@ void mkc_http_response_free(mkc_http_response *resp);
  * so it is not spread over every request and log line. */
 #define MKC_REQ_API_KEY 1u
 
+/* One HTTP request, named field by field (a compound literal at the call:
+ * unnamed fields are 0/NULL). path excludes the URL prefix. The body is
+ * content_type + body/body_len, or form (a POST of multipart/form-data),
+ * or neither (content_type NULL). accept may be NULL. token NULL: the
+ * client's token. flags: MKC_REQ_* bits. expect: the status that
+ * mkc_http_expect wants (mkc_http_request ignores it). */
+typedef struct mkc_form mkc_form;
+typedef struct mkc_http_req {
+	unsigned flags;
+	const char *method;
+	const char *path;
+	const char *content_type;
+	const void *body;
+	size_t body_len;
+	const mkc_form *form;
+	const char *accept;
+	const char *token;
+	int expect;
+} mkc_http_req;
+
 /* One request on the client's easy handle (libcurl keeps the connection
- * alive and reconnects when a reused one turns out closed). path excludes
- * the URL prefix. content_type NULL: no body. token NULL: the client's
- * token. accept may be NULL. flags: MKC_REQ_* bits. Any answer status is
- * returned in resp (MKC_OK); transport failures give a negative code. */
-int mkc_http_request(mkc_client *c, unsigned flags, const char *method, const char *path,
-                     const char *content_type, const void *body, size_t body_len,
-                     const char *accept, const char *token,
-                     mkc_http_response *resp, mkc_error *err);
+ * alive and reconnects when a reused one turns out closed). Any answer
+ * status is returned in resp (MKC_OK); transport failures give a negative
+ * code. */
+int mkc_http_request(mkc_client *c, const mkc_http_req *req, mkc_http_response *resp, mkc_error *err);
 
 /* Like mkc_http_request but turns an answer status >= 400 into an error
- * (mkc_fail_http, resp freed) and one other than `expect` into
+ * (mkc_fail_http, resp freed) and one other than req->expect into
  * MKC_EPROTOCOL. */
-int mkc_http_expect(mkc_client *c, unsigned flags, const char *method, const char *path,
-                    const char *content_type, const void *body, size_t body_len,
-                    const char *accept, const char *token, int expect,
-                    mkc_http_response *resp, mkc_error *err);
+int mkc_http_expect(mkc_client *c, const mkc_http_req *req, mkc_http_response *resp, mkc_error *err);
 
 /* A multipart/form-data body (libcurl's MIME API: curl builds the parts,
  * the boundary and the framing). Made for one client's handle. */
-typedef struct mkc_form mkc_form;
 
 /* NULL with MKC_ENOMEM. */
 mkc_form *mkc_form_new(mkc_client *c, mkc_error *err);
@@ -144,10 +156,6 @@ int mkc_form_add(mkc_form *f, const char *name, const char *filename, const char
                  const void *data, size_t len, mkc_error *err);
 
 void mkc_form_free(mkc_form *f);
-
-/* mkc_http_expect for a POST of form (multipart/form-data) to path. */
-int mkc_http_expect_form(mkc_client *c, unsigned flags, const char *path, const mkc_form *form,
-                         const char *accept, int expect, mkc_http_response *resp, mkc_error *err);
 
 /* ---- the client object (client.c) ---- */
 

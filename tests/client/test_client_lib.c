@@ -489,14 +489,18 @@ int main(int argc, char **argv)
 	snprintf(drc_ex, sizeof drc_ex, "%s/bent.drc", tmpdir);
 	snprintf(cmd, sizeof cmd, "draco_encoder -i %s -o %s -qp 20 -cl 0 >/dev/null 2>&1 && "
 	                          "draco_encoder -i %s -o %s -qp 20 -cl 0 >/dev/null 2>&1", ref_obj, drc_ref, ex_obj, drc_ex);
-	if (system(cmd) == 0) {
+	int no_encoder = system("command -v draco_encoder >/dev/null 2>&1") != 0;
+	int encoded = !no_encoder && system(cmd) == 0;
+	if (!no_encoder) /* installed, it must work */
+		CHECK("lib_draco_encoder_runs", encoded, "draco_encoder failed: %s", cmd);
+	if (encoded) {
 		const char *dex[2] = { drc_ref, drc_ex };
 		rc = mkc_model_upload_files(c, "draco-bar", drc_ref, dex, 2, &up, &e);
 		CHECK("lib_upload_draco_files", rc == MKC_OK && up.vertex_count == nv && up.triangle_count == nt &&
 		      up.example_count == 2, "rc %d http %d %s: %s (%u vertices, want %u)", rc, e.http_status, e.server_code,
 		      e.message, up.vertex_count, nv);
-	} else {
-		SKIP("lib_upload_draco_files", "draco_encoder not available");
+	} else if (no_encoder) {
+		SKIP("lib_upload_draco_files", "draco_encoder is not installed (Debian package draco)");
 	}
 
 	/* Draco from arrays: sequential encoding keeps the vertex order */

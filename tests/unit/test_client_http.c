@@ -14,6 +14,7 @@
 #include <netinet/in.h>
 #include <pthread.h>
 #include <string.h>
+#include <errno.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -160,7 +161,7 @@ static int answer_with(const char *answer, int timeout_ms, mkc_http_response *r,
 	snprintf(url, sizeof url, "http://127.0.0.1:%d", f.port);
 	mkc_client *c = mkc_client_new(url, NULL, e);
 	mkc_client_set_timeout(c, timeout_ms);
-	int rc = mkc_http_request(c, 0, "GET", "/healthz", NULL, NULL, 0, NULL, NULL, r, e);
+	int rc = mkc_http_request(c, &(mkc_http_req){ .method = "GET", .path = "/healthz" }, r, e);
 	char v[32];
 	if (!rc && mkc_http_header(r, "X-Meshik-Seq", v, sizeof v))
 		snprintf(e->server_code, sizeof e->server_code, "%s", v); /* read before the client goes */
@@ -260,8 +261,8 @@ static void test_requests(void)
 	f.answers[1] = "HTTP/1.1 200 OK\r\nContent-Length: 15\r\n\r\n{\"status\":\"ok\"}";
 	f.answers[2] = "HTTP/1.1 200 OK\r\nContent-Length: 15\r\n\r\n{\"status\":\"ok\"}";
 	f.per_conn = 2; /* after two answers the server drops the kept-alive connection */
-	if (fake_start(&f, &th)) {
-		SKIP("http_requests", "cannot listen on loopback");
+	if (fake_start(&f, &th)) { /* the suite needs loopback everywhere: no listener is a failure */
+		CHECK("http_requests", 0, "cannot listen on loopback: %s", strerror(errno));
 		return;
 	}
 	char url[64];
