@@ -342,7 +342,11 @@ def main():
     st, lst = d.json("GET", "/v1/models")
     report(st == 200 and lst["models"][0]["name"] == "demo-bar", "http_demo_model", str(lst)[:200])
     st, h, page = d.request("GET", "/")
-    report(st in (200, 404) and (st == 404 or b"<" in page), "http_static_index", "%s" % st)
+    # make builds the front-end into <build>/web, the default web root: GET / is its index, byte for byte
+    index = os.path.join(mkd.BUILD, "web", "index.html")
+    want = open(index, "rb").read() if os.path.exists(index) else None
+    report(st == 200 and want is not None and page == want, "http_static_index",
+           "status %s, %d bytes; %s" % (st, len(page), "%d wanted" % len(want) if want else index + " was not built"))
     d.stop()
 
     # ------------------------------------------------------------------ config file, connection cap
@@ -412,37 +416,57 @@ def main():
 
     # ------------------------------------------------------------------ SIGTERM during a solve
     # a long first solve (a 9,000-vertex bar: full factorization); SIGTERM
-    # while it runs; the request still gets its pose and the daemon exits 0
+    # while it runs; the request still gets its pose and the daemon exits 0.
+    # The solve is seen in flight through /metrics polled on a kept-alive
+    # connection; a solve that ends unseen is tried again on a fresh model
+    # (a new full factorization), and never seeing one is a failure.
     d = mkd.start("--quiet", "--max-body-mb", "64")
     longbar = os.path.join(tmp, "longbar")
     mkd.genbar(longbar, "--segments", "300", "--ring", "30")
-    st, ml = upload_bar(d, longbar)
     lh = json.load(open(os.path.join(longbar, "handles.json")))
-    sl2 = new_session(d, ml["id"])
-    out = {}
+    seen, tries, unseen = False, 0, []
+    poll = d.conn(10)
+    while not seen and tries < 8 and d.alive():
+        tries += 1
+        st, ml = upload_bar(d, longbar, "longbar%d" % tries)
+        sl2 = new_session(d, ml["id"])
+        out = {}
 
-    def slow_put():
-        out["r"] = d.json("PUT", "/v1/sessions/%s/handles" % sl2["id"], lh, auth(sl2))
+        def slow_put():
+            try:
+                out["r"] = d.json("PUT", "/v1/sessions/%s/handles" % sl2["id"], lh, auth(sl2))
+            except OSError as e:
+                out["e"] = e
 
-    t = threading.Thread(target=slow_put)
-    t.start()
-    seen = False
-    deadline = time.time() + 20
-    while time.time() < deadline and t.is_alive():
-        if d.metrics().get("meshikd_solves_in_progress", 0) >= 1:
-            seen = True
-            break
-        time.sleep(0.002)
-    if seen:
-        d.proc.send_signal(15)
-    t.join(60)
-    rc = d.proc.wait(30)
+        t = threading.Thread(target=slow_put)
+        t.start()
+        deadline = time.time() + 20
+        while time.time() < deadline and t.is_alive():
+            st, h, data = d.request("GET", "/metrics", conn=poll)
+            busy = [l for l in data.split(b"\n") if l.startswith(b"meshikd_solves_in_progress ")]
+            if busy and float(busy[0].split()[1]) >= 1:
+                seen = True
+                d.proc.send_signal(15)
+                break
+        t.join(60)
+        if not seen:
+            unseen.append(out.get("r", (None, {}))[1].get("solve_ms") if "r" in out else None)
+    poll.close()
+    try:
+        rc = d.proc.wait(30 if seen else 0.5)
+    except subprocess.TimeoutExpired:
+        rc = None
     st, res = out.get("r", (None, None))
-    if not seen:
-        mkd.skip("http_sigterm_finishes_in_flight_solve", "the solve ended before it could be observed")
-    else:
+    print("# SIGTERM during a solve: seen in flight on try %d of 8" % tries if seen else "# no solve seen", flush=True)
+    if seen:
         report(st == 200 and len(res["positions"]) == 3 * ml["vertices"] and rc == 0,
-               "http_sigterm_finishes_in_flight_solve", "status %s exit %s" % (st, rc))
+               "http_sigterm_finishes_in_flight_solve", "status %s exit %s (%s)" % (st, rc, out.get("e")))
+    elif rc is not None:
+        report(False, "http_sigterm_finishes_in_flight_solve",
+               "the daemon died mid-solve (exit %s, try %d): %s; log: %s" % (rc, tries, out.get("e"), d.log()[-300:]))
+    else:
+        report(False, "http_sigterm_finishes_in_flight_solve",
+               "no solve seen in flight in %d tries (solve_ms %s)" % (tries, unseen))
     d.stop()
 
     # ------------------------------------------------------------------ concurrency
