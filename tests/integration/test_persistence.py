@@ -63,6 +63,16 @@ POSITION_TOL = 2e-4         # x bounding-box diagonal, re-solved nonlinear poses
 STABLE_MODEL_KEYS = ("id", "name", "vertices", "triangles", "examples", "components", "bounds")
 
 
+def journal_records(path):
+    """A session journal's records (store.c: "MKJ1", u32 length, u32 CRC,
+    JSON payload) as (offset, payload length, parsed payload)."""
+    data, out, off = open(path, "rb").read(), [], 0
+    while off + 12 <= len(data) and data[off:off + 4] == b"MKJ1":
+        n = struct.unpack("<I", data[off + 4:off + 8])[0]
+        out.append((off, n, json.loads(data[off + 12:off + 12 + n])))
+        off += 12 + n
+    return out
+
 def watchdog():
     time.sleep(TIME_LIMIT_S)
     print("FAIL test_persistence: over %d s, stopped" % TIME_LIMIT_S, flush=True)
@@ -593,7 +603,11 @@ def main():
     leftovers = []
     try:
         size = os.path.getsize(journal)
+        records = journal_records(journal)
+        assert sum(12 + n for _, n, _ in records) == size, "the journal is not whole records"
         os.truncate(journal, size - 10)  # into its last record
+        # what a restart must give: the state of the record before the torn one
+        torn_expect = None if len(records) < 2 else records[-2][2].get("pose", 0)
         names["journal"] = [sid_T]
         rec_path = os.path.join(data, "models", models["vblob"] + ".json")
         rec_text = open(rec_path).read()
@@ -653,16 +667,17 @@ def main():
     bad += ["%s: %s" % (sid, w) for sid, w in ((sid, diff_session(session_state(d, sid, s["token"]), csnap[sid]))
                                                for sid, s in ((x["id"], x) for x in created)) if w]
     report(not bad, "persist_corrupt_others_sessions_served", "; ".join(bad)[:500])
-    # the truncated journal: absent, or at an earlier acknowledged state, complete
+    # the truncated journal: the last complete record's state, complete (or
+    # absent when the torn record was the open one)
     got = session_state(d, sid_T, sess["sT"]["token"])
     info = got["info"]
-    if got["status"][0] == 404:
-        report(True, "persist_truncated_journal_whole_or_absent", "")
-        print("# truncated journal: session absent")
+    if torn_expect is None:
+        report(got["status"][0] == 404, "persist_truncated_journal_whole_or_absent",
+               "the open record was torn, yet status %s" % (got["status"],))
     elif info:
         hist = [h for h in history_T if h[0] == info["pose"]]
         pos = json.loads(got["json"])["positions"] if got["json"] else []
-        if hist:
+        if hist and info["pose"] == torn_expect:
             p, hs, hpos, hw = hist[0]
             dev = max_abs(pos, hpos) / bars["b"].diag
             ok = (handle_pairs(info["handles"]) == handle_pairs(hs) and info["weights"] == hw
@@ -673,9 +688,12 @@ def main():
                        max_abs(info["weights"], hw), dev))
             print("# truncated journal: session back at pose %d (the journal held %d)" % (p, history_T[-1][0]))
         else:
-            report(False, "persist_truncated_journal_whole_or_absent", "pose %s was never acknowledged" % info["pose"])
+            report(False, "persist_truncated_journal_whole_or_absent",
+                   "pose %s, want %s, the last complete record's (acknowledged: %s)" % (
+                       info["pose"], torn_expect, bool(hist)))
     else:
-        report(False, "persist_truncated_journal_whole_or_absent", "status %s" % (got["status"],))
+        report(False, "persist_truncated_journal_whole_or_absent",
+               "status %s, want the session at pose %s (its last complete record)" % (got["status"], torn_expect))
     # the deleted pose cache: same state, positions re-solved
     got = session_state(d, sess["sP"]["id"], sess["sP"]["token"])
     info, want = got["info"] or {}, snap["sP"]["info"]
