@@ -4,7 +4,7 @@
 #
 # Uses the npm package draco3d (pinned in tests/js/package.json +
 # package-lock.json; installed with `npm ci` into tests/js/node_modules when
-# missing; SKIP if node or the npm registry is unavailable).
+# missing; SKIP if node or npm is not installed, FAIL if npm ci fails).
 #   1. tests/js/mdraco_export.c (built here against build/libmeshikproto.a)
 #      writes buffers from meshik's encoder + expected.json;
 #   2. tests/js/check_draco3d.mjs decodes them with draco3d (count, order,
@@ -28,9 +28,10 @@ if [ ! -f "$JS/node_modules/draco3d/package.json" ]; then
 		echo "SKIP $NAME: npm is not installed and tests/js/node_modules is missing"
 		exit 0
 	fi
+	# npm is there (make deps installs it; CI reaches the npm registry): its failure is the test's
 	if ! (cd "$JS" && timeout 180 npm ci --no-audit --no-fund >"$T/npm.log" 2>&1); then
-		echo "SKIP $NAME: npm ci failed (registry unreachable?): $(tail -c 300 "$T/npm.log" | tr '\n' ' ')"
-		exit 0
+		echo "FAIL $NAME: npm ci failed in tests/js: $(tail -c 300 "$T/npm.log" | tr '\n' ' ')"
+		exit 1
 	fi
 fi
 if [ ! -f "$B/libmeshikproto.a" ]; then
