@@ -45,8 +45,12 @@ try:
     from websockets.streams import StreamReader
     from websockets.utils import accept_key
 except Exception as e:  # pragma: no cover
-    print("SKIP interop.ws: python3-websockets is not available (%s)" % e)
-    sys.exit(0)
+    # only the package's absence is a skip; installed but not importing as read here is a failure
+    if isinstance(e, ModuleNotFoundError) and e.name == "websockets":
+        print("SKIP interop.ws: python3-websockets is not installed")
+        sys.exit(0)
+    print("FAIL interop.ws: python3-websockets is installed but does not import as expected: %r" % e)
+    sys.exit(1)
 
 out_dir = os.path.join(BUILD, "interop")
 os.makedirs(out_dir, exist_ok=True)
