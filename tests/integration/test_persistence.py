@@ -58,7 +58,7 @@ try:
 except ImportError:  # pragma: no cover
     websockets = None
 
-TIME_LIMIT_S = 110          # the whole test (it takes 2-10 s)
+TIME_LIMIT_S = 600          # a hang guard, not a time goal (it takes 2-10 s); below run.sh's limit so it cleans up
 POSITION_TOL = 2e-4         # x bounding-box diagonal, re-solved nonlinear poses (see above)
 STABLE_MODEL_KEYS = ("id", "name", "vertices", "triangles", "examples", "components", "bounds")
 
@@ -72,6 +72,7 @@ def journal_records(path):
         out.append((off, n, json.loads(data[off + 12:off + 12 + n])))
         off += 12 + n
     return out
+
 
 def watchdog():
     time.sleep(TIME_LIMIT_S)

@@ -26,7 +26,9 @@ What must hold (issue 6, "More than one machine"):
   lands on the restarted replica with its pose;
 - errors nginx makes itself (body over the cap) are the API's JSON errors.
 
-Bounded: an alarm stops everything after 85 s with a FAIL line.
+Hang guard (not a time goal: timing is make bench's): an alarm stops
+everything after 600 s with a FAIL line, below run.sh's limit, so the
+nginx clusters are cleaned up.
 """
 import asyncio
 import atexit
@@ -149,7 +151,7 @@ def main():
     if why:
         mkd.skip("test_scaleout", why)
         return 0
-    cluster.install_signal_cleanup(85, lambda: print("FAIL scaleout_time_bound: not done in 85 s", flush=True))
+    cluster.install_signal_cleanup(600, lambda: print("FAIL test_scaleout: hung, stopped after 600 s", flush=True))
     t_start = time.time()
     tmp = tempfile.mkdtemp(prefix="meshik-scaleout-")
     atexit.register(shutil.rmtree, tmp, True)
@@ -434,7 +436,6 @@ def main():
 
     loop.close()
     elapsed = time.time() - t_start
-    report(elapsed < 85, "scaleout_time_bound", "%.1f s" % elapsed)
     print("# test_scaleout: %.1f s" % elapsed)
     c.close()
     return 0

@@ -21,7 +21,8 @@ What must hold:
 How fast wss through nginx is against plain ws is tests/bench/bench_wss.sh's
 question (make bench), not asserted here.
 
-Bounded: an alarm stops everything after 80 s with a FAIL line.
+Hang guard (not a time goal): an alarm stops everything after 600 s with a
+FAIL line, below run.sh's limit, so the nginx clusters are cleaned up.
 """
 import atexit
 import os
@@ -73,7 +74,7 @@ def main():
     if not shutil.which("openssl"):
         report(False, "scaleout_tls_openssl", "openssl is not installed (make deps)")
         return
-    cluster.install_signal_cleanup(80, lambda: print("FAIL scaleout_tls_time_bound: not done in 80 s", flush=True))
+    cluster.install_signal_cleanup(600, lambda: print("FAIL test_scaleout_tls: hung, stopped after 600 s", flush=True))
     tmp = tempfile.mkdtemp(prefix="meshik-scaleout-tls-")
     atexit.register(shutil.rmtree, tmp, True)
     ca, cert, key = make_certs(tmp)

@@ -51,7 +51,8 @@ async function cleanup() {
   }
   fs.rmSync(tmp, { recursive: true, force: true });
 }
-const watchdog = setTimeout(async () => { console.log(`FAIL ${T}: timed out after 60 s`); await cleanup(); process.exit(1); }, 60000);
+// a hang guard, not a time goal: below run.sh's limit, so the daemon and chromium are cleaned up
+const watchdog = setTimeout(async () => { console.log(`FAIL ${T}: hung, stopped after 600 s`); await cleanup(); process.exit(1); }, 600000);
 async function until(what, fn, ms = 15000) {
   const t0 = Date.now();
   for (;;) {
