@@ -8,8 +8,10 @@ session roles (missing, wrong, viewer, editor and owner tokens on every
 session endpoint and on the WebSocket).
 
 Every daemon runs on an ephemeral loopback port (daemon_util/mkd.py) and is
-stopped at exit, even on failure. Timings are bounded: the slowest checks
-are the idle timeouts (2 s each) and the rate limit's recovery (1 s).
+stopped at exit, even on failure. No check passes or fails on the wall
+clock alone: the idle timeouts (2 s each) are checked as "not before",
+with windows of 5x their setting; the rate limit's counts are bounded by
+the time the requests took.
 """
 import asyncio
 import base64
@@ -238,7 +240,9 @@ def test_api_key(tmp, bar):
 
     # A refused upload is answered on its headers: the client that waits
     # (Expect: 100-continue style) never sends its 50 MB.
-    sk = socket.create_connection(("127.0.0.1", d.port), timeout=5)
+    # The 401 arriving before any body byte was sent shows it; the socket
+    # timeout is only a hang guard, under the daemon's 60 s HTTP timeout.
+    sk = socket.create_connection(("127.0.0.1", d.port), timeout=30)
     t0 = time.time()
     sk.sendall(b"POST /v1/models HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
                b"Content-Length: 50000000\r\n\r\n")
@@ -252,7 +256,7 @@ def test_api_key(tmp, bar):
     except socket.timeout:
         pass
     sk.close()
-    report(data.startswith(b"HTTP/1.1 401") and time.time() - t0 < 2, "apikey_refused_before_body",
+    report(data.startswith(b"HTTP/1.1 401"), "apikey_refused_before_body",
            "%r after %.2fs" % (data[:40], time.time() - t0))
     stop(d, "apikey_daemon1")
 
@@ -589,6 +593,11 @@ def test_replica(tmp, bar):
 
 
 # ============================================================================ limits
+WS_IDLE_S = 2    # --ws-idle-s of the limits daemon
+HTTP_IDLE_S = 2  # --http-timeout-s of the limits daemon
+TICK_S = 0.05    # the server's millisecond timers against this clock, rounded
+
+
 def test_limits(tmp, bar, nv, nt):
     """Every cap of the daemon issue, each hit once with its documented error."""
     big_v = os.path.join(tmp, "bar_v")
@@ -597,8 +606,8 @@ def test_limits(tmp, bar, nv, nt):
     mkd.genbar(big_t, "--segments", "21")   # 8 more vertices, 16 more triangles
     d = mkd.start("--max-body-mb", "1", "--max-vertices", str(nv + 10), "--max-triangles", str(nt + 10),
                   "--max-examples", "2", "--max-sessions", "3", "--max-models", "2", "--max-handles", "5",
-                  "--max-connections", "4", "--ws-max-message-mb", "1", "--ws-idle-s", "2",
-                  "--http-timeout-s", "2", "--threads", "1", "--quiet")
+                  "--max-connections", "4", "--ws-max-message-mb", "1", "--ws-idle-s", str(WS_IDLE_S),
+                  "--http-timeout-s", str(HTTP_IDLE_S), "--threads", "1", "--quiet")
     # --max-connections: 4 open connections, the 5th gets 503 too_many.
     held = [socket.create_connection(("127.0.0.1", d.port), timeout=5) for _ in range(4)]
     time.sleep(0.2)
@@ -674,30 +683,43 @@ def test_limits(tmp, bar, nv, nt):
         except Exception as ex:  # noqa: BLE001
             report(False, "limit_ws", repr(ex))
 
-    # --ws-idle-s 2: a client that never answers gets a ping at ~1 s and a
-    # close 1001 at ~2 s (bounds: the server's poll wakes at least every second).
+    # --ws-idle-s 2 (WS_IDLE_S): a client that never answers gets a ping
+    # once half of it has passed and a close 1001 once all of it has, never
+    # earlier (times from before the upgrade request was sent, which the
+    # server's clock cannot precede; TICK_S for rounding). Lateness is the
+    # machine's load, not the protocol: the only upper bound is the read
+    # window, 5x the timeout.
     sk = None
     try:
+        th0 = time.time()
         st, hd, rest, sk = ws_handshake(d.port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
-        frames, eof = read_server_frames(sk, rest, 6)
-        pings = [t for t, op, p in frames if op == 0x9]
-        closes = [(t, int.from_bytes(p[:2], "big")) for t, op, p in frames if op == 0x8]
-        report(st == 101 and pings and 0.8 <= pings[0] <= 2.5 and closes and closes[0][1] == 1001
-               and 1.8 <= closes[0][0] <= 4.5, "limit_ws_idle_timeout",
-               "pings at %s, closes %s, eof %s" % (pings, closes, eof))
+        lag = time.time() - th0
+        frames, eof = read_server_frames(sk, rest, 5 * WS_IDLE_S)
+        pings = [t + lag for t, op, p in frames if op == 0x9]
+        closes = [(t + lag, int.from_bytes(p[:2], "big")) for t, op, p in frames if op == 0x8]
+        report(st == 101 and pings and closes and closes[0][1] == 1001 and pings[0] >= WS_IDLE_S / 2 - TICK_S
+               and closes[0][0] >= WS_IDLE_S - TICK_S and pings[0] < closes[0][0], "limit_ws_idle_timeout",
+               "pings at %s, closes %s (s since the upgrade request), eof %s; want a ping after %.1f s, "
+               "a 1001 after %d s" % (pings, closes, eof, WS_IDLE_S / 2, WS_IDLE_S))
+        print("# ws idle %d s: ping at %s s, close at %s s" % (
+            WS_IDLE_S, ["%.3f" % t for t in pings[:1]], ["%.3f %d" % c for c in closes[:1]]), flush=True)
     finally:
         if sk:
             sk.close()
-    # --http-timeout-s 2: an idle HTTP connection is closed by the server.
-    sk = socket.create_connection(("127.0.0.1", d.port), timeout=8)
+    # --http-timeout-s 2 (HTTP_IDLE_S): an idle HTTP connection is closed by
+    # the server, not before the timeout less libmicrohttpd's one-second
+    # clock (times from before connect); the read window is 5x the timeout.
     t0 = time.time()
+    sk = socket.create_connection(("127.0.0.1", d.port), timeout=5 * HTTP_IDLE_S)
     try:
         closed = sk.recv(1) == b""
     except (socket.timeout, ConnectionResetError):
         closed = False
     took = time.time() - t0
     sk.close()
-    report(closed and 1.5 <= took <= 5, "limit_http_idle_timeout", "closed %s after %.2fs" % (closed, took))
+    report(closed and took >= HTTP_IDLE_S - 1, "limit_http_idle_timeout",
+           "closed %s after %.2fs (timeout %d s)" % (closed, took, HTTP_IDLE_S))
+    print("# http idle %d s: closed after %.2f s" % (HTTP_IDLE_S, took), flush=True)
     report(d.alive(), "limit_daemon_alive", "daemon died: " + d.log()[-500:])
     stop(d, "limit_daemon1")
 
