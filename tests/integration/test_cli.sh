@@ -306,8 +306,12 @@ if [ $rc != 0 ] && [ $rc -lt 124 ] && [ "$(wc -l <"$T/err")" = 1 ]; then pass "b
 # the solve must reproduce it: mean vertex error tiny against the bounding
 # box diagonal, weights near (0, 1).
 HORSE=$DATA/horse
-if [ ! -f "$HORSE/reference.obj" ] || [ ! -f "$HORSE/poses/01.obj" ] || [ ! -f "$HORSE/poses/02.obj" ]; then
-	echo "SKIP horse solve: $HORSE not found (MESHIK_DATA=$DATA)"
+MISSING=
+for f in "$HORSE/reference.obj" "$HORSE/poses/01.obj" "$HORSE/poses/02.obj"; do
+	[ -n "$MISSING" ] || [ -f "$f" ] || MISSING=$f
+done
+if [ -n "$MISSING" ]; then
+	echo "SKIP horse solve: no ../shared/data: $MISSING is absent" # the one skip CI allows (tests/run.sh)
 else
 	"$PY" - "$HORSE/poses/02.obj" "$T/horse_handles.json" <<'EOF'
 import json, sys

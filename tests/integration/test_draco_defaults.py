@@ -168,7 +168,7 @@ def generated(d, tmp):
 def lion(d, tmp):
     src = os.path.join(mkd.DATA, "lion")
     if not os.path.exists(os.path.join(src, "reference.obj")):
-        mkd.skip("draco_defaults_lion", "%s is absent (../shared/data)" % src)
+        mkd.skip_no_data("draco_defaults_lion", os.path.join(src, "reference.obj"))
         return
     poses = sorted(p for p in os.listdir(os.path.join(src, "poses")) if p.endswith(".obj"))
     ref = encode(os.path.join(src, "reference.obj"), os.path.join(tmp, "lion-ref.drc"))

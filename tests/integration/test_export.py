@@ -178,7 +178,7 @@ def bar_part():
 def horse_part():
     ref = os.path.join(mkd.DATA, "horse", "reference.obj")
     if not os.path.exists(ref):
-        skip(NAME + ": horse", "%s is absent (../shared/data)" % ref)
+        mkd.skip_no_data(NAME + ": horse", ref)
         return
     pdir = os.path.join(mkd.DATA, "horse", "poses")
     fields = [("name", None, None, b"horse"), ("reference", "reference.obj", "text/plain", open(ref, "rb").read())]

@@ -26,7 +26,7 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "daemon_util"))
 import mkd  # noqa: E402
-from mkd import report, skip  # noqa: E402
+from mkd import report  # noqa: E402
 
 NAME = "test_mirror"
 NX, NY = 11, 17
@@ -83,7 +83,7 @@ def shared_part(d):
     for name in ("horse", "elephant"):
         ref = os.path.join(mkd.DATA, name, "reference.obj")
         if not os.path.exists(ref):
-            skip(NAME + ": " + name, "%s is absent (../shared/data)" % ref)
+            mkd.skip_no_data(NAME + ": " + name, ref)
             continue
         pos, tri = parse_obj(ref)
         mid = upload(d, pos, tri, name)

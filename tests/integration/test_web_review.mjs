@@ -305,7 +305,7 @@ async function main() {
   // --- the horse: a 200-pose history through GLTFLoader
   const horse = path.join(DATA, 'horse', 'reference.obj');
   if (!fs.existsSync(horse)) {
-    console.log(`SKIP ${T}_horse: ${horse} is absent (../shared/data)`);
+    console.log(`SKIP ${T}_horse: no ../shared/data: ${horse} is absent`); // the one skip CI allows (tests/run.sh)
   } else {
     const fd = new FormData();
     fd.append('name', 'horse');

@@ -45,6 +45,13 @@ def skip(name, why):
     print("SKIP %s: %s" % (name, why), flush=True)
 
 
+def skip_no_data(name, path):
+    """The one skip CI allows (tests/run.sh): real meshes from ../shared/data
+    that are not there. path must be the missing file: the runner counts a
+    FAIL if it exists."""
+    skip(name, "no ../shared/data: %s is absent" % path)
+
+
 def run_main(name, main, needs_websockets=False):
     """The entry point of a daemon test: SKIP (saying why) when build/meshikd
     or python3-websockets is missing, a FAIL line for an uncaught exception
