@@ -20,9 +20,10 @@ Asserted:
     A warm-up (the same load for 5 s before the clock starts: sessions get
     their factors, threads their arenas, sockets their buffers) is not
     measured: memory that grows once and stays is not a leak. Against an
-    AddressSanitizer build this check is a SKIP line (ASan keeps freed
-    memory in its quarantine: +90% in 20 s here, +8% with a 16 MiB
-    quarantine); LeakSanitizer checks for leaks at exit there.
+    AddressSanitizer build (the sanitizer pass) this is not judged, only
+    printed (ASan keeps freed memory in its quarantine: +90% in 20 s here,
+    +8% with a 16 MiB quarantine); LeakSanitizer checks for leaks at exit
+    there, and the plain build's run judges it.
 The daemon runs with --data-dir and --fsync always (every accepted update
 journaled and fsynced before it is answered, as in production); after the
 soak it is killed (-9) and restarted, and every session must come back
@@ -440,8 +441,10 @@ def main():
            % (len(r["lost"]), DRAIN_S, r["lost"][:5], r["updates_sent"]))
     report(r["solve_errors"] == 0, "soak_no_solve_error", "%s solve errors" % r["solve_errors"])
     if asan_build(mkd.MESHIKD):
-        mkd.skip("soak_memory_flat", "an AddressSanitizer build (its quarantine and allocator keep freed memory, "
-                 "RSS %+.2f%% here); LeakSanitizer checks for leaks at exit instead" % (100 * r["rss_growth"]))
+        # not a check here (nor a skip): the plain build's run is the one that measures it
+        print("# soak_memory_flat not judged on an AddressSanitizer build (its quarantine and allocator keep "
+              "freed memory, RSS %+.2f%% here); LeakSanitizer checks for leaks at exit" % (100 * r["rss_growth"]),
+              flush=True)
     else:
         report(r["rss_samples"] >= duration - 2 and r["rss_growth"] <= 0.05, "soak_memory_flat",
                "growth %+.2f%% over %d samples" % (100 * r["rss_growth"], r["rss_samples"]))
