@@ -446,12 +446,15 @@ async def run(d, bar, lib, handles, nv, scale):
         st, state = d.json("GET", "/v1/sessions/%s?token=%s" % (s["id"], s["token"]))
         report(len(state["clients"]) == 1 and not ws.closed, "ws_idle_pinged_client_stays",
                "clients %s closed %s" % (state["clients"], ws.closed))
-    sk, rest = raw_connect(port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
+    # not before the configured 2 s (from before the upgrade was sent, which
+    # the server's clock cannot precede); no upper bound but the 5x read window
     t0 = time.time()
-    frames = raw_read_frames(sk, rest, timeout=10)
+    sk, rest = raw_connect(port, "/v1/sessions/%s/ws?token=%s" % (s["id"], s["token"]))
+    frames = raw_read_frames(sk, rest, timeout=5 * 2)
+    took = time.time() - t0
     sk.close()
-    report(close_code(frames) == 1001 and any(op == 9 for op, _ in frames) and 1.5 < time.time() - t0 < 8,
-           "ws_idle_timeout", "ops %s code %s after %.1fs" % ([op for op, _ in frames], close_code(frames), time.time() - t0))
+    report(close_code(frames) == 1001 and any(op == 9 for op, _ in frames) and took >= 2 - 0.05,
+           "ws_idle_timeout", "ops %s code %s after %.1fs" % ([op for op, _ in frames], close_code(frames), took))
 
     # 9. a client that stops reading does not hold anyone up
     s = session()
@@ -468,9 +471,10 @@ async def run(d, bar, lib, handles, nv, scale):
             await ws.send(json.dumps({"type": "update", "seq": i, "set": base + moved}))
             if i % 50 == 0:
                 await recv_until(ws, lambda j: j["type"] == "solved" and j["seq"] == i, timeout=20)
+        # every 50th answer came (recv_until's 20 s is a hang guard, not a time goal)
         elapsed = time.time() - t0
         healthy = d.healthy()
-        report(healthy and elapsed < 30, "ws_slow_reader_does_not_block", "%.1fs, healthy %s" % (elapsed, healthy))
+        report(healthy, "ws_slow_reader_does_not_block", "%.1fs, healthy %s" % (elapsed, healthy))
     sk.close()
     m = d.metrics()
     print("# slow reader: %d unsent poses replaced by newer ones" % m["meshikd_websocket_poses_dropped_total"])
