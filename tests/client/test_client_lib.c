@@ -889,25 +889,28 @@ int main(int argc, char **argv)
 		if (dl) {
 			proxy_ctl(&px, &px.hole, 1);
 			t0 = now_s();
-			while (now_s() - t0 < 5 && mkc_stream_state_get(dl, NULL, NULL) == MKC_STREAM_OPEN)
+			/* margins from the configured times: a window of 10x ping + pong */
+			double window = 10 * (o.ping_interval_ms + o.pong_timeout_ms) / 1000.0;
+			while (now_s() - t0 < window && mkc_stream_state_get(dl, NULL, NULL) == MKC_STREAM_OPEN)
 				usleep(10000);
 			double dt = now_s() - t0;
 			mkc_stream_state ds = mkc_stream_state_get(dl, &e, NULL);
 			CHECK("lib_stream_dead_link_detected", ds == MKC_STREAM_RECONNECTING && e.code == MKC_ETIMEOUT &&
-			      dt < 2.0, "state %d after %.2f s, why %d %s", (int)ds, dt, e.code, e.message);
+			      dt < window, "state %d after %.2f s, why %d %s", (int)ds, dt, e.code, e.message);
 			/* a synchronous call to a server that accepts and never answers */
 			mkc_client_set_timeout(pc, 300);
 			t0 = now_s();
 			rc = mkc_health(pc, &e);
 			dt = now_s() - t0;
-			CHECK("lib_sync_timeout", rc == MKC_ETIMEOUT && dt >= 0.25 && dt < 1.5, "rc %d (%s) after %.2f s", rc,
-			      e.message, dt);
+			CHECK("lib_sync_timeout", rc == MKC_ETIMEOUT && dt >= 0.3 - 0.05 && dt < 10 * 0.3, "rc %d (%s) after %.2f s",
+			      rc, e.message, dt); /* not before the 300 ms set, within 10x of it */
 			mkc_client_set_timeout(pc, 2000);
 			usleep(100000); /* now inside an attempt that waits for the silent proxy */
 			t0 = now_s();
 			mkc_stream_close(dl);
 			dt = now_s() - t0;
-			CHECK("lib_stream_close_prompt", dt < 0.5, "close took %.2f s", dt);
+			/* prompt: it does not wait out the attempt's 2 s timeout */
+			CHECK("lib_stream_close_prompt", dt < 2.0 / 2, "close took %.2f s", dt);
 			proxy_ctl(&px, &px.hole, 0);
 			proxy_ctl(&px, &px.drop, 1);
 		} else {

@@ -248,8 +248,8 @@ static void test_answers(void)
 	int64_t t0 = mkc_now_ms();
 	rc = answer_with("", 150, &r, &e);
 	int64_t dt = mkc_now_ms() - t0;
-	CHECK("http_timeout", rc == MKC_ETIMEOUT && dt >= 140 && dt < 1500, "rc %d after %lld ms (%s)", rc, (long long)dt,
-	      e.message);
+	CHECK("http_timeout", rc == MKC_ETIMEOUT && dt >= 150 - 10 && dt < 10 * 150, "rc %d after %lld ms (%s)", rc,
+	      (long long)dt, e.message); /* not before the 150 ms set, within 10x of it */
 }
 
 static void test_requests(void)
