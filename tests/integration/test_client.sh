@@ -261,10 +261,14 @@ PYEOF
 	echo '{"handles": 3}' >"$T/notlist.json"
 	cli_err "cli pose malformed handles file" "handles" --url "$URL" pose --session "$SID" --token "$TOK" --handles "$T/notlist.json"
 
-	# stream a handle along a path while watch prints the solved events
-	timeout 30 "$CLI" --url "$URL" watch --session "$SID" --token "$TOK" --count 3 >"$T/watch" 2>"$T/watch.err" &
+	# stream a handle along a path while watch prints the solved events.
+	# The streamed updates may coalesce into one solve (latest wins), so two
+	# synchronous poses follow: three solved events are owed to the watch.
+	# Its 120 s and the 60 s wait for its welcome are hang guards (meshikd's
+	# own WSS under the sanitizers and load is slow), not time goals.
+	timeout 120 "$CLI" --url "$URL" watch --session "$SID" --token "$TOK" --count 3 >"$T/watch" 2>"$T/watch.err" &
 	WPID=$!
-	for _ in $(seq 50); do grep -q watching "$T/watch.err" 2>/dev/null && break; sleep 0.1; done
+	for _ in $(seq 600); do grep -q watching "$T/watch.err" 2>/dev/null && break; sleep 0.1; done
 	LASTV=$((NV - 1))
 	if timeout 30 "$CLI" --url "$URL" stream --session "$SID" --token "$TOK" --vertex "$LASTV" \
 		--from 0,0,0 --to 0,1,0 --frames 30 --hz 60 >"$T/stream" 2>"$T/err" &&
@@ -274,6 +278,14 @@ PYEOF
 	else
 		fail "cli stream moves a handle along a path" "$(cat "$T/stream" "$T/err" | head -c 400)"
 	fi
+	for k in 1 2; do
+		$PY -c 'import json, sys
+h = json.load(open(sys.argv[1]))
+for x in h["handles"]:
+    x["position"][1] += 0.01 * int(sys.argv[3])
+json.dump(h, open(sys.argv[2], "w"))' "$T/h.json" "$T/h$k.json" "$k"
+		timeout 60 "$CLI" --url "$URL" pose --session "$SID" --token "$TOK" --handles "$T/h$k.json" >/dev/null 2>>"$T/watch.err"
+	done
 	wait $WPID
 	wr=$?
 	if [ $wr = 0 ] && [ "$(grep -c '"type":"solved"' "$T/watch")" = 3 ]; then
@@ -339,9 +351,10 @@ if [ -f "$T/lib/ref.obj" ] && timeout 30 "$CLI" --url "$URL" session --model "$D
 	fi
 	# The viewer watches: its welcome says viewer and names the replica; it
 	# sees the editor's pose. The editor token poses.
-	timeout 30 "$CLI" --url "$URL" watch --session "$RS" --token "$RVIEW" --count 1 >"$T/vwatch" 2>"$T/vwatch.err" &
+	# (120 s and 60 s: hang guards, as for the watch above)
+	timeout 120 "$CLI" --url "$URL" watch --session "$RS" --token "$RVIEW" --count 1 >"$T/vwatch" 2>"$T/vwatch.err" &
 	VPID=$!
-	for _ in $(seq 50); do grep -q watching "$T/vwatch.err" 2>/dev/null && break; sleep 0.1; done
+	for _ in $(seq 600); do grep -q watching "$T/vwatch.err" 2>/dev/null && break; sleep 0.1; done
 	if grep -q "^meshik: watching session $RS as viewer on replica $REPLICA\$" "$T/vwatch.err"; then
 		pass "cli watch: the welcome's role (viewer) and replica"
 	else
