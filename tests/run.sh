@@ -95,7 +95,7 @@ run_one() { # limit name command...
 	timedout=$(awk "BEGIN{print (($rc == 124 || $rc == 137) && $t1 - $t0 >= $limit) ? 1 : 0}")
 	counted=$(judge "$name" "$rc" "$limit" "$timedout" < "$OUT"; echo "$p $f $s")
 	printf '%s\n' "$counted" | sed '$d'
-	printf '%s\n' "$counted" | sed '$d' | grep -v '^PASS ' >> "$LOG"
+	printf '%s\n' "$counted" | sed '$d' | grep -vxF -f "$OUT" >> "$LOG" # the runner's own lines
 	read -r p f s <<< "$(printf '%s\n' "$counted" | tail -1)"
 	pass=$((pass + p)); fail=$((fail + f)); skip=$((skip + s))
 	printf "# %s: %d passed, %d failed, %d skipped (%ss)\n" "$name" "$p" "$f" "$s" "$(awk "BEGIN{printf \"%.1f\", $t1 - $t0}")"
