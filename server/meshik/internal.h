@@ -24,4 +24,14 @@ int meshik_fail(meshik_error *err, int code, const char *fmt, ...) MESHIK_PRINTF
 /* Sets *err (if not NULL) to MESHIK_OK with an empty message; returns MESHIK_OK. */
 int meshik_ok(meshik_error *err);
 
+/*
+ * sweep.c: columns [col0, col0 + ncol) of the rows `verts` of the full
+ * iteration's right-hand sides (3 (ne + 1) columns: Gh^T f, then Gh^T J)
+ * before the fixed rows were zeroed, summed over the threads' parts, into
+ * out (count x ncol, row-major). Valid right after mk_sweep_full_rhs, until
+ * the next right-hand-side sweep on ws.
+ */
+void mk_sweep_acc_rows(const meshik_workspace *ws, const meshik_model *m, const uint32_t *verts, size_t count,
+                       size_t col0, size_t ncol, double *out);
+
 #endif /* MESHIK_INTERNAL_H */

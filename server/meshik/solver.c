@@ -50,6 +50,13 @@
 
 #define MK_TOP 32
 
+/* One nonzero K(v, h) between a handle (index k in hv) and a free vertex
+ * (index nbi in the kept neighbour rows). */
+typedef struct handle_link {
+	uint32_t k, nbi;
+	double kvh;
+} handle_link;
+
 struct meshik_solver {
 	meshik_model *model;
 	meshik_solver_options opt;
@@ -71,6 +78,22 @@ struct meshik_solver {
 	size_t ntop;
 	double zrest;
 	int n_valid;       /* 0: the next solve starts with a full iteration */
+	/* the one-solve frame (predicted_step): where the last solve ended,
+	 * and from the last full iteration (at w_N) the parts of the gradient's
+	 * change with the handle positions: rows of C = Gh^T J at the handles
+	 * and rows of Z at their free neighbours */
+	double *g_last;    /* ne: the exact half gradient at (w, pos) for hp_last */
+	double *hp_last;   /* 3 nh_last */
+	uint32_t *hv_last; /* nh_last */
+	size_t nh_last;
+	int g_last_valid;
+	uint32_t *hv_N;    /* nh_N: the handles (in hv's order) ch belongs to */
+	size_t nh_N;
+	double *ch;        /* nh_N x 3 ne */
+	double *znb;       /* nnb x 3 ne */
+	handle_link *links;
+	size_t nnb, nlinks;
+	int ch_valid;
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
 	/* regions (regions.h, opt.regions >= 2): the unknowns are W (nw = K ne)
 	 * and w is their area-weighted mean; N, w_N and ztop are sized nw */
@@ -140,8 +163,9 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	s->N = malloc(m->ne * m->ne * sizeof(double));
 	s->w_N = malloc(m->ne * sizeof(double));
 	s->ztop = malloc(MK_TOP * 3 * m->ne * sizeof(double));
+	s->g_last = malloc(m->ne * sizeof(double));
 	s->nw = m->ne;
-	if (!s->pos || !s->w || !s->N || !s->w_N || !s->ztop) {
+	if (!s->pos || !s->w || !s->N || !s->w_N || !s->ztop || !s->g_last) {
 		meshik_solver_destroy(s);
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		return NULL;
@@ -163,6 +187,7 @@ void meshik_solver_destroy(meshik_solver *s)
 	meshik_workspace_destroy(s->own_ws);
 	free(s->hv); free(s->hp); free(s->hsorted);
 	free(s->pos); free(s->w); free(s->N); free(s->w_N); free(s->ztop);
+	free(s->g_last); free(s->hp_last); free(s->hv_last); free(s->hv_N); free(s->ch); free(s->znb); free(s->links);
 	mk_regions_free(s->rg); free(s->W);
 	free(s);
 }
@@ -199,6 +224,7 @@ void meshik_solver_reset(meshik_solver *s)
 	initial_weights(s);
 	drop_regions(s);
 	s->n_valid = 0;
+	s->g_last_valid = 0;
 }
 
 int meshik_solver_set_warm_start(meshik_solver *s, const double *positions, const double *weights,
@@ -217,6 +243,7 @@ int meshik_solver_set_warm_start(meshik_solver *s, const double *positions, cons
 	memcpy(s->w, weights, ne * sizeof *s->w);
 	drop_regions(s);
 	s->n_valid = 0;
+	s->g_last_valid = 0;
 	return meshik_ok(err);
 }
 
@@ -359,13 +386,14 @@ typedef struct solve_run {
 	const meshik_model *m;
 	int linear;
 	size_t nw;                               /* weight unknowns: s->nw */
-	double *w, *w_new, *g, *g_new, *dw, *Nc; /* nw each (Nc: nw x nw) */
+	double *w, *w_new, *g, *g_new, *dw, *tmp, *Nc; /* nw each (Nc: nw x nw) */
 	double *pos, *pos_new;                   /* exact poses at w and w_new */
 	double E;                                /* energy at w */
 	int it, full_its, halvings;
 	double move_per_step;                    /* last step's move / |d|, 0: none yet */
 	int jumped;                              /* a step moved the pose by > 50 tolerances */
 	int cold;                                /* the solve began by forming N */
+	int g_exact;                             /* g is the exact gradient at (w, pos) */
 	double *iter_ms;
 	meshik_error *err;
 } solve_run;
@@ -560,7 +588,7 @@ static void keep_top_rows(solve_run *R)
  * After a step in this solve, the rest is estimated from how far that
  * step moved the pose per unit of |d| instead (the steps of one solve
  * point the same way; 0.7x to 1.5x the move on the horse's drag). */
-static double step_move_estimate(const meshik_solver *s, const double *d, size_t ne, double move_per_step)
+static double top_rows_move2(const meshik_solver *s, const double *d, size_t ne)
 {
 	double move2 = 0;
 	for (size_t t = 0; t < s->ntop; t++) {
@@ -573,10 +601,108 @@ static double step_move_estimate(const meshik_solver *s, const double *d, size_t
 		}
 		move2 = fmax(move2, m2);
 	}
+	return move2;
+}
+
+static double step_move_estimate(const meshik_solver *s, const double *d, size_t ne, double move_per_step)
+{
+	double move2 = top_rows_move2(s, d, ne);
 	double dd = 0;
 	for (size_t i = 0; i < ne; i++) dd += d[i] * d[i];
 	if (move_per_step > 0) return fmax(sqrt(move2), move_per_step * sqrt(dd));
 	return sqrt(fmax(move2, s->zrest * dd));
+}
+
+/* Whether a frame can predict the gradient's change with the handle
+ * positions (predicted_step): the paper's nonlinear space, hard handles. */
+static int can_predict(const meshik_solver *s)
+{
+	return s->opt.mode == MESHIK_NONLINEAR && !s->rg && s->opt.soft_weight == 0 && s->opt.max_iterations >= 2;
+}
+
+/* The free neighbours of the handles (K(v, h) != 0) and the links to them,
+ * into s->links / s->nnb (nb: their vertex ids, nv-sized mark scratch). */
+static int handle_neighbours(meshik_solver *s, const meshik_workspace *ws, uint32_t **nb_out)
+{
+	const cholmod_sparse *M = s->model->Mfull;
+	const int *Mp = M->p, *Mi = M->i;
+	const double *Mx = M->x;
+	size_t nl = 0;
+	for (size_t k = 0; k < s->nh; k++) nl += (size_t)(Mp[s->hv[k] + 1] - Mp[s->hv[k]]);
+	uint32_t *mark = malloc(s->model->nv * sizeof *mark), *nb = malloc((nl + 1) * sizeof *nb);
+	handle_link *links = malloc((nl + 1) * sizeof *links);
+	if (!mark || !nb || !links) { free(mark); free(nb); free(links); return -1; }
+	for (size_t v = 0; v < s->model->nv; v++) mark[v] = UINT32_MAX;
+	size_t nnb = 0, n = 0;
+	for (size_t k = 0; k < s->nh; k++)
+		for (int q = Mp[s->hv[k]]; q < Mp[s->hv[k] + 1]; q++) {
+			uint32_t v = (uint32_t)Mi[q];
+			if (ws->fixed[v] || Mx[q] == 0) continue;
+			if (mark[v] == UINT32_MAX) { mark[v] = (uint32_t)nnb; nb[nnb++] = v; }
+			links[n++] = (handle_link){(uint32_t)k, mark[v], Mx[q]};
+		}
+	free(mark);
+	free(s->links);
+	s->links = links;
+	s->nlinks = n;
+	s->nnb = nnb;
+	*nb_out = nb;
+	return 0;
+}
+
+/* After a full iteration: the rows of C = Gh^T J at the handles (from the
+ * right-hand sides, before their fixed rows were zeroed) and of Z at the
+ * handles' free neighbours, for predicted_gradient. */
+static void keep_handle_rows(solve_run *R)
+{
+	meshik_solver *s = R->s;
+	const size_t ne = R->nw, k = 3 * (ne + 1), nh = s->nh;
+	s->ch_valid = 0;
+	if (!can_predict(s)) return;
+	uint32_t *nb;
+	if (handle_neighbours(s, R->ws, &nb) != 0) return;
+	double *ch = realloc(s->ch, (nh * 3 * ne + 1) * sizeof *ch);
+	if (ch) s->ch = ch;
+	double *znb = realloc(s->znb, (s->nnb * 3 * ne + 1) * sizeof *znb);
+	if (znb) s->znb = znb;
+	uint32_t *hv = realloc(s->hv_N, (nh + 1) * sizeof *hv);
+	if (hv) s->hv_N = hv;
+	if (ch && znb && hv) {
+		mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, s->ch);
+		for (size_t a = 0; a < s->nnb; a++)
+			memcpy(s->znb + a * 3 * ne, R->ws->rows + nb[a] * k + 3, 3 * ne * sizeof(double));
+		memcpy(s->hv_N, s->hv, nh * sizeof *hv);
+		s->nh_N = nh;
+		s->ch_valid = 1;
+	}
+	free(nb);
+}
+
+/* The exact half gradient at (w_last, the new handles) predicted from the
+ * last solve's, g_last, without a solve: moving the handles by D at fixed
+ * w changes the pose by (D; -K_ff^{-1} K_fh D), so the gradient -C^T x
+ * changes by -C_h^T D + Z^T (K_fh D). Exact at w_N, where C_h and Z were
+ * kept; K_fh D is nonzero only at the handles' neighbours. */
+static void predicted_gradient(const solve_run *R, double *g)
+{
+	const meshik_solver *s = R->s;
+	const size_t ne = R->nw;
+	memcpy(g, s->g_last, ne * sizeof(double));
+	for (size_t k = 0; k < s->nh; k++) {
+		const double *c = s->ch + k * 3 * ne;
+		for (int r = 0; r < 3; r++) {
+			double D = s->hp[3 * k + r] - s->hp_last[3 * k + r];
+			for (size_t i = 0; i < ne; i++) g[i] -= c[(size_t)r * ne + i] * D;
+		}
+	}
+	for (size_t l = 0; l < s->nlinks; l++) {
+		const handle_link *L = s->links + l;
+		const double *z = s->znb + (size_t)L->nbi * 3 * ne;
+		for (int r = 0; r < 3; r++) {
+			double c = L->kvh * (s->hp[3 * L->k + r] - s->hp_last[3 * L->k + r]);
+			for (size_t i = 0; i < ne; i++) g[i] += z[(size_t)r * ne + i] * c;
+		}
+	}
 }
 
 /* The regularisation's unit: 1 % of the mean diagonal of the data's
@@ -611,7 +737,9 @@ static int full_iteration(solve_run *R)
 	if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
 	memcpy(s->w_N, R->w, ne * sizeof(double));
 	keep_top_rows(R);
+	keep_handle_rows(R);
 	s->n_valid = 1;
+	R->g_exact = 1;
 	R->full_its++;
 	return MESHIK_OK;
 }
@@ -681,6 +809,20 @@ static void swap_ptr(double **a, double **b)
 	*b = t;
 }
 
+/* After a step d = R->dw taken without the gradient at its end: g becomes
+ * the model's, g + N d (for the next frame's prediction only: every stop
+ * is decided on exact gradients). */
+static void model_gradient(solve_run *R)
+{
+	const size_t ne = R->nw;
+	for (size_t i = 0; i < ne; i++) {
+		double t = 0;
+		for (size_t i2 = 0; i2 < ne; i2++) t += R->s->N[i * ne + i2] * R->dw[i2];
+		R->g[i] += t;
+	}
+	R->g_exact = 2;
+}
+
 enum { RUN_GO, RUN_DONE, RUN_CAP };
 
 /* After a full iteration at w: stop here if its step is negligible (1% of
@@ -694,6 +836,7 @@ static int after_full(solve_run *R, double dec, int *converged)
 	if (R->linear || step <= o->step_tolerance * wmax) {
 		full_step_move(R, R->dw, R->pos);
 		for (size_t i = 0; i < ne; i++) R->w[i] += R->dw[i];
+		model_gradient(R);
 		*converged = 1;
 		return RUN_DONE;
 	}
@@ -798,6 +941,7 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 		if (small || R->it >= o->max_iterations) {
 			swap_ptr(&R->w, &R->w_new);
 			swap_ptr(&R->pos, &R->pos_new);
+			model_gradient(R);
 			R->E = fmax(R->E - dec, 0);
 			R->iter_ms[R->it - 1] = mk_now_ms() - t0;
 			*converged = small;
@@ -824,6 +968,7 @@ static int take_step(solve_run *R, double dec, int fresh, int *converged, int *r
 			if (!worse) {
 				swap_ptr(&R->w, &R->w_new);
 				swap_ptr(&R->pos, &R->pos_new);
+				R->g_exact = 0;
 			}
 			return RUN_GO | 0x100; /* the caller runs a full iteration */
 		}
@@ -852,6 +997,58 @@ static int far_from_N(const solve_run *R)
 	return d > (R->s->rg ? 1.0 : 0.25) * scale;
 }
 
+/*
+ * The one-solve frame: the step from the gradient at (w, the new handles)
+ * predicted without a solve (predicted_gradient), then the exact pose and
+ * gradient at w + d, the start of the usual steps. *taken = 0 (nothing
+ * done: the caller solves at w first, as before) when the frame cannot
+ * predict, or the predicted step would move nothing visibly. *disagree:
+ * the model's decrease left at w + d is above a quarter of the step's
+ * (the kept N, or the prediction, is off: the caller refreshes N).
+ */
+static int predicted_step(solve_run *R, int *taken, int *disagree)
+{
+	meshik_solver *s = R->s;
+	const meshik_solver_options *o = &s->opt;
+	const size_t ne = R->nw, nh = s->nh;
+	const double tol = o->position_tolerance * R->m->diag;
+	*taken = *disagree = 0;
+	if (!can_predict(s) || !s->ch_valid || !s->g_last_valid || nh != s->nh_last || nh != s->nh_N ||
+	    memcmp(s->hv, s->hv_last, nh * sizeof *s->hv) != 0 || memcmp(s->hv, s->hv_N, nh * sizeof *s->hv) != 0 ||
+	    far_from_N(R))
+		return MESHIK_OK;
+	predicted_gradient(R, R->g);
+	double dec = gn_step(R);
+	if (step_move_estimate(s, R->dw, ne, 0) <= pre_step_strictness(R, 0) * tol || max_abs(R->dw, ne, 0) == 0)
+		return MESHIK_OK;
+	double t0 = mk_now_ms(), move;
+	for (size_t i = 0; i < ne; i++) R->w_new[i] = R->w[i] + R->dw[i];
+	int rc = solve_pose(R, R->w_new, R->pos_new, s->pos, &move);
+	if (rc != MESHIK_OK) return rc;
+	R->it++;
+	*taken = 1;
+	double E_new = evaluate(R, R->w_new, R->pos_new, R->g_new);
+	R->iter_ms[R->it - 1] = mk_now_ms() - t0;
+	if (!isfinite(E_new)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
+	/* the step's own move (the pose also moved with the handles): exact at
+	 * w_N for the kept rows of Z */
+	double dn = norm2(R->dw, ne), mw = sqrt(top_rows_move2(s, R->dw, ne));
+	R->move_per_step = dn > 0 ? mw / dn : 0;
+	if (mw > 50 * tol) R->jumped = 1;
+	memcpy(R->Nc, s->N, ne * ne * sizeof(double));
+	double dec_next = 0;
+	if (small_spd_solve(R->Nc, R->g_new, R->tmp, ne) == 0)
+		for (size_t i = 0; i < ne; i++) dec_next -= R->g_new[i] * R->tmp[i];
+	*disagree = !(dec_next <= 0.25 * dec);
+	if (!*disagree) secant_update(R);
+	swap_ptr(&R->w, &R->w_new);
+	swap_ptr(&R->pos, &R->pos_new);
+	swap_ptr(&R->g, &R->g_new);
+	R->E = E_new;
+	R->g_exact = 1;
+	return MESHIK_OK;
+}
+
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
 static int iterate(solve_run *R, int *converged)
 {
@@ -862,13 +1059,21 @@ static int iterate(solve_run *R, int *converged)
 	R->cold = need_full;
 	int fresh = 0; /* N formed at the current w */
 	double last_step = INFINITY; /* |d| of the step before, in this solve */
-	int slow_refreshes = 0, steps = 0;
+	int slow_refreshes = 0, steps = 0, taken = 0, disagree = 0;
 	if (!need_full) {
+		rc = predicted_step(R, &taken, &disagree);
+		if (rc != MESHIK_OK) return rc;
+	}
+	if (taken) {
+		steps = 1;
+		need_full = disagree || far_from_N(R);
+	} else if (!need_full) {
 		double t0 = mk_now_ms(), move;
 		rc = solve_pose(R, R->w, R->pos, s->pos, &move);
 		if (rc != MESHIK_OK) return rc;
 		R->it++;
 		R->E = evaluate(R, R->w, R->pos, R->g);
+		R->g_exact = 1;
 		R->iter_ms[R->it - 1] = mk_now_ms() - t0;
 		if (!isfinite(R->E)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
 		need_full = !R->linear && far_from_N(R);
@@ -1029,6 +1234,24 @@ static int solve_reduced(meshik_solver *s, double *positions_out, double *weight
 	return rc;
 }
 
+/* Keeps where the solve ended, for the next frame's predicted_step: the
+ * exact gradient there and the handles it was for (or nothing). */
+static void keep_last_gradient(meshik_solver *s, const solve_run *R)
+{
+	s->g_last_valid = 0;
+	if (!R->g_exact || !can_predict(s)) return;
+	uint32_t *hv = realloc(s->hv_last, (s->nh + 1) * sizeof *hv);
+	if (hv) s->hv_last = hv;
+	double *hp = realloc(s->hp_last, (3 * s->nh + 1) * sizeof *hp);
+	if (hp) s->hp_last = hp;
+	if (!hv || !hp) return;
+	memcpy(s->hv_last, s->hv, s->nh * sizeof *hv);
+	memcpy(s->hp_last, s->hp, 3 * s->nh * sizeof *hp);
+	memcpy(s->g_last, R->g, R->nw * sizeof(double));
+	s->nh_last = s->nh;
+	s->g_last_valid = 1;
+}
+
 int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *positions_out, double *weights_out,
                              meshik_solve_stats *stats, meshik_error *err)
 {
@@ -1060,11 +1283,11 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 	}
 	set_fixed(s, ws);
 	size_t cap = (size_t)s->opt.max_iterations;
-	double *buf = malloc((5 * ne + ne * ne + cap) * sizeof(double));
+	double *buf = malloc((6 * ne + ne * ne + cap) * sizeof(double));
 	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	solve_run R = {.s = s, .ws = ws, .m = m, .linear = s->opt.mode == MESHIK_LINEAR, .nw = ne, .err = err};
 	R.w = buf; R.w_new = buf + ne; R.g = buf + 2 * ne; R.g_new = buf + 3 * ne; R.dw = buf + 4 * ne;
-	R.Nc = buf + 5 * ne; R.iter_ms = R.Nc + ne * ne;
+	R.tmp = buf + 5 * ne; R.Nc = buf + 6 * ne; R.iter_ms = R.Nc + ne * ne;
 	R.pos = ws->pos[0]; R.pos_new = ws->pos[1];
 	memcpy(R.w, s->rg ? s->W : s->w, ne * sizeof(double));
 	int converged = 0;
@@ -1081,6 +1304,7 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 		}
 		if (positions_out) memcpy(positions_out, R.pos, 3 * nv * sizeof(double));
 		if (weights_out) memcpy(weights_out, s->w, ne_m * sizeof(double));
+		keep_last_gradient(s, &R);
 		qsort(R.iter_ms, (size_t)R.it, sizeof(double), cmp_double);
 		st->iterations += R.it;
 		st->full_iterations += R.full_its;
@@ -1091,6 +1315,7 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 		meshik_ok(err);
 	} else {
 		s->n_valid = 0; /* N may be half written */
+		s->g_last_valid = 0;
 	}
 	free(buf);
 	st->solve_ms = mk_now_ms() - t_start;

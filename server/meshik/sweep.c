@@ -569,3 +569,19 @@ double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_
 		for (size_t i = 0; i < i2; i++) N[i * ne + i2] = N[i2 * ne + i];
 	return E;
 }
+
+/* --- rows of the last right-hand-side pass -------------------------------- */
+
+void mk_sweep_acc_rows(const meshik_workspace *ws, const meshik_model *m, const uint32_t *verts, size_t count,
+                       size_t col0, size_t ncol, double *out)
+{
+	const size_t k = 3 * (m->ne + 1);
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	if (n < 1) n = 1;
+	for (size_t a = 0; a < count; a++)
+		for (size_t c = 0; c < ncol; c++) {
+			double s = 0;
+			for (int t = 0; t < n; t++) s += ws->acc[(size_t)t * ws->cap_nv * ws->cap_k + verts[a] * k + col0 + c];
+			out[a * ncol + c] = s;
+		}
+}
