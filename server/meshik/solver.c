@@ -1341,6 +1341,8 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 	if (s->rg)
 		rg = (nw + s->rg->K * 2) * sizeof(double) + (2 * s->rg->K + s->nh + s->rg->nt + 1) * sizeof(uint32_t) +
 		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double);
+	size_t predict = (ne + 3 * s->nh_last + (s->nh_N + s->nnb) * 3 * ne) * sizeof(double) +
+	                 (s->nh_last + s->nh_N) * sizeof(uint32_t) + s->nlinks * sizeof(handle_link);
 	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
-	       2 * s->nh * sizeof(uint32_t) + rg + mk_reduced_handles_bytes(s->rh);
+	       2 * s->nh * sizeof(uint32_t) + rg + predict + mk_reduced_handles_bytes(s->rh);
 }
