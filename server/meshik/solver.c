@@ -50,12 +50,6 @@
 
 #define MK_TOP 32
 
-/* One nonzero K(v, h) between a handle (index k in hv) and a free vertex
- * (index nbi in the kept neighbour rows). */
-typedef struct handle_link {
-	uint32_t k, nbi;
-	double kvh;
-} handle_link;
 
 struct meshik_solver {
 	meshik_model *model;
@@ -79,21 +73,17 @@ struct meshik_solver {
 	double zrest;
 	int n_valid;       /* 0: the next solve starts with a full iteration */
 	/* the one-solve frame (predicted_step): where the last solve ended,
-	 * and from the last full iteration (at w_N) the parts of the gradient's
-	 * change with the handle positions: rows of C = Gh^T J at the handles
-	 * and rows of Z at their free neighbours */
+	 * and from the last full iteration (at w_N) the gradient's change per
+	 * unit of handle displacement, A = -C_h^T + Z^T K_fh (C = Gh^T J) */
 	double *g_last;    /* ne: the exact half gradient at (w, pos) for hp_last */
 	double *hp_last;   /* 3 nh_last */
 	uint32_t *hv_last; /* nh_last */
 	size_t nh_last;
 	int g_last_valid;
-	uint32_t *hv_N;    /* nh_N: the handles (in hv's order) ch belongs to */
+	uint32_t *hv_N;    /* nh_N: the handles (in hv's order) A belongs to */
 	size_t nh_N;
-	double *ch;        /* nh_N x 3 ne */
-	double *znb;       /* nnb x 3 ne */
-	handle_link *links;
-	size_t nnb, nlinks;
-	int ch_valid;
+	double *dgdh;      /* A: nh_N x 3 ne, handle k's coordinate r at (3 k + r) ne */
+	int dgdh_valid;
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
 	/* regions (regions.h, opt.regions >= 2): the unknowns are W (nw = K ne)
 	 * and w is their area-weighted mean; N, w_N and ztop are sized nw */
@@ -187,7 +177,7 @@ void meshik_solver_destroy(meshik_solver *s)
 	meshik_workspace_destroy(s->own_ws);
 	free(s->hv); free(s->hp); free(s->hsorted);
 	free(s->pos); free(s->w); free(s->N); free(s->w_N); free(s->ztop);
-	free(s->g_last); free(s->hp_last); free(s->hv_last); free(s->hv_N); free(s->ch); free(s->znb); free(s->links);
+	free(s->g_last); free(s->hp_last); free(s->hv_last); free(s->hv_N); free(s->dgdh);
 	mk_regions_free(s->rg); free(s->W);
 	free(s);
 }
@@ -620,89 +610,57 @@ static int can_predict(const meshik_solver *s)
 	return s->opt.mode == MESHIK_NONLINEAR && !s->rg && s->opt.soft_weight == 0 && s->opt.max_iterations >= 2;
 }
 
-/* The free neighbours of the handles (K(v, h) != 0) and the links to them,
- * into s->links / s->nnb (nb: their vertex ids, nv-sized mark scratch). */
-static int handle_neighbours(meshik_solver *s, const meshik_workspace *ws, uint32_t **nb_out)
-{
-	const cholmod_sparse *M = s->model->Mfull;
-	const int *Mp = M->p, *Mi = M->i;
-	const double *Mx = M->x;
-	size_t nl = 0;
-	for (size_t k = 0; k < s->nh; k++) nl += (size_t)(Mp[s->hv[k] + 1] - Mp[s->hv[k]]);
-	uint32_t *mark = malloc(s->model->nv * sizeof *mark), *nb = malloc((nl + 1) * sizeof *nb);
-	handle_link *links = malloc((nl + 1) * sizeof *links);
-	if (!mark || !nb || !links) { free(mark); free(nb); free(links); return -1; }
-	for (size_t v = 0; v < s->model->nv; v++) mark[v] = UINT32_MAX;
-	size_t nnb = 0, n = 0;
-	for (size_t k = 0; k < s->nh; k++)
-		for (int q = Mp[s->hv[k]]; q < Mp[s->hv[k] + 1]; q++) {
-			uint32_t v = (uint32_t)Mi[q];
-			if (ws->fixed[v] || Mx[q] == 0) continue;
-			if (mark[v] == UINT32_MAX) { mark[v] = (uint32_t)nnb; nb[nnb++] = v; }
-			links[n++] = (handle_link){(uint32_t)k, mark[v], Mx[q]};
-		}
-	free(mark);
-	free(s->links);
-	s->links = links;
-	s->nlinks = n;
-	s->nnb = nnb;
-	*nb_out = nb;
-	return 0;
-}
-
-/* After a full iteration: the rows of C = Gh^T J at the handles (from the
- * right-hand sides, before their fixed rows were zeroed) and of Z at the
- * handles' free neighbours, for predicted_gradient. */
+/*
+ * After a full iteration: A = -C_h^T + Z^T K_fh, the change of the
+ * gradient per unit of handle displacement at w_N (predicted_gradient).
+ * C's rows at the handles come from the right-hand sides (before their
+ * fixed rows were zeroed); K_fh is nonzero only at the handles' free
+ * neighbours, so A reads only their rows of Z.
+ */
 static void keep_handle_rows(solve_run *R)
 {
 	meshik_solver *s = R->s;
 	const size_t ne = R->nw, k = 3 * (ne + 1), nh = s->nh;
-	s->ch_valid = 0;
+	s->dgdh_valid = 0;
 	if (!can_predict(s)) return;
-	uint32_t *nb;
-	if (handle_neighbours(s, R->ws, &nb) != 0) return;
-	double *ch = realloc(s->ch, (nh * 3 * ne + 1) * sizeof *ch);
-	if (ch) s->ch = ch;
-	double *znb = realloc(s->znb, (s->nnb * 3 * ne + 1) * sizeof *znb);
-	if (znb) s->znb = znb;
+	double *A = realloc(s->dgdh, (nh * 3 * ne + 1) * sizeof *A);
+	if (A) s->dgdh = A;
 	uint32_t *hv = realloc(s->hv_N, (nh + 1) * sizeof *hv);
 	if (hv) s->hv_N = hv;
-	if (ch && znb && hv) {
-		mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, s->ch);
-		for (size_t a = 0; a < s->nnb; a++)
-			memcpy(s->znb + a * 3 * ne, R->ws->rows + nb[a] * k + 3, 3 * ne * sizeof(double));
-		memcpy(s->hv_N, s->hv, nh * sizeof *hv);
-		s->nh_N = nh;
-		s->ch_valid = 1;
-	}
-	free(nb);
+	if (!A || !hv) return;
+	mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, A);
+	for (size_t q = 0; q < nh * 3 * ne; q++) A[q] = -A[q];
+	const cholmod_sparse *M = s->model->Mfull;
+	const int *Mp = M->p, *Mi = M->i;
+	const double *Mx = M->x;
+	for (size_t h = 0; h < nh; h++)
+		for (int q = Mp[s->hv[h]]; q < Mp[s->hv[h] + 1]; q++) {
+			size_t v = (size_t)Mi[q];
+			if (R->ws->fixed[v]) continue;
+			const double *z = R->ws->rows + v * k + 3;
+			for (size_t c = 0; c < 3 * ne; c++) A[h * 3 * ne + c] += Mx[q] * z[c];
+		}
+	memcpy(s->hv_N, s->hv, nh * sizeof *hv);
+	s->nh_N = nh;
+	s->dgdh_valid = 1;
 }
 
 /* The exact half gradient at (w_last, the new handles) predicted from the
  * last solve's, g_last, without a solve: moving the handles by D at fixed
  * w changes the pose by (D; -K_ff^{-1} K_fh D), so the gradient -C^T x
- * changes by -C_h^T D + Z^T (K_fh D). Exact at w_N, where C_h and Z were
- * kept; K_fh D is nonzero only at the handles' neighbours. */
+ * changes by A D = -C_h^T D + Z^T (K_fh D). Exact at w_N, where A was
+ * formed. */
 static void predicted_gradient(const solve_run *R, double *g)
 {
 	const meshik_solver *s = R->s;
 	const size_t ne = R->nw;
 	memcpy(g, s->g_last, ne * sizeof(double));
-	for (size_t k = 0; k < s->nh; k++) {
-		const double *c = s->ch + k * 3 * ne;
+	for (size_t h = 0; h < s->nh; h++)
 		for (int r = 0; r < 3; r++) {
-			double D = s->hp[3 * k + r] - s->hp_last[3 * k + r];
-			for (size_t i = 0; i < ne; i++) g[i] -= c[(size_t)r * ne + i] * D;
+			const double *a = s->dgdh + (3 * h + (size_t)r) * ne;
+			double D = s->hp[3 * h + (size_t)r] - s->hp_last[3 * h + (size_t)r];
+			for (size_t i = 0; i < ne; i++) g[i] += a[i] * D;
 		}
-	}
-	for (size_t l = 0; l < s->nlinks; l++) {
-		const handle_link *L = s->links + l;
-		const double *z = s->znb + (size_t)L->nbi * 3 * ne;
-		for (int r = 0; r < 3; r++) {
-			double c = L->kvh * (s->hp[3 * L->k + r] - s->hp_last[3 * L->k + r]);
-			for (size_t i = 0; i < ne; i++) g[i] += z[(size_t)r * ne + i] * c;
-		}
-	}
 }
 
 /* The regularisation's unit: 1 % of the mean diagonal of the data's
@@ -1013,7 +971,7 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	const size_t ne = R->nw, nh = s->nh;
 	const double tol = o->position_tolerance * R->m->diag;
 	*taken = *disagree = 0;
-	if (!can_predict(s) || !s->ch_valid || !s->g_last_valid || nh != s->nh_last || nh != s->nh_N ||
+	if (!can_predict(s) || !s->dgdh_valid || !s->g_last_valid || nh != s->nh_last || nh != s->nh_N ||
 	    memcmp(s->hv, s->hv_last, nh * sizeof *s->hv) != 0 || memcmp(s->hv, s->hv_N, nh * sizeof *s->hv) != 0 ||
 	    far_from_N(R))
 		return MESHIK_OK;
@@ -1341,8 +1299,7 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 	if (s->rg)
 		rg = (nw + s->rg->K * 2) * sizeof(double) + (2 * s->rg->K + s->nh + s->rg->nt + 1) * sizeof(uint32_t) +
 		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double);
-	size_t predict = (ne + 3 * s->nh_last + (s->nh_N + s->nnb) * 3 * ne) * sizeof(double) +
-	                 (s->nh_last + s->nh_N) * sizeof(uint32_t) + s->nlinks * sizeof(handle_link);
+	size_t predict = (ne + 3 * s->nh_last + s->nh_N * 3 * ne) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
 	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
 	       2 * s->nh * sizeof(uint32_t) + rg + predict + mk_reduced_handles_bytes(s->rh);
 }

@@ -39,7 +39,7 @@ paper = {  # MeshIK paper, Pentium IV 3.4 GHz: preprocess (factorization), one s
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 print()
 print("MeshIK solver, nonlinear feature space (medians; one BLAS thread; paper: Pentium IV 3.4 GHz;")
-print(" GN iter: median iteration of the cold solve, full and quasi-Newton ones; a drag frame is two 3-column solves)")
+print(" GN iter: median iteration of the cold solve, full and quasi-Newton ones; a drag frame's its are its 3-column solves)")
 print(f"{'mesh':9} {'tris':>7} {'ex':>3} | {'features':>8} {'factor':>7} {'paper':>7} | {'GN iter':>7} {'paper':>7} {'speedup':>7} | {'cold':>6} {'its':>3} | {'drag frame':>10} {'its':>4}")
 print(f"{'':9} {'':>7} {'':>3} | {'s':>8} {'s':>7} {'s':>7} | {'s':>7} {'s':>7} {'x':>7} | {'s':>6} {'':>3} | {'ms':>10} {'':>4}")
 for r in rows:
