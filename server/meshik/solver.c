@@ -19,8 +19,10 @@
  * and forms N = sum_r D_r^T D_r with D_r = Gh Z_r - P J_r: the Schur
  * complement of the (x, w) normal equations, formed from residuals. N
  * depends on w and on the handle vertex set only (not on where the
- * handles are), so a drag keeps it: a frame is a solve at the new handles,
- * a step, and a solve at the new weights. N is refreshed by a full
+ * handles are), so a drag keeps it. A frame predicts the gradient at (w,
+ * the new handles) without a solve (the pose is linear in the handles at
+ * fixed w; predicted_step), steps, and solves once at the new weights;
+ * more steps follow only if the stopping rule asks. N is refreshed by a full
  * iteration when the handle set changes, when w has moved far from where
  * N was formed, or when a step's actual decrease falls short of the
  * predicted one; a step with a fresh N that increases the energy is
