@@ -66,7 +66,7 @@ $(B)/obj/%.o: %.cc
 	@mkdir -p $(dir $@)
 	$(CXX) $(CPPFLAGS) $(CXXFLAGS) -MMD -MP -c $< -o $@
 -include $(shell find $(B)/obj -name '*.d' 2>/dev/null)
-# (unit tests write theirs to $(B)/obj/tests: two of them #include a daemon .c file)
+# (unit tests write theirs to $(B)/obj/tests)
 
 $(B)/libmeshik.a: $(patsubst %.c,$(B)/obj/%.o,$(MESHIK_SRC))
 	@rm -f $@; ar rcs $@ $^
@@ -77,7 +77,11 @@ $(B)/meshik-solve: $(B)/obj/server/cli/meshik_solve.o $(B)/libmeshik.a
 	$(CC) $(LDFLAGS) $^ -o $@ -lcjson $(LIBMESHIK_LIBS)
 $(B)/meshik-genmesh: $(B)/obj/server/cli/meshik_genmesh.o $(B)/libmeshik.a
 	$(CC) $(LDFLAGS) $^ -o $@ $(LIBMESHIK_LIBS)
-$(B)/meshikd: $(patsubst %.c,$(B)/obj/%.o,$(DAEMON_SRC)) $(B)/libmeshik.a $(B)/libmeshikproto.a
+# The daemon's layers (all but main.c) as libmeshikd.a: meshikd = main + lib,
+# and the unit tests link the same archive.
+$(B)/libmeshikd.a: $(patsubst %.c,$(B)/obj/%.o,$(filter-out server/meshikd/main.c,$(DAEMON_SRC)))
+	@rm -f $@; ar rcs $@ $^
+$(B)/meshikd: $(B)/obj/server/meshikd/main.o $(B)/libmeshikd.a $(B)/libmeshik.a $(B)/libmeshikproto.a
 	$(CC) $(LDFLAGS) $^ -o $@ $(HTTPD_LIBS) $(PROTO_LIBS) $(LIBMESHIK_LIBS)
 $(B)/libmeshikclient.a: $(patsubst %.c,$(B)/obj/%.o,$(CLIENT_SRC)) $(patsubst %.c,$(B)/obj/%.o,$(PROTO_SRC)) $(patsubst %.cc,$(B)/obj/%.o,$(PROTO_CXX))
 	@rm -f $@; ar rcs $@ $^
@@ -94,7 +98,7 @@ $(B)/bench_formats: tests/bench/bench_formats.c tests/bench/bench_util.h $(B)/li
 	$(CC) $(CPPFLAGS) $(CFLAGS) $< -o $@ $(B)/libmeshik.a $(B)/libmeshikproto.a $(PROTO_LIBS) $(LIBMESHIK_LIBS) $(LDFLAGS)
 
 # Unit tests link everything that exists (static archives: only what is used is pulled in).
-UNIT_LIBS = $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(if $(CLIENT_SRC),$(B)/libmeshikclient.a)
+UNIT_LIBS = $(if $(DAEMON_SRC),$(B)/libmeshikd.a) $(B)/libmeshik.a $(if $(PROTO_SRC)$(PROTO_CXX),$(B)/libmeshikproto.a) $(if $(CLIENT_SRC),$(B)/libmeshikclient.a)
 $(B)/tests/%: tests/unit/%.c $(UNIT_LIBS) $(HDRS)
 	@mkdir -p $(dir $@)
 	@mkdir -p $(B)/obj/tests

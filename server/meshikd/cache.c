@@ -19,7 +19,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "model.h"
 
 typedef struct entry {
 	uint64_t model;

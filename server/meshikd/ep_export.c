@@ -13,14 +13,14 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 
 #define EXPORT_MAX_BYTES ((size_t)256 << 20)
 
 static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t from, uint64_t to,
                                     double fps, int linear)
 {
-	size_t frames = (size_t)(to - from + 1), nv = s->model->vertex_count;
+	size_t frames = (size_t)(to - from + 1), nv = mkd_session_model(s)->vertex_count;
 	/* float32 at once: the doubles of 1000 poses would take twice the file */
 	float **poses = calloc(frames, sizeof *poses);
 	uint64_t *numbers = calloc(frames, sizeof *numbers);
@@ -36,7 +36,7 @@ static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t fro
 		double *w = NULL, *pos = NULL;
 		const char *how;
 		numbers[f] = from + f;
-		int rc = mkd_history_positions(s, from + f, &pos, &w, &how, msg, sizeof msg);
+		int rc = mkd_history_positions(mkd_session_history(s), from + f, &pos, &w, &how, msg, sizeof msg);
 		if (rc == 0 && !(poses[f] = malloc(12 * nv + 4)))
 			rc = -3;
 		for (size_t i = 0; rc == 0 && i < 3 * nv; i++)
@@ -53,7 +53,7 @@ static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t fro
 			                : mkd_reply_error(r, 500, "numeric", "%s", msg);
 		}
 	}
-	if (!failed && mkd_model_ensure(r->d, s->model, &err)) {
+	if (!failed && mkd_model_ensure(r->d, mkd_session_model(s), &err)) {
 		unsigned st;
 		const char *code;
 		mkd_status_of_meshik(err.code, &st, &code);
@@ -62,15 +62,15 @@ static enum MHD_Result export_range(mkd_request *r, mkd_session *s, uint64_t fro
 	}
 	if (!failed) {
 		size_t len;
-		void *glb = mkd_gltf_animation(meshik_model_reference(s->model->model), nv,
-		                               meshik_model_triangles(s->model->model),
-		                               s->model->triangle_count, (const float *const *)poses,
+		void *glb = mkd_gltf_animation(meshik_model_reference(mkd_session_model(s)->model), nv,
+		                               meshik_model_triangles(mkd_session_model(s)->model),
+		                               mkd_session_model(s)->triangle_count, (const float *const *)poses,
 		                               numbers, frames, fps, linear, &len);
 		if (!glb) {
 			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
 		} else {
 			char v[200];
-			snprintf(v, sizeof v, "attachment; filename=\"%s-%llu-%llu.glb\"", s->id,
+			snprintf(v, sizeof v, "attachment; filename=\"%s-%llu-%llu.glb\"", mkd_session_id(s),
 			         (unsigned long long)from, (unsigned long long)to);
 			mkd_reply_header(r, "Content-Disposition", v);
 			rv = mkd_reply_bytes(r, 200, "model/gltf-binary", glb, len);
@@ -102,15 +102,15 @@ enum MHD_Result mkd_ep_export(mkd_request *r)
 	if (!s)
 		return rv;
 	uint64_t first, last;
-	size_t count, nv = s->model->vertex_count;
-	mkd_history_range(s, &first, &last, &count);
+	size_t count, nv = mkd_session_model(s)->vertex_count;
+	mkd_history_range(mkd_session_history(s), &first, &last, &count);
 	if (!from)
 		from = first;
 	if (!to)
 		to = last;
 	size_t cap = r->d->cfg.export_max_poses;
 	if (!count)
-		rv = mkd_reply_error(r, 404, "not_found", "session %s has no pose in its history", s->id);
+		rv = mkd_reply_error(r, 404, "not_found", "session %s has no pose in its history", mkd_session_id(s));
 	else if (from > to)
 		rv = mkd_reply_error(r, 400, "bad_request", "from (%llu) is after to (%llu)",
 		                     (unsigned long long)from, (unsigned long long)to);
@@ -120,7 +120,7 @@ enum MHD_Result mkd_ep_export(mkd_request *r)
 	else if (to - from + 1 > cap)
 		rv = mkd_reply_error(r, 422, "limit_exceeded", "%llu poses is over --export-max-poses "
 		                     "(%zu)", (unsigned long long)(to - from + 1), cap);
-	else if (mkd_gltf_size(nv, s->model->triangle_count, (size_t)(to - from + 1)) > EXPORT_MAX_BYTES)
+	else if (mkd_gltf_size(nv, mkd_session_model(s)->triangle_count, (size_t)(to - from + 1)) > EXPORT_MAX_BYTES)
 		rv = mkd_reply_error(r, 422, "limit_exceeded", "%llu poses of %zu vertices is over the "
 		                     "256 MiB an export may take", (unsigned long long)(to - from + 1), nv);
 	else

@@ -17,7 +17,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mreq.h"
 
@@ -42,7 +42,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 	uint64_t seq = 0;
 	char msg[300];
 	if (!strcmp(ct, "application/x-draco")) {
-		int rc = mkd_handles_from_draco(s->model, r->body, r->body_len, &h, &n, msg, sizeof msg);
+		int rc = mkd_handles_from_draco(mkd_session_model(s), r->body, r->body_len, &h, &n, msg, sizeof msg);
 		if (rc) {
 			rv = rc == -3 ? mkd_reply_error(r, 422, "invalid_handles", "%s", msg)
 			     : rc == -2 ? mkd_reply_error(r, 422, "limit_exceeded", "%s", msg)
@@ -54,7 +54,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 			seq = strtoull(qs, NULL, 10);
 	} else if (!strcmp(ct, "application/json") || !ct[0] ||
 	           !strcmp(ct, "application/x-www-form-urlencoded")) {
-		mmsg_limits lim = {r->d->cfg.max_handles, (uint32_t)s->model->vertex_count};
+		mmsg_limits lim = {r->d->cfg.max_handles, (uint32_t)mkd_session_model(s)->vertex_count};
 		mreq_handles_body body;
 		mreq_error e;
 		if (mreq_parse_handles_body(r->body, r->body_len, &lim, &body, &e)) {
@@ -95,7 +95,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 	if (res.status != 200)
 		rv = mkd_reply_error(r, (unsigned)res.status, res.code, "%s", res.message);
 	else
-		rv = mkd_reply_pose(r, s->model, &res, 1);
+		rv = mkd_reply_pose(r, mkd_session_model(s), &res, 1);
 	mkd_result_free(&res);
 done:
 	free(h);

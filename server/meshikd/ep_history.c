@@ -11,7 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 
 #define HISTORY_LIMIT_MAX 1000
@@ -32,17 +32,17 @@ enum MHD_Result mkd_ep_history(mkd_request *r)
 		return rv;
 	uint64_t first, last, next;
 	size_t count, keep;
-	mkd_history_range(s, &first, &last, &count);
-	const char *storage = mkd_history_storage(s, &keep);
+	mkd_history_range(mkd_session_history(s), &first, &last, &count);
+	const char *storage = mkd_history_storage(mkd_session_history(s), &keep);
 	mmsg_buf b = {0};
 	char num[256];
 	int k = snprintf(num, sizeof num,
 	                 "{\"session\":\"%s\",\"pose\":%llu,\"first\":%llu,\"last\":%llu,"
 	                 "\"count\":%zu,\"storage\":\"%s\",\"poses\":",
-	                 s->id, (unsigned long long)s->pose, (unsigned long long)first,
+	                 mkd_session_id(s), (unsigned long long)mkd_session_pose(s), (unsigned long long)first,
 	                 (unsigned long long)last, count, storage);
 	mmsg_buf_append(&b, num, (size_t)k);
-	mkd_history_list_json(s, from, (size_t)limit, &b, &next);
+	mkd_history_list_json(mkd_session_history(s), from, (size_t)limit, &b, &next);
 	if (next)
 		k = snprintf(num, sizeof num, ",\"next\":%llu}", (unsigned long long)next);
 	else

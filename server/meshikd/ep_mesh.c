@@ -15,7 +15,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 
 static void pose_headers(mkd_request *r, const mkd_model *m, const mkd_result *res, int with_solve)
@@ -129,7 +129,7 @@ enum MHD_Result mkd_ep_mesh(mkd_request *r)
 		return rv;
 	mkd_result res;
 	mkd_session_snapshot(s, &res);
-	rv = res.status == 200 ? mkd_reply_pose(r, s->model, &res, 0)
+	rv = res.status == 200 ? mkd_reply_pose(r, mkd_session_model(s), &res, 0)
 	                       : mkd_reply_error(r, (unsigned)res.status, res.code, "%s", res.message);
 	mkd_result_free(&res);
 	mkd_session_release(s);

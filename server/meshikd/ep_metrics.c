@@ -15,7 +15,7 @@
 #include <string.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 
 static void line(mmsg_buf *b, const char *fmt, ...) MKD_PRINTF(2, 3);
@@ -65,7 +65,7 @@ static void memory_gauges(mkd_daemon *d, mmsg_buf *b)
 	mkd_registry_models_free(models, n);
 	mkd_session **sessions = mkd_registry_sessions(d, &n);
 	for (size_t i = 0; i < n; i++) {
-		session_bytes += atomic_load(&sessions[i]->kept_bytes);
+		session_bytes += mkd_session_kept_bytes(sessions[i]);
 		mkd_session_release(sessions[i]);
 	}
 	free(sessions);
@@ -180,12 +180,9 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	line(&b, "meshikd_factorizations_total{kind=\"modified\"} %llu\n",
 	     atomic_load(&m->factor_modified));
 
-	pthread_mutex_lock(&d->pool_lock);
-	int busy = d->pool_busy;
-	size_t queued = 0;
-	for (mkd_session *q = d->pool_head; q; q = q->pool_next)
-		queued++;
-	pthread_mutex_unlock(&d->pool_lock);
+	int busy;
+	size_t queued;
+	mkd_pool_load(d, &busy, &queued);
 	help(&b, "meshikd_solves_in_progress", "gauge", "Workers solving right now.");
 	line(&b, "meshikd_solves_in_progress %d\n", busy);
 	help(&b, "meshikd_sessions_queued", "gauge", "Sessions waiting for a worker.");
@@ -234,8 +231,8 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	line(&b, "meshikd_threads %ld\n", threads);
 	help(&b, "meshikd_rate_limited_total", "counter",
 	     "HTTP requests refused with 429 (--rate-limit).");
-	line(&b, "meshikd_rate_limited_total %llu\n", mkd_http_rate_limited(d));
-	const char *replica = mkd_http_replica(d);
+	line(&b, "meshikd_rate_limited_total %llu\n", mkd_ratelimit_refused(d->rl));
+	const char *replica = mkd_replica(d);
 	if (replica) {
 		help(&b, "meshikd_replica_info", "gauge", "This replica's name (--replica), always 1.");
 		mmsg_buf_append(&b, "meshikd_replica_info{replica=\"", 30);

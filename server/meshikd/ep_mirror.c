@@ -13,7 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 
 /* The answer's JSON for m at tolerance rel into *b (mirror.c finds the

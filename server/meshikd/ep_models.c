@@ -17,7 +17,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mreq.h"
 #include "mws.h"
@@ -110,7 +110,7 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 	/* Stored (durably) before it is registered or answered. */
 	mkd_model *m = mkd_model_new(d, mm, name);
 	char smsg[512];
-	int stored = m ? mkd_store_put_model(d, m, &desc, smsg, sizeof smsg) : -1;
+	int stored = m ? mkd_model_store(d, m, &desc, smsg, sizeof smsg) : -1;
 	free(exs);
 	if (!m)
 		return mkd_reply_error(r, 503, "too_many", "out of memory");
@@ -121,7 +121,7 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 		return mkd_reply_error(r, 503, "storage", "the model could not be stored: %s", smsg);
 	}
 	if (mkd_registry_insert_model(d, m)) {
-		mkd_store_delete_model(d, m);
+		mkd_store_delete_model(d, m->id, m->blob);
 		mkd_model_release(m);
 		return mkd_reply_error(r, 503, "too_many", "over the model cap (%zu, --max-models)",
 		                       d->cfg.max_models);
@@ -297,7 +297,7 @@ enum MHD_Result mkd_ep_models(mkd_request *r)
 	if (r->ep == MKD_EP_MODELS) {
 		if (!strcmp(method, "GET")) {
 			size_t n;
-			mkd_store_scan_models(d); /* other replicas' uploads */
+			mkd_registry_scan_models(d); /* other replicas' uploads */
 			mkd_model **list = mkd_registry_models(d, &n);
 			cJSON *o = cJSON_CreateObject();
 			cJSON *arr = cJSON_AddArrayToObject(o, "models");

@@ -19,7 +19,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mws.h"
 
@@ -41,7 +41,7 @@ static enum MHD_Result list_notes(mkd_request *r, mkd_session *s)
 		                       NOTES_LIMIT_MAX);
 	mmsg_buf b = {0};
 	mmsg_buf_append(&b, "{\"notes\":", 9);
-	mkd_history_notes_json(s, from, (size_t)limit, &b, &total, &next);
+	mkd_history_notes_json(mkd_session_history(s), from, (size_t)limit, &b, &total, &next);
 	char num[96];
 	int k = next ? snprintf(num, sizeof num, ",\"total\":%zu,\"next\":%llu}", total,
 	                        (unsigned long long)next)
@@ -70,7 +70,7 @@ static const char *check_note(mkd_request *r, mkd_session *s, const cJSON *o, ui
 		return "the body must be a JSON object {\"pose\", \"vertex\", \"text\"}";
 	if (mkd_json_uint(jp, UINT64_MAX >> 12, pose))
 		return "\"pose\" must be a pose number";
-	if (*pose > s->pose) {
+	if (*pose > mkd_session_pose(s)) {
 		*status = 422;
 		*code = "invalid_note";
 		return "\"pose\" is beyond the session's current pose";
@@ -79,7 +79,7 @@ static const char *check_note(mkd_request *r, mkd_session *s, const cJSON *o, ui
 	if (jv && !cJSON_IsNull(jv)) {
 		if (mkd_json_uint(jv, UINT32_MAX, &v))
 			return "\"vertex\" must be a vertex index or null";
-		if (v >= s->model->vertex_count) {
+		if (v >= mkd_session_model(s)->vertex_count) {
 			*status = 422;
 			*code = "invalid_note";
 			return "\"vertex\" is out of range";
@@ -135,7 +135,7 @@ static enum MHD_Result add_note(mkd_request *r, mkd_session *s, int role)
 		    cJSON_IsNull(cJSON_GetObjectItemCaseSensitive(o, "author")))
 			author = mkd_role_name(role);
 		mmsg_buf b = {0};
-		int rc = mkd_history_add_note(s, pose, vertex, text, author, &b, msg, sizeof msg);
+		int rc = mkd_session_add_note(s, pose, vertex, text, author, &b, msg, sizeof msg);
 		if (rc == -2) {
 			rv = mkd_reply_error(r, 422, "limit_exceeded", "%s", msg);
 		} else if (rc) {

@@ -12,7 +12,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 
 enum MHD_Result mkd_ep_pose(mkd_request *r)
 {
@@ -44,22 +44,22 @@ enum MHD_Result mkd_ep_pose(mkd_request *r)
 	memset(&res, 0, sizeof res);
 	const char *how = NULL;
 	char msg[300] = "";
-	int rc = mkd_history_positions(s, n, &res.positions, &res.weights, &how, msg, sizeof msg);
+	int rc = mkd_history_positions(mkd_session_history(s), n, &res.positions, &res.weights, &how, msg, sizeof msg);
 	size_t keep;
 	if (rc == 0) {
 		res.pose = n;
 		res.status = 200;
 		mkd_reply_header(r, "X-Meshik-Rebuilt", how);
-		rv = mkd_reply_pose(r, s->model, &res, 0);
+		rv = mkd_reply_pose(r, mkd_session_model(s), &res, 0);
 	} else if (rc == -2) {
-		mkd_history_storage(s, &keep);
+		mkd_history_storage(mkd_session_history(s), &keep);
 		rv = mkd_reply_error(r, 410, "gone", "pose %llu is no longer kept: without --data-dir "
 		                     "only the last %zu poses are (--history-poses)",
 		                     (unsigned long long)n, keep);
 	} else if (rc == -1) {
 		rv = mkd_reply_error(r, 404, "not_found", "session %s has no pose %llu in its history "
-		                     "(its pose is %llu)", s->id, (unsigned long long)n,
-		                     (unsigned long long)s->pose);
+		                     "(its pose is %llu)", mkd_session_id(s), (unsigned long long)n,
+		                     (unsigned long long)mkd_session_pose(s));
 	} else if (rc == -3) {
 		rv = mkd_reply_error(r, 503, "too_many", "out of memory");
 	} else {

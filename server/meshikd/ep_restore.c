@@ -12,7 +12,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 
 enum MHD_Result mkd_ep_restore(mkd_request *r)
 {
@@ -37,7 +37,7 @@ enum MHD_Result mkd_ep_restore(mkd_request *r)
 		                     "application/octet-stream or application/x-draco",
 		                     mkd_req_header(r, "Accept"));
 	} else {
-		int rc = mkd_history_get(s, n, &p);
+		int rc = mkd_history_get(mkd_session_history(s), n, &p);
 		if (rc == -2)
 			rv = mkd_reply_error(r, 410, "gone", "pose %llu is no longer kept (--history-poses)",
 			                     (unsigned long long)n);
@@ -45,7 +45,7 @@ enum MHD_Result mkd_ep_restore(mkd_request *r)
 			rv = mkd_reply_error(r, 503, "too_many", "out of memory");
 		else if (rc)
 			rv = mkd_reply_error(r, 404, "not_found", "session %s has no pose %llu in its "
-			                     "history", s->id, (unsigned long long)n);
+			                     "history", mkd_session_id(s), (unsigned long long)n);
 		else if (p.handle_count == 0)
 			rv = mkd_reply_error(r, 422, "invalid_handles", "pose %llu has no handles",
 			                     (unsigned long long)n);
@@ -60,7 +60,7 @@ enum MHD_Result mkd_ep_restore(mkd_request *r)
 				char v[32];
 				snprintf(v, sizeof v, "%llu", (unsigned long long)n);
 				mkd_reply_header(r, "X-Meshik-Restored-From", v);
-				rv = mkd_reply_pose(r, s->model, &res, 1);
+				rv = mkd_reply_pose(r, mkd_session_model(s), &res, 1);
 			}
 			mkd_result_free(&res);
 		}

@@ -4,8 +4,8 @@
  *
  * A session's token (128 bits from getrandom) is returned once, at
  * creation; every other session endpoint checks it (mkd_ep_session_auth)
- * in constant time. The session list is not exposed: ids are sequential,
- * and listing them would only help guessing.
+ * in constant time. The session list is not exposed: ids are random (64
+ * bits), and a list would hand them out.
  */
 #include <math.h>
 #include <stdio.h>
@@ -14,7 +14,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mreq.h"
 
@@ -99,34 +99,36 @@ static enum MHD_Result create_session(mkd_request *r)
 	/* Journaled before it is registered or answered: a session a client
 	 * was told about survives a crash. */
 	char smsg[512];
-	if (mkd_store_session_create(d, s, smsg, sizeof smsg)) {
+	if (mkd_session_store(s, smsg, sizeof smsg)) {
 		atomic_fetch_add(&d->metrics.store_errors, 1);
-		mkd_log("session %s: not created: %s", s->id, smsg);
+		mkd_log("session %s: not created: %s", mkd_session_id(s), smsg);
 		mkd_session_release(s);
 		rv = mkd_reply_error(r, 503, "storage", "the session could not be stored: %s", smsg);
 		goto done;
 	}
 	if (mkd_registry_add_session(d, s)) {
-		mkd_store_session_delete(d, s);
+		mkd_session_unstore(s);
 		mkd_session_release(s);
 		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
 		                     d->cfg.max_sessions);
 		goto done;
 	}
 	cJSON *o = cJSON_CreateObject();
-	cJSON_AddStringToObject(o, "id", s->id);
+	cJSON_AddStringToObject(o, "id", mkd_session_id(s));
 	cJSON_AddStringToObject(o, "token", tokens[MKD_ROLE_OWNER]);
 	cJSON_AddStringToObject(o, "role", "owner");
 	cJSON *toks = cJSON_AddObjectToObject(o, "tokens");
 	for (int k = 0; k < MKD_ROLE_COUNT; k++)
 		cJSON_AddStringToObject(toks, mkd_role_name(k), tokens[k]);
-	cJSON_AddStringToObject(o, "model", s->model->id);
-	cJSON_AddStringToObject(o, "mode", meshik_mode_name(s->mode));
-	cJSON_AddNumberToObject(o, "soft_weight", s->soft_weight);
-	cJSON_AddNumberToObject(o, "regions", s->regions);
-	if (s->mode == MESHIK_REDUCED)
-		cJSON_AddNumberToObject(o, "bones", (double)(s->bones ? s->bones : MESHIK_REDUCED_DEFAULT_BONES));
-	cJSON_AddNumberToObject(o, "vertices", (double)s->model->vertex_count);
+	mkd_session_record rec;
+	mkd_session_record_of(s, &rec);
+	cJSON_AddStringToObject(o, "model", rec.model);
+	cJSON_AddStringToObject(o, "mode", meshik_mode_name(rec.mode));
+	cJSON_AddNumberToObject(o, "soft_weight", rec.soft_weight);
+	cJSON_AddNumberToObject(o, "regions", rec.regions);
+	if (rec.mode == MESHIK_REDUCED)
+		cJSON_AddNumberToObject(o, "bones", (double)(rec.bones ? rec.bones : MESHIK_REDUCED_DEFAULT_BONES));
+	cJSON_AddNumberToObject(o, "vertices", (double)mkd_session_model(s)->vertex_count);
 	mkd_session_release(s);
 	rv = mkd_reply_cjson(r, 201, o);
 done:
@@ -137,69 +139,7 @@ done:
 static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 {
 	mmsg_buf b = {0};
-	pthread_mutex_lock(&s->lock);
-	mkd_handle_view hv;
-	if (mkd_handle_view_init(&hv, s->handles, s->handle_count) == 0) {
-		char num[64];
-		mmsg_buf_append(&b, "{\"id\":", 6);
-		mmsg_json_string(&b, s->id);
-		mmsg_buf_append(&b, ",\"model\":", 9);
-		mmsg_json_string(&b, s->model->id);
-		mmsg_buf_append(&b, ",\"mode\":", 8);
-		mmsg_json_string(&b, meshik_mode_name(s->mode));
-		if (s->mode == MESHIK_REDUCED) {
-			int k = snprintf(num, sizeof num, ",\"bones\":%zu", s->bones ? s->bones : (size_t)MESHIK_REDUCED_DEFAULT_BONES);
-			mmsg_buf_append(&b, num, (size_t)k);
-		}
-		mmsg_buf_append(&b, ",\"role\":", 8);
-		mmsg_json_string(&b, mkd_role_name(role));
-		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,
-		                 (unsigned long long)s->pose);
-		mmsg_buf_append(&b, num, (size_t)k);
-		mmsg_buf_append(&b, ",\"handles\":", 11);
-		mmsg_json_handles(&b, &hv.list);
-		mmsg_buf_append(&b, ",\"weights\":", 11);
-		mmsg_json_doubles(&b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
-		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
-		mmsg_buf_append(&b, num, (size_t)k);
-		if (s->region_count) {
-			mmsg_buf_append(&b, ",\"region_weights\":", 18);
-			mmsg_json_region_weights(&b, s->region_weights, s->region_count, s->model->example_count);
-			/* what a viewer colours by: each vertex's dominant region */
-			mmsg_buf_append(&b, ",\"region_labels\":[", 18);
-			for (size_t v = 0; v < s->model->vertex_count; v++) {
-				uint32_t l = s->region_labels[v];
-				k = l == UINT32_MAX ? snprintf(num, sizeof num, v ? ",-1" : "-1")
-				                    : snprintf(num, sizeof num, v ? ",%u" : "%u", l);
-				mmsg_buf_append(&b, num, (size_t)k);
-			}
-			mmsg_buf_append(&b, "]", 1);
-		}
-		mmsg_buf_append(&b, ",\"clients\":[", 12);
-		for (size_t i = 0; i < s->client_count; i++) {
-			mmsg_buf_append(&b, i ? ",{\"id\":" : "{\"id\":", i ? 7 : 6);
-			mmsg_json_string(&b, mkd_ws_client_id(s->clients[i]));
-			mmsg_buf_append(&b, ",\"name\":", 8);
-			mmsg_json_string(&b, mkd_ws_client_name(s->clients[i]));
-			mmsg_buf_append(&b, "}", 1);
-		}
-		mmsg_buf_append(&b, "]", 1);
-		size_t keep;
-		const char *storage = mkd_history_storage(s, &keep);
-		k = keep ? snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\",\"keep\":%zu}",
-		                    storage, keep)
-		         : snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\"}", storage);
-		mmsg_buf_append(&b, num, (size_t)k);
-		if (s->model->has_qbox) {
-			mmsg_buf_append(&b, ",\"quant_box\":", 13);
-			mmsg_json_quant_box(&b, s->model->qbox.min, s->model->qbox.max);
-		}
-		mmsg_buf_append(&b, "}", 1);
-	} else {
-		b.failed = 1;
-	}
-	pthread_mutex_unlock(&s->lock);
-	mkd_handle_view_free(&hv);
+	mkd_session_json(s, role, &b);
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkd_reply_error(r, 503, "too_many", "out of memory");
@@ -227,7 +167,7 @@ enum MHD_Result mkd_ep_sessions(mkd_request *r)
 	if (get) {
 		rv = session_state(r, s, role);
 	} else {
-		rv = mkd_registry_delete_session(r->d, s->id) == 0
+		rv = mkd_registry_delete_session(r->d, mkd_session_id(s)) == 0
 		         ? mkd_reply_empty(r, 204)
 		         : mkd_reply_error(r, 404, "not_found", "no session '%s'", r->id);
 	}

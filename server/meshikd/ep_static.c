@@ -14,7 +14,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 
 static const char *content_type_of(const char *path)
 {

@@ -22,7 +22,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "util.h"
 #include "mmsg.h"
 
 static void put32(unsigned char *p, uint32_t v)

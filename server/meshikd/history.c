@@ -30,7 +30,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "session.h"
 #include "mmsg.h"
 
 typedef struct hist_entry {
@@ -41,6 +41,11 @@ typedef struct hist_entry {
 
 struct mkd_history {
 	pthread_mutex_t lock;
+	mkd_daemon *d;
+	mkd_journal *j;         /* the session's: its id and dims, and where the store keeps it */
+	mkd_model *model;       /* the session's (not retained: the session outlives this) */
+	meshik_mode mode;
+	double soft_weight;
 	int memory;             /* no store: keep the last `keep` poses */
 	size_t keep;
 	int loaded;             /* the store's records were read */
@@ -60,16 +65,17 @@ static double unix_ms(void)
 	return (double)tv.tv_sec * 1e3 + (double)(tv.tv_usec / 1000);
 }
 
-static mkd_history *history_of(mkd_session *s)
-{
-	return s->hist;
-}
-
-mkd_history *mkd_history_new(mkd_daemon *d)
+mkd_history *mkd_history_new(mkd_daemon *d, mkd_journal *j, mkd_model *model, meshik_mode mode,
+                             double soft_weight)
 {
 	mkd_history *h = calloc(1, sizeof *h);
 	if (!h)
 		return NULL;
+	h->d = d;
+	h->j = j;
+	h->model = model;
+	h->mode = mode;
+	h->soft_weight = soft_weight;
 	pthread_mutex_init(&h->lock, NULL);
 	h->memory = d->store == NULL;
 	h->keep = d->cfg.history_poses;
@@ -401,12 +407,12 @@ static void load_record(void *arg, const char *json, size_t len)
 }
 
 /* Reads the store's records on first use. Call with h->lock. */
-static void ensure_loaded(mkd_session *s, mkd_history *h)
+static void ensure_loaded(mkd_history *h)
 {
 	if (h->loaded)
 		return;
-	load_ctx c = {h, s->model->vertex_count, s->model->example_count};
-	mkd_store_history_read(s->d, s, load_record, &c);
+	load_ctx c = {h, h->model->vertex_count, h->model->example_count};
+	mkd_store_history_read(h->d, h->j, load_record, &c);
 	h->loaded = 1;
 }
 
@@ -414,14 +420,13 @@ static void ensure_loaded(mkd_session *s, mkd_history *h)
 /* Commit                                                                   */
 /* ------------------------------------------------------------------------ */
 
-int mkd_history_commit(mkd_session *s, uint64_t pose, const mkd_handle *prev, size_t nprev,
+int mkd_history_commit(mkd_history *h, uint64_t pose, const mkd_handle *prev, size_t nprev,
                        const mkd_handle *hs, size_t n, const double *w, const double *positions,
                        const char *client, const char *client_name, char *msg, size_t msz)
 {
-	mkd_history *h = history_of(s);
 	if (!h)
 		return 0;
-	size_t nv = s->model->vertex_count, ne = s->model->example_count;
+	size_t nv = h->model->vertex_count, ne = h->model->example_count;
 	mkd_hist_pose p = {.pose = pose, .time_ms = unix_ms()};
 	snprintf(p.client, sizeof p.client, "%s", client ? client : "");
 	snprintf(p.client_name, sizeof p.client_name, "%s", client_name ? client_name : "");
@@ -444,7 +449,7 @@ int mkd_history_commit(mkd_session *s, uint64_t pose, const mkd_handle *prev, si
 	pthread_mutex_lock(&h->lock);
 	if (!h->memory) {
 		pose_record(&rec, &p, ne);
-		rc = rec.failed ? -1 : mkd_store_history_append(s->d, s, rec.data, rec.len, pose,
+		rc = rec.failed ? -1 : mkd_store_history_append(h->d, h->j, rec.data, rec.len, pose,
 		                                                positions, msg, msz);
 		if (rec.failed)
 			snprintf(msg, msz, "out of memory");
@@ -502,40 +507,39 @@ static int copy_pose(const mkd_hist_pose *src, size_t ne, mkd_hist_pose *out)
 	return 0;
 }
 
-int mkd_history_get(mkd_session *s, uint64_t n, mkd_hist_pose *out)
+int mkd_history_get(mkd_history *h, uint64_t n, mkd_hist_pose *out)
 {
-	mkd_history *h = history_of(s);
 	memset(out, 0, sizeof *out);
 	if (!h)
 		return -1;
 	pthread_mutex_lock(&h->lock);
-	ensure_loaded(s, h);
+	ensure_loaded(h);
 	int gone;
 	hist_entry *e = find(h, n, &gone);
-	int rc = e ? copy_pose(&e->p, s->model->example_count, out) : gone ? -2 : -1;
+	int rc = e ? copy_pose(&e->p, h->model->example_count, out) : gone ? -2 : -1;
 	pthread_mutex_unlock(&h->lock);
 	return rc;
 }
 
 /* One solve of p's handles from its weights (see the top comment). */
-static int solve_again(mkd_session *s, const mkd_hist_pose *p, double *pos, char *msg,
+static int solve_again(mkd_history *h, const mkd_hist_pose *p, double *pos, char *msg,
                        size_t msz)
 {
 	meshik_error err = {0, ""};
-	if (mkd_model_ensure(s->d, s->model, &err)) {
+	if (mkd_model_ensure(h->d, h->model, &err)) {
 		snprintf(msg, msz, "%s", err.message);
 		return -1;
 	}
 	meshik_solver_options opt;
 	meshik_solver_options_default(&opt);
-	opt.mode = s->mode;
-	opt.soft_weight = s->soft_weight;
-	meshik_solver *sv = meshik_solver_create(s->model->model, &opt, &err);
+	opt.mode = h->mode;
+	opt.soft_weight = h->soft_weight;
+	meshik_solver *sv = meshik_solver_create(h->model->model, &opt, &err);
 	meshik_workspace *ws = sv ? meshik_workspace_create(1, &err) : NULL;
 	mkd_handle_view hv;
 	int rc = -1;
 	if (ws && mkd_handle_view_init(&hv, p->handles, p->handle_count) == 0) {
-		if (meshik_solver_set_warm_start(sv, meshik_model_reference(s->model->model), p->weights,
+		if (meshik_solver_set_warm_start(sv, meshik_model_reference(h->model->model), p->weights,
 		                                 &err) == 0 &&
 		    meshik_solver_set_handles(sv, hv.vertices, hv.positions, p->handle_count, &err) == 0 &&
 		    meshik_solver_solve_with(sv, ws, pos, NULL, NULL, &err) == 0)
@@ -566,21 +570,20 @@ static void cache_positions(mkd_history *h, uint64_t n, const double *pos, size_
 	evict(h, bytes, e);
 }
 
-int mkd_history_positions(mkd_session *s, uint64_t n, double **pos_out, double **w_out,
+int mkd_history_positions(mkd_history *h, uint64_t n, double **pos_out, double **w_out,
                           const char **how, char *msg, size_t msz)
 {
-	mkd_history *h = history_of(s);
-	size_t bytes = 24 * s->model->vertex_count;
+	size_t bytes = 24 * h->model->vertex_count;
 	*pos_out = *w_out = NULL;
 	if (!h)
 		return -1;
 	double *pos = malloc(bytes + 8);
 	mkd_hist_pose p;
 	pthread_mutex_lock(&h->lock);
-	ensure_loaded(s, h);
+	ensure_loaded(h);
 	int gone, rc;
 	hist_entry *e = find(h, n, &gone);
-	rc = !pos ? -3 : e ? copy_pose(&e->p, s->model->example_count, &p) : gone ? -2 : -1;
+	rc = !pos ? -3 : e ? copy_pose(&e->p, h->model->example_count, &p) : gone ? -2 : -1;
 	if (rc == 0 && e->positions) {
 		memcpy(pos, e->positions, bytes);
 		e->used = ++h->tick;
@@ -595,9 +598,9 @@ int mkd_history_positions(mkd_session *s, uint64_t n, double **pos_out, double *
 	}
 	if (!*how) {
 		/* outside the lock: a disk read or a solve */
-		if (mkd_store_history_pose(s->d, s, n, pos) == 0) {
+		if (mkd_store_history_pose(h->d, h->j, n, pos) == 0) {
 			*how = "stored";
-		} else if (solve_again(s, &p, pos, msg, msz) == 0) {
+		} else if (solve_again(h, &p, pos, msg, msz) == 0) {
 			*how = "solved";
 		} else {
 			mkd_hist_pose_free(&p);
@@ -615,15 +618,14 @@ int mkd_history_positions(mkd_session *s, uint64_t n, double **pos_out, double *
 	return 0;
 }
 
-void mkd_history_range(mkd_session *s, uint64_t *first, uint64_t *last, size_t *count)
+void mkd_history_range(mkd_history *h, uint64_t *first, uint64_t *last, size_t *count)
 {
-	mkd_history *h = history_of(s);
 	*first = *last = 0;
 	*count = 0;
 	if (!h)
 		return;
 	pthread_mutex_lock(&h->lock);
-	ensure_loaded(s, h);
+	ensure_loaded(h);
 	if (h->count) {
 		*first = h->e[0].p.pose;
 		*last = h->e[h->count - 1].p.pose;
@@ -632,10 +634,9 @@ void mkd_history_range(mkd_session *s, uint64_t *first, uint64_t *last, size_t *
 	pthread_mutex_unlock(&h->lock);
 }
 
-const char *mkd_history_storage(const mkd_session *s, size_t *keep)
+const char *mkd_history_storage(const mkd_history *h, size_t *keep)
 {
-	const mkd_history *h = s->hist;
-	size_t fit = h ? h->cache_cap / (24 * s->model->vertex_count + 1) : 0;
+	size_t fit = h ? h->cache_cap / (24 * h->model->vertex_count + 1) : 0;
 	*keep = h && h->memory ? (fit < h->keep ? (fit ? fit : 1) : h->keep) : 0;
 	return h && h->memory ? "memory" : "data-dir";
 }
@@ -671,15 +672,14 @@ static void list_entry(mmsg_buf *b, const mkd_hist_pose *p, size_t ne)
 	mmsg_buf_append(b, "}", 1);
 }
 
-void mkd_history_list_json(mkd_session *s, uint64_t from, size_t limit, mmsg_buf *b,
+void mkd_history_list_json(mkd_history *h, uint64_t from, size_t limit, mmsg_buf *b,
                            uint64_t *next)
 {
-	mkd_history *h = history_of(s);
 	*next = 0;
 	mmsg_buf_append(b, "[", 1);
 	if (h) {
 		pthread_mutex_lock(&h->lock);
-		ensure_loaded(s, h);
+		ensure_loaded(h);
 		size_t lo = 0, hi = h->count;
 		while (lo < hi) {
 			size_t mid = lo + (hi - lo) / 2;
@@ -692,7 +692,7 @@ void mkd_history_list_json(mkd_session *s, uint64_t from, size_t limit, mmsg_buf
 		for (i = lo; i < h->count && i - lo < limit; i++) {
 			if (i > lo)
 				mmsg_buf_append(b, ",", 1);
-			list_entry(b, &h->e[i].p, s->model->example_count);
+			list_entry(b, &h->e[i].p, h->model->example_count);
 		}
 		if (i < h->count)
 			*next = h->e[i].p.pose;
@@ -705,10 +705,9 @@ void mkd_history_list_json(mkd_session *s, uint64_t from, size_t limit, mmsg_buf
 /* Notes                                                                    */
 /* ------------------------------------------------------------------------ */
 
-int mkd_history_add_note(mkd_session *s, uint64_t pose, long long vertex, const char *text,
+int mkd_history_add_note(mkd_history *h, uint64_t pose, long long vertex, const char *text,
                          const char *author, mmsg_buf *note_out, char *msg, size_t msz)
 {
-	mkd_history *h = history_of(s);
 	if (!h) {
 		snprintf(msg, msz, "out of memory");
 		return -1;
@@ -719,12 +718,12 @@ int mkd_history_add_note(mkd_session *s, uint64_t pose, long long vertex, const 
 		snprintf(msg, msz, "out of memory");
 		return -1;
 	}
-	mmsg_buf rec = {0}, out = {0};
+	mmsg_buf rec = {0};
 	int rc = 0;
 	pthread_mutex_lock(&h->lock);
-	ensure_loaded(s, h);
-	if (h->note_count >= s->d->cfg.max_notes) {
-		snprintf(msg, msz, "session %s has %zu notes, the cap (--max-notes)", s->id,
+	ensure_loaded(h);
+	if (h->note_count >= h->d->cfg.max_notes) {
+		snprintf(msg, msz, "session %s has %zu notes, the cap (--max-notes)", h->j->id,
 		         h->note_count);
 		rc = -2;
 	} else {
@@ -734,7 +733,7 @@ int mkd_history_add_note(mkd_session *s, uint64_t pose, long long vertex, const 
 			snprintf(msg, msz, "out of memory");
 			rc = -1;
 		} else if (!h->memory) {
-			rc = mkd_store_history_append(s->d, s, rec.data, rec.len, 0, NULL, msg, msz);
+			rc = mkd_store_history_append(h->d, h->j, rec.data, rec.len, 0, NULL, msg, msz);
 		}
 		if (rc == 0 && push_note(h, &n)) {
 			snprintf(msg, msz, "out of memory");
@@ -744,31 +743,22 @@ int mkd_history_add_note(mkd_session *s, uint64_t pose, long long vertex, const 
 	pthread_mutex_unlock(&h->lock);
 	if (rc == 0) {
 		mkd_note_json(&n, note_out);
-		mmsg_buf_append(&out, "{\"type\":\"note\",\"note\":", 22);
-		mkd_note_json(&n, &out);
-		mmsg_buf_append(&out, "}", 1);
-		pthread_mutex_lock(&s->lock);
-		for (size_t i = 0; i < s->client_count && !out.failed; i++)
-			mkd_ws_send_text(s->clients[i], out.data, out.len);
-		pthread_mutex_unlock(&s->lock);
 	} else {
 		free(n.text);
 	}
 	mmsg_buf_free(&rec);
-	mmsg_buf_free(&out);
 	return rc;
 }
 
-void mkd_history_notes_json(mkd_session *s, uint64_t from, size_t limit, mmsg_buf *b,
+void mkd_history_notes_json(mkd_history *h, uint64_t from, size_t limit, mmsg_buf *b,
                             size_t *total, uint64_t *next)
 {
-	mkd_history *h = history_of(s);
 	*total = 0;
 	*next = 0;
 	mmsg_buf_append(b, "[", 1);
 	if (h) {
 		pthread_mutex_lock(&h->lock);
-		ensure_loaded(s, h);
+		ensure_loaded(h);
 		size_t k = 0, i;
 		for (i = 0; i < h->note_count; i++) {
 			if (h->notes[i].id < from)
@@ -787,13 +777,12 @@ void mkd_history_notes_json(mkd_session *s, uint64_t from, size_t limit, mmsg_bu
 	mmsg_buf_append(b, "]", 1);
 }
 
-size_t mkd_history_note_count(mkd_session *s)
+size_t mkd_history_note_count(mkd_history *h)
 {
-	mkd_history *h = history_of(s);
 	if (!h)
 		return 0;
 	pthread_mutex_lock(&h->lock);
-	ensure_loaded(s, h);
+	ensure_loaded(h);
 	size_t n = h->note_count;
 	pthread_mutex_unlock(&h->lock);
 	return n;

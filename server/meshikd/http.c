@@ -53,7 +53,7 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 
-#include "daemon.h"
+#include "http.h"
 
 static atomic_long mkd_connections;
 
@@ -66,247 +66,7 @@ struct mkd_security {
 	size_t cors_count;
 	int cors_any;            /* "*" was listed */
 	int cors_configured;
-	mkd_ratelimit *rl;       /* NULL: no rate limit */
-	atomic_int replica_ready;
-	atomic_int upgraded_threads; /* TLS WebSocket threads running (ws.c) */
 };
-
-double mkd_now_ms(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
-}
-
-const char *mkd_req_header(mkd_request *r, const char *name)
-{
-	return MHD_lookup_connection_value(r->conn, MHD_HEADER_KIND, name);
-}
-
-const char *mkd_req_arg(mkd_request *r, const char *name)
-{
-	return MHD_lookup_connection_value(r->conn, MHD_GET_ARGUMENT_KIND, name);
-}
-
-int mkd_req_uint_arg(mkd_request *r, const char *name, uint64_t def, uint64_t lo, uint64_t hi,
-                     uint64_t *out)
-{
-	const char *v = mkd_req_arg(r, name);
-	*out = def;
-	if (!v)
-		return 0;
-	uint64_t x = 0;
-	if (!*v || strlen(v) > 19)
-		return -1;
-	for (const char *p = v; *p; p++) {
-		if (*p < '0' || *p > '9')
-			return -1;
-		x = 10 * x + (uint64_t)(*p - '0');
-	}
-	if (x < lo || x > hi)
-		return -1;
-	*out = x;
-	return 0;
-}
-
-const char *mkd_req_token(mkd_request *r)
-{
-	const char *auth = mkd_req_header(r, "Authorization");
-	if (auth) {
-		while (*auth == ' ')
-			auth++;
-		if (!strncasecmp(auth, "Bearer ", 7)) {
-			auth += 7;
-			while (*auth == ' ')
-				auth++;
-			return auth;
-		}
-	}
-	return mkd_req_arg(r, "token");
-}
-
-const char *mkd_req_content_type(mkd_request *r, char *buf, size_t size)
-{
-	const char *ct = mkd_req_header(r, "Content-Type");
-	buf[0] = 0;
-	if (!ct)
-		return buf;
-	size_t n = 0;
-	while (*ct == ' ')
-		ct++;
-	while (ct[n] && ct[n] != ';' && ct[n] != ' ' && n + 1 < size) {
-		buf[n] = (char)tolower((unsigned char)ct[n]);
-		n++;
-	}
-	buf[n] = 0;
-	return buf;
-}
-
-/* Accept: a comma-separated list of media ranges; we only care whether
- * `type` is named (we never do q-value negotiation beyond q=0). */
-int mkd_req_accepts(mkd_request *r, const char *type)
-{
-	const char *acc = mkd_req_header(r, "Accept");
-	if (!acc)
-		return 0;
-	size_t tl = strlen(type);
-	const char *p = acc;
-	while (*p) {
-		while (*p == ' ' || *p == ',')
-			p++;
-		const char *start = p;
-		while (*p && *p != ',' && *p != ';' && *p != ' ')
-			p++;
-		size_t len = (size_t)(p - start);
-		int match = len == tl && !strncasecmp(start, type, tl);
-		/* parameters up to the next comma */
-		int q0 = 0;
-		while (*p && *p != ',') {
-			if (!strncmp(p, "q=0", 3) && (p[3] == 0 || p[3] == ',' || p[3] == ' ' ||
-			                              (p[3] == '.' && strspn(p + 4, "0") > 0 &&
-			                               (p[4 + strspn(p + 4, "0")] == 0 ||
-			                                p[4 + strspn(p + 4, "0")] == ','))))
-				q0 = 1;
-			p++;
-		}
-		if (match && !q0)
-			return 1;
-	}
-	return 0;
-}
-
-/* ------------------------------------------------------------------------ */
-/* Routing                                                                  */
-/* ------------------------------------------------------------------------ */
-
-/* Copies path segment `idx` (0-based, split on '/') into out; returns its
- * length or -1 if absent/too long. */
-static int segment(const char *path, int idx, char *out, size_t size)
-{
-	const char *p = path;
-	if (*p == '/')
-		p++;
-	for (int i = 0; i < idx; i++) {
-		p = strchr(p, '/');
-		if (!p)
-			return -1;
-		p++;
-	}
-	size_t n = strcspn(p, "/");
-	if (n >= size)
-		return -1;
-	memcpy(out, p, n);
-	out[n] = 0;
-	return (int)n;
-}
-
-static int segment_count(const char *path)
-{
-	if (!strcmp(path, "/") || !*path)
-		return 0;
-	int n = 1;
-	const char *p = path + (*path == '/');
-	for (; *p; p++)
-		if (*p == '/')
-			n++;
-	if (path[strlen(path) - 1] == '/')
-		n--; /* trailing slash */
-	return n;
-}
-
-static int valid_id(const char *s)
-{
-	if (!*s)
-		return 0;
-	for (; *s; s++)
-		if (!isalnum((unsigned char)*s) && *s != '-' && *s != '_')
-			return 0;
-	return 1;
-}
-
-static mkd_endpoint classify(mkd_request *r)
-{
-	const char *u = r->url;
-	char s0[32], s1[64], s2[64], s3[32];
-	int n = segment_count(u);
-	if (!strcmp(u, "/healthz"))
-		return MKD_EP_HEALTHZ;
-	if (!strcmp(u, "/metrics"))
-		return MKD_EP_METRICS;
-	if (segment(u, 0, s0, sizeof s0) < 0 || strcmp(s0, "v1") != 0)
-		return MKD_EP_STATIC;
-	if (n < 2 || segment(u, 1, s1, sizeof s1) < 0)
-		return MKD_EP_OTHER;
-	if (n >= 3 && (segment(u, 2, s2, sizeof s2) < 0 || !valid_id(s2)))
-		return MKD_EP_OTHER;
-	if (n >= 3)
-		snprintf(r->id, sizeof r->id, "%s", s2);
-	if (n == 5 && !strcmp(s1, "sessions") && segment(u, 3, s3, sizeof s3) >= 0 &&
-	    !strcmp(s3, "poses") && segment(u, 4, r->sub, sizeof r->sub) >= 0)
-		return MKD_EP_POSE;
-	if (n >= 5)
-		return MKD_EP_OTHER;
-	if (!strcmp(s1, "models")) {
-		if (n == 2)
-			return MKD_EP_MODELS;
-		if (n == 3)
-			return MKD_EP_MODEL;
-		if (segment(u, 3, s3, sizeof s3) < 0)
-			return MKD_EP_OTHER;
-		if (!strcmp(s3, "mesh"))
-			return MKD_EP_MODEL_MESH;
-		if (!strcmp(s3, "mirror"))
-			return MKD_EP_MODEL_MIRROR;
-		return MKD_EP_OTHER;
-	}
-	if (!strcmp(s1, "sessions")) {
-		if (n == 2)
-			return MKD_EP_SESSIONS;
-		if (n == 3)
-			return MKD_EP_SESSION;
-		if (segment(u, 3, s3, sizeof s3) < 0)
-			return MKD_EP_OTHER;
-		if (!strcmp(s3, "handles"))
-			return MKD_EP_HANDLES;
-		if (!strcmp(s3, "mesh"))
-			return MKD_EP_SESSION_MESH;
-		if (!strcmp(s3, "ws"))
-			return MKD_EP_WS;
-		if (!strcmp(s3, "history"))
-			return MKD_EP_HISTORY;
-		if (!strcmp(s3, "restore"))
-			return MKD_EP_RESTORE;
-		if (!strcmp(s3, "notes"))
-			return MKD_EP_NOTES;
-		if (!strcmp(s3, "export.glb"))
-			return MKD_EP_EXPORT;
-	}
-	return MKD_EP_OTHER;
-}
-
-static enum MHD_Result dispatch(mkd_request *r)
-{
-	switch (r->ep) {
-	case MKD_EP_HEALTHZ: return mkd_ep_healthz(r);
-	case MKD_EP_METRICS: return mkd_ep_metrics(r);
-	case MKD_EP_MODELS:
-	case MKD_EP_MODEL:
-	case MKD_EP_MODEL_MESH: return mkd_ep_models(r);
-	case MKD_EP_SESSIONS:
-	case MKD_EP_SESSION: return mkd_ep_sessions(r);
-	case MKD_EP_HANDLES: return mkd_ep_handles(r);
-	case MKD_EP_SESSION_MESH: return mkd_ep_mesh(r);
-	case MKD_EP_WS: return mkd_ep_ws(r);
-	case MKD_EP_STATIC: return mkd_ep_static(r);
-	case MKD_EP_HISTORY: return mkd_ep_history(r);
-	case MKD_EP_POSE: return mkd_ep_pose(r);
-	case MKD_EP_RESTORE: return mkd_ep_restore(r);
-	case MKD_EP_NOTES: return mkd_ep_notes(r);
-	case MKD_EP_EXPORT: return mkd_ep_export(r);
-	case MKD_EP_MODEL_MIRROR: return mkd_ep_mirror(r);
-	default: return mkd_reply_error(r, MHD_HTTP_NOT_FOUND, "not_found", "no such path: %s", r->url);
-	}
-}
 
 /* ------------------------------------------------------------------------ */
 /* Security: set-up                                                         */
@@ -315,27 +75,12 @@ static enum MHD_Result dispatch(mkd_request *r)
 /* Reads a whole small file (at most max bytes), NUL-terminated. */
 static char *read_small_file(const char *path, size_t max, size_t *len, char *msg, size_t msz)
 {
-	FILE *f = fopen(path, "rb");
-	if (!f) {
-		snprintf(msg, msz, "cannot read %s: %s", path, strerror(errno));
-		return NULL;
-	}
-	char *buf = malloc(max + 1);
-	size_t n = buf ? fread(buf, 1, max + 1, f) : 0;
-	int err = ferror(f);
-	fclose(f);
-	if (!buf || err) {
-		snprintf(msg, msz, "cannot read %s%s", path, buf ? ": read error" : ": out of memory");
-		free(buf);
-		return NULL;
-	}
-	if (n > max) {
+	int err;
+	char *buf = (char *)mkd_read_file(path, max, len, &err);
+	if (!buf && err == EFBIG)
 		snprintf(msg, msz, "%s is larger than %zu bytes", path, max);
-		free(buf);
-		return NULL;
-	}
-	buf[n] = 0;
-	*len = n;
+	else if (!buf)
+		snprintf(msg, msz, "cannot read %s: %s", path, strerror(err));
 	return buf;
 }
 
@@ -460,13 +205,14 @@ int mkd_http_security_init(mkd_daemon *d)
 			        c->tls_key);
 			return -1;
 		}
+		d->tls = 1;
 	}
 	if (c->cors_origin[0] && parse_cors(sec, c->cors_origin))
 		return -1;
 	if (c->rate_limit > 0) {
 		double burst = c->rate_burst > 0 ? c->rate_burst : 2.0 * c->rate_limit;
-		sec->rl = mkd_ratelimit_new(c->rate_limit, burst, 16384);
-		if (!sec->rl) {
+		d->rl = mkd_ratelimit_new(c->rate_limit, burst, 16384);
+		if (!d->rl) {
 			mkd_log("--rate-limit: cannot allocate the client table");
 			return -1;
 		}
@@ -489,37 +235,11 @@ void mkd_http_security_free(mkd_daemon *d)
 	for (size_t i = 0; i < sec->cors_count; i++)
 		free(sec->cors[i]);
 	free(sec->cors);
-	mkd_ratelimit_free(sec->rl);
+	mkd_ratelimit_free(d->rl);
+	d->rl = NULL;
+	d->tls = 0;
 	free(sec);
 	d->sec = NULL;
-}
-
-int mkd_http_tls(const mkd_daemon *d)
-{
-	return d->sec && d->sec->tls_cert;
-}
-
-void mkd_http_replica_ready(mkd_daemon *d)
-{
-	if (d->sec)
-		atomic_store(&d->sec->replica_ready, 1);
-}
-
-const char *mkd_http_replica(const mkd_daemon *d)
-{
-	return d->sec && atomic_load(&d->sec->replica_ready) && d->cfg.replica[0] ? d->cfg.replica
-	                                                                          : NULL;
-}
-
-void mkd_http_upgraded_thread(mkd_daemon *d, int delta)
-{
-	if (d->sec)
-		atomic_fetch_add(&d->sec->upgraded_threads, delta);
-}
-
-unsigned long long mkd_http_rate_limited(const mkd_daemon *d)
-{
-	return d->sec ? mkd_ratelimit_refused(d->sec->rl) : 0;
 }
 
 /* ------------------------------------------------------------------------ */
@@ -692,10 +412,10 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 		return 0;
 	const char *origin = mkd_req_header(r, "Origin");
 
-	if (sec->rl && r->ep != MKD_EP_HEALTHZ && r->ep != MKD_EP_METRICS) {
+	if (d->rl && r->ep != MKD_EP_HEALTHZ && r->ep != MKD_EP_METRICS) {
 		char addr[64];
 		unsigned retry = 1;
-		if (!mkd_ratelimit_take(sec->rl, client_address(r, addr, sizeof addr), mkd_now_ms(),
+		if (!mkd_ratelimit_take(d->rl, client_address(r, addr, sizeof addr), mkd_now_ms(),
 		                        &retry)) {
 			char v[16];
 			snprintf(v, sizeof v, "%u", retry);
@@ -720,8 +440,7 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 		return 1;
 	}
 
-	if (sec->api_key && ((r->ep == MKD_EP_MODELS && !strcmp(r->method, "POST")) ||
-	                     (r->ep == MKD_EP_MODEL && !strcmp(r->method, "DELETE")))) {
+	if (sec->api_key && r->route->api_key) {
 		int given;
 		if (!api_key_ok(r, &given)) {
 			mkd_reply_header(r, "WWW-Authenticate", "Bearer realm=\"meshik\"");
@@ -760,7 +479,8 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 		r->t0 = mkd_now_ms();
 		*con_cls = r;
 		atomic_fetch_add(&d->metrics.http_in_flight, 1);
-		r->ep = classify(r);
+		r->route = mkd_route_find(r);
+		r->ep = r->route->ep;
 		if (d->sec) {
 			const char *origin = mkd_req_header(r, "Origin");
 			if (origin_listed(d->sec, origin))
@@ -832,7 +552,9 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 	}
 	if (is_preflight(r))
 		return preflight(r);
-	return dispatch(r);
+	if (!r->route->handler)
+		return mkd_reply_error(r, MHD_HTTP_NOT_FOUND, "not_found", "no such path: %s", r->url);
+	return r->route->handler(r);
 }
 
 static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
@@ -903,7 +625,7 @@ int mkd_http_start(mkd_daemon *d, int *bound_port)
 	/* TLS: libmicrohttpd's GnuTLS, with the PEM text read at start. */
 	struct MHD_OptionItem tls[3] = {{MHD_OPTION_END, 0, NULL}, {MHD_OPTION_END, 0, NULL},
 	                                {MHD_OPTION_END, 0, NULL}};
-	if (mkd_http_tls(d)) {
+	if (d->tls) {
 		flags |= MHD_USE_TLS;
 		tls[0] = (struct MHD_OptionItem){MHD_OPTION_HTTPS_MEM_CERT, 0, d->sec->tls_cert};
 		tls[1] = (struct MHD_OptionItem){MHD_OPTION_HTTPS_MEM_KEY, 0, d->sec->tls_key};
@@ -921,7 +643,7 @@ int mkd_http_start(mkd_daemon *d, int *bound_port)
 	    MHD_OPTION_LISTENING_ADDRESS_REUSE, (unsigned)1,
 	    MHD_OPTION_END);
 	if (!d->mhd) {
-		if (mkd_http_tls(d))
+		if (d->tls)
 			mkd_log("cannot start HTTPS with --tls-cert %s and --tls-key %s: a certificate and "
 			        "key that do not match or do not parse? (libmicrohttpd's message above)",
 			        d->cfg.tls_cert, d->cfg.tls_key);
@@ -948,7 +670,7 @@ void mkd_http_stop(mkd_daemon *d)
 	d->mhd = NULL;
 	/* TLS WebSockets run in threads of their own (ws.c): wait (at most
 	 * 3 s) for them to let go of their sessions before anything is freed. */
-	for (int i = 0; d->sec && i < 600 && atomic_load(&d->sec->upgraded_threads) > 0; i++) {
+	for (int i = 0; d->sec && i < 600 && atomic_load(&d->upgraded_threads) > 0; i++) {
 		struct timespec ts = {0, 5 * 1000 * 1000};
 		nanosleep(&ts, NULL);
 	}

@@ -27,7 +27,7 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "http.h"
 
 static int mkd_signal_pipe[2] = {-1, -1};
 
@@ -39,62 +39,6 @@ static void on_signal(int sig)
 		/* nothing to do in a signal handler */
 	}
 	errno = saved;
-}
-
-void mkd_log(const char *fmt, ...)
-{
-	char line[2048];
-	struct timespec ts;
-	struct tm tm;
-	clock_gettime(CLOCK_REALTIME, &ts);
-	gmtime_r(&ts.tv_sec, &tm);
-	int n = snprintf(line, sizeof line, "%04d-%02d-%02dT%02d:%02d:%02d.%03ldZ ",
-	                 tm.tm_year + 1900, tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min,
-	                 tm.tm_sec, ts.tv_nsec / 1000000);
-	va_list ap;
-	va_start(ap, fmt);
-	if (n > 0 && (size_t)n < sizeof line)
-		vsnprintf(line + n, sizeof line - (size_t)n, fmt, ap);
-	va_end(ap);
-	size_t len = strlen(line);
-	if (len + 1 < sizeof line) {
-		line[len++] = '\n';
-		line[len] = 0;
-	}
-	/* One write per line so that lines of concurrent threads never mix. */
-	if (fwrite(line, 1, len, stderr) != len) {
-		/* stderr gone: nothing sensible to do */
-	}
-}
-
-int mkd_random_bytes(void *buf, size_t n)
-{
-	unsigned char *p = buf;
-	while (n > 0) {
-		ssize_t got = getrandom(p, n, 0);
-		if (got < 0) {
-			if (errno == EINTR)
-				continue;
-			return -1;
-		}
-		p += got;
-		n -= (size_t)got;
-	}
-	return 0;
-}
-
-int mkd_random_hex(char *out, size_t nbytes)
-{
-	static const char digits[] = "0123456789abcdef";
-	unsigned char rnd[64];
-	if (nbytes > sizeof rnd || mkd_random_bytes(rnd, nbytes))
-		return -1;
-	for (size_t i = 0; i < nbytes; i++) {
-		out[2 * i] = digits[rnd[i] >> 4];
-		out[2 * i + 1] = digits[rnd[i] & 15];
-	}
-	out[2 * nbytes] = 0;
-	return 0;
 }
 
 /* ------------------------------------------------------------------------ */
@@ -456,7 +400,7 @@ static int load_demo(mkd_daemon *d)
 				mm = mkd_model_new(d, m, "demo-bar");
 				if (mm)
 					snprintf(mm->id, sizeof mm->id, "mdemobar");
-				if (mm && (mkd_store_put_model(d, mm, &desc, msg, sizeof msg) ||
+				if (mm && (mkd_model_store(d, mm, &desc, msg, sizeof msg) ||
 				           mkd_registry_insert_model(d, mm))) {
 					mkd_log("demo: %s", d->store ? msg : "cannot register the model");
 					mkd_model_release(mm);
@@ -533,7 +477,7 @@ int main(int argc, char **argv)
 	 * rebuilt on first use, so a restart is ready at once. */
 	if (mkd_store_open(d))
 		return 2;
-	mkd_store_scan(d);
+	mkd_registry_scan(d);
 	if (d->cfg.demo && load_demo(d)) {
 		fprintf(stderr, "meshikd: cannot build the demo model\n");
 		return 1;
@@ -554,15 +498,15 @@ int main(int argc, char **argv)
 		host[sizeof host - 1] = 0;
 		snprintf(d->cfg.replica, sizeof d->cfg.replica, "%s:%d", host, port);
 	}
-	mkd_http_replica_ready(d);
+	mkd_replica_publish(d);
 	mkd_log("meshikd %s listening on %s://%s:%d/ (replica %s, threads=%d cache-mb=%zu web-root=%s%s%s)",
-	        MESHIK_VERSION_STRING, mkd_http_tls(d) ? "https" : "http", d->cfg.bind, port,
+	        MESHIK_VERSION_STRING, d->tls ? "https" : "http", d->cfg.bind, port,
 	        d->cfg.replica, d->cfg.threads, d->cfg.cache_mb, d->cfg.web_root,
 	        d->cfg.api_key_file[0] ? ", api key" : "", d->cfg.rate_limit > 0 ? ", rate limit" : "");
 	/* libmicrohttpd 0.9.75 forwards an upgraded TLS connection through a
 	 * socket pair with its 8-byte emergency buffer (the connection's memory
 	 * pool is spent by then): 4 bytes per TLS record. HTTPS is fine. */
-	if (mkd_http_tls(d))
+	if (d->tls)
 		mkd_log("warning: WebSockets over meshikd's own TLS (--tls-cert) are slow: libmicrohttpd %s forwards "
 		        "an upgraded TLS connection 4 bytes per record (tens of ms per update, against ~1 ms on ws://); "
 		        "for wss:// put TLS at nginx in front (README \"TLS\", docker/nginx-conf.sh --tls-listen)",

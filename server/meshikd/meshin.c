@@ -22,7 +22,7 @@
 #include <string.h>
 #include <strings.h>
 
-#include "daemon.h"
+#include "model.h"
 #include "mdraco.h"
 #include "mframe.h"
 

@@ -10,7 +10,7 @@
  */
 #include <string.h>
 
-#include "daemon.h"
+#include "util.h"
 
 static const unsigned mkd_status_table[MKD_STATUS_SLOTS] = {
     0, 101, 200, 201, 204, 400, 401, 403, 404, 405, 406, 409, 413, 415, 422, 426, 429, 500, 503};

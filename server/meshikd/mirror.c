@@ -19,7 +19,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "util.h"
 
 typedef struct grid_entry {
 	uint64_t key;

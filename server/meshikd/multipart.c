@@ -17,7 +17,7 @@
 #include <string.h>
 #include <strings.h>
 
-#include "daemon.h"
+#include "util.h"
 
 /* Extracts parameter `key` (e.g. boundary, name, filename) from a header
  * value like `form-data; name="x"; filename="a.obj"`. */

@@ -35,7 +35,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "util.h"
 
 #define RL_WAYS 8
 #define RL_KEY 48

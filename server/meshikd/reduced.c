@@ -11,7 +11,7 @@
  * instead of making several. A model keeps at most MKD_REDUCED_KINDS of
  * them; a session asking for yet another B builds its own.
  */
-#include "daemon.h"
+#include "model.h"
 #include "mreq.h"
 
 _Static_assert(MREQ_MAX_BONES == MESHIK_REDUCED_MAX_BONES, "proto and solver disagree on the largest B");
@@ -59,11 +59,4 @@ size_t mkd_model_reduced_infos(mkd_model *m, meshik_reduced_info *out, size_t ma
 		meshik_reduced_get_info(m->reduced[i], &out[i]);
 	pthread_mutex_unlock(&m->reduced_lock);
 	return n;
-}
-
-void mkd_model_reduced_free(mkd_model *m)
-{
-	for (size_t i = 0; i < m->reduced_count; i++)
-		meshik_reduced_release(m->reduced[i]);
-	m->reduced_count = 0;
 }

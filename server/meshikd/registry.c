@@ -23,47 +23,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
-
-mkd_model *mkd_model_retain(mkd_model *m)
-{
-	if (m)
-		atomic_fetch_add(&m->refcount, 1);
-	return m;
-}
-
-void mkd_model_release(mkd_model *m)
-{
-	if (!m || atomic_fetch_sub(&m->refcount, 1) != 1)
-		return;
-	mkd_model_reduced_free(m);
-	meshik_model_release(m->model);
-	pthread_mutex_destroy(&m->load_lock);
-	pthread_mutex_destroy(&m->reduced_lock);
-	pthread_mutex_destroy(&m->mirror_lock);
-	free(m->mirror_json);
-	free(m->name);
-	free(m);
-}
-
-int mkd_model_ensure(mkd_daemon *d, mkd_model *m, meshik_error *err)
-{
-	pthread_mutex_lock(&m->load_lock);
-	int rc = 0;
-	if (!m->model) {
-		double t0 = mkd_now_ms();
-		m->model = mkd_store_model_data(d, m, err);
-		if (m->model) {
-			atomic_fetch_add(&d->metrics.store_loads, 1);
-			mkd_log("model %s: restored from the store in %.1f ms", m->id, mkd_now_ms() - t0);
-		}
-		rc = m->model ? 0 : -1;
-	}
-	pthread_mutex_unlock(&m->load_lock);
-	return rc;
-}
-
-
+#include "registry.h"
 
 int mkd_registry_init(mkd_daemon *d)
 {
@@ -105,49 +65,6 @@ static int grow(void ***arr, size_t *cap, size_t need)
 	return 0;
 }
 
-mkd_model *mkd_model_new(mkd_daemon *d, meshik_model *model, const char *name)
-{
-	(void)d;
-	mkd_model *m = calloc(1, sizeof *m);
-	if (!m || !(m->name = strdup(name ? name : "")) || mkd_random_hex(m->id + 1, 8)) {
-		if (m)
-			free(m->name);
-		free(m);
-		meshik_model_release(model);
-		return NULL;
-	}
-	m->id[0] = 'm'; /* + 16 random hex digits (unique across replicas) */
-	m->model = model;
-	m->vertex_count = meshik_model_vertex_count(model);
-	m->triangle_count = meshik_model_triangle_count(model);
-	m->example_count = meshik_model_example_count(model);
-	m->component_count = meshik_model_component_count(model);
-	for (size_t i = 0; i < m->example_count; i++)
-		m->collapsed_count += meshik_model_collapsed_count(model, i, NULL);
-	m->stored_preprocess_ms = meshik_model_preprocess_ms(model);
-	m->stored_memory_bytes = meshik_model_memory_bytes(model);
-	meshik_model_bounds(model, m->bmin, m->bmax);
-	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
-	pthread_mutex_init(&m->load_lock, NULL);
-	pthread_mutex_init(&m->reduced_lock, NULL);
-	pthread_mutex_init(&m->mirror_lock, NULL);
-	atomic_store(&m->refcount, 1);
-	return m;
-}
-
-void mkd_log_collapsed(const mkd_model *m)
-{
-	const uint32_t *tri = m->model ? meshik_model_triangles(m->model) : NULL;
-	for (size_t i = 0; tri && i < m->example_count; i++) {
-		size_t first, n = meshik_model_collapsed_count(m->model, i, &first);
-		if (n)
-			mkd_log("model %s \"%s\": warning: example %zu: %zu triangle%s collapsed to zero area "
-			        "(first: triangle %zu (%u %u %u)); accepted as posed, each with its fourth vertex along "
-			        "the surface normal around it", m->id, m->name, i, n, n == 1 ? "" : "s", first,
-			        tri[3 * first], tri[3 * first + 1], tri[3 * first + 2]);
-	}
-}
-
 /* The registered model / session with that id, or NULL; not retained.
  * Call with reg_lock held. */
 static mkd_model *model_named(mkd_daemon *d, const char *id)
@@ -161,7 +78,7 @@ static mkd_model *model_named(mkd_daemon *d, const char *id)
 static mkd_session *session_named(mkd_daemon *d, const char *id)
 {
 	for (size_t i = 0; i < d->session_count; i++)
-		if (!strcmp(d->sessions[i]->id, id))
+		if (!strcmp(mkd_session_id(d->sessions[i]), id))
 			return d->sessions[i];
 	return NULL;
 }
@@ -215,19 +132,6 @@ int mkd_registry_insert_model(mkd_daemon *d, mkd_model *m)
 	return 0;
 }
 
-mkd_model *mkd_registry_add_model(mkd_daemon *d, meshik_model *model, const char *name,
-                                  int *status)
-{
-	mkd_model *m = mkd_model_new(d, model, name);
-	if (!m || mkd_registry_insert_model(d, m)) {
-		mkd_model_release(m);
-		*status = 503;
-		return NULL;
-	}
-	*status = 201;
-	return m;
-}
-
 /* Unregisters a model without touching the store (deleted elsewhere). */
 static void forget_model(mkd_daemon *d, mkd_model *m);
 
@@ -245,7 +149,10 @@ mkd_model *mkd_registry_find_model(mkd_daemon *d, const char *id)
 		}
 		return m;
 	}
-	mkd_model *loaded = mkd_store_load_model(d, id, 1);
+	mkd_model_record rec;
+	if (mkd_store_load_model(d, id, 1, &rec))
+		return NULL;
+	mkd_model *loaded = mkd_model_from_record(&rec);
 	if (!loaded)
 		return NULL;
 	m = insert_model(d, loaded);
@@ -274,7 +181,7 @@ static int unregister_model(mkd_daemon *d, mkd_model *target, const char *id, mk
 		doomed = malloc((d->session_count + 1) * sizeof *doomed);
 		size_t k = 0;
 		for (size_t i = 0; i < d->session_count; i++) {
-			if (d->sessions[i]->model == m && doomed)
+			if (mkd_session_model(d->sessions[i]) == m && doomed)
 				doomed[ndoomed++] = d->sessions[i];
 			else
 				d->sessions[k++] = d->sessions[i];
@@ -287,7 +194,7 @@ static int unregister_model(mkd_daemon *d, mkd_model *target, const char *id, mk
 		return -1;
 	for (size_t i = 0; i < ndoomed; i++) {
 		if (!target)
-			mkd_store_session_delete(d, doomed[i]);
+			mkd_session_unstore(doomed[i]);
 		mkd_session_close(doomed[i], 1001, "model deleted");
 		mkd_session_release(doomed[i]);
 	}
@@ -309,7 +216,7 @@ int mkd_registry_delete_model(mkd_daemon *d, const char *id)
 	mkd_model *m;
 	if (unregister_model(d, NULL, id, &m))
 		return -1;
-	mkd_store_delete_model(d, m);
+	mkd_store_delete_model(d, m->id, m->blob);
 	mkd_model_release(m);
 	return 0;
 }
@@ -338,7 +245,8 @@ void mkd_registry_models_free(mkd_model **list, size_t count)
 int mkd_registry_add_session(mkd_daemon *d, mkd_session *s)
 {
 	pthread_mutex_lock(&d->reg_lock);
-	if (session_named(d, s->id) || d->session_count >= d->cfg.max_sessions || atomic_load(&s->model->deleted) ||
+	if (session_named(d, mkd_session_id(s)) || d->session_count >= d->cfg.max_sessions ||
+	    atomic_load(&mkd_session_model(s)->deleted) ||
 	    grow((void ***)&d->sessions, &d->session_cap, d->session_count + 1)) {
 		pthread_mutex_unlock(&d->reg_lock);
 		return -1;
@@ -364,10 +272,72 @@ static int unregister_session(mkd_daemon *d, mkd_session *s)
 	return found;
 }
 
-void mkd_registry_forget_session(mkd_daemon *d, mkd_session *s)
+/* A stored session whose model is gone went with it: its files too. */
+static void remove_orphan(mkd_daemon *d, const char *id, const char *model)
 {
-	if (unregister_session(d, s))
-		mkd_session_release(s);
+	mkd_store_session_delete(d, id, NULL);
+	mkd_log("store: removed session %s of the deleted model %s", id, model);
+}
+
+/* Load -> restore: the stored session `id` as a session (not registered,
+ * not ready), or NULL (absent, corrupt, or its model gone). */
+static mkd_session *load_session(mkd_daemon *d, const char *id)
+{
+	mkd_stored_session ss;
+	if (mkd_store_load_session(d, id, 1, &ss))
+		return NULL;
+	mkd_model *m = mkd_registry_find_model(d, ss.rec.model);
+	const char *bad = NULL;
+	if (!m && !mkd_store_model_exists(d, ss.rec.model))
+		remove_orphan(d, id, ss.rec.model);
+	else if (!m)
+		mkd_store_skipped(d, id, "session journal %s: its model %s cannot be loaded", id,
+		                  ss.rec.model);
+	else if (ss.weight_count != m->example_count ||
+	         (ss.handle_count && ss.handles[ss.handle_count - 1].vertex >= m->vertex_count))
+		bad = "its last state record is not valid";
+	if (bad)
+		mkd_store_skipped(d, id, "session journal %s: %s", id, bad);
+	if (!m || bad) {
+		free(ss.handles);
+		free(ss.weights);
+		mkd_model_release(m);
+		return NULL;
+	}
+	mkd_session *s = mkd_session_restore(d, m, &ss);
+	mkd_model_release(m);
+	if (s && ss.torn)
+		mkd_store_skipped(d, NULL, "the torn tail of session journal %s: %s at byte %zu; restored "
+		                  "the state of record %zu (pose %llu), the last complete one; the tail is "
+		                  "dropped at the next update", id, ss.torn, ss.good_bytes, ss.good_records,
+		                  (unsigned long long)ss.pose);
+	return s;
+}
+
+static void scan_model(void *arg, const char *id)
+{
+	mkd_model_release(mkd_registry_find_model(arg, id));
+}
+
+static void scan_session(void *arg, const char *id)
+{
+	mkd_session_release(mkd_registry_find_session(arg, id));
+}
+
+void mkd_registry_scan_models(mkd_daemon *d)
+{
+	mkd_store_each(d, 0, scan_model, d);
+}
+
+void mkd_registry_scan(mkd_daemon *d)
+{
+	if (!d->store)
+		return;
+	double t0 = mkd_now_ms();
+	mkd_store_each(d, 0, scan_model, d);
+	mkd_store_each(d, 1, scan_session, d);
+	mkd_log("store: %zu models and %zu sessions restored in %.1f ms (rebuilt on first use)",
+	        mkd_registry_model_count(d), mkd_registry_session_count(d), mkd_now_ms() - t0);
 }
 
 mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
@@ -376,7 +346,7 @@ mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
 	if (!d->store)
 		return s;
 	if (s) {
-		int changed = mkd_store_session_changed(d, s);
+		int changed = mkd_session_store_changed(s);
 		if (changed == 0)
 			return s;
 		/* Another replica deleted it, or served it and wrote its journal:
@@ -392,7 +362,7 @@ mkd_session *mkd_registry_find_session(mkd_daemon *d, const char *id)
 		if (changed < 0)
 			return NULL;
 	}
-	mkd_session *loaded = mkd_store_load_session(d, id, 1);
+	mkd_session *loaded = load_session(d, id);
 	if (!loaded)
 		return NULL;
 	if (mkd_registry_add_session(d, loaded)) {
@@ -410,7 +380,7 @@ int mkd_registry_delete_session(mkd_daemon *d, const char *id)
 	mkd_session *s = NULL;
 	pthread_mutex_lock(&d->reg_lock);
 	for (size_t i = 0; i < d->session_count; i++)
-		if (!strcmp(d->sessions[i]->id, id)) {
+		if (!strcmp(mkd_session_id(d->sessions[i]), id)) {
 			s = d->sessions[i];
 			d->sessions[i] = d->sessions[--d->session_count];
 			break;
@@ -418,7 +388,7 @@ int mkd_registry_delete_session(mkd_daemon *d, const char *id)
 	pthread_mutex_unlock(&d->reg_lock);
 	if (!s)
 		return -1;
-	mkd_store_session_delete(d, s);
+	mkd_session_unstore(s);
 	mkd_session_close(s, 1001, "session deleted");
 	mkd_session_release(s);
 	return 0;

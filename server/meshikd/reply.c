@@ -18,7 +18,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 
 void mkd_reply_header(mkd_request *r, const char *name, const char *value)
@@ -38,7 +38,7 @@ void mkd_reply_header(mkd_request *r, const char *name, const char *value)
 
 void mkd_reply_common_headers(mkd_request *r, struct MHD_Response *resp)
 {
-	const char *replica = mkd_http_replica(r->d);
+	const char *replica = mkd_replica(r->d);
 	if (replica)
 		MHD_add_response_header(resp, "X-Meshik-Replica", replica);
 	if (r->d->cfg.cors_origin[0])
@@ -150,22 +150,6 @@ enum MHD_Result mkd_reply_error(mkd_request *r, unsigned status, const char *cod
 		 * the message says which. */
 	}
 	return mkd_reply_bytes(r, status, "application/json", body, strlen(body));
-}
-
-void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code)
-{
-	switch (meshik_code) {
-	case MESHIK_EINVAL: *status = 400; *code = "bad_request"; break;
-	case MESHIK_ENOMEM: *status = 503; *code = "too_many"; break;
-	case MESHIK_EPARSE: *status = 422; *code = "invalid_mesh"; break;
-	case MESHIK_EMESH: *status = 422; *code = "invalid_mesh"; break;
-	case MESHIK_EMISMATCH: *status = 422; *code = "mismatch"; break;
-	case MESHIK_EHANDLES: *status = 422; *code = "invalid_handles"; break;
-	case MESHIK_ENUMERIC: *status = 500; *code = "numeric"; break;
-	case MESHIK_ELIMIT: *status = 422; *code = "limit_exceeded"; break;
-	case MESHIK_EIO: *status = 503; *code = "storage"; break;
-	default: *status = 500; *code = "internal"; break;
-	}
 }
 
 int mkd_json_uint(const cJSON *item, uint64_t max, uint64_t *out)

@@ -40,8 +40,63 @@
 #include <string.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "session.h"
 #include "mmsg.h"
+
+struct mkd_session {
+	atomic_int refcount;
+	char id[24];
+	/* SHA-256 of each role's token: the tokens themselves are handed out
+	 * once, at creation, and neither kept nor stored. */
+	unsigned char token_hash[MKD_ROLE_COUNT][32];
+	mkd_model *model;
+	meshik_mode mode;
+	double soft_weight;
+	int regions;             /* requested region count (0/1: one weight vector); the
+	                            regions themselves are derived by the solver, never stored */
+	size_t bones;            /* "reduced": B asked for (0: the default) */
+	mkd_daemon *d;
+
+	pthread_mutex_t lock;
+	pthread_cond_t cond;     /* signalled when a solve finishes */
+
+	/* Touched only by the worker that holds `running`. NULL (and positions
+	 * NULL) for a session restored from the store until mkd_session_ready. */
+	meshik_solver *solver;
+	atomic_size_t kept_bytes; /* what the session keeps between solves */
+	pthread_mutex_t ready_lock;
+	atomic_int ready;
+
+	mkd_journal j;           /* its journal in the store (store.c) */
+	atomic_int stale;        /* a commit found another replica wrote the journal */
+
+	/* Committed state (the last successful solve), under lock. */
+	uint64_t pose;
+	mkd_handle *handles;     /* sorted by vertex */
+	size_t handle_count;
+	double *positions;       /* 3 V */
+	double *weights;         /* E (with regions: their area-weighted mean) */
+	double *region_weights;  /* region_count x E, region-major (NULL: none) */
+	size_t region_count;
+	uint32_t *region_labels; /* V: each vertex's dominant region (with region_weights) */
+	meshik_solve_stats last_stats;
+	const char *last_factor;
+
+	/* Pending operations (session.c), under lock. */
+	struct mkd_op *ops_head, *ops_tail;
+	size_t ops_count;
+	int queued, running, closed;
+
+	/* WebSocket clients, under lock. */
+	mkd_subscriber **clients;
+	size_t client_count, client_cap;
+	unsigned next_client;
+
+	struct mkd_session *pool_next; /* worker queue link (pool lock) */
+
+	/* Poses and notes (history.c), under its own lock. */
+	struct mkd_history *hist;
+};
 
 typedef struct mkd_answer {
 	char client[16];
@@ -69,33 +124,6 @@ static void op_free(mkd_op *op)
 	free(op->entries);
 	free(op->answers);
 	free(op);
-}
-
-int mkd_handle_view_init(mkd_handle_view *v, const mkd_handle *h, size_t n)
-{
-	memset(v, 0, sizeof *v);
-	v->vertices = malloc((n + 1) * sizeof *v->vertices);
-	v->positions = malloc((3 * n + 1) * sizeof *v->positions);
-	v->owners = malloc((n + 1) * sizeof *v->owners);
-	if (!v->vertices || !v->positions || !v->owners) {
-		mkd_handle_view_free(v);
-		return -1;
-	}
-	for (size_t i = 0; i < n; i++) {
-		v->vertices[i] = h[i].vertex;
-		memcpy(v->positions + 3 * i, h[i].pos, sizeof h[i].pos);
-		v->owners[i] = h[i].owner;
-	}
-	v->list = (mmsg_handle_list){n, v->vertices, v->positions, (const char *const *)v->owners};
-	return 0;
-}
-
-void mkd_handle_view_free(mkd_handle_view *v)
-{
-	free(v->vertices);
-	free(v->positions);
-	free(v->owners);
-	memset(v, 0, sizeof *v);
 }
 
 static int cmp_handle(const void *a, const void *b)
@@ -139,13 +167,6 @@ static mkd_handle *merge(const mkd_handle *base, size_t nb, const mkd_handle *ad
 /* Lifetime                                                                 */
 /* ------------------------------------------------------------------------ */
 
-static const char *const role_names[MKD_ROLE_COUNT] = {"owner", "editor", "viewer"};
-
-const char *mkd_role_name(int role)
-{
-	return role >= 0 && role < MKD_ROLE_COUNT ? role_names[role] : "none";
-}
-
 /* The parts every session has, ready or not. */
 static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode mode,
                                   double soft_weight, int regions, size_t bones)
@@ -164,8 +185,11 @@ static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode m
 	pthread_mutex_init(&s->lock, NULL);
 	pthread_cond_init(&s->cond, NULL);
 	pthread_mutex_init(&s->ready_lock, NULL);
-	pthread_mutex_init(&s->jlock, NULL);
-	s->hist = mkd_history_new(d);
+	pthread_mutex_init(&s->j.lock, NULL);
+	s->j.id = s->id;
+	s->j.vertex_count = model->vertex_count;
+	s->j.example_count = model->example_count;
+	s->hist = mkd_history_new(d, &s->j, model, mode, soft_weight);
 	if (!s->hist) {
 		mkd_session_release(s);
 		return NULL;
@@ -226,20 +250,23 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 	return s;
 }
 
-mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                 double soft_weight, int regions, size_t bones, const char *id,
-                                 unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
-                                 mkd_handle *handles, size_t handle_count, double *weights)
+mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, mkd_stored_session *ss)
 {
-	mkd_session *s = session_alloc(d, model, mode, soft_weight, regions, bones);
-	if (!s)
+	const mkd_session_record *rec = &ss->rec;
+	mkd_session *s = session_alloc(d, model, rec->mode, rec->soft_weight, rec->regions, rec->bones);
+	if (!s) {
+		free(ss->handles);
+		free(ss->weights);
 		return NULL;
-	snprintf(s->id, sizeof s->id, "%s", id);
-	memcpy(s->token_hash, token_hash, sizeof s->token_hash);
-	s->pose = pose;
-	s->handles = handles;
-	s->handle_count = handle_count;
-	s->weights = weights;
+	}
+	snprintf(s->id, sizeof s->id, "%s", rec->id);
+	memcpy(s->token_hash, rec->token_hash, sizeof s->token_hash);
+	s->pose = ss->pose;
+	s->handles = ss->handles;
+	s->handle_count = ss->handle_count;
+	s->weights = ss->weights;
+	s->j.records = ss->records;
+	s->j.ver = ss->ver;
 	s->last_factor = "restored";
 	return s;
 }
@@ -268,7 +295,7 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 			if (nh == 0) {
 				memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
 				rc = 0;
-			} else if (mkd_store_load_pose(s->d, s, pos) == 0) {
+			} else if (mkd_store_load_pose(s->d, &s->j, s->pose, pos) == 0) {
 				rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, &err);
 				how = "pose cache";
 			} else {
@@ -345,7 +372,7 @@ void mkd_session_release(mkd_session *s)
 	pthread_mutex_destroy(&s->lock);
 	pthread_cond_destroy(&s->cond);
 	pthread_mutex_destroy(&s->ready_lock);
-	pthread_mutex_destroy(&s->jlock);
+	pthread_mutex_destroy(&s->j.lock);
 	free(s);
 }
 
@@ -392,7 +419,7 @@ void mkd_session_close(mkd_session *s, unsigned code, const char *reason)
 		op = next;
 	}
 	for (size_t i = 0; i < s->client_count; i++)
-		mkd_ws_close(s->clients[i], code, reason);
+		s->clients[i]->ops->close(s->clients[i], code, reason);
 	pthread_cond_broadcast(&s->cond);
 	pthread_mutex_unlock(&s->lock);
 }
@@ -481,16 +508,13 @@ static void broadcast_pose(mkd_session *s, const mkd_op *op)
 {
 	mmsg_buf b = {0};
 	for (size_t i = 0; i < s->client_count; i++) {
-		mkd_ws *ws = s->clients[i];
+		mkd_subscriber *ws = s->clients[i];
 		for (size_t k = 0; k < op->answer_count; k++)
-			if (!strcmp(op->answers[k].client, mkd_ws_client_id(ws))) {
-				uint64_t *inc = mkd_ws_seq_included(ws);
-				if (op->answers[k].seq > *inc)
-					*inc = op->answers[k].seq;
-			}
-		solved_message(s, &b, (uint32_t)*mkd_ws_seq_included(ws), op->answers, op->answer_count);
+			if (!strcmp(op->answers[k].client, ws->id) && op->answers[k].seq > ws->seq_included)
+				ws->seq_included = op->answers[k].seq;
+		solved_message(s, &b, (uint32_t)ws->seq_included, op->answers, op->answer_count);
 		if (!b.failed)
-			mkd_ws_send_pose(ws, b.data, b.len, s->positions, *mkd_ws_seq_included(ws), 1);
+			ws->ops->send_pose(ws, b.data, b.len, s->positions, ws->seq_included, 1);
 	}
 	mmsg_buf_free(&b);
 }
@@ -500,12 +524,12 @@ static void broadcast_error(mkd_session *s, const mkd_op *op, const char *code, 
 {
 	mmsg_buf b = {0};
 	for (size_t i = 0; i < s->client_count; i++) {
-		mkd_ws *ws = s->clients[i];
+		mkd_subscriber *ws = s->clients[i];
 		for (size_t k = 0; k < op->answer_count; k++)
-			if (!strcmp(op->answers[k].client, mkd_ws_client_id(ws))) {
+			if (!strcmp(op->answers[k].client, ws->id)) {
 				mmsg_build_ws_error(&b, op->answers[k].seq, code, msg);
 				if (!b.failed)
-					mkd_ws_send_text(ws, b.data, b.len);
+					ws->ops->send_text(ws, b.data, b.len);
 			}
 	}
 	mmsg_buf_free(&b);
@@ -537,8 +561,8 @@ static void op_client(mkd_session *s, const mkd_op *op, char *id, size_t idsz, c
 	snprintf(id, idsz, "%s", op->http || !op->answer_count ? "http" : op->answers[0].client);
 	name[0] = 0;
 	for (size_t i = 0; i < s->client_count && !op->http; i++)
-		if (!strcmp(mkd_ws_client_id(s->clients[i]), id))
-			snprintf(name, namesz, "%s", mkd_ws_client_name(s->clients[i]));
+		if (!strcmp(s->clients[i]->id, id))
+			snprintf(name, namesz, "%s", s->clients[i]->name);
 }
 
 /* Runs one operation of s (s->running is ours). */
@@ -619,17 +643,18 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 	double ms = mkd_now_ms() - t0;
 	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
 	mkd_handle_view_free(&hv);
-	int storage_failed = 0;
+	mkd_commit_status stored = MKD_COMMIT_OK;
 	if (rc == MESHIK_OK && d->store) {
 		/* Accepted only once journaled: s->pose is written by the running
 		 * worker alone (us), so reading it here is safe. */
-		int src = mkd_store_session_commit(d, s, s->pose + 1, set, nset, w, pos, err.message,
-		                                   sizeof err.message);
-		if (src) {
-			if (src == -1)
+		mkd_session_record rec;
+		mkd_session_record_of(s, &rec);
+		stored = mkd_store_session_commit(d, &s->j, &rec, s->pose + 1, set, nset, w, pos,
+		                                  err.message, sizeof err.message);
+		if (stored != MKD_COMMIT_OK) {
+			if (stored == MKD_COMMIT_FAILED)
 				atomic_fetch_add(&d->metrics.store_errors, 1);
 			mkd_log("session %s: update refused: %s", s->id, err.message);
-			storage_failed = src == -2 ? 2 : 1;
 			rc = MESHIK_EIO;
 		}
 	}
@@ -638,7 +663,7 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 		 * two was never answered. A history that cannot be written does not
 		 * refuse an update the journal already holds: it is logged. */
 		char hmsg[256];
-		if (mkd_history_commit(s, s->pose + 1, s->handles, s->handle_count, set, nset, w, pos,
+		if (mkd_history_commit(s->hist, s->pose + 1, s->handles, s->handle_count, set, nset, w, pos,
 		                       client, client_name, hmsg, sizeof hmsg)) {
 			atomic_fetch_add(&d->metrics.store_errors, 1);
 			mkd_log("session %s: pose %llu not in the history: %s", s->id,
@@ -690,11 +715,11 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 		unsigned status;
 		const char *code;
 		mkd_status_of_meshik(rc, &status, &code);
-		if (storage_failed) {
+		if (stored != MKD_COMMIT_OK) {
 			status = 503;
-			code = storage_failed == 2 ? "unavailable" : "storage";
+			code = stored == MKD_COMMIT_STALE ? "unavailable" : "storage";
 		}
-		if (storage_failed == 2)
+		if (stored == MKD_COMMIT_STALE)
 			snprintf(err.message, sizeof err.message,
 			         "session %s moved to another replica: retry (through the load balancer)",
 			         s->id);
@@ -712,11 +737,11 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 	free(pos);
 	free(w);
 	op_free(op);
-	if (storage_failed == 2) {
-		/* Stale here: the next lookup loads the current state from the
-		 * store, and the WebSocket clients reconnect to where the load
-		 * balancer sends them now. */
-		mkd_registry_forget_session(d, s);
+	if (stored == MKD_COMMIT_STALE) {
+		/* Stale here: the registry's next lookup drops this copy and loads
+		 * the current state from the store, and the WebSocket clients
+		 * reconnect to where the load balancer sends them now. */
+		atomic_store(&s->stale, 1);
 		mkd_session_close(s, 1001, "session moved to another replica");
 	}
 }
@@ -880,7 +905,7 @@ void mkd_session_snapshot(mkd_session *s, mkd_result *res)
 	res->done = 1;
 }
 
-int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size_t count,
+int mkd_session_edit(mkd_session *s, mkd_subscriber *ws, const mkd_handle *entries, size_t count,
                      int replace, uint64_t seq)
 {
 	mkd_handle *sorted = malloc((count + 1) * sizeof *sorted);
@@ -894,7 +919,7 @@ int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size
 		free(sorted);
 		return -1;
 	}
-	*mkd_ws_seq_latest(ws) = seq;
+	ws->seq_latest = seq;
 	mkd_op *op = s->ops_tail;
 	int merged = 0;
 	if (op && !op->http) {
@@ -930,7 +955,7 @@ int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size
 		append_op(s, op);
 	}
 	/* Record the client's latest seq in the operation. */
-	const char *cid = mkd_ws_client_id(ws);
+	const char *cid = ws->id;
 	size_t k;
 	for (k = 0; k < op->answer_count; k++)
 		if (!strcmp(op->answers[k].client, cid))
@@ -954,12 +979,12 @@ int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size
 /* Shared sessions: join and leave                                          */
 /* ------------------------------------------------------------------------ */
 
-int mkd_session_join(mkd_session *s, mkd_ws *ws)
+int mkd_session_join(mkd_session *s, mkd_subscriber *ws)
 {
 	pthread_mutex_lock(&s->lock);
 	if (!s->closed && s->client_count == s->client_cap) {
 		size_t nc = s->client_cap ? s->client_cap * 2 : 4;
-		mkd_ws **na = realloc(s->clients, nc * sizeof *na);
+		mkd_subscriber **na = realloc(s->clients, nc * sizeof *na);
 		if (na) {
 			s->clients = na;
 			s->client_cap = nc;
@@ -971,14 +996,14 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 	}
 	char id[16];
 	snprintf(id, sizeof id, "c%u", ++s->next_client);
-	mkd_ws_set_client_id(ws, id);
+	snprintf(ws->id, sizeof ws->id, "%s", id);
 	s->clients[s->client_count++] = ws;
 
 	mmsg_buf b = {0};
-	mmsg_build_join(&b, id, mkd_ws_client_name(ws));
+	mmsg_build_join(&b, id, ws->name);
 	for (size_t i = 0; i + 1 < s->client_count; i++)
 		if (!b.failed)
-			mkd_ws_send_text(s->clients[i], b.data, b.len);
+			s->clients[i]->ops->send_text(s->clients[i], b.data, b.len);
 
 	/* The full state for the newcomer: welcome + a positions frame. */
 	mkd_handle_view hv;
@@ -987,8 +1012,8 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 	int rc = -1;
 	if (!hv_failed && infos) {
 		for (size_t i = 0; i < s->client_count; i++) {
-			infos[i].id = mkd_ws_client_id(s->clients[i]);
-			infos[i].name = mkd_ws_client_name(s->clients[i]);
+			infos[i].id = s->clients[i]->id;
+			infos[i].name = s->clients[i]->name;
 		}
 		mmsg_welcome w = {.client = id, .session = s->id, .model = s->model->id,
 		                  .mode = meshik_mode_name(s->mode), .pose = s->pose,
@@ -997,10 +1022,10 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 		                  .clients = infos, .client_count = s->client_count,
 		                  .quant_min = s->model->has_qbox ? s->model->qbox.min : NULL,
 		                  .quant_max = s->model->has_qbox ? s->model->qbox.max : NULL,
-		                  .role = mkd_role_name(mkd_ws_role(ws)),
+		                  .role = mkd_role_name(ws->role),
 		                  .replica = s->d->cfg.replica[0] ? s->d->cfg.replica : NULL};
 		if (mmsg_build_welcome(&b, &w) == 0) {
-			mkd_ws_send_pose(ws, b.data, b.len, s->positions, 0, 0);
+			ws->ops->send_pose(ws, b.data, b.len, s->positions, 0, 0);
 			rc = 0;
 		}
 	}
@@ -1014,7 +1039,7 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 	return rc;
 }
 
-void mkd_session_leave(mkd_session *s, mkd_ws *ws)
+void mkd_session_leave(mkd_session *s, mkd_subscriber *ws)
 {
 	pthread_mutex_lock(&s->lock);
 	size_t i;
@@ -1025,10 +1050,162 @@ void mkd_session_leave(mkd_session *s, mkd_ws *ws)
 		memmove(s->clients + i, s->clients + i + 1, (s->client_count - i - 1) * sizeof *s->clients);
 		s->client_count--;
 		mmsg_buf b = {0};
-		if (mmsg_build_leave(&b, mkd_ws_client_id(ws)) == 0)
+		if (mmsg_build_leave(&b, ws->id) == 0)
 			for (size_t k = 0; k < s->client_count; k++)
-				mkd_ws_send_text(s->clients[k], b.data, b.len);
+				s->clients[k]->ops->send_text(s->clients[k], b.data, b.len);
 		mmsg_buf_free(&b);
 	}
 	pthread_mutex_unlock(&s->lock);
+}
+
+/* ------------------------------------------------------------------------ */
+/* What the endpoints read                                                  */
+/* ------------------------------------------------------------------------ */
+
+const char *mkd_session_id(const mkd_session *s) { return s->id; }
+mkd_model *mkd_session_model(const mkd_session *s) { return s->model; }
+mkd_history *mkd_session_history(mkd_session *s) { return s->hist; }
+
+uint64_t mkd_session_pose(mkd_session *s)
+{
+	pthread_mutex_lock(&s->lock);
+	uint64_t pose = s->pose;
+	pthread_mutex_unlock(&s->lock);
+	return pose;
+}
+
+void mkd_session_record_of(const mkd_session *s, mkd_session_record *rec)
+{
+	memset(rec, 0, sizeof *rec);
+	snprintf(rec->id, sizeof rec->id, "%s", s->id);
+	snprintf(rec->model, sizeof rec->model, "%s", s->model->id);
+	rec->mode = s->mode;
+	rec->soft_weight = s->soft_weight;
+	rec->regions = s->regions;
+	rec->bones = s->bones;
+	memcpy(rec->token_hash, s->token_hash, sizeof rec->token_hash);
+}
+
+void mkd_session_json(mkd_session *s, int role, mmsg_buf *b)
+{
+	pthread_mutex_lock(&s->lock);
+	mkd_handle_view hv;
+	if (mkd_handle_view_init(&hv, s->handles, s->handle_count) == 0) {
+		char num[64];
+		mmsg_buf_append(b, "{\"id\":", 6);
+		mmsg_json_string(b, s->id);
+		mmsg_buf_append(b, ",\"model\":", 9);
+		mmsg_json_string(b, s->model->id);
+		mmsg_buf_append(b, ",\"mode\":", 8);
+		mmsg_json_string(b, meshik_mode_name(s->mode));
+		if (s->mode == MESHIK_REDUCED) {
+			int k = snprintf(num, sizeof num, ",\"bones\":%zu", s->bones ? s->bones : (size_t)MESHIK_REDUCED_DEFAULT_BONES);
+			mmsg_buf_append(b, num, (size_t)k);
+		}
+		mmsg_buf_append(b, ",\"role\":", 8);
+		mmsg_json_string(b, mkd_role_name(role));
+		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,
+		                 (unsigned long long)s->pose);
+		mmsg_buf_append(b, num, (size_t)k);
+		mmsg_buf_append(b, ",\"handles\":", 11);
+		mmsg_json_handles(b, &hv.list);
+		mmsg_buf_append(b, ",\"weights\":", 11);
+		mmsg_json_doubles(b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
+		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
+		mmsg_buf_append(b, num, (size_t)k);
+		if (s->region_count) {
+			mmsg_buf_append(b, ",\"region_weights\":", 18);
+			mmsg_json_region_weights(b, s->region_weights, s->region_count, s->model->example_count);
+			/* what a viewer colours by: each vertex's dominant region */
+			mmsg_buf_append(b, ",\"region_labels\":[", 18);
+			for (size_t v = 0; v < s->model->vertex_count; v++) {
+				uint32_t l = s->region_labels[v];
+				k = l == UINT32_MAX ? snprintf(num, sizeof num, v ? ",-1" : "-1")
+				                    : snprintf(num, sizeof num, v ? ",%u" : "%u", l);
+				mmsg_buf_append(b, num, (size_t)k);
+			}
+			mmsg_buf_append(b, "]", 1);
+		}
+		mmsg_buf_append(b, ",\"clients\":[", 12);
+		for (size_t i = 0; i < s->client_count; i++) {
+			mmsg_buf_append(b, i ? ",{\"id\":" : "{\"id\":", i ? 7 : 6);
+			mmsg_json_string(b, s->clients[i]->id);
+			mmsg_buf_append(b, ",\"name\":", 8);
+			mmsg_json_string(b, s->clients[i]->name);
+			mmsg_buf_append(b, "}", 1);
+		}
+		mmsg_buf_append(b, "]", 1);
+		size_t keep;
+		const char *storage = mkd_history_storage(s->hist, &keep);
+		k = keep ? snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\",\"keep\":%zu}",
+		                    storage, keep)
+		         : snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\"}", storage);
+		mmsg_buf_append(b, num, (size_t)k);
+		if (s->model->has_qbox) {
+			mmsg_buf_append(b, ",\"quant_box\":", 13);
+			mmsg_json_quant_box(b, s->model->qbox.min, s->model->qbox.max);
+		}
+		mmsg_buf_append(b, "}", 1);
+	} else {
+		b->failed = 1;
+	}
+	pthread_mutex_unlock(&s->lock);
+	mkd_handle_view_free(&hv);
+}
+
+int mkd_session_add_note(mkd_session *s, uint64_t pose, long long vertex, const char *text,
+                         const char *author, mmsg_buf *note_out, char *msg, size_t msz)
+{
+	size_t at = note_out->len;
+	int rc = mkd_history_add_note(s->hist, pose, vertex, text, author, note_out, msg, msz);
+	if (rc)
+		return rc;
+	mmsg_buf out = {0};
+	mmsg_buf_append(&out, "{\"type\":\"note\",\"note\":", 22);
+	mmsg_buf_append(&out, note_out->data + at, note_out->len - at);
+	mmsg_buf_append(&out, "}", 1);
+	pthread_mutex_lock(&s->lock);
+	for (size_t i = 0; i < s->client_count && !out.failed && !note_out->failed; i++)
+		s->clients[i]->ops->send_text(s->clients[i], out.data, out.len);
+	pthread_mutex_unlock(&s->lock);
+	mmsg_buf_free(&out);
+	return 0;
+}
+
+/* ------------------------------------------------------------------------ */
+/* The session in the store                                                 */
+/* ------------------------------------------------------------------------ */
+
+int mkd_session_store(mkd_session *s, char *msg, size_t msz)
+{
+	mkd_session_record rec;
+	mkd_session_record_of(s, &rec);
+	return mkd_store_session_create(s->d, &s->j, &rec, s->pose, s->handles, s->handle_count,
+	                                s->weights, msg, msz);
+}
+
+void mkd_session_unstore(mkd_session *s)
+{
+	mkd_store_session_delete(s->d, s->id, &s->j);
+}
+
+int mkd_session_store_changed(mkd_session *s)
+{
+	int changed = mkd_store_session_changed(s->d, &s->j);
+	return changed == 0 && atomic_load(&s->stale) ? 1 : changed;
+}
+
+size_t mkd_session_kept_bytes(const mkd_session *s)
+{
+	return atomic_load(&((mkd_session *)s)->kept_bytes);
+}
+
+void mkd_pool_load(mkd_daemon *d, int *busy, size_t *queued)
+{
+	pthread_mutex_lock(&d->pool_lock);
+	*busy = d->pool_busy;
+	*queued = 0;
+	for (mkd_session *q = d->pool_head; q; q = q->pool_next)
+		(*queued)++;
+	pthread_mutex_unlock(&d->pool_lock);
 }

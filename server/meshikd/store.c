@@ -73,7 +73,7 @@
 #include <cjson/cJSON.h>
 #include <nettle/sha2.h>
 
-#include "daemon.h"
+#include "store.h"
 #include "mmsg.h"
 
 #if __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
@@ -153,16 +153,6 @@ static uint64_t get_u64(const unsigned char *p)
 	for (int i = 7; i >= 0; i--)
 		v = v << 8 | p[i];
 	return v;
-}
-
-static void hex(const unsigned char *in, size_t n, char *out)
-{
-	static const char digits[] = "0123456789abcdef";
-	for (size_t i = 0; i < n; i++) {
-		out[2 * i] = digits[in[i] >> 4];
-		out[2 * i + 1] = digits[in[i] & 15];
-	}
-	out[2 * n] = 0;
 }
 
 void mkd_store_token_hash(const char *token, unsigned char out[32])
@@ -282,42 +272,6 @@ static int fsync_dir(const char *dir)
 	return rc;
 }
 
-/* Reads a whole file (at most max bytes) into a malloc'd buffer. */
-static unsigned char *read_file(const char *path, size_t max, size_t *len, int *err)
-{
-	int fd = open(path, O_RDONLY);
-	*err = 0;
-	if (fd < 0) {
-		*err = errno;
-		return NULL;
-	}
-	struct stat sb;
-	if (fstat(fd, &sb) || sb.st_size < 0 || (size_t)sb.st_size > max) {
-		*err = EFBIG;
-		close(fd);
-		return NULL;
-	}
-	size_t n = (size_t)sb.st_size, got = 0;
-	unsigned char *buf = malloc(n + 1);
-	while (buf && got < n) {
-		ssize_t r = read(fd, buf + got, n - got);
-		if (r < 0 && errno == EINTR)
-			continue;
-		if (r <= 0)
-			break;
-		got += (size_t)r;
-	}
-	close(fd);
-	if (!buf || got != n) {
-		*err = buf ? EIO : ENOMEM;
-		free(buf);
-		return NULL;
-	}
-	buf[n] = 0;
-	*len = n;
-	return buf;
-}
-
 /*
  * Writes data as `dir/sub/name` atomically: tmp file, fsync, rename,
  * fsync of the directory. Returns 0, or -1 with msg.
@@ -359,6 +313,18 @@ static void store_path(const mkd_store *st, const char *sub, const char *name, c
                        char *out, size_t n)
 {
 	snprintf(out, n, "%s/%s/%s.%s", st->dir, sub, name, ext);
+}
+
+void mkd_store_skipped(mkd_daemon *d, const char *session_id, const char *fmt, ...)
+{
+	char msg[1024], path[1200];
+	va_list ap;
+	va_start(ap, fmt);
+	vsnprintf(msg, sizeof msg, fmt, ap);
+	va_end(ap);
+	if (session_id && d->store)
+		store_path(d->store, "sessions", session_id, "mkj", path, sizeof path);
+	skipped(d, session_id && d->store ? path : NULL, "%s", msg);
 }
 
 static int valid_name(const char *id)
@@ -471,8 +437,8 @@ static cJSON *bounds_json(const double *mn, const double *mx)
 	return b;
 }
 
-int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *desc, char *msg,
-                        size_t msz)
+int mkd_store_put_model(mkd_daemon *d, mkd_model_record *m, const meshik_model_desc *desc,
+                        char *msg, size_t msz)
 {
 	mkd_store *st = d->store;
 	if (!st)
@@ -500,7 +466,7 @@ int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *de
 	sha256_init(&c);
 	sha256_update(&c, (size_t)(p - buf), buf);
 	sha256_digest(&c, 32, p);
-	hex(p, 32, m->blob);
+	mkd_hex(p, 32, m->blob);
 	char name[80];
 	snprintf(name, sizeof name, "%s.mkm", m->blob);
 	char path[1200];
@@ -523,8 +489,8 @@ int mkd_store_put_model(mkd_daemon *d, mkd_model *m, const meshik_model_desc *de
 	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
 	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
 	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
-	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
-	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
+	cJSON_AddNumberToObject(o, "preprocess_ms", m->preprocess_ms);
+	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->memory_bytes);
 	cJSON_AddItemToObject(o, "bounds", bounds_json(m->bmin, m->bmax));
 	char *json = cJSON_PrintUnformatted(o);
 	cJSON_Delete(o);
@@ -569,7 +535,7 @@ static unsigned char *read_blob(mkd_store *st, const char *blob, size_t *len, ch
 	char path[1200];
 	store_path(st, "blobs", blob, "mkm", path, sizeof path);
 	int err;
-	unsigned char *buf = read_file(path, (size_t)1 << 40, len, &err);
+	unsigned char *buf = mkd_read_file(path, (size_t)1 << 40, len, &err);
 	if (!buf) {
 		snprintf(why, wsz, "blob %s: %s", blob, strerror(err));
 		return NULL;
@@ -592,7 +558,7 @@ static unsigned char *read_blob(mkd_store *st, const char *blob, size_t *len, ch
 	sha256_init(&c);
 	sha256_update(&c, *len - 32, buf);
 	sha256_digest(&c, 32, dig);
-	hex(dig, 32, hx);
+	mkd_hex(dig, 32, hx);
 	if (memcmp(dig, buf + *len - 32, 32) || strcmp(hx, blob)) {
 		snprintf(why, wsz, "blob %s: SHA-256 mismatch (corrupt)", blob);
 		free(buf);
@@ -601,22 +567,22 @@ static unsigned char *read_blob(mkd_store *st, const char *blob, size_t *len, ch
 	return buf;
 }
 
-mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing)
+int mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing, mkd_model_record *m)
 {
 	mkd_store *st = d->store;
 	if (!st || !valid_name(id))
-		return NULL;
+		return -1;
 	char path[1200];
 	store_path(st, "models", id, "json", path, sizeof path);
 	if (known_bad(st, path))
-		return NULL;
+		return -1;
 	size_t len;
 	int err;
-	char *text = (char *)read_file(path, 1 << 20, &len, &err);
+	char *text = (char *)mkd_read_file(path, 1 << 20, &len, &err);
 	if (!text) {
 		if (!(quiet_missing && err == ENOENT))
 			skipped(d, path, "model record %s: %s", id, strerror(err));
-		return NULL;
+		return -1;
 	}
 	cJSON *o = cJSON_ParseWithLength(text, len);
 	free(text);
@@ -625,9 +591,9 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	const cJSON *jblob = cJSON_GetObjectItemCaseSensitive(o, "blob");
 	const cJSON *jb = cJSON_GetObjectItemCaseSensitive(o, "bounds");
 	const cJSON *jpp = cJSON_GetObjectItemCaseSensitive(o, "preprocess_ms");
-	mkd_model *m = calloc(1, sizeof *m);
+	memset(m, 0, sizeof *m);
 	size_t mem = 0;
-	if (!m || !cJSON_IsObject(o) || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
+	if (!cJSON_IsObject(o) || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
 	    !cJSON_IsString(jname) || !cJSON_IsString(jblob) || strlen(jblob->valuestring) != 64 ||
 	    !valid_name(jblob->valuestring) || get_size(o, "vertices", &m->vertex_count) ||
 	    get_size(o, "triangles", &m->triangle_count) ||
@@ -636,8 +602,7 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 	    !cJSON_IsNumber(jpp) || get_vec3(jb, "min", m->bmin) || get_vec3(jb, "max", m->bmax)) {
 		skipped(d, path, "model record %s: not a valid record (bad JSON or missing fields)", id);
 		cJSON_Delete(o);
-		free(m);
-		return NULL;
+		return -1;
 	}
 	char why[256];
 	size_t blen;
@@ -647,45 +612,36 @@ mkd_model *mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing
 		skipped(d, path, "model %s: %s", id, blob ? "blob counts differ from the record" : why);
 		free(blob);
 		cJSON_Delete(o);
-		free(m);
-		return NULL;
+		return -1;
 	}
 	free(blob);
 	snprintf(m->id, sizeof m->id, "%s", id);
 	snprintf(m->blob, sizeof m->blob, "%s", jblob->valuestring);
 	m->name = strdup(jname->valuestring);
-	m->stored_preprocess_ms = jpp->valuedouble;
-	m->stored_memory_bytes = mem;
+	m->preprocess_ms = jpp->valuedouble;
+	m->memory_bytes = mem;
 	/* records from before collapsed example triangles were accepted have
 	 * no count: such a model had none */
 	if (get_size(o, "collapsed_triangles", &m->collapsed_count))
 		m->collapsed_count = 0;
 	cJSON_Delete(o);
-	if (!m->name) {
-		free(m);
-		return NULL;
-	}
-	m->has_qbox = mframe_session_box(m->bmin, m->bmax, &m->qbox) == MFRAME_OK;
-	pthread_mutex_init(&m->load_lock, NULL);
-	pthread_mutex_init(&m->reduced_lock, NULL);
-	pthread_mutex_init(&m->mirror_lock, NULL);
-	atomic_store(&m->refcount, 1);
-	return m;
+	return m->name ? 0 : -1;
 }
 
-meshik_model *mkd_store_model_data(mkd_daemon *d, const mkd_model *m, meshik_error *err)
+meshik_model *mkd_store_model_data(mkd_daemon *d, const char *id, const char *blob,
+                                   meshik_error *err)
 {
 	char why[256];
 	size_t len;
-	unsigned char *buf = d->store ? read_blob(d->store, m->blob, &len, why, sizeof why) : NULL;
+	unsigned char *buf = d->store ? read_blob(d->store, blob, &len, why, sizeof why) : NULL;
 	if (!buf) {
 		err->code = MESHIK_EIO;
 		snprintf(err->message, sizeof err->message, "the stored model cannot be read: %.180s",
 		         d->store ? why : "no store");
 		if (d->store) {
 			char path[1200];
-			store_path(d->store, "blobs", m->blob, "mkm", path, sizeof path);
-			skipped(d, path, "model %s: %s", m->id, why);
+			store_path(d->store, "blobs", blob, "mkm", path, sizeof path);
+			skipped(d, path, "model %s: %s", id, why);
 		}
 		return NULL;
 	}
@@ -724,18 +680,18 @@ int mkd_store_model_exists(mkd_daemon *d, const char *id)
 }
 
 /* Removes a model's record, and its blob if no other record names it. */
-void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
+void mkd_store_delete_model(mkd_daemon *d, const char *id, const char *blob)
 {
 	mkd_store *st = d->store;
 	if (!st)
 		return;
 	char path[1400], dir[1100];
-	store_path(st, "models", m->id, "json", path, sizeof path);
+	store_path(st, "models", id, "json", path, sizeof path);
 	unlink(path);
 	snprintf(dir, sizeof dir, "%s/models", st->dir);
 	if (st->fsync)
 		fsync_dir(dir);
-	if (!m->blob[0])
+	if (!blob[0])
 		return;
 	DIR *dh = opendir(dir);
 	int used = 0;
@@ -746,15 +702,15 @@ void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
 		snprintf(path, sizeof path, "%s/%s", dir, e->d_name);
 		size_t len;
 		int err;
-		char *text = (char *)read_file(path, 1 << 20, &len, &err);
-		if (text && strstr(text, m->blob))
+		char *text = (char *)mkd_read_file(path, 1 << 20, &len, &err);
+		if (text && strstr(text, blob))
 			used = 1;
 		free(text);
 	}
 	if (dh)
 		closedir(dh);
 	if (!used) {
-		store_path(st, "blobs", m->blob, "mkm", path, sizeof path);
+		store_path(st, "blobs", blob, "mkm", path, sizeof path);
 		unlink(path);
 	}
 }
@@ -764,15 +720,13 @@ void mkd_store_delete_model(mkd_daemon *d, const mkd_model *m)
 /* ------------------------------------------------------------------------ */
 
 
-static const char *role_names[MKD_ROLE_COUNT] = {"owner", "editor", "viewer"};
-
-static void open_record(mmsg_buf *b, const mkd_session *s)
+static void open_record(mmsg_buf *b, const mkd_session_record *s)
 {
 	char num[96];
 	mmsg_buf_append(b, "{\"t\":\"open\",\"id\":", 17);
 	mmsg_json_string(b, s->id);
 	mmsg_buf_append(b, ",\"model\":", 9);
-	mmsg_json_string(b, s->model->id);
+	mmsg_json_string(b, s->model);
 	mmsg_buf_append(b, ",\"mode\":", 8);
 	mmsg_json_string(b, meshik_mode_name(s->mode));
 	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g", s->soft_weight);
@@ -788,8 +742,8 @@ static void open_record(mmsg_buf *b, const mkd_session *s)
 	mmsg_buf_append(b, ",\"tokens\":{", 11);
 	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
 		char hx[65];
-		hex(s->token_hash[r], 32, hx);
-		k = snprintf(num, sizeof num, "%s\"%s\":\"%s\"", r ? "," : "", role_names[r], hx);
+		mkd_hex(s->token_hash[r], 32, hx);
+		k = snprintf(num, sizeof num, "%s\"%s\":\"%s\"", r ? "," : "", mkd_role_name(r), hx);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
 	mmsg_buf_append(b, "}}", 2);
@@ -825,26 +779,27 @@ static void frame_record(mmsg_buf *out, const mmsg_buf *payload)
 	mmsg_buf_append(out, payload->data, payload->len);
 }
 
-static void remember_stat(mkd_session *s, const struct stat *sb)
+static void remember_stat(mkd_journal *j, const struct stat *sb)
 {
-	s->jver = version_of(sb);
+	j->ver = version_of(sb);
 }
 
-static int same_stat(const mkd_session *s, const struct stat *sb)
+static int same_stat(const mkd_journal *j, const struct stat *sb)
 {
-	return same_version(s->jver, version_of(sb));
+	return same_version(j->ver, version_of(sb));
 }
 
 /* Rewrites the journal as open + one state record. Call with jlock. */
-static int rewrite_journal(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
-                           size_t n, const double *w, char *msg, size_t msz)
+static int rewrite_journal(mkd_daemon *d, mkd_journal *j, const mkd_session_record *s,
+                           uint64_t pose, const mkd_handle *h, size_t n, const double *w,
+                           char *msg, size_t msz)
 {
 	mkd_store *st = d->store;
 	mmsg_buf rec = {0}, out = {0};
 	open_record(&rec, s);
 	frame_record(&out, &rec);
 	mmsg_buf_reset(&rec);
-	state_record(&rec, pose, h, n, w, s->model->example_count);
+	state_record(&rec, pose, h, n, w, j->example_count);
 	frame_record(&out, &rec);
 	int rc = -1;
 	if (rec.failed || out.failed) {
@@ -861,26 +816,28 @@ static int rewrite_journal(mkd_daemon *d, mkd_session *s, uint64_t pose, const m
 		struct stat sb;
 		store_path(st, "sessions", s->id, "mkj", path, sizeof path);
 		if (stat(path, &sb) == 0)
-			remember_stat(s, &sb);
-		s->j_records = 2;
+			remember_stat(j, &sb);
+		j->records = 2;
 	}
 	return rc;
 }
 
-int mkd_store_session_create(mkd_daemon *d, mkd_session *s, char *msg, size_t msz)
+int mkd_store_session_create(mkd_daemon *d, mkd_journal *j, const mkd_session_record *rec,
+                             uint64_t pose, const mkd_handle *h, size_t n, const double *w,
+                             char *msg, size_t msz)
 {
 	if (!d->store)
 		return 0;
-	pthread_mutex_lock(&s->jlock);
-	int rc = rewrite_journal(d, s, s->pose, s->handles, s->handle_count, s->weights, msg, msz);
-	pthread_mutex_unlock(&s->jlock);
+	pthread_mutex_lock(&j->lock);
+	int rc = rewrite_journal(d, j, rec, pose, h, n, w, msg, msz);
+	pthread_mutex_unlock(&j->lock);
 	return rc;
 }
 
-static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
+static void write_pose_file(mkd_store *st, const mkd_journal *j, uint64_t pose,
                             const double *positions)
 {
-	size_t nv = s->model->vertex_count;
+	size_t nv = j->vertex_count;
 	size_t len = 4 + 4 + 8 + 8 + 24 * nv + 4;
 	unsigned char *buf = malloc(len);
 	if (!buf)
@@ -892,7 +849,7 @@ static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
 	memcpy(buf + 24, positions, 24 * nv);
 	put_u32(buf + len - 4, crc32_of(buf, len - 4));
 	char path[1200];
-	store_path(st, "sessions", s->id, "pose", path, sizeof path);
+	store_path(st, "sessions", j->id, "pose", path, sizeof path);
 	int fd = open(path, O_WRONLY | O_CREAT | O_CLOEXEC, 0600);
 	if (fd >= 0) {
 		size_t off = 0;
@@ -912,16 +869,17 @@ static void write_pose_file(mkd_store *st, const mkd_session *s, uint64_t pose,
 	free(buf);
 }
 
-int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const mkd_handle *h,
-                             size_t n, const double *w, const double *positions, char *msg,
-                             size_t msz)
+mkd_commit_status mkd_store_session_commit(mkd_daemon *d, mkd_journal *j,
+                                           const mkd_session_record *s, uint64_t pose,
+                                           const mkd_handle *h, size_t n, const double *w,
+                                           const double *positions, char *msg, size_t msz)
 {
 	mkd_store *st = d->store;
 	if (!st)
-		return 0;
+		return MKD_COMMIT_OK;
 	char path[1200];
 	store_path(st, "sessions", s->id, "mkj", path, sizeof path);
-	pthread_mutex_lock(&s->jlock);
+	pthread_mutex_lock(&j->lock);
 	/* The journal, locked (flock) against the other replicas sharing the
 	 * store, must be exactly as this process last left it: otherwise
 	 * another replica has served the session since (a failover, then the
@@ -930,24 +888,24 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 	 * meanwhile is not brought back. */
 	int fd = open(path, O_WRONLY | O_APPEND | O_CLOEXEC);
 	struct stat sb;
-	int rc = -1;
+	mkd_commit_status rc = MKD_COMMIT_FAILED;
 	if (fd < 0 && errno == ENOENT) {
 		snprintf(msg, msz, "session %s was deleted by another replica", s->id);
-		rc = -2;
+		rc = MKD_COMMIT_STALE;
 	} else if (fd < 0) {
 		snprintf(msg, msz, "cannot open the journal %s: %s", path, strerror(errno));
 	} else if (flock(fd, LOCK_EX) || fstat(fd, &sb)) {
 		snprintf(msg, msz, "cannot lock the journal %s: %s", path, strerror(errno));
-	} else if (!same_stat(s, &sb) || sb.st_nlink == 0) {
+	} else if (!same_stat(j, &sb) || sb.st_nlink == 0) {
 		snprintf(msg, msz, "session %s was taken over by another replica since this one "
 		         "last wrote it", s->id);
-		rc = -2;
+		rc = MKD_COMMIT_STALE;
 	} else {
-		if (s->j_records + 1 >= JOURNAL_COMPACT_RECORDS || s->jver.size >= JOURNAL_COMPACT_BYTES) {
-			rc = rewrite_journal(d, s, pose, h, n, w, msg, msz);
+		if (j->records + 1 >= JOURNAL_COMPACT_RECORDS || j->ver.size >= JOURNAL_COMPACT_BYTES) {
+			rc = rewrite_journal(d, j, s, pose, h, n, w, msg, msz) ? MKD_COMMIT_FAILED : MKD_COMMIT_OK;
 		} else {
 			mmsg_buf rec = {0}, out = {0};
-			state_record(&rec, pose, h, n, w, s->model->example_count);
+			state_record(&rec, pose, h, n, w, j->example_count);
 			frame_record(&out, &rec);
 			if (rec.failed || out.failed) {
 				snprintf(msg, msz, "out of memory");
@@ -956,9 +914,9 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 				snprintf(msg, msz, "cannot append to the journal %s: %s", path,
 				         strerror(errno));
 			} else {
-				remember_stat(s, &sb);
-				s->j_records++;
-				rc = 0;
+				remember_stat(j, &sb);
+				j->records++;
+				rc = MKD_COMMIT_OK;
 			}
 			mmsg_buf_free(&rec);
 			mmsg_buf_free(&out);
@@ -967,77 +925,89 @@ int mkd_store_session_commit(mkd_daemon *d, mkd_session *s, uint64_t pose, const
 		 * journal a pose ahead of the cache, which restore then ignores
 		 * (and solves again) for that one unanswered pose; every answered
 		 * pose keeps a matching cache, so it comes back bit for bit. */
-		if (rc == 0)
-			write_pose_file(st, s, pose, positions);
+		if (rc == MKD_COMMIT_OK)
+			write_pose_file(st, j, pose, positions);
 	}
 	if (fd >= 0)
 		close(fd); /* releases the flock */
-	pthread_mutex_unlock(&s->jlock);
+	pthread_mutex_unlock(&j->lock);
 	return rc;
 }
 
-void mkd_store_session_delete(mkd_daemon *d, mkd_session *s)
+static void remove_session_files(mkd_store *st, const char *id)
+{
+	static const char *const exts[] = {"mkj", "pose", "hist", "hpos"};
+	char path[1200];
+	for (size_t i = 0; i < sizeof exts / sizeof *exts; i++) {
+		store_path(st, "sessions", id, exts[i], path, sizeof path);
+		unlink(path);
+	}
+}
+
+void mkd_store_session_delete(mkd_daemon *d, const char *id, mkd_journal *j)
 {
 	mkd_store *st = d->store;
 	if (!st)
 		return;
-	char path[1200], dir[1100];
-	pthread_mutex_lock(&s->jlock);
-	store_path(st, "sessions", s->id, "mkj", path, sizeof path);
-	unlink(path);
-	store_path(st, "sessions", s->id, "pose", path, sizeof path);
-	unlink(path);
-	store_path(st, "sessions", s->id, "hist", path, sizeof path);
-	unlink(path);
-	store_path(st, "sessions", s->id, "hpos", path, sizeof path);
-	unlink(path);
-	memset(&s->jver, 0, sizeof s->jver);
-	pthread_mutex_unlock(&s->jlock);
+	if (!j) { /* an orphan (registry.c): no journal state, no directory fsync */
+		remove_session_files(st, id);
+		return;
+	}
+	char dir[1100];
+	pthread_mutex_lock(&j->lock);
+	remove_session_files(st, id);
+	memset(&j->ver, 0, sizeof j->ver);
+	pthread_mutex_unlock(&j->lock);
 	snprintf(dir, sizeof dir, "%s/sessions", st->dir);
 	if (st->fsync)
 		fsync_dir(dir);
 }
 
-int mkd_store_session_changed(mkd_daemon *d, mkd_session *s)
+int mkd_store_session_changed(mkd_daemon *d, mkd_journal *j)
 {
 	mkd_store *st = d->store;
 	if (!st)
 		return 0;
 	char path[1200];
-	store_path(st, "sessions", s->id, "mkj", path, sizeof path);
+	store_path(st, "sessions", j->id, "mkj", path, sizeof path);
 	struct stat sb;
-	pthread_mutex_lock(&s->jlock);
+	pthread_mutex_lock(&j->lock);
 	int rc;
 	if (stat(path, &sb))
 		rc = errno == ENOENT ? -1 : 0;
 	else
-		rc = !same_stat(s, &sb);
-	pthread_mutex_unlock(&s->jlock);
+		rc = !same_stat(j, &sb);
+	pthread_mutex_unlock(&j->lock);
 	return rc;
 }
 
 /* Parses a state record's handles and weights. */
-static int parse_state(const cJSON *o, size_t nv, size_t ne, uint64_t *pose, mkd_handle **hout,
-                       size_t *nout, double *w)
+static int parse_state(const cJSON *o, uint64_t *pose, mkd_handle **hout, size_t *nout,
+                       double **wout, size_t *neout)
 {
 	const cJSON *jp = cJSON_GetObjectItemCaseSensitive(o, "pose");
 	const cJSON *jh = cJSON_GetObjectItemCaseSensitive(o, "handles");
 	const cJSON *jw = cJSON_GetObjectItemCaseSensitive(o, "weights");
-	if (!cJSON_IsNumber(jp) || jp->valuedouble < 0 || !cJSON_IsArray(jh) || !cJSON_IsArray(jw) ||
-	    (size_t)cJSON_GetArraySize(jw) != ne)
+	if (!cJSON_IsNumber(jp) || jp->valuedouble < 0 || !cJSON_IsArray(jh) || !cJSON_IsArray(jw))
 		return -1;
+	size_t ne = (size_t)cJSON_GetArraySize(jw);
+	double *w = malloc((ne + 1) * sizeof *w);
 	size_t n = (size_t)cJSON_GetArraySize(jh);
 	mkd_handle *h = calloc(n + 1, sizeof *h);
-	if (!h)
+	if (!h || !w) {
+		free(h);
+		free(w);
 		return -1;
+	}
 	size_t i = 0;
 	const cJSON *e;
 	cJSON_ArrayForEach(e, jh) {
 		const cJSON *jv = cJSON_GetObjectItemCaseSensitive(e, "vertex");
 		const cJSON *jo = cJSON_GetObjectItemCaseSensitive(e, "owner");
-		if (!cJSON_IsNumber(jv) || jv->valuedouble < 0 || jv->valuedouble >= (double)nv ||
+		if (!cJSON_IsNumber(jv) || jv->valuedouble < 0 || jv->valuedouble > (double)UINT32_MAX ||
 		    get_vec3(e, "position", h[i].pos) || (i && jv->valuedouble <= h[i - 1].vertex)) {
 			free(h);
+			free(w);
 			return -1;
 		}
 		h[i].vertex = (uint32_t)jv->valuedouble;
@@ -1048,6 +1018,7 @@ static int parse_state(const cJSON *o, size_t nv, size_t ne, uint64_t *pose, mkd
 	cJSON_ArrayForEach(e, jw) {
 		if (!cJSON_IsNumber(e) || !isfinite(e->valuedouble)) {
 			free(h);
+			free(w);
 			return -1;
 		}
 		w[k++] = e->valuedouble;
@@ -1055,81 +1026,58 @@ static int parse_state(const cJSON *o, size_t nv, size_t ne, uint64_t *pose, mkd
 	*pose = (uint64_t)jp->valuedouble;
 	*hout = h;
 	*nout = n;
+	*wout = w;
+	*neout = ne;
 	return 0;
 }
 
-static int unhex(const char *s, unsigned char *out, size_t n)
-{
-	if (strlen(s) != 2 * n)
-		return -1;
-	for (size_t i = 0; i < 2 * n; i++) {
-		char c = s[i];
-		int v = c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : -1;
-		if (v < 0)
-			return -1;
-		if (i % 2 == 0)
-			out[i / 2] = (unsigned char)(v << 4);
-		else
-			out[i / 2] |= (unsigned char)v;
-	}
-	return 0;
-}
+/* A journal's replay: its open record, its last good state record, and
+ * where and why it stopped early (torn NULL: read to the end). */
+typedef struct replay {
+	cJSON *open, *last;
+	size_t records, good;
+	const char *torn;
+} replay;
 
-mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing)
+static void replay_journal(const unsigned char *buf, size_t len, replay *rp)
 {
-	mkd_store *st = d->store;
-	if (!st || !valid_name(id))
-		return NULL;
-	char path[1200];
-	store_path(st, "sessions", id, "mkj", path, sizeof path);
-	if (known_bad(st, path))
-		return NULL;
-	size_t len;
-	int err;
-	unsigned char *buf = read_file(path, (size_t)1 << 32, &len, &err);
-	if (!buf) {
-		if (!(quiet_missing && err == ENOENT))
-			skipped(d, path, "session journal %s: %s", id, strerror(err));
-		return NULL;
-	}
-	struct stat sb;
-	int have_stat = stat(path, &sb) == 0;
-	size_t off = 0, good = 0, records = 0;
-	cJSON *open = NULL, *last = NULL;
-	const char *bad = NULL;
+	size_t off = 0;
 	while (off < len) {
 		if (len - off < 12 || memcmp(buf + off, JOURNAL_MAGIC, 4)) {
-			bad = len - off < 12 ? "a record header cut short" : "bad record magic";
-			break;
+			rp->torn = len - off < 12 ? "a record header cut short" : "bad record magic";
+			return;
 		}
 		uint32_t n = get_u32(buf + off + 4), crc = get_u32(buf + off + 8);
 		if (n > RECORD_MAX || n > len - off - 12) {
-			bad = "a record cut short";
-			break;
+			rp->torn = "a record cut short";
+			return;
 		}
 		if (crc32_of(buf + off + 12, n) != crc) {
-			bad = "a record with a bad CRC";
-			break;
+			rp->torn = "a record with a bad CRC";
+			return;
 		}
 		cJSON *o = cJSON_ParseWithLength((const char *)buf + off + 12, n);
 		const cJSON *t = cJSON_GetObjectItemCaseSensitive(o, "t");
-		if (!cJSON_IsString(t) || strcmp(t->valuestring, records ? "state" : "open")) {
+		if (!cJSON_IsString(t) || strcmp(t->valuestring, rp->records ? "state" : "open")) {
 			cJSON_Delete(o);
-			bad = "a record that is not the expected JSON";
-			break;
+			rp->torn = "a record that is not the expected JSON";
+			return;
 		}
-		if (records == 0) {
-			open = o;
+		if (rp->records == 0) {
+			rp->open = o;
 		} else {
-			cJSON_Delete(last);
-			last = o;
+			cJSON_Delete(rp->last);
+			rp->last = o;
 		}
-		records++;
+		rp->records++;
 		off += 12 + n;
-		good = off;
+		rp->good = off;
 	}
-	free(buf);
-	mkd_session *s = NULL;
+}
+
+/* The open record's settings: 0, or -1 when it is not a valid session. */
+static int parse_open(const cJSON *open, const char *id, mkd_session_record *rec)
+{
 	const cJSON *jid = cJSON_GetObjectItemCaseSensitive(open, "id");
 	const cJSON *jm = cJSON_GetObjectItemCaseSensitive(open, "model");
 	const cJSON *jmode = cJSON_GetObjectItemCaseSensitive(open, "mode");
@@ -1139,94 +1087,89 @@ mkd_session *mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_mis
 	/* absent in journals of the other modes (and older ones) */
 	int bones_ok = !jb || (cJSON_IsNumber(jb) && jb->valuedouble >= 1 && jb->valuedouble <= MESHIK_REDUCED_MAX_BONES &&
 	                       jb->valuedouble == floor(jb->valuedouble));
-	unsigned char th[MKD_ROLE_COUNT][32];
 	int tok_ok = cJSON_IsObject(jt);
 	for (int r = 0; tok_ok && r < MKD_ROLE_COUNT; r++) {
-		const cJSON *x = cJSON_GetObjectItemCaseSensitive(jt, role_names[r]);
-		tok_ok = cJSON_IsString(x) && unhex(x->valuestring, th[r], 32) == 0;
+		const cJSON *x = cJSON_GetObjectItemCaseSensitive(jt, mkd_role_name(r));
+		tok_ok = cJSON_IsString(x) && mkd_unhex(x->valuestring, rec->token_hash[r], 32) == 0;
 	}
 	int mode = cJSON_IsString(jmode) ? meshik_mode_parse(jmode->valuestring) : -1;
 	/* "regions" is optional (absent: one weight vector) */
 	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(open, "regions");
 	int regions = cJSON_IsNumber(jr) && jr->valuedouble >= 2 && jr->valuedouble <= 256 &&
 	              mode == MESHIK_NONLINEAR ? (int)jr->valuedouble : 0;
-	if (!open || !last || !cJSON_IsString(jid) || strcmp(jid->valuestring, id) ||
-	    !cJSON_IsString(jm) || mode < 0 || !cJSON_IsNumber(jw) || !isfinite(jw->valuedouble) ||
-	    jw->valuedouble < 0 || !tok_ok || (jr && !regions) || !bones_ok) {
-		skipped(d, path, "session journal %s: %s", id,
-		        !open ? (bad ? bad : "empty") : "its first records are not a valid session");
-		goto done;
-	}
-	mkd_model *m = mkd_registry_find_model(d, jm->valuestring);
-	if (!m) {
-		if (!mkd_store_model_exists(d, jm->valuestring)) {
-			/* Its model was deleted: the session went with it. */
-			char p2[1200];
-			store_path(st, "sessions", id, "pose", p2, sizeof p2);
-			unlink(path);
-			unlink(p2);
-			store_path(st, "sessions", id, "hist", p2, sizeof p2);
-			unlink(p2);
-			store_path(st, "sessions", id, "hpos", p2, sizeof p2);
-			unlink(p2);
-			mkd_log("store: removed session %s of the deleted model %s", id, jm->valuestring);
-		} else {
-			skipped(d, path, "session journal %s: its model %s cannot be loaded", id,
-			        jm->valuestring);
-		}
-		goto done;
-	}
-	size_t ne = m->example_count;
-	double *w = malloc((ne + 1) * sizeof *w);
-	mkd_handle *h = NULL;
-	size_t nh = 0;
-	uint64_t pose = 0;
-	if (!w || parse_state(last, m->vertex_count, ne, &pose, &h, &nh, w)) {
-		skipped(d, path, "session journal %s: its last state record is not valid", id);
-		free(w);
-		mkd_model_release(m);
-		goto done;
-	}
-	s = mkd_session_restore(d, m, (meshik_mode)mode, jw->valuedouble, regions, jb ? (size_t)jb->valuedouble : 0, id,
-	                        th, pose, h, nh, w);
-	mkd_model_release(m);
-	if (!s) {
-		free(h);
-		free(w);
-		goto done;
-	}
-	s->j_records = records;
-	if (have_stat)
-		remember_stat(s, &sb);
-	if (bad) {
-		/* A torn tail: the state is the last good record's. The journal is
-		 * rewritten without the tail at this replica's next commit (not
-		 * now: a load alone must never rewrite a journal that another
-		 * replica may be appending to). */
-		skipped(d, NULL, "the torn tail of session journal %s: %s at byte %zu; restored the "
-		        "state of record %zu (pose %llu), the last complete one; the tail is dropped "
-		        "at the next update", id, bad, good, records, (unsigned long long)pose);
-		s->j_records = JOURNAL_COMPACT_RECORDS;
-	}
-done:
-	cJSON_Delete(open);
-	cJSON_Delete(last);
-	return s;
+	if (!cJSON_IsString(jid) || strcmp(jid->valuestring, id) || !cJSON_IsString(jm) ||
+	    strlen(jm->valuestring) >= sizeof rec->model || mode < 0 || !cJSON_IsNumber(jw) ||
+	    !isfinite(jw->valuedouble) || jw->valuedouble < 0 || !tok_ok || (jr && !regions) ||
+	    !bones_ok)
+		return -1;
+	snprintf(rec->id, sizeof rec->id, "%s", id);
+	snprintf(rec->model, sizeof rec->model, "%s", jm->valuestring);
+	rec->mode = (meshik_mode)mode;
+	rec->soft_weight = jw->valuedouble;
+	rec->regions = regions;
+	rec->bones = jb ? (size_t)jb->valuedouble : 0;
+	return 0;
 }
 
-int mkd_store_load_pose(mkd_daemon *d, const mkd_session *s, double *positions)
+int mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing,
+                           mkd_stored_session *out)
+{
+	mkd_store *st = d->store;
+	memset(out, 0, sizeof *out);
+	if (!st || !valid_name(id))
+		return -1;
+	char path[1200];
+	store_path(st, "sessions", id, "mkj", path, sizeof path);
+	if (known_bad(st, path))
+		return -1;
+	size_t len;
+	int err;
+	unsigned char *buf = mkd_read_file(path, (size_t)1 << 32, &len, &err);
+	if (!buf) {
+		if (!(quiet_missing && err == ENOENT))
+			skipped(d, path, "session journal %s: %s", id, strerror(err));
+		return -1;
+	}
+	struct stat sb;
+	if (stat(path, &sb) == 0)
+		out->ver = version_of(&sb);
+	replay rp = {0};
+	replay_journal(buf, len, &rp);
+	free(buf);
+	int rc = -1;
+	if (!rp.open || !rp.last || parse_open(rp.open, id, &out->rec)) {
+		skipped(d, path, "session journal %s: %s", id,
+		        !rp.open ? (rp.torn ? rp.torn : "empty") : "its first records are not a valid session");
+	} else if (parse_state(rp.last, &out->pose, &out->handles, &out->handle_count, &out->weights,
+	                       &out->weight_count)) {
+		skipped(d, path, "session journal %s: its last state record is not valid", id);
+	} else {
+		rc = 0;
+		/* A torn tail: the journal is rewritten without it at this
+		 * replica's next commit (compaction due), never by a load. */
+		out->records = rp.torn ? JOURNAL_COMPACT_RECORDS : rp.records;
+		out->torn = rp.torn;
+		out->good_bytes = rp.good;
+		out->good_records = rp.records;
+	}
+	cJSON_Delete(rp.open);
+	cJSON_Delete(rp.last);
+	return rc;
+}
+
+int mkd_store_load_pose(mkd_daemon *d, const mkd_journal *j, uint64_t pose, double *positions)
 {
 	mkd_store *st = d->store;
 	if (!st)
 		return -1;
 	char path[1200];
-	store_path(st, "sessions", s->id, "pose", path, sizeof path);
-	size_t nv = s->model->vertex_count, len;
+	store_path(st, "sessions", j->id, "pose", path, sizeof path);
+	size_t nv = j->vertex_count, len;
 	int err;
-	unsigned char *buf = read_file(path, 64 + 24 * nv, &len, &err);
+	unsigned char *buf = mkd_read_file(path, 64 + 24 * nv, &len, &err);
 	int rc = -1;
 	if (buf && len == 28 + 24 * nv && !memcmp(buf, POSE_MAGIC, 4) && get_u32(buf + 4) == 1 &&
-	    get_u64(buf + 8) == s->pose && get_u64(buf + 16) == nv &&
+	    get_u64(buf + 8) == pose && get_u64(buf + 16) == nv &&
 	    crc32_of(buf, len - 4) == get_u32(buf + len - 4)) {
 		memcpy(positions, buf + 24, 24 * nv);
 		rc = 0;
@@ -1242,9 +1185,9 @@ int mkd_store_load_pose(mkd_daemon *d, const mkd_session *s, double *positions)
 /* Start-up scan                                                            */
 /* ------------------------------------------------------------------------ */
 
-/* Calls fn(d, id) for every `<id>.<ext>` in sub/ (id valid). */
+/* Calls fn(arg, id) for every `<id>.<ext>` in sub/ (id valid). */
 static void scan_dir(mkd_daemon *d, const char *sub, const char *ext,
-                     void (*fn)(mkd_daemon *, const char *))
+                     void (*fn)(void *, const char *), void *arg)
 {
 	char dir[1100];
 	snprintf(dir, sizeof dir, "%s/%s", d->store->dir, sub);
@@ -1267,38 +1210,15 @@ static void scan_dir(mkd_daemon *d, const char *sub, const char *ext,
 			skipped(d, path, "%s/%s: not a name meshikd writes", sub, e->d_name);
 			continue;
 		}
-		fn(d, id);
+		fn(arg, id);
 	}
 	closedir(dh);
 }
 
-static void scan_model(mkd_daemon *d, const char *id)
-{
-	mkd_model *m = mkd_registry_find_model(d, id);
-	mkd_model_release(m);
-}
-
-static void scan_session(mkd_daemon *d, const char *id)
-{
-	mkd_session *s = mkd_registry_find_session(d, id);
-	mkd_session_release(s);
-}
-
-void mkd_store_scan_models(mkd_daemon *d)
+void mkd_store_each(mkd_daemon *d, int sessions, void (*fn)(void *arg, const char *id), void *arg)
 {
 	if (d->store)
-		scan_dir(d, "models", "json", scan_model);
-}
-
-void mkd_store_scan(mkd_daemon *d)
-{
-	if (!d->store)
-		return;
-	double t0 = mkd_now_ms();
-	scan_dir(d, "models", "json", scan_model);
-	scan_dir(d, "sessions", "mkj", scan_session);
-	mkd_log("store: %zu models and %zu sessions restored in %.1f ms (rebuilt on first use)",
-	        mkd_registry_model_count(d), mkd_registry_session_count(d), mkd_now_ms() - t0);
+		scan_dir(d, sessions ? "sessions" : "models", sessions ? "mkj" : "json", fn, arg);
 }
 
 /* ------------------------------------------------------------------------ */
@@ -1325,7 +1245,7 @@ static size_t hpos_record_size(size_t nv)
 	return 16 + 24 * nv + 8;
 }
 
-int mkd_store_history_append(mkd_daemon *d, const mkd_session *s, const char *json, size_t len,
+int mkd_store_history_append(mkd_daemon *d, const mkd_journal *s, const char *json, size_t len,
                              uint64_t pose, const double *positions, char *msg, size_t msz)
 {
 	mkd_store *st = d->store;
@@ -1352,7 +1272,7 @@ int mkd_store_history_append(mkd_daemon *d, const mkd_session *s, const char *js
 	mmsg_buf_free(&out);
 	if (rc || !positions)
 		return rc;
-	size_t nv = s->model->vertex_count, rs = hpos_record_size(nv);
+	size_t nv = s->vertex_count, rs = hpos_record_size(nv);
 	unsigned char *buf = malloc(rs);
 	store_path(st, "sessions", s->id, "hpos", path, sizeof path);
 	fd = buf ? open(path, O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC, 0600) : -1;
@@ -1377,7 +1297,7 @@ int mkd_store_history_append(mkd_daemon *d, const mkd_session *s, const char *js
 	return 0;
 }
 
-int mkd_store_history_read(mkd_daemon *d, const mkd_session *s,
+int mkd_store_history_read(mkd_daemon *d, const mkd_journal *s,
                            void (*fn)(void *arg, const char *json, size_t len), void *arg)
 {
 	mkd_store *st = d->store;
@@ -1387,7 +1307,7 @@ int mkd_store_history_read(mkd_daemon *d, const mkd_session *s,
 	store_path(st, "sessions", s->id, "hist", path, sizeof path);
 	size_t len;
 	int err;
-	unsigned char *buf = read_file(path, (size_t)1 << 34, &len, &err);
+	unsigned char *buf = mkd_read_file(path, (size_t)1 << 34, &len, &err);
 	if (!buf)
 		return 0;
 	size_t off = 0, dropped = 0, first_bad = 0, start;
@@ -1431,7 +1351,8 @@ static uint64_t hpos_pose_at(int fd, size_t k, unsigned char *buf, size_t rs)
 	return get_u64(buf + 8);
 }
 
-int mkd_store_history_pose(mkd_daemon *d, const mkd_session *s, uint64_t pose, double *positions)
+int mkd_store_history_pose(mkd_daemon *d, const mkd_journal *s, uint64_t pose,
+                           double *positions)
 {
 	mkd_store *st = d->store;
 	if (!st)
@@ -1442,7 +1363,7 @@ int mkd_store_history_pose(mkd_daemon *d, const mkd_session *s, uint64_t pose, d
 	struct stat sb;
 	if (fd < 0)
 		return -1;
-	size_t nv = s->model->vertex_count, rs = hpos_record_size(nv);
+	size_t nv = s->vertex_count, rs = hpos_record_size(nv);
 	unsigned char *buf = fstat(fd, &sb) == 0 ? malloc(rs) : NULL;
 	int rc = -1;
 	if (buf) {

@@ -5,7 +5,7 @@
  * session) and as an RFC 6455 upgrade (proto's mws_check_upgrade); the 101
  * answer carries Sec-WebSocket-Accept. libmicrohttpd then hands us the
  * socket in the connection's own thread (thread-per-connection mode), and
- * mkd_ws_run serves the connection there until it ends.
+ * ws_run serves the connection there until it ends.
  *
  * One connection = one thread = one poll loop over the socket and an
  * eventfd. Reading: bytes go through proto's incremental frame parser
@@ -45,7 +45,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mws.h"
 
@@ -60,7 +60,9 @@ typedef struct out_item {
 	size_t len, off;
 } out_item;
 
+typedef struct mkd_ws mkd_ws;
 struct mkd_ws {
+	mkd_subscriber sub;      /* first: what the session sees of this client */
 	mkd_daemon *d;
 	mkd_session *s;
 	int fd;
@@ -72,21 +74,7 @@ struct mkd_ws {
 	unsigned close_code;
 	char close_reason[MWS_MAX_CLOSE_REASON + 1];
 	int format, bits;
-	char id[16];
-	char name[64];
-	int role;                /* MKD_ROLE_*: a viewer's updates are refused */
-	uint64_t seq_latest, seq_included;
 };
-
-const char *mkd_ws_client_id(const mkd_ws *ws) { return ws->id; }
-const char *mkd_ws_client_name(const mkd_ws *ws) { return ws->name; }
-void mkd_ws_set_client_id(mkd_ws *ws, const char *id)
-{
-	snprintf(ws->id, sizeof ws->id, "%s", id);
-}
-uint64_t *mkd_ws_seq_latest(mkd_ws *ws) { return &ws->seq_latest; }
-int mkd_ws_role(const mkd_ws *ws) { return ws->role; }
-uint64_t *mkd_ws_seq_included(mkd_ws *ws) { return &ws->seq_included; }
 
 static void poke(mkd_ws *ws)
 {
@@ -161,8 +149,9 @@ static uint8_t *frame(mws_opcode op, const void *payload, size_t len, size_t *ou
 	return buf;
 }
 
-void mkd_ws_send_text(mkd_ws *ws, const char *json, size_t len)
+static void send_text(mkd_subscriber *sub, const char *json, size_t len)
 {
+	mkd_ws *ws = (mkd_ws *)sub;
 	size_t n;
 	uint8_t *buf = frame(MWS_OP_TEXT, json, len, &n);
 	if (buf) {
@@ -171,11 +160,12 @@ void mkd_ws_send_text(mkd_ws *ws, const char *json, size_t len)
 	}
 }
 
-void mkd_ws_send_pose(mkd_ws *ws, const char *json, size_t len, const double *positions,
-                      uint64_t seq, int coalescable)
+static void send_pose(mkd_subscriber *sub, const char *json, size_t len,
+                      const double *positions, uint64_t seq, int coalescable)
 {
+	mkd_ws *ws = (mkd_ws *)sub;
 	size_t plen;
-	uint8_t *payload = mkd_positions_frame(ws->s->model, positions, ws->format, ws->bits,
+	uint8_t *payload = mkd_positions_frame(mkd_session_model(ws->s), positions, ws->format, ws->bits,
 	                                       (uint32_t)seq, &plen);
 	if (!payload)
 		return;
@@ -196,7 +186,7 @@ void mkd_ws_send_pose(mkd_ws *ws, const char *json, size_t len, const double *po
 	atomic_fetch_add(&ws->d->metrics.ws_frames_out, 2);
 }
 
-void mkd_ws_close(mkd_ws *ws, unsigned code, const char *reason)
+static void ws_close(mkd_ws *ws, unsigned code, const char *reason)
 {
 	pthread_mutex_lock(&ws->out_lock);
 	if (!ws->close_requested) {
@@ -208,6 +198,13 @@ void mkd_ws_close(mkd_ws *ws, unsigned code, const char *reason)
 	poke(ws);
 }
 
+static void close_sub(mkd_subscriber *sub, unsigned code, const char *reason)
+{
+	ws_close((mkd_ws *)sub, code, reason);
+}
+
+static const mkd_subscriber_ops ws_ops = {send_text, send_pose, close_sub};
+
 void mkd_ws_init(mkd_daemon *d)
 {
 	pthread_mutex_init(&d->ws_lock, NULL);
@@ -218,7 +215,7 @@ void mkd_ws_shutdown(mkd_daemon *d, int wait_ms)
 {
 	pthread_mutex_lock(&d->ws_lock);
 	for (size_t i = 0; i < d->ws_count; i++)
-		mkd_ws_close(d->ws_all[i], MWS_CLOSE_GOING_AWAY, "server shutting down");
+		ws_close(d->ws_all[i], MWS_CLOSE_GOING_AWAY, "server shutting down");
 	struct timespec ts;
 	clock_gettime(CLOCK_REALTIME, &ts);
 	ts.tv_sec += wait_ms / 1000;
@@ -241,21 +238,21 @@ static void send_error(mkd_ws *ws, uint32_t seq, const char *code, const char *m
 {
 	mmsg_buf b = {0};
 	if (mmsg_build_ws_error(&b, seq, code, msg) == 0)
-		mkd_ws_send_text(ws, b.data, b.len);
+		send_text(&ws->sub, b.data, b.len);
 	mmsg_buf_free(&b);
 }
 
 static void on_text(mkd_ws *ws, const uint8_t *data, size_t len)
 {
 	mkd_daemon *d = ws->d;
-	mmsg_limits lim = {d->cfg.max_handles, (uint32_t)ws->s->model->vertex_count};
+	mmsg_limits lim = {d->cfg.max_handles, (uint32_t)mkd_session_model(ws->s)->vertex_count};
 	mmsg_client_msg m;
 	mmsg_error e;
 	if (mmsg_parse_client((const char *)data, len, &lim, &m, &e)) {
 		send_error(ws, m.seq, e.code, e.message);
 		return;
 	}
-	if (ws->role == MKD_ROLE_VIEWER) {
+	if (ws->sub.role == MKD_ROLE_VIEWER) {
 		send_error(ws, m.seq, "forbidden", "a viewer token can watch but not move handles");
 		mmsg_client_msg_free(&m);
 		return;
@@ -270,13 +267,13 @@ static void on_text(mkd_ws *ws, const uint8_t *data, size_t len)
 	for (size_t i = 0; i < m.set.count; i++) {
 		h[i].vertex = m.set.vertices[i];
 		memcpy(h[i].pos, m.set.positions + 3 * i, sizeof h[i].pos);
-		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->id);
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->sub.id);
 	}
 	for (size_t i = 0; i < m.remove_count; i++) {
 		h[m.set.count + i].vertex = m.remove[i];
 		h[m.set.count + i].remove = 1;
 	}
-	if (mkd_session_edit(ws->s, ws, h, n, m.type == MMSG_REPLACE, m.seq))
+	if (mkd_session_edit(ws->s, &ws->sub, h, n, m.type == MMSG_REPLACE, m.seq))
 		send_error(ws, m.seq, "not_found", "the session is closed");
 	free(h);
 	mmsg_client_msg_free(&m);
@@ -287,19 +284,19 @@ static void on_binary(mkd_ws *ws, const uint8_t *data, size_t len)
 	mkd_handle *h = NULL;
 	size_t n = 0;
 	char msg[256];
-	uint64_t seq = ws->seq_latest + 1;
-	if (ws->role == MKD_ROLE_VIEWER) {
+	uint64_t seq = ws->sub.seq_latest + 1;
+	if (ws->sub.role == MKD_ROLE_VIEWER) {
 		send_error(ws, (uint32_t)seq, "forbidden", "a viewer token can watch but not move handles");
 		return;
 	}
-	int rc = mkd_handles_from_draco(ws->s->model, data, len, &h, &n, msg, sizeof msg);
+	int rc = mkd_handles_from_draco(mkd_session_model(ws->s), data, len, &h, &n, msg, sizeof msg);
 	if (rc) {
 		send_error(ws, (uint32_t)seq, rc == -3 ? "invalid_handles" : "invalid_mesh", msg);
 		return;
 	}
 	for (size_t i = 0; i < n; i++)
-		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->id);
-	if (mkd_session_edit(ws->s, ws, h, n, 0, seq))
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->sub.id);
+	if (mkd_session_edit(ws->s, &ws->sub, h, n, 0, seq))
 		send_error(ws, (uint32_t)seq, "not_found", "the session is closed");
 	free(h);
 }
@@ -412,7 +409,7 @@ static void free_queue(mkd_ws *ws)
 	ws->head = ws->tail = NULL;
 }
 
-void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
+static void ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
                 const char *extra_in, size_t extra_in_size, MHD_socket sock,
                 struct MHD_UpgradeResponseHandle *urh)
 {
@@ -433,8 +430,9 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int f
 	ws->efd = efd;
 	ws->format = format;
 	ws->bits = bits;
-	ws->role = role;
-	snprintf(ws->name, sizeof ws->name, "%s", name ? name : "");
+	ws->sub.ops = &ws_ops;
+	ws->sub.role = role;
+	snprintf(ws->sub.name, sizeof ws->sub.name, "%s", name ? name : "");
 	pthread_mutex_init(&ws->out_lock, NULL);
 	/* Small frames must not wait for Nagle (a 40 ms stall behind the
 	 * peer's delayed ACK shows up as the p99 of a drag). */
@@ -462,12 +460,12 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int f
 	atomic_fetch_add(&d->metrics.ws_clients, 1);
 	atomic_fetch_add(&d->metrics.ws_connections_total, 1);
 
-	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, ws) == 0;
+	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, &ws->sub) == 0;
 	if (!joined)
-		mkd_ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL,
+		ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL,
 		             "session closed");
 	if (!d->cfg.quiet)
-		mkd_log("ws %s/%s connected (name \"%s\", format %d)", s->id, ws->id, ws->name, format);
+		mkd_log("ws %s/%s connected (name \"%s\", format %d)", mkd_session_id(s), ws->sub.id, ws->sub.name, format);
 
 	double idle_ms = d->cfg.ws_idle_s * 1000.0;
 	double last_rx = mkd_now_ms();
@@ -496,7 +494,7 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int f
 					close_sent = 1;
 					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
 					if (!d->cfg.quiet)
-						mkd_log("ws %s/%s protocol error %u: %s", s->id, ws->id, close_code_sent,
+						mkd_log("ws %s/%s protocol error %u: %s", mkd_session_id(s), ws->sub.id, close_code_sent,
 						        mws_parser_error(p));
 				}
 				read_done = 1;
@@ -622,9 +620,9 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int f
 		}
 	}
 
-	mkd_session_leave(s, ws);
+	mkd_session_leave(s, &ws->sub);
 	if (!d->cfg.quiet)
-		mkd_log("ws %s/%s closed (sent %u%s)", s->id, ws->id, close_code_sent,
+		mkd_log("ws %s/%s closed (sent %u%s)", mkd_session_id(s), ws->sub.id, close_code_sent,
 		        close_received ? ", peer closed" : "");
 	pthread_mutex_lock(&d->ws_lock);
 	for (size_t i = 0; i < d->ws_count; i++)
@@ -662,7 +660,7 @@ static void serve_upgraded(void *cls, struct MHD_Connection *connection, void *c
 	(void)connection;
 	(void)con_cls;
 	upgrade_ctx *u = cls;
-	mkd_ws_run(u->d, u->s, u->role, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
+	ws_run(u->d, u->s, u->role, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
 	mkd_session_release(u->s);
 	free(u);
 }
@@ -692,7 +690,7 @@ static void *upgraded_thread_main(void *arg)
 	serve_upgraded(t->cls, NULL, NULL, t->extra, t->extra_size, t->sock, t->urh);
 	free(t->extra);
 	free(t);
-	mkd_http_upgraded_thread(d, -1);
+	atomic_fetch_sub(&d->upgraded_threads, 1);
 	return NULL;
 }
 
@@ -701,11 +699,11 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
                        struct MHD_UpgradeResponseHandle *urh)
 {
 	upgrade_ctx *u = cls;
-	if (!mkd_http_tls(u->d)) {
+	if (!u->d->tls) {
 		serve_upgraded(cls, connection, con_cls, extra_in, extra_in_size, sock, urh);
 		return;
 	}
-	/* No Nagle on the client's TCP socket either (mkd_ws_run's TCP_NODELAY
+	/* No Nagle on the client's TCP socket either (ws_run's TCP_NODELAY
 	 * lands on the socketpair here): measured, without it an update's
 	 * answer waited ~40 ms for the peer's delayed ACK. */
 	const union MHD_ConnectionInfo *ci =
@@ -723,12 +721,12 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
 	if (t && extra) {
 		memcpy(extra, extra_in, extra_in_size);
 		*t = (upgraded_thread){cls, u->d, extra, extra_in_size, sock, urh};
-		mkd_http_upgraded_thread(u->d, 1);
+		atomic_fetch_add(&u->d->upgraded_threads, 1);
 		if (pthread_create(&th, &attr, upgraded_thread_main, t) == 0) {
 			pthread_attr_destroy(&attr);
 			return;
 		}
-		mkd_http_upgraded_thread(u->d, -1);
+		atomic_fetch_sub(&u->d->upgraded_threads, 1);
 	}
 	pthread_attr_destroy(&attr);
 	free(t);

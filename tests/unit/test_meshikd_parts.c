@@ -3,16 +3,13 @@
  * HTTP server: the multipart/form-data parser (server/meshikd/multipart.c)
  * on valid and hostile bodies, and the factor cache (server/meshikd/cache.c):
  * hits, misses, key order independence, LRU eviction under the byte cap,
- * oversized entries, dropping a model. The two files are compiled into this
- * program directly (they depend on nothing else of the daemon).
+ * oversized entries, dropping a model. Linked against libmeshikd.a.
  */
 #include <stdint.h>
 #include <string.h>
 
 #include "check.h"
-#include "../../server/meshikd/cache.c"
-#include "../../server/meshikd/metrics.c"
-#include "../../server/meshikd/multipart.c"
+#include "../../server/meshikd/model.h"
 
 static void test_multipart(void)
 {

@@ -1,6 +1,6 @@
 /*
  * test_ratelimit.c - unit tests of meshikd's per-client rate limiter
- * (server/meshikd/ratelimit.c, compiled in directly): the token bucket's
+ * (server/meshikd/ratelimit.c, from libmeshikd.a): the token bucket's
  * arithmetic (burst, refill, Retry-After) on a clock the test controls,
  * client keys (IPv4, IPv6 per /64, v4-mapped), eviction under an address
  * flood with an exact count and the hot client kept, and thread safety
@@ -12,9 +12,9 @@
 #include <string.h>
 
 #include "check.h"
-#include "../../server/meshikd/ratelimit.c"
+#include "../../server/meshikd/model.h"
 
-/* ratelimit.c's one dependency on the rest of the daemon (main.c). */
+/* A fixed byte stream for ratelimit.c's hash seed (overrides util.c's). */
 int mkd_random_bytes(void *buf, size_t n)
 {
 	unsigned char *p = buf;
