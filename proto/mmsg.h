@@ -153,6 +153,8 @@ void mmsg_buf_free(mmsg_buf *b);
 
 /* Appends raw text (no escaping). */
 void mmsg_buf_append(mmsg_buf *b, const char *s, size_t n);
+/* Appends a string literal, its length counted by the compiler. */
+#define mmsg_buf_append_lit(b, lit) mmsg_buf_append((b), "" lit "", sizeof("" lit "") - 1)
 
 /* Appends s (NUL-terminated; NULL writes null) as a JSON string literal
  * with quotes: escapes " \ and U+0000..U+001F (\n \r \t \b \f or \u00XX),

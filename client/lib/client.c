@@ -247,12 +247,12 @@ int mkc_health(mkc_client *c, mkc_error *err)
 static void append_floats(mmsg_buf *b, const float *v, size_t n)
 {
 	char num[40];
-	mmsg_buf_append(b, "[", 1);
+	mmsg_buf_append_lit(b, "[");
 	for (size_t i = 0; i < n; i++) {
 		int k = snprintf(num, sizeof num, i ? ",%.9g" : "%.9g", (double)v[i]);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "]", 1);
+	mmsg_buf_append_lit(b, "]");
 }
 
 static int finite_all(const float *v, size_t n)
@@ -301,22 +301,24 @@ int mkc_model_upload_arrays(mkc_client *c, const char *name,
 			return mkc_fail(err, MKC_EINVAL, "upload: example %u is NULL or has a non-finite coordinate", k);
 	mmsg_buf b = {0};
 	char num[24];
-	mmsg_buf_append(&b, "{\"name\":", 8);
+	mmsg_buf_append_lit(&b, "{\"name\":");
 	mmsg_json_string(&b, name ? name : "");
-	mmsg_buf_append(&b, ",\"reference\":{\"positions\":", 26);
+	mmsg_buf_append_lit(&b, ",\"reference\":{\"positions\":");
 	append_floats(&b, positions, n3);
-	mmsg_buf_append(&b, ",\"triangles\":[", 14);
+	mmsg_buf_append_lit(&b, ",\"triangles\":[");
 	for (size_t i = 0; i < 3 * (size_t)triangle_count; i++) {
 		int k = snprintf(num, sizeof num, i ? ",%u" : "%u", triangles[i]);
 		mmsg_buf_append(&b, num, (size_t)k);
 	}
-	mmsg_buf_append(&b, "]},\"examples\":[", 15);
+	mmsg_buf_append_lit(&b, "]},\"examples\":[");
 	for (uint32_t k = 0; k < example_count; k++) {
-		mmsg_buf_append(&b, k ? ",{\"positions\":" : "{\"positions\":", k ? 14 : 13);
+		if (k)
+			mmsg_buf_append_lit(&b, ",");
+		mmsg_buf_append_lit(&b, "{\"positions\":");
 		append_floats(&b, examples[k], n3);
-		mmsg_buf_append(&b, "}", 1);
+		mmsg_buf_append_lit(&b, "}");
 	}
-	mmsg_buf_append(&b, "]}", 2);
+	mmsg_buf_append_lit(&b, "]}");
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory building the upload");
@@ -628,11 +630,11 @@ int mkc_session_create(mkc_client *c, const char *model_id, mkc_mode mode, mkc_s
 		return mkc_fail(err, MKC_EINVAL, "session create: NULL argument");
 	memset(out, 0, sizeof *out);
 	mmsg_buf b = {0};
-	mmsg_buf_append(&b, "{\"model\":", 9);
+	mmsg_buf_append_lit(&b, "{\"model\":");
 	mmsg_json_string(&b, model_id);
-	mmsg_buf_append(&b, ",\"mode\":\"", 9);
+	mmsg_buf_append_lit(&b, ",\"mode\":\"");
 	mmsg_buf_append(&b, mode_name(mode), strlen(mode_name(mode)));
-	mmsg_buf_append(&b, "\"}", 2);
+	mmsg_buf_append_lit(&b, "\"}");
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");
@@ -810,7 +812,7 @@ int mkc_session_pose(mkc_client *c, const mkc_session *s, const mkc_handle *hand
 		             handles[i].vertex, (double)p[0], (double)p[1], (double)p[2]);
 		mmsg_buf_append(&b, num, (size_t)k);
 	}
-	mmsg_buf_append(&b, "]}", 2);
+	mmsg_buf_append_lit(&b, "]}");
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkc_fail(err, MKC_ENOMEM, "out of memory");

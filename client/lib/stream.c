@@ -194,10 +194,10 @@ static int flush_pending(mkc_stream *st, mkc_error *err)
 	mmsg_buf_append(&msg, num, (size_t)k);
 	if (nset)
 		mmsg_buf_append(&msg, set.data, set.len);
-	mmsg_buf_append(&msg, "],\"remove\":[", 12);
+	mmsg_buf_append_lit(&msg, "],\"remove\":[");
 	if (nrem)
 		mmsg_buf_append(&msg, rem.data, rem.len);
-	mmsg_buf_append(&msg, "]}", 2);
+	mmsg_buf_append_lit(&msg, "]}");
 	int rc = (set.failed || rem.failed || msg.failed) ? mkc_fail(err, MKC_ENOMEM, "out of memory")
 	                                                  : send_frame(st, MWS_OP_TEXT, msg.data, msg.len, err);
 	if (!rc)

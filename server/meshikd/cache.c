@@ -1,20 +1,7 @@
 /*
- * cache.c - the factor cache: sparse Cholesky factors shared between
- * sessions, keyed by (model, sorted handle vertex set, soft weight), with
- * LRU eviction under a byte cap (--cache-mb).
- *
- * A meshik_factor is immutable and reference counted, so the cache only
- * stores a reference: a session that got a factor from here retains its
- * own and keeps using it after an eviction; the cache's cap therefore
- * bounds what the cache keeps alive, not what sessions hold. An evicted
- * key is simply rebuilt by the next solver that needs it (then re-inserted),
- * which clients only notice as latency.
- *
- * Structure: a chained hash table (FNV-1a over the key) plus an intrusive
- * doubly linked LRU list, under one mutex; every operation is O(handles)
- * for hashing and comparing the key. Sizes come from
- * meshik_factor_get_info().memory_bytes. An entry larger than the whole cap
- * is not inserted at all (it would evict everything and then itself).
+ * cache.c - the factor cache: immutable, reference-counted factors shared
+ * by sessions, keyed by (model, handle set, soft weight), LRU under
+ * --cache-mb (DESIGN.md, "Factor cache").
  */
 #include <stdlib.h>
 #include <string.h>

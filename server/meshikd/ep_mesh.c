@@ -103,15 +103,15 @@ enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_res
 		k = snprintf(num, sizeof num, "{\"pose\":%llu", (unsigned long long)res->pose);
 		mmsg_buf_append(&b, num, (size_t)k);
 	}
-	mmsg_buf_append(&b, ",\"weights\":", 11);
+	mmsg_buf_append_lit(&b, ",\"weights\":");
 	mmsg_json_doubles(&b, res->weights, m->example_count, MMSG_PREC_DOUBLE);
 	if (res->region_count) {
-		mmsg_buf_append(&b, ",\"region_weights\":", 18);
+		mmsg_buf_append_lit(&b, ",\"region_weights\":");
 		mmsg_json_region_weights(&b, res->region_weights, res->region_count, m->example_count);
 	}
-	mmsg_buf_append(&b, ",\"positions\":", 13);
+	mmsg_buf_append_lit(&b, ",\"positions\":");
 	mmsg_json_doubles(&b, res->positions, 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(&b, "}", 1);
+	mmsg_buf_append_lit(&b, "}");
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkd_reply_error(r, 503, "too_many", "out of memory");

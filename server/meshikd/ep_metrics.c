@@ -235,17 +235,17 @@ enum MHD_Result mkd_ep_metrics(mkd_request *r)
 	const char *replica = mkd_replica(d);
 	if (replica) {
 		help(&b, "meshikd_replica_info", "gauge", "This replica's name (--replica), always 1.");
-		mmsg_buf_append(&b, "meshikd_replica_info{replica=\"", 30);
+		mmsg_buf_append_lit(&b, "meshikd_replica_info{replica=\"");
 		/* A label value escapes backslash, double quote and newline. */
 		for (const char *c = replica; *c; c++) {
 			if (*c == '\\' || *c == '"')
-				mmsg_buf_append(&b, "\\", 1);
+				mmsg_buf_append_lit(&b, "\\");
 			if (*c == '\n')
-				mmsg_buf_append(&b, "\\n", 2);
+				mmsg_buf_append_lit(&b, "\\n");
 			else
 				mmsg_buf_append(&b, c, 1);
 		}
-		mmsg_buf_append(&b, "\"} 1\n", 5);
+		mmsg_buf_append_lit(&b, "\"} 1\n");
 	}
 	help(&b, "meshikd_uptime_seconds", "gauge", "Seconds since start.");
 	struct timespec ts;

@@ -24,11 +24,11 @@ static int mirror_json(const mkd_model *m, double rel, mmsg_buf *b)
 	if (mkd_mirror_map(meshik_model_reference(m->model), m->vertex_count, rel, &mm))
 		return -1;
 	char num[256];
-	mmsg_buf_append(b, "{\"model\":", 9);
+	mmsg_buf_append_lit(b, "{\"model\":");
 	mmsg_json_string(b, m->id);
-	mmsg_buf_append(b, ",\"plane\":{\"point\":", 18);
+	mmsg_buf_append_lit(b, ",\"plane\":{\"point\":");
 	mmsg_json_doubles(b, mm.point, 3, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(b, ",\"normal\":", 10);
+	mmsg_buf_append_lit(b, ",\"normal\":");
 	mmsg_json_doubles(b, mm.normal, 3, MMSG_PREC_DOUBLE);
 	int k = snprintf(num, sizeof num,
 	                 "},\"relative_tolerance\":%.17g,\"tolerance\":%.17g,\"diagonal\":%.17g,"
@@ -39,13 +39,13 @@ static int mirror_json(const mkd_model *m, double rel, mmsg_buf *b)
 		k = snprintf(num, sizeof num, v ? ",%d" : "%d", mm.map[v]);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "],\"unmatched\":[", 15);
+	mmsg_buf_append_lit(b, "],\"unmatched\":[");
 	for (size_t v = 0, c = 0; v < m->vertex_count; v++)
 		if (mm.map[v] < 0) {
 			k = snprintf(num, sizeof num, c++ ? ",%zu" : "%zu", v);
 			mmsg_buf_append(b, num, (size_t)k);
 		}
-	mmsg_buf_append(b, "]}", 2);
+	mmsg_buf_append_lit(b, "]}");
 	free(mm.map);
 	return b->failed ? -1 : 0;
 }

@@ -44,33 +44,21 @@ static void reduced_summary(cJSON *o, const mkd_model *m)
 	}
 }
 
+/* The stored record's fields (a model restored and not used yet reports
+ * what it had when it was made), what a session adds (one factor, shared by
+ * the sessions with its handle set, and its own state; 0 until a first
+ * solve), and the reduced models. */
 static cJSON *model_summary(const mkd_model *m)
 {
-	cJSON *o = cJSON_CreateObject();
-	cJSON_AddStringToObject(o, "id", m->id);
-	cJSON_AddStringToObject(o, "name", m->name);
-	cJSON_AddNumberToObject(o, "vertices", (double)m->vertex_count);
-	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
-	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
-	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
-	/* triangles of zero area in the examples (a legitimate pose; PROTOCOL.md) */
-	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
-	/* (a model restored from the store and not used yet reports what it
-	 * had when it was made) */
-	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
-	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
-	/* what a session adds: one factor (shared by the sessions with its
-	 * handle set) and its own state; 0 until a first solve */
+	mkd_model_record rec;
+	mkd_model_record_of(m, &rec);
+	cJSON *o = mkd_model_record_json(&rec);
 	cJSON_AddNumberToObject(o, "factor_bytes", (double)atomic_load(&((mkd_model *)m)->factor_bytes));
 	cJSON_AddNumberToObject(o, "session_bytes", (double)atomic_load(&((mkd_model *)m)->session_bytes));
 	reduced_summary(o, m);
-	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
-	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
-	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));
 	return o;
 }
 
-/* Creates and registers the model from a reference and aligned examples. */
 static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_meshbuf *ref,
                                     mkd_meshbuf *ex, size_t nex)
 {
@@ -271,18 +259,18 @@ static enum MHD_Result model_mesh(mkd_request *r, mkd_model *m)
 		return mkd_reply_error(r, st, code, "%s", err.message);
 	}
 	mmsg_buf b = {0};
-	mmsg_buf_append(&b, "{\"id\":", 6);
+	mmsg_buf_append_lit(&b, "{\"id\":");
 	mmsg_json_string(&b, m->id);
-	mmsg_buf_append(&b, ",\"positions\":", 13);
+	mmsg_buf_append_lit(&b, ",\"positions\":");
 	mmsg_json_doubles(&b, meshik_model_reference(m->model), 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(&b, ",\"triangles\":[", 14);
+	mmsg_buf_append_lit(&b, ",\"triangles\":[");
 	const uint32_t *t = meshik_model_triangles(m->model);
 	char num[16];
 	for (size_t i = 0; i < 3 * m->triangle_count; i++) {
 		int n = snprintf(num, sizeof num, i ? ",%u" : "%u", t[i]);
 		mmsg_buf_append(&b, num, (size_t)n);
 	}
-	mmsg_buf_append(&b, "]}", 2);
+	mmsg_buf_append_lit(&b, "]}");
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkd_reply_error(r, 503, "too_many", "out of memory");

@@ -40,7 +40,7 @@ static enum MHD_Result list_notes(mkd_request *r, mkd_session *s)
 		return mkd_reply_error(r, 400, "bad_request", "limit must be an integer 1..%d",
 		                       NOTES_LIMIT_MAX);
 	mmsg_buf b = {0};
-	mmsg_buf_append(&b, "{\"notes\":", 9);
+	mmsg_buf_append_lit(&b, "{\"notes\":");
 	mkd_history_notes_json(mkd_session_history(s), from, (size_t)limit, &b, &total, &next);
 	char num[96];
 	int k = next ? snprintf(num, sizeof num, ",\"total\":%zu,\"next\":%llu}", total,

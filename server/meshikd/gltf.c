@@ -1,21 +1,6 @@
 /*
- * gltf.c - a binary glTF 2.0 (.glb) of a pose sequence: the reference
- * mesh, one morph target per pose, and an animation through them.
- *
- * Layout: one buffer; a buffer view and an accessor for the base
- * positions (float32 VEC3, with min/max as the spec requires for
- * POSITION), one for the triangles (uint32), one per morph target (the
- * pose minus the base, float32 VEC3, min/max), one for the key times
- * (frame k at k / fps) and one for the weights (frames x targets scalars,
- * frame k = target k alone). The animation samples the mesh node's
- * "weights" with STEP (hold each pose for a frame) or LINEAR (blend from
- * one pose to the next) interpolation.
- *
- * Each displacement is chosen so that base + displacement, summed in
- * float32 as a renderer does, gives the pose's float32 value back: exactly
- * whenever such a float exists (always when the two are within a factor
- * of two, Sterbenz; also most other times), else within one ulp of the
- * larger of the two (a coordinate near 0 in one and not the other).
+ * gltf.c - a binary glTF 2.0 (.glb) of a pose sequence: the reference, one
+ * morph target per pose, an animation through them (DESIGN.md, "glTF").
  */
 #include <math.h>
 #include <stdio.h>
@@ -88,12 +73,12 @@ static void accessor_json(mmsg_buf *b, int view, int ctype, size_t count, const 
 	                 first ? "" : ",", view, ctype, count, type);
 	mmsg_buf_append(b, num, (size_t)k);
 	if (nminmax) {
-		mmsg_buf_append(b, ",\"min\":", 7);
+		mmsg_buf_append_lit(b, ",\"min\":");
 		json_floats(b, mn, (size_t)nminmax);
-		mmsg_buf_append(b, ",\"max\":", 7);
+		mmsg_buf_append_lit(b, ",\"max\":");
 		json_floats(b, mx, (size_t)nminmax);
 	}
-	mmsg_buf_append(b, "}", 1);
+	mmsg_buf_append_lit(b, "}");
 }
 
 size_t mkd_gltf_size(size_t nv, size_t nt, size_t frames)
@@ -154,10 +139,13 @@ static void json_scene(mmsg_buf *j, const glb_layout *L, const uint64_t *pose_nu
 		int k = snprintf(num, sizeof num, "%s{\"POSITION\":%zu}", f ? "," : "", f + 2);
 		mmsg_buf_append(j, num, (size_t)k);
 	}
-	mmsg_buf_append(j, "]}],\"weights\":[", 15);
-	for (size_t f = 0; f < L->frames; f++)
-		mmsg_buf_append(j, f ? ",0" : "0", f ? 2 : 1);
-	mmsg_buf_append(j, "],\"extras\":{\"targetNames\":[", 27);
+	mmsg_buf_append_lit(j, "]}],\"weights\":[");
+	for (size_t f = 0; f < L->frames; f++) {
+		if (f)
+			mmsg_buf_append_lit(j, ",");
+		mmsg_buf_append_lit(j, "0");
+	}
+	mmsg_buf_append_lit(j, "],\"extras\":{\"targetNames\":[");
 	for (size_t f = 0; f < L->frames; f++) {
 		int k = snprintf(num, sizeof num, "%s\"pose %llu\"", f ? "," : "",
 		                 (unsigned long long)pose_numbers[f]);
@@ -186,7 +174,7 @@ static void json_buffers(mmsg_buf *j, const glb_layout *L, const unsigned char *
 		view_json(j, L->targets_at + 12 * nv * f, 12 * nv, 34962, 0);
 	view_json(j, L->times_at, 4 * frames, 0, 0);
 	view_json(j, L->weights_at, 4 * frames * frames, 0, 0);
-	mmsg_buf_append(j, "],\"accessors\":[", 15);
+	mmsg_buf_append_lit(j, "],\"accessors\":[");
 	vec3_bounds((const float *)(const void *)bin, nv, mn, mx);
 	accessor_json(j, 0, 5126, nv, "VEC3", mn, mx, 3, 1);
 	accessor_json(j, 1, 5125, 3 * L->nt, "SCALAR", NULL, NULL, 0, 0);
@@ -197,7 +185,7 @@ static void json_buffers(mmsg_buf *j, const glb_layout *L, const unsigned char *
 	float t0 = 0, t1 = (float)((double)(frames - 1) / fps);
 	accessor_json(j, (int)frames + 2, 5126, frames, "SCALAR", &t0, &t1, 1, 0);
 	accessor_json(j, (int)frames + 3, 5126, frames * frames, "SCALAR", NULL, NULL, 0, 0);
-	mmsg_buf_append(j, "]}", 2);
+	mmsg_buf_append_lit(j, "]}");
 }
 
 /* Header, JSON chunk (padded with spaces), BIN chunk (padded with 0). */

@@ -1,26 +1,7 @@
 /*
- * history.c - a session's past: every committed pose and every note.
- *
- * A pose record is what the journal's state record holds (pose number,
- * the whole handle set, the weights) plus when, which client, and which
- * vertices the update set, moved or removed. With --data-dir the records
- * live in the store's <id>.hist (store.c), read once, on the first use of
- * the history, and then kept in memory and appended to by each commit;
- * positions stay on disk (<id>.hpos) and the recently asked ones are
- * cached here up to --history-cache-mb per session. Without --data-dir
- * the last --history-poses poses are kept in memory with their positions,
- * as many as --history-cache-mb holds at most, and older ones are gone
- * (410).
- *
- * A past pose is answered with the positions it had live: the cache or the
- * store's copy, both the exact doubles. A pose whose copy is missing or
- * corrupt is rebuilt by one solve of its handles warm-started at its
- * journaled weights (within the solver's tolerance of the live pose, not
- * bit for bit: the live factor may have been a CHOLMOD-modified one).
- *
- * Locking: h->lock guards everything here. It is never held while taking
- * the session lock (the order is s->lock, then h->lock), and the notes'
- * broadcast takes s->lock after releasing it.
+ * history.c - a session's past: every committed pose and every note, from
+ * the store or kept in memory (DESIGN.md, "History"). Lock order: the
+ * session's lock, then h->lock.
  */
 #include <math.h>
 #include <stdio.h>
@@ -154,18 +135,18 @@ static void pose_record(mmsg_buf *b, const mkd_hist_pose *p, size_t ne)
 	                 (unsigned long long)p->pose, p->time_ms);
 	mmsg_buf_append(b, num, (size_t)k);
 	mmsg_json_string(b, p->client);
-	mmsg_buf_append(b, ",\"name\":", 8);
+	mmsg_buf_append_lit(b, ",\"name\":");
 	mmsg_json_string(b, p->client_name);
-	mmsg_buf_append(b, ",\"changed\":[", 12);
+	mmsg_buf_append_lit(b, ",\"changed\":[");
 	for (size_t i = 0; i < p->changed_count; i++) {
 		k = snprintf(num, sizeof num, i ? ",%u" : "%u", p->changed[i]);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "],\"handles\":", 12);
+	mmsg_buf_append_lit(b, "],\"handles\":");
 	mmsg_json_handles(b, &hv.list);
-	mmsg_buf_append(b, ",\"weights\":", 11);
+	mmsg_buf_append_lit(b, ",\"weights\":");
 	mmsg_json_doubles(b, p->weights, ne, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(b, "}", 1);
+	mmsg_buf_append_lit(b, "}");
 	mkd_handle_view_free(&hv);
 }
 
@@ -176,7 +157,7 @@ void mkd_note_json(const mkd_note *n, mmsg_buf *b)
 	                 (unsigned long long)n->id, (unsigned long long)n->pose);
 	mmsg_buf_append(b, num, (size_t)k);
 	if (n->vertex < 0)
-		mmsg_buf_append(b, "null", 4);
+		mmsg_buf_append_lit(b, "null");
 	else {
 		k = snprintf(num, sizeof num, "%lld", n->vertex);
 		mmsg_buf_append(b, num, (size_t)k);
@@ -184,16 +165,16 @@ void mkd_note_json(const mkd_note *n, mmsg_buf *b)
 	k = snprintf(num, sizeof num, ",\"time\":%.0f,\"author\":", n->time_ms);
 	mmsg_buf_append(b, num, (size_t)k);
 	mmsg_json_string(b, n->author);
-	mmsg_buf_append(b, ",\"text\":", 8);
+	mmsg_buf_append_lit(b, ",\"text\":");
 	mmsg_json_string(b, n->text);
-	mmsg_buf_append(b, "}", 1);
+	mmsg_buf_append_lit(b, "}");
 }
 
 static void note_record(mmsg_buf *b, const mkd_note *n)
 {
-	mmsg_buf_append(b, "{\"t\":\"note\",\"note\":", 19);
+	mmsg_buf_append_lit(b, "{\"t\":\"note\",\"note\":");
 	mkd_note_json(n, b);
-	mmsg_buf_append(b, "}", 1);
+	mmsg_buf_append_lit(b, "}");
 }
 
 /* ------------------------------------------------------------------------ */
@@ -650,7 +631,7 @@ static void list_entry(mmsg_buf *b, const mkd_hist_pose *p, size_t ne)
 	                 (unsigned long long)p->pose, p->time_ms);
 	mmsg_buf_append(b, num, (size_t)k);
 	mmsg_json_string(b, p->client);
-	mmsg_buf_append(b, ",\"client_name\":", 15);
+	mmsg_buf_append_lit(b, ",\"client_name\":");
 	mmsg_json_string(b, p->client_name);
 	k = snprintf(num, sizeof num, ",\"handle_count\":%zu,\"changed\":[", p->handle_count);
 	mmsg_buf_append(b, num, (size_t)k);
@@ -667,16 +648,16 @@ static void list_entry(mmsg_buf *b, const mkd_hist_pose *p, size_t ne)
 			k = snprintf(num, sizeof num, "%s{\"vertex\":%u,\"removed\":true}", i ? "," : "", v);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "],\"weights\":", 12);
+	mmsg_buf_append_lit(b, "],\"weights\":");
 	mmsg_json_doubles(b, p->weights, ne, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(b, "}", 1);
+	mmsg_buf_append_lit(b, "}");
 }
 
 void mkd_history_list_json(mkd_history *h, uint64_t from, size_t limit, mmsg_buf *b,
                            uint64_t *next)
 {
 	*next = 0;
-	mmsg_buf_append(b, "[", 1);
+	mmsg_buf_append_lit(b, "[");
 	if (h) {
 		pthread_mutex_lock(&h->lock);
 		ensure_loaded(h);
@@ -691,14 +672,14 @@ void mkd_history_list_json(mkd_history *h, uint64_t from, size_t limit, mmsg_buf
 		size_t i;
 		for (i = lo; i < h->count && i - lo < limit; i++) {
 			if (i > lo)
-				mmsg_buf_append(b, ",", 1);
+				mmsg_buf_append_lit(b, ",");
 			list_entry(b, &h->e[i].p, h->model->example_count);
 		}
 		if (i < h->count)
 			*next = h->e[i].p.pose;
 		pthread_mutex_unlock(&h->lock);
 	}
-	mmsg_buf_append(b, "]", 1);
+	mmsg_buf_append_lit(b, "]");
 }
 
 /* ------------------------------------------------------------------------ */
@@ -755,7 +736,7 @@ void mkd_history_notes_json(mkd_history *h, uint64_t from, size_t limit, mmsg_bu
 {
 	*total = 0;
 	*next = 0;
-	mmsg_buf_append(b, "[", 1);
+	mmsg_buf_append_lit(b, "[");
 	if (h) {
 		pthread_mutex_lock(&h->lock);
 		ensure_loaded(h);
@@ -768,13 +749,13 @@ void mkd_history_notes_json(mkd_history *h, uint64_t from, size_t limit, mmsg_bu
 				break;
 			}
 			if (k++)
-				mmsg_buf_append(b, ",", 1);
+				mmsg_buf_append_lit(b, ",");
 			mkd_note_json(&h->notes[i], b);
 		}
 		*total = h->note_count;
 		pthread_mutex_unlock(&h->lock);
 	}
-	mmsg_buf_append(b, "]", 1);
+	mmsg_buf_append_lit(b, "]");
 }
 
 size_t mkd_history_note_count(mkd_history *h)

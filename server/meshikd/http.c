@@ -1,47 +1,7 @@
 /*
- * http.c - libmicrohttpd glue: the daemon, routing, request bodies and the
- * request log.
- *
- * libmicrohttpd runs in thread-per-connection mode with upgrades allowed.
- * That makes two things simple: an HTTP handler may block while its solve
- * runs on the worker pool (the connection thread waits on the session's
- * condition variable), and a WebSocket, once upgraded, is served by the
- * same thread until it ends (mkd_ws_run), which libmicrohttpd allows in
- * this mode only. Under TLS the connection thread forwards the upgraded
- * bytes through GnuTLS itself, so there a WebSocket gets a thread of its
- * own (ws.c), counted here so that mkd_http_stop waits for it.
- *
- * Bodies are accumulated into one buffer per request with a hard cap
- * (--max-body-mb): a Content-Length over the cap is refused at once with
- * 413 before any body is read; a chunked body that grows past it is
- * dropped as soon as it does, the rest is read and thrown away (up to a
- * bound, then the connection is closed) and the 413 follows its end, since
- * libmicrohttpd 0.9.75 cannot answer in the middle of an upload.
- *
- * The connection cap (--max-connections) is ours, not libmicrohttpd's:
- * libmicrohttpd's own limit is set a little higher so that a connection
- * over our cap still gets a proper 503 `too_many` answer rather than a
- * silent close.
- *
- * Every request ends in mkd_request_done (libmicrohttpd's completion
- * callback), which writes the one log line (method, path, status, bytes,
- * milliseconds) and counts the request by endpoint and status.
- *
- * Security checks run in the first call of a request, on its headers
- * alone, before any body is read, in this order: the rate limit
- * (ratelimit.c; /healthz and /metrics are exempt so that load balancers
- * and scrapers never see 429), the Origin of a WebSocket upgrade
- * (browsers do not apply CORS to WebSockets, so the server refuses a
- * cross-origin upgrade itself: allowed are no Origin, the same origin as
- * Host, or one listed in --cors-origin), and the API key for creating and
- * deleting models (constant-time compare). A refused upload
- * is therefore answered before a byte of its body is accepted (and the
- * connection closed: measured, a client that sends anyway gets about
- * 2.6 MB into socket buffers before its connection is reset). A CORS
- * preflight (OPTIONS on /v1/...) needs no token, since browsers send none;
- * the Origin is matched exactly against --cors-origin (or "*"), and an
- * answer to an allowed Origin carries Access-Control-Allow-Origin with it.
- * TLS is libmicrohttpd's (GnuTLS) with the PEM files read once at start.
+ * http.c - libmicrohttpd glue: the daemon, request bodies, security checks,
+ * dispatch through the route table (routes.c) and the request log
+ * (DESIGN.md, "HTTP").
  */
 #include <ctype.h>
 #include <errno.h>

@@ -1,19 +1,6 @@
 /*
  * main.c - meshikd's entry point: flags, the config file, signals, start
- * and graceful stop.
- *
- * Configuration comes from defaults, then the config file (--config FILE,
- * `key = value` lines, '#' comments, keys named like the long flags without
- * the dashes), then the command line, so a flag always wins over the file.
- * Both go through the same table (mkd_options), so every flag is also a
- * config key.
- *
- * Signals: SIGTERM/SIGINT write one byte to a self-pipe (the only global
- * of the daemon, since a signal handler has no context argument); the main
- * thread sleeps on that pipe. Shutdown order: stop accepting connections,
- * close WebSockets with 1001, let the worker pool finish every queued and
- * in-flight solve, wait (at most 5 s) until the waiting HTTP requests have
- * sent their answers, then stop libmicrohttpd and free everything.
+ * and graceful stop (DESIGN.md, "Start and stop").
  */
 #include <errno.h>
 #include <fcntl.h>

@@ -1,19 +1,7 @@
 /*
- * meshin.c - meshes in (OBJ, OFF, Draco bytes to arrays) and positions out
- * (float32, Draco, the binary positions frame of PROTOCOL.md).
- *
- * Everything here runs on untrusted bytes and only calls decoders that are
- * safe on them: libmeshik's OBJ/OFF readers with the daemon's vertex and
- * triangle caps, and the Draco shim (proto/mdraco.h) with the same caps
- * and the body cap as its limits, so a hostile declared count is refused
- * before anything is allocated for it.
- *
- * Vertex order of Draco examples (issue 4): a Draco reference with a
- * point-id attribute is put in point-id order; an example is matched to the
- * reference by mdraco_match_reference (point ids, or identical
- * connectivity), and anything else is refused with `vertex_order` and a
- * message saying how to encode it. Vertices are never paired by their
- * position in the buffer when they may not correspond.
+ * meshin.c - meshes in (OBJ, OFF, Draco) and positions out (float32, Draco,
+ * positions frames), on untrusted bytes with the daemon's caps
+ * (DESIGN.md, "Meshes in").
  */
 #include <ctype.h>
 #include <math.h>

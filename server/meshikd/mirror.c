@@ -1,19 +1,6 @@
 /*
- * mirror.c - the mirror map of a mesh: which vertex is each vertex's
- * mirror image across the mesh's symmetry plane.
- *
- * The plane goes through the centroid; its normal is one of the principal
- * axes (eigenvectors of the vertices' covariance, by Jacobi rotations),
- * or, since a mesh with two equal principal moments (a bar, a cylinder)
- * has no preferred axes in that plane, one of the coordinate axes. Each
- * candidate reflects every vertex and looks for the nearest vertex to the
- * image within the tolerance (a hash grid of cells one tolerance wide:
- * the 27 cells around the image hold every vertex that close). The
- * candidate matching the most vertices (then the smallest total error)
- * wins; its plane is moved along the normal to the mean of the matched
- * pairs' midpoints (a centroid off the plane when one side has more
- * vertices) and the matching redone once. Vertices without a match within
- * the tolerance get -1: the caller says so rather than guess.
+ * mirror.c - the mirror map of a mesh across its symmetry plane (DESIGN.md,
+ * "Mirror map").
  */
 #include <math.h>
 #include <stdlib.h>

@@ -1,34 +1,7 @@
 /*
- * ratelimit.c - request rate limits per client (--rate-limit N requests/s,
- * --rate-burst B), with memory bounded whatever the clients do.
- *
- * Each client (an address string: the socket's peer, or with --trust-proxy
- * the address nginx saw) has a token bucket: it holds at most B tokens,
- * refills at N tokens per second, and every request takes one; a request
- * that finds less than one token is refused (429) and told how many whole
- * seconds until a token is back (Retry-After). B lets a page load or a
- * burst of clicks through; N is the sustained rate.
- *
- * The buckets live in a fixed-size table allocated once: 8-way
- * set-associative, like a CPU cache. A client's key is hashed (SipHash-2-4
- * with a random key drawn at start, so nobody can aim many addresses at one
- * set) to a set of 8 entries; a new client takes an empty entry of its set
- * or evicts the set's least recently seen one. So an address flood (a
- * botnet, or one host cycling through its IPv6 /64) costs no memory at all:
- * it only evicts. Eviction forgets little: a bucket idle for B/N seconds is
- * full again, exactly as good as a new one, and the least recently seen
- * entry is the one most likely to be so. Only a flood of more live
- * addresses than the table holds can reset an active client's bucket to
- * full, which lets that client through, never refuses it.
- *
- * Thread safety: one mutex per set (lock striping): requests of different
- * clients almost never wait for each other, and a lookup touches one cache
- * line's worth of entries.
- *
- * IPv6 keys are the /64 prefix (one host usually owns a whole /64, so
- * per-address buckets would be free for it to multiply); IPv4 keys the
- * whole address; a key that is not an address (a proxy header we trust but
- * cannot parse) is taken as it is, cut to 47 bytes.
+ * ratelimit.c - token buckets per client (--rate-limit, --rate-burst) in a
+ * fixed 8-way set-associative table: an address flood costs no memory
+ * (DESIGN.md, "Rate limits").
  */
 #include <arpa/inet.h>
 #include <math.h>

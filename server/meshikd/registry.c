@@ -1,23 +1,6 @@
 /*
- * registry.c - models and sessions by id.
- *
- * Two small arrays under one mutex (the daemon holds at most --max-models
- * models and --max-sessions sessions, and lookups are a strcmp scan of a
- * few thousand entries at worst, far below a solve). Everything handed out
- * is retained, so a DELETE racing with a request in flight only removes
- * the name: the object lives until its last user releases it.
- *
- * Ids are random ("m" or "s" + 16 hex digits), so that replicas sharing
- * one store never hand out the same one; what protects a session is its
- * tokens (128 random bits each), not the secrecy of its id.
- *
- * With a store (store.c), the registry is a cache of it: a lookup that
- * misses loads the model or session from the store (another replica made
- * it, or this process restarted), and a session lookup that hits checks
- * the journal's stat first: if another replica wrote the journal since
- * (it served the session while this one was unreachable), the copy here
- * is stale and is replaced by a fresh load; if the journal is gone (the
- * session was deleted elsewhere), the copy is dropped.
+ * registry.c - models and sessions by id, a cache of the store: load ->
+ * restore -> register happens here (DESIGN.md, "Registry").
  */
 #include <stdio.h>
 #include <stdlib.h>

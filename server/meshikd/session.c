@@ -1,38 +1,7 @@
 /*
- * session.c - posing sessions: state, edits, coalescing and the worker pool.
- *
- * State. A session has a COMMITTED state (the handle set of its last
- * successful solve, the pose, weights) and a FIFO of pending OPERATIONS.
- * The handle set to solve next is always "committed state + the next
- * operation", never stored half-edited, so a failed solve simply drops the
- * operation: the previous pose and handles stay, and nothing needs undoing.
- *
- * Operations. An operation is a set of per-vertex edits (set a target,
- * remove a handle) sorted by vertex, optionally "from empty" (a replace).
- * WebSocket edits COALESCE: a new edit is merged into the last pending
- * operation if that one is a WebSocket operation, latest wins per vertex,
- * so a client sending at 120 Hz while a solve takes 20 ms finds at most
- * one operation waiting, never a queue. The operation remembers, per
- * client, the latest seq it includes, which is what each "solved" message
- * answers. An HTTP PUT is an operation of its own that is never merged
- * (each request gets the pose of exactly its handle set), with a waiter
- * that the connection thread blocks on.
- *
- * Workers. --threads threads take sessions from one FIFO. A session is in
- * the FIFO at most once and is run by at most one worker at a time (the
- * `queued` / `running` flags, under the session lock), so one session's
- * operations run in order while different sessions solve in parallel.
- * A worker runs ONE operation and then puts the session back at the tail
- * if more are pending, so a busy session cannot starve the others.
- * The solver object is touched only by the running worker, outside the
- * session lock; the lock guards the committed state, the operations and
- * the client list, and is held only for copying and for queueing messages.
- *
- * Factors. Before a solve whose handle vertex set changed, the worker asks
- * the cache (cache.c) for the factor of (model, vertex set, soft weight):
- * a hit is handed to the solver; on a miss the solver derives one (CHOLMOD
- * Modify, or a full factorization) and the result is inserted in the cache
- * for every other session with the same key.
+ * session.c - posing sessions: state, edits, coalescing (latest wins per
+ * vertex) and the worker pool; poses go to subscribers (DESIGN.md,
+ * "Sessions").
  */
 #include <math.h>
 #include <stdio.h>
@@ -1092,49 +1061,51 @@ void mkd_session_json(mkd_session *s, int role, mmsg_buf *b)
 	mkd_handle_view hv;
 	if (mkd_handle_view_init(&hv, s->handles, s->handle_count) == 0) {
 		char num[64];
-		mmsg_buf_append(b, "{\"id\":", 6);
+		mmsg_buf_append_lit(b, "{\"id\":");
 		mmsg_json_string(b, s->id);
-		mmsg_buf_append(b, ",\"model\":", 9);
+		mmsg_buf_append_lit(b, ",\"model\":");
 		mmsg_json_string(b, s->model->id);
-		mmsg_buf_append(b, ",\"mode\":", 8);
+		mmsg_buf_append_lit(b, ",\"mode\":");
 		mmsg_json_string(b, meshik_mode_name(s->mode));
 		if (s->mode == MESHIK_REDUCED) {
 			int k = snprintf(num, sizeof num, ",\"bones\":%zu", s->bones ? s->bones : (size_t)MESHIK_REDUCED_DEFAULT_BONES);
 			mmsg_buf_append(b, num, (size_t)k);
 		}
-		mmsg_buf_append(b, ",\"role\":", 8);
+		mmsg_buf_append_lit(b, ",\"role\":");
 		mmsg_json_string(b, mkd_role_name(role));
 		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,
 		                 (unsigned long long)s->pose);
 		mmsg_buf_append(b, num, (size_t)k);
-		mmsg_buf_append(b, ",\"handles\":", 11);
+		mmsg_buf_append_lit(b, ",\"handles\":");
 		mmsg_json_handles(b, &hv.list);
-		mmsg_buf_append(b, ",\"weights\":", 11);
+		mmsg_buf_append_lit(b, ",\"weights\":");
 		mmsg_json_doubles(b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
 		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
 		mmsg_buf_append(b, num, (size_t)k);
 		if (s->region_count) {
-			mmsg_buf_append(b, ",\"region_weights\":", 18);
+			mmsg_buf_append_lit(b, ",\"region_weights\":");
 			mmsg_json_region_weights(b, s->region_weights, s->region_count, s->model->example_count);
 			/* what a viewer colours by: each vertex's dominant region */
-			mmsg_buf_append(b, ",\"region_labels\":[", 18);
+			mmsg_buf_append_lit(b, ",\"region_labels\":[");
 			for (size_t v = 0; v < s->model->vertex_count; v++) {
 				uint32_t l = s->region_labels[v];
 				k = l == UINT32_MAX ? snprintf(num, sizeof num, v ? ",-1" : "-1")
 				                    : snprintf(num, sizeof num, v ? ",%u" : "%u", l);
 				mmsg_buf_append(b, num, (size_t)k);
 			}
-			mmsg_buf_append(b, "]", 1);
+			mmsg_buf_append_lit(b, "]");
 		}
-		mmsg_buf_append(b, ",\"clients\":[", 12);
+		mmsg_buf_append_lit(b, ",\"clients\":[");
 		for (size_t i = 0; i < s->client_count; i++) {
-			mmsg_buf_append(b, i ? ",{\"id\":" : "{\"id\":", i ? 7 : 6);
+			if (i)
+				mmsg_buf_append_lit(b, ",");
+			mmsg_buf_append_lit(b, "{\"id\":");
 			mmsg_json_string(b, s->clients[i]->id);
-			mmsg_buf_append(b, ",\"name\":", 8);
+			mmsg_buf_append_lit(b, ",\"name\":");
 			mmsg_json_string(b, s->clients[i]->name);
-			mmsg_buf_append(b, "}", 1);
+			mmsg_buf_append_lit(b, "}");
 		}
-		mmsg_buf_append(b, "]", 1);
+		mmsg_buf_append_lit(b, "]");
 		size_t keep;
 		const char *storage = mkd_history_storage(s->hist, &keep);
 		k = keep ? snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\",\"keep\":%zu}",
@@ -1142,10 +1113,10 @@ void mkd_session_json(mkd_session *s, int role, mmsg_buf *b)
 		         : snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\"}", storage);
 		mmsg_buf_append(b, num, (size_t)k);
 		if (s->model->has_qbox) {
-			mmsg_buf_append(b, ",\"quant_box\":", 13);
+			mmsg_buf_append_lit(b, ",\"quant_box\":");
 			mmsg_json_quant_box(b, s->model->qbox.min, s->model->qbox.max);
 		}
-		mmsg_buf_append(b, "}", 1);
+		mmsg_buf_append_lit(b, "}");
 	} else {
 		b->failed = 1;
 	}
@@ -1161,9 +1132,9 @@ int mkd_session_add_note(mkd_session *s, uint64_t pose, long long vertex, const 
 	if (rc)
 		return rc;
 	mmsg_buf out = {0};
-	mmsg_buf_append(&out, "{\"type\":\"note\",\"note\":", 22);
+	mmsg_buf_append_lit(&out, "{\"type\":\"note\",\"note\":");
 	mmsg_buf_append(&out, note_out->data + at, note_out->len - at);
-	mmsg_buf_append(&out, "}", 1);
+	mmsg_buf_append_lit(&out, "}");
 	pthread_mutex_lock(&s->lock);
 	for (size_t i = 0; i < s->client_count && !out.failed && !note_out->failed; i++)
 		s->clients[i]->ops->send_text(s->clients[i], out.data, out.len);

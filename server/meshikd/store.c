@@ -1,61 +1,7 @@
 /*
- * store.c - the durable store under --data-dir: models and session
- * journals, shared by every replica that mounts the same directory.
- *
- * Layout:
- *   blobs/<sha256>.mkm     a model's content (reference, triangles,
- *                          examples), named by the SHA-256 of its bytes:
- *                          two uploads of the same meshes share one blob
- *   models/<id>.json       a model's record: name, blob, summary
- *   sessions/<id>.mkj      a session's journal (below)
- *   sessions/<id>.pose     the session's latest pose (a cache, below)
- *   sessions/<id>.hist     every pose and note of the session (History, below)
- *   sessions/<id>.hpos     every pose's positions
- *   tmp/                   files being written
- *
- * Durability. Every whole file (blob, record, compacted journal) is
- * written to tmp/, fsynced, renamed over its final name and its directory
- * fsynced, so a reader sees the old file or the new one, never half of
- * one. A journal grows by appends, one record per ACCEPTED update (a
- * committed solve), each fsynced before the update is answered or
- * broadcast: what a client was told is on disk. (--fsync never skips the
- * fsyncs: survives kill -9, since the page cache does, but not a power
- * cut.)
- *
- * Journal records: "MKJ1", u32 payload length, u32 CRC-32 of the payload,
- * then the payload, one JSON object. The first record is
- * {"t":"open", id, model, mode, soft_weight, tokens: {role: sha256 hex}}
- * (only token hashes are stored: the data dir does not hold the keys to
- * the sessions); every other one is {"t":"state", pose, handles, weights},
- * the whole committed state, so replay keeps only the last good record.
- * Numbers are written with 17 significant digits and read back by strtod:
- * exact. A record that is short or fails its CRC (a crash mid-append) ends
- * the replay: the state is the last good record's, which is the last one
- * acknowledged, and the next commit rewrites the journal without the torn
- * tail instead of appending behind it. A journal whose open record is
- * bad is skipped whole. A journal is compacted (open + last state,
- * rewritten atomically) past 64 records or 1 MiB, which bounds what a
- * restart reads per session.
- *
- * The pose cache. Writing 3V doubles per solve into the journal would
- * make it grow by megabytes a second; instead the latest positions go to
- * <id>.pose, overwritten in place ("MKP1", pose, vertex count, positions,
- * CRC-32 of all that), without fsync, after the journal record (so every
- * answered pose has a matching cache). On restore it is used only if its
- * CRC holds and its pose number is the journal's; otherwise the pose is
- * solved again from the journaled handles and weights. Either way nothing
- * half-written is ever loaded.
- *
- * Replicas. Several meshikd may share the directory behind a load
- * balancer that routes by session. A replica loads a model or session it
- * does not hold when asked for it; it remembers the journal's (inode,
- * size, mtime) after each of its own writes, and a lookup that finds the
- * journal changed (another replica took the session over and wrote to
- * it) or gone reloads or drops its copy (registry.c).
- *
- * Corrupt files (bad magic, CRC, SHA-256, JSON, sizes; a record naming a
- * missing blob) are reported as "store: skipped ..." lines, counted in
- * meshikd_store_skipped_total, and never loaded half.
+ * store.c - the durable store under --data-dir: model blobs and records, session
+ * journals, pose caches and histories, as plain records (store.h). Layout,
+ * durability, the journal format and replicas: DESIGN.md, "The store".
  */
 #include <dirent.h>
 #include <signal.h>
@@ -429,12 +375,23 @@ void mkd_store_close(mkd_daemon *d)
 /* Models                                                                   */
 /* ------------------------------------------------------------------------ */
 
-static cJSON *bounds_json(const double *mn, const double *mx)
+cJSON *mkd_model_record_json(const mkd_model_record *m)
 {
-	cJSON *b = cJSON_CreateObject();
-	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(mn, 3));
-	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(mx, 3));
-	return b;
+	cJSON *o = cJSON_CreateObject();
+	cJSON_AddStringToObject(o, "id", m->id);
+	cJSON_AddStringToObject(o, "name", m->name);
+	cJSON_AddNumberToObject(o, "vertices", (double)m->vertex_count);
+	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
+	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
+	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
+	/* triangles of zero area in the examples (a legitimate pose; PROTOCOL.md) */
+	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
+	cJSON_AddNumberToObject(o, "preprocess_ms", m->preprocess_ms);
+	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->memory_bytes);
+	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
+	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
+	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));
+	return o;
 }
 
 int mkd_store_put_model(mkd_daemon *d, mkd_model_record *m, const meshik_model_desc *desc,
@@ -480,18 +437,8 @@ int mkd_store_put_model(mkd_daemon *d, mkd_model_record *m, const meshik_model_d
 	free(buf);
 	if (rc)
 		return -1;
-	cJSON *o = cJSON_CreateObject();
-	cJSON_AddStringToObject(o, "id", m->id);
-	cJSON_AddStringToObject(o, "name", m->name);
+	cJSON *o = mkd_model_record_json(m);
 	cJSON_AddStringToObject(o, "blob", m->blob);
-	cJSON_AddNumberToObject(o, "vertices", (double)m->vertex_count);
-	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
-	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
-	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
-	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
-	cJSON_AddNumberToObject(o, "preprocess_ms", m->preprocess_ms);
-	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->memory_bytes);
-	cJSON_AddItemToObject(o, "bounds", bounds_json(m->bmin, m->bmax));
 	char *json = cJSON_PrintUnformatted(o);
 	cJSON_Delete(o);
 	if (!json) {
@@ -723,11 +670,11 @@ void mkd_store_delete_model(mkd_daemon *d, const char *id, const char *blob)
 static void open_record(mmsg_buf *b, const mkd_session_record *s)
 {
 	char num[96];
-	mmsg_buf_append(b, "{\"t\":\"open\",\"id\":", 17);
+	mmsg_buf_append_lit(b, "{\"t\":\"open\",\"id\":");
 	mmsg_json_string(b, s->id);
-	mmsg_buf_append(b, ",\"model\":", 9);
+	mmsg_buf_append_lit(b, ",\"model\":");
 	mmsg_json_string(b, s->model);
-	mmsg_buf_append(b, ",\"mode\":", 8);
+	mmsg_buf_append_lit(b, ",\"mode\":");
 	mmsg_json_string(b, meshik_mode_name(s->mode));
 	int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g", s->soft_weight);
 	mmsg_buf_append(b, num, (size_t)k);
@@ -739,14 +686,14 @@ static void open_record(mmsg_buf *b, const mkd_session_record *s)
 		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, ",\"tokens\":{", 11);
+	mmsg_buf_append_lit(b, ",\"tokens\":{");
 	for (int r = 0; r < MKD_ROLE_COUNT; r++) {
 		char hx[65];
 		mkd_hex(s->token_hash[r], 32, hx);
 		k = snprintf(num, sizeof num, "%s\"%s\":\"%s\"", r ? "," : "", mkd_role_name(r), hx);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "}}", 2);
+	mmsg_buf_append_lit(b, "}}");
 }
 
 static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t n,
@@ -761,9 +708,9 @@ static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t
 		                 (unsigned long long)pose);
 		mmsg_buf_append(b, num, (size_t)k);
 		mmsg_json_handles(b, &hv.list);
-		mmsg_buf_append(b, ",\"weights\":", 11);
+		mmsg_buf_append_lit(b, ",\"weights\":");
 		mmsg_json_doubles(b, w, ne, MMSG_PREC_DOUBLE);
-		mmsg_buf_append(b, "}", 1);
+		mmsg_buf_append_lit(b, "}");
 	}
 	mkd_handle_view_free(&hv);
 }

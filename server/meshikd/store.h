@@ -70,6 +70,9 @@ void mkd_store_token_hash(const char *token, unsigned char out[32]);
 void mkd_store_skipped(mkd_daemon *d, const char *session_id, const char *fmt, ...)
 	MKD_PRINTF(3, 4);
 
+/* The record's fields as JSON: the stored record (plus "blob") and the
+ * model summary of GET /v1/models (plus what ep_models.c adds). */
+struct cJSON *mkd_model_record_json(const mkd_model_record *rec);
 /* Writes the model's blob (fills rec->blob) and record, durably. 0 or -1. */
 int mkd_store_put_model(mkd_daemon *d, mkd_model_record *rec, const meshik_model_desc *desc,
                         char *msg, size_t msz);

@@ -1,37 +1,7 @@
 /*
- * ws.c - WebSocket connections on libmicrohttpd's upgrade API.
- *
- * GET /v1/sessions/{id}/ws is checked like any session request (token,
- * session) and as an RFC 6455 upgrade (proto's mws_check_upgrade); the 101
- * answer carries Sec-WebSocket-Accept. libmicrohttpd then hands us the
- * socket in the connection's own thread (thread-per-connection mode), and
- * ws_run serves the connection there until it ends.
- *
- * One connection = one thread = one poll loop over the socket and an
- * eventfd. Reading: bytes go through proto's incremental frame parser
- * (masking, fragmentation, control frames, UTF-8, the message size cap);
- * a violation is answered with the parser's close code (1002, 1007, 1009)
- * and the connection ends. Text messages are "update"/"replace" (proto's
- * mmsg_parse_client) and become session edits (session.c coalesces them);
- * binary messages are Draco point clouds of handles (point ids = vertices).
- *
- * Writing never blocks anyone: workers and other connections append
- * complete frames to this connection's output queue under its own lock and
- * poke the eventfd; only this thread writes to the socket (non-blocking).
- * A solved pose (its JSON text plus its binary positions frame) that is
- * still waiting unsent when a newer pose arrives is REPLACED by it, so a
- * client that reads slowly (or not at all) receives the latest pose when it
- * catches up and never makes the daemon buffer a backlog. Other messages
- * are capped in total (8 MiB); a client over the cap is closed with 1008.
- *
- * Liveness: after half the idle time (--ws-idle-s) without a byte from the
- * client the server sends a ping (browsers cannot send pings themselves,
- * but answer them); a client silent for the whole idle time is closed.
- *
- * Closing: a close request (session deleted, model deleted, shutdown: 1001;
- * idle timeout: 1001) queues a close frame after what is pending, then the
- * loop waits up to 2 s for the peer's close before ending. The socket goes
- * back to libmicrohttpd with MHD_UPGRADE_ACTION_CLOSE, never close().
+ * ws.c - WebSocket connections on libmicrohttpd's upgrade API, one thread
+ * and poll loop each; a client is a session subscriber whose unsent pose
+ * is replaced by a newer one (DESIGN.md, "WebSockets").
  */
 #include <errno.h>
 #include <fcntl.h>
@@ -409,41 +379,161 @@ static void free_queue(mkd_ws *ws)
 	ws->head = ws->tail = NULL;
 }
 
-static void ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
-                const char *extra_in, size_t extra_in_size, MHD_socket sock,
-                struct MHD_UpgradeResponseHandle *urh)
-{
-	mkd_ws *ws = calloc(1, sizeof *ws);
-	mws_parser *p = mws_parser_new(MWS_SERVER, d->cfg.ws_max_message_mb * 1024 * 1024);
-	int efd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
-	if (!ws || !p || efd < 0) {
-		free(ws);
-		mws_parser_free(p);
-		if (efd >= 0)
-			close(efd);
-		MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
-		return;
-	}
-	ws->d = d;
-	ws->s = s;
-	ws->fd = sock;
-	ws->efd = efd;
-	ws->format = format;
-	ws->bits = bits;
-	ws->sub.ops = &ws_ops;
-	ws->sub.role = role;
-	snprintf(ws->sub.name, sizeof ws->sub.name, "%s", name ? name : "");
-	pthread_mutex_init(&ws->out_lock, NULL);
-	/* Small frames must not wait for Nagle (a 40 ms stall behind the
-	 * peer's delayed ACK shows up as the p99 of a drag). */
-	int one = 1;
-	setsockopt(sock, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-	int fl = fcntl(sock, F_GETFL);
-	if (fl >= 0)
-		fcntl(sock, F_SETFL, fl | O_NONBLOCK);
+/* The connection loop's state (its thread's alone). */
+typedef struct ws_loop {
+	mws_parser *p;
+	double idle_ms, last_rx, close_deadline;
+	int close_sent, close_received, read_done, ping_sent;
+	unsigned close_code_sent;
+	const uint8_t *pending_in; /* bytes read, not parsed yet */
+	size_t pending_len;
+	uint8_t buf[65536];
+} ws_loop;
 
+/* Queues our close frame (once) and starts waiting for the peer's. */
+static void send_close(mkd_ws *ws, ws_loop *L, unsigned code, const char *reason, double now)
+{
+	queue_close(ws, code, reason);
+	L->close_sent = 1;
+	L->close_code_sent = code;
+	L->close_deadline = now + CLOSE_WAIT_MS;
+}
+
+/* One parsed message or control frame. */
+static void on_event(mkd_ws *ws, ws_loop *L, const mws_event *ev)
+{
+	atomic_fetch_add(&ws->d->metrics.ws_messages_in, 1);
+	if (ev->opcode == MWS_OP_TEXT && !L->close_sent) {
+		on_text(ws, ev->data, ev->size);
+	} else if (ev->opcode == MWS_OP_BINARY && !L->close_sent) {
+		on_binary(ws, ev->data, ev->size);
+	} else if (ev->opcode == MWS_OP_PING) {
+		size_t n;
+		uint8_t *f = frame(MWS_OP_PONG, ev->data, ev->size, &n);
+		if (f)
+			queue_control(ws, f, n, 1);
+	} else if (ev->opcode == MWS_OP_CLOSE) {
+		L->close_received = 1;
+		if (!L->close_sent) {
+			unsigned code = ev->close_code == MWS_CLOSE_NO_STATUS ? 0 : ev->close_code;
+			send_close(ws, L, code, "", mkd_now_ms());
+			L->close_code_sent = 0; /* (an echo: counted as none sent in the log) */
+		}
+		L->read_done = 1;
+		L->pending_len = 0;
+	}
+}
+
+/* Feeds the pending bytes (first those libmicrohttpd read before the
+ * upgrade) to the parser; a protocol error is answered with its close code. */
+static void parse_pending(mkd_ws *ws, ws_loop *L)
+{
+	while (L->pending_len > 0 && !L->read_done) {
+		size_t used = 0;
+		mws_event ev;
+		int r = mws_parser_feed(L->p, L->pending_in, L->pending_len, &used, &ev);
+		L->pending_in += used;
+		L->pending_len -= used;
+		if (r == MWS_ERROR) {
+			if (!L->close_sent) {
+				send_close(ws, L, mws_parser_close_code(L->p), mws_parser_error(L->p), mkd_now_ms());
+				if (!ws->d->cfg.quiet)
+					mkd_log("ws %s/%s protocol error %u: %s", mkd_session_id(ws->s), ws->sub.id,
+					        L->close_code_sent, mws_parser_error(L->p));
+			}
+			L->read_done = 1;
+			L->pending_len = 0;
+			return;
+		}
+		if (r != MWS_EVENT)
+			return;
+		on_event(ws, L, &ev);
+	}
+}
+
+/* A close requested by another thread (delete, shutdown, cap), the ping
+ * half-way through the idle time (browsers cannot send pings from
+ * JavaScript, but every client answers one), and the idle timeout. */
+static void check_close_and_idle(mkd_ws *ws, ws_loop *L, double now)
+{
+	pthread_mutex_lock(&ws->out_lock);
+	int req = ws->close_requested;
+	unsigned rcode = ws->close_code;
+	char rreason[sizeof ws->close_reason];
+	memcpy(rreason, ws->close_reason, sizeof rreason);
+	pthread_mutex_unlock(&ws->out_lock);
+	if (!L->close_sent && !req && !L->ping_sent && now - L->last_rx > L->idle_ms / 2) {
+		size_t n;
+		uint8_t *f = frame(MWS_OP_PING, "meshikd", 7, &n);
+		if (f)
+			queue_control(ws, f, n, 1);
+		L->ping_sent = 1;
+	}
+	if (!L->close_sent && !req && now - L->last_rx > L->idle_ms) {
+		req = 1;
+		rcode = MWS_CLOSE_GOING_AWAY;
+		snprintf(rreason, sizeof rreason, "idle timeout");
+	}
+	if (req && !L->close_sent)
+		send_close(ws, L, rcode, rreason, now);
+}
+
+/* Waits for the socket, the eventfd or the next deadline, and reads what
+ * came. 0 to go on, -1 when the connection is dead. */
+static int wait_and_read(mkd_ws *ws, ws_loop *L, int out_left, double now)
+{
+	struct pollfd pf[2] = {{ws->fd, (short)((L->read_done ? 0 : POLLIN) | (out_left ? POLLOUT : 0)), 0},
+	                       {ws->efd, POLLIN, 0}};
+	int timeout = L->close_sent ? (int)(L->close_deadline - now) + 1
+	                            : (int)(L->last_rx + (L->ping_sent ? L->idle_ms : L->idle_ms / 2) - now) + 1;
+	timeout = timeout < 1 ? 1 : timeout > 1000 ? 1000 : timeout;
+	int pr = poll(pf, 2, timeout);
+	if (pr < 0)
+		return errno == EINTR ? 0 : -1;
+	uint64_t v;
+	if ((pf[1].revents & POLLIN) && read(ws->efd, &v, sizeof v) < 0) {
+		/* EAGAIN: already drained */
+	}
+	if (pf[0].revents & (POLLERR | POLLNVAL))
+		return -1;
+	if (!L->read_done && (pf[0].revents & (POLLIN | POLLHUP))) {
+		ssize_t k = recv(ws->fd, L->buf, sizeof L->buf, MSG_DONTWAIT);
+		if (k == 0)
+			return -1; /* the peer went away without a close frame */
+		if (k < 0)
+			return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR ? 0 : -1;
+		L->last_rx = mkd_now_ms();
+		L->ping_sent = 0;
+		L->pending_in = L->buf;
+		L->pending_len = (size_t)k;
+	}
+	return 0;
+}
+
+/* Serves the connection until the close handshake ends, a deadline
+ * passes or the peer is gone. */
+static void serve(mkd_ws *ws, ws_loop *L)
+{
+	for (;;) {
+		parse_pending(ws, L);
+		double now = mkd_now_ms();
+		check_close_and_idle(ws, L, now);
+		if (flush_out(ws) < 0)
+			return;
+		int out_left = has_out(ws);
+		if (L->close_sent && !out_left && (L->close_received || L->read_done))
+			return; /* handshake complete (or the peer broke the protocol) */
+		if (L->close_sent && now > L->close_deadline)
+			return;
+		if (wait_and_read(ws, L, out_left, now))
+			return;
+	}
+}
+
+/* Adds ws to the daemon's list (for shutdown); 0, or -1 out of memory. */
+static int ws_register(mkd_daemon *d, mkd_ws *ws)
+{
 	pthread_mutex_lock(&d->ws_lock);
-	int registered = 0;
 	if (d->ws_count == d->ws_cap) {
 		size_t nc = d->ws_cap ? d->ws_cap * 2 : 16;
 		mkd_ws **na = realloc(d->ws_all, nc * sizeof *na);
@@ -452,178 +542,17 @@ static void ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, in
 			d->ws_cap = nc;
 		}
 	}
-	if (d->ws_count < d->ws_cap) {
+	int rc = d->ws_count < d->ws_cap ? 0 : -1;
+	if (rc == 0)
 		d->ws_all[d->ws_count++] = ws;
-		registered = 1;
-	}
 	pthread_mutex_unlock(&d->ws_lock);
 	atomic_fetch_add(&d->metrics.ws_clients, 1);
 	atomic_fetch_add(&d->metrics.ws_connections_total, 1);
+	return rc;
+}
 
-	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, &ws->sub) == 0;
-	if (!joined)
-		ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL,
-		             "session closed");
-	if (!d->cfg.quiet)
-		mkd_log("ws %s/%s connected (name \"%s\", format %d)", mkd_session_id(s), ws->sub.id, ws->sub.name, format);
-
-	double idle_ms = d->cfg.ws_idle_s * 1000.0;
-	double last_rx = mkd_now_ms();
-	double close_deadline = 0;
-	int close_sent = 0, close_received = 0, dead = 0, read_done = 0, ping_sent = 0;
-	unsigned close_code_sent = 0;
-	uint8_t buf[65536];
-	const uint8_t *pending_in = (const uint8_t *)extra_in;
-	size_t pending_len = extra_in_size;
-
-	while (!dead) {
-		/* Bytes read by libmicrohttpd before the upgrade come first. */
-		if (pending_len == 0 && !read_done) {
-			/* nothing: poll below */
-		}
-		while (pending_len > 0 && !read_done) {
-			size_t used = 0;
-			mws_event ev;
-			int r = mws_parser_feed(p, pending_in, pending_len, &used, &ev);
-			pending_in += used;
-			pending_len -= used;
-			if (r == MWS_ERROR) {
-				if (!close_sent) {
-					close_code_sent = mws_parser_close_code(p);
-					queue_close(ws, close_code_sent, mws_parser_error(p));
-					close_sent = 1;
-					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
-					if (!d->cfg.quiet)
-						mkd_log("ws %s/%s protocol error %u: %s", mkd_session_id(s), ws->sub.id, close_code_sent,
-						        mws_parser_error(p));
-				}
-				read_done = 1;
-				pending_len = 0;
-				break;
-			}
-			if (r != MWS_EVENT)
-				break;
-			atomic_fetch_add(&d->metrics.ws_messages_in, 1);
-			switch (ev.opcode) {
-			case MWS_OP_TEXT:
-				if (!close_sent)
-					on_text(ws, ev.data, ev.size);
-				break;
-			case MWS_OP_BINARY:
-				if (!close_sent)
-					on_binary(ws, ev.data, ev.size);
-				break;
-			case MWS_OP_PING: {
-				size_t n;
-				uint8_t *f = frame(MWS_OP_PONG, ev.data, ev.size, &n);
-				if (f)
-					queue_control(ws, f, n, 1);
-				break;
-			}
-			case MWS_OP_PONG:
-				break;
-			case MWS_OP_CLOSE:
-				close_received = 1;
-				if (!close_sent) {
-					unsigned code = ev.close_code == MWS_CLOSE_NO_STATUS ? 0 : ev.close_code;
-					queue_close(ws, code ? code : 0, "");
-					close_sent = 1;
-					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
-				}
-				read_done = 1;
-				pending_len = 0;
-				break;
-			default:
-				break;
-			}
-		}
-		/* A close requested by another thread (delete, shutdown, cap). */
-		pthread_mutex_lock(&ws->out_lock);
-		int req = ws->close_requested;
-		unsigned rcode = ws->close_code;
-		char rreason[sizeof ws->close_reason];
-		memcpy(rreason, ws->close_reason, sizeof rreason);
-		pthread_mutex_unlock(&ws->out_lock);
-		double now = mkd_now_ms();
-		/* Half-way through the idle time, ask for a sign of life: browsers
-		 * cannot send pings from JavaScript, but every client answers one. */
-		if (!close_sent && !req && !ping_sent && now - last_rx > idle_ms / 2) {
-			size_t n;
-			uint8_t *f = frame(MWS_OP_PING, "meshikd", 7, &n);
-			if (f)
-				queue_control(ws, f, n, 1);
-			ping_sent = 1;
-		}
-		if (!close_sent && !req && now - last_rx > idle_ms) {
-			req = 1;
-			rcode = MWS_CLOSE_GOING_AWAY;
-			snprintf(rreason, sizeof rreason, "idle timeout");
-		}
-		if (req && !close_sent) {
-			queue_close(ws, rcode, rreason);
-			close_sent = 1;
-			close_code_sent = rcode;
-			close_deadline = now + CLOSE_WAIT_MS;
-		}
-		if (flush_out(ws) < 0)
-			break;
-		int out_left = has_out(ws);
-		if (close_sent && !out_left && (close_received || read_done)) {
-			break; /* handshake complete (or the peer broke the protocol) */
-		}
-		if (close_sent && now > close_deadline)
-			break;
-
-		struct pollfd pf[2] = {{ws->fd, (short)((read_done ? 0 : POLLIN) | (out_left ? POLLOUT : 0)), 0},
-		                       {ws->efd, POLLIN, 0}};
-		int timeout;
-		if (close_sent)
-			timeout = (int)(close_deadline - now) + 1;
-		else
-			timeout = (int)(last_rx + (ping_sent ? idle_ms : idle_ms / 2) - now) + 1;
-		if (timeout < 1)
-			timeout = 1;
-		if (timeout > 1000)
-			timeout = 1000;
-		int pr = poll(pf, 2, timeout);
-		if (pr < 0) {
-			if (errno == EINTR)
-				continue;
-			break;
-		}
-		if (pf[1].revents & POLLIN) {
-			uint64_t v;
-			if (read(ws->efd, &v, sizeof v) < 0) {
-				/* EAGAIN: already drained */
-			}
-		}
-		if (pf[0].revents & (POLLERR | POLLNVAL)) {
-			dead = 1;
-			break;
-		}
-		if (!read_done && (pf[0].revents & (POLLIN | POLLHUP))) {
-			ssize_t k = recv(ws->fd, buf, sizeof buf, MSG_DONTWAIT);
-			if (k == 0) {
-				dead = 1; /* the peer went away without a close frame */
-				break;
-			}
-			if (k < 0) {
-				if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR)
-					continue;
-				dead = 1;
-				break;
-			}
-			last_rx = mkd_now_ms();
-			ping_sent = 0;
-			pending_in = buf;
-			pending_len = (size_t)k;
-		}
-	}
-
-	mkd_session_leave(s, &ws->sub);
-	if (!d->cfg.quiet)
-		mkd_log("ws %s/%s closed (sent %u%s)", mkd_session_id(s), ws->sub.id, close_code_sent,
-		        close_received ? ", peer closed" : "");
+static void ws_unregister(mkd_daemon *d, mkd_ws *ws)
+{
 	pthread_mutex_lock(&d->ws_lock);
 	for (size_t i = 0; i < d->ws_count; i++)
 		if (d->ws_all[i] == ws) {
@@ -633,12 +562,60 @@ static void ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, in
 	pthread_cond_broadcast(&d->ws_cond);
 	pthread_mutex_unlock(&d->ws_lock);
 	atomic_fetch_sub(&d->metrics.ws_clients, 1);
+}
+
+static void ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
+                   const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                   struct MHD_UpgradeResponseHandle *urh)
+{
+	mkd_ws *ws = calloc(1, sizeof *ws);
+	ws_loop *L = calloc(1, sizeof *L);
+	mws_parser *p = mws_parser_new(MWS_SERVER, d->cfg.ws_max_message_mb * 1024 * 1024);
+	int efd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+	if (!ws || !L || !p || efd < 0) {
+		free(ws);
+		free(L);
+		mws_parser_free(p);
+		if (efd >= 0)
+			close(efd);
+		MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
+		return;
+	}
+	*ws = (mkd_ws){.sub = {.ops = &ws_ops, .role = role}, .d = d, .s = s, .fd = sock, .efd = efd,
+	               .format = format, .bits = bits};
+	snprintf(ws->sub.name, sizeof ws->sub.name, "%s", name ? name : "");
+	pthread_mutex_init(&ws->out_lock, NULL);
+	/* Small frames must not wait for Nagle (a 40 ms stall behind the
+	 * peer's delayed ACK shows up as the p99 of a drag). */
+	int one = 1;
+	setsockopt(sock, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+	int fl = fcntl(sock, F_GETFL);
+	if (fl >= 0)
+		fcntl(sock, F_SETFL, fl | O_NONBLOCK);
+	int registered = ws_register(d, ws) == 0;
+	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, &ws->sub) == 0;
+	if (!joined)
+		ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL, "session closed");
+	if (!d->cfg.quiet)
+		mkd_log("ws %s/%s connected (name \"%s\", format %d)", mkd_session_id(s), ws->sub.id, ws->sub.name, format);
+	L->p = p;
+	L->idle_ms = d->cfg.ws_idle_s * 1000.0;
+	L->last_rx = mkd_now_ms();
+	L->pending_in = (const uint8_t *)extra_in;
+	L->pending_len = extra_in_size;
+	serve(ws, L);
+	mkd_session_leave(s, &ws->sub);
+	if (!d->cfg.quiet)
+		mkd_log("ws %s/%s closed (sent %u%s)", mkd_session_id(s), ws->sub.id, L->close_code_sent,
+		        L->close_received ? ", peer closed" : "");
+	ws_unregister(d, ws);
 	shutdown(ws->fd, SHUT_RDWR);
 	MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
 	free_queue(ws);
 	close(ws->efd);
 	pthread_mutex_destroy(&ws->out_lock);
 	mws_parser_free(p);
+	free(L);
 	free(ws);
 }
 

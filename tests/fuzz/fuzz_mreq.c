@@ -68,26 +68,28 @@ static void check_finite(const double *v, size_t n)
 static void write_model(mmsg_buf *b, const mreq_model *m)
 {
 	char num[32];
-	mmsg_buf_append(b, "{", 1);
+	mmsg_buf_append_lit(b, "{");
 	if (m->name) {
-		mmsg_buf_append(b, "\"name\":", 7);
+		mmsg_buf_append_lit(b, "\"name\":");
 		mmsg_json_string(b, m->name);
-		mmsg_buf_append(b, ",", 1);
+		mmsg_buf_append_lit(b, ",");
 	}
-	mmsg_buf_append(b, "\"reference\":{\"positions\":", 25);
+	mmsg_buf_append_lit(b, "\"reference\":{\"positions\":");
 	mmsg_json_doubles(b, m->positions, 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(b, ",\"triangles\":[", 14);
+	mmsg_buf_append_lit(b, ",\"triangles\":[");
 	for (size_t i = 0; i < 3 * m->triangle_count; i++) {
 		int k = snprintf(num, sizeof num, i ? ",%u" : "%u", m->triangles[i]);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "]},\"examples\":[", 15);
+	mmsg_buf_append_lit(b, "]},\"examples\":[");
 	for (size_t e = 0; e < m->example_count; e++) {
-		mmsg_buf_append(b, e ? ",{\"positions\":" : "{\"positions\":", e ? 14 : 13);
+		if (e)
+			mmsg_buf_append_lit(b, ",");
+		mmsg_buf_append_lit(b, "{\"positions\":");
 		mmsg_json_doubles(b, m->examples[e], 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-		mmsg_buf_append(b, "}", 1);
+		mmsg_buf_append_lit(b, "}");
 	}
-	mmsg_buf_append(b, "]}", 2);
+	mmsg_buf_append_lit(b, "]}");
 	if (b->failed)
 		abort();
 }
@@ -160,12 +162,12 @@ static void fuzz_session(const char *body, size_t n)
 	const char *mode = s.mode == MREQ_MODE_LINEAR ? "linear" : s.mode == MREQ_MODE_REDUCED ? "reduced" : "nonlinear";
 	mmsg_buf b = {0};
 	char num[160];
-	mmsg_buf_append(&b, "{\"model\":", 9);
+	mmsg_buf_append_lit(&b, "{\"model\":");
 	mmsg_json_string(&b, s.model);
 	int k = snprintf(num, sizeof num, ",\"mode\":\"%s\",\"soft_weight\":", mode);
 	mmsg_buf_append(&b, num, (size_t)k);
 	mmsg_json_doubles(&b, &s.soft_weight, 1, MMSG_PREC_DOUBLE); /* [w] */
-	mmsg_buf_append(&b, "}", 1);
+	mmsg_buf_append_lit(&b, "}");
 	/* soft_weight was written as an array: [w] must be refused, then
 	 * written as a number it must come back bit for bit */
 	mreq_session back;
@@ -174,7 +176,7 @@ static void fuzz_session(const char *body, size_t n)
 	if (strcmp(e.code, "bad_request"))
 		abort();
 	mmsg_buf_reset(&b);
-	mmsg_buf_append(&b, "{\"model\":", 9);
+	mmsg_buf_append_lit(&b, "{\"model\":");
 	mmsg_json_string(&b, s.model);
 	k = snprintf(num, sizeof num, ",\"mode\":\"%s\",\"soft_weight\":%.17g,\"regions\":%d", mode, s.soft_weight,
 	             s.regions);
@@ -183,7 +185,7 @@ static void fuzz_session(const char *body, size_t n)
 		k = snprintf(num, sizeof num, ",\"bones\":%zu", s.bones);
 		mmsg_buf_append(&b, num, (size_t)k);
 	}
-	mmsg_buf_append(&b, "}", 1);
+	mmsg_buf_append_lit(&b, "}");
 	if (b.failed || mreq_parse_session(b.data, b.len, &back, &e))
 		abort();
 	if (back.mode != s.mode || memcmp(&back.soft_weight, &s.soft_weight, sizeof(double)) ||
@@ -224,7 +226,7 @@ static void fuzz_handles(const char *body, size_t n, int small)
 	mmsg_buf_append(&b, num, (size_t)k);
 	mmsg_handle_list l = {c, h.handles.vertices, h.handles.positions, NULL};
 	mmsg_json_handles(&b, &l);
-	mmsg_buf_append(&b, "}", 1);
+	mmsg_buf_append_lit(&b, "}");
 	mreq_handles_body back;
 	if (b.failed || mreq_parse_handles_body(b.data, b.len, small ? &lim : NULL, &back, &e))
 		abort();

@@ -102,13 +102,13 @@ static void test_handles(void)
 
 	/* duplicate detection on a big list: many distinct, then one repeat at the end */
 	mmsg_buf b = {0};
-	mmsg_buf_append(&b, "[", 1);
+	mmsg_buf_append_lit(&b, "[");
 	for (int i = 0; i < 20000; i++) {
 		char t[80];
 		int n = snprintf(t, sizeof t, "%s{\"vertex\":%d,\"position\":[0,0,0]}", i ? "," : "", (i * 7919) % 20011);
 		mmsg_buf_append(&b, t, (size_t)n);
 	}
-	mmsg_buf_append(&b, ",{\"vertex\":7919,\"position\":[0,0,0]}]", 37);
+	mmsg_buf_append_lit(&b, ",{\"vertex\":7919,\"position\":[0,0,0]}]");
 	expect_error("msg.handles.duplicate_in_large_list", b.data, 0, 0, "invalid_handles", 422,
 	             "handles[20000]: vertex 7919 is already a handle (handles[1])");
 	mmsg_buf_free(&b);
