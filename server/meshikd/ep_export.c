@@ -4,10 +4,6 @@
  * animation (gltf.c): the reference mesh, one morph target per pose,
  * and an animation that holds each pose for one frame (interpolation=step,
  * the default) or blends between them (linear).
- *
- * from/to default to the first and last pose kept; fps 1..240 (30). At
- * most --export-max-poses poses and 256 MiB of file; every pose of the
- * range must still be kept (410 otherwise, without --data-dir).
  */
 #include <stdio.h>
 #include <stdlib.h>

@@ -1,14 +1,6 @@
 /*
  * ep_handles.c - PUT /v1/sessions/{id}/handles: replace the handle set,
  * solve, answer the pose.
- *
- * The body is a JSON {"seq": n, "handles": [...]} (decoded and validated by
- * proto's mreq_parse_handles_body: types, range, finiteness, duplicates,
- * the --max-handles cap) or a Draco point cloud whose point-id attribute names
- * each handle's vertex (Content-Type: application/x-draco). Everything is
- * validated before the session is touched; the solve itself runs on the
- * worker pool as an operation of its own (never coalesced with another
- * request), and a failed solve leaves the previous pose in place.
  */
 #include <math.h>
 #include <stdio.h>

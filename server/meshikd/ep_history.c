@@ -1,11 +1,6 @@
 /*
  * ep_history.c - GET /v1/sessions/{id}/history?from=&limit=: the committed
  * poses, paged by pose number (viewer and up).
- *
- * Each entry gives the pose number, its time, the client that sent it
- * ("http" or a WebSocket client id and name), the handles it set, moved or
- * removed, and the weights; "next" is the pose to ask for next (null at
- * the end). The poses themselves are GET .../poses/{n} (ep_pose.c).
  */
 #include <stdio.h>
 #include <stdlib.h>

@@ -1,15 +1,6 @@
 /*
  * ep_mesh.c - GET /v1/sessions/{id}/mesh (the current pose) and the pose
- * answer shared with PUT .../handles, in the three formats of PROTOCOL.md:
- *
- *   JSON (default): positions with 17 significant digits, so a client
- *     reads back exactly the solver's doubles;
- *   Accept: application/octet-stream: raw float32 LE, vertices x 3, the
- *     scalars in X-Meshik-* headers;
- *   Accept: application/x-draco: a Draco mesh (sequential encoding: the
- *     reference's vertex order, its triangles), ?bits= quantization (1..30,
- *     default 14), same headers.
- * Any other Accept that does not admit JSON is 406 not_acceptable.
+ * answer shared with PUT .../handles, in the three formats of PROTOCOL.md.
  */
 #include <stdio.h>
 #include <stdlib.h>

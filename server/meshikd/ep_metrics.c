@@ -1,11 +1,6 @@
 /*
  * ep_metrics.c - GET /metrics (Prometheus text format 0.0.4) and
  * GET /healthz.
- *
- * The numbers are read from the atomics of metrics.c and a few gauges
- * asked on the spot (sessions, models, cache size, WebSocket clients);
- * process memory, open file descriptors and threads come from /proc/self,
- * so a leak of memory, sockets or threads shows up in a scrape.
  */
 #include <dirent.h>
 #include <stdarg.h>

@@ -2,12 +2,6 @@
  * ep_mirror.c - GET /v1/models/{id}/mirror?tolerance=: the mirror map of
  * a model's reference (mirror.c), so that every client mirrors a handle
  * onto the same vertex.
- *
- * tolerance: relative to the bounding-box diagonal, 1e-6 .. 0.1, default
- * 0.01. The answer lists, per vertex, its mirror vertex or -1 when none
- * lies within the tolerance of its image ("unmatched" lists those). The
- * model keeps the last answer, for its tolerance: the map depends on the
- * reference only.
  */
 #include <stdio.h>
 #include <stdlib.h>

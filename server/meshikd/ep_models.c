@@ -1,14 +1,6 @@
 /*
  * ep_models.c - /v1/models: upload (JSON, multipart with OBJ/OFF/Draco
  * parts, a raw Draco body), list, describe, delete, and the reference mesh.
- *
- * An upload is turned into plain arrays first (a reference and its
- * examples, all in the reference's vertex order), every cap is checked
- * (--max-vertices, --max-triangles, --max-examples), and only then does
- * meshik_model_create run the once-per-model preprocessing; the model is
- * registered only if that succeeds, so a bad upload leaves no trace.
- * When no example is given, the reference is the sole example (a model
- * that can only hold its rest shape, still useful for testing handles).
  */
 #include <math.h>
 #include <stdio.h>

@@ -1,17 +1,6 @@
 /*
  * ep_notes.c - /v1/sessions/{id}/notes: review notes on poses (every
  * role, viewers included: reviewing is their job).
- *
- *   POST {"pose": n, "vertex": i (optional), "text": "...", "author": "..."
- *        (optional; default: the token's role)} adds a note: journaled
- *        (<id>.hist) before the answer, then sent to every WebSocket
- *        client as {"type":"note","note":{...}}. 201 with the note.
- *   GET ?from=&limit= lists them by id, paged ("next": the id to ask for
- *        next, null at the end): how a late joiner catches up.
- *
- * Checks: pose 0 .. the session's pose, vertex in range, text 1 ..
- * --note-max-bytes bytes of valid UTF-8 without NUL, author at most 63
- * bytes of UTF-8, at most --max-notes notes per session.
  */
 #include <stdio.h>
 #include <stdlib.h>

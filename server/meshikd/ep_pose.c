@@ -2,11 +2,6 @@
  * ep_pose.c - GET /v1/sessions/{id}/poses/{n}: a past pose, in every
  * answer format of GET .../mesh (JSON, float32, Draco; mkd_reply_pose),
  * with the bytes it had when it was live (viewer and up).
- *
- * X-Meshik-Rebuilt says where the positions came from: "memory" (the
- * history's cache), "stored" (the store's copy, <id>.hpos), or "solved"
- * (the copy was missing: one solve of the pose's journaled handles from
- * its weights, within the solver's tolerance of the live pose).
  */
 #include <stdio.h>
 #include <stdlib.h>

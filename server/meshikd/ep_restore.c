@@ -1,10 +1,6 @@
 /*
  * ep_restore.c - POST /v1/sessions/{id}/restore {"pose": n} (editor and
  * up): pose n's handles become the current ones.
- *
- * It is an update like a PUT of those handles (solved on the worker pool,
- * journaled, broadcast), so the result is a NEW pose: history is never
- * rewritten. The answer is the new pose, as PUT .../handles answers.
  */
 #include <stdio.h>
 #include <stdlib.h>

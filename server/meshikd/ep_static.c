@@ -1,11 +1,6 @@
 /*
  * ep_static.c - the browser front-end: GET / (index.html) and GET
  * /web/<file> from --web-root (default <dir of the binary>/web).
- *
- * Paths are checked before any file is opened: only [A-Za-z0-9._-/]
- * characters, no "..", no leading dot in a segment, at most 512 bytes, so
- * nothing outside the web root can be named. Files are sent with
- * libmicrohttpd's fd response through reply.c (no copy) and a content type by extension.
  */
 #include <fcntl.h>
 #include <stdio.h>

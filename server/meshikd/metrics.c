@@ -1,12 +1,5 @@
 /*
  * metrics.c - the daemon's counters and the solve latency histogram.
- *
- * Everything is a C11 atomic, bumped lock-free from any thread; the
- * Prometheus text rendering (ep_metrics.c) reads them without stopping
- * anyone, so a scrape never delays a solve. Requests are counted per
- * endpoint family and HTTP status (a fixed table: 12 families x the 19
- * statuses we answer with); the histogram has fixed buckets in
- * milliseconds chosen around interactive rates (1 ms .. 10 s).
  */
 #include <string.h>
 

@@ -1,16 +1,6 @@
 /*
  * multipart.c - a multipart/form-data parser (RFC 7578 / RFC 2046) over a
  * whole body already in memory.
- *
- * The body is capped by --max-body-mb before it gets here, so parsing the
- * complete buffer is simpler and no less safe than streaming: parts are
- * (pointer, length) views into the body, nothing is copied but the short
- * header values, which are truncated to their fixed buffers. Every scan is
- * bounded by the end of the body (memmem, never strstr: bodies are binary
- * and may hold NUL bytes). Malformed input (no boundary, a boundary of more
- * than 70 characters, a missing final delimiter, part headers without the
- * blank line, more than max_parts parts) is an error with a message, never
- * a guess.
  */
 #include <ctype.h>
 #include <stdio.h>

@@ -1,13 +1,6 @@
 /*
  * reply.c - the one place where answers are queued: JSON, bytes, empty,
  * and the error body of PROTOCOL.md, {"error":{"code":...,"message":...}}.
- *
- * Every endpoint answers through these functions, so every answer gets the
- * same headers (X-Meshik-Replica, the CORS headers of an allowed Origin,
- * Cache-Control), is counted (status, bytes) for the log line and /metrics,
- * and an error can never be anything but an HTTP status plus the JSON
- * error body. The mapping from libmeshik status codes to PROTOCOL.md codes
- * is here too (mkd_status_of_meshik).
  */
 #include <math.h>
 #include <stdarg.h>

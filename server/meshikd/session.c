@@ -535,178 +535,240 @@ static void op_client(mkd_session *s, const mkd_op *op, char *id, size_t idsz, c
 }
 
 /* Runs one operation of s (s->running is ours). */
-static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
+/* One operation on its way through a worker: the handle set it makes,
+ * the solve's outputs and how it went. */
+typedef struct mkd_job {
+	mkd_op *op;
+	mkd_handle *set;         /* committed handles + the operation */
+	size_t nset;
+	double *pos, *w;
+	meshik_solve_stats st;
+	meshik_error err;
+	const char *factor;      /* "reused" | "cached" | "modified" | "full" | "subspace" */
+	int rc;                  /* MESHIK_* */
+	mkd_commit_status stored;
+	char client[48], client_name[64];
+} mkd_job;
+
+/* Takes the next operation of s and merges it into the committed set. 0,
+ * or -1 when there is none (or s is closed): s->running is then cleared. */
+static int take_op(mkd_session *s, mkd_job *j)
 {
 	pthread_mutex_lock(&s->lock);
 	mkd_op *op = s->ops_head;
 	if (!op || s->closed) {
 		s->running = 0;
 		pthread_mutex_unlock(&s->lock);
-		return;
+		return -1;
 	}
 	s->ops_head = op->next;
 	if (!s->ops_head)
 		s->ops_tail = NULL;
 	s->ops_count--;
-	size_t nset = 0;
-	mkd_handle *set = op->from_empty ? merge(NULL, 0, op->entries, op->count, 1, &nset)
-	                                 : merge(s->handles, s->handle_count, op->entries, op->count,
-	                                         1, &nset);
-	char client[48], client_name[64];
-	op_client(s, op, client, sizeof client, client_name, sizeof client_name);
+	j->op = op;
+	j->set = op->from_empty ? merge(NULL, 0, op->entries, op->count, 1, &j->nset)
+	                        : merge(s->handles, s->handle_count, op->entries, op->count, 1, &j->nset);
+	op_client(s, op, j->client, sizeof j->client, j->client_name, sizeof j->client_name);
 	pthread_mutex_unlock(&s->lock);
+	return 0;
+}
 
+/* The factor for the handle set: the solver's own, the model's reduced
+ * model ("reduced"), or one from the cache. */
+static int prepare_factor(mkd_daemon *d, mkd_session *s, const mkd_handle_view *hv, mkd_job *j)
+{
+	int rc = MESHIK_OK;
+	if (s->mode == MESHIK_REDUCED && !meshik_solver_reduced(s->solver)) {
+		/* the model's cached reduced model, built by the first session that needs it */
+		meshik_reduced *red = mkd_model_reduced(d, s->model, s->bones, &j->err);
+		rc = red ? meshik_solver_use_reduced(s->solver, red, &j->err) : j->err.code;
+		meshik_reduced_release(red);
+	}
+	if (rc == MESHIK_OK && meshik_solver_needs_factor(s->solver)) {
+		meshik_factor *f = mkd_cache_get(d->cache, s->model->serial, hv->vertices, j->nset,
+		                                 s->soft_weight);
+		if (f) {
+			if (meshik_solver_use_factor(s->solver, f, NULL) == MESHIK_OK)
+				j->factor = "cached";
+			meshik_factor_release(f);
+		}
+	}
+	return rc;
+}
+
+/* What the solve did with the factor (meshik_solve_stats.factor_action:
+ * 0 reused, 1 modified, 2 full); a new one goes to the cache. */
+static void note_factor(mkd_daemon *d, mkd_session *s, mkd_job *j)
+{
+	enum { ACTION_REUSED = 0, ACTION_MODIFIED = 1 };
+	if (s->mode == MESHIK_REDUCED) {
+		/* no sparse factor: the handle set's subspace projector, new or kept */
+		j->factor = j->st.factor_action != ACTION_REUSED ? "subspace" : "reused";
+	} else if (j->st.factor_action != ACTION_REUSED) {
+		int modified = j->st.factor_action == ACTION_MODIFIED;
+		j->factor = modified ? "modified" : "full";
+		atomic_fetch_add(modified ? &d->metrics.factor_modified : &d->metrics.factor_full, 1);
+		meshik_factor *f = meshik_solver_factor(s->solver);
+		/* (not for a model deleted meanwhile: its entries were dropped) */
+		if (f && !atomic_load(&s->model->deleted))
+			mkd_cache_put(d->cache, s->model->serial, f);
+	}
+}
+
+/* Solves the job's handle set (s->running is ours: the solver is too). */
+static void solve_job(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported,
+                      mkd_job *j)
+{
 	size_t nv = s->model->vertex_count, ne = s->model->example_count;
 	mkd_handle_view hv = {0};
-	int hv_failed = set ? mkd_handle_view_init(&hv, set, nset) : -1;
-	double *pos = malloc(3 * nv * sizeof *pos);
-	double *w = malloc((ne + 1) * sizeof *w);
-	meshik_error err = {0, ""};
-	meshik_solve_stats st;
-	memset(&st, 0, sizeof st);
-	const char *factor = "reused";
-	int rc;
+	int hv_failed = j->set ? mkd_handle_view_init(&hv, j->set, j->nset) : -1;
+	j->pos = malloc(3 * nv * sizeof *j->pos);
+	j->w = malloc((ne + 1) * sizeof *j->w);
+	j->factor = "reused";
 	double t0 = mkd_now_ms();
-	if (hv_failed || !pos || !w) {
-		rc = MESHIK_ENOMEM;
-		snprintf(err.message, sizeof err.message, "out of memory");
+	if (hv_failed || !j->pos || !j->w) {
+		j->rc = MESHIK_ENOMEM;
+		snprintf(j->err.message, sizeof j->err.message, "out of memory");
 	} else {
-		rc = meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nset, &err);
-		if (rc == MESHIK_OK && s->mode == MESHIK_REDUCED && !meshik_solver_reduced(s->solver)) {
-			/* the model's cached reduced model, built by the first session that needs it */
-			meshik_reduced *red = mkd_model_reduced(d, s->model, s->bones, &err);
-			rc = red ? meshik_solver_use_reduced(s->solver, red, &err) : err.code;
-			meshik_reduced_release(red);
-		}
-		if (rc == MESHIK_OK && meshik_solver_needs_factor(s->solver)) {
-			meshik_factor *f =
-			    mkd_cache_get(d->cache, s->model->serial, hv.vertices, nset, s->soft_weight);
-			if (f) {
-				if (meshik_solver_use_factor(s->solver, f, NULL) == MESHIK_OK)
-					factor = "cached";
-				meshik_factor_release(f);
-			}
-		}
-		if (rc == MESHIK_OK)
-			rc = meshik_solver_solve_with(s->solver, ws, pos, w, &st, &err);
-		if (rc == MESHIK_OK && s->mode == MESHIK_REDUCED) {
-			/* no sparse factor: the handle set's subspace projector, new or kept */
-			factor = st.factor_action ? "subspace" : "reused";
-		} else if (rc == MESHIK_OK && st.factor_action != 0) {
-			factor = st.factor_action == 1 ? "modified" : "full";
-			atomic_fetch_add(st.factor_action == 1 ? &d->metrics.factor_modified
-			                                       : &d->metrics.factor_full, 1);
-			meshik_factor *f = meshik_solver_factor(s->solver);
-			/* (not for a model deleted meanwhile: its entries were dropped) */
-			if (f && !atomic_load(&s->model->deleted))
-				mkd_cache_put(d->cache, s->model->serial, f);
-		}
-		if (rc == MESHIK_OK)
+		j->rc = meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, j->nset, &j->err);
+		if (j->rc == MESHIK_OK)
+			j->rc = prepare_factor(d, s, &hv, j);
+		if (j->rc == MESHIK_OK)
+			j->rc = meshik_solver_solve_with(s->solver, ws, j->pos, j->w, &j->st, &j->err);
+		if (j->rc == MESHIK_OK) {
+			note_factor(d, s, j);
 			note_memory(s);
+		}
 		/* the worker's work space as it is now, before anyone sees the
 		 * answer (a client reading /metrics next must find it counted) */
 		long long now = (long long)meshik_workspace_memory_bytes(ws);
 		atomic_fetch_add(&d->metrics.workspace_bytes, now - *ws_reported);
 		*ws_reported = now;
 	}
-	double ms = mkd_now_ms() - t0;
-	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
+	mkd_metrics_solve(&d->metrics, mkd_now_ms() - t0, j->rc == MESHIK_OK);
 	mkd_handle_view_free(&hv);
-	mkd_commit_status stored = MKD_COMMIT_OK;
-	if (rc == MESHIK_OK && d->store) {
-		/* Accepted only once journaled: s->pose is written by the running
-		 * worker alone (us), so reading it here is safe. */
+}
+
+/* Journals a solved job (accepted only once journaled), then adds it to
+ * the history: what history lacks after a crash between the two was never
+ * answered, and a history that cannot be written does not refuse an update
+ * the journal already holds (it is logged). */
+static void store_job(mkd_daemon *d, mkd_session *s, mkd_job *j)
+{
+	j->stored = MKD_COMMIT_OK;
+	if (j->rc == MESHIK_OK && d->store) {
+		/* s->pose is written by the running worker alone (us): safe to read */
 		mkd_session_record rec;
 		mkd_session_record_of(s, &rec);
-		stored = mkd_store_session_commit(d, &s->j, &rec, s->pose + 1, set, nset, w, pos,
-		                                  err.message, sizeof err.message);
-		if (stored != MKD_COMMIT_OK) {
-			if (stored == MKD_COMMIT_FAILED)
+		j->stored = mkd_store_session_commit(d, &s->j, &rec, s->pose + 1, j->set, j->nset, j->w,
+		                                     j->pos, j->err.message, sizeof j->err.message);
+		if (j->stored != MKD_COMMIT_OK) {
+			if (j->stored == MKD_COMMIT_FAILED)
 				atomic_fetch_add(&d->metrics.store_errors, 1);
-			mkd_log("session %s: update refused: %s", s->id, err.message);
-			rc = MESHIK_EIO;
+			mkd_log("session %s: update refused: %s", s->id, j->err.message);
+			j->rc = MESHIK_EIO;
 		}
 	}
-	if (rc == MESHIK_OK) {
-		/* After the journal: what history lacks after a crash between the
-		 * two was never answered. A history that cannot be written does not
-		 * refuse an update the journal already holds: it is logged. */
-		char hmsg[256];
-		if (mkd_history_commit(s->hist, s->pose + 1, s->handles, s->handle_count, set, nset, w, pos,
-		                       client, client_name, hmsg, sizeof hmsg)) {
-			atomic_fetch_add(&d->metrics.store_errors, 1);
-			mkd_log("session %s: pose %llu not in the history: %s", s->id,
-			        (unsigned long long)s->pose + 1, hmsg);
-		}
+	char hmsg[256];
+	if (j->rc == MESHIK_OK &&
+	    mkd_history_commit(s->hist, s->pose + 1, s->handles, s->handle_count, j->set, j->nset, j->w,
+	                       j->pos, j->client, j->client_name, hmsg, sizeof hmsg)) {
+		atomic_fetch_add(&d->metrics.store_errors, 1);
+		mkd_log("session %s: pose %llu not in the history: %s", s->id,
+		        (unsigned long long)s->pose + 1, hmsg);
 	}
+}
 
-	pthread_mutex_lock(&s->lock);
-	if (rc == MESHIK_OK) {
-		free(s->handles);
-		s->handles = set;
-		s->handle_count = nset;
-		set = NULL;
-		double *tmp = s->positions;
-		s->positions = pos;
-		pos = tmp;
-		memcpy(s->weights, w, ne * sizeof *w);
-		keep_region_weights(s);
-		s->last_stats = st;
-		s->last_factor = factor;
-		s->pose++;
-		if (op->waiter) {
-			mkd_result *res = op->waiter;
-			res->positions = malloc(3 * nv * sizeof(double));
-			res->weights = malloc((ne + 1) * sizeof(double));
-			if (!res->positions || !res->weights) {
-				mkd_result_free(res);
-				fail_result(res, 503, "too_many", "out of memory");
-			} else {
-				memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
-				memcpy(res->weights, s->weights, ne * sizeof(double));
-				if (s->region_count) {
-					res->region_weights = malloc(s->region_count * ne * sizeof(double));
-					if (res->region_weights) {
-						memcpy(res->region_weights, s->region_weights, s->region_count * ne * sizeof(double));
-						res->region_count = s->region_count;
-					}
-				}
-				res->stats = st;
-				res->factor = factor;
-				res->pose = s->pose;
-				res->seq = op->seq;
-				res->status = 200;
-				res->done = 1;
-			}
-		}
-		broadcast_pose(s, op);
-	} else {
-		unsigned status;
-		const char *code;
-		mkd_status_of_meshik(rc, &status, &code);
-		if (stored != MKD_COMMIT_OK) {
-			status = 503;
-			code = stored == MKD_COMMIT_STALE ? "unavailable" : "storage";
-		}
-		if (stored == MKD_COMMIT_STALE)
-			snprintf(err.message, sizeof err.message,
-			         "session %s moved to another replica: retry (through the load balancer)",
-			         s->id);
-		if (op->waiter)
-			fail_result(op->waiter, (int)status, code, err.message);
-		broadcast_error(s, op, code, err.message);
-		if (!op->waiter && !s->closed)
-			mkd_log("session %s: update rejected: %s: %s", s->id, code, err.message);
+/* The HTTP waiter's copy of the pose just committed. s->lock held. */
+static void answer_waiter(mkd_session *s, const mkd_job *j, mkd_result *res)
+{
+	size_t nv = s->model->vertex_count, ne = s->model->example_count;
+	res->positions = malloc(3 * nv * sizeof(double));
+	res->weights = malloc((ne + 1) * sizeof(double));
+	if (!res->positions || !res->weights) {
+		mkd_result_free(res);
+		fail_result(res, 503, "too_many", "out of memory");
+		return;
 	}
+	memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
+	memcpy(res->weights, s->weights, ne * sizeof(double));
+	if (s->region_count) {
+		res->region_weights = malloc(s->region_count * ne * sizeof(double));
+		if (res->region_weights) {
+			memcpy(res->region_weights, s->region_weights, s->region_count * ne * sizeof(double));
+			res->region_count = s->region_count;
+		}
+	}
+	res->stats = j->st;
+	res->factor = j->factor;
+	res->pose = s->pose;
+	res->seq = j->op->seq;
+	res->status = 200;
+	res->done = 1;
+}
+
+/* Makes the job the committed state and tells everyone. s->lock held. */
+static void commit_job(mkd_session *s, mkd_job *j)
+{
+	free(s->handles);
+	s->handles = j->set;
+	s->handle_count = j->nset;
+	j->set = NULL;
+	double *tmp = s->positions;
+	s->positions = j->pos;
+	j->pos = tmp;
+	memcpy(s->weights, j->w, s->model->example_count * sizeof *j->w);
+	keep_region_weights(s);
+	s->last_stats = j->st;
+	s->last_factor = j->factor;
+	s->pose++;
+	if (j->op->waiter)
+		answer_waiter(s, j, j->op->waiter);
+	broadcast_pose(s, j->op);
+}
+
+/* Tells the waiter and the clients why the job failed. s->lock held. */
+static void fail_job(mkd_session *s, mkd_job *j)
+{
+	unsigned status;
+	const char *code;
+	mkd_status_of_meshik(j->rc, &status, &code);
+	if (j->stored != MKD_COMMIT_OK) {
+		status = 503;
+		code = j->stored == MKD_COMMIT_STALE ? "unavailable" : "storage";
+	}
+	if (j->stored == MKD_COMMIT_STALE)
+		snprintf(j->err.message, sizeof j->err.message,
+		         "session %s moved to another replica: retry (through the load balancer)", s->id);
+	if (j->op->waiter)
+		fail_result(j->op->waiter, (int)status, code, j->err.message);
+	broadcast_error(s, j->op, code, j->err.message);
+	if (!j->op->waiter && !s->closed)
+		mkd_log("session %s: update rejected: %s: %s", s->id, code, j->err.message);
+}
+
+/* Runs one operation of s (s->running is ours). */
+static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
+{
+	mkd_job j = {.err = {0, ""}};
+	if (take_op(s, &j))
+		return;
+	solve_job(d, s, ws, ws_reported, &j);
+	store_job(d, s, &j);
+	pthread_mutex_lock(&s->lock);
+	if (j.rc == MESHIK_OK)
+		commit_job(s, &j);
+	else
+		fail_job(s, &j);
 	pthread_cond_broadcast(&s->cond);
 	s->running = 0;
 	schedule(s);
 	pthread_mutex_unlock(&s->lock);
-	free(set);
-	free(pos);
-	free(w);
-	op_free(op);
-	if (stored == MKD_COMMIT_STALE) {
+	free(j.set);
+	free(j.pos);
+	free(j.w);
+	op_free(j.op);
+	if (j.stored == MKD_COMMIT_STALE) {
 		/* Stale here: the registry's next lookup drops this copy and loads
 		 * the current state from the store, and the WebSocket clients
 		 * reconnect to where the load balancer sends them now. */
