@@ -835,14 +835,18 @@ static void *worker_main(void *arg)
 
 int mkd_pool_start(mkd_daemon *d, int threads)
 {
-	pthread_mutex_init(&d->pool_lock, NULL);
-	pthread_cond_init(&d->pool_cond, NULL);
-	pthread_cond_init(&d->pool_idle, NULL);
-	d->workers = calloc((size_t)threads, sizeof *d->workers);
-	if (!d->workers)
+	if (!d->pool_started) {
+		pthread_mutex_init(&d->pool_lock, NULL);
+		pthread_cond_init(&d->pool_cond, NULL);
+		pthread_cond_init(&d->pool_idle, NULL);
+		d->pool_started = 1;
+	}
+	pthread_t *nw = realloc(d->workers, (size_t)(d->worker_count + threads + 1) * sizeof *nw);
+	if (!nw)
 		return -1;
+	d->workers = nw;
 	for (int i = 0; i < threads; i++) {
-		if (pthread_create(&d->workers[i], NULL, worker_main, d) != 0)
+		if (pthread_create(&d->workers[d->worker_count], NULL, worker_main, d) != 0)
 			return -1;
 		d->worker_count++;
 	}

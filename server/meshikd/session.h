@@ -110,6 +110,8 @@ size_t mkd_history_note_count(mkd_history *h);
 /* One note as the JSON object of the "note" message's "note" field. */
 void mkd_note_json(const mkd_note *n, struct mmsg_buf *b);
 
+/* Starts `threads` more workers (0: only sets the pool up; sessions then
+ * queue until workers are added). 0, or -1. */
 int mkd_pool_start(mkd_daemon *d, int threads);
 /* Waits until no session is queued or running, then stops the workers. */
 void mkd_pool_stop(mkd_daemon *d);

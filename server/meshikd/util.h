@@ -179,6 +179,7 @@ struct mkd_daemon {
 	int pool_stop;
 	pthread_t *workers;
 	int worker_count;
+	int pool_started;         /* its locks are set up (mkd_pool_start may add workers) */
 
 	/* WebSocket connections (ws.c), under ws_lock. */
 	pthread_mutex_t ws_lock;
