@@ -76,7 +76,8 @@ const char *mkd_req_token(mkd_request *r);
 int mkd_req_accepts(mkd_request *r, const char *type);
 /* Content-Type without parameters, lowercased into buf; "" if absent. */
 const char *mkd_req_content_type(mkd_request *r, char *buf, size_t size);
-enum MHD_Result mkd_ep_models(mkd_request *r);        /* /v1/models[/{id}[/mesh]] */
+enum MHD_Result mkd_ep_models(mkd_request *r);        /* /v1/models[/{id}] */
+enum MHD_Result mkd_ep_model_mesh(mkd_request *r);    /* /v1/models/{id}/mesh */
 enum MHD_Result mkd_ep_sessions(mkd_request *r);      /* /v1/sessions[/{id}] */
 enum MHD_Result mkd_ep_handles(mkd_request *r);       /* /v1/sessions/{id}/handles */
 enum MHD_Result mkd_ep_mesh(mkd_request *r);          /* /v1/sessions/{id}/mesh */
@@ -100,13 +101,13 @@ enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_res
 int mkd_req_pose_acceptable(mkd_request *r);
 
 /* Common session lookup for session endpoints: finds r->id (loading it
- * from the store if need be), checks that the token's role is at least
- * `need` (MKD_ROLE_*: 401 without a valid token, 403 below the role), and
- * makes a restored session ready. On failure queues the error and returns
- * NULL (*rv holds the MHD result). Returns a retained session; *role (may
- * be NULL) gets the token's role. */
-mkd_session *mkd_ep_session_auth(mkd_request *r, int need, int *role, enum MHD_Result *rv);
-#define MKD_AUTH_NO_READY 0x100 /* or'ed into need: do not make it ready (DELETE) */
+ * from the store if need be), checks that the token's role is at least the
+ * route's (r->route->role, MKD_ROLE_*: 401 without a valid token, 403
+ * below the role), and makes a restored session ready. On failure queues
+ * the error and returns NULL (*rv holds the MHD result). Returns a
+ * retained session; *role (may be NULL) gets the token's role. */
+mkd_session *mkd_ep_session(mkd_request *r, int *role, enum MHD_Result *rv);
+#define MKD_AUTH_NO_READY 0x100 /* or'ed into a route's role: do not make it ready (DELETE) */
 
 /* ws.c: WebSocket connections after the upgrade (mkd_ep_ws). */
 void mkd_ws_init(mkd_daemon *d);
@@ -117,13 +118,14 @@ void mkd_ws_shutdown(mkd_daemon *d, int wait_ms);
  * checks it and answers 405 itself), the path pattern ("{id}": a model or
  * session id into r->id, "{n}": into r->sub; "/" then "*" matches any rest; a
  * NULL handler answers 404), the metrics family, the handler, and whether the server's API key
- * is needed (--api-key-file). Session roles are checked by each handler
- * (mkd_ep_session_auth), since they vary by method. */
+ * is needed (--api-key-file), and the role a session endpoint's token needs
+ * (mkd_ep_session; a method of its own line when it differs). */
 typedef struct mkd_route {
 	const char *method;
 	const char *pattern;
 	mkd_endpoint ep;
 	enum MHD_Result (*handler)(mkd_request *r);
+	int role;                /* MKD_ROLE_* (| MKD_AUTH_NO_READY) a session token needs; -1: none */
 	int api_key;
 } mkd_route;
 /* The route of r's method and path (fills r->id, r->sub); the last line

@@ -94,7 +94,7 @@ enum MHD_Result mkd_ep_export(mkd_request *r)
 	if (mkd_req_uint_arg(r, "fps", 30, 1, 240, &fps))
 		return mkd_reply_error(r, 400, "bad_request", "fps must be an integer 1..240");
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, NULL, &rv);
+	mkd_session *s = mkd_ep_session(r, NULL, &rv);
 	if (!s)
 		return rv;
 	uint64_t first, last;

@@ -22,7 +22,7 @@ enum MHD_Result mkd_ep_history(mkd_request *r)
 		return mkd_reply_error(r, 400, "bad_request", "limit must be an integer 1..%d",
 		                       HISTORY_LIMIT_MAX);
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, NULL, &rv);
+	mkd_session *s = mkd_ep_session(r, NULL, &rv);
 	if (!s)
 		return rv;
 	uint64_t first, last, next;

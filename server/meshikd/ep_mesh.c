@@ -115,7 +115,7 @@ enum MHD_Result mkd_ep_mesh(mkd_request *r)
 	if (strcmp(r->method, "GET"))
 		return mkd_reply_error(r, 405, "method_not_allowed", "%s %s: use GET", r->method, r->url);
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, NULL, &rv);
+	mkd_session *s = mkd_ep_session(r, NULL, &rv);
 	if (!s)
 		return rv;
 	mkd_result res;

@@ -1,6 +1,7 @@
 /*
  * ep_models.c - /v1/models: upload (JSON, multipart with OBJ/OFF/Draco
- * parts, a raw Draco body), list, describe, delete, and the reference mesh.
+ * parts, a raw Draco body), list, describe, delete (the reference mesh:
+ * ep_model_mesh.c).
  */
 #include <math.h>
 #include <stdio.h>
@@ -241,35 +242,6 @@ done:
 	return rv;
 }
 
-static enum MHD_Result model_mesh(mkd_request *r, mkd_model *m)
-{
-	meshik_error err = {0, ""};
-	if (mkd_model_ensure(r->d, m, &err)) {
-		unsigned st;
-		const char *code;
-		mkd_status_of_meshik(err.code, &st, &code);
-		return mkd_reply_error(r, st, code, "%s", err.message);
-	}
-	mmsg_buf b = {0};
-	mmsg_buf_append_lit(&b, "{\"id\":");
-	mmsg_json_string(&b, m->id);
-	mmsg_buf_append_lit(&b, ",\"positions\":");
-	mmsg_json_doubles(&b, meshik_model_reference(m->model), 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-	mmsg_buf_append_lit(&b, ",\"triangles\":[");
-	const uint32_t *t = meshik_model_triangles(m->model);
-	char num[16];
-	for (size_t i = 0; i < 3 * m->triangle_count; i++) {
-		int n = snprintf(num, sizeof num, i ? ",%u" : "%u", t[i]);
-		mmsg_buf_append(&b, num, (size_t)n);
-	}
-	mmsg_buf_append_lit(&b, "]}");
-	if (b.failed) {
-		mmsg_buf_free(&b);
-		return mkd_reply_error(r, 503, "too_many", "out of memory");
-	}
-	return mkd_reply_bytes(r, 200, "application/json", b.data, b.len);
-}
-
 enum MHD_Result mkd_ep_models(mkd_request *r)
 {
 	mkd_daemon *d = r->d;
@@ -305,11 +277,7 @@ enum MHD_Result mkd_ep_models(mkd_request *r)
 	if (!m)
 		return mkd_reply_error(r, 404, "not_found", "no model '%s'", r->id);
 	enum MHD_Result rv;
-	if (r->ep == MKD_EP_MODEL_MESH) {
-		rv = strcmp(method, "GET") ? mkd_reply_error(r, 405, "method_not_allowed",
-		                                             "%s %s: use GET", method, r->url)
-		                           : model_mesh(r, m);
-	} else if (!strcmp(method, "GET")) {
+	if (!strcmp(method, "GET")) {
 		rv = mkd_reply_cjson(r, 200, model_summary(m));
 	} else if (!strcmp(method, "DELETE")) {
 		rv = mkd_registry_delete_model(d, r->id) == 0

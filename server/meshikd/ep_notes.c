@@ -150,7 +150,7 @@ enum MHD_Result mkd_ep_notes(mkd_request *r)
 		                       r->url);
 	enum MHD_Result rv;
 	int role;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, &role, &rv);
+	mkd_session *s = mkd_ep_session(r, &role, &rv);
 	if (!s)
 		return rv;
 	rv = get ? list_notes(r, s) : add_note(r, s, role);

@@ -26,7 +26,7 @@ enum MHD_Result mkd_ep_pose(mkd_request *r)
 		                       "poses/{n}: n must be a pose number 1 .. 10^16 (pose 0 is the "
 		                       "reference: GET /v1/models/{id}/mesh)");
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, NULL, &rv);
+	mkd_session *s = mkd_ep_session(r, NULL, &rv);
 	if (!s)
 		return rv;
 	if (!mkd_req_pose_acceptable(r)) {

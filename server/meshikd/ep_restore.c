@@ -15,7 +15,7 @@ enum MHD_Result mkd_ep_restore(mkd_request *r)
 	if (strcmp(r->method, "POST"))
 		return mkd_reply_error(r, 405, "method_not_allowed", "%s %s: use POST", r->method, r->url);
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_EDITOR, NULL, &rv);
+	mkd_session *s = mkd_ep_session(r, NULL, &rv);
 	if (!s)
 		return rv;
 	cJSON *o = cJSON_ParseWithLength(r->body ? r->body : "", r->body_len);

@@ -3,7 +3,7 @@
  * its state, delete it.
  *
  * A session's token (128 bits from getrandom) is returned once, at
- * creation; every other session endpoint checks it (mkd_ep_session_auth)
+ * creation; every other session endpoint checks it (mkd_ep_session)
  * in constant time. The session list is not exposed: ids are random (64
  * bits), and a list would hand them out.
  */
@@ -18,8 +18,13 @@
 #include "mmsg.h"
 #include "mreq.h"
 
-mkd_session *mkd_ep_session_auth(mkd_request *r, int need, int *role_out, enum MHD_Result *rv)
+mkd_session *mkd_ep_session(mkd_request *r, int *role_out, enum MHD_Result *rv)
 {
+	int need = r->route->role;
+	if (need < 0) { /* a handler asked on a line of the route table without a role */
+		*rv = mkd_reply_error(r, 500, "internal", "%s %s has no session role", r->method, r->url);
+		return NULL;
+	}
 	int no_ready = need & MKD_AUTH_NO_READY;
 	need &= ~MKD_AUTH_NO_READY;
 	mkd_session *s = mkd_registry_find_session(r->d, r->id);
@@ -160,8 +165,7 @@ enum MHD_Result mkd_ep_sessions(mkd_request *r)
 		                       r->method, r->url);
 	enum MHD_Result rv;
 	int get = !strcmp(r->method, "GET"), role;
-	mkd_session *s = mkd_ep_session_auth(
-	    r, get ? MKD_ROLE_VIEWER : (MKD_ROLE_OWNER | MKD_AUTH_NO_READY), &role, &rv);
+	mkd_session *s = mkd_ep_session(r, &role, &rv);
 	if (!s)
 		return rv;
 	if (get) {

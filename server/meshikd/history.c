@@ -757,14 +757,3 @@ void mkd_history_notes_json(mkd_history *h, uint64_t from, size_t limit, mmsg_bu
 	}
 	mmsg_buf_append_lit(b, "]");
 }
-
-size_t mkd_history_note_count(mkd_history *h)
-{
-	if (!h)
-		return 0;
-	pthread_mutex_lock(&h->lock);
-	ensure_loaded(h);
-	size_t n = h->note_count;
-	pthread_mutex_unlock(&h->lock);
-	return n;
-}

@@ -106,7 +106,6 @@ int mkd_history_add_note(mkd_history *h, uint64_t pose, long long vertex, const 
 /* Notes from id `from`, at most limit, as a JSON array. */
 void mkd_history_notes_json(mkd_history *h, uint64_t from, size_t limit, struct mmsg_buf *b,
                             size_t *total, uint64_t *next);
-size_t mkd_history_note_count(mkd_history *h);
 /* One note as the JSON object of the "note" message's "note" field. */
 void mkd_note_json(const mkd_note *n, struct mmsg_buf *b);
 

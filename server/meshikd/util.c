@@ -167,14 +167,6 @@ const char *mkd_role_name(int role)
 	return role >= 0 && role < MKD_ROLE_COUNT ? role_names[role] : "none";
 }
 
-int mkd_role_parse(const char *s)
-{
-	for (int r = 0; s && r < MKD_ROLE_COUNT; r++)
-		if (!strcmp(s, role_names[r]))
-			return r;
-	return -1;
-}
-
 void mkd_status_of_meshik(int meshik_code, unsigned *status, const char **code)
 {
 	switch (meshik_code) {

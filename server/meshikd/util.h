@@ -118,8 +118,6 @@ typedef struct mkd_file_version {
 enum { MKD_ROLE_OWNER = 0, MKD_ROLE_EDITOR = 1, MKD_ROLE_VIEWER = 2, MKD_ROLE_COUNT = 3 };
 /* "owner" | "editor" | "viewer", "none" out of range. */
 const char *mkd_role_name(int role);
-/* The role named s, or -1. */
-int mkd_role_parse(const char *s);
 
 /* One handle: a vertex, its target, and who set it. */
 typedef struct mkd_handle {

@@ -731,7 +731,7 @@ enum MHD_Result mkd_ep_ws(mkd_request *r)
 		return mkd_reply_error(r, 400, "bad_request", "%s", msg);
 	enum MHD_Result rv;
 	int role;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, &role, &rv);
+	mkd_session *s = mkd_ep_session(r, &role, &rv);
 	if (!s)
 		return rv;
 	int format = MKD_FMT_FLOAT32, bits = 14;
