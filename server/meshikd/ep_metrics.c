@@ -3,6 +3,7 @@
  * GET /healthz.
  */
 #include <dirent.h>
+#include <stddef.h>
 #include <stdarg.h>
 #include <time.h>
 #include <stdio.h>
@@ -123,130 +124,132 @@ static void proc_status(long *rss_kb, long *threads)
 	fclose(f);
 }
 
+/* The plain counters of mkd_metrics: name, help, field. */
+static const struct counter {
+	const char *name, *help;
+	size_t field;
+} counters[] = {
+	{"meshikd_solve_errors_total", "Solves that failed (bad handles, numeric).", offsetof(mkd_metrics, solve_errors)},
+	{"meshikd_cache_hits_total", "Factor cache lookups that found a factor.", offsetof(mkd_metrics, cache_hits)},
+	{"meshikd_cache_misses_total", "Factor cache lookups that found none.", offsetof(mkd_metrics, cache_misses)},
+	{"meshikd_cache_evictions_total", "Factors evicted under --cache-mb.", offsetof(mkd_metrics, cache_evictions)},
+	{"meshikd_cache_inserts_total", "Factors inserted into the cache.", offsetof(mkd_metrics, cache_inserts)},
+	{"meshikd_sessions_created_total", "Sessions created.", offsetof(mkd_metrics, sessions_created)},
+	{"meshikd_websocket_connections_total", "WebSocket connections accepted.", offsetof(mkd_metrics, ws_connections_total)},
+	{"meshikd_websocket_messages_received_total", "WebSocket messages received.", offsetof(mkd_metrics, ws_messages_in)},
+	{"meshikd_websocket_frames_sent_total", "WebSocket messages sent.", offsetof(mkd_metrics, ws_frames_out)},
+	{"meshikd_websocket_updates_coalesced_total", "Updates merged into a pending one instead of queued.",
+	 offsetof(mkd_metrics, ws_coalesced)},
+	{"meshikd_websocket_poses_dropped_total", "Unsent poses replaced by a newer one for a slow reader.",
+	 offsetof(mkd_metrics, ws_dropped_frames)},
+	{"meshikd_store_skipped_total", "Corrupt or partial files of --data-dir skipped (or torn journal tails dropped).",
+	 offsetof(mkd_metrics, store_skipped)},
+	{"meshikd_store_errors_total", "Writes to --data-dir that failed (the model, session or update was refused).",
+	 offsetof(mkd_metrics, store_errors)},
+	{"meshikd_store_loads_total", "Models and sessions rebuilt from --data-dir on first use.",
+	 offsetof(mkd_metrics, store_loads)},
+};
+
+static void gauge(mmsg_buf *b, const char *name, const char *text, long long v)
+{
+	help(b, name, "gauge", text);
+	line(b, "%s %lld\n", name, v);
+}
+
+/* Requests by endpoint and status, and the solve latency histogram. */
+static void request_and_solve_counts(mkd_metrics *m, mmsg_buf *b)
+{
+	help(b, "meshikd_requests_total", "counter", "HTTP requests by endpoint and status.");
+	for (int e = 0; e < MKD_EP_COUNT; e++)
+		for (int s = 0; s < MKD_STATUS_SLOTS; s++) {
+			unsigned long long v = atomic_load(&m->requests[e][s]);
+			if (v)
+				line(b, "meshikd_requests_total{endpoint=\"%s\",status=\"%u\"} %llu\n",
+				     mkd_endpoint_name((mkd_endpoint)e), mkd_metrics_status_at(s), v);
+		}
+	help(b, "meshikd_solve_duration_seconds", "histogram",
+	     "Wall time of one solve (handles to pose) on a worker.");
+	unsigned long long cum = 0;
+	for (int i = 0; i < MKD_HIST_BUCKETS; i++) {
+		cum += atomic_load(&m->solve_hist[i]);
+		line(b, "meshikd_solve_duration_seconds_bucket{le=\"%g\"} %llu\n",
+		     mkd_hist_bounds_ms[i] / 1000.0, cum);
+	}
+	cum += atomic_load(&m->solve_hist[MKD_HIST_BUCKETS]);
+	line(b, "meshikd_solve_duration_seconds_bucket{le=\"+Inf\"} %llu\n", cum);
+	line(b, "meshikd_solve_duration_seconds_sum %.6f\n", atomic_load(&m->solve_sum_us) / 1e6);
+	line(b, "meshikd_solve_duration_seconds_count %llu\n", cum);
+	for (size_t i = 0; i < sizeof counters / sizeof *counters; i++) {
+		help(b, counters[i].name, "counter", counters[i].help);
+		line(b, "%s %llu\n", counters[i].name,
+		     atomic_load((atomic_ullong *)((char *)m + counters[i].field)));
+	}
+	help(b, "meshikd_factorizations_total", "counter",
+	     "Factors built by solvers: full factorizations and CHOLMOD modifications.");
+	line(b, "meshikd_factorizations_total{kind=\"full\"} %llu\n", atomic_load(&m->factor_full));
+	line(b, "meshikd_factorizations_total{kind=\"modified\"} %llu\n", atomic_load(&m->factor_modified));
+}
+
+/* What is there now: cache, workers, models, sessions, connections. */
+static void load_gauges(mkd_daemon *d, mmsg_buf *b)
+{
+	size_t entries, bytes, cap, queued;
+	mkd_cache_stats(d->cache, &entries, &bytes, &cap);
+	gauge(b, "meshikd_cache_entries", "Factors held by the cache.", (long long)entries);
+	gauge(b, "meshikd_cache_bytes", "Bytes of the factors held by the cache.", (long long)bytes);
+	gauge(b, "meshikd_cache_capacity_bytes", "The cache cap (--cache-mb).", (long long)cap);
+	int busy;
+	mkd_pool_load(d, &busy, &queued);
+	gauge(b, "meshikd_solves_in_progress", "Workers solving right now.", busy);
+	gauge(b, "meshikd_sessions_queued", "Sessions waiting for a worker.", (long long)queued);
+	gauge(b, "meshikd_models", "Models loaded.", (long long)mkd_registry_model_count(d));
+	gauge(b, "meshikd_sessions", "Sessions open.", (long long)mkd_registry_session_count(d));
+	gauge(b, "meshikd_websocket_clients", "WebSocket clients connected.", atomic_load(&d->metrics.ws_clients));
+	gauge(b, "meshikd_http_requests_in_flight", "HTTP requests being served.",
+	      atomic_load(&d->metrics.http_in_flight));
+	long rss_kb, threads;
+	proc_status(&rss_kb, &threads);
+	gauge(b, "meshikd_resident_memory_bytes", "Resident set size (/proc/self/status).", (long long)rss_kb * 1024);
+	gauge(b, "meshikd_open_fds", "Open file descriptors.", count_fds());
+	gauge(b, "meshikd_threads", "Threads of the process.", threads);
+}
+
+/* This replica's name as a label (escaping backslash, double quote, newline). */
+static void replica_info(mkd_daemon *d, mmsg_buf *b)
+{
+	const char *replica = mkd_replica(d);
+	if (!replica)
+		return;
+	help(b, "meshikd_replica_info", "gauge", "This replica's name (--replica), always 1.");
+	mmsg_buf_append_lit(b, "meshikd_replica_info{replica=\"");
+	for (const char *c = replica; *c; c++) {
+		if (*c == '\\' || *c == '"')
+			mmsg_buf_append_lit(b, "\\");
+		if (*c == '\n')
+			mmsg_buf_append_lit(b, "\\n");
+		else
+			mmsg_buf_append(b, c, 1);
+	}
+	mmsg_buf_append_lit(b, "\"} 1\n");
+}
+
 enum MHD_Result mkd_ep_metrics(mkd_request *r)
 {
 	if (strcmp(r->method, "GET"))
 		return mkd_reply_error(r, 405, "method_not_allowed", "%s /metrics: use GET", r->method);
 	mkd_daemon *d = r->d;
-	mkd_metrics *m = &d->metrics;
 	mmsg_buf b = {0};
-	help(&b, "meshikd_requests_total", "counter", "HTTP requests by endpoint and status.");
-	for (int e = 0; e < MKD_EP_COUNT; e++)
-		for (int s = 0; s < MKD_STATUS_SLOTS; s++) {
-			unsigned long long v = atomic_load(&m->requests[e][s]);
-			if (v)
-				line(&b, "meshikd_requests_total{endpoint=\"%s\",status=\"%u\"} %llu\n",
-				     mkd_endpoint_name((mkd_endpoint)e), mkd_metrics_status_at(s), v);
-		}
-	help(&b, "meshikd_solve_duration_seconds", "histogram",
-	     "Wall time of one solve (handles to pose) on a worker.");
-	unsigned long long cum = 0;
-	for (int i = 0; i < MKD_HIST_BUCKETS; i++) {
-		cum += atomic_load(&m->solve_hist[i]);
-		line(&b, "meshikd_solve_duration_seconds_bucket{le=\"%g\"} %llu\n",
-		     mkd_hist_bounds_ms[i] / 1000.0, cum);
-	}
-	cum += atomic_load(&m->solve_hist[MKD_HIST_BUCKETS]);
-	line(&b, "meshikd_solve_duration_seconds_bucket{le=\"+Inf\"} %llu\n", cum);
-	line(&b, "meshikd_solve_duration_seconds_sum %.6f\n", atomic_load(&m->solve_sum_us) / 1e6);
-	line(&b, "meshikd_solve_duration_seconds_count %llu\n", cum);
-	help(&b, "meshikd_solve_errors_total", "counter", "Solves that failed (bad handles, numeric).");
-	line(&b, "meshikd_solve_errors_total %llu\n", atomic_load(&m->solve_errors));
-
-	size_t entries, bytes, cap;
-	mkd_cache_stats(d->cache, &entries, &bytes, &cap);
-	help(&b, "meshikd_cache_hits_total", "counter", "Factor cache lookups that found a factor.");
-	line(&b, "meshikd_cache_hits_total %llu\n", atomic_load(&m->cache_hits));
-	help(&b, "meshikd_cache_misses_total", "counter", "Factor cache lookups that found none.");
-	line(&b, "meshikd_cache_misses_total %llu\n", atomic_load(&m->cache_misses));
-	help(&b, "meshikd_cache_evictions_total", "counter", "Factors evicted under --cache-mb.");
-	line(&b, "meshikd_cache_evictions_total %llu\n", atomic_load(&m->cache_evictions));
-	help(&b, "meshikd_cache_inserts_total", "counter", "Factors inserted into the cache.");
-	line(&b, "meshikd_cache_inserts_total %llu\n", atomic_load(&m->cache_inserts));
-	help(&b, "meshikd_cache_entries", "gauge", "Factors held by the cache.");
-	line(&b, "meshikd_cache_entries %zu\n", entries);
-	help(&b, "meshikd_cache_bytes", "gauge", "Bytes of the factors held by the cache.");
-	line(&b, "meshikd_cache_bytes %zu\n", bytes);
-	help(&b, "meshikd_cache_capacity_bytes", "gauge", "The cache cap (--cache-mb).");
-	line(&b, "meshikd_cache_capacity_bytes %zu\n", cap);
-	help(&b, "meshikd_factorizations_total", "counter",
-	     "Factors built by solvers: full factorizations and CHOLMOD modifications.");
-	line(&b, "meshikd_factorizations_total{kind=\"full\"} %llu\n", atomic_load(&m->factor_full));
-	line(&b, "meshikd_factorizations_total{kind=\"modified\"} %llu\n",
-	     atomic_load(&m->factor_modified));
-
-	int busy;
-	size_t queued;
-	mkd_pool_load(d, &busy, &queued);
-	help(&b, "meshikd_solves_in_progress", "gauge", "Workers solving right now.");
-	line(&b, "meshikd_solves_in_progress %d\n", busy);
-	help(&b, "meshikd_sessions_queued", "gauge", "Sessions waiting for a worker.");
-	line(&b, "meshikd_sessions_queued %zu\n", queued);
-	help(&b, "meshikd_models", "gauge", "Models loaded.");
-	line(&b, "meshikd_models %zu\n", mkd_registry_model_count(d));
-	help(&b, "meshikd_sessions", "gauge", "Sessions open.");
-	line(&b, "meshikd_sessions %zu\n", mkd_registry_session_count(d));
-	help(&b, "meshikd_sessions_created_total", "counter", "Sessions created.");
-	line(&b, "meshikd_sessions_created_total %llu\n", atomic_load(&m->sessions_created));
-	help(&b, "meshikd_websocket_clients", "gauge", "WebSocket clients connected.");
-	line(&b, "meshikd_websocket_clients %lld\n", (long long)atomic_load(&m->ws_clients));
-	help(&b, "meshikd_websocket_connections_total", "counter", "WebSocket connections accepted.");
-	line(&b, "meshikd_websocket_connections_total %llu\n", atomic_load(&m->ws_connections_total));
-	help(&b, "meshikd_websocket_messages_received_total", "counter", "WebSocket messages received.");
-	line(&b, "meshikd_websocket_messages_received_total %llu\n", atomic_load(&m->ws_messages_in));
-	help(&b, "meshikd_websocket_frames_sent_total", "counter", "WebSocket messages sent.");
-	line(&b, "meshikd_websocket_frames_sent_total %llu\n", atomic_load(&m->ws_frames_out));
-	help(&b, "meshikd_websocket_updates_coalesced_total", "counter",
-	     "Updates merged into a pending one instead of queued.");
-	line(&b, "meshikd_websocket_updates_coalesced_total %llu\n", atomic_load(&m->ws_coalesced));
-	help(&b, "meshikd_websocket_poses_dropped_total", "counter",
-	     "Unsent poses replaced by a newer one for a slow reader.");
-	line(&b, "meshikd_websocket_poses_dropped_total %llu\n", atomic_load(&m->ws_dropped_frames));
-	help(&b, "meshikd_store_skipped_total", "counter",
-	     "Corrupt or partial files of --data-dir skipped (or torn journal tails dropped).");
-	line(&b, "meshikd_store_skipped_total %llu\n", atomic_load(&m->store_skipped));
-	help(&b, "meshikd_store_errors_total", "counter",
-	     "Writes to --data-dir that failed (the model, session or update was refused).");
-	line(&b, "meshikd_store_errors_total %llu\n", atomic_load(&m->store_errors));
-	help(&b, "meshikd_store_loads_total", "counter",
-	     "Models and sessions rebuilt from --data-dir on first use.");
-	line(&b, "meshikd_store_loads_total %llu\n", atomic_load(&m->store_loads));
-	help(&b, "meshikd_http_requests_in_flight", "gauge", "HTTP requests being served.");
-	line(&b, "meshikd_http_requests_in_flight %lld\n", (long long)atomic_load(&m->http_in_flight));
-
+	request_and_solve_counts(&d->metrics, &b);
+	load_gauges(d, &b);
 	memory_gauges(d, &b);
 	reduced_gauges(d, &b);
-	long rss_kb, threads;
-	proc_status(&rss_kb, &threads);
-	help(&b, "meshikd_resident_memory_bytes", "gauge", "Resident set size (/proc/self/status).");
-	line(&b, "meshikd_resident_memory_bytes %lld\n", (long long)rss_kb * 1024);
-	help(&b, "meshikd_open_fds", "gauge", "Open file descriptors.");
-	line(&b, "meshikd_open_fds %ld\n", count_fds());
-	help(&b, "meshikd_threads", "gauge", "Threads of the process.");
-	line(&b, "meshikd_threads %ld\n", threads);
-	help(&b, "meshikd_rate_limited_total", "counter",
-	     "HTTP requests refused with 429 (--rate-limit).");
+	help(&b, "meshikd_rate_limited_total", "counter", "HTTP requests refused with 429 (--rate-limit).");
 	line(&b, "meshikd_rate_limited_total %llu\n", mkd_ratelimit_refused(d->rl));
-	const char *replica = mkd_replica(d);
-	if (replica) {
-		help(&b, "meshikd_replica_info", "gauge", "This replica's name (--replica), always 1.");
-		mmsg_buf_append_lit(&b, "meshikd_replica_info{replica=\"");
-		/* A label value escapes backslash, double quote and newline. */
-		for (const char *c = replica; *c; c++) {
-			if (*c == '\\' || *c == '"')
-				mmsg_buf_append_lit(&b, "\\");
-			if (*c == '\n')
-				mmsg_buf_append_lit(&b, "\\n");
-			else
-				mmsg_buf_append(&b, c, 1);
-		}
-		mmsg_buf_append_lit(&b, "\"} 1\n");
-	}
-	help(&b, "meshikd_uptime_seconds", "gauge", "Seconds since start.");
+	replica_info(d, &b);
 	struct timespec ts;
 	clock_gettime(CLOCK_REALTIME, &ts);
-	line(&b, "meshikd_uptime_seconds %.3f\n",
-	     (ts.tv_sec * 1e3 + ts.tv_nsec / 1e6 - d->start_time) / 1000.0);
+	help(&b, "meshikd_uptime_seconds", "gauge", "Seconds since start.");
+	line(&b, "meshikd_uptime_seconds %.3f\n", (ts.tv_sec * 1e3 + ts.tv_nsec / 1e6 - d->start_time) / 1000.0);
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkd_reply_error(r, 503, "too_many", "out of memory");

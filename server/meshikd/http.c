@@ -419,6 +419,70 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 /* libmicrohttpd callbacks                                                  */
 /* ------------------------------------------------------------------------ */
 
+/* The first call of a request, on its headers alone: routing, the caps,
+ * the security checks, a Content-Length over the body cap. */
+static enum MHD_Result begin_request(mkd_daemon *d, mkd_request *r, size_t cap)
+{
+	r->t0 = mkd_now_ms();
+	atomic_fetch_add(&d->metrics.http_in_flight, 1);
+	r->route = mkd_route_find(r);
+	r->ep = r->route->ep;
+	if (d->sec) {
+		const char *origin = mkd_req_header(r, "Origin");
+		if (origin_listed(d->sec, origin))
+			r->cors_origin = origin; /* every answer to it gets the CORS headers */
+	}
+	if (atomic_load(&mkd_connections) > (long)d->cfg.max_connections)
+		return mkd_reply_error(r, 503, "too_many", "over the connection cap (%zu)",
+		                       d->cfg.max_connections);
+	if (atomic_load(&d->shutting_down))
+		return mkd_reply_error(r, 503, "unavailable", "the server is shutting down");
+	enum MHD_Result rv;
+	if (security_checks(r, &rv))
+		return rv;
+	const char *cl = mkd_req_header(r, "Content-Length");
+	if (cl) {
+		char *end;
+		unsigned long long v = strtoull(cl, &end, 10);
+		if (end == cl || v > cap)
+			return mkd_reply_error(r, 413, "payload_too_large",
+			                       "request body over the %zu MiB cap (--max-body-mb)",
+			                       d->cfg.max_body_mb);
+	}
+	return MHD_YES;
+}
+
+/* Appends a piece of the body; one over the cap is dropped (answered 413
+ * once the upload ends: libmicrohttpd cannot answer in its middle). */
+static enum MHD_Result take_body(mkd_request *r, const char *upload_data, size_t n, size_t cap)
+{
+	if (r->too_large || r->body_len + n > cap) {
+		/* swallow the rest (up to as much again, then close) */
+		free(r->body);
+		r->body = NULL;
+		r->body_cap = 0;
+		r->too_large = 1;
+		r->body_len += n;
+		return r->body_len > 2 * cap + (64u << 20) ? MHD_NO : MHD_YES;
+	}
+	if (r->body_len + n + 1 > r->body_cap) {
+		size_t nc = r->body_cap ? r->body_cap : 16384;
+		while (nc < r->body_len + n + 1)
+			nc *= 2;
+		if (nc > cap + 1)
+			nc = cap + 1;
+		char *nb = realloc(r->body, nc);
+		if (!nb)
+			return mkd_reply_error(r, 503, "too_many", "out of memory for the request body");
+		r->body = nb;
+		r->body_cap = nc;
+	}
+	memcpy(r->body + r->body_len, upload_data, n);
+	r->body_len += n;
+	r->body[r->body_len] = 0;
+	return MHD_YES;
+}
+
 static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const char *url,
                                   const char *method, const char *version,
                                   const char *upload_data, size_t *upload_data_size,
@@ -432,38 +496,9 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 		r = calloc(1, sizeof *r);
 		if (!r)
 			return MHD_NO;
-		r->d = d;
-		r->conn = conn;
-		r->method = method;
-		r->url = url;
-		r->t0 = mkd_now_ms();
+		r->d = d, r->conn = conn, r->method = method, r->url = url;
 		*con_cls = r;
-		atomic_fetch_add(&d->metrics.http_in_flight, 1);
-		r->route = mkd_route_find(r);
-		r->ep = r->route->ep;
-		if (d->sec) {
-			const char *origin = mkd_req_header(r, "Origin");
-			if (origin_listed(d->sec, origin))
-				r->cors_origin = origin; /* every answer to it gets the CORS headers */
-		}
-		if (atomic_load(&mkd_connections) > (long)d->cfg.max_connections)
-			return mkd_reply_error(r, 503, "too_many", "over the connection cap (%zu)",
-			                       d->cfg.max_connections);
-		if (atomic_load(&d->shutting_down))
-			return mkd_reply_error(r, 503, "unavailable", "the server is shutting down");
-		enum MHD_Result rv;
-		if (security_checks(r, &rv))
-			return rv;
-		const char *cl = mkd_req_header(r, "Content-Length");
-		if (cl) {
-			char *end;
-			unsigned long long v = strtoull(cl, &end, 10);
-			if (end == cl || v > cap)
-				return mkd_reply_error(r, 413, "payload_too_large",
-				                       "request body over the %zu MiB cap (--max-body-mb)",
-				                       d->cfg.max_body_mb);
-		}
-		return MHD_YES;
+		return begin_request(d, r, cap);
 	}
 	if (r->answered) {
 		/* An early answer (413 ...) was queued: swallow what still comes. */
@@ -473,33 +508,7 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 	if (*upload_data_size > 0) {
 		size_t n = *upload_data_size;
 		*upload_data_size = 0;
-		if (r->too_large || r->body_len + n > cap) {
-			/* libmicrohttpd cannot answer in the middle of an upload:
-			 * drop the body, swallow the rest (up to as much again, then
-			 * close), and answer 413 once it has ended. */
-			free(r->body);
-			r->body = NULL;
-			r->body_cap = 0;
-			r->too_large = 1;
-			r->body_len += n;
-			return r->body_len > 2 * cap + (64u << 20) ? MHD_NO : MHD_YES;
-		}
-		if (r->body_len + n + 1 > r->body_cap) {
-			size_t nc = r->body_cap ? r->body_cap : 16384;
-			while (nc < r->body_len + n + 1)
-				nc *= 2;
-			if (nc > cap + 1)
-				nc = cap + 1;
-			char *nb = realloc(r->body, nc);
-			if (!nb)
-				return mkd_reply_error(r, 503, "too_many", "out of memory for the request body");
-			r->body = nb;
-			r->body_cap = nc;
-		}
-		memcpy(r->body + r->body_len, upload_data, n);
-		r->body_len += n;
-		r->body[r->body_len] = 0;
-		return MHD_YES;
+		return take_body(r, upload_data, n, cap);
 	}
 	if (r->too_large)
 		return mkd_reply_error(r, 413, "payload_too_large",
