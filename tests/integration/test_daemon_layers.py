@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """test_daemon_layers.py - meshikd is a one-way stack of layers.
 
-Reads the declared order (server/meshikd/layers.txt), then from `nm` of
-every daemon object which file calls (or reads) which: every reference
-must go to a lower layer, or to a file listed earlier in the same layer,
-so the files form no cycle. Also checks that each file includes only its
-own layer's header or lower ones, that every daemon source is listed, and
-that the check itself reports a call that runs upward.
+Reads the declared order (server/meshikd/layers.txt: names or patterns
+such as ep_*.c), then from `nm` of every daemon object which file calls
+(or reads) which: a reference to a higher layer fails, and so does a cycle
+among the files of one layer, so the files form no cycle. Also checks that
+each file includes only its own layer's header or lower ones, that every
+daemon source is in a layer, and that the check itself reports an upward
+call and a cycle.
 """
+import fnmatch
 import glob
 import os
 import re
@@ -37,11 +39,32 @@ def read_layers():
     return layers
 
 
-def upward(order, edges):
-    """The references (caller, callee, symbol) that do not go strictly down
-    the total order."""
-    rank = {f: i for i, f in enumerate(order)}
-    return [(a, b, s) for a, b, s in edges if rank[b] >= rank[a]]
+def assign(layers, sources):
+    """file -> layer index: the first entry (name or pattern) that matches."""
+    out = {}
+    for f in sources:
+        for i, (_, pats) in enumerate(layers):
+            if any(fnmatch.fnmatch(f, p) for p in pats):
+                out[f] = i
+                break
+    return out
+
+
+def violations(rank, edges):
+    """The references (caller, callee, symbol) that run to a higher layer,
+    and those on a cycle among the files of one layer."""
+    bad = [(a, b, s) for a, b, s in edges if rank[b] > rank[a]]
+    same = {}
+    for a, b, _ in edges:
+        if rank[a] == rank[b]:
+            same.setdefault(a, set()).add(b)
+
+    def reaches(x, target, seen):
+        for y in same.get(x, ()):
+            if y == target or (y not in seen and not seen.add(y) and reaches(y, target, seen)):
+                return True
+        return False
+    return bad + [(a, b, s) for a, b, s in edges if rank[a] == rank[b] and reaches(b, a, set())]
 
 
 def nm_edges(files):
@@ -61,38 +84,39 @@ def nm_edges(files):
 
 def main():
     layers = read_layers()
-    order = [f for _, fs in layers for f in fs]
-    layer_of = {f: l for l, fs in layers for f in fs}
     sources = sorted(os.path.basename(p) for p in glob.glob(os.path.join(SRC, "*.c")))
-    missing = sorted(set(sources) - set(order))
-    extra = sorted(set(order) - set(sources))
-    dup = sorted({f for f in order if order.count(f) > 1})
-    report(not missing and not extra and not dup, "daemon_layers_list_complete",
-           "not listed: %s; listed but absent: %s; twice: %s" % (missing, extra, dup))
+    rank = assign(layers, sources)
+    layer_of = {f: layers[i][0] for f, i in rank.items()}
+    missing = sorted(set(sources) - set(rank))
+    names = [p for _, ps in layers for p in ps if not any(c in p for c in "*?[")]
+    extra = sorted(set(names) - set(sources))
+    report(not missing and not extra, "daemon_layers_list_complete",
+           "in no layer: %s; listed but absent: %s" % (missing, extra))
 
-    # The check reports a call that runs upward (util -> store) or across (a cycle).
-    probe = upward(["util.c", "store.c", "session.c"],
-                   [("store.c", "util.c", "mkd_log"), ("util.c", "store.c", "mkd_store_open"),
-                    ("session.c", "session.c", "x")])
-    report(probe == [("util.c", "store.c", "mkd_store_open"), ("session.c", "session.c", "x")],
-           "daemon_layers_check_reports_upward_call", "the probe gave %s" % probe)
+    # The check reports a call to a higher layer, and a cycle within one.
+    probe = violations({"util.c": 0, "store.c": 1, "a.c": 2, "b.c": 2, "c.c": 2},
+                       [("store.c", "util.c", "mkd_log"), ("util.c", "store.c", "mkd_store_open"),
+                        ("a.c", "b.c", "f"), ("b.c", "c.c", "g"), ("c.c", "a.c", "h"), ("a.c", "c.c", "k")])
+    report(sorted(probe) == sorted([("util.c", "store.c", "mkd_store_open"), ("a.c", "b.c", "f"),
+                                    ("b.c", "c.c", "g"), ("c.c", "a.c", "h"), ("a.c", "c.c", "k")]),
+           "daemon_layers_check_reports_upward_call_and_cycle", "the probe gave %s" % probe)
 
     try:
-        edges = nm_edges([f for f in order if f in sources])
+        edges = nm_edges([f for f in sources if f in rank])
     except (OSError, subprocess.CalledProcessError) as e:
         report(False, "daemon_layers_no_upward_call", "cannot read the objects in %s: %s" % (BUILD, e))
         return
-    bad = upward(order, edges)
+    bad = violations(rank, edges)
     pairs = {(a, b) for a, b, _ in edges}
     report(not bad and len(edges) > 50, "daemon_layers_no_upward_call",
-           "%d references run upward or across: %s" % (len(bad), "; ".join(
+           "%d references run upward or on a cycle: %s" % (len(bad), "; ".join(
                "%s (%s) -> %s (%s): %s" % (a, layer_of[a], b, layer_of[b], s) for a, b, s in bad[:20]))
            if bad else "only %d references found (objects not built?)" % len(edges))
     if not bad:
         print("# %d references between %d pairs of files, all downward through %s" %
               (len(edges), len(pairs), " < ".join(l for l, _ in layers)))
 
-    rank = {l: i for i, (l, _) in enumerate(layers)}
+    lrank = {l: i for i, (l, _) in enumerate(layers)}
     hdr_layer = {h: l for l, h in HEADERS.items()}
     wrong = []
     for f in sorted(glob.glob(os.path.join(SRC, "*.[ch]"))):
@@ -104,7 +128,7 @@ def main():
         with open(f) as fh:
             for inc in re.findall(r'^#include "([^"]+)"', fh.read(), re.M):
                 l = hdr_layer.get(os.path.basename(inc)) if os.path.dirname(inc) == "" else None
-                if os.path.basename(inc) in hdr_layer and (l is None or rank[l] > rank[own] or
+                if os.path.basename(inc) in hdr_layer and (l is None or lrank[l] > lrank[own] or
                                                            (name.endswith(".h") and l == own)):
                     wrong.append("%s (%s) includes %s" % (name, own, inc))
                 elif os.path.exists(os.path.join(SRC, inc)) and inc not in HEADERS.values():
