@@ -1,14 +1,6 @@
 /*
  * ep_handles.c - PUT /v1/sessions/{id}/handles: replace the handle set,
  * solve, answer the pose.
- *
- * The body is a JSON {"seq": n, "handles": [...]} (decoded and validated by
- * proto's mreq_parse_handles_body: types, range, finiteness, duplicates,
- * the --max-handles cap) or a Draco point cloud whose point-id attribute names
- * each handle's vertex (Content-Type: application/x-draco). Everything is
- * validated before the session is touched; the solve itself runs on the
- * worker pool as an operation of its own (never coalesced with another
- * request), and a failed solve leaves the previous pose in place.
  */
 #include <math.h>
 #include <stdio.h>
@@ -17,7 +9,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mreq.h"
 
@@ -26,7 +18,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 	if (strcmp(r->method, "PUT") && strcmp(r->method, "POST"))
 		return mkd_reply_error(r, 405, "method_not_allowed", "%s %s: use PUT", r->method, r->url);
 	enum MHD_Result rv;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_EDITOR, NULL, &rv);
+	mkd_session *s = mkd_ep_session(r, NULL, &rv);
 	if (!s)
 		return rv;
 	if (!mkd_req_pose_acceptable(r)) {
@@ -42,7 +34,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 	uint64_t seq = 0;
 	char msg[300];
 	if (!strcmp(ct, "application/x-draco")) {
-		int rc = mkd_handles_from_draco(s->model, r->body, r->body_len, &h, &n, msg, sizeof msg);
+		int rc = mkd_handles_from_draco(mkd_session_model(s), r->body, r->body_len, &h, &n, msg, sizeof msg);
 		if (rc) {
 			rv = rc == -3 ? mkd_reply_error(r, 422, "invalid_handles", "%s", msg)
 			     : rc == -2 ? mkd_reply_error(r, 422, "limit_exceeded", "%s", msg)
@@ -54,7 +46,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 			seq = strtoull(qs, NULL, 10);
 	} else if (!strcmp(ct, "application/json") || !ct[0] ||
 	           !strcmp(ct, "application/x-www-form-urlencoded")) {
-		mmsg_limits lim = {r->d->cfg.max_handles, (uint32_t)s->model->vertex_count};
+		mmsg_limits lim = {r->d->cfg.max_handles, (uint32_t)mkd_session_model(s)->vertex_count};
 		mreq_handles_body body;
 		mreq_error e;
 		if (mreq_parse_handles_body(r->body, r->body_len, &lim, &body, &e)) {
@@ -95,7 +87,7 @@ enum MHD_Result mkd_ep_handles(mkd_request *r)
 	if (res.status != 200)
 		rv = mkd_reply_error(r, (unsigned)res.status, res.code, "%s", res.message);
 	else
-		rv = mkd_reply_pose(r, s->model, &res, 1);
+		rv = mkd_reply_pose(r, mkd_session_model(s), &res, 1);
 	mkd_result_free(&res);
 done:
 	free(h);

@@ -2,18 +2,12 @@
  * ep_mirror.c - GET /v1/models/{id}/mirror?tolerance=: the mirror map of
  * a model's reference (mirror.c), so that every client mirrors a handle
  * onto the same vertex.
- *
- * tolerance: relative to the bounding-box diagonal, 1e-6 .. 0.1, default
- * 0.01. The answer lists, per vertex, its mirror vertex or -1 when none
- * lies within the tolerance of its image ("unmatched" lists those). The
- * model keeps the last answer, for its tolerance: the map depends on the
- * reference only.
  */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 
 /* The answer's JSON for m at tolerance rel into *b (mirror.c finds the
@@ -24,11 +18,11 @@ static int mirror_json(const mkd_model *m, double rel, mmsg_buf *b)
 	if (mkd_mirror_map(meshik_model_reference(m->model), m->vertex_count, rel, &mm))
 		return -1;
 	char num[256];
-	mmsg_buf_append(b, "{\"model\":", 9);
+	mmsg_buf_append_lit(b, "{\"model\":");
 	mmsg_json_string(b, m->id);
-	mmsg_buf_append(b, ",\"plane\":{\"point\":", 18);
+	mmsg_buf_append_lit(b, ",\"plane\":{\"point\":");
 	mmsg_json_doubles(b, mm.point, 3, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(b, ",\"normal\":", 10);
+	mmsg_buf_append_lit(b, ",\"normal\":");
 	mmsg_json_doubles(b, mm.normal, 3, MMSG_PREC_DOUBLE);
 	int k = snprintf(num, sizeof num,
 	                 "},\"relative_tolerance\":%.17g,\"tolerance\":%.17g,\"diagonal\":%.17g,"
@@ -39,13 +33,13 @@ static int mirror_json(const mkd_model *m, double rel, mmsg_buf *b)
 		k = snprintf(num, sizeof num, v ? ",%d" : "%d", mm.map[v]);
 		mmsg_buf_append(b, num, (size_t)k);
 	}
-	mmsg_buf_append(b, "],\"unmatched\":[", 15);
+	mmsg_buf_append_lit(b, "],\"unmatched\":[");
 	for (size_t v = 0, c = 0; v < m->vertex_count; v++)
 		if (mm.map[v] < 0) {
 			k = snprintf(num, sizeof num, c++ ? ",%zu" : "%zu", v);
 			mmsg_buf_append(b, num, (size_t)k);
 		}
-	mmsg_buf_append(b, "]}", 2);
+	mmsg_buf_append_lit(b, "]}");
 	free(mm.map);
 	return b->failed ? -1 : 0;
 }

@@ -1,14 +1,7 @@
 /*
  * ep_models.c - /v1/models: upload (JSON, multipart with OBJ/OFF/Draco
- * parts, a raw Draco body), list, describe, delete, and the reference mesh.
- *
- * An upload is turned into plain arrays first (a reference and its
- * examples, all in the reference's vertex order), every cap is checked
- * (--max-vertices, --max-triangles, --max-examples), and only then does
- * meshik_model_create run the once-per-model preprocessing; the model is
- * registered only if that succeeds, so a bad upload leaves no trace.
- * When no example is given, the reference is the sole example (a model
- * that can only hold its rest shape, still useful for testing handles).
+ * parts, a raw Draco body), list, describe, delete (the reference mesh:
+ * ep_model_mesh.c).
  */
 #include <math.h>
 #include <stdio.h>
@@ -17,7 +10,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mreq.h"
 #include "mws.h"
@@ -44,33 +37,21 @@ static void reduced_summary(cJSON *o, const mkd_model *m)
 	}
 }
 
+/* The stored record's fields (a model restored and not used yet reports
+ * what it had when it was made), what a session adds (one factor, shared by
+ * the sessions with its handle set, and its own state; 0 until a first
+ * solve), and the reduced models. */
 static cJSON *model_summary(const mkd_model *m)
 {
-	cJSON *o = cJSON_CreateObject();
-	cJSON_AddStringToObject(o, "id", m->id);
-	cJSON_AddStringToObject(o, "name", m->name);
-	cJSON_AddNumberToObject(o, "vertices", (double)m->vertex_count);
-	cJSON_AddNumberToObject(o, "triangles", (double)m->triangle_count);
-	cJSON_AddNumberToObject(o, "examples", (double)m->example_count);
-	cJSON_AddNumberToObject(o, "components", (double)m->component_count);
-	/* triangles of zero area in the examples (a legitimate pose; PROTOCOL.md) */
-	cJSON_AddNumberToObject(o, "collapsed_triangles", (double)m->collapsed_count);
-	/* (a model restored from the store and not used yet reports what it
-	 * had when it was made) */
-	cJSON_AddNumberToObject(o, "preprocess_ms", m->stored_preprocess_ms);
-	cJSON_AddNumberToObject(o, "memory_bytes", (double)m->stored_memory_bytes);
-	/* what a session adds: one factor (shared by the sessions with its
-	 * handle set) and its own state; 0 until a first solve */
+	mkd_model_record rec;
+	mkd_model_record_of(m, &rec);
+	cJSON *o = mkd_model_record_json(&rec);
 	cJSON_AddNumberToObject(o, "factor_bytes", (double)atomic_load(&((mkd_model *)m)->factor_bytes));
 	cJSON_AddNumberToObject(o, "session_bytes", (double)atomic_load(&((mkd_model *)m)->session_bytes));
 	reduced_summary(o, m);
-	cJSON *b = cJSON_AddObjectToObject(o, "bounds");
-	cJSON_AddItemToObject(b, "min", cJSON_CreateDoubleArray(m->bmin, 3));
-	cJSON_AddItemToObject(b, "max", cJSON_CreateDoubleArray(m->bmax, 3));
 	return o;
 }
 
-/* Creates and registers the model from a reference and aligned examples. */
 static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_meshbuf *ref,
                                     mkd_meshbuf *ex, size_t nex)
 {
@@ -110,7 +91,7 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 	/* Stored (durably) before it is registered or answered. */
 	mkd_model *m = mkd_model_new(d, mm, name);
 	char smsg[512];
-	int stored = m ? mkd_store_put_model(d, m, &desc, smsg, sizeof smsg) : -1;
+	int stored = m ? mkd_model_store(d, m, &desc, smsg, sizeof smsg) : -1;
 	free(exs);
 	if (!m)
 		return mkd_reply_error(r, 503, "too_many", "out of memory");
@@ -121,7 +102,7 @@ static enum MHD_Result create_model(mkd_request *r, const char *name, const mkd_
 		return mkd_reply_error(r, 503, "storage", "the model could not be stored: %s", smsg);
 	}
 	if (mkd_registry_insert_model(d, m)) {
-		mkd_store_delete_model(d, m);
+		mkd_store_delete_model(d, m->id, m->blob);
 		mkd_model_release(m);
 		return mkd_reply_error(r, 503, "too_many", "over the model cap (%zu, --max-models)",
 		                       d->cfg.max_models);
@@ -261,35 +242,6 @@ done:
 	return rv;
 }
 
-static enum MHD_Result model_mesh(mkd_request *r, mkd_model *m)
-{
-	meshik_error err = {0, ""};
-	if (mkd_model_ensure(r->d, m, &err)) {
-		unsigned st;
-		const char *code;
-		mkd_status_of_meshik(err.code, &st, &code);
-		return mkd_reply_error(r, st, code, "%s", err.message);
-	}
-	mmsg_buf b = {0};
-	mmsg_buf_append(&b, "{\"id\":", 6);
-	mmsg_json_string(&b, m->id);
-	mmsg_buf_append(&b, ",\"positions\":", 13);
-	mmsg_json_doubles(&b, meshik_model_reference(m->model), 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-	mmsg_buf_append(&b, ",\"triangles\":[", 14);
-	const uint32_t *t = meshik_model_triangles(m->model);
-	char num[16];
-	for (size_t i = 0; i < 3 * m->triangle_count; i++) {
-		int n = snprintf(num, sizeof num, i ? ",%u" : "%u", t[i]);
-		mmsg_buf_append(&b, num, (size_t)n);
-	}
-	mmsg_buf_append(&b, "]}", 2);
-	if (b.failed) {
-		mmsg_buf_free(&b);
-		return mkd_reply_error(r, 503, "too_many", "out of memory");
-	}
-	return mkd_reply_bytes(r, 200, "application/json", b.data, b.len);
-}
-
 enum MHD_Result mkd_ep_models(mkd_request *r)
 {
 	mkd_daemon *d = r->d;
@@ -297,7 +249,7 @@ enum MHD_Result mkd_ep_models(mkd_request *r)
 	if (r->ep == MKD_EP_MODELS) {
 		if (!strcmp(method, "GET")) {
 			size_t n;
-			mkd_store_scan_models(d); /* other replicas' uploads */
+			mkd_registry_scan_models(d); /* other replicas' uploads */
 			mkd_model **list = mkd_registry_models(d, &n);
 			cJSON *o = cJSON_CreateObject();
 			cJSON *arr = cJSON_AddArrayToObject(o, "models");
@@ -325,11 +277,7 @@ enum MHD_Result mkd_ep_models(mkd_request *r)
 	if (!m)
 		return mkd_reply_error(r, 404, "not_found", "no model '%s'", r->id);
 	enum MHD_Result rv;
-	if (r->ep == MKD_EP_MODEL_MESH) {
-		rv = strcmp(method, "GET") ? mkd_reply_error(r, 405, "method_not_allowed",
-		                                             "%s %s: use GET", method, r->url)
-		                           : model_mesh(r, m);
-	} else if (!strcmp(method, "GET")) {
+	if (!strcmp(method, "GET")) {
 		rv = mkd_reply_cjson(r, 200, model_summary(m));
 	} else if (!strcmp(method, "DELETE")) {
 		rv = mkd_registry_delete_model(d, r->id) == 0

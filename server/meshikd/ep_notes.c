@@ -1,17 +1,6 @@
 /*
  * ep_notes.c - /v1/sessions/{id}/notes: review notes on poses (every
  * role, viewers included: reviewing is their job).
- *
- *   POST {"pose": n, "vertex": i (optional), "text": "...", "author": "..."
- *        (optional; default: the token's role)} adds a note: journaled
- *        (<id>.hist) before the answer, then sent to every WebSocket
- *        client as {"type":"note","note":{...}}. 201 with the note.
- *   GET ?from=&limit= lists them by id, paged ("next": the id to ask for
- *        next, null at the end): how a late joiner catches up.
- *
- * Checks: pose 0 .. the session's pose, vertex in range, text 1 ..
- * --note-max-bytes bytes of valid UTF-8 without NUL, author at most 63
- * bytes of UTF-8, at most --max-notes notes per session.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -19,7 +8,7 @@
 
 #include <cjson/cJSON.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mws.h"
 
@@ -40,8 +29,8 @@ static enum MHD_Result list_notes(mkd_request *r, mkd_session *s)
 		return mkd_reply_error(r, 400, "bad_request", "limit must be an integer 1..%d",
 		                       NOTES_LIMIT_MAX);
 	mmsg_buf b = {0};
-	mmsg_buf_append(&b, "{\"notes\":", 9);
-	mkd_history_notes_json(s, from, (size_t)limit, &b, &total, &next);
+	mmsg_buf_append_lit(&b, "{\"notes\":");
+	mkd_history_notes_json(mkd_session_history(s), from, (size_t)limit, &b, &total, &next);
 	char num[96];
 	int k = next ? snprintf(num, sizeof num, ",\"total\":%zu,\"next\":%llu}", total,
 	                        (unsigned long long)next)
@@ -70,7 +59,7 @@ static const char *check_note(mkd_request *r, mkd_session *s, const cJSON *o, ui
 		return "the body must be a JSON object {\"pose\", \"vertex\", \"text\"}";
 	if (mkd_json_uint(jp, UINT64_MAX >> 12, pose))
 		return "\"pose\" must be a pose number";
-	if (*pose > s->pose) {
+	if (*pose > mkd_session_pose(s)) {
 		*status = 422;
 		*code = "invalid_note";
 		return "\"pose\" is beyond the session's current pose";
@@ -79,7 +68,7 @@ static const char *check_note(mkd_request *r, mkd_session *s, const cJSON *o, ui
 	if (jv && !cJSON_IsNull(jv)) {
 		if (mkd_json_uint(jv, UINT32_MAX, &v))
 			return "\"vertex\" must be a vertex index or null";
-		if (v >= s->model->vertex_count) {
+		if (v >= mkd_session_model(s)->vertex_count) {
 			*status = 422;
 			*code = "invalid_note";
 			return "\"vertex\" is out of range";
@@ -135,7 +124,7 @@ static enum MHD_Result add_note(mkd_request *r, mkd_session *s, int role)
 		    cJSON_IsNull(cJSON_GetObjectItemCaseSensitive(o, "author")))
 			author = mkd_role_name(role);
 		mmsg_buf b = {0};
-		int rc = mkd_history_add_note(s, pose, vertex, text, author, &b, msg, sizeof msg);
+		int rc = mkd_session_add_note(s, pose, vertex, text, author, &b, msg, sizeof msg);
 		if (rc == -2) {
 			rv = mkd_reply_error(r, 422, "limit_exceeded", "%s", msg);
 		} else if (rc) {
@@ -161,7 +150,7 @@ enum MHD_Result mkd_ep_notes(mkd_request *r)
 		                       r->url);
 	enum MHD_Result rv;
 	int role;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, &role, &rv);
+	mkd_session *s = mkd_ep_session(r, &role, &rv);
 	if (!s)
 		return rv;
 	rv = get ? list_notes(r, s) : add_note(r, s, role);

@@ -1,16 +1,9 @@
 /*
  * metrics.c - the daemon's counters and the solve latency histogram.
- *
- * Everything is a C11 atomic, bumped lock-free from any thread; the
- * Prometheus text rendering (ep_metrics.c) reads them without stopping
- * anyone, so a scrape never delays a solve. Requests are counted per
- * endpoint family and HTTP status (a fixed table: 12 families x the 19
- * statuses we answer with); the histogram has fixed buckets in
- * milliseconds chosen around interactive rates (1 ms .. 10 s).
  */
 #include <string.h>
 
-#include "daemon.h"
+#include "util.h"
 
 static const unsigned mkd_status_table[MKD_STATUS_SLOTS] = {
     0, 101, 200, 201, 204, 400, 401, 403, 404, 405, 406, 409, 413, 415, 422, 426, 429, 500, 503};

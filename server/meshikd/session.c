@@ -1,38 +1,7 @@
 /*
- * session.c - posing sessions: state, edits, coalescing and the worker pool.
- *
- * State. A session has a COMMITTED state (the handle set of its last
- * successful solve, the pose, weights) and a FIFO of pending OPERATIONS.
- * The handle set to solve next is always "committed state + the next
- * operation", never stored half-edited, so a failed solve simply drops the
- * operation: the previous pose and handles stay, and nothing needs undoing.
- *
- * Operations. An operation is a set of per-vertex edits (set a target,
- * remove a handle) sorted by vertex, optionally "from empty" (a replace).
- * WebSocket edits COALESCE: a new edit is merged into the last pending
- * operation if that one is a WebSocket operation, latest wins per vertex,
- * so a client sending at 120 Hz while a solve takes 20 ms finds at most
- * one operation waiting, never a queue. The operation remembers, per
- * client, the latest seq it includes, which is what each "solved" message
- * answers. An HTTP PUT is an operation of its own that is never merged
- * (each request gets the pose of exactly its handle set), with a waiter
- * that the connection thread blocks on.
- *
- * Workers. --threads threads take sessions from one FIFO. A session is in
- * the FIFO at most once and is run by at most one worker at a time (the
- * `queued` / `running` flags, under the session lock), so one session's
- * operations run in order while different sessions solve in parallel.
- * A worker runs ONE operation and then puts the session back at the tail
- * if more are pending, so a busy session cannot starve the others.
- * The solver object is touched only by the running worker, outside the
- * session lock; the lock guards the committed state, the operations and
- * the client list, and is held only for copying and for queueing messages.
- *
- * Factors. Before a solve whose handle vertex set changed, the worker asks
- * the cache (cache.c) for the factor of (model, vertex set, soft weight):
- * a hit is handed to the solver; on a miss the solver derives one (CHOLMOD
- * Modify, or a full factorization) and the result is inserted in the cache
- * for every other session with the same key.
+ * session.c - posing sessions: state, edits, coalescing (latest wins per
+ * vertex) and the worker pool; poses go to subscribers (DESIGN.md,
+ * "Sessions").
  */
 #include <math.h>
 #include <stdio.h>
@@ -40,8 +9,63 @@
 #include <string.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "session.h"
 #include "mmsg.h"
+
+struct mkd_session {
+	atomic_int refcount;
+	char id[24];
+	/* SHA-256 of each role's token: the tokens themselves are handed out
+	 * once, at creation, and neither kept nor stored. */
+	unsigned char token_hash[MKD_ROLE_COUNT][32];
+	mkd_model *model;
+	meshik_mode mode;
+	double soft_weight;
+	int regions;             /* requested region count (0/1: one weight vector); the
+	                            regions themselves are derived by the solver, never stored */
+	size_t bones;            /* "reduced": B asked for (0: the default) */
+	mkd_daemon *d;
+
+	pthread_mutex_t lock;
+	pthread_cond_t cond;     /* signalled when a solve finishes */
+
+	/* Touched only by the worker that holds `running`. NULL (and positions
+	 * NULL) for a session restored from the store until mkd_session_ready. */
+	meshik_solver *solver;
+	atomic_size_t kept_bytes; /* what the session keeps between solves */
+	pthread_mutex_t ready_lock;
+	atomic_int ready;
+
+	mkd_journal j;           /* its journal in the store (store.c) */
+	atomic_int stale;        /* a commit found another replica wrote the journal */
+
+	/* Committed state (the last successful solve), under lock. */
+	uint64_t pose;
+	mkd_handle *handles;     /* sorted by vertex */
+	size_t handle_count;
+	double *positions;       /* 3 V */
+	double *weights;         /* E (with regions: their area-weighted mean) */
+	double *region_weights;  /* region_count x E, region-major (NULL: none) */
+	size_t region_count;
+	uint32_t *region_labels; /* V: each vertex's dominant region (with region_weights) */
+	meshik_solve_stats last_stats;
+	const char *last_factor;
+
+	/* Pending operations (session.c), under lock. */
+	struct mkd_op *ops_head, *ops_tail;
+	size_t ops_count;
+	int queued, running, closed;
+
+	/* WebSocket clients, under lock. */
+	mkd_subscriber **clients;
+	size_t client_count, client_cap;
+	unsigned next_client;
+
+	struct mkd_session *pool_next; /* worker queue link (pool lock) */
+
+	/* Poses and notes (history.c), under its own lock. */
+	struct mkd_history *hist;
+};
 
 typedef struct mkd_answer {
 	char client[16];
@@ -69,33 +93,6 @@ static void op_free(mkd_op *op)
 	free(op->entries);
 	free(op->answers);
 	free(op);
-}
-
-int mkd_handle_view_init(mkd_handle_view *v, const mkd_handle *h, size_t n)
-{
-	memset(v, 0, sizeof *v);
-	v->vertices = malloc((n + 1) * sizeof *v->vertices);
-	v->positions = malloc((3 * n + 1) * sizeof *v->positions);
-	v->owners = malloc((n + 1) * sizeof *v->owners);
-	if (!v->vertices || !v->positions || !v->owners) {
-		mkd_handle_view_free(v);
-		return -1;
-	}
-	for (size_t i = 0; i < n; i++) {
-		v->vertices[i] = h[i].vertex;
-		memcpy(v->positions + 3 * i, h[i].pos, sizeof h[i].pos);
-		v->owners[i] = h[i].owner;
-	}
-	v->list = (mmsg_handle_list){n, v->vertices, v->positions, (const char *const *)v->owners};
-	return 0;
-}
-
-void mkd_handle_view_free(mkd_handle_view *v)
-{
-	free(v->vertices);
-	free(v->positions);
-	free(v->owners);
-	memset(v, 0, sizeof *v);
 }
 
 static int cmp_handle(const void *a, const void *b)
@@ -139,13 +136,6 @@ static mkd_handle *merge(const mkd_handle *base, size_t nb, const mkd_handle *ad
 /* Lifetime                                                                 */
 /* ------------------------------------------------------------------------ */
 
-static const char *const role_names[MKD_ROLE_COUNT] = {"owner", "editor", "viewer"};
-
-const char *mkd_role_name(int role)
-{
-	return role >= 0 && role < MKD_ROLE_COUNT ? role_names[role] : "none";
-}
-
 /* The parts every session has, ready or not. */
 static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode mode,
                                   double soft_weight, int regions, size_t bones)
@@ -164,8 +154,11 @@ static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode m
 	pthread_mutex_init(&s->lock, NULL);
 	pthread_cond_init(&s->cond, NULL);
 	pthread_mutex_init(&s->ready_lock, NULL);
-	pthread_mutex_init(&s->jlock, NULL);
-	s->hist = mkd_history_new(d);
+	pthread_mutex_init(&s->j.lock, NULL);
+	s->j.id = s->id;
+	s->j.vertex_count = model->vertex_count;
+	s->j.example_count = model->example_count;
+	s->hist = mkd_history_new(d, &s->j, model, mode, soft_weight);
 	if (!s->hist) {
 		mkd_session_release(s);
 		return NULL;
@@ -226,20 +219,23 @@ mkd_session *mkd_session_new(mkd_daemon *d, mkd_model *model, meshik_mode mode,
 	return s;
 }
 
-mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, meshik_mode mode,
-                                 double soft_weight, int regions, size_t bones, const char *id,
-                                 unsigned char token_hash[MKD_ROLE_COUNT][32], uint64_t pose,
-                                 mkd_handle *handles, size_t handle_count, double *weights)
+mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, mkd_stored_session *ss)
 {
-	mkd_session *s = session_alloc(d, model, mode, soft_weight, regions, bones);
-	if (!s)
+	const mkd_session_record *rec = &ss->rec;
+	mkd_session *s = session_alloc(d, model, rec->mode, rec->soft_weight, rec->regions, rec->bones);
+	if (!s) {
+		free(ss->handles);
+		free(ss->weights);
 		return NULL;
-	snprintf(s->id, sizeof s->id, "%s", id);
-	memcpy(s->token_hash, token_hash, sizeof s->token_hash);
-	s->pose = pose;
-	s->handles = handles;
-	s->handle_count = handle_count;
-	s->weights = weights;
+	}
+	snprintf(s->id, sizeof s->id, "%s", rec->id);
+	memcpy(s->token_hash, rec->token_hash, sizeof s->token_hash);
+	s->pose = ss->pose;
+	s->handles = ss->handles;
+	s->handle_count = ss->handle_count;
+	s->weights = ss->weights;
+	s->j.records = ss->records;
+	s->j.ver = ss->ver;
 	s->last_factor = "restored";
 	return s;
 }
@@ -268,7 +264,7 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 			if (nh == 0) {
 				memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
 				rc = 0;
-			} else if (mkd_store_load_pose(s->d, s, pos) == 0) {
+			} else if (mkd_store_load_pose(s->d, &s->j, s->pose, pos) == 0) {
 				rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, &err);
 				how = "pose cache";
 			} else {
@@ -345,7 +341,7 @@ void mkd_session_release(mkd_session *s)
 	pthread_mutex_destroy(&s->lock);
 	pthread_cond_destroy(&s->cond);
 	pthread_mutex_destroy(&s->ready_lock);
-	pthread_mutex_destroy(&s->jlock);
+	pthread_mutex_destroy(&s->j.lock);
 	free(s);
 }
 
@@ -392,7 +388,7 @@ void mkd_session_close(mkd_session *s, unsigned code, const char *reason)
 		op = next;
 	}
 	for (size_t i = 0; i < s->client_count; i++)
-		mkd_ws_close(s->clients[i], code, reason);
+		s->clients[i]->ops->close(s->clients[i], code, reason);
 	pthread_cond_broadcast(&s->cond);
 	pthread_mutex_unlock(&s->lock);
 }
@@ -481,16 +477,13 @@ static void broadcast_pose(mkd_session *s, const mkd_op *op)
 {
 	mmsg_buf b = {0};
 	for (size_t i = 0; i < s->client_count; i++) {
-		mkd_ws *ws = s->clients[i];
+		mkd_subscriber *ws = s->clients[i];
 		for (size_t k = 0; k < op->answer_count; k++)
-			if (!strcmp(op->answers[k].client, mkd_ws_client_id(ws))) {
-				uint64_t *inc = mkd_ws_seq_included(ws);
-				if (op->answers[k].seq > *inc)
-					*inc = op->answers[k].seq;
-			}
-		solved_message(s, &b, (uint32_t)*mkd_ws_seq_included(ws), op->answers, op->answer_count);
+			if (!strcmp(op->answers[k].client, ws->id) && op->answers[k].seq > ws->seq_included)
+				ws->seq_included = op->answers[k].seq;
+		solved_message(s, &b, (uint32_t)ws->seq_included, op->answers, op->answer_count);
 		if (!b.failed)
-			mkd_ws_send_pose(ws, b.data, b.len, s->positions, *mkd_ws_seq_included(ws), 1);
+			ws->ops->send_pose(ws, b.data, b.len, s->positions, ws->seq_included, 1);
 	}
 	mmsg_buf_free(&b);
 }
@@ -500,12 +493,12 @@ static void broadcast_error(mkd_session *s, const mkd_op *op, const char *code, 
 {
 	mmsg_buf b = {0};
 	for (size_t i = 0; i < s->client_count; i++) {
-		mkd_ws *ws = s->clients[i];
+		mkd_subscriber *ws = s->clients[i];
 		for (size_t k = 0; k < op->answer_count; k++)
-			if (!strcmp(op->answers[k].client, mkd_ws_client_id(ws))) {
+			if (!strcmp(op->answers[k].client, ws->id)) {
 				mmsg_build_ws_error(&b, op->answers[k].seq, code, msg);
 				if (!b.failed)
-					mkd_ws_send_text(ws, b.data, b.len);
+					ws->ops->send_text(ws, b.data, b.len);
 			}
 	}
 	mmsg_buf_free(&b);
@@ -537,186 +530,249 @@ static void op_client(mkd_session *s, const mkd_op *op, char *id, size_t idsz, c
 	snprintf(id, idsz, "%s", op->http || !op->answer_count ? "http" : op->answers[0].client);
 	name[0] = 0;
 	for (size_t i = 0; i < s->client_count && !op->http; i++)
-		if (!strcmp(mkd_ws_client_id(s->clients[i]), id))
-			snprintf(name, namesz, "%s", mkd_ws_client_name(s->clients[i]));
+		if (!strcmp(s->clients[i]->id, id))
+			snprintf(name, namesz, "%s", s->clients[i]->name);
 }
 
 /* Runs one operation of s (s->running is ours). */
-static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
+/* One operation on its way through a worker: the handle set it makes,
+ * the solve's outputs and how it went. */
+typedef struct mkd_job {
+	mkd_op *op;
+	mkd_handle *set;         /* committed handles + the operation */
+	size_t nset;
+	double *pos, *w;
+	meshik_solve_stats st;
+	meshik_error err;
+	const char *factor;      /* "reused" | "cached" | "modified" | "full" | "subspace" */
+	int rc;                  /* MESHIK_* */
+	mkd_commit_status stored;
+	char client[48], client_name[64];
+} mkd_job;
+
+/* Takes the next operation of s and merges it into the committed set. 0,
+ * or -1 when there is none (or s is closed): s->running is then cleared. */
+static int take_op(mkd_session *s, mkd_job *j)
 {
 	pthread_mutex_lock(&s->lock);
 	mkd_op *op = s->ops_head;
 	if (!op || s->closed) {
 		s->running = 0;
 		pthread_mutex_unlock(&s->lock);
-		return;
+		return -1;
 	}
 	s->ops_head = op->next;
 	if (!s->ops_head)
 		s->ops_tail = NULL;
 	s->ops_count--;
-	size_t nset = 0;
-	mkd_handle *set = op->from_empty ? merge(NULL, 0, op->entries, op->count, 1, &nset)
-	                                 : merge(s->handles, s->handle_count, op->entries, op->count,
-	                                         1, &nset);
-	char client[48], client_name[64];
-	op_client(s, op, client, sizeof client, client_name, sizeof client_name);
+	j->op = op;
+	j->set = op->from_empty ? merge(NULL, 0, op->entries, op->count, 1, &j->nset)
+	                        : merge(s->handles, s->handle_count, op->entries, op->count, 1, &j->nset);
+	op_client(s, op, j->client, sizeof j->client, j->client_name, sizeof j->client_name);
 	pthread_mutex_unlock(&s->lock);
+	return 0;
+}
 
+/* The factor for the handle set: the solver's own, the model's reduced
+ * model ("reduced"), or one from the cache. */
+static int prepare_factor(mkd_daemon *d, mkd_session *s, const mkd_handle_view *hv, mkd_job *j)
+{
+	int rc = MESHIK_OK;
+	if (s->mode == MESHIK_REDUCED && !meshik_solver_reduced(s->solver)) {
+		/* the model's cached reduced model, built by the first session that needs it */
+		meshik_reduced *red = mkd_model_reduced(d, s->model, s->bones, &j->err);
+		rc = red ? meshik_solver_use_reduced(s->solver, red, &j->err) : j->err.code;
+		meshik_reduced_release(red);
+	}
+	if (rc == MESHIK_OK && meshik_solver_needs_factor(s->solver)) {
+		meshik_factor *f = mkd_cache_get(d->cache, s->model->serial, hv->vertices, j->nset,
+		                                 s->soft_weight);
+		if (f) {
+			if (meshik_solver_use_factor(s->solver, f, NULL) == MESHIK_OK)
+				j->factor = "cached";
+			meshik_factor_release(f);
+		}
+	}
+	return rc;
+}
+
+/* What the solve did with the factor (meshik_solve_stats.factor_action:
+ * 0 reused, 1 modified, 2 full); a new one goes to the cache. */
+static void note_factor(mkd_daemon *d, mkd_session *s, mkd_job *j)
+{
+	enum { ACTION_REUSED = 0, ACTION_MODIFIED = 1 };
+	if (s->mode == MESHIK_REDUCED) {
+		/* no sparse factor: the handle set's subspace projector, new or kept */
+		j->factor = j->st.factor_action != ACTION_REUSED ? "subspace" : "reused";
+	} else if (j->st.factor_action != ACTION_REUSED) {
+		int modified = j->st.factor_action == ACTION_MODIFIED;
+		j->factor = modified ? "modified" : "full";
+		atomic_fetch_add(modified ? &d->metrics.factor_modified : &d->metrics.factor_full, 1);
+		meshik_factor *f = meshik_solver_factor(s->solver);
+		/* (not for a model deleted meanwhile: its entries were dropped) */
+		if (f && !atomic_load(&s->model->deleted))
+			mkd_cache_put(d->cache, s->model->serial, f);
+	}
+}
+
+/* Solves the job's handle set (s->running is ours: the solver is too). */
+static void solve_job(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported,
+                      mkd_job *j)
+{
 	size_t nv = s->model->vertex_count, ne = s->model->example_count;
 	mkd_handle_view hv = {0};
-	int hv_failed = set ? mkd_handle_view_init(&hv, set, nset) : -1;
-	double *pos = malloc(3 * nv * sizeof *pos);
-	double *w = malloc((ne + 1) * sizeof *w);
-	meshik_error err = {0, ""};
-	meshik_solve_stats st;
-	memset(&st, 0, sizeof st);
-	const char *factor = "reused";
-	int rc;
+	int hv_failed = j->set ? mkd_handle_view_init(&hv, j->set, j->nset) : -1;
+	j->pos = malloc(3 * nv * sizeof *j->pos);
+	j->w = malloc((ne + 1) * sizeof *j->w);
+	j->factor = "reused";
 	double t0 = mkd_now_ms();
-	if (hv_failed || !pos || !w) {
-		rc = MESHIK_ENOMEM;
-		snprintf(err.message, sizeof err.message, "out of memory");
+	if (hv_failed || !j->pos || !j->w) {
+		j->rc = MESHIK_ENOMEM;
+		snprintf(j->err.message, sizeof j->err.message, "out of memory");
 	} else {
-		rc = meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nset, &err);
-		if (rc == MESHIK_OK && s->mode == MESHIK_REDUCED && !meshik_solver_reduced(s->solver)) {
-			/* the model's cached reduced model, built by the first session that needs it */
-			meshik_reduced *red = mkd_model_reduced(d, s->model, s->bones, &err);
-			rc = red ? meshik_solver_use_reduced(s->solver, red, &err) : err.code;
-			meshik_reduced_release(red);
-		}
-		if (rc == MESHIK_OK && meshik_solver_needs_factor(s->solver)) {
-			meshik_factor *f =
-			    mkd_cache_get(d->cache, s->model->serial, hv.vertices, nset, s->soft_weight);
-			if (f) {
-				if (meshik_solver_use_factor(s->solver, f, NULL) == MESHIK_OK)
-					factor = "cached";
-				meshik_factor_release(f);
-			}
-		}
-		if (rc == MESHIK_OK)
-			rc = meshik_solver_solve_with(s->solver, ws, pos, w, &st, &err);
-		if (rc == MESHIK_OK && s->mode == MESHIK_REDUCED) {
-			/* no sparse factor: the handle set's subspace projector, new or kept */
-			factor = st.factor_action ? "subspace" : "reused";
-		} else if (rc == MESHIK_OK && st.factor_action != 0) {
-			factor = st.factor_action == 1 ? "modified" : "full";
-			atomic_fetch_add(st.factor_action == 1 ? &d->metrics.factor_modified
-			                                       : &d->metrics.factor_full, 1);
-			meshik_factor *f = meshik_solver_factor(s->solver);
-			/* (not for a model deleted meanwhile: its entries were dropped) */
-			if (f && !atomic_load(&s->model->deleted))
-				mkd_cache_put(d->cache, s->model->serial, f);
-		}
-		if (rc == MESHIK_OK)
+		j->rc = meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, j->nset, &j->err);
+		if (j->rc == MESHIK_OK)
+			j->rc = prepare_factor(d, s, &hv, j);
+		if (j->rc == MESHIK_OK)
+			j->rc = meshik_solver_solve_with(s->solver, ws, j->pos, j->w, &j->st, &j->err);
+		if (j->rc == MESHIK_OK) {
+			note_factor(d, s, j);
 			note_memory(s);
+		}
 		/* the worker's work space as it is now, before anyone sees the
 		 * answer (a client reading /metrics next must find it counted) */
 		long long now = (long long)meshik_workspace_memory_bytes(ws);
 		atomic_fetch_add(&d->metrics.workspace_bytes, now - *ws_reported);
 		*ws_reported = now;
 	}
-	double ms = mkd_now_ms() - t0;
-	mkd_metrics_solve(&d->metrics, ms, rc == MESHIK_OK);
+	mkd_metrics_solve(&d->metrics, mkd_now_ms() - t0, j->rc == MESHIK_OK);
 	mkd_handle_view_free(&hv);
-	int storage_failed = 0;
-	if (rc == MESHIK_OK && d->store) {
-		/* Accepted only once journaled: s->pose is written by the running
-		 * worker alone (us), so reading it here is safe. */
-		int src = mkd_store_session_commit(d, s, s->pose + 1, set, nset, w, pos, err.message,
-		                                   sizeof err.message);
-		if (src) {
-			if (src == -1)
-				atomic_fetch_add(&d->metrics.store_errors, 1);
-			mkd_log("session %s: update refused: %s", s->id, err.message);
-			storage_failed = src == -2 ? 2 : 1;
-			rc = MESHIK_EIO;
-		}
-	}
-	if (rc == MESHIK_OK) {
-		/* After the journal: what history lacks after a crash between the
-		 * two was never answered. A history that cannot be written does not
-		 * refuse an update the journal already holds: it is logged. */
-		char hmsg[256];
-		if (mkd_history_commit(s, s->pose + 1, s->handles, s->handle_count, set, nset, w, pos,
-		                       client, client_name, hmsg, sizeof hmsg)) {
-			atomic_fetch_add(&d->metrics.store_errors, 1);
-			mkd_log("session %s: pose %llu not in the history: %s", s->id,
-			        (unsigned long long)s->pose + 1, hmsg);
-		}
-	}
+}
 
-	pthread_mutex_lock(&s->lock);
-	if (rc == MESHIK_OK) {
-		free(s->handles);
-		s->handles = set;
-		s->handle_count = nset;
-		set = NULL;
-		double *tmp = s->positions;
-		s->positions = pos;
-		pos = tmp;
-		memcpy(s->weights, w, ne * sizeof *w);
-		keep_region_weights(s);
-		s->last_stats = st;
-		s->last_factor = factor;
-		s->pose++;
-		if (op->waiter) {
-			mkd_result *res = op->waiter;
-			res->positions = malloc(3 * nv * sizeof(double));
-			res->weights = malloc((ne + 1) * sizeof(double));
-			if (!res->positions || !res->weights) {
-				mkd_result_free(res);
-				fail_result(res, 503, "too_many", "out of memory");
-			} else {
-				memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
-				memcpy(res->weights, s->weights, ne * sizeof(double));
-				if (s->region_count) {
-					res->region_weights = malloc(s->region_count * ne * sizeof(double));
-					if (res->region_weights) {
-						memcpy(res->region_weights, s->region_weights, s->region_count * ne * sizeof(double));
-						res->region_count = s->region_count;
-					}
-				}
-				res->stats = st;
-				res->factor = factor;
-				res->pose = s->pose;
-				res->seq = op->seq;
-				res->status = 200;
-				res->done = 1;
-			}
+/* Journals a solved job (accepted only once journaled), then adds it to
+ * the history: what history lacks after a crash between the two was never
+ * answered, and a history that cannot be written does not refuse an update
+ * the journal already holds (it is logged). */
+static void store_job(mkd_daemon *d, mkd_session *s, mkd_job *j)
+{
+	j->stored = MKD_COMMIT_OK;
+	if (j->rc == MESHIK_OK && d->store) {
+		/* s->pose is written by the running worker alone (us): safe to read */
+		mkd_session_record rec;
+		mkd_session_record_of(s, &rec);
+		j->stored = mkd_store_session_commit(d, &s->j, &rec, s->pose + 1, j->set, j->nset, j->w,
+		                                     j->pos, j->err.message, sizeof j->err.message);
+		if (j->stored != MKD_COMMIT_OK) {
+			if (j->stored == MKD_COMMIT_FAILED)
+				atomic_fetch_add(&d->metrics.store_errors, 1);
+			mkd_log("session %s: update refused: %s", s->id, j->err.message);
+			j->rc = MESHIK_EIO;
 		}
-		broadcast_pose(s, op);
-	} else {
-		unsigned status;
-		const char *code;
-		mkd_status_of_meshik(rc, &status, &code);
-		if (storage_failed) {
-			status = 503;
-			code = storage_failed == 2 ? "unavailable" : "storage";
-		}
-		if (storage_failed == 2)
-			snprintf(err.message, sizeof err.message,
-			         "session %s moved to another replica: retry (through the load balancer)",
-			         s->id);
-		if (op->waiter)
-			fail_result(op->waiter, (int)status, code, err.message);
-		broadcast_error(s, op, code, err.message);
-		if (!op->waiter && !s->closed)
-			mkd_log("session %s: update rejected: %s: %s", s->id, code, err.message);
 	}
+	char hmsg[256];
+	if (j->rc == MESHIK_OK &&
+	    mkd_history_commit(s->hist, s->pose + 1, s->handles, s->handle_count, j->set, j->nset, j->w,
+	                       j->pos, j->client, j->client_name, hmsg, sizeof hmsg)) {
+		atomic_fetch_add(&d->metrics.store_errors, 1);
+		mkd_log("session %s: pose %llu not in the history: %s", s->id,
+		        (unsigned long long)s->pose + 1, hmsg);
+	}
+}
+
+/* The HTTP waiter's copy of the pose just committed. s->lock held. */
+static void answer_waiter(mkd_session *s, const mkd_job *j, mkd_result *res)
+{
+	size_t nv = s->model->vertex_count, ne = s->model->example_count;
+	res->positions = malloc(3 * nv * sizeof(double));
+	res->weights = malloc((ne + 1) * sizeof(double));
+	if (!res->positions || !res->weights) {
+		mkd_result_free(res);
+		fail_result(res, 503, "too_many", "out of memory");
+		return;
+	}
+	memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
+	memcpy(res->weights, s->weights, ne * sizeof(double));
+	if (s->region_count) {
+		res->region_weights = malloc(s->region_count * ne * sizeof(double));
+		if (res->region_weights) {
+			memcpy(res->region_weights, s->region_weights, s->region_count * ne * sizeof(double));
+			res->region_count = s->region_count;
+		}
+	}
+	res->stats = j->st;
+	res->factor = j->factor;
+	res->pose = s->pose;
+	res->seq = j->op->seq;
+	res->status = 200;
+	res->done = 1;
+}
+
+/* Makes the job the committed state and tells everyone. s->lock held. */
+static void commit_job(mkd_session *s, mkd_job *j)
+{
+	free(s->handles);
+	s->handles = j->set;
+	s->handle_count = j->nset;
+	j->set = NULL;
+	double *tmp = s->positions;
+	s->positions = j->pos;
+	j->pos = tmp;
+	memcpy(s->weights, j->w, s->model->example_count * sizeof *j->w);
+	keep_region_weights(s);
+	s->last_stats = j->st;
+	s->last_factor = j->factor;
+	s->pose++;
+	if (j->op->waiter)
+		answer_waiter(s, j, j->op->waiter);
+	broadcast_pose(s, j->op);
+}
+
+/* Tells the waiter and the clients why the job failed. s->lock held. */
+static void fail_job(mkd_session *s, mkd_job *j)
+{
+	unsigned status;
+	const char *code;
+	mkd_status_of_meshik(j->rc, &status, &code);
+	if (j->stored != MKD_COMMIT_OK) {
+		status = 503;
+		code = j->stored == MKD_COMMIT_STALE ? "unavailable" : "storage";
+	}
+	if (j->stored == MKD_COMMIT_STALE)
+		snprintf(j->err.message, sizeof j->err.message,
+		         "session %s moved to another replica: retry (through the load balancer)", s->id);
+	if (j->op->waiter)
+		fail_result(j->op->waiter, (int)status, code, j->err.message);
+	broadcast_error(s, j->op, code, j->err.message);
+	if (!j->op->waiter && !s->closed)
+		mkd_log("session %s: update rejected: %s: %s", s->id, code, j->err.message);
+}
+
+/* Runs one operation of s (s->running is ours). */
+static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
+{
+	mkd_job j = {.err = {0, ""}};
+	if (take_op(s, &j))
+		return;
+	solve_job(d, s, ws, ws_reported, &j);
+	store_job(d, s, &j);
+	pthread_mutex_lock(&s->lock);
+	if (j.rc == MESHIK_OK)
+		commit_job(s, &j);
+	else
+		fail_job(s, &j);
 	pthread_cond_broadcast(&s->cond);
 	s->running = 0;
 	schedule(s);
 	pthread_mutex_unlock(&s->lock);
-	free(set);
-	free(pos);
-	free(w);
-	op_free(op);
-	if (storage_failed == 2) {
-		/* Stale here: the next lookup loads the current state from the
-		 * store, and the WebSocket clients reconnect to where the load
-		 * balancer sends them now. */
-		mkd_registry_forget_session(d, s);
+	free(j.set);
+	free(j.pos);
+	free(j.w);
+	op_free(j.op);
+	if (j.stored == MKD_COMMIT_STALE) {
+		/* Stale here: the registry's next lookup drops this copy and loads
+		 * the current state from the store, and the WebSocket clients
+		 * reconnect to where the load balancer sends them now. */
+		atomic_store(&s->stale, 1);
 		mkd_session_close(s, 1001, "session moved to another replica");
 	}
 }
@@ -779,14 +835,18 @@ static void *worker_main(void *arg)
 
 int mkd_pool_start(mkd_daemon *d, int threads)
 {
-	pthread_mutex_init(&d->pool_lock, NULL);
-	pthread_cond_init(&d->pool_cond, NULL);
-	pthread_cond_init(&d->pool_idle, NULL);
-	d->workers = calloc((size_t)threads, sizeof *d->workers);
-	if (!d->workers)
+	if (!d->pool_started) {
+		pthread_mutex_init(&d->pool_lock, NULL);
+		pthread_cond_init(&d->pool_cond, NULL);
+		pthread_cond_init(&d->pool_idle, NULL);
+		d->pool_started = 1;
+	}
+	pthread_t *nw = realloc(d->workers, (size_t)(d->worker_count + threads + 1) * sizeof *nw);
+	if (!nw)
 		return -1;
+	d->workers = nw;
 	for (int i = 0; i < threads; i++) {
-		if (pthread_create(&d->workers[i], NULL, worker_main, d) != 0)
+		if (pthread_create(&d->workers[d->worker_count], NULL, worker_main, d) != 0)
 			return -1;
 		d->worker_count++;
 	}
@@ -880,7 +940,7 @@ void mkd_session_snapshot(mkd_session *s, mkd_result *res)
 	res->done = 1;
 }
 
-int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size_t count,
+int mkd_session_edit(mkd_session *s, mkd_subscriber *ws, const mkd_handle *entries, size_t count,
                      int replace, uint64_t seq)
 {
 	mkd_handle *sorted = malloc((count + 1) * sizeof *sorted);
@@ -894,7 +954,7 @@ int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size
 		free(sorted);
 		return -1;
 	}
-	*mkd_ws_seq_latest(ws) = seq;
+	ws->seq_latest = seq;
 	mkd_op *op = s->ops_tail;
 	int merged = 0;
 	if (op && !op->http) {
@@ -930,7 +990,7 @@ int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size
 		append_op(s, op);
 	}
 	/* Record the client's latest seq in the operation. */
-	const char *cid = mkd_ws_client_id(ws);
+	const char *cid = ws->id;
 	size_t k;
 	for (k = 0; k < op->answer_count; k++)
 		if (!strcmp(op->answers[k].client, cid))
@@ -954,12 +1014,12 @@ int mkd_session_edit(mkd_session *s, mkd_ws *ws, const mkd_handle *entries, size
 /* Shared sessions: join and leave                                          */
 /* ------------------------------------------------------------------------ */
 
-int mkd_session_join(mkd_session *s, mkd_ws *ws)
+int mkd_session_join(mkd_session *s, mkd_subscriber *ws)
 {
 	pthread_mutex_lock(&s->lock);
 	if (!s->closed && s->client_count == s->client_cap) {
 		size_t nc = s->client_cap ? s->client_cap * 2 : 4;
-		mkd_ws **na = realloc(s->clients, nc * sizeof *na);
+		mkd_subscriber **na = realloc(s->clients, nc * sizeof *na);
 		if (na) {
 			s->clients = na;
 			s->client_cap = nc;
@@ -971,14 +1031,14 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 	}
 	char id[16];
 	snprintf(id, sizeof id, "c%u", ++s->next_client);
-	mkd_ws_set_client_id(ws, id);
+	snprintf(ws->id, sizeof ws->id, "%s", id);
 	s->clients[s->client_count++] = ws;
 
 	mmsg_buf b = {0};
-	mmsg_build_join(&b, id, mkd_ws_client_name(ws));
+	mmsg_build_join(&b, id, ws->name);
 	for (size_t i = 0; i + 1 < s->client_count; i++)
 		if (!b.failed)
-			mkd_ws_send_text(s->clients[i], b.data, b.len);
+			s->clients[i]->ops->send_text(s->clients[i], b.data, b.len);
 
 	/* The full state for the newcomer: welcome + a positions frame. */
 	mkd_handle_view hv;
@@ -987,8 +1047,8 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 	int rc = -1;
 	if (!hv_failed && infos) {
 		for (size_t i = 0; i < s->client_count; i++) {
-			infos[i].id = mkd_ws_client_id(s->clients[i]);
-			infos[i].name = mkd_ws_client_name(s->clients[i]);
+			infos[i].id = s->clients[i]->id;
+			infos[i].name = s->clients[i]->name;
 		}
 		mmsg_welcome w = {.client = id, .session = s->id, .model = s->model->id,
 		                  .mode = meshik_mode_name(s->mode), .pose = s->pose,
@@ -997,10 +1057,10 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 		                  .clients = infos, .client_count = s->client_count,
 		                  .quant_min = s->model->has_qbox ? s->model->qbox.min : NULL,
 		                  .quant_max = s->model->has_qbox ? s->model->qbox.max : NULL,
-		                  .role = mkd_role_name(mkd_ws_role(ws)),
+		                  .role = mkd_role_name(ws->role),
 		                  .replica = s->d->cfg.replica[0] ? s->d->cfg.replica : NULL};
 		if (mmsg_build_welcome(&b, &w) == 0) {
-			mkd_ws_send_pose(ws, b.data, b.len, s->positions, 0, 0);
+			ws->ops->send_pose(ws, b.data, b.len, s->positions, 0, 0);
 			rc = 0;
 		}
 	}
@@ -1014,7 +1074,7 @@ int mkd_session_join(mkd_session *s, mkd_ws *ws)
 	return rc;
 }
 
-void mkd_session_leave(mkd_session *s, mkd_ws *ws)
+void mkd_session_leave(mkd_session *s, mkd_subscriber *ws)
 {
 	pthread_mutex_lock(&s->lock);
 	size_t i;
@@ -1025,10 +1085,164 @@ void mkd_session_leave(mkd_session *s, mkd_ws *ws)
 		memmove(s->clients + i, s->clients + i + 1, (s->client_count - i - 1) * sizeof *s->clients);
 		s->client_count--;
 		mmsg_buf b = {0};
-		if (mmsg_build_leave(&b, mkd_ws_client_id(ws)) == 0)
+		if (mmsg_build_leave(&b, ws->id) == 0)
 			for (size_t k = 0; k < s->client_count; k++)
-				mkd_ws_send_text(s->clients[k], b.data, b.len);
+				s->clients[k]->ops->send_text(s->clients[k], b.data, b.len);
 		mmsg_buf_free(&b);
 	}
 	pthread_mutex_unlock(&s->lock);
+}
+
+/* ------------------------------------------------------------------------ */
+/* What the endpoints read                                                  */
+/* ------------------------------------------------------------------------ */
+
+const char *mkd_session_id(const mkd_session *s) { return s->id; }
+mkd_model *mkd_session_model(const mkd_session *s) { return s->model; }
+mkd_history *mkd_session_history(mkd_session *s) { return s->hist; }
+
+uint64_t mkd_session_pose(mkd_session *s)
+{
+	pthread_mutex_lock(&s->lock);
+	uint64_t pose = s->pose;
+	pthread_mutex_unlock(&s->lock);
+	return pose;
+}
+
+void mkd_session_record_of(const mkd_session *s, mkd_session_record *rec)
+{
+	memset(rec, 0, sizeof *rec);
+	snprintf(rec->id, sizeof rec->id, "%s", s->id);
+	snprintf(rec->model, sizeof rec->model, "%s", s->model->id);
+	rec->mode = s->mode;
+	rec->soft_weight = s->soft_weight;
+	rec->regions = s->regions;
+	rec->bones = s->bones;
+	memcpy(rec->token_hash, s->token_hash, sizeof rec->token_hash);
+}
+
+void mkd_session_json(mkd_session *s, int role, mmsg_buf *b)
+{
+	pthread_mutex_lock(&s->lock);
+	mkd_handle_view hv;
+	if (mkd_handle_view_init(&hv, s->handles, s->handle_count) == 0) {
+		char num[64];
+		mmsg_buf_append_lit(b, "{\"id\":");
+		mmsg_json_string(b, s->id);
+		mmsg_buf_append_lit(b, ",\"model\":");
+		mmsg_json_string(b, s->model->id);
+		mmsg_buf_append_lit(b, ",\"mode\":");
+		mmsg_json_string(b, meshik_mode_name(s->mode));
+		if (s->mode == MESHIK_REDUCED) {
+			int k = snprintf(num, sizeof num, ",\"bones\":%zu", s->bones ? s->bones : (size_t)MESHIK_REDUCED_DEFAULT_BONES);
+			mmsg_buf_append(b, num, (size_t)k);
+		}
+		mmsg_buf_append_lit(b, ",\"role\":");
+		mmsg_json_string(b, mkd_role_name(role));
+		int k = snprintf(num, sizeof num, ",\"soft_weight\":%.17g,\"pose\":%llu", s->soft_weight,
+		                 (unsigned long long)s->pose);
+		mmsg_buf_append(b, num, (size_t)k);
+		mmsg_buf_append_lit(b, ",\"handles\":");
+		mmsg_json_handles(b, &hv.list);
+		mmsg_buf_append_lit(b, ",\"weights\":");
+		mmsg_json_doubles(b, s->weights, s->model->example_count, MMSG_PREC_DOUBLE);
+		k = snprintf(num, sizeof num, ",\"regions\":%d", s->regions);
+		mmsg_buf_append(b, num, (size_t)k);
+		if (s->region_count) {
+			mmsg_buf_append_lit(b, ",\"region_weights\":");
+			mmsg_json_region_weights(b, s->region_weights, s->region_count, s->model->example_count);
+			/* what a viewer colours by: each vertex's dominant region */
+			mmsg_buf_append_lit(b, ",\"region_labels\":[");
+			for (size_t v = 0; v < s->model->vertex_count; v++) {
+				uint32_t l = s->region_labels[v];
+				k = l == UINT32_MAX ? snprintf(num, sizeof num, v ? ",-1" : "-1")
+				                    : snprintf(num, sizeof num, v ? ",%u" : "%u", l);
+				mmsg_buf_append(b, num, (size_t)k);
+			}
+			mmsg_buf_append_lit(b, "]");
+		}
+		mmsg_buf_append_lit(b, ",\"clients\":[");
+		for (size_t i = 0; i < s->client_count; i++) {
+			if (i)
+				mmsg_buf_append_lit(b, ",");
+			mmsg_buf_append_lit(b, "{\"id\":");
+			mmsg_json_string(b, s->clients[i]->id);
+			mmsg_buf_append_lit(b, ",\"name\":");
+			mmsg_json_string(b, s->clients[i]->name);
+			mmsg_buf_append_lit(b, "}");
+		}
+		mmsg_buf_append_lit(b, "]");
+		size_t keep;
+		const char *storage = mkd_history_storage(s->hist, &keep);
+		k = keep ? snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\",\"keep\":%zu}",
+		                    storage, keep)
+		         : snprintf(num, sizeof num, ",\"history\":{\"storage\":\"%s\"}", storage);
+		mmsg_buf_append(b, num, (size_t)k);
+		if (s->model->has_qbox) {
+			mmsg_buf_append_lit(b, ",\"quant_box\":");
+			mmsg_json_quant_box(b, s->model->qbox.min, s->model->qbox.max);
+		}
+		mmsg_buf_append_lit(b, "}");
+	} else {
+		b->failed = 1;
+	}
+	pthread_mutex_unlock(&s->lock);
+	mkd_handle_view_free(&hv);
+}
+
+int mkd_session_add_note(mkd_session *s, uint64_t pose, long long vertex, const char *text,
+                         const char *author, mmsg_buf *note_out, char *msg, size_t msz)
+{
+	size_t at = note_out->len;
+	int rc = mkd_history_add_note(s->hist, pose, vertex, text, author, note_out, msg, msz);
+	if (rc)
+		return rc;
+	mmsg_buf out = {0};
+	mmsg_buf_append_lit(&out, "{\"type\":\"note\",\"note\":");
+	mmsg_buf_append(&out, note_out->data + at, note_out->len - at);
+	mmsg_buf_append_lit(&out, "}");
+	pthread_mutex_lock(&s->lock);
+	for (size_t i = 0; i < s->client_count && !out.failed && !note_out->failed; i++)
+		s->clients[i]->ops->send_text(s->clients[i], out.data, out.len);
+	pthread_mutex_unlock(&s->lock);
+	mmsg_buf_free(&out);
+	return 0;
+}
+
+/* ------------------------------------------------------------------------ */
+/* The session in the store                                                 */
+/* ------------------------------------------------------------------------ */
+
+int mkd_session_store(mkd_session *s, char *msg, size_t msz)
+{
+	mkd_session_record rec;
+	mkd_session_record_of(s, &rec);
+	return mkd_store_session_create(s->d, &s->j, &rec, s->pose, s->handles, s->handle_count,
+	                                s->weights, msg, msz);
+}
+
+void mkd_session_unstore(mkd_session *s)
+{
+	mkd_store_session_delete(s->d, s->id, &s->j);
+}
+
+int mkd_session_store_changed(mkd_session *s)
+{
+	int changed = mkd_store_session_changed(s->d, &s->j);
+	return changed == 0 && atomic_load(&s->stale) ? 1 : changed;
+}
+
+size_t mkd_session_kept_bytes(const mkd_session *s)
+{
+	return atomic_load(&((mkd_session *)s)->kept_bytes);
+}
+
+void mkd_pool_load(mkd_daemon *d, int *busy, size_t *queued)
+{
+	pthread_mutex_lock(&d->pool_lock);
+	*busy = d->pool_busy;
+	*queued = 0;
+	for (mkd_session *q = d->pool_head; q; q = q->pool_next)
+		(*queued)++;
+	pthread_mutex_unlock(&d->pool_lock);
 }

@@ -1,37 +1,7 @@
 /*
- * ws.c - WebSocket connections on libmicrohttpd's upgrade API.
- *
- * GET /v1/sessions/{id}/ws is checked like any session request (token,
- * session) and as an RFC 6455 upgrade (proto's mws_check_upgrade); the 101
- * answer carries Sec-WebSocket-Accept. libmicrohttpd then hands us the
- * socket in the connection's own thread (thread-per-connection mode), and
- * mkd_ws_run serves the connection there until it ends.
- *
- * One connection = one thread = one poll loop over the socket and an
- * eventfd. Reading: bytes go through proto's incremental frame parser
- * (masking, fragmentation, control frames, UTF-8, the message size cap);
- * a violation is answered with the parser's close code (1002, 1007, 1009)
- * and the connection ends. Text messages are "update"/"replace" (proto's
- * mmsg_parse_client) and become session edits (session.c coalesces them);
- * binary messages are Draco point clouds of handles (point ids = vertices).
- *
- * Writing never blocks anyone: workers and other connections append
- * complete frames to this connection's output queue under its own lock and
- * poke the eventfd; only this thread writes to the socket (non-blocking).
- * A solved pose (its JSON text plus its binary positions frame) that is
- * still waiting unsent when a newer pose arrives is REPLACED by it, so a
- * client that reads slowly (or not at all) receives the latest pose when it
- * catches up and never makes the daemon buffer a backlog. Other messages
- * are capped in total (8 MiB); a client over the cap is closed with 1008.
- *
- * Liveness: after half the idle time (--ws-idle-s) without a byte from the
- * client the server sends a ping (browsers cannot send pings themselves,
- * but answer them); a client silent for the whole idle time is closed.
- *
- * Closing: a close request (session deleted, model deleted, shutdown: 1001;
- * idle timeout: 1001) queues a close frame after what is pending, then the
- * loop waits up to 2 s for the peer's close before ending. The socket goes
- * back to libmicrohttpd with MHD_UPGRADE_ACTION_CLOSE, never close().
+ * ws.c - WebSocket connections on libmicrohttpd's upgrade API, one thread
+ * and poll loop each; a client is a session subscriber whose unsent pose
+ * is replaced by a newer one (DESIGN.md, "WebSockets").
  */
 #include <errno.h>
 #include <fcntl.h>
@@ -45,7 +15,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
-#include "daemon.h"
+#include "endpoints.h"
 #include "mmsg.h"
 #include "mws.h"
 
@@ -60,7 +30,9 @@ typedef struct out_item {
 	size_t len, off;
 } out_item;
 
+typedef struct mkd_ws mkd_ws;
 struct mkd_ws {
+	mkd_subscriber sub;      /* first: what the session sees of this client */
 	mkd_daemon *d;
 	mkd_session *s;
 	int fd;
@@ -72,21 +44,7 @@ struct mkd_ws {
 	unsigned close_code;
 	char close_reason[MWS_MAX_CLOSE_REASON + 1];
 	int format, bits;
-	char id[16];
-	char name[64];
-	int role;                /* MKD_ROLE_*: a viewer's updates are refused */
-	uint64_t seq_latest, seq_included;
 };
-
-const char *mkd_ws_client_id(const mkd_ws *ws) { return ws->id; }
-const char *mkd_ws_client_name(const mkd_ws *ws) { return ws->name; }
-void mkd_ws_set_client_id(mkd_ws *ws, const char *id)
-{
-	snprintf(ws->id, sizeof ws->id, "%s", id);
-}
-uint64_t *mkd_ws_seq_latest(mkd_ws *ws) { return &ws->seq_latest; }
-int mkd_ws_role(const mkd_ws *ws) { return ws->role; }
-uint64_t *mkd_ws_seq_included(mkd_ws *ws) { return &ws->seq_included; }
 
 static void poke(mkd_ws *ws)
 {
@@ -161,8 +119,9 @@ static uint8_t *frame(mws_opcode op, const void *payload, size_t len, size_t *ou
 	return buf;
 }
 
-void mkd_ws_send_text(mkd_ws *ws, const char *json, size_t len)
+static void send_text(mkd_subscriber *sub, const char *json, size_t len)
 {
+	mkd_ws *ws = (mkd_ws *)sub;
 	size_t n;
 	uint8_t *buf = frame(MWS_OP_TEXT, json, len, &n);
 	if (buf) {
@@ -171,11 +130,12 @@ void mkd_ws_send_text(mkd_ws *ws, const char *json, size_t len)
 	}
 }
 
-void mkd_ws_send_pose(mkd_ws *ws, const char *json, size_t len, const double *positions,
-                      uint64_t seq, int coalescable)
+static void send_pose(mkd_subscriber *sub, const char *json, size_t len,
+                      const double *positions, uint64_t seq, int coalescable)
 {
+	mkd_ws *ws = (mkd_ws *)sub;
 	size_t plen;
-	uint8_t *payload = mkd_positions_frame(ws->s->model, positions, ws->format, ws->bits,
+	uint8_t *payload = mkd_positions_frame(mkd_session_model(ws->s), positions, ws->format, ws->bits,
 	                                       (uint32_t)seq, &plen);
 	if (!payload)
 		return;
@@ -196,7 +156,7 @@ void mkd_ws_send_pose(mkd_ws *ws, const char *json, size_t len, const double *po
 	atomic_fetch_add(&ws->d->metrics.ws_frames_out, 2);
 }
 
-void mkd_ws_close(mkd_ws *ws, unsigned code, const char *reason)
+static void ws_close(mkd_ws *ws, unsigned code, const char *reason)
 {
 	pthread_mutex_lock(&ws->out_lock);
 	if (!ws->close_requested) {
@@ -208,6 +168,13 @@ void mkd_ws_close(mkd_ws *ws, unsigned code, const char *reason)
 	poke(ws);
 }
 
+static void close_sub(mkd_subscriber *sub, unsigned code, const char *reason)
+{
+	ws_close((mkd_ws *)sub, code, reason);
+}
+
+static const mkd_subscriber_ops ws_ops = {send_text, send_pose, close_sub};
+
 void mkd_ws_init(mkd_daemon *d)
 {
 	pthread_mutex_init(&d->ws_lock, NULL);
@@ -218,7 +185,7 @@ void mkd_ws_shutdown(mkd_daemon *d, int wait_ms)
 {
 	pthread_mutex_lock(&d->ws_lock);
 	for (size_t i = 0; i < d->ws_count; i++)
-		mkd_ws_close(d->ws_all[i], MWS_CLOSE_GOING_AWAY, "server shutting down");
+		ws_close(d->ws_all[i], MWS_CLOSE_GOING_AWAY, "server shutting down");
 	struct timespec ts;
 	clock_gettime(CLOCK_REALTIME, &ts);
 	ts.tv_sec += wait_ms / 1000;
@@ -241,21 +208,21 @@ static void send_error(mkd_ws *ws, uint32_t seq, const char *code, const char *m
 {
 	mmsg_buf b = {0};
 	if (mmsg_build_ws_error(&b, seq, code, msg) == 0)
-		mkd_ws_send_text(ws, b.data, b.len);
+		send_text(&ws->sub, b.data, b.len);
 	mmsg_buf_free(&b);
 }
 
 static void on_text(mkd_ws *ws, const uint8_t *data, size_t len)
 {
 	mkd_daemon *d = ws->d;
-	mmsg_limits lim = {d->cfg.max_handles, (uint32_t)ws->s->model->vertex_count};
+	mmsg_limits lim = {d->cfg.max_handles, (uint32_t)mkd_session_model(ws->s)->vertex_count};
 	mmsg_client_msg m;
 	mmsg_error e;
 	if (mmsg_parse_client((const char *)data, len, &lim, &m, &e)) {
 		send_error(ws, m.seq, e.code, e.message);
 		return;
 	}
-	if (ws->role == MKD_ROLE_VIEWER) {
+	if (ws->sub.role == MKD_ROLE_VIEWER) {
 		send_error(ws, m.seq, "forbidden", "a viewer token can watch but not move handles");
 		mmsg_client_msg_free(&m);
 		return;
@@ -270,13 +237,13 @@ static void on_text(mkd_ws *ws, const uint8_t *data, size_t len)
 	for (size_t i = 0; i < m.set.count; i++) {
 		h[i].vertex = m.set.vertices[i];
 		memcpy(h[i].pos, m.set.positions + 3 * i, sizeof h[i].pos);
-		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->id);
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->sub.id);
 	}
 	for (size_t i = 0; i < m.remove_count; i++) {
 		h[m.set.count + i].vertex = m.remove[i];
 		h[m.set.count + i].remove = 1;
 	}
-	if (mkd_session_edit(ws->s, ws, h, n, m.type == MMSG_REPLACE, m.seq))
+	if (mkd_session_edit(ws->s, &ws->sub, h, n, m.type == MMSG_REPLACE, m.seq))
 		send_error(ws, m.seq, "not_found", "the session is closed");
 	free(h);
 	mmsg_client_msg_free(&m);
@@ -287,19 +254,19 @@ static void on_binary(mkd_ws *ws, const uint8_t *data, size_t len)
 	mkd_handle *h = NULL;
 	size_t n = 0;
 	char msg[256];
-	uint64_t seq = ws->seq_latest + 1;
-	if (ws->role == MKD_ROLE_VIEWER) {
+	uint64_t seq = ws->sub.seq_latest + 1;
+	if (ws->sub.role == MKD_ROLE_VIEWER) {
 		send_error(ws, (uint32_t)seq, "forbidden", "a viewer token can watch but not move handles");
 		return;
 	}
-	int rc = mkd_handles_from_draco(ws->s->model, data, len, &h, &n, msg, sizeof msg);
+	int rc = mkd_handles_from_draco(mkd_session_model(ws->s), data, len, &h, &n, msg, sizeof msg);
 	if (rc) {
 		send_error(ws, (uint32_t)seq, rc == -3 ? "invalid_handles" : "invalid_mesh", msg);
 		return;
 	}
 	for (size_t i = 0; i < n; i++)
-		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->id);
-	if (mkd_session_edit(ws->s, ws, h, n, 0, seq))
+		snprintf(h[i].owner, sizeof h[i].owner, "%s", ws->sub.id);
+	if (mkd_session_edit(ws->s, &ws->sub, h, n, 0, seq))
 		send_error(ws, (uint32_t)seq, "not_found", "the session is closed");
 	free(h);
 }
@@ -412,40 +379,161 @@ static void free_queue(mkd_ws *ws)
 	ws->head = ws->tail = NULL;
 }
 
-void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
-                const char *extra_in, size_t extra_in_size, MHD_socket sock,
-                struct MHD_UpgradeResponseHandle *urh)
-{
-	mkd_ws *ws = calloc(1, sizeof *ws);
-	mws_parser *p = mws_parser_new(MWS_SERVER, d->cfg.ws_max_message_mb * 1024 * 1024);
-	int efd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
-	if (!ws || !p || efd < 0) {
-		free(ws);
-		mws_parser_free(p);
-		if (efd >= 0)
-			close(efd);
-		MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
-		return;
-	}
-	ws->d = d;
-	ws->s = s;
-	ws->fd = sock;
-	ws->efd = efd;
-	ws->format = format;
-	ws->bits = bits;
-	ws->role = role;
-	snprintf(ws->name, sizeof ws->name, "%s", name ? name : "");
-	pthread_mutex_init(&ws->out_lock, NULL);
-	/* Small frames must not wait for Nagle (a 40 ms stall behind the
-	 * peer's delayed ACK shows up as the p99 of a drag). */
-	int one = 1;
-	setsockopt(sock, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-	int fl = fcntl(sock, F_GETFL);
-	if (fl >= 0)
-		fcntl(sock, F_SETFL, fl | O_NONBLOCK);
+/* The connection loop's state (its thread's alone). */
+typedef struct ws_loop {
+	mws_parser *p;
+	double idle_ms, last_rx, close_deadline;
+	int close_sent, close_received, read_done, ping_sent;
+	unsigned close_code_sent;
+	const uint8_t *pending_in; /* bytes read, not parsed yet */
+	size_t pending_len;
+	uint8_t buf[65536];
+} ws_loop;
 
+/* Queues our close frame (once) and starts waiting for the peer's. */
+static void send_close(mkd_ws *ws, ws_loop *L, unsigned code, const char *reason, double now)
+{
+	queue_close(ws, code, reason);
+	L->close_sent = 1;
+	L->close_code_sent = code;
+	L->close_deadline = now + CLOSE_WAIT_MS;
+}
+
+/* One parsed message or control frame. */
+static void on_event(mkd_ws *ws, ws_loop *L, const mws_event *ev)
+{
+	atomic_fetch_add(&ws->d->metrics.ws_messages_in, 1);
+	if (ev->opcode == MWS_OP_TEXT && !L->close_sent) {
+		on_text(ws, ev->data, ev->size);
+	} else if (ev->opcode == MWS_OP_BINARY && !L->close_sent) {
+		on_binary(ws, ev->data, ev->size);
+	} else if (ev->opcode == MWS_OP_PING) {
+		size_t n;
+		uint8_t *f = frame(MWS_OP_PONG, ev->data, ev->size, &n);
+		if (f)
+			queue_control(ws, f, n, 1);
+	} else if (ev->opcode == MWS_OP_CLOSE) {
+		L->close_received = 1;
+		if (!L->close_sent) {
+			unsigned code = ev->close_code == MWS_CLOSE_NO_STATUS ? 0 : ev->close_code;
+			send_close(ws, L, code, "", mkd_now_ms());
+			L->close_code_sent = 0; /* (an echo: counted as none sent in the log) */
+		}
+		L->read_done = 1;
+		L->pending_len = 0;
+	}
+}
+
+/* Feeds the pending bytes (first those libmicrohttpd read before the
+ * upgrade) to the parser; a protocol error is answered with its close code. */
+static void parse_pending(mkd_ws *ws, ws_loop *L)
+{
+	while (L->pending_len > 0 && !L->read_done) {
+		size_t used = 0;
+		mws_event ev;
+		int r = mws_parser_feed(L->p, L->pending_in, L->pending_len, &used, &ev);
+		L->pending_in += used;
+		L->pending_len -= used;
+		if (r == MWS_ERROR) {
+			if (!L->close_sent) {
+				send_close(ws, L, mws_parser_close_code(L->p), mws_parser_error(L->p), mkd_now_ms());
+				if (!ws->d->cfg.quiet)
+					mkd_log("ws %s/%s protocol error %u: %s", mkd_session_id(ws->s), ws->sub.id,
+					        L->close_code_sent, mws_parser_error(L->p));
+			}
+			L->read_done = 1;
+			L->pending_len = 0;
+			return;
+		}
+		if (r != MWS_EVENT)
+			return;
+		on_event(ws, L, &ev);
+	}
+}
+
+/* A close requested by another thread (delete, shutdown, cap), the ping
+ * half-way through the idle time (browsers cannot send pings from
+ * JavaScript, but every client answers one), and the idle timeout. */
+static void check_close_and_idle(mkd_ws *ws, ws_loop *L, double now)
+{
+	pthread_mutex_lock(&ws->out_lock);
+	int req = ws->close_requested;
+	unsigned rcode = ws->close_code;
+	char rreason[sizeof ws->close_reason];
+	memcpy(rreason, ws->close_reason, sizeof rreason);
+	pthread_mutex_unlock(&ws->out_lock);
+	if (!L->close_sent && !req && !L->ping_sent && now - L->last_rx > L->idle_ms / 2) {
+		size_t n;
+		uint8_t *f = frame(MWS_OP_PING, "meshikd", 7, &n);
+		if (f)
+			queue_control(ws, f, n, 1);
+		L->ping_sent = 1;
+	}
+	if (!L->close_sent && !req && now - L->last_rx > L->idle_ms) {
+		req = 1;
+		rcode = MWS_CLOSE_GOING_AWAY;
+		snprintf(rreason, sizeof rreason, "idle timeout");
+	}
+	if (req && !L->close_sent)
+		send_close(ws, L, rcode, rreason, now);
+}
+
+/* Waits for the socket, the eventfd or the next deadline, and reads what
+ * came. 0 to go on, -1 when the connection is dead. */
+static int wait_and_read(mkd_ws *ws, ws_loop *L, int out_left, double now)
+{
+	struct pollfd pf[2] = {{ws->fd, (short)((L->read_done ? 0 : POLLIN) | (out_left ? POLLOUT : 0)), 0},
+	                       {ws->efd, POLLIN, 0}};
+	int timeout = L->close_sent ? (int)(L->close_deadline - now) + 1
+	                            : (int)(L->last_rx + (L->ping_sent ? L->idle_ms : L->idle_ms / 2) - now) + 1;
+	timeout = timeout < 1 ? 1 : timeout > 1000 ? 1000 : timeout;
+	int pr = poll(pf, 2, timeout);
+	if (pr < 0)
+		return errno == EINTR ? 0 : -1;
+	uint64_t v;
+	if ((pf[1].revents & POLLIN) && read(ws->efd, &v, sizeof v) < 0) {
+		/* EAGAIN: already drained */
+	}
+	if (pf[0].revents & (POLLERR | POLLNVAL))
+		return -1;
+	if (!L->read_done && (pf[0].revents & (POLLIN | POLLHUP))) {
+		ssize_t k = recv(ws->fd, L->buf, sizeof L->buf, MSG_DONTWAIT);
+		if (k == 0)
+			return -1; /* the peer went away without a close frame */
+		if (k < 0)
+			return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR ? 0 : -1;
+		L->last_rx = mkd_now_ms();
+		L->ping_sent = 0;
+		L->pending_in = L->buf;
+		L->pending_len = (size_t)k;
+	}
+	return 0;
+}
+
+/* Serves the connection until the close handshake ends, a deadline
+ * passes or the peer is gone. */
+static void serve(mkd_ws *ws, ws_loop *L)
+{
+	for (;;) {
+		parse_pending(ws, L);
+		double now = mkd_now_ms();
+		check_close_and_idle(ws, L, now);
+		if (flush_out(ws) < 0)
+			return;
+		int out_left = has_out(ws);
+		if (L->close_sent && !out_left && (L->close_received || L->read_done))
+			return; /* handshake complete (or the peer broke the protocol) */
+		if (L->close_sent && now > L->close_deadline)
+			return;
+		if (wait_and_read(ws, L, out_left, now))
+			return;
+	}
+}
+
+/* Adds ws to the daemon's list (for shutdown); 0, or -1 out of memory. */
+static int ws_register(mkd_daemon *d, mkd_ws *ws)
+{
 	pthread_mutex_lock(&d->ws_lock);
-	int registered = 0;
 	if (d->ws_count == d->ws_cap) {
 		size_t nc = d->ws_cap ? d->ws_cap * 2 : 16;
 		mkd_ws **na = realloc(d->ws_all, nc * sizeof *na);
@@ -454,178 +542,17 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int f
 			d->ws_cap = nc;
 		}
 	}
-	if (d->ws_count < d->ws_cap) {
+	int rc = d->ws_count < d->ws_cap ? 0 : -1;
+	if (rc == 0)
 		d->ws_all[d->ws_count++] = ws;
-		registered = 1;
-	}
 	pthread_mutex_unlock(&d->ws_lock);
 	atomic_fetch_add(&d->metrics.ws_clients, 1);
 	atomic_fetch_add(&d->metrics.ws_connections_total, 1);
+	return rc;
+}
 
-	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, ws) == 0;
-	if (!joined)
-		mkd_ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL,
-		             "session closed");
-	if (!d->cfg.quiet)
-		mkd_log("ws %s/%s connected (name \"%s\", format %d)", s->id, ws->id, ws->name, format);
-
-	double idle_ms = d->cfg.ws_idle_s * 1000.0;
-	double last_rx = mkd_now_ms();
-	double close_deadline = 0;
-	int close_sent = 0, close_received = 0, dead = 0, read_done = 0, ping_sent = 0;
-	unsigned close_code_sent = 0;
-	uint8_t buf[65536];
-	const uint8_t *pending_in = (const uint8_t *)extra_in;
-	size_t pending_len = extra_in_size;
-
-	while (!dead) {
-		/* Bytes read by libmicrohttpd before the upgrade come first. */
-		if (pending_len == 0 && !read_done) {
-			/* nothing: poll below */
-		}
-		while (pending_len > 0 && !read_done) {
-			size_t used = 0;
-			mws_event ev;
-			int r = mws_parser_feed(p, pending_in, pending_len, &used, &ev);
-			pending_in += used;
-			pending_len -= used;
-			if (r == MWS_ERROR) {
-				if (!close_sent) {
-					close_code_sent = mws_parser_close_code(p);
-					queue_close(ws, close_code_sent, mws_parser_error(p));
-					close_sent = 1;
-					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
-					if (!d->cfg.quiet)
-						mkd_log("ws %s/%s protocol error %u: %s", s->id, ws->id, close_code_sent,
-						        mws_parser_error(p));
-				}
-				read_done = 1;
-				pending_len = 0;
-				break;
-			}
-			if (r != MWS_EVENT)
-				break;
-			atomic_fetch_add(&d->metrics.ws_messages_in, 1);
-			switch (ev.opcode) {
-			case MWS_OP_TEXT:
-				if (!close_sent)
-					on_text(ws, ev.data, ev.size);
-				break;
-			case MWS_OP_BINARY:
-				if (!close_sent)
-					on_binary(ws, ev.data, ev.size);
-				break;
-			case MWS_OP_PING: {
-				size_t n;
-				uint8_t *f = frame(MWS_OP_PONG, ev.data, ev.size, &n);
-				if (f)
-					queue_control(ws, f, n, 1);
-				break;
-			}
-			case MWS_OP_PONG:
-				break;
-			case MWS_OP_CLOSE:
-				close_received = 1;
-				if (!close_sent) {
-					unsigned code = ev.close_code == MWS_CLOSE_NO_STATUS ? 0 : ev.close_code;
-					queue_close(ws, code ? code : 0, "");
-					close_sent = 1;
-					close_deadline = mkd_now_ms() + CLOSE_WAIT_MS;
-				}
-				read_done = 1;
-				pending_len = 0;
-				break;
-			default:
-				break;
-			}
-		}
-		/* A close requested by another thread (delete, shutdown, cap). */
-		pthread_mutex_lock(&ws->out_lock);
-		int req = ws->close_requested;
-		unsigned rcode = ws->close_code;
-		char rreason[sizeof ws->close_reason];
-		memcpy(rreason, ws->close_reason, sizeof rreason);
-		pthread_mutex_unlock(&ws->out_lock);
-		double now = mkd_now_ms();
-		/* Half-way through the idle time, ask for a sign of life: browsers
-		 * cannot send pings from JavaScript, but every client answers one. */
-		if (!close_sent && !req && !ping_sent && now - last_rx > idle_ms / 2) {
-			size_t n;
-			uint8_t *f = frame(MWS_OP_PING, "meshikd", 7, &n);
-			if (f)
-				queue_control(ws, f, n, 1);
-			ping_sent = 1;
-		}
-		if (!close_sent && !req && now - last_rx > idle_ms) {
-			req = 1;
-			rcode = MWS_CLOSE_GOING_AWAY;
-			snprintf(rreason, sizeof rreason, "idle timeout");
-		}
-		if (req && !close_sent) {
-			queue_close(ws, rcode, rreason);
-			close_sent = 1;
-			close_code_sent = rcode;
-			close_deadline = now + CLOSE_WAIT_MS;
-		}
-		if (flush_out(ws) < 0)
-			break;
-		int out_left = has_out(ws);
-		if (close_sent && !out_left && (close_received || read_done)) {
-			break; /* handshake complete (or the peer broke the protocol) */
-		}
-		if (close_sent && now > close_deadline)
-			break;
-
-		struct pollfd pf[2] = {{ws->fd, (short)((read_done ? 0 : POLLIN) | (out_left ? POLLOUT : 0)), 0},
-		                       {ws->efd, POLLIN, 0}};
-		int timeout;
-		if (close_sent)
-			timeout = (int)(close_deadline - now) + 1;
-		else
-			timeout = (int)(last_rx + (ping_sent ? idle_ms : idle_ms / 2) - now) + 1;
-		if (timeout < 1)
-			timeout = 1;
-		if (timeout > 1000)
-			timeout = 1000;
-		int pr = poll(pf, 2, timeout);
-		if (pr < 0) {
-			if (errno == EINTR)
-				continue;
-			break;
-		}
-		if (pf[1].revents & POLLIN) {
-			uint64_t v;
-			if (read(ws->efd, &v, sizeof v) < 0) {
-				/* EAGAIN: already drained */
-			}
-		}
-		if (pf[0].revents & (POLLERR | POLLNVAL)) {
-			dead = 1;
-			break;
-		}
-		if (!read_done && (pf[0].revents & (POLLIN | POLLHUP))) {
-			ssize_t k = recv(ws->fd, buf, sizeof buf, MSG_DONTWAIT);
-			if (k == 0) {
-				dead = 1; /* the peer went away without a close frame */
-				break;
-			}
-			if (k < 0) {
-				if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR)
-					continue;
-				dead = 1;
-				break;
-			}
-			last_rx = mkd_now_ms();
-			ping_sent = 0;
-			pending_in = buf;
-			pending_len = (size_t)k;
-		}
-	}
-
-	mkd_session_leave(s, ws);
-	if (!d->cfg.quiet)
-		mkd_log("ws %s/%s closed (sent %u%s)", s->id, ws->id, close_code_sent,
-		        close_received ? ", peer closed" : "");
+static void ws_unregister(mkd_daemon *d, mkd_ws *ws)
+{
 	pthread_mutex_lock(&d->ws_lock);
 	for (size_t i = 0; i < d->ws_count; i++)
 		if (d->ws_all[i] == ws) {
@@ -635,12 +562,60 @@ void mkd_ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int f
 	pthread_cond_broadcast(&d->ws_cond);
 	pthread_mutex_unlock(&d->ws_lock);
 	atomic_fetch_sub(&d->metrics.ws_clients, 1);
+}
+
+static void ws_run(mkd_daemon *d, mkd_session *s, int role, const char *name, int format, int bits,
+                   const char *extra_in, size_t extra_in_size, MHD_socket sock,
+                   struct MHD_UpgradeResponseHandle *urh)
+{
+	mkd_ws *ws = calloc(1, sizeof *ws);
+	ws_loop *L = calloc(1, sizeof *L);
+	mws_parser *p = mws_parser_new(MWS_SERVER, d->cfg.ws_max_message_mb * 1024 * 1024);
+	int efd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+	if (!ws || !L || !p || efd < 0) {
+		free(ws);
+		free(L);
+		mws_parser_free(p);
+		if (efd >= 0)
+			close(efd);
+		MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
+		return;
+	}
+	*ws = (mkd_ws){.sub = {.ops = &ws_ops, .role = role}, .d = d, .s = s, .fd = sock, .efd = efd,
+	               .format = format, .bits = bits};
+	snprintf(ws->sub.name, sizeof ws->sub.name, "%s", name ? name : "");
+	pthread_mutex_init(&ws->out_lock, NULL);
+	/* Small frames must not wait for Nagle (a 40 ms stall behind the
+	 * peer's delayed ACK shows up as the p99 of a drag). */
+	int one = 1;
+	setsockopt(sock, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+	int fl = fcntl(sock, F_GETFL);
+	if (fl >= 0)
+		fcntl(sock, F_SETFL, fl | O_NONBLOCK);
+	int registered = ws_register(d, ws) == 0;
+	int joined = registered && !atomic_load(&d->shutting_down) && mkd_session_join(s, &ws->sub) == 0;
+	if (!joined)
+		ws_close(ws, registered ? MWS_CLOSE_GOING_AWAY : MWS_CLOSE_INTERNAL, "session closed");
+	if (!d->cfg.quiet)
+		mkd_log("ws %s/%s connected (name \"%s\", format %d)", mkd_session_id(s), ws->sub.id, ws->sub.name, format);
+	L->p = p;
+	L->idle_ms = d->cfg.ws_idle_s * 1000.0;
+	L->last_rx = mkd_now_ms();
+	L->pending_in = (const uint8_t *)extra_in;
+	L->pending_len = extra_in_size;
+	serve(ws, L);
+	mkd_session_leave(s, &ws->sub);
+	if (!d->cfg.quiet)
+		mkd_log("ws %s/%s closed (sent %u%s)", mkd_session_id(s), ws->sub.id, L->close_code_sent,
+		        L->close_received ? ", peer closed" : "");
+	ws_unregister(d, ws);
 	shutdown(ws->fd, SHUT_RDWR);
 	MHD_upgrade_action(urh, MHD_UPGRADE_ACTION_CLOSE);
 	free_queue(ws);
 	close(ws->efd);
 	pthread_mutex_destroy(&ws->out_lock);
 	mws_parser_free(p);
+	free(L);
 	free(ws);
 }
 
@@ -662,7 +637,7 @@ static void serve_upgraded(void *cls, struct MHD_Connection *connection, void *c
 	(void)connection;
 	(void)con_cls;
 	upgrade_ctx *u = cls;
-	mkd_ws_run(u->d, u->s, u->role, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
+	ws_run(u->d, u->s, u->role, u->name, u->format, u->bits, extra_in, extra_in_size, sock, urh);
 	mkd_session_release(u->s);
 	free(u);
 }
@@ -692,7 +667,7 @@ static void *upgraded_thread_main(void *arg)
 	serve_upgraded(t->cls, NULL, NULL, t->extra, t->extra_size, t->sock, t->urh);
 	free(t->extra);
 	free(t);
-	mkd_http_upgraded_thread(d, -1);
+	atomic_fetch_sub(&d->upgraded_threads, 1);
 	return NULL;
 }
 
@@ -701,11 +676,11 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
                        struct MHD_UpgradeResponseHandle *urh)
 {
 	upgrade_ctx *u = cls;
-	if (!mkd_http_tls(u->d)) {
+	if (!u->d->tls) {
 		serve_upgraded(cls, connection, con_cls, extra_in, extra_in_size, sock, urh);
 		return;
 	}
-	/* No Nagle on the client's TCP socket either (mkd_ws_run's TCP_NODELAY
+	/* No Nagle on the client's TCP socket either (ws_run's TCP_NODELAY
 	 * lands on the socketpair here): measured, without it an update's
 	 * answer waited ~40 ms for the peer's delayed ACK. */
 	const union MHD_ConnectionInfo *ci =
@@ -723,12 +698,12 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
 	if (t && extra) {
 		memcpy(extra, extra_in, extra_in_size);
 		*t = (upgraded_thread){cls, u->d, extra, extra_in_size, sock, urh};
-		mkd_http_upgraded_thread(u->d, 1);
+		atomic_fetch_add(&u->d->upgraded_threads, 1);
 		if (pthread_create(&th, &attr, upgraded_thread_main, t) == 0) {
 			pthread_attr_destroy(&attr);
 			return;
 		}
-		mkd_http_upgraded_thread(u->d, -1);
+		atomic_fetch_sub(&u->d->upgraded_threads, 1);
 	}
 	pthread_attr_destroy(&attr);
 	free(t);
@@ -756,7 +731,7 @@ enum MHD_Result mkd_ep_ws(mkd_request *r)
 		return mkd_reply_error(r, 400, "bad_request", "%s", msg);
 	enum MHD_Result rv;
 	int role;
-	mkd_session *s = mkd_ep_session_auth(r, MKD_ROLE_VIEWER, &role, &rv);
+	mkd_session *s = mkd_ep_session(r, &role, &rv);
 	if (!s)
 		return rv;
 	int format = MKD_FMT_FLOAT32, bits = 14;
