@@ -277,6 +277,14 @@ typedef enum meshik_factor_origin {
 	                              Modify module (rowadd/rowdel, updown) */
 } meshik_factor_origin;
 
+/* What a solve did to have a factor: kept the one it had, or made one
+ * (its meshik_factor_origin then says how). */
+typedef enum meshik_factor_action {
+	MESHIK_ACTION_REUSED = 0,
+	MESHIK_ACTION_MODIFIED = 1, /* origin MESHIK_FACTOR_MODIFIED */
+	MESHIK_ACTION_FULL = 2      /* origin MESHIK_FACTOR_FULL */
+} meshik_factor_action;
+
 typedef struct meshik_factor_info {
 	meshik_factor_origin origin;
 	size_t handle_count;
@@ -388,7 +396,7 @@ typedef struct meshik_solve_stats {
 	double solve_ms;           /* the whole call */
 	double iteration_ms;       /* median over this call's iterations */
 	double factor_ms;          /* time spent in this call obtaining a factor */
-	int factor_action;         /* 0 reused, 1 modified, 2 full factorization */
+	meshik_factor_action factor_action;
 } meshik_solve_stats;
 
 /*

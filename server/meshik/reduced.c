@@ -570,7 +570,7 @@ static void projected_q(const mk_reduced_handles *h, const double *hp, const dou
 static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, size_t nh,
                           meshik_solve_stats *st, meshik_error *err)
 {
-	if (same_handles(*hs, r, hv, nh)) { st->factor_action = 0; return MESHIK_OK; }
+	if (same_handles(*hs, r, hv, nh)) { st->factor_action = MESHIK_ACTION_REUSED; return MESHIK_OK; }
 	double t0 = mk_now_ms();
 	mk_reduced_handles *h = calloc(1, sizeof *h);
 	if (!h || !(h->hv = malloc(nh * sizeof *hv))) { free(h); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
@@ -582,7 +582,7 @@ static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, cons
 	if (rc != MESHIK_OK) { mk_reduced_handles_free(h); return rc; }
 	mk_reduced_handles_free(*hs);
 	*hs = h;
-	st->factor_action = 2;
+	st->factor_action = MESHIK_ACTION_FULL;
 	st->factor_ms += mk_now_ms() - t0;
 	return MESHIK_OK;
 }
@@ -608,7 +608,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	if (rc != MESHIK_OK) return rc;
 	/* a new handle set converges further, so that a cold answer does not
 	 * depend on where the solve started */
-	const double strict = st->factor_action ? 1e-3 : 1.0;
+	const double strict = st->factor_action != MESHIK_ACTION_REUSED ? 1e-3 : 1.0;
 	const size_t ne = r->model->ne, nq = r->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
 	const double diag = r->model->diag > 0 ? r->model->diag : 1;
 	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;

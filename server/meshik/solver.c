@@ -308,7 +308,7 @@ static int obtain_factor(meshik_solver *s, meshik_solve_stats *st, meshik_error 
 		if (diff <= 64 && atomic_load(&s->factor->refcount) == 1) {
 			/* nobody else holds it (no cache, no other session): no copy */
 			if (mk_factor_modify_in_place(s->factor, s->hsorted, s->nh, err) == MESHIK_OK) {
-				st->factor_action = 1;
+				st->factor_action = MESHIK_ACTION_MODIFIED;
 				st->factor_ms = mk_now_ms() - t0;
 				return MESHIK_OK;
 			}
@@ -316,13 +316,13 @@ static int obtain_factor(meshik_solver *s, meshik_solve_stats *st, meshik_error 
 			s->factor = NULL;
 		} else if (diff <= 64) {
 			nf = meshik_factor_modify(s->factor, s->hsorted, s->nh, err);
-			if (nf) st->factor_action = 1;
+			if (nf) st->factor_action = MESHIK_ACTION_MODIFIED;
 		}
 	}
 	if (!nf) {
 		nf = meshik_factor_create(s->model, s->hsorted, s->nh, s->opt.soft_weight, err);
 		if (!nf) return err ? err->code : MESHIK_ENUMERIC;
-		st->factor_action = 2;
+		st->factor_action = MESHIK_ACTION_FULL;
 	}
 	meshik_factor_release(s->factor);
 	s->factor = nf;

@@ -596,16 +596,14 @@ static int prepare_factor(mkd_daemon *d, mkd_session *s, const mkd_handle_view *
 	return rc;
 }
 
-/* What the solve did with the factor (meshik_solve_stats.factor_action:
- * 0 reused, 1 modified, 2 full); a new one goes to the cache. */
+/* What the solve did with the factor; a new one goes to the cache. */
 static void note_factor(mkd_daemon *d, mkd_session *s, mkd_job *j)
 {
-	enum { ACTION_REUSED = 0, ACTION_MODIFIED = 1 };
 	if (s->mode == MESHIK_REDUCED) {
 		/* no sparse factor: the handle set's subspace projector, new or kept */
-		j->factor = j->st.factor_action != ACTION_REUSED ? "subspace" : "reused";
-	} else if (j->st.factor_action != ACTION_REUSED) {
-		int modified = j->st.factor_action == ACTION_MODIFIED;
+		j->factor = j->st.factor_action != MESHIK_ACTION_REUSED ? "subspace" : "reused";
+	} else if (j->st.factor_action != MESHIK_ACTION_REUSED) {
+		int modified = j->st.factor_action == MESHIK_ACTION_MODIFIED;
 		j->factor = modified ? "modified" : "full";
 		atomic_fetch_add(modified ? &d->metrics.factor_modified : &d->metrics.factor_full, 1);
 		meshik_factor *f = meshik_solver_factor(s->solver);

@@ -524,7 +524,18 @@ def main():
     for k in range(4):
         for j in range(2):
             d.json("PUT", "/v1/sessions/%s/handles" % sessions[k]["id"], configs[k][j], auth(sessions[k]))
-    base = d.metrics()  # no client connection open yet
+    def settled_metrics():
+        # the warm-up's closed connections end their threads a moment later:
+        # sample until fds and threads hold still for 0.2 s (at most 5 s)
+        m = d.metrics()
+        for _ in range(25):
+            time.sleep(0.2)
+            n = d.metrics()
+            if (n["meshikd_open_fds"], n["meshikd_threads"]) == (m["meshikd_open_fds"], m["meshikd_threads"]):
+                return n
+            m = n
+        return m
+    base = settled_metrics()  # no client connection open yet
     threads = [threading.Thread(target=client, args=(i,)) for i in range(16)]
     for t in threads:
         t.start()
@@ -536,11 +547,10 @@ def main():
            "%d answers, %d errors: %s" % (total, len(errors), errors[:3]))
     w = warm.get("m", end)
     rss_growth = end["meshikd_resident_memory_bytes"] - w["meshikd_resident_memory_bytes"]
-    time.sleep(0.3)  # let the connection threads of the closed clients end
-    end = d.metrics()
+    end = settled_metrics()  # the connection threads of the closed clients end
     # (an ASan build keeps freed memory in quarantine: no RSS bound there)
     sanitized = "san" in os.path.basename(mkd.BUILD.rstrip("/"))
-    report(abs(end["meshikd_open_fds"] - base["meshikd_open_fds"]) <= 1
+    report(end["meshikd_open_fds"] <= base["meshikd_open_fds"] + 1
            and (sanitized or rss_growth < 16 * 1024 * 1024)
            and end["meshikd_threads"] <= base["meshikd_threads"] + 1,
            "http_16_clients_no_leak", "fds %s -> %s, threads %s -> %s, rss %+d bytes after warm-up over %d answers" %
