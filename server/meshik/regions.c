@@ -18,6 +18,7 @@
 #include "regions.h"
 
 #include <math.h>
+#include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -293,6 +294,50 @@ static int pack_phi(build *b)
 	return 0;
 }
 
+/* rg's phi again by block of MK_LANES triangles (regions.h: bptr, breg,
+ * bphi): one vector of MK_LANES values per region a block touches, so the
+ * sweeps blend and scatter four triangles at a time. */
+static int pack_blocks(build *b)
+{
+	const meshik_model *m = b->m;
+	mk_regions *rg = b->rg;
+	const size_t nb = m->nblocks, K = rg->K;
+	rg->nblocks = nb;
+	rg->bptr = calloc(nb + 1, sizeof *rg->bptr);
+	uint32_t *slot = malloc(K * sizeof *slot);
+	if (!rg->bptr || !slot) { free(slot); return -1; }
+	size_t n = 0; /* entries: the union of each block's regions */
+	for (size_t pass = 0; pass < 2; pass++) {
+		n = 0;
+		for (size_t blk = 0; blk < nb; blk++) {
+			size_t first = n;
+			for (size_t k = 0; k < K; k++) slot[k] = UINT32_MAX;
+			for (int l = 0; l < MK_LANES; l++) {
+				size_t j = blk * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+				for (uint32_t q = rg->ptr[jj]; q < rg->ptr[jj + 1]; q++) {
+					uint32_t k = rg->reg[q];
+					if (slot[k] == UINT32_MAX) {
+						slot[k] = (uint32_t)n++;
+						if (pass) {
+							rg->breg[slot[k]] = k;
+							memset(rg->bphi + (size_t)slot[k] * MK_LANES, 0, MK_LANES * sizeof(double));
+						}
+					}
+					if (pass) rg->bphi[(size_t)slot[k] * MK_LANES + (size_t)l] = rg->phi[q];
+				}
+			}
+			if (!pass) rg->bptr[blk + 1] = (uint32_t)(n - first);
+		}
+		if (pass) break;
+		for (size_t blk = 0; blk < nb; blk++) rg->bptr[blk + 1] += rg->bptr[blk];
+		rg->breg = malloc((n ? n : 1) * sizeof *rg->breg);
+		rg->bphi = malloc((n ? n : 1) * MK_LANES * sizeof *rg->bphi);
+		if (!rg->breg || !rg->bphi) { free(slot); return -1; }
+	}
+	free(slot);
+	return 0;
+}
+
 /* Areas, the regions' area shares, and the adjacency of the hard labels. */
 static int finish(build *b)
 {
@@ -346,6 +391,9 @@ mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, siz
 	mk_regions *rg = calloc(1, sizeof *rg);
 	int ok = rg != NULL;
 	if (ok) {
+		/* the only state shared between builds: a counter naming them */
+		static atomic_uint next_id;
+		rg->id = atomic_fetch_add(&next_id, 1) & ((1u << 30) - 1);
 		b.rg = rg;
 		rg->nt = m->nt;
 		rg->nh = nh;
@@ -360,7 +408,7 @@ mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, siz
 	}
 	if (ok) {
 		memcpy(rg->handles, handles, nh * sizeof *handles);
-		ok = pick_centres(&b, handles, nhc, K) == 0 && collect_phi(&b) == 0 && pack_phi(&b) == 0 && finish(&b) == 0;
+		ok = pick_centres(&b, handles, nhc, K) == 0 && collect_phi(&b) == 0 && pack_phi(&b) == 0 && pack_blocks(&b) == 0 && finish(&b) == 0;
 	}
 	graph_free(&b.g);
 	free(b.h.key); free(b.h.val);
@@ -378,6 +426,7 @@ void mk_regions_free(mk_regions *rg)
 {
 	if (!rg) return;
 	free(rg->handles); free(rg->centre); free(rg->ptr); free(rg->reg); free(rg->phi);
+	free(rg->bptr); free(rg->breg); free(rg->bphi);
 	free(rg->area); free(rg->omega); free(rg->adj);
 	free(rg);
 }

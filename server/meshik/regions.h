@@ -11,6 +11,8 @@
 #include "core.h"
 
 typedef struct mk_regions {
+	unsigned id;         /* distinct for every build (below 2^30; it keys
+	                        the work space's weights cache, regsweep.c) */
 	size_t K;            /* regions */
 	size_t nt;
 	uint32_t *handles;   /* the sorted handle set they were built for */
@@ -20,6 +22,13 @@ typedef struct mk_regions {
 	                        (its nearest centre's phi is the largest) */
 	uint32_t *reg;       /* region of each phi value */
 	double *phi;         /* the values, summing to 1 per triangle */
+	/* the same phi by block of MK_LANES triangles (the sweeps' unit): block
+	 * b's regions (the union over its lanes) at [bptr[b], bptr[b+1]) of
+	 * breg, their values lane-major in bphi (MK_LANES per entry, 0 in a lane
+	 * the region does not reach; padded lanes repeat the last triangle) */
+	size_t nblocks;
+	uint32_t *bptr, *breg;
+	double *bphi;
 	double *area;        /* nt: reference triangle areas */
 	double *omega;       /* K: sum_t area_t phi_k(t) / total area */
 	uint32_t *adj;       /* nadj pairs (k < l) of adjacent hard regions */

@@ -14,11 +14,11 @@
  * triangle adds Gh^T phi_k J to the columns of its own regions only.
  *
  * The weights cache of the work space: mk_rsweep_rhs leaves the exp
- * coefficients for the gradient sweep that follows at the same W (mode
- * key MK_CACHE_REGIONS, which no paper sweep matches). The solver clears
- * the cache when a region solve starts, so it is only ever read within the
- * solve (and thus for the regions) that wrote it; the first solve of a
- * frame always sweeps.
+ * coefficients and Gh^T f for the sweeps that follow at the same W: the
+ * gradient sweep after it, and the next frame's first solve (its W is
+ * where the last frame ended). The key is (model, MK_CACHE_REGIONS + the
+ * regions' id, W), so no paper sweep and no other regions (another
+ * session, another handle set) match it.
  */
 #include "regions.h"
 #include "featblock.h"
@@ -32,7 +32,7 @@ void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, 
             const double *x, const int *incx, const double *beta, double *y, const int *incy);
 
 #define MK_CHUNK 256
-#define MK_CACHE_REGIONS 7
+#define MK_CACHE_REGIONS (1 << 30) /* + the regions' id (regions.h) */
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define MK_CLONES __attribute__((target_clones("arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
@@ -74,22 +74,18 @@ static int threads_of(const meshik_workspace *ws)
 }
 
 /* wl[4 i + l] = w_t of lane l of block b (padded lanes: the last triangle,
- * as the model's blocks are padded). Inlined into each compiled variant of
- * the block sweeps (it was 8 % of a drag frame as a call). */
+ * as the model's blocks are padded), from the block's phi vectors: one
+ * vector FMA per region the block touches and example (a scalar loop per
+ * lane was 30 % of a drag frame, mostly stalls on the stores to wl). */
 MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
 {
-	const meshik_model *m = x->m;
 	const mk_regions *rg = x->rg;
-	const size_t ne = m->ne;
-	for (int l = 0; l < MK_LANES; l++) {
-		size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
-		uint32_t q = rg->ptr[jj], end = rg->ptr[jj + 1];
-		const double p0 = rg->phi[q], *W0 = x->W + (size_t)rg->reg[q] * ne;
-		for (size_t i = 0; i < ne; i++) wl[4 * i + (size_t)l] = p0 * W0[i];
-		for (q++; q < end; q++) {
-			const double p = rg->phi[q], *Wk = x->W + (size_t)rg->reg[q] * ne;
-			for (size_t i = 0; i < ne; i++) wl[4 * i + (size_t)l] += p * Wk[i];
-		}
+	const size_t ne = x->m->ne;
+	const uint32_t lo = rg->bptr[b], hi = rg->bptr[b + 1];
+	for (size_t i = 0; i < ne; i++) {
+		v4d w = v4_set1(0);
+		for (uint32_t e = lo; e < hi; e++) w += v4_load(rg->bphi + (size_t)e * MK_LANES) * x->W[(size_t)rg->breg[e] * ne + i];
+		v4_store(wl + 4 * i, w);
 	}
 }
 
@@ -173,7 +169,17 @@ static void rhs_vertices(void *arg, int tid, int n)
 	int nthreads = threads_of(ws);
 	size_t lo, hi;
 	mk_split(nv, tid, n, &lo, &hi);
-	for (size_t v = lo; v < hi; v++)
+	for (size_t v = lo; v < hi; v++) {
+		if (k == 3) { /* Gh^T f kept in bres (all rows: the fixed set is the handles') */
+			double *b = ws->bres + 3 * v;
+			for (int r = 0; r < 3 && !x->cached; r++) {
+				double s = 0;
+				for (int t = 0; t < nthreads; t++) s += acc_of(x, t)[3 * v + (size_t)r];
+				b[r] = s;
+			}
+			for (int r = 0; r < 3; r++) B[(size_t)r * nv + v] = ws->fixed[v] ? 0 : b[r] + ws->bfix[3 * v + r];
+			continue;
+		}
 		for (size_t col = 0; col < k; col++) {
 			double s = 0;
 			if (!ws->fixed[v]) {
@@ -182,18 +188,32 @@ static void rhs_vertices(void *arg, int tid, int n)
 			}
 			B[col * nv + v] = s;
 		}
+	}
+}
+
+/* The weights cache holds the sweep of these regions at W: the key is the
+ * model, the regions' id in the mode (no paper mode is that large) and W. */
+static int cache_holds(const meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W)
+{
+	return ws->cache_model == m && ws->cache_mode == MK_CACHE_REGIONS + (int)rg->id &&
+	       memcmp(ws->cache_w, W, rg->K * m->ne * sizeof(double)) == 0;
 }
 
 void mk_rsweep_rhs(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W)
 {
 	rsweep x = {.ws = ws, .m = m, .rg = rg, .W = W, .nw = rg->K * m->ne, .k = 3};
-	meshik_model_release(ws->cache_model); /* tri_cache is rewritten */
-	ws->cache_model = NULL;
-	mk_ws_parallel(ws, rhs_triangles, &x);
+	x.cached = cache_holds(ws, m, rg, W);
+	if (!x.cached) {
+		meshik_model_release(ws->cache_model); /* tri_cache and bres are rewritten */
+		ws->cache_model = NULL;
+		mk_ws_parallel(ws, rhs_triangles, &x);
+	}
 	mk_ws_parallel(ws, rhs_vertices, &x);
-	ws->cache_model = meshik_model_retain((meshik_model *)m);
-	ws->cache_mode = MK_CACHE_REGIONS;
-	memcpy(ws->cache_w, W, x.nw * sizeof(double));
+	if (!x.cached) {
+		ws->cache_model = meshik_model_retain((meshik_model *)m);
+		ws->cache_mode = MK_CACHE_REGIONS + (int)rg->id;
+		memcpy(ws->cache_w, W, x.nw * sizeof(double));
+	}
 }
 
 void mk_rsweep_full_rhs(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W)
@@ -212,10 +232,10 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 	const mk_regions *rg = x->rg;
 	const size_t ne = m->ne;
 	double *part = part_of(x, tid), *grad = part + 1;
-	double *lacc = scratch_of(x, tid), *wl = lacc + 4 * ne;
+	double *lacc = scratch_of(x, tid), *wl = lacc + 4 * ne, *g4 = wl + 4 * ne; /* g4: grad per lane */
 	v4d E = v4_set1(0);
 	size_t lo, hi;
-	memset(grad, 0, x->nw * sizeof(double));
+	memset(g4, 0, 4 * x->nw * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		const double *ob = m->opb + b * 9 * MK_LANES;
@@ -244,16 +264,15 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 		}
 		memset(lacc, 0, 4 * ne * sizeof(double));
 		v4_nl_block_gradient(m, b, R, S, Jr, res, lacc);
-		for (int l = 0; l < MK_LANES; l++) {
-			size_t j = b * MK_LANES + (size_t)l;
-			if (j >= m->nt) break;
-			for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++) {
-				const double p = rg->phi[q];
-				double *gk = grad + (size_t)rg->reg[q] * ne;
-				for (size_t i = 0; i < ne; i++) gk[i] += p * lacc[4 * i + (size_t)l];
-			}
+		/* df_t/dW_ki = phi_k(t) df_t/dw_i, summed per lane (padded lanes have
+		 * res = 0, so lacc = 0) */
+		for (uint32_t e = rg->bptr[b]; e < rg->bptr[b + 1]; e++) {
+			const v4d p = v4_load(rg->bphi + (size_t)e * MK_LANES);
+			double *gk = g4 + (size_t)rg->breg[e] * 4 * ne;
+			for (size_t i = 0; i < ne; i++) v4_store(gk + 4 * i, v4_load(gk + 4 * i) + p * v4_load(lacc + 4 * i));
 		}
 	}
+	for (size_t c = 0; c < x->nw; c++) grad[c] = (g4[4 * c] + g4[4 * c + 1]) + (g4[4 * c + 2] + g4[4 * c + 3]);
 	part[0] = E[0] + E[1] + E[2] + E[3];
 }
 
@@ -267,8 +286,7 @@ double mk_rsweep_residual(meshik_workspace *ws, const meshik_model *m, const mk_
 {
 	size_t nw = rg->K * m->ne;
 	rsweep x = {.ws = ws, .m = m, .rg = rg, .W = W, .nw = nw, .pos = pos};
-	x.cached = ws->cache_model == m && ws->cache_mode == MK_CACHE_REGIONS &&
-	           memcmp(ws->cache_w, W, nw * sizeof(double)) == 0;
+	x.cached = cache_holds(ws, m, rg, W);
 	mk_ws_parallel(ws, residual_triangles, &x);
 	double E = 0;
 	memset(grad, 0, nw * sizeof(double));

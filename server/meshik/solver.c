@@ -971,10 +971,7 @@ static int prepare_regions(meshik_solver *s, meshik_workspace *ws, meshik_solve_
 	}
 	if (mk_ws_reserve_nw(ws, m, s->nw) != 0)
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work space");
-	/* the weights cache is read only within the region solve that wrote it */
-	meshik_model_release(ws->cache_model);
-	ws->cache_model = NULL;
-	return MESHIK_OK;
+	return MESHIK_OK; /* the weights cache is keyed by the regions (regsweep.c) */
 }
 
 static size_t effective_bones(const meshik_solver *s)

@@ -389,6 +389,52 @@ static void test_handle_change(const bar *b, meshik_model *m, const double *targ
 	free(x); free(xc);
 }
 
+/* The weights cache keyed by the regions (regsweep.c): a drag on a work
+ * space of its own starts each frame from the last frame's sweep; the
+ * same drag on a work space shared with another region session (another
+ * handle set) and a paper session, solved in turn, never does. Both
+ * answer the same bits, frame for frame. */
+static void test_shared_workspace(const bar *b, meshik_model *m, const double *target)
+{
+	uint32_t hv[16], hv2[16];
+	size_t nh = joint_handles(b, hv);
+	for (size_t h = 0; h < nh; h++) hv2[h] = (hv[h] + 3) % (uint32_t)b->nv; /* the same count, other vertices */
+	double hp[48], hp2[48];
+	meshik_solver *s[4];
+	for (int q = 0; q < 4; q++) {
+		meshik_solver_options o;
+		meshik_solver_options_default(&o);
+		o.regions = q == 3 ? 0 : 12;
+		o.region_beta = 0.05;
+		s[q] = meshik_solver_create(m, &o, NULL);
+	}
+	meshik_workspace *own = meshik_workspace_create(1, NULL), *shared = meshik_workspace_create(1, NULL);
+	double *x[2] = {malloc(3 * b->nv * sizeof(double)), malloc(3 * b->nv * sizeof(double))};
+	int same = 1, rc = 0;
+	for (int frame = 0; frame < 8; frame++) {
+		for (size_t h = 0; h < nh; h++)
+			for (int r = 0; r < 3; r++) {
+				hp[3 * h + r] = target[3 * hv[h] + r] + (h == 0 ? 0.03 * frame : 0);
+				hp2[3 * h + r] = target[3 * hv2[h] + r] - (h == 1 ? 0.03 * frame : 0);
+			}
+		rc |= meshik_solver_set_handles(s[0], hv, hp, nh, NULL);
+		rc |= meshik_solver_solve_with(s[0], own, x[0], NULL, NULL, NULL);
+		rc |= meshik_solver_set_handles(s[1], hv, hp, nh, NULL);
+		rc |= meshik_solver_solve_with(s[1], shared, x[1], NULL, NULL, NULL);
+		for (int q = 2; q < 4; q++) {
+			rc |= meshik_solver_set_handles(s[q], q == 2 ? hv2 : hv, q == 2 ? hp2 : hp, nh, NULL);
+			rc |= meshik_solver_solve_with(s[q], shared, NULL, NULL, NULL, NULL);
+		}
+		same &= memcmp(x[0], x[1], 3 * b->nv * sizeof(double)) == 0;
+	}
+	CHECK("regions: a work space shared with other sessions answers the bits of one of its own", rc == 0 && same,
+	      "rc %d, same %d", rc, same);
+	for (int q = 0; q < 4; q++) meshik_solver_destroy(s[q]);
+	meshik_workspace_destroy(own);
+	meshik_workspace_destroy(shared);
+	free(x[0]); free(x[1]);
+}
+
 /* The solved message with region weights (mmsg.c). */
 static void test_message(void)
 {
@@ -487,6 +533,7 @@ int main(void)
 	test_two_joints(&b, m, target);
 	test_threads_soft(&b, m, target);
 	test_handle_change(&b, m, target);
+	test_shared_workspace(&b, m, target);
 	test_message();
 	test_hostile(m, NULL);
 	meshik_model_release(m);
