@@ -83,9 +83,15 @@ MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
 	const size_t ne = x->m->ne;
 	const uint32_t lo = rg->bptr[b], hi = rg->bptr[b + 1];
 	for (size_t i = 0; i < ne; i++) {
-		v4d w = v4_set1(0);
-		for (uint32_t e = lo; e < hi; e++) w += v4_load(rg->bphi + (size_t)e * MK_LANES) * x->W[(size_t)rg->breg[e] * ne + i];
-		v4_store(wl + 4 * i, w);
+		/* two sums: one chain of 9 dependent FMAs was 12 % of a sweep */
+		v4d w0 = v4_set1(0), w1 = v4_set1(0);
+		uint32_t e = lo;
+		for (; e + 1 < hi; e += 2) {
+			w0 += v4_load(rg->bphi + (size_t)e * MK_LANES) * x->W[(size_t)rg->breg[e] * ne + i];
+			w1 += v4_load(rg->bphi + (size_t)(e + 1) * MK_LANES) * x->W[(size_t)rg->breg[e + 1] * ne + i];
+		}
+		if (e < hi) w0 += v4_load(rg->bphi + (size_t)e * MK_LANES) * x->W[(size_t)rg->breg[e] * ne + i];
+		v4_store(wl + 4 * i, w0 + w1);
 	}
 }
 
