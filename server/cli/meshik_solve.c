@@ -57,7 +57,8 @@ static const char USAGE[] =
 	"  --soft-weight W   soft handle constraints with weight W > 0 (default: hard)\n"
 	"  --regions K       spatially varying weights: K regions (2 to 256, at least\n"
 	"                    the handle count), each with its own blend (0 or 1: the\n"
-	"                    paper's single weight vector, the default)\n"
+	"                    paper's single weight vector; default 12 in the\n"
+	"                    nonlinear mode)\n"
 	"  --region-beta B   the regions' smoothness weight (default 0.5)\n"
 	"  --rest-example    add the reference itself as one more example\n"
 	"  --out OUT.obj     write the solved pose\n"
@@ -223,7 +224,7 @@ int main(int argc, char **argv)
 	int stats = 0;
 	meshik_mode mode = MESHIK_NONLINEAR;
 	double soft_weight = 0, region_beta = 0.5;
-	int regions = 0, rest_example = 0;
+	int regions = -1, rest_example = 0; /* -1: the default, MESHIK_DEFAULT_REGIONS in the nonlinear mode */
 	size_t bones = 0;
 	if (!examples)
 		die(1, "out of memory");
@@ -353,7 +354,7 @@ int main(int argc, char **argv)
 	meshik_solver_options_default(&sopt);
 	sopt.mode = mode;
 	sopt.soft_weight = soft_weight;
-	sopt.regions = regions;
+	sopt.regions = regions >= 0 ? regions : mode == MESHIK_NONLINEAR ? MESHIK_DEFAULT_REGIONS : 0;
 	sopt.region_beta = region_beta;
 	sopt.bones = bones;
 	if (bones && mode != MESHIK_REDUCED)

@@ -364,7 +364,9 @@ typedef struct meshik_solver_options {
 	 * the data's Gauss-Newton matrix in W (formed when the regions are
 	 * built for a handle set), so one default serves every model;
 	 * defaults 0.5 and 1e-3 (README: the leave-one-out table). */
-	int regions;
+	int regions;               /* (meshik-solve asks for
+	                              MESHIK_DEFAULT_REGIONS in the nonlinear
+	                              mode unless told otherwise) */
 	double region_beta;
 	double region_alpha;
 	size_t bones;              /* MESHIK_REDUCED: bones of the reduced model
@@ -375,6 +377,11 @@ typedef struct meshik_solver_options {
 } meshik_solver_options;
 
 void meshik_solver_options_default(meshik_solver_options *opt);
+
+/* The regions meshik-solve uses in the nonlinear mode when none are asked
+ * for (README: chosen from the leave-one-out table). The library's own
+ * default, and meshikd's, stay the paper (regions 0), answer for answer. */
+#define MESHIK_DEFAULT_REGIONS 12
 
 typedef struct meshik_solve_stats {
 	int iterations;            /* iterations: sparse solves, full or 3-column */

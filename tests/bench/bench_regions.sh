@@ -2,8 +2,8 @@
 # tests/bench/bench_regions.sh BUILD_DIR - spatially varying weights
 # ("regions"), run by tests/bench/run.sh:
 #   1. speed: a drag frame on the horse (4 examples, the floor bench's 12
-#      handles) with 12 regions, against the same drag with one weight
-#      vector and against ../shared/bench/floor.c's solve3 on the same
+#      handles) with 12 regions (the daemon's default), against the same
+#      drag with one weight vector ("regions": 0) and against ../shared/bench/floor.c's solve3 on the same
 #      mesh and handles (target <= 5x). One daemon, one run after the
 #      other, one BLAS thread; drag.py is ../shared/bench's, run through
 #      tests/bench/drag_regions.py for the regions.
@@ -36,7 +36,7 @@ NV=$(grep -c '^v ' "$DATA/horse/reference.obj")
 H=$($PY -c "print(','.join(map(str, list(range(0, $NV, $NV // 12))[:12])))")
 echo "regions bench: $(date -u '+%Y-%m-%d %H:%M UTC'), load average $(cut -d' ' -f1-3 /proc/loadavg)"
 $PY "$ROOT/tests/bench/drag_regions.py" "$SHARED/drag.py" 12 "$URL" "$DATA" horse 4 "$H" 24 > "$T/regions.json" || exit 1
-$PY "$SHARED/drag.py" "$URL" "$DATA" horse 4 "$H" 24 > "$T/paper.json" || exit 1
+$PY "$ROOT/tests/bench/drag_regions.py" "$SHARED/drag.py" 0 "$URL" "$DATA" horse 4 "$H" 24 > "$T/paper.json" || exit 1
 "$B/bench/floor" "$DATA/horse/reference.obj" 4 "$H" > "$T/floor.json" || exit 1
 $PY - "$T/regions.json" "$T/paper.json" "$T/floor.json" <<'PYEOF'
 import json, sys
@@ -51,4 +51,4 @@ print(f"floor solve3 {s3:.3f} ms")
 PYEOF
 kill $DPID 2>/dev/null
 DPID=
-$PY "$ROOT/tests/bench/bench_regions_quality.py" "$B" "$DATA" horse "paper=,regions (K 12 beta 0.5)=--regions:12" 2>/dev/null | grep -v '^{'
+$PY "$ROOT/tests/bench/bench_regions_quality.py" "$B" "$DATA" horse "paper=--regions:0,regions (the default: K 12 beta 0.5)=" 2>/dev/null | grep -v '^{'

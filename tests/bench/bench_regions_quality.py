@@ -9,7 +9,7 @@ are the examples, 12 handles are geodesic farthest points on the reference
 where pose k has them, and meshik-solve rebuilds the pose. Error: the mean
 vertex distance to pose k over the reference's bounding-box diagonal (rms
 also printed). CONFIGS: comma-separated NAME=ARGS, ARGS meshik-solve flags
-joined by ':' (default below). Prints one table per mesh, each row a
+joined by ':' (default below; the first is the baseline, "paper"). Prints one table per mesh, each row a
 config: the mean error over the poses, the change against "paper", the
 median solve time; writes JSON lines to stdout's last line per mesh.
 """
@@ -22,7 +22,9 @@ import subprocess
 import sys
 import tempfile
 
-DEFAULT = ("paper=,paper+rest=--rest-example,"
+# meshik-solve's default is 12 regions (MESHIK_DEFAULT_REGIONS): the
+# paper is --regions 0
+DEFAULT = ("paper=--regions:0,paper+rest=--regions:0:--rest-example,"
            "R12 b0.3=--regions:12:--region-beta:0.3,R12 b1=--regions:12:--region-beta:1,"
            "R12 b3=--regions:12:--region-beta:3,R12 b1+rest=--regions:12:--region-beta:1:--rest-example")
 

@@ -12,6 +12,8 @@ through the real server on a generated bar.
   area-weighted mean (meshik-solve's "weights"); GET /v1/sessions/{id}
   shows both, and "region_labels", each vertex's dominant region (a
   handle's own region is the one centred on it).
+- meshik-solve without --regions uses 12 regions (nonlinear mode), the
+  daemon without "regions" the paper.
 - "regions": 0 and 1 answer the paper's solve bit for bit (equal JSON
   positions) and carry no "region_weights".
 - Persistence: the journal stores the setting ("regions":12), never the
@@ -114,6 +116,15 @@ def main():
            and all(labels[h["vertex"]] == i for i, h in enumerate(sorted(handles["handles"], key=lambda h: h["vertex"]))),
            "regions_session_state_vertex_labels",
            "%d labels for %d vertices, %d distinct" % (len(labels), nv, len(set(labels))))
+
+    # meshik-solve's default: 12 regions in the nonlinear mode (README: the
+    # leave-one-out table), none in the linear one
+    dflt, dst = solve_cli(ref_obj, examples, handles)
+    zero, zst = solve_cli(ref_obj, examples, handles, "--regions", "0")
+    _, linst = solve_cli(ref_obj, examples, handles, "--mode", "linear")
+    report(dst["regions"] == lst["regions"] >= 12 and dflt == lib and zst["regions"] == 0 and zero != lib
+           and linst["regions"] == 0, "regions_cli_default_is_12",
+           "default %s, 0: %s, linear: %s regions" % (dst["regions"], zst["regions"], linst["regions"]))
 
     # ----------------------------------------------- 0 and 1: the paper
     answers = {}

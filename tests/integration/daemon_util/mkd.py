@@ -261,8 +261,9 @@ def library_solve(ref, examples, handles_json, mode="nonlinear", soft_weight=Non
     with open(hp, "w") as f:
         json.dump(handles_json, f)
     out = os.path.join(tmp, "out.obj")
+    # meshikd's default is the paper; meshik-solve's is 12 regions (README)
     cmd = [os.path.join(BUILD, "meshik-solve"), "--reference", ref, "--handles", hp, "--out", out,
-           "--mode", mode]
+           "--mode", mode, "--regions", "0"]
     for e in examples:
         cmd += ["--example", e]
     if soft_weight:
