@@ -10,10 +10,12 @@
  * mean over its corners. Two passes over the centres: the first picks
  * them and records min_k d_k(t), the nearest-centre labels of the vertices
  * and the distance between centres (s, the blending width); the second
- * keeps, per triangle, the centres whose phi is not negligible (at most a
- * few: exp(-(d_k^2 - dmin^2) / s^2) falls fast), so memory stays O(nt),
- * never O(K nt). Everything depends on the model and the sorted handle
- * set only: the regions are derived, never stored.
+ * keeps, per triangle, the centres whose phi is not below 1e-6 (no K
+ * doubles per triangle while collecting; but with that cut most survive:
+ * 8.7 of 12 on the horse with the floor bench's handles). The values are
+ * then laid out a second time by block of four triangles, the sweeps'
+ * unit (regions.h: bptr, breg, bphi). Everything depends on the model and
+ * the sorted handle set only: the regions are derived, never stored.
  */
 #include "regions.h"
 
