@@ -1136,10 +1136,7 @@ static int prepare_regions(meshik_solver *s, meshik_workspace *ws, meshik_solve_
 	}
 	if (mk_ws_reserve_nw(ws, m, s->nw) != 0)
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work space");
-	/* the weights cache is read only within the region solve that wrote it */
-	meshik_model_release(ws->cache_model);
-	ws->cache_model = NULL;
-	return MESHIK_OK;
+	return MESHIK_OK; /* the weights cache is keyed by the regions (regsweep.c) */
 }
 
 static size_t effective_bones(const meshik_solver *s)
@@ -1300,7 +1297,9 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 	size_t rg = 0;
 	if (s->rg)
 		rg = (nw + s->rg->K * 2) * sizeof(double) + (2 * s->rg->K + s->nh + s->rg->nt + 1) * sizeof(uint32_t) +
-		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double);
+		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double) +
+		     (s->rg->nblocks + 1 + (size_t)s->rg->bptr[s->rg->nblocks]) * sizeof(uint32_t) +
+		     (size_t)s->rg->bptr[s->rg->nblocks] * MK_LANES * sizeof(double); /* phi by block */
 	size_t predict = (ne + 3 * s->nh_last + s->nh_N * 3 * ne) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
 	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
 	       2 * s->nh * sizeof(uint32_t) + rg + predict + mk_reduced_handles_bytes(s->rh);
