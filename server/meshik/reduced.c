@@ -86,6 +86,28 @@ static void dgemm_nn(size_t m, size_t n, size_t k, const double *A, const double
 	dgemm_("N", "N", &im, &in, &ik, &one, A, &im, B, &ik, &beta, C, &im);
 }
 
+/* C (m x n) = alpha A B + beta C, all column-major, for the frame's
+ * products with few columns (n <= 3 (ne + 1)): A is read once, a column at a
+ * time, while C stays in cache. dgemm packs all of A first on every call,
+ * which for pX (4B x 3 np, 3.4 MB on the elephant) cost more than the
+ * product itself. */
+MK_RED_CLONES static void gemm_skinny(size_t m, size_t n, size_t k, double alpha, const double *restrict A,
+                                      const double *restrict B, double beta, double *restrict C)
+{
+	if (beta == 0) memset(C, 0, m * n * sizeof(double));
+	else if (beta != 1)
+		for (size_t i = 0; i < m * n; i++) C[i] *= beta;
+	for (size_t l = 0; l < k; l++) {
+		const double *a = A + l * m;
+		for (size_t j = 0; j < n; j++) {
+			const double b = alpha * B[l + k * j];
+			if (b == 0) continue;
+			double *c = C + j * m;
+			for (size_t i = 0; i < m; i++) c[i] += a[i] * b;
+		}
+	}
+}
+
 /* A (nh x nq, column-major) of the handle rows. */
 static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t nh)
 {
@@ -325,13 +347,11 @@ static void handle_offsets(const mk_reduced_handles *h, const double *hp, double
 	double *xh = tmp, *q0 = xh + 3 * nh, *t = q0 + 3 * nq;
 	for (size_t k = 0; k < nh; k++)
 		for (int c = 0; c < 3; c++) xh[(size_t)c * nh + k] = hp[3 * k + c];
-	dgemm_nn(nq, 3, nh, h->pinv, xh, q0, 0);
+	gemm_skinny(nq, 3, nh, 1, h->pinv, xh, 0, q0);
 	memcpy(t, r->regb, 3 * nq * sizeof(double));
-	int iq = (int)nq, three = 3;
-	double mone = -1, one = 1;
-	dgemm_("N", "N", &iq, &three, &iq, &mone, r->K, &iq, q0, &iq, &one, t, &iq);
+	gemm_skinny(nq, 3, nq, -1, r->K, q0, 1, t);
 	memcpy(qh, q0, 3 * nq * sizeof(double));
-	dgemm_("N", "N", &iq, &three, &iq, &one, h->S, &iq, t, &iq, &one, qh, &iq);
+	gemm_skinny(nq, 3, nq, 1, h->S, t, 1, qh);
 }
 
 /* What one evaluation at w gives. */
@@ -340,6 +360,7 @@ typedef struct red_eval {
 	double *q;    /* 3 nq */
 	double *g;    /* ne: dE/dw */
 	double *N;    /* ne x ne */
+	int full;     /* 0: only E and q were evaluated */
 	double *Y;    /* nq x 3 (ne + 1): S [b_r, beta_i,r]; column 3 + 3 i + r is dq_r/dw_i */
 } red_eval;
 
@@ -363,7 +384,18 @@ static inline __attribute__((always_inline)) void skew(const double u[3], double
 	K[6] = -u[1]; K[7] = u[0]; K[8] = 0;
 }
 
-/* Proxy g's feature F (9) and its derivatives J (9 ne), as mk_nl_tri. */
+/* mk_mul3, forced inline: left out of line, its calls were a fifth of an
+ * elephant frame. */
+static inline __attribute__((always_inline)) void mul3(const double *restrict a, const double *restrict b,
+                                                       double *restrict out)
+{
+	for (int i = 0; i < 3; i++)
+		for (int j = 0; j < 3; j++)
+			out[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
+
+/* Proxy g's feature F (9) and, unless J is NULL, its derivatives J (9 ne),
+ * as mk_nl_tri. */
 static inline __attribute__((always_inline)) void proxy_feature(const meshik_reduced *r, const double *base, size_t g,
                                                                const double *w, double F[9], double *J)
 {
@@ -375,16 +407,16 @@ static inline __attribute__((always_inline)) void proxy_feature(const meshik_red
 		for (int d = 0; d < 9; d++) S[d] += w[i] * rs[12 * i + 3 + d];
 	}
 	mk_rotation_exp_jacobian(v, R, Jr);
-	mk_mul3(R, S, F);
-	for (size_t i = 0; i < ne; i++) {
+	mul3(R, S, F);
+	for (size_t i = 0; J && i < ne; i++) {
 		const double *rec = rs + 12 * i;
 		/* J_i = R ([Jr r_i]x S + S_i) */
 		double u[3], K[9], M[9];
 		for (int d = 0; d < 3; d++) u[d] = Jr[3 * d] * rec[0] + Jr[3 * d + 1] * rec[1] + Jr[3 * d + 2] * rec[2];
 		skew(u, K);
-		mk_mul3(K, S, M);
+		mul3(K, S, M);
 		for (int d = 0; d < 9; d++) M[d] += rec[3 + d];
-		mk_mul3(R, M, J + 9 * i);
+		mul3(R, M, J + 9 * i);
 	}
 }
 
@@ -405,12 +437,18 @@ static inline __attribute__((always_inline)) void mul_sym3(const double *Q, cons
 	for (int i = 0; i < 3; i++) out[i] = Q[3 * i] * a[0] + Q[3 * i + 1] * a[1] + Q[3 * i + 2] * a[2];
 }
 
-MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, double *J)
+/* The energy and q at w; with full, also the gradient g, the Gauss-Newton
+ * matrix N and Y's derivative columns. A trial step needs only the energy:
+ * without full, the proxies' derivatives and all but 3 of the columns are
+ * skipped (3 of 3 (ne + 1)). */
+MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, double *J, int full)
 {
 	const meshik_reduced *r = R->r;
-	const size_t ne = R->ne, nq = R->nq, cols = R->cols;
+	const size_t ne = full ? R->ne : 0, nq = R->nq, cols = R->cols, ncol = full ? cols : 3;
+	out->full = full;
+	if (!full) J = NULL;
 	double Econst = 0;
-	memset(R->Rb, 0, nq * cols * sizeof(double));
+	memset(R->Rb, 0, nq * cols * sizeof(double)); /* (rows of cols; the first ncol are summed) */
 	memset(R->gq, 0, ne * sizeof(double));
 	memset(R->NQ, 0, ne * ne * sizeof(double));
 	double *QJ = R->QJ, *Mg = R->Mg;
@@ -442,17 +480,17 @@ MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, d
 				double *row = R->Rb + (4 * (size_t)bones[sl] + (size_t)k) * cols;
 				const double c0 = cb[3 * k], c1 = cb[3 * k + 1], c2 = cb[3 * k + 2];
 				const double *m0 = Mg, *m1 = Mg + cols, *m2 = Mg + 2 * cols;
-				for (size_t col = 0; col < cols; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
+				for (size_t col = 0; col < ncol; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
 			}
 		}
 	}
 	/* Rb column-major (nq x cols) for the products below */
 	for (size_t i = 0; i < nq; i++)
-		for (size_t col = 0; col < cols; col++) R->RbC[col * nq + i] = R->Rb[i * cols + col];
-	dgemm_nn(nq, cols, nq, R->h->S, R->RbC, out->Y, 0);
+		for (size_t col = 0; col < ncol; col++) R->RbC[col * nq + i] = R->Rb[i * cols + col];
+	gemm_skinny(nq, ncol, nq, 1, R->h->S, R->RbC, 0, out->Y);
 	double E = Econst + r->regc;
 	for (size_t i = 0; i < 3 * nq; i++) out->q[i] = R->qh[i] + out->Y[i];
-	dgemm_nn(nq, 3, nq, r->K, out->q, R->Kq, 0);
+	gemm_skinny(nq, 3, nq, 1, r->K, out->q, 0, R->Kq);
 	for (size_t i = 0; i < 3 * nq; i++) E += out->q[i] * (R->Kq[i] - 2 * (R->RbC[i] + r->regb[i]));
 	out->E = E;
 	for (size_t i = 0; i < ne; i++) {
@@ -531,24 +569,25 @@ static void projected_q(const mk_reduced_handles *h, const double *hp, const dou
 {
 	const meshik_reduced *r = h->r;
 	const size_t nq = r->nq, nh = h->nh, nc = h->nc, np = r->np, n3 = 3 * np;
-	double *Fm = tmp, *rhs = Fm + 3 * n3, *sol = rhs + 3 * nc, *res = sol + 3 * nc, *J = res + 3 * nh;
+	double *Fm = tmp, *rhs = Fm + 3 * n3, *sol = rhs + 3 * nc, *res = sol + 3 * nc;
 	for (size_t g = 0; g < np; g++) {
 		double F[9];
-		proxy_feature(r, r->prs_raw, g, w, F, J);
+		proxy_feature(r, r->prs_raw, g, w, F, NULL);
 		for (int rr = 0; rr < 3; rr++)
 			for (int c = 0; c < 3; c++) Fm[3 * g + (size_t)c + n3 * (size_t)rr] = F[3 * rr + c];
 	}
-	dgemm_nn(nq, 3, n3, r->pX, Fm, q, 0);
+	gemm_skinny(nq, 3, n3, 1, r->pX, Fm, 0, q);
 	/* rhs = [x_h - (L^-1 y)_h; 0] */
 	memset(rhs, 0, 3 * nc * sizeof(double));
-	{
-		int ih = (int)nh, in3 = (int)n3, three = 3, ic = (int)nc;
-		double mone = -1, one = 1;
-		for (int rr = 0; rr < 3; rr++)
-			for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr];
-		if (nh) dgemm_("N", "N", &ih, &three, &in3, &mone, h->Hy, &ih, Fm, &in3, &one, rhs, &ic);
+	for (int rr = 0; rr < 3; rr++) {
+		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr];
+		/* minus (L^-1 y)_h, row rr: Hy (nh x 3 np) times that row's features */
+		for (size_t l = 0; l < n3; l++) {
+			const double f = Fm[l + n3 * (size_t)rr], *hy = h->Hy + l * nh;
+			for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] -= hy[i] * f;
+		}
 	}
-	dgemm_nn(nc, 3, nc, h->Ci, rhs, sol, 0);
+	gemm_skinny(nc, 3, nc, 1, h->Ci, rhs, 0, sol);
 	for (int rr = 0; rr < 3; rr++) {
 		double *qr = q + (size_t)rr * nq;
 		const double *sr = sol + (size_t)rr * nc;
@@ -562,9 +601,7 @@ static void projected_q(const mk_reduced_handles *h, const double *hp, const dou
 			res[(size_t)rr * nh + i] = hp[3 * i + (size_t)rr] - x;
 		}
 	}
-	double one = 1;
-	int iq = (int)nq, ih = (int)nh, three = 3;
-	if (nh) dgemm_("N", "N", &iq, &three, &ih, &one, h->GA, &iq, res, &ih, &one, q, &iq);
+	gemm_skinny(nq, 3, nh, 1, h->GA, res, 1, q);
 }
 
 static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, size_t nh,
@@ -636,10 +673,11 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	handle_offsets(*hs, hp, qh, tmp);
 	red_eval *cur = &ev[0], *nxt = &ev[1];
 	double t_it = mk_now_ms();
-	evaluate(&R, w, cur, J);
+	evaluate(&R, w, cur, J, 1);
 	int it = 0, evals = 1, converged = 0;
 	while ((size_t)it < cap) {
 		double pred;
+		if (!cur->full) { evaluate(&R, w, cur, J, 1); evals++; }
 		if (gn_step(cur, ne, d, &pred) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced step failed"); break; }
 		double move = step_move(&R, cur, d);
 		/* (1 % of the tolerance before any step, 10 % after one, as solver.c) */
@@ -653,7 +691,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		int accepted = 0;
 		for (int half = 0; half < 12; half++) {
 			for (size_t i = 0; i < ne; i++) w_try[i] = w[i] + d[i];
-			evaluate(&R, w_try, nxt, J);
+			evaluate(&R, w_try, nxt, J, 0);
 			evals++;
 			if (nxt->E <= cur->E + 1e-12 * fabs(cur->E)) { accepted = 1; break; }
 			for (size_t i = 0; i < ne; i++) d[i] *= 0.5;
