@@ -34,7 +34,8 @@
 #define MK_CANDIDATES 8     /* bones a vertex's weights are fitted over */
 #define MK_PROXY_BUDGET 768 /* proxies at most (horse: 505 / 1091 / 2615 of them gave a pose 0.0093 / 0.0086 / 0.0086 of the diagonal from the exact one, frames 1.4 / 2.0 / 5.0 ms) */
 #define MK_PROXY_TOL 0.02   /* first RMS feature difference (per example) tried within a proxy */
-#define MK_PROXY_SPLIT 64   /* proxies per influence set at most */
+#define MK_PROXY_SPLIT 64   /* proxies per influence set at most (leader grouping) */
+#define MK_PROXY_POWER 6    /* power iterations of a proxy's split */
 #define MK_SPATIAL 30.0     /* weight of the centroid in the clustering feature (x sqrt(ne) / diagonal) */
 #define MK_REG 1e-8         /* relative regulariser of K towards the identity transforms */
 
@@ -675,6 +676,113 @@ static size_t group_pass(meshik_reduced *r, const double *srs, const tri_key *ke
 	return np;
 }
 
+/* The mean (mu, D) of the features of keys[a..b) and their squared
+ * distance to it, summed: what sharing one feature costs those triangles'
+ * energy (each triangle weighs the same in MeshIK's). */
+static double range_sse(const meshik_reduced *r, const double *srs, const tri_key *keys, size_t a, size_t b,
+                        double *mu)
+{
+	const size_t D = 12 * r->model->ne;
+	memset(mu, 0, D * sizeof(double));
+	for (size_t k = a; k < b; k++) {
+		const double *x = srs + D * keys[k].tri;
+		for (size_t d = 0; d < D; d++) mu[d] += x[d];
+	}
+	for (size_t d = 0; d < D; d++) mu[d] /= (double)(b - a);
+	double sse = 0;
+	for (size_t k = a; k < b; k++) sse += dist2(srs + D * keys[k].tri, mu, D);
+	return sse;
+}
+
+/* Splits keys[a..b) (one influence set) in two by the hyperplane through
+ * their mean normal to their principal direction (power iteration, as the
+ * bones' split). Returns where the second part starts. */
+static size_t split_range(const meshik_reduced *r, const double *srs, tri_key *keys, size_t a, size_t b,
+                          const double *mu, double *dir, double *nd)
+{
+	const size_t D = 12 * r->model->ne;
+	size_t far = a;
+	double fd = -1;
+	for (size_t k = a; k < b; k++) {
+		double d = dist2(srs + D * keys[k].tri, mu, D);
+		if (d > fd) { fd = d; far = k; }
+	}
+	for (size_t d = 0; d < D; d++) dir[d] = srs[D * keys[far].tri + d] - mu[d];
+	for (int it = 0; it < MK_PROXY_POWER; it++) {
+		memset(nd, 0, D * sizeof(double));
+		for (size_t k = a; k < b; k++) {
+			const double *x = srs + D * keys[k].tri;
+			double t = 0;
+			for (size_t d = 0; d < D; d++) t += (x[d] - mu[d]) * dir[d];
+			for (size_t d = 0; d < D; d++) nd[d] += t * (x[d] - mu[d]);
+		}
+		double n2 = 0;
+		for (size_t d = 0; d < D; d++) n2 += nd[d] * nd[d];
+		if (!(n2 > 0)) break;
+		for (size_t d = 0; d < D; d++) dir[d] = nd[d] / sqrt(n2);
+	}
+	size_t lo = a, hi = b;
+	while (lo < hi) {
+		const double *x = srs + D * keys[lo].tri;
+		double t = 0;
+		for (size_t d = 0; d < D; d++) t += (x[d] - mu[d]) * dir[d];
+		if (t < 0) lo++;
+		else { tri_key tk = keys[lo]; keys[lo] = keys[--hi]; keys[hi] = tk; }
+	}
+	return lo == a || lo == b ? a + (b - a) / 2 : lo;
+}
+
+/* Proxies by splitting (meshes with more triangles than the budget): one
+ * per influence set first, then the proxy whose triangles' features are
+ * farthest from their mean (largest summed squared distance) is split in
+ * two, until MK_PROXY_BUDGET. The leader grouping with one tolerance for
+ * all (group_pass) spent its proxies on small spreads: on the elephant it
+ * ended at a tolerance of 1.7 (RMS of log R and S per example). */
+static size_t split_proxies(meshik_reduced *r, const double *srs, tri_key *keys, uint32_t *ptri)
+{
+	const meshik_model *m = r->model;
+	const size_t nt = m->nt, D = 12 * m->ne;
+	size_t *ra = malloc((MK_PROXY_BUDGET + 1) * sizeof(size_t)), *rb = malloc((MK_PROXY_BUDGET + 1) * sizeof(size_t));
+	double *sse = malloc((MK_PROXY_BUDGET + 1) * sizeof(double)), *mu = malloc(3 * D * sizeof(double));
+	size_t np = 0;
+	if (!ra || !rb || !sse || !mu) goto done;
+	for (size_t a = 0; a < nt;) {
+		size_t b = a + 1;
+		while (b < nt && memcmp(keys[b].b, keys[a].b, sizeof keys[a].b) == 0) b++;
+		if (np == MK_PROXY_BUDGET) { np = 0; goto done; } /* more influence sets than the budget */
+		ra[np] = a; rb[np] = b;
+		sse[np] = range_sse(r, srs, keys, a, b, mu);
+		np++;
+		a = b;
+	}
+	while (np < MK_PROXY_BUDGET) {
+		size_t worst = SIZE_MAX;
+		for (size_t g = 0; g < np; g++)
+			if (rb[g] - ra[g] >= 2 && sse[g] > 0 && (worst == SIZE_MAX || sse[g] > sse[worst])) worst = g;
+		if (worst == SIZE_MAX) break;
+		range_sse(r, srs, keys, ra[worst], rb[worst], mu);
+		size_t mid = split_range(r, srs, keys, ra[worst], rb[worst], mu, mu + D, mu + 2 * D);
+		ra[np] = mid; rb[np] = rb[worst];
+		rb[worst] = mid;
+		sse[worst] = range_sse(r, srs, keys, ra[worst], rb[worst], mu);
+		sse[np] = range_sse(r, srs, keys, ra[np], rb[np], mu);
+		np++;
+	}
+	size_t slots = 0;
+	for (size_t g = 0; g < np; g++) {
+		int nk = 0;
+		while (nk < 12 && keys[ra[g]].b[nk] != UINT32_MAX) nk++;
+		r->poff[g] = slots;
+		memcpy(r->pbone + slots, keys[ra[g]].b, (size_t)nk * sizeof(uint32_t));
+		slots += (size_t)nk;
+		for (size_t k = ra[g]; k < rb[g]; k++) ptri[keys[k].tri] = (uint32_t)g;
+	}
+	r->poff[np] = slots;
+done:
+	free(ra); free(rb); free(sse); free(mu);
+	return np;
+}
+
 /* Groups the triangles into at most MK_PROXY_BUDGET proxies (ptri[j]: the
  * proxy of triangle j; poff/pbone: each proxy's influence set). A mesh
  * with no more triangles than that keeps one proxy per distinct feature
@@ -695,6 +803,7 @@ static size_t group_proxies(meshik_reduced *r, const double *srs, uint32_t *ptri
 	if (!keys || !rep || !x || !r->poff || !r->pbone) goto done;
 	for (size_t j = 0; j < nt; j++) make_key(r, j, &keys[j]);
 	qsort(keys, nt, sizeof *keys, cmp_key);
+	if (!exact && (np = split_proxies(r, srs, keys, ptri)) != 0) goto done;
 	double tol = exact ? 0 : MK_PROXY_TOL;
 	for (int pass = 0; pass < 40; pass++, tol *= 1.5) {
 		np = group_pass(r, srs, keys, tol, cap, rep, x, ptri);
