@@ -55,6 +55,11 @@ struct meshik_reduced {
 	meshik_reduced_info info;
 };
 
+/* Proxies at most (skinning.c, split_proxies). Elephant, 10 examples: 768 /
+ * 1024 / 1536 of them gave a pose 0.0055 / 0.0045 / 0.0038 of the diagonal
+ * from the exact one; 4 examples 0.0105 / 0.0098 / 0.0095. */
+#define MK_PROXY_BUDGET 1024
+
 /* The per-solver state of one handle set (reduced.c). */
 typedef struct mk_reduced_handles mk_reduced_handles;
 

@@ -32,7 +32,6 @@
 #define MK_SAMPLE 8192      /* triangles k-means runs on */
 #define MK_LLOYD 10         /* its iterations */
 #define MK_CANDIDATES 8     /* bones a vertex's weights are fitted over */
-#define MK_PROXY_BUDGET 1024 /* proxies at most (split_proxies; elephant, 10 examples: 768 / 1024 / 1536 of them gave a pose 0.0055 / 0.0045 / 0.0038 of the diagonal from the exact one, 4 examples 0.0105 / 0.0098 / 0.0095) */
 #define MK_PROXY_TOL 0.02   /* first RMS feature difference (per example) tried within a proxy */
 #define MK_PROXY_SPLIT 64   /* proxies per influence set at most (leader grouping) */
 #define MK_PROXY_POWER 6    /* power iterations of a proxy's split */

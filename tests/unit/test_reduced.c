@@ -351,6 +351,68 @@ static void test_bad_input(const bar *b)
 	free(ex); free(pos); free(all); free(tp);
 }
 
+/* A bar with more triangles than MK_PROXY_BUDGET: the proxies are split
+ * (skinning.c, split_proxies) until the budget is filled; each keeps the
+ * influence set of all its triangles, and the solve still meets its
+ * handles exactly. */
+static void test_split_proxies(void)
+{
+	bar b = bar_make(80, 8, 0.3);
+	double **ex;
+	meshik_model *m = smooth_model(&b, &ex);
+	meshik_error err;
+	meshik_reduced *r = m ? meshik_reduced_create(m, 20, &err) : NULL;
+	CHECK("reduced_split_built", r != NULL && b.nt > MK_PROXY_BUDGET, "%s (%zu triangles)", r ? "ok" : err.message, b.nt);
+	if (!r) goto done;
+	CHECK("reduced_split_fills_budget", r->np == MK_PROXY_BUDGET, "%zu proxies", r->np);
+	size_t *cnt = calloc(r->np, sizeof *cnt), bad = 0, empty = 0;
+	for (size_t j = 0; j < b.nt; j++) {
+		const size_t g = r->ptri[j], s0 = r->poff[g], ns = r->poff[g + 1] - s0;
+		cnt[g]++;
+		/* the bones of the triangle's corners are exactly the proxy's slots */
+		size_t seen = 0;
+		for (int a = 0; a < 3; a++)
+			for (int sl = 0; sl < 4; sl++) {
+				uint32_t bone = r->ib[4 * b.tri[3 * j + a] + sl];
+				if (bone == UINT32_MAX) continue;
+				size_t k = 0;
+				while (k < ns && r->pbone[s0 + k] != bone) k++;
+				if (k == ns) bad++;
+				else seen |= (size_t)1 << k;
+			}
+		if (seen != ((size_t)1 << ns) - 1) bad++;
+	}
+	for (size_t g = 0; g < r->np; g++) empty += cnt[g] == 0;
+	free(cnt);
+	CHECK("reduced_split_influence_sets", bad == 0 && empty == 0, "%zu triangles off their proxy's bones, %zu empty proxies",
+	      bad, empty);
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.mode = MESHIK_REDUCED;
+	o.bones = 20;
+	meshik_solver *s = meshik_solver_create(m, &o, &err);
+	const size_t verts[3] = {0, b.nv / 2, b.nv - 1};
+	uint32_t hv[3];
+	double hp[9], *pos = malloc(3 * b.nv * sizeof(double));
+	take_handles(&b, verts, 3, ex[2], hv, hp);
+	int ok = s && meshik_solver_use_reduced(s, r, &err) == MESHIK_OK &&
+	         meshik_solver_set_handles(s, hv, hp, 3, &err) == MESHIK_OK &&
+	         meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_OK;
+	double herr = 0;
+	for (size_t i = 0; ok && i < 3; i++) herr = fmax(herr, dist(pos + 3 * (size_t)hv[i], hp + 3 * i));
+	const double diag = diag_of(m);
+	CHECK("reduced_split_handles_exact", ok && herr < 1e-9 * diag, "%s, handle off by %.3g of the diagonal",
+	      ok ? "solved" : err.message, herr / diag);
+	free(pos);
+	meshik_solver_destroy(s);
+	meshik_reduced_release(r);
+done:
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex);
+	bar_free(&b);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -359,5 +421,6 @@ int main(void)
 	test_bones_honoured(&b);
 	test_bad_input(&b);
 	bar_free(&b);
+	test_split_proxies();
 	return CHECK_DONE();
 }
