@@ -688,8 +688,8 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 			break;
 		}
 		/* the step, halved while it increases the energy */
-		int accepted = 0;
-		for (int half = 0; half < 12; half++) {
+		int accepted = 0, halved = 0;
+		for (int half = 0; half < 12; half++, halved = 1) {
 			for (size_t i = 0; i < ne; i++) w_try[i] = w[i] + d[i];
 			evaluate(&R, w_try, nxt, J, 0);
 			evals++;
@@ -702,8 +702,22 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		t_it = mk_now_ms();
 		if (!accepted) { converged = 1; break; } /* at the bottom, to rounding */
 		memcpy(w, w_try, ne * sizeof(double));
+		/* a full step: the energy fell by what the quadratic model predicted
+		 * up to a fraction m of it. Near the minimum (the model's error
+		 * cubic in the step, its gradient quadratic) the next step is about
+		 * m times this one: that is a drag frame, where the step takes a
+		 * small part of an energy that stays. Where it takes most of the
+		 * energy (a zero-residual problem far from the solution), m says
+		 * less: sqrt(m) there (m itself stopped the rigid bar's solves 6e-4
+		 * of its size short) */
+		double miss = INFINITY;
+		if (!halved) {
+			miss = fabs((cur->E - nxt->E) - pred) / fmax(pred, 1e-300);
+			if (pred > 0.5 * cur->E) miss = sqrt(miss);
+		}
 		red_eval *sw = cur; cur = nxt; nxt = sw;
 		if (move < strict * opt->position_tolerance * diag ||
+		    miss * move < strict * opt->position_tolerance * diag ||
 		    max_abs(d, ne) < strict * opt->step_tolerance * fmax(1, max_abs(w, ne)) ||
 		    pred < strict * opt->energy_tolerance * fmax(cur->E, 0)) {
 			converged = 1;
