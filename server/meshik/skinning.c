@@ -17,9 +17,10 @@
  *     by least squares over the examples among the bones around it,
  *     non-negative, summing to 1, at most 4 (an active set).
  *  4. Proxies: triangles whose vertices have the same influences and whose
- *     features agree across the examples (within MK_PROXY_TOL) form one
- *     proxy, with the averaged feature data; K = sum H^T H, C_g and Q_g are
- *     summed over the triangles (reduced.h).
+ *     features agree across the examples form one proxy, with the averaged
+ *     feature data (on a large mesh: one per influence set, then the one
+ *     whose features spread most split in two, up to MK_PROXY_BUDGET); K =
+ *     sum H^T H, C_g and Q_g are summed over the triangles (reduced.h).
  *  5. The projected solve's operators (reduced.h): the anchored factor,
  *     kept, and per proxy the projection of L^-1 applied to its features.
  */
