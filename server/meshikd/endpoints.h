@@ -43,7 +43,7 @@ struct mkd_request {
 	const char *method;
 	const char *url;          /* path without the query */
 	const struct mkd_route *route; /* its line of the route table (routes.c) */
-	mkd_endpoint ep;
+	int family;               /* its request counters (mkd_route_family) */
 	char *body;               /* accumulated upload, NUL-terminated */
 	size_t body_len, body_cap;
 	int too_large;
@@ -76,21 +76,6 @@ const char *mkd_req_token(mkd_request *r);
 int mkd_req_accepts(mkd_request *r, const char *type);
 /* Content-Type without parameters, lowercased into buf; "" if absent. */
 const char *mkd_req_content_type(mkd_request *r, char *buf, size_t size);
-enum MHD_Result mkd_ep_models(mkd_request *r);        /* /v1/models[/{id}] */
-enum MHD_Result mkd_ep_model_mesh(mkd_request *r);    /* /v1/models/{id}/mesh */
-enum MHD_Result mkd_ep_sessions(mkd_request *r);      /* /v1/sessions[/{id}] */
-enum MHD_Result mkd_ep_handles(mkd_request *r);       /* /v1/sessions/{id}/handles */
-enum MHD_Result mkd_ep_mesh(mkd_request *r);          /* /v1/sessions/{id}/mesh */
-enum MHD_Result mkd_ep_ws(mkd_request *r);            /* /v1/sessions/{id}/ws */
-enum MHD_Result mkd_ep_healthz(mkd_request *r);
-enum MHD_Result mkd_ep_metrics(mkd_request *r);
-enum MHD_Result mkd_ep_static(mkd_request *r);
-enum MHD_Result mkd_ep_history(mkd_request *r);      /* /v1/sessions/{id}/history */
-enum MHD_Result mkd_ep_pose(mkd_request *r);         /* /v1/sessions/{id}/poses/{n} */
-enum MHD_Result mkd_ep_restore(mkd_request *r);      /* /v1/sessions/{id}/restore */
-enum MHD_Result mkd_ep_notes(mkd_request *r);        /* /v1/sessions/{id}/notes */
-enum MHD_Result mkd_ep_export(mkd_request *r);       /* /v1/sessions/{id}/export.glb */
-enum MHD_Result mkd_ep_mirror(mkd_request *r);       /* /v1/models/{id}/mirror */
 
 /* Answers a pose (PUT handles, GET mesh) as JSON, float32 or Draco per
  * Accept; with_solve adds the solve fields (seq, iterations, ...). */
@@ -117,19 +102,27 @@ void mkd_ws_shutdown(mkd_daemon *d, int wait_ms);
 /* One line of the route table (routes.c): the method ("*": the endpoint
  * checks it and answers 405 itself), the path pattern ("{id}": a model or
  * session id into r->id, "{n}": into r->sub; "/" then "*" matches any rest; a
- * NULL handler answers 404), the metrics family, the handler, and whether the server's API key
- * is needed (--api-key-file), and the role a session endpoint's token needs
- * (mkd_ep_session; a method of its own line when it differs). */
+ * NULL handler answers 404), the metrics family (the endpoint label of
+ * meshikd_requests_total), the handler, the role a session endpoint's token
+ * needs (mkd_ep_session; a method of its own line when it differs) and the
+ * MKD_ROUTE_* rules. */
+enum {
+	MKD_ROUTE_KEY = 1,         /* needs the server's API key (--api-key-file) */
+	MKD_ROUTE_UNLIMITED = 2,   /* not counted by --rate-limit (probes) */
+	MKD_ROUTE_SAME_ORIGIN = 4  /* a browser's Origin must be ours or listed (WebSocket) */
+};
 typedef struct mkd_route {
 	const char *method;
 	const char *pattern;
-	mkd_endpoint ep;
+	const char *family;
 	enum MHD_Result (*handler)(mkd_request *r);
 	int role;                /* MKD_ROLE_* (| MKD_AUTH_NO_READY) a session token needs; -1: none */
-	int api_key;
+	int rules;               /* MKD_ROUTE_* */
 } mkd_route;
 /* The route of r's method and path (fills r->id, r->sub); the last line
  * (static files) when no other matches. */
 const mkd_route *mkd_route_find(mkd_request *r);
+/* The counter index of a route's family: its first line's (< MKD_ROUTES_MAX). */
+int mkd_route_family(const mkd_route *route);
 
 #endif /* MESHIKD_ENDPOINTS_H */

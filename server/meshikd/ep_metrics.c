@@ -160,12 +160,12 @@ static void gauge(mmsg_buf *b, const char *name, const char *text, long long v)
 static void request_and_solve_counts(mkd_metrics *m, mmsg_buf *b)
 {
 	help(b, "meshikd_requests_total", "counter", "HTTP requests by endpoint and status.");
-	for (int e = 0; e < MKD_EP_COUNT; e++)
+	for (int e = 0; e < MKD_ROUTES_MAX; e++)
 		for (int s = 0; s < MKD_STATUS_SLOTS; s++) {
 			unsigned long long v = atomic_load(&m->requests[e][s]);
 			if (v)
 				line(b, "meshikd_requests_total{endpoint=\"%s\",status=\"%u\"} %llu\n",
-				     mkd_endpoint_name((mkd_endpoint)e), mkd_metrics_status_at(s), v);
+				     atomic_load(&m->family_names[e]), mkd_metrics_status_at(s), v);
 		}
 	help(b, "meshikd_solve_duration_seconds", "histogram",
 	     "Wall time of one solve (handles to pose) on a worker.");

@@ -246,7 +246,7 @@ enum MHD_Result mkd_ep_models(mkd_request *r)
 {
 	mkd_daemon *d = r->d;
 	const char *method = r->method;
-	if (r->ep == MKD_EP_MODELS) {
+	if (!strcmp(r->route->family, "models")) {
 		if (!strcmp(method, "GET")) {
 			size_t n;
 			mkd_registry_scan_models(d); /* other replicas' uploads */

@@ -154,7 +154,7 @@ static enum MHD_Result session_state(mkd_request *r, mkd_session *s, int role)
 
 enum MHD_Result mkd_ep_sessions(mkd_request *r)
 {
-	if (r->ep == MKD_EP_SESSIONS) {
+	if (!strcmp(r->route->family, "sessions")) {
 		if (!strcmp(r->method, "POST"))
 			return create_session(r);
 		return mkd_reply_error(r, 405, "method_not_allowed", "%s /v1/sessions: use POST",

@@ -372,7 +372,7 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 		return 0;
 	const char *origin = mkd_req_header(r, "Origin");
 
-	if (d->rl && r->ep != MKD_EP_HEALTHZ && r->ep != MKD_EP_METRICS) {
+	if (d->rl && !(r->route->rules & MKD_ROUTE_UNLIMITED)) {
 		char addr[64];
 		unsigned retry = 1;
 		if (!mkd_ratelimit_take(d->rl, client_address(r, addr, sizeof addr), mkd_now_ms(),
@@ -391,7 +391,7 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 		}
 	}
 
-	if (r->ep == MKD_EP_WS && origin && !r->cors_origin && !same_origin(r, origin)) {
+	if ((r->route->rules & MKD_ROUTE_SAME_ORIGIN) && origin && !r->cors_origin && !same_origin(r, origin)) {
 		*rv = mkd_reply_error(r, 403, "forbidden",
 		                      "WebSocket from Origin '%.200s' refused: only the same origin%s",
 		                      origin,
@@ -400,7 +400,7 @@ static int security_checks(mkd_request *r, enum MHD_Result *rv)
 		return 1;
 	}
 
-	if (sec->api_key && r->route->api_key) {
+	if (sec->api_key && (r->route->rules & MKD_ROUTE_KEY)) {
 		int given;
 		if (!api_key_ok(r, &given)) {
 			mkd_reply_header(r, "WWW-Authenticate", "Bearer realm=\"meshik\"");
@@ -426,7 +426,7 @@ static enum MHD_Result begin_request(mkd_daemon *d, mkd_request *r, size_t cap)
 	r->t0 = mkd_now_ms();
 	atomic_fetch_add(&d->metrics.http_in_flight, 1);
 	r->route = mkd_route_find(r);
-	r->ep = r->route->ep;
+	r->family = mkd_route_family(r->route);
 	if (d->sec) {
 		const char *origin = mkd_req_header(r, "Origin");
 		if (origin_listed(d->sec, origin))
@@ -521,8 +521,6 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
 	}
 	if (is_preflight(r))
 		return preflight(r);
-	if (!r->route->handler)
-		return mkd_reply_error(r, MHD_HTTP_NOT_FOUND, "not_found", "no such path: %s", r->url);
 	return r->route->handler(r);
 }
 
@@ -537,7 +535,7 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
 	*con_cls = NULL;
 	double ms = mkd_now_ms() - r->t0;
 	unsigned status = r->answered ? r->status : 0;
-	mkd_metrics_request(&d->metrics, r->ep, status);
+	mkd_metrics_request(&d->metrics, r->family, r->route->family, status);
 	if (!d->cfg.quiet)
 		mkd_log("%s %s %u %zu %.3fms%s", r->method, r->url, status, r->bytes_out, ms,
 		        toe == MHD_REQUEST_TERMINATED_COMPLETED_OK ? "" : " (connection ended early)");

@@ -11,16 +11,6 @@ static const unsigned mkd_status_table[MKD_STATUS_SLOTS] = {
 const double mkd_hist_bounds_ms[MKD_HIST_BUCKETS] = {0.5, 1, 2, 5, 10, 20, 35, 50,
                                                       75, 100, 200, 500, 1000, 2000, 5000, 10000};
 
-static const char *const mkd_ep_names[MKD_EP_COUNT] = {
-    "models", "model", "model_mesh", "sessions", "session", "handles",
-    "session_mesh", "ws", "healthz", "metrics", "static", "other",
-    "history", "pose", "restore", "notes", "export", "model_mirror"};
-
-const char *mkd_endpoint_name(mkd_endpoint ep)
-{
-	return (unsigned)ep < MKD_EP_COUNT ? mkd_ep_names[ep] : "other";
-}
-
 unsigned mkd_metrics_status_at(int slot)
 {
 	return mkd_status_table[slot];
@@ -31,15 +21,16 @@ void mkd_metrics_init(mkd_metrics *m)
 	memset(m, 0, sizeof *m);
 }
 
-void mkd_metrics_request(mkd_metrics *m, mkd_endpoint ep, unsigned status)
+void mkd_metrics_request(mkd_metrics *m, int family, const char *name, unsigned status)
 {
 	int slot = 0;
 	for (int i = 0; i < MKD_STATUS_SLOTS; i++)
 		if (mkd_status_table[i] == status)
 			slot = i;
-	if ((unsigned)ep >= MKD_EP_COUNT)
-		ep = MKD_EP_OTHER;
-	atomic_fetch_add(&m->requests[ep][slot], 1);
+	if ((unsigned)family >= MKD_ROUTES_MAX)
+		return;
+	atomic_store(&m->family_names[family], name);
+	atomic_fetch_add(&m->requests[family][slot], 1);
 }
 
 void mkd_metrics_solve(mkd_metrics *m, double ms, int ok)

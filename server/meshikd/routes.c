@@ -1,45 +1,55 @@
 /*
  * routes.c - the route table: every endpoint on one line (method, path
- * pattern, metrics family, handler, session role, API key). A new endpoint
- * is one file (ep_<name>.c with its handler) plus one line here. http.c
- * applies the API-key rule; the handler, after its own method and argument
- * checks, asks for the session with the line's role (mkd_ep_session).
- * First match wins.
+ * pattern, metrics family, handler, session role, rules). A new endpoint is
+ * one file (ep_<name>.c with its handler) plus one line here: the line also
+ * declares the handler. http.c applies the rules; the handler, after its
+ * own method and argument checks, asks for the session with the line's role
+ * (mkd_ep_session). First match wins.
  */
 #include <ctype.h>
 #include <string.h>
 
 #include "endpoints.h"
 
-enum { KEY = 1 };     /* needs the server's API key (--api-key-file) */
+enum { KEY = MKD_ROUTE_KEY, FREE = MKD_ROUTE_UNLIMITED, ORIGIN = MKD_ROUTE_SAME_ORIGIN };
 enum { NONE = -1, VIEWER = MKD_ROLE_VIEWER, EDITOR = MKD_ROLE_EDITOR,
        OWNER_AS_IS = MKD_ROLE_OWNER | MKD_AUTH_NO_READY }; /* the session token's role */
 
-static const mkd_route routes[] = {
-	/* method   path pattern                    metrics family       handler          role    key */
-	{"*",      "/healthz",                    MKD_EP_HEALTHZ,      mkd_ep_healthz,  NONE,   0},
-	{"*",      "/metrics",                    MKD_EP_METRICS,      mkd_ep_metrics,  NONE,   0},
-	{"POST",   "/v1/models",                  MKD_EP_MODELS,       mkd_ep_models,   NONE,   KEY},
-	{"*",      "/v1/models",                  MKD_EP_MODELS,       mkd_ep_models,   NONE,   0},
-	{"DELETE", "/v1/models/{id}",             MKD_EP_MODEL,        mkd_ep_models,   NONE,   KEY},
-	{"*",      "/v1/models/{id}",             MKD_EP_MODEL,        mkd_ep_models,   NONE,   0},
-	{"*",      "/v1/models/{id}/mesh",        MKD_EP_MODEL_MESH,   mkd_ep_model_mesh, NONE, 0},
-	{"*",      "/v1/models/{id}/mirror",      MKD_EP_MODEL_MIRROR, mkd_ep_mirror,   NONE,   0},
-	{"*",      "/v1/sessions",                MKD_EP_SESSIONS,     mkd_ep_sessions, NONE,   0},
-	{"GET",    "/v1/sessions/{id}",           MKD_EP_SESSION,      mkd_ep_sessions, VIEWER, 0},
-	{"DELETE", "/v1/sessions/{id}",           MKD_EP_SESSION,      mkd_ep_sessions, OWNER_AS_IS, 0},
-	{"*",      "/v1/sessions/{id}",           MKD_EP_SESSION,      mkd_ep_sessions, NONE,   0},
-	{"*",      "/v1/sessions/{id}/handles",   MKD_EP_HANDLES,      mkd_ep_handles,  EDITOR, 0},
-	{"*",      "/v1/sessions/{id}/mesh",      MKD_EP_SESSION_MESH, mkd_ep_mesh,     VIEWER, 0},
-	{"*",      "/v1/sessions/{id}/ws",        MKD_EP_WS,           mkd_ep_ws,       VIEWER, 0},
-	{"*",      "/v1/sessions/{id}/history",   MKD_EP_HISTORY,      mkd_ep_history,  VIEWER, 0},
-	{"*",      "/v1/sessions/{id}/poses/{n}", MKD_EP_POSE,         mkd_ep_pose,     VIEWER, 0},
-	{"*",      "/v1/sessions/{id}/restore",   MKD_EP_RESTORE,      mkd_ep_restore,  EDITOR, 0},
-	{"*",      "/v1/sessions/{id}/notes",     MKD_EP_NOTES,        mkd_ep_notes,    VIEWER, 0},
-	{"*",      "/v1/sessions/{id}/export.glb", MKD_EP_EXPORT,      mkd_ep_export,   VIEWER, 0},
-	{"*",      "/v1/*",                       MKD_EP_OTHER,        NULL,            NONE,   0}, /* 404 */
-	{"*",      "*",                           MKD_EP_STATIC,       mkd_ep_static,   NONE,   0},
-};
+/*        method    path pattern                    family          handler            role    rules */
+#define MKD_ROUTES(X) \
+	X("*",      "/healthz",                    "healthz",      mkd_ep_healthz,    NONE,   FREE) \
+	X("*",      "/metrics",                    "metrics",      mkd_ep_metrics,    NONE,   FREE) \
+	X("POST",   "/v1/models",                  "models",       mkd_ep_models,     NONE,   KEY) \
+	X("*",      "/v1/models",                  "models",       mkd_ep_models,     NONE,   0) \
+	X("DELETE", "/v1/models/{id}",             "model",        mkd_ep_models,     NONE,   KEY) \
+	X("*",      "/v1/models/{id}",             "model",        mkd_ep_models,     NONE,   0) \
+	X("*",      "/v1/models/{id}/mesh",        "model_mesh",   mkd_ep_model_mesh, NONE,   0) \
+	X("*",      "/v1/models/{id}/mirror",      "model_mirror", mkd_ep_mirror,     NONE,   0) \
+	X("*",      "/v1/sessions",                "sessions",     mkd_ep_sessions,   NONE,   0) \
+	X("GET",    "/v1/sessions/{id}",           "session",      mkd_ep_sessions,   VIEWER, 0) \
+	X("DELETE", "/v1/sessions/{id}",           "session",      mkd_ep_sessions,   OWNER_AS_IS, 0) \
+	X("*",      "/v1/sessions/{id}",           "session",      mkd_ep_sessions,   NONE,   0) \
+	X("*",      "/v1/sessions/{id}/handles",   "handles",      mkd_ep_handles,    EDITOR, 0) \
+	X("*",      "/v1/sessions/{id}/mesh",      "session_mesh", mkd_ep_mesh,       VIEWER, 0) \
+	X("*",      "/v1/sessions/{id}/ws",        "ws",           mkd_ep_ws,         VIEWER, ORIGIN) \
+	X("*",      "/v1/sessions/{id}/history",   "history",      mkd_ep_history,    VIEWER, 0) \
+	X("*",      "/v1/sessions/{id}/poses/{n}", "pose",         mkd_ep_pose,       VIEWER, 0) \
+	X("*",      "/v1/sessions/{id}/restore",   "restore",      mkd_ep_restore,    EDITOR, 0) \
+	X("*",      "/v1/sessions/{id}/notes",     "notes",        mkd_ep_notes,      VIEWER, 0) \
+	X("*",      "/v1/sessions/{id}/export.glb", "export",      mkd_ep_export,     VIEWER, 0) \
+	X("*",      "/v1/*",                       "other",        mkd_ep_not_found,  NONE,   0) \
+	X("*",      "*",                           "static",       mkd_ep_static,     NONE,   0)
+
+#define MKD_ROUTE_DECLARE(m_, p_, f_, handler, r_, x_) enum MHD_Result handler(mkd_request *r);
+#define MKD_ROUTE_LINE(m_, p_, f_, handler, r_, x_) {m_, p_, f_, handler, r_, x_},
+MKD_ROUTES(MKD_ROUTE_DECLARE)
+static const mkd_route routes[] = {MKD_ROUTES(MKD_ROUTE_LINE)};
+_Static_assert(sizeof routes / sizeof *routes <= MKD_ROUTES_MAX, "MKD_ROUTES_MAX counters");
+
+enum MHD_Result mkd_ep_not_found(mkd_request *r)
+{
+	return mkd_reply_error(r, 404, "not_found", "no such path: %s", r->url);
+}
 
 /* An id of the path: letters, digits, '-', '_'. */
 static int valid_id(const char *s, size_t n)
@@ -98,4 +108,12 @@ const mkd_route *mkd_route_find(mkd_request *r)
 		    match(routes[i].pattern, r->url, r))
 			return &routes[i];
 	return &routes[n - 1];
+}
+
+int mkd_route_family(const mkd_route *route)
+{
+	int i = 0;
+	while (strcmp(routes[i].family, route->family))
+		i++;
+	return i;
 }

@@ -66,21 +66,16 @@ typedef struct mkd_config {
 	size_t export_max_poses; /* --export-max-poses: morph targets in one export.glb (1000) */
 } mkd_config;
 
-/* Endpoint families for the request counters. */
-typedef enum mkd_endpoint {
-	MKD_EP_MODELS = 0, MKD_EP_MODEL, MKD_EP_MODEL_MESH, MKD_EP_SESSIONS,
-	MKD_EP_SESSION, MKD_EP_HANDLES, MKD_EP_SESSION_MESH, MKD_EP_WS,
-	MKD_EP_HEALTHZ, MKD_EP_METRICS, MKD_EP_STATIC, MKD_EP_OTHER,
-	MKD_EP_HISTORY, MKD_EP_POSE, MKD_EP_RESTORE, MKD_EP_NOTES, MKD_EP_EXPORT,
-	MKD_EP_MODEL_MIRROR,
-	MKD_EP_COUNT
-} mkd_endpoint;
+/* Request counters are kept per route family: the index of the first
+ * line of the route table with that family name (routes.c). */
+#define MKD_ROUTES_MAX 32
 
 #define MKD_STATUS_SLOTS 19
 #define MKD_HIST_BUCKETS 16
 
 typedef struct mkd_metrics {
-	atomic_ullong requests[MKD_EP_COUNT][MKD_STATUS_SLOTS];
+	atomic_ullong requests[MKD_ROUTES_MAX][MKD_STATUS_SLOTS];
+	_Atomic(const char *) family_names[MKD_ROUTES_MAX]; /* set by their first request */
 	atomic_ullong solves, solve_errors;
 	atomic_ullong solve_hist[MKD_HIST_BUCKETS + 1]; /* + Inf */
 	atomic_ullong solve_sum_us;
@@ -100,9 +95,8 @@ typedef struct mkd_metrics {
 } mkd_metrics;
 
 void mkd_metrics_init(mkd_metrics *m);
-void mkd_metrics_request(mkd_metrics *m, mkd_endpoint ep, unsigned status);
+void mkd_metrics_request(mkd_metrics *m, int family, const char *name, unsigned status);
 void mkd_metrics_solve(mkd_metrics *m, double ms, int ok);
-const char *mkd_endpoint_name(mkd_endpoint ep);
 /* The HTTP status counted in slot i (0: unknown / none). */
 unsigned mkd_metrics_status_at(int slot);
 /* Upper bounds (ms) of the solve latency buckets. */
