@@ -40,93 +40,48 @@ typedef struct mkd_option {
 	size_t offset;
 	size_t size;      /* for strings */
 	const char *help;
+	const char *def;  /* the default, as a config file would set it, or NULL */
 } mkd_option;
 
 #define O(field) offsetof(mkd_config, field)
 static const mkd_option mkd_options[] = {
-	{"bind", OPT_STR, O(bind), sizeof(((mkd_config *)0)->bind), "address to listen on (127.0.0.1)"},
-	{"port", OPT_INT, O(port), 0, "TCP port (8080); 0 picks a free one"},
-	{"port-file", OPT_STR, O(port_file), sizeof(((mkd_config *)0)->port_file), "write the bound port here once listening"},
-	{"threads", OPT_INT, O(threads), 0, "solver workers: solves run at once (number of cores)"},
-	{"solve-threads", OPT_INT, O(solve_threads), 0, "cores one solve may share when other workers are idle (0 = all cores)"},
-	{"cache-mb", OPT_SIZE, O(cache_mb), 0, "factor cache cap in MiB (512)"},
-	{"max-body-mb", OPT_SIZE, O(max_body_mb), 0, "request body cap in MiB (64)"},
-	{"max-vertices", OPT_SIZE, O(max_vertices), 0, "vertices per model (2000000)"},
-	{"max-triangles", OPT_SIZE, O(max_triangles), 0, "triangles per model (4000000)"},
-	{"max-examples", OPT_SIZE, O(max_examples), 0, "examples per model (64)"},
-	{"max-sessions", OPT_SIZE, O(max_sessions), 0, "sessions held at once (4096)"},
-	{"max-connections", OPT_SIZE, O(max_connections), 0, "HTTP + WebSocket connections (512)"},
-	{"max-models", OPT_SIZE, O(max_models), 0, "models held at once (64)"},
-	{"max-handles", OPT_SIZE, O(max_handles), 0, "handles per update (100000)"},
-	{"ws-max-message-mb", OPT_SIZE, O(ws_max_message_mb), 0, "WebSocket message cap in MiB (16)"},
-	{"ws-idle-s", OPT_INT, O(ws_idle_s), 0, "WebSocket idle timeout in seconds (120)"},
-	{"http-timeout-s", OPT_INT, O(http_timeout_s), 0, "idle HTTP connection timeout (60)"},
-	{"web-root", OPT_STR, O(web_root), sizeof(((mkd_config *)0)->web_root), "browser front-end directory (<dir of binary>/web)"},
-	{"demo", OPT_FLAG, O(demo), 0, "load the generated model \"demo-bar\" (a finger with two joints) at start"},
-	{"quiet", OPT_FLAG, O(quiet), 0, "no request log lines"},
-	{"data-dir", OPT_STR, O(data_dir), sizeof(((mkd_config *)0)->data_dir), "durable store for models and sessions (none: nothing persisted)"},
-	{"replica", OPT_STR, O(replica), sizeof(((mkd_config *)0)->replica), "this replica's name, in X-Meshik-Replica (<hostname>:<port>)"},
-	{"fsync", OPT_STR, O(fsync), sizeof(((mkd_config *)0)->fsync), "always|never: fsync store writes before answering (always)"},
-	{"api-key-file", OPT_STR, O(api_key_file), sizeof(((mkd_config *)0)->api_key_file), "file holding the key needed to create or delete models"},
-	{"tls-cert", OPT_STR, O(tls_cert), sizeof(((mkd_config *)0)->tls_cert), "PEM certificate: serve HTTPS/WSS (with --tls-key)"},
-	{"tls-key", OPT_STR, O(tls_key), sizeof(((mkd_config *)0)->tls_key), "PEM private key for --tls-cert"},
-	{"cors-origin", OPT_STR, O(cors_origin), sizeof(((mkd_config *)0)->cors_origin), "allowed browser Origins, comma-separated, repeatable; * = any (none)"},
-	{"rate-limit", OPT_INT, O(rate_limit), 0, "HTTP requests per second per client (0 = off)"},
-	{"rate-burst", OPT_INT, O(rate_burst), 0, "rate-limit bucket size (2 x rate)"},
-	{"trust-proxy", OPT_FLAG, O(trust_proxy), 0, "take the client address from X-Forwarded-For (behind nginx)"},
-	{"history-poses", OPT_SIZE, O(history_poses), 0, "poses of a session kept in memory without --data-dir (256)"},
-	{"history-cache-mb", OPT_SIZE, O(history_cache_mb), 0, "past poses' positions cached per session, MiB (64); without --data-dir it also caps the poses kept"},
-	{"max-notes", OPT_SIZE, O(max_notes), 0, "notes per session (1000)"},
-	{"note-max-bytes", OPT_SIZE, O(note_max_bytes), 0, "bytes of a note's text (4096)"},
-	{"export-max-poses", OPT_SIZE, O(export_max_poses), 0, "poses in one export.glb (1000)"},
+	{"bind", OPT_STR, O(bind), sizeof(((mkd_config *)0)->bind), "address to listen on (127.0.0.1)", "127.0.0.1"},
+	{"port", OPT_INT, O(port), 0, "TCP port (8080); 0 picks a free one", "8080"},
+	{"port-file", OPT_STR, O(port_file), sizeof(((mkd_config *)0)->port_file), "write the bound port here once listening", NULL},
+	{"threads", OPT_INT, O(threads), 0, "solver workers: solves run at once (number of cores)", NULL},
+	{"solve-threads", OPT_INT, O(solve_threads), 0, "cores one solve may share when other workers are idle (0 = all cores)", NULL},
+	{"cache-mb", OPT_SIZE, O(cache_mb), 0, "factor cache cap in MiB (512)", "512"},
+	{"max-body-mb", OPT_SIZE, O(max_body_mb), 0, "request body cap in MiB (64)", "64"},
+	{"max-vertices", OPT_SIZE, O(max_vertices), 0, "vertices per model (2000000)", "2000000"},
+	{"max-triangles", OPT_SIZE, O(max_triangles), 0, "triangles per model (4000000)", "4000000"},
+	{"max-examples", OPT_SIZE, O(max_examples), 0, "examples per model (64)", "64"},
+	{"max-sessions", OPT_SIZE, O(max_sessions), 0, "sessions held at once (4096)", "4096"},
+	{"max-connections", OPT_SIZE, O(max_connections), 0, "HTTP + WebSocket connections (512)", "512"},
+	{"max-models", OPT_SIZE, O(max_models), 0, "models held at once (64)", "64"},
+	{"max-handles", OPT_SIZE, O(max_handles), 0, "handles per update (100000)", "100000"},
+	{"ws-max-message-mb", OPT_SIZE, O(ws_max_message_mb), 0, "WebSocket message cap in MiB (16)", "16"},
+	{"ws-idle-s", OPT_INT, O(ws_idle_s), 0, "WebSocket idle timeout in seconds (120)", "120"},
+	{"http-timeout-s", OPT_INT, O(http_timeout_s), 0, "idle HTTP connection timeout (60)", "60"},
+	{"web-root", OPT_STR, O(web_root), sizeof(((mkd_config *)0)->web_root), "browser front-end directory (<dir of binary>/web)", NULL},
+	{"demo", OPT_FLAG, O(demo), 0, "load the generated model \"demo-bar\" (a finger with two joints) at start", NULL},
+	{"quiet", OPT_FLAG, O(quiet), 0, "no request log lines", NULL},
+	{"data-dir", OPT_STR, O(data_dir), sizeof(((mkd_config *)0)->data_dir), "durable store for models and sessions (none: nothing persisted)", NULL},
+	{"replica", OPT_STR, O(replica), sizeof(((mkd_config *)0)->replica), "this replica's name, in X-Meshik-Replica (<hostname>:<port>)", NULL},
+	{"fsync", OPT_STR, O(fsync), sizeof(((mkd_config *)0)->fsync), "always|never: fsync store writes before answering (always)", "always"},
+	{"api-key-file", OPT_STR, O(api_key_file), sizeof(((mkd_config *)0)->api_key_file), "file holding the key needed to create or delete models", NULL},
+	{"tls-cert", OPT_STR, O(tls_cert), sizeof(((mkd_config *)0)->tls_cert), "PEM certificate: serve HTTPS/WSS (with --tls-key)", NULL},
+	{"tls-key", OPT_STR, O(tls_key), sizeof(((mkd_config *)0)->tls_key), "PEM private key for --tls-cert", NULL},
+	{"cors-origin", OPT_STR, O(cors_origin), sizeof(((mkd_config *)0)->cors_origin), "allowed browser Origins, comma-separated, repeatable; * = any (none)", NULL},
+	{"rate-limit", OPT_INT, O(rate_limit), 0, "HTTP requests per second per client (0 = off)", NULL},
+	{"rate-burst", OPT_INT, O(rate_burst), 0, "rate-limit bucket size (2 x rate)", NULL},
+	{"trust-proxy", OPT_FLAG, O(trust_proxy), 0, "take the client address from X-Forwarded-For (behind nginx)", NULL},
+	{"history-poses", OPT_SIZE, O(history_poses), 0, "poses of a session kept in memory without --data-dir (256)", "256"},
+	{"history-cache-mb", OPT_SIZE, O(history_cache_mb), 0, "past poses' positions cached per session, MiB (64); without --data-dir it also caps the poses kept", "64"},
+	{"max-notes", OPT_SIZE, O(max_notes), 0, "notes per session (1000)", "1000"},
+	{"note-max-bytes", OPT_SIZE, O(note_max_bytes), 0, "bytes of a note's text (4096)", "4096"},
+	{"export-max-poses", OPT_SIZE, O(export_max_poses), 0, "poses in one export.glb (1000)", "1000"},
 };
 #undef O
-
-static void config_defaults(mkd_config *c, const char *argv0)
-{
-	memset(c, 0, sizeof *c);
-	snprintf(c->bind, sizeof c->bind, "127.0.0.1");
-	c->port = 8080;
-	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
-	c->threads = ncpu > 0 ? (int)ncpu : 2;
-	c->cache_mb = 512;
-	c->max_body_mb = 64;
-	c->max_vertices = 2000000;
-	c->max_triangles = 4000000;
-	c->max_examples = 64;
-	c->max_sessions = 4096;
-	c->max_connections = 512;
-	c->max_models = 64;
-	c->max_handles = 100000;
-	c->ws_max_message_mb = 16;
-	c->ws_idle_s = 120;
-	c->http_timeout_s = 60;
-	c->history_poses = 256;
-	c->history_cache_mb = 64;
-	c->max_notes = 1000;
-	c->note_max_bytes = 4096;
-	c->export_max_poses = 1000;
-	snprintf(c->fsync, sizeof c->fsync, "always");
-	/* <dir of the binary>/web */
-	char exe[PATH_MAX];
-	ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
-	if (n > 0) {
-		exe[n] = 0;
-	} else {
-		snprintf(exe, sizeof exe, "%s", argv0);
-	}
-	char *slash = strrchr(exe, '/');
-	if (slash)
-		*slash = 0;
-	else
-		snprintf(exe, sizeof exe, ".");
-	if (strlen(exe) + 5 < sizeof c->web_root) {
-		memcpy(c->web_root, exe, strlen(exe));
-		memcpy(c->web_root + strlen(exe), "/web", 5);
-	} else {
-		memcpy(c->web_root, "web", 4);
-	}
-}
 
 static int set_option(mkd_config *c, const char *name, const char *value, char *msg, size_t msz)
 {
@@ -191,6 +146,30 @@ static int set_option(mkd_config *c, const char *name, const char *value, char *
 	return -1;
 }
 
+static void config_defaults(mkd_config *c, const char *argv0)
+{
+	char msg[256], exe[PATH_MAX];
+	memset(c, 0, sizeof *c);
+	for (size_t i = 0; i < sizeof mkd_options / sizeof mkd_options[0]; i++)
+		if (mkd_options[i].def)
+			set_option(c, mkd_options[i].name, mkd_options[i].def, msg, sizeof msg);
+	long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
+	c->threads = ncpu > 0 ? (int)ncpu : 2;
+	/* <dir of the binary>/web */
+	ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
+	if (n > 0)
+		exe[n] = 0;
+	else
+		snprintf(exe, sizeof exe, "%s", argv0);
+	char *slash = strrchr(exe, '/');
+	if (slash)
+		*slash = 0;
+	else
+		snprintf(exe, sizeof exe, ".");
+	if (snprintf(c->web_root, sizeof c->web_root, "%s/web", exe) >= (int)sizeof c->web_root - 1)
+		snprintf(c->web_root, sizeof c->web_root, "web");
+}
+
 static char *trim(char *s)
 {
 	while (*s == ' ' || *s == '\t')
@@ -245,9 +224,9 @@ static void usage(FILE *f)
 	fprintf(f, "  --%-20s %s\n", "config FILE", "read `key = value` lines first");
 }
 
-static int parse_args(mkd_config *c, int argc, char **argv)
+/* First pass over the flags: the config file, so that flags override it. */
+static int load_config_args(mkd_config *c, int argc, char **argv)
 {
-	/* First pass: the config file, so that flags override it. */
 	for (int i = 1; i < argc; i++) {
 		const char *a = argv[i];
 		if (!strncmp(a, "--config=", 9)) {
@@ -262,79 +241,87 @@ static int parse_args(mkd_config *c, int argc, char **argv)
 				return -1;
 		}
 	}
-	for (int i = 1; i < argc; i++) {
-		const char *a = argv[i];
-		if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
-			usage(stdout);
-			exit(0);
-		}
-		if (!strcmp(a, "--version")) {
-			printf("meshikd %s\n", MESHIK_VERSION_STRING);
-			exit(0);
-		}
-		if (!strncmp(a, "--config", 8)) {
-			if (!strcmp(a, "--config"))
-				i++;
-			continue;
-		}
-		if (strncmp(a, "--", 2) != 0) {
-			fprintf(stderr, "meshikd: unexpected argument '%s'\n", a);
-			usage(stderr);
-			return -1;
-		}
-		char name[64];
-		const char *value = NULL;
-		const char *eq = strchr(a + 2, '=');
-		size_t nlen = eq ? (size_t)(eq - (a + 2)) : strlen(a + 2);
-		if (nlen >= sizeof name) {
-			fprintf(stderr, "meshikd: unknown option '%s'\n", a);
-			return -1;
-		}
-		memcpy(name, a + 2, nlen);
-		name[nlen] = 0;
-		int is_flag = 0;
-		for (size_t k = 0; k < sizeof mkd_options / sizeof mkd_options[0]; k++)
-			if (!strcmp(mkd_options[k].name, name) && mkd_options[k].kind == OPT_FLAG)
-				is_flag = 1;
-		if (eq)
-			value = eq + 1;
-		else if (!is_flag && i + 1 < argc)
-			value = argv[++i];
-		char msg[256];
-		if (set_option(c, name, value, msg, sizeof msg)) {
-			fprintf(stderr, "meshikd: %s\n", msg);
-			return -1;
-		}
+	return 0;
+}
+
+/* One flag, argv[*i] (and its value, argv[*i + 1], which *i then skips). */
+static int parse_flag(mkd_config *c, int argc, char **argv, int *i)
+{
+	const char *a = argv[*i];
+	if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
+		usage(stdout);
+		exit(0);
 	}
-	if (c->threads < 1)
-		c->threads = 1;
-	if (c->threads > 256)
-		c->threads = 256;
-	if (c->solve_threads < 0)
-		c->solve_threads = 0;
-	if (c->solve_threads > 256)
-		c->solve_threads = 256;
-	if (c->max_body_mb < 1)
-		c->max_body_mb = 1;
-	if (c->max_connections < 4)
-		c->max_connections = 4;
-	if (c->ws_idle_s < 1)
-		c->ws_idle_s = 1;
-	if (c->http_timeout_s < 1)
-		c->http_timeout_s = 1;
-	if (c->ws_max_message_mb < 1)
-		c->ws_max_message_mb = 1;
-	if (c->max_handles < 1)
-		c->max_handles = 1;
-	if (c->history_poses < 1)
-		c->history_poses = 1;
-	if (c->note_max_bytes < 1)
-		c->note_max_bytes = 1;
+	if (!strcmp(a, "--version")) {
+		printf("meshikd %s\n", MESHIK_VERSION_STRING);
+		exit(0);
+	}
+	if (!strncmp(a, "--config", 8)) {
+		*i += !strcmp(a, "--config");
+		return 0;
+	}
+	if (strncmp(a, "--", 2) != 0) {
+		fprintf(stderr, "meshikd: unexpected argument '%s'\n", a);
+		usage(stderr);
+		return -1;
+	}
+	char name[64], msg[256];
+	const char *value = NULL, *eq = strchr(a + 2, '=');
+	size_t nlen = eq ? (size_t)(eq - (a + 2)) : strlen(a + 2);
+	if (nlen >= sizeof name) {
+		fprintf(stderr, "meshikd: unknown option '%s'\n", a);
+		return -1;
+	}
+	memcpy(name, a + 2, nlen);
+	name[nlen] = 0;
+	int is_flag = 0;
+	for (size_t k = 0; k < sizeof mkd_options / sizeof mkd_options[0]; k++)
+		if (!strcmp(mkd_options[k].name, name) && mkd_options[k].kind == OPT_FLAG)
+			is_flag = 1;
+	if (eq)
+		value = eq + 1;
+	else if (!is_flag && *i + 1 < argc)
+		value = argv[++*i];
+	if (set_option(c, name, value, msg, sizeof msg)) {
+		fprintf(stderr, "meshikd: %s\n", msg);
+		return -1;
+	}
+	return 0;
+}
+
+#define AT_LEAST(v, lo) do { if ((v) < (lo)) (v) = (lo); } while (0)
+#define AT_MOST(v, hi) do { if ((v) > (hi)) (v) = (hi); } while (0)
+
+/* Values out of range are brought into it, except the port. */
+static int clamp_config(mkd_config *c)
+{
+	AT_LEAST(c->threads, 1);
+	AT_MOST(c->threads, 256);
+	AT_LEAST(c->solve_threads, 0);
+	AT_MOST(c->solve_threads, 256);
+	AT_LEAST(c->max_body_mb, 1);
+	AT_LEAST(c->max_connections, 4);
+	AT_LEAST(c->ws_idle_s, 1);
+	AT_LEAST(c->http_timeout_s, 1);
+	AT_LEAST(c->ws_max_message_mb, 1);
+	AT_LEAST(c->max_handles, 1);
+	AT_LEAST(c->history_poses, 1);
+	AT_LEAST(c->note_max_bytes, 1);
 	if (c->port > 65535) {
 		fprintf(stderr, "meshikd: --port out of range\n");
 		return -1;
 	}
 	return 0;
+}
+
+static int parse_args(mkd_config *c, int argc, char **argv)
+{
+	if (load_config_args(c, argc, argv))
+		return -1;
+	for (int i = 1; i < argc; i++)
+		if (parse_flag(c, argc, argv, &i))
+			return -1;
+	return clamp_config(c);
 }
 
 /* ------------------------------------------------------------------------ */
@@ -423,23 +410,13 @@ static double wall_ms(void)
 /* OpenBLAS's own (process-wide) thread count. */
 void openblas_set_num_threads(int num_threads);
 
-int main(int argc, char **argv)
+/* SIGPIPE ignored; SIGTERM and SIGINT write to the pipe main waits on. */
+static int install_signals(void)
 {
-	static mkd_daemon daemon_ctx; /* large; lives for the whole run */
-	mkd_daemon *d = &daemon_ctx;
-	config_defaults(&d->cfg, argv[0]);
-	if (parse_args(&d->cfg, argc, argv))
-		return 2;
-
-	/* Parallelism comes from the worker pool and from the solves' own
-	 * sweeps (idle cores only, session.c): BLAS threads inside each solve
-	 * would only fight the workers for the cores (measured: most of a
-	 * busy solve's time went to spinning BLAS threads). */
-	openblas_set_num_threads(1);
 	signal(SIGPIPE, SIG_IGN);
 	if (pipe2(mkd_signal_pipe, O_CLOEXEC) != 0) {
 		perror("meshikd: pipe");
-		return 1;
+		return -1;
 	}
 	struct sigaction sa;
 	memset(&sa, 0, sizeof sa);
@@ -447,7 +424,13 @@ int main(int argc, char **argv)
 	sigemptyset(&sa.sa_mask);
 	sigaction(SIGTERM, &sa, NULL);
 	sigaction(SIGINT, &sa, NULL);
+	return 0;
+}
 
+/* Cache, registry, WebSockets, workers, store, demo and security, bottom
+ * up; returns main's exit code on failure, 0 once all are up. */
+static int start_layers(mkd_daemon *d)
+{
 	d->start_time = wall_ms();
 	mkd_metrics_init(&d->metrics);
 	d->cache = mkd_cache_new(d->cfg.cache_mb * 1024 * 1024, &d->metrics);
@@ -471,13 +454,13 @@ int main(int argc, char **argv)
 	}
 	/* API key, TLS files, CORS list, rate limiter (http.c): any problem
 	 * is logged and stops the start. */
-	if (mkd_http_security_init(d))
-		return 2;
-	int port = 0;
-	if (mkd_http_start(d, &port)) {
-		fprintf(stderr, "meshikd: cannot listen on %s:%d\n", d->cfg.bind, d->cfg.port);
-		return 1;
-	}
+	return mkd_http_security_init(d) ? 2 : 0;
+}
+
+/* The replica name (host:port unless --replica), the start line, and the
+ * port file (written whole, then renamed). */
+static int announce(mkd_daemon *d, int port)
+{
 	if (!d->cfg.replica[0]) {
 		char host[64];
 		if (gethostname(host, sizeof host) != 0)
@@ -498,34 +481,26 @@ int main(int argc, char **argv)
 		        "an upgraded TLS connection 4 bytes per record (tens of ms per update, against ~1 ms on ws://); "
 		        "for wss:// put TLS at nginx in front (README \"TLS\", docker/nginx-conf.sh --tls-listen)",
 		        MHD_get_version());
-	if (d->cfg.port_file[0]) {
-		char tmp[sizeof d->cfg.port_file + 8];
-		memcpy(tmp, d->cfg.port_file, strlen(d->cfg.port_file));
-		memcpy(tmp + strlen(d->cfg.port_file), ".tmp", 5);
-		FILE *f = fopen(tmp, "w");
-		if (!f || fprintf(f, "%d\n", port) < 0 || fclose(f) != 0 ||
-		    rename(tmp, d->cfg.port_file) != 0) {
-			fprintf(stderr, "meshikd: cannot write %s\n", d->cfg.port_file);
-			return 1;
-		}
+	if (!d->cfg.port_file[0])
+		return 0;
+	char tmp[sizeof d->cfg.port_file + 8];
+	snprintf(tmp, sizeof tmp, "%s.tmp", d->cfg.port_file);
+	FILE *f = fopen(tmp, "w");
+	if (!f || fprintf(f, "%d\n", port) < 0 || fclose(f) != 0 || rename(tmp, d->cfg.port_file) != 0) {
+		fprintf(stderr, "meshikd: cannot write %s\n", d->cfg.port_file);
+		return -1;
 	}
+	return 0;
+}
 
-	unsigned char sig = 0;
-	for (;;) {
-		ssize_t n = read(mkd_signal_pipe[0], &sig, 1);
-		if (n == 1)
-			break;
-		if (n < 0 && errno == EINTR)
-			continue;
-		break;
-	}
-	mkd_log("signal %d: shutting down", sig);
+/* Top down: stop taking work, close WebSockets, drain the workers, then
+ * let in-flight answers go out (bounded) before stopping HTTP. */
+static void stop_layers(mkd_daemon *d)
+{
 	atomic_store(&d->shutting_down, 1);
 	mkd_http_quiesce(d);
 	mkd_ws_shutdown(d, 3000);
 	mkd_pool_stop(d);
-	/* Answers of the solves just finished are queued but maybe not sent:
-	 * let in-flight requests complete (bounded) before stopping HTTP. */
 	for (int i = 0; i < 1000 && atomic_load(&d->metrics.http_in_flight) > 0; i++) {
 		struct timespec ts = {0, 5 * 1000 * 1000};
 		nanosleep(&ts, NULL);
@@ -535,6 +510,36 @@ int main(int argc, char **argv)
 	mkd_registry_destroy(d);
 	mkd_cache_free(d->cache);
 	mkd_store_close(d);
+}
+
+int main(int argc, char **argv)
+{
+	static mkd_daemon daemon_ctx; /* large; lives for the whole run */
+	mkd_daemon *d = &daemon_ctx;
+	config_defaults(&d->cfg, argv[0]);
+	if (parse_args(&d->cfg, argc, argv))
+		return 2;
+	/* Parallelism comes from the worker pool and from the solves' own
+	 * sweeps (idle cores only, session.c): BLAS threads inside each solve
+	 * would only fight the workers for the cores (measured: most of a
+	 * busy solve's time went to spinning BLAS threads). */
+	openblas_set_num_threads(1);
+	if (install_signals())
+		return 1;
+	int rc = start_layers(d), port = 0;
+	if (rc)
+		return rc;
+	if (mkd_http_start(d, &port)) {
+		fprintf(stderr, "meshikd: cannot listen on %s:%d\n", d->cfg.bind, d->cfg.port);
+		return 1;
+	}
+	if (announce(d, port))
+		return 1;
+	unsigned char sig = 0;
+	while (read(mkd_signal_pipe[0], &sig, 1) < 0 && errno == EINTR) {
+	}
+	mkd_log("signal %d: shutting down", sig);
+	stop_layers(d);
 	mkd_log("stopped");
 	return 0;
 }
