@@ -4,6 +4,7 @@
  * ep_model_mesh.c).
  */
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -147,98 +148,114 @@ static enum MHD_Result upload_json(mkd_request *r)
 	return rv;
 }
 
-static enum MHD_Result upload_parts(mkd_request *r, int raw_draco)
-{
-	mkd_daemon *d = r->d;
-	mkd_part *parts = calloc(MAX_PARTS, sizeof *parts);
-	mkd_meshbuf ref = {0};
-	mkd_meshbuf *ex = calloc(MAX_PARTS, sizeof *ex);
-	size_t nex = 0;
-	char name[256] = "model";
-	char msg[300];
+/* A multipart (or raw Draco) upload on its way to create_model. A step that
+ * fails returns -1 with the answer's status, code and message in st/code/err. */
+typedef struct upload {
+	mkd_part *parts;
+	int np;
+	mkd_meshbuf ref, *ex;
+	size_t nex;
+	char name[256], msg[300], err[400];
 	unsigned st;
 	const char *code;
-	enum MHD_Result rv;
+} upload;
+
+static int upload_fail(upload *u, unsigned st, const char *code, const char *fmt, ...)
+{
+	va_list ap;
+	va_start(ap, fmt);
+	vsnprintf(u->err, sizeof u->err, fmt, ap);
+	va_end(ap);
+	u->st = st;
+	u->code = code;
+	return -1;
+}
+
+static int is_example_part(const mkd_part *p)
+{
+	return !strcmp(p->name, "example") || !strcmp(p->name, "examples") || !strcmp(p->name, "example[]");
+}
+
+/* The parts: a raw Draco body is one "reference" part (name from ?name=). */
+static int upload_split(mkd_request *r, int raw_draco, upload *u)
+{
+	if (!raw_draco) {
+		u->np = mkd_multipart_parse(mkd_req_header(r, "Content-Type"), r->body, r->body_len, u->parts,
+		                            MAX_PARTS, u->msg, sizeof u->msg);
+		return u->np < 0 ? upload_fail(u, 400, "bad_request", "%s", u->msg) : 0;
+	}
+	mkd_part *p = &u->parts[0];
+	snprintf(p->name, sizeof p->name, "reference");
+	snprintf(p->content_type, sizeof p->content_type, "application/x-draco");
+	p->data = r->body;
+	p->len = r->body_len;
+	u->np = 1;
+	const char *qn = mkd_req_arg(r, "name");
+	if (qn)
+		snprintf(u->name, sizeof u->name, "%s", qn);
+	return 0;
+}
+
+/* Reference and name first, whatever the order of the parts. */
+static int upload_reference(mkd_daemon *d, upload *u)
+{
 	int have_ref = 0;
-	if (!parts || !ex) {
-		rv = mkd_reply_error(r, 503, "too_many", "out of memory");
-		goto done;
-	}
-	int np;
-	if (raw_draco) {
-		snprintf(parts[0].name, sizeof parts[0].name, "reference");
-		snprintf(parts[0].content_type, sizeof parts[0].content_type, "application/x-draco");
-		parts[0].data = r->body;
-		parts[0].len = r->body_len;
-		np = 1;
-		const char *qn = mkd_req_arg(r, "name");
-		if (qn)
-			snprintf(name, sizeof name, "%s", qn);
-	} else {
-		np = mkd_multipart_parse(mkd_req_header(r, "Content-Type"), r->body, r->body_len, parts,
-		                         MAX_PARTS, msg, sizeof msg);
-		if (np < 0) {
-			rv = mkd_reply_error(r, 400, "bad_request", "%s", msg);
-			goto done;
-		}
-	}
-	/* Reference and name first, whatever the order of the parts. */
-	for (int i = 0; i < np; i++) {
-		mkd_part *p = &parts[i];
+	for (int i = 0; i < u->np; i++) {
+		mkd_part *p = &u->parts[i];
 		if (!strcmp(p->name, "name")) {
-			size_t n = p->len < sizeof name - 1 ? p->len : sizeof name - 1;
-			memcpy(name, p->data, n);
-			name[n] = 0;
+			size_t n = p->len < sizeof u->name - 1 ? p->len : sizeof u->name - 1;
+			memcpy(u->name, p->data, n);
+			u->name[n] = 0;
 		} else if (!strcmp(p->name, "reference")) {
-			if (have_ref) {
-				rv = mkd_reply_error(r, 400, "bad_request", "more than one \"reference\" part");
-				goto done;
-			}
+			if (have_ref)
+				return upload_fail(u, 400, "bad_request", "more than one \"reference\" part");
 			const char *kind = mkd_meshin_kind(p->content_type, p->filename, p->data, p->len);
-			if (mkd_meshin_parse(d, kind, p->data, p->len, &ref, &st, &code, msg, sizeof msg) ||
-			    mkd_meshin_reference_order(&ref, &st, &code, msg, sizeof msg)) {
-				rv = mkd_reply_error(r, st, code, "reference: %s", msg);
-				goto done;
-			}
+			if (mkd_meshin_parse(d, kind, p->data, p->len, &u->ref, &u->st, &u->code, u->msg, sizeof u->msg) ||
+			    mkd_meshin_reference_order(&u->ref, &u->st, &u->code, u->msg, sizeof u->msg))
+				return upload_fail(u, u->st, u->code, "reference: %s", u->msg);
 			have_ref = 1;
-		} else if (strcmp(p->name, "example") && strcmp(p->name, "examples") &&
-		           strcmp(p->name, "example[]")) {
-			rv = mkd_reply_error(r, 400, "bad_request",
-			                     "unknown part \"%s\" (expected name, reference, example)", p->name);
-			goto done;
+		} else if (!is_example_part(p)) {
+			return upload_fail(u, 400, "bad_request",
+			                   "unknown part \"%s\" (expected name, reference, example)", p->name);
 		}
 	}
-	if (!have_ref) {
-		rv = mkd_reply_error(r, 400, "bad_request", "no \"reference\" part");
-		goto done;
-	}
-	for (int i = 0; i < np; i++) {
-		mkd_part *p = &parts[i];
-		if (strcmp(p->name, "example") && strcmp(p->name, "examples") && strcmp(p->name, "example[]"))
+	return have_ref ? 0 : upload_fail(u, 400, "bad_request", "no \"reference\" part");
+}
+
+/* The examples, each parsed and aligned to the reference. */
+static int upload_examples(mkd_daemon *d, upload *u)
+{
+	for (int i = 0; i < u->np; i++) {
+		mkd_part *p = &u->parts[i];
+		if (!is_example_part(p))
 			continue;
-		if (nex >= d->cfg.max_examples) {
-			rv = mkd_reply_error(r, 422, "limit_exceeded", "more than %zu examples",
-			                     d->cfg.max_examples);
-			goto done;
-		}
+		if (u->nex >= d->cfg.max_examples)
+			return upload_fail(u, 422, "limit_exceeded", "more than %zu examples", d->cfg.max_examples);
 		const char *kind = mkd_meshin_kind(p->content_type, p->filename, p->data, p->len);
-		if (mkd_meshin_parse(d, kind, p->data, p->len, &ex[nex], &st, &code, msg, sizeof msg)) {
-			rv = mkd_reply_error(r, st, code, "example %zu: %s", nex, msg);
-			goto done;
-		}
-		nex++;
-		if (mkd_meshin_align(&ref, &ex[nex - 1], nex - 1, &st, &code, msg, sizeof msg)) {
-			rv = mkd_reply_error(r, st, code, "%s", msg);
-			goto done;
-		}
+		if (mkd_meshin_parse(d, kind, p->data, p->len, &u->ex[u->nex], &u->st, &u->code, u->msg, sizeof u->msg))
+			return upload_fail(u, u->st, u->code, "example %zu: %s", u->nex, u->msg);
+		u->nex++;
+		if (mkd_meshin_align(&u->ref, &u->ex[u->nex - 1], u->nex - 1, &u->st, &u->code, u->msg, sizeof u->msg))
+			return upload_fail(u, u->st, u->code, "%s", u->msg);
 	}
-	rv = create_model(r, name, &ref, ex, nex);
-done:
-	for (size_t i = 0; ex && i < nex; i++)
-		mkd_meshbuf_free(&ex[i]);
-	free(ex);
-	free(parts);
-	mkd_meshbuf_free(&ref);
+	return 0;
+}
+
+static enum MHD_Result upload_parts(mkd_request *r, int raw_draco)
+{
+	upload u = {.parts = calloc(MAX_PARTS, sizeof *u.parts), .ex = calloc(MAX_PARTS, sizeof *u.ex), .name = "model"};
+	enum MHD_Result rv;
+	if (!u.parts || !u.ex)
+		rv = mkd_reply_error(r, 503, "too_many", "out of memory");
+	else if (upload_split(r, raw_draco, &u) || upload_reference(r->d, &u) || upload_examples(r->d, &u))
+		rv = mkd_reply_error(r, u.st, u.code, "%s", u.err);
+	else
+		rv = create_model(r, u.name, &u.ref, u.ex, u.nex);
+	for (size_t i = 0; u.ex && i < u.nex; i++)
+		mkd_meshbuf_free(&u.ex[i]);
+	free(u.ex);
+	free(u.parts);
+	mkd_meshbuf_free(&u.ref);
 	return rv;
 }
 
