@@ -714,96 +714,96 @@ static void on_upgrade(void *cls, struct MHD_Connection *connection, void *con_c
 	free(u);
 }
 
-enum MHD_Result mkd_ep_ws(mkd_request *r)
+/* The upgrade's headers (mws_check_upgrade): 0, or -1 with the refusal in *rv. */
+static int ws_refuse_upgrade(mkd_request *r, enum MHD_Result *rv)
 {
 	char msg[256];
-	const char *key = mkd_req_header(r, "Sec-WebSocket-Key");
-	int st = mws_check_upgrade(r->method, mkd_req_header(r, "Upgrade"),
-	                           mkd_req_header(r, "Connection"),
-	                           mkd_req_header(r, "Sec-WebSocket-Version"), key, msg, sizeof msg);
-	if (st == 405)
-		return mkd_reply_error(r, 405, "method_not_allowed", "%s", msg);
-	if (st == 426) {
+	int st = mws_check_upgrade(r->method, mkd_req_header(r, "Upgrade"), mkd_req_header(r, "Connection"),
+	                           mkd_req_header(r, "Sec-WebSocket-Version"),
+	                           mkd_req_header(r, "Sec-WebSocket-Key"), msg, sizeof msg);
+	if (st == 426)
 		mkd_reply_header(r, "Sec-WebSocket-Version", "13");
-		return mkd_reply_error(r, 426, "upgrade_required", "%s", msg);
-	}
-	if (st)
-		return mkd_reply_error(r, 400, "bad_request", "%s", msg);
-	enum MHD_Result rv;
-	int role;
-	mkd_session *s = mkd_ep_session(r, &role, &rv);
-	if (!s)
-		return rv;
-	int format = MKD_FMT_FLOAT32, bits = 14;
-	const char *f = mkd_req_arg(r, "format");
-	if (f) {
-		if (!strcmp(f, "float32"))
-			format = MKD_FMT_FLOAT32;
-		else if (!strcmp(f, "quant16"))
-			format = MKD_FMT_QUANT16;
-		else if (!strcmp(f, "draco"))
-			format = MKD_FMT_DRACO;
-		else {
-			mkd_session_release(s);
-			return mkd_reply_error(r, 400, "bad_request",
-			                       "format must be float32, quant16 or draco");
-		}
-	}
-	const char *b = mkd_req_arg(r, "bits");
+	if (st == 405)
+		*rv = mkd_reply_error(r, 405, "method_not_allowed", "%s", msg);
+	else if (st == 426)
+		*rv = mkd_reply_error(r, 426, "upgrade_required", "%s", msg);
+	else if (st)
+		*rv = mkd_reply_error(r, 400, "bad_request", "%s", msg);
+	return st ? -1 : 0;
+}
+
+/* ?format=, ?bits= and ?name=: NULL, or why they are refused. */
+static const char *ws_options(mkd_request *r, int *format, int *bits, const char **name)
+{
+	const char *f = mkd_req_arg(r, "format"), *b = mkd_req_arg(r, "bits");
+	*name = mkd_req_arg(r, "name");
+	*format = MKD_FMT_FLOAT32;
+	if (f && !strcmp(f, "quant16"))
+		*format = MKD_FMT_QUANT16;
+	else if (f && !strcmp(f, "draco"))
+		*format = MKD_FMT_DRACO;
+	else if (f && strcmp(f, "float32"))
+		return "format must be float32, quant16 or draco";
+	*bits = 14;
 	if (b) {
 		char *end;
 		long v = strtol(b, &end, 10);
-		if (end == b || *end || v < 1 || v > 30) {
-			mkd_session_release(s);
-			return mkd_reply_error(r, 400, "bad_request", "bits must be an integer 1..30");
-		}
-		bits = (int)v;
+		if (end == b || *end || v < 1 || v > 30)
+			return "bits must be an integer 1..30";
+		*bits = (int)v;
 	}
-	const char *name = mkd_req_arg(r, "name");
-	if (name && strlen(name) > 63) {
-		mkd_session_release(s);
-		return mkd_reply_error(r, 400, "bad_request", "name is longer than 63 bytes");
-	}
-	upgrade_ctx *u = calloc(1, sizeof *u);
-	if (!u) {
-		mkd_session_release(s);
-		return mkd_reply_error(r, 503, "too_many", "out of memory");
-	}
-	u->d = r->d;
-	u->s = s; /* the reference passes to the upgrade handler */
-	u->format = format;
-	u->bits = bits;
-	u->role = role;
-	snprintf(u->name, sizeof u->name, "%s", name ? name : "");
-	char accept[MWS_ACCEPT_LEN + 1];
-	char keybuf[257];
+	return *name && strlen(*name) > 63 ? "name is longer than 63 bytes" : NULL;
+}
+
+/* 101 Switching Protocols with Sec-WebSocket-Accept for the key (its first
+ * word, at most 256 bytes); on failure u and its session reference go. */
+static enum MHD_Result ws_switch(mkd_request *r, upgrade_ctx *u, const char *key)
+{
+	char accept[MWS_ACCEPT_LEN + 1], keybuf[257];
 	size_t kl = 0;
 	while (*key == ' ' || *key == '\t')
 		key++;
-	while (key[kl] && key[kl] != ' ' && key[kl] != '\t' && kl < 256) {
+	for (; key[kl] && key[kl] != ' ' && key[kl] != '\t' && kl < 256; kl++)
 		keybuf[kl] = key[kl];
-		kl++;
-	}
 	keybuf[kl] = 0;
 	mws_accept_key(keybuf, accept);
 	struct MHD_Response *resp = MHD_create_response_for_upgrade(on_upgrade, u);
-	if (!resp) {
-		mkd_session_release(s);
-		free(u);
-		return MHD_NO;
+	enum MHD_Result rv = MHD_NO;
+	if (resp) {
+		mkd_reply_common_headers(r, resp); /* X-Meshik-Replica, CORS */
+		MHD_add_response_header(resp, "Upgrade", "websocket");
+		MHD_add_response_header(resp, "Connection", "Upgrade");
+		MHD_add_response_header(resp, "Sec-WebSocket-Accept", accept);
+		rv = MHD_queue_response(r->conn, MHD_HTTP_SWITCHING_PROTOCOLS, resp);
+		MHD_destroy_response(resp);
 	}
-	mkd_reply_common_headers(r, resp); /* X-Meshik-Replica, CORS */
-	MHD_add_response_header(resp, "Upgrade", "websocket");
-	MHD_add_response_header(resp, "Connection", "Upgrade");
-	MHD_add_response_header(resp, "Sec-WebSocket-Accept", accept);
-	rv = MHD_queue_response(r->conn, MHD_HTTP_SWITCHING_PROTOCOLS, resp);
-	MHD_destroy_response(resp);
 	if (rv == MHD_YES) {
 		r->answered = 1;
 		r->status = 101;
 	} else {
-		mkd_session_release(s);
+		mkd_session_release(u->s);
 		free(u);
 	}
 	return rv;
+}
+
+enum MHD_Result mkd_ep_ws(mkd_request *r)
+{
+	enum MHD_Result rv;
+	int role, format, bits;
+	const char *name, *why;
+	if (ws_refuse_upgrade(r, &rv))
+		return rv;
+	mkd_session *s = mkd_ep_session(r, &role, &rv);
+	if (!s)
+		return rv;
+	upgrade_ctx *u = NULL;
+	if ((why = ws_options(r, &format, &bits, &name)) || !(u = calloc(1, sizeof *u))) {
+		mkd_session_release(s);
+		return why ? mkd_reply_error(r, 400, "bad_request", "%s", why)
+		           : mkd_reply_error(r, 503, "too_many", "out of memory");
+	}
+	*u = (upgrade_ctx){.d = r->d, .s = s, .format = format, .bits = bits, .role = role};
+	snprintf(u->name, sizeof u->name, "%s", name ? name : "");
+	return ws_switch(r, u, mkd_req_header(r, "Sec-WebSocket-Key")); /* u takes s's reference */
 }
