@@ -49,30 +49,53 @@ static int header_param(const char *v, size_t vlen, const char *key, char *out, 
 	return -1;
 }
 
+/* A part's headers, from p up to the blank line: Content-Disposition's name
+ * and filename, Content-Type's media type. Returns where its data starts,
+ * or NULL if the headers are not terminated. */
+static const char *part_headers(const char *p, const char *end, mkd_part *part)
+{
+	for (;;) {
+		const char *eol = memmem(p, (size_t)(end - p), "\r\n", 2);
+		if (!eol || eol == p)
+			return eol ? p + 2 : NULL;
+		const char *colon = memchr(p, ':', (size_t)(eol - p));
+		if (colon) {
+			size_t nlen = (size_t)(colon - p), n = 0;
+			const char *v = colon + 1;
+			while (v < eol && (*v == ' ' || *v == '\t'))
+				v++;
+			size_t vlen = (size_t)(eol - v);
+			if (nlen == 19 && !strncasecmp(p, "Content-Disposition", 19)) {
+				header_param(v, vlen, "name", part->name, sizeof part->name);
+				header_param(v, vlen, "filename", part->filename, sizeof part->filename);
+			} else if (nlen == 12 && !strncasecmp(p, "Content-Type", 12)) {
+				for (; n < vlen && v[n] != ';' && v[n] != ' ' && n + 1 < sizeof part->content_type; n++)
+					part->content_type[n] = (char)tolower((unsigned char)v[n]);
+				part->content_type[n] = 0;
+			}
+		}
+		p = eol + 2;
+	}
+}
+
+#define FAIL(...) return (snprintf(msg, msg_size, __VA_ARGS__), -1)
+
 int mkd_multipart_parse(const char *content_type, const char *body, size_t len,
                         mkd_part *parts, int max_parts, char *msg, size_t msg_size)
 {
-	char boundary[80];
+	char boundary[80], delim[84], inner[88];
 	if (!content_type ||
-	    header_param(content_type, strlen(content_type), "boundary", boundary, sizeof boundary)) {
-		snprintf(msg, msg_size, "multipart/form-data without a boundary parameter");
-		return -1;
-	}
+	    header_param(content_type, strlen(content_type), "boundary", boundary, sizeof boundary))
+		FAIL("multipart/form-data without a boundary parameter");
 	size_t blen = strlen(boundary);
-	if (blen == 0 || blen > 70) {
-		snprintf(msg, msg_size, "multipart boundary must have 1 to 70 characters");
-		return -1;
-	}
-	char delim[84];
+	if (blen == 0 || blen > 70)
+		FAIL("multipart boundary must have 1 to 70 characters");
 	int dl = snprintf(delim, sizeof delim, "--%s", boundary);
 	/* The first delimiter: at the start or after a preamble ending in CRLF. */
 	const char *p = memmem(body, len, delim, (size_t)dl);
-	if (!p || (p != body && (p - body < 2 || p[-1] != '\n'))) {
-		snprintf(msg, msg_size, "multipart body does not start with its boundary");
-		return -1;
-	}
+	if (!p || (p != body && (p - body < 2 || p[-1] != '\n')))
+		FAIL("multipart body does not start with its boundary");
 	const char *end = body + len;
-	char inner[88];
 	int il = snprintf(inner, sizeof inner, "\r\n--%s", boundary);
 	int count = 0;
 	p += dl;
@@ -82,58 +105,22 @@ int mkd_multipart_parse(const char *content_type, const char *body, size_t len,
 			return count;
 		while (p < end && (*p == ' ' || *p == '\t'))
 			p++;
-		if (end - p < 2 || p[0] != '\r' || p[1] != '\n') {
-			snprintf(msg, msg_size, "multipart: malformed boundary line");
-			return -1;
-		}
+		if (end - p < 2 || p[0] != '\r' || p[1] != '\n')
+			FAIL("multipart: malformed boundary line");
 		p += 2;
-		if (count >= max_parts) {
-			snprintf(msg, msg_size, "multipart: more than %d parts", max_parts);
-			return -1;
-		}
+		if (count >= max_parts)
+			FAIL("multipart: more than %d parts", max_parts);
 		mkd_part *part = &parts[count];
 		memset(part, 0, sizeof *part);
-		/* Part headers up to the blank line. */
-		for (;;) {
-			const char *eol = memmem(p, (size_t)(end - p), "\r\n", 2);
-			if (!eol) {
-				snprintf(msg, msg_size, "multipart: part %d headers are not terminated", count);
-				return -1;
-			}
-			if (eol == p) {
-				p += 2;
-				break;
-			}
-			const char *colon = memchr(p, ':', (size_t)(eol - p));
-			if (colon) {
-				size_t nlen = (size_t)(colon - p);
-				const char *v = colon + 1;
-				while (v < eol && (*v == ' ' || *v == '\t'))
-					v++;
-				size_t vlen = (size_t)(eol - v);
-				if (nlen == 19 && !strncasecmp(p, "Content-Disposition", 19)) {
-					header_param(v, vlen, "name", part->name, sizeof part->name);
-					header_param(v, vlen, "filename", part->filename, sizeof part->filename);
-				} else if (nlen == 12 && !strncasecmp(p, "Content-Type", 12)) {
-					size_t n = 0;
-					while (n < vlen && v[n] != ';' && v[n] != ' ' &&
-					       n + 1 < sizeof part->content_type) {
-						part->content_type[n] = (char)tolower((unsigned char)v[n]);
-						n++;
-					}
-					part->content_type[n] = 0;
-				}
-			}
-			p = eol + 2;
-		}
+		if (!(p = part_headers(p, end, part)))
+			FAIL("multipart: part %d headers are not terminated", count);
 		const char *next = memmem(p, (size_t)(end - p), inner, (size_t)il);
-		if (!next) {
-			snprintf(msg, msg_size, "multipart: part %d is not terminated by the boundary", count);
-			return -1;
-		}
+		if (!next)
+			FAIL("multipart: part %d is not terminated by the boundary", count);
 		part->data = p;
 		part->len = (size_t)(next - p);
 		count++;
 		p = next + il;
 	}
 }
+#undef FAIL
