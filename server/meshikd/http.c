@@ -99,86 +99,71 @@ static int parse_cors(struct mkd_security *sec, const char *list)
 	return 0;
 }
 
+#define REFUSE(...) return (mkd_log(__VA_ARGS__), -1)
+
+/* --api-key-file: one line of printable ASCII without spaces. */
+static int load_api_key(struct mkd_security *sec, const mkd_config *c)
+{
+	size_t n;
+	char msg[1200], *k = read_small_file(c->api_key_file, 4096, &n, msg, sizeof msg);
+	if (!k)
+		REFUSE("--api-key-file: %s", msg);
+	while (n > 0 && (k[n - 1] == '\n' || k[n - 1] == '\r'))
+		k[--n] = 0;
+	sec->api_key = k; /* freed by mkd_http_security_free, refused or not */
+	sec->api_key_len = n;
+	if (n == 0)
+		REFUSE("--api-key-file %s is empty: refusing to start without a key", c->api_key_file);
+	for (size_t i = 0; i < n; i++)
+		if (k[i] <= ' ' || k[i] > '~')
+			REFUSE("--api-key-file %s: the key must be one line of printable ASCII without "
+			       "spaces (byte %zu is 0x%02x)", c->api_key_file, i, (unsigned char)k[i]);
+	return 0;
+}
+
+/* --tls-cert and --tls-key: both or neither, each with its PEM block. */
+static int load_tls(mkd_daemon *d, struct mkd_security *sec, const mkd_config *c)
+{
+	size_t n;
+	char msg[1200];
+	if (!c->tls_cert[0] != !c->tls_key[0])
+		REFUSE("TLS needs both --tls-cert and --tls-key (only %s was given)",
+		       c->tls_cert[0] ? "--tls-cert" : "--tls-key");
+	if (!c->tls_cert[0])
+		return 0;
+	if (MHD_is_feature_supported(MHD_FEATURE_TLS) != MHD_YES)
+		REFUSE("--tls-cert: this libmicrohttpd was built without TLS support");
+	if (!(sec->tls_cert = read_small_file(c->tls_cert, 1 << 20, &n, msg, sizeof msg)))
+		REFUSE("--tls-cert: %s", msg);
+	if (!strstr(sec->tls_cert, "-----BEGIN CERTIFICATE-----"))
+		REFUSE("--tls-cert %s: no PEM certificate in it (-----BEGIN CERTIFICATE-----)", c->tls_cert);
+	if (!(sec->tls_key = read_small_file(c->tls_key, 1 << 20, &n, msg, sizeof msg)))
+		REFUSE("--tls-key: %s", msg);
+	if (!strstr(sec->tls_key, "PRIVATE KEY-----"))
+		REFUSE("--tls-key %s: no PEM private key in it (-----BEGIN ... PRIVATE KEY-----)", c->tls_key);
+	d->tls = 1;
+	return 0;
+}
+
 int mkd_http_security_init(mkd_daemon *d)
 {
 	mkd_config *c = &d->cfg;
 	struct mkd_security *sec = calloc(1, sizeof *sec);
-	char msg[1200];
-	if (!sec) {
-		mkd_log("out of memory");
-		return -1;
-	}
+	if (!sec)
+		REFUSE("out of memory");
 	d->sec = sec;
-	if (c->api_key_file[0]) {
-		size_t n;
-		char *k = read_small_file(c->api_key_file, 4096, &n, msg, sizeof msg);
-		if (!k) {
-			mkd_log("--api-key-file: %s", msg);
-			return -1;
-		}
-		while (n > 0 && (k[n - 1] == '\n' || k[n - 1] == '\r'))
-			k[--n] = 0;
-		if (n == 0) {
-			mkd_log("--api-key-file %s is empty: refusing to start without a key", c->api_key_file);
-			free(k);
-			return -1;
-		}
-		for (size_t i = 0; i < n; i++)
-			if (k[i] <= ' ' || k[i] > '~') {
-				mkd_log("--api-key-file %s: the key must be one line of printable ASCII without "
-				        "spaces (byte %zu is 0x%02x)",
-				        c->api_key_file, i, (unsigned char)k[i]);
-				free(k);
-				return -1;
-			}
-		sec->api_key = k;
-		sec->api_key_len = n;
-	}
-	if (!c->tls_cert[0] != !c->tls_key[0]) {
-		mkd_log("TLS needs both --tls-cert and --tls-key (only %s was given)",
-		        c->tls_cert[0] ? "--tls-cert" : "--tls-key");
+	if ((c->api_key_file[0] && load_api_key(sec, c)) || load_tls(d, sec, c))
 		return -1;
-	}
-	if (c->tls_cert[0]) {
-		if (MHD_is_feature_supported(MHD_FEATURE_TLS) != MHD_YES) {
-			mkd_log("--tls-cert: this libmicrohttpd was built without TLS support");
-			return -1;
-		}
-		size_t n;
-		sec->tls_cert = read_small_file(c->tls_cert, 1 << 20, &n, msg, sizeof msg);
-		if (!sec->tls_cert) {
-			mkd_log("--tls-cert: %s", msg);
-			return -1;
-		}
-		if (!strstr(sec->tls_cert, "-----BEGIN CERTIFICATE-----")) {
-			mkd_log("--tls-cert %s: no PEM certificate in it (-----BEGIN CERTIFICATE-----)",
-			        c->tls_cert);
-			return -1;
-		}
-		sec->tls_key = read_small_file(c->tls_key, 1 << 20, &n, msg, sizeof msg);
-		if (!sec->tls_key) {
-			mkd_log("--tls-key: %s", msg);
-			return -1;
-		}
-		if (!strstr(sec->tls_key, "PRIVATE KEY-----")) {
-			mkd_log("--tls-key %s: no PEM private key in it (-----BEGIN ... PRIVATE KEY-----)",
-			        c->tls_key);
-			return -1;
-		}
-		d->tls = 1;
-	}
 	if (c->cors_origin[0] && parse_cors(sec, c->cors_origin))
 		return -1;
 	if (c->rate_limit > 0) {
 		double burst = c->rate_burst > 0 ? c->rate_burst : 2.0 * c->rate_limit;
-		d->rl = mkd_ratelimit_new(c->rate_limit, burst, 16384);
-		if (!d->rl) {
-			mkd_log("--rate-limit: cannot allocate the client table");
-			return -1;
-		}
+		if (!(d->rl = mkd_ratelimit_new(c->rate_limit, burst, 16384)))
+			REFUSE("--rate-limit: cannot allocate the client table");
 	}
 	return 0;
 }
+#undef REFUSE
 
 void mkd_http_security_free(mkd_daemon *d)
 {
