@@ -5,6 +5,7 @@
  */
 #include <ctype.h>
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -64,6 +65,18 @@ static void draco_status(int rc, unsigned *status, const char **code)
 	}
 }
 
+/* A refusal: the status and code of an mdraco error, the message. */
+static int meshin_fail(int rc, unsigned *status, const char **code, char *msg, size_t msg_size,
+                       const char *fmt, ...)
+{
+	va_list ap;
+	draco_status(rc, status, code);
+	va_start(ap, fmt);
+	vsnprintf(msg, msg_size, fmt, ap);
+	va_end(ap);
+	return -1;
+}
+
 static void draco_limits(mkd_daemon *d, mdraco_limits *lim, int expect)
 {
 	memset(lim, 0, sizeof *lim);
@@ -101,10 +114,7 @@ int mkd_meshin_parse(mkd_daemon *d, const char *kind, const char *data, size_t l
 		if (!out->positions || !out->triangles || (g.point_ids && !out->point_ids)) {
 			mdraco_geometry_free(&g);
 			mkd_meshbuf_free(out);
-			*status = 503;
-			*code = "too_many";
-			snprintf(msg, msg_size, "out of memory");
-			return -1;
+			return meshin_fail(MDRACO_E_NOMEM, status, code, msg, msg_size, "out of memory");
 		}
 		for (size_t i = 0; i < 3 * (size_t)g.num_points; i++)
 			out->positions[i] = g.positions[i];
@@ -132,28 +142,26 @@ int mkd_meshin_parse(mkd_daemon *d, const char *kind, const char *data, size_t l
 	return 0;
 }
 
-int mkd_meshin_align(const mkd_meshbuf *ref, mkd_meshbuf *ex, size_t index, unsigned *status,
-                     const char **code, char *msg, size_t msg_size)
+/* An OBJ/OFF example: the reference's vertex count and triangles, as they are. */
+static int align_plain(const mkd_meshbuf *ref, const mkd_meshbuf *ex, size_t index, unsigned *status,
+                       const char **code, char *msg, size_t msg_size)
 {
-	if (!ex->from_draco) {
-		if (ex->vertex_count != ref->vertex_count) {
-			*status = 422;
-			*code = "mismatch";
-			snprintf(msg, msg_size, "example %zu has %zu vertices, the reference %zu", index,
-			         ex->vertex_count, ref->vertex_count);
-			return -1;
-		}
-		if (ex->triangle_count != ref->triangle_count ||
-		    memcmp(ex->triangles, ref->triangles, 3 * ref->triangle_count * sizeof(uint32_t))) {
-			*status = 422;
-			*code = "mismatch";
-			snprintf(msg, msg_size, "example %zu: its triangles differ from the reference's",
-			         index);
-			return -1;
-		}
-		return 0;
-	}
-	/* Rebuild the decoded geometry for the shim's matcher. */
+	if (ex->vertex_count != ref->vertex_count)
+		return meshin_fail(MDRACO_E_MISMATCH, status, code, msg, msg_size,
+		                   "example %zu has %zu vertices, the reference %zu", index, ex->vertex_count,
+		                   ref->vertex_count);
+	if (ex->triangle_count != ref->triangle_count ||
+	    memcmp(ex->triangles, ref->triangles, 3 * ref->triangle_count * sizeof(uint32_t)))
+		return meshin_fail(MDRACO_E_MISMATCH, status, code, msg, msg_size,
+		                   "example %zu: its triangles differ from the reference's", index);
+	return 0;
+}
+
+/* A Draco example's positions in the reference's vertex order (the decoded
+ * geometry rebuilt for the shim's matcher), or NULL with the refusal. */
+static double *align_draco(const mkd_meshbuf *ref, const mkd_meshbuf *ex, size_t index, unsigned *status,
+                           const char **code, char *msg, size_t msg_size)
+{
 	mdraco_geometry g;
 	memset(&g, 0, sizeof g);
 	g.is_mesh = ex->draco_is_mesh;
@@ -164,10 +172,8 @@ int mkd_meshin_align(const mkd_meshbuf *ref, mkd_meshbuf *ex, size_t index, unsi
 	if (!g.positions || !outp) {
 		free(g.positions);
 		free(outp);
-		*status = 503;
-		*code = "too_many";
-		snprintf(msg, msg_size, "out of memory");
-		return -1;
+		meshin_fail(MDRACO_E_NOMEM, status, code, msg, msg_size, "out of memory");
+		return NULL;
 	}
 	for (size_t i = 0; i < 3 * ex->vertex_count; i++)
 		g.positions[i] = (float)ex->positions[i];
@@ -177,23 +183,25 @@ int mkd_meshin_align(const mkd_meshbuf *ref, mkd_meshbuf *ex, size_t index, unsi
 	int rc = mdraco_match_reference(&g, ref->triangles, (uint32_t)ref->triangle_count,
 	                                (uint32_t)ref->vertex_count, 0.0f, outp, em, sizeof em);
 	free(g.positions);
-	if (rc != MDRACO_OK) {
-		free(outp);
-		draco_status(rc, status, code);
-		snprintf(msg, msg_size, "example %zu: %s", index, em);
-		return -1;
-	}
-	double *np = malloc(3 * ref->vertex_count * sizeof(double));
-	if (!np) {
-		free(outp);
-		*status = 503;
-		*code = "too_many";
-		snprintf(msg, msg_size, "out of memory");
-		return -1;
-	}
-	for (size_t i = 0; i < 3 * ref->vertex_count; i++)
+	double *np = rc == MDRACO_OK ? malloc(3 * ref->vertex_count * sizeof(double)) : NULL;
+	for (size_t i = 0; np && i < 3 * ref->vertex_count; i++)
 		np[i] = outp[i];
 	free(outp);
+	if (rc != MDRACO_OK)
+		meshin_fail(rc, status, code, msg, msg_size, "example %zu: %s", index, em);
+	else if (!np)
+		meshin_fail(MDRACO_E_NOMEM, status, code, msg, msg_size, "out of memory");
+	return np;
+}
+
+int mkd_meshin_align(const mkd_meshbuf *ref, mkd_meshbuf *ex, size_t index, unsigned *status,
+                     const char **code, char *msg, size_t msg_size)
+{
+	if (!ex->from_draco)
+		return align_plain(ref, ex, index, status, code, msg, msg_size);
+	double *np = align_draco(ref, ex, index, status, code, msg, msg_size);
+	if (!np)
+		return -1;
 	free(ex->positions);
 	ex->positions = np;
 	ex->vertex_count = ref->vertex_count;
@@ -228,10 +236,7 @@ int mkd_meshin_reference_order(mkd_meshbuf *ref, unsigned *status, const char **
 	g.point_ids = malloc(ref->vertex_count * sizeof(int32_t) + 1);
 	if (!g.positions || !g.triangles || !g.point_ids) {
 		mdraco_geometry_free(&g);
-		*status = 503;
-		*code = "too_many";
-		snprintf(msg, msg_size, "out of memory");
-		return -1;
+		return meshin_fail(MDRACO_E_NOMEM, status, code, msg, msg_size, "out of memory");
 	}
 	for (size_t i = 0; i < 3 * ref->vertex_count; i++)
 		g.positions[i] = (float)ref->positions[i];
@@ -249,10 +254,7 @@ int mkd_meshin_reference_order(mkd_meshbuf *ref, unsigned *status, const char **
 		free(np);
 		free(nt);
 		mdraco_geometry_free(&g);
-		*status = 503;
-		*code = "too_many";
-		snprintf(msg, msg_size, "out of memory");
-		return -1;
+		return meshin_fail(MDRACO_E_NOMEM, status, code, msg, msg_size, "out of memory");
 	}
 	for (size_t i = 0; i < 3 * (size_t)g.num_points; i++)
 		np[i] = g.positions[i];
