@@ -63,61 +63,41 @@ mkd_session *mkd_ep_session(mkd_request *r, int *role_out, enum MHD_Result *rv)
 	return s;
 }
 
-static enum MHD_Result create_session(mkd_request *r)
+/* The session of a POST /v1/sessions body, on its model, under the cap;
+ * or NULL with the refusal in *rv. */
+static mkd_session *new_session(mkd_request *r, const mreq_session *req, char tokens[][40],
+                                enum MHD_Result *rv)
 {
 	mkd_daemon *d = r->d;
-	char ct[128];
-	mkd_req_content_type(r, ct, sizeof ct);
-	if (ct[0] && strcmp(ct, "application/json") && strcmp(ct, "application/x-www-form-urlencoded"))
-		return mkd_reply_error(r, 415, "unsupported_media_type",
-		                       "Content-Type '%s': use application/json", ct);
-	mreq_session req;
-	mreq_error e;
-	if (mreq_parse_session(r->body, r->body_len, &req, &e))
-		return mkd_reply_error(r, (unsigned)e.status, e.code, "%s", e.message);
-	enum MHD_Result rv;
-	int mode = req.mode == MREQ_MODE_LINEAR ? MESHIK_LINEAR
-	           : req.mode == MREQ_MODE_REDUCED ? MESHIK_REDUCED : MESHIK_NONLINEAR;
-	double w = req.soft_weight;
-	mkd_model *m = mkd_registry_find_model(d, req.model);
+	int mode = req->mode == MREQ_MODE_LINEAR ? MESHIK_LINEAR
+	           : req->mode == MREQ_MODE_REDUCED ? MESHIK_REDUCED : MESHIK_NONLINEAR;
+	mkd_model *m = mkd_registry_find_model(d, req->model);
 	if (!m) {
-		rv = mkd_reply_error(r, 404, "not_found", "no model '%s'", req.model);
-		goto done;
+		*rv = mkd_reply_error(r, 404, "not_found", "no model '%s'", req->model);
+		return NULL;
 	}
 	if (mkd_registry_session_count(d) >= d->cfg.max_sessions) {
 		mkd_model_release(m);
-		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
-		                     d->cfg.max_sessions);
-		goto done;
+		*rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
+		                      d->cfg.max_sessions);
+		return NULL;
 	}
 	meshik_error err = {0, ""};
-	char tokens[MKD_ROLE_COUNT][40];
-	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, w, req.regions, req.bones, tokens, &err);
+	mkd_session *s = mkd_session_new(d, m, (meshik_mode)mode, req->soft_weight, req->regions, req->bones,
+	                                 tokens, &err);
 	mkd_model_release(m);
 	if (!s) {
 		unsigned st;
 		const char *code;
 		mkd_status_of_meshik(err.code, &st, &code);
-		rv = mkd_reply_error(r, st, code, "%s", err.message);
-		goto done;
+		*rv = mkd_reply_error(r, st, code, "%s", err.message);
 	}
-	/* Journaled before it is registered or answered: a session a client
-	 * was told about survives a crash. */
-	char smsg[512];
-	if (mkd_session_store(s, smsg, sizeof smsg)) {
-		atomic_fetch_add(&d->metrics.store_errors, 1);
-		mkd_log("session %s: not created: %s", mkd_session_id(s), smsg);
-		mkd_session_release(s);
-		rv = mkd_reply_error(r, 503, "storage", "the session could not be stored: %s", smsg);
-		goto done;
-	}
-	if (mkd_registry_add_session(d, s)) {
-		mkd_session_unstore(s);
-		mkd_session_release(s);
-		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
-		                     d->cfg.max_sessions);
-		goto done;
-	}
+	return s;
+}
+
+/* The 201 answer: id, the owner's token, every role's token, the settings. */
+static cJSON *created_json(mkd_session *s, char tokens[][40])
+{
 	cJSON *o = cJSON_CreateObject();
 	cJSON_AddStringToObject(o, "id", mkd_session_id(s));
 	cJSON_AddStringToObject(o, "token", tokens[MKD_ROLE_OWNER]);
@@ -134,10 +114,40 @@ static enum MHD_Result create_session(mkd_request *r)
 	if (rec.mode == MESHIK_REDUCED)
 		cJSON_AddNumberToObject(o, "bones", (double)(rec.bones ? rec.bones : MESHIK_REDUCED_DEFAULT_BONES));
 	cJSON_AddNumberToObject(o, "vertices", (double)mkd_session_model(s)->vertex_count);
-	mkd_session_release(s);
-	rv = mkd_reply_cjson(r, 201, o);
-done:
+	return o;
+}
+
+static enum MHD_Result create_session(mkd_request *r)
+{
+	mkd_daemon *d = r->d;
+	char ct[128], tokens[MKD_ROLE_COUNT][40], smsg[512];
+	mkd_req_content_type(r, ct, sizeof ct);
+	if (ct[0] && strcmp(ct, "application/json") && strcmp(ct, "application/x-www-form-urlencoded"))
+		return mkd_reply_error(r, 415, "unsupported_media_type",
+		                       "Content-Type '%s': use application/json", ct);
+	mreq_session req;
+	mreq_error e;
+	if (mreq_parse_session(r->body, r->body_len, &req, &e))
+		return mkd_reply_error(r, (unsigned)e.status, e.code, "%s", e.message);
+	enum MHD_Result rv;
+	mkd_session *s = new_session(r, &req, tokens, &rv);
 	mreq_session_free(&req);
+	if (!s)
+		return rv;
+	/* Journaled before it is registered or answered: a session a client
+	 * was told about survives a crash. */
+	if (mkd_session_store(s, smsg, sizeof smsg)) {
+		atomic_fetch_add(&d->metrics.store_errors, 1);
+		mkd_log("session %s: not created: %s", mkd_session_id(s), smsg);
+		rv = mkd_reply_error(r, 503, "storage", "the session could not be stored: %s", smsg);
+	} else if (mkd_registry_add_session(d, s)) {
+		mkd_session_unstore(s);
+		rv = mkd_reply_error(r, 503, "too_many", "over the session cap (%zu, --max-sessions)",
+		                     d->cfg.max_sessions);
+	} else {
+		rv = mkd_reply_cjson(r, 201, created_json(s, tokens));
+	}
+	mkd_session_release(s);
 	return rv;
 }
 
