@@ -63,8 +63,7 @@ mkd_session *mkd_ep_session(mkd_request *r, int *role_out, enum MHD_Result *rv)
 	return s;
 }
 
-/* The session of a POST /v1/sessions body, on its model, under the cap;
- * or NULL with the refusal in *rv. */
+/* A POST /v1/sessions body's session (model found, under the cap), or NULL and *rv. */
 static mkd_session *new_session(mkd_request *r, const mreq_session *req, char tokens[][40],
                                 enum MHD_Result *rv)
 {

@@ -83,6 +83,8 @@ static const mkd_option mkd_options[] = {
 };
 #undef O
 
+#define FAIL(...) return (snprintf(msg, msz, __VA_ARGS__), -1)
+
 static int set_option(mkd_config *c, const char *name, const char *value, char *msg, size_t msz)
 {
 	for (size_t i = 0; i < sizeof mkd_options / sizeof mkd_options[0]; i++) {
@@ -97,54 +99,40 @@ static int set_option(mkd_config *c, const char *name, const char *value, char *
 					v = 1;
 				else if (!strcmp(value, "0") || !strcmp(value, "false") || !strcmp(value, "no"))
 					v = 0;
-				else {
-					snprintf(msg, msz, "%s: expected true/false, got '%s'", name, value);
-					return -1;
-				}
+				else
+					FAIL("%s: expected true/false, got '%s'", name, value);
 			}
 			*(int *)field = v;
 			return 0;
 		}
-		if (!value) {
-			snprintf(msg, msz, "%s needs a value", name);
-			return -1;
-		}
+		if (!value)
+			FAIL("%s needs a value", name);
 		if (o->kind == OPT_STR) {
 			/* --cors-origin is repeatable: each one adds to the list. */
 			int append = !strcmp(name, "cors-origin") && field[0];
-			if (strlen(value) + (append ? strlen(field) + 1 : 0) >= o->size) {
-				snprintf(msg, msz, "%s: value too long", name);
-				return -1;
-			}
-			if (append) {
-				size_t n = strlen(field);
-				snprintf(field + n, o->size - n, ",%s", value);
-			} else {
-				snprintf(field, o->size, "%s", value);
-			}
+			if (strlen(value) + (append ? strlen(field) + 1 : 0) >= o->size)
+				FAIL("%s: value too long", name);
+			size_t n = append ? strlen(field) : 0;
+			snprintf(field + n, o->size - n, "%s%s", append ? "," : "", value);
 			return 0;
 		}
 		char *end;
 		errno = 0;
 		long long v = strtoll(value, &end, 10);
-		if (errno || end == value || *end || v < 0 || v > (long long)INT32_MAX * 1024) {
-			snprintf(msg, msz, "%s: expected a non-negative integer, got '%s'", name, value);
-			return -1;
-		}
+		if (errno || end == value || *end || v < 0 || v > (long long)INT32_MAX * 1024)
+			FAIL("%s: expected a non-negative integer, got '%s'", name, value);
 		if (o->kind == OPT_INT) {
-			if (v > INT32_MAX) {
-				snprintf(msg, msz, "%s: too large", name);
-				return -1;
-			}
+			if (v > INT32_MAX)
+				FAIL("%s: too large", name);
 			*(int *)field = (int)v;
 		} else {
 			*(size_t *)field = (size_t)v;
 		}
 		return 0;
 	}
-	snprintf(msg, msz, "unknown option '%s'", name);
-	return -1;
+	FAIL("unknown option '%s'", name);
 }
+#undef FAIL
 
 static void config_defaults(mkd_config *c, const char *argv0)
 {
@@ -427,8 +415,7 @@ static int install_signals(void)
 	return 0;
 }
 
-/* Cache, registry, WebSockets, workers, store, demo and security, bottom
- * up; returns main's exit code on failure, 0 once all are up. */
+/* The layers bottom up; main's exit code on a failure, else 0. */
 static int start_layers(mkd_daemon *d)
 {
 	d->start_time = wall_ms();
@@ -457,8 +444,7 @@ static int start_layers(mkd_daemon *d)
 	return mkd_http_security_init(d) ? 2 : 0;
 }
 
-/* The replica name (host:port unless --replica), the start line, and the
- * port file (written whole, then renamed). */
+/* The replica name (host:port unless --replica), the start line, the port file. */
 static int announce(mkd_daemon *d, int port)
 {
 	if (!d->cfg.replica[0]) {
@@ -493,8 +479,7 @@ static int announce(mkd_daemon *d, int port)
 	return 0;
 }
 
-/* Top down: stop taking work, close WebSockets, drain the workers, then
- * let in-flight answers go out (bounded) before stopping HTTP. */
+/* Top down; in-flight answers go out (bounded) before HTTP stops. */
 static void stop_layers(mkd_daemon *d)
 {
 	atomic_store(&d->shutting_down, 1);

@@ -755,8 +755,7 @@ static const char *ws_options(mkd_request *r, int *format, int *bits, const char
 	return *name && strlen(*name) > 63 ? "name is longer than 63 bytes" : NULL;
 }
 
-/* 101 Switching Protocols with Sec-WebSocket-Accept for the key (its first
- * word, at most 256 bytes); on failure u and its session reference go. */
+/* 101 with the key's Sec-WebSocket-Accept; on failure u and its session go. */
 static enum MHD_Result ws_switch(mkd_request *r, upgrade_ctx *u, const char *key)
 {
 	char accept[MWS_ACCEPT_LEN + 1], keybuf[257];
