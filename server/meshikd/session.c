@@ -240,6 +240,28 @@ mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, mkd_stored_ses
 	return s;
 }
 
+/* The pose solved again from the journaled handles, warm-started at the journaled weights (which the
+ * session keeps: what it reported before), on its own work space: on the requesting thread. */
+static int solve_again(mkd_session *s, double *pos, meshik_error *err)
+{
+	mkd_handle_view hv;
+	meshik_solve_stats st;
+	int rc = -1;
+	if (mkd_handle_view_init(&hv, s->handles, s->handle_count))
+		*err = (meshik_error){MESHIK_ENOMEM, "out of memory"};
+	else {
+		memcpy(pos, meshik_solver_positions(s->solver), 3 * s->model->vertex_count * sizeof *pos);
+		meshik_workspace *ws = meshik_workspace_create(1, err);
+		if (ws && meshik_solver_set_warm_start(s->solver, pos, s->weights, err) == 0 &&
+		    meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, s->handle_count, err) == 0 &&
+		    meshik_solver_solve_with(s->solver, ws, pos, NULL, &st, err) == 0)
+			rc = 0;
+		meshik_workspace_destroy(ws);
+	}
+	mkd_handle_view_free(&hv);
+	return rc;
+}
+
 int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char *msg,
                       size_t msz)
 {
@@ -254,13 +276,11 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 		double *pos = malloc(3 * nv * sizeof *pos);
 		const char *how = "reference";
 		rc = -1;
-		if (!pos) {
-			err.code = MESHIK_ENOMEM;
-			snprintf(err.message, sizeof err.message, "out of memory");
-		} else if (make_solver(s, &err) == 0) {
+		if (!pos)
+			err = (meshik_error){MESHIK_ENOMEM, "out of memory"};
+		else if (make_solver(s, &err) == 0) {
 			/* The pose: the pose cache when it holds this very pose; the
-			 * reference when there is no handle; else solved again from
-			 * the journaled handles, warm-started at the journaled weights. */
+			 * reference when there is no handle; else solve_again. */
 			if (nh == 0) {
 				memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
 				rc = 0;
@@ -268,28 +288,8 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 				rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, &err);
 				how = "pose cache";
 			} else {
-				mkd_handle_view hv;
 				how = "solved again";
-				if (mkd_handle_view_init(&hv, s->handles, nh)) {
-					err.code = MESHIK_ENOMEM;
-					snprintf(err.message, sizeof err.message, "out of memory");
-				} else {
-					memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
-					/* The session keeps its journaled weights (what it
-					 * reported before); the pose is solved again from them,
-					 * so it matches them within the solver's tolerance. */
-					meshik_solve_stats st;
-					/* (a work space for this one solve: it runs on the
-					 * requesting thread, not on a worker) */
-					meshik_workspace *ws = meshik_workspace_create(1, &err);
-					if (ws && meshik_solver_set_warm_start(s->solver, pos, s->weights, &err) == 0 &&
-					    meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, nh,
-					                              &err) == 0 &&
-					    meshik_solver_solve_with(s->solver, ws, pos, NULL, &st, &err) == 0)
-						rc = 0;
-					meshik_workspace_destroy(ws);
-				}
-				mkd_handle_view_free(&hv);
+				rc = solve_again(s, pos, &err);
 			}
 		}
 		if (rc == 0) {
