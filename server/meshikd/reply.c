@@ -189,31 +189,56 @@ int mkd_req_pose_acceptable(mkd_request *r)
 	       mkd_req_accepts(r, "*/*") || mkd_req_accepts(r, "application/*");
 }
 
+/* The pose as Draco (?bits=, 14 by default; X-Meshik-Bits says which). */
+static enum MHD_Result reply_pose_draco(mkd_request *r, const mkd_model *m, const mkd_result *res, int with_solve)
+{
+	char msg[256], v[16], *end = NULL;
+	size_t len;
+	long bits = 14;
+	const char *b = mkd_req_arg(r, "bits");
+	if (b)
+		bits = strtol(b, &end, 10);
+	if (b && (end == b || *end || bits < 1 || bits > 30))
+		return mkd_reply_error(r, 400, "bad_request", "bits must be an integer 1..30");
+	void *buf = mkd_positions_draco(m, res->positions, (int)bits, &len, msg, sizeof msg);
+	if (!buf)
+		return mkd_reply_error(r, 500, "internal", "Draco encoding failed: %s", msg);
+	pose_headers(r, m, res, with_solve);
+	snprintf(v, sizeof v, "%ld", bits);
+	mkd_reply_header(r, "X-Meshik-Bits", v);
+	return mkd_reply_bytes(r, 200, "application/x-draco", buf, len);
+}
+
+/* The pose as JSON: the solve's figures (with_solve), weights, positions. */
+static void pose_json(mmsg_buf *b, const mkd_model *m, const mkd_result *res, int with_solve)
+{
+	char num[160];
+	int k = with_solve ? snprintf(num, sizeof num,
+	                              "{\"seq\":%llu,\"pose\":%llu,\"iterations\":%d,\"converged\":%s,"
+	                              "\"residual\":%.17g,\"solve_ms\":%.3f,\"factor\":",
+	                              (unsigned long long)res->seq, (unsigned long long)res->pose,
+	                              res->stats.iterations, res->stats.converged ? "true" : "false",
+	                              res->stats.residual, res->stats.solve_ms)
+	                   : snprintf(num, sizeof num, "{\"pose\":%llu", (unsigned long long)res->pose);
+	mmsg_buf_append(b, num, (size_t)k);
+	if (with_solve)
+		mmsg_json_string(b, res->factor ? res->factor : "none");
+	mmsg_buf_append_lit(b, ",\"weights\":");
+	mmsg_json_doubles(b, res->weights, m->example_count, MMSG_PREC_DOUBLE);
+	if (res->region_count) {
+		mmsg_buf_append_lit(b, ",\"region_weights\":");
+		mmsg_json_region_weights(b, res->region_weights, res->region_count, m->example_count);
+	}
+	mmsg_buf_append_lit(b, ",\"positions\":");
+	mmsg_json_doubles(b, res->positions, 3 * m->vertex_count, MMSG_PREC_DOUBLE);
+	mmsg_buf_append_lit(b, "}");
+}
+
 enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_result *res,
                                int with_solve)
 {
-	const char *acc = mkd_req_header(r, "Accept");
-	if (mkd_req_accepts(r, "application/x-draco")) {
-		int bits = 14;
-		const char *b = mkd_req_arg(r, "bits");
-		if (b) {
-			char *end;
-			long v = strtol(b, &end, 10);
-			if (end == b || *end || v < 1 || v > 30)
-				return mkd_reply_error(r, 400, "bad_request", "bits must be an integer 1..30");
-			bits = (int)v;
-		}
-		char msg[256];
-		size_t len;
-		void *buf = mkd_positions_draco(m, res->positions, bits, &len, msg, sizeof msg);
-		if (!buf)
-			return mkd_reply_error(r, 500, "internal", "Draco encoding failed: %s", msg);
-		pose_headers(r, m, res, with_solve);
-		char v[16];
-		snprintf(v, sizeof v, "%d", bits);
-		mkd_reply_header(r, "X-Meshik-Bits", v);
-		return mkd_reply_bytes(r, 200, "application/x-draco", buf, len);
-	}
+	if (mkd_req_accepts(r, "application/x-draco"))
+		return reply_pose_draco(r, m, res, with_solve);
 	if (mkd_req_accepts(r, "application/octet-stream")) {
 		size_t len;
 		void *buf = mkd_positions_f32(res->positions, m->vertex_count, &len);
@@ -222,36 +247,12 @@ enum MHD_Result mkd_reply_pose(mkd_request *r, const mkd_model *m, const mkd_res
 		pose_headers(r, m, res, with_solve);
 		return mkd_reply_bytes(r, 200, "application/octet-stream", buf, len);
 	}
-	if (acc && *acc && !mkd_req_accepts(r, "application/json") && !mkd_req_accepts(r, "*/*") &&
-	    !mkd_req_accepts(r, "application/*"))
+	if (!mkd_req_pose_acceptable(r)) /* not JSON either */
 		return mkd_reply_error(r, 406, "not_acceptable",
 		                       "Accept '%s': use application/json, application/octet-stream or "
-		                       "application/x-draco", acc);
+		                       "application/x-draco", mkd_req_header(r, "Accept"));
 	mmsg_buf b = {0};
-	char num[160];
-	int k;
-	if (with_solve) {
-		k = snprintf(num, sizeof num,
-		             "{\"seq\":%llu,\"pose\":%llu,\"iterations\":%d,\"converged\":%s,"
-		             "\"residual\":%.17g,\"solve_ms\":%.3f,\"factor\":",
-		             (unsigned long long)res->seq, (unsigned long long)res->pose,
-		             res->stats.iterations, res->stats.converged ? "true" : "false",
-		             res->stats.residual, res->stats.solve_ms);
-		mmsg_buf_append(&b, num, (size_t)k);
-		mmsg_json_string(&b, res->factor ? res->factor : "none");
-	} else {
-		k = snprintf(num, sizeof num, "{\"pose\":%llu", (unsigned long long)res->pose);
-		mmsg_buf_append(&b, num, (size_t)k);
-	}
-	mmsg_buf_append_lit(&b, ",\"weights\":");
-	mmsg_json_doubles(&b, res->weights, m->example_count, MMSG_PREC_DOUBLE);
-	if (res->region_count) {
-		mmsg_buf_append_lit(&b, ",\"region_weights\":");
-		mmsg_json_region_weights(&b, res->region_weights, res->region_count, m->example_count);
-	}
-	mmsg_buf_append_lit(&b, ",\"positions\":");
-	mmsg_json_doubles(&b, res->positions, 3 * m->vertex_count, MMSG_PREC_DOUBLE);
-	mmsg_buf_append_lit(&b, "}");
+	pose_json(&b, m, res, with_solve);
 	if (b.failed) {
 		mmsg_buf_free(&b);
 		return mkd_reply_error(r, 503, "too_many", "out of memory");

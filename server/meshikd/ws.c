@@ -721,12 +721,11 @@ static int ws_refuse_upgrade(mkd_request *r, enum MHD_Result *rv)
 	int st = mws_check_upgrade(r->method, mkd_req_header(r, "Upgrade"), mkd_req_header(r, "Connection"),
 	                           mkd_req_header(r, "Sec-WebSocket-Version"),
 	                           mkd_req_header(r, "Sec-WebSocket-Key"), msg, sizeof msg);
-	if (st == 426)
-		mkd_reply_header(r, "Sec-WebSocket-Version", "13");
 	if (st == 405)
 		*rv = mkd_reply_error(r, 405, "method_not_allowed", "%s", msg);
 	else if (st == 426)
-		*rv = mkd_reply_error(r, 426, "upgrade_required", "%s", msg);
+		*rv = (mkd_reply_header(r, "Sec-WebSocket-Version", "13"),
+		       mkd_reply_error(r, 426, "upgrade_required", "%s", msg));
 	else if (st)
 		*rv = mkd_reply_error(r, 400, "bad_request", "%s", msg);
 	return st ? -1 : 0;
