@@ -677,8 +677,9 @@ static void store_job(mkd_daemon *d, mkd_session *s, mkd_job *j)
 	}
 }
 
-/* The HTTP waiter's copy of the pose just committed. s->lock held. */
-static void answer_waiter(mkd_session *s, const mkd_job *j, mkd_result *res)
+/* Copies the committed positions and weights into res: 0, or -1 with res
+ * a 503 answer. s->lock held. */
+static int copy_pose(const mkd_session *s, mkd_result *res)
 {
 	size_t nv = s->model->vertex_count, ne = s->model->example_count;
 	res->positions = malloc(3 * nv * sizeof(double));
@@ -686,10 +687,19 @@ static void answer_waiter(mkd_session *s, const mkd_job *j, mkd_result *res)
 	if (!res->positions || !res->weights) {
 		mkd_result_free(res);
 		fail_result(res, 503, "too_many", "out of memory");
-		return;
+		return -1;
 	}
 	memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
 	memcpy(res->weights, s->weights, ne * sizeof(double));
+	return 0;
+}
+
+/* The HTTP waiter's copy of the pose just committed. s->lock held. */
+static void answer_waiter(mkd_session *s, const mkd_job *j, mkd_result *res)
+{
+	size_t ne = s->model->example_count;
+	if (copy_pose(s, res))
+		return;
 	if (s->region_count) {
 		res->region_weights = malloc(s->region_count * ne * sizeof(double));
 		if (res->region_weights) {
@@ -919,17 +929,11 @@ void mkd_session_replace_and_wait(mkd_session *s, const mkd_handle *handles, siz
 void mkd_session_snapshot(mkd_session *s, mkd_result *res)
 {
 	memset(res, 0, sizeof *res);
-	size_t nv = s->model->vertex_count, ne = s->model->example_count;
-	res->positions = malloc(3 * nv * sizeof(double));
-	res->weights = malloc((ne + 1) * sizeof(double));
-	if (!res->positions || !res->weights) {
-		mkd_result_free(res);
-		fail_result(res, 503, "too_many", "out of memory");
+	pthread_mutex_lock(&s->lock);
+	if (copy_pose(s, res)) {
+		pthread_mutex_unlock(&s->lock);
 		return;
 	}
-	pthread_mutex_lock(&s->lock);
-	memcpy(res->positions, s->positions, 3 * nv * sizeof(double));
-	memcpy(res->weights, s->weights, ne * sizeof(double));
 	res->pose = s->pose;
 	res->stats = s->last_stats;
 	res->factor = s->last_factor;

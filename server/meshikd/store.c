@@ -514,23 +514,34 @@ static unsigned char *read_blob(mkd_store *st, const char *blob, size_t *len, ch
 	return buf;
 }
 
-int mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing, mkd_model_record *m)
+/* The stored file <dir>/<id>.<ext> whole (at most max bytes, its name into
+ * path), or NULL: no store, a bad id, a file known bad, or unreadable
+ * (reported as a skip of `what`, unless it is missing and quiet_missing). */
+static unsigned char *read_stored(mkd_daemon *d, const char *dir, const char *id, const char *ext,
+                                  const char *what, size_t max, int quiet_missing, char path[1200],
+                                  size_t *len)
 {
 	mkd_store *st = d->store;
 	if (!st || !valid_name(id))
-		return -1;
-	char path[1200];
-	store_path(st, "models", id, "json", path, sizeof path);
+		return NULL;
+	store_path(st, dir, id, ext, path, 1200);
 	if (known_bad(st, path))
-		return -1;
-	size_t len;
+		return NULL;
 	int err;
-	char *text = (char *)mkd_read_file(path, 1 << 20, &len, &err);
-	if (!text) {
-		if (!(quiet_missing && err == ENOENT))
-			skipped(d, path, "model record %s: %s", id, strerror(err));
+	unsigned char *buf = mkd_read_file(path, max, len, &err);
+	if (!buf && !(quiet_missing && err == ENOENT))
+		skipped(d, path, "%s %s: %s", what, id, strerror(err));
+	return buf;
+}
+
+int mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing, mkd_model_record *m)
+{
+	char path[1200];
+	size_t len;
+	char *text = (char *)read_stored(d, "models", id, "json", "model record", 1 << 20, quiet_missing,
+	                                 path, &len);
+	if (!text)
 		return -1;
-	}
 	cJSON *o = cJSON_ParseWithLength(text, len);
 	free(text);
 	const cJSON *jid = cJSON_GetObjectItemCaseSensitive(o, "id");
@@ -553,7 +564,7 @@ int mkd_store_load_model(mkd_daemon *d, const char *id, int quiet_missing, mkd_m
 	}
 	char why[256];
 	size_t blen;
-	unsigned char *blob = read_blob(st, jblob->valuestring, &blen, why, sizeof why);
+	unsigned char *blob = read_blob(d->store, jblob->valuestring, &blen, why, sizeof why);
 	if (!blob || get_u64(blob + 8) != m->vertex_count || get_u64(blob + 16) != m->triangle_count ||
 	    get_u64(blob + 24) != m->example_count) {
 		skipped(d, path, "model %s: %s", id, blob ? "blob counts differ from the record" : why);
@@ -1061,22 +1072,13 @@ static int parse_open(const cJSON *open, const char *id, mkd_session_record *rec
 int mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing,
                            mkd_stored_session *out)
 {
-	mkd_store *st = d->store;
 	memset(out, 0, sizeof *out);
-	if (!st || !valid_name(id))
-		return -1;
 	char path[1200];
-	store_path(st, "sessions", id, "mkj", path, sizeof path);
-	if (known_bad(st, path))
-		return -1;
 	size_t len;
-	int err;
-	unsigned char *buf = mkd_read_file(path, (size_t)1 << 32, &len, &err);
-	if (!buf) {
-		if (!(quiet_missing && err == ENOENT))
-			skipped(d, path, "session journal %s: %s", id, strerror(err));
+	unsigned char *buf = read_stored(d, "sessions", id, "mkj", "session journal", (size_t)1 << 32,
+	                                 quiet_missing, path, &len);
+	if (!buf)
 		return -1;
-	}
 	struct stat sb;
 	if (stat(path, &sb) == 0)
 		out->ver = version_of(&sb);
