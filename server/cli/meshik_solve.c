@@ -39,7 +39,8 @@
 static const char USAGE[] =
 	"usage: meshik-solve --reference R.obj --example E.obj [--example E2.obj ...]\n"
 	"                    --handles H.json [--mode nonlinear|linear|reduced] [--bones B] [--soft-weight W]\n"
-	"                    [--regions K] [--region-beta B] [--rest-example]\n"
+	"                    [--regions K] [--region-beta B] [--region-alpha A]\n"
+	"                    [--rest-example]\n"
 	"                    [--out OUT.obj] [--stats]\n"
 	"\n"
 	"Mesh-based inverse kinematics (Sumner et al. 2005): poses the reference mesh\n"
@@ -60,6 +61,7 @@ static const char USAGE[] =
 	"                    paper's single weight vector; default 12 in the\n"
 	"                    nonlinear mode)\n"
 	"  --region-beta B   the regions' smoothness weight (default 0.5)\n"
+	"  --region-alpha A  the regions' pull towards their mean (default 1e-3)\n"
 	"  --rest-example    add the reference itself as one more example\n"
 	"  --out OUT.obj     write the solved pose\n"
 	"  --stats           print one JSON object of figures on stdout\n"
@@ -223,7 +225,9 @@ int main(int argc, char **argv)
 	size_t example_count = 0;
 	int stats = 0;
 	meshik_mode mode = MESHIK_NONLINEAR;
-	double soft_weight = 0, region_beta = 0.5;
+	meshik_solver_options sopt;
+	meshik_solver_options_default(&sopt);
+	double soft_weight = 0, region_beta = sopt.region_beta, region_alpha = sopt.region_alpha;
 	int regions = -1, rest_example = 0; /* -1: the default, MESHIK_DEFAULT_REGIONS in the nonlinear mode */
 	size_t bones = 0;
 	if (!examples)
@@ -246,7 +250,8 @@ int main(int argc, char **argv)
 		}
 		int takes = !strcmp(a, "--reference") || !strcmp(a, "--example") || !strcmp(a, "--handles") ||
 		            !strcmp(a, "--mode") || !strcmp(a, "--soft-weight") || !strcmp(a, "--out") ||
-		            !strcmp(a, "--regions") || !strcmp(a, "--region-beta") || !strcmp(a, "--bones");
+		            !strcmp(a, "--regions") || !strcmp(a, "--region-beta") || !strcmp(a, "--bones") ||
+		            !strcmp(a, "--region-alpha");
 		if (!takes)
 			die(2, "unknown argument '%s' (see --help)", a);
 		if (i + 1 >= argc)
@@ -278,6 +283,12 @@ int main(int argc, char **argv)
 			region_beta = strtod(v, &end);
 			if (end == v || *end || errno == ERANGE || !isfinite(region_beta) || region_beta < 0)
 				die(2, "--region-beta must be a finite number >= 0, not '%s'", v);
+		} else if (!strcmp(a, "--region-alpha")) {
+			char *end;
+			errno = 0;
+			region_alpha = strtod(v, &end);
+			if (end == v || *end || errno == ERANGE || !isfinite(region_alpha) || region_alpha < 0)
+				die(2, "--region-alpha must be a finite number >= 0, not '%s'", v);
 		} else if (!strcmp(a, "--bones")) {
 			char *end;
 			errno = 0;
@@ -350,12 +361,11 @@ int main(int argc, char **argv)
 	for (size_t i = 0; i < example_count; i++)
 		meshik_mesh_free(&ex[i]);
 
-	meshik_solver_options sopt;
-	meshik_solver_options_default(&sopt);
 	sopt.mode = mode;
 	sopt.soft_weight = soft_weight;
 	sopt.regions = regions >= 0 ? regions : mode == MESHIK_NONLINEAR ? MESHIK_DEFAULT_REGIONS : 0;
 	sopt.region_beta = region_beta;
+	sopt.region_alpha = region_alpha;
 	sopt.bones = bones;
 	if (bones && mode != MESHIK_REDUCED)
 		die(2, "--bones applies to --mode reduced only");

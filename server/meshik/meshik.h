@@ -521,6 +521,31 @@ void meshik_solver_reset(meshik_solver *solver);
 int meshik_solver_set_warm_start(meshik_solver *solver, const double *positions,
                                  const double *weights, meshik_error *err);
 
+/* With regions: the regularisation's unit (meshik_solver_options: 1 % of
+ * the mean diagonal of the Gauss-Newton matrix in W), fixed for a handle
+ * set at its first full iteration; 0 before it (or for the paper). A
+ * journal keeps it with the region weights: it depends on the path. */
+double meshik_solver_region_scale(const meshik_solver *solver);
+
+/*
+ * With regions (options.regions >= 2): sets the warm start as if the last
+ * solve had ended at this pose with these region weights, for the handles
+ * set now (set them first; a later meshik_solver_set_handles with another
+ * vertex set carries W over as a solve would). positions: 3 *
+ * vertex_count; W: K x example_count, region-major, and scale: what
+ * meshik_solver_region_weights and meshik_solver_region_scale returned
+ * after a solve for this handle set (scale 0: formed again by the next
+ * solve). Builds the regions; K must be their count. Then
+ * meshik_solver_weights is W's area-weighted mean, and the next solve
+ * starts from W (a restored session answers as the live one would have,
+ * up to the solve's tolerances: the live one's Gauss-Newton matrix is not
+ * carried). Errors: MESHIK_EINVAL (NULL, a non-finite value, no regions in
+ * the options, no handles, K not the region count; nothing changed),
+ * MESHIK_ENOMEM.
+ */
+int meshik_solver_set_region_warm_start(meshik_solver *solver, const double *positions, const double *W,
+                                        size_t K, double scale, meshik_error *err);
+
 /* ------------------------------------------------------------------------ */
 /* Reduced models (skinning.c, reduced.c)                                   */
 /* ------------------------------------------------------------------------ */

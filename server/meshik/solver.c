@@ -1106,6 +1106,27 @@ static int paper_solve(meshik_solver *s, meshik_workspace *ws, meshik_solve_stat
 	return rc;
 }
 
+/* Makes rg and its weights W (both taken over, freed on failure) the
+ * solver's regions: the arrays sized K ne, N to be formed again, and the
+ * regularisation's unit (0: formed by the next full iteration). */
+static int install_regions(meshik_solver *s, mk_regions *rg, double *W, double scale, meshik_error *err)
+{
+	size_t nw = rg->K * s->model->ne;
+	double *N = malloc(nw * nw * sizeof *N), *w_N = malloc(nw * sizeof *w_N);
+	double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop);
+	if (!W || !N || !w_N || !ztop) {
+		mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop);
+		return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+	}
+	mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop);
+	s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop;
+	s->nw = nw;
+	s->n_valid = 0;
+	s->g_last_valid = 0;
+	s->reg_scale = scale;
+	return MESHIK_OK;
+}
+
 /* Regions for the current handle set, built when it changed: W carried
  * over from the old regions by least squares, or (no regions yet) every
  * W_k = the paper's solution. Then the work space for K ne unknowns. */
@@ -1116,28 +1137,61 @@ static int prepare_regions(meshik_solver *s, meshik_workspace *ws, meshik_solve_
 	if (!s->rg || s->rg->nh != s->nh || memcmp(s->rg->handles, s->hsorted, s->nh * sizeof(uint32_t)) != 0) {
 		mk_regions *rg = mk_regions_build(m, s->hsorted, s->nh, (size_t)s->opt.regions, err);
 		if (!rg) return MESHIK_ENOMEM;
-		size_t nw = rg->K * ne;
-		double *W = malloc(nw * sizeof *W), *N = malloc(nw * nw * sizeof *N), *w_N = malloc(nw * sizeof *w_N);
-		double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop);
-		int rc = W && N && w_N && ztop ? MESHIK_OK : meshik_fail(err, MESHIK_ENOMEM, "out of memory");
-		if (rc == MESHIK_OK && !(s->rg && mk_regions_transfer(s->rg, s->W, rg, W, ne) == 0)) {
+		double *W = malloc(rg->K * ne * sizeof *W);
+		int rc = MESHIK_OK;
+		if (W && !(s->rg && mk_regions_transfer(s->rg, s->W, rg, W, ne) == 0)) {
 			rc = paper_solve(s, ws, st, err);
 			for (size_t k = 0; rc == MESHIK_OK && k < rg->K; k++) memcpy(W + k * ne, s->w, ne * sizeof *W);
 		}
 		if (rc != MESHIK_OK) {
-			mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop);
+			mk_regions_free(rg); free(W);
 			return rc;
 		}
-		mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop);
-		s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop;
-		s->nw = nw;
-		s->n_valid = 0;
-		s->reg_scale = 0;
+		rc = install_regions(s, rg, W, 0, err);
+		if (rc != MESHIK_OK) return rc;
 	}
 	if (mk_ws_reserve_nw(ws, m, s->nw) != 0)
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for the solver's work space");
 	return MESHIK_OK; /* the weights cache is keyed by the regions (regsweep.c) */
 }
+
+int meshik_solver_set_region_warm_start(meshik_solver *s, const double *positions, const double *W, size_t K,
+                                        double scale, meshik_error *err)
+{
+	if (!s || !positions || !W)
+		return meshik_fail(err, MESHIK_EINVAL, "meshik_solver_set_region_warm_start: NULL argument");
+	const meshik_model *m = s->model;
+	const size_t nv = m->nv, ne = m->ne;
+	if (s->opt.regions < 2 || s->opt.mode != MESHIK_NONLINEAR)
+		return meshik_fail(err, MESHIK_EINVAL, "region warm start: the solver has no regions");
+	if (!s->nh) return meshik_fail(err, MESHIK_EINVAL, "region warm start: set the handles first");
+	if (!(scale >= 0) || !isfinite(scale))
+		return meshik_fail(err, MESHIK_EINVAL, "region warm start: the scale must be finite and >= 0");
+	for (size_t i = 0; i < 3 * nv; i++)
+		if (!isfinite(positions[i]))
+			return meshik_fail(err, MESHIK_EINVAL, "warm start: position %zu is not finite", i / 3);
+	if (K > MK_REGIONS_MAX) return meshik_fail(err, MESHIK_EINVAL, "region warm start: %zu regions", K);
+	for (size_t i = 0; i < K * ne; i++)
+		if (!isfinite(W[i]))
+			return meshik_fail(err, MESHIK_EINVAL, "warm start: region weight %zu is not finite", i);
+	mk_regions *rg = mk_regions_build(m, s->hsorted, s->nh, (size_t)s->opt.regions, err);
+	if (!rg) return MESHIK_ENOMEM;
+	if (rg->K != K) {
+		size_t want = rg->K;
+		mk_regions_free(rg);
+		return meshik_fail(err, MESHIK_EINVAL, "region warm start: %zu regions given, the handle set has %zu", K,
+		                   want);
+	}
+	double *Wc = malloc(K * ne * sizeof *Wc);
+	if (Wc) memcpy(Wc, W, K * ne * sizeof *Wc);
+	int rc = install_regions(s, rg, Wc, scale, err);
+	if (rc != MESHIK_OK) return rc;
+	memcpy(s->pos, positions, 3 * nv * sizeof *s->pos);
+	mk_regions_mean(s->rg, s->W, ne, s->w);
+	return meshik_ok(err);
+}
+
+double meshik_solver_region_scale(const meshik_solver *s) { return s && s->rg ? s->reg_scale : 0; }
 
 static size_t effective_bones(const meshik_solver *s)
 {

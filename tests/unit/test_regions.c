@@ -435,6 +435,83 @@ static void test_shared_workspace(const bar *b, meshik_model *m, const double *t
 	free(x[0]); free(x[1]);
 }
 
+/* A session resumed from its journal (meshik_solver_set_region_warm_start
+ * with the live session's pose, W and regularisation unit) answers the
+ * next edit as the live session does: the same regions, the same mean
+ * weights bit for bit, and, solved to tight tolerances, the same pose.
+ * Hostile calls change nothing. */
+static void test_region_warm_start(const bar *b, meshik_model *m, const double *target)
+{
+	uint32_t hv[16];
+	size_t nh = joint_handles(b, hv);
+	const size_t nv = b->nv, ne = 2;
+	double hp[48], edge = mean_edge(b);
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	o.regions = 12;
+	o.region_beta = 0.05;
+	o.energy_tolerance = 1e-12;
+	o.position_tolerance = 1e-9;
+	o.max_iterations = 200;
+	meshik_solver *live = meshik_solver_create(m, &o, NULL), *back = meshik_solver_create(m, &o, NULL);
+	meshik_solver *unit0 = meshik_solver_create(m, &o, NULL);
+	double *x = malloc(3 * nv * sizeof(double)), *xb = malloc(3 * nv * sizeof(double));
+	double *x0 = malloc(3 * nv * sizeof(double));
+	int rc = 0;
+	for (int frame = 0; frame < 4; frame++) {
+		for (size_t h = 0; h < nh; h++)
+			for (int r = 0; r < 3; r++) hp[3 * h + r] = target[3 * hv[h] + r] + (h == 0 && r == 1 ? 0.05 * frame : 0);
+		rc |= meshik_solver_set_handles(live, hv, hp, nh, NULL);
+		rc |= meshik_solver_solve(live, x, NULL, NULL, NULL);
+	}
+	size_t K = meshik_solver_region_count(live);
+	double scale = meshik_solver_region_scale(live);
+	const double *W = meshik_solver_region_weights(live);
+	/* the journal's copy: the handles, then the pose, W and the unit */
+	rc |= meshik_solver_set_handles(back, hv, hp, nh, NULL);
+	rc |= meshik_solver_set_region_warm_start(back, meshik_solver_positions(live), W, K, scale, NULL);
+	rc |= meshik_solver_set_handles(unit0, hv, hp, nh, NULL);
+	rc |= meshik_solver_set_region_warm_start(unit0, meshik_solver_positions(live), W, K, 0, NULL);
+	int same_mean = meshik_solver_region_count(back) == K &&
+	                memcmp(meshik_solver_weights(back), meshik_solver_weights(live), ne * sizeof(double)) == 0 &&
+	                memcmp(meshik_solver_region_weights(back), W, K * ne * sizeof(double)) == 0 &&
+	                meshik_solver_region_scale(back) == scale && scale > 0;
+	/* hostile calls: nothing changes */
+	meshik_error err;
+	double bad[3 * 16 * 12];
+	memcpy(bad, W, K * ne * sizeof(double));
+	bad[3] = NAN;
+	meshik_solver_options po;
+	meshik_solver_options_default(&po);
+	meshik_solver *paper = meshik_solver_create(m, &po, NULL), *fresh = meshik_solver_create(m, &o, NULL);
+	meshik_solver_set_handles(paper, hv, hp, nh, NULL);
+	int refused = meshik_solver_set_region_warm_start(back, x, W, K + 1, scale, &err) == MESHIK_EINVAL &&
+	              meshik_solver_set_region_warm_start(back, x, bad, K, scale, &err) == MESHIK_EINVAL &&
+	              meshik_solver_set_region_warm_start(back, x, W, K, -1, &err) == MESHIK_EINVAL &&
+	              meshik_solver_set_region_warm_start(back, x, NULL, K, scale, &err) == MESHIK_EINVAL &&
+	              meshik_solver_set_region_warm_start(paper, x, W, K, scale, &err) == MESHIK_EINVAL &&
+	              meshik_solver_set_region_warm_start(fresh, x, W, K, scale, &err) == MESHIK_EINVAL &&
+	              memcmp(meshik_solver_region_weights(back), W, K * ne * sizeof(double)) == 0;
+	/* the next edit */
+	for (size_t h = 0; h < nh; h++) hp[3 * h + 1] += h == 1 ? -0.1 : 0;
+	rc |= meshik_solver_set_handles(live, hv, hp, nh, NULL);
+	rc |= meshik_solver_solve(live, x, NULL, NULL, NULL);
+	rc |= meshik_solver_set_handles(back, hv, hp, nh, NULL);
+	rc |= meshik_solver_solve(back, xb, NULL, NULL, NULL);
+	rc |= meshik_solver_set_handles(unit0, hv, hp, nh, NULL);
+	rc |= meshik_solver_solve(unit0, x0, NULL, NULL, NULL);
+	double d = max_dist(x, xb, nv) / edge, d0 = max_dist(x, x0, nv) / edge;
+	printf("# resumed session vs the live one: %.3g edge lengths (with the unit formed again: %.3g)\n", d, d0);
+	CHECK("regions: a region warm start restores the regions, W, its mean and the unit bit for bit",
+	      rc == 0 && same_mean, "rc %d, same %d (K %zu, scale %g)", rc, same_mean, K, scale);
+	CHECK("regions: hostile region warm starts are refused (EINVAL) and change nothing", refused, "accepted");
+	CHECK("regions: a session resumed from (pose, W, unit) answers the next edit as the live one, within 1e-6 edges",
+	      rc == 0 && d <= 1e-6, "off by %g edge lengths (without the unit: %g)", d, d0);
+	meshik_solver_destroy(live); meshik_solver_destroy(back); meshik_solver_destroy(unit0);
+	meshik_solver_destroy(paper); meshik_solver_destroy(fresh);
+	free(x); free(xb); free(x0);
+}
+
 /* The solved message with region weights (mmsg.c). */
 static void test_message(void)
 {
@@ -534,6 +611,7 @@ int main(void)
 	test_threads_soft(&b, m, target);
 	test_handle_change(&b, m, target);
 	test_shared_workspace(&b, m, target);
+	test_region_warm_start(&b, m, target);
 	test_message();
 	test_hostile(m, NULL);
 	meshik_model_release(m);
