@@ -284,6 +284,7 @@ static mkd_session *load_session(mkd_daemon *d, const char *id)
 	if (!m || bad) {
 		free(ss.handles);
 		free(ss.weights);
+		free(ss.region_weights);
 		mkd_model_release(m);
 		return NULL;
 	}

@@ -48,6 +48,11 @@ struct mkd_session {
 	double *region_weights;  /* region_count x E, region-major (NULL: none) */
 	size_t region_count;
 	uint32_t *region_labels; /* V: each vertex's dominant region (with region_weights) */
+	/* A restored region session's journaled solver state (mkd_region_state),
+	 * given to the solver by mkd_session_ready, then freed. */
+	double *restored_W;
+	size_t restored_K;
+	double restored_scale;
 	meshik_solve_stats last_stats;
 	const char *last_factor;
 
@@ -226,6 +231,7 @@ mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, mkd_stored_ses
 	if (!s) {
 		free(ss->handles);
 		free(ss->weights);
+		free(ss->region_weights);
 		return NULL;
 	}
 	snprintf(s->id, sizeof s->id, "%s", rec->id);
@@ -234,29 +240,70 @@ mkd_session *mkd_session_restore(mkd_daemon *d, mkd_model *model, mkd_stored_ses
 	s->handles = ss->handles;
 	s->handle_count = ss->handle_count;
 	s->weights = ss->weights;
+	s->restored_W = ss->region_weights;
+	s->restored_K = ss->region_count;
+	s->restored_scale = ss->region_scale;
 	s->j.records = ss->records;
 	s->j.ver = ss->ver;
 	s->last_factor = "restored";
 	return s;
 }
 
+/* The solver at the journaled state: positions pos, the journaled weights, and for a region
+ * session its journaled region weights and unit (for the journaled handles, set first). Then
+ * meshik_solver_weights are what the session reported before. */
+static int warm_start(mkd_session *s, const mkd_handle_view *hv, const double *pos, meshik_error *err)
+{
+	if (!s->restored_K)
+		return meshik_solver_set_warm_start(s->solver, pos, s->weights, err);
+	int rc = meshik_solver_set_handles(s->solver, hv->vertices, hv->positions, s->handle_count, err);
+	if (rc == 0)
+		rc = meshik_solver_set_region_warm_start(s->solver, pos, s->restored_W, s->restored_K,
+		                                         s->restored_scale, err);
+	if (rc == MESHIK_EINVAL) /* not this handle set's regions: start them from the mean, as before */
+		rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, err);
+	return rc;
+}
+
 /* The pose solved again from the journaled handles, warm-started at the journaled weights (which the
  * session keeps: what it reported before), on its own work space: on the requesting thread. */
-static int solve_again(mkd_session *s, double *pos, meshik_error *err)
+static int solve_again(mkd_session *s, const mkd_handle_view *hv, double *pos, meshik_error *err)
 {
-	mkd_handle_view hv;
 	meshik_solve_stats st;
 	int rc = -1;
-	if (mkd_handle_view_init(&hv, s->handles, s->handle_count))
+	memcpy(pos, meshik_solver_positions(s->solver), 3 * s->model->vertex_count * sizeof *pos);
+	meshik_workspace *ws = meshik_workspace_create(1, err);
+	if (ws && warm_start(s, hv, pos, err) == 0 &&
+	    meshik_solver_set_handles(s->solver, hv->vertices, hv->positions, s->handle_count, err) == 0 &&
+	    meshik_solver_solve_with(s->solver, ws, pos, NULL, &st, err) == 0)
+		rc = 0;
+	meshik_workspace_destroy(ws);
+	return rc;
+}
+
+static void keep_region_weights(mkd_session *s);
+
+/* The pose of a restored session: the pose cache when it holds this very pose; the reference when
+ * there is no handle; else solve_again. */
+static int restored_pose(mkd_session *s, double *pos, const char **how, meshik_error *err)
+{
+	size_t nv = s->model->vertex_count;
+	if (s->handle_count == 0) {
+		memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
+		return 0;
+	}
+	mkd_handle_view hv;
+	if (mkd_handle_view_init(&hv, s->handles, s->handle_count)) {
 		*err = (meshik_error){MESHIK_ENOMEM, "out of memory"};
-	else {
-		memcpy(pos, meshik_solver_positions(s->solver), 3 * s->model->vertex_count * sizeof *pos);
-		meshik_workspace *ws = meshik_workspace_create(1, err);
-		if (ws && meshik_solver_set_warm_start(s->solver, pos, s->weights, err) == 0 &&
-		    meshik_solver_set_handles(s->solver, hv.vertices, hv.positions, s->handle_count, err) == 0 &&
-		    meshik_solver_solve_with(s->solver, ws, pos, NULL, &st, err) == 0)
-			rc = 0;
-		meshik_workspace_destroy(ws);
+		return -1;
+	}
+	int rc;
+	if (mkd_store_load_pose(s->d, &s->j, s->pose, pos) == 0) {
+		rc = warm_start(s, &hv, pos, err);
+		*how = "pose cache";
+	} else {
+		*how = "solved again";
+		rc = solve_again(s, &hv, pos, err);
 	}
 	mkd_handle_view_free(&hv);
 	return rc;
@@ -278,24 +325,16 @@ int mkd_session_ready(mkd_session *s, unsigned *status, const char **code, char 
 		rc = -1;
 		if (!pos)
 			err = (meshik_error){MESHIK_ENOMEM, "out of memory"};
-		else if (make_solver(s, &err) == 0) {
-			/* The pose: the pose cache when it holds this very pose; the
-			 * reference when there is no handle; else solve_again. */
-			if (nh == 0) {
-				memcpy(pos, meshik_solver_positions(s->solver), 3 * nv * sizeof *pos);
-				rc = 0;
-			} else if (mkd_store_load_pose(s->d, &s->j, s->pose, pos) == 0) {
-				rc = meshik_solver_set_warm_start(s->solver, pos, s->weights, &err);
-				how = "pose cache";
-			} else {
-				how = "solved again";
-				rc = solve_again(s, pos, &err);
-			}
-		}
+		else if (make_solver(s, &err) == 0)
+			rc = restored_pose(s, pos, &how, &err);
 		if (rc == 0) {
 			pthread_mutex_lock(&s->lock);
 			s->positions = pos;
 			pos = NULL;
+			keep_region_weights(s);
+			free(s->restored_W);
+			s->restored_W = NULL;
+			s->restored_K = 0;
 			pthread_mutex_unlock(&s->lock);
 			atomic_store(&s->ready, 1);
 			atomic_fetch_add(&s->d->metrics.store_loads, 1);
@@ -336,6 +375,7 @@ void mkd_session_release(mkd_session *s)
 	free(s->weights);
 	free(s->region_weights);
 	free(s->region_labels);
+	free(s->restored_W);
 	free(s->clients);
 	mkd_history_free(s->hist);
 	pthread_mutex_destroy(&s->lock);
@@ -658,8 +698,11 @@ static void store_job(mkd_daemon *d, mkd_session *s, mkd_job *j)
 		/* s->pose is written by the running worker alone (us): safe to read */
 		mkd_session_record rec;
 		mkd_session_record_of(s, &rec);
-		j->stored = mkd_store_session_commit(d, &s->j, &rec, s->pose + 1, j->set, j->nset, j->w,
-		                                     j->pos, j->err.message, sizeof j->err.message);
+		/* a region session's solver state too (the solver is ours until the job ends) */
+		mkd_region_state rs = {meshik_solver_region_weights(s->solver), meshik_solver_region_count(s->solver),
+		                       meshik_solver_region_scale(s->solver)};
+		j->stored = mkd_store_session_commit_regions(d, &s->j, &rec, s->pose + 1, j->set, j->nset, j->w,
+		                                             &rs, j->pos, j->err.message, sizeof j->err.message);
 		if (j->stored != MKD_COMMIT_OK) {
 			if (j->stored == MKD_COMMIT_FAILED)
 				atomic_fetch_add(&d->metrics.store_errors, 1);

@@ -708,7 +708,7 @@ static void open_record(mmsg_buf *b, const mkd_session_record *s)
 }
 
 static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t n,
-                         const double *w, size_t ne)
+                         const double *w, size_t ne, const mkd_region_state *rs)
 {
 	mkd_handle_view hv;
 	if (mkd_handle_view_init(&hv, h, n)) {
@@ -721,6 +721,12 @@ static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t
 		mmsg_json_handles(b, &hv.list);
 		mmsg_buf_append_lit(b, ",\"weights\":");
 		mmsg_json_doubles(b, w, ne, MMSG_PREC_DOUBLE);
+		if (rs && rs->K) { /* the solver's state, to resume exactly (%.17g: bit for bit) */
+			mmsg_buf_append_lit(b, ",\"region_weights\":");
+			mmsg_json_doubles(b, rs->W, rs->K * ne, MMSG_PREC_DOUBLE);
+			k = snprintf(num, sizeof num, ",\"region_scale\":%.17g", rs->scale);
+			mmsg_buf_append(b, num, (size_t)k);
+		}
 		mmsg_buf_append_lit(b, "}");
 	}
 	mkd_handle_view_free(&hv);
@@ -750,14 +756,14 @@ static int same_stat(const mkd_journal *j, const struct stat *sb)
 /* Rewrites the journal as open + one state record. Call with jlock. */
 static int rewrite_journal(mkd_daemon *d, mkd_journal *j, const mkd_session_record *s,
                            uint64_t pose, const mkd_handle *h, size_t n, const double *w,
-                           char *msg, size_t msz)
+                           const mkd_region_state *rs, char *msg, size_t msz)
 {
 	mkd_store *st = d->store;
 	mmsg_buf rec = {0}, out = {0};
 	open_record(&rec, s);
 	frame_record(&out, &rec);
 	mmsg_buf_reset(&rec);
-	state_record(&rec, pose, h, n, w, j->example_count);
+	state_record(&rec, pose, h, n, w, j->example_count, rs);
 	frame_record(&out, &rec);
 	int rc = -1;
 	if (rec.failed || out.failed) {
@@ -787,7 +793,7 @@ int mkd_store_session_create(mkd_daemon *d, mkd_journal *j, const mkd_session_re
 	if (!d->store)
 		return 0;
 	pthread_mutex_lock(&j->lock);
-	int rc = rewrite_journal(d, j, rec, pose, h, n, w, msg, msz);
+	int rc = rewrite_journal(d, j, rec, pose, h, n, w, NULL, msg, msz);
 	pthread_mutex_unlock(&j->lock);
 	return rc;
 }
@@ -832,6 +838,15 @@ mkd_commit_status mkd_store_session_commit(mkd_daemon *d, mkd_journal *j,
                                            const mkd_handle *h, size_t n, const double *w,
                                            const double *positions, char *msg, size_t msz)
 {
+	return mkd_store_session_commit_regions(d, j, s, pose, h, n, w, NULL, positions, msg, msz);
+}
+
+mkd_commit_status mkd_store_session_commit_regions(mkd_daemon *d, mkd_journal *j,
+                                                   const mkd_session_record *s, uint64_t pose,
+                                                   const mkd_handle *h, size_t n, const double *w,
+                                                   const mkd_region_state *rs, const double *positions,
+                                                   char *msg, size_t msz)
+{
 	mkd_store *st = d->store;
 	if (!st)
 		return MKD_COMMIT_OK;
@@ -860,10 +875,10 @@ mkd_commit_status mkd_store_session_commit(mkd_daemon *d, mkd_journal *j,
 		rc = MKD_COMMIT_STALE;
 	} else {
 		if (j->records + 1 >= JOURNAL_COMPACT_RECORDS || j->ver.size >= JOURNAL_COMPACT_BYTES) {
-			rc = rewrite_journal(d, j, s, pose, h, n, w, msg, msz) ? MKD_COMMIT_FAILED : MKD_COMMIT_OK;
+			rc = rewrite_journal(d, j, s, pose, h, n, w, rs, msg, msz) ? MKD_COMMIT_FAILED : MKD_COMMIT_OK;
 		} else {
 			mmsg_buf rec = {0}, out = {0};
-			state_record(&rec, pose, h, n, w, j->example_count);
+			state_record(&rec, pose, h, n, w, j->example_count, rs);
 			frame_record(&out, &rec);
 			if (rec.failed || out.failed) {
 				snprintf(msg, msz, "out of memory");
@@ -989,6 +1004,35 @@ static int parse_state(const cJSON *o, uint64_t *pose, mkd_handle **hout, size_t
 	return 0;
 }
 
+/* A state record's region state, if any: 0 (none, or read), -1 (not valid). */
+static int parse_region_state(const cJSON *o, size_t ne, mkd_stored_session *out)
+{
+	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(o, "region_weights");
+	const cJSON *js = cJSON_GetObjectItemCaseSensitive(o, "region_scale");
+	if (!jr && !js)
+		return 0;
+	size_t n = cJSON_IsArray(jr) ? (size_t)cJSON_GetArraySize(jr) : 0;
+	if (!n || !ne || n % ne || n / ne > 256 || !cJSON_IsNumber(js) || !isfinite(js->valuedouble) ||
+	    js->valuedouble < 0)
+		return -1;
+	double *W = malloc(n * sizeof *W);
+	if (!W)
+		return -1;
+	size_t k = 0;
+	const cJSON *e;
+	cJSON_ArrayForEach(e, jr) {
+		if (!cJSON_IsNumber(e) || !isfinite(e->valuedouble)) {
+			free(W);
+			return -1;
+		}
+		W[k++] = e->valuedouble;
+	}
+	out->region_weights = W;
+	out->region_count = n / ne;
+	out->region_scale = js->valuedouble;
+	return 0;
+}
+
 /* A journal's replay: its open record, its last good state record, and
  * where and why it stopped early (torn NULL: read to the end). */
 typedef struct replay {
@@ -1090,7 +1134,12 @@ int mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing,
 		skipped(d, path, "session journal %s: %s", id,
 		        !rp.open ? (rp.torn ? rp.torn : "empty") : "its first records are not a valid session");
 	} else if (parse_state(rp.last, &out->pose, &out->handles, &out->handle_count, &out->weights,
-	                       &out->weight_count)) {
+	                       &out->weight_count) ||
+	           parse_region_state(rp.last, out->weight_count, out)) {
+		free(out->handles);
+		free(out->weights);
+		out->handles = NULL;
+		out->weights = NULL;
 		skipped(d, path, "session journal %s: its last state record is not valid", id);
 	} else {
 		rc = 0;

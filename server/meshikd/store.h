@@ -58,7 +58,22 @@ typedef struct mkd_stored_session {
 	const char *torn;        /* why the replay stopped early, or NULL */
 	size_t good_bytes;       /* where it stopped */
 	size_t good_records;
+	/* a region session's solver state at that pose (mkd_region_state;
+	 * region_count 0: none journaled). region_weights malloc'd (the caller's). */
+	double *region_weights;  /* region_count x weight_count, region-major */
+	size_t region_count;
+	double region_scale;
 } mkd_stored_session;
+
+/* What a region session's journal keeps beside the mean weights, so that a
+ * restored session resumes where it was (meshik_solver_region_weights and
+ * meshik_solver_region_scale after the solve): K x E weights, region-major,
+ * and the regularisation's unit. K 0: none (the paper, or no solve yet). */
+typedef struct mkd_region_state {
+	const double *W;
+	size_t K;
+	double scale;
+} mkd_region_state;
 
 int mkd_store_open(mkd_daemon *d);  /* 0 (also without --data-dir), -1 with a message */
 void mkd_store_close(mkd_daemon *d);
@@ -100,6 +115,13 @@ mkd_commit_status mkd_store_session_commit(mkd_daemon *d, mkd_journal *j,
                                            const mkd_session_record *rec, uint64_t pose,
                                            const mkd_handle *h, size_t n, const double *w,
                                            const double *positions, char *msg, size_t msz);
+/* mkd_store_session_commit with a region session's state (rs NULL or K 0:
+ * none), journaled in the state record beside the weights. */
+mkd_commit_status mkd_store_session_commit_regions(mkd_daemon *d, mkd_journal *j,
+                                                   const mkd_session_record *rec, uint64_t pose,
+                                                   const mkd_handle *h, size_t n, const double *w,
+                                                   const mkd_region_state *rs, const double *positions,
+                                                   char *msg, size_t msz);
 /* Removes every file of the session (j NULL: no journal state to reset). */
 void mkd_store_session_delete(mkd_daemon *d, const char *id, mkd_journal *j);
 /* 0 unchanged, 1 written by someone else since, -1 gone. */

@@ -16,12 +16,17 @@ through the real server on a generated bar.
   daemon without "regions" the paper.
 - "regions": 0 and 1 answer the paper's solve bit for bit (equal JSON
   positions) and carry no "region_weights".
-- Persistence: the journal stores the setting ("regions":12), never the
-  regions or their weights; after a restart on the same --data-dir the
-  session still has 12 regions and solves with them.
+- Persistence: the journal stores the setting ("regions":12) and, with
+  each state, the region weights and the regularisation's unit, never the
+  regions (phi: derived again). A daemon restored from a copy of the store
+  shows the same region weights, mean and labels bit for bit, and answers
+  the next edit as the live daemon did, within the solve's tolerance (the
+  live session's Gauss-Newton matrix is not journaled: the two solves take
+  different steps to the same minimum).
 """
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -143,19 +148,41 @@ def main():
     journal = ""
     for root, _, files in os.walk(data):
         for f in files:
-            if s["id"] in f and not f.endswith("pose"):
+            if s["id"] in f and f.endswith(".mkj"):
                 journal += open(os.path.join(root, f), "rb").read().decode("utf-8", "replace")
-    report('"regions":12' in journal and "region_weights" not in journal and "phi" not in journal,
-           "regions_journal_keeps_the_setting_only", journal[:300])
-    d.stop()
-    d = d.restart()
-    st, state = d.json("GET", "/v1/sessions/" + s["id"], headers=hdr)
+    report('"regions":12' in journal and '"region_weights"' in journal and '"region_scale"' in journal
+           and "phi" not in journal, "regions_journal_keeps_the_setting_and_the_weights", journal[:300])
+    # a copy of the store as it is now: the same session, restored by another daemon
+    copy = os.path.join(tmp, "store-copy")
+    shutil.copytree(data, copy)
     moved = dict(handles)
     moved["handles"] = [dict(h) for h in handles["handles"]]
     moved["handles"][-1]["position"] = [x + 0.05 for x in moved["handles"][-1]["position"]]
+    st_live, res_live = d.json("PUT", "/v1/sessions/%s/handles" % s["id"], moved, hdr)
+    d.stop()
+    d = mkd.start("--data-dir", copy, "--threads", "1", "--quiet")
+    st, state = d.json("GET", "/v1/sessions/" + s["id"], headers=hdr)
+    report(st == 200 and state.get("regions") == 12 and state.get("region_weights") == rw
+           and state.get("weights") == res["weights"] and state.get("region_labels") == labels,
+           "regions_restored_weights_bit_for_bit",
+           "%s: region weights %s, mean %s, labels %s" % (st, state.get("region_weights") == rw,
+                                                        state.get("weights") == res["weights"],
+                                                        state.get("region_labels") == labels))
     st2, res2 = d.json("PUT", "/v1/sessions/%s/handles" % s["id"], moved, hdr)
     report(st == 200 and state.get("regions") == 12 and st2 == 200 and len(res2.get("region_weights", [])) == len(rw),
            "regions_survive_restart", "%s %s / %s %s" % (st, str(state)[:200], st2, str(res2)[:200]))
+    ok = st_live == 200 and st2 == 200
+    lo = [min(ref_pos[i::3]) for i in range(3)]
+    hi = [max(ref_pos[i::3]) for i in range(3)]
+    diag = sum((b - a) ** 2 for a, b in zip(lo, hi)) ** 0.5
+    dpos = max(abs(a - b) for a, b in zip(res2["positions"], res_live["positions"])) / diag if ok else float("inf")
+    # the same W and unit; then each solve stops within its position
+    # tolerance (a step moving no vertex by 1e-4 of the diagonal), the live
+    # one from its Gauss-Newton matrix, which is not journaled: 2e-4
+    report(ok and len(res2.get("region_weights", [])) == len(rw) and dpos <= 2e-4,
+           "regions_restored_session_answers_the_next_edit_as_the_live_one",
+           "%s %s: positions off by %.3g of the diagonal" % (st_live, st2, dpos))
+    print("# next edit, restored vs live: positions off by %.3g of the diagonal" % dpos)
     d.stop()
 
 

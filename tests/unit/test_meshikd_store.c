@@ -171,6 +171,45 @@ static void test_journal(void)
 	      "skipped %llu -> %llu", skipped, atomic_load(&dd.metrics.store_skipped));
 }
 
+/* A region session's state (mkd_store_session_commit_regions): the K x E
+ * region weights and the unit come back bit for bit from the last record,
+ * also after the compaction rewrite; a state without them has none. */
+static void test_region_state(void)
+{
+	mkd_session_record rec = {.id = "s2r", .model = "m1", .mode = MESHIK_NONLINEAR, .regions = 12};
+	mkd_journal j = {.id = rec.id, .vertex_count = 3, .example_count = 2};
+	pthread_mutex_init(&j.lock, NULL);
+	mkd_handle h[2];
+	double w[2], pos[9], W[6] = {1.0 / 3, 2.0 / 3, -1e-17, 1 + 1e-15, 0.1, 0.9};
+	char msg[256];
+	int ok = write_journal(&j, &rec, 1) == 0;
+	for (int k = 1; ok && k < 70; k++) { /* past JOURNAL_COMPACT_RECORDS: one rewrite */
+		state(h, w, pos, k);
+		W[0] = 1.0 / (k + 7);
+		mkd_region_state rs = {W, 3, 0.0123456789 * k};
+		ok = mkd_store_session_commit_regions(&dd, &j, &rec, (uint64_t)k, h, 2, w, &rs, pos, msg, sizeof msg) ==
+		     MKD_COMMIT_OK;
+	}
+	mkd_stored_session ss;
+	int rc = ok ? mkd_store_load_session(&dd, rec.id, 0, &ss) : -1;
+	CHECK("store_region_state_exact", rc == 0 && is_state(&ss, 69) && ss.region_count == 3 &&
+	                                  !memcmp(ss.region_weights, W, sizeof W) && ss.region_scale == 0.0123456789 * 69 &&
+	                                  ss.records < 70,
+	      "rc %d, K %zu, records %zu", rc, rc ? 0 : ss.region_count, rc ? 0 : ss.records);
+	if (rc == 0) {
+		stored_free(&ss);
+		free(ss.region_weights);
+	}
+	state(h, w, pos, 70);
+	ok = mkd_store_session_commit(&dd, &j, &rec, 70, h, 2, w, pos, msg, sizeof msg) == MKD_COMMIT_OK;
+	rc = ok ? mkd_store_load_session(&dd, rec.id, 0, &ss) : -1;
+	CHECK("store_state_without_region_state", rc == 0 && is_state(&ss, 70) && ss.region_count == 0 &&
+	                                          !ss.region_weights, "rc %d", rc);
+	if (rc == 0)
+		stored_free(&ss);
+	pthread_mutex_destroy(&j.lock);
+}
+
 static void test_model_record(void)
 {
 	double ref[9] = {0, 0, 0, 1, 0, 0, 0, 1, 0}, ex[9] = {0, 0, 0, 1, 0, 0, 0, 1, 0.5};
@@ -211,6 +250,7 @@ int main(void)
 	if (!dd.store)
 		return 1;
 	test_journal();
+	test_region_state();
 	test_model_record();
 	mkd_store_close(&dd);
 	char cmd[300];
