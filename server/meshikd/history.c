@@ -27,6 +27,7 @@ struct mkd_history {
 	mkd_model *model;       /* the session's (not retained: the session outlives this) */
 	meshik_mode mode;
 	double soft_weight;
+	int regions;            /* the session's setting (0/1: one weight vector) */
 	int memory;             /* no store: keep the last `keep` poses */
 	size_t keep;
 	int loaded;             /* the store's records were read */
@@ -47,7 +48,7 @@ static double unix_ms(void)
 }
 
 mkd_history *mkd_history_new(mkd_daemon *d, mkd_journal *j, mkd_model *model, meshik_mode mode,
-                             double soft_weight)
+                             double soft_weight, int regions)
 {
 	mkd_history *h = calloc(1, sizeof *h);
 	if (!h)
@@ -57,6 +58,7 @@ mkd_history *mkd_history_new(mkd_daemon *d, mkd_journal *j, mkd_model *model, me
 	h->model = model;
 	h->mode = mode;
 	h->soft_weight = soft_weight;
+	h->regions = regions;
 	pthread_mutex_init(&h->lock, NULL);
 	h->memory = d->store == NULL;
 	h->keep = d->cfg.history_poses;
@@ -71,6 +73,7 @@ void mkd_hist_pose_free(mkd_hist_pose *p)
 	free(p->handles);
 	free(p->changed);
 	free(p->weights);
+	free(p->region_weights);
 	memset(p, 0, sizeof *p);
 }
 
@@ -146,6 +149,12 @@ static void pose_record(mmsg_buf *b, const mkd_hist_pose *p, size_t ne)
 	mmsg_json_handles(b, &hv.list);
 	mmsg_buf_append_lit(b, ",\"weights\":");
 	mmsg_json_doubles(b, p->weights, ne, MMSG_PREC_DOUBLE);
+	if (p->region_count) { /* to solve the pose again as it was (17 digits: exact) */
+		mmsg_buf_append_lit(b, ",\"region_weights\":");
+		mmsg_json_doubles(b, p->region_weights, p->region_count * ne, MMSG_PREC_DOUBLE);
+		k = snprintf(num, sizeof num, ",\"region_scale\":%.17g", p->region_scale);
+		mmsg_buf_append(b, num, (size_t)k);
+	}
 	mmsg_buf_append_lit(b, "}");
 	mkd_handle_view_free(&hv);
 }
@@ -309,6 +318,29 @@ static int parse_handles(const cJSON *jh, size_t nv, mkd_handle **out, size_t *c
 	return 0;
 }
 
+/* A pose record's region state, if any (absent: none): 0, or -1. */
+static int parse_region_state(const cJSON *o, size_t ne, mkd_hist_pose *p)
+{
+	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(o, "region_weights");
+	const cJSON *js = cJSON_GetObjectItemCaseSensitive(o, "region_scale");
+	if (!jr && !js)
+		return 0;
+	size_t n = cJSON_IsArray(jr) ? (size_t)cJSON_GetArraySize(jr) : 0;
+	if (!n || !ne || n % ne || n / ne > 256 || !cJSON_IsNumber(js) || !isfinite(js->valuedouble) ||
+	    js->valuedouble < 0 || !(p->region_weights = malloc(n * sizeof *p->region_weights)))
+		return -1;
+	size_t k = 0;
+	const cJSON *e;
+	cJSON_ArrayForEach(e, jr) {
+		if (!cJSON_IsNumber(e) || !isfinite(e->valuedouble))
+			return -1;
+		p->region_weights[k++] = e->valuedouble;
+	}
+	p->region_count = n / ne;
+	p->region_scale = js->valuedouble;
+	return 0;
+}
+
 static int parse_pose(const cJSON *o, const load_ctx *c, mkd_hist_pose *p)
 {
 	const cJSON *jp = cJSON_GetObjectItemCaseSensitive(o, "pose");
@@ -343,6 +375,8 @@ static int parse_pose(const cJSON *o, const load_ctx *c, mkd_hist_pose *p)
 			goto bad;
 		p->changed[p->changed_count++] = (uint32_t)e->valuedouble;
 	}
+	if (parse_region_state(o, c->ne, p))
+		goto bad;
 	return 0;
 bad:
 	mkd_hist_pose_free(p);
@@ -402,8 +436,9 @@ static void ensure_loaded(mkd_history *h)
 /* ------------------------------------------------------------------------ */
 
 int mkd_history_commit(mkd_history *h, uint64_t pose, const mkd_handle *prev, size_t nprev,
-                       const mkd_handle *hs, size_t n, const double *w, const double *positions,
-                       const char *client, const char *client_name, char *msg, size_t msz)
+                       const mkd_handle *hs, size_t n, const double *w, const mkd_region_state *rs,
+                       const double *positions, const char *client, const char *client_name, char *msg,
+                       size_t msz)
 {
 	if (!h)
 		return 0;
@@ -415,7 +450,12 @@ int mkd_history_commit(mkd_history *h, uint64_t pose, const mkd_handle *prev, si
 	p.weights = malloc((ne + 1) * sizeof *p.weights);
 	p.changed = changed_vertices(prev, nprev, hs, n, &p.changed_count);
 	double *pos = malloc(24 * nv);
-	if (!p.handles || !p.weights || !p.changed || !pos) {
+	if (rs && rs->K && (p.region_weights = malloc(rs->K * ne * sizeof *p.region_weights))) {
+		memcpy(p.region_weights, rs->W, rs->K * ne * sizeof *p.region_weights);
+		p.region_count = rs->K;
+		p.region_scale = rs->scale;
+	}
+	if (!p.handles || !p.weights || !p.changed || !pos || (rs && rs->K && !p.region_weights)) {
 		mkd_hist_pose_free(&p);
 		free(pos);
 		snprintf(msg, msz, "out of memory");
@@ -485,6 +525,15 @@ static int copy_pose(const mkd_hist_pose *src, size_t ne, mkd_hist_pose *out)
 	memcpy(out->handles, src->handles, src->handle_count * sizeof *out->handles);
 	memcpy(out->changed, src->changed, src->changed_count * sizeof *out->changed);
 	memcpy(out->weights, src->weights, ne * sizeof *out->weights);
+	out->region_weights = NULL;
+	if (src->region_count) {
+		out->region_weights = malloc(src->region_count * ne * sizeof *out->region_weights);
+		if (!out->region_weights) {
+			mkd_hist_pose_free(out);
+			return -3;
+		}
+		memcpy(out->region_weights, src->region_weights, src->region_count * ne * sizeof *out->region_weights);
+	}
 	return 0;
 }
 
@@ -515,14 +564,20 @@ static int solve_again(mkd_history *h, const mkd_hist_pose *p, double *pos, char
 	meshik_solver_options_default(&opt);
 	opt.mode = h->mode;
 	opt.soft_weight = h->soft_weight;
+	opt.regions = h->regions;
 	meshik_solver *sv = meshik_solver_create(h->model->model, &opt, &err);
 	meshik_workspace *ws = sv ? meshik_workspace_create(1, &err) : NULL;
 	mkd_handle_view hv;
 	int rc = -1;
 	if (ws && mkd_handle_view_init(&hv, p->handles, p->handle_count) == 0) {
-		if (meshik_solver_set_warm_start(sv, meshik_model_reference(h->model->model), p->weights,
-		                                 &err) == 0 &&
-		    meshik_solver_set_handles(sv, hv.vertices, hv.positions, p->handle_count, &err) == 0 &&
+		const double *ref = meshik_model_reference(h->model->model);
+		/* a region session's pose: from its own region weights and unit */
+		int warm = p->region_count
+		               ? meshik_solver_set_handles(sv, hv.vertices, hv.positions, p->handle_count, &err) ||
+		                     meshik_solver_set_region_warm_start(sv, ref, p->region_weights, p->region_count,
+		                                                         p->region_scale, &err)
+		               : meshik_solver_set_warm_start(sv, ref, p->weights, &err);
+		if (warm == 0 && meshik_solver_set_handles(sv, hv.vertices, hv.positions, p->handle_count, &err) == 0 &&
 		    meshik_solver_solve_with(sv, ws, pos, NULL, NULL, &err) == 0)
 			rc = 0;
 		mkd_handle_view_free(&hv);

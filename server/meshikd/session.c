@@ -163,7 +163,7 @@ static mkd_session *session_alloc(mkd_daemon *d, mkd_model *model, meshik_mode m
 	s->j.id = s->id;
 	s->j.vertex_count = model->vertex_count;
 	s->j.example_count = model->example_count;
-	s->hist = mkd_history_new(d, &s->j, model, mode, soft_weight);
+	s->hist = mkd_history_new(d, &s->j, model, mode, soft_weight, regions);
 	if (!s->hist) {
 		mkd_session_release(s);
 		return NULL;
@@ -694,13 +694,13 @@ static void solve_job(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long 
 static void store_job(mkd_daemon *d, mkd_session *s, mkd_job *j)
 {
 	j->stored = MKD_COMMIT_OK;
+	/* a region session's solver state too (the solver is ours until the job ends) */
+	mkd_region_state rs = {meshik_solver_region_weights(s->solver), meshik_solver_region_count(s->solver),
+	                       meshik_solver_region_scale(s->solver)};
 	if (j->rc == MESHIK_OK && d->store) {
 		/* s->pose is written by the running worker alone (us): safe to read */
 		mkd_session_record rec;
 		mkd_session_record_of(s, &rec);
-		/* a region session's solver state too (the solver is ours until the job ends) */
-		mkd_region_state rs = {meshik_solver_region_weights(s->solver), meshik_solver_region_count(s->solver),
-		                       meshik_solver_region_scale(s->solver)};
 		j->stored = mkd_store_session_commit_regions(d, &s->j, &rec, s->pose + 1, j->set, j->nset, j->w,
 		                                             &rs, j->pos, j->err.message, sizeof j->err.message);
 		if (j->stored != MKD_COMMIT_OK) {
@@ -712,7 +712,7 @@ static void store_job(mkd_daemon *d, mkd_session *s, mkd_job *j)
 	}
 	char hmsg[256];
 	if (j->rc == MESHIK_OK &&
-	    mkd_history_commit(s->hist, s->pose + 1, s->handles, s->handle_count, j->set, j->nset, j->w,
+	    mkd_history_commit(s->hist, s->pose + 1, s->handles, s->handle_count, j->set, j->nset, j->w, &rs,
 	                       j->pos, j->client, j->client_name, hmsg, sizeof hmsg)) {
 		atomic_fetch_add(&d->metrics.store_errors, 1);
 		mkd_log("session %s: pose %llu not in the history: %s", s->id,

@@ -62,6 +62,10 @@ typedef struct mkd_hist_pose {
 	uint32_t *changed;       /* vertices set, moved or removed by this pose */
 	size_t changed_count;
 	double *weights;
+	/* a region session's solver state at this pose (mkd_region_state; 0: none) */
+	double *region_weights;
+	size_t region_count;
+	double region_scale;
 } mkd_hist_pose;
 typedef struct mkd_note {
 	uint64_t id, pose;
@@ -73,13 +77,16 @@ typedef struct mkd_note {
 /* The history of the session whose journal is j (its id, its dims): NULL
  * out of memory. The model (not retained) and settings re-solve past poses. */
 mkd_history *mkd_history_new(mkd_daemon *d, mkd_journal *j, mkd_model *model, meshik_mode mode,
-                             double soft_weight);
+                             double soft_weight, int regions);
 void mkd_history_free(mkd_history *h);
 /* Records a committed pose (called by the worker after the journal). The
- * previous handle set tells what changed. 0, or -1 with msg (store). */
+ * previous handle set tells what changed; rs (NULL or K 0: none) is a
+ * region session's solver state, kept to solve the pose again. 0, or -1
+ * with msg (store). */
 int mkd_history_commit(mkd_history *hist, uint64_t pose, const mkd_handle *prev, size_t nprev,
-                       const mkd_handle *h, size_t n, const double *w, const double *positions,
-                       const char *client, const char *client_name, char *msg, size_t msz);
+                       const mkd_handle *h, size_t n, const double *w, const mkd_region_state *rs,
+                       const double *positions, const char *client, const char *client_name, char *msg,
+                       size_t msz);
 /* Copies pose n's record (deep: free with mkd_hist_pose_free). 0; -1
  * unknown; -2 no longer kept (memory mode); -3 out of memory. */
 int mkd_history_get(mkd_history *h, uint64_t n, mkd_hist_pose *out);

@@ -22,7 +22,8 @@ through the real server on a generated bar.
   shows the same region weights, mean and labels bit for bit, and answers
   the next edit as the live daemon did, within the solve's tolerance (the
   live session's Gauss-Newton matrix is not journaled: the two solves take
-  different steps to the same minimum).
+  different steps to the same minimum). Without the positions file, the
+  history's poses are solved again from the region weights each kept.
 """
 import json
 import os
@@ -183,6 +184,22 @@ def main():
            "regions_restored_session_answers_the_next_edit_as_the_live_one",
            "%s %s: positions off by %.3g of the diagonal" % (st_live, st2, dpos))
     print("# next edit, restored vs live: positions off by %.3g of the diagonal" % dpos)
+    d.stop()
+
+    # the history's poses without their positions file: solved again from
+    # the region weights each kept, as the session answered them (the
+    # tolerance of test_history: 2e-4 of the diagonal)
+    os.unlink(os.path.join(copy, "sessions", s["id"] + ".hpos"))
+    d = mkd.start("--data-dir", copy, "--threads", "1", "--quiet")
+    worst, hows = 0.0, set()
+    for n, want in ((1, res), (2, res2)):
+        st, h, body = d.request("GET", "/v1/sessions/%s/poses/%d" % (s["id"], n),
+                                headers=dict(hdr, Accept="application/json"))
+        hows.add(h.get("x-meshik-rebuilt"))
+        got = json.loads(body)["positions"] if st == 200 else []
+        worst = max(worst, max(abs(a - b) for a, b in zip(got, want["positions"])) / diag if got else float("inf"))
+    report(hows == {"solved"} and worst <= 2e-4, "regions_history_pose_solved_again_with_its_region_weights",
+           "how %s, worst %.3g of the diagonal" % (hows, worst))
     d.stop()
 
 
