@@ -1171,16 +1171,16 @@ int meshik_solver_set_region_warm_start(meshik_solver *s, const double *position
 		if (!isfinite(positions[i]))
 			return meshik_fail(err, MESHIK_EINVAL, "warm start: position %zu is not finite", i / 3);
 	if (K > MK_REGIONS_MAX) return meshik_fail(err, MESHIK_EINVAL, "region warm start: %zu regions", K);
-	for (size_t i = 0; i < K * ne; i++)
-		if (!isfinite(W[i]))
-			return meshik_fail(err, MESHIK_EINVAL, "warm start: region weight %zu is not finite", i);
 	mk_regions *rg = mk_regions_build(m, s->hsorted, s->nh, (size_t)s->opt.regions, err);
 	if (!rg) return MESHIK_ENOMEM;
-	if (rg->K != K) {
+	int bad = rg->K != K; /* (checked before W is read: W holds K rows) */
+	for (size_t i = 0; !bad && i < K * ne; i++) bad = !isfinite(W[i]) ? 2 : 0;
+	if (bad) {
 		size_t want = rg->K;
 		mk_regions_free(rg);
-		return meshik_fail(err, MESHIK_EINVAL, "region warm start: %zu regions given, the handle set has %zu", K,
-		                   want);
+		return bad == 2 ? meshik_fail(err, MESHIK_EINVAL, "warm start: a region weight is not finite")
+		                : meshik_fail(err, MESHIK_EINVAL, "region warm start: %zu regions given, the handle set has %zu",
+		                              K, want);
 	}
 	double *Wc = malloc(K * ne * sizeof *Wc);
 	if (Wc) memcpy(Wc, W, K * ne * sizeof *Wc);
