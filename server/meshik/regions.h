@@ -84,6 +84,11 @@ double mk_rsweep_residual(meshik_workspace *ws, const meshik_model *m, const mk_
 void mk_rsweep_full_rhs(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W);
 double mk_rsweep_full_reduce(meshik_workspace *ws, const meshik_model *m, const mk_regions *rg, const double *W,
                              const double *const *X, double *pos, double *N, double *grad);
+/* out (count x 3 nw) = the rows of verts in the Jacobian columns (3 ..
+ * 3 nw + 2) of the last mk_rsweep_full_rhs, before the fixed rows were
+ * zeroed: mk_sweep_acc_rows for the regions' row length 3 (nw + 1). */
+void mk_rsweep_acc_rows(const meshik_workspace *ws, const meshik_model *m, const mk_regions *rg,
+                        const uint32_t *verts, size_t count, double *out);
 /* The blended feature f_t (9 per triangle, row-major T_t) at W, and with
  * jac non-NULL its Jacobian (9 nt x K ne, column-major) — the reference
  * the tests compare the sweeps and finite differences with; ne <= 64. */

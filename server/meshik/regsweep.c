@@ -428,6 +428,20 @@ double mk_rsweep_full_reduce(meshik_workspace *ws, const meshik_model *m, const 
 	return E;
 }
 
+void mk_rsweep_acc_rows(const meshik_workspace *ws, const meshik_model *m, const mk_regions *rg,
+                        const uint32_t *verts, size_t count, double *out)
+{
+	const size_t nw = rg->K * m->ne, k = 3 * (nw + 1);
+	int n = threads_of(ws);
+	if (n < 1) n = 1;
+	for (size_t a = 0; a < count; a++)
+		for (size_t c = 0; c < 3 * nw; c++) {
+			double s = 0;
+			for (int t = 0; t < n; t++) s += ws->acc[(size_t)t * ws->cap_nv * ws->cap_k + verts[a] * k + 3 + c];
+			out[a * 3 * nw + c] = s;
+		}
+}
+
 /* --- the reference (scalar) feature space ---------------------------------- */
 
 void mk_regions_features(const meshik_model *m, const mk_regions *rg, const double *W, double *f, double *jac)

@@ -386,6 +386,7 @@ typedef struct solve_run {
 	int jumped;                              /* a step moved the pose by > 50 tolerances */
 	int cold;                                /* the solve began by forming N */
 	int g_exact;                             /* g is the exact gradient at (w, pos) */
+	double drag_lag;                         /* regions: what a drag frame may leave (region_drag_lag) */
 	double *iter_ms;
 	meshik_error *err;
 } solve_run;
@@ -606,10 +607,11 @@ static double step_move_estimate(const meshik_solver *s, const double *d, size_t
 }
 
 /* Whether a frame can predict the gradient's change with the handle
- * positions (predicted_step): the paper's nonlinear space, hard handles. */
+ * positions (predicted_step): the nonlinear space (one weight vector or
+ * regions), hard handles. */
 static int can_predict(const meshik_solver *s)
 {
-	return s->opt.mode == MESHIK_NONLINEAR && !s->rg && s->opt.soft_weight == 0 && s->opt.max_iterations >= 2;
+	return s->opt.mode == MESHIK_NONLINEAR && s->opt.soft_weight == 0 && s->opt.max_iterations >= 2;
 }
 
 /*
@@ -630,7 +632,8 @@ static void keep_handle_rows(solve_run *R)
 	uint32_t *hv = realloc(s->hv_N, (nh + 1) * sizeof *hv);
 	if (hv) s->hv_N = hv;
 	if (!A || !hv) return;
-	mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, A);
+	if (s->rg) mk_rsweep_acc_rows(R->ws, R->m, s->rg, s->hv, nh, A);
+	else mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, A);
 	for (size_t q = 0; q < nh * 3 * ne; q++) A[q] = -A[q];
 	const cholmod_sparse *M = s->model->Mfull;
 	const int *Mp = M->p, *Mi = M->i;
@@ -1009,6 +1012,37 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	return MESHIK_OK;
 }
 
+/*
+ * How far a region drag frame may leave W from its optimum: it stops when
+ * the step it would take next moves no vertex by more than MK_REGION_LAG
+ * times the largest handle move since the last solve, and the next frame
+ * (whose prediction starts from the exact gradient where this one ended)
+ * takes that step. With K ne unknowns one step is not the optimum as it
+ * is for the paper: on the horse's drag (solver.c's top comment) the step
+ * after a frame's first would still move the pose by 0.02 to 1.8 % of the
+ * diagonal, and each step after it shrank that 3 to 10x, so a converged
+ * frame took 3 to 5 solves. The lag follows the drag: it is gone when the
+ * handles stop (a solve with handles that did not move converges as any
+ * other), and a slowing drag tightens it.
+ */
+#define MK_REGION_LAG 0.5
+
+static double region_drag_lag(const meshik_solver *s)
+{
+	if (!s->rg || !s->g_last_valid || s->nh_last != s->nh || memcmp(s->hv, s->hv_last, s->nh * sizeof *s->hv) != 0)
+		return 0;
+	double d2 = 0;
+	for (size_t h = 0; h < s->nh; h++) {
+		double e = 0;
+		for (int r = 0; r < 3; r++) {
+			double t = s->hp[3 * h + (size_t)r] - s->hp_last[3 * h + (size_t)r];
+			e += t * t;
+		}
+		d2 = fmax(d2, e);
+	}
+	return MK_REGION_LAG * sqrt(d2);
+}
+
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
 static int iterate(solve_run *R, int *converged)
 {
@@ -1020,6 +1054,7 @@ static int iterate(solve_run *R, int *converged)
 	int fresh = 0; /* N formed at the current w */
 	double last_step = INFINITY; /* |d| of the step before, in this solve */
 	int slow_refreshes = 0, steps = 0, taken = 0, disagree = 0;
+	R->drag_lag = need_full ? 0 : region_drag_lag(s);
 	if (!need_full) {
 		rc = predicted_step(R, &taken, &disagree);
 		if (rc != MESHIK_OK) return rc;
@@ -1070,6 +1105,8 @@ static int iterate(solve_run *R, int *converged)
 		           max_abs(R->dw, ne, 0) == 0) {
 			*converged = 1; /* the step cannot move any vertex visibly */
 			return MESHIK_OK;
+		} else if (step_move_estimate(s, R->dw, ne, R->move_per_step) <= R->drag_lag) {
+			return MESHIK_OK; /* a region drag frame: the next frame takes that step (not converged) */
 		}
 		if (R->it >= o->max_iterations) return MESHIK_OK;
 		int r = take_step(R, dec, fresh, converged, &rc);
@@ -1118,20 +1155,21 @@ static int prepare_regions(meshik_solver *s, meshik_workspace *ws, meshik_solve_
 		if (!rg) return MESHIK_ENOMEM;
 		size_t nw = rg->K * ne;
 		double *W = malloc(nw * sizeof *W), *N = malloc(nw * nw * sizeof *N), *w_N = malloc(nw * sizeof *w_N);
-		double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop);
-		int rc = W && N && w_N && ztop ? MESHIK_OK : meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+		double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop), *g_last = malloc(nw * sizeof *g_last);
+		int rc = W && N && w_N && ztop && g_last ? MESHIK_OK : meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		if (rc == MESHIK_OK && !(s->rg && mk_regions_transfer(s->rg, s->W, rg, W, ne) == 0)) {
 			rc = paper_solve(s, ws, st, err);
 			for (size_t k = 0; rc == MESHIK_OK && k < rg->K; k++) memcpy(W + k * ne, s->w, ne * sizeof *W);
 		}
 		if (rc != MESHIK_OK) {
-			mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop);
+			mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop); free(g_last);
 			return rc;
 		}
-		mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop);
-		s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop;
+		mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop); free(s->g_last);
+		s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop; s->g_last = g_last;
 		s->nw = nw;
 		s->n_valid = 0;
+		s->g_last_valid = s->dgdh_valid = 0; /* both were for ne (or other regions') unknowns */
 		s->reg_scale = 0;
 	}
 	if (mk_ws_reserve_nw(ws, m, s->nw) != 0)
@@ -1300,7 +1338,7 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double) +
 		     (s->rg->nblocks + 1 + (size_t)s->rg->bptr[s->rg->nblocks]) * sizeof(uint32_t) +
 		     (size_t)s->rg->bptr[s->rg->nblocks] * MK_LANES * sizeof(double); /* phi by block */
-	size_t predict = (ne + 3 * s->nh_last + s->nh_N * 3 * ne) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
+	size_t predict = (nw + 3 * s->nh_last + s->nh_N * 3 * nw) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
 	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
 	       2 * s->nh * sizeof(uint32_t) + rg + predict + mk_reduced_handles_bytes(s->rh);
 }
