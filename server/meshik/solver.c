@@ -29,6 +29,14 @@
  * halved instead (up to 12 times). In the linear space N is exact for the
  * handle set, so one step lands on the optimum.
  *
+ * Regions (regions.h: W, K x ne, blended per triangle) run the same frame
+ * on the K ne unknowns: A and N (with the regions' penalty) are kept from
+ * the region full iteration, a frame predicts, steps and solves once at
+ * the new W. As the Gauss-Newton model is further from E(W) there, a
+ * region drag frame may stop before the usual rule does, leaving at most
+ * a fraction of its handle move for the next frame (region_drag_lag); a
+ * solve whose handles did not move converges as before.
+ *
  * Stopping (the rule of the earlier solver, on exact poses): after a step
  * d, stop when d moved no vertex by more than the position tolerance
  * (relative to the model's size: what a viewer could see), or max |d_i|
@@ -1018,14 +1026,20 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
  * times the largest handle move since the last solve, and the next frame
  * (whose prediction starts from the exact gradient where this one ended)
  * takes that step. With K ne unknowns one step is not the optimum as it
- * is for the paper: on the horse's drag (solver.c's top comment) the step
- * after a frame's first would still move the pose by 0.02 to 1.8 % of the
- * diagonal, and each step after it shrank that 3 to 10x, so a converged
- * frame took 3 to 5 solves. The lag follows the drag: it is gone when the
- * handles stop (a solve with handles that did not move converges as any
- * other), and a slowing drag tightens it.
+ * is for the paper: on the horse's drag (tests/bench/drag_regions.py) the
+ * step after a frame's first would still move the pose by 0.02 to 1.8 %
+ * of the diagonal, and each step after it shrank that 3 to 10x only, so a
+ * converged frame took 3 to 5 solves. (Neither the exact Hessian, N plus
+ * the second-order part, checked against finite differences to 1e-8, nor
+ * a Broyden update of A changed that: the steps are large, W follows the
+ * dragged handle.) On that drag, against the same frames converged: 0.5
+ * gave 11 of 20 frames one solve, a lag of 0.42 % of the diagonal on
+ * average, 2.0 % at most; 0.75 14 of 20, 0.59 % and 2.2 %; 1.0 16 of 20,
+ * 0.76 % and 2.6 %. The lag follows the drag: it is gone when the handles
+ * stop (a solve whose handles did not move converges as any other), and a
+ * slowing drag tightens it.
  */
-#define MK_REGION_LAG 0.5
+#define MK_REGION_LAG 0.75
 
 static double region_drag_lag(const meshik_solver *s)
 {
