@@ -377,6 +377,13 @@ typedef struct meshik_solver_options {
 	                              mode unless told otherwise) */
 	double region_beta;
 	double region_alpha;
+	double region_drag_lag;    /* regions: a drag frame (same handle set,
+	                              handles moved) may stop when its next step
+	                              would move no vertex by more than this
+	                              times the frame's largest handle move, and
+	                              report converged 0; the next solve goes on
+	                              from there. Default 0.75 (README: the lag
+	                              table); 0: every frame converges. */
 	size_t bones;              /* MESHIK_REDUCED: bones of the reduced model
 	                              the solver builds itself when it is given
 	                              none (0: MESHIK_REDUCED_DEFAULT_BONES;

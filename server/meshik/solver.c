@@ -29,6 +29,14 @@
  * halved instead (up to 12 times). In the linear space N is exact for the
  * handle set, so one step lands on the optimum.
  *
+ * Regions (regions.h: W, K x ne, blended per triangle) run the same frame
+ * on the K ne unknowns: A and N (with the regions' penalty) are kept from
+ * the region full iteration, a frame predicts, steps and solves once at
+ * the new W. As the Gauss-Newton model is further from E(W) there, a
+ * region drag frame may stop before the usual rule does, leaving at most
+ * a fraction of its handle move for the next frame (region_drag_lag); a
+ * solve whose handles did not move converges as before.
+ *
  * Stopping (the rule of the earlier solver, on exact poses): after a step
  * d, stop when d moved no vertex by more than the position tolerance
  * (relative to the model's size: what a viewer could see), or max |d_i|
@@ -51,6 +59,7 @@
 #include <string.h>
 
 #define MK_TOP 32
+#define MK_REGION_LAG 0.75 /* the default region_drag_lag (region_drag_lag below) */
 
 
 struct meshik_solver {
@@ -112,6 +121,7 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->regions = 0;
 	o->region_beta = 0.5;
 	o->region_alpha = 1e-3;
+	o->region_drag_lag = MK_REGION_LAG;
 	o->bones = 0;
 }
 
@@ -141,7 +151,8 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 		return NULL;
 	}
 	if (o.regions < 0 || o.regions > MK_REGIONS_MAX || !(o.region_beta >= 0) || !isfinite(o.region_beta) ||
-	    !(o.region_alpha >= 0) || !isfinite(o.region_alpha) || (o.regions >= 2 && o.mode != MESHIK_NONLINEAR)) {
+	    !(o.region_alpha >= 0) || !isfinite(o.region_alpha) ||
+	    !(o.region_drag_lag >= 0) || !isfinite(o.region_drag_lag) || (o.regions >= 2 && o.mode != MESHIK_NONLINEAR)) {
 		meshik_fail(err, MESHIK_EINVAL, "invalid region options (regions 0 to %d, nonlinear mode only; beta, alpha >= 0)",
 		            MK_REGIONS_MAX);
 		return NULL;
@@ -386,6 +397,7 @@ typedef struct solve_run {
 	int jumped;                              /* a step moved the pose by > 50 tolerances */
 	int cold;                                /* the solve began by forming N */
 	int g_exact;                             /* g is the exact gradient at (w, pos) */
+	double drag_lag;                         /* regions: what a drag frame may leave (region_drag_lag) */
 	double *iter_ms;
 	meshik_error *err;
 } solve_run;
@@ -606,10 +618,11 @@ static double step_move_estimate(const meshik_solver *s, const double *d, size_t
 }
 
 /* Whether a frame can predict the gradient's change with the handle
- * positions (predicted_step): the paper's nonlinear space, hard handles. */
+ * positions (predicted_step): the nonlinear space (one weight vector or
+ * regions), hard handles. */
 static int can_predict(const meshik_solver *s)
 {
-	return s->opt.mode == MESHIK_NONLINEAR && !s->rg && s->opt.soft_weight == 0 && s->opt.max_iterations >= 2;
+	return s->opt.mode == MESHIK_NONLINEAR && s->opt.soft_weight == 0 && s->opt.max_iterations >= 2;
 }
 
 /*
@@ -630,7 +643,8 @@ static void keep_handle_rows(solve_run *R)
 	uint32_t *hv = realloc(s->hv_N, (nh + 1) * sizeof *hv);
 	if (hv) s->hv_N = hv;
 	if (!A || !hv) return;
-	mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, A);
+	if (s->rg) mk_rsweep_acc_rows(R->ws, R->m, s->rg, s->hv, nh, A);
+	else mk_sweep_acc_rows(R->ws, R->m, s->hv, nh, 3, 3 * ne, A);
 	for (size_t q = 0; q < nh * 3 * ne; q++) A[q] = -A[q];
 	const cholmod_sparse *M = s->model->Mfull;
 	const int *Mp = M->p, *Mi = M->i;
@@ -1009,6 +1023,42 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	return MESHIK_OK;
 }
 
+/*
+ * How far a region drag frame may leave W from its optimum: it stops when
+ * the step it would take next moves no vertex by more than region_drag_lag
+ * times the largest handle move since the last solve, and the next frame
+ * (whose prediction starts from the exact gradient where this one ended)
+ * takes that step. With K ne unknowns one step is not the optimum as it
+ * is for the paper: on the horse's drag (tests/bench/drag_regions.py) the
+ * step after a frame's first would still move the pose by 0.02 to 1.8 %
+ * of the diagonal, and each step after it shrank that 3 to 10x only, so a
+ * converged frame took 3 to 5 solves. (Neither the exact Hessian, N plus
+ * the second-order part, checked against finite differences to 1e-8, nor
+ * a Broyden update of A changed that: the steps are large, W follows the
+ * dragged handle.) On that drag, against the same frames converged: 0.5
+ * gave 11 of 20 frames one solve, a lag of 0.42 % of the diagonal on
+ * average, 2.0 % at most; 0.75 14 of 20, 0.59 % and 2.2 %; 1.0 16 of 20,
+ * 0.76 % and 2.6 %. The lag follows the drag: it is gone when the handles
+ * stop (a solve whose handles did not move converges as any other), and a
+ * slowing drag tightens it.
+ */
+
+static double region_drag_lag(const meshik_solver *s)
+{
+	if (!s->rg || !s->g_last_valid || s->nh_last != s->nh || memcmp(s->hv, s->hv_last, s->nh * sizeof *s->hv) != 0)
+		return 0;
+	double d2 = 0;
+	for (size_t h = 0; h < s->nh; h++) {
+		double e = 0;
+		for (int r = 0; r < 3; r++) {
+			double t = s->hp[3 * h + (size_t)r] - s->hp_last[3 * h + (size_t)r];
+			e += t * t;
+		}
+		d2 = fmax(d2, e);
+	}
+	return s->opt.region_drag_lag * sqrt(d2);
+}
+
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
 static int iterate(solve_run *R, int *converged)
 {
@@ -1020,6 +1070,7 @@ static int iterate(solve_run *R, int *converged)
 	int fresh = 0; /* N formed at the current w */
 	double last_step = INFINITY; /* |d| of the step before, in this solve */
 	int slow_refreshes = 0, steps = 0, taken = 0, disagree = 0;
+	R->drag_lag = need_full ? 0 : region_drag_lag(s);
 	if (!need_full) {
 		rc = predicted_step(R, &taken, &disagree);
 		if (rc != MESHIK_OK) return rc;
@@ -1070,6 +1121,8 @@ static int iterate(solve_run *R, int *converged)
 		           max_abs(R->dw, ne, 0) == 0) {
 			*converged = 1; /* the step cannot move any vertex visibly */
 			return MESHIK_OK;
+		} else if (step_move_estimate(s, R->dw, ne, R->move_per_step) <= R->drag_lag) {
+			return MESHIK_OK; /* a region drag frame: the next frame takes that step (not converged) */
 		}
 		if (R->it >= o->max_iterations) return MESHIK_OK;
 		int r = take_step(R, dec, fresh, converged, &rc);
@@ -1113,16 +1166,16 @@ static int install_regions(meshik_solver *s, mk_regions *rg, double *W, double s
 {
 	size_t nw = rg->K * s->model->ne;
 	double *N = malloc(nw * nw * sizeof *N), *w_N = malloc(nw * sizeof *w_N);
-	double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop);
-	if (!W || !N || !w_N || !ztop) {
-		mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop);
+	double *ztop = malloc(MK_TOP * 3 * nw * sizeof *ztop), *g_last = malloc(nw * sizeof *g_last);
+	if (!W || !N || !w_N || !ztop || !g_last) {
+		mk_regions_free(rg); free(W); free(N); free(w_N); free(ztop); free(g_last);
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	}
-	mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop);
-	s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop;
+	mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop); free(s->g_last);
+	s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop; s->g_last = g_last;
 	s->nw = nw;
 	s->n_valid = 0;
-	s->g_last_valid = 0;
+	s->g_last_valid = s->dgdh_valid = 0; /* both were for ne (or other regions') unknowns */
 	s->reg_scale = scale;
 	return MESHIK_OK;
 }
@@ -1354,7 +1407,7 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double) +
 		     (s->rg->nblocks + 1 + (size_t)s->rg->bptr[s->rg->nblocks]) * sizeof(uint32_t) +
 		     (size_t)s->rg->bptr[s->rg->nblocks] * MK_LANES * sizeof(double); /* phi by block */
-	size_t predict = (ne + 3 * s->nh_last + s->nh_N * 3 * ne) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
+	size_t predict = (nw + 3 * s->nh_last + s->nh_N * 3 * nw) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
 	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
 	       2 * s->nh * sizeof(uint32_t) + rg + predict + mk_reduced_handles_bytes(s->rh);
 }

@@ -453,6 +453,7 @@ static void test_region_warm_start(const bar *b, meshik_model *m, const double *
 	o.energy_tolerance = 1e-12;
 	o.position_tolerance = 1e-9;
 	o.max_iterations = 200;
+	o.region_drag_lag = 0; /* converged frames: a lagging one's answer depends on the drag's path */
 	meshik_solver *live = meshik_solver_create(m, &o, NULL), *back = meshik_solver_create(m, &o, NULL);
 	meshik_solver *unit0 = meshik_solver_create(m, &o, NULL);
 	double *x = malloc(3 * nv * sizeof(double)), *xb = malloc(3 * nv * sizeof(double));
