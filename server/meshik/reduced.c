@@ -577,16 +577,11 @@ static void projected_q(const mk_reduced_handles *h, const double *hp, const dou
 			for (int c = 0; c < 3; c++) Fm[3 * g + (size_t)c + n3 * (size_t)rr] = F[3 * rr + c];
 	}
 	gemm_skinny(nq, 3, n3, 1, r->pX, Fm, 0, q);
-	/* rhs = [x_h - (L^-1 y)_h; 0] */
+	/* rhs = [x_h - (L^-1 y)_h; 0], (L^-1 y)_h = Hy (nh x 3 np) times the features (in res) */
+	gemm_skinny(nh, 3, n3, 1, h->Hy, Fm, 0, res);
 	memset(rhs, 0, 3 * nc * sizeof(double));
-	for (int rr = 0; rr < 3; rr++) {
-		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr];
-		/* minus (L^-1 y)_h, row rr: Hy (nh x 3 np) times that row's features */
-		for (size_t l = 0; l < n3; l++) {
-			const double f = Fm[l + n3 * (size_t)rr], *hy = h->Hy + l * nh;
-			for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] -= hy[i] * f;
-		}
-	}
+	for (int rr = 0; rr < 3; rr++)
+		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr] - res[(size_t)rr * nh + i];
 	gemm_skinny(nc, 3, nc, 1, h->Ci, rhs, 0, sol);
 	for (int rr = 0; rr < 3; rr++) {
 		double *qr = q + (size_t)rr * nq;
@@ -638,8 +633,8 @@ static int cmp_double(const void *a, const void *b)
 }
 
 int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, const double *hp,
-                     size_t nh, const meshik_solver_options *opt, double *w, double *pos, meshik_solve_stats *st,
-                     meshik_error *err)
+                     size_t nh, const meshik_solver_options *opt, double *w, double *pos, double *pos2,
+                     meshik_solve_stats *st, meshik_error *err)
 {
 	int rc = ensure_handles(r, hs, hv, nh, st, err);
 	if (rc != MESHIK_OK) return rc;
@@ -728,10 +723,10 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		double *qp = malloc((3 * nq + 9 * r->np + 3 * nh + 6 * (*hs)->nc + 9 * ne) * sizeof(double));
 		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
 		projected_q(*hs, hp, w, qp, qp + 3 * nq);
-		mk_reduced_pose(r, qp, pos);
+		mk_reduced_pose2(r, qp, pos, pos2);
 		free(qp);
 	} else if (rc == MESHIK_OK)
-		mk_reduced_pose(r, cur->q, pos);
+		mk_reduced_pose2(r, cur->q, pos, pos2);
 	if (rc == MESHIK_OK) {
 		if (it == 0) iter_ms[it++] = mk_now_ms() - t_it;
 		qsort(iter_ms, (size_t)it, sizeof(double), cmp_double);

@@ -64,15 +64,19 @@ struct meshik_reduced {
 typedef struct mk_reduced_handles mk_reduced_handles;
 
 /* One reduced solve (see meshik_solver_solve): handles hv/hp (nh), w in
- * (warm start) and out, pos out (3 nv). *hs is the solver's handle-set
+ * (warm start) and out, pos out (3 nv) and, unless NULL, its copy pos2;
+ * on failure pos and pos2 are untouched (w may not be). *hs is the solver's handle-set
  * state, rebuilt when the handle list changed. */
 int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, const double *hp,
-                     size_t nh, const meshik_solver_options *opt, double *w, double *pos, meshik_solve_stats *st,
-                     meshik_error *err);
+                     size_t nh, const meshik_solver_options *opt, double *w, double *pos, double *pos2,
+                     meshik_solve_stats *st, meshik_error *err);
 void mk_reduced_handles_free(mk_reduced_handles *h);
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h);
 /* pos (3 nv) = Phi q (q: 3 nq). */
 void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos);
+/* The same, written to pos and, unless NULL, to pos2 in the one pass: the
+ * solver's pose and the caller's copy without reading either back. */
+void mk_reduced_pose2(const meshik_reduced *r, const double *q, double *pos, double *pos2);
 /* 0 or -1: dense SPD solve A X = B in place (A n x n, destroyed; B n x nrhs, column-major). */
 int mk_dense_spd_solve(double *A, size_t n, double *B, size_t nrhs);
 

@@ -68,6 +68,11 @@ static int vertex_phi(const meshik_reduced *r, const double *ref, size_t v, size
 
 void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos)
 {
+	mk_reduced_pose2(r, q, pos, NULL);
+}
+
+void mk_reduced_pose2(const meshik_reduced *r, const double *q, double *pos, double *pos2)
+{
 	const meshik_model *m = r->model;
 	for (size_t v = 0; v < m->nv; v++) {
 		const double *p = m->ref + 3 * v;
@@ -82,6 +87,7 @@ void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos)
 			z += wv * (c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3]);
 		}
 		pos[3 * v] = x; pos[3 * v + 1] = y; pos[3 * v + 2] = z;
+		if (pos2) { pos2[3 * v] = x; pos2[3 * v + 1] = y; pos2[3 * v + 2] = z; }
 	}
 }
 

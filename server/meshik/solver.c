@@ -1169,25 +1169,26 @@ meshik_reduced *meshik_solver_reduced(const meshik_solver *s) { return s ? s->re
 static int solve_reduced(meshik_solver *s, double *positions_out, double *weights_out, meshik_solve_stats *st,
                          meshik_error *err)
 {
-	const size_t nv = s->model->nv, ne = s->model->ne;
+	const size_t ne = s->model->ne;
 	if (!s->reduced) {
 		double t0 = mk_now_ms();
 		s->reduced = meshik_reduced_create(s->model, effective_bones(s), err);
 		if (!s->reduced) return err ? err->code : MESHIK_ENOMEM;
 		st->factor_ms = mk_now_ms() - t0;
 	}
-	double *w = malloc(ne * sizeof(double)), *pos = malloc(3 * nv * sizeof(double));
-	if (!w || !pos) { free(w); free(pos); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
+	/* the pose is skinned once, into s->pos and the caller's copy in the same
+	 * pass (written only on success); w is worked on in a copy, so that a
+	 * failed solve leaves the session's as it was */
+	double *w = malloc(ne * sizeof(double));
+	if (!w) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	memcpy(w, s->w, ne * sizeof(double));
-	int rc = mk_reduced_solve(s->reduced, &s->rh, s->hv, s->hp, s->nh, &s->opt, w, pos, st, err);
+	int rc = mk_reduced_solve(s->reduced, &s->rh, s->hv, s->hp, s->nh, &s->opt, w, s->pos, positions_out, st, err);
 	if (rc == MESHIK_OK) {
-		memcpy(s->pos, pos, 3 * nv * sizeof(double));
 		memcpy(s->w, w, ne * sizeof(double));
-		if (positions_out) memcpy(positions_out, pos, 3 * nv * sizeof(double));
 		if (weights_out) memcpy(weights_out, w, ne * sizeof(double));
 		meshik_ok(err);
 	}
-	free(w); free(pos);
+	free(w);
 	return rc;
 }
 

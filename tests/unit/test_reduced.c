@@ -413,11 +413,53 @@ done:
 	bar_free(&b);
 }
 
+/* The pose is skinned once a frame into the solver's pose and the caller's
+ * buffer in one pass (solve_reduced): both must hold the same pose, also
+ * when the caller passes no buffer, and a frame must not leave the
+ * solver's pose behind the caller's. */
+static void test_pose_outputs(const bar *b)
+{
+	double **ex;
+	meshik_model *m = smooth_model(b, &ex);
+	if (!m) return;
+	const double diag = diag_of(m);
+	meshik_error err;
+	meshik_solver *s = reduced_solver(m, 0), *s2 = reduced_solver(m, 0);
+	double *target = smooth_bend(b, 0.6);
+	size_t verts[3] = {0, 5, b->seg * b->ring + 1};
+	uint32_t hv[3];
+	double hp[9];
+	take_handles(b, verts, 3, target, hv, hp);
+	double *pos = malloc(3 * b->nv * sizeof(double));
+	int same = 1, moved = 0, ok = 1;
+	for (int k = 0; k < 4 && ok; k++) {
+		hp[6] += 0.02 * diag;
+		ok = meshik_solver_set_handles(s, hv, hp, 3, &err) == MESHIK_OK &&
+		     meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_OK &&
+		     meshik_solver_set_handles(s2, hv, hp, 3, &err) == MESHIK_OK &&
+		     meshik_solver_solve(s2, NULL, NULL, NULL, &err) == MESHIK_OK;
+		if (!ok) break;
+		const double *sp = meshik_solver_positions(s), *sp2 = meshik_solver_positions(s2);
+		same &= memcmp(sp, pos, 3 * b->nv * sizeof(double)) == 0 && memcmp(sp2, pos, 3 * b->nv * sizeof(double)) == 0;
+		moved |= dist(sp + 3 * hv[2], hp + 6) < 1e-9 * diag && k > 0;
+	}
+	CHECK("reduced_pose_outputs_solve", ok, "%s", err.message);
+	CHECK("reduced_pose_outputs_equal", ok && same,
+	      "the solver's pose, the caller's copy and a solve without a buffer differ");
+	CHECK("reduced_pose_outputs_follow", ok && moved, "the solver's pose did not follow the dragged handle");
+	meshik_solver_destroy(s);
+	meshik_solver_destroy(s2);
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex); free(target); free(pos);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
 	test_rigid_two_bones(&b);
 	test_handles_and_convergence(&b);
+	test_pose_outputs(&b);
 	test_bones_honoured(&b);
 	test_bad_input(&b);
 	bar_free(&b);
