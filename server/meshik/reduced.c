@@ -43,6 +43,9 @@
 #endif
 
 #define MK_PG_MAX_HANDLES 64 /* handles the projected pose serves at most */
+#define MK_PROJ_CHUNKS 8      /* chunks of the projection's sums at most (proj_chunks) */
+#define MK_EVAL_CHUNKS 4      /* chunks of an evaluation's sums over the proxies at most */
+#define MK_POSE_CHUNK 4096    /* vertices a chunk of x = M q (pose_chunk) */
 
 struct mk_reduced_handles {
 	const meshik_reduced *r;
@@ -91,8 +94,8 @@ static void dgemm_nn(size_t m, size_t n, size_t k, const double *A, const double
  * time, while C stays in cache. dgemm packs all of A first on every call,
  * which for pX (4B x 3 np, 3.4 MB on the elephant) cost more than the
  * product itself. */
-MK_RED_CLONES static void gemm_skinny(size_t m, size_t n, size_t k, double alpha, const double *restrict A,
-                                      const double *restrict B, double beta, double *restrict C)
+MK_RED_CLONES static void gemm_skinny_ld(size_t m, size_t n, size_t k, double alpha, const double *restrict A,
+                                         const double *restrict B, size_t ldb, double beta, double *restrict C)
 {
 	if (beta == 0) memset(C, 0, m * n * sizeof(double));
 	else if (beta != 1)
@@ -100,12 +103,18 @@ MK_RED_CLONES static void gemm_skinny(size_t m, size_t n, size_t k, double alpha
 	for (size_t l = 0; l < k; l++) {
 		const double *a = A + l * m;
 		for (size_t j = 0; j < n; j++) {
-			const double b = alpha * B[l + k * j];
+			const double b = alpha * B[l + ldb * j];
 			if (b == 0) continue;
 			double *c = C + j * m;
 			for (size_t i = 0; i < m; i++) c[i] += a[i] * b;
 		}
 	}
+}
+
+static void gemm_skinny(size_t m, size_t n, size_t k, double alpha, const double *restrict A,
+                        const double *restrict B, double beta, double *restrict C)
+{
+	gemm_skinny_ld(m, n, k, alpha, A, B, k, beta, C);
 }
 
 /* A (nh x nq, column-major) of the handle rows. */
@@ -369,11 +378,9 @@ typedef struct red_run {
 	const mk_reduced_handles *h;
 	const double *qh;
 	size_t ne, nq, cols;
-	double *Rb;   /* nq x cols, row-major: [b_r, beta_i,r] as summed */
-	double *RbC;  /* the same, column-major */
-	double *Mg;   /* 3 x cols scratch: a proxy's feature rows and derivatives */
+	double *RbC;  /* nq x cols, column-major: [b_r, beta_i,r] */
+	double *part; /* eval_chunks x eval_part: the chunks' partial sums (eval_job) */
 	double *gq, *NQ;
-	double *QJ;   /* 3 ne scratch: Q_g J_gi,r */
 	double *Kq;   /* 3 nq scratch */
 } red_run;
 
@@ -437,22 +444,36 @@ static inline __attribute__((always_inline)) void mul_sym3(const double *Q, cons
 	for (int i = 0; i < 3; i++) out[i] = Q[3 * i] * a[0] + Q[3 * i + 1] * a[1] + Q[3 * i + 2] * a[2];
 }
 
-/* The energy and q at w; with full, also the gradient g, the Gauss-Newton
- * matrix N and Y's derivative columns. A trial step needs only the energy:
- * without full, the proxies' derivatives and all but 3 of the columns are
- * skipped (3 of 3 (ne + 1)). */
-MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, double *J, int full)
+/* The proxies' sums of an evaluation, in chunks of proxies: chunk c sums
+ * proxies g0 .. g1-1 into its own partial (eval_part doubles: Rb, gq, NQ,
+ * the constant energy, then its scratch), and the partials are added in
+ * chunk order, so that the sums do not depend on which thread ran what. */
+typedef struct eval_job {
+	const meshik_reduced *r;
+	const double *w;
+	size_t ne, nq, cols, ncol, nchunk, stride;
+	double *part;
+} eval_job;
+
+static size_t eval_chunks(size_t np) { return np < 512 ? 1 : np / 256 < MK_EVAL_CHUNKS ? np / 256 : MK_EVAL_CHUNKS; }
+
+/* doubles a chunk's partial takes, for ne examples (the trial's ne is 0) */
+static size_t eval_part(size_t nq, size_t ne) { const size_t cols = 3 * (ne + 1); return nq * cols + ne + ne * ne + 1 + 9 * ne + 3 * cols + 3 * ne; }
+
+MK_RED_CLONES static void eval_chunk(void *arg, size_t chunk)
 {
-	const meshik_reduced *r = R->r;
-	const size_t ne = full ? R->ne : 0, nq = R->nq, cols = R->cols, ncol = full ? cols : 3;
-	out->full = full;
-	if (!full) J = NULL;
+	const eval_job *Jb = arg;
+	const meshik_reduced *r = Jb->r;
+	const double *w = Jb->w;
+	const size_t ne = Jb->ne, nq = Jb->nq, cols = Jb->cols, ncol = Jb->ncol;
+	const size_t g0 = chunk * r->np / Jb->nchunk, g1 = (chunk + 1) * r->np / Jb->nchunk;
+	double *Rb = Jb->part + chunk * Jb->stride, *gq = Rb + nq * cols, *NQ = gq + ne, *Ec = NQ + ne * ne;
+	double *J = Ec + 1, *Mg = J + 9 * ne, *QJ = Mg + 3 * cols;
 	double Econst = 0;
-	memset(R->Rb, 0, nq * cols * sizeof(double)); /* (rows of cols; the first ncol are summed) */
-	memset(R->gq, 0, ne * sizeof(double));
-	memset(R->NQ, 0, ne * ne * sizeof(double));
-	double *QJ = R->QJ, *Mg = R->Mg;
-	for (size_t g = 0; g < r->np; g++) {
+	for (size_t i = 0; i < nq; i++) memset(Rb + i * cols, 0, ncol * sizeof(double)); /* (the first ncol are summed) */
+	memset(gq, 0, (ne + ne * ne) * sizeof(double));
+	if (!ne) J = NULL;
+	for (size_t g = g0; g < g1; g++) {
 		double F[9];
 		proxy_feature(r, r->prs, g, w, F, J);
 		const size_t s0 = r->poff[g], ns = r->poff[g + 1] - s0;
@@ -469,25 +490,60 @@ MK_RED_CLONES static void evaluate(red_run *R, const double *w, red_eval *out, d
 				const double *Ji = J + 9 * i + 3 * c;
 				for (int d = 0; d < 3; d++) Mg[(size_t)d * cols + 3 + 3 * i + (size_t)c] = Ji[d];
 				mul_sym3(Q, Ji, QJ + 3 * i);
-				R->gq[i] += dot3(QF, Ji);
-				for (size_t k = 0; k <= i; k++) R->NQ[i * ne + k] += dot3(Ji, QJ + 3 * k);
+				gq[i] += dot3(QF, Ji);
+				for (size_t k = 0; k <= i; k++) NQ[i * ne + k] += dot3(Ji, QJ + 3 * k);
 			}
 		}
 		/* RbT rows 4 b + k (cols contiguous) += C block row k . Mg */
 		for (size_t sl = 0; sl < ns; sl++) {
 			const double *cb = C + 12 * sl;
 			for (int k = 0; k < 4; k++) {
-				double *row = R->Rb + (4 * (size_t)bones[sl] + (size_t)k) * cols;
+				double *row = Rb + (4 * (size_t)bones[sl] + (size_t)k) * cols;
 				const double c0 = cb[3 * k], c1 = cb[3 * k + 1], c2 = cb[3 * k + 2];
 				const double *m0 = Mg, *m1 = Mg + cols, *m2 = Mg + 2 * cols;
 				for (size_t col = 0; col < ncol; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
 			}
 		}
 	}
-	/* Rb column-major (nq x cols) for the products below */
-	for (size_t i = 0; i < nq; i++)
-		for (size_t col = 0; col < ncol; col++) R->RbC[col * nq + i] = R->Rb[i * cols + col];
-	gemm_skinny(nq, ncol, nq, 1, R->h->S, R->RbC, 0, out->Y);
+	*Ec = Econst;
+}
+
+/* Y's columns c0 .. c0+2 (eval's second step, in chunks of 3 columns). */
+typedef struct ycol_job { const double *S, *RbC; double *Y; size_t nq; } ycol_job;
+
+static void ycol_chunk(void *arg, size_t c)
+{
+	const ycol_job *J = arg;
+	gemm_skinny(J->nq, 3, J->nq, 1, J->S, J->RbC + 3 * c * J->nq, 0, J->Y + 3 * c * J->nq);
+}
+
+/* The energy and q at w; with full, also the gradient g, the Gauss-Newton
+ * matrix N and Y's derivative columns. A trial step needs only the energy:
+ * without full, the proxies' derivatives and all but 3 of the columns are
+ * skipped (3 of 3 (ne + 1)). The sums over the proxies and the products
+ * with S run in chunks, on the helper too when it is idle. */
+static void evaluate(red_run *R, const double *w, red_eval *out, int full)
+{
+	const meshik_reduced *r = R->r;
+	const size_t ne = full ? R->ne : 0, nq = R->nq, cols = R->cols, ncol = full ? cols : 3;
+	out->full = full;
+	eval_job Jb = {r, w, ne, nq, cols, ncol, eval_chunks(r->np), eval_part(nq, R->ne), R->part};
+	mk_redpool_run(r->pool, Jb.nchunk, eval_chunk, &Jb);
+	/* the partials summed, Rb made column-major (nq x cols) for the products below */
+	double Econst = 0;
+	memset(R->gq, 0, (ne + ne * ne) * sizeof(double));
+	for (size_t c = 0; c < Jb.nchunk; c++) {
+		const double *Rb = R->part + c * Jb.stride, *gq = Rb + nq * cols, *NQ = gq + ne;
+		for (size_t i = 0; i < nq; i++)
+			for (size_t col = 0; col < ncol; col++) {
+				double *o = R->RbC + col * nq + i;
+				*o = (c ? *o : 0) + Rb[i * cols + col];
+			}
+		for (size_t i = 0; i < ne + ne * ne; i++) R->gq[i] += gq[i];
+		Econst += NQ[ne * ne];
+	}
+	ycol_job Jy = {R->h->S, R->RbC, out->Y, nq};
+	mk_redpool_run(full ? r->pool : NULL, ncol / 3, ycol_chunk, &Jy);
 	double E = Econst + r->regc;
 	for (size_t i = 0; i < 3 * nq; i++) out->q[i] = R->qh[i] + out->Y[i];
 	gemm_skinny(nq, 3, nq, 1, r->K, out->q, 0, R->Kq);
@@ -563,22 +619,57 @@ static double step_move(const red_run *R, const red_eval *ev, const double *d)
  * x = L^-1 (y + E_h^T lambda) + t for the examples' own features (y), with
  * lambda and t such that x meets the handles, then the least change in
  * positions that makes M q meet them too. The proxies' features go in
- * one matrix Fm (3 np x 3), so the sums over proxies are two dgemm.
- * tmp: 9 np + 3 nh + 6 nc + 9 ne. */
+ * one matrix Fm (3 np x 3), so the sums over proxies are two skinny
+ * products. tmp: projected_tmp doubles. */
+/* One chunk of the projection's sums over the proxies (proj_job): the
+ * features of proxies g0 .. g1-1 into Fm, and their share of pX Fm and
+ * Hy Fm into the chunk's partial sums (3 nq + 3 nh). */
+typedef struct proj_job {
+	const mk_reduced_handles *h;
+	const double *w;
+	double *Fm, *part;
+	size_t nchunk;
+} proj_job;
+
+static void proj_chunk(void *arg, size_t c)
+{
+	const proj_job *J = arg;
+	const meshik_reduced *r = J->h->r;
+	const size_t nq = r->nq, nh = J->h->nh, np = r->np, n3 = 3 * np;
+	const size_t g0 = c * np / J->nchunk, g1 = (c + 1) * np / J->nchunk;
+	double *Fm = J->Fm, *pq = J->part + c * 3 * (nq + nh), *ph = pq + 3 * nq;
+	for (size_t g = g0; g < g1; g++) {
+		double F[9];
+		proxy_feature(r, r->prs_raw, g, J->w, F, NULL);
+		for (int rr = 0; rr < 3; rr++)
+			for (int k = 0; k < 3; k++) Fm[3 * g + (size_t)k + n3 * (size_t)rr] = F[3 * rr + k];
+	}
+	gemm_skinny_ld(nq, 3, 3 * (g1 - g0), 1, r->pX + 3 * g0 * nq, Fm + 3 * g0, n3, 0, pq);
+	gemm_skinny_ld(nh, 3, 3 * (g1 - g0), 1, J->h->Hy + 3 * g0 * nh, Fm + 3 * g0, n3, 0, ph);
+}
+
+/* Chunks of the projection: about 128 proxies each (0.7 MB of pX with 60
+ * bones), so that a chunk the helper holds is short. */
+static size_t proj_chunks(size_t np) { return np < 256 ? 1 : (np + 127) / 128 < MK_PROJ_CHUNKS ? (np + 127) / 128 : MK_PROJ_CHUNKS; }
+
 static void projected_q(const mk_reduced_handles *h, const double *hp, const double *w, double *q, double *tmp)
 {
 	const meshik_reduced *r = h->r;
 	const size_t nq = r->nq, nh = h->nh, nc = h->nc, np = r->np, n3 = 3 * np;
-	double *Fm = tmp, *rhs = Fm + 3 * n3, *sol = rhs + 3 * nc, *res = sol + 3 * nc;
-	for (size_t g = 0; g < np; g++) {
-		double F[9];
-		proxy_feature(r, r->prs_raw, g, w, F, NULL);
-		for (int rr = 0; rr < 3; rr++)
-			for (int c = 0; c < 3; c++) Fm[3 * g + (size_t)c + n3 * (size_t)rr] = F[3 * rr + c];
+	double *Fm = tmp, *rhs = Fm + 3 * n3, *sol = rhs + 3 * nc, *res = sol + 3 * nc, *part = res + 3 * nh;
+	/* the sums over the proxies, pX Fm (into q) and (L^-1 y)_h = Hy Fm (into
+	 * res), in chunks summed in a fixed order: the same pose whichever
+	 * thread ran which chunk */
+	proj_job J = {h, w, Fm, part, proj_chunks(np)};
+	mk_redpool_run(r->pool, J.nchunk, proj_chunk, &J);
+	memcpy(q, part, 3 * nq * sizeof(double));
+	memcpy(res, part + 3 * nq, 3 * nh * sizeof(double));
+	for (size_t c = 1; c < J.nchunk; c++) {
+		const double *pq = part + c * 3 * (nq + nh), *ph = pq + 3 * nq;
+		for (size_t i = 0; i < 3 * nq; i++) q[i] += pq[i];
+		for (size_t i = 0; i < 3 * nh; i++) res[i] += ph[i];
 	}
-	gemm_skinny(nq, 3, n3, 1, r->pX, Fm, 0, q);
-	/* rhs = [x_h - (L^-1 y)_h; 0], (L^-1 y)_h = Hy (nh x 3 np) times the features (in res) */
-	gemm_skinny(nh, 3, n3, 1, h->Hy, Fm, 0, res);
+	/* rhs = [x_h - (L^-1 y)_h; 0] */
 	memset(rhs, 0, 3 * nc * sizeof(double));
 	for (int rr = 0; rr < 3; rr++)
 		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr] - res[(size_t)rr * nh + i];
@@ -597,6 +688,33 @@ static void projected_q(const mk_reduced_handles *h, const double *hp, const dou
 		}
 	}
 	gemm_skinny(nq, 3, nh, 1, h->GA, res, 1, q);
+}
+
+/* The doubles projected_q's tmp takes. */
+static size_t projected_tmp(const mk_reduced_handles *h)
+{
+	return 9 * h->r->np + 3 * h->nh + 6 * h->nc + proj_chunks(h->r->np) * 3 * (h->r->nq + h->nh);
+}
+
+/* x = M q in chunks of vertices, on the helper too when it is idle. */
+typedef struct pose_job {
+	const meshik_reduced *r;
+	const double *q;
+	double *pos, *pos2;
+} pose_job;
+
+static void pose_chunk(void *arg, size_t c)
+{
+	const pose_job *J = arg;
+	const size_t nv = J->r->model->nv, v1 = (c + 1) * MK_POSE_CHUNK;
+	mk_reduced_pose_range(J->r, J->q, c * MK_POSE_CHUNK, v1 < nv ? v1 : nv, J->pos, J->pos2);
+}
+
+static void frame_pose(const meshik_reduced *r, const double *q, double *pos, double *pos2)
+{
+	pose_job J = {r, q, pos, pos2};
+	const size_t nv = r->model->nv;
+	mk_redpool_run(nv >= 4 * MK_POSE_CHUNK ? r->pool : NULL, (nv + MK_POSE_CHUNK - 1) / MK_POSE_CHUNK, pose_chunk, &J);
 }
 
 static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, const uint32_t *hv, size_t nh,
@@ -644,18 +762,16 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	const size_t ne = r->model->ne, nq = r->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
 	const double diag = r->model->diag > 0 ? r->model->diag : 1;
 	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;
-	double *buf = malloc((3 * nq + 3 * nh + 6 * nq + 2 * nq * cols + 3 * cols + 2 * ne + ne * ne + 9 * ne + 3 * ne + 3 * ne + 3 * nq + 2 * per_eval + cap) *
+	const size_t npart = eval_chunks(r->np) * eval_part(nq, ne);
+	double *buf = malloc((3 * nq + 3 * nh + 6 * nq + nq * cols + npart + ne + ne * ne + 3 * nq + 3 * ne + 2 * per_eval + cap) *
 	                     sizeof(double));
 	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	double *qh = buf, *tmp = qh + 3 * nq, *p = tmp + 3 * nh + 6 * nq;
 	red_run R = {.r = r, .h = *hs, .qh = qh, .ne = ne, .nq = nq, .cols = cols};
-	R.Rb = p; p += nq * cols;
 	R.RbC = p; p += nq * cols;
-	R.Mg = p; p += 3 * cols;
+	R.part = p; p += npart;
 	R.gq = p; p += ne;
-	R.NQ = p; p += ne * ne;
-	double *J = p; p += 9 * ne;
-	R.QJ = p; p += 3 * ne;
+	R.NQ = p; p += ne * ne; /* (right after gq: the two are summed as one) */
 	R.Kq = p; p += 3 * nq;
 	double *d = p, *w_try = p + ne, *dw = p + 2 * ne; p += 3 * ne;
 	red_eval ev[2];
@@ -668,11 +784,11 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	handle_offsets(*hs, hp, qh, tmp);
 	red_eval *cur = &ev[0], *nxt = &ev[1];
 	double t_it = mk_now_ms();
-	evaluate(&R, w, cur, J, 1);
+	evaluate(&R, w, cur, 1);
 	int it = 0, evals = 1, converged = 0;
 	while ((size_t)it < cap) {
 		double pred;
-		if (!cur->full) { evaluate(&R, w, cur, J, 1); evals++; }
+		if (!cur->full) { evaluate(&R, w, cur, 1); evals++; }
 		if (gn_step(cur, ne, d, &pred) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced step failed"); break; }
 		double move = step_move(&R, cur, d);
 		/* (1 % of the tolerance before any step, 10 % after one, as solver.c) */
@@ -686,7 +802,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		int accepted = 0, halved = 0;
 		for (int half = 0; half < 12; half++, halved = 1) {
 			for (size_t i = 0; i < ne; i++) w_try[i] = w[i] + d[i];
-			evaluate(&R, w_try, nxt, J, 0);
+			evaluate(&R, w_try, nxt, 0);
 			evals++;
 			if (nxt->E <= cur->E + 1e-12 * fabs(cur->E)) { accepted = 1; break; }
 			for (size_t i = 0; i < ne; i++) d[i] *= 0.5;
@@ -720,13 +836,13 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		}
 	}
 	if (rc == MESHIK_OK && (*hs)->pg) {
-		double *qp = malloc((3 * nq + 9 * r->np + 3 * nh + 6 * (*hs)->nc + 9 * ne) * sizeof(double));
+		double *qp = malloc((3 * nq + projected_tmp(*hs)) * sizeof(double));
 		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
 		projected_q(*hs, hp, w, qp, qp + 3 * nq);
-		mk_reduced_pose2(r, qp, pos, pos2);
+		frame_pose(r, qp, pos, pos2);
 		free(qp);
 	} else if (rc == MESHIK_OK)
-		mk_reduced_pose2(r, cur->q, pos, pos2);
+		frame_pose(r, cur->q, pos, pos2);
 	if (rc == MESHIK_OK) {
 		if (it == 0) iter_ms[it++] = mk_now_ms() - t_it;
 		qsort(iter_ms, (size_t)it, sizeof(double), cmp_double);

@@ -21,6 +21,17 @@
 
 #include "core.h"
 
+/* redpool.c: a helper thread that takes chunks of a job when it has a
+ * core (see there). mk_redpool_run runs fn(arg, c) for c = 0 .. n-1, each
+ * once, on the caller's thread or the helper's, and returns when all are
+ * done; with p NULL, or the helper busy with another job, all on the
+ * caller's. Chunks must not depend on each other. */
+typedef struct mk_redpool mk_redpool;
+typedef void (*mk_redpool_fn)(void *arg, size_t chunk);
+mk_redpool *mk_redpool_create(void);
+void mk_redpool_destroy(mk_redpool *p);
+void mk_redpool_run(mk_redpool *p, size_t n, mk_redpool_fn fn, void *arg);
+
 struct meshik_reduced {
 	atomic_int refcount;
 	meshik_model *model;
@@ -52,6 +63,7 @@ struct meshik_reduced {
 	double *bcen;           /* 3 nb: centre of each bone's vertices */
 	double *brad;           /* nb: their largest distance to it (with bcen,
 	                           bounds how far a change of q moves a vertex) */
+	mk_redpool *pool;       /* the frame's helper thread (redpool.c), or NULL */
 	meshik_reduced_info info;
 };
 
@@ -77,6 +89,8 @@ void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos);
 /* The same, written to pos and, unless NULL, to pos2 in the one pass: the
  * solver's pose and the caller's copy without reading either back. */
 void mk_reduced_pose2(const meshik_reduced *r, const double *q, double *pos, double *pos2);
+/* The same for vertices v0 .. v1-1 only. */
+void mk_reduced_pose_range(const meshik_reduced *r, const double *q, size_t v0, size_t v1, double *pos, double *pos2);
 /* 0 or -1: dense SPD solve A X = B in place (A n x n, destroyed; B n x nrhs, column-major). */
 int mk_dense_spd_solve(double *A, size_t n, double *B, size_t nrhs);
 

@@ -73,8 +73,13 @@ void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos)
 
 void mk_reduced_pose2(const meshik_reduced *r, const double *q, double *pos, double *pos2)
 {
+	mk_reduced_pose_range(r, q, 0, r->model->nv, pos, pos2);
+}
+
+void mk_reduced_pose_range(const meshik_reduced *r, const double *q, size_t v0, size_t v1, double *pos, double *pos2)
+{
 	const meshik_model *m = r->model;
-	for (size_t v = 0; v < m->nv; v++) {
+	for (size_t v = v0; v < v1; v++) {
 		const double *p = m->ref + 3 * v;
 		double x = 0, y = 0, z = 0;
 		for (int s = 0; s < 4; s++) {
@@ -1041,6 +1046,7 @@ static int bone_extents(meshik_reduced *r)
 static void reduced_free(meshik_reduced *r)
 {
 	if (!r) return;
+	mk_redpool_destroy(r->pool);
 	meshik_model_release(r->model);
 	free(r->ib); free(r->iw); free(r->K); free(r->regb);
 	free(r->poff); free(r->pbone); free(r->pC); free(r->pQ); free(r->prs); free(r->qfit);
@@ -1116,6 +1122,7 @@ meshik_reduced *meshik_reduced_create(meshik_model *m, size_t bones, meshik_erro
 	r->model = meshik_model_retain(m);
 	r->info.bones_requested = bones;
 	if (build(r, err) != MESHIK_OK) { reduced_free(r); return NULL; }
+	r->pool = mk_redpool_create(); /* (NULL: the frames run on the caller's thread alone) */
 	r->info.bones = r->nb;
 	r->info.proxies = r->np;
 	r->info.memory_bytes = sizeof *r + 4 * m->nv * (sizeof(uint32_t) + sizeof(double)) +

@@ -9,6 +9,8 @@
 #include "reduced.h"
 #include "check.h"
 
+#include <pthread.h>
+#include <stdatomic.h>
 #include <string.h>
 
 typedef struct bar {
@@ -403,6 +405,31 @@ static void test_split_proxies(void)
 	const double diag = diag_of(m);
 	CHECK("reduced_split_handles_exact", ok && herr < 1e-9 * diag, "%s, handle off by %.3g of the diagonal",
 	      ok ? "solved" : err.message, herr / diag);
+	/* with 1024 proxies the frame's sums run in chunks (4 of the evaluation,
+	 * 8 of the projection) on the helper thread when it has a core: the
+	 * same drag with the helper and without it gives the same bits */
+	double *pos_a = malloc(3 * b.nv * sizeof(double)), *pos_b = malloc(3 * b.nv * sizeof(double));
+	meshik_solver *sa = meshik_solver_create(m, &o, &err), *sb = meshik_solver_create(m, &o, &err);
+	mk_redpool *pool = r->pool;
+	int same = 1, solved = sa && sb && meshik_solver_use_reduced(sa, r, &err) == MESHIK_OK &&
+	                      meshik_solver_use_reduced(sb, r, &err) == MESHIK_OK;
+	CHECK("reduced_split_has_helper", pool != NULL, "no helper thread");
+	for (int k = 0; solved && k < 6; k++) {
+		hp[6] += 0.01 * diag;
+		double wa[4], wb[4];
+		r->pool = pool;
+		solved = meshik_solver_set_handles(sa, hv, hp, 3, &err) == MESHIK_OK &&
+		         meshik_solver_solve(sa, pos_a, wa, NULL, &err) == MESHIK_OK;
+		r->pool = NULL;
+		solved = solved && meshik_solver_set_handles(sb, hv, hp, 3, &err) == MESHIK_OK &&
+		         meshik_solver_solve(sb, pos_b, wb, NULL, &err) == MESHIK_OK;
+		same &= solved && memcmp(pos_a, pos_b, 3 * b.nv * sizeof(double)) == 0 && memcmp(wa, wb, sizeof wa) == 0;
+	}
+	r->pool = pool;
+	CHECK("reduced_split_helper_same_bits", solved && same, "%s", solved ? "the poses differ" : err.message);
+	meshik_solver_destroy(sa);
+	meshik_solver_destroy(sb);
+	free(pos_a); free(pos_b);
 	free(pos);
 	meshik_solver_destroy(s);
 	meshik_reduced_release(r);
@@ -411,6 +438,52 @@ done:
 	for (int i = 0; i < 4; i++) free(ex[i]);
 	free(ex);
 	bar_free(&b);
+}
+
+/* redpool.c: every chunk of every job runs exactly once, whoever runs it,
+ * also with two callers on one pool (the second finds it busy and runs its
+ * job alone), and the caller returns only when all are done. */
+typedef struct pool_job { atomic_int *runs; int *out; size_t n; int tag; } pool_job;
+
+static void pool_chunk(void *arg, size_t c)
+{
+	pool_job *J = arg;
+	atomic_fetch_add(&J->runs[c], 1);
+	J->out[c] = J->tag * 1000 + (int)c;
+}
+
+typedef struct pool_caller { mk_redpool *p; int bad; } pool_caller;
+
+static void *pool_caller_run(void *arg)
+{
+	pool_caller *pc = arg;
+	atomic_int runs[37];
+	int out[37];
+	for (int job = 0; job < 2000; job++) {
+		size_t n = 2 + (size_t)job % 36;
+		for (size_t c = 0; c < n; c++) { atomic_init(&runs[c], 0); out[c] = -1; }
+		pool_job J = {runs, out, n, job};
+		mk_redpool_run(pc->p, n, pool_chunk, &J);
+		for (size_t c = 0; c < n; c++) pc->bad += atomic_load(&runs[c]) != 1 || out[c] != job * 1000 + (int)c;
+	}
+	return NULL;
+}
+
+static void test_redpool(void)
+{
+	mk_redpool *p = mk_redpool_create();
+	CHECK("redpool_created", p != NULL, "no helper thread");
+	pool_caller a = {p, 0}, b = {p, 0};
+	pthread_t t;
+	int threaded = pthread_create(&t, NULL, pool_caller_run, &b) == 0;
+	pool_caller_run(&a);
+	if (threaded) pthread_join(t, NULL);
+	CHECK("redpool_every_chunk_once", a.bad == 0 && b.bad == 0 && threaded, "%d and %d chunks run other than once", a.bad,
+	      b.bad);
+	mk_redpool_destroy(p);
+	pool_caller c = {NULL, 0};
+	pool_caller_run(&c);
+	CHECK("redpool_none_runs_inline", c.bad == 0, "%d chunks run other than once", c.bad);
 }
 
 /* The pose is skinned once a frame into the solver's pose and the caller's
@@ -464,5 +537,6 @@ int main(void)
 	test_bad_input(&b);
 	bar_free(&b);
 	test_split_proxies();
+	test_redpool();
 	return CHECK_DONE();
 }
