@@ -4,7 +4,7 @@
  * products): "threaded if idle".
  *
  * A job is n chunks, claimed one at a time by the caller and the helper
- * through one atomic ticket (generation << 32 | next chunk): whoever claims a
+ * through one atomic ticket (generation, chunk count, next chunk): whoever claims a
  * chunk runs it, and the caller returns when all are done. The caller never
  * waits for the helper to start: when the helper has no core (a loaded
  * machine) the caller just runs every chunk itself, and a caller that finds
@@ -24,23 +24,29 @@ struct mk_redpool {
 	pthread_mutex_t wm;      /* with wake: the helper's sleep */
 	pthread_cond_t wake;
 	int quit;                /* under wm */
-	unsigned gen_seen;       /* under wm: the last generation the helper was woken for */
+	unsigned long long gen_seen; /* under wm: the last generation the helper was woken for */
 	_Atomic unsigned long long ticket;
-	atomic_size_t finished;
+	atomic_size_t finished;  /* chunks the helper finished of the current job */
 	/* the job of the ticket's generation (written before the ticket) */
 	_Atomic(mk_redpool_fn) fn;
 	_Atomic(void *) arg;
-	atomic_size_t n;
 };
 
-/* Claims the next chunk of generation gen: its index, or n when none is left. */
-static size_t claim(mk_redpool *p, unsigned gen, size_t n)
+/* The ticket: generation (24 bits), the job's chunk count (20) and the next
+ * chunk to claim (20). The count is in it so that a claim never compares a
+ * job's next chunk with another job's count. */
+#define T_BITS 20
+#define T_MASK ((1ull << T_BITS) - 1)
+
+/* Claims the next chunk of generation gen: its index, or T_MASK + 1 when
+ * none is left (or the job is another generation's). */
+static size_t claim(mk_redpool *p, unsigned long long gen)
 {
 	unsigned long long t = atomic_load(&p->ticket);
 	for (;;) {
-		size_t next = (size_t)(t & 0xffffffffu);
-		if ((unsigned)(t >> 32) != gen || next >= n) return n;
-		if (atomic_compare_exchange_weak(&p->ticket, &t, t + 1)) return next;
+		const unsigned long long next = t & T_MASK, n = (t >> T_BITS) & T_MASK;
+		if ((t >> (2 * T_BITS)) != gen || next >= n) return (size_t)T_MASK + 1;
+		if (atomic_compare_exchange_weak(&p->ticket, &t, t + 1)) return (size_t)next;
 	}
 }
 
@@ -49,21 +55,21 @@ static void *helper(void *arg)
 	mk_redpool *p = arg;
 	pthread_mutex_lock(&p->wm);
 	for (;;) {
-		unsigned gen = (unsigned)(atomic_load(&p->ticket) >> 32);
+		unsigned long long gen = atomic_load(&p->ticket) >> (2 * T_BITS);
 		while (!p->quit && gen == p->gen_seen) {
 			pthread_cond_wait(&p->wake, &p->wm);
-			gen = (unsigned)(atomic_load(&p->ticket) >> 32);
+			gen = atomic_load(&p->ticket) >> (2 * T_BITS);
 		}
 		if (p->quit) break;
 		p->gen_seen = gen;
 		pthread_mutex_unlock(&p->wm);
-		/* the job is gen's as long as a claim of gen succeeds: the caller
-		 * cannot start the next one before this chunk is finished */
-		mk_redpool_fn fn = p->fn;
-		void *a = p->arg;
-		size_t n = p->n, c;
-		while ((c = claim(p, gen, n)) < n) {
-			fn(a, c);
+		/* fn and arg are read after a claim succeeded: while a chunk of
+		 * gen is claimed and not finished, the caller cannot start
+		 * another job */
+		size_t c;
+		while ((c = claim(p, gen)) <= T_MASK) {
+			mk_redpool_fn fn = atomic_load(&p->fn);
+			fn(atomic_load(&p->arg), c);
 			atomic_fetch_add(&p->finished, 1);
 		}
 		pthread_mutex_lock(&p->wm);
@@ -103,21 +109,20 @@ void mk_redpool_destroy(mk_redpool *p)
 
 void mk_redpool_run(mk_redpool *p, size_t n, mk_redpool_fn fn, void *arg)
 {
-	if (!p || n < 2 || n > 0xffffffffu || pthread_mutex_trylock(&p->busy) != 0) {
+	if (!p || n < 2 || n > T_MASK || pthread_mutex_trylock(&p->busy) != 0) {
 		for (size_t c = 0; c < n; c++) fn(arg, c);
 		return;
 	}
-	p->fn = fn;
-	p->arg = arg;
-	p->n = n;
+	atomic_store(&p->fn, fn);
+	atomic_store(&p->arg, arg);
 	atomic_store(&p->finished, 0);
-	unsigned gen = (unsigned)(atomic_load(&p->ticket) >> 32) + 1;
-	atomic_store(&p->ticket, (unsigned long long)gen << 32); /* publishes fn, arg, n */
+	const unsigned long long gen = ((atomic_load(&p->ticket) >> (2 * T_BITS)) + 1) & 0xffffffull;
+	atomic_store(&p->ticket, gen << (2 * T_BITS) | (unsigned long long)n << T_BITS); /* publishes fn and arg */
 	pthread_mutex_lock(&p->wm);
 	pthread_cond_signal(&p->wake);
 	pthread_mutex_unlock(&p->wm);
 	size_t c, mine = 0;
-	while ((c = claim(p, gen, n)) < n) {
+	while ((c = claim(p, gen)) <= T_MASK) {
 		fn(arg, c);
 		mine++;
 	}
