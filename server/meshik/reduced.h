@@ -86,10 +86,9 @@ void mk_reduced_handles_free(mk_reduced_handles *h);
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h);
 /* pos (3 nv) = Phi q (q: 3 nq). */
 void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos);
-/* The same, written to pos and, unless NULL, to pos2 in the one pass: the
- * solver's pose and the caller's copy without reading either back. */
-void mk_reduced_pose2(const meshik_reduced *r, const double *q, double *pos, double *pos2);
-/* The same for vertices v0 .. v1-1 only. */
+/* The same for vertices v0 .. v1-1 only, written to pos and, unless NULL,
+ * to pos2 in the one pass: the solver's pose and the caller's copy without
+ * reading either back. */
 void mk_reduced_pose_range(const meshik_reduced *r, const double *q, size_t v0, size_t v1, double *pos, double *pos2);
 /* 0 or -1: dense SPD solve A X = B in place (A n x n, destroyed; B n x nrhs, column-major). */
 int mk_dense_spd_solve(double *A, size_t n, double *B, size_t nrhs);

@@ -68,12 +68,7 @@ static int vertex_phi(const meshik_reduced *r, const double *ref, size_t v, size
 
 void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos)
 {
-	mk_reduced_pose2(r, q, pos, NULL);
-}
-
-void mk_reduced_pose2(const meshik_reduced *r, const double *q, double *pos, double *pos2)
-{
-	mk_reduced_pose_range(r, q, 0, r->model->nv, pos, pos2);
+	mk_reduced_pose_range(r, q, 0, r->model->nv, pos, NULL);
 }
 
 void mk_reduced_pose_range(const meshik_reduced *r, const double *q, size_t v0, size_t v1, double *pos, double *pos2)
