@@ -26,6 +26,13 @@
  * handles (projected_q; DESIGN.md section 6: the energy's q bends whole
  * bones for what they cannot follow at their borders). Only x = Phi q
  * touches every vertex.
+ *
+ * The work of a frame that grows with the proxies or the mesh (the sums
+ * over the proxies, the products with S, the projection, x = Phi q) runs in
+ * chunks through the reduced model's helper thread (redpool.c), which takes
+ * some when it has a core; the partials are added in chunk order, so the
+ * answer is the same bits whoever ran them. The pose is written once, into
+ * the solver's pose and the caller's buffer together.
  */
 #include "reduced.h"
 
