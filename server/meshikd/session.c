@@ -87,9 +87,11 @@ typedef struct mkd_op {
 	size_t answer_count;
 	mkd_result *waiter;    /* HTTP */
 	uint64_t seq;
+	int settle;            /* queued by settle_after: no edit, the same handles */
 } mkd_op;
 
 static void note_memory(mkd_session *s);
+static void append_op(mkd_session *s, mkd_op *op);
 
 static void op_free(mkd_op *op)
 {
@@ -567,14 +569,13 @@ static void note_memory(mkd_session *s)
 static void op_client(mkd_session *s, const mkd_op *op, char *id, size_t idsz, char *name,
                       size_t namesz)
 {
-	snprintf(id, idsz, "%s", op->http || !op->answer_count ? "http" : op->answers[0].client);
+	snprintf(id, idsz, "%s", op->settle ? "settle" : op->http || !op->answer_count ? "http" : op->answers[0].client);
 	name[0] = 0;
 	for (size_t i = 0; i < s->client_count && !op->http; i++)
 		if (!strcmp(s->clients[i]->id, id))
 			snprintf(name, namesz, "%s", s->clients[i]->name);
 }
 
-/* Runs one operation of s (s->running is ours). */
 /* One operation on its way through a worker: the handle set it makes,
  * the solve's outputs and how it went. */
 typedef struct mkd_job {
@@ -798,6 +799,25 @@ static void fail_job(mkd_session *s, mkd_job *j)
 		mkd_log("session %s: update rejected: %s: %s", s->id, code, j->err.message);
 }
 
+/*
+ * A region drag frame may stop short of W's optimum (the solver's
+ * region_drag_lag) and leave the rest to the next frame. When no next
+ * frame is queued, the pose would stay where the drag left it, so the
+ * session solves its handles once more, to convergence (a solve whose
+ * handles did not move converges), and publishes that pose: one settle per
+ * unconverged frame, never one after a settle. s->lock held.
+ */
+static void settle_after(mkd_session *s, const mkd_job *j)
+{
+	if (j->rc != MESHIK_OK || j->st.converged || j->op->settle || !s->region_count || s->ops_head || s->closed)
+		return;
+	mkd_op *op = calloc(1, sizeof *op);
+	if (!op)
+		return; /* the unconverged pose stays: it is exact for its weights */
+	op->settle = 1;
+	append_op(s, op);
+}
+
 /* Runs one operation of s (s->running is ours). */
 static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long long *ws_reported)
 {
@@ -811,6 +831,7 @@ static void run_one(mkd_daemon *d, mkd_session *s, meshik_workspace *ws, long lo
 		commit_job(s, &j);
 	else
 		fail_job(s, &j);
+	settle_after(s, &j);
 	pthread_cond_broadcast(&s->cond);
 	s->running = 0;
 	schedule(s);
@@ -1013,6 +1034,7 @@ int mkd_session_edit(mkd_session *s, mkd_subscriber *ws, const mkd_handle *entri
 			op->count = n;
 			if (replace)
 				op->from_empty = 1;
+			op->settle = 0; /* an edit now: it may be settled in turn */
 			merged = 1;
 			atomic_fetch_add(&s->d->metrics.ws_coalesced, 1);
 		}
