@@ -1009,6 +1009,32 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	return MESHIK_OK;
 }
 
+/*
+ * A cold solve of the paper's nonlinear space forms N once and goes on with
+ * quasi-Newton steps (the secant updates keep N's curvature current), even
+ * as w moves far: a full iteration costs 3 (ne + 1) columns against a
+ * step's 3, 5x a step on the horse and 8x on the elephant with 10
+ * examples, and refreshing N where w had moved far (three full iterations
+ * and five steps from uniform weights on both) took longer than the
+ * steps it saved (one full iteration and ten steps; README, "Solves at the
+ * floor"). N is still refreshed when a step falls short of its predicted
+ * decrease (take_step) or does not contract (slow_ratio). With regions the
+ * N of the K ne unknowns goes stale faster and keeps the old rule.
+ */
+static int cold_keeps_N(const solve_run *R)
+{
+	return R->cold && !R->linear && !R->s->rg;
+}
+
+/* A cold solve refreshes N when a step is longer than this times the one
+ * before: 0.1 (Gauss-Newton's own rate, quadratic near a zero residual)
+ * where N is refreshed anyway, 1 (no contraction at all: the secant model
+ * has gone wrong) where it is kept (cold_keeps_N). */
+static double slow_ratio(const solve_run *R)
+{
+	return cold_keeps_N(R) ? 1.0 : 0.1;
+}
+
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
 static int iterate(solve_run *R, int *converged)
 {
@@ -1053,11 +1079,10 @@ static int iterate(solve_run *R, int *converged)
 		}
 		double dec = gn_step(R);
 		double step = norm2(R->dw, ne);
-		if (!just_full && !R->linear && R->cold && step > 0.1 * last_step && slow_refreshes < 2) {
-			/* contracting by less than 10x a step: the kept N no longer
-			 * matches, and a Gauss-Newton step from here would be (twice
-			 * at most: far from a zero residual Gauss-Newton itself
-			 * converges linearly) */
+		if (!just_full && !R->linear && R->cold && step > slow_ratio(R) * last_step && slow_refreshes < 2) {
+			/* contracting too slowly: the kept N no longer matches, and a
+			 * Gauss-Newton step from here would be (twice at most: far
+			 * from a zero residual Gauss-Newton itself converges linearly) */
 			need_full = 1;
 			slow_refreshes++;
 			last_step = INFINITY;
@@ -1076,7 +1101,7 @@ static int iterate(solve_run *R, int *converged)
 		steps++;
 		if (rc != MESHIK_OK || r == RUN_DONE || r == RUN_CAP) return rc;
 		if (r & 0x100) need_full = 1;
-		else if (!R->linear) need_full = far_from_N(R);
+		else if (!R->linear) need_full = !cold_keeps_N(R) && far_from_N(R);
 		fresh = R->linear;
 	}
 }
