@@ -40,6 +40,8 @@ struct meshik_model {
 	mk_tri_op *op;          /* nt: the condensed operator */
 	cholmod_sparse *M;      /* sum Gh^T Gh, nv x nv, upper triangle stored (stype 1) */
 	cholmod_sparse *Mfull;  /* the same, both triangles (column extraction) */
+	cholmod_factor *Lsym;   /* M's symbolic analysis (ordering, column counts):
+	                           every handle set's, factor.c says why */
 	/* linear space: mean (9 nt) and dfeat (ne columns of 9 nt: f_i - mean) */
 	double *mean, *dfeat;
 	double lin_scale;       /* mean of |f_i - mean|^2: the penalty's unit */

@@ -15,7 +15,10 @@
  * fill-reducing ordering CHOLMOD picks (AMD, or METIS when AMD fills
  * badly). The matrix passed to it keeps M's full pattern with explicit
  * zeros in fixed rows, so the symbolic factor already has room for every
- * row a later rowadd needs, and Modify works on it directly.
+ * row a later rowadd needs, and Modify works on it directly. The same
+ * pattern for every handle set also means one analysis serves them all:
+ * the model makes it once (model.c, analyze_M) and each factor starts from
+ * a copy of it, the same ordering bit for bit.
  *
  * Factors are immutable once returned: modify works on a copy, so one
  * factor can be shared by every session with the same handle set.
@@ -149,7 +152,7 @@ static void factor_free(meshik_factor *f)
 static int factor_numeric(cholmod_sparse *A, meshik_factor *f, cholmod_common *c)
 {
 	c->supernodal = CHOLMOD_SIMPLICIAL;
-	f->L = cholmod_analyze(A, c);
+	f->L = cholmod_copy_factor(f->model->Lsym, c); /* the model's analysis: A has M's pattern */
 	if (!f->L || !cholmod_factorize(A, f->L, c) || c->status == CHOLMOD_NOT_POSDEF || f->L->minor < f->L->n)
 		return 0;
 	if (f->L->is_super && !cholmod_change_factor(CHOLMOD_REAL, 0, 0, 0, 1, f->L, c))

@@ -42,6 +42,18 @@ static uint32_t uf_find(uint32_t *parent, uint32_t x)
 	return x;
 }
 
+/* The fill-reducing ordering and symbolic factor of M for a simplicial
+ * factor (factor_numeric, factor.c), once per model: the matrix every
+ * factor of the model factors has M's pattern whatever the handles (fixed
+ * rows keep theirs as explicit zeros), so the analysis is the same. Done
+ * per factor it was 7 ms of the horse's and 18-30 ms of the elephant's
+ * cold first pose. */
+static cholmod_factor *analyze_M(cholmod_sparse *M, cholmod_common *c)
+{
+	c->supernodal = CHOLMOD_SIMPLICIAL;
+	return cholmod_analyze(M, c);
+}
+
 static void model_free(meshik_model *m)
 {
 	if (!m)
@@ -50,6 +62,7 @@ static void model_free(meshik_model *m)
 	mk_cholmod_start(&c);
 	cholmod_free_sparse(&m->M, &c);
 	cholmod_free_sparse(&m->Mfull, &c);
+	cholmod_free_factor(&m->Lsym, &c);
 	cholmod_finish(&c);
 	free(m->ref);
 	free(m->tri);
@@ -228,12 +241,14 @@ meshik_model *meshik_model_create(const meshik_model_desc *desc, meshik_error *e
 	mk_cholmod_start(&c);
 	m->M = mk_build_M(m, &c);
 	m->Mfull = m->M ? cholmod_copy(m->M, 0, 1, &c) : NULL;
+	m->Lsym = m->M ? analyze_M(m->M, &c) : NULL;
 	cholmod_finish(&c);
-	if (!m->M || !m->Mfull) {
+	if (!m->M || !m->Mfull || !m->Lsym) {
 		meshik_fail(err, MESHIK_ENOMEM, "out of memory building G^T G");
 		goto fail;
 	}
-	m->memory += (((int *)m->M->p)[nv] + ((int *)m->Mfull->p)[nv]) * (sizeof(double) + sizeof(int));
+	m->memory += (((int *)m->M->p)[nv] + ((int *)m->Mfull->p)[nv]) * (sizeof(double) + sizeof(int)) +
+	             2 * nv * sizeof(int);
 
 	for (int d = 0; d < 3; d++) {
 		m->bounds[d] = INFINITY;
