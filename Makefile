@@ -25,7 +25,7 @@ CFLAGS   = $(OPT) -g -std=c11 $(WARN) -fPIC -pthread $(SANFLAGS)
 CXXFLAGS = $(OPT) -g -std=c++17 $(WARN) -fPIC -pthread $(SANFLAGS) -I/usr/include/draco
 LDFLAGS  = -pthread $(SANFLAGS)
 
-LIBMESHIK_LIBS = -lcholmod -lopenblas -lm
+LIBMESHIK_LIBS = -lcholmod -lsuitesparseconfig -lopenblas -lm
 PROTO_LIBS     = $(shell pkg-config --libs libcjson nettle 2>/dev/null || echo -lcjson -lnettle) -ldraco -lstdc++
 HTTPD_LIBS     = $(shell pkg-config --libs libmicrohttpd 2>/dev/null || echo -lmicrohttpd)
 # The client library's HTTP and TLS: libcurl, GnuTLS build (libcurl4-gnutls-dev).

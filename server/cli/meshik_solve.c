@@ -228,6 +228,7 @@ int main(int argc, char **argv)
 	size_t bones = 0;
 	if (!examples)
 		die(1, "out of memory");
+	meshik_memory_use_huge_pages();
 
 	for (int i = 1; i < argc; i++) {
 		const char *a = argv[i];

@@ -227,6 +227,11 @@ void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], cons
 
 double mk_now_ms(void);
 void mk_cholmod_start(cholmod_common *c);
+/* A buffer of bytes, on 2 MiB transparent huge pages when it is large
+ * (memory.c says when and why); freed with free(). NULL: out of memory. */
+void *mk_big_alloc(size_t bytes);
+/* The same, zeroed (calloc's contract). */
+void *mk_big_calloc(size_t count, size_t size);
 
 /* factor.c: validates a handle set and returns a sorted copy in *sorted
  * (malloc'd). MESHIK_EHANDLES names the offending handle. */

@@ -407,6 +407,16 @@ typedef struct meshik_solve_stats {
 } meshik_solve_stats;
 
 /*
+ * Routes CHOLMOD's large allocations (factors, the full iteration's dense
+ * blocks) to 2 MiB transparent huge pages where the kernel offers them
+ * (memory.c: on a virtual machine a cold pose spent most of its time
+ * faulting fresh 4 KiB pages in). Process-wide (SuiteSparse_config): call
+ * it once, before any thread starts, from a program's main. The solver's
+ * own work space uses huge pages without it. Answers do not change.
+ */
+void meshik_memory_use_huge_pages(void);
+
+/*
  * A work space for solves on one thread at a time. threads (1 to 256): how
  * many threads a solve on it may use (helpers start on the first solve
  * that uses more than one). Buffers are allocated on the first solve and

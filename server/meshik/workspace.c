@@ -310,8 +310,9 @@ int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
 	/* with regions (nw = K ne_model) this also holds regsweep.c's lane
 	 * weights and dense phi of a block (4 ne_model + 4 K <= 4 nw + 4) */
 	size_t each = 36 * ne + (size_t)MK_CHUNK * 9 * (ne + 1) + 4 * ne + 4;
-	ws->acc = malloc((size_t)T * nv * k * sizeof(double));
-	ws->rows = malloc(nv * k * sizeof(double));
+	/* the largest blocks (acc, rows, tri_cache), touched first by a cold pose (memory.c) */
+	ws->acc = mk_big_alloc((size_t)T * nv * k * sizeof(double));
+	ws->rows = mk_big_alloc(nv * k * sizeof(double));
 	ws->pos[0] = malloc(3 * nv * sizeof(double));
 	ws->pos[1] = malloc(3 * nv * sizeof(double));
 	ws->bfix = malloc(3 * nv * sizeof(double));
@@ -323,7 +324,7 @@ int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
 	ws->cache_w = malloc(ne * sizeof(double));
 	ws->kcol = malloc(k * sizeof *ws->kcol);
 	/* linear: f (9 per triangle); nonlinear: v and the exp coefficients (7 per lane of a block) */
-	ws->tri_cache = malloc(9 * (nt + MK_LANES) * sizeof(double));
+	ws->tri_cache = mk_big_alloc(9 * (nt + MK_LANES) * sizeof(double));
 	ws->bres = malloc(3 * nv * sizeof(double));
 	for (int t = 0; t < 3; t++)
 		if (!(ws->tc_started & (1 << t))) {

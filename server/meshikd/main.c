@@ -509,6 +509,7 @@ int main(int argc, char **argv)
 	 * would only fight the workers for the cores (measured: most of a
 	 * busy solve's time went to spinning BLAS threads). */
 	openblas_set_num_threads(1);
+	meshik_memory_use_huge_pages(); /* before the workers start: a cold pose's fresh memory */
 	if (install_signals())
 		return 1;
 	int rc = start_layers(d), port = 0;
