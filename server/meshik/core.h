@@ -172,6 +172,16 @@ void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode 
  * value sum |a|^2, with a the residual and D = Gh Z - P J. */
 double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                             const double *const *X, double *pos, double *N, double *grad);
+/* The nonlinear space's full iteration the Schur way (hard handles):
+ * mk_sweep_full_rhs_gram is mk_sweep_full_rhs, and it also sums the Gram
+ * matrix of P J per thread; after the solve, mk_sweep_full_schur makes
+ * ws->rows and pos as mk_sweep_full_reduce, the energy and the exact
+ * gradient at pos as mk_sweep_residual, and N = sum_r (P J_r)^T (P J_r) -
+ * Z_r^T C_r (C = Gh^T J: K Z = C and Gh^T P = Gh^T make it sum D^T D;
+ * sweep.c says why). Neither fills the weights cache. */
+void mk_sweep_full_rhs_gram(meshik_workspace *ws, const meshik_model *m, const double *w);
+double mk_sweep_full_schur(meshik_workspace *ws, const meshik_model *m, const double *w, const double *const *X,
+                           double *pos, double *N, double *grad);
 
 /* out = a b for row-major 3x3 (out must not alias a or b): the sweeps'
  * inner product, inlined. */

@@ -676,6 +676,26 @@ static double region_scale(const double *N, size_t nw)
 	return u > 0 && isfinite(u) ? u : 1e-300;
 }
 
+/*
+ * Whether a full iteration forms N as the Schur complement itself, N =
+ * sum_r J_r^T P^T P J_r - Z_r^T C_r (C = Gh^T J, the right-hand sides),
+ * rather than from the residuals D_r = Gh Z_r - P J_r: the nonlinear
+ * space with hard handles. The two are equal (Gh^T P = Gh^T, the fourth
+ * vertex's direction being in Gh's null space, and K Z = C on the free
+ * rows with Z = 0 on the fixed ones); the Gram part is summed in the
+ * right-hand-side pass, where J is already at hand, which saves a second
+ * pass computing J and D over every triangle and column (12 of the horse
+ * full iteration's 30 ms). Its rounding: N is a difference of two terms
+ * up to |J^T P J| in size, so its error is about eps |J^T P J| instead of
+ * eps |N|; N only shapes the steps (the gradient and the energy stay
+ * those of the residuals), and test_cold.c holds the two forms to 1e-10
+ * of |N|.
+ */
+static int schur_form(const meshik_solver *s)
+{
+	return s->opt.mode == MESHIK_NONLINEAR && !s->rg && s->opt.soft_weight == 0;
+}
+
 /* A full iteration at R->w: the exact pose there, the energy, the gradient,
  * and N (stored in the solver with where it was formed). */
 static int full_iteration(solve_run *R)
@@ -683,13 +703,17 @@ static int full_iteration(solve_run *R)
 	meshik_solver *s = R->s;
 	meshik_workspace *ws = R->ws;
 	const size_t ne = R->nw;
+	const int schur = schur_form(s);
 	if (s->rg) mk_rsweep_full_rhs(ws, R->m, s->rg, R->w);
+	else if (schur) mk_sweep_full_rhs_gram(ws, R->m, R->w);
 	else mk_sweep_full_rhs(ws, R->m, s->opt.mode, R->w);
 	int rc = solve_split(R, ws->Bk, ws->Xk, ws->Yk, ws->Ek, ws->kcol);
 	if (rc != MESHIK_OK) return rc;
 	if (s->rg) {
 		R->E = mk_rsweep_full_reduce(ws, R->m, s->rg, R->w, ws->kcol, R->pos, s->N, R->g);
 		if (s->reg_scale == 0) s->reg_scale = region_scale(s->N, ne);
+	} else if (schur) {
+		R->E = mk_sweep_full_schur(ws, R->m, R->w, ws->kcol, R->pos, s->N, R->g);
 	} else {
 		R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->kcol, R->pos, s->N, R->g);
 	}

@@ -57,6 +57,7 @@ typedef struct sweep_ctx {
 	double *pos;
 	size_t k;          /* columns of the pass */
 	int with_jacobian; /* full passes: the Jacobian columns too */
+	int gram;          /* mk_sweep_full_rhs_gram: sum (P J)^T (P J) too */
 	int cached;        /* the weights cache holds w: read it, no exp */
 	const double *const *Xcol; /* mk_sweep_pose: column r of the solution */
 	const double *const *Xk;   /* mk_sweep_full_reduce: column c of the solution */
@@ -135,6 +136,36 @@ MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 	}
 }
 
+/* Rows (3 r + c) MK_LANES + lane of a block's P J (P y = y - d (d . y),
+ * the condensed operator's projection of a feature row), column i at
+ * i ld, from row `row` of the chunk; lanes past the last triangle are 0. */
+MK_CLONES static void gram_rows(const meshik_model *m, const double *jac, const double *ob, int lanes,
+                                double *PJ, int row, int ld)
+{
+	const size_t ne = m->ne;
+	v4d d[3], valid;
+	for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
+	for (int l = 0; l < MK_LANES; l++) valid[l] = l < lanes ? 1.0 : 0.0;
+	for (size_t i = 0; i < ne; i++)
+		for (int r = 0; r < 3; r++) {
+			const double *J = jac + 9 * i * MK_LANES + 3 * (size_t)r * MK_LANES;
+			v4d y0 = v4_load(J), y1 = v4_load(J + MK_LANES), y2 = v4_load(J + 2 * MK_LANES);
+			v4d dy = d[0] * y0 + d[1] * y1 + d[2] * y2;
+			double *out = PJ + i * (size_t)ld + (size_t)row + 3 * (size_t)r * MK_LANES;
+			v4_store(out, (y0 - d[0] * dy) * valid);
+			v4_store(out + MK_LANES, (y1 - d[1] * dy) * valid);
+			v4_store(out + 2 * MK_LANES, (y2 - d[2] * dy) * valid);
+		}
+}
+
+/* N (upper, column-major) += PJ^T PJ for one chunk of rows. */
+static void flush_gram(const double *PJ, int rows, int ld, int ne, double *N)
+{
+	if (rows == 0) return;
+	const double one = 1.0;
+	dsyrk_("U", "T", &ne, &rows, &one, PJ, &ld, &one, N, &ne);
+}
+
 /* The full iteration's right-hand sides in the nonlinear space, four
  * triangles at a time: Gh^T f (columns 0..2) and Gh^T (df/dw_i) (columns
  * 3 + r ne + i) into the thread's vertex-major rows. */
@@ -142,10 +173,15 @@ MK_CLONES static void full_rhs_blocks(sweep_ctx *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
 	const size_t ne = m->ne, k = x->k;
+	const int ld = 9 * MK_CHUNK;
 	double *acc = thread_acc(x, tid);
 	double *jac = x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each; /* 9 ne vectors */
+	double *PJ = jac + 36 * ne + ld; /* the chunk of rows of P J (full_reduce_blocks' D) */
+	double *N = thread_partial(x, tid) + 1 + ne;
+	int rows = 0;
 	size_t lo, hi;
 	memset(acc, 0, m->nv * k * sizeof(double));
+	if (x->gram) memset(N, 0, ne * ne * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		v4d R[9], S[9], Jr[9], f[9], g[6];
@@ -154,6 +190,14 @@ MK_CLONES static void full_rhs_blocks(sweep_ctx *x, int tid, int n)
 		const double *ob = m->opb + b * 9 * MK_LANES;
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
 		int lanes = (int)(m->nt - b * MK_LANES < MK_LANES ? m->nt - b * MK_LANES : MK_LANES);
+		if (x->gram) {
+			gram_rows(m, jac, ob, lanes, PJ, rows, ld);
+			rows += 9 * MK_LANES;
+			if (rows == ld) {
+				flush_gram(PJ, rows, ld, (int)ne, N);
+				rows = 0;
+			}
+		}
 		for (size_t col = 0; col < k; col++) {
 			int r = col < 3 ? (int)col : (int)((col - 3) / ne);
 			v4d y0, y1, y2;
@@ -172,6 +216,7 @@ MK_CLONES static void full_rhs_blocks(sweep_ctx *x, int tid, int n)
 			}
 		}
 	}
+	if (x->gram) flush_gram(PJ, rows, ld, (int)ne, N);
 }
 
 static void rhs_triangles(void *arg, int tid, int n)
@@ -263,6 +308,14 @@ void mk_sweep_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode,
 void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w)
 {
 	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .k = 3 * (m->ne + 1), .with_jacobian = 1};
+	mk_ws_parallel(ws, rhs_triangles, &x);
+	mk_ws_parallel(ws, rhs_vertices, &x);
+}
+
+void mk_sweep_full_rhs_gram(meshik_workspace *ws, const meshik_model *m, const double *w)
+{
+	sweep_ctx x = {.ws = ws, .m = m, .mode = MESHIK_NONLINEAR, .w = w, .k = 3 * (m->ne + 1), .with_jacobian = 1,
+	               .gram = 1};
 	mk_ws_parallel(ws, rhs_triangles, &x);
 	mk_ws_parallel(ws, rhs_vertices, &x);
 }
@@ -564,6 +617,51 @@ double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_
 		/* upper triangle, column-major: (i, i2) with i <= i2 at i + i2 ne */
 		for (size_t i2 = 0; i2 < ne; i2++)
 			for (size_t i = 0; i <= i2; i++) N[i2 * ne + i] += part[1 + ne + i2 * ne + i];
+	}
+	for (size_t i2 = 0; i2 < ne; i2++)
+		for (size_t i = 0; i < i2; i++) N[i * ne + i2] = N[i2 * ne + i];
+	return E;
+}
+
+/* Thread tid's share of the vertices: its partial N (upper) -= sum_r
+ * Z_r^T C_r over them, C_r = Gh^T J_r the right-hand sides in ws->Bk
+ * (fixed rows 0, as Z's). */
+static void schur_vertices(void *arg, int tid, int n)
+{
+	sweep_ctx *x = arg;
+	const size_t ne = x->m->ne, nv = x->m->nv;
+	const double *C = x->ws->Bk->x;
+	double *N = thread_partial(x, tid) + 1 + ne;
+	size_t lo, hi;
+	mk_split(nv, tid, n, &lo, &hi);
+	for (int r = 0; r < 3; r++)
+		for (size_t i2 = 0; i2 < ne; i2++) {
+			const double *c = C + (3 + (size_t)r * ne + i2) * nv;
+			for (size_t i = 0; i <= i2; i++) {
+				const double *z = x->Xk[3 + (size_t)r * ne + i];
+				double t = 0;
+				for (size_t v = lo; v < hi; v++) t += z[v] * c[v];
+				N[i2 * ne + i] -= t;
+			}
+		}
+}
+
+double mk_sweep_full_schur(meshik_workspace *ws, const meshik_model *m, const double *w, const double *const *X,
+                           double *pos, double *N, double *grad)
+{
+	const size_t ne = m->ne;
+	sweep_ctx x = {.ws = ws, .m = m, .mode = MESHIK_NONLINEAR, .w = w, .Xk = X, .pos = pos, .k = 3 * (ne + 1)};
+	mk_ws_parallel(ws, full_rows, &x);
+	mk_ws_parallel(ws, schur_vertices, &x);
+	/* the energy and the exact gradient at pos (thread partials' first
+	 * 1 + ne values; their N parts stay) */
+	double E = mk_sweep_residual(ws, m, MESHIK_NONLINEAR, w, pos, grad);
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	memset(N, 0, ne * ne * sizeof(double));
+	for (int t = 0; t < n; t++) {
+		const double *part = thread_partial(&x, t) + 1 + ne;
+		for (size_t i2 = 0; i2 < ne; i2++)
+			for (size_t i = 0; i <= i2; i++) N[i2 * ne + i] += part[i2 * ne + i];
 	}
 	for (size_t i2 = 0; i2 < ne; i2++)
 		for (size_t i = 0; i < i2; i++) N[i * ne + i2] = N[i2 * ne + i];
