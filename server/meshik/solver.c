@@ -17,15 +17,18 @@
  *
  * A full iteration also solves for Z = K^{-1} Gh^T J (3 m more columns)
  * and forms N = sum_r D_r^T D_r with D_r = Gh Z_r - P J_r: the Schur
- * complement of the (x, w) normal equations, formed from residuals. N
+ * complement of the (x, w) normal equations (formed as such, sum_r
+ * J_r^T P^T P J_r - Z_r^T C_r, in the nonlinear space with hard handles:
+ * schur_form; from the residuals otherwise). N
  * depends on w and on the handle vertex set only (not on where the
  * handles are), so a drag keeps it. A frame predicts the gradient at (w,
  * the new handles) without a solve (the pose is linear in the handles at
  * fixed w; predicted_step), steps, and solves once at the new weights;
  * more steps follow only if the stopping rule asks. N is refreshed by a full
  * iteration when the handle set changes, when w has moved far from where
- * N was formed, or when a step's actual decrease falls short of the
- * predicted one; a step with a fresh N that increases the energy is
+ * N was formed (not within a cold solve, which forms N once and goes on
+ * with secant-updated steps: cold_keeps_N), or when a step's actual
+ * decrease falls short of the predicted one; a step with a fresh N that increases the energy is
  * halved instead (up to 12 times). In the linear space N is exact for the
  * handle set, so one step lands on the optimum.
  *

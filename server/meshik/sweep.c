@@ -11,7 +11,11 @@
  *     about 12 ne flops per triangle beyond the residual.
  * A full iteration (the Gauss-Newton matrix in w) also solves for
  * Z = K^{-1} Gh^T J, 3 ne more columns (mk_sweep_full_rhs, and
- * mk_sweep_full_reduce for D = Gh Z - P J and N = D^T D through BLAS).
+ * mk_sweep_full_reduce for D = Gh Z - P J and N = D^T D through BLAS). In
+ * the nonlinear space with hard handles N is formed as the Schur
+ * complement instead (mk_sweep_full_rhs_gram sums (P J)^T (P J) where the
+ * right-hand sides are made, mk_sweep_full_schur subtracts Z^T C over
+ * the vertices): no second pass computes J and D over the triangles.
  *
  * The nonlinear space runs four triangles at a time (featblock.h); the
  * scalar loops below serve the linear space, whose features are a blend
