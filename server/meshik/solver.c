@@ -1045,7 +1045,7 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
  * and five steps from uniform weights on both) took longer than the
  * steps it saved (one full iteration and ten steps; README, "Solves at the
  * floor"). N is still refreshed when a step falls short of its predicted
- * decrease (take_step) or does not contract (slow_ratio). With regions the
+ * decrease (take_step) or is twice as long as the one before (slow_ratio). With regions the
  * N of the K ne unknowns goes stale faster and keeps the old rule.
  */
 static int cold_keeps_N(const solve_run *R)
@@ -1055,11 +1055,14 @@ static int cold_keeps_N(const solve_run *R)
 
 /* A cold solve refreshes N when a step is longer than this times the one
  * before: 0.1 (Gauss-Newton's own rate, quadratic near a zero residual)
- * where N is refreshed anyway, 1 (no contraction at all: the secant model
- * has gone wrong) where it is kept (cold_keeps_N). */
+ * where N is refreshed anyway, 2 (the secant model has clearly gone
+ * wrong) where it is kept (cold_keeps_N). Secant steps do not shrink
+ * every time: on the horse with 10 examples and the 12 handles shifted by
+ * one, the fourth step was 1.3x the third; refreshing N there (at 1x)
+ * cost a full iteration, 10x a step, and saved two steps. */
 static double slow_ratio(const solve_run *R)
 {
-	return cold_keeps_N(R) ? 1.0 : 0.1;
+	return cold_keeps_N(R) ? 2.0 : 0.1;
 }
 
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
