@@ -31,7 +31,9 @@ void *mk_big_alloc(size_t bytes)
 {
 	if (bytes < MK_HUGE_PAGE)
 		return malloc(bytes);
-	void *p = aligned_alloc(MK_HUGE_PAGE, bytes);
+	void *p = NULL; /* (posix_memalign: C11's aligned_alloc wants a size that is a multiple of the alignment) */
+	if (posix_memalign(&p, MK_HUGE_PAGE, bytes) != 0)
+		return NULL;
 #ifdef MADV_HUGEPAGE
 	if (p)
 		(void)madvise(p, bytes & ~(MK_HUGE_PAGE - 1), MADV_HUGEPAGE); /* advice: refused, pages stay small */
