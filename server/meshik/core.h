@@ -40,6 +40,8 @@ struct meshik_model {
 	mk_tri_op *op;          /* nt: the condensed operator */
 	cholmod_sparse *M;      /* sum Gh^T Gh, nv x nv, upper triangle stored (stype 1) */
 	cholmod_sparse *Mfull;  /* the same, both triangles (column extraction) */
+	cholmod_factor *Lsym;   /* M's symbolic analysis (ordering, column counts):
+	                           every handle set's, factor.c says why */
 	/* linear space: mean (9 nt) and dfeat (ne columns of 9 nt: f_i - mean) */
 	double *mean, *dfeat;
 	double lin_scale;       /* mean of |f_i - mean|^2: the penalty's unit */
@@ -170,6 +172,16 @@ void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode 
  * value sum |a|^2, with a the residual and D = Gh Z - P J. */
 double mk_sweep_full_reduce(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                             const double *const *X, double *pos, double *N, double *grad);
+/* The nonlinear space's full iteration the Schur way (hard handles):
+ * mk_sweep_full_rhs_gram is mk_sweep_full_rhs, and it also sums the Gram
+ * matrix of P J per thread; after the solve, mk_sweep_full_schur makes
+ * ws->rows and pos as mk_sweep_full_reduce, the energy and the exact
+ * gradient at pos as mk_sweep_residual, and N = sum_r (P J_r)^T (P J_r) -
+ * Z_r^T C_r (C = Gh^T J: K Z = C and Gh^T P = Gh^T make it sum D^T D;
+ * sweep.c says why). Neither fills the weights cache. */
+void mk_sweep_full_rhs_gram(meshik_workspace *ws, const meshik_model *m, const double *w);
+double mk_sweep_full_schur(meshik_workspace *ws, const meshik_model *m, const double *w, const double *const *X,
+                           double *pos, double *N, double *grad);
 
 /* out = a b for row-major 3x3 (out must not alias a or b): the sweeps'
  * inner product, inlined. */
@@ -225,6 +237,11 @@ void mk_nl_tri_jacobian(const meshik_model *m, size_t j, const double R[9], cons
 
 double mk_now_ms(void);
 void mk_cholmod_start(cholmod_common *c);
+/* A buffer of bytes, on 2 MiB transparent huge pages when it is large
+ * (memory.c says when and why); freed with free(). NULL: out of memory. */
+void *mk_big_alloc(size_t bytes);
+/* The same, zeroed (calloc's contract). */
+void *mk_big_calloc(size_t count, size_t size);
 
 /* factor.c: validates a handle set and returns a sorted copy in *sorted
  * (malloc'd). MESHIK_EHANDLES names the offending handle. */

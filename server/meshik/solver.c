@@ -17,15 +17,18 @@
  *
  * A full iteration also solves for Z = K^{-1} Gh^T J (3 m more columns)
  * and forms N = sum_r D_r^T D_r with D_r = Gh Z_r - P J_r: the Schur
- * complement of the (x, w) normal equations, formed from residuals. N
+ * complement of the (x, w) normal equations (formed as such, sum_r
+ * J_r^T P^T P J_r - Z_r^T C_r, in the nonlinear space with hard handles:
+ * schur_form; from the residuals otherwise). N
  * depends on w and on the handle vertex set only (not on where the
  * handles are), so a drag keeps it. A frame predicts the gradient at (w,
  * the new handles) without a solve (the pose is linear in the handles at
  * fixed w; predicted_step), steps, and solves once at the new weights;
  * more steps follow only if the stopping rule asks. N is refreshed by a full
  * iteration when the handle set changes, when w has moved far from where
- * N was formed, or when a step's actual decrease falls short of the
- * predicted one; a step with a fresh N that increases the energy is
+ * N was formed (not within a cold solve, which forms N once and goes on
+ * with secant-updated steps: cold_keeps_N), or when a step's actual
+ * decrease falls short of the predicted one; a step with a fresh N that increases the energy is
  * halved instead (up to 12 times). In the linear space N is exact for the
  * handle set, so one step lands on the optimum.
  *
@@ -690,6 +693,26 @@ static double region_scale(const double *N, size_t nw)
 	return u > 0 && isfinite(u) ? u : 1e-300;
 }
 
+/*
+ * Whether a full iteration forms N as the Schur complement itself, N =
+ * sum_r J_r^T P^T P J_r - Z_r^T C_r (C = Gh^T J, the right-hand sides),
+ * rather than from the residuals D_r = Gh Z_r - P J_r: the nonlinear
+ * space with hard handles. The two are equal (Gh^T P = Gh^T, the fourth
+ * vertex's direction being in Gh's null space, and K Z = C on the free
+ * rows with Z = 0 on the fixed ones); the Gram part is summed in the
+ * right-hand-side pass, where J is already at hand, which saves a second
+ * pass computing J and D over every triangle and column (12 of the horse
+ * full iteration's 30 ms). Its rounding: N is a difference of two terms
+ * up to |J^T P J| in size, so its error is about eps |J^T P J| instead of
+ * eps |N|; N only shapes the steps (the gradient and the energy stay
+ * those of the residuals), and test_cold.c holds the two forms to 1e-10
+ * of |N|.
+ */
+static int schur_form(const meshik_solver *s)
+{
+	return s->opt.mode == MESHIK_NONLINEAR && !s->rg && s->opt.soft_weight == 0;
+}
+
 /* A full iteration at R->w: the exact pose there, the energy, the gradient,
  * and N (stored in the solver with where it was formed). */
 static int full_iteration(solve_run *R)
@@ -697,13 +720,17 @@ static int full_iteration(solve_run *R)
 	meshik_solver *s = R->s;
 	meshik_workspace *ws = R->ws;
 	const size_t ne = R->nw;
+	const int schur = schur_form(s);
 	if (s->rg) mk_rsweep_full_rhs(ws, R->m, s->rg, R->w);
+	else if (schur) mk_sweep_full_rhs_gram(ws, R->m, R->w);
 	else mk_sweep_full_rhs(ws, R->m, s->opt.mode, R->w);
 	int rc = solve_split(R, ws->Bk, ws->Xk, ws->Yk, ws->Ek, ws->kcol);
 	if (rc != MESHIK_OK) return rc;
 	if (s->rg) {
 		R->E = mk_rsweep_full_reduce(ws, R->m, s->rg, R->w, ws->kcol, R->pos, s->N, R->g);
 		if (s->reg_scale == 0) s->reg_scale = region_scale(s->N, ne);
+	} else if (schur) {
+		R->E = mk_sweep_full_schur(ws, R->m, R->w, ws->kcol, R->pos, s->N, R->g);
 	} else {
 		R->E = mk_sweep_full_reduce(ws, R->m, s->opt.mode, R->w, ws->kcol, R->pos, s->N, R->g);
 	}
@@ -1059,6 +1086,35 @@ static double region_drag_lag(const meshik_solver *s)
 	return s->opt.region_drag_lag * sqrt(d2);
 }
 
+/*
+ * A cold solve of the paper's nonlinear space forms N once and goes on with
+ * quasi-Newton steps (the secant updates keep N's curvature current), even
+ * as w moves far: a full iteration costs 3 (ne + 1) columns against a
+ * step's 3, 5x a step on the horse and 8x on the elephant with 10
+ * examples, and refreshing N where w had moved far (three full iterations
+ * and five steps from uniform weights on both) took longer than the
+ * steps it saved (one full iteration and ten steps; README, "Solves at the
+ * floor"). N is still refreshed when a step falls short of its predicted
+ * decrease (take_step) or is twice as long as the one before (slow_ratio). With regions the
+ * N of the K ne unknowns goes stale faster and keeps the old rule.
+ */
+static int cold_keeps_N(const solve_run *R)
+{
+	return R->cold && !R->linear && !R->s->rg;
+}
+
+/* A cold solve refreshes N when a step is longer than this times the one
+ * before: 0.1 (Gauss-Newton's own rate, quadratic near a zero residual)
+ * where N is refreshed anyway, 2 (the secant model has clearly gone
+ * wrong) where it is kept (cold_keeps_N). Secant steps do not shrink
+ * every time: on the horse with 10 examples and the 12 handles shifted by
+ * one, the fourth step was 1.3x the third; refreshing N there (at 1x)
+ * cost a full iteration, 10x a step, and saved two steps. */
+static double slow_ratio(const solve_run *R)
+{
+	return cold_keeps_N(R) ? 2.0 : 0.1;
+}
+
 /* The iteration from s->w; on success R->w / R->pos hold the answer. */
 static int iterate(solve_run *R, int *converged)
 {
@@ -1104,11 +1160,10 @@ static int iterate(solve_run *R, int *converged)
 		}
 		double dec = gn_step(R);
 		double step = norm2(R->dw, ne);
-		if (!just_full && !R->linear && R->cold && step > 0.1 * last_step && slow_refreshes < 2) {
-			/* contracting by less than 10x a step: the kept N no longer
-			 * matches, and a Gauss-Newton step from here would be (twice
-			 * at most: far from a zero residual Gauss-Newton itself
-			 * converges linearly) */
+		if (!just_full && !R->linear && R->cold && step > slow_ratio(R) * last_step && slow_refreshes < 2) {
+			/* contracting too slowly: the kept N no longer matches, and a
+			 * Gauss-Newton step from here would be (twice at most: far
+			 * from a zero residual Gauss-Newton itself converges linearly) */
 			need_full = 1;
 			slow_refreshes++;
 			last_step = INFINITY;
@@ -1129,7 +1184,7 @@ static int iterate(solve_run *R, int *converged)
 		steps++;
 		if (rc != MESHIK_OK || r == RUN_DONE || r == RUN_CAP) return rc;
 		if (r & 0x100) need_full = 1;
-		else if (!R->linear) need_full = far_from_N(R);
+		else if (!R->linear) need_full = !cold_keeps_N(R) && far_from_N(R);
 		fresh = R->linear;
 	}
 }
