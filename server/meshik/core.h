@@ -125,7 +125,8 @@ struct meshik_workspace {
 	double *tri_cache;
 	double *bres;
 	/* the 3-column solve: columns split between up to 3 threads, each with
-	 * its own CHOLMOD common (a common is not shared between threads) */
+	 * its own CHOLMOD common (a common is not shared between threads); B3
+	 * has room for a fourth, a drag frame's pose response (solver.c) */
 	cholmod_dense *B3;
 	cholmod_common tc[3];
 	int tc_started;
@@ -161,6 +162,11 @@ double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *
  * gradient -sum <df/dw_i, residual> (the optimal pose makes it exact). */
 double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                          const double *pos, double *grad);
+/* The same in the nonlinear space, and in the same pass dgrad (ne) = the
+ * change of grad at fixed w when the pose moves by dx (nv, one value a
+ * vertex) times dq[r] in coordinate r: -sum <df/dw_i, Gh (dx dq^T)>. */
+double mk_sweep_residual_dir(meshik_workspace *ws, const meshik_model *m, const double *w, const double *pos,
+                             const double *dx, const double dq[3], double *grad, double *dgrad);
 /* The full iteration's right-hand sides in ws->Bk: columns r = 0..2 as
  * mk_sweep_rhs, column 3 + r ne + i = Gh^T (df/dw_i)_r. */
 void mk_sweep_full_rhs(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w);

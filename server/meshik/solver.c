@@ -380,6 +380,7 @@ typedef struct solve_run {
 	size_t nw;                               /* weight unknowns: s->nw */
 	double *w, *w_new, *g, *g_new, *dw, *tmp, *Nc; /* nw each (Nc: nw x nw) */
 	double *pos, *pos_new;                   /* exact poses at w and w_new */
+	double *resp;                            /* nh: a frame's handle move (predicted_step) */
 	double E;                                /* energy at w */
 	int it, full_its, halvings;
 	double move_per_step;                    /* last step's move / |d|, 0: none yet */
@@ -486,17 +487,44 @@ static int solve_split(solve_run *R, cholmod_dense *B, cholmod_dense **X, cholmo
 }
 
 /* The exact pose at w into pos (one 3-column solve); *move: its largest
- * vertex distance to prev. */
-static int solve_pose(solve_run *R, const double *w, double *pos, const double *prev, double *move)
+ * vertex distance to prev. With resp (a value a handle, in s->hv's order),
+ * a fourth column in the same solve: the pose's response at fixed w to
+ * the handles moving by resp, into dx (nv; the handles' own rows resp). */
+static int solve_pose_resp(solve_run *R, const double *w, double *pos, const double *prev, double *move,
+                           const double *resp, double *dx)
 {
 	meshik_workspace *ws = R->ws;
-	if (R->s->rg) mk_rsweep_rhs(ws, R->m, R->s->rg, w);
-	else mk_sweep_rhs(ws, R->m, R->s->opt.mode, w);
-	const double *col[3];
+	const meshik_solver *s = R->s;
+	const size_t nv = R->m->nv;
+	if (s->rg) mk_rsweep_rhs(ws, R->m, s->rg, w);
+	else mk_sweep_rhs(ws, R->m, s->opt.mode, w);
+	if (resp) {
+		/* -K_fh resp, as set_fixed's constant part */
+		double *b = (double *)ws->B3->x + 3 * nv;
+		const cholmod_sparse *M = R->m->Mfull;
+		const int *Mp = M->p, *Mi = M->i;
+		const double *Mx = M->x;
+		memset(b, 0, nv * sizeof(double));
+		for (size_t h = 0; h < s->nh; h++)
+			for (int q = Mp[s->hv[h]]; q < Mp[s->hv[h] + 1]; q++)
+				if (!ws->fixed[Mi[q]]) b[Mi[q]] -= Mx[q] * resp[h];
+		ws->B3->ncol = 4;
+	}
+	const double *col[4];
 	int rc = solve_split(R, ws->B3, ws->X3, ws->Y3, ws->E3, col);
+	ws->B3->ncol = 3;
 	if (rc != MESHIK_OK) return rc;
 	*move = mk_sweep_pose(ws, R->m, col, pos, prev);
+	if (resp) {
+		for (size_t v = 0; v < nv; v++) dx[v] = ws->fixed[v] ? 0 : col[3][v];
+		for (size_t h = 0; h < s->nh; h++) dx[s->hv[h]] = resp[h];
+	}
 	return MESHIK_OK;
+}
+
+static int solve_pose(solve_run *R, const double *w, double *pos, const double *prev, double *move)
+{
+	return solve_pose_resp(R, w, pos, prev, move, NULL, NULL);
 }
 
 /* The regions' regularisation at W (regions.h), in units of reg_scale. */
@@ -506,17 +534,25 @@ static double region_penalty(const meshik_solver *s, const double *W, double *g,
 	                          s->model->ne, g, N);
 }
 
+/* The soft handles', the penalty's and the regions' part of the energy
+ * and the half gradient at w (added to *E and g). */
+static void extra_terms(const solve_run *R, const double *w, const double *pos, double *E, double *g)
+{
+	const meshik_solver *s = R->s;
+	*E += soft_energy(s, R->ws, pos);
+	for (size_t i = 0; i < R->nw; i++) {
+		*E += s->lambda * w[i] * w[i];
+		g[i] += s->lambda * w[i];
+	}
+	if (s->rg) *E += region_penalty(s, w, g, NULL);
+}
+
 /* Energy and half gradient at w with the exact pose pos. */
 static double evaluate(solve_run *R, const double *w, const double *pos, double *g)
 {
 	const meshik_solver *s = R->s;
 	double E = s->rg ? mk_rsweep_residual(R->ws, R->m, s->rg, w, pos, g) : mk_sweep_residual(R->ws, R->m, s->opt.mode, w, pos, g);
-	E += soft_energy(s, R->ws, pos);
-	for (size_t i = 0; i < R->nw; i++) {
-		E += s->lambda * w[i] * w[i];
-		g[i] += s->lambda * w[i];
-	}
-	if (s->rg) E += region_penalty(s, w, g, NULL);
+	extra_terms(R, w, pos, &E, g);
 	return E;
 }
 
@@ -651,7 +687,8 @@ static void keep_handle_rows(solve_run *R)
  * last solve's, g_last, without a solve: moving the handles by D at fixed
  * w changes the pose by (D; -K_ff^{-1} K_fh D), so the gradient -C^T x
  * changes by A D = -C_h^T D + Z^T (K_fh D). Exact at w_N, where A was
- * formed. */
+ * formed, and along the last frame's handle move at its weights
+ * (update_handle_rows). */
 static void predicted_gradient(const solve_run *R, double *g)
 {
 	const meshik_solver *s = R->s;
@@ -662,6 +699,71 @@ static void predicted_gradient(const solve_run *R, double *g)
 			const double *a = s->dgdh + (3 * h + (size_t)r) * ne;
 			double D = s->hp[3 * h + (size_t)r] - s->hp_last[3 * h + (size_t)r];
 			for (size_t i = 0; i < ne; i++) g[i] += a[i] * D;
+		}
+}
+
+/*
+ * The handles' move since the last solve, D (nh x 3, hp - hp_last), as its
+ * best rank-one part p dq^T: dq the unit top eigenvector of D^T D (power
+ * iteration), p = D dq. Exact when one handle moves, or all move one
+ * way. Returns |p|^2 (0: nothing moved).
+ */
+static double handle_move_direction(const meshik_solver *s, double *p, double dq[3])
+{
+	double M[9] = {0};
+	size_t top = 0;
+	double top2 = -1;
+	for (size_t h = 0; h < s->nh; h++) {
+		const double *a = s->hp + 3 * h, *b = s->hp_last + 3 * h;
+		double d[3] = {a[0] - b[0], a[1] - b[1], a[2] - b[2]}, d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+		for (int r = 0; r < 3; r++)
+			for (int c = 0; c < 3; c++) M[3 * r + c] += d[r] * d[c];
+		if (d2 > top2) { top2 = d2; top = h; }
+	}
+	if (!(top2 > 0)) return 0;
+	for (int r = 0; r < 3; r++) dq[r] = s->hp[3 * top + r] - s->hp_last[3 * top + r];
+	for (int it = 0; it < 40; it++) {
+		double y[3], n = 0;
+		for (int r = 0; r < 3; r++) {
+			y[r] = M[3 * r] * dq[0] + M[3 * r + 1] * dq[1] + M[3 * r + 2] * dq[2];
+			n += y[r] * y[r];
+		}
+		if (!(n > 0)) return 0;
+		n = sqrt(n);
+		for (int r = 0; r < 3; r++) dq[r] = y[r] / n;
+	}
+	double pp = 0;
+	for (size_t h = 0; h < s->nh; h++) {
+		const double *a = s->hp + 3 * h, *b = s->hp_last + 3 * h;
+		p[h] = (a[0] - b[0]) * dq[0] + (a[1] - b[1]) * dq[1] + (a[2] - b[2]) * dq[2];
+		pp += p[h] * p[h];
+	}
+	return pp;
+}
+
+/*
+ * A frame measured A's column along p dq^T exactly at the weights it
+ * solved at (da: the gradient's change per unit of it, from the pose
+ * response): the rank-one (Broyden) update makes A agree there, so that
+ * the next frame's prediction along the same drag is exact from where it
+ * starts, not only at w_N. A's other directions stay as they were.
+ */
+static void update_handle_rows(meshik_solver *s, const double *p, const double dq[3], double pp, const double *da,
+                               double *u, size_t ne)
+{
+	for (size_t i = 0; i < ne; i++) u[i] = da[i];
+	for (size_t h = 0; h < s->nh; h++)
+		for (int r = 0; r < 3; r++) {
+			const double *a = s->dgdh + (3 * h + (size_t)r) * ne;
+			double c = p[h] * dq[r];
+			for (size_t i = 0; i < ne; i++) u[i] -= a[i] * c;
+		}
+	for (size_t i = 0; i < ne; i++)
+		if (!isfinite(u[i])) return;
+	for (size_t h = 0; h < s->nh; h++)
+		for (int r = 0; r < 3; r++) {
+			double *a = s->dgdh + (3 * h + (size_t)r) * ne, c = p[h] * dq[r] / pp;
+			for (size_t i = 0; i < ne; i++) a[i] += u[i] * c;
 		}
 }
 
@@ -981,13 +1083,22 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	double dec = gn_step(R);
 	if (step_move_estimate(s, R->dw, ne, 0) <= pre_step_strictness(R, 0) * tol || max_abs(R->dw, ne, 0) == 0)
 		return MESHIK_OK;
-	double t0 = mk_now_ms(), move;
+	double t0 = mk_now_ms(), move, dq[3];
 	for (size_t i = 0; i < ne; i++) R->w_new[i] = R->w[i] + R->dw[i];
-	int rc = solve_pose(R, R->w_new, R->pos_new, s->pos, &move);
+	/* the pose's response to this frame's handle move, in the same solve */
+	double pp = handle_move_direction(s, R->resp, dq);
+	int rc = solve_pose_resp(R, R->w_new, R->pos_new, s->pos, &move, pp > 0 ? R->resp : NULL, R->ws->rows);
 	if (rc != MESHIK_OK) return rc;
 	R->it++;
 	*taken = 1;
-	double E_new = evaluate(R, R->w_new, R->pos_new, R->g_new);
+	double E_new;
+	if (pp > 0) {
+		E_new = mk_sweep_residual_dir(R->ws, R->m, R->w_new, R->pos_new, R->ws->rows, dq, R->g_new, R->tmp);
+		update_handle_rows(s, R->resp, dq, pp, R->tmp, R->Nc, ne);
+		extra_terms(R, R->w_new, R->pos_new, &E_new, R->g_new);
+	} else {
+		E_new = evaluate(R, R->w_new, R->pos_new, R->g_new);
+	}
 	R->iter_ms[R->it - 1] = mk_now_ms() - t0;
 	if (!isfinite(E_new)) return meshik_fail(R->err, MESHIK_ENUMERIC, "the energy is not finite");
 	/* the step's own move (the pose also moved with the handles): exact at
@@ -1240,11 +1351,11 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 	}
 	set_fixed(s, ws);
 	size_t cap = (size_t)s->opt.max_iterations;
-	double *buf = malloc((6 * ne + ne * ne + cap) * sizeof(double));
+	double *buf = malloc((6 * ne + ne * ne + cap + s->nh) * sizeof(double));
 	if (!buf) return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	solve_run R = {.s = s, .ws = ws, .m = m, .linear = s->opt.mode == MESHIK_LINEAR, .nw = ne, .err = err};
 	R.w = buf; R.w_new = buf + ne; R.g = buf + 2 * ne; R.g_new = buf + 3 * ne; R.dw = buf + 4 * ne;
-	R.tmp = buf + 5 * ne; R.Nc = buf + 6 * ne; R.iter_ms = R.Nc + ne * ne;
+	R.tmp = buf + 5 * ne; R.Nc = buf + 6 * ne; R.iter_ms = R.Nc + ne * ne; R.resp = R.iter_ms + cap;
 	R.pos = ws->pos[0]; R.pos_new = ws->pos[1];
 	memcpy(R.w, s->rg ? s->W : s->w, ne * sizeof(double));
 	int converged = 0;

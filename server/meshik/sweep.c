@@ -60,6 +60,8 @@ typedef struct sweep_ctx {
 	int cached;        /* the weights cache holds w: read it, no exp */
 	const double *const *Xcol; /* mk_sweep_pose: column r of the solution */
 	const double *const *Xk;   /* mk_sweep_full_reduce: column c of the solution */
+	const double *dx;          /* mk_sweep_residual_dir: the pose response (nv) */
+	double dq[3];              /* and its direction in x, y, z */
 } sweep_ctx;
 
 static double *thread_acc(const sweep_ctx *x, int tid)
@@ -305,21 +307,62 @@ double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *
 
 /* --- energy and gradient at an exact pose --------------------------------- */
 
+/* A = R^T res and q = Jr^T axial(A S^T) of v4_nl_block_gradient, the
+ * parts that do not depend on the example. */
+MK_INLINE void block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr[9], const v4d res[9], v4d A[9],
+                                    v4d q[3])
+{
+	v4d M[9];
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++)
+			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++)
+			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
+	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+}
+
+/* v4_nl_block_gradient for two residuals at once (res into acc, res2 into
+ * acc2): the example data is read once for both. */
+MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],
+                               const v4d res[9], const v4d res2[9], double *acc, double *acc2)
+{
+	v4d A[9], q[3], A2[9], q2[3];
+	block_gradient_parts(R, S, Jr, res, A, q);
+	block_gradient_parts(R, S, Jr, res2, A2, q2);
+	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
+	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
+		v4d r0 = v4_load(rec), r1 = v4_load(rec + MK_LANES), r2 = v4_load(rec + 2 * MK_LANES);
+		v4d s = r0 * q[0] + r1 * q[1] + r2 * q[2], s2 = r0 * q2[0] + r1 * q2[1] + r2 * q2[2];
+		for (int d = 0; d < 9; d++) {
+			v4d sd = v4_load(rec + (3 + d) * MK_LANES);
+			s += sd * A[d];
+			s2 += sd * A2[d];
+		}
+		v4_store(acc + 4 * i, v4_load(acc + 4 * i) - s);
+		v4_store(acc2 + 4 * i, v4_load(acc2 + 4 * i) - s2);
+	}
+}
+
 /* The gradient sweep of the nonlinear space, four triangles at a time
- * (lanes past the last triangle add nothing). */
-MK_CLONES static void residual_blocks(sweep_ctx *x, int tid, int n)
+ * (lanes past the last triangle add nothing). With `dir` (a constant in
+ * both callers), also the gradient's change along the pose response
+ * x->dx (ws: mk_sweep_residual_dir) into the thread's second sums. */
+MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 {
 	const meshik_model *m = x->m;
 	const size_t ne = m->ne;
-	double *part = thread_partial(x, tid), *grad = part + 1;
-	double *acc = x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each; /* 4 per example */
+	double *part = thread_partial(x, tid), *grad = part + 1, *dgrad = grad + ne;
+	double *acc = x->ws->tri_buf + (size_t)tid * x->ws->tri_buf_each; /* 4 per example (8 with dir) */
+	double *acc2 = acc + 4 * ne;
 	v4d E = v4_set1(0);
 	size_t lo, hi;
-	memset(acc, 0, 4 * ne * sizeof(double));
+	memset(acc, 0, (dir ? 8 : 4) * ne * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		const double *ob = m->opb + b * 9 * MK_LANES;
-		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid;
+		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid, de1, de2;
 		v4_nl_block(m, b, x->w, R, S, Jr, f, x->cached ? x->ws->tri_cache + b * 7 * MK_LANES : NULL, x->cached);
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
 		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
@@ -333,6 +376,10 @@ MK_CLONES static void residual_blocks(sweep_ctx *x, int tid, int n)
 				e2[r][l] = p2[r] - p0[r];
 			}
 			valid[l] = j < m->nt ? 1.0 : 0.0;
+			if (dir) {
+				de1[l] = x->dx[t[1]] - x->dx[t[0]];
+				de2[l] = x->dx[t[2]] - x->dx[t[0]];
+			}
 		}
 		for (int r = 0; r < 3; r++) {
 			v4d df = d[0] * f[3 * r] + d[1] * f[3 * r + 1] + d[2] * f[3 * r + 2];
@@ -342,17 +389,35 @@ MK_CLONES static void residual_blocks(sweep_ctx *x, int tid, int n)
 				E += res[3 * r + q] * res[3 * r + q];
 			}
 		}
-		v4_nl_block_gradient(m, b, R, S, Jr, res, acc);
+		if (dir) {
+			/* the residual's change at fixed w: Gh dx along the direction */
+			v4d res2[9];
+			for (int q = 0; q < 3; q++) {
+				v4d gq = (g[2 * q] * de1 + g[2 * q + 1] * de2) * valid;
+				for (int r = 0; r < 3; r++) res2[3 * r + q] = v4_set1(x->dq[r]) * gq;
+			}
+			block_gradient2(m, b, R, S, Jr, res, res2, acc, acc2);
+		} else {
+			v4_nl_block_gradient(m, b, R, S, Jr, res, acc);
+		}
 	}
 	part[0] = E[0] + E[1] + E[2] + E[3];
 	for (size_t i = 0; i < ne; i++) grad[i] = acc[4 * i] + acc[4 * i + 1] + acc[4 * i + 2] + acc[4 * i + 3];
+	if (dir)
+		for (size_t i = 0; i < ne; i++)
+			dgrad[i] = acc2[4 * i] + acc2[4 * i + 1] + acc2[4 * i + 2] + acc2[4 * i + 3];
 }
+
+MK_CLONES static void residual_blocks(sweep_ctx *x, int tid, int n) { residual_blocks_any(x, tid, n, 0); }
+
+MK_CLONES static void residual_blocks_dir(sweep_ctx *x, int tid, int n) { residual_blocks_any(x, tid, n, 1); }
 
 static void residual_triangles(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
 	if (x->mode == MESHIK_NONLINEAR) {
-		residual_blocks(x, tid, n);
+		if (x->dx) residual_blocks_dir(x, tid, n);
+		else residual_blocks(x, tid, n);
 		return;
 	}
 	const meshik_model *m = x->m;
@@ -383,21 +448,37 @@ static void residual_triangles(void *arg, int tid, int n)
 	part[0] = E;
 }
 
+static double residual_sum(meshik_workspace *ws, const meshik_model *m, sweep_ctx *x, double *grad, double *dgrad)
+{
+	x->cached = mk_ws_cache_holds(ws, m, x->mode, x->w);
+	mk_ws_parallel(ws, residual_triangles, x);
+	int n = ws->use < ws->threads ? ws->use : ws->threads;
+	double E = 0;
+	memset(grad, 0, m->ne * sizeof(double));
+	if (dgrad) memset(dgrad, 0, m->ne * sizeof(double));
+	for (int t = 0; t < n; t++) {
+		const double *part = thread_partial(x, t);
+		E += part[0];
+		for (size_t i = 0; i < m->ne; i++) grad[i] += part[1 + i];
+		if (dgrad)
+			for (size_t i = 0; i < m->ne; i++) dgrad[i] += part[1 + m->ne + i];
+	}
+	return E;
+}
+
 double mk_sweep_residual(meshik_workspace *ws, const meshik_model *m, meshik_mode mode, const double *w,
                          const double *pos, double *grad)
 {
 	sweep_ctx x = {.ws = ws, .m = m, .mode = mode, .w = w, .pos = (double *)pos};
-	x.cached = mk_ws_cache_holds(ws, m, mode, w);
-	mk_ws_parallel(ws, residual_triangles, &x);
-	int n = ws->use < ws->threads ? ws->use : ws->threads;
-	double E = 0;
-	memset(grad, 0, m->ne * sizeof(double));
-	for (int t = 0; t < n; t++) {
-		const double *part = thread_partial(&x, t);
-		E += part[0];
-		for (size_t i = 0; i < m->ne; i++) grad[i] += part[1 + i];
-	}
-	return E;
+	return residual_sum(ws, m, &x, grad, NULL);
+}
+
+double mk_sweep_residual_dir(meshik_workspace *ws, const meshik_model *m, const double *w, const double *pos,
+                             const double *dx, const double dq[3], double *grad, double *dgrad)
+{
+	sweep_ctx x = {.ws = ws, .m = m, .mode = MESHIK_NONLINEAR, .w = w, .pos = (double *)pos, .dx = dx,
+	               .dq = {dq[0], dq[1], dq[2]}};
+	return residual_sum(ws, m, &x, grad, dgrad);
 }
 
 /* --- the full iteration's reduced system ---------------------------------- */

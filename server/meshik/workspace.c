@@ -283,6 +283,7 @@ size_t meshik_workspace_memory_bytes(const meshik_workspace *ws) { return ws ? w
 static void shape_blocks(meshik_workspace *ws, const meshik_model *m, size_t nw)
 {
 	ws->B3->nrow = ws->B3->d = m->nv;
+	ws->B3->ncol = 3; /* 4 while a frame solves for its pose response too */
 	ws->Bk->nrow = ws->Bk->d = m->nv;
 	ws->Bk->ncol = 3 * (nw + 1);
 }
@@ -330,7 +331,7 @@ int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
 			mk_cholmod_start(&ws->tc[t]);
 			ws->tc_started |= 1 << t;
 		}
-	ws->B3 = cholmod_allocate_dense(nv, 3, nv, CHOLMOD_REAL, &ws->c);
+	ws->B3 = cholmod_allocate_dense(nv, 4, nv, CHOLMOD_REAL, &ws->c);
 	ws->Bk = cholmod_allocate_dense(nv, k, nv, CHOLMOD_REAL, &ws->c);
 	if (!ws->acc || !ws->rows || !ws->pos[0] || !ws->pos[1] || !ws->bfix || !ws->cval || !ws->fixed || !ws->tri_buf ||
 	    !ws->partial || !ws->B3 || !ws->Bk || !ws->cache_w || !ws->tri_cache || !ws->bres || !ws->kcol) {
@@ -340,7 +341,7 @@ int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
 	ws->cap_nv = nv; ws->cap_nt = nt; ws->cap_ne = ne; ws->cap_k = k;
 	shape_blocks(ws, m, nw);
 	ws->bytes = sizeof *ws + ((size_t)T * nv * k + nv * k + 12 * nv + (size_t)T * each +
-	                          (size_t)T * (2 + ne + ne * ne) + ne + 9 * (nt + MK_LANES) + 3 * nv) * sizeof(double) + nv +
+	                          (size_t)T * (2 + ne + ne * ne) + ne + 9 * (nt + MK_LANES) + 4 * nv) * sizeof(double) + nv +
 	            2 * (size_t)(3 + k) * nv * sizeof(double) * 2;
 	return 0;
 }
