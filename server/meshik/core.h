@@ -116,8 +116,9 @@ struct meshik_workspace {
 	/* The weights' side of the last right-hand-side sweep, for the sweeps
 	 * that follow at the same weights (the next frame's first solve needs
 	 * no sweep): Gh^T f (3 nv, interleaved), and for the gradient sweep
-	 * f itself (9 per triangle) in the linear space, v and the exp
-	 * coefficients (7 per triangle, in blocks) in the nonlinear one. Valid for (cache_model,
+	 * f itself (9 per triangle) in the linear space, v, the exp
+	 * coefficients and S (16 per triangle, in blocks; regions: 7, no S) in
+	 * the nonlinear one. Valid for (cache_model,
 	 * cache_mode, cache_w); the model is retained. */
 	meshik_model *cache_model;
 	int cache_mode;

@@ -323,8 +323,9 @@ int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
 	ws->tri_buf_each = each;
 	ws->cache_w = malloc(ne * sizeof(double));
 	ws->kcol = malloc(k * sizeof *ws->kcol);
-	/* linear: f (9 per triangle); nonlinear: v and the exp coefficients (7 per lane of a block) */
-	ws->tri_cache = malloc(9 * (nt + MK_LANES) * sizeof(double));
+	/* linear: f (9 per triangle); nonlinear: v, the exp coefficients and
+	 * S (sweep.c: 16 per lane of a block; regsweep.c: 7) */
+	ws->tri_cache = malloc(16 * (nt + MK_LANES) * sizeof(double));
 	ws->bres = malloc(3 * nv * sizeof(double));
 	for (int t = 0; t < 3; t++)
 		if (!(ws->tc_started & (1 << t))) {
@@ -341,7 +342,7 @@ int mk_ws_reserve_nw(meshik_workspace *ws, const meshik_model *m, size_t nw)
 	ws->cap_nv = nv; ws->cap_nt = nt; ws->cap_ne = ne; ws->cap_k = k;
 	shape_blocks(ws, m, nw);
 	ws->bytes = sizeof *ws + ((size_t)T * nv * k + nv * k + 12 * nv + (size_t)T * each +
-	                          (size_t)T * (2 + ne + ne * ne) + ne + 9 * (nt + MK_LANES) + 4 * nv) * sizeof(double) + nv +
+	                          (size_t)T * (2 + ne + ne * ne) + ne + 16 * (nt + MK_LANES) + 4 * nv) * sizeof(double) + nv +
 	            2 * (size_t)(3 + k) * nv * sizeof(double) * 2;
 	return 0;
 }
