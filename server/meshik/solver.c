@@ -22,7 +22,10 @@
  * handles are), so a drag keeps it. A frame predicts the gradient at (w,
  * the new handles) without a solve (the pose is linear in the handles at
  * fixed w; predicted_step), steps, and solves once at the new weights;
- * more steps follow only if the stopping rule asks. N is refreshed by a full
+ * more steps follow only if the stopping rule asks. That solve has a
+ * fourth column, the pose's response to the frame's handle move, and the
+ * gradient pass after it the gradient's change along it, which keeps the
+ * prediction exact along the drag (update_handle_rows). N is refreshed by a full
  * iteration when the handle set changes, when w has moved far from where
  * N was formed, or when a step's actual decrease falls short of the
  * predicted one; a step with a fresh N that increases the energy is

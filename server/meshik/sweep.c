@@ -342,14 +342,21 @@ MK_INLINE void block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr
 	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 }
 
-/* v4_nl_block_gradient for two residuals at once (res into acc, res2 into
- * acc2): the example data is read once for both. */
+/* v4_nl_block_gradient for res into acc and, in the same loop over the
+ * examples (their data read once), for the rank-one residual
+ * res2[3 r + c] = dq[r] gq[c] into acc2: its A = R^T res2 is u gq^T with
+ * u = R^T dq, and the axial part of A S^T is (S gq) x u. */
 MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],
-                               const v4d res[9], const v4d res2[9], double *acc, double *acc2)
+                               const v4d res[9], const double dq[3], const v4d gq[3], double *acc, double *acc2)
 {
-	v4d A[9], q[3], A2[9], q2[3];
+	v4d A[9], q[3], A2[9], q2[3], u[3], sg[3];
 	block_gradient_parts(R, S, Jr, res, A, q);
-	block_gradient_parts(R, S, Jr, res2, A2, q2);
+	for (int a = 0; a < 3; a++) u[a] = R[a] * dq[0] + R[3 + a] * dq[1] + R[6 + a] * dq[2];
+	for (int b = 0; b < 3; b++) sg[b] = S[3 * b] * gq[0] + S[3 * b + 1] * gq[1] + S[3 * b + 2] * gq[2];
+	for (int a = 0; a < 3; a++)
+		for (int b = 0; b < 3; b++) A2[3 * a + b] = u[a] * gq[b];
+	v4d ax[3] = {sg[1] * u[2] - sg[2] * u[1], sg[2] * u[0] - sg[0] * u[2], sg[0] * u[1] - sg[1] * u[0]};
+	for (int d = 0; d < 3; d++) q2[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
 	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
 		v4d r0 = v4_load(rec), r1 = v4_load(rec + MK_LANES), r2 = v4_load(rec + 2 * MK_LANES);
@@ -410,13 +417,10 @@ MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 			}
 		}
 		if (dir) {
-			/* the residual's change at fixed w: Gh dx along the direction */
-			v4d res2[9];
-			for (int q = 0; q < 3; q++) {
-				v4d gq = (g[2 * q] * de1 + g[2 * q + 1] * de2) * valid;
-				for (int r = 0; r < 3; r++) res2[3 * r + q] = v4_set1(x->dq[r]) * gq;
-			}
-			block_gradient2(m, b, R, S, Jr, res, res2, acc, acc2);
+			/* the residual's change at fixed w: Gh dx (gq) times dq */
+			v4d gq[3];
+			for (int q = 0; q < 3; q++) gq[q] = (g[2 * q] * de1 + g[2 * q + 1] * de2) * valid;
+			block_gradient2(m, b, R, S, Jr, res, x->dq, gq, acc, acc2);
 		} else {
 			v4_nl_block_gradient(m, b, R, S, Jr, res, acc);
 		}
