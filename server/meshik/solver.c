@@ -89,6 +89,8 @@ struct meshik_solver {
 	size_t nh_N;
 	double *dgdh;      /* A: nh_N x 3 ne, handle k's coordinate r at (3 k + r) ne */
 	int dgdh_valid;
+	double step_scale; /* the next predicted step's scale (predicted_step); */
+	int step_scale_valid; /* 0: none (1), as after a full iteration */
 	meshik_workspace *own_ws; /* meshik_solver_solve's, created on first use */
 	/* regions (regions.h, opt.regions >= 2): the unknowns are W (nw = K ne)
 	 * and w is their area-weighted mean; N, w_N and ztop are sized nw */
@@ -1086,6 +1088,10 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	double dec = gn_step(R);
 	if (step_move_estimate(s, R->dw, ne, 0) <= pre_step_strictness(R, 0) * tol || max_abs(R->dw, ne, 0) == 0)
 		return MESHIK_OK;
+	if (s->step_scale_valid) {
+		for (size_t i = 0; i < ne; i++) R->dw[i] *= s->step_scale;
+		dec = predicted_decrease(R, R->dw);
+	}
 	double t0 = mk_now_ms(), move, dq[3];
 	for (size_t i = 0; i < ne; i++) R->w_new[i] = R->w[i] + R->dw[i];
 	/* the pose's response to this frame's handle move, in the same solve */
@@ -1114,6 +1120,20 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
 	if (small_spd_solve(R->Nc, R->g_new, R->tmp, ne) == 0)
 		for (size_t i = 0; i < ne; i++) dec_next -= R->g_new[i] * R->tmp[i];
 	*disagree = !(dec_next <= 0.25 * dec);
+	{
+		/* along d the energy's curvature was 1/t of N's (the secant of the
+		 * directional derivatives at both ends); the next frame's step is
+		 * scaled by t (the curvature along a drag changes smoothly, and
+		 * the secant update of N lags a frame behind it) */
+		double gd = 0, dgd = 0;
+		for (size_t i = 0; i < ne; i++) {
+			gd += R->g[i] * R->dw[i];
+			dgd += (R->g[i] - R->g_new[i]) * R->dw[i];
+		}
+		double t = gd / dgd, scale = (s->step_scale_valid ? s->step_scale : 1.0) * t;
+		s->step_scale_valid = dgd < 0 && t > 0.8 && t < 1.25 && scale > 0.8 && scale < 1.25;
+		s->step_scale = scale;
+	}
 	if (!*disagree) secant_update(R);
 	swap_ptr(&R->w, &R->w_new);
 	swap_ptr(&R->pos, &R->pos_new);
@@ -1160,6 +1180,7 @@ static int iterate(solve_run *R, int *converged)
 			double t0 = mk_now_ms();
 			rc = full_iteration(R);
 			if (rc != MESHIK_OK) return rc;
+			s->step_scale_valid = 0; /* a fresh N: no lag to correct */
 			R->it++;
 			R->iter_ms[R->it - 1] = mk_now_ms() - t0;
 			need_full = 0;
