@@ -1,6 +1,9 @@
 /*
  * reduced.c - MeshIK in a reduced model's subspace: Gauss-Newton in the
- * weights w, each q the exact constrained optimum for its w.
+ * weights w, each q the exact constrained optimum for its w. Here q has
+ * the energy's nqe numbers a coordinate (the bones' and the examples'
+ * detail columns, reduced.h); only the pose (projected_q, x = M q) uses
+ * the bones' nq.
  *
  * Handles are hard constraints A q_r = x_h,r on the subspace (A: the rows
  * phi_h of the handle vertices). Per handle set, once: the SVD of A gives
@@ -82,8 +85,8 @@ void mk_reduced_handles_free(mk_reduced_handles *h)
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h)
 {
 	if (!h) return 0;
-	const size_t nq = h->r->nq;
-	return sizeof *h + h->nh * sizeof(uint32_t) + (nq * h->nh + nq * nq) * sizeof(double) +
+	const size_t nq = h->r->nq, nqe = h->r->nqe;
+	return sizeof *h + h->nh * sizeof(uint32_t) + (nqe * h->nh + nqe * nqe) * sizeof(double) +
 	       (h->pg ? (3 * nq * h->nh + h->nc * h->nc + 3 * h->nh * h->r->np) * sizeof(double) : 0);
 }
 
@@ -124,10 +127,10 @@ static void gemm_skinny(size_t m, size_t n, size_t k, double alpha, const double
 	gemm_skinny_ld(m, n, k, alpha, A, B, k, beta, C);
 }
 
-/* A (nh x nq, column-major) of the handle rows. */
-static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t nh)
+/* A (nh x nq, column-major) of the handle rows: nq = r->nq (the pose's
+ * columns) or r->nqe (the energy's, with the detail columns). */
+static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t nh, size_t nq)
 {
-	const size_t nq = r->nq;
 	double *A = calloc(nh * nq, sizeof(double));
 	if (!A) return NULL;
 	for (size_t i = 0; i < nh; i++) {
@@ -137,6 +140,13 @@ static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t n
 			if (b == UINT32_MAX) continue;
 			for (int k = 0; k < 4; k++) A[i + nh * (4 * (size_t)b + (size_t)k)] += r->iw[4 * hv[i] + s] * (k < 3 ? p[k] : 1.0);
 		}
+		for (int s = 0; s < 4 && nq > r->nq; s++) { /* the detail columns (reduced.h) */
+			uint32_t b = r->ib[4 * hv[i] + s];
+			if (b == UINT32_MAX) continue;
+			const size_t de = 3 * r->model->ne, c0 = r->nq + de * r->bpart[b];
+			const double *d = r->ddet + de * hv[i];
+			for (size_t k = 0; k < de; k++) A[i + nh * (c0 + k)] += r->iw[4 * hv[i] + s] * d[k];
+		}
 	}
 	return A;
 }
@@ -145,8 +155,8 @@ static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t n
 static int build_handles(mk_reduced_handles *h, meshik_error *err)
 {
 	const meshik_reduced *r = h->r;
-	const size_t nq = r->nq, nh = h->nh, mn = nh < nq ? nh : nq;
-	double *A = handle_rows(r, h->hv, nh);
+	const size_t nq = r->nqe, nh = h->nh, mn = nh < nq ? nh : nq;
+	double *A = handle_rows(r, h->hv, nh, nq);
 	double *s = malloc(mn * sizeof(double)), *U = malloc(nh * mn * sizeof(double));
 	double *VT = malloc(nq * nq * sizeof(double));
 	h->pinv = calloc(nq * nh, sizeof(double));
@@ -277,7 +287,7 @@ static int build_projected(mk_reduced_handles *h, meshik_error *err)
 	h->pg = 0;
 	if (nh > nq || nh > MK_PG_MAX_HANDLES || !r->fac) return MESHIK_OK;
 	double *U = green_functions(r, h->hv, nh);
-	h->A = handle_rows(r, h->hv, nh);
+	h->A = handle_rows(r, h->hv, nh, nq);
 	h->Th = malloc(nq * nh * sizeof(double));
 	h->Ci = malloc(nc * nc * sizeof(double));
 	h->Hy = calloc(3 * nh * np, sizeof(double));
@@ -359,7 +369,7 @@ static int same_handles(const mk_reduced_handles *h, const meshik_reduced *r, co
 static void handle_offsets(const mk_reduced_handles *h, const double *hp, double *qh, double *tmp)
 {
 	const meshik_reduced *r = h->r;
-	const size_t nq = r->nq, nh = h->nh;
+	const size_t nq = r->nqe, nh = h->nh;
 	double *xh = tmp, *q0 = xh + 3 * nh, *t = q0 + 3 * nq;
 	for (size_t k = 0; k < nh; k++)
 		for (int c = 0; c < 3; c++) xh[(size_t)c * nh + k] = hp[3 * k + c];
@@ -451,6 +461,36 @@ static inline __attribute__((always_inline)) void mul_sym3(const double *Q, cons
 	for (int i = 0; i < 3; i++) out[i] = Q[3 * i] * a[0] + Q[3 * i + 1] * a[1] + Q[3 * i + 2] * a[2];
 }
 
+/* Proxy g's share of the triangles' own features (reduced.h, fdet) in
+ * the constant energy, gq and NQ: with u = sum_k w_k U_gk, 2 F . u, then
+ * F . U_gi + J_i . u and J_i . U_gk + U_gi . J_k. */
+static inline __attribute__((always_inline)) void feature_detail_sums(const meshik_reduced *r, size_t g,
+                                                                      const double *w, const double F[9],
+                                                                      const double *J, size_t ne, double *Ec,
+                                                                      double *gq, double *NQ)
+{
+	const size_t NE = r->model->ne;
+	const double *U = r->fU + g * 9 * NE;
+	double u[9] = {0};
+	for (size_t k = 0; k < NE; k++)
+		for (int d = 0; d < 9; d++) u[d] += w[k] * U[9 * k + d];
+	double e = 0;
+	for (int d = 0; d < 9; d++) e += F[d] * u[d];
+	*Ec += 2 * e;
+	for (size_t i = 0; i < ne; i++) {
+		const double *Ji = J + 9 * i, *Ui = U + 9 * i;
+		double x = 0;
+		for (int d = 0; d < 9; d++) x += F[d] * Ui[d] + Ji[d] * u[d];
+		gq[i] += x;
+		for (size_t k = 0; k <= i; k++) {
+			const double *Jk = J + 9 * k, *Uk = U + 9 * k;
+			double y = 0;
+			for (int d = 0; d < 9; d++) y += Ji[d] * Uk[d] + Ui[d] * Jk[d];
+			NQ[i * ne + k] += y;
+		}
+	}
+}
+
 /* The proxies' sums of an evaluation, in chunks of proxies: chunk c sums
  * proxies g0 .. g1-1 into its own partial (eval_part doubles: Rb, gq, NQ,
  * the constant energy, then its scratch), and the partials are added in
@@ -511,6 +551,19 @@ MK_RED_CLONES static void eval_chunk(void *arg, size_t chunk)
 				for (size_t col = 0; col < ncol; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
 			}
 		}
+		if (r->fdet) feature_detail_sums(r, g, w, F, J, ne, &Econst, gq, NQ);
+		/* the detail columns' rows, by the proxy's parts */
+		const size_t de = 3 * r->model->ne;
+		for (size_t q = r->pdoff ? r->pdoff[g] : 0; r->nd && q < r->pdoff[g + 1]; q++) {
+			const double *cd = r->pCd + 3 * de * q;
+			double *rows = Rb + (r->nq + de * r->pdpart[q]) * cols;
+			const double *m0 = Mg, *m1 = Mg + cols, *m2 = Mg + 2 * cols;
+			for (size_t k = 0; k < de; k++) {
+				double *row = rows + k * cols;
+				const double c0 = cd[3 * k], c1 = cd[3 * k + 1], c2 = cd[3 * k + 2];
+				for (size_t col = 0; col < ncol; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
+			}
+		}
 	}
 	*Ec = Econst;
 }
@@ -522,6 +575,35 @@ static void ycol_chunk(void *arg, size_t c)
 {
 	const ycol_job *J = arg;
 	gemm_skinny(J->nq, 3, J->nq, 1, J->S, J->RbC + 3 * c * J->nq, 0, J->Y + 3 * c * J->nq);
+}
+
+/* The triangles' own features' terms that do not go by proxy (reduced.h,
+ * fdet): sum_k w_k Delta_k into b, Delta_i into beta_i, w^T W w into the
+ * constant energy, W w into gq and W into NQ. */
+static void feature_detail_terms(red_run *R, const double *w, size_t ne, size_t ncol, double *Econst)
+{
+	const meshik_reduced *r = R->r;
+	const size_t NE = r->model->ne, nq = R->nq;
+	for (int c = 0; c < 3; c++) {
+		double *b = R->RbC + (size_t)c * nq;
+		for (size_t k = 0; k < NE; k++) {
+			const double *del = r->fDel + (3 * k + (size_t)c) * nq;
+			for (size_t u = 0; u < nq; u++) b[u] += w[k] * del[u];
+		}
+	}
+	for (size_t col = 3; col < ncol; col++) {
+		const double *del = r->fDel + (col - 3) * nq;
+		double *b = R->RbC + col * nq;
+		for (size_t u = 0; u < nq; u++) b[u] += del[u];
+	}
+	for (size_t k = 0; k < NE; k++) {
+		double x = 0;
+		for (size_t l = 0; l < NE; l++) x += r->fW[k * NE + l] * w[l];
+		*Econst += w[k] * x;
+		if (k < ne) R->gq[k] += x;
+	}
+	for (size_t i = 0; i < ne; i++)
+		for (size_t k = 0; k <= i; k++) R->NQ[i * ne + k] += r->fW[i * NE + k];
 }
 
 /* The energy and q at w; with full, also the gradient g, the Gauss-Newton
@@ -549,6 +631,7 @@ static void evaluate(red_run *R, const double *w, red_eval *out, int full)
 		for (size_t i = 0; i < ne + ne * ne; i++) R->gq[i] += gq[i];
 		Econst += NQ[ne * ne];
 	}
+	if (r->fdet) feature_detail_terms(R, w, ne, ncol, &Econst);
 	ycol_job Jy = {R->h->S, R->RbC, out->Y, nq};
 	mk_redpool_run(full ? r->pool : NULL, ncol / 3, ycol_chunk, &Jy);
 	double E = Econst + r->regc;
@@ -603,7 +686,7 @@ static double step_move(const red_run *R, const red_eval *ev, const double *d)
 {
 	const size_t nq = R->nq, ne = R->ne;
 	double worst = 0;
-	for (size_t b = 0; b < nq / 4; b++) {
+	for (size_t b = 0; b < R->r->nb; b++) {
 		const double *c = R->r->bcen + 3 * b;
 		double a2 = 0, t2 = 0;
 		for (int r = 0; r < 3; r++) {
@@ -766,7 +849,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	/* a new handle set converges further, so that a cold answer does not
 	 * depend on where the solve started */
 	const double strict = st->factor_action != MESHIK_ACTION_REUSED ? 1e-3 : 1.0;
-	const size_t ne = r->model->ne, nq = r->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
+	const size_t ne = r->model->ne, nq = r->nqe, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
 	const double diag = r->model->diag > 0 ? r->model->diag : 1;
 	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;
 	const size_t npart = eval_chunks(r->np) * eval_part(nq, ne);
@@ -843,13 +926,16 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		}
 	}
 	if (rc == MESHIK_OK && (*hs)->pg) {
-		double *qp = malloc((3 * nq + projected_tmp(*hs)) * sizeof(double));
+		double *qp = malloc((3 * r->nq + projected_tmp(*hs)) * sizeof(double));
 		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
-		projected_q(*hs, hp, w, qp, qp + 3 * nq);
+		projected_q(*hs, hp, w, qp, qp + 3 * r->nq);
 		frame_pose(r, qp, pos, pos2);
 		free(qp);
-	} else if (rc == MESHIK_OK)
+	} else if (rc == MESHIK_OK) {
+		/* the energy's q, its bones' part (the detail is the energy's only) */
+		for (int c = 1; c < 3 && nq != r->nq; c++) memmove(cur->q + (size_t)c * r->nq, cur->q + (size_t)c * nq, r->nq * sizeof(double));
 		frame_pose(r, cur->q, pos, pos2);
+	}
 	if (rc == MESHIK_OK) {
 		if (it == 0) iter_ms[it++] = mk_now_ms() - t_it;
 		qsort(iter_ms, (size_t)it, sizeof(double), cmp_double);

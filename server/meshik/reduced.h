@@ -35,11 +35,33 @@ void mk_redpool_run(mk_redpool *p, size_t n, mk_redpool_fn fn, void *arg);
 struct meshik_reduced {
 	atomic_int refcount;
 	meshik_model *model;
-	size_t nb, nq;          /* bones, 4 nb */
+	size_t nb, nq;          /* bones, 4 nb: the pose's unknowns a coordinate */
+	/* The energy's unknowns a coordinate are nqe = nq + nd: the bones' and,
+	 * for the energy only, nd = 3 ne nparts detail columns. Column
+	 * 3 ne p + 3 e + s is coordinate s of example e's detail x_e - M q_e
+	 * times the weights of the vertex's bones in part p: the energy's
+	 * subspace then holds each example exactly, and the energy measures
+	 * the examples' features as the exact one does. The pose stays in the
+	 * bones' subspace (nd 0: no detail, more examples than
+	 * MK_DETAIL_MAX_EXAMPLES). */
+	size_t nd, nqe, nparts;
+	uint32_t *bpart;        /* nb: the part of each bone */
+	double *ddet;           /* 3 ne per vertex: the examples' detail */
+	size_t *pdoff;          /* np + 1: proxy g's parts are pdpart[pdoff[g] .. pdoff[g+1]-1] */
+	uint32_t *pdpart;
+	double *pCd;            /* 9 ne per proxy part ([3 ne][c]): C_g's rows of that part's detail columns */
+	/* The triangles' own features within a proxy: F_j(w) = F_g(w) +
+	 * sum_k w_k dlt_jk with dlt_jk = F_jk - F_g(e_k) (F_jk: example k's own
+	 * feature of triangle j), so that w = e_k gives each triangle its own
+	 * feature. Its sums (0 when unused): */
+	int fdet;
+	double *fDel;           /* 3 nqe per example ([k][c][nqe]): sum_j H_j^T dlt_jk row c */
+	double *fU;             /* 9 ne per proxy ([k][c][3]): sum_{j in g} P_j dlt_jk row c */
+	double *fW;             /* ne x ne: sum_j sum_c dlt_jk,c . P_j dlt_jl,c */
 	uint32_t *ib;           /* 4 nv: bone of each influence (UINT32_MAX: none) */
 	double *iw;             /* 4 nv: its weight */
-	double *K;              /* nq x nq (symmetric), regularised: K + eps D */
-	double *regb;           /* 3 nq: eps D q_id,r (the regulariser's pull to identity) */
+	double *K;              /* nqe x nqe (symmetric), regularised: K + eps D */
+	double *regb;           /* 3 nqe: eps D q_id,r (the regulariser's pull to identity, detail to 0) */
 	double regc;            /* sum_r eps q_id,r^T D q_id,r */
 	/* proxies */
 	size_t np;
@@ -71,6 +93,21 @@ struct meshik_reduced {
  * 1024 / 1536 of them gave a pose 0.0055 / 0.0045 / 0.0038 of the diagonal
  * from the exact one; 4 examples 0.0105 / 0.0098 / 0.0095. */
 #define MK_PROXY_BUDGET 1024
+
+/* The detail columns (above): parts of the bones at most, and the
+ * examples at most that get them. A triangle's gradient rows have at most
+ * 12 bones and 12 parts: MK_TRI_COLS columns. */
+#ifndef MK_DETAIL_PARTS
+#define MK_DETAIL_PARTS 20
+#endif
+#define MK_DETAIL_MAX_EXAMPLES 16
+/* detail columns at most (fewer parts with more examples): a frame's
+ * products with S grow with nqe^2. Elephant, 10 examples: 600 columns
+ * (20 parts) took a frame from about 2 to 11 ms. */
+#ifndef MK_DETAIL_COLS
+#define MK_DETAIL_COLS 240
+#endif
+#define MK_TRI_COLS (48 + 12 * 3 * MK_DETAIL_MAX_EXAMPLES)
 
 /* The per-solver state of one handle set (reduced.c). */
 typedef struct mk_reduced_handles mk_reduced_handles;

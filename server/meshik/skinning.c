@@ -23,6 +23,11 @@
  *     sum H^T H, C_g and Q_g are summed over the triangles (reduced.h).
  *  5. The projected solve's operators (reduced.h): the anchored factor,
  *     kept, and per proxy the projection of L^-1 applied to its features.
+ * Between 3 and 4, the examples' detail x_e - M q_e, split by parts of the
+ * bones, becomes extra columns of the energy's subspace only, and the
+ * energy's features are the examples' own, per triangle (reduced.h): the
+ * energy then picks w nearer the exact solve's (elephant, 4 examples:
+ * 0.0093 -> 0.0054 of the diagonal, library, 9 drag frames).
  */
 #include "reduced.h"
 
@@ -575,6 +580,77 @@ static void measure_fit(meshik_reduced *r, const double *X)
 	free(pos);
 }
 
+/* The examples' detail, x_e - M q_e, as the energy's nd = 3 ne extra
+ * columns (reduced.h): dvec[v nd + 3 e + s] is coordinate s of example e's
+ * detail at v (0 at unused vertices). */
+/* Bones grouped in np parts by their centres (weighted by the skinning
+ * weights): k-means, farthest-point seeded. A part's detail columns are
+ * the examples' detail times its bones' weights: the energy can then take
+ * each example's detail in a region in another amount, as the exact pose's
+ * detail does, which a whole-mesh column cannot. */
+static int bone_parts(const meshik_reduced *r, size_t np, uint32_t *part)
+{
+	const meshik_model *m = r->model;
+	const size_t nb = r->nb;
+	double *c = calloc(3 * nb, sizeof(double)), *wsum = calloc(nb, sizeof(double)), *pc = calloc(3 * np, sizeof(double));
+	size_t *cnt = calloc(np, sizeof(size_t));
+	if (!c || !wsum || !pc || !cnt) { free(c); free(wsum); free(pc); free(cnt); return -1; }
+	for (size_t v = 0; v < m->nv; v++)
+		for (int s = 0; s < 4; s++) {
+			uint32_t b = r->ib[4 * v + s];
+			if (b == UINT32_MAX) continue;
+			for (int d = 0; d < 3; d++) c[3 * b + d] += r->iw[4 * v + s] * m->ref[3 * v + d];
+			wsum[b] += r->iw[4 * v + s];
+		}
+	for (size_t b = 0; b < nb; b++) for (int d = 0; d < 3; d++) c[3 * b + d] /= wsum[b] > 0 ? wsum[b] : 1;
+	memcpy(pc, c, 3 * sizeof(double));
+	for (size_t k = 1; k < np; k++) {
+		size_t far = 0; double fd = -1;
+		for (size_t b = 0; b < nb; b++) {
+			double dm = INFINITY;
+			for (size_t q = 0; q < k; q++) dm = fmin(dm, dist2(c + 3 * b, pc + 3 * q, 3));
+			if (dm > fd) { fd = dm; far = b; }
+		}
+		memcpy(pc + 3 * k, c + 3 * far, 3 * sizeof(double));
+	}
+	for (int it = 0; it < 20; it++) {
+		for (size_t b = 0; b < nb; b++) { double d; part[b] = (uint32_t)nearest(c + 3 * b, pc, np, 3, &d); }
+		memset(pc, 0, 3 * np * sizeof(double)); memset(cnt, 0, np * sizeof(size_t));
+		for (size_t b = 0; b < nb; b++) { for (int d = 0; d < 3; d++) pc[3 * part[b] + d] += c[3 * b + d]; cnt[part[b]]++; }
+		for (size_t k = 0; k < np; k++) for (int d = 0; d < 3; d++) pc[3 * k + d] /= cnt[k] ? (double)cnt[k] : 1;
+	}
+	free(c); free(wsum); free(pc); free(cnt);
+	return 0;
+}
+
+/* The examples' detail x_e - M q_e (ddet, 3 ne per vertex) and the
+ * bones' parts (bpart); nd = 3 ne parts detail columns (reduced.h). */
+static int example_detail(meshik_reduced *r, const double *X)
+{
+	const meshik_model *m = r->model;
+	const size_t nv = m->nv, ne = m->ne;
+	size_t parts = MK_DETAIL_COLS / (3 * ne);
+	parts = parts < MK_DETAIL_PARTS ? parts : MK_DETAIL_PARTS;
+	parts = parts < r->nb ? parts : r->nb;
+	r->nparts = ne <= MK_DETAIL_MAX_EXAMPLES ? (parts ? parts : 1) : 0;
+	r->nd = 3 * ne * r->nparts;
+	r->nqe = r->nq + r->nd;
+	if (!r->nd) return 0;
+	double *pos = malloc(3 * nv * sizeof(double));
+	r->bpart = calloc(r->nb, sizeof(uint32_t));
+	r->ddet = calloc(3 * ne * nv, sizeof(double));
+	if (!pos || !r->bpart || !r->ddet) { free(pos); return -1; }
+	if (r->nparts > 1 && bone_parts(r, r->nparts, r->bpart) != 0) { free(pos); return -1; }
+	for (size_t e = 0; e < ne; e++) {
+		mk_reduced_pose(r, r->qfit + e * 3 * r->nq, pos);
+		for (size_t v = 0; v < nv; v++)
+			for (int c = 0; c < 3 && m->comp[v] != UINT32_MAX; c++)
+				r->ddet[3 * ne * v + 3 * e + (size_t)c] = X[e * 3 * nv + 3 * v + (size_t)c] - pos[3 * v + (size_t)c];
+	}
+	free(pos);
+	return 0;
+}
+
 /* Step 4. A triangle's influence set: the sorted bones of its vertices. */
 typedef struct tri_key {
 	uint32_t b[12];
@@ -820,46 +896,103 @@ done:
 	return np;
 }
 
-/* K, C_g, Q_g and the proxies' averaged feature data. */
+/* Triangle j's gradient rows in the energy's unknowns (H, 3 x nu; col:
+ * their columns): its bones' 4 ns, then 3 ne for each part of them (the
+ * detail columns). A corner's detail in part p is the example's detail
+ * times the weights of its bones in p. Returns nu. */
+static size_t tri_rows(const meshik_reduced *r, size_t j, const uint32_t *bones, size_t ns,
+                       double H[3][MK_TRI_COLS], size_t *col)
+{
+	const meshik_model *m = r->model;
+	const uint32_t *t = m->tri + 3 * j;
+	const size_t ne = m->ne, de = 3 * ne;
+	double A[3][3];
+	uint32_t parts[12];
+	size_t np = 0;
+	corner_rows(&m->op[j], A);
+	for (size_t sl = 0; sl < ns && r->nd; sl++) {
+		size_t q = 0;
+		while (q < np && parts[q] != r->bpart[bones[sl]]) q++;
+		if (q == np) parts[np++] = r->bpart[bones[sl]];
+	}
+	const size_t nu = 4 * ns + de * np;
+	for (int c = 0; c < 3; c++) memset(H[c], 0, nu * sizeof(double));
+	for (size_t u = 0; u < 4 * ns; u++) col[u] = 4 * (size_t)bones[u / 4] + u % 4;
+	for (size_t q = 0; q < np; q++)
+		for (size_t k = 0; k < de; k++) col[4 * ns + de * q + k] = r->nq + de * parts[q] + k;
+	for (int a = 0; a < 3; a++) {
+		const double *p = m->ref + 3 * t[a];
+		for (int s = 0; s < 4; s++) {
+			uint32_t b = r->ib[4 * t[a] + s];
+			if (b == UINT32_MAX) continue;
+			size_t sl = 0;
+			while (bones[sl] != b) sl++;
+			double wv = r->iw[4 * t[a] + s];
+			for (int c = 0; c < 3; c++)
+				for (int k = 0; k < 4; k++) H[c][4 * sl + k] += A[c][a] * wv * (k < 3 ? p[k] : 1.0);
+			if (!r->nd) continue;
+			size_t q = 0;
+			while (parts[q] != r->bpart[b]) q++;
+			const double *d = r->ddet + de * t[a];
+			for (int c = 0; c < 3; c++)
+				for (size_t k = 0; k < de; k++) H[c][4 * ns + de * q + k] += A[c][a] * wv * d[k];
+		}
+	}
+	return nu;
+}
+
+/* The detail parts of each proxy (pdoff, pdpart: its bones' parts, in
+ * the order tri_rows takes them) and pCd. */
+static int proxy_parts(meshik_reduced *r)
+{
+	const size_t np = r->np;
+	r->pdoff = calloc(np + 1, sizeof(size_t));
+	r->pdpart = malloc((r->poff[np] ? r->poff[np] : 1) * sizeof(uint32_t));
+	if (!r->pdoff || !r->pdpart) return -1;
+	size_t n = 0;
+	for (size_t g = 0; g < np; g++) {
+		r->pdoff[g] = n;
+		for (size_t sl = r->poff[g]; sl < r->poff[g + 1] && r->nd; sl++) {
+			size_t q = r->pdoff[g];
+			while (q < n && r->pdpart[q] != r->bpart[r->pbone[sl]]) q++;
+			if (q == n) r->pdpart[n++] = r->bpart[r->pbone[sl]];
+		}
+	}
+	r->pdoff[np] = n;
+	r->pCd = calloc(n * 9 * r->model->ne + 1, sizeof(double));
+	return r->pCd ? 0 : -1;
+}
+
+/* K, C_g (pC, pCd), Q_g and the proxies' averaged feature data. */
 static int sum_proxies(meshik_reduced *r, const double *srs, const uint32_t *ptri)
 {
 	const meshik_model *m = r->model;
-	const size_t nq = r->nq, np = r->np, ne = m->ne, D = 12 * ne;
+	const size_t np = r->np, ne = m->ne, D = 12 * ne, nqe = r->nqe, de = 3 * ne;
 	const size_t slots = r->poff[np];
-	r->K = calloc(nq * nq, sizeof(double));
+	r->K = calloc(nqe * nqe, sizeof(double));
 	r->pC = calloc(12 * slots, sizeof(double));
 	r->pQ = calloc(9 * np, sizeof(double));
 	r->prs = calloc(D * np, sizeof(double));
 	r->prs_raw = calloc(D * np, sizeof(double));
-	size_t *cnt = calloc(np, sizeof *cnt);
-	double *x = malloc(D * sizeof(double));
-	if (!r->K || !r->pC || !r->pQ || !r->prs || !r->prs_raw || !cnt || !x) { free(cnt); free(x); return -1; }
+	size_t *cnt = calloc(np, sizeof *cnt), *col = malloc(MK_TRI_COLS * sizeof(size_t));
+	double *x = malloc(D * sizeof(double)), (*H)[MK_TRI_COLS] = malloc(3 * sizeof *H);
+	if (!r->K || !r->pC || !r->pQ || !r->prs || !r->prs_raw || !cnt || !x || !col || !H || proxy_parts(r) != 0) {
+		free(cnt); free(x); free(col); free(H);
+		return -1;
+	}
 	for (size_t j = 0; j < m->nt; j++) {
-		const uint32_t *t = m->tri + 3 * j;
 		const size_t g = ptri[j], s0 = r->poff[g], ns = r->poff[g + 1] - s0;
-		const uint32_t *bones = r->pbone + s0;
-		double A[3][3], H[3][48];
-		corner_rows(&m->op[j], A);
-		memset(H, 0, sizeof H);
-		for (int a = 0; a < 3; a++) {
-			const double *p = m->ref + 3 * t[a];
-			for (int s = 0; s < 4; s++) {
-				uint32_t b = r->ib[4 * t[a] + s];
-				if (b == UINT32_MAX) continue;
-				size_t sl = 0;
-				while (bones[sl] != b) sl++;
-				double wv = r->iw[4 * t[a] + s];
-				for (int c = 0; c < 3; c++)
-					for (int k = 0; k < 4; k++) H[c][4 * sl + k] += A[c][a] * wv * (k < 3 ? p[k] : 1.0);
+		const size_t nu = tri_rows(r, j, r->pbone + s0, ns, H, col);
+		for (size_t u = 0; u < nu; u++) {
+			double *Ku = r->K + col[u] * nqe;
+			for (size_t v = 0; v < nu; v++) Ku[col[v]] += H[0][u] * H[0][v] + H[1][u] * H[1][v] + H[2][u] * H[2][v];
+			double *c = r->pC + (s0 + u / 4) * 12 + (u % 4) * 3;
+			if (u >= 4 * ns) { /* the proxy's entry of this part */
+				size_t q = r->pdoff[g], p = (col[u] - r->nq) / de;
+				while (r->pdpart[q] != p) q++;
+				c = r->pCd + 3 * (de * q + (col[u] - r->nq) % de);
 			}
-		}
-		for (size_t u = 0; u < 4 * ns; u++) {
-			size_t cu = 4 * (size_t)bones[u / 4] + u % 4;
-			for (size_t v = 0; v < 4 * ns; v++) {
-				size_t cv = 4 * (size_t)bones[v / 4] + v % 4;
-				r->K[cu * nq + cv] += H[0][u] * H[0][v] + H[1][u] * H[1][v] + H[2][u] * H[2][v];
-			}
-			for (int c = 0; c < 3; c++) r->pC[(s0 + u / 4) * 12 + (u % 4) * 3 + (size_t)c] += H[c][u];
+			for (int cc = 0; cc < 3; cc++) c[cc] += H[cc][u];
 		}
 		const double *d = m->op[j].d;
 		for (int a = 0; a < 3; a++)
@@ -875,7 +1008,58 @@ static int sum_proxies(meshik_reduced *r, const double *srs, const uint32_t *ptr
 			r->prs[g * D + k] /= (double)(cnt[g] ? cnt[g] : 1);
 			r->prs_raw[g * D + k] /= (double)(cnt[g] ? cnt[g] : 1);
 		}
-	free(cnt); free(x);
+	/* with the detail, the energy's features are the examples' own (its
+	 * subspace holds each example exactly) */
+	if (r->nd) memcpy(r->prs, r->prs_raw, D * np * sizeof(double));
+	free(cnt); free(x); free(col); free(H);
+	return 0;
+}
+
+/* The triangles' own features in the energy (reduced.h, fdet): dlt_jk,
+ * summed into fDel, fU and fW. After sum_proxies (the proxies' F_g(e_k)). */
+static int feature_detail(meshik_reduced *r, const uint32_t *ptri)
+{
+	const meshik_model *m = r->model;
+	const size_t np = r->np, ne = m->ne, D = 12 * ne, nqe = r->nqe;
+	r->fDel = calloc(3 * nqe * ne, sizeof(double));
+	r->fU = calloc(9 * ne * np, sizeof(double));
+	r->fW = calloc(ne * ne, sizeof(double));
+	double *dl = malloc(9 * ne * sizeof(double)), (*H)[MK_TRI_COLS] = malloc(3 * sizeof *H);
+	size_t *col = malloc(MK_TRI_COLS * sizeof(size_t));
+	if (!r->fDel || !r->fU || !r->fW || !dl || !H || !col) { free(dl); free(H); free(col); return -1; }
+	for (size_t j = 0; j < m->nt; j++) {
+		const size_t g = ptri[j], s0 = r->poff[g], ns = r->poff[g + 1] - s0;
+		const size_t nu = tri_rows(r, j, r->pbone + s0, ns, H, col);
+		double P[9];
+		const double *d = m->op[j].d;
+		for (int a = 0; a < 3; a++)
+			for (int b = 0; b < 3; b++) P[3 * a + b] = (a == b) - d[a] * d[b];
+		for (size_t e = 0; e < ne; e++) {
+			double v[3], S[9], R[9], T[9], Rg[9], Tg[9];
+			const double *pg = r->prs + g * D + 12 * e;
+			for (int q = 0; q < 3; q++) v[q] = m->rs[MK_RS(m, j, e, q)];
+			for (int q = 0; q < 9; q++) S[q] = m->rs[MK_RS(m, j, e, 3 + q)];
+			mk_rotation_exp_jacobian(v, R, NULL);
+			mk_mat3_mul(R, S, T);
+			mk_rotation_exp_jacobian(pg, Rg, NULL);
+			mk_mat3_mul(Rg, pg + 3, Tg);
+			for (int q = 0; q < 9; q++) dl[9 * e + q] = T[q] - Tg[q];
+		}
+		for (size_t e = 0; e < ne; e++)
+			for (int c = 0; c < 3; c++) {
+				const double *x = dl + 9 * e + 3 * c;
+				double *del = r->fDel + (3 * e + (size_t)c) * nqe, Px[3];
+				for (size_t u = 0; u < nu; u++) del[col[u]] += H[0][u] * x[0] + H[1][u] * x[1] + H[2][u] * x[2];
+				for (int a = 0; a < 3; a++) Px[a] = P[3 * a] * x[0] + P[3 * a + 1] * x[1] + P[3 * a + 2] * x[2];
+				for (int a = 0; a < 3; a++) r->fU[g * 9 * ne + 9 * e + 3 * (size_t)c + (size_t)a] += Px[a];
+				for (size_t l = 0; l < ne; l++) {
+					const double *y = dl + 9 * l + 3 * c;
+					r->fW[e * ne + l] += Px[0] * y[0] + Px[1] * y[1] + Px[2] * y[2];
+				}
+			}
+	}
+	free(dl); free(H); free(col);
+	r->fdet = 1;
 	return 0;
 }
 
@@ -993,7 +1177,7 @@ done:
  * does not see (a bone's flat region), pulled towards the identity. */
 static int regularise(meshik_reduced *r)
 {
-	const size_t nq = r->nq;
+	const size_t nq = r->nqe;
 	r->regb = calloc(3 * nq, sizeof(double));
 	if (!r->regb) return -1;
 	double maxd = 0;
@@ -1003,7 +1187,7 @@ static int regularise(meshik_reduced *r)
 		double e = MK_REG * (r->K[i * nq + i] + 1e-6 * maxd) + 1e-300;
 		r->K[i * nq + i] += e;
 		size_t k = i % 4;
-		if (k < 3) { r->regb[k * nq + i] = e; r->regc += e; }
+		if (k < 3 && i < r->nq) { r->regb[k * nq + i] = e; r->regc += e; } /* (detail: pulled to 0) */
 	}
 	return 0;
 }
@@ -1049,6 +1233,8 @@ static void reduced_free(meshik_reduced *r)
 	meshik_factor_release(r->fac);
 	free(r->ptri);
 	free(r->MtM); free(r->Q1); free(r->pX); free(r->prs_raw);
+	free(r->ddet); free(r->bpart); free(r->pdoff); free(r->pdpart); free(r->pCd);
+	free(r->fDel); free(r->fU); free(r->fW);
 	free(r);
 }
 
@@ -1084,6 +1270,7 @@ static int build(meshik_reduced *r, meshik_error *err)
 	}
 	compact_bones(r);
 	measure_fit(r, X);
+	if (example_detail(r, X) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model"); goto done; }
 	free(label);
 	label = malloc(nt * sizeof *label); /* reused: the proxy of each triangle */
 	srs = malloc(12 * ne * nt * sizeof(double));
@@ -1092,6 +1279,7 @@ static int build(meshik_reduced *r, meshik_error *err)
 		rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
 		goto done;
 	}
+	if (r->nd && feature_detail(r, label) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model"); goto done; }
 	if (bone_extents(r) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model"); goto done; }
 	rc = projected_operators(r, label, err);
 	r->ptri = label;
@@ -1121,7 +1309,7 @@ meshik_reduced *meshik_reduced_create(meshik_model *m, size_t bones, meshik_erro
 	r->info.bones = r->nb;
 	r->info.proxies = r->np;
 	r->info.memory_bytes = sizeof *r + 4 * m->nv * (sizeof(uint32_t) + sizeof(double)) +
-	                       (r->nq * r->nq + 3 * r->nq + 3 * m->ne * r->nq) * sizeof(double) +
+	                       (r->nqe * r->nqe + 3 * r->nqe + 3 * m->ne * r->nq) * sizeof(double) +
 	                       (r->np + 1) * sizeof(size_t) + r->poff[r->np] * (sizeof(uint32_t) + 12 * sizeof(double)) +
 	                       r->np * (9 + 12 * m->ne) * sizeof(double);
 	/* the projected solve's operators and the anchored factor */
@@ -1129,6 +1317,11 @@ meshik_reduced *meshik_reduced_create(meshik_model *m, size_t bones, meshik_erro
 	meshik_factor_get_info(r->fac, &fi);
 	r->info.memory_bytes += (r->nq * r->nq + r->ncomp * r->nq + r->np * (3 * r->nq + 12 * m->ne)) * sizeof(double) +
 	                        m->nt * sizeof(uint32_t) + fi.memory_bytes;
+	/* the detail columns (reduced.h) */
+	if (r->nd)
+		r->info.memory_bytes += (3 * m->ne * m->nv + 9 * m->ne * r->pdoff[r->np] + 3 * r->nqe * m->ne +
+		                         9 * m->ne * r->np + m->ne * m->ne) * sizeof(double) +
+		                        r->nb * sizeof(uint32_t) + (r->np + 1) * sizeof(size_t) + r->poff[r->np] * sizeof(uint32_t);
 	r->info.build_ms = mk_now_ms() - t0;
 	meshik_ok(err);
 	return r;

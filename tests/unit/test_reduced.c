@@ -263,6 +263,51 @@ done:
 	free(ex); free(target); free(pos); free(pos2);
 }
 
+/* The energy's detail columns (reduced.h): with 2 bones the smooth bends
+ * are far from the subspace (fit error), but the energy's subspace holds
+ * each example exactly and its features are the examples' own per
+ * triangle, so handles at an example's vertices have an energy of zero at
+ * w = e_k (w itself is not unique here: log R is linear in the bend
+ * angle). Without the detail (or with its rows, fDel, fU or fW wrong)
+ * the energy there is the fit's gradient residual. */
+static void test_detail_energy(const bar *b)
+{
+	double **ex;
+	meshik_model *m = smooth_model(b, &ex);
+	if (!m) return;
+	meshik_error err;
+	meshik_solver *s = reduced_solver(m, 2);
+	size_t verts[6] = {0, 5, 6 * b->ring + 3, 12 * b->ring + 7, 18 * b->ring + 1, b->seg * b->ring + 2};
+	uint32_t hv[6];
+	double hp[18], w[4], *pos = malloc(3 * b->nv * sizeof(double));
+	meshik_solve_stats st;
+	double worst_e = 0, worst_x = 0;
+	const double diag = diag_of(m);
+	int ok = 1;
+	for (int k = 0; k < 3 && ok; k++) { /* (example 3 is the rest pose) */
+		take_handles(b, verts, 6, ex[k], hv, hp);
+		meshik_solver_reset(s);
+		ok = meshik_solver_set_handles(s, hv, hp, 6, &err) == MESHIK_OK &&
+		     meshik_solver_solve(s, pos, w, &st, &err) == MESHIK_OK;
+		if (!ok) break;
+		/* |F|^2 is about 3 a triangle: the energy relative to that */
+		worst_e = fmax(worst_e, st.energy / (3.0 * (double)b->nt));
+		worst_x = fmax(worst_x, mean_dist(pos, ex[k], b->nv) / diag);
+	}
+	CHECK("reduced_detail_solve", ok, "%s", err.message);
+	meshik_reduced_info info;
+	if (ok) meshik_reduced_get_info(meshik_solver_reduced(s), &info);
+	printf("# detail: %zu bones, fit %.2g; at the examples' handles energy %.3g (relative), pose %.3g of the diagonal from the example (mean)\n",
+	       ok ? info.bones : 0, ok ? info.fit_error : 0, worst_e, worst_x);
+	/* zero up to the regulariser (1e-8 of K's diagonal) and the solve's
+	 * stopping rule: 1.3e-7 measured; without the detail 4e-2 */
+	CHECK("reduced_detail_examples_zero_energy", ok && worst_e < 1e-5, "energy %.3g of |F|^2", worst_e);
+	meshik_solver_destroy(s);
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex); free(pos);
+}
+
 static void test_bones_honoured(const bar *b)
 {
 	double **ex;
@@ -534,6 +579,7 @@ int main(void)
 	test_handles_and_convergence(&b);
 	test_pose_outputs(&b);
 	test_bones_honoured(&b);
+	test_detail_energy(&b);
 	test_bad_input(&b);
 	bar_free(&b);
 	test_split_proxies();
