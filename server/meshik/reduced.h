@@ -102,10 +102,13 @@ struct meshik_reduced {
 #endif
 #define MK_DETAIL_MAX_EXAMPLES 16
 /* detail columns at most (fewer parts with more examples): a frame's
- * products with S grow with nqe^2. Elephant, 10 examples: 600 columns
- * (20 parts) took a frame from about 2 to 11 ms. */
+ * products with S grow with nqe^2. Elephant, 4 examples, library, drag.py's
+ * drag (25 frames, load 2): 12 / 48 / 96 / 240 columns (1 / 4 / 8 / 20
+ * parts) gave 0.0069 / 0.0064 / 0.0063 / 0.0057 of the diagonal (none:
+ * 0.0098), frames about 1.3 / 2.0 / 2.9 / 4.9-6.6 ms wall (none: 2.2-2.7).
+ * 10 examples, 600 columns: 11 ms a frame. */
 #ifndef MK_DETAIL_COLS
-#define MK_DETAIL_COLS 240
+#define MK_DETAIL_COLS 48
 #endif
 #define MK_TRI_COLS (48 + 12 * 3 * MK_DETAIL_MAX_EXAMPLES)
 

@@ -27,7 +27,7 @@
  * bones, becomes extra columns of the energy's subspace only, and the
  * energy's features are the examples' own, per triangle (reduced.h): the
  * energy then picks w nearer the exact solve's (elephant, 4 examples:
- * 0.0093 -> 0.0054 of the diagonal, library, 9 drag frames).
+ * 0.0098 -> 0.0064 of the diagonal along drag.py's drag, library).
  */
 #include "reduced.h"
 
@@ -632,7 +632,7 @@ static int example_detail(meshik_reduced *r, const double *X)
 	size_t parts = MK_DETAIL_COLS / (3 * ne);
 	parts = parts < MK_DETAIL_PARTS ? parts : MK_DETAIL_PARTS;
 	parts = parts < r->nb ? parts : r->nb;
-	r->nparts = ne <= MK_DETAIL_MAX_EXAMPLES ? (parts ? parts : 1) : 0;
+	r->nparts = ne <= MK_DETAIL_MAX_EXAMPLES && MK_DETAIL_PARTS > 0 ? (parts ? parts : 1) : 0;
 	r->nd = 3 * ne * r->nparts;
 	r->nqe = r->nq + r->nd;
 	if (!r->nd) return 0;
