@@ -419,7 +419,9 @@ typedef struct meshik_solve_stats {
  * (memory.c: on a virtual machine a cold pose spent most of its time
  * faulting fresh 4 KiB pages in). Process-wide (SuiteSparse_config): call
  * it once, before any thread starts, from a program's main. The solver's
- * own work space uses huge pages without it. Answers do not change.
+ * own work space uses huge pages without it. Answers do not change. A
+ * long-running program that keeps many factors pays resident memory for
+ * it (meshikd does not call it: 27 % more per elephant session).
  */
 void meshik_memory_use_huge_pages(void);
 

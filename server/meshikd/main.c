@@ -509,7 +509,11 @@ int main(int argc, char **argv)
 	 * would only fight the workers for the cores (measured: most of a
 	 * busy solve's time went to spinning BLAS threads). */
 	openblas_set_num_threads(1);
-	meshik_memory_use_huge_pages(); /* before the workers start: a cold pose's fresh memory */
+	/* CHOLMOD's allocations stay on small pages here (no
+	 * meshik_memory_use_huge_pages): a session's factor lives as long as
+	 * the session, and on huge pages an elephant session held 41.7 MiB
+	 * against 31-33 MiB, with no cold-pose gain the bench could see
+	 * (README, "Main with all of the fourth round merged"). */
 	if (install_signals())
 		return 1;
 	int rc = start_layers(d), port = 0;
