@@ -724,6 +724,15 @@ static void predicted_gradient(const solve_run *R, double *g)
 		}
 }
 
+/* Handle h's move since the last solve (hp - hp_last) into d; returns
+ * its squared length. */
+static double handle_move(const meshik_solver *s, size_t h, double d[3])
+{
+	const double *a = s->hp + 3 * h, *b = s->hp_last + 3 * h;
+	for (int r = 0; r < 3; r++) d[r] = a[r] - b[r];
+	return d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+}
+
 /*
  * The handles' move since the last solve, D (nh x 3, hp - hp_last), as its
  * best rank-one part p dq^T: dq the unit top eigenvector of D^T D (power
@@ -736,14 +745,13 @@ static double handle_move_direction(const meshik_solver *s, double *p, double dq
 	size_t top = 0;
 	double top2 = -1;
 	for (size_t h = 0; h < s->nh; h++) {
-		const double *a = s->hp + 3 * h, *b = s->hp_last + 3 * h;
-		double d[3] = {a[0] - b[0], a[1] - b[1], a[2] - b[2]}, d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+		double d[3], d2 = handle_move(s, h, d);
 		for (int r = 0; r < 3; r++)
 			for (int c = 0; c < 3; c++) M[3 * r + c] += d[r] * d[c];
 		if (d2 > top2) { top2 = d2; top = h; }
 	}
 	if (!(top2 > 0)) return 0;
-	for (int r = 0; r < 3; r++) dq[r] = s->hp[3 * top + r] - s->hp_last[3 * top + r];
+	handle_move(s, top, dq);
 	for (int it = 0; it < 40; it++) {
 		double y[3], n = 0;
 		for (int r = 0; r < 3; r++) {
@@ -756,8 +764,9 @@ static double handle_move_direction(const meshik_solver *s, double *p, double dq
 	}
 	double pp = 0;
 	for (size_t h = 0; h < s->nh; h++) {
-		const double *a = s->hp + 3 * h, *b = s->hp_last + 3 * h;
-		p[h] = (a[0] - b[0]) * dq[0] + (a[1] - b[1]) * dq[1] + (a[2] - b[2]) * dq[2];
+		double d[3];
+		handle_move(s, h, d);
+		p[h] = d[0] * dq[0] + d[1] * dq[1] + d[2] * dq[2];
 		pp += p[h] * p[h];
 	}
 	return pp;
@@ -1211,12 +1220,8 @@ static double region_drag_lag(const meshik_solver *s)
 		return 0;
 	double d2 = 0;
 	for (size_t h = 0; h < s->nh; h++) {
-		double e = 0;
-		for (int r = 0; r < 3; r++) {
-			double t = s->hp[3 * h + (size_t)r] - s->hp_last[3 * h + (size_t)r];
-			e += t * t;
-		}
-		d2 = fmax(d2, e);
+		double d[3];
+		d2 = fmax(d2, handle_move(s, h, d));
 	}
 	return s->opt.region_drag_lag * sqrt(d2);
 }
