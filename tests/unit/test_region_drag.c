@@ -1,7 +1,7 @@
 /*
  * test_region_drag.c - drag frames with regions (solver.c: the one-solve
  * frame of the paper, predicted_step, run on the K ne weights; and
- * region_drag_lag). On the two-joint bar of test_regions.c (generated),
+ * region_drag_lag). On the two-joint bar of test_regions.c (testmesh.h),
  * posed with both joints bent, one end of the bar is dragged sideways in
  * steps of 2 % of its length a frame, as ../shared/bench/drag.py
  * drags a pose set. Checks:
@@ -24,91 +24,11 @@
 #include "core.h"
 #include "regions.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
-
-typedef struct bar {
-	size_t seg, ring, nv, nt;
-	uint32_t *tri;
-	double *ref;
-} bar;
-
-#define LEN 6.0
-#define RAD 0.3
-
-static bar bar_make(size_t seg, size_t ring)
-{
-	bar b = {seg, ring, meshik_bar_vertex_count(seg, ring), meshik_bar_triangle_count(seg, ring), NULL, NULL};
-	b.tri = malloc(3 * b.nt * sizeof(uint32_t));
-	b.ref = malloc(3 * b.nv * sizeof(double));
-	meshik_bar_generate(seg, ring, LEN, RAD, 0, b.ref, b.tri);
-	return b;
-}
-
-/* Heading of the centre line at arclength s: the middle (s = LEN/2) keeps
- * its place; joint 1 (around s = 1.2) turns the first part by a1, joint 2
- * (around s = LEN - 1.2) the last part by a2, both about z, each over a
- * zone of half-width 0.4 (a circular arc). */
-static double heading(double s, double a1, double a2)
-{
-	const double h = 0.4, j1 = 1.2, j2 = LEN - 1.2;
-	double t1 = fmin(fmax((j1 + h - s) / (2 * h), 0), 1), t2 = fmin(fmax((s - (j2 - h)) / (2 * h), 0), 1);
-	return -a1 * t1 + a2 * t2;
-}
-
-/* The straight bar bent at its joints: (x, y, z) -> c(x) + y n(x) + z e_z. */
-static double *bar_joints(const bar *b, double a1, double a2)
-{
-	double *p = malloc(3 * b->nv * sizeof(double));
-	for (size_t v = 0; v < b->nv; v++) {
-		double x = b->ref[3 * v], cx = LEN / 2, cy = 0;
-		const int n = 4000;
-		double ds = (x - LEN / 2) / n;
-		for (int i = 0; i < n; i++) { /* midpoint rule from the middle */
-			double ph = heading(LEN / 2 + (i + 0.5) * ds, a1, a2);
-			cx += cos(ph) * ds;
-			cy += sin(ph) * ds;
-		}
-		double ph = heading(x, a1, a2);
-		p[3 * v] = cx - sin(ph) * b->ref[3 * v + 1];
-		p[3 * v + 1] = cy + cos(ph) * b->ref[3 * v + 1];
-		p[3 * v + 2] = b->ref[3 * v + 2];
-	}
-	return p;
-}
-
-static meshik_model *model_of(const bar *b, double **ex, size_t ne)
-{
-	meshik_model_desc d = {b->nv, b->nt, ne, b->ref, b->tri, (const double *const *)ex};
-	meshik_error err;
-	meshik_model *m = meshik_model_create(&d, &err);
-	if (!m) printf("# model_create: %s\n", err.message);
-	return m;
-}
-
-static double max_dist(const double *a, const double *b, size_t nv)
-{
-	double m = 0;
-	for (size_t v = 0; v < nv; v++) {
-		double dx = a[3 * v] - b[3 * v], dy = a[3 * v + 1] - b[3 * v + 1], dz = a[3 * v + 2] - b[3 * v + 2];
-		m = fmax(m, sqrt(dx * dx + dy * dy + dz * dz));
-	}
-	return m;
-}
-
-/* Handles: both cap centres, two vertices of each end ring, three of the middle ring. */
-static size_t joint_handles(const bar *b, uint32_t *hv)
-{
-	size_t n = 0, r = b->ring, mid = b->seg / 2;
-	hv[n++] = (uint32_t)((b->seg + 1) * r);
-	hv[n++] = (uint32_t)((b->seg + 1) * r + 1);
-	hv[n++] = 0; hv[n++] = (uint32_t)(r / 2);
-	hv[n++] = (uint32_t)(b->seg * r); hv[n++] = (uint32_t)(b->seg * r + r / 2);
-	for (size_t k = 0; k < 3; k++) hv[n++] = (uint32_t)(mid * r + k * r / 3);
-	return n;
-}
 
 static int cmp_u32(const void *a, const void *b)
 {
@@ -171,11 +91,11 @@ static int exact_pose(meshik_model *m, const meshik_solver *s, const uint32_t *h
 
 /* Handles at the target, those of the far end (x > 3/4 of the length)
  * moved by t sideways (y). */
-static void drag_handles(const bar *b, const double *target, const uint32_t *hv, size_t nh, double t, double *hp)
+static void drag_handles(const tm_bar *b, const double *target, const uint32_t *hv, size_t nh, double t, double *hp)
 {
 	for (size_t h = 0; h < nh; h++) {
 		memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
-		if (b->ref[3 * hv[h]] > 0.75 * LEN) hp[3 * h + 1] += t;
+		if (b->ref[3 * hv[h]] > 0.75 * TM_JOINT_LEN) hp[3 * h + 1] += t;
 	}
 }
 
@@ -194,10 +114,10 @@ static int settle(meshik_solver *s, double *x, meshik_solve_stats *st, int *rc)
 
 #define FRAMES 24
 
-static void test_drag(const bar *b, meshik_model *m, const double *target)
+static void test_drag(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	double hp[48];
 	meshik_solver *s[2]; /* the drag; the same drag converged at every frame */
 	for (int q = 0; q < 2; q++) {
@@ -214,17 +134,17 @@ static void test_drag(const bar *b, meshik_model *m, const double *target)
 	drag_handles(b, target, hv, nh, 0, hp);
 	for (int q = 0; q < 2; q++)
 		rc |= meshik_solver_set_handles(s[q], hv, hp, nh, NULL) | meshik_solver_solve(s[q], x, NULL, NULL, NULL);
-	double worst_exact = 0, worst_lag = 0, step = 0.02 * LEN;
+	double worst_exact = 0, worst_lag = 0, step = 0.02 * TM_JOINT_LEN;
 	for (int f = 1; f <= FRAMES; f++) {
 		drag_handles(b, target, hv, nh, step * f, hp);
 		rc |= meshik_solver_set_handles(s[0], hv, hp, nh, NULL) | meshik_solver_solve(s[0], x, NULL, &st, NULL);
 		its[f - 1] = st.iterations;
 		sum_its += st.iterations;
 		rc |= exact_pose(m, s[0], hv, hp, nh, meshik_solver_region_weights(s[0]), xe);
-		worst_exact = fmax(worst_exact, max_dist(x, xe, b->nv) / LEN);
+		worst_exact = fmax(worst_exact, tm_max_dist(x, xe, b->nv) / TM_JOINT_LEN);
 		rc |= meshik_solver_set_handles(s[1], hv, hp, nh, NULL);
 		settle(s[1], xc, &st, &rc);
-		double lag = max_dist(x, xc, b->nv);
+		double lag = tm_max_dist(x, xc, b->nv);
 		worst_lag = fmax(worst_lag, lag / step);
 		lag_ok &= lag <= step;
 	}
@@ -239,7 +159,7 @@ static void test_drag(const bar *b, meshik_model *m, const double *target)
 	/* the handles stop: the same handles once more */
 	int settle_its = settle(s[0], x, &st, &rc);
 	int converged_once = st.converged && settle_its >= 1;
-	double d = max_dist(x, xc, b->nv) / LEN;
+	double d = tm_max_dist(x, xc, b->nv) / TM_JOINT_LEN;
 	CHECK("region drag: when the handles stop, the next solve converges where converged frames end (1e-4 of the size)",
 	      rc == 0 && converged_once && d <= 1e-4, "rc %d, converged %d after %d iterations, %.3g of the size", rc,
 	      converged_once, settle_its, d);
@@ -252,10 +172,10 @@ static void test_drag(const bar *b, meshik_model *m, const double *target)
 
 int main(void)
 {
-	bar b = bar_make(30, 8);
-	double *ex[2] = {bar_joints(&b, 1.0, 0), bar_joints(&b, 0, 1.0)};
-	double *target = bar_joints(&b, 0.8, 0.8);
-	meshik_model *m = model_of(&b, ex, 2);
+	tm_bar b = tm_joint_bar(30, 8);
+	double *ex[2] = {tm_joint_pose(&b, 1.0, 0), tm_joint_pose(&b, 0, 1.0)};
+	double *target = tm_joint_pose(&b, 0.8, 0.8);
+	meshik_model *m = tm_bar_model(&b, ex, 2);
 	if (!m) return 1;
 	test_drag(&b, m, target);
 	meshik_model_release(m);

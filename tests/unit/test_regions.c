@@ -22,68 +22,10 @@
 #include "regions.h"
 #include "mmsg.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <stdint.h>
 #include <string.h>
-
-typedef struct bar {
-	size_t seg, ring, nv, nt;
-	uint32_t *tri;
-	double *ref;
-} bar;
-
-#define LEN 6.0
-#define RAD 0.3
-
-static bar bar_make(size_t seg, size_t ring)
-{
-	bar b = {seg, ring, meshik_bar_vertex_count(seg, ring), meshik_bar_triangle_count(seg, ring), NULL, NULL};
-	b.tri = malloc(3 * b.nt * sizeof(uint32_t));
-	b.ref = malloc(3 * b.nv * sizeof(double));
-	meshik_bar_generate(seg, ring, LEN, RAD, 0, b.ref, b.tri);
-	return b;
-}
-
-/* Heading of the centre line at arclength s: the middle (s = LEN/2) keeps
- * its place; joint 1 (around s = 1.2) turns the first part by a1, joint 2
- * (around s = LEN - 1.2) the last part by a2, both about z, each over a
- * zone of half-width 0.4 (a circular arc). */
-static double heading(double s, double a1, double a2)
-{
-	const double h = 0.4, j1 = 1.2, j2 = LEN - 1.2;
-	double t1 = fmin(fmax((j1 + h - s) / (2 * h), 0), 1), t2 = fmin(fmax((s - (j2 - h)) / (2 * h), 0), 1);
-	return -a1 * t1 + a2 * t2;
-}
-
-/* The straight bar bent at its joints: (x, y, z) -> c(x) + y n(x) + z e_z. */
-static double *bar_joints(const bar *b, double a1, double a2)
-{
-	double *p = malloc(3 * b->nv * sizeof(double));
-	for (size_t v = 0; v < b->nv; v++) {
-		double x = b->ref[3 * v], cx = LEN / 2, cy = 0;
-		const int n = 4000;
-		double ds = (x - LEN / 2) / n;
-		for (int i = 0; i < n; i++) { /* midpoint rule from the middle */
-			double ph = heading(LEN / 2 + (i + 0.5) * ds, a1, a2);
-			cx += cos(ph) * ds;
-			cy += sin(ph) * ds;
-		}
-		double ph = heading(x, a1, a2);
-		p[3 * v] = cx - sin(ph) * b->ref[3 * v + 1];
-		p[3 * v + 1] = cy + cos(ph) * b->ref[3 * v + 1];
-		p[3 * v + 2] = b->ref[3 * v + 2];
-	}
-	return p;
-}
-
-static meshik_model *model_of(const bar *b, double **ex, size_t ne)
-{
-	meshik_model_desc d = {b->nv, b->nt, ne, b->ref, b->tri, (const double *const *)ex};
-	meshik_error err;
-	meshik_model *m = meshik_model_create(&d, &err);
-	if (!m) printf("# model_create: %s\n", err.message);
-	return m;
-}
 
 static uint64_t rng = 88172645463325252ull;
 static double urand(void)
@@ -92,7 +34,7 @@ static double urand(void)
 	return (double)(rng >> 11) / 9007199254740992.0;
 }
 
-static double mean_edge(const bar *b)
+static double mean_edge(const tm_bar *b)
 {
 	double s = 0;
 	for (size_t j = 0; j < b->nt; j++)
@@ -103,32 +45,10 @@ static double mean_edge(const bar *b)
 	return s / (3.0 * (double)b->nt);
 }
 
-static double max_dist(const double *a, const double *b, size_t nv)
-{
-	double m = 0;
-	for (size_t v = 0; v < nv; v++) {
-		double dx = a[3 * v] - b[3 * v], dy = a[3 * v + 1] - b[3 * v + 1], dz = a[3 * v + 2] - b[3 * v + 2];
-		m = fmax(m, sqrt(dx * dx + dy * dy + dz * dz));
-	}
-	return m;
-}
-
-/* Handles: both cap centres, two vertices of each end ring, three of the middle ring. */
-static size_t joint_handles(const bar *b, uint32_t *hv)
-{
-	size_t n = 0, r = b->ring, mid = b->seg / 2;
-	hv[n++] = (uint32_t)((b->seg + 1) * r);
-	hv[n++] = (uint32_t)((b->seg + 1) * r + 1);
-	hv[n++] = 0; hv[n++] = (uint32_t)(r / 2);
-	hv[n++] = (uint32_t)(b->seg * r); hv[n++] = (uint32_t)(b->seg * r + r / 2);
-	for (size_t k = 0; k < 3; k++) hv[n++] = (uint32_t)(mid * r + k * r / 3);
-	return n;
-}
-
-static void test_build(const bar *b, meshik_model *m)
+static void test_build(const tm_bar *b, meshik_model *m)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	uint32_t sorted[16];
 	memcpy(sorted, hv, nh * sizeof *hv);
 	for (size_t i = 0; i < nh; i++)
@@ -155,14 +75,14 @@ static void test_build(const bar *b, meshik_model *m)
 	CHECK("regions: a few nonzero phi per triangle, not all K", most >= 2 && most < rg->K, "at most %zu", most);
 	CHECK_NEAR("regions: area shares sum to 1", omega, 1.0, 1e-12);
 	CHECK("regions: adjacency", rg->nadj >= rg->K - 1 && rg->nadj < rg->K * (rg->K - 1) / 2, "%zu pairs", rg->nadj);
-	CHECK("regions: width positive", rg->width > 0 && rg->width < LEN, "s = %g", rg->width);
+	CHECK("regions: width positive", rg->width > 0 && rg->width < TM_JOINT_LEN, "s = %g", rg->width);
 	/* transfer onto itself is the identity */
 	size_t ne = meshik_model_example_count(m), nw = rg->K * ne;
 	double *W = malloc(nw * sizeof *W), *W2 = malloc(nw * sizeof *W2);
 	for (size_t i = 0; i < nw; i++) W[i] = urand() - 0.5;
 	int rc = mk_regions_transfer(rg, W, rg, W2, ne);
-	CHECK("regions: transfer onto the same regions is the identity", rc == 0 && max_dist(W, W2, nw / 3) < 1e-6,
-	      "rc %d, off by %g", rc, max_dist(W, W2, nw / 3));
+	CHECK("regions: transfer onto the same regions is the identity", rc == 0 && tm_max_dist(W, W2, nw / 3) < 1e-6,
+	      "rc %d, off by %g", rc, tm_max_dist(W, W2, nw / 3));
 	free(W); free(W2);
 	mk_regions_free(rg);
 }
@@ -220,7 +140,7 @@ static void test_jacobian(meshik_model *m)
 	/* the cached second sweep at the same W (after the rhs sweep) agrees */
 	mk_rsweep_rhs(ws, m, rg, W);
 	double E1 = mk_rsweep_residual(ws, m, rg, W, pos, g2);
-	CHECK("jacobian: the cached gradient sweep agrees", fabs(E1 - E0) <= 1e-12 * E0 && max_dist(g, g2, nw / 3) <= 1e-12 * gscale,
+	CHECK("jacobian: the cached gradient sweep agrees", fabs(E1 - E0) <= 1e-12 * E0 && tm_max_dist(g, g2, nw / 3) <= 1e-12 * gscale,
 	      "E %g vs %g", E1, E0);
 
 	/* the full iteration's system with Z = 0: N = sum (P J)^T (P J), grad = -sum (P J)^T res */
@@ -249,7 +169,7 @@ static void test_jacobian(meshik_model *m)
 		}
 	CHECK("jacobian: full iteration's N (Z = 0) = J^T P J", nworst <= 1e-10 * nscale, "%g (scale %g)", nworst, nscale);
 	CHECK("jacobian: full iteration's gradient and energy = the sweep's",
-	      max_dist(gf, g, nw / 3) <= 1e-10 * gscale && fabs(Ef - E0) <= 1e-10 * E0, "E %g vs %g", Ef, E0);
+	      tm_max_dist(gf, g, nw / 3) <= 1e-10 * gscale && fabs(Ef - E0) <= 1e-10 * E0, "E %g vs %g", Ef, E0);
 	free(Xbuf); free(X); free(N); free(gf); free(pos2);
 	free(pos); free(g); free(g2);
 	meshik_workspace_destroy(ws);
@@ -258,10 +178,10 @@ static void test_jacobian(meshik_model *m)
 }
 
 /* regions 0 and 1 answer the same bits, over a cold solve and a drag. */
-static void test_one_region(const bar *b, meshik_model *m, const double *target)
+static void test_one_region(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	double hp[48];
 	int same = 1;
 	meshik_solver *s[2];
@@ -286,10 +206,10 @@ static void test_one_region(const bar *b, meshik_model *m, const double *target)
 	for (int q = 0; q < 2; q++) { meshik_solver_destroy(s[q]); free(x[q]); }
 }
 
-static void test_two_joints(const bar *b, meshik_model *m, const double *target)
+static void test_two_joints(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	double hp[48];
 	for (size_t h = 0; h < nh; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
 	double edge = mean_edge(b), err[2] = {0, 0};
@@ -307,7 +227,7 @@ static void test_two_joints(const bar *b, meshik_model *m, const double *target)
 		meshik_solve_stats st;
 		int rc = meshik_solver_set_handles(s, hv, hp, nh, &e);
 		if (rc == MESHIK_OK) rc = meshik_solver_solve(s, x, NULL, &st, &e);
-		err[q] = rc == MESHIK_OK ? max_dist(x, target, b->nv) / edge : INFINITY;
+		err[q] = rc == MESHIK_OK ? tm_max_dist(x, target, b->nv) / edge : INFINITY;
 		printf("# two joints, %s: max error %.4g edge lengths, %d iterations (%d full), energy %.3g\n",
 		       q ? "12 regions" : "paper", err[q], st.iterations, st.full_iterations, st.energy);
 		if (q) {
@@ -325,10 +245,10 @@ static void test_two_joints(const bar *b, meshik_model *m, const double *target)
 
 /* Two threads answer what one does (to rounding: the sums split
  * differently), and soft handles solve with regions too. */
-static void test_threads_soft(const bar *b, meshik_model *m, const double *target)
+static void test_threads_soft(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	double hp[48];
 	for (size_t h = 0; h < nh; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
 	double *x[3];
@@ -346,7 +266,7 @@ static void test_threads_soft(const bar *b, meshik_model *m, const double *targe
 		if (rc[q] == MESHIK_OK) rc[q] = meshik_solver_solve(s, x[q], NULL, NULL, NULL);
 		meshik_solver_destroy(s);
 	}
-	double edge = mean_edge(b), d12 = max_dist(x[0], x[1], b->nv), ds = max_dist(x[2], target, b->nv);
+	double edge = mean_edge(b), d12 = tm_max_dist(x[0], x[1], b->nv), ds = tm_max_dist(x[2], target, b->nv);
 	CHECK("regions: two threads answer what one does", rc[0] == 0 && rc[1] == 0 && d12 <= 1e-6 * edge,
 	      "rc %d %d, off by %g edge lengths", rc[0], rc[1], d12 / edge);
 	CHECK("regions: soft handles (weight 1e4) reach the target within 2 % of the edge length",
@@ -357,10 +277,10 @@ static void test_threads_soft(const bar *b, meshik_model *m, const double *targe
 /* A new handle set: the regions move with it and W is carried over by
  * least squares; the pose still reaches the target (it lies in the
  * space), as a cold solve with that set does. */
-static void test_handle_change(const bar *b, meshik_model *m, const double *target)
+static void test_handle_change(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	double hp[48], edge = mean_edge(b);
 	for (size_t h = 0; h < nh; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
 	meshik_solver_options o;
@@ -380,7 +300,7 @@ static void test_handle_change(const bar *b, meshik_model *m, const double *targ
 	if (rcc == MESHIK_OK) rcc = meshik_solver_solve(cold, xc, NULL, NULL, NULL);
 	const uint32_t *c = meshik_solver_region_centres(warm);
 	int moved = c && c[nh - 1] != before; /* that centre is a farthest point now */
-	double e = max_dist(x, target, b->nv) / edge, ec = max_dist(xc, target, b->nv) / edge;
+	double e = tm_max_dist(x, target, b->nv) / edge, ec = tm_max_dist(xc, target, b->nv) / edge;
 	CHECK("regions: a new handle set moves the regions and carries W over", rc == 0 && rcc == 0 && moved &&
 	      meshik_solver_region_count(warm) == 12 && e <= 0.01 && ec <= 0.01,
 	      "rc %d %d, moved %d, errors %g (carried) %g (cold) edge lengths", rc, rcc, moved, e, ec);
@@ -394,10 +314,10 @@ static void test_handle_change(const bar *b, meshik_model *m, const double *targ
  * same drag on a work space shared with another region session (another
  * handle set) and a paper session, solved in turn, never does. Both
  * answer the same bits, frame for frame. */
-static void test_shared_workspace(const bar *b, meshik_model *m, const double *target)
+static void test_shared_workspace(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16], hv2[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	for (size_t h = 0; h < nh; h++) hv2[h] = (hv[h] + 3) % (uint32_t)b->nv; /* the same count, other vertices */
 	double hp[48], hp2[48];
 	meshik_solver *s[4];
@@ -440,10 +360,10 @@ static void test_shared_workspace(const bar *b, meshik_model *m, const double *t
  * next edit as the live session does: the same regions, the same mean
  * weights bit for bit, and, solved to tight tolerances, the same pose.
  * Hostile calls change nothing. */
-static void test_region_warm_start(const bar *b, meshik_model *m, const double *target)
+static void test_region_warm_start(const tm_bar *b, meshik_model *m, const double *target)
 {
 	uint32_t hv[16];
-	size_t nh = joint_handles(b, hv);
+	size_t nh = tm_joint_handles(b, hv);
 	const size_t nv = b->nv, ne = 2;
 	double hp[48], edge = mean_edge(b);
 	meshik_solver_options o;
@@ -501,7 +421,7 @@ static void test_region_warm_start(const bar *b, meshik_model *m, const double *
 	rc |= meshik_solver_solve(back, xb, NULL, NULL, NULL);
 	rc |= meshik_solver_set_handles(unit0, hv, hp, nh, NULL);
 	rc |= meshik_solver_solve(unit0, x0, NULL, NULL, NULL);
-	double d = max_dist(x, xb, nv) / edge, d0 = max_dist(x, x0, nv) / edge;
+	double d = tm_max_dist(x, xb, nv) / edge, d0 = tm_max_dist(x, x0, nv) / edge;
 	printf("# resumed session vs the live one: %.3g edge lengths (with the unit formed again: %.3g)\n", d, d0);
 	CHECK("regions: a region warm start restores the regions, W, its mean and the unit bit for bit",
 	      rc == 0 && same_mean, "rc %d, same %d (K %zu, scale %g)", rc, same_mean, K, scale);
@@ -600,10 +520,10 @@ static void test_hostile(meshik_model *m, meshik_model *lin_m)
 
 int main(void)
 {
-	bar b = bar_make(30, 8);
-	double *ex[2] = {bar_joints(&b, 1.0, 0), bar_joints(&b, 0, 1.0)};
-	double *target = bar_joints(&b, 1.0, 1.0);
-	meshik_model *m = model_of(&b, ex, 2);
+	tm_bar b = tm_joint_bar(30, 8);
+	double *ex[2] = {tm_joint_pose(&b, 1.0, 0), tm_joint_pose(&b, 0, 1.0)};
+	double *target = tm_joint_pose(&b, 1.0, 1.0);
+	meshik_model *m = tm_bar_model(&b, ex, 2);
 	if (!m) return 1;
 	test_build(&b, m);
 	test_jacobian(m);
