@@ -24,24 +24,12 @@
  */
 #include "core.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <stdint.h>
 #include <string.h>
 
 #define PI 3.14159265358979323846
-
-static double *bar_pose(size_t seg, size_t ring, double bend, double twist)
-{
-	size_t nv = meshik_bar_vertex_count(seg, ring);
-	double *p = malloc(3 * nv * sizeof(double));
-	meshik_bar_generate(seg, ring, 4.0, 0.5, bend, p, NULL);
-	for (size_t v = 0; v < nv; v++) {
-		double t = twist * p[3 * v] / 4.0, y = p[3 * v + 1], z = p[3 * v + 2];
-		p[3 * v + 1] = cos(t) * y - sin(t) * z;
-		p[3 * v + 2] = sin(t) * y + cos(t) * z;
-	}
-	return p;
-}
 
 static double max_abs_diff(const double *a, const double *b, size_t n, double *amax)
 {
@@ -68,11 +56,11 @@ static bar_model bar_model_make(size_t seg, size_t ring)
 	b.nt = meshik_bar_triangle_count(seg, ring);
 	b.tri = malloc(3 * b.nt * sizeof(uint32_t));
 	b.ref = malloc(3 * b.nv * sizeof(double));
-	meshik_bar_generate(seg, ring, 4.0, 0.5, 0, b.ref, b.tri);
-	b.ex[0] = bar_pose(seg, ring, 0, 0);
-	b.ex[1] = bar_pose(seg, ring, PI / 2, 0);
-	b.ex[2] = bar_pose(seg, ring, -PI / 3, PI / 4);
-	b.ex[3] = bar_pose(seg, ring, PI / 6, -PI / 2);
+	meshik_bar_generate(seg, ring, TM_BAR_LEN, TM_BAR_RAD, 0, b.ref, b.tri);
+	b.ex[0] = tm_bar_pose_twisted(seg, ring, 0, 0);
+	b.ex[1] = tm_bar_pose_twisted(seg, ring, PI / 2, 0);
+	b.ex[2] = tm_bar_pose_twisted(seg, ring, -PI / 3, PI / 4);
+	b.ex[3] = tm_bar_pose_twisted(seg, ring, PI / 6, -PI / 2);
 	meshik_model_desc d = {b.nv, b.nt, b.ne, b.ref, b.tri, (const double *const *)b.ex};
 	b.m = meshik_model_create(&d, NULL);
 	return b;
@@ -83,16 +71,6 @@ static void bar_model_free(bar_model *b)
 	meshik_model_release(b->m);
 	free(b->tri); free(b->ref);
 	for (size_t i = 0; i < b->ne; i++) free(b->ex[i]);
-}
-
-/* Both rings at the ends, at their places in pose p. */
-static size_t end_handles(const bar_model *b, const double *p, uint32_t *hv, double *hp)
-{
-	size_t nh = 0;
-	for (size_t k = 0; k < b->ring; k++) hv[nh++] = (uint32_t)k;
-	for (size_t k = 0; k < b->ring; k++) hv[nh++] = (uint32_t)(b->seg * b->ring + k);
-	for (size_t k = 0; k < nh; k++) memcpy(hp + 3 * k, p + 3 * hv[k], 3 * sizeof(double));
-	return nh;
 }
 
 /* The solver's set_fixed for hard handles: fixed rows, their values, and
@@ -125,10 +103,10 @@ static void test_schur_form(void)
 {
 	bar_model b = bar_model_make(24, 10);
 	const size_t ne = b.ne, nv = b.nv, k = 3 * (ne + 1);
-	double *target = bar_pose(b.seg, b.ring, PI / 3, PI / 5);
+	double *target = tm_bar_pose_twisted(b.seg, b.ring, PI / 3, PI / 5);
 	uint32_t hv[32];
 	double hp[96];
-	size_t nh = end_handles(&b, target, hv, hp);
+	size_t nh = tm_end_rings(b.seg, b.ring, target, hv, hp);
 	meshik_factor *f = b.m ? meshik_factor_create(b.m, hv, nh, 0, NULL) : NULL;
 	meshik_workspace *ws = meshik_workspace_create(2, NULL);
 	int ok = b.m && f && ws && mk_ws_reserve(ws, b.m) == 0;
@@ -186,9 +164,9 @@ static void test_one_full_iteration(void)
 	int rc = b.m ? 0 : -1, one_full = 1, converged = 1, its = 0;
 	double worst_exact = 0, worst_example = 0;
 	/* targets: a blend no example is, and example 3 itself */
-	double *targets[2] = {bar_pose(b.seg, b.ring, PI / 3, PI / 5), b.ex[2]};
+	double *targets[2] = {tm_bar_pose_twisted(b.seg, b.ring, PI / 3, PI / 5), b.ex[2]};
 	for (int q = 0; q < 2 && rc == 0; q++) {
-		size_t nh = end_handles(&b, targets[q], hv, hp);
+		size_t nh = tm_end_rings(b.seg, b.ring, targets[q], hv, hp);
 		if (q == 1) /* and every 7th vertex, so that the example is determined */
 			for (size_t v = b.ring + 3; v < b.seg * b.ring && nh < 32; v += 7 * b.ring / 2) {
 				hv[nh] = (uint32_t)v;
@@ -231,7 +209,7 @@ static void test_model_analysis(void)
 	bar_model b = bar_model_make(16, 8);
 	uint32_t hv[32], hv2[32];
 	double hp[96];
-	size_t nh = end_handles(&b, b.ex[1], hv, hp);
+	size_t nh = tm_end_rings(b.seg, b.ring, b.ex[1], hv, hp);
 	for (size_t k = 0; k < nh; k++) hv2[k] = hv[k] + 1; /* another handle set */
 	meshik_factor *f1 = b.m ? meshik_factor_create(b.m, hv, nh, 0, NULL) : NULL;
 	meshik_factor *f2 = b.m ? meshik_factor_create(b.m, hv2, nh, 0, NULL) : NULL;

@@ -21,39 +21,12 @@
  */
 #include "meshik.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <stdint.h>
 #include <string.h>
 
 #define PI 3.14159265358979323846
-
-typedef struct mesh {
-	size_t nv, nt;
-	uint32_t *tri;
-	double *ref;
-} mesh;
-
-static mesh bar_mesh(size_t seg, size_t ring)
-{
-	mesh b = {meshik_bar_vertex_count(seg, ring), meshik_bar_triangle_count(seg, ring), NULL, NULL};
-	b.tri = malloc(3 * b.nt * sizeof(uint32_t));
-	b.ref = malloc(3 * b.nv * sizeof(double));
-	meshik_bar_generate(seg, ring, 4.0, 0.5, 0, b.ref, b.tri);
-	return b;
-}
-
-static double *bar_pose(size_t seg, size_t ring, double bend, double twist)
-{
-	size_t nv = meshik_bar_vertex_count(seg, ring);
-	double *p = malloc(3 * nv * sizeof(double));
-	meshik_bar_generate(seg, ring, 4.0, 0.5, bend, p, NULL);
-	for (size_t v = 0; v < nv; v++) {
-		double t = twist * p[3 * v] / 4.0, y = p[3 * v + 1], z = p[3 * v + 2];
-		p[3 * v + 1] = cos(t) * y - sin(t) * z;
-		p[3 * v + 2] = sin(t) * y + cos(t) * z;
-	}
-	return p;
-}
 
 /* --- dense linear algebra ------------------------------------------------ */
 
@@ -91,7 +64,7 @@ static void chol_solve(const double *L, size_t n, double *x)
 /* --- the four-vertex formulation ------------------------------------------ */
 
 typedef struct reference {
-	const mesh *b;
+	const tm_bar *b;
 	size_t n, ne;       /* unknowns nv + nt, examples */
 	double *G;          /* 3 nt x n, dense */
 	int *free_index;    /* n: index among the free unknowns, or -1 */
@@ -121,7 +94,7 @@ static void tet_inverse(const double *pos, const uint32_t *t, double vi[9])
 	vi[6] = (E[3] * E[7] - E[4] * E[6]) / det; vi[7] = (E[1] * E[6] - E[0] * E[7]) / det; vi[8] = (E[0] * E[4] - E[1] * E[3]) / det;
 }
 
-static int reference_init(reference *R, const mesh *b, size_t ne, const uint32_t *hv, const double *hp, size_t nh,
+static int reference_init(reference *R, const tm_bar *b, size_t ne, const uint32_t *hv, const double *hp, size_t nh,
                           double soft, double lambda)
 {
 	memset(R, 0, sizeof *R);
@@ -259,16 +232,6 @@ static void reference_free(reference *R)
 	free(R->G); free(R->free_index); free(R->c); free(R->L);
 }
 
-static double max_dist(const double *a, const double *b, size_t nv)
-{
-	double m = 0;
-	for (size_t v = 0; v < nv; v++) {
-		double dx = a[3 * v] - b[3 * v], dy = a[3 * v + 1] - b[3 * v + 1], dz = a[3 * v + 2] - b[3 * v + 2];
-		m = fmax(m, sqrt(dx * dx + dy * dy + dz * dz));
-	}
-	return m;
-}
-
 static double diag_of(const meshik_model *m)
 {
 	double lo[3], hi[3];
@@ -292,9 +255,10 @@ static double linear_scale(const meshik_model *m)
 
 static void compare_case(const char *what, size_t seg, size_t ring, meshik_mode mode, double soft)
 {
-	mesh b = bar_mesh(seg, ring);
-	double *ex[3] = {bar_pose(seg, ring, 0, 0), bar_pose(seg, ring, PI / 2, 0), bar_pose(seg, ring, 0.3, 1.5)};
-	double *target = bar_pose(seg, ring, PI / 3, 0.7); /* outside the examples' span: a real residual */
+	tm_bar b = tm_bar_make(seg, ring, TM_BAR_LEN, TM_BAR_RAD);
+	double *ex[3] = {tm_bar_pose_twisted(seg, ring, 0, 0), tm_bar_pose_twisted(seg, ring, PI / 2, 0),
+	                 tm_bar_pose_twisted(seg, ring, 0.3, 1.5)};
+	double *target = tm_bar_pose_twisted(seg, ring, PI / 3, 0.7); /* outside the examples' span: a real residual */
 	meshik_model_desc d = {b.nv, b.nt, 3, b.ref, b.tri, (const double *const *)ex};
 	meshik_model *m = meshik_model_create(&d, NULL);
 	uint32_t hv[64];
@@ -325,7 +289,7 @@ static void compare_case(const char *what, size_t seg, size_t ring, meshik_mode 
 	int rrc = reference_init(&R, &b, 3, hv, hp, nh, soft, lambda);
 	for (int i = 0; i < 3; i++) wr[i] = mode == MESHIK_NONLINEAR ? 1.0 / 3 : 0;
 	int rit = rrc == 0 ? reference_solve(&R, m, mode, wr, xr) : -1;
-	double diag = diag_of(m), dx = max_dist(x, xr, b.nv) / diag, dw = 0;
+	double diag = diag_of(m), dx = tm_max_dist(x, xr, b.nv) / diag, dw = 0;
 	for (int i = 0; i < 3; i++) dw = fmax(dw, fabs(w[i] - wr[i]) / fmax(1, fabs(wr[i])));
 	char name[200];
 	snprintf(name, sizeof name, "%s: vertex-only solve equals the 4-vertex formulation (positions and weights to 1e-9)",
@@ -356,10 +320,11 @@ static void test_workspace_reuse(void)
 	size_t shapes[2][2] = {{16, 12}, {5, 6}}, nex[2] = {2, 3};
 	meshik_model *m[2];
 	double *ex[2][3];
-	mesh b[2];
+	tm_bar b[2];
 	for (int k = 0; k < 2; k++) {
-		b[k] = bar_mesh(shapes[k][0], shapes[k][1]);
-		for (size_t i = 0; i < nex[k]; i++) ex[k][i] = bar_pose(shapes[k][0], shapes[k][1], 0.6 * (double)i, 0.4 * (double)i);
+		b[k] = tm_bar_make(shapes[k][0], shapes[k][1], TM_BAR_LEN, TM_BAR_RAD);
+		for (size_t i = 0; i < nex[k]; i++)
+			ex[k][i] = tm_bar_pose_twisted(shapes[k][0], shapes[k][1], 0.6 * (double)i, 0.4 * (double)i);
 		meshik_model_desc d = {b[k].nv, b[k].nt, nex[k], b[k].ref, b[k].tri, (const double *const *)ex[k]};
 		m[k] = meshik_model_create(&d, NULL);
 	}
@@ -369,7 +334,7 @@ static void test_workspace_reuse(void)
 	for (int pass = 0; pass < 4; pass++) {
 		int k = pass % 2 ? 0 : 1; /* small, big, small, big: the buffers grow, then are reused */
 		size_t seg = shapes[k][0], ring = shapes[k][1], nv = b[k].nv;
-		double *target = bar_pose(seg, ring, 0.4, 0.3);
+		double *target = tm_bar_pose_twisted(seg, ring, 0.4, 0.3);
 		uint32_t hv[3] = {0, (uint32_t)(seg * ring + 1), (uint32_t)(seg / 2 * ring)};
 		double hp[9];
 		for (int h = 0; h < 3; h++) memcpy(hp + 3 * h, target + 3 * hv[h], 3 * sizeof(double));
@@ -380,7 +345,7 @@ static void test_workspace_reuse(void)
 		meshik_workspace_set_threads(ws, pass < 2 ? 1 : 3);
 		rc_all |= meshik_solver_solve_with(a, ws, xa, NULL, NULL, NULL);
 		rc_all |= meshik_solver_solve(c, xb, NULL, NULL, NULL);
-		worst = fmax(worst, max_dist(xa, xb, nv) / diag_of(m[k]));
+		worst = fmax(worst, tm_max_dist(xa, xb, nv) / diag_of(m[k]));
 		meshik_solver_destroy(a);
 		meshik_solver_destroy(c);
 		free(xa); free(xb); free(target);
@@ -408,11 +373,12 @@ static void test_workspace_reuse(void)
 static void test_parts_any_thread(void)
 {
 	size_t seg = 24, ring = 10;
-	mesh b = bar_mesh(seg, ring);
-	double *ex[3] = {bar_pose(seg, ring, 0, 0), bar_pose(seg, ring, 0.9, 0.2), bar_pose(seg, ring, -0.5, 0.6)};
+	tm_bar b = tm_bar_make(seg, ring, TM_BAR_LEN, TM_BAR_RAD);
+	double *ex[3] = {tm_bar_pose_twisted(seg, ring, 0, 0), tm_bar_pose_twisted(seg, ring, 0.9, 0.2),
+	                 tm_bar_pose_twisted(seg, ring, -0.5, 0.6)};
 	meshik_model_desc d = {b.nv, b.nt, 3, b.ref, b.tri, (const double *const *)ex};
 	meshik_model *m = meshik_model_create(&d, NULL);
-	double *target = bar_pose(seg, ring, 0.4, 0.3);
+	double *target = tm_bar_pose_twisted(seg, ring, 0.4, 0.3);
 	uint32_t hv[3] = {0, (uint32_t)(seg * ring + 1), (uint32_t)(seg / 2 * ring)};
 	double *first = malloc(3 * b.nv * sizeof(double)), *x = malloc(3 * b.nv * sizeof(double));
 	int rc_all = 0, same = 1;
@@ -447,17 +413,14 @@ static void test_parts_any_thread(void)
 static void test_warm_equals_cold(void)
 {
 	size_t seg = 20, ring = 8;
-	mesh b = bar_mesh(seg, ring);
-	double *ex[2] = {bar_pose(seg, ring, 0, 0), bar_pose(seg, ring, PI / 2, 0)};
-	double *start = bar_pose(seg, ring, PI / 4, 0);
+	tm_bar b = tm_bar_make(seg, ring, TM_BAR_LEN, TM_BAR_RAD);
+	double *ex[2] = {tm_bar_pose_twisted(seg, ring, 0, 0), tm_bar_pose_twisted(seg, ring, PI / 2, 0)};
+	double *start = tm_bar_pose_twisted(seg, ring, PI / 4, 0);
 	meshik_model_desc d = {b.nv, b.nt, 2, b.ref, b.tri, (const double *const *)ex};
 	meshik_model *m = meshik_model_create(&d, NULL);
 	uint32_t hv[16];
 	double hp0[48], hp[48];
-	size_t nh = 0;
-	for (size_t k = 0; k < ring; k++) hv[nh++] = (uint32_t)k;
-	for (size_t k = 0; k < ring; k++) hv[nh++] = (uint32_t)(seg * ring + k);
-	for (size_t k = 0; k < nh; k++) memcpy(hp0 + 3 * k, start + 3 * hv[k], 3 * sizeof(double));
+	size_t nh = tm_end_rings(seg, ring, start, hv, hp0);
 	double scale = 0, worst = 0;
 	for (size_t i = 0; i < 3 * b.nv; i++) scale = fmax(scale, fabs(b.ref[i]));
 	int worst_parts = 0, rc_all = 0;
@@ -471,19 +434,10 @@ static void test_warm_equals_cold(void)
 			for (size_t k = ring; k < nh; k++) hp[3 * k + 1] += 0.4 * p / parts;
 			rc_all |= meshik_solver_set_handles(s, hv, hp, nh, NULL) | meshik_solver_solve(s, x, NULL, NULL, NULL);
 		}
-		meshik_solver_options o;
-		meshik_solver_options_default(&o);
-		o.position_tolerance = 0;
-		o.energy_tolerance = 0;
-		o.step_tolerance = 1e-13;
-		o.max_iterations = 200;
-		meshik_solver *c = meshik_solver_create(m, &o, NULL);
-		rc_all |= meshik_solver_set_handles(c, hv, hp, nh, NULL) | meshik_solver_solve(c, xc, NULL, NULL, NULL);
-		double e = 0;
-		for (size_t i = 0; i < 3 * b.nv; i++) e = fmax(e, fabs(x[i] - xc[i]));
+		rc_all |= tm_converged_solve(m, hv, hp, nh, xc, NULL);
+		double e = tm_max_diff(x, xc, 3 * b.nv);
 		if (e / scale > worst) { worst = e / scale; worst_parts = parts; }
 		meshik_solver_destroy(s);
-		meshik_solver_destroy(c);
 	}
 	CHECK("a handle move in 1 to 24 warm-started parts ends where a cold solve does (1e-5 of the size)",
 	      rc_all == 0 && worst <= 1e-5, "rc %d, worst %.3g (in %d parts)", rc_all, worst, worst_parts);
