@@ -29,15 +29,6 @@ import mkd  # noqa: E402
 from mkd import report  # noqa: E402
 
 
-def upload_bar(d, bar_dir):
-    fields = [("name", None, None, b"bar"),
-              ("reference", "reference.obj", "text/plain", open(os.path.join(bar_dir, "reference.obj"), "rb").read())]
-    for p in sorted(os.listdir(os.path.join(bar_dir, "poses"))):
-        fields.append(("example", p, "text/plain", open(os.path.join(bar_dir, "poses", p), "rb").read()))
-    body, ctype = mkd.multipart(fields)
-    return d.json("POST", "/v1/models", body, {"Content-Type": ctype})
-
-
 def cold_solve(bar, handles):
     tmp = tempfile.mkdtemp(prefix="meshik-settle-")
     hp, out = os.path.join(tmp, "h.json"), os.path.join(tmp, "out.obj")
@@ -88,7 +79,7 @@ def main():
     hi = [max(ref[r::3]) for r in range(3)]
     diag = math.dist(lo, hi)
     d = mkd.start("--threads", "1", "--quiet")
-    st, m = upload_bar(d, bar)
+    st, m = mkd.upload_bar(d, bar)
     assert st == 201, (st, m)
 
     st, s = d.json("POST", "/v1/sessions", {"model": m["id"], "regions": 12})

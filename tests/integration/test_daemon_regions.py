@@ -37,15 +37,6 @@ import mkd  # noqa: E402
 from mkd import report  # noqa: E402
 
 
-def upload_bar(d, bar_dir):
-    fields = [("name", None, None, b"bar"),
-              ("reference", "reference.obj", "text/plain", open(os.path.join(bar_dir, "reference.obj"), "rb").read())]
-    for p in sorted(os.listdir(os.path.join(bar_dir, "poses"))):
-        fields.append(("example", p, "text/plain", open(os.path.join(bar_dir, "poses", p), "rb").read()))
-    body, ctype = mkd.multipart(fields)
-    return d.json("POST", "/v1/models", body, {"Content-Type": ctype})
-
-
 def solve_cli(ref, examples, handles, *extra):
     tmp = tempfile.mkdtemp(prefix="meshik-solve-")
     hp, out = os.path.join(tmp, "h.json"), os.path.join(tmp, "out.obj")
@@ -76,7 +67,7 @@ def main():
     handles["handles"] += [{"vertex": v, "position": ref_pos[3 * v:3 * v + 3]} for v in (80, 84)]
     data = os.path.join(tmp, "store")
     d = mkd.start("--data-dir", data, "--threads", "1", "--quiet")
-    st, m = upload_bar(d, bar)
+    st, m = mkd.upload_bar(d, bar)
     assert st == 201, (st, m)
     mid = m["id"]
 

@@ -261,6 +261,17 @@ def genbar(out_dir, *args):
                    check=True, stdout=subprocess.DEVNULL)
 
 
+def upload_bar(d, bar_dir, name="bar"):
+    """POST /v1/models with genbar's out_dir (reference.obj, poses/*.obj as
+    examples, in name order) as multipart: (status, reply)."""
+    fields = [("name", None, None, name.encode()),
+              ("reference", "reference.obj", "text/plain", open(os.path.join(bar_dir, "reference.obj"), "rb").read())]
+    for p in sorted(os.listdir(os.path.join(bar_dir, "poses"))):
+        fields.append(("example", p, "text/plain", open(os.path.join(bar_dir, "poses", p), "rb").read()))
+    body, ctype = multipart(fields)
+    return d.json("POST", "/v1/models", body, {"Content-Type": ctype})
+
+
 def library_solve(ref, examples, handles_json, mode="nonlinear", soft_weight=None):
     """The library's own solve through build/meshik-solve: returns positions."""
     tmp = tempfile.mkdtemp(prefix="meshik-solve-")
