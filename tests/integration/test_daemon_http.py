@@ -36,15 +36,6 @@ def check_err(name, st, obj, want_status, want_code):
            "got %s %s, want %s %s" % (st, json.dumps(obj)[:200], want_status, want_code))
 
 
-def upload_bar(d, bar_dir, name="bar"):
-    fields = [("name", None, None, name.encode()),
-              ("reference", "reference.obj", "text/plain", open(os.path.join(bar_dir, "reference.obj"), "rb").read())]
-    for p in sorted(os.listdir(os.path.join(bar_dir, "poses"))):
-        fields.append(("example", p, "text/plain", open(os.path.join(bar_dir, "poses", p), "rb").read()))
-    body, ctype = mkd.multipart(fields)
-    return d.json("POST", "/v1/models", body, {"Content-Type": ctype})
-
-
 def new_session(d, model, mode="nonlinear"):
     st, s = d.json("POST", "/v1/sessions", {"model": model, "mode": mode})
     assert st == 201, (st, s)
@@ -70,7 +61,7 @@ def main():
     # ------------------------------------------------------------------ basics
     st, obj = d.json("GET", "/healthz")
     report(st == 200 and obj == {"status": "ok"}, "http_healthz", "%s %s" % (st, obj))
-    st, m = upload_bar(d, bar)
+    st, m = mkd.upload_bar(d, bar)
     report(st == 201 and m["vertices"] == nv and m["examples"] == len(examples) and m["components"] == 1
            and m["triangles"] > 0 and m["preprocess_ms"] >= 0, "http_upload_multipart_obj", "%s %s" % (st, m))
     mid = m["id"]
@@ -387,7 +378,7 @@ def main():
     d = mkd.start("--cache-mb", "1", "--quiet")
     bigbar = os.path.join(tmp, "bigbar")
     mkd.genbar(bigbar, "--segments", "60", "--ring", "16")
-    st, mb = upload_bar(d, bigbar)
+    st, mb = mkd.upload_bar(d, bigbar)
     bh = json.load(open(os.path.join(bigbar, "handles.json")))
     ring = 16
     sets = []
@@ -428,7 +419,7 @@ def main():
     poll = d.conn(10)
     while not seen and tries < 8 and d.alive():
         tries += 1
-        st, ml = upload_bar(d, longbar, "longbar%d" % tries)
+        st, ml = mkd.upload_bar(d, longbar, "longbar%d" % tries)
         sl2 = new_session(d, ml["id"])
         out = {}
 
@@ -471,7 +462,7 @@ def main():
 
     # ------------------------------------------------------------------ concurrency
     d = mkd.start("--threads", "2", "--quiet")
-    st, m = upload_bar(d, bar)
+    st, m = mkd.upload_bar(d, bar)
     sessions = [new_session(d, m["id"]) for _ in range(4)]
     # two handle configurations per session: the tip ring moved by a per-session offset
     configs = []

@@ -27,12 +27,7 @@ BONES = 6
 
 
 def upload_bar(d, bar_dir):
-    fields = [("name", None, None, b"bar"),
-              ("reference", "reference.obj", "text/plain", open(os.path.join(bar_dir, "reference.obj"), "rb").read())]
-    for p in sorted(os.listdir(os.path.join(bar_dir, "poses"))):
-        fields.append(("example", p, "text/plain", open(os.path.join(bar_dir, "poses", p), "rb").read()))
-    body, ctype = mkd.multipart(fields)
-    st, m = d.json("POST", "/v1/models", body, {"Content-Type": ctype})
+    st, m = mkd.upload_bar(d, bar_dir)
     assert st == 201, (st, m)
     return m
 

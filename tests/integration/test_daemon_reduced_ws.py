@@ -138,12 +138,7 @@ def main():
     lib = library_reduced(bar, handles, tmp)
 
     d = mkd.start("--quiet")
-    fields = [("name", None, None, b"bar"),
-              ("reference", "reference.obj", "text/plain", open(os.path.join(bar, "reference.obj"), "rb").read())]
-    for p in sorted(os.listdir(os.path.join(bar, "poses"))):
-        fields.append(("example", p, "text/plain", open(os.path.join(bar, "poses", p), "rb").read()))
-    body, ctype = mkd.multipart(fields)
-    st, m = d.json("POST", "/v1/models", body, {"Content-Type": ctype})
+    st, m = mkd.upload_bar(d, bar)
     assert st == 201, (st, m)
 
     def session():
