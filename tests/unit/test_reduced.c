@@ -8,6 +8,7 @@
 #include "meshik.h"
 #include "reduced.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <pthread.h>
 #include <stdatomic.h>
@@ -63,13 +64,6 @@ static meshik_model *model_of(const bar *b, double **ex, size_t ne)
 	return m;
 }
 
-static double diag_of(const meshik_model *m)
-{
-	double mn[3], mx[3];
-	meshik_model_bounds(m, mn, mx);
-	return sqrt((mx[0] - mn[0]) * (mx[0] - mn[0]) + (mx[1] - mn[1]) * (mx[1] - mn[1]) + (mx[2] - mn[2]) * (mx[2] - mn[2]));
-}
-
 static double dist(const double *a, const double *b)
 {
 	return sqrt((a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1]) + (a[2] - b[2]) * (a[2] - b[2]));
@@ -117,7 +111,7 @@ static void test_rigid_two_bones(const bar *b)
 	meshik_model *m = model_of(b, ex, 3);
 	CHECK("reduced_rigid_model", m != NULL, "no model");
 	if (!m) return;
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	meshik_error err;
 	meshik_reduced *r = meshik_reduced_create(m, 2, &err);
 	CHECK("reduced_rigid_build", r != NULL, "%s", err.message);
@@ -190,7 +184,7 @@ static void test_handles_and_convergence(const bar *b)
 	double **ex;
 	meshik_model *m = smooth_model(b, &ex);
 	if (!m) return;
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	meshik_error err;
 	meshik_solver *s = reduced_solver(m, 0), *s2 = reduced_solver(m, 0);
 	double *target = smooth_bend(b, 0.9); /* between the examples */
@@ -282,7 +276,7 @@ static void test_detail_energy(const bar *b)
 	double hp[18], w[4], *pos = malloc(3 * b->nv * sizeof(double));
 	meshik_solve_stats st;
 	double worst_e = 0, worst_x = 0;
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	int ok = 1;
 	for (int k = 0; k < 3 && ok; k++) { /* (example 3 is the rest pose) */
 		take_handles(b, verts, 6, ex[k], hv, hp);
@@ -388,7 +382,7 @@ static void test_bad_input(const bar *b)
 	for (size_t v = 0; v < n; v++) all[v] = (uint32_t)v;
 	int ok = meshik_solver_set_handles(s, all, tp, n, &err) == MESHIK_OK &&
 	         meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_OK;
-	double mean = ok ? mean_dist(pos, tp, n) / diag_of(m) : INFINITY;
+	double mean = ok ? mean_dist(pos, tp, n) / tm_model_diag(m) : INFINITY;
 	CHECK("reduced_all_vertices_handles", ok && mean < 0.01, "%s (mean %.3g)", ok ? "far" : err.message, mean);
 	meshik_solver_destroy(s);
 	meshik_solver_destroy(nl);
@@ -447,7 +441,7 @@ static void test_split_proxies(void)
 	         meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_OK;
 	double herr = 0;
 	for (size_t i = 0; ok && i < 3; i++) herr = fmax(herr, dist(pos + 3 * (size_t)hv[i], hp + 3 * i));
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	CHECK("reduced_split_handles_exact", ok && herr < 1e-9 * diag, "%s, handle off by %.3g of the diagonal",
 	      ok ? "solved" : err.message, herr / diag);
 	/* with 1024 proxies the frame's sums run in chunks (4 of the evaluation,
@@ -540,7 +534,7 @@ static void test_pose_outputs(const bar *b)
 	double **ex;
 	meshik_model *m = smooth_model(b, &ex);
 	if (!m) return;
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	meshik_error err;
 	meshik_solver *s = reduced_solver(m, 0), *s2 = reduced_solver(m, 0);
 	double *target = smooth_bend(b, 0.6);

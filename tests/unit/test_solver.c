@@ -5,6 +5,7 @@
  */
 #include "meshik.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <pthread.h>
 #include <stdint.h>
@@ -65,16 +66,6 @@ static double bbox_diag(const double *p, size_t nv)
 	for (size_t v = 0; v < nv; v++)
 		for (int d = 0; d < 3; d++) { mn[d] = fmin(mn[d], p[3 * v + d]); mx[d] = fmax(mx[d], p[3 * v + d]); }
 	return sqrt((mx[0] - mn[0]) * (mx[0] - mn[0]) + (mx[1] - mn[1]) * (mx[1] - mn[1]) + (mx[2] - mn[2]) * (mx[2] - mn[2]));
-}
-
-static double max_dist(const double *a, const double *b, size_t nv)
-{
-	double m = 0;
-	for (size_t v = 0; v < nv; v++) {
-		double dx = a[3 * v] - b[3 * v], dy = a[3 * v + 1] - b[3 * v + 1], dz = a[3 * v + 2] - b[3 * v + 2];
-		m = fmax(m, sqrt(dx * dx + dy * dy + dz * dz));
-	}
-	return m;
 }
 
 static uint64_t rng = 88172645463325252ull;
@@ -248,7 +239,7 @@ static void test_reproduce(const bar *b)
 			double *x = malloc(3 * b->nv * sizeof(double)), w[3];
 			int rc = meshik_solver_set_handles(s, hv, hp, nh, &err);
 			if (rc == 0) rc = meshik_solver_solve(s, x, w, &st, &err);
-			double rel = rc == 0 ? max_dist(x, ex[target], b->nv) / bbox_diag(ex[target], b->nv) : 1;
+			double rel = rc == 0 ? tm_max_dist(x, ex[target], b->nv) / bbox_diag(ex[target], b->nv) : 1;
 			char name[160];
 			snprintf(name, sizeof name, "%s: example %d reproduced from its own vertices (rel err <= 1e-9)",
 			         mode ? "linear" : "nonlinear", target);
@@ -309,7 +300,7 @@ static void test_bend(const bar *b)
 		int rc = meshik_solver_solve(s, x, NULL, &st, &err);
 		if (rc) printf("# solve: %s\n", err.message);
 		edge_ratios(b, ex[0], x, &lo[mode], &hi[mode]);
-		mid_err[mode] = max_dist(x, half, b->nv) / b->length;
+		mid_err[mode] = tm_max_dist(x, half, b->nv) / b->length;
 		iters[mode] = st.iterations;
 		rcs[mode] = rc;
 		conv[mode] = st.converged;
@@ -369,7 +360,7 @@ static void test_warm_start(const bar *b)
 	int rw = meshik_solver_set_warm_start(c, xa, wa, &err);
 	meshik_solver_set_handles(c, hv, hp, nh, NULL);
 	int rc2 = meshik_solver_solve(c, xb, wb, &sb, NULL);
-	double d = max_dist(xa, xb, nv), diag = b->length; /* the bar's bounding-box diagonal is > length */
+	double d = tm_max_dist(xa, xb, nv), diag = b->length; /* the bar's bounding-box diagonal is > length */
 	CHECK("warm start from a converged pose: one iteration, same pose within the position tolerance",
 	      rc == 0 && rw == 0 && rc2 == 0 && sb.iterations <= 1 && sa.iterations > sb.iterations &&
 	          d <= 1e-4 * diag * 2,
@@ -416,7 +407,7 @@ static void test_modify(const bar *b)
 		meshik_solver_set_handles(s2, hv, hp, nh, NULL);
 		meshik_solver_solve(s2, x2, NULL, &st, NULL);
 		int action2 = st.factor_action;
-		double rel = max_dist(x1, x2, b->nv) / b->length;
+		double rel = tm_max_dist(x1, x2, b->nv) / b->length;
 		char name[128];
 		snprintf(name, sizeof name, "%s: first solve factorizes in full", soft ? "soft" : "hard");
 		CHECK(name, first == 2, "action %d", first);
@@ -432,7 +423,7 @@ static void test_modify(const bar *b)
 		rc = meshik_solver_use_factor(s3, meshik_solver_factor(s2), NULL);
 		meshik_solver_solve(s3, x1, NULL, &st, NULL);
 		snprintf(name, sizeof name, "%s: a shared factor is reused as is", soft ? "soft" : "hard");
-		CHECK(name, rc == 0 && st.factor_action == 0 && max_dist(x1, x2, b->nv) < 1e-12 * b->length, "rc %d action %d", rc,
+		CHECK(name, rc == 0 && st.factor_action == 0 && tm_max_dist(x1, x2, b->nv) < 1e-12 * b->length, "rc %d action %d", rc,
 		      st.factor_action);
 		meshik_solver_destroy(s3);
 		meshik_solver_destroy(s2);
@@ -470,11 +461,11 @@ static void test_bad_input(const bar *b)
 	CHECK("empty handle set is rejected", meshik_solver_set_handles(s, hv, hp, 0, &err) == MESHIK_EHANDLES, "%s",
 	      err.message);
 	double *x1 = malloc(3 * b->nv * sizeof(double));
-	CHECK("rejected handles leave the last pose unchanged", max_dist(x0, meshik_solver_positions(s), b->nv) == 0, "moved");
+	CHECK("rejected handles leave the last pose unchanged", tm_max_dist(x0, meshik_solver_positions(s), b->nv) == 0, "moved");
 	meshik_solve_stats st;
 	meshik_solver_solve(s, x1, NULL, &st, NULL);
-	CHECK("rejected handles leave the old handle set in force", max_dist(x0, x1, b->nv) < 1e-7 * b->length,
-	      "moved by %.3g", max_dist(x0, x1, b->nv));
+	CHECK("rejected handles leave the old handle set in force", tm_max_dist(x0, x1, b->nv) < 1e-7 * b->length,
+	      "moved by %.3g", tm_max_dist(x0, x1, b->nv));
 	meshik_solver_destroy(s);
 	meshik_model_release(m);
 
@@ -566,7 +557,7 @@ static void test_permuted(const bar *b)
 	meshik_error err;
 	int rc = meshik_solver_set_handles(s, hv, hp, nh, &err);
 	if (!rc) rc = meshik_solver_solve(s, x, NULL, NULL, &err);
-	double rel = rc ? 1 : max_dist(x, ex[1], b->nv) / bbox_diag(ex[1], b->nv);
+	double rel = rc ? 1 : tm_max_dist(x, ex[1], b->nv) / bbox_diag(ex[1], b->nv);
 	CHECK("permuted bar: example reproduced (rel err <= 1e-9)", rc == 0 && rel <= 1e-9, "rc %d rel %.3g", rc, rel);
 	meshik_solver_destroy(s);
 	meshik_model_release(m);
@@ -601,7 +592,7 @@ static void reproduce_generic(const char *what, const double *ref, size_t nv, co
 	}
 	int rc = meshik_solver_set_handles(s, hv, hp, nh, &err);
 	if (!rc) rc = meshik_solver_solve(s, x, NULL, NULL, &err);
-	double rel = rc ? 1 : max_dist(x, ex, nv) / bbox_diag(ex, nv);
+	double rel = rc ? 1 : tm_max_dist(x, ex, nv) / bbox_diag(ex, nv);
 	snprintf(name, sizeof name, "%s: example reproduced from every 7th vertex (rel err <= 1e-9)", what);
 	CHECK(name, rc == 0 && rel <= 1e-9, "rc %d (%s) rel %.3g", rc, rc ? err.message : "", rel);
 	free(hv); free(hp); free(x);
@@ -729,7 +720,7 @@ static void test_threads(const bar *b)
 		meshik_solver *s = meshik_solver_create(m, NULL, NULL);
 		meshik_solver_set_handles(s, hv, hp, nh, NULL);
 		rc |= meshik_solver_solve(s, x, NULL, NULL, NULL) | jobs[t].rc;
-		worst = fmax(worst, max_dist(x, jobs[t].out, b->nv));
+		worst = fmax(worst, tm_max_dist(x, jobs[t].out, b->nv));
 		meshik_solver_destroy(s);
 		free(jobs[t].out);
 	}

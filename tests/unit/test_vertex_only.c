@@ -232,13 +232,6 @@ static void reference_free(reference *R)
 	free(R->G); free(R->free_index); free(R->c); free(R->L);
 }
 
-static double diag_of(const meshik_model *m)
-{
-	double lo[3], hi[3];
-	meshik_model_bounds(m, lo, hi);
-	return sqrt((hi[0] - lo[0]) * (hi[0] - lo[0]) + (hi[1] - lo[1]) * (hi[1] - lo[1]) + (hi[2] - lo[2]) * (hi[2] - lo[2]));
-}
-
 /* The linear space's penalty unit: the mean squared norm of the centred
  * examples (meshik.h), which are the linear Jacobian's columns. */
 static double linear_scale(const meshik_model *m)
@@ -289,7 +282,7 @@ static void compare_case(const char *what, size_t seg, size_t ring, meshik_mode 
 	int rrc = reference_init(&R, &b, 3, hv, hp, nh, soft, lambda);
 	for (int i = 0; i < 3; i++) wr[i] = mode == MESHIK_NONLINEAR ? 1.0 / 3 : 0;
 	int rit = rrc == 0 ? reference_solve(&R, m, mode, wr, xr) : -1;
-	double diag = diag_of(m), dx = tm_max_dist(x, xr, b.nv) / diag, dw = 0;
+	double diag = tm_model_diag(m), dx = tm_max_dist(x, xr, b.nv) / diag, dw = 0;
 	for (int i = 0; i < 3; i++) dw = fmax(dw, fabs(w[i] - wr[i]) / fmax(1, fabs(wr[i])));
 	char name[200];
 	snprintf(name, sizeof name, "%s: vertex-only solve equals the 4-vertex formulation (positions and weights to 1e-9)",
@@ -345,7 +338,7 @@ static void test_workspace_reuse(void)
 		meshik_workspace_set_threads(ws, pass < 2 ? 1 : 3);
 		rc_all |= meshik_solver_solve_with(a, ws, xa, NULL, NULL, NULL);
 		rc_all |= meshik_solver_solve(c, xb, NULL, NULL, NULL);
-		worst = fmax(worst, tm_max_dist(xa, xb, nv) / diag_of(m[k]));
+		worst = fmax(worst, tm_max_dist(xa, xb, nv) / tm_model_diag(m[k]));
 		meshik_solver_destroy(a);
 		meshik_solver_destroy(c);
 		free(xa); free(xb); free(target);

@@ -3,6 +3,7 @@
  * programs share (each tests/unit/test_*.c is a program of its own, so
  * everything here is static inline: a program pays only for what it uses).
  *
+ *   - distances between poses and a model's bounding-box diagonal;
  *   - tm_bar: a generated bar's reference mesh (meshik_bar_generate);
  *   - the bar of length 4 and radius 0.5 bent and twisted into examples
  *     (test_vertex_only.c, test_cold.c, the drag tests);
@@ -42,6 +43,14 @@ static inline double tm_max_dist(const double *a, const double *b, size_t nv)
 		m = fmax(m, sqrt(dx * dx + dy * dy + dz * dz));
 	}
 	return m;
+}
+
+/* The diagonal of the model's reference bounding box (meshik_model_bounds). */
+static inline double tm_model_diag(const meshik_model *m)
+{
+	double lo[3], hi[3];
+	meshik_model_bounds(m, lo, hi);
+	return sqrt((hi[0] - lo[0]) * (hi[0] - lo[0]) + (hi[1] - lo[1]) * (hi[1] - lo[1]) + (hi[2] - lo[2]) * (hi[2] - lo[2]));
 }
 
 /* --- a generated bar ------------------------------------------------------- */
