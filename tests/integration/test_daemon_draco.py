@@ -25,17 +25,6 @@ import mkd  # noqa: E402
 from mkd import report  # noqa: E402
 
 
-def q_bound(pos, bits):
-    ext = max(max(pos[k::3]) - min(pos[k::3]) for k in range(3))
-    return ext / (2 ** bits - 1) / 2 + 1e-6 * max(1.0, max(abs(x) for x in pos))
-
-
-def draco_decode(path, tmp):
-    out = os.path.join(tmp, os.path.basename(path) + ".obj")
-    subprocess.run(["draco_decoder", "-i", path, "-o", out], check=True, stdout=subprocess.DEVNULL)
-    return mkd.read_obj_positions(out)
-
-
 def main():
     for tool in ("draco_encoder", "draco_decoder", "cc"):
         if subprocess.run(["which", tool], stdout=subprocess.DEVNULL).returncode:
@@ -62,7 +51,7 @@ def main():
     nv = len(ref) // 3
     lib_pos = mkd.library_solve(ref_obj, ex_objs, handles)
     bits = 14
-    bound = max(q_bound(mkd.read_obj_positions(e), bits) for e in ex_objs + [ref_obj])
+    bound = max(mkd.q_bound(mkd.read_obj_positions(e), bits) for e in ex_objs + [ref_obj])
 
     def enc(src, dst, cl):
         subprocess.run(["draco_encoder", "-i", src, "-o", dst, "-cl", str(cl), "-qp", str(bits)],
@@ -156,8 +145,8 @@ def main():
                                 headers={"Authorization": "Bearer " + s["token"], "Accept": "application/x-draco"})
         path = os.path.join(tmp, "answer%d.drc" % b)
         open(path, "wb").write(drc)
-        dec = draco_decode(path, tmp)
-        bd = q_bound(exact, b)
+        dec = mkd.draco_decode(path, tmp)
+        bd = mkd.q_bound(exact, b)
         diff = max(abs(a - c) for a, c in zip(dec, exact)) if len(dec) == len(exact) else float("inf")
         report(st == 200 and hh.get("content-type") == "application/x-draco" and len(dec) == 3 * nv and diff <= bd,
                "draco_answer_%dbits_draco_decoder" % b, "status %s, %d values, error %g > bound %g" % (st, len(dec), diff, bd))
@@ -173,7 +162,7 @@ def main():
         args += [str(hd["vertex"])] + ["%.9g" % x for x in hd["position"]]
     subprocess.run([tool, "handles", hp, "16"] + args, check=True, env=tool_env)
     hbytes = open(hp, "rb").read()
-    hb = q_bound([x for hd in handles["handles"] for x in hd["position"]], 16)
+    hb = mkd.q_bound([x for hd in handles["handles"] for x in hd["position"]], 16)
     s2, (st, h, body) = solve(mm["id"], hbytes, {"Content-Type": "application/x-draco"})
     diff = max(abs(a - b) for a, b in zip(json.loads(body)["positions"], exact)) if st == 200 else float("inf")
     report(st == 200 and diff < 10 * hb + 1e-9, "draco_handle_update_http", "status %s %s diff %g (handle bound %g)" % (st, body[:200] if st != 200 else "", diff, hb))
@@ -222,9 +211,9 @@ def main():
             magic, ver, fmt, flags, seq, n = struct.unpack("<4sBBHII", b[:16])
             path = os.path.join(tmp, "ws.drc")
             open(path, "wb").write(b[16:])
-            dec = draco_decode(path, tmp)
+            dec = mkd.draco_decode(path, tmp)
             diff = max(abs(a - c) for a, c in zip(dec, exact)) if len(dec) == 3 * nv else float("inf")
-            report(j["type"] == "solved" and j["seq"] == 1 and fmt == 2 and n == nv and diff < 10 * hb + q_bound(exact, 14),
+            report(j["type"] == "solved" and j["seq"] == 1 and fmt == 2 and n == nv and diff < 10 * hb + mkd.q_bound(exact, 14),
                    "draco_ws_binary_update_and_draco_frames", "%s fmt %d n %d diff %g" % (j.get("type"), fmt, n, diff))
             await ws.send(b"not draco")
             while True:

@@ -34,17 +34,6 @@ except ImportError:  # pragma: no cover
 BONES = 6
 
 
-def q_bound(pos, bits):
-    ext = max(max(pos[k::3]) - min(pos[k::3]) for k in range(3))
-    return ext / (2 ** bits - 1) / 2 + 1e-6 * max(1.0, max(abs(x) for x in pos))
-
-
-def draco_decode(path, tmp):
-    out = os.path.join(tmp, os.path.basename(path) + ".obj")
-    subprocess.run(["draco_decoder", "-i", path, "-o", out], check=True, stdout=subprocess.DEVNULL)
-    return mkd.read_obj_positions(out)
-
-
 def library_reduced(bar, handles, tmp):
     hp, out = os.path.join(tmp, "h.json"), os.path.join(tmp, "lib.obj")
     json.dump({"handles": handles}, open(hp, "w"))
@@ -121,8 +110,8 @@ async def ws_draco_part(d, sid, token, handles, exact, tmp):
         magic, ver, fmt, flags, seq, n = struct.unpack("<4sBBHII", b[:16])
         path = os.path.join(tmp, "ws.drc")
         open(path, "wb").write(b[16:])
-        dec = draco_decode(path, tmp)
-        bd = q_bound(exact, 14)
+        dec = mkd.draco_decode(path, tmp)
+        bd = mkd.q_bound(exact, 14)
         diff = max(abs(a - c) for a, c in zip(dec, exact)) if len(dec) == len(exact) else float("inf")
         report(fmt == 2 and seq == 7 and diff <= bd, "reduced_ws_draco_frame",
                "fmt %d seq %d, error %g > bound %g" % (fmt, seq, diff, bd))
@@ -170,8 +159,8 @@ def main():
                                     headers={"Authorization": "Bearer " + s["token"], "Accept": "application/x-draco"})
             path = os.path.join(tmp, "answer%d.drc" % bits)
             open(path, "wb").write(drc)
-            dec = draco_decode(path, tmp)
-            bd = q_bound(exact, bits)
+            dec = mkd.draco_decode(path, tmp)
+            bd = mkd.q_bound(exact, bits)
             diff = max(abs(a - c) for a, c in zip(dec, exact)) if len(dec) == len(exact) else float("inf")
             report(st == 200 and hh.get("content-type") == "application/x-draco" and diff <= bd,
                    "reduced_draco_answer_%dbits" % bits, "status %s, error %g > bound %g" % (st, diff, bd))

@@ -256,6 +256,20 @@ def read_obj_positions(path):
     return pos
 
 
+
+def q_bound(pos, bits):
+    """The largest error Draco's quantization to bits per coordinate may
+    leave in pos (half a step of the widest axis), plus float slack."""
+    ext = max(max(pos[k::3]) - min(pos[k::3]) for k in range(3))
+    return ext / (2 ** bits - 1) / 2 + 1e-6 * max(1.0, max(abs(x) for x in pos))
+
+
+def draco_decode(path, tmp):
+    """The positions of the .drc file path, decoded by Debian's draco_decoder into tmp."""
+    out = os.path.join(tmp, os.path.basename(path) + ".obj")
+    subprocess.run(["draco_decoder", "-i", path, "-o", out], check=True, stdout=subprocess.DEVNULL)
+    return read_obj_positions(out)
+
 def genbar(out_dir, *args):
     subprocess.run([os.path.join(BUILD, "meshik-genmesh"), "bar", "--out-dir", out_dir] + list(args),
                    check=True, stdout=subprocess.DEVNULL)
