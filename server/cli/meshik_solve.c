@@ -3,7 +3,7 @@
  *
  *   meshik-solve --reference R.obj --example E1.obj [--example E2.obj ...]
  *                --handles H.json [--mode nonlinear|linear|reduced] [--bones B] [--soft-weight W]
- *                [--regions K] [--region-beta B] [--rest-example]
+ *                [--regions K] [--region-beta B] [--region-rest 0|1] [--rest-example]
  *                [--out OUT.obj] [--stats]
  *
  * Loads the meshes (OBJ or OFF), builds the model, factorizes the system
@@ -40,7 +40,7 @@ static const char USAGE[] =
 	"usage: meshik-solve --reference R.obj --example E.obj [--example E2.obj ...]\n"
 	"                    --handles H.json [--mode nonlinear|linear|reduced] [--bones B] [--soft-weight W]\n"
 	"                    [--regions K] [--region-beta B] [--region-alpha A]\n"
-	"                    [--rest-example]\n"
+	"                    [--region-rest 0|1] [--rest-example]\n"
 	"                    [--out OUT.obj] [--stats]\n"
 	"\n"
 	"Mesh-based inverse kinematics (Sumner et al. 2005): poses the reference mesh\n"
@@ -62,6 +62,8 @@ static const char USAGE[] =
 	"                    nonlinear mode)\n"
 	"  --region-beta B   the regions' smoothness weight (default 0.5)\n"
 	"  --region-alpha A  the regions' pull towards their mean (default 1e-3)\n"
+	"  --region-rest R   regions: 1 (default) blends the rest pose into every\n"
+	"                    region with weight 1 - the sum of the others; 0: not\n"
 	"  --rest-example    add the reference itself as one more example\n"
 	"  --out OUT.obj     write the solved pose\n"
 	"  --stats           print one JSON object of figures on stdout\n"
@@ -228,6 +230,7 @@ int main(int argc, char **argv)
 	meshik_solver_options sopt;
 	meshik_solver_options_default(&sopt);
 	double soft_weight = 0, region_beta = sopt.region_beta, region_alpha = sopt.region_alpha;
+	int region_rest = sopt.region_rest;
 	int regions = -1, rest_example = 0; /* -1: the default, MESHIK_DEFAULT_REGIONS in the nonlinear mode */
 	size_t bones = 0;
 	if (!examples)
@@ -252,7 +255,7 @@ int main(int argc, char **argv)
 		int takes = !strcmp(a, "--reference") || !strcmp(a, "--example") || !strcmp(a, "--handles") ||
 		            !strcmp(a, "--mode") || !strcmp(a, "--soft-weight") || !strcmp(a, "--out") ||
 		            !strcmp(a, "--regions") || !strcmp(a, "--region-beta") || !strcmp(a, "--bones") ||
-		            !strcmp(a, "--region-alpha");
+		            !strcmp(a, "--region-alpha") || !strcmp(a, "--region-rest");
 		if (!takes)
 			die(2, "unknown argument '%s' (see --help)", a);
 		if (i + 1 >= argc)
@@ -284,6 +287,10 @@ int main(int argc, char **argv)
 			region_beta = strtod(v, &end);
 			if (end == v || *end || errno == ERANGE || !isfinite(region_beta) || region_beta < 0)
 				die(2, "--region-beta must be a finite number >= 0, not '%s'", v);
+		} else if (!strcmp(a, "--region-rest")) {
+			if (strcmp(v, "0") && strcmp(v, "1"))
+				die(2, "--region-rest must be 0 or 1, not '%s'", v);
+			region_rest = v[0] == '1';
 		} else if (!strcmp(a, "--region-alpha")) {
 			char *end;
 			errno = 0;
@@ -367,6 +374,7 @@ int main(int argc, char **argv)
 	sopt.regions = regions >= 0 ? regions : mode == MESHIK_NONLINEAR ? MESHIK_DEFAULT_REGIONS : 0;
 	sopt.region_beta = region_beta;
 	sopt.region_alpha = region_alpha;
+	sopt.region_rest = region_rest;
 	sopt.bones = bones;
 	if (bones && mode != MESHIK_REDUCED)
 		die(2, "--bones applies to --mode reduced only");

@@ -384,6 +384,12 @@ typedef struct meshik_solver_options {
 	                              report converged 0; the next solve goes on
 	                              from there. Default 0.75 (README: the lag
 	                              table); 0: every frame converges. */
+	int region_rest;           /* regions: 1 adds the rest pose as an
+	                              implicit example of every region, weight 1
+	                              minus the sum of the others (triangle t's
+	                              stretch sum_i w_i S_i + (1 - sum_i w_i) I,
+	                              its rotation exp(sum_i w_i log R_i): w = 0
+	                              is the reference); no extra unknowns. */
 	size_t bones;              /* MESHIK_REDUCED: bones of the reduced model
 	                              the solver builds itself when it is given
 	                              none (0: MESHIK_REDUCED_DEFAULT_BONES;

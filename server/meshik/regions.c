@@ -382,6 +382,23 @@ static int finish(build *b)
 	return 0;
 }
 
+/* rg->tied: which examples are not the rest pose itself (regions.h). */
+static int find_tied(const meshik_model *m, mk_regions *rg)
+{
+	rg->tied = malloc(m->ne * sizeof *rg->tied);
+	if (!rg->tied) return -1;
+	for (size_t i = 0; i < m->ne; i++) {
+		int at_rest = 1;
+		for (size_t j = 0; at_rest && j < m->nt; j++)
+			for (size_t q = 0; q < 12; q++) {
+				double id = q == 3 || q == 7 || q == 11 ? 1.0 : 0.0; /* S (row-major) after log R */
+				if (fabs(m->rs[MK_RS(m, j, i, q)] - id) > 1e-9) { at_rest = 0; break; }
+			}
+		rg->tied[i] = at_rest ? 0.0 : 1.0;
+	}
+	return 0;
+}
+
 mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, size_t nh, size_t K, meshik_error *err)
 {
 	if (K < nh) K = nh;
@@ -399,6 +416,7 @@ mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, siz
 		b.rg = rg;
 		rg->nt = m->nt;
 		rg->nh = nh;
+		rg->rest = MK_REGION_REST;
 		rg->handles = malloc((nh ? nh : 1) * sizeof *rg->handles);
 		rg->centre = malloc(K * sizeof *rg->centre);
 		b.dist = malloc(m->nv * sizeof(double));
@@ -410,7 +428,8 @@ mk_regions *mk_regions_build(const meshik_model *m, const uint32_t *handles, siz
 	}
 	if (ok) {
 		memcpy(rg->handles, handles, nh * sizeof *handles);
-		ok = pick_centres(&b, handles, nhc, K) == 0 && collect_phi(&b) == 0 && pack_phi(&b) == 0 && pack_blocks(&b) == 0 && finish(&b) == 0;
+		ok = pick_centres(&b, handles, nhc, K) == 0 && collect_phi(&b) == 0 && pack_phi(&b) == 0 && pack_blocks(&b) == 0 && finish(&b) == 0 &&
+		     find_tied(m, rg) == 0;
 	}
 	graph_free(&b.g);
 	free(b.h.key); free(b.h.val);
@@ -429,7 +448,7 @@ void mk_regions_free(mk_regions *rg)
 	if (!rg) return;
 	free(rg->handles); free(rg->centre); free(rg->ptr); free(rg->reg); free(rg->phi);
 	free(rg->bptr); free(rg->breg); free(rg->bphi);
-	free(rg->area); free(rg->omega); free(rg->adj);
+	free(rg->area); free(rg->omega); free(rg->adj); free(rg->tied);
 	free(rg);
 }
 

@@ -34,6 +34,19 @@ typedef struct mk_regions {
 	uint32_t *adj;       /* nadj pairs (k < l) of adjacent hard regions */
 	size_t nadj;
 	double width;        /* s: mean geodesic distance centre -> nearest centre */
+	int rest;            /* the rest pose as an implicit example: triangle t's
+	                        stretch is sum_i w_t,i S_i + (1 - sum_i w_t,i) I
+	                        (log R unchanged), so w_t = 0 is the reference;
+	                        1 after mk_regions_build (the library's default,
+	                        MK_REGION_REST); the solver sets it from
+	                        meshik_solver_options.region_rest */
+	double *tied;        /* ne: 1 where example i's weight is taken from the
+	                        rest pose's (c = 1 - sum_i tied_i w_t,i), 0 where
+	                        the example is the rest pose itself (log R = 0,
+	                        S = I on every triangle, to 1e-9): its weight
+	                        already is the rest's, and tied it would move
+	                        nothing (a direction of W only the weight
+	                        penalty holds) */
 } mk_regions;
 
 /* The most regions a solver builds, and the most weight unknowns K ne
@@ -41,6 +54,9 @@ typedef struct mk_regions {
  * per thread: a handle set of thousands of vertices must not make K that
  * large; past the cap the later handles are not centres). */
 #define MK_REGIONS_MAX 256
+/* The default of meshik_solver_options.region_rest and of mk_regions.rest
+ * (README: the leave-one-out table). */
+#define MK_REGION_REST 1
 #define MK_REGION_UNKNOWNS_MAX 256
 
 /*

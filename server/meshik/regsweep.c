@@ -95,6 +95,39 @@ MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
 	}
 }
 
+/* The rest pose as an implicit example (regions.h: rest, tied): S_t
+ * gains c I, c = 1 - sum_i tied_i w_t,i, so f = R S_t gains c R; R and Jr
+ * depend on log R only and stay. */
+MK_INLINE void rest_blend(const rsweep *x, const double *wl, const v4d R[9], v4d S[9], v4d f[9])
+{
+	if (!x->rg->rest) return;
+	v4d c = v4_set1(1.0);
+	for (size_t i = 0; i < x->m->ne; i++) c -= x->rg->tied[i] * v4_load(wl + 4 * i);
+	S[0] += c; S[4] += c; S[8] += c;
+	for (int q = 0; q < 9; q++) f[q] += c * R[q];
+}
+
+/* With the rest: df/dw_i = R ([u_i]x S + s_i - tied_i I), the plain
+ * Jacobian less tied_i R. */
+MK_INLINE void rest_jacobian(const rsweep *x, const v4d R[9], double *jac)
+{
+	if (!x->rg->rest) return;
+	for (size_t i = 0; i < x->m->ne; i++)
+		for (int q = 0; q < 9; q++) {
+			double *p = jac + (9 * i + (size_t)q) * MK_LANES;
+			v4_store(p, v4_load(p) - x->rg->tied[i] * R[q]);
+		}
+}
+
+/* With the rest: lacc (acc -= <df/dw_i, res>) gains tied_i <R, res>. */
+MK_INLINE void rest_gradient(const rsweep *x, const v4d R[9], const v4d res[9], double *lacc)
+{
+	if (!x->rg->rest) return;
+	v4d t = v4_set1(0);
+	for (int q = 0; q < 9; q++) t += R[q] * res[q];
+	for (size_t i = 0; i < x->m->ne; i++) v4_store(lacc + 4 * i, v4_load(lacc + 4 * i) + x->rg->tied[i] * t);
+}
+
 /* --- right-hand sides ----------------------------------------------------- */
 
 MK_CLONES static void rhs_blocks(rsweep *x, int tid, int n)
@@ -108,6 +141,7 @@ MK_CLONES static void rhs_blocks(rsweep *x, int tid, int n)
 		v4d R[9], S[9], Jr[9], f[9];
 		lane_weights(x, b, wl);
 		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, x->ws->tri_cache + b * 7 * MK_LANES, 0);
+		rest_blend(x, wl, R, S, f);
 		v4_block_scatter_rhs(m, b, f, acc);
 	}
 }
@@ -127,7 +161,9 @@ MK_CLONES static void full_rhs_blocks(rsweep *x, int tid, int n)
 		v4d R[9], S[9], Jr[9], f[9], g[6];
 		lane_weights(x, b, wl);
 		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, NULL, 0);
+		rest_blend(x, wl, R, S, f);
 		v4_nl_block_jacobian(m, b, R, S, Jr, jac);
+		rest_jacobian(x, R, jac);
 		const double *ob = m->opb + b * 9 * MK_LANES;
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
 		for (int l = 0; l < MK_LANES; l++) {
@@ -236,18 +272,19 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
 	const mk_regions *rg = x->rg;
-	const size_t ne = m->ne;
+	const size_t ne = m->ne, nw = x->nw;
 	double *part = part_of(x, tid), *grad = part + 1;
 	double *lacc = scratch_of(x, tid), *wl = lacc + 4 * ne, *g4 = wl + 4 * ne; /* g4: grad per lane */
 	v4d E = v4_set1(0);
 	size_t lo, hi;
-	memset(g4, 0, 4 * x->nw * sizeof(double));
+	memset(g4, 0, 4 * nw * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		const double *ob = m->opb + b * 9 * MK_LANES;
 		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid;
 		lane_weights(x, b, wl);
 		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, x->cached ? x->ws->tri_cache + b * 7 * MK_LANES : NULL, x->cached);
+		rest_blend(x, wl, R, S, f);
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
 		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
 		for (int l = 0; l < MK_LANES; l++) {
@@ -270,6 +307,7 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 		}
 		memset(lacc, 0, 4 * ne * sizeof(double));
 		v4_nl_block_gradient(m, b, R, S, Jr, res, lacc);
+		rest_gradient(x, R, res, lacc);
 		/* df_t/dW_ki = phi_k(t) df_t/dw_i, summed per lane (padded lanes have
 		 * res = 0, so lacc = 0) */
 		for (uint32_t e = rg->bptr[b]; e < rg->bptr[b + 1]; e++) {
@@ -278,7 +316,7 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 			for (size_t i = 0; i < ne; i++) v4_store(gk + 4 * i, v4_load(gk + 4 * i) + p * v4_load(lacc + 4 * i));
 		}
 	}
-	for (size_t c = 0; c < x->nw; c++) grad[c] = (g4[4 * c] + g4[4 * c + 1]) + (g4[4 * c + 2] + g4[4 * c + 3]);
+	for (size_t c = 0; c < nw; c++) grad[c] = (g4[4 * c] + g4[4 * c + 1]) + (g4[4 * c + 2] + g4[4 * c + 3]);
 	part[0] = E[0] + E[1] + E[2] + E[3];
 }
 
@@ -351,7 +389,9 @@ MK_CLONES static void full_reduce_blocks(rsweep *x, int tid, int n)
 		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], valid;
 		lane_weights(x, b, wl);
 		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, NULL, 0);
+		rest_blend(x, wl, R, S, f);
 		v4_nl_block_jacobian(m, b, R, S, Jr, jac);
+		rest_jacobian(x, R, jac);
 		const double *ob = m->opb + b * 9 * MK_LANES;
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
 		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
@@ -455,9 +495,18 @@ void mk_regions_features(const meshik_model *m, const mk_regions *rg, const doub
 			for (size_t i = 0; i < ne && i < 64; i++) wt[i] += rg->phi[q] * W[(size_t)rg->reg[q] * ne + i];
 		double R[9], S[9], Jr[9], fj[9];
 		mk_nl_tri(m, j, wt, R, S, Jr, fj);
+		double c = 1.0; /* the rest pose's weight (regions.h: rest) */
+		for (size_t i = 0; i < ne && i < 64; i++) c -= rg->tied[i] * wt[i];
+		if (rg->rest) {
+			S[0] += c; S[4] += c; S[8] += c;
+			for (int q = 0; q < 9; q++) fj[q] += c * R[q];
+		}
 		if (f) memcpy(f + 9 * j, fj, sizeof fj);
 		if (!jac) continue;
 		mk_nl_tri_jacobian(m, j, R, S, Jr, jt);
+		if (rg->rest)
+			for (size_t i = 0; i < ne && i < 64; i++)
+				for (int q = 0; q < 9; q++) jt[9 * i + (size_t)q] -= rg->tied[i] * R[q];
 		for (uint32_t q = rg->ptr[j]; q < rg->ptr[j + 1]; q++)
 			for (size_t i = 0; i < ne && i < 64; i++)
 				for (int c = 0; c < 9; c++)

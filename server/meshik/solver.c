@@ -66,6 +66,7 @@
 
 #define MK_TOP 32
 #define MK_REGION_LAG 0.75 /* the default region_drag_lag (region_drag_lag below) */
+#define MK_REGION_FIRST_LAG 0.4 /* of it, for the first frame after a cold or converged solve */
 
 
 struct meshik_solver {
@@ -110,6 +111,8 @@ struct meshik_solver {
 	mk_regions *rg;    /* for the handle set of the last solve; NULL: none yet */
 	double *W;         /* K ne */
 	double reg_scale;  /* the regularisation's unit; 0: set by the next full iteration */
+	int region_dragging; /* the last solve was a region frame (it began
+	                        with a kept N): the next may lag (region_drag_lag) */
 	/* MESHIK_REDUCED: the reduced model (given or built on the first solve)
 	 * and the state of the handle set in it (reduced.c) */
 	meshik_reduced *reduced;
@@ -130,6 +133,7 @@ void meshik_solver_options_default(meshik_solver_options *o)
 	o->region_beta = 0.5;
 	o->region_alpha = 1e-3;
 	o->region_drag_lag = MK_REGION_LAG;
+	o->region_rest = MK_REGION_REST;
 	o->bones = 0;
 }
 
@@ -160,8 +164,10 @@ meshik_solver *meshik_solver_create(meshik_model *m, const meshik_solver_options
 	}
 	if (o.regions < 0 || o.regions > MK_REGIONS_MAX || !(o.region_beta >= 0) || !isfinite(o.region_beta) ||
 	    !(o.region_alpha >= 0) || !isfinite(o.region_alpha) ||
-	    !(o.region_drag_lag >= 0) || !isfinite(o.region_drag_lag) || (o.regions >= 2 && o.mode != MESHIK_NONLINEAR)) {
-		meshik_fail(err, MESHIK_EINVAL, "invalid region options (regions 0 to %d, nonlinear mode only; beta, alpha >= 0)",
+	    !(o.region_drag_lag >= 0) || !isfinite(o.region_drag_lag) || (o.regions >= 2 && o.mode != MESHIK_NONLINEAR) ||
+	    (o.region_rest != 0 && o.region_rest != 1)) {
+		meshik_fail(err, MESHIK_EINVAL, "invalid region options (regions 0 to %d, nonlinear mode only; beta, alpha >= 0; "
+		            "region_rest 0 or 1)",
 		            MK_REGIONS_MAX);
 		return NULL;
 	}
@@ -404,6 +410,7 @@ typedef struct solve_run {
 	int it, full_its, halvings;
 	double move_per_step;                    /* last step's move / |d|, 0: none yet */
 	int jumped;                              /* a step moved the pose by > 50 tolerances */
+	int still;                               /* regions: the handles have not moved since the last solve */
 	int cold;                                /* the solve began by forming N */
 	int g_exact;                             /* g is the exact gradient at (w, pos) */
 	double drag_lag;                         /* regions: what a drag frame may leave (region_drag_lag) */
@@ -980,7 +987,7 @@ static int after_full(solve_run *R, double dec, int *converged)
  */
 static double strictness(const solve_run *R)
 {
-	return R->cold ? 1e-4 : R->jumped ? 1e-2 : 1.0;
+	return R->cold ? 1e-4 : R->jumped || R->still ? 1e-2 : 1.0;
 }
 
 /*
@@ -1211,7 +1218,12 @@ static int predicted_step(solve_run *R, int *taken, int *disagree)
  * average, 2.0 % at most; 0.75 14 of 20, 0.59 % and 2.2 %; 1.0 16 of 20,
  * 0.76 % and 2.6 %. The lag follows the drag: it is gone when the handles
  * stop (a solve whose handles did not move converges as any other), and a
- * slowing drag tightens it.
+ * slowing drag tightens it. The first frame after a cold or converged
+ * solve (region_dragging 0) may be an edit on its own, the answer a
+ * client keeps until the settle: it may leave MK_REGION_FIRST_LAG of
+ * that (in test_daemon_regions.py's restored edit, a handle moved by 1.4 %
+ * of the diagonal, the full lag left 2.0e-4 of the diagonal, the reduced
+ * one converges in 2 solves; a drag pays it once).
  */
 
 static double region_drag_lag(const meshik_solver *s)
@@ -1223,7 +1235,21 @@ static double region_drag_lag(const meshik_solver *s)
 		double d[3];
 		d2 = fmax(d2, handle_move(s, h, d));
 	}
-	return s->opt.region_drag_lag * sqrt(d2);
+	return (s->region_dragging ? 1.0 : MK_REGION_FIRST_LAG) * s->opt.region_drag_lag * sqrt(d2);
+}
+
+/* A region solve whose handles are where the last solve's were (a settle,
+ * meshikd's after a lagged frame): its answer is the one a client keeps,
+ * so it converges as a jump does (strictness). */
+static int handles_still(const meshik_solver *s)
+{
+	if (!s->rg || !s->g_last_valid || s->nh_last != s->nh || memcmp(s->hv, s->hv_last, s->nh * sizeof *s->hv) != 0)
+		return 0;
+	for (size_t h = 0; h < s->nh; h++) {
+		double d[3];
+		if (handle_move(s, h, d) != 0) return 0;
+	}
+	return 1;
 }
 
 /*
@@ -1267,6 +1293,7 @@ static int iterate(solve_run *R, int *converged)
 	double last_step = INFINITY; /* |d| of the step before, in this solve */
 	int slow_refreshes = 0, steps = 0, taken = 0, disagree = 0;
 	R->drag_lag = need_full ? 0 : region_drag_lag(s);
+	R->still = !need_full && handles_still(s);
 	if (!need_full) {
 		rc = predicted_step(R, &taken, &disagree);
 		if (rc != MESHIK_OK) return rc;
@@ -1368,10 +1395,12 @@ static int install_regions(meshik_solver *s, mk_regions *rg, double *W, double s
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 	}
 	mk_regions_free(s->rg); free(s->W); free(s->N); free(s->w_N); free(s->ztop); free(s->g_last);
+	rg->rest = s->opt.region_rest;
 	s->rg = rg; s->W = W; s->N = N; s->w_N = w_N; s->ztop = ztop; s->g_last = g_last;
 	s->nw = nw;
 	s->n_valid = 0;
 	s->g_last_valid = s->dgdh_valid = 0; /* both were for ne (or other regions') unknowns */
+	s->region_dragging = 0;
 	s->reg_scale = scale;
 	return MESHIK_OK;
 }
@@ -1566,6 +1595,7 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 		if (positions_out) memcpy(positions_out, R.pos, 3 * nv * sizeof(double));
 		if (weights_out) memcpy(weights_out, s->w, ne_m * sizeof(double));
 		keep_last_gradient(s, &R);
+		s->region_dragging = s->rg && !R.cold;
 		qsort(R.iter_ms, (size_t)R.it, sizeof(double), cmp_double);
 		st->iterations += R.it;
 		st->full_iterations += R.full_its;
@@ -1577,6 +1607,7 @@ int meshik_solver_solve_with(meshik_solver *s, meshik_workspace *ws, double *pos
 	} else {
 		s->n_valid = 0; /* N may be half written */
 		s->g_last_valid = 0;
+		s->region_dragging = 0;
 	}
 	free(buf);
 	st->solve_ms = mk_now_ms() - t_start;
