@@ -1634,7 +1634,8 @@ size_t meshik_solver_memory_bytes(const meshik_solver *s)
 		rg = (nw + s->rg->K * 2) * sizeof(double) + (2 * s->rg->K + s->nh + s->rg->nt + 1) * sizeof(uint32_t) +
 		     (size_t)s->rg->ptr[s->rg->nt] * (sizeof(double) + sizeof(uint32_t)) + s->rg->nt * sizeof(double) +
 		     (s->rg->nblocks + 1 + (size_t)s->rg->bptr[s->rg->nblocks]) * sizeof(uint32_t) +
-		     (size_t)s->rg->bptr[s->rg->nblocks] * MK_LANES * sizeof(double); /* phi by block */
+		     (size_t)s->rg->bptr[s->rg->nblocks] * MK_LANES * sizeof(double) + /* phi by block */
+		     ne * sizeof(double); /* tied */
 	size_t predict = (nw + 3 * s->nh_last + s->nh_N * 3 * nw) * sizeof(double) + (s->nh_last + s->nh_N) * sizeof(uint32_t);
 	return sizeof *s + (3 * nv + ne + nw * nw + nw + MK_TOP * 3 * nw + 3 * s->nh) * sizeof(double) +
 	       2 * s->nh * sizeof(uint32_t) + rg + predict + mk_reduced_handles_bytes(s->rh);

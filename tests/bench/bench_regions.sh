@@ -8,7 +8,8 @@
 #      other, one BLAS thread; drag.py is ../shared/bench's, run through
 #      tests/bench/drag_regions.py for the regions.
 #   2. quality: leave-one-out on the horse (bench_regions_quality.py),
-#      the paper against the default regions (K 12, beta 0.5).
+#      the paper against the default regions (K 12, beta 0.5, the rest
+#      pose in every region).
 # Needs ../shared/data and ../shared/bench; says so and exits 0 without them.
 B=${1:-build}
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
@@ -51,4 +52,4 @@ print(f"floor solve3 {s3:.3f} ms")
 PYEOF
 kill $DPID 2>/dev/null
 DPID=
-$PY "$ROOT/tests/bench/bench_regions_quality.py" "$B" "$DATA" horse "paper=--regions:0,regions (the default: K 12 beta 0.5)=" 2>/dev/null | grep -v '^{'
+$PY "$ROOT/tests/bench/bench_regions_quality.py" "$B" "$DATA" horse "paper=--regions:0,regions (the default: K 12 beta 0.5 rest)=" 2>/dev/null | grep -v '^{'

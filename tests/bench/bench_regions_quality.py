@@ -22,11 +22,10 @@ import subprocess
 import sys
 import tempfile
 
-# meshik-solve's default is 12 regions (MESHIK_DEFAULT_REGIONS): the
-# paper is --regions 0
-DEFAULT = ("paper=--regions:0,paper+rest=--regions:0:--rest-example,"
-           "R12 b0.3=--regions:12:--region-beta:0.3,R12 b1=--regions:12:--region-beta:1,"
-           "R12 b3=--regions:12:--region-beta:3,R12 b1+rest=--regions:12:--region-beta:1:--rest-example")
+# meshik-solve's default is 12 regions (MESHIK_DEFAULT_REGIONS) with the
+# rest pose in every region (region_rest): the paper is --regions 0
+DEFAULT = ("paper=--regions:0,default (R12 b0.5 rest)=,R12 b0.5 no rest=--region-rest:0,"
+           "R12 b0.3 rest=--region-beta:0.3,R12 b1 rest=--region-beta:1")
 
 
 def read_obj(path):
