@@ -389,7 +389,10 @@ typedef struct meshik_solver_options {
 	                              minus the sum of the others (triangle t's
 	                              stretch sum_i w_i S_i + (1 - sum_i w_i) I,
 	                              its rotation exp(sum_i w_i log R_i): w = 0
-	                              is the reference); no extra unknowns. */
+	                              is the reference); no extra unknowns.
+	                              0: the plain space. Default 1 (README:
+	                              the leave-one-out table); regions 0 and 1
+	                              (the paper) ignore it. */
 	size_t bones;              /* MESHIK_REDUCED: bones of the reduced model
 	                              the solver builds itself when it is given
 	                              none (0: MESHIK_REDUCED_DEFAULT_BONES;
