@@ -5,6 +5,15 @@
  * detail columns, reduced.h); only the pose (projected_q, x = M q) uses
  * the bones' nq.
  *
+ * Per handle set the energy's subspace also takes the handles' Green's
+ * functions L^-1 e_h (green_columns; with the projected solve): the exact
+ * pose is what the examples' features give plus their sum weighted by the
+ * handles' forces, which bones alone follow badly, so that without them the
+ * energy's w drifted from the exact one (elephant, 4 examples, drag.py's
+ * drag: 0.0064 -> 0.0034 of the diagonal; the projected pose at the exact
+ * w is 0.0033). They cost one pass over the triangles per handle set:
+ * C_g's rows there are the projection's Hy, K's border Phi^T L U.
+ *
  * Handles are hard constraints A q_r = x_h,r on the subspace (A: the rows
  * phi_h of the handle vertices). Per handle set, once: the SVD of A gives
  * the minimum-norm solution q0 = A^+ x_h (least squares when the handles
@@ -56,11 +65,23 @@
 #define MK_PROJ_CHUNKS 8      /* chunks of the projection's sums at most (proj_chunks) */
 #define MK_EVAL_CHUNKS 4      /* chunks of an evaluation's sums over the proxies at most */
 #define MK_POSE_CHUNK 4096    /* vertices a chunk of x = M q (pose_chunk) */
+#ifndef MK_GREEN_COLS
+#define MK_GREEN_COLS 1       /* the handles' Green's functions in the energy (mk_reduced_handles; 0: none) */
+#endif
+#define MK_REG_GREEN 1e-8     /* their regulariser, relative (skinning.c's MK_REG) */
 
 struct mk_reduced_handles {
 	const meshik_reduced *r;
 	size_t nh, rank;
 	uint32_t *hv;       /* as given */
+	/* The energy's unknowns a coordinate: the model's nqe, then ng = nh
+	 * columns of the handles' Green's functions L^-1 e_h (0 without the
+	 * projected solve). The exact pose is a blend of what the examples'
+	 * features give plus these (x = L^-1 (y + E_h^T lambda)): with them the
+	 * energy's subspace holds the exact pose's response to the handles,
+	 * which the bones bend for, and its w comes nearer the exact one. */
+	size_t nq, ng;
+	double *K, *regb, *fDel; /* K, regb and fDel (reduced.h) grown by the ng columns; NULL: the model's (ng 0) */
 	double *pinv;       /* nq x nh, column-major: q0 = pinv x_h */
 	double *S;          /* nq x nq */
 	/* the projected solve; pg 0 when its constraint system is singular
@@ -77,7 +98,7 @@ struct mk_reduced_handles {
 void mk_reduced_handles_free(mk_reduced_handles *h)
 {
 	if (!h) return;
-	free(h->hv); free(h->pinv); free(h->S);
+	free(h->hv); free(h->pinv); free(h->S); free(h->K); free(h->regb); free(h->fDel);
 	free(h->A); free(h->Th); free(h->Ci); free(h->Hy); free(h->GA);
 	free(h);
 }
@@ -85,8 +106,9 @@ void mk_reduced_handles_free(mk_reduced_handles *h)
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h)
 {
 	if (!h) return 0;
-	const size_t nq = h->r->nq, nqe = h->r->nqe;
+	const size_t nq = h->r->nq, nqe = h->nq;
 	return sizeof *h + h->nh * sizeof(uint32_t) + (nqe * h->nh + nqe * nqe) * sizeof(double) +
+	       (h->K ? (nqe * nqe + 3 * nqe + (h->fDel ? 3 * nqe * h->r->model->ne : 0)) * sizeof(double) : 0) +
 	       (h->pg ? (3 * nq * h->nh + h->nc * h->nc + 3 * h->nh * h->r->np) * sizeof(double) : 0);
 }
 
@@ -128,8 +150,9 @@ static void gemm_skinny(size_t m, size_t n, size_t k, double alpha, const double
 }
 
 /* A (nh x nq, column-major) of the handle rows: nq = r->nq (the pose's
- * columns) or r->nqe (the energy's, with the detail columns). */
-static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t nh, size_t nq)
+ * columns), r->nqe (the energy's, with the detail columns) or more (the
+ * Green's columns, U: nv x (nq - nqe), column-major). */
+static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t nh, size_t nq, const double *U)
 {
 	double *A = calloc(nh * nq, sizeof(double));
 	if (!A) return NULL;
@@ -147,16 +170,18 @@ static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t n
 			const double *d = r->ddet + de * hv[i];
 			for (size_t k = 0; k < de; k++) A[i + nh * (c0 + k)] += r->iw[4 * hv[i] + s] * d[k];
 		}
+		for (size_t k = r->nqe; k < nq && U; k++) A[i + nh * k] = U[(k - r->nqe) * r->model->nv + hv[i]];
 	}
 	return A;
 }
 
-/* pinv and the null-space projector S of a handle set. */
-static int build_handles(mk_reduced_handles *h, meshik_error *err)
+/* pinv and the null-space projector S of a handle set (G: its Green's
+ * functions when h->ng). */
+static int build_handles(mk_reduced_handles *h, const double *G, meshik_error *err)
 {
 	const meshik_reduced *r = h->r;
-	const size_t nq = r->nqe, nh = h->nh, mn = nh < nq ? nh : nq;
-	double *A = handle_rows(r, h->hv, nh, nq);
+	const size_t nq = h->nq, nh = h->nh, mn = nh < nq ? nh : nq;
+	double *A = handle_rows(r, h->hv, nh, nq, G);
 	double *s = malloc(mn * sizeof(double)), *U = malloc(nh * mn * sizeof(double));
 	double *VT = malloc(nq * nq * sizeof(double));
 	h->pinv = calloc(nq * nh, sizeof(double));
@@ -191,7 +216,7 @@ static int build_handles(mk_reduced_handles *h, meshik_error *err)
 	if (!Nz || !T || !Kz || !Y) { free(Nz); rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory"); goto done; }
 	for (size_t k = 0; k < kz; k++)
 		for (size_t c = 0; c < nq; c++) Nz[c + nq * k] = VT[(rank + k) + nq * c];
-	dgemm_nn(nq, kz, nq, r->K, Nz, T, 0); /* K is symmetric: row- and column-major agree */
+	dgemm_nn(nq, kz, nq, h->K ? h->K : r->K, Nz, T, 0); /* K is symmetric: row- and column-major agree */
 	{
 		int ik = (int)kz, iq = (int)nq;
 		double one = 1, zero = 0;
@@ -277,25 +302,22 @@ static double *green_functions(const meshik_reduced *r, const uint32_t *hv, size
  * x_h = (L^-1 y)_h + Ghh lambda + t_c = x_h (with sum lambda = 0 per
  * component); Th maps lambda into the projection; GA is the least change
  * of the projected pose, in positions, that meets the handles. Leaves
- * h->pg 0 (the energy's q) for more handles than unknowns a coordinate,
- * or than MK_PG_MAX_HANDLES (the Green's functions are nv x nh). */
-static int build_projected(mk_reduced_handles *h, meshik_error *err)
+ * h->pg 0 (the energy's q) without U (green_columns). Needs h->Hy. */
+static int build_projected(mk_reduced_handles *h, const double *U, meshik_error *err)
 {
 	const meshik_reduced *r = h->r;
 	const meshik_model *m = r->model;
-	const size_t nq = r->nq, nh = h->nh, ncp = r->ncomp, nc = nh + ncp, nv = m->nv, np = r->np;
+	const size_t nq = r->nq, nh = h->nh, ncp = r->ncomp, nc = nh + ncp, nv = m->nv;
 	h->pg = 0;
-	if (nh > nq || nh > MK_PG_MAX_HANDLES || !r->fac) return MESHIK_OK;
-	double *U = green_functions(r, h->hv, nh);
-	h->A = handle_rows(r, h->hv, nh, nq);
+	if (!U || !h->Hy) return MESHIK_OK;
+	h->A = handle_rows(r, h->hv, nh, nq, NULL);
 	h->Th = malloc(nq * nh * sizeof(double));
 	h->Ci = malloc(nc * nc * sizeof(double));
-	h->Hy = calloc(3 * nh * np, sizeof(double));
 	h->GA = malloc(nq * nh * sizeof(double));
 	double *Sys = calloc(nc * nc, sizeof(double)), *GiA = malloc(nq * nh * sizeof(double));
 	double *Sa = malloc(nh * nh * sizeof(double)), *Sai = malloc(nh * nh * sizeof(double));
 	int rc = MESHIK_OK;
-	if (!U || !h->A || !h->Th || !h->Ci || !h->Hy || !h->GA || !Sys || !GiA || !Sa || !Sai) {
+	if (!h->A || !h->Th || !h->Ci || !h->GA || !Sys || !GiA || !Sa || !Sai) {
 		rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		goto done;
 	}
@@ -327,18 +349,6 @@ static int build_projected(mk_reduced_handles *h, meshik_error *err)
 		Sys[col + nc * (nh + m->comp[h->hv[col]])] = 1;
 	}
 	if (pinv_square(Sys, nc, h->Ci) != 0) goto done;
-	for (size_t j = 0; j < m->nt; j++) {
-		const uint32_t *t = m->tri + 3 * j;
-		const mk_tri_op *op = &m->op[j];
-		double *hy = h->Hy + 3 * nh * (size_t)r->ptri[j];
-		for (int cc = 0; cc < 3; cc++) {
-			const double a1 = op->g[2 * cc], a2 = op->g[2 * cc + 1], a0 = -(a1 + a2);
-			for (size_t i = 0; i < nh; i++) {
-				const double *u = U + i * nv;
-				hy[(size_t)cc * nh + i] += a0 * u[t[0]] + a1 * u[t[1]] + a2 * u[t[2]];
-			}
-		}
-	}
 	/* GA = G^-1 A^T (A G^-1 A^T)^+ with G = Phi^T Phi */
 	for (size_t i = 0; i < nh; i++)
 		for (size_t k = 0; k < nq; k++) GiA[i * nq + k] = h->A[i + nh * k];
@@ -355,8 +365,148 @@ static int build_projected(mk_reduced_handles *h, meshik_error *err)
 	h->nc = nc;
 	h->pg = 1;
 done:
-	free(U); free(Sys); free(GiA); free(Sa); free(Sai);
+	free(Sys); free(GiA); free(Sa); free(Sai);
 	return rc;
+}
+
+/* Vertex v's row phi_v in the energy's model columns (nqe: the bones',
+ * then the detail's, reduced.h): n entries cols/vals, returned. */
+static size_t energy_row(const meshik_reduced *r, size_t v, size_t *cols, double *vals)
+{
+	const double *p = r->model->ref + 3 * v;
+	const size_t de = 3 * r->model->ne;
+	size_t n = 0;
+	for (int s = 0; s < 4; s++) {
+		const uint32_t b = r->ib[4 * v + s];
+		if (b == UINT32_MAX) continue;
+		const double wv = r->iw[4 * v + s];
+		for (int k = 0; k < 4; k++) { cols[n] = 4 * (size_t)b + (size_t)k; vals[n++] = wv * (k < 3 ? p[k] : 1.0); }
+		if (!r->nd) continue;
+		const size_t c0 = r->nq + de * r->bpart[b];
+		for (size_t k = 0; k < de; k++) { cols[n] = c0 + k; vals[n++] = wv * r->ddet[de * v + k]; }
+	}
+	return n;
+}
+
+/* Proxy g's feature at example e, R(log R) S of its data (as proxy_feature at w = e_e). */
+static void proxy_example_feature(const meshik_reduced *r, size_t g, size_t e, double T[9])
+{
+	const double *rs = r->prs + g * 12 * r->model->ne + 12 * e;
+	double R[9];
+	mk_rotation_exp_jacobian(rs, R, NULL);
+	mk_mat3_mul(R, rs + 3, T);
+}
+
+/* One pass over the triangles with the Green's functions U (nv x nh):
+ * A_j U per triangle into the proxies' Hy, into z = sum_j A_j^T A_j U (nv x
+ * ng: L U, so that the energy's K grows by Phi^T z and U^T z), and into
+ * fG (3 ne x ng: the triangles' own features' terms, as fDel). */
+static void green_pass(const mk_reduced_handles *h, const double *U, double *z, double *fG)
+{
+	const meshik_reduced *r = h->r;
+	const meshik_model *m = r->model;
+	const size_t nh = h->nh, ng = h->ng, nv = m->nv, ne = m->ne;
+	double AU[3][MK_PG_MAX_HANDLES];
+	for (size_t j = 0; j < m->nt; j++) {
+		const uint32_t *t = m->tri + 3 * j;
+		const mk_tri_op *op = &m->op[j];
+		const size_t g = r->ptri[j];
+		double *hy = h->Hy + 3 * nh * g, A[3][3];
+		for (int cc = 0; cc < 3; cc++) {
+			A[cc][1] = op->g[2 * cc]; A[cc][2] = op->g[2 * cc + 1]; A[cc][0] = -(A[cc][1] + A[cc][2]);
+			for (size_t i = 0; i < nh; i++) {
+				const double *u = U + i * nv;
+				AU[cc][i] = A[cc][0] * u[t[0]] + A[cc][1] * u[t[1]] + A[cc][2] * u[t[2]];
+				hy[(size_t)cc * nh + i] += AU[cc][i];
+			}
+		}
+		for (size_t i = 0; i < ng; i++)
+			for (int a = 0; a < 3; a++) z[i * nv + t[a]] += A[0][a] * AU[0][i] + A[1][a] * AU[1][i] + A[2][a] * AU[2][i];
+		if (!fG) continue;
+		for (size_t e = 0; e < ne; e++) {
+			double v[3], S[9], R[9], T[9], Tg[9];
+			for (int q = 0; q < 3; q++) v[q] = m->rs[MK_RS(m, j, e, q)];
+			for (int q = 0; q < 9; q++) S[q] = m->rs[MK_RS(m, j, e, 3 + q)];
+			mk_rotation_exp_jacobian(v, R, NULL);
+			mk_mat3_mul(R, S, T);
+			proxy_example_feature(r, g, e, Tg);
+			for (int c = 0; c < 3; c++) {
+				const double x0 = T[3 * c] - Tg[3 * c], x1 = T[3 * c + 1] - Tg[3 * c + 1], x2 = T[3 * c + 2] - Tg[3 * c + 2];
+				double *f = fG + (3 * e + (size_t)c) * ng;
+				for (size_t i = 0; i < ng; i++) f[i] += AU[0][i] * x0 + AU[1][i] * x1 + AU[2][i] * x2;
+			}
+		}
+	}
+}
+
+/* The handle set's Green's functions U (returned, nv x nh, or NULL without
+ * the projected solve: more handles than a coordinate's unknowns or than
+ * MK_PG_MAX_HANDLES) and the energy grown by them (h->nq, K, regb, fDel;
+ * struct mk_reduced_handles). h->Hy is filled for the projected solve. */
+static double *green_columns(mk_reduced_handles *h, int *fail)
+{
+	const meshik_reduced *r = h->r;
+	const meshik_model *m = r->model;
+	const size_t nh = h->nh, nv = m->nv, ne = m->ne, nqe = r->nqe;
+	h->ng = 0;
+	h->nq = nqe;
+	*fail = 0;
+	if (nh > r->nq || nh > MK_PG_MAX_HANDLES || !r->fac) return NULL;
+	double *U = green_functions(r, h->hv, nh);
+	h->Hy = calloc(3 * nh * r->np, sizeof(double));
+	if (!U || !h->Hy) { free(U); *fail = 1; return NULL; }
+	const size_t ng = MK_GREEN_COLS ? nh : 0, nq = nqe + ng;
+	double *z = ng ? calloc(nv * ng, sizeof(double)) : NULL, *fG = ng && r->fdet ? calloc(3 * ne * ng, sizeof(double)) : NULL;
+	if (ng) {
+		h->K = calloc(nq * nq, sizeof(double));
+		h->regb = calloc(3 * nq, sizeof(double));
+		h->fDel = r->fdet ? calloc(3 * ne * nq, sizeof(double)) : NULL;
+	}
+	size_t *cols = malloc((16 + 12 * MK_DETAIL_MAX_EXAMPLES) * sizeof(size_t));
+	double *vals = malloc((16 + 12 * MK_DETAIL_MAX_EXAMPLES) * sizeof(double));
+	if ((ng && (!z || !h->K || !h->regb || (r->fdet && (!h->fDel || !fG)))) || !cols || !vals) {
+		free(U); free(z); free(fG); free(cols); free(vals);
+		*fail = 1;
+		return NULL;
+	}
+	h->ng = ng;
+	h->nq = nq;
+	green_pass(h, U, z, fG);
+	if (ng) {
+		double *K = h->K, maxd = 0;
+		for (size_t a = 0; a < nqe; a++) {
+			memcpy(K + a * nq, r->K + a * nqe, nqe * sizeof(double));
+			maxd = fmax(maxd, r->K[a * nqe + a]);
+		}
+		for (size_t v = 0; v < nv; v++) { /* Phi^T z: the border */
+			const size_t n = energy_row(r, v, cols, vals);
+			for (size_t i = 0; i < ng; i++) {
+				const double zi = z[i * nv + v];
+				if (zi == 0) continue;
+				double *row = K + (nqe + i) * nq;
+				for (size_t a = 0; a < n; a++) row[cols[a]] += zi * vals[a];
+			}
+		}
+		for (size_t i = 0; i < ng; i++) {
+			for (size_t a = 0; a < nqe; a++) K[a * nq + nqe + i] = K[(nqe + i) * nq + a];
+			for (size_t k = 0; k <= i; k++) { /* U^T z */
+				double x = 0;
+				for (size_t v = 0; v < nv; v++) x += U[k * nv + v] * z[i * nv + v];
+				K[(nqe + i) * nq + nqe + k] = K[(nqe + k) * nq + nqe + i] = x;
+			}
+		}
+		for (size_t i = 0; i < ng; i++) { /* as regularise (skinning.c), pulled to 0 */
+			double *d = K + (nqe + i) * nq + nqe + i;
+			*d += MK_REG_GREEN * (*d + 1e-6 * maxd) + 1e-300;
+		}
+		for (int c = 0; c < 3; c++) memcpy(h->regb + (size_t)c * nq, r->regb + (size_t)c * nqe, nqe * sizeof(double));
+		for (size_t k = 0; h->fDel && k < 3 * ne; k++) {
+			memcpy(h->fDel + k * nq, r->fDel + k * nqe, nqe * sizeof(double));
+			memcpy(h->fDel + k * nq + nqe, fG + k * ng, ng * sizeof(double));
+		}
+	}
+	free(z); free(fG); free(cols); free(vals);
+	return U;
 }
 
 static int same_handles(const mk_reduced_handles *h, const meshik_reduced *r, const uint32_t *hv, size_t nh)
@@ -369,13 +519,14 @@ static int same_handles(const mk_reduced_handles *h, const meshik_reduced *r, co
 static void handle_offsets(const mk_reduced_handles *h, const double *hp, double *qh, double *tmp)
 {
 	const meshik_reduced *r = h->r;
-	const size_t nq = r->nqe, nh = h->nh;
+	const size_t nq = h->nq, nh = h->nh;
+	const double *K = h->K ? h->K : r->K;
 	double *xh = tmp, *q0 = xh + 3 * nh, *t = q0 + 3 * nq;
 	for (size_t k = 0; k < nh; k++)
 		for (int c = 0; c < 3; c++) xh[(size_t)c * nh + k] = hp[3 * k + c];
 	gemm_skinny(nq, 3, nh, 1, h->pinv, xh, 0, q0);
-	memcpy(t, r->regb, 3 * nq * sizeof(double));
-	gemm_skinny(nq, 3, nq, -1, r->K, q0, 1, t);
+	memcpy(t, h->regb ? h->regb : r->regb, 3 * nq * sizeof(double));
+	gemm_skinny(nq, 3, nq, -1, K, q0, 1, t);
 	memcpy(qh, q0, 3 * nq * sizeof(double));
 	gemm_skinny(nq, 3, nq, 1, h->S, t, 1, qh);
 }
@@ -497,6 +648,7 @@ static inline __attribute__((always_inline)) void feature_detail_sums(const mesh
  * chunk order, so that the sums do not depend on which thread ran what. */
 typedef struct eval_job {
 	const meshik_reduced *r;
+	const mk_reduced_handles *h;
 	const double *w;
 	size_t ne, nq, cols, ncol, nchunk, stride;
 	double *part;
@@ -564,6 +716,15 @@ MK_RED_CLONES static void eval_chunk(void *arg, size_t chunk)
 				for (size_t col = 0; col < ncol; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
 			}
 		}
+		/* the Green's columns' rows (C_g's rows there: Hy) */
+		const size_t ng = Jb->h->ng;
+		const double *hy = Jb->h->Hy ? Jb->h->Hy + 3 * ng * g : NULL;
+		for (size_t i = 0; i < ng; i++) {
+			double *row = Rb + (r->nqe + i) * cols;
+			const double c0 = hy[i], c1 = hy[ng + i], c2 = hy[2 * ng + i];
+			const double *m0 = Mg, *m1 = Mg + cols, *m2 = Mg + 2 * cols;
+			for (size_t col = 0; col < ncol; col++) row[col] += c0 * m0[col] + c1 * m1[col] + c2 * m2[col];
+		}
 	}
 	*Ec = Econst;
 }
@@ -584,15 +745,16 @@ static void feature_detail_terms(red_run *R, const double *w, size_t ne, size_t 
 {
 	const meshik_reduced *r = R->r;
 	const size_t NE = r->model->ne, nq = R->nq;
+	const double *fDel = R->h->fDel ? R->h->fDel : r->fDel;
 	for (int c = 0; c < 3; c++) {
 		double *b = R->RbC + (size_t)c * nq;
 		for (size_t k = 0; k < NE; k++) {
-			const double *del = r->fDel + (3 * k + (size_t)c) * nq;
+			const double *del = fDel + (3 * k + (size_t)c) * nq;
 			for (size_t u = 0; u < nq; u++) b[u] += w[k] * del[u];
 		}
 	}
 	for (size_t col = 3; col < ncol; col++) {
-		const double *del = r->fDel + (col - 3) * nq;
+		const double *del = fDel + (col - 3) * nq;
 		double *b = R->RbC + col * nq;
 		for (size_t u = 0; u < nq; u++) b[u] += del[u];
 	}
@@ -616,7 +778,7 @@ static void evaluate(red_run *R, const double *w, red_eval *out, int full)
 	const meshik_reduced *r = R->r;
 	const size_t ne = full ? R->ne : 0, nq = R->nq, cols = R->cols, ncol = full ? cols : 3;
 	out->full = full;
-	eval_job Jb = {r, w, ne, nq, cols, ncol, eval_chunks(r->np), eval_part(nq, R->ne), R->part};
+	eval_job Jb = {r, R->h, w, ne, nq, cols, ncol, eval_chunks(r->np), eval_part(nq, R->ne), R->part};
 	mk_redpool_run(r->pool, Jb.nchunk, eval_chunk, &Jb);
 	/* the partials summed, Rb made column-major (nq x cols) for the products below */
 	double Econst = 0;
@@ -636,8 +798,9 @@ static void evaluate(red_run *R, const double *w, red_eval *out, int full)
 	mk_redpool_run(full ? r->pool : NULL, ncol / 3, ycol_chunk, &Jy);
 	double E = Econst + r->regc;
 	for (size_t i = 0; i < 3 * nq; i++) out->q[i] = R->qh[i] + out->Y[i];
-	gemm_skinny(nq, 3, nq, 1, r->K, out->q, 0, R->Kq);
-	for (size_t i = 0; i < 3 * nq; i++) E += out->q[i] * (R->Kq[i] - 2 * (R->RbC[i] + r->regb[i]));
+	const double *regb = R->h->regb ? R->h->regb : r->regb;
+	gemm_skinny(nq, 3, nq, 1, R->h->K ? R->h->K : r->K, out->q, 0, R->Kq);
+	for (size_t i = 0; i < 3 * nq; i++) E += out->q[i] * (R->Kq[i] - 2 * (R->RbC[i] + regb[i]));
 	out->E = E;
 	for (size_t i = 0; i < ne; i++) {
 		double s = 0;
@@ -817,8 +980,12 @@ static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, cons
 	h->r = r;
 	h->nh = nh;
 	memcpy(h->hv, hv, nh * sizeof *hv);
-	int rc = build_handles(h, err);
-	if (rc == MESHIK_OK) rc = build_projected(h, err);
+	int fail = 0, rc = MESHIK_OK;
+	double *U = green_columns(h, &fail);
+	if (fail) rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory");
+	if (rc == MESHIK_OK) rc = build_handles(h, U, err);
+	if (rc == MESHIK_OK) rc = build_projected(h, U, err);
+	free(U);
 	if (rc != MESHIK_OK) { mk_reduced_handles_free(h); return rc; }
 	mk_reduced_handles_free(*hs);
 	*hs = h;
@@ -849,7 +1016,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	/* a new handle set converges further, so that a cold answer does not
 	 * depend on where the solve started */
 	const double strict = st->factor_action != MESHIK_ACTION_REUSED ? 1e-3 : 1.0;
-	const size_t ne = r->model->ne, nq = r->nqe, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
+	const size_t ne = r->model->ne, nq = (*hs)->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
 	const double diag = r->model->diag > 0 ? r->model->diag : 1;
 	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;
 	const size_t npart = eval_chunks(r->np) * eval_part(nq, ne);

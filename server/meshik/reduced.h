@@ -92,7 +92,9 @@ struct meshik_reduced {
 /* Proxies at most (skinning.c, split_proxies). Elephant, 10 examples: 768 /
  * 1024 / 1536 of them gave a pose 0.0055 / 0.0045 / 0.0038 of the diagonal
  * from the exact one; 4 examples 0.0105 / 0.0098 / 0.0095. */
+#ifndef MK_PROXY_BUDGET
 #define MK_PROXY_BUDGET 1024
+#endif
 
 /* The detail columns (above): parts of the bones at most, and the
  * examples at most that get them. A triangle's gradient rows have at most

@@ -572,6 +572,51 @@ static void test_pose_outputs(const bar *b)
 	free(ex); free(target); free(pos);
 }
 
+/* The handles' Green's functions in the energy (reduced.c, green_columns):
+ * with the reference as the one example the features are w I, linear in
+ * w, so the exact pose for any w is w x_ref + L^-1 E_h^T lambda + t: in the
+ * energy's subspace with those columns, whatever the bones. The reduced
+ * energy's minimum over w is then the exact solve's (and its w the exact
+ * w); without them, the bones alone cannot follow the handles' pull (the
+ * relative excess measured with MK_GREEN_COLS 0: 0.75, and w 5e-4 off). */
+static void test_green_energy(const bar *b)
+{
+	double *ex[1] = {b->ref};
+	meshik_model *m = model_of(b, ex, 1);
+	if (!m) return;
+	const double diag = diag_of(m);
+	meshik_error err;
+	meshik_solver *s = reduced_solver(m, 2);
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	meshik_solver *nl = meshik_solver_create(m, &o, NULL);
+	size_t verts[3] = {1, 12 * b->ring + 4, b->seg * b->ring + 7};
+	uint32_t hv[3];
+	double hp[9], wr = 0, wx = 0, *pos = malloc(3 * b->nv * sizeof(double));
+	take_handles(b, verts, 3, b->ref, hv, hp);
+	hp[1] += 0.08 * diag; hp[3] -= 0.05 * diag; hp[8] += 0.1 * diag; /* a bend and a stretch */
+	meshik_solve_stats sr, sx;
+	int ok = s && nl && meshik_solver_set_handles(s, hv, hp, 3, &err) == MESHIK_OK &&
+	         meshik_solver_solve(s, pos, &wr, &sr, &err) == MESHIK_OK &&
+	         meshik_solver_set_handles(nl, hv, hp, 3, &err) == MESHIK_OK &&
+	         meshik_solver_solve(nl, pos, &wx, &sx, &err) == MESHIK_OK;
+	CHECK("reduced_green_solves", ok, "%s", err.message);
+	if (ok) {
+		const double excess = (sr.energy - sx.energy) / sx.energy;
+		printf("# green: energy reduced %.6g exact %.6g (excess %.3g), w %.6f / %.6f\n", sr.energy, sx.energy, excess, wr,
+		       wx);
+		/* the regulariser (1e-8 of K's diagonal) and the stopping rules
+		 * (second order in w) only: 1e-5 is a thousandth of the excess
+		 * without the columns */
+		CHECK("reduced_green_energy_exact", sx.energy > 0 && fabs(excess) < 1e-5, "excess %.3g of the exact energy", excess);
+		CHECK("reduced_green_w_exact", fabs(wr - wx) < 1e-4, "w %.6f against %.6f", wr, wx);
+	}
+	meshik_solver_destroy(s);
+	meshik_solver_destroy(nl);
+	meshik_model_release(m);
+	free(pos);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -580,6 +625,7 @@ int main(void)
 	test_pose_outputs(&b);
 	test_bones_honoured(&b);
 	test_detail_energy(&b);
+	test_green_energy(&b);
 	test_bad_input(&b);
 	bar_free(&b);
 	test_split_proxies();
