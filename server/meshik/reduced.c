@@ -163,7 +163,7 @@ static double *handle_rows(const meshik_reduced *r, const uint32_t *hv, size_t n
 			if (b == UINT32_MAX) continue;
 			for (int k = 0; k < 4; k++) A[i + nh * (4 * (size_t)b + (size_t)k)] += r->iw[4 * hv[i] + s] * (k < 3 ? p[k] : 1.0);
 		}
-		for (int s = 0; s < 4 && nq > r->nq; s++) { /* the detail columns (reduced.h) */
+		for (int s = 0; s < 4 && r->nd && nq > r->nq; s++) { /* the detail columns (reduced.h) */
 			uint32_t b = r->ib[4 * hv[i] + s];
 			if (b == UINT32_MAX) continue;
 			const size_t de = 3 * r->model->ne, c0 = r->nq + de * r->bpart[b];

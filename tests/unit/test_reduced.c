@@ -617,6 +617,34 @@ static void test_green_energy(const bar *b)
 	free(pos);
 }
 
+/* More examples than get the detail columns (MK_DETAIL_MAX_EXAMPLES): the
+ * energy has the bones' and the Green's columns only, and still solves
+ * and meets its handles (an earlier handle_rows read detail that was not
+ * there). */
+static void test_many_examples(const bar *b)
+{
+	enum { NE = MK_DETAIL_MAX_EXAMPLES + 1 };
+	double *ex[NE];
+	for (int i = 0; i < NE; i++) ex[i] = smooth_bend(b, -1.2 + 2.4 * i / (NE - 1));
+	meshik_model *m = model_of(b, ex, NE);
+	meshik_error err;
+	meshik_solver *s = m ? reduced_solver(m, 4) : NULL;
+	double *target = smooth_bend(b, 0.5), hp[9], *pos = malloc(3 * b->nv * sizeof(double));
+	size_t verts[3] = {0, 3, b->seg * b->ring + 2};
+	uint32_t hv[3];
+	take_handles(b, verts, 3, target, hv, hp);
+	int ok = s && meshik_solver_set_handles(s, hv, hp, 3, &err) == MESHIK_OK &&
+	         meshik_solver_solve(s, pos, NULL, NULL, &err) == MESHIK_OK;
+	CHECK("reduced_many_examples_solve", ok, "%s", s ? err.message : "no model");
+	double herr = 0;
+	for (int i = 0; ok && i < 3; i++) herr = fmax(herr, dist(pos + 3 * hv[i], hp + 3 * i));
+	CHECK("reduced_many_examples_handles", ok && herr < 1e-9 * diag_of(m), "handle off by %.3g", herr);
+	meshik_solver_destroy(s);
+	meshik_model_release(m);
+	for (int i = 0; i < NE; i++) free(ex[i]);
+	free(target); free(pos);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -626,6 +654,7 @@ int main(void)
 	test_bones_honoured(&b);
 	test_detail_energy(&b);
 	test_green_energy(&b);
+	test_many_examples(&b);
 	test_bad_input(&b);
 	bar_free(&b);
 	test_split_proxies();
