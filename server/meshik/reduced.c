@@ -33,11 +33,16 @@
  * a full Gauss-Newton step, costing O(proxies ne + nq^2 ne); a step that
  * does not decrease the energy is halved.
  *
- * The pose returned is not that q's but the projection of the exact pose
- * for the w found, changed as little as possible in positions to meet the
- * handles (projected_q; DESIGN.md section 6: the energy's q bends whole
- * bones for what they cannot follow at their borders). Only x = Phi q
- * touches every vertex.
+ * The pose returned is not the bones' part of that q but the projection,
+ * in positions, of the energy's whole pose (bones, detail and Green's
+ * columns) onto the bones, changed as little as possible in positions to
+ * meet the handles (energy_pose_q; DESIGN.md section 6: the energy's
+ * bones alone bend whole bones for what they cannot follow at their
+ * borders). With the Green's columns the energy's pose is near the exact
+ * one, and this projection beat the older one of the exact pose for the
+ * w found (projected_q, a pass over 3 nq doubles a proxy: elephant, 4
+ * examples 0.0034 -> 0.0027 of the diagonal). Only x = Phi q touches
+ * every vertex.
  *
  * The work of a frame that grows with the proxies or the mesh (the sums
  * over the proxies, the products with S, the projection, x = Phi q) runs in
@@ -68,6 +73,9 @@
 #ifndef MK_GREEN_COLS
 #define MK_GREEN_COLS 1       /* the handles' Green's functions in the energy (mk_reduced_handles; 0: none) */
 #endif
+#ifndef MK_POSE_FROM_ENERGY
+#define MK_POSE_FROM_ENERGY 1 /* the pose from the energy's q (energy_pose_q), not pX (projected_q) */
+#endif
 #define MK_REG_GREEN 1e-8     /* their regulariser, relative (skinning.c's MK_REG) */
 
 struct mk_reduced_handles {
@@ -93,13 +101,14 @@ struct mk_reduced_handles {
 	double *Ci;         /* nc x nc, column-major: inverse of [[Ghh, 1 per component], [sum per component, 0]] */
 	double *Hy;         /* 3 nh per proxy ([c][nh]): sum_{j in g} A_j L^-1 e_h, row c */
 	double *GA;         /* nq x nh: (Phi^T Phi)^-1 A^T Sc, the least-position change meeting the handles */
+	double *PD;         /* nq x nd, column-major: P of the detail columns (energy_pose_q) */
 };
 
 void mk_reduced_handles_free(mk_reduced_handles *h)
 {
 	if (!h) return;
 	free(h->hv); free(h->pinv); free(h->S); free(h->K); free(h->regb); free(h->fDel);
-	free(h->A); free(h->Th); free(h->Ci); free(h->Hy); free(h->GA);
+	free(h->A); free(h->Th); free(h->Ci); free(h->Hy); free(h->GA); free(h->PD);
 	free(h);
 }
 
@@ -297,6 +306,33 @@ static double *green_functions(const meshik_reduced *r, const uint32_t *hv, size
 	return U;
 }
 
+static size_t energy_row(const meshik_reduced *r, size_t v, size_t *cols, double *vals);
+
+/* PD = P D (nq x nd): the projection of the detail columns, so that the
+ * energy's q gives a pose in the bones (energy_pose_q). */
+static int detail_projection(mk_reduced_handles *h)
+{
+	const meshik_reduced *r = h->r;
+	const size_t nq = r->nq, nd = r->nd;
+	size_t *cols = malloc((16 + 12 * MK_DETAIL_MAX_EXAMPLES) * sizeof(size_t));
+	double *vals = malloc((16 + 12 * MK_DETAIL_MAX_EXAMPLES) * sizeof(double));
+	h->PD = calloc(nq * nd, sizeof(double));
+	if (!cols || !vals || !h->PD) { free(cols); free(vals); return -1; }
+	for (size_t v = 0; v < r->model->nv; v++) {
+		if (r->model->comp[v] == UINT32_MAX) continue;
+		const size_t n = energy_row(r, v, cols, vals);
+		for (size_t a = 0; a < n; a++) {
+			if (cols[a] >= nq) continue;
+			for (size_t d = 0; d < n; d++)
+				if (cols[d] >= nq) h->PD[(cols[d] - nq) * nq + cols[a]] += vals[a] * vals[d];
+		}
+	}
+	int in = (int)nq, id = (int)nd, info = 0;
+	dpotrs_("L", &in, &id, r->MtM, &in, h->PD, &in, &info);
+	free(cols); free(vals);
+	return info == 0 ? 0 : -1;
+}
+
 /* The projected solve's operators for a handle set (reduced.h): the
  * handles' Green's functions give the exact pose's handle equations
  * x_h = (L^-1 y)_h + Ghh lambda + t_c = x_h (with sum lambda = 0 per
@@ -342,6 +378,7 @@ static int build_projected(mk_reduced_handles *h, const double *U, meshik_error 
 	}
 	dpotrs_("L", &in, &ih, r->MtM, &in, h->Th, &in, &info);
 	if (info != 0) goto done;
+	if (r->nd && detail_projection(h) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory"); goto done; }
 	/* Sys column-major: [Ghh | 1 of each handle's component] over [sum per component | 0] */
 	for (size_t col = 0; col < nh; col++) {
 		for (size_t i = 0; i < nh; i++) Sys[i + nc * col] = U[col * nv + h->hv[i]];
@@ -943,6 +980,31 @@ static void projected_q(const mk_reduced_handles *h, const double *hp, const dou
 	gemm_skinny(nq, 3, nh, 1, h->GA, res, 1, q);
 }
 
+/* The pose's q (3 nq) from the energy's (3 h->nq, eq): the projection of
+ * the energy's pose Phi_e eq, its bones' part plus P D (detail) and P U =
+ * Th (the Green's columns), then the least change in positions that meets
+ * the handles (GA, as projected_q). With the Green's columns the energy's
+ * pose is near the exact one, and this costs O(nq (nd + nh)), not a pass
+ * over pX. tmp: 3 nh doubles. */
+static void energy_pose_q(const mk_reduced_handles *h, const double *hp, const double *eq, double *q, double *tmp)
+{
+	const meshik_reduced *r = h->r;
+	const size_t nq = r->nq, nh = h->nh, nqh = h->nq;
+	double *res = tmp;
+	for (int c = 0; c < 3; c++) memcpy(q + (size_t)c * nq, eq + (size_t)c * nqh, nq * sizeof(double));
+	if (r->nd) gemm_skinny_ld(nq, 3, r->nd, 1, h->PD, eq + nq, nqh, 1, q);
+	if (h->ng) gemm_skinny_ld(nq, 3, h->ng, 1, h->Th, eq + r->nqe, nqh, 1, q);
+	for (int rr = 0; rr < 3; rr++) {
+		const double *qr = q + (size_t)rr * nq;
+		for (size_t i = 0; i < nh; i++) {
+			double x = 0;
+			for (size_t k = 0; k < nq; k++) x += h->A[i + nh * k] * qr[k];
+			res[(size_t)rr * nh + i] = hp[3 * i + (size_t)rr] - x;
+		}
+	}
+	gemm_skinny(nq, 3, nh, 1, h->GA, res, 1, q);
+}
+
 /* The doubles projected_q's tmp takes. */
 static size_t projected_tmp(const mk_reduced_handles *h)
 {
@@ -1095,7 +1157,8 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	if (rc == MESHIK_OK && (*hs)->pg) {
 		double *qp = malloc((3 * r->nq + projected_tmp(*hs)) * sizeof(double));
 		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
-		projected_q(*hs, hp, w, qp, qp + 3 * r->nq);
+		if (MK_POSE_FROM_ENERGY) energy_pose_q(*hs, hp, cur->q, qp, qp + 3 * r->nq);
+		else projected_q(*hs, hp, w, qp, qp + 3 * r->nq);
 		frame_pose(r, qp, pos, pos2);
 		free(qp);
 	} else if (rc == MESHIK_OK) {
