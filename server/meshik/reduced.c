@@ -67,14 +67,10 @@
 #endif
 
 #define MK_PG_MAX_HANDLES 64 /* handles the projected pose serves at most */
-#define MK_PROJ_CHUNKS 8      /* chunks of the projection's sums at most (proj_chunks) */
 #define MK_EVAL_CHUNKS 4      /* chunks of an evaluation's sums over the proxies at most */
 #define MK_POSE_CHUNK 4096    /* vertices a chunk of x = M q (pose_chunk) */
 #ifndef MK_GREEN_COLS
 #define MK_GREEN_COLS 1       /* the handles' Green's functions in the energy (mk_reduced_handles; 0: none) */
-#endif
-#ifndef MK_POSE_FROM_ENERGY
-#define MK_POSE_FROM_ENERGY 1 /* the pose from the energy's q (energy_pose_q), not pX (projected_q) */
 #endif
 #define MK_REG_GREEN 1e-8     /* their regulariser, relative (skinning.c's MK_REG) */
 
@@ -92,13 +88,12 @@ struct mk_reduced_handles {
 	double *K, *regb, *fDel; /* K, regb and fDel (reduced.h) grown by the ng columns; NULL: the model's (ng 0) */
 	double *pinv;       /* nq x nh, column-major: q0 = pinv x_h */
 	double *S;          /* nq x nq */
-	/* the projected solve; pg 0 when its constraint system is singular
-	 * (more handles than the subspace has freedom): then q is the energy's */
+	/* the projected pose (energy_pose_q); pg 0 without the Green's
+	 * functions or when its constraint system is singular (more handles
+	 * than the subspace has freedom): then q is the energy's bones' part */
 	int pg;
-	size_t nc;          /* nh + ncomp */
 	double *A;          /* nh x nq, column-major: the handle rows */
 	double *Th;         /* nq x nh, column-major: P L^-1 e_h */
-	double *Ci;         /* nc x nc, column-major: inverse of [[Ghh, 1 per component], [sum per component, 0]] */
 	double *Hy;         /* 3 nh per proxy ([c][nh]): sum_{j in g} A_j L^-1 e_h, row c */
 	double *GA;         /* nq x nh: (Phi^T Phi)^-1 A^T Sc, the least-position change meeting the handles */
 	double *PD;         /* nq x nd, column-major: P of the detail columns (energy_pose_q) */
@@ -108,7 +103,7 @@ void mk_reduced_handles_free(mk_reduced_handles *h)
 {
 	if (!h) return;
 	free(h->hv); free(h->pinv); free(h->S); free(h->K); free(h->regb); free(h->fDel);
-	free(h->A); free(h->Th); free(h->Ci); free(h->Hy); free(h->GA); free(h->PD);
+	free(h->A); free(h->Th); free(h->Hy); free(h->GA); free(h->PD);
 	free(h);
 }
 
@@ -118,7 +113,7 @@ size_t mk_reduced_handles_bytes(const mk_reduced_handles *h)
 	const size_t nq = h->r->nq, nqe = h->nq;
 	return sizeof *h + h->nh * sizeof(uint32_t) + (nqe * h->nh + nqe * nqe) * sizeof(double) +
 	       (h->K ? (nqe * nqe + 3 * nqe + (h->fDel ? 3 * nqe * h->r->model->ne : 0)) * sizeof(double) : 0) +
-	       (h->pg ? (3 * nq * h->nh + h->nc * h->nc + 3 * h->nh * h->r->np) * sizeof(double) : 0);
+	       (h->pg ? (3 * nq * h->nh + 3 * h->nh * h->r->np + nq * h->r->nd) * sizeof(double) : 0);
 }
 
 static void dgemm_nn(size_t m, size_t n, size_t k, const double *A, const double *B, double *C, double beta)
@@ -333,27 +328,24 @@ static int detail_projection(mk_reduced_handles *h)
 	return info == 0 ? 0 : -1;
 }
 
-/* The projected solve's operators for a handle set (reduced.h): the
- * handles' Green's functions give the exact pose's handle equations
- * x_h = (L^-1 y)_h + Ghh lambda + t_c = x_h (with sum lambda = 0 per
- * component); Th maps lambda into the projection; GA is the least change
- * of the projected pose, in positions, that meets the handles. Leaves
- * h->pg 0 (the energy's q) without U (green_columns). Needs h->Hy. */
+/* The projected pose's operators for a handle set (energy_pose_q): Th
+ * and PD project the Green's and the detail columns onto the bones; GA is
+ * the least change of the projected pose, in positions, that meets the
+ * handles. Leaves h->pg 0 (the energy's q) without U (green_columns). */
 static int build_projected(mk_reduced_handles *h, const double *U, meshik_error *err)
 {
 	const meshik_reduced *r = h->r;
 	const meshik_model *m = r->model;
-	const size_t nq = r->nq, nh = h->nh, ncp = r->ncomp, nc = nh + ncp, nv = m->nv;
+	const size_t nq = r->nq, nh = h->nh, nv = m->nv;
 	h->pg = 0;
-	if (!U || !h->Hy) return MESHIK_OK;
+	if (!U) return MESHIK_OK;
 	h->A = handle_rows(r, h->hv, nh, nq, NULL);
 	h->Th = malloc(nq * nh * sizeof(double));
-	h->Ci = malloc(nc * nc * sizeof(double));
 	h->GA = malloc(nq * nh * sizeof(double));
-	double *Sys = calloc(nc * nc, sizeof(double)), *GiA = malloc(nq * nh * sizeof(double));
+	double *GiA = malloc(nq * nh * sizeof(double));
 	double *Sa = malloc(nh * nh * sizeof(double)), *Sai = malloc(nh * nh * sizeof(double));
 	int rc = MESHIK_OK;
-	if (!h->A || !h->Th || !h->Ci || !h->GA || !Sys || !GiA || !Sa || !Sai) {
+	if (!h->A || !h->Th || !h->GA || !GiA || !Sa || !Sai) {
 		rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory");
 		goto done;
 	}
@@ -379,13 +371,6 @@ static int build_projected(mk_reduced_handles *h, const double *U, meshik_error 
 	dpotrs_("L", &in, &ih, r->MtM, &in, h->Th, &in, &info);
 	if (info != 0) goto done;
 	if (r->nd && detail_projection(h) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory"); goto done; }
-	/* Sys column-major: [Ghh | 1 of each handle's component] over [sum per component | 0] */
-	for (size_t col = 0; col < nh; col++) {
-		for (size_t i = 0; i < nh; i++) Sys[i + nc * col] = U[col * nv + h->hv[i]];
-		Sys[nh + m->comp[h->hv[col]] + nc * col] = 1;
-		Sys[col + nc * (nh + m->comp[h->hv[col]])] = 1;
-	}
-	if (pinv_square(Sys, nc, h->Ci) != 0) goto done;
 	/* GA = G^-1 A^T (A G^-1 A^T)^+ with G = Phi^T Phi */
 	for (size_t i = 0; i < nh; i++)
 		for (size_t k = 0; k < nq; k++) GiA[i * nq + k] = h->A[i + nh * k];
@@ -399,10 +384,9 @@ static int build_projected(mk_reduced_handles *h, const double *U, meshik_error 
 		}
 	if (pinv_square(Sa, nh, Sai) != 0) goto done;
 	dgemm_nn(nq, nh, nh, GiA, Sai, h->GA, 0);
-	h->nc = nc;
 	h->pg = 1;
 done:
-	free(Sys); free(GiA); free(Sa); free(Sai);
+	free(GiA); free(Sa); free(Sai);
 	return rc;
 }
 
@@ -905,81 +889,6 @@ static double step_move(const red_run *R, const red_eval *ev, const double *d)
 	return worst;
 }
 
-/* The projected pose's q (3 nq) at w: the projection P x of the exact pose
- * x = L^-1 (y + E_h^T lambda) + t for the examples' own features (y), with
- * lambda and t such that x meets the handles, then the least change in
- * positions that makes M q meet them too. The proxies' features go in
- * one matrix Fm (3 np x 3), so the sums over proxies are two skinny
- * products. tmp: projected_tmp doubles. */
-/* One chunk of the projection's sums over the proxies (proj_job): the
- * features of proxies g0 .. g1-1 into Fm, and their share of pX Fm and
- * Hy Fm into the chunk's partial sums (3 nq + 3 nh). */
-typedef struct proj_job {
-	const mk_reduced_handles *h;
-	const double *w;
-	double *Fm, *part;
-	size_t nchunk;
-} proj_job;
-
-static void proj_chunk(void *arg, size_t c)
-{
-	const proj_job *J = arg;
-	const meshik_reduced *r = J->h->r;
-	const size_t nq = r->nq, nh = J->h->nh, np = r->np, n3 = 3 * np;
-	const size_t g0 = c * np / J->nchunk, g1 = (c + 1) * np / J->nchunk;
-	double *Fm = J->Fm, *pq = J->part + c * 3 * (nq + nh), *ph = pq + 3 * nq;
-	for (size_t g = g0; g < g1; g++) {
-		double F[9];
-		proxy_feature(r, r->prs_raw, g, J->w, F, NULL);
-		for (int rr = 0; rr < 3; rr++)
-			for (int k = 0; k < 3; k++) Fm[3 * g + (size_t)k + n3 * (size_t)rr] = F[3 * rr + k];
-	}
-	gemm_skinny_ld(nq, 3, 3 * (g1 - g0), 1, r->pX + 3 * g0 * nq, Fm + 3 * g0, n3, 0, pq);
-	gemm_skinny_ld(nh, 3, 3 * (g1 - g0), 1, J->h->Hy + 3 * g0 * nh, Fm + 3 * g0, n3, 0, ph);
-}
-
-/* Chunks of the projection: about 128 proxies each (0.7 MB of pX with 60
- * bones), so that a chunk the helper holds is short. */
-static size_t proj_chunks(size_t np) { return np < 256 ? 1 : (np + 127) / 128 < MK_PROJ_CHUNKS ? (np + 127) / 128 : MK_PROJ_CHUNKS; }
-
-static void projected_q(const mk_reduced_handles *h, const double *hp, const double *w, double *q, double *tmp)
-{
-	const meshik_reduced *r = h->r;
-	const size_t nq = r->nq, nh = h->nh, nc = h->nc, np = r->np, n3 = 3 * np;
-	double *Fm = tmp, *rhs = Fm + 3 * n3, *sol = rhs + 3 * nc, *res = sol + 3 * nc, *part = res + 3 * nh;
-	/* the sums over the proxies, pX Fm (into q) and (L^-1 y)_h = Hy Fm (into
-	 * res), in chunks summed in a fixed order: the same pose whichever
-	 * thread ran which chunk */
-	proj_job J = {h, w, Fm, part, proj_chunks(np)};
-	mk_redpool_run(r->pool, J.nchunk, proj_chunk, &J);
-	memcpy(q, part, 3 * nq * sizeof(double));
-	memcpy(res, part + 3 * nq, 3 * nh * sizeof(double));
-	for (size_t c = 1; c < J.nchunk; c++) {
-		const double *pq = part + c * 3 * (nq + nh), *ph = pq + 3 * nq;
-		for (size_t i = 0; i < 3 * nq; i++) q[i] += pq[i];
-		for (size_t i = 0; i < 3 * nh; i++) res[i] += ph[i];
-	}
-	/* rhs = [x_h - (L^-1 y)_h; 0] */
-	memset(rhs, 0, 3 * nc * sizeof(double));
-	for (int rr = 0; rr < 3; rr++)
-		for (size_t i = 0; i < nh; i++) rhs[(size_t)rr * nc + i] = hp[3 * i + (size_t)rr] - res[(size_t)rr * nh + i];
-	gemm_skinny(nc, 3, nc, 1, h->Ci, rhs, 0, sol);
-	for (int rr = 0; rr < 3; rr++) {
-		double *qr = q + (size_t)rr * nq;
-		const double *sr = sol + (size_t)rr * nc;
-		for (size_t i = 0; i < nc; i++) {
-			const double *v = i < nh ? h->Th + i * nq : r->Q1 + (i - nh) * nq;
-			for (size_t k = 0; k < nq; k++) qr[k] += sr[i] * v[k];
-		}
-		for (size_t i = 0; i < nh; i++) {
-			double x = 0;
-			for (size_t k = 0; k < nq; k++) x += h->A[i + nh * k] * qr[k];
-			res[(size_t)rr * nh + i] = hp[3 * i + (size_t)rr] - x;
-		}
-	}
-	gemm_skinny(nq, 3, nh, 1, h->GA, res, 1, q);
-}
-
 /* The pose's q (3 nq) from the energy's (3 h->nq, eq): the projection of
  * the energy's pose Phi_e eq, its bones' part plus P D (detail) and P U =
  * Th (the Green's columns), then the least change in positions that meets
@@ -1003,12 +912,6 @@ static void energy_pose_q(const mk_reduced_handles *h, const double *hp, const d
 		}
 	}
 	gemm_skinny(nq, 3, nh, 1, h->GA, res, 1, q);
-}
-
-/* The doubles projected_q's tmp takes. */
-static size_t projected_tmp(const mk_reduced_handles *h)
-{
-	return 9 * h->r->np + 3 * h->nh + 6 * h->nc + proj_chunks(h->r->np) * 3 * (h->r->nq + h->nh);
 }
 
 /* x = M q in chunks of vertices, on the helper too when it is idle. */
@@ -1155,10 +1058,9 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		}
 	}
 	if (rc == MESHIK_OK && (*hs)->pg) {
-		double *qp = malloc((3 * r->nq + projected_tmp(*hs)) * sizeof(double));
+		double *qp = malloc((3 * r->nq + 3 * nh) * sizeof(double));
 		if (!qp) { free(buf); return meshik_fail(err, MESHIK_ENOMEM, "out of memory"); }
-		if (MK_POSE_FROM_ENERGY) energy_pose_q(*hs, hp, cur->q, qp, qp + 3 * r->nq);
-		else projected_q(*hs, hp, w, qp, qp + 3 * r->nq);
+		energy_pose_q(*hs, hp, cur->q, qp, qp + 3 * r->nq);
 		frame_pose(r, qp, pos, pos2);
 		free(qp);
 	} else if (rc == MESHIK_OK) {

@@ -71,13 +71,9 @@ struct meshik_reduced {
 	double *pQ;             /* 9 per proxy */
 	double *prs;            /* 12 ne per proxy: (log R, S) of each example, averaged */
 	double *qfit;           /* ne x 3 x nq: the examples' fitted transforms */
-	/* the projected solve (skinning.c step 5, reduced.c): with L the full
-	 * system anchored at one vertex per component, P = (M^T M)^-1 M^T and
-	 * y = sum_j A_j^T F_j the features' right-hand side, the exact pose is
-	 * L^-1 (y + E_h^T lambda) + translations, and its projection P x is */
+	/* the projected pose (skinning.c step 5, reduced.c): with L the full
+	 * system anchored at one vertex per component and P = (M^T M)^-1 M^T */
 	double *MtM;            /* nq x nq: Cholesky factor (dpotrf "L") of Phi^T Phi + ridge */
-	double *Q1;             /* ncomp x nq: P 1_c, the translation of component c */
-	double *pX;             /* 3 nq per proxy ([c][nq]): P L^-1 sum_{j in g} A_j^T (row c) */
 	double *prs_raw;        /* 12 ne per proxy: the examples' own (log R, S), averaged */
 	size_t ncomp;
 	uint32_t *ptri;         /* nt: the proxy of each triangle */

@@ -1063,15 +1063,16 @@ static int feature_detail(meshik_reduced *r, const uint32_t *ptri)
 	return 0;
 }
 
-/* Step 5: the operators of the projected solve (reduced.h): T0 = L^-1 Phi
- * by nq solves with the anchored factor, the Cholesky factor of Phi^T Phi,
- * P 1_c, and per proxy P L^-1 sum_j A_j^T. Why: the energy's minimiser in
- * the subspace is the projection of the exact pose in the metric of the
- * gradients, which turns what the bones cannot follow at their borders
- * into bending far from them; this gives the projection in positions. */
-#define MK_PROJ_BLOCK 32 /* columns of L^-1 Phi solved at a time (bounds the build's memory) */
+/* Step 5: the operators of the projected pose (reduced.h): the Cholesky
+ * factor of Phi^T Phi and the anchored factor (a handle set's Green's
+ * functions, reduced.c). Why: the energy's minimiser in the subspace is
+ * the projection of the exact pose in the metric of the gradients, which
+ * turns what the bones cannot follow at their borders into bending far
+ * from them; the pose is the projection in positions. (The projection of
+ * the exact pose's features through P L^-1 per proxy, 3 nq doubles a
+ * proxy and nq solves of the build, gave way to the energy's own pose.) */
 
-/* Phi^T Phi + ridge, factored in place (r->MtM), and Q1 = P 1_c. */
+/* Phi^T Phi + ridge, factored in place (r->MtM). */
 static int skinning_gram(meshik_reduced *r)
 {
 	const meshik_model *m = r->model;
@@ -1083,46 +1084,23 @@ static int skinning_gram(meshik_reduced *r)
 		int n = vertex_phi(r, m->ref, v, ci, cv);
 		for (int a = 0; a < n; a++) {
 			for (int b = 0; b < n; b++) r->MtM[ci[a] * nq + ci[b]] += cv[a] * cv[b];
-			r->Q1[m->comp[v] * nq + ci[a]] += cv[a];
 		}
 	}
 	double maxd = 0;
 	for (size_t i = 0; i < nq; i++) maxd = fmax(maxd, r->MtM[i * nq + i]);
 	for (size_t i = 0; i < nq; i++) r->MtM[i * nq + i] += 1e-12 * r->MtM[i * nq + i] + 1e-14 * maxd + 1e-300;
-	return mk_dense_spd_solve(r->MtM, nq, r->Q1, r->ncomp);
+	return mk_dense_spd_solve(r->MtM, nq, NULL, 0);
 }
 
-/* D (3 nq per proxy, [c][nq]) += sum_{j in g} A_j row c . (L^-1 Phi)
- * columns k0 .. k0 + nk - 1, given them as S (nv x nk, column-major). */
-static void add_proxy_rows(const meshik_reduced *r, const uint32_t *ptri, const double *S, size_t k0, size_t nk,
-                           double *D)
-{
-	const meshik_model *m = r->model;
-	const size_t nv = m->nv, nq = r->nq;
-	for (size_t j = 0; j < m->nt; j++) {
-		const uint32_t *t = m->tri + 3 * j;
-		double A[3][3];
-		corner_rows(&m->op[j], A);
-		double *d = D + 3 * nq * (size_t)ptri[j] + k0;
-		for (size_t k = 0; k < nk; k++) {
-			const double *col = S + k * nv;
-			const double u0 = col[t[0]], u1 = col[t[1]], u2 = col[t[2]];
-			for (int cc = 0; cc < 3; cc++) d[(size_t)cc * nq + k] += A[cc][0] * u0 + A[cc][1] * u1 + A[cc][2] * u2;
-		}
-	}
-}
-
-static int projected_operators(meshik_reduced *r, const uint32_t *ptri, meshik_error *err)
+static int projected_operators(meshik_reduced *r, meshik_error *err)
 {
 	meshik_model *m = r->model;
-	const size_t nv = m->nv, nq = r->nq, np = r->np;
+	const size_t nv = m->nv, nq = r->nq;
 	r->ncomp = m->ncomp;
 	uint32_t *anchor = malloc((m->ncomp ? m->ncomp : 1) * sizeof *anchor);
 	unsigned char *fixed = calloc(nv, 1);
 	r->MtM = calloc(nq * nq, sizeof(double));
-	r->Q1 = calloc((m->ncomp ? m->ncomp : 1) * nq, sizeof(double));
-	r->pX = calloc(3 * nq * np, sizeof(double));
-	if (!anchor || !fixed || !r->MtM || !r->Q1 || !r->pX) {
+	if (!anchor || !fixed || !r->MtM) {
 		free(anchor); free(fixed);
 		return meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model");
 	}
@@ -1135,39 +1113,6 @@ static int projected_operators(meshik_reduced *r, const uint32_t *ptri, meshik_e
 	int rc = MESHIK_OK;
 	if (skinning_gram(r) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular"); goto done; }
 	if (!(r->fac = meshik_factor_create(m, anchor, na, 0, err))) { rc = err ? err->code : MESHIK_ENUMERIC; goto done; }
-	cholmod_common c;
-	mk_cholmod_start(&c);
-	size_t ci[16];
-	double cv[16];
-	for (size_t k0 = 0; k0 < nq && rc == MESHIK_OK; k0 += MK_PROJ_BLOCK) {
-		const size_t nk = nq - k0 < MK_PROJ_BLOCK ? nq - k0 : MK_PROJ_BLOCK;
-		cholmod_dense *B = cholmod_zeros(nv, nk, CHOLMOD_REAL, &c), *S = NULL;
-		if (B) {
-			double *bx = B->x;
-			for (size_t v = 0; v < nv; v++) {
-				if (fixed[v]) continue;
-				int n = vertex_phi(r, m->ref, v, ci, cv);
-				for (int a = 0; a < n; a++)
-					if (ci[a] >= k0 && ci[a] < k0 + nk) bx[(ci[a] - k0) * nv + v] = cv[a];
-			}
-			S = cholmod_solve(CHOLMOD_A, r->fac->L, B, &c);
-		}
-		if (!S) rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced model's projected solve failed");
-		else {
-			double *sx = S->x;
-			for (size_t v = 0; v < nv; v++)
-				if (fixed[v])
-					for (size_t k = 0; k < nk; k++) sx[k * nv + v] = 0;
-			add_proxy_rows(r, ptri, sx, k0, nk, r->pX);
-		}
-		cholmod_free_dense(&B, &c);
-		cholmod_free_dense(&S, &c);
-	}
-	cholmod_finish(&c);
-	if (rc != MESHIK_OK) goto done;
-	int in = (int)nq, nr = (int)(3 * np), info = 0;
-	dpotrs_("L", &in, &nr, r->MtM, &in, r->pX, &in, &info);
-	if (info != 0) rc = meshik_fail(err, MESHIK_ENUMERIC, "the skinning matrix is singular");
 done:
 	free(anchor); free(fixed);
 	return rc;
@@ -1232,7 +1177,7 @@ static void reduced_free(meshik_reduced *r)
 	free(r->bcen); free(r->brad);
 	meshik_factor_release(r->fac);
 	free(r->ptri);
-	free(r->MtM); free(r->Q1); free(r->pX); free(r->prs_raw);
+	free(r->MtM); free(r->prs_raw);
 	free(r->ddet); free(r->bpart); free(r->pdoff); free(r->pdpart); free(r->pCd);
 	free(r->fDel); free(r->fU); free(r->fW);
 	free(r);
@@ -1281,7 +1226,7 @@ static int build(meshik_reduced *r, meshik_error *err)
 	}
 	if (r->nd && feature_detail(r, label) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model"); goto done; }
 	if (bone_extents(r) != 0) { rc = meshik_fail(err, MESHIK_ENOMEM, "out of memory for a reduced model"); goto done; }
-	rc = projected_operators(r, label, err);
+	rc = projected_operators(r, err);
 	r->ptri = label;
 	label = NULL;
 done:
@@ -1315,7 +1260,7 @@ meshik_reduced *meshik_reduced_create(meshik_model *m, size_t bones, meshik_erro
 	/* the projected solve's operators and the anchored factor */
 	meshik_factor_info fi;
 	meshik_factor_get_info(r->fac, &fi);
-	r->info.memory_bytes += (r->nq * r->nq + r->ncomp * r->nq + r->np * (3 * r->nq + 12 * m->ne)) * sizeof(double) +
+	r->info.memory_bytes += (r->nq * r->nq + r->np * 12 * m->ne) * sizeof(double) +
 	                        m->nt * sizeof(uint32_t) + fi.memory_bytes;
 	/* the detail columns (reduced.h) */
 	if (r->nd)
