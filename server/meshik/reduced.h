@@ -85,11 +85,15 @@ struct meshik_reduced {
 	meshik_reduced_info info;
 };
 
-/* Proxies at most (skinning.c, split_proxies). Elephant, 10 examples: 768 /
- * 1024 / 1536 of them gave a pose 0.0055 / 0.0045 / 0.0038 of the diagonal
- * from the exact one; 4 examples 0.0105 / 0.0098 / 0.0095. */
+/* Proxies at most (skinning.c, split_proxies); a frame's sums over them
+ * grow with their number. With the Green's columns and the energy's pose
+ * (reduced.c) they matter little: elephant, 4 examples, drag.py's drag
+ * (library), 292 (one per influence set) / 384 / 512 / 768 / 1024 gave
+ * 0.0029 / 0.0028 / 0.0028 / 0.0028 / 0.0027 of the diagonal; horse 384:
+ * 0.0028, 1024: 0.0030; elephant 10 examples 384 and 1024: 0.0015. (Before
+ * them, elephant 10 examples 768 / 1024 / 1536: 0.0055 / 0.0045 / 0.0038.) */
 #ifndef MK_PROXY_BUDGET
-#define MK_PROXY_BUDGET 1024
+#define MK_PROXY_BUDGET 384
 #endif
 
 /* The detail columns (above): parts of the bones at most, and the
