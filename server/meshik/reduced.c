@@ -570,7 +570,7 @@ typedef struct red_run {
 	double *RbC;  /* nq x cols, column-major: [b_r, beta_i,r] */
 	double *part; /* eval_chunks x eval_part: the chunks' partial sums (eval_job) */
 	double *gq, *NQ;
-	double *Kq;   /* 3 nq scratch */
+	double c0;    /* regc + qh^T K qh - 2 qh^T regb (evaluate's energy) */
 } red_run;
 
 static inline __attribute__((always_inline)) void skew(const double u[3], double K[9])
@@ -817,11 +817,14 @@ static void evaluate(red_run *R, const double *w, red_eval *out, int full)
 	if (r->fdet) feature_detail_terms(R, w, ne, ncol, &Econst);
 	ycol_job Jy = {R->h->S, R->RbC, out->Y, nq};
 	mk_redpool_run(full ? r->pool : NULL, ncol / 3, ycol_chunk, &Jy);
-	double E = Econst + r->regc;
-	for (size_t i = 0; i < 3 * nq; i++) out->q[i] = R->qh[i] + out->Y[i];
-	const double *regb = R->h->regb ? R->h->regb : r->regb;
-	gemm_skinny(nq, 3, nq, 1, R->h->K ? R->h->K : r->K, out->q, 0, R->Kq);
-	for (size_t i = 0; i < 3 * nq; i++) E += out->q[i] * (R->Kq[i] - 2 * (R->RbC[i] + regb[i]));
+	/* E = Econst + regc + q^T K q - 2 q^T (b + regb) at q = qh + S b is
+	 * Econst + c0 - b^T (qh + q): S K S = S, and S (K qh - regb) = 0 (qh
+	 * is the optimum for b = 0), so no product with K per evaluation */
+	double E = Econst + R->c0;
+	for (size_t i = 0; i < 3 * nq; i++) {
+		out->q[i] = R->qh[i] + out->Y[i];
+		E -= R->RbC[i] * (R->qh[i] + out->q[i]);
+	}
 	out->E = E;
 	for (size_t i = 0; i < ne; i++) {
 		double s = 0;
@@ -994,7 +997,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	R.part = p; p += npart;
 	R.gq = p; p += ne;
 	R.NQ = p; p += ne * ne; /* (right after gq: the two are summed as one) */
-	R.Kq = p; p += 3 * nq;
+	double *Kq = p; p += 3 * nq;
 	double *d = p, *w_try = p + ne, *dw = p + 2 * ne; p += 3 * ne;
 	red_eval ev[2];
 	for (int k = 0; k < 2; k++) {
@@ -1004,6 +1007,12 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	double *iter_ms = p;
 	(void)dw;
 	handle_offsets(*hs, hp, qh, tmp);
+	{
+		const double *regb = (*hs)->regb ? (*hs)->regb : r->regb;
+		gemm_skinny(nq, 3, nq, 1, (*hs)->K ? (*hs)->K : r->K, qh, 0, Kq);
+		R.c0 = r->regc;
+		for (size_t i = 0; i < 3 * nq; i++) R.c0 += qh[i] * (Kq[i] - 2 * regb[i]);
+	}
 	red_eval *cur = &ev[0], *nxt = &ev[1];
 	double t_it = mk_now_ms();
 	evaluate(&R, w, cur, 1);
