@@ -31,7 +31,12 @@
  *   beta_i,r = sum_g C_g J_gi,r
  * (Z = S beta is dq/dw, and Z^T K Z = beta^T S beta). So every iteration is
  * a full Gauss-Newton step, costing O(proxies ne + nq^2 ne); a step that
- * does not decrease the energy is halved.
+ * does not decrease the energy is halved. The step after a full one is
+ * quasi-Newton: the gradient alone at the new w (gradient_only: q there
+ * is the trial's, and q . beta_i is gathered per proxy), with the last N
+ * and dq/dw; a drag frame's second step is a few % of its first, and
+ * this one costs a fraction of a full evaluation (elephant, 4 examples:
+ * frames 1.3 -> 1.1 ms, library, load 4).
  *
  * The pose returned is not the bones' part of that q but the projection,
  * in positions, of the energy's whole pose (bones, detail and Green's
@@ -71,6 +76,9 @@
 #define MK_POSE_CHUNK 4096    /* vertices a chunk of x = M q (pose_chunk) */
 #ifndef MK_GREEN_COLS
 #define MK_GREEN_COLS 1       /* the handles' Green's functions in the energy (mk_reduced_handles; 0: none) */
+#endif
+#ifndef MK_QUASI_NEWTON
+#define MK_QUASI_NEWTON 1     /* a frame's step after a full one takes the gradient only (gradient_only) */
 #endif
 #define MK_REG_GREEN 1e-8     /* their regulariser, relative (skinning.c's MK_REG) */
 
@@ -845,6 +853,87 @@ static void evaluate(red_run *R, const double *w, red_eval *out, int full)
 		}
 }
 
+/* The gradient alone at w, given q there (a trial evaluation's): g_i =
+ * -2 (q . beta_i - gq_i) with q . beta_i summed per proxy as (C_g^T q_r) .
+ * J_gi,r, a gather of q into each proxy's 3 gradient rows instead of the
+ * full evaluation's scatter of 3 (ne + 1) columns and the products with S.
+ * For the quasi-Newton step after a full one (mk_reduced_solve). Chunks as
+ * eval_job's, summed in chunk order. */
+typedef struct grad_job {
+	const meshik_reduced *r;
+	const mk_reduced_handles *h;
+	const double *w, *q;
+	size_t ne, nq, nchunk;
+	double *part; /* per chunk: s (ne), gq (ne), then scratch (ne^2 + 1 + 9 ne) */
+} grad_job;
+
+static size_t grad_part(size_t ne) { return 2 * ne + ne * ne + 1 + 9 * ne; }
+
+MK_RED_CLONES static void grad_chunk(void *arg, size_t chunk)
+{
+	const grad_job *Jb = arg;
+	const meshik_reduced *r = Jb->r;
+	const size_t ne = Jb->ne, nq = Jb->nq, ng = Jb->h->ng, de = 3 * r->model->ne;
+	const size_t g0 = chunk * r->np / Jb->nchunk, g1 = (chunk + 1) * r->np / Jb->nchunk;
+	double *sq = Jb->part + chunk * grad_part(ne), *gq = sq + ne, *NQ = gq + ne, *Ec = NQ + ne * ne, *J = Ec + 1;
+	memset(sq, 0, (2 * ne + ne * ne + 1) * sizeof(double));
+	for (size_t g = g0; g < g1; g++) {
+		double F[9];
+		proxy_feature(r, r->prs, g, Jb->w, F, J);
+		const size_t s0 = r->poff[g], ns = r->poff[g + 1] - s0;
+		const double *C = r->pC + 12 * s0, *Q = r->pQ + 9 * g;
+		const uint32_t *bones = r->pbone + s0;
+		const double *hy = ng ? Jb->h->Hy + 3 * ng * g : NULL;
+		for (int c = 0; c < 3; c++) {
+			const double *qc = Jb->q + (size_t)c * nq;
+			double u[3] = {0, 0, 0}, QF[3];
+			for (size_t sl = 0; sl < ns; sl++) {
+				const double *cb = C + 12 * sl, *x = qc + 4 * (size_t)bones[sl];
+				for (int k = 0; k < 4; k++)
+					for (int d = 0; d < 3; d++) u[d] += cb[3 * k + d] * x[k];
+			}
+			for (size_t pq = r->pdoff ? r->pdoff[g] : 0; r->nd && pq < r->pdoff[g + 1]; pq++) {
+				const double *cd = r->pCd + 3 * de * pq, *x = qc + r->nq + de * r->pdpart[pq];
+				for (size_t k = 0; k < de; k++)
+					for (int d = 0; d < 3; d++) u[d] += cd[3 * k + d] * x[k];
+			}
+			for (size_t i = 0; i < ng; i++)
+				for (int d = 0; d < 3; d++) u[d] += hy[(size_t)d * ng + i] * qc[r->nqe + i];
+			mul_sym3(Q, F + 3 * c, QF);
+			for (size_t i = 0; i < ne; i++) {
+				const double *Ji = J + 9 * i + 3 * c;
+				sq[i] += dot3(u, Ji);
+				gq[i] += dot3(QF, Ji);
+			}
+		}
+		if (r->fdet) feature_detail_sums(r, g, Jb->w, F, J, ne, Ec, gq, NQ);
+	}
+}
+
+static void gradient_only(red_run *R, const double *w, const double *q, double *g)
+{
+	const meshik_reduced *r = R->r;
+	const size_t ne = R->ne, nq = R->nq;
+	grad_job Jb = {r, R->h, w, q, ne, nq, eval_chunks(r->np), R->part};
+	mk_redpool_run(r->pool, Jb.nchunk, grad_chunk, &Jb);
+	for (size_t i = 0; i < ne; i++) {
+		double s = 0, gqi = 0;
+		for (size_t c = 0; c < Jb.nchunk; c++) {
+			s += Jb.part[c * grad_part(ne) + i];
+			gqi += Jb.part[c * grad_part(ne) + ne + i];
+		}
+		if (r->fdet) { /* feature_detail_terms' share: fDel in beta_i, W w in gq */
+			const double *fDel = R->h->fDel ? R->h->fDel : r->fDel;
+			for (int c = 0; c < 3; c++) {
+				const double *del = fDel + (3 * i + (size_t)c) * nq, *qc = q + (size_t)c * nq;
+				for (size_t u = 0; u < nq; u++) s += qc[u] * del[u];
+			}
+			for (size_t l = 0; l < ne; l++) gqi += r->fW[i * ne + l] * w[l];
+		}
+		g[i] = -2 * (s - gqi);
+	}
+}
+
 /* d = -(N + ridge)^-1 g / 2; the model's predicted decrease is -(g.d + d^T N d). */
 static int gn_step(const red_eval *ev, size_t ne, double *d, double *pred)
 {
@@ -1016,12 +1105,26 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	red_eval *cur = &ev[0], *nxt = &ev[1];
 	double t_it = mk_now_ms();
 	evaluate(&R, w, cur, 1);
-	int it = 0, evals = 1, converged = 0;
+	int it = 0, evals = 1, converged = 0, qn_ready = 0;
 	while ((size_t)it < cap) {
 		double pred;
-		if (!cur->full) { evaluate(&R, w, cur, 1); evals++; }
+		/* after a full step, one quasi-Newton step: the gradient at the new
+		 * w with the last full evaluation's N and dq/dw (they change with
+		 * the step, by its size), for a fraction of a full evaluation; a
+		 * drag frame's second step is a few % of its first */
+		const red_eval *shape = cur;
+		if (!cur->full && qn_ready && MK_QUASI_NEWTON) {
+			gradient_only(&R, w, cur->q, cur->g);
+			memcpy(cur->N, nxt->N, ne * ne * sizeof(double));
+			shape = nxt;
+			evals++;
+		} else if (!cur->full) {
+			evaluate(&R, w, cur, 1);
+			evals++;
+		}
+		qn_ready = 0;
 		if (gn_step(cur, ne, d, &pred) != 0) { rc = meshik_fail(err, MESHIK_ENUMERIC, "the reduced step failed"); break; }
-		double move = step_move(&R, cur, d);
+		double move = step_move(&R, shape, d);
 		/* (1 % of the tolerance before any step, 10 % after one, as solver.c) */
 		if (move < (it ? 0.1 : 0.01) * strict * opt->position_tolerance * diag ||
 		    max_abs(d, ne) < strict * opt->step_tolerance * fmax(1, max_abs(w, ne)) ||
@@ -1057,6 +1160,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 			miss = fabs((cur->E - nxt->E) - pred) / fmax(pred, 1e-300);
 			if (pred > 0.5 * cur->E) miss = sqrt(miss);
 		}
+		qn_ready = shape == cur; /* (a full step: the next may be quasi-Newton) */
 		red_eval *sw = cur; cur = nxt; nxt = sw;
 		if (move < strict * opt->position_tolerance * diag ||
 		    miss * move < strict * opt->position_tolerance * diag ||
