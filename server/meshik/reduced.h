@@ -108,9 +108,14 @@ struct meshik_reduced {
  * drag (25 frames, load 2): 12 / 48 / 96 / 240 columns (1 / 4 / 8 / 20
  * parts) gave 0.0069 / 0.0064 / 0.0063 / 0.0057 of the diagonal (none:
  * 0.0098), frames about 1.3 / 2.0 / 2.9 / 4.9-6.6 ms wall (none: 2.2-2.7).
- * 10 examples, 600 columns: 11 ms a frame. */
+ * 10 examples, 600 columns: 11 ms a frame. With the Green's columns, the
+ * energy's pose and 384 proxies (reduced.c): 12 / 24 / 48 columns gave
+ * 0.0031 / 0.0029 / 0.0028 (horse 0.0029 / - / 0.0028), and 12 a frame
+ * about a tenth shorter than 48 (nqe 264 against 300); none (measured
+ * with the older projected pose): 0.0154 (the
+ * energy's features are then the subspace's, not the examples' own). */
 #ifndef MK_DETAIL_COLS
-#define MK_DETAIL_COLS 48
+#define MK_DETAIL_COLS 12
 #endif
 #define MK_TRI_COLS (48 + 12 * 3 * MK_DETAIL_MAX_EXAMPLES)
 
