@@ -78,8 +78,11 @@
 #define MK_GREEN_COLS 1       /* the handles' Green's functions in the energy (mk_reduced_handles; 0: none) */
 #endif
 #ifndef MK_QUASI_NEWTON
-#define MK_QUASI_NEWTON 1     /* a frame's step after a full one takes the gradient only (gradient_only) */
+#define MK_QUASI_NEWTON 1     /* quasi-Newton steps (gradient_only) and the frame cache (mk_reduced_handles) */
 #endif
+#define MK_QN_RUN 3           /* quasi-Newton steps in a row at most */
+#define MK_QN_FRAMES 8        /* frames a full evaluation's N serves at most */
+#define MK_AHEAD_MAX 1.5      /* drag_ahead's factor at most */
 #define MK_REG_GREEN 1e-8     /* their regulariser, relative (skinning.c's MK_REG) */
 
 struct mk_reduced_handles {
@@ -105,21 +108,41 @@ struct mk_reduced_handles {
 	double *Hy;         /* 3 nh per proxy ([c][nh]): sum_{j in g} A_j L^-1 e_h, row c */
 	double *GA;         /* nq x nh: (Phi^T Phi)^-1 A^T Sc, the least-position change meeting the handles */
 	double *PD;         /* nq x nd, column-major: P of the detail columns (energy_pose_q) */
+	/* Carried from frame to frame (mk_reduced_solve), one block (fc):
+	 * the last solve's final evaluation, at fc_w (b and y = S b there, and
+	 * its Econst: with the next frame's qh they give q and E at the same w
+	 * without a pass over the proxies), and the last full evaluation's N
+	 * and Y (sh_N, sh_Y, sh_age frames old) for the quasi-Newton steps. */
+	double *fc, *fc_w, *fc_y, *fc_b, fc_Ec, *sh_N, *sh_Y;
+	int fc_ok, sh_ok, sh_age;
+	/* the handles of that solve (fc_h) and the one before (pr_w, pr_h):
+	 * the drag's last move of w, which predicts this frame's w */
+	double *fc_h, *pr_w, *pr_h;
+	int pr_ok;
+	size_t carried, ahead;  /* solves that started from the kept state, and of them moved on (tests) */
 };
 
 void mk_reduced_handles_free(mk_reduced_handles *h)
 {
 	if (!h) return;
 	free(h->hv); free(h->pinv); free(h->S); free(h->K); free(h->regb); free(h->fDel);
-	free(h->A); free(h->Th); free(h->Hy); free(h->GA); free(h->PD);
+	free(h->A); free(h->Th); free(h->Hy); free(h->GA); free(h->PD); free(h->fc);
 	free(h);
+}
+
+void mk_reduced_handles_counts(const mk_reduced_handles *h, size_t *carried, size_t *ahead)
+{
+	*carried = h ? h->carried : 0;
+	*ahead = h ? h->ahead : 0;
 }
 
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h)
 {
 	if (!h) return 0;
 	const size_t nq = h->r->nq, nqe = h->nq;
+	const size_t ne = h->r->model->ne;
 	return sizeof *h + h->nh * sizeof(uint32_t) + (nqe * h->nh + nqe * nqe) * sizeof(double) +
+	       (h->fc ? (2 * ne + 6 * nqe + ne * ne + nqe * 3 * (ne + 1) + 6 * h->nh) * sizeof(double) : 0) +
 	       (h->K ? (nqe * nqe + 3 * nqe + (h->fDel ? 3 * nqe * h->r->model->ne : 0)) * sizeof(double) : 0) +
 	       (h->pg ? (3 * nq * h->nh + 3 * h->nh * h->r->np + nq * h->r->nd) * sizeof(double) : 0);
 }
@@ -567,6 +590,8 @@ typedef struct red_eval {
 	double *g;    /* ne: dE/dw */
 	double *N;    /* ne x ne */
 	int full;     /* 0: only E and q were evaluated */
+	double Ec;    /* the energy's part that does not depend on q */
+	double *b;    /* 3 nq: b_r */
 	double *Y;    /* nq x 3 (ne + 1): S [b_r, beta_i,r]; column 3 + 3 i + r is dq_r/dw_i */
 } red_eval;
 
@@ -828,6 +853,8 @@ static void evaluate(red_run *R, const double *w, red_eval *out, int full)
 	/* E = Econst + regc + q^T K q - 2 q^T (b + regb) at q = qh + S b is
 	 * Econst + c0 - b^T (qh + q): S K S = S, and S (K qh - regb) = 0 (qh
 	 * is the optimum for b = 0), so no product with K per evaluation */
+	out->Ec = Econst;
+	memcpy(out->b, R->RbC, 3 * nq * sizeof(double));
 	double E = Econst + R->c0;
 	for (size_t i = 0; i < 3 * nq; i++) {
 		out->q[i] = R->qh[i] + out->Y[i];
@@ -1051,6 +1078,36 @@ static int ensure_handles(const meshik_reduced *r, mk_reduced_handles **hs, cons
 	return MESHIK_OK;
 }
 
+/* How far along the last frame's move of w this frame starts: the
+ * handles' move now projected on their last move, over its length (0 to
+ * MK_AHEAD_MAX; 0 without a last move, or a move elsewhere). A drag's w
+ * follows its handles smoothly, so the frame's first step is then the
+ * curvature's share only (elephant, drag.py's drag: most frames one step
+ * instead of two). */
+static double drag_ahead(const mk_reduced_handles *h, const double *hp, size_t ne)
+{
+	if (!h->pr_ok) return 0;
+	double dd = 0, dn = 0, wm = 0;
+	for (size_t i = 0; i < 3 * h->nh; i++) {
+		const double last = h->fc_h[i] - h->pr_h[i];
+		dd += last * last;
+		dn += (hp[i] - h->fc_h[i]) * last;
+	}
+	for (size_t i = 0; i < ne; i++) wm = fmax(wm, fabs(h->fc_w[i] - h->pr_w[i]));
+	if (!(dd > 0) || !(wm > 0) || !(dn > 0)) return 0;
+	return fmin(dn / dd, MK_AHEAD_MAX);
+}
+
+/* A full evaluation's N and Y, kept for the quasi-Newton steps. */
+static void keep_shape(mk_reduced_handles *h, const red_eval *ev, size_t ne, size_t ny)
+{
+	if (!h->fc) return;
+	memcpy(h->sh_N, ev->N, ne * ne * sizeof(double));
+	memcpy(h->sh_Y, ev->Y, ny * sizeof(double));
+	h->sh_ok = 1;
+	h->sh_age = 0;
+}
+
 static double max_abs(const double *v, size_t n)
 {
 	double m = 0;
@@ -1075,7 +1132,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	const double strict = st->factor_action != MESHIK_ACTION_REUSED ? 1e-3 : 1.0;
 	const size_t ne = r->model->ne, nq = (*hs)->nq, cols = 3 * (ne + 1), cap = (size_t)opt->max_iterations;
 	const double diag = r->model->diag > 0 ? r->model->diag : 1;
-	size_t per_eval = 3 * nq + ne + ne * ne + nq * cols;
+	size_t per_eval = 6 * nq + ne + ne * ne + nq * cols;
 	const size_t npart = eval_chunks(r->np) * eval_part(nq, ne);
 	double *buf = malloc((3 * nq + 3 * nh + 6 * nq + nq * cols + npart + ne + ne * ne + 3 * nq + 3 * ne + 2 * per_eval + cap) *
 	                     sizeof(double));
@@ -1090,7 +1147,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 	double *d = p, *w_try = p + ne, *dw = p + 2 * ne; p += 3 * ne;
 	red_eval ev[2];
 	for (int k = 0; k < 2; k++) {
-		ev[k].q = p; ev[k].g = p + 3 * nq; ev[k].N = ev[k].g + ne; ev[k].Y = ev[k].N + ne * ne;
+		ev[k].q = p; ev[k].g = p + 3 * nq; ev[k].N = ev[k].g + ne; ev[k].Y = ev[k].N + ne * ne; ev[k].b = ev[k].Y + nq * cols;
 		p += per_eval;
 	}
 	double *iter_ms = p;
@@ -1103,23 +1160,62 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 		for (size_t i = 0; i < 3 * nq; i++) R.c0 += qh[i] * (Kq[i] - 2 * regb[i]);
 	}
 	red_eval *cur = &ev[0], *nxt = &ev[1];
+	mk_reduced_handles *h = *hs;
+	if (!h->fc && MK_QUASI_NEWTON && (h->fc = malloc((2 * ne + 6 * nq + ne * ne + nq * cols + 6 * nh) * sizeof(double)))) {
+		h->fc_w = h->fc; h->fc_y = h->fc_w + ne; h->fc_b = h->fc_y + 3 * nq; h->sh_N = h->fc_b + 3 * nq;
+		h->sh_Y = h->sh_N + ne * ne; h->fc_h = h->sh_Y + nq * cols; h->pr_w = h->fc_h + 3 * nh; h->pr_h = h->pr_w + ne;
+	}
+	red_eval shape_ev = {.Y = h->sh_Y};
 	double t_it = mk_now_ms();
-	evaluate(&R, w, cur, 1);
-	int it = 0, evals = 1, converged = 0, qn_ready = 0;
+	/* a drag frame starts where the last one ended: q and E there from
+	 * what it kept, and a quasi-Newton step (below) */
+	int it = 0, evals = 1, converged = 0, qn_ready = 0, qn_run = 0;
+	h->sh_ok = h->sh_ok && ++h->sh_age < MK_QN_FRAMES;
+	const int carried = h->fc_ok && h->sh_ok && st->factor_action == MESHIK_ACTION_REUSED &&
+	                    memcmp(w, h->fc_w, ne * sizeof(double)) == 0;
+	const double ahead = carried ? drag_ahead(h, hp, ne) : 0;
+	h->carried += carried;
+	h->ahead += ahead > 0;
+	if (ahead > 0) { /* w moved on as the handles move on (drag_ahead) */
+		for (size_t i = 0; i < ne; i++) w[i] += ahead * (h->fc_w[i] - h->pr_w[i]);
+		evaluate(&R, w, cur, 0);
+		qn_ready = 1;
+	} else if (carried) {
+		double E = h->fc_Ec + R.c0;
+		for (size_t i = 0; i < 3 * nq; i++) {
+			cur->Y[i] = h->fc_y[i];
+			cur->b[i] = h->fc_b[i];
+			cur->q[i] = qh[i] + h->fc_y[i];
+			E -= h->fc_b[i] * (qh[i] + cur->q[i]);
+		}
+		cur->E = E;
+		cur->Ec = h->fc_Ec;
+		cur->full = 0;
+		qn_ready = 1;
+		evals = 0;
+	} else {
+		evaluate(&R, w, cur, 1);
+		keep_shape(h, cur, ne, nq * cols);
+	}
 	while ((size_t)it < cap) {
 		double pred;
-		/* after a full step, one quasi-Newton step: the gradient at the new
-		 * w with the last full evaluation's N and dq/dw (they change with
-		 * the step, by its size), for a fraction of a full evaluation; a
-		 * drag frame's second step is a few % of its first */
+		/* quasi-Newton steps: the gradient at w with the last full
+		 * evaluation's N and dq/dw (they change with w, by the step), for a
+		 * fraction of a full evaluation; a drag frame's second step is a
+		 * few % of its first. At most MK_QN_RUN in a row, none after a
+		 * step that had to be halved, and N at most MK_QN_FRAMES frames
+		 * old */
 		const red_eval *shape = cur;
-		if (!cur->full && qn_ready && MK_QUASI_NEWTON) {
+		if (!cur->full && qn_ready && h->sh_ok) {
 			gradient_only(&R, w, cur->q, cur->g);
-			memcpy(cur->N, nxt->N, ne * ne * sizeof(double));
-			shape = nxt;
+			memcpy(cur->N, h->sh_N, ne * ne * sizeof(double));
+			shape = &shape_ev;
+			qn_run++;
 			evals++;
 		} else if (!cur->full) {
 			evaluate(&R, w, cur, 1);
+			keep_shape(h, cur, ne, nq * cols);
+			qn_run = 0;
 			evals++;
 		}
 		qn_ready = 0;
@@ -1160,7 +1256,7 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 			miss = fabs((cur->E - nxt->E) - pred) / fmax(pred, 1e-300);
 			if (pred > 0.5 * cur->E) miss = sqrt(miss);
 		}
-		qn_ready = shape == cur; /* (a full step: the next may be quasi-Newton) */
+		qn_ready = !halved && qn_run < MK_QN_RUN;
 		red_eval *sw = cur; cur = nxt; nxt = sw;
 		if (move < strict * opt->position_tolerance * diag ||
 		    miss * move < strict * opt->position_tolerance * diag ||
@@ -1169,6 +1265,17 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
 			converged = 1;
 			break;
 		}
+	}
+	if (h->fc) { /* where this solve ended, for the next frame */
+		memcpy(h->pr_w, h->fc_w, ne * sizeof(double));
+		memcpy(h->pr_h, h->fc_h, 3 * nh * sizeof(double));
+		h->pr_ok = h->fc_ok && st->factor_action == MESHIK_ACTION_REUSED;
+		memcpy(h->fc_h, hp, 3 * nh * sizeof(double));
+		memcpy(h->fc_w, w, ne * sizeof(double));
+		memcpy(h->fc_y, cur->Y, 3 * nq * sizeof(double));
+		memcpy(h->fc_b, cur->b, 3 * nq * sizeof(double));
+		h->fc_Ec = cur->Ec;
+		h->fc_ok = rc == MESHIK_OK;
 	}
 	if (rc == MESHIK_OK && (*hs)->pg) {
 		double *qp = malloc((3 * r->nq + 3 * nh) * sizeof(double));

@@ -130,6 +130,9 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
                      size_t nh, const meshik_solver_options *opt, double *w, double *pos, double *pos2,
                      meshik_solve_stats *st, meshik_error *err);
 void mk_reduced_handles_free(mk_reduced_handles *h);
+/* Solves of this handle set that started from the last one's kept state,
+ * and of them those whose w was moved on along the drag (for tests). */
+void mk_reduced_handles_counts(const mk_reduced_handles *h, size_t *carried, size_t *ahead);
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h);
 /* pos (3 nv) = Phi q (q: 3 nq). */
 void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos);

@@ -645,6 +645,71 @@ static void test_many_examples(const bar *b)
 	free(target); free(pos);
 }
 
+/* A drag's frames start from what the last frame kept (reduced.c: q and
+ * E at its w, the last full N for quasi-Newton steps, and w moved on along
+ * the drag, drag_ahead): along a drag, at its reversal and after a jump
+ * of the handles, each answer is a cold solve's for the same handles to
+ * the stopping rule (the cold one converges 1000 x further). */
+static void test_frame_cache(const bar *b)
+{
+	double **ex;
+	meshik_model *m = smooth_model(b, &ex);
+	if (!m) return;
+	const double diag = diag_of(m);
+	meshik_error err;
+	meshik_solver *c = reduced_solver(m, 0);
+	meshik_solver_options o;
+	meshik_solver_options_default(&o);
+	mk_reduced_handles *hs = NULL;
+	double w[4] = {0.25, 0.25, 0.25, 0.25};
+	double *target = smooth_bend(b, 0.7), *pos = malloc(3 * b->nv * sizeof(double)), *pos2 = malloc(3 * b->nv * sizeof(double));
+	size_t verts[4] = {0, 3, 12 * b->ring + 5, b->seg * b->ring + 2};
+	uint32_t hv[4];
+	double hp[12], start[3], worst = 0;
+	take_handles(b, verts, 4, target, hv, hp);
+	memcpy(start, hp + 9, sizeof start);
+	int ok = 1, frames = 0, evals = 0, steps = 0;
+	/* 14 frames out, 6 back, then a jump */
+	for (int k = 0; k <= 21 && ok; k++) {
+		const double t = k <= 14 ? k : k <= 20 ? 28 - k : -10;
+		hp[9] = start[0] + 0.006 * diag * t;
+		hp[10] = start[1] - 0.004 * diag * t;
+		meshik_solve_stats st;
+		memset(&st, 0, sizeof st);
+		meshik_solver_reset(c);
+		ok = meshik_solver_set_handles(c, hv, hp, 4, &err) == MESHIK_OK &&
+		     meshik_solver_solve(c, pos2, NULL, NULL, &err) == MESHIK_OK; /* (builds the reduced model) */
+		ok = ok && mk_reduced_solve(meshik_solver_reduced(c), &hs, hv, hp, 4, &o, w, pos, NULL, &st, &err) == MESHIK_OK;
+		if (!ok || k == 0) continue;
+		evals += st.full_iterations;
+		steps += st.iterations;
+		if (ok) { worst = fmax(worst, max_dist(pos, pos2, b->nv) / diag); frames++; }
+	}
+	size_t carried, ahead;
+	mk_reduced_handles_counts(hs, &carried, &ahead);
+	printf("# frame cache: %d frames, %zu started from the kept state (%zu moved on), %d steps, %d evaluations, worst %.3g of the diagonal from cold\n",
+	       frames, carried, ahead, steps, evals, worst);
+	CHECK("reduced_frame_cache_solves", ok && frames == 21, "%s", err.message);
+	/* the stopping rule's bound: a step under the position tolerance
+	 * (1e-4 of the diagonal) is not taken, and the bound is a few times
+	 * the vertices' true move */
+	CHECK("reduced_frame_cache_equals_cold", worst < 2e-4, "%.3g of the diagonal from the cold answer", worst);
+	/* a full evaluation's N serves 8 frames (MK_QN_FRAMES), so 18 of the 21
+	 * at least; all of those but the second frame, the reversal and the
+	 * jump move on */
+	CHECK("reduced_frame_cache_used", carried >= 18 && ahead + 3 >= carried, "%zu carried, %zu moved on", carried, ahead);
+	/* moved on along the drag, a frame starts a second-order error from
+	 * its answer and takes one step; the reversal and the jump take two or
+	 * three (28 steps measured; with the kept q wrong 32, with w moved on
+	 * 30 x too far 63, without any of it 41) */
+	CHECK("reduced_frame_cache_steps", steps * 2 <= 3 * frames, "%d steps in %d frames", steps, frames);
+	mk_reduced_handles_free(hs);
+	meshik_solver_destroy(c);
+	meshik_model_release(m);
+	for (int i = 0; i < 4; i++) free(ex[i]);
+	free(ex); free(target); free(pos); free(pos2);
+}
+
 int main(void)
 {
 	bar b = bar_make(24, 10, 0.3);
@@ -655,6 +720,7 @@ int main(void)
 	test_detail_energy(&b);
 	test_green_energy(&b);
 	test_many_examples(&b);
+	test_frame_cache(&b);
 	test_bad_input(&b);
 	bar_free(&b);
 	test_split_proxies();
