@@ -19,7 +19,8 @@ In one run, one thing at a time, with the 12 handles of bench_floor.py
     poses. Target: mean <= 0.005 on the horse (4) and the elephant (4, 10).
   - build: the elephant with 10 examples, the reduced model's build_ms
     (model summary) over the model's preprocess_ms. Target <= 5.
-  - the trade-off on the horse (4): B against fit error, pose difference,
+  - the trade-off on the horse (4) and the elephant (4): B against fit
+    error, pose difference,
     build time and the replay's median frame (server solve_ms).
 Prints the date and load first, the tables at the end; raw figures to OUT_JSON.
 """
@@ -169,7 +170,7 @@ def main():
         res["frames"][mesh] = {"drag": dr, "exact": ex, "floor": fl}
     # accuracy, build and the B table
     res["accuracy"] = []
-    for mesh, ne, bl in (("horse", 4, [15, 30, DEFAULT_B, 120]), ("elephant", 4, [DEFAULT_B]),
+    for mesh, ne, bl in (("horse", 4, [15, 30, 45, DEFAULT_B, 120]), ("elephant", 4, [30, 45, DEFAULT_B]),
                          ("elephant", 10, [DEFAULT_B])):
         if not have(data, mesh, ne):
             res["accuracy"].append({"mesh": mesh, "examples": ne, "skipped": True})
