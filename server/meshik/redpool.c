@@ -1,7 +1,7 @@
 /*
  * redpool.c - one helper thread per reduced model for the per-frame work
- * that grows with the mesh or the proxies (the pose x = M q, the projection's
- * products): "threaded if idle".
+ * that grows with the mesh or the proxies (the pose x = M q, the sums over
+ * the proxies, the products with S): "threaded if idle".
  *
  * A job is n chunks, claimed one at a time by the caller and the helper
  * through one atomic ticket (generation, chunk count, next chunk): whoever claims a

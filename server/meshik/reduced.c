@@ -2,7 +2,7 @@
  * reduced.c - MeshIK in a reduced model's subspace: Gauss-Newton in the
  * weights w, each q the exact constrained optimum for its w. Here q has
  * the energy's nqe numbers a coordinate (the bones' and the examples'
- * detail columns, reduced.h); only the pose (projected_q, x = M q) uses
+ * detail columns, reduced.h); only the pose (energy_pose_q, x = M q) uses
  * the bones' nq.
  *
  * Per handle set the energy's subspace also takes the handles' Green's
@@ -12,7 +12,7 @@
  * energy's w drifted from the exact one (elephant, 4 examples, drag.py's
  * drag: 0.0064 -> 0.0034 of the diagonal; the projected pose at the exact
  * w is 0.0033). They cost one pass over the triangles per handle set:
- * C_g's rows there are the projection's Hy, K's border Phi^T L U.
+ * C_g's rows there (Hy), K's border Phi^T L U.
  *
  * Handles are hard constraints A q_r = x_h,r on the subspace (A: the rows
  * phi_h of the handle vertices). Per handle set, once: the SVD of A gives
@@ -50,7 +50,7 @@
  * every vertex.
  *
  * The work of a frame that grows with the proxies or the mesh (the sums
- * over the proxies, the products with S, the projection, x = Phi q) runs in
+ * over the proxies, the products with S, x = Phi q) runs in
  * chunks through the reduced model's helper thread (redpool.c), which takes
  * some when it has a core; the partials are added in chunk order, so the
  * answer is the same bits whoever ran them. The pose is written once, into
@@ -159,7 +159,7 @@ static void dgemm_nn(size_t m, size_t n, size_t k, const double *A, const double
 /* C (m x n) = alpha A B + beta C, all column-major, for the frame's
  * products with few columns (n <= 3 (ne + 1)): A is read once, a column at a
  * time, while C stays in cache. dgemm packs all of A first on every call,
- * which for pX (4B x 3 np, 3.4 MB on the elephant) cost more than the
+ * which for the former pX (4B x 3 np, 3.4 MB on the elephant) cost more than the
  * product itself. */
 MK_RED_CLONES static void gemm_skinny_ld(size_t m, size_t n, size_t k, double alpha, const double *restrict A,
                                          const double *restrict B, size_t ldb, double beta, double *restrict C)
@@ -1011,9 +1011,9 @@ static double step_move(const red_run *R, const red_eval *ev, const double *d)
 /* The pose's q (3 nq) from the energy's (3 h->nq, eq): the projection of
  * the energy's pose Phi_e eq, its bones' part plus P D (detail) and P U =
  * Th (the Green's columns), then the least change in positions that meets
- * the handles (GA, as projected_q). With the Green's columns the energy's
+ * the handles (GA). With the Green's columns the energy's
  * pose is near the exact one, and this costs O(nq (nd + nh)), not a pass
- * over pX. tmp: 3 nh doubles. */
+ * over the proxies. tmp: 3 nh doubles. */
 static void energy_pose_q(const mk_reduced_handles *h, const double *hp, const double *eq, double *q, double *tmp)
 {
 	const meshik_reduced *r = h->r;
