@@ -71,13 +71,9 @@ struct meshik_reduced {
 	double *pQ;             /* 9 per proxy */
 	double *prs;            /* 12 ne per proxy: (log R, S) of each example, averaged */
 	double *qfit;           /* ne x 3 x nq: the examples' fitted transforms */
-	/* the projected solve (skinning.c step 5, reduced.c): with L the full
-	 * system anchored at one vertex per component, P = (M^T M)^-1 M^T and
-	 * y = sum_j A_j^T F_j the features' right-hand side, the exact pose is
-	 * L^-1 (y + E_h^T lambda) + translations, and its projection P x is */
+	/* the projected pose (skinning.c step 5, reduced.c): with L the full
+	 * system anchored at one vertex per component and P = (M^T M)^-1 M^T */
 	double *MtM;            /* nq x nq: Cholesky factor (dpotrf "L") of Phi^T Phi + ridge */
-	double *Q1;             /* ncomp x nq: P 1_c, the translation of component c */
-	double *pX;             /* 3 nq per proxy ([c][nq]): P L^-1 sum_{j in g} A_j^T (row c) */
 	double *prs_raw;        /* 12 ne per proxy: the examples' own (log R, S), averaged */
 	size_t ncomp;
 	uint32_t *ptri;         /* nt: the proxy of each triangle */
@@ -89,10 +85,16 @@ struct meshik_reduced {
 	meshik_reduced_info info;
 };
 
-/* Proxies at most (skinning.c, split_proxies). Elephant, 10 examples: 768 /
- * 1024 / 1536 of them gave a pose 0.0055 / 0.0045 / 0.0038 of the diagonal
- * from the exact one; 4 examples 0.0105 / 0.0098 / 0.0095. */
-#define MK_PROXY_BUDGET 1024
+/* Proxies at most (skinning.c, split_proxies); a frame's sums over them
+ * grow with their number. With the Green's columns and the energy's pose
+ * (reduced.c) they matter little: elephant, 4 examples, drag.py's drag
+ * (library), 292 (one per influence set) / 384 / 512 / 768 / 1024 gave
+ * 0.0029 / 0.0028 / 0.0028 / 0.0028 / 0.0027 of the diagonal; horse 384:
+ * 0.0028, 1024: 0.0030; elephant 10 examples 384 and 1024: 0.0015. (Before
+ * them, elephant 10 examples 768 / 1024 / 1536: 0.0055 / 0.0045 / 0.0038.) */
+#ifndef MK_PROXY_BUDGET
+#define MK_PROXY_BUDGET 384
+#endif
 
 /* The detail columns (above): parts of the bones at most, and the
  * examples at most that get them. A triangle's gradient rows have at most
@@ -106,9 +108,14 @@ struct meshik_reduced {
  * drag (25 frames, load 2): 12 / 48 / 96 / 240 columns (1 / 4 / 8 / 20
  * parts) gave 0.0069 / 0.0064 / 0.0063 / 0.0057 of the diagonal (none:
  * 0.0098), frames about 1.3 / 2.0 / 2.9 / 4.9-6.6 ms wall (none: 2.2-2.7).
- * 10 examples, 600 columns: 11 ms a frame. */
+ * 10 examples, 600 columns: 11 ms a frame. With the Green's columns, the
+ * energy's pose and 384 proxies (reduced.c): 12 / 24 / 48 columns gave
+ * 0.0031 / 0.0029 / 0.0028 (horse 0.0029 / - / 0.0028), and 12 a frame
+ * about a tenth shorter than 48 (nqe 264 against 300); none (measured
+ * with the older projected pose): 0.0154 (the
+ * energy's features are then the subspace's, not the examples' own). */
 #ifndef MK_DETAIL_COLS
-#define MK_DETAIL_COLS 48
+#define MK_DETAIL_COLS 12
 #endif
 #define MK_TRI_COLS (48 + 12 * 3 * MK_DETAIL_MAX_EXAMPLES)
 
@@ -123,6 +130,9 @@ int mk_reduced_solve(const meshik_reduced *r, mk_reduced_handles **hs, const uin
                      size_t nh, const meshik_solver_options *opt, double *w, double *pos, double *pos2,
                      meshik_solve_stats *st, meshik_error *err);
 void mk_reduced_handles_free(mk_reduced_handles *h);
+/* Solves of this handle set that started from the last one's kept state,
+ * and of them those whose w was moved on along the drag (for tests). */
+void mk_reduced_handles_counts(const mk_reduced_handles *h, size_t *carried, size_t *ahead);
 size_t mk_reduced_handles_bytes(const mk_reduced_handles *h);
 /* pos (3 nv) = Phi q (q: 3 nq). */
 void mk_reduced_pose(const meshik_reduced *r, const double *q, double *pos);
