@@ -578,7 +578,7 @@ static void test_green_energy(const bar *b)
 	double *ex[1] = {b->ref};
 	meshik_model *m = model_of(b, ex, 1);
 	if (!m) return;
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	meshik_error err;
 	meshik_solver *s = reduced_solver(m, 2);
 	meshik_solver_options o;
@@ -632,7 +632,7 @@ static void test_many_examples(const bar *b)
 	CHECK("reduced_many_examples_solve", ok, "%s", s ? err.message : "no model");
 	double herr = 0;
 	for (int i = 0; ok && i < 3; i++) herr = fmax(herr, dist(pos + 3 * hv[i], hp + 3 * i));
-	CHECK("reduced_many_examples_handles", ok && herr < 1e-9 * diag_of(m), "handle off by %.3g", herr);
+	CHECK("reduced_many_examples_handles", ok && herr < 1e-9 * tm_model_diag(m), "handle off by %.3g", herr);
 	meshik_solver_destroy(s);
 	meshik_model_release(m);
 	for (int i = 0; i < NE; i++) free(ex[i]);
@@ -649,7 +649,7 @@ static void test_frame_cache(const bar *b)
 	double **ex;
 	meshik_model *m = smooth_model(b, &ex);
 	if (!m) return;
-	const double diag = diag_of(m);
+	const double diag = tm_model_diag(m);
 	meshik_error err;
 	meshik_solver *c = reduced_solver(m, 0);
 	meshik_solver_options o;
