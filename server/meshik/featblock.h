@@ -54,10 +54,23 @@ MK_INLINE v4d v4_select(v4l mask, v4d a, v4d b)
 	return out;
 }
 
+/* Correctly rounded, as the scalar sqrt: on x86-64 two SSE2 sqrtpd (the
+ * scalar calls kept an errno fallback each, and four serial sqrtsd). */
 MK_INLINE v4d v4_sqrt(v4d x)
 {
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+	typedef double v2d __attribute__((vector_size(16)));
+	v2d lo = __builtin_shufflevector(x, x, 0, 1), hi = __builtin_shufflevector(x, x, 2, 3);
+	lo = __builtin_ia32_sqrtpd(lo);
+	hi = __builtin_ia32_sqrtpd(hi);
+	return __builtin_shufflevector(lo, hi, 0, 1, 2, 3);
+#else
 	return (v4d){__builtin_sqrt(x[0]), __builtin_sqrt(x[1]), __builtin_sqrt(x[2]), __builtin_sqrt(x[3])};
+#endif
 }
+
+/* Whether any lane of the mask is set. */
+MK_INLINE int v4_any(v4l mask) { return (mask[0] | mask[1] | mask[2] | mask[3]) != 0; }
 
 /* sin and cos of x >= 0 (x below 2^30): round x to the nearest multiple
  * k of pi/2, reduce, evaluate both kernels, and swap/negate by k mod 4. */
@@ -100,6 +113,14 @@ MK_INLINE void v4_exp_coefficients(const v4d v[3], v4d coef[4])
 	v4_sincos(v4_set1(0.5) * tl, &sh, &ch);
 	v4d st = v4_set1(2.0) * sh * ch, h = sh / tl;
 	v4d a_l = st / tl, b_l = v4_set1(2.0) * h * h, c2_l = (tl - st) / (t2l * tl);
+	coef[0] = a_l;
+	coef[1] = b_l;
+	coef[2] = b_l;
+	coef[3] = c2_l;
+	/* the series' eight divisions only when a lane needs them (rare: an
+	 * angle below 1e-3) */
+	if (!v4_any(small))
+		return;
 	v4d a_s = v4_set1(1.0) - t2 / v4_set1(6.0) * (v4_set1(1.0) - t2 / v4_set1(20.0));
 	v4d b_s = v4_set1(0.5) * (v4_set1(1.0) - t2 / v4_set1(12.0) * (v4_set1(1.0) - t2 / v4_set1(30.0)));
 	v4d c1_s = v4_set1(0.5) - t2 / v4_set1(24.0) * (v4_set1(1.0) - t2 / v4_set1(30.0));
@@ -127,7 +148,9 @@ MK_INLINE void v4_exp_from_coefficients(const v4d v[3], const v4d coef[4], v4d R
 
 MK_INLINE void v4_mul3(const v4d a[9], const v4d b[9], v4d out[9])
 {
+#pragma GCC unroll 16
 	for (int i = 0; i < 3; i++)
+#pragma GCC unroll 16
 		for (int j = 0; j < 3; j++)
 			out[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
 }
@@ -143,19 +166,27 @@ MK_INLINE void v4_nl_block_blend(const meshik_model *m, size_t blk, const double
 {
 	const size_t ne = m->ne;
 	const double *rec = m->rs + blk * ne * 12 * MK_LANES;
-	v4d v[3] = {v4_set1(0), v4_set1(0), v4_set1(0)};
-	for (int d = 0; d < 9; d++) S[d] = v4_set1(0);
+	/* the twelve sums in registers (a loop over d left them on the stack,
+	 * one memory operand per FMA) */
+	v4d acc[12];
+#pragma GCC unroll 12
+	for (int d = 0; d < 12; d++) acc[d] = v4_set1(0);
 	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
 		v4d wi = per_lane ? v4_load(w + 4 * i) : v4_set1(w[i]);
-		for (int d = 0; d < 3; d++) v[d] += wi * v4_load(rec + d * MK_LANES);
-		for (int d = 0; d < 9; d++) S[d] += wi * v4_load(rec + (3 + d) * MK_LANES);
+#pragma GCC unroll 12
+		for (int d = 0; d < 12; d++) acc[d] += wi * v4_load(rec + d * MK_LANES);
 	}
+	v4d v[3] = {acc[0], acc[1], acc[2]};
+#pragma GCC unroll 9
+	for (int d = 0; d < 9; d++) S[d] = acc[3 + d];
 	v4d coef[4];
 	if (have_vc) {
+#pragma GCC unroll 16
 		for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
 	} else {
 		v4_exp_coefficients(v, coef);
 		if (vc)
+#pragma GCC unroll 16
 			for (int q = 0; q < 7; q++) v4_store(vc + q * MK_LANES, q < 3 ? v[q] : coef[q - 3]);
 	}
 	v4_exp_from_coefficients(v, coef, R, Jr);
@@ -189,6 +220,7 @@ MK_INLINE void v4_nl_block_jacobian(const meshik_model *m, size_t blk, const v4d
 		v4d u1 = Jr[3] * r0 + Jr[4] * r1 + Jr[5] * r2;
 		v4d u2 = Jr[6] * r0 + Jr[7] * r1 + Jr[8] * r2;
 		v4d T[9];
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++) {
 			T[b] = -u2 * S[3 + b] + u1 * S[6 + b] + v4_load(rec + (3 + b) * MK_LANES);
 			T[3 + b] = u2 * S[b] - u0 * S[6 + b] + v4_load(rec + (6 + b) * MK_LANES);
@@ -196,6 +228,7 @@ MK_INLINE void v4_nl_block_jacobian(const meshik_model *m, size_t blk, const v4d
 		}
 		v4d Jv[9];
 		v4_mul3(R, T, Jv);
+#pragma GCC unroll 16
 		for (int q = 0; q < 9; q++) v4_store(jac + (9 * i + (size_t)q) * MK_LANES, Jv[q]);
 	}
 }
@@ -208,18 +241,24 @@ MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d
                                     const v4d res[9], double *acc)
 {
 	v4d A[9], M[9];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++)
 			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++)
 			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
 	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
 	v4d q[3];
+#pragma GCC unroll 16
 	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
 	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
 		v4d s = v4_load(rec) * q[0] + v4_load(rec + MK_LANES) * q[1] + v4_load(rec + 2 * MK_LANES) * q[2];
+#pragma GCC unroll 16
 		for (int d = 0; d < 9; d++) s += v4_load(rec + (3 + d) * MK_LANES) * A[d];
 		v4_store(acc + 4 * i, v4_load(acc + 4 * i) - s);
 	}
@@ -233,15 +272,19 @@ MK_INLINE void v4_block_scatter_rhs(const meshik_model *m, size_t blk, const v4d
 {
 	v4d g[6], a1[3], a2[3];
 	const double *ob = m->opb + blk * 9 * MK_LANES;
+#pragma GCC unroll 16
 	for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+#pragma GCC unroll 16
 	for (int r = 0; r < 3; r++) {
 		a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
 		a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
 	}
+#pragma GCC unroll 16
 	for (int l = 0; l < MK_LANES; l++) {
 		size_t j = blk * MK_LANES + (size_t)l;
 		if (j >= m->nt) break;
 		const uint32_t *t = m->tri + 3 * j;
+#pragma GCC unroll 16
 		for (int r = 0; r < 3; r++) {
 			acc[3 * (size_t)t[1] + (size_t)r] += a1[r][l];
 			acc[3 * (size_t)t[2] + (size_t)r] += a2[r][l];

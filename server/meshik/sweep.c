@@ -144,6 +144,7 @@ MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 		v4d R[9], S[9], Jr[9], f[9];
 		double *vc = x->ws->tri_cache + b * MK_VC * MK_LANES;
 		v4_nl_block(m, b, x->w, R, S, Jr, f, vc, 0);
+#pragma GCC unroll 16
 		for (int q = 0; q < 9; q++) v4_store(vc + (7 + q) * MK_LANES, S[q]);
 		v4_block_scatter_rhs(m, b, f, acc);
 	}
@@ -184,8 +185,11 @@ static void flush_gram(const double *PJ, int rows, int ld, int ne, double *N)
 MK_INLINE void nl_block_kept(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f[9])
 {
 	v4d v[3], coef[4];
+#pragma GCC unroll 16
 	for (int q = 0; q < 3; q++) v[q] = v4_load(vc + q * MK_LANES);
+#pragma GCC unroll 16
 	for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
+#pragma GCC unroll 16
 	for (int q = 0; q < 9; q++) S[q] = v4_load(vc + (7 + q) * MK_LANES);
 	v4_exp_from_coefficients(v, coef, R, Jr);
 	v4_mul3(R, S, f);
@@ -389,13 +393,18 @@ MK_INLINE void block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr
                                     v4d q[3])
 {
 	v4d M[9];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++)
 			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++)
 			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
 	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+#pragma GCC unroll 16
 	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 }
 
@@ -408,16 +417,22 @@ MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9]
 {
 	v4d A[9], q[3], A2[9], q2[3], u[3], sg[3];
 	block_gradient_parts(R, S, Jr, res, A, q);
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++) u[a] = R[a] * dq[0] + R[3 + a] * dq[1] + R[6 + a] * dq[2];
+#pragma GCC unroll 16
 	for (int b = 0; b < 3; b++) sg[b] = S[3 * b] * gq[0] + S[3 * b + 1] * gq[1] + S[3 * b + 2] * gq[2];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++) A2[3 * a + b] = u[a] * gq[b];
 	v4d ax[3] = {sg[1] * u[2] - sg[2] * u[1], sg[2] * u[0] - sg[0] * u[2], sg[0] * u[1] - sg[1] * u[0]};
+#pragma GCC unroll 16
 	for (int d = 0; d < 3; d++) q2[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
 	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
 		v4d r0 = v4_load(rec), r1 = v4_load(rec + MK_LANES), r2 = v4_load(rec + 2 * MK_LANES);
 		v4d s = r0 * q[0] + r1 * q[1] + r2 * q[2], s2 = r0 * q2[0] + r1 * q2[1] + r2 * q2[2];
+#pragma GCC unroll 16
 		for (int d = 0; d < 9; d++) {
 			v4d sd = v4_load(rec + (3 + d) * MK_LANES);
 			s += sd * A[d];
@@ -426,6 +441,54 @@ MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9]
 		v4_store(acc + 4 * i, v4_load(acc + 4 * i) - s);
 		v4_store(acc2 + 4 * i, v4_load(acc2 + 4 * i) - s2);
 	}
+}
+
+/* The corners of block b's triangles (lanes past the last triangle repeat
+ * it), and valid: 1 in the lanes of real triangles, else 0. */
+MK_INLINE void block_corners(const meshik_model *m, size_t b, uint32_t c[3][MK_LANES], v4d *valid)
+{
+	size_t j0 = b * MK_LANES;
+#pragma GCC unroll 4
+	for (int l = 0; l < MK_LANES; l++) {
+		size_t j = j0 + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+		for (int k = 0; k < 3; k++) c[k][l] = m->tri[3 * jj + (size_t)k];
+	}
+	if (valid) {
+		size_t left = m->nt - j0;
+		*valid = (v4d){1.0, left > 1 ? 1.0 : 0.0, left > 2 ? 1.0 : 0.0, left > 3 ? 1.0 : 0.0};
+	}
+}
+
+/* Block b's edge vectors p1 - p0 and p2 - p0 per coordinate (pos: 3 a
+ * vertex), built from whole scalars: lane by lane stores into a vector
+ * and its reload stalled on store forwarding. */
+MK_INLINE void block_edges(const meshik_model *m, size_t b, const double *pos, v4d e1[3], v4d e2[3], v4d *valid)
+{
+	uint32_t c[3][MK_LANES];
+	block_corners(m, b, c, valid);
+	const double *p0[4], *p1[4], *p2[4];
+#pragma GCC unroll 4
+	for (int l = 0; l < MK_LANES; l++) {
+		p0[l] = pos + 3 * (size_t)c[0][l];
+		p1[l] = pos + 3 * (size_t)c[1][l];
+		p2[l] = pos + 3 * (size_t)c[2][l];
+	}
+#pragma GCC unroll 3
+	for (int r = 0; r < 3; r++) {
+		v4d a = {p0[0][r], p0[1][r], p0[2][r], p0[3][r]};
+		e1[r] = (v4d){p1[0][r], p1[1][r], p1[2][r], p1[3][r]} - a;
+		e2[r] = (v4d){p2[0][r], p2[1][r], p2[2][r], p2[3][r]} - a;
+	}
+}
+
+/* The same for one value a vertex (dx: nv). */
+MK_INLINE void block_edges1(const meshik_model *m, size_t b, const double *dx, v4d *e1, v4d *e2)
+{
+	uint32_t c[3][MK_LANES];
+	block_corners(m, b, c, NULL);
+	v4d a = {dx[c[0][0]], dx[c[0][1]], dx[c[0][2]], dx[c[0][3]]};
+	*e1 = (v4d){dx[c[1][0]], dx[c[1][1]], dx[c[1][2]], dx[c[1][3]]} - a;
+	*e2 = (v4d){dx[c[2][0]], dx[c[2][1]], dx[c[2][2]], dx[c[2][3]]} - a;
 }
 
 /* The gradient sweep of the nonlinear space, four triangles at a time
@@ -448,25 +511,16 @@ MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid, de1, de2;
 		if (x->cached) nl_block_kept(x->ws->tri_cache + b * MK_VC * MK_LANES, R, S, Jr, f);
 		else v4_nl_block(m, b, x->w, R, S, Jr, f, NULL, 0);
+#pragma GCC unroll 16
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+#pragma GCC unroll 16
 		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
-		for (int l = 0; l < MK_LANES; l++) {
-			size_t j = b * MK_LANES + (size_t)l;
-			size_t jj = j < m->nt ? j : m->nt - 1;
-			const uint32_t *t = m->tri + 3 * jj;
-			const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
-			for (int r = 0; r < 3; r++) {
-				e1[r][l] = p1[r] - p0[r];
-				e2[r][l] = p2[r] - p0[r];
-			}
-			valid[l] = j < m->nt ? 1.0 : 0.0;
-			if (dir) {
-				de1[l] = x->dx[t[1]] - x->dx[t[0]];
-				de2[l] = x->dx[t[2]] - x->dx[t[0]];
-			}
-		}
+		block_edges(m, b, x->pos, e1, e2, &valid);
+		if (dir) block_edges1(m, b, x->dx, &de1, &de2);
+#pragma GCC unroll 16
 		for (int r = 0; r < 3; r++) {
 			v4d df = d[0] * f[3 * r] + d[1] * f[3 * r + 1] + d[2] * f[3 * r + 2];
+#pragma GCC unroll 16
 			for (int q = 0; q < 3; q++) {
 				v4d rq = g[2 * q] * e1[r] + g[2 * q + 1] * e2[r] - (f[3 * r + q] - d[q] * df);
 				res[3 * r + q] = rq * valid;
@@ -476,6 +530,7 @@ MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 		if (dir) {
 			/* the residual's change at fixed w: Gh dx (gq) times dq */
 			v4d gq[3];
+#pragma GCC unroll 16
 			for (int q = 0; q < 3; q++) gq[q] = (g[2 * q] * de1 + g[2 * q + 1] * de2) * valid;
 			block_gradient2(m, b, R, S, Jr, res, x->dq, gq, acc, acc2);
 		} else {
