@@ -281,6 +281,38 @@ static void rhs_triangles(void *arg, int tid, int n)
 	}
 }
 
+/* rhs_vertices for the 3 columns: the threads' sums into bres (unless
+ * it holds them already), then B. One pass with its pointers in locals
+ * (the loop that went through ws and thread_acc per value cost a fifth of
+ * the triangle pass). */
+static void rhs_vertices3(const sweep_ctx *x, size_t lo, size_t hi)
+{
+	const meshik_workspace *ws = x->ws;
+	const size_t nv = x->m->nv, stride = ws->cap_nv * ws->cap_k;
+	const int nthreads = ws->use < ws->threads ? ws->use : ws->threads, cached = x->cached;
+	const double *acc = ws->acc, *bfix = ws->bfix;
+	const unsigned char *fixed = ws->fixed;
+	double *bres = ws->bres, *B0 = ws->B3->x, *B1 = B0 + nv, *B2 = B1 + nv;
+	for (size_t v = lo; v < hi; v++) {
+		double s0, s1, s2;
+		if (cached) {
+			s0 = bres[3 * v]; s1 = bres[3 * v + 1]; s2 = bres[3 * v + 2];
+		} else {
+			const double *a = acc + 3 * v;
+			s0 = a[0]; s1 = a[1]; s2 = a[2];
+			for (int t = 1; t < nthreads; t++) {
+				a += stride;
+				s0 += a[0]; s1 += a[1]; s2 += a[2];
+			}
+			bres[3 * v] = s0; bres[3 * v + 1] = s1; bres[3 * v + 2] = s2;
+		}
+		int f = fixed[v];
+		B0[v] = f ? 0 : s0 + bfix[3 * v];
+		B1[v] = f ? 0 : s1 + bfix[3 * v + 1];
+		B2[v] = f ? 0 : s2 + bfix[3 * v + 2];
+	}
+}
+
 /* Sums the threads' rows into the column-major block B (leading dimension
  * nv), adds bfix to the first three columns, zeroes fixed rows. */
 static void rhs_vertices(void *arg, int tid, int n)
@@ -289,21 +321,14 @@ static void rhs_vertices(void *arg, int tid, int n)
 	const meshik_model *m = x->m;
 	meshik_workspace *ws = x->ws;
 	size_t k = x->k, nv = m->nv, lo, hi;
-	double *B = k == 3 ? ws->B3->x : ws->Bk->x;
+	double *B = ws->Bk->x;
 	int nthreads = ws->use < ws->threads ? ws->use : ws->threads;
 	mk_split(nv, tid, n, &lo, &hi);
+	if (k == 3) {
+		rhs_vertices3(x, lo, hi);
+		return;
+	}
 	for (size_t v = lo; v < hi; v++) {
-		if (k == 3) {
-			double *b = ws->bres + 3 * v;
-			if (!x->cached)
-				for (int r = 0; r < 3; r++) {
-					double s = 0;
-					for (int t = 0; t < nthreads; t++) s += thread_acc(x, t)[3 * v + (size_t)r];
-					b[r] = s;
-				}
-			for (int r = 0; r < 3; r++) B[(size_t)r * nv + v] = ws->fixed[v] ? 0 : b[r] + ws->bfix[3 * v + r];
-			continue;
-		}
 		if (ws->fixed[v]) {
 			for (size_t col = 0; col < k; col++) B[col * nv + v] = 0;
 			continue;
@@ -354,22 +379,25 @@ void mk_sweep_full_rhs_gram(meshik_workspace *ws, const meshik_model *m, const d
 static void pose_vertices(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
-	const meshik_model *m = x->m;
-	meshik_workspace *ws = x->ws;
-	size_t nv = m->nv, lo, hi;
+	const meshik_workspace *ws = x->ws;
+	const unsigned char *fixed = ws->fixed;
+	const double *cval = ws->cval, *X0 = x->Xcol[0], *X1 = x->Xcol[1], *X2 = x->Xcol[2], *prev = x->prev;
+	double *pos = x->pos;
+	size_t lo, hi;
 	double move2 = 0;
-	mk_split(nv, tid, n, &lo, &hi);
+	mk_split(x->m->nv, tid, n, &lo, &hi);
 	for (size_t v = lo; v < hi; v++) {
-		double d2 = 0;
-		for (int r = 0; r < 3; r++) {
-			double p = ws->fixed[v] ? ws->cval[3 * v + r] : x->Xcol[r][v];
-			if (x->prev) {
-				double d = p - x->prev[3 * v + r];
-				d2 += d * d;
-			}
-			x->pos[3 * v + r] = p;
+		double p0 = X0[v], p1 = X1[v], p2 = X2[v];
+		if (fixed[v]) {
+			p0 = cval[3 * v]; p1 = cval[3 * v + 1]; p2 = cval[3 * v + 2];
 		}
-		move2 = fmax(move2, d2);
+		pos[3 * v] = p0; pos[3 * v + 1] = p1; pos[3 * v + 2] = p2;
+		if (prev) {
+			double d0 = p0 - prev[3 * v], d1 = p1 - prev[3 * v + 1], d2 = p2 - prev[3 * v + 2];
+			double d = d0 * d0 + d1 * d1 + d2 * d2;
+			/* a NaN move is skipped, as fmax skipped it */
+			move2 = d > move2 ? d : move2;
+		}
 	}
 	thread_partial(x, tid)[0] = move2;
 }
