@@ -293,4 +293,47 @@ MK_INLINE void v4_block_scatter_rhs(const meshik_model *m, size_t blk, const v4d
 	}
 }
 
+/* out[l] = lane l of (a, b, c, d): a 4x4 transpose. */
+MK_INLINE void v4_transpose(v4d a, v4d b, v4d c, v4d d, v4d out[4])
+{
+	v4d t0 = __builtin_shufflevector(a, b, 0, 4, 2, 6), t1 = __builtin_shufflevector(a, b, 1, 5, 3, 7);
+	v4d t2 = __builtin_shufflevector(c, d, 0, 4, 2, 6), t3 = __builtin_shufflevector(c, d, 1, 5, 3, 7);
+	out[0] = __builtin_shufflevector(t0, t2, 0, 1, 4, 5);
+	out[1] = __builtin_shufflevector(t1, t3, 0, 1, 4, 5);
+	out[2] = __builtin_shufflevector(t0, t2, 2, 3, 6, 7);
+	out[3] = __builtin_shufflevector(t1, t3, 2, 3, 6, 7);
+}
+
+/* v4_block_scatter_rhs into rows of four (acc4: x, y, z, 0 per vertex,
+ * 32-byte aligned): the three rows of a corner transposed into one
+ * vector, so a triangle costs three vector read-modify-writes instead of
+ * nine scalar ones. Each vertex gets the same additions in the same
+ * order, so the sums are those of v4_block_scatter_rhs bit for bit. */
+MK_INLINE void v4_block_scatter_rhs4(const meshik_model *m, size_t blk, const v4d f[9], double *acc4)
+{
+	v4d g[6], a0[3], a1[3], a2[3], c0[4], c1[4], c2[4], zero = v4_set1(0);
+	const double *ob = m->opb + blk * 9 * MK_LANES;
+#pragma GCC unroll 16
+	for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+#pragma GCC unroll 16
+	for (int r = 0; r < 3; r++) {
+		a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
+		a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
+		a0[r] = -(a1[r] + a2[r]);
+	}
+	v4_transpose(a0[0], a0[1], a0[2], zero, c0);
+	v4_transpose(a1[0], a1[1], a1[2], zero, c1);
+	v4_transpose(a2[0], a2[1], a2[2], zero, c2);
+	size_t j0 = blk * MK_LANES, lanes = m->nt - j0 < MK_LANES ? m->nt - j0 : MK_LANES;
+	const uint32_t *t = m->tri + 3 * j0;
+#pragma GCC unroll 4
+	for (size_t l = 0; l < MK_LANES; l++, t += 3) {
+		if (l >= lanes) break;
+		double *p1 = acc4 + 4 * (size_t)t[1], *p2 = acc4 + 4 * (size_t)t[2], *p0 = acc4 + 4 * (size_t)t[0];
+		v4_store(p1, v4_load(p1) + c1[l]);
+		v4_store(p2, v4_load(p2) + c2[l]);
+		v4_store(p0, v4_load(p0) + c0[l]);
+	}
+}
+
 #endif

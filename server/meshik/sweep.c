@@ -79,6 +79,15 @@ static double *thread_acc(const sweep_ctx *x, int tid)
 	return x->ws->acc + (size_t)tid * x->ws->cap_nv * x->ws->cap_k;
 }
 
+/* The nonlinear 3-column sweep's rows of four (x, y, z, 0 a vertex;
+ * featblock.h: v4_block_scatter_rhs4) in thread tid's block, 32-byte
+ * aligned (the block holds nv k >= 6 nv values). */
+static double *thread_acc4(const sweep_ctx *x, int tid)
+{
+	uintptr_t a = (uintptr_t)thread_acc(x, tid);
+	return (double *)((a + 31) & ~(uintptr_t)31);
+}
+
 static double *thread_partial(const sweep_ctx *x, int tid)
 {
 	size_t ne = x->ws->cap_ne;
@@ -136,9 +145,9 @@ static inline void residual_row(const mk_tri_op *op, double e1, double e2, const
 MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
-	double *acc = thread_acc(x, tid);
+	double *acc = thread_acc4(x, tid);
 	size_t lo, hi;
-	memset(acc, 0, 3 * m->nv * sizeof(double));
+	memset(acc, 0, 4 * m->nv * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		v4d R[9], S[9], Jr[9], f[9];
@@ -146,7 +155,7 @@ MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 		v4_nl_block(m, b, x->w, R, S, Jr, f, vc, 0);
 #pragma GCC unroll 16
 		for (int q = 0; q < 9; q++) v4_store(vc + (7 + q) * MK_LANES, S[q]);
-		v4_block_scatter_rhs(m, b, f, acc);
+		v4_block_scatter_rhs4(m, b, f, acc);
 	}
 }
 
@@ -288,9 +297,10 @@ static void rhs_triangles(void *arg, int tid, int n)
 static void rhs_vertices3(const sweep_ctx *x, size_t lo, size_t hi)
 {
 	const meshik_workspace *ws = x->ws;
-	const size_t nv = x->m->nv, stride = ws->cap_nv * ws->cap_k;
+	const size_t nv = x->m->nv;
 	const int nthreads = ws->use < ws->threads ? ws->use : ws->threads, cached = x->cached;
-	const double *acc = ws->acc, *bfix = ws->bfix;
+	const int four = x->mode == MESHIK_NONLINEAR; /* rows of four (rhs_blocks) or of three */
+	const double *bfix = ws->bfix;
 	const unsigned char *fixed = ws->fixed;
 	double *bres = ws->bres, *B0 = ws->B3->x, *B1 = B0 + nv, *B2 = B1 + nv;
 	for (size_t v = lo; v < hi; v++) {
@@ -298,10 +308,11 @@ static void rhs_vertices3(const sweep_ctx *x, size_t lo, size_t hi)
 		if (cached) {
 			s0 = bres[3 * v]; s1 = bres[3 * v + 1]; s2 = bres[3 * v + 2];
 		} else {
-			const double *a = acc + 3 * v;
+			size_t row = four ? 4 * v : 3 * v;
+			const double *a = (four ? thread_acc4(x, 0) : thread_acc(x, 0)) + row;
 			s0 = a[0]; s1 = a[1]; s2 = a[2];
 			for (int t = 1; t < nthreads; t++) {
-				a += stride;
+				a = (four ? thread_acc4(x, t) : thread_acc(x, t)) + row;
 				s0 += a[0]; s1 += a[1]; s2 += a[2];
 			}
 			bres[3 * v] = s0; bres[3 * v + 1] = s1; bres[3 * v + 2] = s2;
