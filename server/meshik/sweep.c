@@ -142,6 +142,25 @@ static inline void residual_row(const mk_tri_op *op, double e1, double e2, const
  * the gradient sweep at the same weights rebuilds R, S, Jr and f from
  * them and the example data it reads anyway (cheaper than storing and
  * reloading all 36). */
+#ifndef MK_AHEAD
+#define MK_AHEAD 4
+#endif
+/* Prefetches block b + MK_AHEAD's example data and operator for the
+ * right-hand-side pass: a block's loads come in one burst, then a few
+ * hundred cycles of arithmetic leave the memory idle. Without it the
+ * elephant's pass (example data far beyond the caches) took 2.9 ms
+ * instead of 1.5-1.7 (4 examples; 10: 5.6 -> 2.9); the horse's, in cache,
+ * is unchanged. The gradient pass, bound by its arithmetic, got slower
+ * with it (horse 0.38 -> 0.42 ms) and does without. */
+MK_INLINE void prefetch_block(const meshik_model *m, size_t b)
+{
+	if (b + MK_AHEAD >= m->nblocks) return;
+	const size_t len = m->ne * 12 * MK_LANES;
+	const char *rs = (const char *)(m->rs + (b + MK_AHEAD) * len), *ob = (const char *)(m->opb + (b + MK_AHEAD) * 9 * MK_LANES);
+	for (size_t q = 0; q < len * sizeof(double); q += 64) __builtin_prefetch(rs + q);
+	for (size_t q = 0; q < 9 * MK_LANES * sizeof(double); q += 64) __builtin_prefetch(ob + q);
+}
+
 MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
@@ -152,6 +171,7 @@ MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 	for (size_t b = lo; b < hi; b++) {
 		v4d R[9], S[9], Jr[9], f[9];
 		double *vc = x->ws->tri_cache + b * MK_VC * MK_LANES;
+		prefetch_block(m, b);
 		v4_nl_block(m, b, x->w, R, S, Jr, f, vc, 0);
 #pragma GCC unroll 16
 		for (int q = 0; q < 9; q++) v4_store(vc + (7 + q) * MK_LANES, S[q]);
