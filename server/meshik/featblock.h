@@ -13,8 +13,9 @@
  * agree with the scalar path to rounding (test_solver.c checks it).
  *
  * GCC vector extensions: without AVX a vector of four doubles is two SSE2
- * registers; sweep.c compiles its block sweeps for x86-64-v3 (AVX2, FMA)
- * as well and picks at run time. Private to libmeshik; every function is
+ * registers; sweep.c compiles its block sweeps for x86-64-v4 (AVX-512VL:
+ * 32 vector registers) and x86-64-v3 (AVX2, FMA) as well and picks at run
+ * time. Private to libmeshik; every function is
  * static inline so that each compiled variant gets its own copy.
  */
 #ifndef MESHIK_FEATBLOCK_H
