@@ -47,11 +47,14 @@ void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, 
  * in its gradient loop (workspace.c sizes it: 16 per triangle). */
 #define MK_VC 16
 
-/* The block sweeps, compiled twice: for AVX2 + FMA (x86-64-v3) and for the
- * baseline, picked once at load time. Contraction into FMA changes
- * results by rounding only. */
+/* The block sweeps, compiled three times: for AVX-512 (x86-64-v4: the
+ * same 4-wide vectors, but 32 registers instead of 16, so a block's R, S,
+ * Jr, f and residual stay out of the stack; horse gradient pass 0.40 ->
+ * 0.32 ms, lion 0.34 -> 0.26, the same bits as v3), for AVX2 + FMA
+ * (x86-64-v3) and for the baseline, picked once at load time. Contraction
+ * into FMA changes results by rounding only. */
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define MK_CLONES __attribute__((target_clones("arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
+#define MK_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
 #else
 #define MK_CLONES
 #endif
@@ -77,6 +80,15 @@ typedef struct sweep_ctx {
 static double *thread_acc(const sweep_ctx *x, int tid)
 {
 	return x->ws->acc + (size_t)tid * x->ws->cap_nv * x->ws->cap_k;
+}
+
+/* The nonlinear 3-column sweep's rows of four (x, y, z, 0 a vertex;
+ * featblock.h: v4_block_scatter_rhs4) in thread tid's block, 32-byte
+ * aligned (the block holds nv k >= 6 nv values). */
+static double *thread_acc4(const sweep_ctx *x, int tid)
+{
+	uintptr_t a = (uintptr_t)thread_acc(x, tid);
+	return (double *)((a + 31) & ~(uintptr_t)31);
 }
 
 static double *thread_partial(const sweep_ctx *x, int tid)
@@ -133,19 +145,40 @@ static inline void residual_row(const mk_tri_op *op, double e1, double e2, const
  * the gradient sweep at the same weights rebuilds R, S, Jr and f from
  * them and the example data it reads anyway (cheaper than storing and
  * reloading all 36). */
+#ifndef MK_AHEAD
+#define MK_AHEAD 4
+#endif
+/* Prefetches block b + MK_AHEAD's example data and operator for the
+ * right-hand-side pass: a block's loads come in one burst, then a few
+ * hundred cycles of arithmetic leave the memory idle. Without it the
+ * elephant's pass (example data far beyond the caches) took 2.9 ms
+ * instead of 1.5-1.7 (4 examples; 10: 5.6 -> 2.9); the horse's, in cache,
+ * is unchanged. The gradient pass, bound by its arithmetic, got slower
+ * with it (horse 0.38 -> 0.42 ms) and does without. */
+MK_INLINE void prefetch_block(const meshik_model *m, size_t b)
+{
+	if (b + MK_AHEAD >= m->nblocks) return;
+	const size_t len = m->ne * 12 * MK_LANES;
+	const char *rs = (const char *)(m->rs + (b + MK_AHEAD) * len), *ob = (const char *)(m->opb + (b + MK_AHEAD) * 9 * MK_LANES);
+	for (size_t q = 0; q < len * sizeof(double); q += 64) __builtin_prefetch(rs + q);
+	for (size_t q = 0; q < 9 * MK_LANES * sizeof(double); q += 64) __builtin_prefetch(ob + q);
+}
+
 MK_CLONES static void rhs_blocks(sweep_ctx *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
-	double *acc = thread_acc(x, tid);
+	double *acc = thread_acc4(x, tid);
 	size_t lo, hi;
-	memset(acc, 0, 3 * m->nv * sizeof(double));
+	memset(acc, 0, 4 * m->nv * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		v4d R[9], S[9], Jr[9], f[9];
 		double *vc = x->ws->tri_cache + b * MK_VC * MK_LANES;
+		prefetch_block(m, b);
 		v4_nl_block(m, b, x->w, R, S, Jr, f, vc, 0);
+#pragma GCC unroll 16
 		for (int q = 0; q < 9; q++) v4_store(vc + (7 + q) * MK_LANES, S[q]);
-		v4_block_scatter_rhs(m, b, f, acc);
+		v4_block_scatter_rhs4(m, b, f, acc);
 	}
 }
 
@@ -184,8 +217,11 @@ static void flush_gram(const double *PJ, int rows, int ld, int ne, double *N)
 MK_INLINE void nl_block_kept(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f[9])
 {
 	v4d v[3], coef[4];
+#pragma GCC unroll 16
 	for (int q = 0; q < 3; q++) v[q] = v4_load(vc + q * MK_LANES);
+#pragma GCC unroll 16
 	for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
+#pragma GCC unroll 16
 	for (int q = 0; q < 9; q++) S[q] = v4_load(vc + (7 + q) * MK_LANES);
 	v4_exp_from_coefficients(v, coef, R, Jr);
 	v4_mul3(R, S, f);
@@ -277,6 +313,40 @@ static void rhs_triangles(void *arg, int tid, int n)
 	}
 }
 
+/* rhs_vertices for the 3 columns: the threads' sums into bres (unless
+ * it holds them already), then B. One pass with its pointers in locals
+ * (the loop that went through ws and thread_acc per value cost a fifth of
+ * the triangle pass). */
+static void rhs_vertices3(const sweep_ctx *x, size_t lo, size_t hi)
+{
+	const meshik_workspace *ws = x->ws;
+	const size_t nv = x->m->nv;
+	const int nthreads = ws->use < ws->threads ? ws->use : ws->threads, cached = x->cached;
+	const int four = x->mode == MESHIK_NONLINEAR; /* rows of four (rhs_blocks) or of three */
+	const double *bfix = ws->bfix;
+	const unsigned char *fixed = ws->fixed;
+	double *bres = ws->bres, *B0 = ws->B3->x, *B1 = B0 + nv, *B2 = B1 + nv;
+	for (size_t v = lo; v < hi; v++) {
+		double s0, s1, s2;
+		if (cached) {
+			s0 = bres[3 * v]; s1 = bres[3 * v + 1]; s2 = bres[3 * v + 2];
+		} else {
+			size_t row = four ? 4 * v : 3 * v;
+			const double *a = (four ? thread_acc4(x, 0) : thread_acc(x, 0)) + row;
+			s0 = a[0]; s1 = a[1]; s2 = a[2];
+			for (int t = 1; t < nthreads; t++) {
+				a = (four ? thread_acc4(x, t) : thread_acc(x, t)) + row;
+				s0 += a[0]; s1 += a[1]; s2 += a[2];
+			}
+			bres[3 * v] = s0; bres[3 * v + 1] = s1; bres[3 * v + 2] = s2;
+		}
+		int f = fixed[v];
+		B0[v] = f ? 0 : s0 + bfix[3 * v];
+		B1[v] = f ? 0 : s1 + bfix[3 * v + 1];
+		B2[v] = f ? 0 : s2 + bfix[3 * v + 2];
+	}
+}
+
 /* Sums the threads' rows into the column-major block B (leading dimension
  * nv), adds bfix to the first three columns, zeroes fixed rows. */
 static void rhs_vertices(void *arg, int tid, int n)
@@ -285,21 +355,14 @@ static void rhs_vertices(void *arg, int tid, int n)
 	const meshik_model *m = x->m;
 	meshik_workspace *ws = x->ws;
 	size_t k = x->k, nv = m->nv, lo, hi;
-	double *B = k == 3 ? ws->B3->x : ws->Bk->x;
+	double *B = ws->Bk->x;
 	int nthreads = ws->use < ws->threads ? ws->use : ws->threads;
 	mk_split(nv, tid, n, &lo, &hi);
+	if (k == 3) {
+		rhs_vertices3(x, lo, hi);
+		return;
+	}
 	for (size_t v = lo; v < hi; v++) {
-		if (k == 3) {
-			double *b = ws->bres + 3 * v;
-			if (!x->cached)
-				for (int r = 0; r < 3; r++) {
-					double s = 0;
-					for (int t = 0; t < nthreads; t++) s += thread_acc(x, t)[3 * v + (size_t)r];
-					b[r] = s;
-				}
-			for (int r = 0; r < 3; r++) B[(size_t)r * nv + v] = ws->fixed[v] ? 0 : b[r] + ws->bfix[3 * v + r];
-			continue;
-		}
 		if (ws->fixed[v]) {
 			for (size_t col = 0; col < k; col++) B[col * nv + v] = 0;
 			continue;
@@ -350,22 +413,25 @@ void mk_sweep_full_rhs_gram(meshik_workspace *ws, const meshik_model *m, const d
 static void pose_vertices(void *arg, int tid, int n)
 {
 	sweep_ctx *x = arg;
-	const meshik_model *m = x->m;
-	meshik_workspace *ws = x->ws;
-	size_t nv = m->nv, lo, hi;
+	const meshik_workspace *ws = x->ws;
+	const unsigned char *fixed = ws->fixed;
+	const double *cval = ws->cval, *X0 = x->Xcol[0], *X1 = x->Xcol[1], *X2 = x->Xcol[2], *prev = x->prev;
+	double *pos = x->pos;
+	size_t lo, hi;
 	double move2 = 0;
-	mk_split(nv, tid, n, &lo, &hi);
+	mk_split(x->m->nv, tid, n, &lo, &hi);
 	for (size_t v = lo; v < hi; v++) {
-		double d2 = 0;
-		for (int r = 0; r < 3; r++) {
-			double p = ws->fixed[v] ? ws->cval[3 * v + r] : x->Xcol[r][v];
-			if (x->prev) {
-				double d = p - x->prev[3 * v + r];
-				d2 += d * d;
-			}
-			x->pos[3 * v + r] = p;
+		double p0 = X0[v], p1 = X1[v], p2 = X2[v];
+		if (fixed[v]) {
+			p0 = cval[3 * v]; p1 = cval[3 * v + 1]; p2 = cval[3 * v + 2];
 		}
-		move2 = fmax(move2, d2);
+		pos[3 * v] = p0; pos[3 * v + 1] = p1; pos[3 * v + 2] = p2;
+		if (prev) {
+			double d0 = p0 - prev[3 * v], d1 = p1 - prev[3 * v + 1], d2 = p2 - prev[3 * v + 2];
+			double d = d0 * d0 + d1 * d1 + d2 * d2;
+			/* a NaN move is skipped, as fmax skipped it */
+			move2 = d > move2 ? d : move2;
+		}
 	}
 	thread_partial(x, tid)[0] = move2;
 }
@@ -389,13 +455,18 @@ MK_INLINE void block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr
                                     v4d q[3])
 {
 	v4d M[9];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++)
 			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++)
 			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
 	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+#pragma GCC unroll 16
 	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 }
 
@@ -408,16 +479,22 @@ MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9]
 {
 	v4d A[9], q[3], A2[9], q2[3], u[3], sg[3];
 	block_gradient_parts(R, S, Jr, res, A, q);
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++) u[a] = R[a] * dq[0] + R[3 + a] * dq[1] + R[6 + a] * dq[2];
+#pragma GCC unroll 16
 	for (int b = 0; b < 3; b++) sg[b] = S[3 * b] * gq[0] + S[3 * b + 1] * gq[1] + S[3 * b + 2] * gq[2];
+#pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
 		for (int b = 0; b < 3; b++) A2[3 * a + b] = u[a] * gq[b];
 	v4d ax[3] = {sg[1] * u[2] - sg[2] * u[1], sg[2] * u[0] - sg[0] * u[2], sg[0] * u[1] - sg[1] * u[0]};
+#pragma GCC unroll 16
 	for (int d = 0; d < 3; d++) q2[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
 	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
 	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
 		v4d r0 = v4_load(rec), r1 = v4_load(rec + MK_LANES), r2 = v4_load(rec + 2 * MK_LANES);
 		v4d s = r0 * q[0] + r1 * q[1] + r2 * q[2], s2 = r0 * q2[0] + r1 * q2[1] + r2 * q2[2];
+#pragma GCC unroll 16
 		for (int d = 0; d < 9; d++) {
 			v4d sd = v4_load(rec + (3 + d) * MK_LANES);
 			s += sd * A[d];
@@ -426,6 +503,54 @@ MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9]
 		v4_store(acc + 4 * i, v4_load(acc + 4 * i) - s);
 		v4_store(acc2 + 4 * i, v4_load(acc2 + 4 * i) - s2);
 	}
+}
+
+/* The corners of block b's triangles (lanes past the last triangle repeat
+ * it), and valid: 1 in the lanes of real triangles, else 0. */
+MK_INLINE void block_corners(const meshik_model *m, size_t b, uint32_t c[3][MK_LANES], v4d *valid)
+{
+	size_t j0 = b * MK_LANES;
+#pragma GCC unroll 4
+	for (int l = 0; l < MK_LANES; l++) {
+		size_t j = j0 + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+		for (int k = 0; k < 3; k++) c[k][l] = m->tri[3 * jj + (size_t)k];
+	}
+	if (valid) {
+		size_t left = m->nt - j0;
+		*valid = (v4d){1.0, left > 1 ? 1.0 : 0.0, left > 2 ? 1.0 : 0.0, left > 3 ? 1.0 : 0.0};
+	}
+}
+
+/* Block b's edge vectors p1 - p0 and p2 - p0 per coordinate (pos: 3 a
+ * vertex), built from whole scalars: lane by lane stores into a vector
+ * and its reload stalled on store forwarding. */
+MK_INLINE void block_edges(const meshik_model *m, size_t b, const double *pos, v4d e1[3], v4d e2[3], v4d *valid)
+{
+	uint32_t c[3][MK_LANES];
+	block_corners(m, b, c, valid);
+	const double *p0[4], *p1[4], *p2[4];
+#pragma GCC unroll 4
+	for (int l = 0; l < MK_LANES; l++) {
+		p0[l] = pos + 3 * (size_t)c[0][l];
+		p1[l] = pos + 3 * (size_t)c[1][l];
+		p2[l] = pos + 3 * (size_t)c[2][l];
+	}
+#pragma GCC unroll 3
+	for (int r = 0; r < 3; r++) {
+		v4d a = {p0[0][r], p0[1][r], p0[2][r], p0[3][r]};
+		e1[r] = (v4d){p1[0][r], p1[1][r], p1[2][r], p1[3][r]} - a;
+		e2[r] = (v4d){p2[0][r], p2[1][r], p2[2][r], p2[3][r]} - a;
+	}
+}
+
+/* The same for one value a vertex (dx: nv). */
+MK_INLINE void block_edges1(const meshik_model *m, size_t b, const double *dx, v4d *e1, v4d *e2)
+{
+	uint32_t c[3][MK_LANES];
+	block_corners(m, b, c, NULL);
+	v4d a = {dx[c[0][0]], dx[c[0][1]], dx[c[0][2]], dx[c[0][3]]};
+	*e1 = (v4d){dx[c[1][0]], dx[c[1][1]], dx[c[1][2]], dx[c[1][3]]} - a;
+	*e2 = (v4d){dx[c[2][0]], dx[c[2][1]], dx[c[2][2]], dx[c[2][3]]} - a;
 }
 
 /* The gradient sweep of the nonlinear space, four triangles at a time
@@ -448,25 +573,16 @@ MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid, de1, de2;
 		if (x->cached) nl_block_kept(x->ws->tri_cache + b * MK_VC * MK_LANES, R, S, Jr, f);
 		else v4_nl_block(m, b, x->w, R, S, Jr, f, NULL, 0);
+#pragma GCC unroll 16
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+#pragma GCC unroll 16
 		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
-		for (int l = 0; l < MK_LANES; l++) {
-			size_t j = b * MK_LANES + (size_t)l;
-			size_t jj = j < m->nt ? j : m->nt - 1;
-			const uint32_t *t = m->tri + 3 * jj;
-			const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
-			for (int r = 0; r < 3; r++) {
-				e1[r][l] = p1[r] - p0[r];
-				e2[r][l] = p2[r] - p0[r];
-			}
-			valid[l] = j < m->nt ? 1.0 : 0.0;
-			if (dir) {
-				de1[l] = x->dx[t[1]] - x->dx[t[0]];
-				de2[l] = x->dx[t[2]] - x->dx[t[0]];
-			}
-		}
+		block_edges(m, b, x->pos, e1, e2, &valid);
+		if (dir) block_edges1(m, b, x->dx, &de1, &de2);
+#pragma GCC unroll 16
 		for (int r = 0; r < 3; r++) {
 			v4d df = d[0] * f[3 * r] + d[1] * f[3 * r + 1] + d[2] * f[3 * r + 2];
+#pragma GCC unroll 16
 			for (int q = 0; q < 3; q++) {
 				v4d rq = g[2 * q] * e1[r] + g[2 * q + 1] * e2[r] - (f[3 * r + q] - d[q] * df);
 				res[3 * r + q] = rq * valid;
@@ -476,6 +592,7 @@ MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 		if (dir) {
 			/* the residual's change at fixed w: Gh dx (gq) times dq */
 			v4d gq[3];
+#pragma GCC unroll 16
 			for (int q = 0; q < 3; q++) gq[q] = (g[2 * q] * de1 + g[2 * q + 1] * de2) * valid;
 			block_gradient2(m, b, R, S, Jr, res, x->dq, gq, acc, acc2);
 		} else {
