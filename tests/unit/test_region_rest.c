@@ -16,6 +16,7 @@
 #include "meshik.h"
 #include "regions.h"
 #include "check.h"
+#include "testregions.h"
 
 #include <stdint.h>
 #include <string.h>
@@ -70,8 +71,8 @@ static void test_features(void)
 	      rg->tied[0] == 0 && rg->tied[1] == 1 && rg->tied[2] == 1, "tied %g %g %g", rg->tied[0], rg->tied[1],
 	      rg->tied[2]);
 
-	double *W = calloc(nw, sizeof *W), *Wp = malloc(nw * sizeof *W);
-	double *f = malloc(9 * nt * sizeof *f), *fp = malloc(9 * nt * sizeof *f), *fm = malloc(9 * nt * sizeof *f);
+	double *W = calloc(nw, sizeof *W);
+	double *f = malloc(9 * nt * sizeof *f), *fp = malloc(9 * nt * sizeof *f);
 	double *jac = malloc(9 * nt * nw * sizeof *jac);
 	mk_regions_features(m, rg, W, f, NULL);
 	double off = 0;
@@ -87,22 +88,10 @@ static void test_features(void)
 
 	for (size_t i = 0; i < nw; i++) W[i] = 0.2 + 0.6 * urand();
 	mk_regions_features(m, rg, W, f, jac);
-	double worst = 0, scale = 0;
-	const double h = 1e-6;
-	for (size_t c = 0; c < nw; c++) {
-		memcpy(Wp, W, nw * sizeof *W);
-		Wp[c] += h;
-		mk_regions_features(m, rg, Wp, fp, NULL);
-		Wp[c] -= 2 * h;
-		mk_regions_features(m, rg, Wp, fm, NULL);
-		for (size_t q = 0; q < 9 * nt; q++) {
-			worst = fmax(worst, fabs((fp[q] - fm[q]) / (2 * h) - jac[c * 9 * nt + q]));
-			scale = fmax(scale, fabs(jac[c * 9 * nt + q]));
-		}
-	}
+	double scale, worst = tr_jacobian_fd_error(m, rg, W, jac, &scale);
 	CHECK("rest: the blended features' Jacobian vs central differences", worst <= 1e-7 * scale && scale > 0,
 	      "%g (scale %g)", worst, scale);
-	free(W); free(Wp); free(f); free(fp); free(fm); free(jac);
+	free(W); free(f); free(fp); free(jac);
 	mk_regions_free(rg);
 	meshik_model_release(m);
 	free(ref); free(tri);

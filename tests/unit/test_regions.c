@@ -23,6 +23,7 @@
 #include "mmsg.h"
 #include "check.h"
 #include "testmesh.h"
+#include "testregions.h"
 
 #include <stdint.h>
 #include <string.h>
@@ -97,23 +98,10 @@ static void test_jacobian(meshik_model *m)
 	const size_t ne = m->ne, nt = m->nt, nw = rg->K * ne;
 	double *W = malloc(nw * sizeof *W), *Wp = malloc(nw * sizeof *W);
 	for (size_t i = 0; i < nw; i++) W[i] = 0.3 + 0.8 * urand();
-	double *f = malloc(9 * nt * sizeof *f), *fp = malloc(9 * nt * sizeof *f), *fm = malloc(9 * nt * sizeof *f);
+	double *f = malloc(9 * nt * sizeof *f);
 	double *jac = malloc(9 * nt * nw * sizeof *jac);
 	mk_regions_features(m, rg, W, f, jac);
-	double worst = 0, scale = 0;
-	const double h = 1e-6;
-	for (size_t c = 0; c < nw; c++) {
-		memcpy(Wp, W, nw * sizeof *W);
-		Wp[c] += h;
-		mk_regions_features(m, rg, Wp, fp, NULL);
-		Wp[c] -= 2 * h;
-		mk_regions_features(m, rg, Wp, fm, NULL);
-		for (size_t q = 0; q < 9 * nt; q++) {
-			double fd = (fp[q] - fm[q]) / (2 * h);
-			worst = fmax(worst, fabs(fd - jac[c * 9 * nt + q]));
-			scale = fmax(scale, fabs(jac[c * 9 * nt + q]));
-		}
-	}
+	double scale, worst = tr_jacobian_fd_error(m, rg, W, jac, &scale);
 	CHECK("jacobian: blended features vs central differences", worst <= 1e-7 * scale, "%g (scale %g)", worst, scale);
 
 	/* the gradient sweep, against finite differences of its own energy */
@@ -173,7 +161,7 @@ static void test_jacobian(meshik_model *m)
 	free(Xbuf); free(X); free(N); free(gf); free(pos2);
 	free(pos); free(g); free(g2);
 	meshik_workspace_destroy(ws);
-	free(W); free(Wp); free(f); free(fp); free(fm); free(jac);
+	free(W); free(Wp); free(f); free(jac);
 	mk_regions_free(rg);
 }
 
