@@ -36,7 +36,9 @@ void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, 
 #define MK_CACHE_REGIONS (1 << 30) /* + the regions' id (regions.h) */
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define MK_CLONES __attribute__((target_clones("arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
+/* as sweep.c's block sweeps: x86-64-v4 (32 vector registers, the same
+ * 4-wide vectors), x86-64-v3 (AVX2, FMA) and the baseline */
+#define MK_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), optimize("fp-contract=fast", "no-math-errno")))
 #else
 #define MK_CLONES
 #endif
@@ -56,6 +58,15 @@ typedef struct rsweep {
 static double *acc_of(const rsweep *x, int tid)
 {
 	return x->ws->acc + (size_t)tid * x->ws->cap_nv * x->ws->cap_k;
+}
+
+/* The 3-column pass's rows of four (x, y, z, 0 a vertex; featblock.h:
+ * v4_block_scatter_rhs4) in thread tid's block, 32-byte aligned (the
+ * block holds nv k >= 6 nv values). */
+static double *acc4_of(const rsweep *x, int tid)
+{
+	uintptr_t a = (uintptr_t)acc_of(x, tid);
+	return (double *)((a + 31) & ~(uintptr_t)31);
 }
 
 static double *part_of(const rsweep *x, int tid)
@@ -105,6 +116,7 @@ MK_INLINE void rest_blend(const rsweep *x, const double *wl, const v4d R[9], v4d
 	v4d c = v4_set1(1.0);
 	for (size_t i = 0; i < x->m->ne; i++) c -= x->rg->tied[i] * v4_load(wl + 4 * i);
 	S[0] += c; S[4] += c; S[8] += c;
+#pragma GCC unroll 9
 	for (int q = 0; q < 9; q++) f[q] += c * R[q];
 }
 
@@ -114,6 +126,7 @@ MK_INLINE void rest_jacobian(const rsweep *x, const v4d R[9], double *jac)
 {
 	if (!x->rg->rest) return;
 	for (size_t i = 0; i < x->m->ne; i++)
+#pragma GCC unroll 9
 		for (int q = 0; q < 9; q++) {
 			double *p = jac + (9 * i + (size_t)q) * MK_LANES;
 			v4_store(p, v4_load(p) - x->rg->tied[i] * R[q]);
@@ -125,6 +138,7 @@ MK_INLINE void rest_gradient(const rsweep *x, const v4d R[9], const v4d res[9], 
 {
 	if (!x->rg->rest) return;
 	v4d t = v4_set1(0);
+#pragma GCC unroll 9
 	for (int q = 0; q < 9; q++) t += R[q] * res[q];
 	for (size_t i = 0; i < x->m->ne; i++) v4_store(lacc + 4 * i, v4_load(lacc + 4 * i) + x->rg->tied[i] * t);
 }
@@ -138,8 +152,11 @@ MK_INLINE void rest_gradient(const rsweep *x, const v4d R[9], const v4d res[9], 
 MK_INLINE void kept_block(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f[9])
 {
 	v4d v[3], coef[4];
+#pragma GCC unroll 16
 	for (int q = 0; q < 3; q++) v[q] = v4_load(vc + q * MK_LANES);
+#pragma GCC unroll 16
 	for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
+#pragma GCC unroll 16
 	for (int q = 0; q < 9; q++) S[q] = v4_load(vc + (7 + q) * MK_LANES);
 	v4_exp_from_coefficients(v, coef, R, Jr);
 	v4_mul3(R, S, f);
@@ -147,21 +164,40 @@ MK_INLINE void kept_block(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f
 
 /* --- right-hand sides ----------------------------------------------------- */
 
+#ifndef MK_AHEAD
+#define MK_AHEAD 4
+#endif
+/* Prefetches block b + MK_AHEAD's example data, operator and phi for the
+ * right-hand-side pass (as sweep.c's: a block's loads come in one burst,
+ * then a few hundred cycles of arithmetic leave the memory idle). */
+MK_INLINE void prefetch_block(const rsweep *x, size_t b)
+{
+	const meshik_model *m = x->m;
+	if (b + MK_AHEAD >= m->nblocks) return;
+	const size_t len = m->ne * 12 * MK_LANES, nb = b + MK_AHEAD;
+	const char *rs = (const char *)(m->rs + nb * len), *ob = (const char *)(m->opb + nb * 9 * MK_LANES);
+	for (size_t q = 0; q < len * sizeof(double); q += 64) __builtin_prefetch(rs + q);
+	for (size_t q = 0; q < 9 * MK_LANES * sizeof(double); q += 64) __builtin_prefetch(ob + q);
+	__builtin_prefetch(x->rg->bphi + (size_t)x->rg->bptr[nb] * MK_LANES);
+}
+
 MK_CLONES static void rhs_blocks(rsweep *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
-	double *acc = acc_of(x, tid), *wl = scratch_of(x, tid);
+	double *acc = acc4_of(x, tid), *wl = scratch_of(x, tid);
 	size_t lo, hi;
-	memset(acc, 0, 3 * m->nv * sizeof(double));
+	memset(acc, 0, 4 * m->nv * sizeof(double));
 	mk_split(m->nblocks, tid, n, &lo, &hi);
 	for (size_t b = lo; b < hi; b++) {
 		v4d R[9], S[9], Jr[9], f[9];
+		prefetch_block(x, b);
 		lane_weights(x, b, wl);
 		double *vc = x->ws->tri_cache + b * RS_VC * MK_LANES;
 		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, vc, 0);
 		rest_blend(x, wl, R, S, f);
+#pragma GCC unroll 16
 		for (int q = 0; q < 9; q++) v4_store(vc + (7 + q) * MK_LANES, S[q]);
-		v4_block_scatter_rhs(m, b, f, acc);
+		v4_block_scatter_rhs4(m, b, f, acc);
 	}
 }
 
@@ -219,6 +255,37 @@ static void rhs_triangles(void *arg, int tid, int n)
 	else rhs_blocks(x, tid, n);
 }
 
+/* rhs_vertices for the 3 columns: the threads' rows of four summed into
+ * bres (unless it holds them already: all rows, the fixed set is the
+ * handles'), then B; its pointers in locals (sweep.c: rhs_vertices3). */
+static void rhs_vertices3(const rsweep *x, size_t lo, size_t hi)
+{
+	const meshik_workspace *ws = x->ws;
+	const size_t nv = x->m->nv;
+	const int nthreads = threads_of(ws), cached = x->cached;
+	const double *bfix = ws->bfix;
+	const unsigned char *fixed = ws->fixed;
+	double *bres = ws->bres, *B0 = ws->B3->x, *B1 = B0 + nv, *B2 = B1 + nv;
+	for (size_t v = lo; v < hi; v++) {
+		double s0, s1, s2;
+		if (cached) {
+			s0 = bres[3 * v]; s1 = bres[3 * v + 1]; s2 = bres[3 * v + 2];
+		} else {
+			const double *a = acc4_of(x, 0) + 4 * v;
+			s0 = a[0]; s1 = a[1]; s2 = a[2];
+			for (int t = 1; t < nthreads; t++) {
+				a = acc4_of(x, t) + 4 * v;
+				s0 += a[0]; s1 += a[1]; s2 += a[2];
+			}
+			bres[3 * v] = s0; bres[3 * v + 1] = s1; bres[3 * v + 2] = s2;
+		}
+		int f = fixed[v];
+		B0[v] = f ? 0 : s0 + bfix[3 * v];
+		B1[v] = f ? 0 : s1 + bfix[3 * v + 1];
+		B2[v] = f ? 0 : s2 + bfix[3 * v + 2];
+	}
+}
+
 /* The threads' rows summed into CHOLMOD's column-major block, bfix added
  * to the pose columns, fixed rows zero (sweep.c: rhs_vertices). */
 static void rhs_vertices(void *arg, int tid, int n)
@@ -226,21 +293,15 @@ static void rhs_vertices(void *arg, int tid, int n)
 	rsweep *x = arg;
 	meshik_workspace *ws = x->ws;
 	const size_t k = x->k, nv = x->m->nv;
-	double *B = k == 3 ? ws->B3->x : ws->Bk->x;
+	double *B = ws->Bk->x;
 	int nthreads = threads_of(ws);
 	size_t lo, hi;
 	mk_split(nv, tid, n, &lo, &hi);
+	if (k == 3) {
+		rhs_vertices3(x, lo, hi);
+		return;
+	}
 	for (size_t v = lo; v < hi; v++) {
-		if (k == 3) { /* Gh^T f kept in bres (all rows: the fixed set is the handles') */
-			double *b = ws->bres + 3 * v;
-			for (int r = 0; r < 3 && !x->cached; r++) {
-				double s = 0;
-				for (int t = 0; t < nthreads; t++) s += acc_of(x, t)[3 * v + (size_t)r];
-				b[r] = s;
-			}
-			for (int r = 0; r < 3; r++) B[(size_t)r * nv + v] = ws->fixed[v] ? 0 : b[r] + ws->bfix[3 * v + r];
-			continue;
-		}
 		for (size_t col = 0; col < k; col++) {
 			double s = 0;
 			if (!ws->fixed[v]) {
@@ -287,6 +348,32 @@ void mk_rsweep_full_rhs(meshik_workspace *ws, const meshik_model *m, const mk_re
 
 /* --- energy and gradient at an exact pose --------------------------------- */
 
+/* Block b's edge vectors p1 - p0 and p2 - p0 per coordinate (pos: 3 a
+ * vertex; lanes past the last triangle repeat it) and valid (1 in the
+ * lanes of real triangles, else 0), built from whole scalars: lane by lane
+ * stores into a vector and its reload stall on store forwarding (sweep.c:
+ * block_edges). */
+MK_INLINE void block_edges(const meshik_model *m, size_t b, const double *pos, v4d e1[3], v4d e2[3], v4d *valid)
+{
+	const size_t j0 = b * MK_LANES, left = m->nt - j0;
+	const double *p0[MK_LANES], *p1[MK_LANES], *p2[MK_LANES];
+#pragma GCC unroll 4
+	for (int l = 0; l < MK_LANES; l++) {
+		size_t j = j0 + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
+		const uint32_t *t = m->tri + 3 * jj;
+		p0[l] = pos + 3 * (size_t)t[0];
+		p1[l] = pos + 3 * (size_t)t[1];
+		p2[l] = pos + 3 * (size_t)t[2];
+	}
+#pragma GCC unroll 3
+	for (int r = 0; r < 3; r++) {
+		v4d a = {p0[0][r], p0[1][r], p0[2][r], p0[3][r]};
+		e1[r] = (v4d){p1[0][r], p1[1][r], p1[2][r], p1[3][r]} - a;
+		e2[r] = (v4d){p2[0][r], p2[1][r], p2[2][r], p2[3][r]} - a;
+	}
+	*valid = (v4d){1.0, left > 1 ? 1.0 : 0.0, left > 2 ? 1.0 : 0.0, left > 3 ? 1.0 : 0.0};
+}
+
 MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 {
 	const meshik_model *m = x->m;
@@ -308,20 +395,15 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 			v4_nl_block_lanes(m, b, wl, R, S, Jr, f, NULL, 0);
 			rest_blend(x, wl, R, S, f);
 		}
+#pragma GCC unroll 16
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
+#pragma GCC unroll 16
 		for (int q = 0; q < 3; q++) d[q] = v4_load(ob + (6 + q) * MK_LANES);
-		for (int l = 0; l < MK_LANES; l++) {
-			size_t j = b * MK_LANES + (size_t)l, jj = j < m->nt ? j : m->nt - 1;
-			const uint32_t *t = m->tri + 3 * jj;
-			const double *p0 = x->pos + 3 * (size_t)t[0], *p1 = x->pos + 3 * (size_t)t[1], *p2 = x->pos + 3 * (size_t)t[2];
-			for (int r = 0; r < 3; r++) {
-				e1[r][l] = p1[r] - p0[r];
-				e2[r][l] = p2[r] - p0[r];
-			}
-			valid[l] = j < m->nt ? 1.0 : 0.0;
-		}
+		block_edges(m, b, x->pos, e1, e2, &valid);
+#pragma GCC unroll 16
 		for (int r = 0; r < 3; r++) {
 			v4d df = d[0] * f[3 * r] + d[1] * f[3 * r + 1] + d[2] * f[3 * r + 2];
+#pragma GCC unroll 16
 			for (int q = 0; q < 3; q++) {
 				v4d rq = g[2 * q] * e1[r] + g[2 * q + 1] * e2[r] - (f[3 * r + q] - d[q] * df);
 				res[3 * r + q] = rq * valid;
