@@ -133,16 +133,6 @@ MK_INLINE void rest_jacobian(const rsweep *x, const v4d R[9], double *jac)
 		}
 }
 
-/* With the rest: lacc (acc -= <df/dw_i, res>) gains tied_i <R, res>. */
-MK_INLINE void rest_gradient(const rsweep *x, const v4d R[9], const v4d res[9], double *lacc)
-{
-	if (!x->rg->rest) return;
-	v4d t = v4_set1(0);
-#pragma GCC unroll 9
-	for (int q = 0; q < 9; q++) t += R[q] * res[q];
-	for (size_t i = 0; i < x->m->ne; i++) v4_store(lacc + 4 * i, v4_load(lacc + 4 * i) + x->rg->tied[i] * t);
-}
-
 /* The weights cache's values per lane of a block: v (3) and the exp
  * coefficients (4) as featblock.h stores them, then the blended stretch
  * S_t (9, with the rest's c I): what the gradient sweep at the same W
@@ -374,13 +364,56 @@ MK_INLINE void block_edges(const meshik_model *m, size_t b, const double *pos, v
 	*valid = (v4d){1.0, left > 1 ? 1.0 : 0.0, left > 2 ? 1.0 : 0.0, left > 3 ? 1.0 : 0.0};
 }
 
-MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
+/* g4 (4 a weight unknown, region-major: grad per lane) += phi_k(t)
+ * df_t/dW_ki . res for block b's regions k: v4_nl_block_gradient and
+ * rest_gradient for example i, then at once into the block's regions
+ * (padded lanes have res = 0), the per-example sums kept in a register
+ * instead of stored, reloaded and scattered from a scratch row (the same
+ * operations in the same order). */
+MK_INLINE void region_gradient(const rsweep *x, size_t b, const v4d R[9], const v4d S[9], const v4d Jr[9],
+                               const v4d res[9], double *g4)
 {
 	const meshik_model *m = x->m;
 	const mk_regions *rg = x->rg;
+	const size_t ne = m->ne;
+	const uint32_t e0 = rg->bptr[b], e1 = rg->bptr[b + 1];
+	v4d A[9], M[9], q[3], t = v4_set1(0);
+#pragma GCC unroll 16
+	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
+		for (int c = 0; c < 3; c++)
+			A[3 * a + c] = R[a] * res[c] + R[3 + a] * res[3 + c] + R[6 + a] * res[6 + c];
+#pragma GCC unroll 16
+	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
+		for (int c = 0; c < 3; c++)
+			M[3 * a + c] = A[3 * a] * S[3 * c] + A[3 * a + 1] * S[3 * c + 1] + A[3 * a + 2] * S[3 * c + 2];
+	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+#pragma GCC unroll 16
+	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+	if (rg->rest)
+#pragma GCC unroll 9
+		for (int c = 0; c < 9; c++) t += R[c] * res[c];
+	const double *rec = m->rs + b * ne * 12 * MK_LANES;
+	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
+		v4d s = v4_load(rec) * q[0] + v4_load(rec + MK_LANES) * q[1] + v4_load(rec + 2 * MK_LANES) * q[2];
+#pragma GCC unroll 16
+		for (int d = 0; d < 9; d++) s += v4_load(rec + (3 + d) * MK_LANES) * A[d];
+		v4d l = v4_set1(0) - s;
+		if (rg->rest) l = l + rg->tied[i] * t;
+		for (uint32_t e = e0; e < e1; e++) {
+			double *gk = g4 + ((size_t)rg->breg[e] * ne + i) * 4;
+			v4_store(gk, v4_load(gk) + v4_load(rg->bphi + (size_t)e * MK_LANES) * l);
+		}
+	}
+}
+
+MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
+{
+	const meshik_model *m = x->m;
 	const size_t ne = m->ne, nw = x->nw;
 	double *part = part_of(x, tid), *grad = part + 1;
-	double *lacc = scratch_of(x, tid), *wl = lacc + 4 * ne, *g4 = wl + 4 * ne; /* g4: grad per lane */
+	double *wl = scratch_of(x, tid) + 4 * ne, *g4 = wl + 4 * ne; /* g4: grad per lane */
 	v4d E = v4_set1(0);
 	size_t lo, hi;
 	memset(g4, 0, 4 * nw * sizeof(double));
@@ -410,16 +443,7 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 				E += res[3 * r + q] * res[3 * r + q];
 			}
 		}
-		memset(lacc, 0, 4 * ne * sizeof(double));
-		v4_nl_block_gradient(m, b, R, S, Jr, res, lacc);
-		rest_gradient(x, R, res, lacc);
-		/* df_t/dW_ki = phi_k(t) df_t/dw_i, summed per lane (padded lanes have
-		 * res = 0, so lacc = 0) */
-		for (uint32_t e = rg->bptr[b]; e < rg->bptr[b + 1]; e++) {
-			const v4d p = v4_load(rg->bphi + (size_t)e * MK_LANES);
-			double *gk = g4 + (size_t)rg->breg[e] * 4 * ne;
-			for (size_t i = 0; i < ne; i++) v4_store(gk + 4 * i, v4_load(gk + 4 * i) + p * v4_load(lacc + 4 * i));
-		}
+		region_gradient(x, b, R, S, Jr, res, g4);
 	}
 	for (size_t c = 0; c < nw; c++) grad[c] = (g4[4 * c] + g4[4 * c + 1]) + (g4[4 * c + 2] + g4[4 * c + 3]);
 	part[0] = E[0] + E[1] + E[2] + E[3];
