@@ -88,14 +88,16 @@ static int threads_of(const meshik_workspace *ws)
 /* wl[4 i + l] = w_t of lane l of block b (padded lanes: the last triangle,
  * as the model's blocks are padded), from the block's phi vectors: one
  * vector FMA per region the block touches and example (a scalar loop per
- * lane was 30 % of a drag frame, mostly stalls on the stores to wl). */
-MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
+ * lane was 30 % of a drag frame, mostly stalls on the stores to wl). Two
+ * sums per example, even and odd regions (one chain of 9 dependent FMAs
+ * was 12 % of a sweep). This loop runs over the examples, then the
+ * regions: its inner trip count changes from block to block. */
+MK_INLINE void lane_weights_any(const rsweep *x, size_t b, double *restrict wl)
 {
 	const mk_regions *rg = x->rg;
 	const size_t ne = x->m->ne;
 	const uint32_t lo = rg->bptr[b], hi = rg->bptr[b + 1];
 	for (size_t i = 0; i < ne; i++) {
-		/* two sums: one chain of 9 dependent FMAs was 12 % of a sweep */
 		v4d w0 = v4_set1(0), w1 = v4_set1(0);
 		uint32_t e = lo;
 		for (; e + 1 < hi; e += 2) {
@@ -105,6 +107,50 @@ MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
 		if (e < hi) w0 += v4_load(rg->bphi + (size_t)e * MK_LANES) * x->W[(size_t)rg->breg[e] * ne + i];
 		v4_store(wl + 4 * i, w0 + w1);
 	}
+}
+
+/* The same sums in the same order for ne <= N (a constant: 4 or 8), the
+ * regions outside and the examples inside, unrolled, so that the 2 ne sums
+ * stay in registers and only the region loop's exit is data-dependent
+ * (the loop above mispredicted its exits: 0.12 of the horse's 0.43 ms rhs
+ * pass). */
+MK_INLINE void lane_weights_upto(const rsweep *x, size_t b, double *restrict wl, const size_t N)
+{
+	const mk_regions *rg = x->rg;
+	const size_t ne = x->m->ne;
+	const uint32_t lo = rg->bptr[b], hi = rg->bptr[b + 1];
+	v4d w0[8], w1[8];
+#pragma GCC unroll 8
+	for (size_t i = 0; i < N; i++) w0[i] = w1[i] = v4_set1(0);
+	uint32_t e = lo;
+	for (; e + 1 < hi; e += 2) {
+		const v4d p0 = v4_load(rg->bphi + (size_t)e * MK_LANES), p1 = v4_load(rg->bphi + (size_t)(e + 1) * MK_LANES);
+		const double *W0 = x->W + (size_t)rg->breg[e] * ne, *W1 = x->W + (size_t)rg->breg[e + 1] * ne;
+#pragma GCC unroll 8
+		for (size_t i = 0; i < N; i++)
+			if (i < ne) {
+				w0[i] += p0 * W0[i];
+				w1[i] += p1 * W1[i];
+			}
+	}
+	if (e < hi) {
+		const v4d p0 = v4_load(rg->bphi + (size_t)e * MK_LANES);
+		const double *W0 = x->W + (size_t)rg->breg[e] * ne;
+#pragma GCC unroll 8
+		for (size_t i = 0; i < N; i++)
+			if (i < ne) w0[i] += p0 * W0[i];
+	}
+#pragma GCC unroll 8
+	for (size_t i = 0; i < N; i++)
+		if (i < ne) v4_store(wl + 4 * i, w0[i] + w1[i]);
+}
+
+MK_INLINE void lane_weights(const rsweep *x, size_t b, double *restrict wl)
+{
+	const size_t ne = x->m->ne;
+	if (ne <= 4) lane_weights_upto(x, b, wl, 4);
+	else if (ne <= 8) lane_weights_upto(x, b, wl, 8);
+	else lane_weights_any(x, b, wl);
 }
 
 /* The rest pose as an implicit example (regions.h: rest, tied): S_t

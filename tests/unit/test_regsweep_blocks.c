@@ -12,7 +12,8 @@
  *     a register) equal sum_t |Gh p - f_t|^2 and -sum_t J_t^T res_t to
  *     1e-12, from the weights cache (right after the rhs pass) and not;
  * with one and two threads, the rest pose as an implicit example and not,
- * on a bar whose last block of four triangles is partial.
+ * on a bar whose last block of four triangles is partial, with 3, 6 and 10
+ * examples (each of the lane weights' loops).
  */
 #include "meshik.h"
 #include "core.h"
@@ -109,48 +110,60 @@ static void test_passes(const meshik_model *m, mk_regions *rg, const double *W, 
 	double e_rhs = max_diff(rhs, got, 3 * nv) / max_abs(rhs, 3 * nv);
 	double gs = max_abs(grad, nw), e_g1 = max_diff(grad, g1, nw) / gs, e_g2 = max_diff(grad, g2, nw) / gs;
 	char name[200];
-	snprintf(name, sizeof name, "%d thread(s), rest %d: Gh^T f(W) is the per-triangle sum (1e-12), fixed rows 0",
-	         threads, rest);
+	snprintf(name, sizeof name, "%zu examples, %d thread(s), rest %d: Gh^T f(W) is the per-triangle sum (1e-12), "
+	         "fixed rows 0", m->ne, threads, rest);
 	CHECK(name, ok && e_rhs <= 1e-12 && fixed_zero, "relative %.3g, fixed rows zero %d", e_rhs, fixed_zero);
-	snprintf(name, sizeof name, "%d thread(s), rest %d: energy and gradient in W are the per-triangle sums, "
-	         "cached and not (1e-12)", threads, rest);
+	snprintf(name, sizeof name, "%zu examples, %d thread(s), rest %d: energy and gradient in W are the "
+	         "per-triangle sums, cached and not (1e-12)", m->ne, threads, rest);
 	CHECK(name, ok && fabs(E1 - E) <= 1e-12 * E && fabs(E2 - E) <= 1e-12 * E && e_g1 <= 1e-12 && e_g2 <= 1e-12 && gs > 0,
 	      "energy %.3g %.3g, gradient %.3g %.3g", fabs(E1 - E) / E, fabs(E2 - E) / E, e_g1, e_g2);
 	free(rhs); free(got); free(grad); free(g1); free(g2); free(W2);
 	meshik_workspace_destroy(ws);
 }
 
-int main(void)
+/* The passes on a bar posed with ne examples (ne 3, 6 and 10: the lane
+ * weights' loops for ne <= 4, <= 8 and any). */
+static void test_examples(size_t ne)
 {
 	const size_t seg = 20, ring = 7; /* 294 triangles: the last block is partial */
 	size_t nv = meshik_bar_vertex_count(seg, ring), nt = meshik_bar_triangle_count(seg, ring);
 	uint32_t *tri = malloc(3 * nt * sizeof(uint32_t));
-	double *ref = malloc(3 * nv * sizeof(double)), *ex[3], *pos = malloc(3 * nv * sizeof(double));
-	/* example 0 is the rest pose itself (not tied to the rest: regions.h) */
-	const double bend[3] = {0, PI / 2, -PI / 3};
+	double *ref = malloc(3 * nv * sizeof(double)), *ex[10], *pos = malloc(3 * nv * sizeof(double));
 	meshik_bar_generate(seg, ring, 4.0, 0.5, 0, ref, tri);
-	for (int i = 0; i < 3; i++) {
+	/* example 0 is the rest pose itself (not tied to the rest: regions.h) */
+	for (size_t i = 0; i < ne; i++) {
 		ex[i] = malloc(3 * nv * sizeof(double));
-		meshik_bar_generate(seg, ring, 4.0, 0.5, bend[i], ex[i], NULL);
+		meshik_bar_generate(seg, ring, 4.0, 0.5, i == 0 ? 0 : PI / 2 * sin(1.9 * (double)i), ex[i], NULL);
 	}
 	meshik_bar_generate(seg, ring, 4.0, 0.5, PI / 5, pos, NULL);
 	for (size_t k = 0; k < 3 * nv; k++) pos[k] += 0.01 * sin(0.91 * (double)k);
-	meshik_model_desc d = {nv, nt, 3, ref, tri, (const double *const *)ex};
+	meshik_model_desc d = {nv, nt, ne, ref, tri, (const double *const *)ex};
 	meshik_model *m = meshik_model_create(&d, NULL);
 	const uint32_t hv[4] = {0, (uint32_t)(nv / 3), (uint32_t)(2 * nv / 3), (uint32_t)(nv - 1)};
 	mk_regions *rg = m ? mk_regions_build(m, hv, 4, 6, NULL) : NULL;
-	CHECK("the test model and its regions build (a partial last block, blocks spanning regions)",
-	      m && rg && nt % MK_LANES != 0 && rg->K >= 4 && rg->bptr[rg->nblocks] > rg->nblocks,
+	char name[200];
+	snprintf(name, sizeof name, "%zu examples: the test model and its regions build (a partial last block, blocks "
+	         "spanning regions)", ne);
+	CHECK(name, m && rg && nt % MK_LANES != 0 && rg->K >= 4 && rg->bptr[rg->nblocks] > rg->nblocks,
 	      "model %p regions %p", (void *)m, (void *)rg);
-	if (!m || !rg) return CHECK_DONE();
-	const size_t nw = rg->K * m->ne;
-	double *W = malloc(nw * sizeof(double));
-	for (size_t c = 0; c < nw; c++) W[c] = 0.25 + 0.3 * sin(1.3 * (double)c + 0.4);
-	for (int threads = 1; threads <= 2; threads++)
-		for (int rest = 0; rest <= 1; rest++) test_passes(m, rg, W, pos, threads, rest);
+	if (m && rg) {
+		const size_t nw = rg->K * m->ne;
+		double *W = malloc(nw * sizeof(double));
+		for (size_t c = 0; c < nw; c++) W[c] = (0.75 + 0.9 * sin(1.3 * (double)c + 0.4)) / (double)ne;
+		for (int threads = 1; threads <= 2; threads++)
+			for (int rest = 0; rest <= 1; rest++) test_passes(m, rg, W, pos, threads, rest);
+		free(W);
+	}
 	mk_regions_free(rg);
 	meshik_model_release(m);
-	free(W); free(tri); free(ref); free(pos);
-	for (int i = 0; i < 3; i++) free(ex[i]);
+	free(tri); free(ref); free(pos);
+	for (size_t i = 0; i < ne; i++) free(ex[i]);
+}
+
+int main(void)
+{
+	test_examples(3);
+	test_examples(6);
+	test_examples(10);
 	return CHECK_DONE();
 }
