@@ -410,6 +410,18 @@ MK_INLINE void block_edges(const meshik_model *m, size_t b, const double *pos, v
 	*valid = (v4d){1.0, left > 1 ? 1.0 : 0.0, left > 2 ? 1.0 : 0.0, left > 3 ? 1.0 : 0.0};
 }
 
+/* -<df/dw_i, res> for example i's record rec (v4_nl_block_gradient's sum)
+ * and, with the rest, + tied_i <R, res> (t). */
+MK_INLINE v4d gradient_sum(const double *rec, const v4d q[3], const v4d A[9], int rest, double tied, v4d t)
+{
+	v4d s = v4_load(rec) * q[0] + v4_load(rec + MK_LANES) * q[1] + v4_load(rec + 2 * MK_LANES) * q[2];
+#pragma GCC unroll 16
+	for (int d = 0; d < 9; d++) s += v4_load(rec + (3 + d) * MK_LANES) * A[d];
+	v4d l = v4_set1(0) - s;
+	if (rest) l = l + tied * t;
+	return l;
+}
+
 /* g4 (4 a weight unknown, region-major: grad per lane) += phi_k(t)
  * df_t/dW_ki . res for block b's regions k: v4_nl_block_gradient and
  * rest_gradient for example i, then at once into the block's regions
@@ -441,12 +453,24 @@ MK_INLINE void region_gradient(const rsweep *x, size_t b, const v4d R[9], const 
 #pragma GCC unroll 9
 		for (int c = 0; c < 9; c++) t += R[c] * res[c];
 	const double *rec = m->rs + b * ne * 12 * MK_LANES;
+	if (ne <= 8) {
+		/* all of the block's sums first, then the regions outside and the
+		 * examples inside, unrolled: no data-dependent inner exit */
+		v4d l[8];
+#pragma GCC unroll 8
+		for (size_t i = 0; i < 8; i++)
+			l[i] = i < ne ? gradient_sum(rec + i * 12 * MK_LANES, q, A, rg->rest, rg->tied[i], t) : v4_set1(0);
+		for (uint32_t e = e0; e < e1; e++) {
+			const v4d p = v4_load(rg->bphi + (size_t)e * MK_LANES);
+			double *gk = g4 + (size_t)rg->breg[e] * ne * 4;
+#pragma GCC unroll 8
+			for (size_t i = 0; i < 8; i++)
+				if (i < ne) v4_store(gk + 4 * i, v4_load(gk + 4 * i) + p * l[i]);
+		}
+		return;
+	}
 	for (size_t i = 0; i < ne; i++, rec += 12 * MK_LANES) {
-		v4d s = v4_load(rec) * q[0] + v4_load(rec + MK_LANES) * q[1] + v4_load(rec + 2 * MK_LANES) * q[2];
-#pragma GCC unroll 16
-		for (int d = 0; d < 9; d++) s += v4_load(rec + (3 + d) * MK_LANES) * A[d];
-		v4d l = v4_set1(0) - s;
-		if (rg->rest) l = l + rg->tied[i] * t;
+		v4d l = gradient_sum(rec, q, A, rg->rest, rg->tied[i], t);
 		for (uint32_t e = e0; e < e1; e++) {
 			double *gk = g4 + ((size_t)rg->breg[e] * ne + i) * 4;
 			v4_store(gk, v4_load(gk) + v4_load(rg->bphi + (size_t)e * MK_LANES) * l);
