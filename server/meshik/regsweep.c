@@ -20,6 +20,15 @@
  * where the last frame ended). The key is (model, MK_CACHE_REGIONS + the
  * regions' id, W), so no paper sweep and no other regions (another
  * session, another handle set) match it.
+ *
+ * The drag frame's two passes (rhs at the new W, then the gradient from
+ * the cache) take sweep.c's techniques: the scatter in rows of four, a
+ * prefetch four blocks ahead, edges built from scalars, the x86-64-v4
+ * clone, and loops whose trip count is the examples' (fixed) rather than
+ * the block's regions' (varying) unrolled with their sums in registers:
+ * horse 12-region rhs pass 0.51 -> 0.39 ms, gradient 0.52 -> 0.34 ms
+ * (README: regions, speed; test_regsweep_blocks checks them against
+ * per-triangle references).
  */
 #include "regions.h"
 #include "featblock.h"
