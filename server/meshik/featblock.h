@@ -269,9 +269,10 @@ MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d
  * x, y, z): per triangle and row r of f, a1 = g_even . f_r and
  * a2 = g_odd . f_r go to its second and third corners, minus their sum to
  * its first (the condensed operator, mk_tri_op). */
-MK_INLINE void v4_block_scatter_rhs(const meshik_model *m, size_t blk, const v4d f[9], double *acc)
+/* a1 and a2 of block blk's rows r = 0..2 (see v4_block_scatter_rhs). */
+MK_INLINE void v4_block_corner_sums(const meshik_model *m, size_t blk, const v4d f[9], v4d a1[3], v4d a2[3])
 {
-	v4d g[6], a1[3], a2[3];
+	v4d g[6];
 	const double *ob = m->opb + blk * 9 * MK_LANES;
 #pragma GCC unroll 16
 	for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
@@ -280,6 +281,12 @@ MK_INLINE void v4_block_scatter_rhs(const meshik_model *m, size_t blk, const v4d
 		a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
 		a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
 	}
+}
+
+MK_INLINE void v4_block_scatter_rhs(const meshik_model *m, size_t blk, const v4d f[9], double *acc)
+{
+	v4d a1[3], a2[3];
+	v4_block_corner_sums(m, blk, f, a1, a2);
 #pragma GCC unroll 16
 	for (int l = 0; l < MK_LANES; l++) {
 		size_t j = blk * MK_LANES + (size_t)l;
@@ -312,16 +319,10 @@ MK_INLINE void v4_transpose(v4d a, v4d b, v4d c, v4d d, v4d out[4])
  * order, so the sums are those of v4_block_scatter_rhs bit for bit. */
 MK_INLINE void v4_block_scatter_rhs4(const meshik_model *m, size_t blk, const v4d f[9], double *acc4)
 {
-	v4d g[6], a0[3], a1[3], a2[3], c0[4], c1[4], c2[4], zero = v4_set1(0);
-	const double *ob = m->opb + blk * 9 * MK_LANES;
+	v4d a0[3], a1[3], a2[3], c0[4], c1[4], c2[4], zero = v4_set1(0);
+	v4_block_corner_sums(m, blk, f, a1, a2);
 #pragma GCC unroll 16
-	for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
-#pragma GCC unroll 16
-	for (int r = 0; r < 3; r++) {
-		a1[r] = g[0] * f[3 * r] + g[2] * f[3 * r + 1] + g[4] * f[3 * r + 2];
-		a2[r] = g[1] * f[3 * r] + g[3] * f[3 * r + 1] + g[5] * f[3 * r + 2];
-		a0[r] = -(a1[r] + a2[r]);
-	}
+	for (int r = 0; r < 3; r++) a0[r] = -(a1[r] + a2[r]);
 	v4_transpose(a0[0], a0[1], a0[2], zero, c0);
 	v4_transpose(a1[0], a1[1], a1[2], zero, c1);
 	v4_transpose(a2[0], a2[1], a2[2], zero, c2);
