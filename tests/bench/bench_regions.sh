@@ -2,7 +2,7 @@
 # tests/bench/bench_regions.sh BUILD_DIR - spatially varying weights
 # ("regions"), run by tests/bench/run.sh:
 #   1. speed: a drag frame on the horse (4 examples, the floor bench's 12
-#      handles) with 12 regions (the daemon's default), against the same
+#      handles) with 12 regions ("regions": 12, meshik-solve's default), against the same
 #      drag with one weight vector ("regions": 0) and against ../shared/bench/floor.c's solve3 on the same
 #      mesh and handles (target <= 5x). One daemon, one run after the
 #      other, one BLAS thread; drag.py is ../shared/bench's, run through
