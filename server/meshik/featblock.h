@@ -338,4 +338,26 @@ MK_INLINE void v4_block_scatter_rhs4(const meshik_model *m, size_t blk, const v4
 	}
 }
 
+/* A = R^T res and q = Jr^T axial(A S^T) of v4_nl_block_gradient, the
+ * parts that do not depend on the example (the paper's and the regions'
+ * gradient passes). */
+MK_INLINE void v4_block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr[9], const v4d res[9], v4d A[9],
+                                       v4d q[3])
+{
+	v4d M[9];
+#pragma GCC unroll 16
+	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
+		for (int b = 0; b < 3; b++)
+			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+#pragma GCC unroll 16
+	for (int a = 0; a < 3; a++)
+#pragma GCC unroll 16
+		for (int b = 0; b < 3; b++)
+			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
+	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
+#pragma GCC unroll 16
+	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+}
+
 #endif

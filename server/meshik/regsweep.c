@@ -444,20 +444,8 @@ MK_INLINE void region_gradient(const rsweep *x, size_t b, const v4d R[9], const 
 	const mk_regions *rg = x->rg;
 	const size_t ne = m->ne;
 	const uint32_t e0 = rg->bptr[b], e1 = rg->bptr[b + 1];
-	v4d A[9], M[9], q[3], t = v4_set1(0);
-#pragma GCC unroll 16
-	for (int a = 0; a < 3; a++)
-#pragma GCC unroll 16
-		for (int c = 0; c < 3; c++)
-			A[3 * a + c] = R[a] * res[c] + R[3 + a] * res[3 + c] + R[6 + a] * res[6 + c];
-#pragma GCC unroll 16
-	for (int a = 0; a < 3; a++)
-#pragma GCC unroll 16
-		for (int c = 0; c < 3; c++)
-			M[3 * a + c] = A[3 * a] * S[3 * c] + A[3 * a + 1] * S[3 * c + 1] + A[3 * a + 2] * S[3 * c + 2];
-	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
-#pragma GCC unroll 16
-	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+	v4d A[9], q[3], t = v4_set1(0);
+	v4_block_gradient_parts(R, S, Jr, res, A, q);
 	if (rg->rest)
 #pragma GCC unroll 9
 		for (int c = 0; c < 9; c++) t += R[c] * res[c];

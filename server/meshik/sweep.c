@@ -449,27 +449,6 @@ double mk_sweep_pose(meshik_workspace *ws, const meshik_model *m, const double *
 
 /* --- energy and gradient at an exact pose --------------------------------- */
 
-/* A = R^T res and q = Jr^T axial(A S^T) of v4_nl_block_gradient, the
- * parts that do not depend on the example. */
-MK_INLINE void block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr[9], const v4d res[9], v4d A[9],
-                                    v4d q[3])
-{
-	v4d M[9];
-#pragma GCC unroll 16
-	for (int a = 0; a < 3; a++)
-#pragma GCC unroll 16
-		for (int b = 0; b < 3; b++)
-			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
-#pragma GCC unroll 16
-	for (int a = 0; a < 3; a++)
-#pragma GCC unroll 16
-		for (int b = 0; b < 3; b++)
-			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
-	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
-#pragma GCC unroll 16
-	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
-}
-
 /* v4_nl_block_gradient for res into acc and, in the same loop over the
  * examples (their data read once), for the rank-one residual
  * res2[3 r + c] = dq[r] gq[c] into acc2: its A = R^T res2 is u gq^T with
@@ -478,7 +457,7 @@ MK_INLINE void block_gradient2(const meshik_model *m, size_t blk, const v4d R[9]
                                const v4d res[9], const double dq[3], const v4d gq[3], double *acc, double *acc2)
 {
 	v4d A[9], q[3], A2[9], q2[3], u[3], sg[3];
-	block_gradient_parts(R, S, Jr, res, A, q);
+	v4_block_gradient_parts(R, S, Jr, res, A, q);
 #pragma GCC unroll 16
 	for (int a = 0; a < 3; a++) u[a] = R[a] * dq[0] + R[3 + a] * dq[1] + R[6 + a] * dq[2];
 #pragma GCC unroll 16

@@ -19,25 +19,13 @@
 #include "core.h"
 #include "regions.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <stdint.h>
 #include <string.h>
 
 #define PI 3.14159265358979323846
 
-static double max_diff(const double *a, const double *b, size_t n)
-{
-	double e = 0;
-	for (size_t i = 0; i < n; i++) e = fmax(e, fabs(a[i] - b[i]));
-	return e;
-}
-
-static double max_abs(const double *a, size_t n)
-{
-	double e = 0;
-	for (size_t i = 0; i < n; i++) e = fmax(e, fabs(a[i]));
-	return e;
-}
 
 /* Gh^T f per vertex (rhs, 3 nv), the energy and the gradient in W (grad,
  * K ne) at pose pos, triangle by triangle from the scalar features. */
@@ -107,8 +95,8 @@ static void test_passes(const meshik_model *m, mk_regions *rg, const double *W, 
 		ws->cache_model = (meshik_model_release(ws->cache_model), NULL);
 		E2 = mk_rsweep_residual(ws, m, rg, W2, pos, g2);
 	}
-	double e_rhs = max_diff(rhs, got, 3 * nv) / max_abs(rhs, 3 * nv);
-	double gs = max_abs(grad, nw), e_g1 = max_diff(grad, g1, nw) / gs, e_g2 = max_diff(grad, g2, nw) / gs;
+	double e_rhs = tm_max_diff(rhs, got, 3 * nv) / tm_max_abs(rhs, 3 * nv);
+	double gs = tm_max_abs(grad, nw), e_g1 = tm_max_diff(grad, g1, nw) / gs, e_g2 = tm_max_diff(grad, g2, nw) / gs;
 	char name[200];
 	snprintf(name, sizeof name, "%zu examples, %d thread(s), rest %d: Gh^T f(W) is the per-triangle sum (1e-12), "
 	         "fixed rows 0", m->ne, threads, rest);

@@ -17,25 +17,13 @@
 #include "core.h"
 #include "featblock.h"
 #include "check.h"
+#include "testmesh.h"
 
 #include <stdint.h>
 #include <string.h>
 
 #define PI 3.14159265358979323846
 
-static double max_diff(const double *a, const double *b, size_t n)
-{
-	double e = 0;
-	for (size_t i = 0; i < n; i++) e = fmax(e, fabs(a[i] - b[i]));
-	return e;
-}
-
-static double max_abs(const double *a, size_t n)
-{
-	double e = 0;
-	for (size_t i = 0; i < n; i++) e = fmax(e, fabs(a[i]));
-	return e;
-}
 
 static void test_sqrt(void)
 {
@@ -171,16 +159,16 @@ static void test_passes(const meshik_model *m, const double *w, const double *po
 		ws->cache_model = (meshik_model_release(ws->cache_model), NULL); /* not cached */
 		E2 = mk_sweep_residual_dir(ws, m, w2, pos, dx, dq, g2, dg2);
 	}
-	double e_rhs = max_diff(rhs, got, 3 * nv) / max_abs(rhs, 3 * nv);
-	double e_g1 = max_diff(grad, g1, ne) / max_abs(grad, ne), e_dg1 = max_diff(dgrad, dg1, ne) / max_abs(dgrad, ne);
-	double e_g2 = max_diff(grad, g2, ne) / max_abs(grad, ne), e_dg2 = max_diff(dgrad, dg2, ne) / max_abs(dgrad, ne);
+	double e_rhs = tm_max_diff(rhs, got, 3 * nv) / tm_max_abs(rhs, 3 * nv);
+	double e_g1 = tm_max_diff(grad, g1, ne) / tm_max_abs(grad, ne), e_dg1 = tm_max_diff(dgrad, dg1, ne) / tm_max_abs(dgrad, ne);
+	double e_g2 = tm_max_diff(grad, g2, ne) / tm_max_abs(grad, ne), e_dg2 = tm_max_diff(dgrad, dg2, ne) / tm_max_abs(dgrad, ne);
 	char name[200];
 	snprintf(name, sizeof name, "%s, %d thread(s): Gh^T f(w) is the per-triangle sum (1e-12)", what, threads);
 	CHECK(name, ok && e_rhs <= 1e-12, "relative %.3g", e_rhs);
 	snprintf(name, sizeof name, "%s, %d thread(s): energy, gradient and its change along dx dq^T are the "
 	         "per-triangle sums, cached and not (1e-12)", what, threads);
 	CHECK(name, ok && fabs(E1 - E) <= 1e-12 * E && fabs(E2 - E) <= 1e-12 * E && e_g1 <= 1e-12 && e_dg1 <= 1e-12 &&
-	      e_g2 <= 1e-12 && e_dg2 <= 1e-12 && max_abs(dgrad, ne) > 0,
+	      e_g2 <= 1e-12 && e_dg2 <= 1e-12 && tm_max_abs(dgrad, ne) > 0,
 	      "energy %.3g %.3g, gradient %.3g %.3g, change %.3g %.3g", fabs(E1 - E) / E, fabs(E2 - E) / E, e_g1, e_g2,
 	      e_dg1, e_dg2);
 	free(dx); free(rhs); free(got);

@@ -34,6 +34,14 @@ static inline double tm_max_diff(const double *a, const double *b, size_t n)
 	return e;
 }
 
+/* The largest |a[i]| over n values. */
+static inline double tm_max_abs(const double *a, size_t n)
+{
+	double e = 0;
+	for (size_t i = 0; i < n; i++) e = fmax(e, fabs(a[i]));
+	return e;
+}
+
 /* The largest distance between corresponding vertices of two poses of nv vertices. */
 static inline double tm_max_dist(const double *a, const double *b, size_t nv)
 {
