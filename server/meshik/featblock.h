@@ -234,14 +234,13 @@ MK_INLINE void v4_nl_block_jacobian(const meshik_model *m, size_t blk, const v4d
 	}
 }
 
-/* acc[4 i .. 4 i + 3] -= <df/dw_i, res> for the four lanes, without
- * forming the Jacobian: <R [Jr r_i]x S, res> + <R s_i, res>
- * = r_i . (Jr^T axial(R^T res S^T)) + <s_i, R^T res>; acc need not be
- * aligned. */
-MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],
-                                    const v4d res[9], double *acc)
+/* A = R^T res and q = Jr^T axial(A S^T) of v4_nl_block_gradient, the
+ * parts that do not depend on the example (the paper's and the regions'
+ * gradient passes). */
+MK_INLINE void v4_block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr[9], const v4d res[9], v4d A[9],
+                                       v4d q[3])
 {
-	v4d A[9], M[9];
+	v4d M[9];
 #pragma GCC unroll 16
 	for (int a = 0; a < 3; a++)
 #pragma GCC unroll 16
@@ -253,9 +252,19 @@ MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d
 		for (int b = 0; b < 3; b++)
 			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
 	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
-	v4d q[3];
 #pragma GCC unroll 16
 	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+}
+
+/* acc[4 i .. 4 i + 3] -= <df/dw_i, res> for the four lanes, without
+ * forming the Jacobian: <R [Jr r_i]x S, res> + <R s_i, res>
+ * = r_i . (Jr^T axial(R^T res S^T)) + <s_i, R^T res>; acc need not be
+ * aligned. */
+MK_INLINE void v4_nl_block_gradient(const meshik_model *m, size_t blk, const v4d R[9], const v4d S[9], const v4d Jr[9],
+                                    const v4d res[9], double *acc)
+{
+	v4d A[9], q[3];
+	v4_block_gradient_parts(R, S, Jr, res, A, q);
 	const double *rec = m->rs + blk * m->ne * 12 * MK_LANES;
 	for (size_t i = 0; i < m->ne; i++, rec += 12 * MK_LANES) {
 		v4d s = v4_load(rec) * q[0] + v4_load(rec + MK_LANES) * q[1] + v4_load(rec + 2 * MK_LANES) * q[2];
@@ -338,26 +347,27 @@ MK_INLINE void v4_block_scatter_rhs4(const meshik_model *m, size_t blk, const v4
 	}
 }
 
-/* A = R^T res and q = Jr^T axial(A S^T) of v4_nl_block_gradient, the
- * parts that do not depend on the example (the paper's and the regions'
- * gradient passes). */
-MK_INLINE void v4_block_gradient_parts(const v4d R[9], const v4d S[9], const v4d Jr[9], const v4d res[9], v4d A[9],
-                                       v4d q[3])
+/* The weights cache, per lane of a block: v (3), the exp coefficients (4)
+ * and the blended S (9; the regions' with the rest's c I), so that the
+ * gradient pass at the weights of the last right-hand sides blends
+ * nothing (workspace.c sizes it: 16 per triangle). */
+#define MK_VC 16
+
+/* R, S, Jr and f of a block from what a right-hand-side pass kept in the
+ * weights cache at the same weights (per lane: v 3, the exp coefficients
+ * 4, the blended S 9; the paper's and the regions' passes): no pass over
+ * the examples. */
+MK_INLINE void v4_nl_block_kept(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f[9])
 {
-	v4d M[9];
+	v4d v[3], coef[4];
 #pragma GCC unroll 16
-	for (int a = 0; a < 3; a++)
+	for (int q = 0; q < 3; q++) v[q] = v4_load(vc + q * MK_LANES);
 #pragma GCC unroll 16
-		for (int b = 0; b < 3; b++)
-			A[3 * a + b] = R[a] * res[b] + R[3 + a] * res[3 + b] + R[6 + a] * res[6 + b];
+	for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
 #pragma GCC unroll 16
-	for (int a = 0; a < 3; a++)
-#pragma GCC unroll 16
-		for (int b = 0; b < 3; b++)
-			M[3 * a + b] = A[3 * a] * S[3 * b] + A[3 * a + 1] * S[3 * b + 1] + A[3 * a + 2] * S[3 * b + 2];
-	v4d ax[3] = {M[7] - M[5], M[2] - M[6], M[3] - M[1]};
-#pragma GCC unroll 16
-	for (int d = 0; d < 3; d++) q[d] = Jr[d] * ax[0] + Jr[3 + d] * ax[1] + Jr[6 + d] * ax[2];
+	for (int q = 0; q < 9; q++) S[q] = v4_load(vc + (7 + q) * MK_LANES);
+	v4_exp_from_coefficients(v, coef, R, Jr);
+	v4_mul3(R, S, f);
 }
 
 #endif

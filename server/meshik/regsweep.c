@@ -14,7 +14,7 @@
  * triangle adds Gh^T phi_k J to the columns of its own regions only.
  *
  * The weights cache of the work space: mk_rsweep_rhs leaves the exp
- * coefficients, the blended stretch (RS_VC) and Gh^T f for the sweeps
+ * coefficients, the blended stretch (MK_VC) and Gh^T f for the sweeps
  * that follow at the same W (which then neither blend nor take an exp): the
  * gradient sweep after it, and the next frame's first solve (its W is
  * where the last frame ended). The key is (model, MK_CACHE_REGIONS + the
@@ -188,25 +188,6 @@ MK_INLINE void rest_jacobian(const rsweep *x, const v4d R[9], double *jac)
 		}
 }
 
-/* The weights cache's values per lane of a block: v (3) and the exp
- * coefficients (4) as featblock.h stores them, then the blended stretch
- * S_t (9, with the rest's c I): what the gradient sweep at the same W
- * reads instead of blending again (the work space holds 16 per lane). */
-#define RS_VC 16
-
-MK_INLINE void kept_block(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f[9])
-{
-	v4d v[3], coef[4];
-#pragma GCC unroll 16
-	for (int q = 0; q < 3; q++) v[q] = v4_load(vc + q * MK_LANES);
-#pragma GCC unroll 16
-	for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
-#pragma GCC unroll 16
-	for (int q = 0; q < 9; q++) S[q] = v4_load(vc + (7 + q) * MK_LANES);
-	v4_exp_from_coefficients(v, coef, R, Jr);
-	v4_mul3(R, S, f);
-}
-
 /* --- right-hand sides ----------------------------------------------------- */
 
 #ifndef MK_AHEAD
@@ -237,7 +218,7 @@ MK_CLONES static void rhs_blocks(rsweep *x, int tid, int n)
 		v4d R[9], S[9], Jr[9], f[9];
 		prefetch_block(x, b);
 		lane_weights(x, b, wl);
-		double *vc = x->ws->tri_cache + b * RS_VC * MK_LANES;
+		double *vc = x->ws->tri_cache + b * MK_VC * MK_LANES;
 		v4_nl_block_lanes(m, b, wl, R, S, Jr, f, vc, 0);
 		rest_blend(x, wl, R, S, f);
 #pragma GCC unroll 16
@@ -489,7 +470,7 @@ MK_CLONES static void residual_blocks(rsweep *x, int tid, int n)
 		const double *ob = m->opb + b * 9 * MK_LANES;
 		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid;
 		if (x->cached) {
-			kept_block(x->ws->tri_cache + b * RS_VC * MK_LANES, R, S, Jr, f);
+			v4_nl_block_kept(x->ws->tri_cache + b * MK_VC * MK_LANES, R, S, Jr, f);
 		} else {
 			lane_weights(x, b, wl);
 			v4_nl_block_lanes(m, b, wl, R, S, Jr, f, NULL, 0);

@@ -41,11 +41,6 @@ void dgemv_(const char *trans, const int *m, const int *n, const double *alpha, 
             const double *x, const int *incx, const double *beta, double *y, const int *incy);
 
 #define MK_CHUNK 256 /* triangles per BLAS block in mk_sweep_full_reduce (workspace.c sizes it) */
-/* The weights cache of the nonlinear space, per lane of a block: v, the
- * exp coefficients (featblock.h's 7) and S (9), so that the gradient pass
- * at the weights of the last right-hand sides reads no example data but
- * in its gradient loop (workspace.c sizes it: 16 per triangle). */
-#define MK_VC 16
 
 /* The block sweeps, compiled three times: for AVX-512 (x86-64-v4: the
  * same 4-wide vectors, but 32 registers instead of 16, so a block's R, S,
@@ -210,21 +205,6 @@ static void flush_gram(const double *PJ, int rows, int ld, int ne, double *N)
 	if (rows == 0) return;
 	const double one = 1.0;
 	dsyrk_("U", "T", &ne, &rows, &one, PJ, &ld, &one, N, &ne);
-}
-
-/* R, S, Jr and f of block b from what rhs_blocks kept at the same weights
- * (v, the exp coefficients and S): no pass over the examples. */
-MK_INLINE void nl_block_kept(const double *vc, v4d R[9], v4d S[9], v4d Jr[9], v4d f[9])
-{
-	v4d v[3], coef[4];
-#pragma GCC unroll 16
-	for (int q = 0; q < 3; q++) v[q] = v4_load(vc + q * MK_LANES);
-#pragma GCC unroll 16
-	for (int q = 0; q < 4; q++) coef[q] = v4_load(vc + (3 + q) * MK_LANES);
-#pragma GCC unroll 16
-	for (int q = 0; q < 9; q++) S[q] = v4_load(vc + (7 + q) * MK_LANES);
-	v4_exp_from_coefficients(v, coef, R, Jr);
-	v4_mul3(R, S, f);
 }
 
 /* The full iteration's right-hand sides in the nonlinear space, four
@@ -550,7 +530,7 @@ MK_INLINE void residual_blocks_any(sweep_ctx *x, int tid, int n, int dir)
 	for (size_t b = lo; b < hi; b++) {
 		const double *ob = m->opb + b * 9 * MK_LANES;
 		v4d R[9], S[9], Jr[9], f[9], g[6], d[3], e1[3], e2[3], res[9], valid, de1, de2;
-		if (x->cached) nl_block_kept(x->ws->tri_cache + b * MK_VC * MK_LANES, R, S, Jr, f);
+		if (x->cached) v4_nl_block_kept(x->ws->tri_cache + b * MK_VC * MK_LANES, R, S, Jr, f);
 		else v4_nl_block(m, b, x->w, R, S, Jr, f, NULL, 0);
 #pragma GCC unroll 16
 		for (int q = 0; q < 6; q++) g[q] = v4_load(ob + q * MK_LANES);
