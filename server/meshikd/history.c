@@ -149,12 +149,8 @@ static void pose_record(mmsg_buf *b, const mkd_hist_pose *p, size_t ne)
 	mmsg_json_handles(b, &hv.list);
 	mmsg_buf_append_lit(b, ",\"weights\":");
 	mmsg_json_doubles(b, p->weights, ne, MMSG_PREC_DOUBLE);
-	if (p->region_count) { /* to solve the pose again as it was (17 digits: exact) */
-		mmsg_buf_append_lit(b, ",\"region_weights\":");
-		mmsg_json_doubles(b, p->region_weights, p->region_count * ne, MMSG_PREC_DOUBLE);
-		k = snprintf(num, sizeof num, ",\"region_scale\":%.17g", p->region_scale);
-		mmsg_buf_append(b, num, (size_t)k);
-	}
+	if (p->region_count) /* to solve the pose again as it was */
+		mkd_region_state_json(b, p->region_weights, p->region_count, ne, p->region_scale);
 	mmsg_buf_append_lit(b, "}");
 	mkd_handle_view_free(&hv);
 }
@@ -318,29 +314,6 @@ static int parse_handles(const cJSON *jh, size_t nv, mkd_handle **out, size_t *c
 	return 0;
 }
 
-/* A pose record's region state, if any (absent: none): 0, or -1. */
-static int parse_region_state(const cJSON *o, size_t ne, mkd_hist_pose *p)
-{
-	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(o, "region_weights");
-	const cJSON *js = cJSON_GetObjectItemCaseSensitive(o, "region_scale");
-	if (!jr && !js)
-		return 0;
-	size_t n = cJSON_IsArray(jr) ? (size_t)cJSON_GetArraySize(jr) : 0;
-	if (!n || !ne || n % ne || n / ne > 256 || !cJSON_IsNumber(js) || !isfinite(js->valuedouble) ||
-	    js->valuedouble < 0 || !(p->region_weights = malloc(n * sizeof *p->region_weights)))
-		return -1;
-	size_t k = 0;
-	const cJSON *e;
-	cJSON_ArrayForEach(e, jr) {
-		if (!cJSON_IsNumber(e) || !isfinite(e->valuedouble))
-			return -1;
-		p->region_weights[k++] = e->valuedouble;
-	}
-	p->region_count = n / ne;
-	p->region_scale = js->valuedouble;
-	return 0;
-}
-
 static int parse_pose(const cJSON *o, const load_ctx *c, mkd_hist_pose *p)
 {
 	const cJSON *jp = cJSON_GetObjectItemCaseSensitive(o, "pose");
@@ -375,7 +348,7 @@ static int parse_pose(const cJSON *o, const load_ctx *c, mkd_hist_pose *p)
 			goto bad;
 		p->changed[p->changed_count++] = (uint32_t)e->valuedouble;
 	}
-	if (parse_region_state(o, c->ne, p))
+	if (mkd_region_state_parse(o, c->ne, &p->region_weights, &p->region_count, &p->region_scale))
 		goto bad;
 	return 0;
 bad:

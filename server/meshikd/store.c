@@ -721,12 +721,8 @@ static void state_record(mmsg_buf *b, uint64_t pose, const mkd_handle *h, size_t
 		mmsg_json_handles(b, &hv.list);
 		mmsg_buf_append_lit(b, ",\"weights\":");
 		mmsg_json_doubles(b, w, ne, MMSG_PREC_DOUBLE);
-		if (rs && rs->K) { /* the solver's state, to resume exactly (%.17g: bit for bit) */
-			mmsg_buf_append_lit(b, ",\"region_weights\":");
-			mmsg_json_doubles(b, rs->W, rs->K * ne, MMSG_PREC_DOUBLE);
-			k = snprintf(num, sizeof num, ",\"region_scale\":%.17g", rs->scale);
-			mmsg_buf_append(b, num, (size_t)k);
-		}
+		if (rs && rs->K) /* the solver's state, to resume exactly */
+			mkd_region_state_json(b, rs->W, rs->K, ne, rs->scale);
 		mmsg_buf_append_lit(b, "}");
 	}
 	mkd_handle_view_free(&hv);
@@ -1004,11 +1000,21 @@ static int parse_state(const cJSON *o, uint64_t *pose, mkd_handle **hout, size_t
 	return 0;
 }
 
-/* A state record's region state, if any: 0 (none, or read), -1 (not valid). */
-static int parse_region_state(const cJSON *o, size_t ne, mkd_stored_session *out)
+void mkd_region_state_json(mmsg_buf *b, const double *W, size_t count, size_t ne, double scale)
+{
+	char num[64];
+	mmsg_buf_append_lit(b, ",\"region_weights\":");
+	mmsg_json_doubles(b, W, count * ne, MMSG_PREC_DOUBLE);
+	int k = snprintf(num, sizeof num, ",\"region_scale\":%.17g", scale);
+	mmsg_buf_append(b, num, (size_t)k);
+}
+
+int mkd_region_state_parse(const cJSON *o, size_t ne, double **Wout, size_t *count, double *scale)
 {
 	const cJSON *jr = cJSON_GetObjectItemCaseSensitive(o, "region_weights");
 	const cJSON *js = cJSON_GetObjectItemCaseSensitive(o, "region_scale");
+	*Wout = NULL;
+	*count = 0;
 	if (!jr && !js)
 		return 0;
 	size_t n = cJSON_IsArray(jr) ? (size_t)cJSON_GetArraySize(jr) : 0;
@@ -1027,9 +1033,9 @@ static int parse_region_state(const cJSON *o, size_t ne, mkd_stored_session *out
 		}
 		W[k++] = e->valuedouble;
 	}
-	out->region_weights = W;
-	out->region_count = n / ne;
-	out->region_scale = js->valuedouble;
+	*Wout = W;
+	*count = n / ne;
+	*scale = js->valuedouble;
 	return 0;
 }
 
@@ -1135,7 +1141,7 @@ int mkd_store_load_session(mkd_daemon *d, const char *id, int quiet_missing,
 		        !rp.open ? (rp.torn ? rp.torn : "empty") : "its first records are not a valid session");
 	} else if (parse_state(rp.last, &out->pose, &out->handles, &out->handle_count, &out->weights,
 	                       &out->weight_count) ||
-	           parse_region_state(rp.last, out->weight_count, out)) {
+	           mkd_region_state_parse(rp.last, out->weight_count, &out->region_weights, &out->region_count, &out->region_scale)) {
 		free(out->handles);
 		free(out->weights);
 		out->handles = NULL;

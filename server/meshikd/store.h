@@ -85,6 +85,16 @@ void mkd_store_token_hash(const char *token, unsigned char out[32]);
 void mkd_store_skipped(mkd_daemon *d, const char *session_id, const char *fmt, ...)
 	MKD_PRINTF(3, 4);
 
+/* A session's region state in a journal or history record: appends
+ * ,"region_weights":[count x ne],"region_scale":scale to b (17 digits:
+ * bit for bit). */
+void mkd_region_state_json(mmsg_buf *b, const double *W, size_t count, size_t ne, double scale);
+/* Reads it back from record o: 0 with *W NULL and *count 0 when both
+ * fields are absent; 0 with *W malloc'd (the caller's) when both are
+ * valid (count x ne finite numbers, count <= 256, scale finite and
+ * >= 0); -1 otherwise, with nothing allocated. */
+int mkd_region_state_parse(const struct cJSON *o, size_t ne, double **W, size_t *count, double *scale);
+
 /* The record's fields as JSON: the stored record (plus "blob") and the
  * model summary of GET /v1/models (plus what ep_models.c adds). */
 struct cJSON *mkd_model_record_json(const mkd_model_record *rec);
