@@ -20,6 +20,7 @@
 #include "regions.h"
 #include "check.h"
 #include "testmesh.h"
+#include "testsweep.h"
 
 #include <stdint.h>
 #include <string.h>
@@ -38,23 +39,8 @@ static double reference(const meshik_model *m, const mk_regions *rg, const doubl
 	memset(rhs, 0, 3 * m->nv * sizeof(double));
 	memset(grad, 0, nw * sizeof(double));
 	for (size_t j = 0; j < nt; j++) {
-		const uint32_t *t = m->tri + 3 * j;
-		const double *g = m->op[j].g, *d = m->op[j].d;
 		double res[9];
-		for (int r = 0; r < 3; r++) {
-			const double *y = f + 9 * j + 3 * r;
-			double a1 = g[0] * y[0] + g[2] * y[1] + g[4] * y[2], a2 = g[1] * y[0] + g[3] * y[1] + g[5] * y[2];
-			rhs[3 * t[1] + (size_t)r] += a1;
-			rhs[3 * t[2] + (size_t)r] += a2;
-			rhs[3 * t[0] + (size_t)r] -= a1 + a2;
-			double e1 = pos[3 * t[1] + (size_t)r] - pos[3 * t[0] + (size_t)r];
-			double e2 = pos[3 * t[2] + (size_t)r] - pos[3 * t[0] + (size_t)r];
-			double dy = d[0] * y[0] + d[1] * y[1] + d[2] * y[2];
-			for (int c = 0; c < 3; c++) {
-				res[3 * r + c] = g[2 * c] * e1 + g[2 * c + 1] * e2 - (y[c] - d[c] * dy);
-				E += res[3 * r + c] * res[3 * r + c];
-			}
-		}
+		for (int r = 0; r < 3; r++) E += ts_triangle_row(m, j, r, f + 9 * j + 3 * r, pos, rhs, res);
 		for (size_t c = 0; c < nw; c++)
 			for (int q = 0; q < 9; q++) grad[c] -= jac[c * 9 * nt + 9 * j + (size_t)q] * res[q];
 	}

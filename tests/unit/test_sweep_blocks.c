@@ -18,6 +18,7 @@
 #include "featblock.h"
 #include "check.h"
 #include "testmesh.h"
+#include "testsweep.h"
 
 #include <stdint.h>
 #include <string.h>
@@ -100,25 +101,14 @@ static double reference(const meshik_model *m, const double *w, const double *po
 	memset(dgrad, 0, ne * sizeof(double));
 	for (size_t j = 0; j < m->nt; j++) {
 		const uint32_t *t = m->tri + 3 * j;
-		const double *g = m->op[j].g, *d = m->op[j].d;
+		const double *g = m->op[j].g;
 		double R[9], S[9], Jr[9], f[9], res[9], res2[9];
 		mk_nl_tri(m, j, w, R, S, Jr, f);
 		mk_nl_tri_jacobian(m, j, R, S, Jr, jac);
 		double de1 = dx[t[1]] - dx[t[0]], de2 = dx[t[2]] - dx[t[0]];
 		for (int r = 0; r < 3; r++) {
-			const double *y = f + 3 * r;
-			double a1 = g[0] * y[0] + g[2] * y[1] + g[4] * y[2], a2 = g[1] * y[0] + g[3] * y[1] + g[5] * y[2];
-			rhs[3 * t[1] + (size_t)r] += a1;
-			rhs[3 * t[2] + (size_t)r] += a2;
-			rhs[3 * t[0] + (size_t)r] -= a1 + a2;
-			double e1 = pos[3 * t[1] + (size_t)r] - pos[3 * t[0] + (size_t)r];
-			double e2 = pos[3 * t[2] + (size_t)r] - pos[3 * t[0] + (size_t)r];
-			double dy = d[0] * y[0] + d[1] * y[1] + d[2] * y[2];
-			for (int c = 0; c < 3; c++) {
-				res[3 * r + c] = g[2 * c] * e1 + g[2 * c + 1] * e2 - (y[c] - d[c] * dy);
-				res2[3 * r + c] = dq[r] * (g[2 * c] * de1 + g[2 * c + 1] * de2);
-				E += res[3 * r + c] * res[3 * r + c];
-			}
+			E += ts_triangle_row(m, j, r, f + 3 * r, pos, rhs, res);
+			for (int c = 0; c < 3; c++) res2[3 * r + c] = dq[r] * (g[2 * c] * de1 + g[2 * c + 1] * de2);
 		}
 		for (size_t i = 0; i < ne; i++)
 			for (int q = 0; q < 9; q++) {
